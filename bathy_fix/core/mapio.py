@@ -1,0 +1,496 @@
+"""Reading and writing gridded bathymetry: rasters (via rasterio / GDAL) and ``.npz``.
+
+Everything here converts a file into *node* coordinates, the convention of
+:class:`bathy_fix.core.bathymetry.BathymetryMap`:
+
+* ``x`` (nx,) strictly ascending, uniformly spaced eastings of the grid nodes (m);
+* ``y`` (ny,) strictly ascending, uniformly spaced northings of the nodes (m);
+* ``z`` (ny, nx) elevation (m, positive up, negative below the vertical datum), NaN = no data;
+* ``crs`` a projected :class:`pyproj.CRS` whose horizontal axes are in metres.
+
+Georeferencing conventions
+--------------------------
+GDAL's geotransform always addresses pixel *corners* (the "area" convention), whatever the
+file says: for a GeoTIFF tagged ``PixelIsPoint`` (``AREA_OR_POINT=Point``) GDAL itself shifts
+the tie point by half a pixel on reading (and back on writing), and the BAG and XYZ drivers
+and ESRI ASCII ``xllcenter`` headers are normalised the same way. The node value therefore
+always sits at the pixel centre of the geotransform GDAL reports,
+``x_i = left + (i + 0.5) dx``, and this module must *not* shift again for ``Point`` files.
+The reader pins ``GTIFF_POINT_GEO_IGNORE=NO`` so that a user environment that sets it cannot
+move the grid by half a cell.
+
+Geographic (longitude/latitude) rasters are reprojected to the WGS 84 UTM zone of their
+centre (EPSG:326zz north, 327zz south) with :func:`rasterio.warp.reproject` and bilinear
+resampling, on a square grid whose spacing equals the raster's north-south spacing in metres
+at its centre, rounded to two significant figures (1 arc-second, 30.9 m -> 31 m). Cells
+outside the source footprint, or whose bilinear support is no data, are NaN; rows and
+columns that are entirely NaN after reprojection are trimmed. Resampling smooths the
+surface: for terrain-relative navigation, supply projected maps where possible.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+import warnings
+from collections.abc import Sequence
+from typing import Any, NamedTuple
+
+import numpy as np
+import pyproj
+import rasterio
+import rasterio.errors
+import rasterio.warp
+from affine import Affine
+
+from bathy_fix.errors import MapError
+
+__all__ = ["GridData", "read_grid", "write_geotiff", "utm_crs_for"]
+
+# Relative tolerance on the uniformity of node spacing (npz input).
+_SPACING_RTOL = 1e-6
+
+
+class GridData(NamedTuple):
+    """A bathymetry grid in node coordinates (see the module docstring).
+
+    Attributes
+    ----------
+    x : (nx,) ndarray of float64
+        Node eastings (m), strictly ascending, uniform spacing.
+    y : (ny,) ndarray of float64
+        Node northings (m), strictly ascending, uniform spacing.
+    z : (ny, nx) ndarray of float64
+        Elevation (m, up; negative below datum). NaN = no data. ``z[j, i]`` is at
+        ``(x[i], y[j])``.
+    crs : pyproj.CRS
+        Projected CRS, metres.
+    source : str
+        Human-readable provenance: path, driver, band, and any reprojection applied.
+    """
+
+    x: np.ndarray
+    y: np.ndarray
+    z: np.ndarray
+    crs: pyproj.CRS
+    source: str
+
+
+# --------------------------------------------------------------------------------------
+# CRS helpers
+# --------------------------------------------------------------------------------------
+
+
+def utm_crs_for(lon: float, lat: float) -> pyproj.CRS:
+    """WGS 84 / UTM zone CRS (EPSG:326zz or 327zz) containing a longitude/latitude (deg).
+
+    Uses the regular 6-degree zones (no Norway/Svalbard exceptions).
+    """
+    lon = (float(lon) + 180.0) % 360.0 - 180.0
+    zone = min(int(math.floor((lon + 180.0) / 6.0)) + 1, 60)
+    return pyproj.CRS.from_epsg((32600 if lat >= 0.0 else 32700) + zone)
+
+
+def _to_pyproj(crs: Any, what: str) -> pyproj.CRS:
+    """Convert anything pyproj or rasterio understands into a pyproj.CRS."""
+    if isinstance(crs, pyproj.CRS):
+        out = crs
+    else:
+        if hasattr(crs, "to_wkt") and not isinstance(crs, str):  # rasterio.crs.CRS
+            crs = crs.to_wkt()
+        if isinstance(crs, (int, np.integer)):
+            crs = f"EPSG:{int(crs)}"
+        if isinstance(crs, str) and crs.strip().isdigit():
+            crs = f"EPSG:{crs.strip()}"
+        try:
+            out = pyproj.CRS.from_user_input(crs)
+        except (pyproj.exceptions.CRSError, TypeError, ValueError) as exc:
+            raise MapError(f"{what}: not a valid CRS ({crs!r:.80}): {exc}") from exc
+    if out.is_compound:  # e.g. BAG: horizontal + vertical; keep the horizontal part
+        horiz = [c for c in out.sub_crs_list if c.is_projected or c.is_geographic]
+        if horiz:
+            out = horiz[0]
+    if not out.is_projected:
+        return out
+    code = out.to_epsg(min_confidence=100)
+    return pyproj.CRS.from_epsg(code) if code is not None else out
+
+
+def _check_metric(crs: pyproj.CRS, what: str) -> None:
+    """Raise MapError unless crs is projected with metre horizontal axes."""
+    if not crs.is_projected:
+        kind = "geographic" if crs.is_geographic else crs.type_name
+        raise MapError(f"{what}: CRS {crs.name!r} is {kind}, not a projected metric CRS")
+    axes = crs.axis_info[:2]
+    bad = [a.unit_name for a in axes if abs(a.unit_conversion_factor - 1.0) > 1e-12]
+    if bad or len(axes) < 2:
+        raise MapError(
+            f"{what}: CRS {crs.name!r} has horizontal units {bad or 'unknown'}; "
+            "bathy_fix needs metres (reproject the map, e.g. gdalwarp -t_srs EPSG:326zz)"
+        )
+
+
+# --------------------------------------------------------------------------------------
+# Reading
+# --------------------------------------------------------------------------------------
+
+
+def _is_gdal_name(path: str) -> bool:
+    """True for GDAL connection strings (NETCDF:"f.nc":z, /vsizip/..., HDF5:...)."""
+    return path.startswith("/vsi") or re.match(r"^[A-Za-z0-9_]{2,}:", path) is not None
+
+
+def read_grid(
+    path: str | os.PathLike[str],
+    *,
+    crs: Any = None,
+    depth_positive: bool = False,
+    band: int = 1,
+) -> GridData:
+    """Read a gridded bathymetry file into node coordinates.
+
+    Parameters
+    ----------
+    path : str or path-like
+        Any raster rasterio/GDAL opens (GeoTIFF, BAG, netCDF / GMT ``.grd``, ESRI ASCII
+        ``.asc``, gridded ``.xyz``, ...; also GDAL names such as ``NETCDF:"f.nc":depth``),
+        or a ``.npz`` archive with keys ``x`` (nx,) node eastings, ``y`` (ny,) node
+        northings (either order), ``z`` (ny, nx) with ``z[j, i]`` at ``(x[i], y[j])``,
+        ``crs`` (EPSG code or ``"EPSG:n"`` or WKT string) and optionally ``depth_positive``
+        (bool; True if ``z`` holds depths). Non-finite ``z`` is no data.
+    crs : optional
+        CRS (anything :func:`pyproj.CRS.from_user_input` accepts). Overrides the file's
+        CRS, or supplies it when the file has none (XYZ, ESRI ASCII without ``.prj``).
+    depth_positive : bool
+        True if the file stores depth (positive down): values are negated to elevation.
+        A ``.npz`` ``depth_positive`` key of True has the same effect.
+    band : int
+        1-based raster band (BAG: 1 = elevation, 2 = uncertainty).
+
+    Returns
+    -------
+    GridData
+        ``x`` and ``y`` ascending with uniform spacing, ``z`` (ny, nx) float64 elevation with
+        NaN for nodata and masked cells, projected metric ``crs``. North-up rasters are
+        flipped so that row ``j`` of ``z`` is at ``y[j]``. Band scale/offset are applied.
+        Geographic rasters are reprojected to UTM (module docstring).
+
+    Raises
+    ------
+    MapError
+        Missing or unreadable file, not a raster, no CRS, rotated or sheared geotransform,
+        CRS neither projected-metric nor geographic, bad band, or no valid data. The
+        message names the file.
+    """
+    spath = os.fspath(path)
+    if not os.path.exists(spath) and not _is_gdal_name(spath):
+        raise MapError(f"map file {spath!r}: no such file")
+    if os.path.isdir(spath):
+        raise MapError(f"map file {spath!r}: is a directory, not a raster file")
+    if spath.lower().endswith(".npz"):
+        z, transform, file_crs, file_depth, source = _read_npz(spath)
+    else:
+        z, transform, file_crs, source = _read_raster(spath, band)
+        file_depth = False
+
+    if crs is not None:
+        out_crs = _to_pyproj(crs, f"map file {spath!r}: crs=")
+    elif file_crs is not None:
+        out_crs = _to_pyproj(file_crs, f"map file {spath!r}")
+    else:
+        raise MapError(f"map file {spath!r} has no CRS; pass crs=... (e.g. 'EPSG:32619')")
+
+    if transform.b != 0.0 or transform.d != 0.0:
+        raise MapError(
+            f"map file {spath!r}: rotated or sheared geotransform {tuple(transform)[:6]} is "
+            "not supported (warp it to a north-up grid first)"
+        )
+    if transform.a == 0.0 or transform.e == 0.0:
+        raise MapError(f"map file {spath!r}: degenerate geotransform {tuple(transform)[:6]}")
+
+    if out_crs.is_geographic:
+        z, transform, out_crs, note = _reproject_to_utm(spath, z, transform, out_crs)
+        source += note
+    _check_metric(out_crs, f"map file {spath!r}")
+
+    ny, nx = z.shape
+    x = transform.c + (np.arange(nx) + 0.5) * transform.a
+    y = transform.f + (np.arange(ny) + 0.5) * transform.e
+    if transform.a < 0.0:
+        x, z = x[::-1], z[:, ::-1]
+    if transform.e < 0.0:  # north-up: first row is the northernmost
+        y, z = y[::-1], z[::-1, :]
+    if depth_positive or file_depth:
+        z = -z
+    z = np.ascontiguousarray(z, dtype=np.float64)
+    if not np.isfinite(z).any():
+        raise MapError(f"map file {spath!r}: no valid data (every cell is nodata/NaN)")
+    return GridData(np.ascontiguousarray(x), np.ascontiguousarray(y), z, out_crs, source)
+
+
+def _read_raster(path: str, band: int) -> tuple[np.ndarray, Affine, Any, str]:
+    """Open with rasterio; return (z with NaN, transform, CRS or None, source)."""
+    if isinstance(band, bool) or not isinstance(band, (int, np.integer)) or band < 1:
+        raise MapError(f"map file {path!r}: band must be an integer >= 1, got {band!r}")
+    try:
+        with warnings.catch_warnings(), rasterio.Env(GTIFF_POINT_GEO_IGNORE="NO"):
+            warnings.simplefilter("ignore", rasterio.errors.NotGeoreferencedWarning)
+            with rasterio.open(path) as ds:
+                if ds.count == 0:
+                    subs = list(ds.subdatasets)
+                    hint = f"; open one of its subdatasets: {subs[:8]}" if subs else ""
+                    raise MapError(f"map file {path!r}: contains no raster bands{hint}")
+                if band > ds.count:
+                    raise MapError(
+                        f"map file {path!r}: band {band} requested, file has {ds.count}"
+                    )
+                data = ds.read(band, masked=True)
+                scale = ds.scales[band - 1] if ds.scales else 1.0
+                offset = ds.offsets[band - 1] if ds.offsets else 0.0
+                transform = ds.transform
+                file_crs = ds.crs
+                driver = ds.driver
+    except MapError:
+        raise
+    except (rasterio.errors.RasterioError, OSError) as exc:
+        raise MapError(f"map file {path!r}: not a readable raster ({exc})") from exc
+    if transform.is_identity and file_crs is None:
+        raise MapError(f"map file {path!r}: not georeferenced (no geotransform, no CRS)")
+    z = np.ma.filled(data.astype(np.float64), np.nan)
+    z[~np.isfinite(z)] = np.nan
+    if scale not in (None, 1.0) or offset not in (None, 0.0):
+        z = z * (1.0 if scale is None else scale) + (0.0 if offset is None else offset)
+    return z, transform, file_crs, f"{path} [{driver} band {band}]"
+
+
+def _read_npz(path: str) -> tuple[np.ndarray, Affine, Any, bool, str]:
+    """Read the documented npz layout; return north-up (z, transform, crs, depth, source)."""
+    try:
+        with np.load(path, allow_pickle=False) as f:
+            arrays = {k: f[k] for k in f.files}
+    except (OSError, ValueError, EOFError) as exc:
+        raise MapError(f"map file {path!r}: not a readable .npz archive ({exc})") from exc
+    missing = [k for k in ("x", "y", "z") if k not in arrays]
+    if missing:
+        raise MapError(f"map file {path!r}: .npz lacks key(s) {missing} (needs x, y, z, crs)")
+    try:
+        x = np.asarray(arrays["x"], dtype=np.float64)
+        y = np.asarray(arrays["y"], dtype=np.float64)
+        z = np.array(arrays["z"], dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise MapError(f"map file {path!r}: x, y, z must be numeric ({exc})") from exc
+    if x.ndim != 1 or y.ndim != 1 or z.shape != (y.size, x.size):
+        raise MapError(
+            f"map file {path!r}: need x (nx,), y (ny,), z (ny, nx); got x {x.shape}, "
+            f"y {y.shape}, z {z.shape}"
+        )
+    if x.size < 2 or y.size < 2:
+        raise MapError(f"map file {path!r}: need at least 2 nodes along x and y")
+    for name, v in (("x", x), ("y", y)):
+        d = np.diff(v)
+        if not np.all(np.isfinite(v)) or not (np.all(d > 0) or np.all(d < 0)):
+            raise MapError(f"map file {path!r}: {name} must be finite and strictly monotonic")
+        if np.max(np.abs(d - d[0])) > _SPACING_RTOL * abs(d[0]) + 1e-9:
+            raise MapError(f"map file {path!r}: {name} spacing is not uniform")
+    z[~np.isfinite(z)] = np.nan
+    dx = (x[-1] - x[0]) / (x.size - 1)
+    dy = (y[-1] - y[0]) / (y.size - 1)
+    transform = Affine(dx, 0.0, x[0] - 0.5 * dx, 0.0, dy, y[0] - 0.5 * dy)
+    if dy > 0:  # present north-up like a raster (flipped back by read_grid)
+        z = z[::-1]
+        transform = Affine(dx, 0.0, x[0] - 0.5 * dx, 0.0, -dy, y[-1] + 0.5 * dy)
+    file_crs = None
+    if "crs" in arrays:
+        c = arrays["crs"]
+        file_crs = c.item() if c.ndim == 0 else None
+        if isinstance(file_crs, bytes):
+            file_crs = file_crs.decode()
+        if file_crs is None or (isinstance(file_crs, str) and not file_crs.strip()):
+            file_crs = None
+    depth = bool(arrays["depth_positive"]) if "depth_positive" in arrays else False
+    return z, transform, file_crs, depth, f"{path} [npz]"
+
+
+def _ns_spacing_m(transform: Affine, lon: float, lat: float) -> float:
+    """North-south pixel spacing (m) of a geographic grid at (lon, lat), on WGS 84."""
+    dlat = abs(transform.e)
+    geod = pyproj.Geod(ellps="WGS84")
+    _, _, dist = geod.inv(lon, lat - 0.5 * dlat, lon, lat + 0.5 * dlat)
+    return float(dist)
+
+
+def _round_sig(v: float, sig: int = 2) -> float:
+    """Round v to `sig` significant figures."""
+    if v <= 0:
+        return v
+    return round(v, sig - 1 - int(math.floor(math.log10(v))))
+
+
+def _reproject_to_utm(
+    path: str, z: np.ndarray, transform: Affine, src_crs: pyproj.CRS
+) -> tuple[np.ndarray, Affine, pyproj.CRS, str]:
+    """Bilinear-reproject a geographic grid to its centre's UTM zone (module docstring)."""
+    ny, nx = z.shape
+    lon_c, lat_c = transform * (nx / 2.0, ny / 2.0)
+    if not (-90.0 <= lat_c <= 90.0):
+        raise MapError(f"map file {path!r}: geographic raster centre latitude {lat_c} invalid")
+    dst_crs = utm_crs_for(lon_c, lat_c)
+    res = _round_sig(_ns_spacing_m(transform, lon_c, lat_c))
+    if not res > 0:
+        raise MapError(f"map file {path!r}: cannot determine metric spacing")
+    src_wkt = src_crs.to_wkt()
+    left, bottom, right, top = rasterio.warp.transform_bounds(
+        src_wkt, dst_crs.to_wkt(), *_bounds(transform, nx, ny), densify_pts=51
+    )
+    x0 = math.floor(left / res) * res
+    y1 = math.ceil(top / res) * res
+    width = max(int(math.ceil((right - x0) / res)), 1)
+    height = max(int(math.ceil((y1 - bottom) / res)), 1)
+    if width * height > 400_000_000:
+        raise MapError(f"map file {path!r}: reprojected grid {width}x{height} too large")
+    dst_transform = Affine(res, 0.0, x0, 0.0, -res, y1)
+    dst = np.full((height, width), np.nan, dtype=np.float64)
+    rasterio.warp.reproject(
+        source=np.ascontiguousarray(z, dtype=np.float64),
+        destination=dst,
+        src_transform=transform,
+        src_crs=src_wkt,
+        src_nodata=np.nan,
+        dst_transform=dst_transform,
+        dst_crs=dst_crs.to_wkt(),
+        dst_nodata=np.nan,
+        resampling=rasterio.warp.Resampling.bilinear,
+    )
+    # Trim rows/columns that are entirely NaN (outside the rotated source footprint).
+    good = np.isfinite(dst)
+    if good.any():
+        rows = np.flatnonzero(good.any(axis=1))
+        cols = np.flatnonzero(good.any(axis=0))
+        dst = dst[rows[0] : rows[-1] + 1, cols[0] : cols[-1] + 1]
+        dst_transform = dst_transform * Affine.translation(cols[0], rows[0])
+    src_name = src_crs.to_epsg() or src_crs.name
+    note = (
+        f"; reprojected from {'EPSG:' if isinstance(src_name, int) else ''}{src_name} to "
+        f"EPSG:{dst_crs.to_epsg()} at {res:g} m (bilinear)"
+    )
+    return dst, dst_transform, dst_crs, note
+
+
+def _bounds(t: Affine, nx: int, ny: int) -> tuple[float, float, float, float]:
+    """(left, bottom, right, top) of a north-up or south-up unrotated grid."""
+    xa, xb = sorted((t.c, t.c + nx * t.a))
+    ya, yb = sorted((t.f, t.f + ny * t.e))
+    return xa, ya, xb, yb
+
+
+# --------------------------------------------------------------------------------------
+# Writing
+# --------------------------------------------------------------------------------------
+
+
+def _uniform_axis(v: Any, name: str) -> tuple[np.ndarray, float]:
+    a = np.asarray(v, dtype=np.float64)
+    if a.ndim != 1 or a.size < 2 or not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} must be a finite 1-D array of >= 2 nodes, got shape {a.shape}")
+    d = np.diff(a)
+    if not np.all(d > 0):
+        raise ValueError(f"{name} must be strictly ascending")
+    step = (a[-1] - a[0]) / (a.size - 1)
+    if np.max(np.abs(d - step)) > _SPACING_RTOL * step + 1e-9:
+        raise ValueError(f"{name} must be uniformly spaced (GeoTIFF needs a regular grid)")
+    return a, step
+
+
+def write_geotiff(
+    path: str | os.PathLike[str],
+    x: Any,
+    y: Any,
+    z: Any,
+    crs: Any,
+    *,
+    nodata: float = np.nan,
+    dtype: str = "float32",
+    descriptions: Sequence[str] | None = None,
+    tags: dict[str, str] | None = None,
+) -> None:
+    """Write node-coordinate grid(s) as a north-up, pixel-is-area, deflate GeoTIFF.
+
+    Pixel centres of the written raster are the nodes: the geotransform's top-left corner is
+    ``(x[0] - dx/2, y[-1] + dy/2)`` and rows are flipped (first row = northernmost node
+    row). :func:`read_grid` returns exactly ``x``, ``y``, ``z`` (within ``dtype`` precision).
+
+    Parameters
+    ----------
+    path : str or path-like
+        Output file (overwritten).
+    x : (nx,) array_like
+        Node eastings (m), strictly ascending, uniform.
+    y : (ny,) array_like
+        Node northings (m), strictly ascending, uniform.
+    z : (ny, nx) or (bands, ny, nx) array_like
+        Values, ``z[..., j, i]`` at ``(x[i], y[j])``. NaN = no data.
+    crs : any
+        CRS (pyproj, rasterio, EPSG code, ``"EPSG:n"`` or WKT).
+    nodata : float
+        Nodata value written for NaN cells (default NaN; must be finite for integer dtypes).
+    dtype : str
+        Output sample type (``'float32'`` default; ``'float64'``, integer types allowed).
+    descriptions : sequence of str, optional
+        One description per band.
+    tags : dict, optional
+        Extra dataset metadata tags.
+
+    Raises
+    ------
+    ValueError
+        Bad shapes, non-uniform or non-ascending axes, descriptions count mismatch, NaN
+        nodata with an integer dtype.
+    """
+    xs, dx = _uniform_axis(x, "x")
+    ys, dy = _uniform_axis(y, "y")
+    arr = np.asarray(z, dtype=np.float64)
+    if arr.ndim == 2:
+        arr = arr[np.newaxis]
+    if arr.ndim != 3 or arr.shape[1:] != (ys.size, xs.size):
+        raise ValueError(
+            f"z must have shape (ny, nx) or (bands, ny, nx) = (..., {ys.size}, {xs.size}), "
+            f"got {np.shape(z)}"
+        )
+    nb = arr.shape[0]
+    if descriptions is not None and len(descriptions) != nb:
+        raise ValueError(f"descriptions has {len(descriptions)} entries for {nb} band(s)")
+    np_dtype = np.dtype(dtype)
+    is_float = np.issubdtype(np_dtype, np.floating)
+    if not is_float and not np.isfinite(nodata):
+        raise ValueError(f"nodata must be finite for integer dtype {dtype!r}, got {nodata!r}")
+    pcrs = _to_pyproj(crs, "crs") if not isinstance(crs, pyproj.CRS) else crs
+    data = arr[:, ::-1, :].copy()
+    bad = ~np.isfinite(data)
+    if np.isfinite(nodata):
+        data[bad] = nodata
+    data = data.astype(np_dtype) if is_float else np.rint(data).astype(np_dtype)
+    transform = Affine(dx, 0.0, xs[0] - 0.5 * dx, 0.0, -dy, ys[-1] + 0.5 * dy)
+    profile: dict[str, Any] = dict(
+        driver="GTiff",
+        width=xs.size,
+        height=ys.size,
+        count=nb,
+        dtype=np_dtype.name,
+        crs=pcrs.to_wkt(),
+        transform=transform,
+        nodata=nodata,
+        compress="deflate",
+        predictor=3 if is_float else 2,
+        zlevel=9,
+    )
+    if xs.size >= 256 and ys.size >= 256:
+        profile.update(tiled=True, blockxsize=256, blockysize=256)
+    with rasterio.Env(GTIFF_POINT_GEO_IGNORE="NO"), rasterio.open(
+        os.fspath(path), "w", **profile
+    ) as ds:
+        ds.update_tags(AREA_OR_POINT="Area", **(tags or {}))
+        ds.write(data)
+        if descriptions is not None:
+            for i, desc in enumerate(descriptions, start=1):
+                ds.set_band_description(i, str(desc))
