@@ -1,0 +1,858 @@
+"""Error-state-augmented EKF fusing terrain fixes with INS / DVL dead reckoning.
+
+The filter (:class:`TrnEkf`) estimates the vehicle position together with the two error
+sources that make INS / DVL dead reckoning drift, so that every accepted fix also improves the
+dead reckoning *between* fixes.  It is pure: no ROS, no logging, times are float seconds.
+filterpy >= 2's :class:`~filterpy.kalman.ExtendedKalmanFilter` does the Kalman algebra behind a
+small adapter (:class:`_FilterpyEkf`); everything filterpy leaves out (gating, input checks,
+delayed measurements, symmetry / PSD / finiteness guards) is done here.
+
+State (:class:`State`, map frame ``map`` = ENU, metres)
+-------------------------------------------------------
+``X, Y, Z``
+    vehicle (``base_link``) position in the map frame, m.
+``HEADING_BIAS``
+    INS heading error b (rad): the INS yaw minus the true yaw, positive counter-clockwise seen
+    from above (ENU yaw).  ``R_ins = Rz(b) R_true``, so the true yaw is ``yaw_ins - b``.
+``VEL_SCALE``
+    velocity scale-factor error s of the DVL / INS velocity (dimensionless):
+    ``|v_measured| = (1 + s) |v_true|``.  s = 0.01 means the DVL reads 1 % fast.
+
+Propagation (one mechanism: INS velocity and attitude, zero-order hold)
+-----------------------------------------------------------------------
+Each INS sample ``(t_k, v_body, q)`` — velocity in ``base_link`` (FLU) and attitude
+body -> map (ENU) — is held from ``t_k`` until the next sample (forward zero-order hold)::
+
+    u        = R(q) v_body                          INS velocity, map frame
+    v_true   = Rz(-b) u / (1 + s)
+    p(t+dt)  = p(t) + dt * v_true,  b and s random walks
+
+The position update is exact for a held input; the discrete process noise is the exact
+integral of the linearised model (velocity white noise plus bias / scale random walks), so
+splitting an interval (at a fix time, or into ``max_dt`` sub-steps) does not change the result
+beyond rounding.  A measurement stamped between two INS samples propagates the held input to
+its own stamp.
+
+Measurements
+------------
+``update_fix`` (position with the CRLB covariance of a map-matching fix) and ``update_depth``
+(map-frame z of the vehicle).  Both are validated, gated by Mahalanobis distance *before* the
+update (filterpy does no gating), and applied with the Joseph-form covariance update.  A
+measurement stamped in the past (estimator latency) is applied at its own time: the filter
+keeps a short history of events and snapshots, restores the snapshot preceding the stamp,
+applies the measurement and replays the later events (re-gating them), so a delayed fix gives
+the same result as the same fix on time.
+
+Bad input (never raises for data problems, only for programming errors such as wrong shapes)
+--------------------------------------------------------------------------------------------
+- non-finite / non-PSD fix covariance, non-finite position: rejected (non-finite components
+  are dropped first, as robot_localization does: an axis with NaN / inf position or variance
+  carries no information); tiny eigenvalues are floored to ``min_fix_variance``.
+- INS sample older than the previous INS sample: ignored and counted (``ins_out_of_order``);
+  older by more than ``time_jump_tolerance``: a clock jump — history is cleared, the state
+  and covariance are kept and the filter clock restarts at the new stamp (``time_jumps``).
+  An INS sample newer than the previous INS sample but older than the filter time (a
+  measurement stamped ahead of the INS advanced the clock) is inserted in the history.
+- long gaps: propagated with the held input in sub-steps of at most ``max_dt`` (counted as
+  ``ins_gaps`` when longer than ``input_timeout``).
+- after every operation x and P are checked: P symmetrised; an update that would produce a
+  non-finite or non-PSD covariance, or a velocity scale error beyond +/-0.5, is refused and
+  the previous state kept (``numerical``).
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from collections import Counter
+from dataclasses import dataclass, fields
+from enum import IntEnum
+from typing import NamedTuple
+
+import numpy as np
+from filterpy.kalman import ExtendedKalmanFilter
+from scipy.special import erfc
+from scipy.stats import chi2
+
+from bathy_fix.errors import ConfigError
+
+__all__ = ["State", "EkfConfig", "UpdateResult", "TrnEkf", "gate_threshold"]
+
+#: Upper bound on the number of propagation sub-steps for one interval (a very long gap uses
+#: longer sub-steps rather than millions of them; the propagation is exact for a held input).
+_MAX_SUBSTEPS = 10_000
+#: |VEL_SCALE| beyond this is physically meaningless (and 1 + s -> 0 is singular).
+_MAX_ABS_SCALE = 0.5
+
+
+class State(IntEnum):
+    """Named indices of the state vector (robot_localization ``StateMembers`` style)."""
+
+    X = 0
+    """Easting of base_link in the map frame, m."""
+    Y = 1
+    """Northing of base_link in the map frame, m."""
+    Z = 2
+    """Up coordinate of base_link in the map frame, m."""
+    HEADING_BIAS = 3
+    """INS yaw minus true yaw (ENU, counter-clockwise positive), rad."""
+    VEL_SCALE = 4
+    """Velocity scale-factor error: measured speed = (1 + s) * true speed, dimensionless."""
+
+
+DIM_X = len(State)
+_POS = slice(State.X, State.Z + 1)
+
+
+@dataclass(frozen=True)
+class EkfConfig:
+    """Configuration of :class:`TrnEkf` (frozen; validated on construction).
+
+    Attributes
+    ----------
+    velocity_noise_density : float
+        Horizontal velocity white-noise spectral density, m/s/sqrt(Hz) = m/sqrt(s) (position
+        random-walk coefficient).  For INS samples every dt_ins s with independent per-sample
+        velocity noise sigma_v, this is ``sigma_v * sqrt(dt_ins)``.  Default 0.02.
+    vertical_velocity_noise_density : float
+        The same for the vertical (map z) axis, m/sqrt(s).  Default 0.02.
+    heading_bias_rw : float
+        Heading-bias random walk, rad/sqrt(s).  Default 2e-5 (about 0.07 deg per hour^0.5).
+    velocity_scale_rw : float
+        Velocity scale-error random walk, 1/sqrt(s).  Default 1e-5.
+    initial_heading_bias_sigma : float
+        1-sigma of the heading bias at initialisation, rad.  Default 0.02 (1.1 deg).
+    initial_velocity_scale_sigma : float
+        1-sigma of the velocity scale error at initialisation.  Default 0.02.
+    fix_gate_sigmas : float
+        Mahalanobis gate of fixes, in sigmas (robot_localization ``*_rejection_threshold``);
+        ``inf`` disables the gate.  Default 5.  See :func:`gate_threshold` and ``gate_mode``.
+    depth_gate_sigmas : float
+        The same for depth updates.  Default 5.
+    gate_mode : str
+        ``"chi2"`` (default): reject when the NIS exceeds the chi-square quantile of the
+        measurement dimension k with the tail probability of a two-sided n-sigma Gaussian
+        event (2.9e-7 at n = 5), i.e. every dimension has the false-rejection rate of a 1-D
+        n-sigma test.  ``"mahalanobis"``: reject when sqrt(NIS) > n, exactly as
+        robot_localization does (stricter for k > 1).  The two agree for k = 1.
+    min_fix_variance : float
+        Floor of the eigenvalues of a fix covariance, m^2.  Default 1e-4 (1 cm).
+    min_depth_sigma : float
+        Floor of the depth 1-sigma, m.  Default 0.01.
+    psd_tolerance : float
+        A fix covariance whose smallest eigenvalue is below ``-psd_tolerance * largest`` is
+        rejected as non-PSD (smaller negative eigenvalues are rounding: floored).  Default 1e-9.
+    history_duration : float
+        Span of the event history kept for delayed measurements, s.  A measurement older than
+        the oldest snapshot is rejected (``too_old``).  Default 2.0 (estimator latency ~1 s).
+    max_extrapolation : float
+        A measurement stamped later than the last INS sample by more than this is rejected
+        (``future``): the held INS input would be extrapolated too far.  Default 1.0 s.
+    max_dt : float
+        Longest propagation sub-step, s.  Default 0.5.
+    time_jump_tolerance : float
+        An INS sample older than the previous one by more than this is a clock jump
+        (history reset), less than this is out of order (ignored).  Default 1.0 s.
+    input_timeout : float
+        An INS gap longer than this is counted in ``ins_gaps``.  Default 1.0 s.
+    """
+
+    velocity_noise_density: float = 0.02
+    vertical_velocity_noise_density: float = 0.02
+    heading_bias_rw: float = 2e-5
+    velocity_scale_rw: float = 1e-5
+    initial_heading_bias_sigma: float = 0.02
+    initial_velocity_scale_sigma: float = 0.02
+    fix_gate_sigmas: float = 5.0
+    depth_gate_sigmas: float = 5.0
+    gate_mode: str = "chi2"
+    min_fix_variance: float = 1e-4
+    min_depth_sigma: float = 0.01
+    psd_tolerance: float = 1e-9
+    history_duration: float = 2.0
+    max_extrapolation: float = 1.0
+    max_dt: float = 0.5
+    time_jump_tolerance: float = 1.0
+    input_timeout: float = 1.0
+
+    def __post_init__(self) -> None:
+        nonneg = ("velocity_noise_density", "vertical_velocity_noise_density",
+                  "heading_bias_rw", "velocity_scale_rw", "initial_heading_bias_sigma",
+                  "initial_velocity_scale_sigma", "psd_tolerance", "history_duration",
+                  "max_extrapolation")
+        positive = ("min_fix_variance", "min_depth_sigma", "max_dt", "time_jump_tolerance",
+                    "input_timeout")
+        for f in fields(self):
+            if f.name == "gate_mode":
+                continue
+            v = getattr(self, f.name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise ConfigError(f"EkfConfig.{f.name} must be a number, got {v!r}")
+            if f.name in ("fix_gate_sigmas", "depth_gate_sigmas"):
+                if not (v > 0) or math.isnan(v):
+                    raise ConfigError(f"EkfConfig.{f.name} must be > 0 (inf disables the "
+                                      f"gate), got {v!r}")
+                continue
+            if not math.isfinite(v):
+                raise ConfigError(f"EkfConfig.{f.name} must be finite, got {v!r}")
+            if f.name in nonneg and v < 0:
+                raise ConfigError(f"EkfConfig.{f.name} must be >= 0, got {v!r}")
+            if f.name in positive and v <= 0:
+                raise ConfigError(f"EkfConfig.{f.name} must be > 0, got {v!r}")
+        if self.gate_mode not in ("chi2", "mahalanobis"):
+            raise ConfigError(f"EkfConfig.gate_mode must be 'chi2' or 'mahalanobis', "
+                              f"got {self.gate_mode!r}")
+
+
+class UpdateResult(NamedTuple):
+    """Outcome of a measurement update.
+
+    Attributes
+    ----------
+    accepted : bool
+        True when the measurement was applied.
+    reason : str
+        ``"accepted"``, ``"gate"`` (outside the Mahalanobis gate), ``"nonfinite"``,
+        ``"non_psd"``, ``"too_old"`` (older than the history), ``"future"`` (beyond
+        ``max_extrapolation``), ``"numerical"`` (the update would break P or the state),
+        ``"not_initialized"``.
+    mahalanobis : float
+        sqrt of the NIS (NaN when not computed).
+    nis : float
+        Normalised innovation squared y^T S^-1 y (NaN when not computed).
+    dim : int
+        Number of measurement components used (after dropping non-finite ones).
+    threshold : float
+        NIS threshold the gate used (inf when gating is disabled, NaN when not computed).
+    """
+
+    accepted: bool
+    reason: str
+    mahalanobis: float = math.nan
+    nis: float = math.nan
+    dim: int = 0
+    threshold: float = math.nan
+
+
+def gate_threshold(sigmas: float, dim: int, mode: str = "chi2") -> float:
+    """NIS threshold of an n-sigma gate for a dim-dimensional measurement.
+
+    Parameters
+    ----------
+    sigmas : float
+        Gate in sigmas (> 0, inf = no gate).
+    dim : int
+        Measurement dimension (>= 1).
+    mode : {"chi2", "mahalanobis"}
+        ``"chi2"``: the chi-square(dim) quantile whose upper tail equals the two-sided tail
+        of an n-sigma Gaussian, ``erfc(n / sqrt 2)``.  ``"mahalanobis"``: ``n**2``
+        (robot_localization's test sqrt(NIS) > n).
+
+    Returns
+    -------
+    float
+        Reject when NIS > threshold.
+    """
+    if not math.isfinite(sigmas):
+        return math.inf
+    if mode == "mahalanobis":
+        return float(sigmas) ** 2
+    return float(chi2.isf(erfc(sigmas / math.sqrt(2.0)), dim))
+
+
+# --------------------------------------------------------------------------------------------
+# small math helpers
+
+
+def _quat_to_matrix(q: np.ndarray) -> np.ndarray:
+    """Rotation matrix of a unit quaternion (x, y, z, w), body -> map."""
+    x, y, z, w = q
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def _wrap(a: float) -> float:
+    """Wrap an angle to [-pi, pi)."""
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def _true_velocity(x: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """Corrected map-frame velocity Rz(-b) u / (1 + s) (3,)."""
+    b, s = x[State.HEADING_BIAS], x[State.VEL_SCALE]
+    c, sn = math.cos(b), math.sin(b)
+    return np.array([c * u[0] + sn * u[1], -sn * u[0] + c * u[1], u[2]]) / (1.0 + s)
+
+
+def _velocity_jacobian(x: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """d v_true / d (HEADING_BIAS, VEL_SCALE), (3, 2)."""
+    b, s = x[State.HEADING_BIAS], x[State.VEL_SCALE]
+    c, sn = math.cos(b), math.sin(b)
+    k = 1.0 + s
+    d_b = np.array([-sn * u[0] + c * u[1], -c * u[0] - sn * u[1], 0.0]) / k
+    d_s = -np.array([c * u[0] + sn * u[1], -sn * u[0] + c * u[1], u[2]]) / (k * k)
+    return np.column_stack([d_b, d_s])
+
+
+# --------------------------------------------------------------------------------------------
+# filterpy adapter
+
+
+class _FilterpyEkf(ExtendedKalmanFilter):
+    """filterpy's EKF with the nonlinear transition set per step (``predict_x`` override).
+
+    filterpy 2.0.0 stores x as a (dim_x, 1) column; ``predict()`` calls ``predict_x`` and
+    then ``P = F P F^T + Q``; ``update(z, HJacobian, Hx, R)`` already uses the Joseph form
+    ``(I-KH) P (I-KH)^T + K R K^T`` but does no gating, no symmetrisation and no checks, and
+    broadcasts silently if z is 1-D while Hx returns a column (so z is passed as a column).
+    """
+
+    def __init__(self) -> None:
+        super().__init__(dim_x=DIM_X, dim_z=3)
+        self.fx = None
+
+    def predict_x(self, u=0):  # noqa: D102 - filterpy hook
+        self.x = self.fx(self.x)
+
+
+class _Adapter:
+    """Owns the filterpy filter; guarantees x finite and P symmetric PSD after every call."""
+
+    def __init__(self) -> None:
+        self.kf = _FilterpyEkf()
+
+    @property
+    def x(self) -> np.ndarray:
+        return self.kf.x[:, 0]
+
+    @property
+    def P(self) -> np.ndarray:
+        return self.kf.P
+
+    def set(self, x: np.ndarray, P: np.ndarray) -> None:
+        self.kf.x = np.array(x, dtype=float).reshape(DIM_X, 1)
+        self.kf.P = np.array(P, dtype=float)
+
+    def predict(self, fx, F: np.ndarray, Q: np.ndarray) -> bool:
+        x0, P0 = self.kf.x.copy(), self.kf.P.copy()
+        self.kf.fx = fx
+        self.kf.F = F
+        self.kf.Q = Q
+        self.kf.predict()
+        return self._check(x0, P0)
+
+    def update(self, z: np.ndarray, H: np.ndarray, R: np.ndarray) -> bool:
+        x0, P0 = self.kf.x.copy(), self.kf.P.copy()
+        self.kf.update(z.reshape(-1, 1), HJacobian=lambda _x: H,
+                       Hx=lambda x: H @ x, R=R)
+        self.kf.x[State.HEADING_BIAS, 0] = _wrap(self.kf.x[State.HEADING_BIAS, 0])
+        return self._check(x0, P0)
+
+    def _check(self, x0: np.ndarray, P0: np.ndarray) -> bool:
+        """Symmetrise P; restore the previous x, P if anything became unusable."""
+        P = 0.5 * (self.kf.P + self.kf.P.T)
+        ok = bool(np.all(np.isfinite(self.kf.x)) and np.all(np.isfinite(P))
+                  and abs(self.kf.x[State.VEL_SCALE, 0]) < _MAX_ABS_SCALE)
+        if ok:
+            try:
+                np.linalg.cholesky(P + 1e-12 * np.eye(DIM_X) * max(1.0, np.trace(P)))
+            except np.linalg.LinAlgError:
+                ok = False
+        if ok:
+            self.kf.P = P
+        else:
+            self.kf.x, self.kf.P = x0, P0
+        return ok
+
+
+# --------------------------------------------------------------------------------------------
+# the filter
+
+
+@dataclass
+class _Event:
+    """One input in the history: an INS sample or a measurement (kept for replay)."""
+
+    t: float
+    kind: str                      # "ins", "fix", "depth"
+    data: tuple
+    result: UpdateResult | None = None
+    snap: tuple | None = None      # filter snapshot after the event
+
+
+class TrnEkf:
+    """EKF of position, INS heading bias and velocity scale error (see module docstring).
+
+    Parameters
+    ----------
+    config : EkfConfig, optional
+        Noise densities, gates, history and time handling.
+
+    Examples
+    --------
+    >>> ekf = TrnEkf()
+    >>> ekf.initialize(0.0, [0, 0, -50], np.diag([25.0, 25.0, 1.0]))
+    >>> ekf.predict(0.0, [1.5, 0, 0], [0, 0, 0, 1])      # INS sample at t = 0
+    >>> ekf.predict(0.1, [1.5, 0, 0], [0, 0, 0, 1])
+    >>> r = ekf.update_fix(0.1, [0.2, 0.1, -50.0], np.diag([0.64, 0.64, 0.04]))
+    """
+
+    def __init__(self, config: EkfConfig | None = None) -> None:
+        if config is None:
+            config = EkfConfig()
+        if not isinstance(config, EkfConfig):
+            raise ValueError(f"config must be an EkfConfig, got {type(config).__name__}")
+        self.config = config
+        self._kf = _Adapter()
+        self._initialized = False
+        self._counts: Counter[str] = Counter()
+        self._gates: dict[tuple[str, int], float] = {}
+        self._reset_clock(math.nan)
+
+    # ---------------------------------------------------------------- initialisation
+
+    def initialize(self, t: float, position, covariance, *, heading_bias: float = 0.0,
+                   velocity_scale: float = 0.0) -> None:
+        """(Re)initialise from a pose: clears the history (also the ``set_pose`` service).
+
+        Parameters
+        ----------
+        t : float
+            Time of the pose, s.
+        position : (3,) array_like
+            Position of base_link in the map frame, m.
+        covariance : (3, 3) or (5, 5) array_like
+            Position covariance (m^2; bias and scale variances then come from the config) or
+            the full state covariance in :class:`State` order.  Must be finite, symmetric PSD.
+        heading_bias : float, optional
+            Initial heading bias, rad.
+        velocity_scale : float, optional
+            Initial velocity scale error.
+        """
+        t = self._check_time(t)
+        p = np.asarray(position, dtype=float)
+        if p.shape != (3,) or not np.all(np.isfinite(p)):
+            raise ValueError(f"position must be a finite (3,) array, got {np.shape(p)} {p}")
+        C = np.asarray(covariance, dtype=float)
+        if C.shape == (3, 3):
+            P = np.zeros((DIM_X, DIM_X))
+            P[_POS, _POS] = C
+            P[State.HEADING_BIAS, State.HEADING_BIAS] = self.config.initial_heading_bias_sigma ** 2
+            P[State.VEL_SCALE, State.VEL_SCALE] = self.config.initial_velocity_scale_sigma ** 2
+        elif C.shape == (DIM_X, DIM_X):
+            P = C.copy()
+        else:
+            raise ValueError(f"covariance must be (3, 3) or ({DIM_X}, {DIM_X}), got {C.shape}")
+        if not np.all(np.isfinite(P)):
+            raise ValueError("covariance must be finite")
+        if np.max(np.abs(P - P.T)) > 1e-9 * max(1.0, np.max(np.abs(P))):
+            raise ValueError("covariance must be symmetric")
+        if np.min(np.linalg.eigvalsh(P)) < -1e-12 * max(1.0, np.max(np.abs(P))):
+            raise ValueError("covariance must be positive semi-definite")
+        for name, v in (("heading_bias", heading_bias), ("velocity_scale", velocity_scale)):
+            if not math.isfinite(v):
+                raise ValueError(f"{name} must be finite, got {v!r}")
+        if abs(velocity_scale) >= _MAX_ABS_SCALE:
+            raise ValueError(f"velocity_scale must be within +/-{_MAX_ABS_SCALE}")
+        x = np.zeros(DIM_X)
+        x[_POS] = p
+        x[State.HEADING_BIAS] = _wrap(heading_bias)
+        x[State.VEL_SCALE] = velocity_scale
+        self._kf.set(x, 0.5 * (P + P.T))
+        self._reset_clock(t)
+        self._initialized = True
+
+    def _reset_clock(self, t: float) -> None:
+        self._t = t                       # filter time (state valid at this time)
+        self._u = np.zeros(3)             # held INS velocity, map frame (R(q) v_body)
+        self._t_ins = -math.inf           # stamp of the last INS sample
+        self._events: list[_Event] = []
+        self._base = self._snapshot()     # snapshot before the first event in history
+
+    @property
+    def is_initialized(self) -> bool:
+        """True after :meth:`initialize`."""
+        return self._initialized
+
+    # ---------------------------------------------------------------- propagation
+
+    def predict(self, t: float, velocity_body, attitude_q) -> None:
+        """Feed one INS sample: propagate to ``t`` with the held input, then hold this one.
+
+        Parameters
+        ----------
+        t : float
+            Stamp of the sample, s.
+        velocity_body : (3,) array_like
+            INS / DVL velocity of base_link in base_link (FLU), m/s.
+        attitude_q : (4,) array_like
+            INS attitude, quaternion (x, y, z, w), base_link -> map (ENU); normalised here.
+
+        Notes
+        -----
+        Non-finite samples or a zero quaternion are ignored (``ins_invalid``).  See the module
+        docstring for out-of-order samples, clock jumps and gaps.
+        """
+        if not self._initialized:
+            raise RuntimeError("TrnEkf.predict called before initialize()")
+        t = self._check_time(t)
+        v = np.asarray(velocity_body, dtype=float)
+        q = np.asarray(attitude_q, dtype=float)
+        if v.shape != (3,):
+            raise ValueError(f"velocity_body must have shape (3,), got {v.shape}")
+        if q.shape != (4,):
+            raise ValueError(f"attitude_q must have shape (4,), got {q.shape}")
+        nq = float(np.linalg.norm(q))
+        if not (np.all(np.isfinite(v)) and math.isfinite(nq) and nq > 1e-6):
+            self._counts["ins_invalid"] += 1
+            return
+        u = _quat_to_matrix(q / nq) @ v
+        self._counts["ins_samples"] += 1
+        if t <= self._t_ins:
+            if self._t_ins - t > self.config.time_jump_tolerance:
+                # clock jump backwards: keep x, P; restart the clock and history
+                self._counts["time_jumps"] += 1
+                self._reset_clock(t)
+                self._u = u
+                self._t_ins = t
+                self._base = self._snapshot()
+            else:
+                self._counts["ins_out_of_order"] += 1
+            return
+        if self._t_ins > -math.inf and t - self._t_ins > self.config.input_timeout:
+            self._counts["ins_gaps"] += 1
+        self._insert(_Event(t, "ins", (u,)))
+
+    def _propagate_to(self, t: float) -> bool:
+        """Propagate the state from the filter time to ``t`` with the held input."""
+        dt_total = t - self._t
+        if dt_total <= 0.0:
+            return True
+        n = min(_MAX_SUBSTEPS, max(1, math.ceil(dt_total / self.config.max_dt - 1e-9)))
+        dt = dt_total / n
+        ok = True
+        for _ in range(n):
+            F, Q = self.transition(self._kf.x, self._u, dt)
+            u, h = self._u, dt
+            ok &= self._kf.predict(lambda x, u=u, h=h: self._fx(x, u, h), F, Q)
+        self._t = t
+        return ok
+
+    @staticmethod
+    def _fx(x_col: np.ndarray, u: np.ndarray, dt: float) -> np.ndarray:
+        x = x_col[:, 0].copy()
+        x[_POS] += dt * _true_velocity(x, u)
+        return x.reshape(-1, 1)
+
+    @staticmethod
+    def motion_model(x, u, dt: float) -> np.ndarray:
+        """State after ``dt`` s with held map-frame INS velocity ``u`` (5,) (no noise)."""
+        x = np.asarray(x, dtype=float)
+        return TrnEkf._fx(x.reshape(-1, 1), np.asarray(u, dtype=float), dt)[:, 0]
+
+    def transition(self, x, u, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """Jacobian F (5, 5) of :meth:`motion_model` and the discrete process noise Q (5, 5).
+
+        Q is the exact integral over ``dt`` of the linearised continuous model::
+
+            Q = [[Qv dt + J Qb J^T dt^3/3,  J Qb dt^2/2],
+                 [Qb J^T dt^2/2,             Qb dt      ]]
+
+        with Qv the velocity noise densities squared, Qb the bias / scale random-walk
+        densities squared and J = d v_true / d (b, s).
+        """
+        x = np.asarray(x, dtype=float).reshape(-1)
+        cfg = self.config
+        J = _velocity_jacobian(x, u)
+        F = np.eye(DIM_X)
+        F[_POS, State.HEADING_BIAS:] = dt * J
+        Qb = np.diag([cfg.heading_bias_rw ** 2, cfg.velocity_scale_rw ** 2])
+        Qv = np.diag([cfg.velocity_noise_density ** 2] * 2
+                     + [cfg.vertical_velocity_noise_density ** 2])
+        Q = np.zeros((DIM_X, DIM_X))
+        Q[_POS, _POS] = Qv * dt + J @ Qb @ J.T * dt ** 3 / 3.0
+        Q[_POS, State.HEADING_BIAS:] = J @ Qb * dt ** 2 / 2.0
+        Q[State.HEADING_BIAS:, _POS] = Q[_POS, State.HEADING_BIAS:].T
+        Q[State.HEADING_BIAS:, State.HEADING_BIAS:] = Qb * dt
+        return F, Q
+
+    # ---------------------------------------------------------------- updates
+
+    def update_fix(self, t: float, position, covariance) -> UpdateResult:
+        """Fuse a map-matching fix (position and its CRLB covariance) at its own time.
+
+        Parameters
+        ----------
+        t : float
+            Stamp of the ping the fix was computed from, s (may be in the past).
+        position : (3,) array_like
+            Fix position of base_link, map frame, m.  Non-finite components are dropped.
+        covariance : (3, 3) array_like
+            Fix covariance, m^2 (symmetrised; eigenvalues floored to ``min_fix_variance``).
+
+        Returns
+        -------
+        UpdateResult
+        """
+        t = self._check_time(t)
+        z = np.asarray(position, dtype=float)
+        C = np.asarray(covariance, dtype=float)
+        if z.shape != (3,):
+            raise ValueError(f"position must have shape (3,), got {z.shape}")
+        if C.shape != (3, 3):
+            raise ValueError(f"covariance must have shape (3, 3), got {C.shape}")
+        return self._measure(t, "fix", (z.copy(), C.copy()))
+
+    def update_depth(self, t: float, z: float, sigma: float) -> UpdateResult:
+        """Fuse a depth-sensor measurement of the vehicle's map-frame z.
+
+        Parameters
+        ----------
+        t : float
+            Stamp, s (may be in the past).
+        z : float
+            Map-frame up coordinate of base_link, m (minus the depth below the vertical
+            datum, lever arm already applied).
+        sigma : float
+            1-sigma, m (> 0; floored to ``min_depth_sigma``).
+
+        Returns
+        -------
+        UpdateResult
+        """
+        t = self._check_time(t)
+        return self._measure(t, "depth", (float(z), float(sigma)))
+
+    def _measure(self, t: float, kind: str, data: tuple) -> UpdateResult:
+        if not self._initialized:
+            return self._count(kind, UpdateResult(False, "not_initialized"))
+        if t < self._base[0]:
+            return self._count(kind, UpdateResult(False, "too_old"))
+        if t > max(self._t_ins, self._base[0]) + self.config.max_extrapolation:
+            return self._count(kind, UpdateResult(False, "future"))
+        ev = _Event(t, kind, data)
+        self._insert(ev)
+        return ev.result
+
+    def _count(self, kind: str, res: UpdateResult, old: UpdateResult | None = None):
+        if old is not None:
+            self._counts[f"{kind}_{old.reason}"] -= 1
+        self._counts[f"{kind}_{res.reason}"] += 1
+        return res
+
+    def _build(self, kind: str, data: tuple):
+        """Validated measurement: (z (k,), H (k, 5), R (k, k), gate sigmas) or a reason."""
+        cfg = self.config
+        if kind == "depth":
+            z, sigma = data
+            if not (math.isfinite(z) and math.isfinite(sigma)):
+                return "nonfinite"
+            if sigma <= 0:
+                return "non_psd"
+            s = max(sigma, cfg.min_depth_sigma)
+            H = np.zeros((1, DIM_X))
+            H[0, State.Z] = 1.0
+            return np.array([z]), H, np.array([[s * s]]), cfg.depth_gate_sigmas
+        z, C = data
+        keep = np.isfinite(z) & np.isfinite(np.diag(C))
+        if not np.any(keep):
+            return "nonfinite"
+        idx = np.flatnonzero(keep)
+        C = C[np.ix_(idx, idx)]
+        if not np.all(np.isfinite(C)):
+            return "nonfinite"
+        C = 0.5 * (C + C.T)
+        w, V = np.linalg.eigh(C)
+        if w[0] < -cfg.psd_tolerance * max(abs(w[-1]), cfg.min_fix_variance) or w[-1] <= 0:
+            return "non_psd"
+        R = (V * np.maximum(w, cfg.min_fix_variance)) @ V.T
+        R = 0.5 * (R + R.T)
+        H = np.zeros((len(idx), DIM_X))
+        H[np.arange(len(idx)), idx] = 1.0
+        return z[idx], H, R, cfg.fix_gate_sigmas
+
+    def _gate(self, sigmas: float, k: int) -> float:
+        key = (sigmas, k)
+        if key not in self._gates:
+            self._gates[key] = gate_threshold(sigmas, k, self.config.gate_mode)
+        return self._gates[key]
+
+    def _apply_measurement(self, ev: _Event) -> UpdateResult:
+        built = self._build(ev.kind, ev.data)
+        if isinstance(built, str):
+            return UpdateResult(False, built)
+        if not self._propagate_to(ev.t):
+            return UpdateResult(False, "numerical")
+        z, H, R, sigmas = built
+        k = len(z)
+        x, P = self._kf.x, self._kf.P
+        y = z - H @ x
+        S = H @ P @ H.T + R
+        try:
+            L = np.linalg.cholesky(0.5 * (S + S.T))
+        except np.linalg.LinAlgError:
+            return UpdateResult(False, "numerical", dim=k)
+        w = np.linalg.solve(L, y)
+        nis = float(w @ w)
+        thr = self._gate(sigmas, k)
+        if not math.isfinite(nis):
+            return UpdateResult(False, "numerical", dim=k, threshold=thr)
+        if nis > thr:
+            return UpdateResult(False, "gate", math.sqrt(nis), nis, k, thr)
+        if not self._kf.update(z, H, R):
+            return UpdateResult(False, "numerical", math.sqrt(nis), nis, k, thr)
+        return UpdateResult(True, "accepted", math.sqrt(nis), nis, k, thr)
+
+    # ---------------------------------------------------------------- history
+
+    def _snapshot(self) -> tuple:
+        return (self._t, self._kf.x.copy(), self._kf.P.copy(), self._u.copy(), self._t_ins)
+
+    def _restore(self, snap: tuple) -> None:
+        self._t, x, P, u, self._t_ins = snap
+        self._kf.set(x, P)
+        self._u = u.copy()
+
+    def _apply(self, ev: _Event) -> None:
+        """Apply one event at the current snapshot (no history bookkeeping)."""
+        if ev.kind == "ins":
+            if not self._propagate_to(ev.t):
+                self._counts["numerical"] += 1
+            (self._u,) = ev.data
+            self._u = self._u.copy()
+            self._t_ins = ev.t
+            self._t = max(self._t, ev.t)
+        else:
+            res = self._apply_measurement(ev)
+            self._count(ev.kind, res, ev.result)
+            ev.result = res
+        ev.snap = self._snapshot()
+
+    def _insert(self, ev: _Event) -> None:
+        """Insert an event in time order, replaying the later events when needed."""
+        times = [e.t for e in self._events]
+        i = bisect.bisect_right(times, ev.t)
+        if i < len(self._events):
+            self._counts["replays"] += 1
+            self._restore(self._events[i - 1].snap if i > 0 else self._base)
+            self._events.insert(i, ev)
+            for e in self._events[i:]:
+                self._apply(e)
+        else:
+            self._apply(ev)
+            self._events.append(ev)
+        self._trim()
+
+    def _trim(self) -> None:
+        horizon = self._t - self.config.history_duration
+        n = 0
+        while n < len(self._events) - 1 and self._events[n + 1].t < horizon:
+            n += 1
+        if n:
+            self._base = self._events[n - 1].snap
+            del self._events[:n]
+
+    @staticmethod
+    def _check_time(t) -> float:
+        try:
+            t = float(t)
+        except (TypeError, ValueError):
+            raise ValueError(f"t must be a float (seconds), got {t!r}") from None
+        if not math.isfinite(t):
+            raise ValueError(f"t must be finite, got {t!r}")
+        return t
+
+    # ---------------------------------------------------------------- outputs
+
+    @property
+    def time(self) -> float:
+        """Time the state refers to, s."""
+        return self._t
+
+    @property
+    def x(self) -> np.ndarray:
+        """State vector (5,) in :class:`State` order (copy)."""
+        return self._kf.x.copy()
+
+    @property
+    def P(self) -> np.ndarray:
+        """State covariance (5, 5) (copy)."""
+        return self._kf.P.copy()
+
+    @property
+    def position(self) -> np.ndarray:
+        """Position of base_link, map frame, m (3,)."""
+        return self._kf.x[_POS].copy()
+
+    @property
+    def position_covariance(self) -> np.ndarray:
+        """Position covariance, m^2 (3, 3)."""
+        return self._kf.P[_POS, _POS].copy()
+
+    @property
+    def heading_bias(self) -> float:
+        """Estimated INS heading bias (INS yaw minus true yaw), rad."""
+        return float(self._kf.x[State.HEADING_BIAS])
+
+    @property
+    def velocity_scale(self) -> float:
+        """Estimated velocity scale error (measured / true speed - 1)."""
+        return float(self._kf.x[State.VEL_SCALE])
+
+    @property
+    def velocity(self) -> np.ndarray:
+        """Corrected map-frame velocity from the held INS input, m/s (3,)."""
+        return _true_velocity(self._kf.x, self._u)
+
+    @property
+    def counts(self) -> dict[str, int]:
+        """Counters: ``fix_accepted``, ``fix_<reason>``, ``depth_*``, ``ins_samples``,
+        ``ins_out_of_order``, ``ins_invalid``, ``ins_gaps``, ``time_jumps``, ``replays``."""
+        return {k: v for k, v in self._counts.items() if v}
+
+    def corrected_attitude(self, attitude_q) -> np.ndarray:
+        """INS attitude with the heading bias removed: Rz(-b) R_ins, quaternion (x, y, z, w)."""
+        q = np.asarray(attitude_q, dtype=float)
+        if q.shape != (4,) or not np.all(np.isfinite(q)) or np.linalg.norm(q) < 1e-6:
+            raise ValueError(f"attitude_q must be a finite non-zero (4,) array, got {q}")
+        q = q / np.linalg.norm(q)
+        h = -0.5 * self.heading_bias
+        rz = np.array([0.0, 0.0, math.sin(h), math.cos(h)])
+        x1, y1, z1, w1 = rz
+        x2, y2, z2, w2 = q
+        return np.array([
+            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+        ])
+
+    def pose_covariance(self, attitude_covariance=None) -> np.ndarray:
+        """6x6 pose covariance (x, y, z, rot x, rot y, rot z) as geometry_msgs lays it out.
+
+        Parameters
+        ----------
+        attitude_covariance : (3, 3) array_like, optional
+            INS attitude covariance (rad^2, rotations about map x, y, z).  The heading-bias
+            variance is added to the yaw term and its cross-covariance with the position
+            placed in the off-diagonal blocks (the published attitude is
+            :meth:`corrected_attitude`, yaw = yaw_ins - b).  Default zeros.
+
+        Returns
+        -------
+        (6, 6) ndarray, symmetric PSD (row-major flatten gives the ROS message array).
+        """
+        A = np.zeros((3, 3)) if attitude_covariance is None else np.asarray(
+            attitude_covariance, dtype=float)
+        if A.shape != (3, 3) or not np.all(np.isfinite(A)):
+            raise ValueError(f"attitude_covariance must be a finite (3, 3) array, got {A.shape}")
+        P = self._kf.P
+        out = np.zeros((6, 6))
+        out[:3, :3] = P[_POS, _POS]
+        out[3:, 3:] = 0.5 * (A + A.T)
+        out[5, 5] += P[State.HEADING_BIAS, State.HEADING_BIAS]
+        out[:3, 5] = -P[_POS, State.HEADING_BIAS]
+        out[5, :3] = out[:3, 5]
+        return out
