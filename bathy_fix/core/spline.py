@@ -69,8 +69,13 @@ def power_basis_matrices(nodes: np.ndarray) -> np.ndarray:
     M : (n - 2, 3, 3) ndarray.  For cell ``c`` with lower edge ``x_a``, the polynomial
         ``sum_k coef[c + k] B_{c+k}(x)`` equals ``sum_i (M[c] @ coef[c:c+3])[i] (x - x_a)^(2-i)``.
     """
-    t = knot_vector(nodes)
-    b = cell_boundaries(nodes)
+    # Work relative to the first node: with UTM-sized coordinates (~4.6e6 m) the sample
+    # points b + u would otherwise be rounded by ~1e-9 m while the power basis uses the
+    # unrounded u, an error of up to ~1e-8 m on non-uniform axes.  Shift the knots (not the
+    # nodes) so they stay exactly the knots of the interpolant; the shift itself is exact.
+    nodes = np.asarray(nodes, dtype=float)
+    t = knot_vector(nodes) - nodes[0]
+    b = cell_boundaries(nodes) - nodes[0]
     ncell = b.size - 1
     h = np.diff(b)
     # Three interior sample points per cell (away from the ends, where the design matrix of
