@@ -148,7 +148,7 @@ class QuadraticSpline:
         ix = np.asarray(ix)
         iy = np.asarray(iy)
         k = np.arange(3)
-        sub = self.coef[iy[..., None, None] + k[None, :, None], ix[..., None, None] + k[None, None, :]]
+        sub = self.coef[iy[..., None, None] + k[:, None], ix[..., None, None] + k[None, :]]
         # sub[..., q, p] = C[iy+q, ix+p];  a = Mx @ sub^T @ My^T
         return np.einsum("...ip,...qp,...jq->...ij", self.mx[ix], sub, self.my[iy])
 
