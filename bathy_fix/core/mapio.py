@@ -22,9 +22,11 @@ move the grid by half a cell.
 Geographic (longitude/latitude) rasters are reprojected to the WGS 84 UTM zone of their
 centre (EPSG:326zz north, 327zz south) with :func:`rasterio.warp.reproject` and bilinear
 resampling, on a square grid whose spacing equals the raster's north-south spacing in metres
-at its centre, rounded to two significant figures (1 arc-second, 30.9 m -> 31 m). Cells
-outside the source footprint, or whose bilinear support is no data, are NaN; rows and
-columns that are entirely NaN after reprojection are trimmed. Resampling smooths the
+at its centre, rounded to two significant figures (1 arc-second, 30.9 m -> 31 m). NaN is
+preserved strictly: a cell is NaN unless all four source nodes of its bilinear support are
+valid (so holes grow by up to one source cell and the edge of the source footprint, which is
+rotated by the grid convergence, leaves NaN slivers); rows and columns that are entirely
+NaN after reprojection are trimmed. Resampling smooths the
 surface: for terrain-relative navigation, supply projected maps where possible.
 """
 
@@ -332,7 +334,7 @@ def _reproject_to_utm(
 ) -> tuple[np.ndarray, Affine, pyproj.CRS, str]:
     """Bilinear-reproject a geographic grid to its centre's UTM zone (module docstring)."""
     ny, nx = z.shape
-    lon_c, lat_c = transform * (nx / 2.0, ny / 2.0)
+    lon_c, lat_c = transform @ (nx / 2.0, ny / 2.0)
     if not (-90.0 <= lat_c <= 90.0):
         raise MapError(f"map file {path!r}: geographic raster centre latitude {lat_c} invalid")
     dst_crs = utm_crs_for(lon_c, lat_c)
@@ -343,32 +345,49 @@ def _reproject_to_utm(
     left, bottom, right, top = rasterio.warp.transform_bounds(
         src_wkt, dst_crs.to_wkt(), *_bounds(transform, nx, ny), densify_pts=51
     )
-    x0 = math.floor(left / res) * res
-    y1 = math.ceil(top / res) * res
-    width = max(int(math.ceil((right - x0) / res)), 1)
-    height = max(int(math.ceil((y1 - bottom) / res)), 1)
+    # Nodes (pixel centres) on multiples of res, covering the footprint.
+    i0, i1 = math.floor(left / res), math.ceil(right / res)
+    j0, j1 = math.floor(bottom / res), math.ceil(top / res)
+    width, height = i1 - i0 + 1, j1 - j0 + 1
+    x0, y1 = (i0 - 0.5) * res, (j1 + 0.5) * res
     if width * height > 400_000_000:
         raise MapError(f"map file {path!r}: reprojected grid {width}x{height} too large")
     dst_transform = Affine(res, 0.0, x0, 0.0, -res, y1)
+    common = dict(
+        src_crs=src_wkt,
+        dst_transform=dst_transform,
+        dst_crs=dst_crs.to_wkt(),
+        resampling=rasterio.warp.Resampling.bilinear,
+    )
     dst = np.full((height, width), np.nan, dtype=np.float64)
     rasterio.warp.reproject(
         source=np.ascontiguousarray(z, dtype=np.float64),
         destination=dst,
         src_transform=transform,
-        src_crs=src_wkt,
         src_nodata=np.nan,
-        dst_transform=dst_transform,
-        dst_crs=dst_crs.to_wkt(),
         dst_nodata=np.nan,
-        resampling=rasterio.warp.Resampling.bilinear,
+        **common,
     )
+    # GDAL's bilinear kernel renormalises over the valid neighbours, extrapolating next to
+    # holes and edges. Keep only cells whose whole 2 x 2 support is valid: warp a validity
+    # mask padded with a ring of zeros and require it to stay at 1.
+    valid = np.zeros((ny + 2, nx + 2), dtype=np.float64)
+    valid[1:-1, 1:-1] = np.isfinite(z)
+    support = np.zeros((height, width), dtype=np.float64)
+    rasterio.warp.reproject(
+        source=valid,
+        destination=support,
+        src_transform=transform @ Affine.translation(-1, -1),
+        **common,
+    )
+    dst[~(support > 1.0 - 1e-6)] = np.nan
     # Trim rows/columns that are entirely NaN (outside the rotated source footprint).
     good = np.isfinite(dst)
     if good.any():
         rows = np.flatnonzero(good.any(axis=1))
         cols = np.flatnonzero(good.any(axis=0))
         dst = dst[rows[0] : rows[-1] + 1, cols[0] : cols[-1] + 1]
-        dst_transform = dst_transform * Affine.translation(cols[0], rows[0])
+        dst_transform = dst_transform @ Affine.translation(cols[0], rows[0])
     src_name = src_crs.to_epsg() or src_crs.name
     note = (
         f"; reprojected from {'EPSG:' if isinstance(src_name, int) else ''}{src_name} to "
