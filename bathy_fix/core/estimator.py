@@ -1,0 +1,910 @@
+"""Maximum-likelihood position fix from one ping, and its Cramér-Rao bound (eqs 16-25).
+
+Model (DESIGN.md 3.5)
+---------------------
+A ping is B rays (sonar beams, the DVL altitude as a ray straight down, ...) with map-frame
+offsets from the vehicle position and unit directions, measured ranges ``d_i`` and standard
+deviations ``sigma_i``; optionally a direct measurement of z (depth sensor).  For a vehicle
+position ``p`` the predicted ranges ``t_i(p)`` come from the exact ray caster, and
+
+* Gaussian: ``L = -sum (d_i - t_i)^2 / (2 sigma_i^2)``, Fisher weight ``1/sigma_i^2``;
+* Laplace (the paper's L1): ``L = -sum |d_i - t_i| / b_i``, ``b_i = sigma_i / sqrt(2)``,
+  Fisher weight ``1/b_i^2 = 2/sigma_i^2``.
+
+The Fisher information is ``J = sum w_i grad t_i grad t_i^T`` and the CRLB is ``J^-1``.
+
+The estimator
+-------------
+1. **Search** (when a prior covariance is given): a lattice over the prior's uncertainty
+   ellipse (default 3 sigma) in x, y; each candidate's z comes from the DVL altitude (or the
+   depth measurement, or the prior); the likelihood of every candidate is evaluated with one
+   batched ray cast, with each beam's contribution capped so that occlusion jumps do not
+   veto the right place.  The best few well-separated candidates are refined.
+2. **Refinement**: Levenberg-Marquardt on the analytic Jacobian (Gauss-Newton steps; for
+   Laplace, iteratively reweighted), or the paper's Polak-Ribière conjugate gradient
+   (``method="cg"``), or the paper's z-grid variant (x, y refined at each of a set of fixed z).
+   Beams beyond ``outlier_sigma`` are then dropped and the fit repeated.
+3. **Judgement**: enough usable beams; converged; a local maximum (numerical Hessian of L
+   negative definite); residuals consistent with the noise model (chi-square / gamma test);
+   the bound observable (horizontal 1-sigma below ``max_horizontal_sigma``); no competing
+   maximum elsewhere with comparable likelihood.  ``Fix.ok`` only when all hold.
+
+The covariance reported is the CRLB at the estimate; when the information is singular it is
+regularised to stay finite (``UNOBSERVABLE_SIGMA``) and the fix is not ok.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field, replace
+from typing import NamedTuple
+
+import numpy as np
+from scipy import stats
+
+from .bathymetry import BathymetryMap
+
+__all__ = [
+    "DVL",
+    "SONAR",
+    "STATUSES",
+    "UNOBSERVABLE_SIGMA",
+    "Fix",
+    "FixConfig",
+    "Ping",
+    "cep",
+    "crlb",
+    "error_ellipse",
+    "estimate_fix",
+    "fisher_information",
+    "ping_from_beams",
+    "range_sigmas",
+]
+
+#: Kinds of ray in a ping.
+SONAR = 0
+DVL = 1
+
+#: Statuses a fix can have; only "ok" is safe to fuse.
+STATUSES = ("ok", "ambiguous", "unobservable", "bad_fit", "not_converged", "too_few_beams",
+            "off_map")
+
+#: A singular information matrix is regularised so that no axis exceeds this 1-sigma (m).
+UNOBSERVABLE_SIGMA = 1.0e4
+
+_NOISE = ("gaussian", "laplace")
+_METHODS = ("lm", "cg")
+
+
+# ----------------------------------------------------------------------------- measurements
+@dataclass(frozen=True)
+class Ping:
+    """One ping's measurements, in the map frame.
+
+    Parameters
+    ----------
+    offsets : (B, 3) ndarray, ray origin minus vehicle position, map frame (m): the rotated
+        lever arms of the sensors
+    directions : (B, 3) ndarray, unit ray directions, map frame
+    ranges : (B,) ndarray, measured one-way ranges (m); NaN / inf / <= 0 = no detection
+        (such rays are dropped and counted, not an error)
+    sigmas : (B,) ndarray, range standard deviations (m), finite and > 0
+    kinds : (B,) int ndarray, SONAR (0) or DVL (1) per ray; default all SONAR
+    z : float or None, a direct measurement of the vehicle's map-frame z (m, up), e.g. from
+        a depth sensor referred to the map datum
+    z_sigma : float, its standard deviation (m)
+    stamp : float, ping time (s); informational
+    """
+
+    offsets: np.ndarray
+    directions: np.ndarray
+    ranges: np.ndarray
+    sigmas: np.ndarray
+    kinds: np.ndarray | None = None
+    z: float | None = None
+    z_sigma: float = 0.1
+    stamp: float = float("nan")
+
+    def __post_init__(self) -> None:
+        d = np.asarray(self.directions, dtype=float)
+        if d.ndim != 2 or d.shape[1] != 3:
+            raise ValueError(f"Ping.directions must have shape (B, 3), got {d.shape}")
+        b = d.shape[0]
+        off = np.asarray(self.offsets, dtype=float)
+        if off.shape == (3,):
+            off = np.broadcast_to(off, (b, 3))
+        if off.shape != (b, 3):
+            raise ValueError(f"Ping.offsets must have shape ({b}, 3), got {off.shape}")
+        if not (np.all(np.isfinite(off)) and np.all(np.isfinite(d))):
+            raise ValueError("Ping.offsets and Ping.directions must be finite")
+        n = np.linalg.norm(d, axis=1)
+        if np.any(np.abs(n - 1.0) > 1e-6):
+            raise ValueError("Ping.directions must be unit vectors "
+                             f"(row norms {n.min():.6g} .. {n.max():.6g})")
+        r = np.asarray(self.ranges, dtype=float).reshape(-1)
+        if r.shape != (b,):
+            raise ValueError(f"Ping.ranges must have shape ({b},), got {r.shape}")
+        s = np.asarray(self.sigmas, dtype=float)
+        if s.ndim == 0:
+            s = np.full(b, float(s))
+        if s.shape != (b,):
+            raise ValueError(f"Ping.sigmas must have shape ({b},), got {s.shape}")
+        if not np.all(np.isfinite(s) & (s > 0)):
+            raise ValueError("Ping.sigmas must be finite and > 0 "
+                             f"(bad at rows {np.flatnonzero(~(np.isfinite(s) & (s > 0)))[:5].tolist()})")
+        k = np.zeros(b, dtype=np.int8) if self.kinds is None else np.asarray(self.kinds, np.int8)
+        if k.shape != (b,):
+            raise ValueError(f"Ping.kinds must have shape ({b},), got {k.shape}")
+        if self.z is not None:
+            if not math.isfinite(float(self.z)):
+                raise ValueError("Ping.z must be finite or None")
+            if not (math.isfinite(float(self.z_sigma)) and float(self.z_sigma) > 0):
+                raise ValueError("Ping.z_sigma must be finite and > 0")
+        object.__setattr__(self, "offsets", np.ascontiguousarray(off))
+        object.__setattr__(self, "directions", np.ascontiguousarray(d))
+        object.__setattr__(self, "ranges", r)
+        object.__setattr__(self, "sigmas", s)
+        object.__setattr__(self, "kinds", k)
+
+    @property
+    def n_rays(self) -> int:
+        return self.ranges.size
+
+    @property
+    def valid(self) -> np.ndarray:
+        """(B,) bool: rays with a usable measured range (finite and > 0)."""
+        return np.isfinite(self.ranges) & (self.ranges > 0)
+
+
+def range_sigmas(ranges, cv: float = 0.05, sigma_min: float = 0.1) -> np.ndarray:
+    """Sonar range standard deviations ``max(cv * d, sigma_min)`` from the MEASURED ranges.
+
+    Taking sigma from the measurement (not the prediction) keeps the weights fixed while the
+    position moves.  Non-finite ranges get ``sigma_min`` (they are dropped anyway).
+    """
+    if not (cv >= 0 and sigma_min > 0):
+        raise ValueError(f"need cv >= 0 and sigma_min > 0, got cv={cv}, sigma_min={sigma_min}")
+    d = np.asarray(ranges, dtype=float)
+    s = np.where(np.isfinite(d), cv * np.abs(d), sigma_min)
+    return np.maximum(s, sigma_min)
+
+
+def ping_from_beams(beam_dirs_sensor, ranges, *, mount_xyz, mount_rotation, attitude_q,
+                    eta: float = 0.0, range_cv: float = 0.05, range_sigma_min: float = 0.1,
+                    altitude: float | None = None, dvl_mount_xyz=(0.0, 0.0, 0.0),
+                    dvl_sigma: float = 0.1, z: float | None = None, z_sigma: float = 0.1,
+                    stamp: float = float("nan")) -> Ping:
+    """Build a Ping from sonar beams in the sensor frame plus the DVL altitude.
+
+    Parameters
+    ----------
+    beam_dirs_sensor : (B, 3) unit beam vectors in the sonar frame (FLU), e.g. from
+        :func:`bathy_fix.core.frames.cone_beams` or ``plane_beams``
+    ranges : (B,) measured sonar ranges (m), NaN / inf = no detection
+    mount_xyz : (3,) sonar lever arm in base_link (FLU, m)
+    mount_rotation : (3, 3) sonar frame -> base_link rotation
+    attitude_q : (4,) vehicle attitude quaternion (x, y, z, w), base_link -> true ENU
+    eta : grid convergence (rad, paper sign); 0 if the heading is grid-referenced
+    range_cv, range_sigma_min : sonar noise model ``sigma = max(cv d, sigma_min)``
+    altitude : DVL altitude (m) or None; modelled as a ray straight down from the DVL
+    dvl_mount_xyz : (3,) DVL lever arm in base_link (m)
+    dvl_sigma : DVL altitude standard deviation (m)
+    z, z_sigma : optional direct measurement of the vehicle's map-frame z and its sigma
+    """
+    from .frames import beams_to_map, down_ray
+
+    off, dirs = beams_to_map(beam_dirs_sensor, mount_xyz, mount_rotation, attitude_q, eta)
+    r = np.asarray(ranges, dtype=float).reshape(-1)
+    if r.shape != (dirs.shape[0],):
+        raise ValueError(f"ranges has {r.size} values for {dirs.shape[0]} beams")
+    sig = range_sigmas(r, range_cv, range_sigma_min)
+    kinds = np.zeros(r.size, dtype=np.int8)
+    if altitude is not None:
+        o_dvl, d_dvl = down_ray(dvl_mount_xyz, attitude_q, eta)
+        off = np.vstack([off, o_dvl[None]])
+        dirs = np.vstack([dirs, d_dvl[None]])
+        r = np.append(r, float(altitude))
+        sig = np.append(sig, float(dvl_sigma))
+        kinds = np.append(kinds, np.int8(DVL))
+    return Ping(offsets=off, directions=dirs, ranges=r, sigmas=sig, kinds=kinds, z=z,
+                z_sigma=z_sigma, stamp=stamp)
+
+
+# ----------------------------------------------------------------------------- config/result
+@dataclass(frozen=True)
+class FixConfig:
+    """Settings of :func:`estimate_fix` (defaults: the paper's experiment, DESIGN.md 4).
+
+    Attributes
+    ----------
+    noise : "gaussian" (L2) or "laplace" (the paper's L1)
+    method : "lm" (Levenberg-Marquardt, default) or "cg" (the paper's Polak-Ribière)
+    max_iterations : refinement iterations per start
+    search_sigmas : the search covers the prior's ellipse out to this many sigmas
+    search_step : lattice spacing (m); None = the map spacing
+    search_max_candidates : the lattice is coarsened to stay below this many candidates
+    search_beams : at most this many sonar beams (evenly chosen) score the lattice
+    refine_top : number of best, well-separated lattice candidates refined
+    z_grid : None, or (half_width, step) in m: the paper's variant, x and y refined at each
+        fixed z in ``prior_z +- half_width``
+    outlier_sigma : after refinement, rays with |residual| > this many sigmas are dropped
+        and the fit repeated (0 disables)
+    max_outlier_fraction : more outliers than this fraction of rays makes the fit bad
+    min_beams : fewer usable rays than this gives "too_few_beams"
+    min_cos_incidence : rays meeting the seafloor more obliquely (grazing) are unusable
+    fit_alpha : significance of the goodness-of-fit test (chi-square / gamma)
+    max_horizontal_sigma : CRLB horizontal 1-sigma above this (m) is "unobservable"
+    ambiguity_loglik : a distinct maximum within this many log-likelihood units of the best
+        makes the fix "ambiguous"
+    ambiguity_distance : maxima closer than max(this, 3 CRLB sigma) (m) count as one
+    beam_loglik_floor : during the search, a ray contributes at least this to L (caps the
+        penalty of one occluded or missing beam); also the penalty of a ray that does not hit
+    max_range : rays are cast at most this far (m)
+    """
+
+    noise: str = "gaussian"
+    method: str = "lm"
+    max_iterations: int = 40
+    search_sigmas: float = 3.0
+    search_step: float | None = None
+    search_max_candidates: int = 2500
+    search_beams: int = 24
+    refine_top: int = 6
+    z_grid: tuple[float, float] | None = None
+    outlier_sigma: float = 4.0
+    max_outlier_fraction: float = 0.25
+    min_beams: int = 8
+    min_cos_incidence: float = 0.05
+    fit_alpha: float = 1e-3
+    max_horizontal_sigma: float = 10.0
+    ambiguity_loglik: float = 8.0
+    ambiguity_distance: float = 5.0
+    beam_loglik_floor: float = -8.0
+    max_range: float = 500.0
+
+    def __post_init__(self) -> None:
+        if self.noise not in _NOISE:
+            raise ValueError(f"FixConfig.noise must be one of {_NOISE}, got {self.noise!r}")
+        if self.method not in _METHODS:
+            raise ValueError(f"FixConfig.method must be one of {_METHODS}, got {self.method!r}")
+        positive = ("max_iterations", "search_sigmas", "search_max_candidates", "search_beams",
+                    "refine_top", "min_beams", "max_horizontal_sigma", "ambiguity_distance",
+                    "max_range")
+        for name in positive:
+            if not getattr(self, name) > 0:
+                raise ValueError(f"FixConfig.{name} must be > 0, got {getattr(self, name)!r}")
+        if self.search_step is not None and not self.search_step > 0:
+            raise ValueError(f"FixConfig.search_step must be > 0 or None, got {self.search_step!r}")
+        if not 0 < self.fit_alpha < 1:
+            raise ValueError(f"FixConfig.fit_alpha must be in (0, 1), got {self.fit_alpha!r}")
+        if not 0 <= self.min_cos_incidence < 1:
+            raise ValueError("FixConfig.min_cos_incidence must be in [0, 1)")
+        if not 0 <= self.max_outlier_fraction < 1:
+            raise ValueError("FixConfig.max_outlier_fraction must be in [0, 1)")
+        if self.outlier_sigma < 0 or self.ambiguity_loglik < 0:
+            raise ValueError("FixConfig.outlier_sigma and ambiguity_loglik must be >= 0")
+        if self.beam_loglik_floor >= 0:
+            raise ValueError("FixConfig.beam_loglik_floor must be < 0")
+        if self.z_grid is not None:
+            hw, st = self.z_grid
+            if not (hw >= 0 and st > 0):
+                raise ValueError("FixConfig.z_grid must be (half_width >= 0, step > 0)")
+
+
+@dataclass
+class Fix:
+    """Result of :func:`estimate_fix`.
+
+    Attributes
+    ----------
+    position : (3,) ndarray, estimate in the map frame (m)
+    covariance : (3, 3) ndarray, CRLB at the estimate (m^2), always finite
+    ok : bool, safe to fuse (status == "ok")
+    status : str, one of STATUSES
+    loglik : float, log-likelihood at the estimate (model terms, constants dropped)
+    iterations : int, refinement iterations of the chosen start
+    residuals : (B,) ndarray, (d - t) / sigma per ray, NaN where unused
+    predicted : (B,) ndarray, predicted ranges at the estimate (m), NaN where no hit
+    used : (B,) bool ndarray, rays that entered the final fit
+    n_used, n_dropped, n_outliers : int; dropped = no measured range
+    fit_statistic : float, chi-square (Gaussian) or sum |r|/b (Laplace) over used rays
+    fit_pvalue : float, upper-tail probability of that statistic under the model
+    hessian_eigenvalues : (3,) ndarray, of the numerical Hessian of L at the estimate in
+        CRLB-whitened coordinates (about -1 each for a well-modelled maximum)
+    runner_up : (3,) ndarray or None, best distinct competing maximum; runner_up_delta its
+        log-likelihood deficit
+    candidates : int, lattice candidates scored;  ray_casts : int, rays cast in total
+    elapsed : float, wall time (s)
+    message : str, a sentence on why the status is what it is
+    """
+
+    position: np.ndarray
+    covariance: np.ndarray
+    ok: bool
+    status: str
+    loglik: float = float("nan")
+    iterations: int = 0
+    residuals: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    predicted: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    used: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
+    n_used: int = 0
+    n_dropped: int = 0
+    n_outliers: int = 0
+    fit_statistic: float = float("nan")
+    fit_pvalue: float = float("nan")
+    hessian_eigenvalues: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
+    runner_up: np.ndarray | None = None
+    runner_up_delta: float = float("inf")
+    candidates: int = 0
+    ray_casts: int = 0
+    elapsed: float = 0.0
+    message: str = ""
+
+    @property
+    def sigmas(self) -> np.ndarray:
+        """(3,) CRLB 1-sigma per axis (m)."""
+        return np.sqrt(np.diag(self.covariance))
+
+
+# ----------------------------------------------------------------------------- evaluation
+class _Eval(NamedTuple):
+    loglik: float  # model log-likelihood over active rays (+ depth), missing = floor
+    grad: np.ndarray  # (3,) dL/dp
+    info: np.ndarray  # (3, 3) Gauss-Newton / IRLS curvature (positive semi-definite)
+    t: np.ndarray  # (B,) predicted ranges
+    jac: np.ndarray  # (B, 3) dt/dp
+    hit: np.ndarray  # (B,) usable prediction (hit, not grazing)
+
+
+class _Problem:
+    """Ray casts and likelihood for one ping on one map (counts the rays it casts)."""
+
+    def __init__(self, bmap: BathymetryMap, ping: Ping, cfg: FixConfig) -> None:
+        self.map = bmap
+        self.ping = ping
+        self.cfg = cfg
+        self.laplace = cfg.noise == "laplace"
+        self.scale = ping.sigmas / math.sqrt(2.0) if self.laplace else ping.sigmas
+        self.ray_casts = 0
+
+    def cast(self, p: np.ndarray, rows: np.ndarray):
+        o = p[None, :] + self.ping.offsets[rows]
+        h = self.map.raycast(o, self.ping.directions[rows], max_range=self.cfg.max_range)
+        self.ray_casts += rows.size
+        hit = np.isfinite(h.t) & (h.cos_incidence >= self.cfg.min_cos_incidence)
+        hit &= np.isfinite(h.jacobian).all(axis=1)
+        return h.t, h.jacobian, hit
+
+    def per_ray_loglik(self, e: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        if self.laplace:
+            return -np.abs(e) / self.scale[rows]
+        return -0.5 * (e / self.scale[rows]) ** 2
+
+    def evaluate(self, p: np.ndarray, active: np.ndarray) -> _Eval:
+        """Likelihood, gradient and curvature at p over the active rays (bool (B,))."""
+        rows = np.flatnonzero(active)
+        t_all = np.full(self.ping.n_rays, np.nan)
+        jac_all = np.full((self.ping.n_rays, 3), np.nan)
+        hit_all = np.zeros(self.ping.n_rays, bool)
+        t, jac, hit = self.cast(p, rows)
+        t_all[rows], jac_all[rows], hit_all[rows] = t, jac, hit
+        r_hit = rows[hit]
+        e = self.ping.ranges[r_hit] - t[hit]
+        J = jac[hit]
+        ll = float(np.sum(self.per_ray_loglik(e, r_hit)))
+        ll += self.cfg.beam_loglik_floor * int(np.count_nonzero(~hit))
+        if self.laplace:
+            b = self.scale[r_hit]
+            w = 1.0 / (b * np.maximum(np.abs(e), 1e-3 * b))
+        else:
+            w = 1.0 / self.scale[r_hit] ** 2
+        grad = (w * e) @ J
+        info = (J * w[:, None]).T @ J
+        if self.ping.z is not None:
+            ez = float(self.ping.z) - p[2]
+            if self.laplace:
+                bz = self.ping.z_sigma / math.sqrt(2.0)
+                ll -= abs(ez) / bz
+                wz = 1.0 / (bz * max(abs(ez), 1e-3 * bz))
+            else:
+                ll -= 0.5 * (ez / self.ping.z_sigma) ** 2
+                wz = 1.0 / self.ping.z_sigma ** 2
+            grad = grad + np.array([0.0, 0.0, wz * ez])
+            info = info.copy()
+            info[2, 2] += wz
+        return _Eval(ll, grad, info, t_all, jac_all, hit_all)
+
+    def score_lattice(self, cands: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        """Capped log-likelihood of each candidate position (C, 3) using rays ``rows``."""
+        c = cands.shape[0]
+        o = (cands[:, None, :] + self.ping.offsets[rows][None, :, :]).reshape(-1, 3)
+        d = np.broadcast_to(self.ping.directions[rows][None], (c, rows.size, 3)).reshape(-1, 3)
+        h = self.map.raycast(o, d, max_range=self.cfg.max_range)
+        self.ray_casts += o.shape[0]
+        t = h.t.reshape(c, rows.size)
+        e = self.ping.ranges[rows][None, :] - t
+        with np.errstate(invalid="ignore"):
+            ll = self.per_ray_loglik(e, rows)
+        ll = np.where(np.isfinite(ll), np.maximum(ll, self.cfg.beam_loglik_floor),
+                      self.cfg.beam_loglik_floor)
+        total = ll.sum(axis=1)
+        if self.ping.z is not None:
+            ez = float(self.ping.z) - cands[:, 2]
+            s = self.ping.z_sigma
+            total += -np.abs(ez) / (s / math.sqrt(2)) if self.laplace else -0.5 * (ez / s) ** 2
+        return total
+
+
+# ----------------------------------------------------------------------------- refinement
+def _lm(prob: _Problem, p0: np.ndarray, active: np.ndarray, free: np.ndarray,
+        max_iter: int) -> tuple[np.ndarray, _Eval, int, bool]:
+    """Levenberg-Marquardt maximisation of L over the free axes. Returns p, eval, iters, conv."""
+    p = p0.astype(float).copy()
+    ev = prob.evaluate(p, active)
+    lam = 1e-3
+    idx = np.flatnonzero(free)
+    converged = False
+    it = 0
+    for it in range(1, max_iter + 1):
+        H = ev.info[np.ix_(idx, idx)]
+        g = ev.grad[idx]
+        dH = np.maximum(np.diag(H), 1e-9 * max(1.0, float(np.trace(H))))
+        improved = False
+        for _ in range(12):
+            try:
+                step = np.linalg.solve(H + lam * np.diag(dH), g)
+            except np.linalg.LinAlgError:
+                lam *= 10.0
+                continue
+            # Keep steps modest: the model is only locally valid (occlusion jumps).
+            nstep = float(np.linalg.norm(step))
+            if nstep > 20.0:
+                step *= 20.0 / nstep
+            q = p.copy()
+            q[idx] += step
+            ev_q = prob.evaluate(q, active)
+            if ev_q.loglik >= ev.loglik:
+                gain = ev_q.loglik - ev.loglik
+                p, ev = q, ev_q
+                lam = max(lam / 10.0, 1e-9)
+                improved = True
+                if float(np.linalg.norm(step)) < 1e-5 or gain < 1e-7:
+                    converged = True
+                break
+            lam *= 10.0
+        if not improved:
+            # No ascent step exists at any damping: a (local) maximum to working precision.
+            converged = True
+            break
+        if converged:
+            break
+    return p, ev, it, converged
+
+
+def _cg(prob: _Problem, p0: np.ndarray, active: np.ndarray, free: np.ndarray,
+        max_iter: int) -> tuple[np.ndarray, _Eval, int, bool]:
+    """The paper's Polak-Ribière conjugate gradient; stops when L changes < 0.01 %."""
+    from scipy.optimize import minimize_scalar
+
+    p = p0.astype(float).copy()
+    ev = prob.evaluate(p, active)
+    g = ev.grad * free
+    dirn = g.copy()
+    converged = False
+    it = 0
+    for it in range(1, 10 * max_iter + 1):
+        nd = float(np.linalg.norm(dirn))
+        if nd < 1e-12:
+            converged = True
+            break
+        u = dirn / nd
+
+        def neg(a, p=p, u=u):
+            return -prob.evaluate(p + a * u, active).loglik
+
+        # Bracket along the ascent direction, then Brent's line search.
+        res = minimize_scalar(neg, bounds=(0.0, 20.0), method="bounded",
+                              options={"xatol": 1e-4})
+        q = p + res.x * u
+        ev_q = prob.evaluate(q, active)
+        if ev_q.loglik < ev.loglik:
+            converged = True
+            break
+        change = abs(ev_q.loglik - ev.loglik) / max(abs(ev.loglik), 1e-12)
+        g_new = ev_q.grad * free
+        beta = max(0.0, float(g_new @ (g_new - g)) / max(float(g @ g), 1e-300))
+        dirn = g_new + beta * dirn
+        p, ev, g = q, ev_q, g_new
+        if change < 1e-4:
+            converged = True
+            break
+    return p, ev, it, converged
+
+
+def _refine(prob: _Problem, p0: np.ndarray, active: np.ndarray, cfg: FixConfig):
+    """Refine from p0 with the configured method (and z-grid variant). -> p, ev, iters, conv."""
+    method = _lm if cfg.method == "lm" else _cg
+    if cfg.z_grid is None:
+        return method(prob, p0, active, np.ones(3, bool), cfg.max_iterations)
+    hw, st = cfg.z_grid
+    zs = p0[2] + np.arange(-hw, hw + 0.5 * st, st)
+    best = None
+    total = 0
+    for z in zs:
+        q0 = p0.copy()
+        q0[2] = z
+        res = method(prob, q0, active, np.array([True, True, False]), cfg.max_iterations)
+        total += res[2]
+        if best is None or res[1].loglik > best[1].loglik:
+            best = res
+    return best[0], best[1], total, best[3]
+
+
+def _fit_outliers(prob: _Problem, p: np.ndarray, base: np.ndarray, cfg: FixConfig):
+    """Refine, drop rays beyond outlier_sigma, refine again (at most 3 rounds)."""
+    active = base.copy()
+    p, ev, iters, conv = _refine(prob, p, active, cfg)
+    if cfg.outlier_sigma > 0:
+        for _ in range(3):
+            r = (prob.ping.ranges - ev.t) / prob.ping.sigmas
+            out = active & ev.hit & (np.abs(r) > cfg.outlier_sigma)
+            if not out.any():
+                break
+            active = active & ~out
+            p, ev, more, conv = _refine(prob, p, active, cfg)
+            iters += more
+    return p, ev, iters, conv, active
+
+
+# ----------------------------------------------------------------------------- search
+def _lattice(prior_xy: np.ndarray, cov_xy: np.ndarray, cfg: FixConfig,
+             spacing: float) -> np.ndarray:
+    """(C, 2) lattice points inside the prior's search_sigmas ellipse (always incl. centre)."""
+    k = cfg.search_sigmas
+    half = k * np.sqrt(np.diag(cov_xy))
+    step = cfg.search_step if cfg.search_step is not None else spacing
+    area = math.pi * k * k * math.sqrt(max(np.linalg.det(cov_xy), 0.0))
+    if area / step**2 > cfg.search_max_candidates:
+        step = math.sqrt(area / cfg.search_max_candidates)
+    nx = int(np.ceil(half[0] / step))
+    ny = int(np.ceil(half[1] / step))
+    gx = np.arange(-nx, nx + 1) * step
+    gy = np.arange(-ny, ny + 1) * step
+    X, Y = np.meshgrid(gx, gy)
+    pts = np.column_stack([X.ravel(), Y.ravel()])
+    inv = np.linalg.pinv(cov_xy)
+    m2 = np.einsum("ni,ij,nj->n", pts, inv, pts)
+    pts = pts[m2 <= k * k + 1e-9]
+    return prior_xy[None, :] + pts, step
+
+
+def _candidate_z(prob: _Problem, xy: np.ndarray, prior_z: float) -> np.ndarray:
+    """z of each lattice candidate from the depth measurement, the DVL altitude, or the prior."""
+    ping = prob.ping
+    if ping.z is not None:
+        return np.full(xy.shape[0], float(ping.z))
+    dvl = np.flatnonzero((ping.kinds == DVL) & ping.valid)
+    if dvl.size:
+        k = dvl[0]
+        off = ping.offsets[k]
+        d = ping.directions[k]
+        # The DVL ray points (nearly) straight down: its foot is below the DVL.
+        foot = xy + off[None, :2] + ping.ranges[k] * d[None, :2]
+        ground = prob.map.elevation(foot[:, 0], foot[:, 1])
+        z = ground - ping.ranges[k] * d[2] - off[2]
+        return np.where(np.isfinite(z), z, prior_z)
+    return np.full(xy.shape[0], prior_z)
+
+
+def _pick_distinct(cands: np.ndarray, scores: np.ndarray, k: int, radius: float) -> np.ndarray:
+    """Indices of the k best candidates at least ``radius`` apart (greedy suppression)."""
+    order = np.argsort(-scores)
+    chosen: list[int] = []
+    for i in order:
+        if not np.isfinite(scores[i]):
+            break
+        if all(np.hypot(*(cands[i, :2] - cands[j, :2])) >= radius for j in chosen):
+            chosen.append(int(i))
+            if len(chosen) == k:
+                break
+    return np.array(chosen, dtype=int)
+
+
+# ----------------------------------------------------------------------------- bound
+def fisher_information(bmap: BathymetryMap, ping: Ping, position, noise: str = "gaussian",
+                       min_cos_incidence: float = 0.05, max_range: float = 500.0,
+                       rays: np.ndarray | None = None) -> np.ndarray:
+    """Fisher information J (3, 3) of the position at ``position`` (eqs 20-25).
+
+    Uses the rays with a measured range that hit the seafloor (not grazing) at ``position``;
+    ``rays`` (bool (B,)) restricts them further.  Weights: 1/sigma^2 (Gaussian) or
+    2/sigma^2 (Laplace).  A depth measurement adds 1/z_sigma^2 (x 2 for Laplace) on z.
+    """
+    if noise not in _NOISE:
+        raise ValueError(f"noise must be one of {_NOISE}, got {noise!r}")
+    p = np.asarray(position, dtype=float).reshape(-1)
+    if p.shape != (3,) or not np.all(np.isfinite(p)):
+        raise ValueError(f"position must be a finite (3,) vector, got {position!r}")
+    sel = ping.valid if rays is None else (ping.valid & np.asarray(rays, bool))
+    rows = np.flatnonzero(sel)
+    h = bmap.raycast(p[None, :] + ping.offsets[rows], ping.directions[rows], max_range=max_range)
+    ok = np.isfinite(h.t) & (h.cos_incidence >= min_cos_incidence)
+    ok &= np.isfinite(h.jacobian).all(axis=1)
+    factor = 2.0 if noise == "laplace" else 1.0
+    w = factor / ping.sigmas[rows][ok] ** 2
+    J = (h.jacobian[ok] * w[:, None]).T @ h.jacobian[ok]
+    if ping.z is not None:
+        J[2, 2] += factor / ping.z_sigma**2
+    return J
+
+
+def _invert_information(J: np.ndarray) -> np.ndarray:
+    """J^-1, regularised so no axis exceeds UNOBSERVABLE_SIGMA; symmetric and finite."""
+    reg = J + np.eye(3) / UNOBSERVABLE_SIGMA**2
+    C = np.linalg.inv(reg)
+    return 0.5 * (C + C.T)
+
+
+def crlb(bmap: BathymetryMap, ping: Ping, position, noise: str = "gaussian", **kwargs):
+    """Cramér-Rao lower bound (3, 3) (m^2) of the position at ``position``: ``J^-1``.
+
+    Where J is singular (flat seafloor: x, y unobservable) the result is regularised to stay
+    finite with sigmas up to UNOBSERVABLE_SIGMA on the unobservable axes.
+    """
+    return _invert_information(fisher_information(bmap, ping, position, noise, **kwargs))
+
+
+def error_ellipse(cov2, k: float = 1.0) -> tuple[float, float, float]:
+    """Semi-axes (major, minor) (m) and orientation (rad, CCW from +x) of the k-sigma ellipse.
+
+    The k-sigma ellipse of a 2-D Gaussian holds 1 - exp(-k^2 / 2) of it (39 % for 1 sigma,
+    86.5 % for 2 sigma).
+    """
+    c = np.asarray(cov2, dtype=float)[:2, :2]
+    w, v = np.linalg.eigh(0.5 * (c + c.T))
+    w = np.maximum(w, 0.0)
+    angle = math.atan2(v[1, 1], v[0, 1])
+    return k * math.sqrt(w[1]), k * math.sqrt(w[0]), angle
+
+
+def cep(cov2, p: float = 0.9) -> float:
+    """Radius (m) of the circle about the mean holding probability p of a 2-D Gaussian.
+
+    Exact: P(r) = 1/(2 pi s1 s2) * integral over theta of (1 - exp(-r^2 a/2)) / a, with
+    a(theta) = cos^2/s1^2 + sin^2/s2^2, solved for P(r) = p (CEP90 for p = 0.9).
+    """
+    from scipy.optimize import brentq
+
+    if not 0 < p < 1:
+        raise ValueError(f"p must be in (0, 1), got {p}")
+    smaj, smin, _ = error_ellipse(cov2)
+    if smaj == 0:
+        return 0.0
+    smin = max(smin, 1e-9 * smaj)
+    th = np.linspace(0, 2 * np.pi, 721)[:-1]
+    a = np.cos(th) ** 2 / smaj**2 + np.sin(th) ** 2 / smin**2
+
+    def prob(r):
+        return float(np.mean((1 - np.exp(-0.5 * r * r * a)) / a)) / (smaj * smin) - p
+
+    return float(brentq(prob, 0.0, 10 * smaj))
+
+
+# ----------------------------------------------------------------------------- the fix
+def _polish(prob: _Problem, p: np.ndarray, ev: _Eval, active: np.ndarray, cfg: FixConfig,
+            rounds: int = 4):
+    """Escape the jagged local maxima that occlusion edges create on rough relief.
+
+    Probes L at +-0.5 and +-1 CRLB sigma along the bound's principal axes; if a probe beats
+    the current point, refinement restarts there.  Returns p, ev, extra iterations.
+    """
+    extra = 0
+    for _ in range(rounds):
+        J = fisher_information(prob.map, prob.ping, p, cfg.noise, cfg.min_cos_incidence,
+                               cfg.max_range, rays=active & ev.hit)
+        w, v = np.linalg.eigh(_invert_information(J))
+        axes = (v * np.sqrt(np.maximum(w, 0.0))).T  # rows: 1-sigma principal displacements
+        probes = np.concatenate([k * axes for k in (0.5, -0.5, 1.0, -1.0)])
+        best_ll, best_q = ev.loglik, None
+        for d in probes:
+            q = p + d
+            ll = prob.evaluate(q, active).loglik
+            if ll > best_ll + 1e-6:
+                best_ll, best_q = ll, q
+        if best_q is None:
+            break
+        p, ev, iters, _ = _refine(prob, best_q, active, cfg)
+        extra += iters
+    return p, ev, extra
+
+
+def _numerical_hessian(prob: _Problem, p: np.ndarray, active: np.ndarray, cov: np.ndarray,
+                       h: float = 0.5) -> np.ndarray:
+    """Hessian of L at p in whitened principal-axis coordinates (3, 3), central differences.
+
+    Coordinates ``u`` with ``p = p_hat + V S u`` (``cov = V S^2 V^T``): a well-modelled maximum
+    has a Hessian near ``-I`` there.  Steps of ``h`` sigmas probe the maximum at the scale of
+    its own uncertainty, so the small jumps that occlusion edges put into L do not dominate.
+    """
+    w, v = np.linalg.eigh(cov)
+    steps = (v * np.sqrt(np.maximum(w, 1e-12)) * h).T  # row i: u_i = h
+    f0 = prob.evaluate(p, active).loglik
+    fp = [prob.evaluate(p + steps[i], active).loglik for i in range(3)]
+    fm = [prob.evaluate(p - steps[i], active).loglik for i in range(3)]
+    H = np.zeros((3, 3))
+    for i in range(3):
+        H[i, i] = (fp[i] - 2 * f0 + fm[i]) / h**2
+        for j in range(i + 1, 3):
+            fpp = prob.evaluate(p + steps[i] + steps[j], active).loglik
+            fpm = prob.evaluate(p + steps[i] - steps[j], active).loglik
+            fmp = prob.evaluate(p - steps[i] + steps[j], active).loglik
+            fmm = prob.evaluate(p - steps[i] - steps[j], active).loglik
+            H[i, j] = H[j, i] = (fpp - fpm - fmp + fmm) / (4 * h * h)
+    return H
+
+
+def _fit_test(prob: _Problem, ev: _Eval, used: np.ndarray) -> tuple[float, float]:
+    """Goodness-of-fit statistic and its upper-tail p-value over the used rays."""
+    rows = np.flatnonzero(used)
+    e = prob.ping.ranges[rows] - ev.t[rows]
+    n = rows.size
+    if prob.laplace:
+        # |e|/b ~ Exp(1) per ray; the sum ~ Gamma(n); 3 fitted parameters lower it a little.
+        s = float(np.sum(np.abs(e) / prob.scale[rows]))
+        return s, float(stats.gamma.sf(s, max(n - 1.5, 1.0)))
+    s = float(np.sum((e / prob.scale[rows]) ** 2))
+    return s, float(stats.chi2.sf(s, max(n - 3, 1)))
+
+
+def _validate_prior(prior_position, prior_covariance):
+    p = np.asarray(prior_position, dtype=float).reshape(-1)
+    if p.shape != (3,) or not np.all(np.isfinite(p)):
+        raise ValueError(f"prior_position must be a finite (3,) vector, got {prior_position!r}")
+    if prior_covariance is None:
+        return p, None
+    c = np.asarray(prior_covariance, dtype=float)
+    if c.shape == (2, 2):
+        c3 = np.zeros((3, 3))
+        c3[:2, :2] = c
+        c3[2, 2] = 1.0
+        c = c3
+    if c.shape != (3, 3) or not np.all(np.isfinite(c)):
+        raise ValueError(f"prior_covariance must be a finite (3, 3) matrix, got shape {c.shape}")
+    if not np.allclose(c, c.T, rtol=1e-6, atol=1e-9):
+        raise ValueError("prior_covariance must be symmetric")
+    w = np.linalg.eigvalsh(c[:2, :2])
+    if w.min() <= 0:
+        raise ValueError(f"prior_covariance must be positive definite in x, y "
+                         f"(eigenvalues {w.tolist()})")
+    return p, c
+
+
+def estimate_fix(bmap: BathymetryMap, ping: Ping, prior_position, prior_covariance=None,
+                 config: FixConfig = FixConfig()) -> Fix:
+    """Maximum-likelihood vehicle position from one ping, with its CRLB covariance.
+
+    Parameters
+    ----------
+    bmap : BathymetryMap
+    ping : Ping (map-frame rays relative to the vehicle position)
+    prior_position : (3,) map-frame position (m): the INS estimate
+    prior_covariance : None, or (3, 3) / (2, 2) covariance (m^2) of the prior.  None: refine
+        locally from the prior.  Given: search its uncertainty region (config.search_sigmas)
+        before refining, and test for competing maxima.
+    config : FixConfig
+
+    Returns
+    -------
+    Fix.  Bad data never raises: it gives a status.  Programming errors (wrong shapes,
+    non-finite or non-positive-definite prior) raise ValueError.
+    """
+    t_start = time.perf_counter()
+    p0, cov0 = _validate_prior(prior_position, prior_covariance)
+    cfg = config
+    prob = _Problem(bmap, ping, cfg)
+    nan3 = np.full(3, np.nan)
+    B = ping.n_rays
+    base = ping.valid.copy()
+    n_dropped = int(B - np.count_nonzero(base))
+
+    def finish(status: str, p: np.ndarray, cov: np.ndarray | None, message: str, **kw) -> Fix:
+        if cov is None:
+            cov = np.eye(3) * UNOBSERVABLE_SIGMA**2
+        return Fix(position=p, covariance=cov, ok=status == "ok", status=status,
+                   n_dropped=n_dropped, ray_casts=prob.ray_casts,
+                   elapsed=time.perf_counter() - t_start, message=message, **kw)
+
+    if not bool(bmap.contains(p0[0], p0[1])):
+        return finish("off_map", p0, None, f"prior position ({p0[0]:.1f}, {p0[1]:.1f}) is not "
+                      "on the map (or lies in a hole)")
+    if np.count_nonzero(base) < cfg.min_beams:
+        return finish("too_few_beams", p0, None, f"{np.count_nonzero(base)} rays with a range, "
+                      f"need {cfg.min_beams}")
+
+    # ---- starts: the prior alone, or the best distinct points of a search lattice
+    candidates = 0
+    starts = [p0]
+    if cov0 is not None:
+        xy, step = _lattice(p0[:2], cov0[:2, :2], cfg, min(bmap.spacing))
+        z = _candidate_z(prob, xy, p0[2])
+        cands = np.column_stack([xy, z])
+        sonar = np.flatnonzero(base & (ping.kinds == SONAR))
+        if sonar.size > cfg.search_beams:
+            sonar = sonar[np.linspace(0, sonar.size - 1, cfg.search_beams).round().astype(int)]
+        rows = np.union1d(sonar, np.flatnonzero(base & (ping.kinds != SONAR)))
+        scores = prob.score_lattice(cands, rows)
+        candidates = cands.shape[0]
+        pick = _pick_distinct(cands, scores, cfg.refine_top, max(2.5 * step, 10.0))
+        starts = [cands[i] for i in pick] if pick.size else [p0]
+
+    # ---- refine every start, keep the best
+    results = []
+    for s in starts:
+        p, ev, iters, conv, active = _fit_outliers(prob, s, base, cfg)
+        p, ev, extra = _polish(prob, p, ev, active, cfg)
+        iters += extra
+        used = active & ev.hit
+        results.append((ev.loglik, p, ev, iters, conv, active, used))
+    results.sort(key=lambda r: -r[0])
+    ll, p, ev, iters, conv, active, used = results[0]
+
+    n_used = int(np.count_nonzero(used))
+    n_out = int(np.count_nonzero(base & ~active))
+    resid = np.full(B, np.nan)
+    resid[used] = (ping.ranges[used] - ev.t[used]) / ping.sigmas[used]
+    J = fisher_information(bmap, ping, p, cfg.noise, cfg.min_cos_incidence, cfg.max_range,
+                           rays=used)
+    cov = _invert_information(J)
+    common = dict(loglik=ll, iterations=iters, residuals=resid, predicted=ev.t, used=used,
+                  n_used=n_used, n_outliers=n_out, candidates=candidates)
+
+    if n_used < cfg.min_beams:
+        return finish("too_few_beams", p, cov, f"only {n_used} rays hit the map usably at the "
+                      f"estimate, need {cfg.min_beams}", **common)
+    stat, pval = _fit_test(prob, ev, used)
+    common.update(fit_statistic=stat, fit_pvalue=pval)
+    sig_h = math.sqrt(max(np.linalg.eigvalsh(cov[:2, :2]).max(), 0.0))
+    H = _numerical_hessian(prob, p, active, cov)
+    heig = np.linalg.eigvalsh(0.5 * (H + H.T))
+    common.update(hessian_eigenvalues=heig)
+    # Concave along each principal axis at the 1/2-sigma scale.  The cross terms are left
+    # out of the verdict: on rough relief occlusion jumps make them noise (reported anyway).
+    concave = bool(np.all(np.diag(H) < 0))
+
+    # competing maxima
+    sep = max(cfg.ambiguity_distance, 3.0 * sig_h)
+    runner = None
+    for r in results[1:]:
+        if np.hypot(*(r[1][:2] - p[:2])) > sep:
+            runner = r
+            break
+    if runner is not None:
+        common.update(runner_up=runner[1], runner_up_delta=float(ll - runner[0]))
+
+    if sig_h > cfg.max_horizontal_sigma:
+        return finish("unobservable", p, cov, f"CRLB horizontal 1-sigma {sig_h:.1f} m exceeds "
+                      f"{cfg.max_horizontal_sigma} m: the seafloor here does not fix x, y",
+                      **common)
+    if n_out > cfg.max_outlier_fraction * np.count_nonzero(base):
+        return finish("bad_fit", p, cov, f"{n_out} of {np.count_nonzero(base)} rays rejected "
+                      "as outliers", **common)
+    if pval < cfg.fit_alpha:
+        return finish("bad_fit", p, cov, f"residuals inconsistent with the {cfg.noise} noise "
+                      f"model (statistic {stat:.1f} over {n_used} rays, p = {pval:.2g})",
+                      **common)
+    if not concave:
+        return finish("not_converged", p, cov, "refinement did not reach a local maximum "
+                      f"(whitened curvature {np.round(np.diag(H), 3).tolist()}, optimiser "
+                      f"converged={conv})", **common)
+    if runner is not None and ll - runner[0] < cfg.ambiguity_loglik:
+        return finish("ambiguous", p, cov, f"a distinct maximum {np.hypot(*(runner[1][:2] - p[:2])):.1f}"
+                      f" m away is only {ll - runner[0]:.2f} log-likelihood units worse",
+                      **common)
+    return finish("ok", p, cov, f"{n_used} rays, CRLB horizontal 1-sigma {sig_h:.2f} m",
+                  **common)
+
+
+def with_noise(config: FixConfig, noise: str) -> FixConfig:
+    """A copy of ``config`` with another noise model."""
+    return replace(config, noise=noise)
