@@ -119,13 +119,7 @@ class BathymetryMap:
             raise MapError(f"map has no valid elevation (all NaN): {source}")
         self.crs = _projected_crs(crs)
         self.source = source
-        if finite.all():
-            filled = z
-        else:
-            idx = ndimage.distance_transform_edt(~finite, return_distances=False,
-                                                 return_indices=True)
-            filled = z[idx[0], idx[1]]
-            del idx
+        filled = _fill_nearest(z, finite)
         self.spline = QuadraticSpline(self.x, self.y, filled)
         del filled
         self.z = np.where(finite, z, np.nan)
@@ -266,7 +260,8 @@ class BathymetryMap:
         d = _as_rays("directions", directions, o.shape[0])
         d = d / np.linalg.norm(d, axis=1)[:, None]
         if not hasattr(self, "_rbs"):
-            filled = np.where(np.isfinite(self.z), self.z, 0.0)
+            # the same gap filling as the map's own spline, or cells next to holes differ
+            filled = _fill_nearest(self.z, np.isfinite(self.z))
             self._rbs = RectBivariateSpline(self.y, self.x, filled, kx=2, ky=2, s=0)
 
         def surface(x, y):
@@ -275,6 +270,14 @@ class BathymetryMap:
             return out
 
         return _rc.raycast_reference(surface, o, d, max_range, step)
+
+
+def _fill_nearest(z: np.ndarray, finite: np.ndarray) -> np.ndarray:
+    """z with each missing node replaced by its nearest valid node (z itself if complete)."""
+    if finite.all():
+        return z
+    idx = ndimage.distance_transform_edt(~finite, return_distances=False, return_indices=True)
+    return z[idx[0], idx[1]]
 
 
 def _hits_from_raw(raw: np.ndarray, o: np.ndarray, d: np.ndarray) -> RayHits:
