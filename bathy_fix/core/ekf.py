@@ -137,6 +137,10 @@ class EkfConfig:
         robot_localization does (stricter for k > 1).  The two agree for k = 1.
     min_fix_variance : float
         Floor of the eigenvalues of a fix covariance, m^2.  Default 1e-4 (1 cm).
+    max_fix_variance : float
+        Ceiling of the eigenvalues of a fix covariance, m^2: a direction with a larger
+        variance carries no usable information, and the ceiling keeps the innovation
+        covariance well conditioned (filterpy inverts it).  Default 1e8 (10 km).
     min_depth_sigma : float
         Floor of the depth 1-sigma, m.  Default 0.01.
     psd_tolerance : float
@@ -155,6 +159,9 @@ class EkfConfig:
         (history reset), less than this is out of order (ignored).  Default 1.0 s.
     input_timeout : float
         An INS gap longer than this is counted in ``ins_gaps``.  Default 1.0 s.
+    max_speed : float
+        INS samples with a speed above this are implausible and ignored (``ins_invalid``),
+        m/s.  Default 20.
     """
 
     velocity_noise_density: float = 0.02
@@ -167,6 +174,7 @@ class EkfConfig:
     depth_gate_sigmas: float = 5.0
     gate_mode: str = "chi2"
     min_fix_variance: float = 1e-4
+    max_fix_variance: float = 1e8
     min_depth_sigma: float = 0.01
     psd_tolerance: float = 1e-9
     history_duration: float = 2.0
@@ -174,14 +182,15 @@ class EkfConfig:
     max_dt: float = 0.5
     time_jump_tolerance: float = 1.0
     input_timeout: float = 1.0
+    max_speed: float = 20.0
 
     def __post_init__(self) -> None:
         nonneg = ("velocity_noise_density", "vertical_velocity_noise_density",
                   "heading_bias_rw", "velocity_scale_rw", "initial_heading_bias_sigma",
                   "initial_velocity_scale_sigma", "psd_tolerance", "history_duration",
                   "max_extrapolation")
-        positive = ("min_fix_variance", "min_depth_sigma", "max_dt", "time_jump_tolerance",
-                    "input_timeout")
+        positive = ("min_fix_variance", "max_fix_variance", "min_depth_sigma", "max_dt", "time_jump_tolerance",
+                    "input_timeout", "max_speed")
         for f in fields(self):
             if f.name == "gate_mode":
                 continue
@@ -199,6 +208,8 @@ class EkfConfig:
                 raise ConfigError(f"EkfConfig.{f.name} must be >= 0, got {v!r}")
             if f.name in positive and v <= 0:
                 raise ConfigError(f"EkfConfig.{f.name} must be > 0, got {v!r}")
+        if self.max_fix_variance <= self.min_fix_variance:
+            raise ConfigError("EkfConfig.max_fix_variance must exceed min_fix_variance")
         if self.gate_mode not in ("chi2", "mahalanobis"):
             raise ConfigError(f"EkfConfig.gate_mode must be 'chi2' or 'mahalanobis', "
                               f"got {self.gate_mode!r}")
@@ -492,7 +503,7 @@ class TrnEkf:
 
         Notes
         -----
-        Non-finite samples or a zero quaternion are ignored (``ins_invalid``).  See the module
+        Non-finite samples, a zero quaternion or a speed above ``max_speed`` are ignored (``ins_invalid``).  See the module
         docstring for out-of-order samples, clock jumps and gaps.
         """
         if not self._initialized:
@@ -505,7 +516,8 @@ class TrnEkf:
         if q.shape != (4,):
             raise ValueError(f"attitude_q must have shape (4,), got {q.shape}")
         nq = float(np.linalg.norm(q))
-        if not (np.all(np.isfinite(v)) and math.isfinite(nq) and nq > 1e-6):
+        if not (np.all(np.isfinite(v)) and math.isfinite(nq) and nq > 1e-6
+                and float(np.linalg.norm(v)) <= self.config.max_speed):
             self._counts["ins_invalid"] += 1
             return
         u = _quat_to_matrix(q / nq) @ v
@@ -590,7 +602,8 @@ class TrnEkf:
         position : (3,) array_like
             Fix position of base_link, map frame, m.  Non-finite components are dropped.
         covariance : (3, 3) array_like
-            Fix covariance, m^2 (symmetrised; eigenvalues floored to ``min_fix_variance``).
+            Fix covariance, m^2 (symmetrised; eigenvalues clipped to
+        [``min_fix_variance``, ``max_fix_variance``]).
 
         Returns
         -------
@@ -667,7 +680,7 @@ class TrnEkf:
         w, V = np.linalg.eigh(C)
         if w[0] < -cfg.psd_tolerance * max(abs(w[-1]), cfg.min_fix_variance) or w[-1] <= 0:
             return "non_psd"
-        R = (V * np.maximum(w, cfg.min_fix_variance)) @ V.T
+        R = (V * np.clip(w, cfg.min_fix_variance, cfg.max_fix_variance)) @ V.T
         R = 0.5 * (R + R.T)
         H = np.zeros((len(idx), DIM_X))
         H[np.arange(len(idx)), idx] = 1.0
