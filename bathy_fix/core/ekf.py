@@ -189,8 +189,8 @@ class EkfConfig:
                   "heading_bias_rw", "velocity_scale_rw", "initial_heading_bias_sigma",
                   "initial_velocity_scale_sigma", "psd_tolerance", "history_duration",
                   "max_extrapolation")
-        positive = ("min_fix_variance", "max_fix_variance", "min_depth_sigma", "max_dt", "time_jump_tolerance",
-                    "input_timeout", "max_speed")
+        positive = ("min_fix_variance", "max_fix_variance", "min_depth_sigma", "max_dt",
+                    "time_jump_tolerance", "input_timeout", "max_speed")
         for f in fields(self):
             if f.name == "gate_mode":
                 continue
@@ -503,8 +503,9 @@ class TrnEkf:
 
         Notes
         -----
-        Non-finite samples, a zero quaternion or a speed above ``max_speed`` are ignored (``ins_invalid``).  See the module
-        docstring for out-of-order samples, clock jumps and gaps.
+        Non-finite samples, a zero quaternion or a speed above ``max_speed`` are ignored
+        (``ins_invalid``).  See the module docstring for out-of-order samples, clock jumps
+        and gaps.
         """
         if not self._initialized:
             raise RuntimeError("TrnEkf.predict called before initialize()")
