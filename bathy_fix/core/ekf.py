@@ -53,8 +53,12 @@ Bad input (never raises for data problems, only for programming errors such as w
   and covariance are kept and the filter clock restarts at the new stamp (``time_jumps``).
   An INS sample newer than the previous INS sample but older than the filter time (a
   measurement stamped ahead of the INS advanced the clock) is inserted in the history.
+- INS samples that are non-finite, have a zero quaternion or a speed above ``max_speed``:
+  ignored (``ins_invalid``).
 - long gaps: propagated with the held input in sub-steps of at most ``max_dt`` (counted as
-  ``ins_gaps`` when longer than ``input_timeout``).
+  ``ins_gaps`` when longer than ``input_timeout``); P grows with the gap, so the first fix
+  after it is not locked out by the gate as long as it agrees with the grown uncertainty.
+- fix covariance eigenvalues are clipped to [``min_fix_variance``, ``max_fix_variance``].
 - after every operation x and P are checked: P symmetrised; an update that would produce a
   non-finite or non-PSD covariance, or a velocity scale error beyond +/-0.5, is refused and
   the previous state kept (``numerical``).
@@ -609,6 +613,8 @@ class TrnEkf:
         Returns
         -------
         UpdateResult
+            The outcome when applied.  If a measurement stamped earlier arrives later, this
+            fix is replayed and re-gated; :attr:`counts` follow such changes.
         """
         t = self._check_time(t)
         z = np.asarray(position, dtype=float)
