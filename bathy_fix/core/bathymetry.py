@@ -246,6 +246,17 @@ class BathymetryMap:
         raw = _rc.cast_rays(self.spline, self.valid_cells, self._zmax, o, d, tmax)
         return _hits_from_raw(raw, o, d)
 
+    def raycast_unchecked(self, origins: np.ndarray, directions: np.ndarray,
+                          max_range: float = np.inf) -> RayHits:
+        """:meth:`raycast` without input checks, for inner loops.
+
+        ``origins``, ``directions``: (N, 3) C-contiguous float64, directions already unit and
+        finite; ``max_range`` a positive float (inf for none).
+        """
+        raw = _rc.cast_rays(self.spline, self.valid_cells, self._zmax, origins, directions,
+                            max_range)
+        return _hits_from_raw(raw, origins, directions)
+
     def raycast_reference(self, origins, directions, max_range: float = 300.0,
                           step: float = 0.25) -> np.ndarray:
         """The paper's slow route (marching bracket + Brent on the spline); (N,) ranges (m).

@@ -226,6 +226,10 @@ class FixConfig:
     search_max_candidates : the lattice is coarsened to stay below this many candidates
     search_beams : at most this many sonar beams (evenly chosen) score the lattice
     refine_top : number of best, well-separated lattice candidates refined
+    search_iterations : iterations of the short climb from each lattice start (the best
+        maxima then get ``max_iterations``)
+    polish_radius : after refinement the best maxima are probed on a horizontal lattice of
+        this radius (m, 1 m step) to escape occlusion-made local maxima; 0 disables
     z_grid : None, or (half_width, step) in m: the paper's variant, x and y refined at each
         fixed z in ``prior_z +- half_width``
     outlier_sigma : after refinement, rays with |residual| > this many sigmas are dropped
@@ -249,8 +253,10 @@ class FixConfig:
     search_sigmas: float = 3.0
     search_step: float | None = None
     search_max_candidates: int = 2500
-    search_beams: int = 24
-    refine_top: int = 6
+    search_beams: int = 32
+    refine_top: int = 8
+    search_iterations: int = 8
+    polish_radius: float = 3.0
     z_grid: tuple[float, float] | None = None
     outlier_sigma: float = 4.0
     max_outlier_fraction: float = 0.25
@@ -370,7 +376,8 @@ class _Problem:
 
     def cast(self, p: np.ndarray, rows: np.ndarray):
         o = p[None, :] + self.ping.offsets[rows]
-        h = self.map.raycast(o, self.ping.directions[rows], max_range=self.cfg.max_range)
+        h = self.map.raycast_unchecked(o, np.ascontiguousarray(self.ping.directions[rows]),
+                                       self.cfg.max_range)
         self.ray_casts += rows.size
         hit = np.isfinite(h.t) & (h.cos_incidence >= self.cfg.min_cos_incidence)
         hit &= np.isfinite(h.jacobian).all(axis=1)
@@ -415,19 +422,34 @@ class _Problem:
             info[2, 2] += wz
         return _Eval(ll, grad, info, t_all, jac_all, hit_all)
 
-    def score_lattice(self, cands: np.ndarray, rows: np.ndarray) -> np.ndarray:
-        """Capped log-likelihood of each candidate position (C, 3) using rays ``rows``."""
+    def loglik_many(self, cands: np.ndarray, rows: np.ndarray, cap: bool,
+                    blur: float = 0.0) -> np.ndarray:
+        """Log-likelihood of each candidate position (C, 3) over rays ``rows``, one batch.
+
+        Rays that do not hit usably count ``beam_loglik_floor``; with ``cap`` every ray's
+        contribution is also floored there (the robust score of the search lattice).
+        ``blur`` (m) is added in quadrature to every sigma: a tempered likelihood whose peaks
+        are wide enough to be seen from a lattice point ``~blur`` away.  Without ``cap`` and
+        ``blur`` this equals ``evaluate(p, active).loglik`` for each candidate.
+        """
         c = cands.shape[0]
         o = (cands[:, None, :] + self.ping.offsets[rows][None, :, :]).reshape(-1, 3)
-        d = np.broadcast_to(self.ping.directions[rows][None], (c, rows.size, 3)).reshape(-1, 3)
-        h = self.map.raycast(o, d, max_range=self.cfg.max_range)
+        d = np.ascontiguousarray(
+            np.broadcast_to(self.ping.directions[rows][None], (c, rows.size, 3)).reshape(-1, 3))
+        h = self.map.raycast_unchecked(np.ascontiguousarray(o), d, self.cfg.max_range)
         self.ray_casts += o.shape[0]
-        t = h.t.reshape(c, rows.size)
+        hit = np.isfinite(h.t) & (h.cos_incidence >= self.cfg.min_cos_incidence)
+        hit &= np.isfinite(h.jacobian).all(axis=1)
+        t = np.where(hit, h.t, np.nan).reshape(c, rows.size)
         e = self.ping.ranges[rows][None, :] - t
+        if blur > 0:
+            e = e / np.sqrt(1.0 + (blur / self.ping.sigmas[rows]) ** 2)
         with np.errstate(invalid="ignore"):
             ll = self.per_ray_loglik(e, rows)
-        ll = np.where(np.isfinite(ll), np.maximum(ll, self.cfg.beam_loglik_floor),
-                      self.cfg.beam_loglik_floor)
+        floor = self.cfg.beam_loglik_floor
+        if cap:
+            ll = np.maximum(ll, floor)
+        ll = np.where(np.isfinite(ll), ll, floor)
         total = ll.sum(axis=1)
         if self.ping.z is not None:
             ez = float(self.ping.z) - cands[:, 2]
@@ -451,7 +473,7 @@ def _lm(prob: _Problem, p0: np.ndarray, active: np.ndarray, free: np.ndarray,
         g = ev.grad[idx]
         dH = np.maximum(np.diag(H), 1e-9 * max(1.0, float(np.trace(H))))
         improved = False
-        for _ in range(12):
+        for _ in range(8):
             try:
                 step = np.linalg.solve(H + lam * np.diag(dH), g)
             except np.linalg.LinAlgError:
@@ -597,6 +619,36 @@ def _candidate_z(prob: _Problem, xy: np.ndarray, prior_z: float) -> np.ndarray:
     return np.full(xy.shape[0], prior_z)
 
 
+def _search(prob: _Problem, p0: np.ndarray, cov0: np.ndarray, base: np.ndarray):
+    """Starts for refinement from a two-stage lattice over the prior's ellipse.
+
+    Stage 1 scores a lattice of step s (``search_step`` or the map spacing, coarsened to at
+    most ``search_max_candidates``) with up to ``search_beams`` sonar beams plus the other rays,
+    tempered by ``blur = s / 2`` and capped per ray.  Stage 2 re-scores a 5 x 5 lattice of step
+    s / 2.5 around each of the best ``4 refine_top`` distinct stage-1 points with every ray.
+    Returns (the best ``refine_top`` distinct stage-2 points, candidates scored).
+    """
+    cfg = prob.cfg
+    ping = prob.ping
+    xy, step = _lattice(p0[:2], cov0[:2, :2], cfg, min(prob.map.spacing))
+    cands = np.column_stack([xy, _candidate_z(prob, xy, p0[2])])
+    sonar = np.flatnonzero(base & (ping.kinds == SONAR))
+    if sonar.size > cfg.search_beams:
+        sonar = sonar[np.linspace(0, sonar.size - 1, cfg.search_beams).round().astype(int)]
+    rows = np.union1d(sonar, np.flatnonzero(base & (ping.kinds != SONAR)))
+    scores = prob.loglik_many(cands, rows, cap=True, blur=0.5 * step)
+    pick = _pick_distinct(cands, scores, 4 * cfg.refine_top, 1.5 * step)
+    fine = step / 2.5
+    g = np.arange(-2, 3) * fine
+    gx, gy = np.meshgrid(g, g)
+    ring = np.column_stack([gx.ravel(), gy.ravel()])
+    xy2 = (cands[pick, None, :2] + ring[None, :, :]).reshape(-1, 2)
+    cands2 = np.column_stack([xy2, _candidate_z(prob, xy2, p0[2])])
+    scores2 = prob.loglik_many(cands2, np.flatnonzero(base), cap=True, blur=0.5 * fine)
+    pick2 = _pick_distinct(cands2, scores2, cfg.refine_top, max(step, 5.0))
+    return [cands2[i] for i in pick2], cands.shape[0] + cands2.shape[0]
+
+
 def _pick_distinct(cands: np.ndarray, scores: np.ndarray, k: int, radius: float) -> np.ndarray:
     """Indices of the k best candidates at least ``radius`` apart (greedy suppression)."""
     order = np.argsort(-scores)
@@ -696,25 +748,32 @@ def _polish(prob: _Problem, p: np.ndarray, ev: _Eval, active: np.ndarray, cfg: F
             rounds: int = 4):
     """Escape the jagged local maxima that occlusion edges create on rough relief.
 
-    Probes L at +-0.5 and +-1 CRLB sigma along the bound's principal axes; if a probe beats
-    the current point, refinement restarts there.  Returns p, ev, extra iterations.
+    Probes L (one batched ray cast) at +-0.5 and +-1 CRLB sigma along the bound's principal
+    axes and on a horizontal micro-lattice of radius ``cfg.polish_radius`` (step 1 m, z from
+    the DVL as in the search); if a probe beats the current point, refinement restarts there.
+    Returns p, ev, extra iterations.
     """
     extra = 0
+    r = cfg.polish_radius
+    g = np.arange(-r, r + 0.5, 1.0) if r > 0 else np.zeros(1)
+    gx, gy = np.meshgrid(g, g)
+    ring = np.column_stack([gx.ravel(), gy.ravel()])
+    ring = ring[np.hypot(ring[:, 0], ring[:, 1]) <= r + 1e-9]
+    rows = np.flatnonzero(active)
     for _ in range(rounds):
         J = fisher_information(prob.map, prob.ping, p, cfg.noise, cfg.min_cos_incidence,
                                cfg.max_range, rays=active & ev.hit)
         w, v = np.linalg.eigh(_invert_information(J))
         axes = (v * np.sqrt(np.maximum(w, 0.0))).T  # rows: 1-sigma principal displacements
-        probes = np.concatenate([k * axes for k in (0.5, -0.5, 1.0, -1.0)])
-        best_ll, best_q = ev.loglik, None
-        for d in probes:
-            q = p + d
-            ll = prob.evaluate(q, active).loglik
-            if ll > best_ll + 1e-6:
-                best_ll, best_q = ll, q
-        if best_q is None:
+        probes = p[None, :] + np.concatenate([k * axes for k in (0.5, -0.5, 1.0, -1.0)])
+        if r > 0:
+            xy = p[None, :2] + ring
+            probes = np.vstack([probes, np.column_stack([xy, _candidate_z(prob, xy, p[2])])])
+        lls = prob.loglik_many(probes, rows, cap=False)
+        k = int(np.argmax(lls))
+        if not lls[k] > ev.loglik + 1e-6:
             break
-        p, ev, iters, _ = _refine(prob, best_q, active, cfg)
+        p, ev, iters, _ = _refine(prob, probes[k], active, cfg)
         extra += iters
     return p, ev, extra
 
@@ -729,18 +788,20 @@ def _numerical_hessian(prob: _Problem, p: np.ndarray, active: np.ndarray, cov: n
     """
     w, v = np.linalg.eigh(cov)
     steps = (v * np.sqrt(np.maximum(w, 1e-12)) * h).T  # row i: u_i = h
-    f0 = prob.evaluate(p, active).loglik
-    fp = [prob.evaluate(p + steps[i], active).loglik for i in range(3)]
-    fm = [prob.evaluate(p - steps[i], active).loglik for i in range(3)]
+    pts = [np.zeros(3)]
+    for i in range(3):
+        pts += [steps[i], -steps[i]]
+    pairs = [(i, j) for i in range(3) for j in range(i + 1, 3)]
+    for i, j in pairs:
+        pts += [steps[i] + steps[j], steps[i] - steps[j], -steps[i] + steps[j],
+                -steps[i] - steps[j]]
+    f = prob.loglik_many(p[None, :] + np.array(pts), np.flatnonzero(active), cap=False)
     H = np.zeros((3, 3))
     for i in range(3):
-        H[i, i] = (fp[i] - 2 * f0 + fm[i]) / h**2
-        for j in range(i + 1, 3):
-            fpp = prob.evaluate(p + steps[i] + steps[j], active).loglik
-            fpm = prob.evaluate(p + steps[i] - steps[j], active).loglik
-            fmp = prob.evaluate(p - steps[i] + steps[j], active).loglik
-            fmm = prob.evaluate(p - steps[i] - steps[j], active).loglik
-            H[i, j] = H[j, i] = (fpp - fpm - fmp + fmm) / (4 * h * h)
+        H[i, i] = (f[1 + 2 * i] - 2 * f[0] + f[2 + 2 * i]) / h**2
+    for k, (i, j) in enumerate(pairs):
+        fpp, fpm, fmp, fmm = f[7 + 4 * k: 11 + 4 * k]
+        H[i, j] = H[j, i] = (fpp - fpm - fmp + fmm) / (4 * h * h)
     return H
 
 
@@ -826,27 +887,36 @@ def estimate_fix(bmap: BathymetryMap, ping: Ping, prior_position, prior_covarian
     candidates = 0
     starts = [p0]
     if cov0 is not None:
-        xy, step = _lattice(p0[:2], cov0[:2, :2], cfg, min(bmap.spacing))
-        z = _candidate_z(prob, xy, p0[2])
-        cands = np.column_stack([xy, z])
-        sonar = np.flatnonzero(base & (ping.kinds == SONAR))
-        if sonar.size > cfg.search_beams:
-            sonar = sonar[np.linspace(0, sonar.size - 1, cfg.search_beams).round().astype(int)]
-        rows = np.union1d(sonar, np.flatnonzero(base & (ping.kinds != SONAR)))
-        scores = prob.score_lattice(cands, rows)
-        candidates = cands.shape[0]
-        pick = _pick_distinct(cands, scores, cfg.refine_top, max(2.5 * step, 10.0))
-        starts = [cands[i] for i in pick] if pick.size else [p0]
+        starts, candidates = _search(prob, p0, cov0, base)
+        if not starts:
+            starts = [p0]
 
     # ---- refine every start, keep the best
     results = []
-    for s in starts:
+    if len(starts) > 1:
+        # A short climb from every start, then the full treatment for the best two.
+        quick = replace(cfg, max_iterations=cfg.search_iterations)
+        climbed = []
+        for s in starts:
+            p, ev, iters, conv = _refine(prob, s, base, quick)
+            climbed.append((ev.loglik, p))
+        climbed.sort(key=lambda r: -r[0])
+        # keep distinct maxima only (two starts may climb to the same one)
+        kept: list[np.ndarray] = []
+        for _, p in climbed:
+            if all(np.hypot(*(p[:2] - q[:2])) > 1.0 for q in kept):
+                kept.append(p)
+        starts = kept[:2] + [q for q in kept[2:4]]
+    for s in starts[:4]:
         p, ev, iters, conv, active = _fit_outliers(prob, s, base, cfg)
-        p, ev, extra = _polish(prob, p, ev, active, cfg)
-        iters += extra
-        used = active & ev.hit
-        results.append((ev.loglik, p, ev, iters, conv, active, used))
+        results.append([ev.loglik, p, ev, iters, conv, active])
     results.sort(key=lambda r: -r[0])
+    for r in results[:2]:  # polish the two best maxima: the answer and its rival
+        p, ev, extra = _polish(prob, r[1], r[2], r[5], cfg)
+        r[0:4] = [ev.loglik, p, ev, r[3] + extra]
+    results.sort(key=lambda r: -r[0])
+    for r in results:
+        r.append(r[5] & r[2].hit)
     ll, p, ev, iters, conv, active, used = results[0]
 
     n_used = int(np.count_nonzero(used))
