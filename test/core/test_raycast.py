@@ -657,3 +657,16 @@ def test_directions_are_normalised_and_single_ray_accepted(rough):
     assert one.t.shape == (1,)
     np.testing.assert_allclose(one.t, scaled.t, rtol=1e-10)
     np.testing.assert_allclose(np.linalg.norm(one.points[0] - o), one.t[0], rtol=0, atol=1e-8)
+
+
+def test_raycast_unchecked_equals_raycast(rough):
+    rng = np.random.default_rng(RNG_SEED + 50)
+    n = 500
+    o = _origins_above(rough, rng, n, 2.0, 30.0)
+    d = _dirs(rng.uniform(np.radians(5), np.pi / 2, n), rng.uniform(-np.pi, np.pi, n))
+    a = rough.raycast(o, d, max_range=80.0)
+    b = rough.raycast_unchecked(np.ascontiguousarray(o), np.ascontiguousarray(d), 80.0)
+    assert np.isfinite(a.t).sum() > 300 and np.isnan(a.t).sum() > 10
+    for fa, fb in zip(a, b):  # raycast re-normalises d: equal to round-off
+        np.testing.assert_array_equal(np.isnan(fa), np.isnan(fb))
+        np.testing.assert_allclose(fa, fb, rtol=1e-9, atol=1e-9)
