@@ -131,6 +131,7 @@ class BathymetryMap:
             raise MapError(f"map has no 3 x 3 block of valid nodes, nothing to interpolate: "
                            f"{source}")
         self._zmax = float(np.nanmax(self.spline.coef))
+        self._cellmax = _rc.cell_max(self.spline, self.valid_cells)
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -243,7 +244,7 @@ class BathymetryMap:
             tmax = float(max_range)
             if not tmax > 0:
                 raise ValueError(f"max_range must be positive, got {max_range!r}")
-        raw = _rc.cast_rays(self.spline, self.valid_cells, self._zmax, o, d, tmax)
+        raw = _rc.cast_rays(self.spline, self._cellmax, self._zmax, o, d, tmax)
         return _hits_from_raw(raw, o, d)
 
     def raycast_unchecked(self, origins: np.ndarray, directions: np.ndarray,
@@ -253,7 +254,7 @@ class BathymetryMap:
         ``origins``, ``directions``: (N, 3) C-contiguous float64, directions already unit and
         finite; ``max_range`` a positive float (inf for none).
         """
-        raw = _rc.cast_rays(self.spline, self.valid_cells, self._zmax, origins, directions,
+        raw = _rc.cast_rays(self.spline, self._cellmax, self._zmax, origins, directions,
                             max_range)
         return _hits_from_raw(raw, origins, directions)
 

@@ -98,13 +98,12 @@ def _root_quartic_monotone(c0, c1, c2, c3, c4, lo, hi):
 
 
 @numba.njit(cache=True)
-def _first_root(c0, c1, c2, c3, c4, length):
+def _first_root(c0, c1, c2, c3, c4, length, brk, crit):
     """Smallest s in [0, length] with f(s) >= 0 for f(0) < 0, or -1 if none.
 
     f(s) = c0 s^4 + c1 s^3 + c2 s^2 + c3 s + c4 (surface minus ray height).
     """
-    # Break points: where f'' = 12 c0 s^2 + 6 c1 s + 2 c2 vanishes.
-    brk = np.empty(6)
+    # Break points: where f'' = 12 c0 s^2 + 6 c1 s + 2 c2 vanishes.  brk, crit: scratch (6,)
     nb = 0
     brk[nb] = 0.0
     nb += 1
@@ -138,7 +137,6 @@ def _first_root(c0, c1, c2, c3, c4, length):
     d1 = 3.0 * c1
     d2 = 2.0 * c2
     d3 = c3
-    crit = np.empty(6)
     nc = 0
     crit[nc] = 0.0
     nc += 1
@@ -168,8 +166,12 @@ def _first_root(c0, c1, c2, c3, c4, length):
 
 
 @numba.njit(cache=True)
-def _cast_one(x0, y0, z0, vx, vy, vz, tmax, bx, by, mx, my, coef, valid, zmax, out):
-    """Cast one ray; writes t, p_x, p_y into out[0:3] (t NaN = no hit)."""
+def _cast_one(x0, y0, z0, vx, vy, vz, tmax, bx, by, mx, my, coef, cellmax, zmax, out, a, tmp,
+              brk, crit):
+    """Cast one ray; writes t, p_x, p_y into out[0:3] (t NaN = no hit).
+
+    a, tmp : (3, 3) and brk, crit : (6,) scratch arrays (no allocation per ray).
+    """
     out[0] = np.nan
     out[1] = np.nan
     out[2] = np.nan
@@ -185,12 +187,11 @@ def _cast_one(x0, y0, z0, vx, vy, vz, tmax, bx, by, mx, my, coef, valid, zmax, o
         iy = ncy - 1
     sx = 1 if vx > 0.0 else (-1 if vx < 0.0 else 0)
     sy = 1 if vy > 0.0 else (-1 if vy < 0.0 else 0)
-    a = np.empty((3, 3))
-    tmp = np.empty((3, 3))
     t_enter = 0.0
     first = True
     while True:
-        if not valid[iy, ix]:
+        cmax = cellmax[iy, ix]
+        if not cmax == cmax:  # NaN: a cell touched by missing data
             return
         # Parameter at which the ray leaves this cell.
         tx = np.inf
@@ -203,21 +204,16 @@ def _cast_one(x0, y0, z0, vx, vy, vz, tmax, bx, by, mx, my, coef, valid, zmax, o
             ty = (by[iy + 1] - y0) / vy
         elif sy < 0:
             ty = (by[iy] - y0) / vy
-        cmax = coef[iy, ix]
-        cmin = cmax
-        for q in range(3):
-            for p in range(3):
-                c = coef[iy + q, ix + p]
-                if c > cmax:
-                    cmax = c
-                if c < cmin:
-                    cmin = c
         z_in = z0 + vz * t_enter
         t_exit = min(tx, ty, tmax)
         if t_exit == np.inf:
             # A vertical ray stays in this cell: a downward one is below the lowest possible
             # surface by the time it reaches cmin; an upward one never hits.
             if vz < 0.0:
+                cmin = coef[iy, ix]
+                for q in range(3):
+                    for p in range(3):
+                        cmin = min(cmin, coef[iy + q, ix + p])
                 t_exit = t_enter + (cmin - z_in) / vz + 1.0
             else:
                 t_exit = t_enter
@@ -290,7 +286,7 @@ def _cast_one(x0, y0, z0, vx, vy, vz, tmax, bx, by, mx, my, coef, valid, zmax, o
                     return  # origin below the seafloor
             length = t_exit - t_enter
             if length >= 0.0:
-                s = _first_root(c0, c1, c2, c3, c4, length)
+                s = _first_root(c0, c1, c2, c3, c4, length, brk, crit)
                 if s >= 0.0:
                     t = t_enter + s
                     Xh = X + s * vx
@@ -325,37 +321,61 @@ def _cast_one(x0, y0, z0, vx, vy, vz, tmax, bx, by, mx, my, coef, valid, zmax, o
 
 
 @numba.njit(cache=True)
-def _cast_serial(org, dirs, tmax, bx, by, mx, my, coef, valid, zmax, out):
+def _cast_serial(org, dirs, tmax, bx, by, mx, my, coef, cellmax, zmax, out):
     buf = np.empty(3)
+    a = np.empty((3, 3))
+    tmp = np.empty((3, 3))
+    brk = np.empty(6)
+    crit = np.empty(6)
     for r in range(org.shape[0]):
         _cast_one(org[r, 0], org[r, 1], org[r, 2], dirs[r, 0], dirs[r, 1], dirs[r, 2],
-                  tmax, bx, by, mx, my, coef, valid, zmax, buf)
+                  tmax, bx, by, mx, my, coef, cellmax, zmax, buf, a, tmp, brk, crit)
         out[r, 0] = buf[0]
         out[r, 1] = buf[1]
         out[r, 2] = buf[2]
 
 
 @numba.njit(cache=True, parallel=True)
-def _cast_parallel(org, dirs, tmax, bx, by, mx, my, coef, valid, zmax, out, nchunk):
+def _cast_parallel(org, dirs, tmax, bx, by, mx, my, coef, cellmax, zmax, out, nchunk):
     n = org.shape[0]
     size = (n + nchunk - 1) // nchunk
     for c in numba.prange(nchunk):
         buf = np.empty(3)
+        a = np.empty((3, 3))
+        tmp = np.empty((3, 3))
+        brk = np.empty(6)
+        crit = np.empty(6)
         for r in range(c * size, min(n, (c + 1) * size)):
             _cast_one(org[r, 0], org[r, 1], org[r, 2], dirs[r, 0], dirs[r, 1], dirs[r, 2],
-                      tmax, bx, by, mx, my, coef, valid, zmax, buf)
+                      tmax, bx, by, mx, my, coef, cellmax, zmax, buf, a, tmp, brk, crit)
             out[r, 0] = buf[0]
             out[r, 1] = buf[1]
             out[r, 2] = buf[2]
 
 
-def cast_rays(spline, valid_cells, zmax, origins, directions, max_range=np.inf):
+def cell_max(spline, valid_cells) -> np.ndarray:
+    """(ncy, ncx) float32 upper bound of the surface over each knot cell; NaN = unusable cell.
+
+    The largest of the cell's nine B-spline coefficients (convex hull property), rounded up
+    to float32 so that it stays an upper bound.
+    """
+    from scipy import ndimage
+
+    m = ndimage.maximum_filter(spline.coef, size=3, mode="nearest")[1:-1, 1:-1]
+    m32 = m.astype(np.float32)
+    m32 = np.where(m32 < m, np.nextafter(m32, np.float32(np.inf)), m32).astype(np.float32)
+    m32[~valid_cells] = np.nan
+    return np.ascontiguousarray(m32)
+
+
+def cast_rays(spline, cellmax, zmax, origins, directions, max_range=np.inf):
     """Exact first hits of rays on the spline surface (low level; see BathymetryMap.raycast).
 
     Parameters
     ----------
     spline : QuadraticSpline
-    valid_cells : (ncy, ncx) bool ndarray, False for cells touched by missing data
+    cellmax : (ncy, ncx) float32 ndarray from :func:`cell_max` (NaN = cell touched by
+        missing data)
     zmax : float, largest B-spline coefficient (upper bound of the surface), m
     origins : (N, 3) float64 C-contiguous ndarray, map frame (m)
     directions : (N, 3) float64 C-contiguous ndarray, unit vectors, map frame
@@ -367,7 +387,7 @@ def cast_rays(spline, valid_cells, zmax, origins, directions, max_range=np.inf):
     """
     out = np.empty((origins.shape[0], 3))
     args = (origins, directions, float(max_range), spline.bx, spline.by, spline.mx, spline.my,
-            spline.coef, valid_cells, float(zmax), out)
+            spline.coef, cellmax, float(zmax), out)
     if origins.shape[0] >= PARALLEL_MIN_RAYS:
         _cast_parallel(*args, 8 * numba.get_num_threads())
     else:
