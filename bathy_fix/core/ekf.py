@@ -78,6 +78,7 @@ from filterpy.kalman import ExtendedKalmanFilter
 from scipy.special import erfc
 from scipy.stats import chi2
 
+from bathy_fix.core.frames import quat_multiply, quat_to_matrix
 from bathy_fix.errors import ConfigError
 
 __all__ = ["State", "EkfConfig", "UpdateResult", "TrnEkf", "gate_threshold"]
@@ -280,13 +281,8 @@ def gate_threshold(sigmas: float, dim: int, mode: str = "chi2") -> float:
 
 
 def _quat_to_matrix(q: np.ndarray) -> np.ndarray:
-    """Rotation matrix of a unit quaternion (x, y, z, w), body -> map."""
-    x, y, z, w = q
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
+    """Rotation matrix of a unit quaternion (x, y, z, w), body -> map (:mod:`frames`)."""
+    return quat_to_matrix(q)
 
 
 def _wrap(a: float) -> float:
@@ -595,6 +591,41 @@ class TrnEkf:
         Q[State.HEADING_BIAS:, State.HEADING_BIAS:] = Qb * dt
         return F, Q
 
+    def peek(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """State and covariance propagated to ``t`` with the held input; the filter is unchanged.
+
+        This is exactly what :meth:`predict` would produce at ``t`` before holding a new input
+        (same sub-steps, same process noise), so an output stamped between INS samples is the
+        zero-order-hold prediction.  Used to publish at a fixed rate.
+
+        Parameters
+        ----------
+        t : float
+            Time, s.  At or before :attr:`time` the current state is returned (the filter does
+            not propagate backwards).
+
+        Returns
+        -------
+        x : (5,) ndarray
+            State in :class:`State` order.
+        P : (5, 5) ndarray
+            Covariance (symmetric).
+        """
+        if not self._initialized:
+            raise RuntimeError("TrnEkf.peek called before initialize()")
+        t = self._check_time(t)
+        x, P = self._kf.x.copy(), self._kf.P.copy()
+        dt_total = t - self._t
+        if dt_total <= 0.0:
+            return x, P
+        n = min(_MAX_SUBSTEPS, max(1, math.ceil(dt_total / self.config.max_dt - 1e-9)))
+        dt = dt_total / n
+        for _ in range(n):
+            F, Q = self.transition(x, self._u, dt)
+            x = self.motion_model(x, self._u, dt)
+            P = F @ P @ F.T + Q
+        return x, 0.5 * (P + P.T)
+
     # ---------------------------------------------------------------- updates
 
     def update_fix(self, t: float, position, covariance) -> UpdateResult:
@@ -827,6 +858,16 @@ class TrnEkf:
         return _true_velocity(self._kf.x, self._u)
 
     @property
+    def held_input(self) -> np.ndarray:
+        """Held INS velocity R(q) v_body of the last INS sample, map frame, m/s (3,) (copy)."""
+        return self._u.copy()
+
+    @property
+    def ins_time(self) -> float:
+        """Stamp of the last INS sample accepted, s (-inf before the first one)."""
+        return self._t_ins
+
+    @property
     def counts(self) -> dict[str, int]:
         """Counters: ``fix_accepted``, ``fix_<reason>``, ``depth_*``, ``ins_samples``,
         ``ins_out_of_order``, ``ins_invalid``, ``ins_gaps``, ``time_jumps``, ``replays``."""
@@ -839,17 +880,9 @@ class TrnEkf:
             raise ValueError(f"attitude_q must be a finite non-zero (4,) array, got {q}")
         q = q / np.linalg.norm(q)
         h = -0.5 * self.heading_bias
-        rz = np.array([0.0, 0.0, math.sin(h), math.cos(h)])
-        x1, y1, z1, w1 = rz
-        x2, y2, z2, w2 = q
-        return np.array([
-            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
-            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
-        ])
+        return quat_multiply([0.0, 0.0, math.sin(h), math.cos(h)], q)
 
-    def pose_covariance(self, attitude_covariance=None) -> np.ndarray:
+    def pose_covariance(self, attitude_covariance=None, *, P=None) -> np.ndarray:
         """6x6 pose covariance (x, y, z, rot x, rot y, rot z) as geometry_msgs lays it out.
 
         Parameters
@@ -859,6 +892,8 @@ class TrnEkf:
             variance is added to the yaw term and its cross-covariance with the position
             placed in the off-diagonal blocks (the published attitude is
             :meth:`corrected_attitude`, yaw = yaw_ins - b).  Default zeros.
+        P : (5, 5) array_like, optional
+            State covariance to use instead of the filter's (e.g. from :meth:`peek`).
 
         Returns
         -------
@@ -868,7 +903,9 @@ class TrnEkf:
             attitude_covariance, dtype=float)
         if A.shape != (3, 3) or not np.all(np.isfinite(A)):
             raise ValueError(f"attitude_covariance must be a finite (3, 3) array, got {A.shape}")
-        P = self._kf.P
+        P = self._kf.P if P is None else np.asarray(P, dtype=float)
+        if P.shape != (DIM_X, DIM_X):
+            raise ValueError(f"P must have shape ({DIM_X}, {DIM_X}), got {P.shape}")
         out = np.zeros((6, 6))
         out[:3, :3] = P[_POS, _POS]
         out[3:, 3:] = 0.5 * (A + A.T)
