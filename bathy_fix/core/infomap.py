@@ -1,0 +1,920 @@
+"""Fix-ability maps: the Cramér-Rao bound of a one-ping fix, evaluated before the mission.
+
+The CRLB of a terrain fix depends only on the map, the sensor geometry and the noise model
+(DESIGN.md 3.5), so it can be computed anywhere on the map in advance: to plan routes through
+terrain that gives fixes, and to skip map-matching where it cannot help (the seed paper's
+closing point).  This module evaluates it for many vehicle positions at once: one batched ray
+cast of all positions x rays per chunk, and ``J = sum_i w_i grad t_i grad t_i^T`` per position
+with :func:`numpy.einsum`.  It is the vectorised twin of
+:func:`bathy_fix.core.estimator.crlb` (equal to it to rounding) and uses the same rules:
+rays that do not hit, that graze (``cos_incidence < min_cos_incidence``) or reach beyond
+``max_range`` carry no information, and a singular ``J`` is regularised with
+:data:`~bathy_fix.core.estimator.UNOBSERVABLE_SIGMA`.
+
+Noise before the mission
+------------------------
+No measurement exists when the map is planned, so the sonar range sigma is taken from the
+*predicted* range, ``sigma_i = max(cv * t_i, sigma_min)``.  At a mission fix the estimator
+takes it from the *measured* range (:func:`~bathy_fix.core.estimator.range_sigmas`); the two
+agree in expectation.  The DVL altitude is a ray straight down with sigma ``dvl_sigma``; an
+optional depth sensor adds ``1 / depth_sigma^2`` on z.
+
+Frames and angles
+-----------------
+Positions are map-frame (x easting, y northing, z up; m).  Headings are the paper's heading
+(rad, clockwise from north), referenced to true north unless ``heading_reference="grid"``:
+as in the fix node, the grid convergence eta (:func:`bathy_fix.core.frames.grid_convergence`,
+paper eq. 7) is evaluated at every position, so a true heading gamma points along the grid
+bearing gamma + eta.  Pitch and roll are the paper's (nose up +, starboard down +); the
+default is level flight.
+
+What the bound does not see
+---------------------------
+The CRLB is local: it is the curvature of the likelihood at the true position.  It does not
+see competing distant maxima (periodic sand waves, parallel ridges), where the estimator's
+ambiguity test, not the bound, decides.  Occlusion jumps on rough relief also carry
+information the derivatives miss (DESIGN 3.5): the bound is a planning figure, not a
+guarantee.
+
+Unobservable
+------------
+A position is *unobservable* where fewer than ``min_rays`` rays (sonar beams and DVL) hit
+usably, or the 1-sigma semi-major axis of the horizontal error ellipse exceeds
+``max_horizontal_sigma`` (the estimator's own "unobservable" rule, FixConfig defaults 8 rays
+and 10 m), or the position is off the map / in a hole.  Its summary values are NaN.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from functools import lru_cache
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from .bathymetry import BathymetryMap
+from .estimator import DVL, SONAR, UNOBSERVABLE_SIGMA, Ping, ping_from_beams
+from .frames import (cone_beams, grid_convergence, plane_beams, quat_from_hpr, quat_to_matrix,
+                     rotation_rpy_deg, true_to_grid_matrix)
+
+__all__ = [
+    "ALL_HEADINGS_BANDS",
+    "SINGLE_HEADING_BANDS",
+    "BAND_DESCRIPTIONS",
+    "Bounds",
+    "InfoMap",
+    "RouteBounds",
+    "SensorModel",
+    "bounds_at",
+    "cep_from_axes",
+    "default_sensor",
+    "ellipse_axes",
+    "evaluate_route",
+    "infomap",
+    "lattice_axes",
+    "positions_at_altitude",
+    "predicted_ping",
+    "route_samples",
+    "sensor_from_params",
+    "sensor_ping",
+    "summarize",
+]
+
+_NOISE = ("gaussian", "laplace")
+_HEADING_REFS = ("true_north", "grid")
+
+#: Rays per batched ray cast (bounds memory to a few hundred MB; per-call overhead is
+#: negligible at this size).
+DEFAULT_CHUNK_RAYS = 1_000_000
+
+#: Bands of a single-heading map, in GeoTIFF order.
+SINGLE_HEADING_BANDS = ("sigma_h", "cep90", "semi_major", "semi_minor", "orientation",
+                        "sigma_z", "n_rays")
+
+#: Bands of an all-headings map: the worst heading's figures, then means over headings.
+ALL_HEADINGS_BANDS = ("sigma_h", "cep90", "semi_major", "semi_minor", "orientation",
+                      "sigma_z", "n_rays", "sigma_h_mean", "cep90_mean", "worst_heading",
+                      "observable_fraction")
+
+#: GeoTIFF band descriptions (the all-headings map prefixes "worst heading: ").
+BAND_DESCRIPTIONS = {
+    "sigma_h": "predicted horizontal 1-sigma sqrt(Cxx+Cyy) (m), CRLB; NaN = unobservable",
+    "cep90": "CEP90: radius (m) of the circle holding 90% of the horizontal error",
+    "semi_major": "1-sigma error ellipse semi-major axis (m)",
+    "semi_minor": "1-sigma error ellipse semi-minor axis (m)",
+    "orientation": "error ellipse major-axis orientation (deg CCW from grid east, (-90, 90])",
+    "sigma_z": "predicted vertical 1-sigma sqrt(Czz) (m)",
+    "n_rays": "usable rays (sonar beams + DVL) that hit the map",
+    "sigma_h_mean": "mean over headings of the horizontal 1-sigma (m), observable headings",
+    "cep90_mean": "mean over headings of CEP90 (m), observable headings",
+    "worst_heading": "heading with the largest horizontal 1-sigma (deg clockwise from north)",
+    "observable_fraction": "fraction of the headings at which the fix is observable",
+}
+
+
+# ----------------------------------------------------------------------------- sensor model
+@dataclass(frozen=True)
+class SensorModel:
+    """Sonar, DVL and noise of the vehicle, and the rules of a usable ray (frozen).
+
+    Attributes
+    ----------
+    beams : (B, 3) ndarray, sonar beam unit vectors in ``sonar_link`` (FLU)
+    sonar_mount_xyz : (3,) ndarray, sonar phase centre in ``base_link`` (FLU, m)
+    sonar_mount_rotation : (3, 3) ndarray, sonar_link -> base_link rotation
+    dvl : bool, include the DVL altitude ray (straight down in the world)
+    dvl_mount_xyz : (3,) ndarray, DVL position in ``base_link`` (m)
+    range_cv, range_sigma_min : sonar noise ``sigma = max(cv * range, sigma_min)`` (-, m)
+    dvl_sigma : DVL altitude 1-sigma (m)
+    depth_sigma : 1-sigma (m) of a depth sensor measuring z directly, or None (none used)
+    noise : "gaussian" (weight 1/sigma^2) or "laplace" (2/sigma^2)
+    heading_reference : "true_north" (apply grid convergence) or "grid"
+    min_cos_incidence : rays meeting the seafloor more obliquely carry no information
+    max_range : rays are cast at most this far (m)
+    min_rays : fewer usable rays than this is unobservable
+    max_horizontal_sigma : a 1-sigma semi-major axis above this (m) is unobservable
+    """
+
+    beams: np.ndarray
+    sonar_mount_xyz: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    sonar_mount_rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
+    dvl: bool = True
+    dvl_mount_xyz: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    range_cv: float = 0.05
+    range_sigma_min: float = 0.1
+    dvl_sigma: float = 0.1
+    depth_sigma: float | None = None
+    noise: str = "gaussian"
+    heading_reference: str = "true_north"
+    min_cos_incidence: float = 0.05
+    max_range: float = 500.0
+    min_rays: int = 8
+    max_horizontal_sigma: float = 10.0
+
+    def __post_init__(self) -> None:
+        b = np.asarray(self.beams, dtype=float)
+        if b.ndim != 2 or b.shape[1] != 3 or b.shape[0] < 1:
+            raise ValueError(f"SensorModel.beams must have shape (B, 3), B >= 1, got {b.shape}")
+        n = np.linalg.norm(b, axis=1)
+        if not np.all(np.isfinite(b)) or np.any(n < 1e-12):
+            raise ValueError("SensorModel.beams must be finite and non-zero")
+        b = b / n[:, None]
+        vec = {}
+        for name in ("sonar_mount_xyz", "dvl_mount_xyz"):
+            v = np.asarray(getattr(self, name), dtype=float)
+            if v.shape != (3,) or not np.all(np.isfinite(v)):
+                raise ValueError(f"SensorModel.{name} must be a finite (3,) vector (m), "
+                                 f"got {getattr(self, name)!r}")
+            vec[name] = v
+        rot = np.asarray(self.sonar_mount_rotation, dtype=float)
+        if (rot.shape != (3, 3) or not np.all(np.isfinite(rot))
+                or not np.allclose(rot @ rot.T, np.eye(3), atol=1e-6)
+                or np.linalg.det(rot) <= 0):
+            raise ValueError("SensorModel.sonar_mount_rotation must be a (3, 3) rotation matrix")
+        if not (math.isfinite(self.range_cv) and self.range_cv >= 0):
+            raise ValueError(f"SensorModel.range_cv must be >= 0, got {self.range_cv!r}")
+        for name in ("range_sigma_min", "dvl_sigma", "max_range", "max_horizontal_sigma"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"SensorModel.{name} must be finite and > 0, got {v!r}")
+        if self.depth_sigma is not None and not (math.isfinite(self.depth_sigma)
+                                                 and self.depth_sigma > 0):
+            raise ValueError(f"SensorModel.depth_sigma must be > 0 or None, "
+                             f"got {self.depth_sigma!r}")
+        if self.noise not in _NOISE:
+            raise ValueError(f"SensorModel.noise must be one of {_NOISE}, got {self.noise!r}")
+        if self.heading_reference not in _HEADING_REFS:
+            raise ValueError(f"SensorModel.heading_reference must be one of {_HEADING_REFS}, "
+                             f"got {self.heading_reference!r}")
+        if not 0 <= self.min_cos_incidence < 1:
+            raise ValueError("SensorModel.min_cos_incidence must be in [0, 1), "
+                             f"got {self.min_cos_incidence!r}")
+        if isinstance(self.min_rays, bool) or int(self.min_rays) != self.min_rays \
+                or self.min_rays < 1:
+            raise ValueError(f"SensorModel.min_rays must be an integer >= 1, "
+                             f"got {self.min_rays!r}")
+        object.__setattr__(self, "beams", b)
+        object.__setattr__(self, "sonar_mount_rotation", rot)
+        for name, v in vec.items():
+            object.__setattr__(self, name, v)
+
+    @property
+    def n_rays(self) -> int:
+        """Rays per ping: sonar beams plus the DVL ray."""
+        return self.beams.shape[0] + int(self.dvl)
+
+    @property
+    def kinds(self) -> np.ndarray:
+        """(n_rays,) int8: SONAR per beam, then DVL."""
+        k = np.full(self.n_rays, SONAR, dtype=np.int8)
+        if self.dvl:
+            k[-1] = DVL
+        return k
+
+    def describe(self) -> str:
+        """One line for logs and file tags."""
+        return (f"{self.beams.shape[0]} beams{' + DVL' if self.dvl else ''}, cv "
+                f"{self.range_cv:g}, sigma_min {self.range_sigma_min:g} m, DVL sigma "
+                f"{self.dvl_sigma:g} m, {self.noise}, heading {self.heading_reference}")
+
+
+def default_sensor(**overrides: Any) -> SensorModel:
+    """The paper's configuration (DESIGN.md 4): a 48-beam 15-degree-depression cone.
+
+    Azimuths ``-58.75 .. +58.75`` deg at 2.5 deg (the 120 deg fan), sonar and DVL at the
+    vehicle origin with no mount rotation, cv 0.05, sigma_min 0.1 m, DVL sigma 0.1 m,
+    Gaussian noise, true-north headings.  Keyword arguments override SensorModel fields.
+    """
+    beams = cone_beams(np.radians(-15.0), np.radians(np.arange(48) * 2.5 - 58.75))
+    return SensorModel(beams=beams, **overrides)
+
+
+def _get(params: Any, key: str, default: Any) -> Any:
+    if isinstance(params, Mapping):
+        return params.get(key, default)
+    return getattr(params, key, default)
+
+
+def sensor_from_params(params: Any) -> SensorModel:
+    """The SensorModel of the fix node's parameters (the one hook to ``bathy_fix.params``).
+
+    Parameters
+    ----------
+    params : mapping or object with attributes, using the fix node's parameter names
+        (DESIGN.md 5): ``sonar_geometry`` (cone | plane), ``sonar_depression_deg``
+        (depression magnitude, deg, beams point down), ``sonar_beam_count``,
+        ``sonar_fan_deg`` (full azimuth span, deg; or ``sonar_azimuth_spacing_deg``),
+        ``sonar_mount_xyz``, ``sonar_mount_rpy_deg``, ``dvl_mount_xyz``, ``range_cv``,
+        ``range_sigma_min``, ``dvl_sigma``, ``noise_model``, ``heading_reference``,
+        ``min_cos_incidence``, ``max_range``, ``min_beams``, ``max_horizontal_sigma``.
+        Missing keys take the DESIGN.md 4 defaults.
+
+    Returns
+    -------
+    SensorModel
+
+    Notes
+    -----
+    For ``plane`` geometry the beams lie in the sonar x-y plane (LaserScan semantics) and the
+    mount rotation tilts them; the depression is then applied as an extra mount pitch only if
+    the mount rotation is the identity (a plane sonar needs a tilt to see the seafloor).
+    """
+    d = default_sensor()
+    geometry = str(_get(params, "sonar_geometry", "cone"))
+    dep = abs(float(_get(params, "sonar_depression_deg", 15.0)))
+    n = int(_get(params, "sonar_beam_count", 48))
+    if n < 1:
+        raise ValueError(f"sonar_beam_count must be >= 1, got {n}")
+    spacing = _get(params, "sonar_azimuth_spacing_deg", None)
+    fan = _get(params, "sonar_fan_deg", None)
+    if spacing is None:
+        spacing = (float(fan) / n) if fan is not None else 2.5
+    az = (np.arange(n) - 0.5 * (n - 1)) * float(spacing)
+    rpy = np.asarray(_get(params, "sonar_mount_rpy_deg", (0.0, 0.0, 0.0)), dtype=float)
+    mount = rotation_rpy_deg(rpy)
+    if geometry == "cone":
+        beams = cone_beams(np.radians(-dep), np.radians(az))
+    elif geometry == "plane":
+        # LaserScan angles are CCW (to port): theta = -azimuth.
+        beams = plane_beams(np.radians(-az))
+        if np.allclose(rpy, 0.0):
+            # pitch the plane down by the depression (ROS pitch + is nose down)
+            mount = rotation_rpy_deg((0.0, dep, 0.0))
+    else:
+        raise ValueError(f"sonar_geometry must be 'cone' or 'plane', got {geometry!r}")
+    return SensorModel(
+        beams=beams,
+        sonar_mount_xyz=np.asarray(_get(params, "sonar_mount_xyz", (0.0, 0.0, 0.0)), float),
+        sonar_mount_rotation=mount,
+        dvl=bool(_get(params, "use_dvl", True)),
+        dvl_mount_xyz=np.asarray(_get(params, "dvl_mount_xyz", (0.0, 0.0, 0.0)), float),
+        range_cv=float(_get(params, "range_cv", d.range_cv)),
+        range_sigma_min=float(_get(params, "range_sigma_min", d.range_sigma_min)),
+        dvl_sigma=float(_get(params, "dvl_sigma", d.dvl_sigma)),
+        noise=str(_get(params, "noise_model", d.noise)),
+        heading_reference=str(_get(params, "heading_reference", d.heading_reference)),
+        min_cos_incidence=float(_get(params, "min_cos_incidence", d.min_cos_incidence)),
+        max_range=float(_get(params, "max_range", d.max_range)),
+        min_rays=int(_get(params, "min_beams", d.min_rays)),
+        max_horizontal_sigma=float(_get(params, "max_horizontal_sigma",
+                                        d.max_horizontal_sigma)),
+    )
+
+
+# ----------------------------------------------------------------------------- geometry
+def _body_to_map(heading, pitch, roll, eta) -> np.ndarray:
+    """(N, 3, 3) base_link -> map rotations; inputs broadcast to (N,)."""
+    h, p, r, e = np.broadcast_arrays(*(np.atleast_1d(np.asarray(v, dtype=float))
+                                       for v in (heading, pitch, roll, eta)))
+    return true_to_grid_matrix(e) @ quat_to_matrix(quat_from_hpr(h, p, r))
+
+
+def _etas(bmap: BathymetryMap, sensor: SensorModel, x: np.ndarray, y: np.ndarray,
+          eta) -> np.ndarray:
+    """Grid convergence (rad) at (x, y): given, zero (grid headings / no CRS) or eq. 7."""
+    if eta is not None:
+        e = np.broadcast_to(np.asarray(eta, dtype=float), x.shape)
+        if not np.all(np.isfinite(e)):
+            raise ValueError("eta must be finite")
+        return np.array(e)
+    if sensor.heading_reference == "grid" or bmap.crs is None or x.size == 0:
+        return np.zeros(x.shape)
+    e = np.asarray(grid_convergence(bmap.crs, x, y), dtype=float)
+    return np.where(np.isfinite(e), e, 0.0)
+
+
+def _rays(sensor: SensorModel, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Offsets and unit directions (N, n_rays, 3), map frame, for rotations R (N, 3, 3)."""
+    body = sensor.beams @ sensor.sonar_mount_rotation.T            # (B, 3) in base_link
+    dirs = np.einsum("nij,bj->nbi", R, body)
+    off = np.broadcast_to((R @ sensor.sonar_mount_xyz)[:, None, :], dirs.shape)
+    if sensor.dvl:
+        n = R.shape[0]
+        d_dvl = np.broadcast_to(np.array([0.0, 0.0, -1.0]), (n, 1, 3))
+        o_dvl = (R @ sensor.dvl_mount_xyz)[:, None, :]
+        dirs = np.concatenate([dirs, d_dvl], axis=1)
+        off = np.concatenate([off, o_dvl], axis=1)
+    dirs = dirs / np.linalg.norm(dirs, axis=2, keepdims=True)
+    return np.ascontiguousarray(off), np.ascontiguousarray(dirs)
+
+
+def _information(bmap: BathymetryMap, pos: np.ndarray, R: np.ndarray,
+                 sensor: SensorModel) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Fisher information (N, 3, 3), usable ray counts (N,) and ranges (N, n_rays).
+
+    One batched ray cast of all positions x rays; ``pos`` (N, 3) finite.
+    """
+    off, dirs = _rays(sensor, R)
+    n, k = dirs.shape[:2]
+    org = np.ascontiguousarray((pos[:, None, :] + off).reshape(-1, 3))
+    h = bmap.raycast_unchecked(org, np.ascontiguousarray(dirs.reshape(-1, 3)),
+                               float(sensor.max_range))
+    t = h.t.reshape(n, k)
+    jac = h.jacobian.reshape(n, k, 3)
+    with np.errstate(invalid="ignore"):
+        ok = np.isfinite(t) & (h.cos_incidence.reshape(n, k) >= sensor.min_cos_incidence)
+    ok &= np.isfinite(jac).all(axis=2)
+    sig = np.maximum(sensor.range_cv * np.abs(np.nan_to_num(t)), sensor.range_sigma_min)
+    if sensor.dvl:
+        sig[:, -1] = sensor.dvl_sigma
+    factor = 2.0 if sensor.noise == "laplace" else 1.0
+    w = np.where(ok, factor / sig**2, 0.0)
+    g = np.where(ok[:, :, None], jac, 0.0)
+    J = np.einsum("nk,nki,nkj->nij", w, g, g)
+    if sensor.depth_sigma is not None:
+        J[:, 2, 2] += factor / sensor.depth_sigma**2
+    return J, np.count_nonzero(ok, axis=1), t
+
+
+def _invert(J: np.ndarray) -> np.ndarray:
+    """Regularised inverse of (N, 3, 3) information, as estimator.crlb does."""
+    C = np.linalg.inv(J + np.eye(3) / UNOBSERVABLE_SIGMA**2)
+    return 0.5 * (C + np.swapaxes(C, 1, 2))
+
+
+def positions_at_altitude(bmap: BathymetryMap, x, y, altitude) -> np.ndarray:
+    """Vehicle positions (..., 3) at ``altitude`` (m) above the seafloor: z = elevation + M.
+
+    NaN z where (x, y) is off the map or in a hole.  Shapes of x, y, altitude broadcast.
+    """
+    x, y, a = np.broadcast_arrays(np.asarray(x, float), np.asarray(y, float),
+                                  np.asarray(altitude, float))
+    if not np.all(np.isfinite(a) & (a > 0)):
+        raise ValueError(f"altitude must be finite and > 0 (m), got {np.unique(a)[:5]!r}")
+    return np.stack([x, y, bmap.elevation(x, y) + a], axis=-1)
+
+
+# ----------------------------------------------------------------------------- bound
+class Bounds(NamedTuple):
+    """CRLB at N positions.
+
+    Attributes
+    ----------
+    covariance : (N, 3, 3) ndarray, CRLB (m^2), map frame (x, y, z); NaN rows where the
+        position is not finite (off the map)
+    n_rays : (N,) int ndarray, usable rays (sonar + DVL) per position
+    """
+
+    covariance: np.ndarray
+    n_rays: np.ndarray
+
+
+def _as_positions(positions) -> np.ndarray:
+    p = np.asarray(positions, dtype=float)
+    if p.ndim == 1:
+        p = p[None, :]
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise ValueError(f"positions must have shape (N, 3), got {np.shape(positions)}")
+    return p
+
+
+def bounds_at(bmap: BathymetryMap, positions, heading, sensor: SensorModel | None = None,
+              *, pitch=0.0, roll=0.0, eta=None, chunk_rays: int = DEFAULT_CHUNK_RAYS,
+              progress: Callable[[int], Any] | None = None) -> Bounds:
+    """Vectorised Cramér-Rao bound at many positions (equals estimator.crlb at each).
+
+    Parameters
+    ----------
+    bmap : BathymetryMap
+    positions : (N, 3) array, vehicle positions, map frame (m); rows with NaN (e.g. off the
+        map, from :func:`positions_at_altitude`) give NaN covariance and 0 rays
+    heading : float or (N,) array, rad, paper heading (clockwise from north), true north
+        unless ``sensor.heading_reference == "grid"``
+    sensor : SensorModel, default :func:`default_sensor`
+    pitch, roll : float or (N,) array, rad (paper sign); default level
+    eta : None (compute the grid convergence at every position, paper eq. 7), or float /
+        (N,) array of it (rad)
+    chunk_rays : rays per batched ray cast (memory bound)
+    progress : optional callable, called with the number of positions finished per chunk
+
+    Returns
+    -------
+    Bounds
+    """
+    sensor = default_sensor() if sensor is None else sensor
+    p = _as_positions(positions)
+    n = p.shape[0]
+    vals = np.broadcast_arrays(*(np.atleast_1d(np.asarray(v, dtype=float))
+                                 for v in (heading, pitch, roll)))
+    if vals[0].size not in (1, n):
+        raise ValueError(f"heading must be a scalar or have shape ({n},), "
+                         f"got {np.shape(heading)}")
+    h, pt, rl = (np.broadcast_to(v.reshape(-1), (n,)) for v in vals)
+    if not (np.all(np.isfinite(h)) and np.all(np.isfinite(pt)) and np.all(np.isfinite(rl))):
+        raise ValueError("heading, pitch and roll must be finite")
+    good = np.isfinite(p).all(axis=1)
+    e = np.zeros(n)
+    e[good] = _etas(bmap, sensor, p[good, 0], p[good, 1],
+                    None if eta is None else np.broadcast_to(eta, (n,))[good])
+    cov = np.full((n, 3, 3), np.nan)
+    cnt = np.zeros(n, dtype=np.int64)
+    step = max(1, int(chunk_rays) // sensor.n_rays)
+    idx = np.flatnonzero(good)
+    for s in range(0, idx.size, step):
+        sel = idx[s:s + step]
+        R = _body_to_map(h[sel], pt[sel], rl[sel], e[sel])
+        J, cnt[sel], _ = _information(bmap, p[sel], R, sensor)
+        cov[sel] = _invert(J)
+        if progress is not None:
+            progress(int(sel.size))
+    if progress is not None and idx.size < n:
+        progress(int(n - idx.size))
+    return Bounds(cov, cnt)
+
+
+# ----------------------------------------------------------------------------- summaries
+def ellipse_axes(cov) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Vectorised :func:`bathy_fix.core.estimator.error_ellipse` (1 sigma).
+
+    Parameters
+    ----------
+    cov : (..., 2, 2) or (..., 3, 3) array, covariance (m^2); the x, y block is used
+
+    Returns
+    -------
+    semi_major, semi_minor : (...) ndarray, m
+    orientation : (...) ndarray, rad, of the major axis, counter-clockwise from +x (grid
+        east), wrapped to (-pi/2, pi/2]
+    NaN where the covariance is not finite.
+    """
+    c = np.asarray(cov, dtype=float)[..., :2, :2]
+    shape = c.shape[:-2]
+    c = c.reshape(-1, 2, 2)
+    good = np.isfinite(c).all(axis=(1, 2))
+    smaj = np.full(c.shape[0], np.nan)
+    smin = np.full(c.shape[0], np.nan)
+    ang = np.full(c.shape[0], np.nan)
+    if good.any():
+        cg = c[good]
+        w, v = np.linalg.eigh(0.5 * (cg + np.swapaxes(cg, 1, 2)))
+        w = np.maximum(w, 0.0)
+        smaj[good], smin[good] = np.sqrt(w[:, 1]), np.sqrt(w[:, 0])
+        a = np.arctan2(v[:, 1, 1], v[:, 0, 1])
+        a = np.where(a > np.pi / 2, a - np.pi, a)
+        ang[good] = np.where(a <= -np.pi / 2, a + np.pi, a)
+    return smaj.reshape(shape), smin.reshape(shape), ang.reshape(shape)
+
+
+def _prob_within(r: np.ndarray, k: np.ndarray, nodes: np.ndarray,
+                 weights: np.ndarray) -> np.ndarray:
+    """P(|e| <= r) for e ~ N(0, diag(1, k^2)); vectorised over r, k (same shape).
+
+    ``2 int_0^r phi(x) erf(sqrt(r^2 - x^2) / (k sqrt 2)) dx`` with ``x = r sin u``
+    (Gauss-Legendre in u on [0, pi/2]): smooth for k >= 0.01.
+    """
+    from scipy.special import erf
+
+    u = nodes[None, :]
+    rr, kk = r[:, None], k[:, None]
+    x = rr * np.sin(u)
+    f = np.exp(-0.5 * x * x) / math.sqrt(2 * math.pi) * erf(rr * np.cos(u) / (kk * math.sqrt(2)))
+    return 2.0 * (f * rr * np.cos(u)) @ weights
+
+
+@lru_cache(maxsize=8)
+def _cep_table(p: float) -> tuple[np.ndarray, np.ndarray]:
+    """CEP_p / semi_major as a function of k = semi_minor / semi_major on [0, 1]."""
+    from scipy.special import ndtri
+
+    k = np.concatenate([[0.0], np.linspace(0.01, 1.0, 200)])
+    gl_x, gl_w = np.polynomial.legendre.leggauss(200)
+    nodes = 0.25 * np.pi * (gl_x + 1.0)
+    weights = 0.25 * np.pi * gl_w
+    lo = np.full(k.size, float(ndtri(0.5 + 0.5 * p)))     # the k = 0 value: 1-D Gaussian
+    hi = np.full(k.size, math.sqrt(-2.0 * math.log1p(-p)) * 1.0001)  # circular: k = 1
+    kk = k[1:]
+    a, b = lo[1:].copy(), hi[1:].copy()
+    for _ in range(48):                                     # bisection to ~1e-14
+        mid = 0.5 * (a + b)
+        below = _prob_within(mid, kk, nodes, weights) < p
+        a = np.where(below, mid, a)
+        b = np.where(below, b, mid)
+    f = np.concatenate([lo[:1], 0.5 * (a + b)])
+    return k, f
+
+
+def cep_from_axes(semi_major, semi_minor, p: float = 0.9) -> np.ndarray:
+    """Vectorised CEP (m): radius of the circle about the mean holding probability p.
+
+    Exact for a 2-D Gaussian with the given 1-sigma semi-axes (m), from a table of
+    ``CEP / semi_major`` against ``k = semi_minor / semi_major`` (Gauss-Legendre quadrature,
+    cubic interpolation; relative error < 1e-9).  For k < 0.01 the ratio equals the 1-D
+    value ``Phi^-1((1 + p) / 2)`` to 1e-15.  NaN in, NaN out.
+    """
+    from scipy.interpolate import CubicSpline
+
+    if not 0 < p < 1:
+        raise ValueError(f"p must be in (0, 1), got {p}")
+    a, b = np.broadcast_arrays(np.asarray(semi_major, float), np.asarray(semi_minor, float))
+    hi, lo = np.maximum(a, b), np.minimum(a, b)
+    k_tab, f_tab = _cep_table(float(p))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        k = np.where(hi > 0, lo / hi, 1.0)
+    spline = CubicSpline(k_tab[1:], f_tab[1:])
+    kc = np.clip(np.nan_to_num(k, nan=1.0), 0.0, 1.0)
+    ratio = np.where(kc < 0.01, f_tab[0], spline(np.maximum(kc, 0.01)))
+    out = hi * ratio
+    return np.where(np.isfinite(a) & np.isfinite(b), out, np.nan)
+
+
+def summarize(bounds: Bounds, sensor: SensorModel | None = None,
+              mask: bool = True) -> dict[str, np.ndarray]:
+    """Per-position figures of a :class:`Bounds` (the single-heading bands).
+
+    ``mask=False`` keeps the figures of unobservable positions (e.g. the long axis of the
+    ellipse along a ridge, up to the regularisation's UNOBSERVABLE_SIGMA).
+
+    Returns
+    -------
+    dict of (N,) arrays: ``sigma_h`` sqrt(Cxx + Cyy), ``cep90``, ``semi_major``,
+    ``semi_minor`` (m), ``orientation`` (deg CCW from grid east, (-90, 90]), ``sigma_z`` (m),
+    ``n_rays`` (float), ``observable`` (bool).  With ``mask``, every figure is NaN where
+    not observable (module docstring) except ``n_rays``.
+    """
+    sensor = default_sensor() if sensor is None else sensor
+    C = bounds.covariance
+    smaj, smin, ang = ellipse_axes(C)
+    with np.errstate(invalid="ignore"):
+        obs = ((bounds.n_rays >= sensor.min_rays) & np.isfinite(smaj)
+               & (smaj <= sensor.max_horizontal_sigma))
+        sig_h = np.sqrt(C[:, 0, 0] + C[:, 1, 1])
+        sig_z = np.sqrt(C[:, 2, 2])
+    out = {
+        "sigma_h": sig_h,
+        "cep90": cep_from_axes(smaj, smin, 0.9),
+        "semi_major": smaj,
+        "semi_minor": smin,
+        "orientation": np.degrees(ang),
+        "sigma_z": sig_z,
+    }
+    if mask:
+        out = {k: np.where(obs, v, np.nan) for k, v in out.items()}
+    out["n_rays"] = bounds.n_rays.astype(float)
+    out["observable"] = obs
+    return out
+
+
+def _reduce_headings(per: list[dict[str, np.ndarray]], headings: np.ndarray) -> dict:
+    """Worst (largest sigma_h; unobservable counts as worst) and mean over headings."""
+    sh = np.stack([d["sigma_h"] for d in per], axis=1)                 # (N, H)
+    bad = ~np.isfinite(sh)
+    worst = np.argmax(np.where(bad, np.inf, sh), axis=1)
+    rows = np.arange(sh.shape[0])
+    out = {k: np.stack([d[k] for d in per], axis=1)[rows, worst]
+           for k in ("sigma_h", "cep90", "semi_major", "semi_minor", "orientation", "sigma_z")}
+    out["n_rays"] = np.min(np.stack([d["n_rays"] for d in per], axis=1), axis=1)
+    cep = np.stack([d["cep90"] for d in per], axis=1)
+    n_obs = np.count_nonzero(~bad, axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out["sigma_h_mean"] = np.where(n_obs > 0, np.nansum(sh, axis=1) / n_obs, np.nan)
+        out["cep90_mean"] = np.where(n_obs > 0, np.nansum(cep, axis=1) / n_obs, np.nan)
+    out["worst_heading"] = np.degrees(headings[worst]) % 360.0
+    out["observable_fraction"] = n_obs / sh.shape[1]
+    on_map = np.stack([np.isfinite(d["n_rays"]) for d in per], axis=1).all(axis=1)
+    out["worst_heading"] = np.where(on_map, out["worst_heading"], np.nan)
+    out["observable"] = n_obs == sh.shape[1]
+    return out
+
+
+# ----------------------------------------------------------------------------- lattice
+def lattice_axes(bmap: BathymetryMap, step: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """Lattice node axes: every ``step``-th map node in x and y, starting at the first.
+
+    A GeoTIFF written on these axes has its pixel centres at the lattice positions; for
+    ``step = 1`` its georeferencing equals the map's.
+    """
+    if isinstance(step, bool) or int(step) != step or step < 1:
+        raise ValueError(f"step must be an integer >= 1 (map cells), got {step!r}")
+    step = int(step)
+    x, y = bmap.x[::step], bmap.y[::step]
+    if x.size < 2 or y.size < 2:
+        raise ValueError(f"step {step} leaves a lattice of {x.size} x {y.size} nodes on a "
+                         f"{bmap.shape[1]} x {bmap.shape[0]} map; need at least 2 x 2")
+    return x, y
+
+
+@dataclass(frozen=True)
+class InfoMap:
+    """A fix-ability map on a lattice of the bathymetry map's nodes.
+
+    Attributes
+    ----------
+    x : (nx,) ndarray, lattice eastings (m), map frame
+    y : (ny,) ndarray, lattice northings (m)
+    bands : (nb, ny, nx) ndarray, ``bands[b, j, i]`` at ``(x[i], y[j])``; names below
+    names : tuple of str, SINGLE_HEADING_BANDS or ALL_HEADINGS_BANDS
+    headings : (H,) ndarray, rad, the headings evaluated (clockwise from north)
+    altitude : float, m above the seafloor
+    elapsed : float, s of computation
+    """
+
+    x: np.ndarray
+    y: np.ndarray
+    bands: np.ndarray
+    names: tuple[str, ...]
+    headings: np.ndarray
+    altitude: float
+    elapsed: float = 0.0
+
+    def band(self, name: str) -> np.ndarray:
+        """(ny, nx) band by name."""
+        try:
+            return self.bands[self.names.index(name)]
+        except ValueError:
+            raise ValueError(f"no band {name!r}; bands are {self.names}") from None
+
+    @property
+    def descriptions(self) -> tuple[str, ...]:
+        """GeoTIFF band descriptions."""
+        multi = self.headings.size > 1
+        worst = {"sigma_h", "cep90", "semi_major", "semi_minor", "orientation", "sigma_z"}
+        out = []
+        for n in self.names:
+            d = BAND_DESCRIPTIONS[n]
+            if multi and n in worst:
+                d = "worst heading: " + d
+            if multi and n == "n_rays":
+                d = "minimum over headings: " + d
+            out.append(f"{n}: {d}")
+        return tuple(out)
+
+
+def infomap(bmap: BathymetryMap, altitude: float, headings=0.0,
+            sensor: SensorModel | None = None, *, step: int = 1, pitch: float = 0.0,
+            roll: float = 0.0, chunk_rays: int = DEFAULT_CHUNK_RAYS,
+            progress: Callable[[int], Any] | None = None) -> InfoMap:
+    """The predicted fix bound on a lattice of map nodes, vehicle at ``altitude``.
+
+    Parameters
+    ----------
+    bmap : BathymetryMap
+    altitude : float, m above the seafloor (z = spline elevation + altitude)
+    headings : float or (H,) array, rad (clockwise from north); with more than one the map
+        holds the worst heading's figures and means over headings (ALL_HEADINGS_BANDS)
+    sensor : SensorModel, default :func:`default_sensor`
+    step : lattice step in map nodes (1 = every node)
+    pitch, roll : rad, paper sign (level by default)
+    chunk_rays : rays per batched ray cast
+    progress : optional callable, called with the number of position-headings finished
+
+    Returns
+    -------
+    InfoMap
+    """
+    import time
+
+    t0 = time.perf_counter()
+    sensor = default_sensor() if sensor is None else sensor
+    a = float(altitude)
+    if not (math.isfinite(a) and a > 0):
+        raise ValueError(f"altitude must be finite and > 0 (m), got {altitude!r}")
+    hs = np.atleast_1d(np.asarray(headings, dtype=float)).reshape(-1)
+    if hs.size < 1 or not np.all(np.isfinite(hs)):
+        raise ValueError(f"headings must be finite, got {headings!r}")
+    x, y = lattice_axes(bmap, step)
+    xx, yy = np.meshgrid(x, y)
+    pos = positions_at_altitude(bmap, xx.ravel(), yy.ravel(), a)
+    good = np.isfinite(pos).all(axis=1)
+    eta = np.zeros(pos.shape[0])
+    eta[good] = _etas(bmap, sensor, pos[good, 0], pos[good, 1], None)
+    names = SINGLE_HEADING_BANDS if hs.size == 1 else ALL_HEADINGS_BANDS
+    bands = np.full((len(names), pos.shape[0]), np.nan)
+    chunk = max(1, int(chunk_rays) // sensor.n_rays)
+    idx = np.flatnonzero(good)
+    for s in range(0, idx.size, chunk):
+        sel = idx[s:s + chunk]
+        per = []
+        for h in hs:
+            R = _body_to_map(h, pitch, roll, eta[sel])
+            J, cnt, _ = _information(bmap, pos[sel], R, sensor)
+            per.append(summarize(Bounds(_invert(J), cnt), sensor))
+            if progress is not None:
+                progress(int(sel.size))
+        res = per[0] if hs.size == 1 else _reduce_headings(per, hs)
+        for b, name in enumerate(names):
+            bands[b, sel] = res[name]
+    if progress is not None and idx.size < pos.shape[0]:
+        progress(int((pos.shape[0] - idx.size) * hs.size))
+    bands = bands.reshape(len(names), y.size, x.size)
+    return InfoMap(x=x, y=y, bands=bands, names=names, headings=hs, altitude=a,
+                   elapsed=time.perf_counter() - t0)
+
+
+# ----------------------------------------------------------------------------- pings
+def sensor_ping(sensor: SensorModel, ranges, altitude, heading: float, *, eta: float = 0.0,
+                pitch: float = 0.0, roll: float = 0.0, z: float | None = None) -> Ping:
+    """An estimator :class:`~bathy_fix.core.estimator.Ping` of this sensor's rays.
+
+    Parameters
+    ----------
+    ranges : (B,) measured sonar ranges (m), NaN = none
+    altitude : DVL altitude (m) or None (ignored when the sensor has no DVL)
+    heading, pitch, roll : rad, paper attitude (heading true unless grid-referenced)
+    eta : grid convergence (rad) at the vehicle; ignored for grid-referenced headings
+    z : depth-sensor z (m, map frame) when the sensor has one
+    """
+    q = quat_from_hpr(float(heading), float(pitch), float(roll))
+    e = 0.0 if sensor.heading_reference == "grid" else float(eta)
+    return ping_from_beams(
+        sensor.beams, ranges, mount_xyz=sensor.sonar_mount_xyz,
+        mount_rotation=sensor.sonar_mount_rotation, attitude_q=q, eta=e,
+        range_cv=sensor.range_cv, range_sigma_min=sensor.range_sigma_min,
+        altitude=altitude if sensor.dvl else None, dvl_mount_xyz=sensor.dvl_mount_xyz,
+        dvl_sigma=sensor.dvl_sigma, z=z if sensor.depth_sigma is not None else None,
+        z_sigma=sensor.depth_sigma if sensor.depth_sigma is not None else 0.1)
+
+
+def predicted_ping(bmap: BathymetryMap, position, heading: float,
+                   sensor: SensorModel | None = None, *, pitch: float = 0.0,
+                   roll: float = 0.0, eta: float | None = None) -> Ping:
+    """The noise-free ping the sensor would record at ``position`` (ranges = predictions).
+
+    ``estimator.crlb(bmap, predicted_ping(...), position, noise=sensor.noise,
+    min_cos_incidence=sensor.min_cos_incidence, max_range=sensor.max_range)`` equals
+    :func:`bounds_at` there; a cross-check and a start for Monte Carlo studies.
+    """
+    sensor = default_sensor() if sensor is None else sensor
+    p = _as_positions(position)[0]
+    if not np.all(np.isfinite(p)):
+        raise ValueError(f"position must be finite, got {position!r}")
+    e = float(_etas(bmap, sensor, p[:1], p[1:2], eta)[0])
+    R = _body_to_map(heading, pitch, roll, e)
+    _, _, t = _information(bmap, p[None, :], R, sensor)
+    t = t[0]
+    b = sensor.beams.shape[0]
+    return sensor_ping(sensor, t[:b], t[b] if sensor.dvl else None, heading, eta=e,
+                       pitch=pitch, roll=roll, z=p[2])
+
+
+# ----------------------------------------------------------------------------- routes
+def route_samples(waypoints, spacing: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Points every ``spacing`` metres along a polyline, plus every waypoint.
+
+    Parameters
+    ----------
+    waypoints : (W, 2) array, map-frame (x, y) (m), W >= 2, consecutive points distinct
+    spacing : float, m, > 0
+
+    Returns
+    -------
+    distance : (S,) ndarray, along-track distance (m), ascending, 0 .. route length
+    xy : (S, 2) ndarray, sample positions (m)
+    leg : (S,) int ndarray, index of the leg (waypoint i -> i + 1) of each sample; a sample
+        at a waypoint belongs to the leg that starts there (the last one to the last leg)
+    """
+    w = np.asarray(waypoints, dtype=float)
+    if w.ndim != 2 or w.shape[1] != 2 or w.shape[0] < 2:
+        raise ValueError(f"waypoints must have shape (W, 2) with W >= 2, got {w.shape}")
+    if not np.all(np.isfinite(w)):
+        raise ValueError("waypoints must be finite")
+    if not (math.isfinite(spacing) and spacing > 0):
+        raise ValueError(f"spacing must be > 0 (m), got {spacing!r}")
+    seg = np.hypot(*np.diff(w, axis=0).T)
+    if np.any(seg <= 0):
+        i = int(np.flatnonzero(seg <= 0)[0])
+        raise ValueError(f"waypoints {i} and {i + 1} coincide ({w[i].tolist()})")
+    cum = np.concatenate([[0.0], np.cumsum(seg)])
+    d = np.unique(np.concatenate([np.arange(0.0, cum[-1], spacing), cum]))
+    leg = np.clip(np.searchsorted(cum, d, side="right") - 1, 0, seg.size - 1)
+    f = (d - cum[leg]) / seg[leg]
+    xy = w[leg] + f[:, None] * (w[leg + 1] - w[leg])
+    return d, xy, leg
+
+
+class RouteBounds(NamedTuple):
+    """Predicted fix quality along a route (all arrays (S,)).
+
+    Attributes
+    ----------
+    distance : along-track distance (m);  x, y, z : sample positions (m, map frame)
+    altitude : m above the seafloor;  heading : rad, true (or grid), clockwise from north
+    leg : index of the route leg
+    sigma_h, cep90, semi_major, semi_minor, sigma_z : m, NaN = unobservable
+    orientation : deg CCW from grid east;  n_rays : usable rays
+    worth_fixing : bool, observable and sigma_h <= worth_sigma
+    worth_sigma : float, the threshold used (m)
+    """
+
+    distance: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    z: np.ndarray
+    altitude: np.ndarray
+    heading: np.ndarray
+    leg: np.ndarray
+    sigma_h: np.ndarray
+    cep90: np.ndarray
+    semi_major: np.ndarray
+    semi_minor: np.ndarray
+    orientation: np.ndarray
+    sigma_z: np.ndarray
+    n_rays: np.ndarray
+    worth_fixing: np.ndarray
+    worth_sigma: float
+
+
+def evaluate_route(bmap: BathymetryMap, waypoints, altitude, *, spacing: float = 5.0,
+                   headings=None, sensor: SensorModel | None = None,
+                   worth_sigma: float = 3.0, pitch: float = 0.0, roll: float = 0.0,
+                   chunk_rays: int = DEFAULT_CHUNK_RAYS) -> RouteBounds:
+    """Predicted one-ping fix bound along a planned route, and where fixes are worth it.
+
+    Parameters
+    ----------
+    bmap : BathymetryMap
+    waypoints : (W, 2) array, map-frame (x, y) (m)
+    altitude : float or (W,) array, m above the seafloor at each waypoint (linear between)
+    spacing : m between samples (every waypoint is sampled too)
+    headings : None, float or (W,) array, rad, paper heading of the leg starting at each
+        waypoint (the last entry is unused); NaN entries (or None) mean "along the leg": the
+        vehicle points along the leg's grid bearing (for true-north headings the heading is
+        that bearing minus the grid convergence)
+    sensor : SensorModel, default :func:`default_sensor`
+    worth_sigma : m; samples with an observable sigma_h at or below it are worth fixing
+    pitch, roll : rad, paper sign
+
+    Returns
+    -------
+    RouteBounds
+    """
+    sensor = default_sensor() if sensor is None else sensor
+    if not (math.isfinite(worth_sigma) and worth_sigma > 0):
+        raise ValueError(f"worth_sigma must be > 0 (m), got {worth_sigma!r}")
+    w = np.asarray(waypoints, dtype=float)
+    dist, xy, leg = route_samples(w, spacing)
+    nw = w.shape[0]
+    alt_w = np.broadcast_to(np.asarray(altitude, dtype=float), (nw,)) \
+        if np.ndim(altitude) == 0 else np.asarray(altitude, dtype=float)
+    if alt_w.shape != (nw,) or not np.all(np.isfinite(alt_w) & (alt_w > 0)):
+        raise ValueError(f"altitude must be > 0 (m), a scalar or one per waypoint ({nw}), "
+                         f"got {altitude!r}")
+    cum = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(w, axis=0).T))])
+    alt = np.interp(dist, cum, alt_w)
+    if headings is None:
+        hw = np.full(nw, np.nan)
+    else:
+        hw = np.broadcast_to(np.asarray(headings, dtype=float), (nw,)) \
+            if np.ndim(headings) == 0 else np.asarray(headings, dtype=float)
+        if hw.shape != (nw,):
+            raise ValueError(f"headings must be a scalar or one per waypoint ({nw}), "
+                             f"got shape {np.shape(headings)}")
+    pos = positions_at_altitude(bmap, xy[:, 0], xy[:, 1], alt)
+    good = np.isfinite(pos).all(axis=1)
+    eta = np.zeros(dist.size)
+    eta[good] = _etas(bmap, sensor, pos[good, 0], pos[good, 1], None)
+    d = np.diff(w, axis=0)
+    bearing = np.arctan2(d[:, 0], d[:, 1])[leg]            # grid bearing of each leg
+    along = bearing - (eta if sensor.heading_reference == "true_north" else 0.0)
+    given = hw[leg]
+    heading = np.where(np.isfinite(given), given, along) % (2 * np.pi)
+    b = bounds_at(bmap, pos, heading, sensor, pitch=pitch, roll=roll, eta=eta,
+                  chunk_rays=chunk_rays)
+    s = summarize(b, sensor)
+    worth = s["observable"] & (s["sigma_h"] <= worth_sigma)
+    return RouteBounds(distance=dist, x=xy[:, 0], y=xy[:, 1], z=pos[:, 2], altitude=alt,
+                       heading=heading, leg=leg, sigma_h=s["sigma_h"], cep90=s["cep90"],
+                       semi_major=s["semi_major"], semi_minor=s["semi_minor"],
+                       orientation=s["orientation"], sigma_z=s["sigma_z"],
+                       n_rays=b.n_rays, worth_fixing=worth, worth_sigma=float(worth_sigma))
