@@ -1,0 +1,646 @@
+"""Tests of bathy_fix.core.estimator: the single-ping ML fix, its CRLB, statuses, bad input.
+
+Pings use the paper's configuration (DESIGN.md 4): a forward-looking cone of 48 beams at 15 deg
+depression over a 120 deg fan (2.5 deg spacing), range sigma = 0.05 * range, the DVL altitude
+as a ray straight down with sigma = 0.1 m, the vehicle 20 m above the seafloor, 5 m maps.
+Noise is drawn from the model under test; sigmas are taken from the MEASURED ranges, as the
+estimator's users must.  Every random draw is seeded.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from scipy import stats
+
+from bathy_fix.core import frames, terrain
+from bathy_fix.core.bathymetry import BathymetryMap
+from bathy_fix.core.estimator import (STATUSES, UNOBSERVABLE_SIGMA, FixConfig, Ping, cep, crlb,
+                                      error_ellipse, estimate_fix, fisher_information,
+                                      ping_from_beams, range_sigmas)
+
+REPO = Path(__file__).resolve().parents[2]
+N_BEAMS = 48
+BEAMS = frames.cone_beams(np.radians(-15.0), np.radians(np.arange(N_BEAMS) * 2.5 - 58.75))
+CV = 0.05
+DVL_SIGMA = 0.1
+ALTITUDE = 20.0
+GATE_3D = float(stats.chi2.ppf(0.999, 3))  # 16.27
+CENTRE = (150.0, 350.0, 150.0, 350.0)  # interior of the 500 m test maps: beams stay on them
+
+
+# ----------------------------------------------------------------------------- helpers
+def _map(t: terrain.Terrain) -> BathymetryMap:
+    return BathymetryMap.from_grid(t.x, t.y, t.z)
+
+
+def geometry(heading: float, pitch: float = 0.0, roll: float = 0.0) -> Ping:
+    """Template ping (48 sonar rays + DVL) for an attitude; its ranges are dummies."""
+    q = frames.quat_from_hpr(heading, pitch, roll)
+    return ping_from_beams(BEAMS, np.ones(N_BEAMS), mount_xyz=[0.0, 0.0, 0.0],
+                           mount_rotation=np.eye(3), attitude_q=q, altitude=1.0)
+
+
+def make_ping(m: BathymetryMap, truth, rng, noise: str = "gaussian", noise_free: bool = False,
+              heading: float | None = None) -> tuple[Ping, np.ndarray]:
+    """A ping at ``truth`` with noise from ``noise``; returns (ping, true ranges)."""
+    if heading is None:
+        heading = rng.uniform(0.0, 2.0 * np.pi)
+    g = geometry(heading)
+    truth = np.asarray(truth, dtype=float)
+    t = m.raycast(truth[None, :] + g.offsets, g.directions).t
+    sig = np.append(CV * t[:N_BEAMS], DVL_SIGMA)
+    if noise_free:
+        d = t.copy()
+    elif noise == "gaussian":
+        d = t + sig * rng.standard_normal(t.size)
+    else:
+        d = t + rng.laplace(0.0, sig / math.sqrt(2.0))
+    sigmas = np.append(range_sigmas(d[:N_BEAMS], CV), DVL_SIGMA)
+    return Ping(g.offsets, g.directions, d, sigmas, g.kinds), t
+
+
+def positions(m: BathymetryMap, rng, n: int, bounds=CENTRE) -> np.ndarray:
+    xmin, xmax, ymin, ymax = bounds
+    x = rng.uniform(xmin, xmax, n)
+    y = rng.uniform(ymin, ymax, n)
+    return np.column_stack([x, y, m.elevation(x, y) + ALTITUDE])
+
+
+def horizontal_offset(rng, lo: float = 2.0, hi: float = 3.0, dz: float = 0.3) -> np.ndarray:
+    a = rng.uniform(0.0, 2.0 * np.pi)
+    r = rng.uniform(lo, hi)
+    return np.array([r * math.cos(a), r * math.sin(a), dz])
+
+
+def maha2(e, cov) -> float:
+    e = np.asarray(e, dtype=float)
+    return float(e @ np.linalg.solve(cov, e))
+
+
+def assert_cov_valid(cov):
+    cov = np.asarray(cov)
+    assert cov.shape == (3, 3)
+    assert np.all(np.isfinite(cov))
+    np.testing.assert_allclose(cov, cov.T, rtol=0, atol=1e-12 * max(1.0, np.abs(cov).max()))
+    assert np.linalg.eigvalsh(cov).min() > 0
+
+
+# ----------------------------------------------------------------------------- maps
+@pytest.fixture(scope="module")
+def rough_map():
+    """Rocky fractal relief, 2 m RMS (500 m x 500 m at 5 m)."""
+    return _map(terrain.rough(seed=3, relief_m=2.0))
+
+
+@pytest.fixture(scope="module")
+def bowl_map():
+    """A biquadratic bowl: the quadratic spline reproduces it exactly."""
+    return _map(terrain.biquadratic([[-20.0, 0.0, 2e-3], [0.0, 5e-4, 0.0], [1.5e-3, 0.0, 0.0]]))
+
+
+@pytest.fixture(scope="module")
+def hills_map():
+    """A smooth, non-periodic hill field (several metres of relief over ~100 m)."""
+    x, y = terrain.grid_axes((500.0, 500.0), 5.0)
+    X, Y = np.meshgrid(x, y)
+    z = (-20.0 + 4.0 * np.sin(2 * np.pi * X / 170 + 0.3) * np.sin(2 * np.pi * Y / 130 + 1.1)
+         + 3.0 * np.sin(2 * np.pi * (X + 0.6 * Y) / 110)
+         + 2.0 * np.cos(2 * np.pi * (0.7 * X - Y) / 90 + 0.5))
+    return BathymetryMap.from_grid(x, y, z)
+
+
+@pytest.fixture(scope="module")
+def flat_map():
+    return _map(terrain.flat(-20.0))
+
+
+@pytest.fixture(scope="module")
+def demo_map():
+    return BathymetryMap.from_file(REPO / "maps" / "demo_bay.tif")
+
+
+# ----------------------------------------------------------------------------- exactness
+@pytest.mark.parametrize("which", ["rough_map", "bowl_map"])
+def test_noise_free_ping_recovers_truth(which, request):
+    """Noise-free ranges: local refinement from 2-3 m off lands on the truth to 1e-6 m."""
+    m = request.getfixturevalue(which)
+    rng = np.random.default_rng(20)
+    for truth in positions(m, rng, 8):
+        ping, _ = make_ping(m, truth, rng, noise_free=True)
+        fix = estimate_fix(m, ping, truth + horizontal_offset(rng))
+        err = np.abs(fix.position - truth).max()
+        assert err < 1e-6, (which, truth, fix.position - truth, fix.status, fix.message)
+        assert fix.ok, fix.message
+        assert abs(fix.loglik) < 1e-9
+
+
+def test_noise_free_truth_is_a_fixed_point_with_a_grazing_ray(rough_map):
+    """Started AT the truth of a noise-free ping, the estimate must stay there.
+
+    On rough relief a beam can meet the seafloor at the truth with cos(incidence) below
+    ``min_cos_incidence`` (0.05).  The likelihood then counts that measured ray as a miss
+    (``beam_loglik_floor`` = -8) at the truth, so a nearby point where the ray is not grazing
+    scores better than the truth itself and the estimator walks away from an exact answer
+    (measured 0.02-0.7 m, i.e. up to 0.7 sigma).  With min_cos_incidence=0 the same pings are
+    recovered to 1e-7 m.
+    """
+    m = rough_map
+    rng = np.random.default_rng(7)
+    found = 0
+    for truth in positions(m, rng, 60):
+        heading = rng.uniform(0.0, 2.0 * np.pi)
+        g = geometry(heading)
+        h = m.raycast(truth[None, :] + g.offsets, g.directions)
+        if not np.nanmin(h.cos_incidence) < 0.05:
+            continue
+        found += 1
+        ping, _ = make_ping(m, truth, rng, noise_free=True, heading=heading)
+        fix = estimate_fix(m, ping, truth)
+        assert np.abs(fix.position - truth).max() < 1e-6, (
+            f"truth {truth.tolist()} heading {heading:.4f}: moved by "
+            f"{(fix.position - truth).tolist()} (status {fix.status})")
+        if found == 3:
+            break
+    assert found >= 1
+
+
+# ----------------------------------------------------------------------------- LM vs CG
+def test_lm_and_cg_agree_noise_free(hills_map, bowl_map):
+    rng = np.random.default_rng(3)
+    cfg_cg = FixConfig(method="cg")
+    for m in (hills_map, bowl_map):
+        for truth in positions(m, rng, 3):
+            ping, _ = make_ping(m, truth, rng, noise_free=True)
+            start = truth + horizontal_offset(rng, 1.5, 2.5, 0.2)
+            a = estimate_fix(m, ping, start)
+            b = estimate_fix(m, ping, start, config=cfg_cg)
+            assert a.ok and b.ok, (a.message, b.message)
+            d = b.position - a.position
+            assert math.sqrt(maha2(d, a.covariance)) < 0.05, (d, a.sigmas)
+
+
+def test_lm_and_cg_agree_noisy(hills_map):
+    """Same noisy ping, same start: LM and CG within 0.05 sigma (Mahalanobis).
+
+    Measured: CG (the paper's stop, L changing < 0.01 %) ends 0.03-0.26 sigma short of the
+    maximum that LM and scipy's least_squares both find; its log-likelihood is 0.001-0.04
+    below LM's on every ping.
+    """
+    m = hills_map
+    rng = np.random.default_rng(4)
+    cfg_cg = FixConfig(method="cg")
+    worst = []
+    for truth in positions(m, rng, 5):
+        ping, _ = make_ping(m, truth, rng)
+        start = truth + horizontal_offset(rng, 1.5, 2.5, 0.2)
+        a = estimate_fix(m, ping, start)
+        b = estimate_fix(m, ping, start, config=cfg_cg)
+        d = b.position - a.position
+        worst.append((math.sqrt(maha2(d, a.covariance)), a.loglik - b.loglik))
+    assert max(w[0] for w in worst) < 0.05, worst
+
+
+def test_z_grid_variant(hills_map):
+    """The paper's z-grid variant: noise-free it lands on the truth to within its z step; with
+    noise it agrees with free LM within a fraction of a sigma."""
+    m = hills_map
+    rng = np.random.default_rng(5)
+    cfg = FixConfig(z_grid=(1.0, 0.05))
+    for truth in positions(m, rng, 2):
+        ping, _ = make_ping(m, truth, rng, noise_free=True)
+        start = truth + horizontal_offset(rng, 1.5, 2.5, 0.02)
+        f = estimate_fix(m, ping, start, config=cfg)
+        assert f.ok, f.message
+        assert abs(f.position[2] - truth[2]) <= 0.025 + 1e-6
+        assert math.sqrt(maha2((f.position - truth)[:2], f.covariance[:2, :2])) < 0.5
+    for truth in positions(m, rng, 3):
+        ping, _ = make_ping(m, truth, rng)
+        start = truth + horizontal_offset(rng, 1.5, 2.5, 0.0)
+        a = estimate_fix(m, ping, start)
+        b = estimate_fix(m, ping, start, config=cfg)
+        assert b.ok, b.message
+        assert math.sqrt(maha2(b.position - a.position, a.covariance)) < 0.5
+
+
+# ----------------------------------------------------------------------------- search
+def test_search_from_141m_recovers_truth(demo_map):
+    """The paper's 141 m-off start (100 m east and north), with a prior covariance whose 3 sigma
+    covers it, on the demo map's rough region: ok and within the 2-sigma ellipse."""
+    m = demo_map
+    rng = np.random.default_rng(141)
+    reg = terrain.DEMO_REGIONS["rough"]
+    xmin, xmax, ymin, ymax = reg.bounds
+    prior_cov = np.diag([50.0**2, 50.0**2, 4.0])
+    truths = positions(m, rng, 3, (xmin + 100, xmax - 100, ymin + 100, ymax - 100))
+    # first ping noise-free: the search must find the exact global maximum
+    for k, truth in enumerate(truths):
+        ping, _ = make_ping(m, truth, rng, noise_free=(k == 0))
+        start = truth + np.array([-100.0, -100.0, 0.0])
+        fix = estimate_fix(m, ping, start, prior_cov)
+        assert fix.ok, fix.message
+        e = fix.position - truth
+        if k == 0:
+            assert np.abs(e).max() < 1e-6, e
+        else:
+            assert maha2(e[:2], fix.covariance[:2, :2]) <= 4.0, (e, fix.sigmas)
+            assert maha2(e, fix.covariance) <= GATE_3D
+
+
+# ----------------------------------------------------------------------------- unobservable
+def test_flat_seafloor_is_never_ok(flat_map, demo_map):
+    rng = np.random.default_rng(8)
+    m = flat_map
+    for truth in positions(m, rng, 2):
+        ping, _ = make_ping(m, truth, rng)
+        for cov in (None, np.diag([30.0**2, 30.0**2, 4.0])):
+            fix = estimate_fix(m, ping, truth + horizontal_offset(rng), cov)
+            assert not fix.ok
+            assert fix.status == "unobservable", fix.message
+            assert_cov_valid(fix.covariance)
+            assert fix.sigmas[2] < 0.5  # z is still fixed by the DVL and the cone
+            assert fix.sigmas[:2].max() > 100.0
+    # the demo map's sandy plain (3 cm roughness): no horizontal fix there either
+    m = demo_map
+    xmin, xmax, ymin, ymax = terrain.DEMO_REGIONS["flat"].bounds
+    for truth in positions(m, rng, 3, (xmin + 100, xmax - 100, ymin + 100, ymax - 100)):
+        ping, _ = make_ping(m, truth, rng)
+        fix = estimate_fix(m, ping, truth + horizontal_offset(rng))
+        assert not fix.ok, (fix.status, fix.sigmas)
+        assert fix.status == "unobservable"
+        assert_cov_valid(fix.covariance)
+
+
+def test_crlb_on_flat_is_finite_and_large(flat_map):
+    rng = np.random.default_rng(9)
+    truth = positions(flat_map, rng, 1)[0]
+    ping, _ = make_ping(flat_map, truth, rng)
+    c = crlb(flat_map, ping, truth)
+    assert_cov_valid(c)
+    assert np.sqrt(np.diag(c))[:2].min() > 0.5 * UNOBSERVABLE_SIGMA
+    assert np.sqrt(c[2, 2]) < 0.2
+
+
+# ----------------------------------------------------------------------------- periodic terrain
+def test_periodic_ridges_are_not_a_confident_fix():
+    """Ridges (50 m wavelength, crests at 30 deg), the search covering ~5 periods across them:
+    across the crests every wavelength fits equally well, along them nothing is observable.
+    The verdict must be unobservable or ambiguous, never ok."""
+    m = _map(terrain.ridges(50.0, 1.5, 30.0, extent=(600.0, 600.0)))
+    rng = np.random.default_rng(10)
+    for truth in positions(m, rng, 2, (250, 350, 250, 350)):
+        ping, _ = make_ping(m, truth, rng)
+        fix = estimate_fix(m, ping, truth + horizontal_offset(rng, 10, 20),
+                           np.diag([40.0**2, 40.0**2, 4.0]))
+        assert fix.status in ("unobservable", "ambiguous"), (fix.status, fix.message)
+        assert_cov_valid(fix.covariance)
+
+
+def test_egg_crate_is_ambiguous_not_ok():
+    """Two perpendicular ridge sets (50 m): every position is locally well observed (a small
+    CRLB) but repeats every 50 m in x and y.  Local refinement from 2 m off is fine; the search
+    over a 40 m-sigma prior must report `ambiguous`, with a rival a multiple of 50 m away."""
+    ext = (600.0, 600.0)
+    a = terrain.ridges(50.0, 1.0, 0.0, extent=ext)
+    b = terrain.ridges(50.0, 1.0, 90.0, extent=ext)
+    m = BathymetryMap.from_grid(a.x, a.y, a.z + b.z + 20.0)
+    rng = np.random.default_rng(11)
+    for truth in positions(m, rng, 2, (250, 350, 250, 350)):
+        ping, _ = make_ping(m, truth, rng)
+        local = estimate_fix(m, ping, truth + horizontal_offset(rng, 1.5, 2.0, 0.0))
+        assert local.ok, local.message
+        assert maha2(local.position - truth, local.covariance) < GATE_3D
+        fix = estimate_fix(m, ping, truth + horizontal_offset(rng, 10, 20),
+                           np.diag([40.0**2, 40.0**2, 4.0]))
+        assert not fix.ok
+        assert fix.status == "ambiguous", fix.message
+        assert fix.runner_up is not None
+        assert fix.runner_up_delta < FixConfig().ambiguity_loglik
+        shift = fix.runner_up[:2] - fix.position[:2]
+        assert np.hypot(*shift) > 40.0
+        assert_cov_valid(fix.covariance)
+
+
+def test_sand_waves_from_141m_never_a_wrong_ok(demo_map):
+    """The demo map's sand waves (45 m wavelength): the search must not call a fix a
+    wavelength away `ok`."""
+    m = demo_map
+    rng = np.random.default_rng(12)
+    xmin, xmax, ymin, ymax = terrain.DEMO_REGIONS["sand_waves"].bounds
+    for truth in positions(m, rng, 2, (xmin + 150, xmax - 150, ymin + 150, ymax - 150)):
+        ping, _ = make_ping(m, truth, rng)
+        fix = estimate_fix(m, ping, truth + np.array([100.0, 100.0, 0.0]),
+                           np.diag([50.0**2, 50.0**2, 4.0]))
+        if fix.ok:
+            assert maha2(fix.position - truth, fix.covariance) < GATE_3D, fix.message
+
+
+# ----------------------------------------------------------------------------- consistency
+@pytest.mark.parametrize("noise", ["gaussian", "laplace"])
+def test_nees_consistent_on_data_from_the_model(hills_map, noise):
+    """NEES of ok local fixes on a smooth hill field, 160 pings of data drawn from the model.
+
+    For 3 dof the NEES mean is 3 (its standard error at 160 pings is ~0.2).  The band
+    [2.4, 4.5] allows for what a single ping cannot avoid: measured-range sigmas bias the fit
+    toward short ranges (forward of the vehicle; ~0.3 on the NEES), and the CRLB at the
+    estimate rather than at the truth.  Measured (this seed): Gaussian 3.4, nothing beyond the
+    99.9 % gate.  Laplace 5.2 with 6 % beyond the gate; an exact L1 optimiser started at the
+    truth gives 4.8-5.0 on the same pings: the Laplace CRLB (weight 2/sigma^2) is asymptotic,
+    and the sample median of n Laplace draws has variance 1.24x (n = 49) to 1.45x (n = 10) the
+    bound, so the reported Laplace covariance is optimistic for one ping.
+    """
+    m = hills_map
+    rng = np.random.default_rng(30 if noise == "gaussian" else 31)
+    cfg = FixConfig(noise=noise)
+    nees = []
+    declined = 0
+    for truth in positions(m, rng, 160):
+        ping, _ = make_ping(m, truth, rng, noise=noise)
+        start = truth + np.array([*rng.normal(0.0, 1.5, 2), 0.0])
+        fix = estimate_fix(m, ping, start, config=cfg)
+        if not fix.ok:
+            declined += 1
+            continue
+        nees.append(maha2(fix.position - truth, fix.covariance))
+    nees = np.array(nees)
+    assert declined <= 8
+    outside = float(np.mean(nees > GATE_3D))
+    assert 2.4 <= nees.mean() <= 4.5, (nees.mean(), np.median(nees), outside)
+    assert outside <= 0.02, (nees.mean(), outside)
+
+
+# ----------------------------------------------------------------------------- the bound
+def test_crlb_is_inverse_of_fisher_information(rough_map):
+    rng = np.random.default_rng(13)
+    for truth in positions(rough_map, rng, 3):
+        ping, _ = make_ping(rough_map, truth, rng)
+        for noise in ("gaussian", "laplace"):
+            J = fisher_information(rough_map, ping, truth, noise=noise)
+            C = crlb(rough_map, ping, truth, noise=noise)
+            np.testing.assert_allclose(C @ J, np.eye(3), atol=1e-6)
+            np.testing.assert_allclose(C, np.linalg.inv(J), rtol=1e-6)
+        np.testing.assert_allclose(fisher_information(rough_map, ping, truth, "laplace"),
+                                   2.0 * fisher_information(rough_map, ping, truth), rtol=1e-12)
+
+
+def test_fisher_information_against_finite_differences(bowl_map, hills_map):
+    """J = sum w_i g_i g_i^T with g_i = dt_i/dp from central differences of the ray caster."""
+    rng = np.random.default_rng(14)
+    for m in (bowl_map, hills_map):
+        truth = positions(m, rng, 1)[0]
+        ping, _ = make_ping(m, truth, rng)
+        h = 1e-4
+        G = np.zeros((ping.n_rays, 3))
+        for k in range(3):
+            dp = np.zeros(3)
+            dp[k] = h
+            tp = m.raycast(truth + dp + ping.offsets, ping.directions).t
+            tm = m.raycast(truth - dp + ping.offsets, ping.directions).t
+            G[:, k] = (tp - tm) / (2 * h)
+        assert np.all(np.isfinite(G))
+        w = 1.0 / ping.sigmas**2
+        J_fd = (G * w[:, None]).T @ G
+        J = fisher_information(m, ping, truth)
+        np.testing.assert_allclose(J, J_fd, rtol=1e-5, atol=1e-8 * np.abs(J).max())
+        # a depth measurement adds 1/z_sigma^2 on z
+        pz = Ping(ping.offsets, ping.directions, ping.ranges, ping.sigmas, ping.kinds,
+                  z=float(truth[2]), z_sigma=0.05)
+        Jz = fisher_information(m, pz, truth)
+        np.testing.assert_allclose(Jz - J, np.diag([0.0, 0.0, 400.0]), atol=1e-6 * 400)
+
+
+def test_fix_covariance_is_crlb_at_the_estimate(rough_map):
+    rng = np.random.default_rng(15)
+    truth = positions(rough_map, rng, 1)[0]
+    ping, _ = make_ping(rough_map, truth, rng)
+    fix = estimate_fix(rough_map, ping, truth + horizontal_offset(rng, 1, 2))
+    assert fix.ok
+    C = crlb(rough_map, ping, fix.position, rays=fix.used)
+    np.testing.assert_allclose(fix.covariance, C, rtol=1e-9)
+
+
+def test_error_ellipse_known_cases():
+    smaj, smin, ang = error_ellipse(np.diag([9.0, 4.0]))
+    assert (smaj, smin) == pytest.approx((3.0, 2.0))
+    assert math.sin(ang) == pytest.approx(0.0, abs=1e-12)
+    th = math.radians(30.0)
+    R = np.array([[math.cos(th), -math.sin(th)], [math.sin(th), math.cos(th)]])
+    c = R @ np.diag([16.0, 1.0]) @ R.T
+    smaj, smin, ang = error_ellipse(c, k=2.0)
+    assert (smaj, smin) == pytest.approx((8.0, 2.0))
+    assert math.tan(ang) == pytest.approx(math.tan(th))  # axis direction, modulo pi
+    # a 3x3 covariance: its x, y block is used
+    c3 = np.diag([9.0, 4.0, 100.0])
+    assert error_ellipse(c3)[:2] == pytest.approx((3.0, 2.0))
+
+
+def test_error_ellipse_monte_carlo():
+    """The k-sigma ellipse holds 1 - exp(-k^2/2) of a 2-D Gaussian."""
+    rng = np.random.default_rng(16)
+    c = np.array([[5.0, 2.0], [2.0, 2.0]])
+    x = rng.multivariate_normal([0.0, 0.0], c, 200_000)
+    for k in (1.0, 2.0):
+        smaj, smin, ang = error_ellipse(c, k)
+        u = x @ np.array([[math.cos(ang), -math.sin(ang)], [math.sin(ang), math.cos(ang)]])
+        inside = np.mean((u[:, 0] / smaj) ** 2 + (u[:, 1] / smin) ** 2 <= 1.0)
+        assert inside == pytest.approx(1 - math.exp(-k * k / 2), abs=0.004)
+
+
+def test_cep_circular_and_monte_carlo():
+    s = 1.7
+    assert cep(np.eye(2) * s * s) == pytest.approx(s * math.sqrt(2 * math.log(10)), rel=1e-6)
+    assert cep(np.eye(2) * s * s, 0.5) == pytest.approx(s * math.sqrt(2 * math.log(2)), rel=1e-6)
+    rng = np.random.default_rng(17)
+    for c in (np.array([[9.0, 2.0], [2.0, 1.0]]), np.diag([100.0, 0.01])):
+        r = cep(c, 0.9)
+        x = rng.multivariate_normal([0.0, 0.0], c, 200_000)
+        assert np.mean(np.hypot(x[:, 0], x[:, 1]) <= r) == pytest.approx(0.9, abs=0.003)
+    assert cep(np.zeros((2, 2))) == 0.0
+    for p in (0.0, 1.0, -0.1, 1.5):
+        with pytest.raises(ValueError, match="p must be"):
+            cep(np.eye(2), p)
+
+
+# ----------------------------------------------------------------------------- bad input
+@pytest.fixture(scope="module")
+def good_ping(rough_map):
+    rng = np.random.default_rng(18)
+    truth = positions(rough_map, rng, 1)[0]
+    ping, _ = make_ping(rough_map, truth, rng)
+    return truth, ping
+
+
+def test_bad_ranges_are_dropped_and_counted(rough_map, good_ping):
+    truth, ping = good_ping
+    r = ping.ranges.copy()
+    bad = {3: np.nan, 10: np.inf, 17: -np.inf, 22: -5.0, 30: 0.0}
+    for i, v in bad.items():
+        r[i] = v
+    p2 = Ping(ping.offsets, ping.directions, r, ping.sigmas, ping.kinds)
+    assert np.count_nonzero(~p2.valid) == len(bad)
+    fix = estimate_fix(rough_map, p2, truth + horizontal_offset(np.random.default_rng(0), 1, 2))
+    assert fix.n_dropped == len(bad)
+    assert not np.any(fix.used[list(bad)])
+    assert fix.ok, fix.message
+    assert maha2(fix.position - truth, fix.covariance) < GATE_3D
+    assert np.all(np.isnan(fix.residuals[list(bad)]))
+
+
+def test_too_few_beams(rough_map, good_ping):
+    truth, ping = good_ping
+    r = np.full(ping.n_rays, np.nan)
+    r[:5] = ping.ranges[:5]
+    fix = estimate_fix(rough_map, Ping(ping.offsets, ping.directions, r, ping.sigmas,
+                                       ping.kinds), truth)
+    assert fix.status == "too_few_beams" and not fix.ok
+    assert fix.n_dropped == ping.n_rays - 5
+    assert_cov_valid(fix.covariance)
+    fix = estimate_fix(rough_map, Ping(ping.offsets, ping.directions,
+                                       np.full(ping.n_rays, np.nan), ping.sigmas), truth,
+                       np.diag([100.0, 100.0, 1.0]))
+    assert fix.status == "too_few_beams"
+    assert_cov_valid(fix.covariance)
+
+
+@pytest.mark.parametrize("value", [0.0, -0.1, np.nan, np.inf])
+def test_bad_sigmas_raise(good_ping, value):
+    _, ping = good_ping
+    s = ping.sigmas.copy()
+    s[4] = value
+    with pytest.raises(ValueError, match="sigmas"):
+        Ping(ping.offsets, ping.directions, ping.ranges, s, ping.kinds)
+
+
+def test_shape_mismatch_raises(good_ping):
+    _, ping = good_ping
+    o, d, r, s, k = ping.offsets, ping.directions, ping.ranges, ping.sigmas, ping.kinds
+    with pytest.raises(ValueError, match="ranges"):
+        Ping(o, d, r[:-1], s, k)
+    with pytest.raises(ValueError, match="sigmas"):
+        Ping(o, d, r, s[:-1], k)
+    with pytest.raises(ValueError, match="offsets"):
+        Ping(o[:-1], d, r, s, k)
+    with pytest.raises(ValueError, match="directions"):
+        Ping(o, d[:, :2], r, s, k)
+    with pytest.raises(ValueError, match="kinds"):
+        Ping(o, d, r, s, k[:-1])
+    with pytest.raises(ValueError, match="unit"):
+        Ping(o, 2.0 * d, r, s, k)
+    with pytest.raises(ValueError, match="finite"):
+        Ping(np.where(np.arange(o.size).reshape(o.shape) == 0, np.nan, o), d, r, s, k)
+    with pytest.raises(ValueError, match="ranges"):
+        ping_from_beams(BEAMS, np.ones(N_BEAMS - 1), mount_xyz=[0, 0, 0],
+                        mount_rotation=np.eye(3), attitude_q=[0, 0, 0, 1])
+    # scalar sigma and one shared offset are accepted and broadcast
+    p = Ping(o[0], d, r, 0.5, k)
+    assert p.offsets.shape == o.shape and p.sigmas.shape == r.shape
+
+
+def test_bad_prior_raises(rough_map, good_ping):
+    truth, ping = good_ping
+    with pytest.raises(ValueError, match="positive definite"):
+        estimate_fix(rough_map, ping, truth, np.diag([1.0, -1.0, 1.0]))
+    with pytest.raises(ValueError, match="positive definite"):
+        estimate_fix(rough_map, ping, truth, np.zeros((3, 3)))
+    with pytest.raises(ValueError, match="positive definite"):
+        estimate_fix(rough_map, ping, truth, np.array([[1.0, 2.0], [2.0, 1.0]]))
+    with pytest.raises(ValueError, match="symmetric"):
+        estimate_fix(rough_map, ping, truth, np.array([[1.0, 0.5, 0], [0, 1.0, 0], [0, 0, 1.0]]))
+    with pytest.raises(ValueError, match="prior_covariance"):
+        estimate_fix(rough_map, ping, truth, np.diag([1.0, np.nan, 1.0]))
+    with pytest.raises(ValueError, match="prior_covariance"):
+        estimate_fix(rough_map, ping, truth, np.eye(4))
+    with pytest.raises(ValueError, match="prior_position"):
+        estimate_fix(rough_map, ping, truth[:2])
+    with pytest.raises(ValueError, match="prior_position"):
+        estimate_fix(rough_map, ping, [np.nan, 0.0, 0.0])
+
+
+def test_prior_off_the_map(rough_map, good_ping):
+    truth, ping = good_ping
+    for p in ([-50.0, 200.0, 0.0], [200.0, 1e6, 0.0]):
+        for cov in (None, np.diag([100.0, 100.0, 1.0])):
+            fix = estimate_fix(rough_map, ping, p, cov)
+            assert fix.status == "off_map" and not fix.ok
+            assert_cov_valid(fix.covariance)
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(noise="l3"), "noise"),
+    (dict(method="bfgs"), "method"),
+    (dict(max_iterations=0), "max_iterations"),
+    (dict(search_sigmas=-1.0), "search_sigmas"),
+    (dict(search_max_candidates=0), "search_max_candidates"),
+    (dict(search_beams=0), "search_beams"),
+    (dict(refine_top=0), "refine_top"),
+    (dict(min_beams=0), "min_beams"),
+    (dict(max_horizontal_sigma=0.0), "max_horizontal_sigma"),
+    (dict(ambiguity_distance=-1.0), "ambiguity_distance"),
+    (dict(max_range=0.0), "max_range"),
+    (dict(search_step=0.0), "search_step"),
+    (dict(fit_alpha=0.0), "fit_alpha"),
+    (dict(fit_alpha=1.0), "fit_alpha"),
+    (dict(min_cos_incidence=1.0), "min_cos_incidence"),
+    (dict(min_cos_incidence=-0.1), "min_cos_incidence"),
+    (dict(max_outlier_fraction=1.0), "max_outlier_fraction"),
+    (dict(outlier_sigma=-1.0), "outlier_sigma"),
+    (dict(ambiguity_loglik=-1.0), "ambiguity_loglik"),
+    (dict(beam_loglik_floor=0.0), "beam_loglik_floor"),
+    (dict(z_grid=(1.0, 0.0)), "z_grid"),
+    (dict(z_grid=(-1.0, 0.1)), "z_grid"),
+    (dict(max_iterations=float("nan")), "max_iterations"),
+])
+def test_fix_config_rejects_invalid_values(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        FixConfig(**kwargs)
+
+
+def test_other_bad_arguments(rough_map, good_ping):
+    truth, ping = good_ping
+    with pytest.raises(ValueError, match="noise"):
+        crlb(rough_map, ping, truth, noise="cauchy")
+    with pytest.raises(ValueError, match="position"):
+        fisher_information(rough_map, ping, truth[:2])
+    with pytest.raises(ValueError, match="cv"):
+        range_sigmas([1.0, 2.0], cv=-0.1)
+    with pytest.raises(ValueError, match="sigma_min"):
+        range_sigmas([1.0, 2.0], sigma_min=0.0)
+    np.testing.assert_allclose(range_sigmas([1.0, 100.0, np.nan]), [0.1, 5.0, 0.1])
+
+
+# ----------------------------------------------------------------------------- invariants
+@pytest.fixture(scope="module")
+def mixed_map():
+    """West third level (unobservable), the rest rocky: every status has somewhere to occur."""
+    t = terrain.rough(seed=4, relief_m=2.0)
+    z = t.z.copy()
+    z[:, : z.shape[1] // 3] = -20.0
+    return BathymetryMap.from_grid(t.x, t.y, z)
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(x=st.floats(-60.0, 560.0), y=st.floats(-60.0, 560.0), heading=st.floats(0.0, 6.283),
+       dx=st.floats(-5.0, 5.0), dy=st.floats(-5.0, 5.0), seed=st.integers(0, 2**16),
+       laplace=st.booleans())
+def test_fix_invariants(mixed_map, x, y, heading, dx, dy, seed, laplace):
+    """For every status: the covariance is finite, symmetric positive definite; ok iff 'ok'."""
+    m = mixed_map
+    rng = np.random.default_rng(seed)
+    z = m.elevation(np.array([x]), np.array([y]))[0]
+    truth = np.array([x, y, (z if np.isfinite(z) else -20.0) + ALTITUDE])
+    ping, _ = make_ping(m, truth, rng, noise="laplace" if laplace else "gaussian",
+                        heading=heading)
+    fix = estimate_fix(m, ping, truth + np.array([dx, dy, 0.0]),
+                       config=FixConfig(noise="laplace" if laplace else "gaussian"))
+    assert fix.status in STATUSES
+    assert fix.ok == (fix.status == "ok")
+    assert_cov_valid(fix.covariance)
+    assert fix.position.shape == (3,)
+    assert fix.n_dropped == np.count_nonzero(~ping.valid)
+    if fix.status != "off_map":
+        assert np.all(np.isfinite(fix.position))
