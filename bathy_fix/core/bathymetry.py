@@ -247,6 +247,12 @@ class BathymetryMap:
         raw = _rc.cast_rays(self.spline, self._cellmax, self._zmax, o, d, tmax)
         return _hits_from_raw(raw, o, d)
 
+    @property
+    def kernel_arrays(self) -> tuple:
+        """(bx, by, mx, my, coef, cellmax, zmax): the arrays compiled kernels walk."""
+        sp = self.spline
+        return sp.bx, sp.by, sp.mx, sp.my, sp.coef, self._cellmax, self._zmax
+
     def raycast_unchecked(self, origins: np.ndarray, directions: np.ndarray,
                           max_range: float = np.inf) -> RayHits:
         """:meth:`raycast` without input checks, for inner loops.

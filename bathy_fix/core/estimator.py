@@ -43,6 +43,7 @@ from typing import NamedTuple
 import numpy as np
 from scipy import stats
 
+from . import likelihood as _lk
 from .bathymetry import BathymetryMap
 
 __all__ = [
@@ -234,13 +235,15 @@ class FixConfig:
         fixed z in ``prior_z +- half_width``
     outlier_sigma : after refinement, rays with |residual| > this many sigmas are dropped
         and the fit repeated (0 disables)
-    max_outlier_fraction : more outliers than this fraction of rays makes the fit bad
+    max_outlier_fraction : more unexplained rays (outliers, or a measured range where the map
+        predicts no usable hit) than this fraction makes the fit bad
     min_beams : fewer usable rays than this gives "too_few_beams"
     min_cos_incidence : rays meeting the seafloor more obliquely (grazing) are unusable
     fit_alpha : significance of the goodness-of-fit test (chi-square / gamma)
     max_horizontal_sigma : CRLB horizontal 1-sigma above this (m) is "unobservable"
-    ambiguity_loglik : a distinct maximum within this many log-likelihood units of the best
-        makes the fix "ambiguous"
+    ambiguity_loglik : a distinct maximum whose log posterior (log-likelihood plus the
+        prior's log density, when a prior covariance is given) is within this of the fix's
+        makes the fix "ambiguous" (5: odds below ~150 : 1)
     ambiguity_distance : maxima closer than max(this, 3 CRLB sigma) (m) count as one
     beam_loglik_floor : during the search, a ray contributes at least this to L (caps the
         penalty of one occluded or missing beam); also the penalty of a ray that does not hit
@@ -252,8 +255,8 @@ class FixConfig:
     max_iterations: int = 40
     search_sigmas: float = 3.0
     search_step: float | None = None
-    search_max_candidates: int = 2500
-    search_beams: int = 32
+    search_max_candidates: int = 4000
+    search_beams: int = 16
     refine_top: int = 8
     search_iterations: int = 8
     polish_radius: float = 3.0
@@ -264,7 +267,7 @@ class FixConfig:
     min_cos_incidence: float = 0.05
     fit_alpha: float = 1e-3
     max_horizontal_sigma: float = 10.0
-    ambiguity_loglik: float = 8.0
+    ambiguity_loglik: float = 5.0
     ambiguity_distance: float = 5.0
     beam_loglik_floor: float = -8.0
     max_range: float = 500.0
@@ -308,7 +311,8 @@ class Fix:
     covariance : (3, 3) ndarray, CRLB at the estimate (m^2), always finite
     ok : bool, safe to fuse (status == "ok")
     status : str, one of STATUSES
-    loglik : float, log-likelihood at the estimate (model terms, constants dropped)
+    loglik : float, log-likelihood at the estimate (model terms, constants dropped); rays
+        dropped as outliers or without a usable predicted hit count ``beam_loglik_floor``
     iterations : int, refinement iterations of the chosen start
     residuals : (B,) ndarray, (d - t) / sigma per ray, NaN where unused
     predicted : (B,) ndarray, predicted ranges at the estimate (m), NaN where no hit
@@ -318,8 +322,8 @@ class Fix:
     fit_pvalue : float, upper-tail probability of that statistic under the model
     hessian_eigenvalues : (3,) ndarray, of the numerical Hessian of L at the estimate in
         CRLB-whitened coordinates (about -1 each for a well-modelled maximum)
-    runner_up : (3,) ndarray or None, best distinct competing maximum; runner_up_delta its
-        log-likelihood deficit
+    runner_up : (3,) ndarray or None, strongest distinct competing maximum; runner_up_delta
+        its log posterior deficit (log-likelihood plus prior log density)
     candidates : int, lattice candidates scored;  ray_casts : int, rays cast in total
     elapsed : float, wall time (s)
     message : str, a sentence on why the status is what it is
@@ -360,7 +364,7 @@ class _Eval(NamedTuple):
     info: np.ndarray  # (3, 3) Gauss-Newton / IRLS curvature (positive semi-definite)
     t: np.ndarray  # (B,) predicted ranges
     jac: np.ndarray  # (B, 3) dt/dp
-    hit: np.ndarray  # (B,) usable prediction (hit, not grazing)
+    hit: np.ndarray  # (B,) usable for the gradient (hit, not grazing); t finite = predicted
 
 
 class _Problem:
@@ -374,40 +378,22 @@ class _Problem:
         self.scale = ping.sigmas / math.sqrt(2.0) if self.laplace else ping.sigmas
         self.ray_casts = 0
 
-    def cast(self, p: np.ndarray, rows: np.ndarray):
-        o = p[None, :] + self.ping.offsets[rows]
-        h = self.map.raycast_unchecked(o, np.ascontiguousarray(self.ping.directions[rows]),
-                                       self.cfg.max_range)
-        self.ray_casts += rows.size
-        hit = np.isfinite(h.t) & (h.cos_incidence >= self.cfg.min_cos_incidence)
-        hit &= np.isfinite(h.jacobian).all(axis=1)
-        return h.t, h.jacobian, hit
-
-    def per_ray_loglik(self, e: np.ndarray, rows: np.ndarray) -> np.ndarray:
-        if self.laplace:
-            return -np.abs(e) / self.scale[rows]
-        return -0.5 * (e / self.scale[rows]) ** 2
-
     def evaluate(self, p: np.ndarray, active: np.ndarray) -> _Eval:
         """Likelihood, gradient and curvature at p over the active rays (bool (B,))."""
-        rows = np.flatnonzero(active)
-        t_all = np.full(self.ping.n_rays, np.nan)
-        jac_all = np.full((self.ping.n_rays, 3), np.nan)
-        hit_all = np.zeros(self.ping.n_rays, bool)
-        t, jac, hit = self.cast(p, rows)
-        t_all[rows], jac_all[rows], hit_all[rows] = t, jac, hit
-        r_hit = rows[hit]
-        e = self.ping.ranges[r_hit] - t[hit]
-        J = jac[hit]
-        ll = float(np.sum(self.per_ray_loglik(e, r_hit)))
-        ll += self.cfg.beam_loglik_floor * int(np.count_nonzero(~hit))
-        if self.laplace:
-            b = self.scale[r_hit]
-            w = 1.0 / (b * np.maximum(np.abs(e), 1e-3 * b))
-        else:
-            w = 1.0 / self.scale[r_hit] ** 2
-        grad = (w * e) @ J
-        info = (J * w[:, None]).T @ J
+        B = self.ping.n_rays
+        t = np.empty(B)
+        jac = np.empty((B, 3))
+        hit = np.empty(B, dtype=np.bool_)
+        sums = np.empty(13)
+        _lk.eval_ping(np.ascontiguousarray(p, dtype=float), self.ping.offsets,
+                      self.ping.directions, self.ping.ranges, self.scale,
+                      np.ascontiguousarray(active), self.laplace, self.cfg.beam_loglik_floor,
+                      self.cfg.min_cos_incidence, self.cfg.max_range, *self.map.kernel_arrays,
+                      t, jac, hit, sums)
+        self.ray_casts += int(np.count_nonzero(active))
+        ll = float(sums[0])
+        grad = sums[1:4].copy()
+        info = sums[4:].reshape(3, 3).copy()
         if self.ping.z is not None:
             ez = float(self.ping.z) - p[2]
             if self.laplace:
@@ -417,13 +403,12 @@ class _Problem:
             else:
                 ll -= 0.5 * (ez / self.ping.z_sigma) ** 2
                 wz = 1.0 / self.ping.z_sigma ** 2
-            grad = grad + np.array([0.0, 0.0, wz * ez])
-            info = info.copy()
+            grad[2] += wz * ez
             info[2, 2] += wz
-        return _Eval(ll, grad, info, t_all, jac_all, hit_all)
+        return _Eval(ll, grad, info, t, jac, hit)
 
     def loglik_many(self, cands: np.ndarray, rows: np.ndarray, cap: bool,
-                    blur: float = 0.0) -> np.ndarray:
+                    blur: float = 0.0, profile_z: bool = False):
         """Log-likelihood of each candidate position (C, 3) over rays ``rows``, one batch.
 
         Rays that do not hit usably count ``beam_loglik_floor``; with ``cap`` every ray's
@@ -431,40 +416,38 @@ class _Problem:
         ``blur`` (m) is added in quadrature to every sigma: a tempered likelihood whose peaks
         are wide enough to be seen from a lattice point ``~blur`` away.  Without ``cap`` and
         ``blur`` this equals ``evaluate(p, active).loglik`` for each candidate.
+        With ``profile_z`` the likelihood is profiled over z (first order, see
+        :func:`bathy_fix.core.likelihood.lattice_loglik`) and ``(scores, dz)`` is returned.
         """
-        c = cands.shape[0]
-        o = (cands[:, None, :] + self.ping.offsets[rows][None, :, :]).reshape(-1, 3)
-        d = np.ascontiguousarray(
-            np.broadcast_to(self.ping.directions[rows][None], (c, rows.size, 3)).reshape(-1, 3))
-        h = self.map.raycast_unchecked(np.ascontiguousarray(o), d, self.cfg.max_range)
-        self.ray_casts += o.shape[0]
-        hit = np.isfinite(h.t) & (h.cos_incidence >= self.cfg.min_cos_incidence)
-        hit &= np.isfinite(h.jacobian).all(axis=1)
-        t = np.where(hit, h.t, np.nan).reshape(c, rows.size)
-        e = self.ping.ranges[rows][None, :] - t
-        if blur > 0:
-            e = e / np.sqrt(1.0 + (blur / self.ping.sigmas[rows]) ** 2)
-        with np.errstate(invalid="ignore"):
-            ll = self.per_ray_loglik(e, rows)
-        floor = self.cfg.beam_loglik_floor
-        if cap:
-            ll = np.maximum(ll, floor)
-        ll = np.where(np.isfinite(ll), ll, floor)
-        total = ll.sum(axis=1)
+        cands = np.ascontiguousarray(cands, dtype=float)
+        out = np.empty(cands.shape[0])
+        dz = np.zeros(cands.shape[0])
+        _lk.lattice_loglik(cands, np.ascontiguousarray(rows, dtype=np.int64),
+                           self.ping.offsets, self.ping.directions, self.ping.ranges,
+                           self.scale, self.laplace, self.cfg.beam_loglik_floor, bool(cap),
+                           float(blur), self.cfg.min_cos_incidence, self.cfg.max_range,
+                           *self.map.kernel_arrays, out, profile_z, dz)
+        self.ray_casts += cands.shape[0] * rows.size
         if self.ping.z is not None:
             ez = float(self.ping.z) - cands[:, 2]
             s = self.ping.z_sigma
-            total += -np.abs(ez) / (s / math.sqrt(2)) if self.laplace else -0.5 * (ez / s) ** 2
-        return total
+            out += -np.abs(ez) / (s / math.sqrt(2)) if self.laplace else -0.5 * (ez / s) ** 2
+        return (out, dz) if profile_z else out
 
 
 # ----------------------------------------------------------------------------- refinement
 def _lm(prob: _Problem, p0: np.ndarray, active: np.ndarray, free: np.ndarray,
         max_iter: int) -> tuple[np.ndarray, _Eval, int, bool]:
-    """Levenberg-Marquardt maximisation of L over the free axes. Returns p, eval, iters, conv."""
+    """Levenberg-Marquardt maximisation of L over the free axes. Returns p, eval, iters, conv.
+
+    Damping follows the gain ratio rho = actual / predicted gain (Nielsen's rule): a step
+    is taken when L rises; lambda shrinks by up to 3 when the quadratic model is good and
+    grows (2, 4, 8, ...) when it is not.
+    """
     p = p0.astype(float).copy()
     ev = prob.evaluate(p, active)
     lam = 1e-3
+    nu = 2.0
     idx = np.flatnonzero(free)
     converged = False
     it = 0
@@ -473,28 +456,36 @@ def _lm(prob: _Problem, p0: np.ndarray, active: np.ndarray, free: np.ndarray,
         g = ev.grad[idx]
         dH = np.maximum(np.diag(H), 1e-9 * max(1.0, float(np.trace(H))))
         improved = False
-        for _ in range(8):
+        for _ in range(12):
             try:
                 step = np.linalg.solve(H + lam * np.diag(dH), g)
             except np.linalg.LinAlgError:
-                lam *= 10.0
+                lam *= nu
+                nu *= 2.0
                 continue
             # Keep steps modest: the model is only locally valid (occlusion jumps).
             nstep = float(np.linalg.norm(step))
             if nstep > 20.0:
                 step *= 20.0 / nstep
+            predicted = float(g @ step - 0.5 * step @ H @ step)
             q = p.copy()
             q[idx] += step
             ev_q = prob.evaluate(q, active)
-            if ev_q.loglik >= ev.loglik:
-                gain = ev_q.loglik - ev.loglik
+            gain = ev_q.loglik - ev.loglik
+            if gain >= 0.0:
                 p, ev = q, ev_q
-                lam = max(lam / 10.0, 1e-9)
                 improved = True
-                if float(np.linalg.norm(step)) < 1e-5 or gain < 1e-7:
+                # Converged: a full Gauss-Newton step gains nothing more (smooth case, to
+                # machine precision), or heavy damping only creeps along an occlusion or
+                # grazing edge for statistically negligible gains (< 0.01 in L).
+                if nstep < 1e-9 or gain < 1e-10 or (lam >= 1.0 and gain < 1e-2):
                     converged = True
+                rho = gain / predicted if predicted > 0 else 1.0
+                lam = max(lam * max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3), 1e-9)
+                nu = 2.0
                 break
-            lam *= 10.0
+            lam *= nu
+            nu *= 2.0
         if not improved:
             # No ascent step exists at any damping: a (local) maximum to working precision.
             converged = True
@@ -570,7 +561,7 @@ def _fit_outliers(prob: _Problem, p: np.ndarray, base: np.ndarray, cfg: FixConfi
     if cfg.outlier_sigma > 0:
         for _ in range(3):
             r = (prob.ping.ranges - ev.t) / prob.ping.sigmas
-            out = active & ev.hit & (np.abs(r) > cfg.outlier_sigma)
+            out = active & np.isfinite(ev.t) & (np.abs(r) > cfg.outlier_sigma)
             if not out.any():
                 break
             active = active & ~out
@@ -636,15 +627,21 @@ def _search(prob: _Problem, p0: np.ndarray, cov0: np.ndarray, base: np.ndarray):
     if sonar.size > cfg.search_beams:
         sonar = sonar[np.linspace(0, sonar.size - 1, cfg.search_beams).round().astype(int)]
     rows = np.union1d(sonar, np.flatnonzero(base & (ping.kinds != SONAR)))
-    scores = prob.loglik_many(cands, rows, cap=True, blur=0.5 * step)
-    pick = _pick_distinct(cands, scores, 4 * cfg.refine_top, 1.5 * step)
+    prof = ping.z is None  # a depth measurement pins z; otherwise profile over it
+    scores, dz = prob.loglik_many(cands, rows, cap=True, blur=0.5 * step, profile_z=prof)
+    if prof:
+        cands[:, 2] += dz
+    pick = _pick_distinct(cands, scores, 2 * cfg.refine_top, 1.5 * step)
     fine = step / 2.5
     g = np.arange(-2, 3) * fine
     gx, gy = np.meshgrid(g, g)
     ring = np.column_stack([gx.ravel(), gy.ravel()])
     xy2 = (cands[pick, None, :2] + ring[None, :, :]).reshape(-1, 2)
     cands2 = np.column_stack([xy2, _candidate_z(prob, xy2, p0[2])])
-    scores2 = prob.loglik_many(cands2, np.flatnonzero(base), cap=True, blur=0.5 * fine)
+    scores2, dz2 = prob.loglik_many(cands2, np.flatnonzero(base), cap=True, blur=0.5 * fine,
+                                    profile_z=prof)
+    if prof:
+        cands2[:, 2] += dz2
     pick2 = _pick_distinct(cands2, scores2, cfg.refine_top, max(step, 5.0))
     return [cands2[i] for i in pick2], cands.shape[0] + cands2.shape[0]
 
@@ -906,17 +903,22 @@ def estimate_fix(bmap: BathymetryMap, ping: Ping, prior_position, prior_covarian
         for _, p in climbed:
             if all(np.hypot(*(p[:2] - q[:2])) > 1.0 for q in kept):
                 kept.append(p)
-        starts = kept[:2] + [q for q in kept[2:4]]
+        starts = kept[:4]
+
+    def score(ev: _Eval, active: np.ndarray) -> float:
+        # Comparable across active sets: each ray dropped as an outlier counts the floor.
+        return ev.loglik + cfg.beam_loglik_floor * int(np.count_nonzero(base & ~active))
+
     for s in starts[:4]:
         p, ev, iters, conv, active = _fit_outliers(prob, s, base, cfg)
-        results.append([ev.loglik, p, ev, iters, conv, active])
+        results.append([score(ev, active), p, ev, iters, conv, active])
     results.sort(key=lambda r: -r[0])
-    for r in results[:2]:  # polish the two best maxima: the answer and its rival
+    for r in results:  # polish every maximum: the answer and its rivals
         p, ev, extra = _polish(prob, r[1], r[2], r[5], cfg)
-        r[0:4] = [ev.loglik, p, ev, r[3] + extra]
+        r[0:4] = [score(ev, r[5]), p, ev, r[3] + extra]
     results.sort(key=lambda r: -r[0])
     for r in results:
-        r.append(r[5] & r[2].hit)
+        r.append(r[5] & np.isfinite(r[2].t))  # used: active rays with a predicted range
     ll, p, ev, iters, conv, active, used = results[0]
 
     n_used = int(np.count_nonzero(used))
@@ -942,23 +944,38 @@ def estimate_fix(bmap: BathymetryMap, ping: Ping, prior_position, prior_covarian
     # out of the verdict: on rough relief occlusion jumps make them noise (reported anyway).
     concave = bool(np.all(np.diag(H) < 0))
 
-    # competing maxima
+    # competing maxima, compared by posterior odds: likelihood times the prior's density
+    # (the prior only weighs the competitors; the fix itself stays the ML estimate)
     sep = max(cfg.ambiguity_distance, 3.0 * sig_h)
+    if cov0 is not None:
+        cinv = np.linalg.inv(cov0[:2, :2])
+
+        def logprior(q):
+            dq = q[:2] - p0[:2]
+            return -0.5 * float(dq @ cinv @ dq)
+    else:
+        def logprior(q):
+            return 0.0
     runner = None
+    delta = float("inf")
     for r in results[1:]:
         if np.hypot(*(r[1][:2] - p[:2])) > sep:
-            runner = r
-            break
+            d = (ll + logprior(p)) - (r[0] + logprior(r[1]))
+            if d < delta:
+                runner, delta = r, d
     if runner is not None:
-        common.update(runner_up=runner[1], runner_up_delta=float(ll - runner[0]))
+        common.update(runner_up=runner[1], runner_up_delta=delta)
 
     if sig_h > cfg.max_horizontal_sigma:
         return finish("unobservable", p, cov, f"CRLB horizontal 1-sigma {sig_h:.1f} m exceeds "
                       f"{cfg.max_horizontal_sigma} m: the seafloor here does not fix x, y",
                       **common)
-    if n_out > cfg.max_outlier_fraction * np.count_nonzero(base):
-        return finish("bad_fit", p, cov, f"{n_out} of {np.count_nonzero(base)} rays rejected "
-                      "as outliers", **common)
+    n_valid = int(np.count_nonzero(base))
+    n_unexplained = n_valid - n_used  # outliers plus rays the map cannot explain (no hit)
+    if n_unexplained > cfg.max_outlier_fraction * n_valid:
+        return finish("bad_fit", p, cov, f"{n_unexplained} of {n_valid} measured rays are "
+                      f"unexplained at the estimate ({n_out} outliers, "
+                      f"{n_unexplained - n_out} with no predicted hit)", **common)
     if pval < cfg.fit_alpha:
         return finish("bad_fit", p, cov, f"residuals inconsistent with the {cfg.noise} noise "
                       f"model (statistic {stat:.1f} over {n_used} rays, p = {pval:.2g})",
@@ -967,10 +984,10 @@ def estimate_fix(bmap: BathymetryMap, ping: Ping, prior_position, prior_covarian
         return finish("not_converged", p, cov, "refinement did not reach a local maximum "
                       f"(whitened curvature {np.round(np.diag(H), 3).tolist()}, optimiser "
                       f"converged={conv})", **common)
-    if runner is not None and ll - runner[0] < cfg.ambiguity_loglik:
-        return finish("ambiguous", p, cov, f"a distinct maximum {np.hypot(*(runner[1][:2] - p[:2])):.1f}"
-                      f" m away is only {ll - runner[0]:.2f} log-likelihood units worse",
-                      **common)
+    if runner is not None and delta < cfg.ambiguity_loglik:
+        far = float(np.hypot(*(runner[1][:2] - p[:2])))
+        return finish("ambiguous", p, cov, f"a distinct maximum {far:.1f} m away has posterior "
+                      f"odds only exp({delta:.2f}) below the fix", **common)
     return finish("ok", p, cov, f"{n_used} rays, CRLB horizontal 1-sigma {sig_h:.2f} m",
                   **common)
 

@@ -1,0 +1,219 @@
+"""Compiled ping likelihood: ray casts, residuals, gradient and information in one call.
+
+The estimator evaluates the log-likelihood of a ping at a candidate position tens of times
+per fix (refinement) and thousands of times per search (lattice).  Doing the ray casts and
+the sums in one numba function removes the per-call array overhead of numpy, and the lattice
+version runs candidates in parallel.
+
+Model (see :mod:`bathy_fix.core.estimator`): ray i has measured range ``d_i`` and scale
+``s_i`` (sigma for Gaussian, ``b = sigma / sqrt(2)`` for Laplace).  A ray that does not hit
+with a hit contributes its residual term; one with no predicted hit contributes ``floor``.
+A grazing hit (cosine of incidence below ``min_cos``) keeps its residual term but gives no
+gradient or information: its range derivative is unstable (DESIGN 3.4), and dropping the
+whole term would make L jump where a ray crosses the threshold.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+from .raycast import PARALLEL_MIN_RAYS, _cast_one
+
+__all__ = ["eval_ping", "lattice_loglik"]
+
+_D_MIN = 1e-9  # below this |D| a hit is grazing (as bathymetry.GRAZING_D_MIN)
+
+
+@numba.njit(cache=True, inline="always")
+def _hit_geometry(buf, vx, vy, vz, min_cos):
+    """From (t, p_x, p_y) -> (usable, t, dt/dx0, dt/dy0, dt/dz0)."""
+    t = buf[0]
+    if not (t == t):
+        return False, t, 0.0, 0.0, 0.0
+    px = buf[1]
+    py = buf[2]
+    D = px * vx + py * vy - vz
+    if D <= _D_MIN:
+        return False, t, 0.0, 0.0, 0.0
+    cos_inc = D / math.sqrt(1.0 + px * px + py * py)
+    if cos_inc < min_cos:
+        return False, t, 0.0, 0.0, 0.0
+    return True, t, -px / D, -py / D, 1.0 / D
+
+
+@numba.njit(cache=True)
+def eval_ping(p, offsets, dirs, ranges, scale, active, laplace, floor, min_cos, tmax,
+              bx, by, mx, my, coef, cellmax, zmax, out_t, out_jac, out_hit, out_sums):
+    """Log-likelihood, gradient and curvature of one ping at position p (3,).
+
+    Writes predicted ranges ``out_t`` (B,), Jacobians ``out_jac`` (B, 3) and usability
+    ``out_hit`` (B,) for the active rays (others NaN / False), and ``out_sums`` (13,):
+    [L, dL/dx, dL/dy, dL/dz, info (3 x 3) row-major].  ``info`` is the Gauss-Newton
+    curvature (Gaussian) or its iteratively reweighted form (Laplace).
+    """
+    buf = np.empty(3)
+    a = np.empty((3, 3))
+    tmp = np.empty((3, 3))
+    brk = np.empty(6)
+    crit = np.empty(6)
+    for k in range(13):
+        out_sums[k] = 0.0
+    ll = 0.0
+    for i in range(ranges.size):
+        out_t[i] = np.nan
+        out_jac[i, 0] = np.nan
+        out_jac[i, 1] = np.nan
+        out_jac[i, 2] = np.nan
+        out_hit[i] = False
+        if not active[i]:
+            continue
+        vx = dirs[i, 0]
+        vy = dirs[i, 1]
+        vz = dirs[i, 2]
+        _cast_one(p[0] + offsets[i, 0], p[1] + offsets[i, 1], p[2] + offsets[i, 2], vx, vy, vz,
+                  tmax, bx, by, mx, my, coef, cellmax, zmax, buf, a, tmp, brk, crit)
+        ok, t, j0, j1, j2 = _hit_geometry(buf, vx, vy, vz, min_cos)
+        out_t[i] = t
+        if not (t == t):
+            ll += floor  # the map predicts no hit for a ray that measured one
+            continue
+        e = ranges[i] - t
+        s = scale[i]
+        if laplace:
+            ll -= abs(e) / s
+        else:
+            ll -= 0.5 * (e / s) ** 2
+        if not ok:
+            continue  # grazing: its range counts, its unstable derivative does not
+        out_hit[i] = True
+        out_jac[i, 0] = j0
+        out_jac[i, 1] = j1
+        out_jac[i, 2] = j2
+        if laplace:
+            w = 1.0 / (s * max(abs(e), 1e-3 * s))
+        else:
+            w = 1.0 / (s * s)
+        out_sums[1] += w * e * j0
+        out_sums[2] += w * e * j1
+        out_sums[3] += w * e * j2
+        jj = (j0, j1, j2)
+        for r in range(3):
+            for c in range(3):
+                out_sums[4 + 3 * r + c] += w * jj[r] * jj[c]
+    out_sums[0] = ll
+
+
+@numba.njit(cache=True)
+def _candidate_loglik(c, cands, rows, offsets, dirs, ranges, scale, laplace, floor, cap, blur,
+                      profile_z, min_cos, tmax, bx, by, mx, my, coef, cellmax, zmax, buf, a,
+                      tmp, brk, crit, es, ds, ss):
+    """(log-likelihood, dz) of candidate c; es, ds, ss: scratch (rows.size,).
+
+    With ``profile_z`` the likelihood is profiled over z to first order: every ray's range
+    moves by dz / D_i (dt/dz0 = 1 / D), and dz = median(e_i D_i) aligns the typical ray, so a
+    candidate is not judged by the error of its guessed z.
+    """
+    ll = 0.0
+    n = 0
+    for k in range(rows.size):
+        i = rows[k]
+        vx = dirs[i, 0]
+        vy = dirs[i, 1]
+        vz = dirs[i, 2]
+        _cast_one(cands[c, 0] + offsets[i, 0], cands[c, 1] + offsets[i, 1],
+                  cands[c, 2] + offsets[i, 2], vx, vy, vz, tmax, bx, by, mx, my, coef,
+                  cellmax, zmax, buf, a, tmp, brk, crit)
+        ok, t, j0, j1, j2 = _hit_geometry(buf, vx, vy, vz, min_cos)
+        if not (t == t):
+            ll += floor
+            continue
+        if not ok:
+            # grazing: the range counts; for the z profile use the flat-seafloor slope
+            j2 = 1.0 / max(-vz, 1e-3)
+        s = scale[i]
+        if blur > 0.0:
+            # sigma_eff = sqrt(sigma^2 + blur^2); the scale s is sigma (or sigma / sqrt 2)
+            s = s * math.sqrt(1.0 + (blur * blur) / (s * s * (2.0 if laplace else 1.0)))
+        es[n] = ranges[i] - t
+        ds[n] = j2  # dt/dz0 = 1 / D
+        ss[n] = s
+        n += 1
+    dz = 0.0
+    if profile_z and n > 0:
+        shifts = np.empty(n)
+        for k in range(n):
+            shifts[k] = es[k] / ds[k]  # the z shift that would zero ray k's residual
+        dz = np.median(shifts)
+    for k in range(n):
+        e = es[k] - dz * ds[k]
+        if laplace:
+            term = -abs(e) / ss[k]
+        else:
+            term = -0.5 * (e / ss[k]) ** 2
+        if cap and term < floor:
+            term = floor
+        ll += term
+    return ll, dz
+
+
+@numba.njit(cache=True)
+def _lattice_serial(cands, rows, offsets, dirs, ranges, scale, laplace, floor, cap, blur,
+                    profile_z, min_cos, tmax, bx, by, mx, my, coef, cellmax, zmax, out, out_dz):
+    buf = np.empty(3)
+    a = np.empty((3, 3))
+    tmp = np.empty((3, 3))
+    brk = np.empty(6)
+    crit = np.empty(6)
+    es = np.empty(rows.size)
+    ds = np.empty(rows.size)
+    ss = np.empty(rows.size)
+    for c in range(cands.shape[0]):
+        out[c], out_dz[c] = _candidate_loglik(
+            c, cands, rows, offsets, dirs, ranges, scale, laplace, floor, cap, blur, profile_z,
+            min_cos, tmax, bx, by, mx, my, coef, cellmax, zmax, buf, a, tmp, brk, crit, es, ds,
+            ss)
+
+
+@numba.njit(cache=True, parallel=True)
+def _lattice_parallel(cands, rows, offsets, dirs, ranges, scale, laplace, floor, cap, blur,
+                      profile_z, min_cos, tmax, bx, by, mx, my, coef, cellmax, zmax, out, out_dz,
+                      nchunk):
+    n = cands.shape[0]
+    size = (n + nchunk - 1) // nchunk
+    for ch in numba.prange(nchunk):
+        buf = np.empty(3)
+        a = np.empty((3, 3))
+        tmp = np.empty((3, 3))
+        brk = np.empty(6)
+        crit = np.empty(6)
+        es = np.empty(rows.size)
+        ds = np.empty(rows.size)
+        ss = np.empty(rows.size)
+        for c in range(ch * size, min(n, (ch + 1) * size)):
+            out[c], out_dz[c] = _candidate_loglik(
+                c, cands, rows, offsets, dirs, ranges, scale, laplace, floor, cap, blur,
+                profile_z, min_cos, tmax, bx, by, mx, my, coef, cellmax, zmax, buf, a, tmp, brk,
+                crit, es, ds, ss)
+
+
+def lattice_loglik(cands, rows, offsets, dirs, ranges, scale, laplace, floor, cap, blur,
+                   min_cos, tmax, bx, by, mx, my, coef, cellmax, zmax, out, profile_z=False,
+                   out_dz=None):
+    """Log-likelihood of each candidate position (C, 3) over rays ``rows``; writes out (C,).
+
+    With ``cap`` each ray's contribution is floored at ``floor``; ``blur`` (m) is added in
+    quadrature to every ray's sigma (tempering); ``profile_z`` profiles each candidate's
+    likelihood over z to first order and writes the z shift to ``out_dz`` (C,).  Large
+    batches run on all threads.
+    """
+    if out_dz is None:
+        out_dz = np.empty(cands.shape[0])
+    args = (cands, rows, offsets, dirs, ranges, scale, laplace, floor, cap, blur,
+            bool(profile_z), min_cos, tmax, bx, by, mx, my, coef, cellmax, zmax, out, out_dz)
+    if cands.shape[0] * rows.size >= PARALLEL_MIN_RAYS:
+        _lattice_parallel(*args, 8 * numba.get_num_threads())
+    else:
+        _lattice_serial(*args)
