@@ -1,0 +1,767 @@
+"""The per-ping pipeline: sensor buffers -> Ping -> estimate_fix -> PingOutcome.
+
+One implementation, used by the ROS fix node (:mod:`bathy_fix.ros.fix_node`) and by offline
+replay (``bathy_fix replay``).  Pure: no ROS, no logging, times are float seconds.  Bad data
+never raises: every call returns an explicit reason.
+
+API
+---
+::
+
+    from bathy_fix.core.pipeline import FixPipeline, PipelineConfig, PingOutcome
+
+    pipe = FixPipeline(bmap, config)
+    #   bmap   : BathymetryMap
+    #   config : PipelineConfig, or a FixConfig (pipeline defaults around it), or any object
+    #            with a .pipeline_config() method (bathy_fix.params.FixNodeParams), or None
+
+    pipe.add_ins(t, position, q, cov6=None, now=None) -> None | reason str
+    #   t float s; position (3,) map frame (m); q (4,) (x, y, z, w) base_link -> ENU
+    #   (true ENU if heading_reference == "true_north"); cov6 (6, 6) or (36,) ROS pose
+    #   covariance (x, y, z, rot x, rot y, rot z) or None; now = the receiver's clock (s) for
+    #   the future-stamp check, None = no check.  Returns None when the sample was buffered.
+    pipe.add_imu(t, q, cov3=None, now=None) -> None | reason str   # attitude_source "imu"
+    pipe.add_dvl(t, altitude, now=None) -> None | reason str       # altitude m, NaN = none
+    out = pipe.process_scan(t, ranges, angles, now=None) -> PingOutcome
+    #   ranges (B,) m (NaN / inf / <= 0 / > max_range = no detection); angles (B,) rad,
+    #   LaserScan convention (CCW from the sonar x axis)
+    out = pipe.process_points(t, points, now=None) -> PingOutcome
+    #   points (N, 3) detections in the sonar frame (m); NaN rows dropped
+    pipe.reject(t, reason, message, status="rejected") -> PingOutcome   # e.g. a message
+    #   that did not convert, or a stale ping the node drops: counted like the others
+    pipe.counters() -> {"outcomes": {reason: n}, "statuses": {status: n},
+                        "inputs": {input reason: n}}
+    pipe.reset()                                                   # forget buffers and stamps
+
+``PingOutcome``: ``stamp, status, reason, message, fix (Fix | None), prior_position (3,),
+prior_covariance (2, 2), attitude (4,), attitude_covariance (3, 3), eta, altitude,
+used_dvl, n_beams, n_valid, angles, ranges, predicted_ranges, predicted_sigma, latency``;
+``ok``, ``position``, ``covariance6()``.
+
+What a ping goes through
+------------------------
+1. Stamp checks: finite; not more than ``max_future`` ahead of ``now``; strictly after the
+   previous ping (``stamp_backwards`` / ``duplicate_stamp`` otherwise).
+2. Input checks: ranges and angles 1-D of one length (``bad_scan``), not empty
+   (``empty_scan``); ranges that are not finite, <= 0 or > max_range become NaN (counted in
+   ``n_valid``).
+3. INS pose at the ping stamp: position linear, attitude slerp between the bracketing
+   samples (``no_ins``, ``ins_gap``); beyond the buffer by up to ``ins_max_extrapolation``
+   the last (first) two samples are extrapolated, further is ``ins_extrapolation``.  With
+   ``attitude_source="imu"`` the attitude comes from the IMU buffer the same way
+   (``no_imu``, ``imu_gap``, ``imu_extrapolation``).
+4. DVL altitude: the sample nearest in time within ``dvl_max_age``; none: skip (``no_dvl`` /
+   ``dvl_stale``) when ``require_dvl``, else fix from the sonar alone (reason
+   ``ok_no_dvl`` when ok).
+5. Grid convergence eta: ``heading_reference == "true_north"`` and the map has a CRS:
+   :func:`bathy_fix.core.frames.grid_convergence` at the prior; else 0.
+6. Beams: cone -> ``cone_beams(-depression, -angles)`` (LaserScan angles are CCW, the
+   paper's azimuth is positive to starboard); plane -> ``plane_beams(angles)``; points ->
+   unit vectors to the detections.  The sonar mount (xyz, rpy) and the attitude take them to
+   the map frame (:func:`bathy_fix.core.estimator.ping_from_beams`).
+7. Prior covariance: the INS pose covariance x-y block, eigenvalues clamped to
+   ``[min_prior_sigma^2, max_prior_sigma^2]``; unknown (all zero, negative diagonal,
+   non-finite) -> ``default_prior_sigma``.
+8. Optional skip: ``skip_if_predicted_sigma_above > 0`` evaluates the CRLB at the prior;
+   horizontal ``sqrt(Cxx + Cyy)`` above it -> ``predicted_bound``.
+9. :func:`bathy_fix.core.estimator.estimate_fix`; its status is the outcome status.  An ok
+   fix with a non-finite position or covariance becomes ``rejected`` / ``non_finite``.
+
+Statuses are :data:`OUTCOME_STATUSES`: the estimator's ``STATUSES`` plus ``skipped``
+(context missing or policy) and ``rejected`` (bad input).  :data:`REASONS` maps every reason
+to its status.  The instance is thread-safe: buffers and counters are guarded by a lock
+that is not held while the estimator runs (a node may add INS samples meanwhile).
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+import threading
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .bathymetry import BathymetryMap
+from .estimator import STATUSES, Fix, FixConfig, crlb, estimate_fix, ping_from_beams
+from .frames import cone_beams, grid_convergence, plane_beams, rotation_rpy_deg, slerp
+
+__all__ = [
+    "OUTCOME_STATUSES",
+    "REASONS",
+    "FixPipeline",
+    "PingOutcome",
+    "PipelineConfig",
+]
+
+OUTCOME_STATUSES: tuple[str, ...] = STATUSES + ("skipped", "rejected")
+
+#: reason -> status.  Estimator statuses are their own reasons (plus "ok_no_dvl").
+REASONS: dict[str, str] = {s: s for s in STATUSES}
+REASONS.update({
+    "ok_no_dvl": "ok",
+    # bad input
+    "bad_stamp": "rejected", "stamp_future": "rejected", "stamp_backwards": "rejected",
+    "duplicate_stamp": "rejected", "bad_scan": "rejected", "empty_scan": "rejected",
+    "bad_message": "rejected", "wrong_frame": "rejected", "non_finite": "rejected",
+    "estimator_error": "rejected",
+    # missing context / policy
+    "no_ins": "skipped", "ins_extrapolation": "skipped", "ins_gap": "skipped",
+    "no_imu": "skipped", "imu_extrapolation": "skipped", "imu_gap": "skipped",
+    "no_dvl": "skipped", "dvl_stale": "skipped", "predicted_bound": "skipped",
+    "stale_ping": "skipped",
+})
+
+
+# ----------------------------------------------------------------------------- config
+@dataclass(frozen=True)
+class PipelineConfig:
+    """Settings of :class:`FixPipeline` (the parameters of the same names in
+    :mod:`bathy_fix.params`; times in s, lengths in m, angles in deg).
+
+    Attributes
+    ----------
+    sonar_geometry : "cone" or "plane" (LaserScan input)
+    sonar_depression_deg : cone depression below the sonar x-y plane, downward positive
+    sonar_mount_xyz, sonar_mount_rpy_deg : sonar_link in base_link (FLU m; roll, pitch, yaw)
+    dvl_mount_xyz : DVL position in base_link (m)
+    range_cv, range_sigma_min : sonar sigma = max(cv * range, sigma_min)
+    dvl_sigma : DVL altitude sigma
+    heading_reference : "true_north" (apply grid convergence) or "grid"
+    attitude_source : "ins" (attitude of add_ins) or "imu" (add_imu)
+    require_dvl : skip pings with no DVL altitude within dvl_max_age
+    dvl_max_age : largest |t_dvl - t_ping| for the nearest DVL sample
+    ins_max_extrapolation : largest distance of a ping beyond the INS / IMU buffer
+    ins_max_gap : largest spacing of two samples interpolated between
+    buffer_sec : buffers keep this long back from their newest sample
+    max_future : largest lead of a stamp over ``now``
+    min_prior_sigma, max_prior_sigma : clamp of the prior's horizontal sigma (eigenvalues)
+    default_prior_sigma : prior sigma when the INS reports no covariance
+    attitude_sigma_default_deg : attitude sigma reported when the INS / IMU reports none
+    skip_if_predicted_sigma_above : CRLB-at-prior skip threshold (0 = never skip)
+    fix : FixConfig of the estimator (noise, method, min_beams, max_range, ...)
+    """
+
+    sonar_geometry: str = "cone"
+    sonar_depression_deg: float = 15.0
+    sonar_mount_xyz: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    sonar_mount_rpy_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    dvl_mount_xyz: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    range_cv: float = 0.05
+    range_sigma_min: float = 0.1
+    dvl_sigma: float = 0.1
+    heading_reference: str = "true_north"
+    attitude_source: str = "ins"
+    require_dvl: bool = True
+    dvl_max_age: float = 0.5
+    ins_max_extrapolation: float = 0.1
+    ins_max_gap: float = 1.0
+    buffer_sec: float = 10.0
+    max_future: float = 0.5
+    min_prior_sigma: float = 0.5
+    max_prior_sigma: float = 50.0
+    default_prior_sigma: float = 5.0
+    attitude_sigma_default_deg: float = 1.0
+    skip_if_predicted_sigma_above: float = 0.0
+    fix: FixConfig = field(default_factory=FixConfig)
+
+    def __post_init__(self) -> None:
+        choices = {"sonar_geometry": ("cone", "plane"),
+                   "heading_reference": ("true_north", "grid"),
+                   "attitude_source": ("ins", "imu")}
+        for name, allowed in choices.items():
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"PipelineConfig.{name} must be one of {allowed}, got "
+                                 f"{getattr(self, name)!r}")
+        for name in ("sonar_mount_xyz", "sonar_mount_rpy_deg", "dvl_mount_xyz"):
+            v = np.asarray(getattr(self, name), dtype=float)
+            if v.shape != (3,) or not np.all(np.isfinite(v)):
+                raise ValueError(f"PipelineConfig.{name} must be 3 finite numbers, got "
+                                 f"{getattr(self, name)!r}")
+            object.__setattr__(self, name, tuple(float(a) for a in v))
+        if not -90.0 < self.sonar_depression_deg < 90.0:
+            raise ValueError("PipelineConfig.sonar_depression_deg must be in (-90, 90), got "
+                             f"{self.sonar_depression_deg!r}")
+        positive = ("range_sigma_min", "dvl_sigma", "dvl_max_age", "ins_max_gap", "buffer_sec",
+                    "min_prior_sigma", "max_prior_sigma", "default_prior_sigma",
+                    "attitude_sigma_default_deg")
+        for name in positive:
+            if not getattr(self, name) > 0:
+                raise ValueError(f"PipelineConfig.{name} must be > 0, got "
+                                 f"{getattr(self, name)!r}")
+        for name in ("range_cv", "ins_max_extrapolation", "max_future",
+                     "skip_if_predicted_sigma_above"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"PipelineConfig.{name} must be >= 0, got "
+                                 f"{getattr(self, name)!r}")
+        if not (self.min_prior_sigma <= self.default_prior_sigma <= self.max_prior_sigma):
+            raise ValueError("PipelineConfig needs min_prior_sigma <= default_prior_sigma <= "
+                             "max_prior_sigma")
+        if not isinstance(self.fix, FixConfig):
+            raise ValueError(f"PipelineConfig.fix must be a FixConfig, got {type(self.fix)}")
+
+
+# ----------------------------------------------------------------------------- outcome
+@dataclass
+class PingOutcome:
+    """What became of one ping.
+
+    Attributes
+    ----------
+    stamp : float, ping time (s)
+    status : str, one of OUTCOME_STATUSES ("ok" only for a fix safe to publish / fuse)
+    reason : str, key of REASONS (machine-readable cause; equals status for estimator
+        statuses except "ok_no_dvl")
+    message : str, one human sentence
+    fix : Fix or None (None when the estimator did not run)
+    prior_position : (3,) ndarray or None, INS position at the stamp, map frame (m)
+    prior_covariance : (2, 2) ndarray or None, prior x-y covariance given to the search (m^2)
+    attitude : (4,) ndarray or None, attitude at the stamp (x, y, z, w), base_link -> ENU
+        (true ENU when heading_reference is true_north): what a fix message carries
+    attitude_covariance : (3, 3) ndarray or None, rotation covariance (rad^2), always finite
+    eta : float, grid convergence used (rad)
+    altitude : float or None, DVL altitude used (m)
+    used_dvl : bool
+    n_beams : int, sonar beams in the input;  n_valid : int, of them with a usable range
+    angles : (B,) ndarray or None, LaserScan angles (rad); None for point input
+    ranges : (B,) ndarray or None, measured sonar ranges after sanitising (m, NaN = none)
+    predicted_ranges : (B,) ndarray or None, ranges predicted at the fix position for every
+        sonar beam (m, NaN = no hit)
+    predicted_sigma : float, CRLB sqrt(Cxx + Cyy) at the prior when the skip test ran (m)
+    latency : float, wall time spent in the pipeline on this ping (s)
+    """
+
+    stamp: float
+    status: str
+    reason: str
+    message: str
+    fix: Fix | None = None
+    prior_position: np.ndarray | None = None
+    prior_covariance: np.ndarray | None = None
+    attitude: np.ndarray | None = None
+    attitude_covariance: np.ndarray | None = None
+    eta: float = 0.0
+    altitude: float | None = None
+    used_dvl: bool = False
+    n_beams: int = 0
+    n_valid: int = 0
+    angles: np.ndarray | None = None
+    ranges: np.ndarray | None = None
+    predicted_ranges: np.ndarray | None = None
+    predicted_sigma: float = float("nan")
+    latency: float = 0.0
+
+    @property
+    def ok(self) -> bool:
+        """A fix safe to publish: status "ok", finite position and covariance."""
+        return self.status == "ok" and self.fix is not None
+
+    @property
+    def position(self) -> np.ndarray | None:
+        """(3,) fix position (map frame, m) or None."""
+        return None if self.fix is None else self.fix.position
+
+    def covariance6(self) -> np.ndarray:
+        """(6, 6) ROS pose covariance: CRLB in x, y, z; attitude covariance in rotation.
+
+        Raises ValueError when there is no fix (check ``ok`` first).
+        """
+        if self.fix is None:
+            raise ValueError(f"ping at {self.stamp} has no fix ({self.status}: {self.reason})")
+        c = np.zeros((6, 6))
+        c[:3, :3] = self.fix.covariance
+        if self.attitude_covariance is not None:
+            c[3:, 3:] = self.attitude_covariance
+        return c
+
+
+# ----------------------------------------------------------------------------- buffers
+class _Buffer:
+    """Time-ordered samples; prunes to ``length`` seconds behind the newest."""
+
+    __slots__ = ("times", "values", "length")
+
+    def __init__(self, length: float) -> None:
+        self.times: list[float] = []
+        self.values: list[Any] = []
+        self.length = length
+
+    def __len__(self) -> int:
+        return len(self.times)
+
+    def order(self, t: float) -> str | None:
+        if self.times:
+            if t < self.times[-1]:
+                return "stamp_backwards"
+            if t == self.times[-1]:
+                return "duplicate_stamp"
+        return None
+
+    def append(self, t: float, value: Any) -> None:
+        self.times.append(t)
+        self.values.append(value)
+        cut = bisect.bisect_left(self.times, t - self.length)
+        if cut > 0 and cut > len(self.times) // 4:
+            del self.times[:cut]
+            del self.values[:cut]
+
+    def clear(self) -> None:
+        self.times.clear()
+        self.values.clear()
+
+    def bracket(self, t: float, tol: float, gap: float) -> tuple[int, int, float] | str:
+        """(i0, i1, f) with value ~ v[i0] + f (v[i1] - v[i0]); or a reason string."""
+        n = len(self.times)
+        if n == 0:
+            return "empty"
+        t0, tn = self.times[0], self.times[-1]
+        if t > tn + tol or t < t0 - tol:
+            return "extrapolation"
+        if n == 1:
+            return 0, 0, 0.0
+        if t >= tn:
+            i0, i1 = n - 2, n - 1
+            if self.times[i1] - self.times[i0] > gap:
+                return i1, i1, 0.0
+        elif t <= t0:
+            i0, i1 = 0, 1
+            if self.times[i1] - self.times[i0] > gap:
+                return i0, i0, 0.0
+        else:
+            i1 = bisect.bisect_right(self.times, t)
+            i0 = i1 - 1
+            if self.times[i1] - self.times[i0] > gap:
+                return "gap"
+        ta, tb = self.times[i0], self.times[i1]
+        return i0, i1, (t - ta) / (tb - ta)
+
+    def nearest(self, t: float) -> tuple[float, Any] | None:
+        if not self.times:
+            return None
+        i = bisect.bisect_left(self.times, t)
+        best = None
+        for j in (i - 1, i):
+            if 0 <= j < len(self.times):
+                if best is None or abs(self.times[j] - t) < abs(self.times[best] - t):
+                    best = j
+        return self.times[best] - t, self.values[best]
+
+
+def _stamp_reason(t: Any, now: float | None, max_future: float) -> tuple[float, str | None]:
+    try:
+        tf = float(t)
+    except (TypeError, ValueError):
+        return float("nan"), "bad_stamp"
+    if not math.isfinite(tf):
+        return tf, "bad_stamp"
+    if now is not None and math.isfinite(float(now)) and tf > float(now) + max_future:
+        return tf, "stamp_future"
+    return tf, None
+
+
+def _quaternion(q: Any) -> np.ndarray | None:
+    try:
+        a = np.asarray(q, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        return None
+    if a.shape != (4,) or not np.all(np.isfinite(a)):
+        return None
+    n = float(np.linalg.norm(a))
+    if n < 1e-6:
+        return None
+    return a / n
+
+
+def _known_cov(c: Any, shape: tuple[int, int]) -> np.ndarray | None:
+    """A usable covariance, or None for 'not reported' (zeros, -1, non-finite, wrong shape)."""
+    if c is None:
+        return None
+    try:
+        a = np.asarray(c, dtype=float)
+    except (TypeError, ValueError):
+        return None
+    if a.size != shape[0] * shape[1]:
+        return None
+    a = a.reshape(shape)
+    if not np.all(np.isfinite(a)) or not np.any(a) or np.any(np.diag(a) < 0):
+        return None
+    return 0.5 * (a + a.T)
+
+
+# ----------------------------------------------------------------------------- pipeline
+class FixPipeline:
+    """Buffers of INS / IMU / DVL samples and the per-ping fix (see the module docstring).
+
+    Parameters
+    ----------
+    bmap : BathymetryMap
+    config : PipelineConfig, FixConfig, an object with ``pipeline_config()`` (such as
+        :class:`bathy_fix.params.FixNodeParams`), or None (defaults)
+    """
+
+    def __init__(self, bmap: BathymetryMap, config: Any = None) -> None:
+        if not isinstance(bmap, BathymetryMap):
+            raise ValueError(f"bmap must be a BathymetryMap, got {type(bmap).__name__}")
+        if config is None:
+            config = PipelineConfig()
+        elif isinstance(config, FixConfig):
+            config = PipelineConfig(fix=config)
+        elif not isinstance(config, PipelineConfig):
+            make = getattr(config, "pipeline_config", None)
+            if make is None:
+                raise ValueError("config must be a PipelineConfig, a FixConfig or have a "
+                                 f"pipeline_config() method, got {type(config).__name__}")
+            config = make()
+        self.map = bmap
+        self.config: PipelineConfig = config
+        self._mount = rotation_rpy_deg(config.sonar_mount_rpy_deg)
+        self._lock = threading.Lock()
+        self._ins = _Buffer(config.buffer_sec)
+        self._imu = _Buffer(config.buffer_sec)
+        self._dvl = _Buffer(config.buffer_sec)
+        self._last_ping: float | None = None
+        self._outcomes: Counter[str] = Counter()
+        self._statuses: Counter[str] = Counter()
+        self._inputs: Counter[str] = Counter()
+        self.last_outcome: PingOutcome | None = None
+        self.last_ok: PingOutcome | None = None
+
+    # ------------------------------------------------------------------ inputs
+    def _add(self, kind: str, buf: _Buffer, t: Any, value_fn, now: float | None) -> str | None:
+        tf, why = _stamp_reason(t, now, self.config.max_future)
+        value = None
+        if why is None:
+            value, why = value_fn()
+        with self._lock:
+            if why is None:
+                why = buf.order(tf)
+            if why is None:
+                buf.append(tf, value)
+                self._inputs[f"{kind}_ok"] += 1
+                return None
+            self._inputs[f"{kind}_{why}"] += 1
+            return f"{kind}_{why}"
+
+    def add_ins(self, t: float, position, q, cov6=None, now: float | None = None) -> str | None:
+        """Buffer an INS sample.  Returns None, or why it was refused (``ins_*`` reason).
+
+        Parameters
+        ----------
+        t : stamp (s);  position : (3,) map frame (m);  q : (4,) (x, y, z, w)
+        cov6 : (6, 6) or (36,) pose covariance (m^2, rad^2) or None; zeros / -1 / non-finite
+            mean "not reported" (defaults are used)
+        now : receiver clock (s) for the future check, or None
+        """
+        def value():
+            try:
+                p = np.asarray(position, dtype=float).reshape(-1)
+            except (TypeError, ValueError):
+                return None, "bad_position"
+            if p.shape != (3,) or not np.all(np.isfinite(p)):
+                return None, "bad_position"
+            qq = _quaternion(q)
+            if qq is None:
+                return None, "bad_quaternion"
+            c = _known_cov(cov6, (6, 6))
+            return (p, qq, c), None
+
+        return self._add("ins", self._ins, t, value, now)
+
+    def add_imu(self, t: float, q, cov3=None, now: float | None = None) -> str | None:
+        """Buffer an IMU attitude (used when ``attitude_source == "imu"``).
+
+        ``q`` (4,) (x, y, z, w); ``cov3`` (3, 3) / (9,) orientation covariance or None.
+        Returns None or an ``imu_*`` reason.
+        """
+        def value():
+            qq = _quaternion(q)
+            if qq is None:
+                return None, "bad_quaternion"
+            return (qq, _known_cov(cov3, (3, 3))), None
+
+        return self._add("imu", self._imu, t, value, now)
+
+    def add_dvl(self, t: float, altitude, now: float | None = None) -> str | None:
+        """Buffer a DVL altitude (m, > 0).  NaN / inf / <= 0 is refused (``dvl_invalid``)."""
+        def value():
+            try:
+                a = float(altitude)
+            except (TypeError, ValueError):
+                return None, "invalid"
+            if not (math.isfinite(a) and a > 0):
+                return None, "invalid"
+            return a, None
+
+        return self._add("dvl", self._dvl, t, value, now)
+
+    def reset(self) -> None:
+        """Forget every buffered sample and the last ping stamp (counters are kept)."""
+        with self._lock:
+            self._ins.clear()
+            self._imu.clear()
+            self._dvl.clear()
+            self._last_ping = None
+
+    # ------------------------------------------------------------------ bookkeeping
+    def _finish(self, out: PingOutcome, t_start: float | None = None) -> PingOutcome:
+        if t_start is not None:
+            out.latency = time.perf_counter() - t_start
+        with self._lock:
+            self._outcomes[out.reason] += 1
+            self._statuses[out.status] += 1
+            self.last_outcome = out
+            if out.ok:
+                self.last_ok = out
+        return out
+
+    def reject(self, t: float, reason: str, message: str, status: str | None = None,
+               **fields: Any) -> PingOutcome:
+        """Record a ping that did not reach the pipeline proper (counted like the others).
+
+        ``status`` defaults to ``REASONS[reason]`` (``rejected`` for unknown reasons).
+        """
+        st = status or REASONS.get(reason, "rejected")
+        try:
+            tf = float(t)
+        except (TypeError, ValueError):
+            tf = float("nan")
+        return self._finish(PingOutcome(stamp=tf, status=st, reason=reason, message=message,
+                                        **fields))
+
+    def counters(self) -> dict[str, dict[str, int]]:
+        """Snapshot: ``outcomes`` per reason, ``statuses`` per status, ``inputs`` per
+        input result (``ins_ok``, ``ins_stamp_backwards``, ``dvl_invalid``, ...)."""
+        with self._lock:
+            return {"outcomes": dict(self._outcomes), "statuses": dict(self._statuses),
+                    "inputs": dict(self._inputs)}
+
+    @property
+    def last_ping_stamp(self) -> float | None:
+        return self._last_ping
+
+    # ------------------------------------------------------------------ pings
+    def process_scan(self, t: float, ranges, angles, now: float | None = None) -> PingOutcome:
+        """One LaserScan-style ping: ranges (B,) m and angles (B,) rad (CCW)."""
+        t_start = time.perf_counter()
+        tf, early = self._check_stamp(t, now, t_start)
+        if early is not None:
+            return early
+        try:
+            r = np.asarray(ranges, dtype=float)
+            a = np.asarray(angles, dtype=float)
+        except (TypeError, ValueError) as exc:
+            return self._finish(PingOutcome(tf, "rejected", "bad_scan",
+                                            f"ranges / angles are not numeric: {exc}"), t_start)
+        if r.ndim != 1 or a.ndim != 1 or r.shape != a.shape:
+            return self._finish(PingOutcome(tf, "rejected", "bad_scan",
+                                            f"ranges {r.shape} and angles {a.shape} must be "
+                                            "1-D of one length"), t_start)
+        if r.size == 0:
+            return self._finish(PingOutcome(tf, "rejected", "empty_scan", "scan has no beams"),
+                                t_start)
+        if not np.all(np.isfinite(a)):
+            return self._finish(PingOutcome(tf, "rejected", "bad_scan",
+                                            "scan angles are not all finite"), t_start)
+        cfg = self.config
+        if cfg.sonar_geometry == "cone":
+            beams = cone_beams(-math.radians(cfg.sonar_depression_deg), -a)
+        else:
+            beams = plane_beams(a)
+        return self._process(tf, now, beams, r, a, t_start)
+
+    def process_points(self, t: float, points, now: float | None = None) -> PingOutcome:
+        """One ping of detections (N, 3) in the sonar frame (m); NaN / zero rows dropped."""
+        t_start = time.perf_counter()
+        tf, early = self._check_stamp(t, now, t_start)
+        if early is not None:
+            return early
+        try:
+            pts = np.asarray(points, dtype=float)
+        except (TypeError, ValueError) as exc:
+            return self._finish(PingOutcome(tf, "rejected", "bad_scan",
+                                            f"points are not numeric: {exc}"), t_start)
+        if pts.ndim != 2 or pts.shape[1] != 3:
+            if pts.size == 0:
+                pts = pts.reshape(0, 3)
+            else:
+                return self._finish(PingOutcome(tf, "rejected", "bad_scan",
+                                                f"points must have shape (N, 3), got "
+                                                f"{pts.shape}"), t_start)
+        n_in = pts.shape[0]
+        rng = np.linalg.norm(pts, axis=1) if n_in else np.zeros(0)
+        keep = np.all(np.isfinite(pts), axis=1) & (rng > 1e-9)
+        if not np.any(keep):
+            return self._finish(PingOutcome(tf, "rejected", "empty_scan",
+                                            f"point cloud has no finite detection ({n_in} "
+                                            "points)", n_beams=n_in), t_start)
+        pts, rng = pts[keep], rng[keep]
+        return self._process(tf, now, pts / rng[:, None], rng, None, t_start)
+
+    def _check_stamp(self, t: Any, now: float | None,
+                     t_start: float) -> tuple[float, PingOutcome | None]:
+        tf, why = _stamp_reason(t, now, self.config.max_future)
+        if why == "bad_stamp":
+            return tf, self._finish(PingOutcome(tf, "rejected", why,
+                                                f"ping stamp {t!r} is not a finite time"),
+                                    t_start)
+        if why == "stamp_future":
+            return tf, self._finish(PingOutcome(
+                tf, "rejected", why, f"ping stamp {tf:.3f} s is {tf - float(now):.3f} s ahead "
+                f"of the clock (max_future {self.config.max_future} s)"), t_start)
+        with self._lock:
+            last = self._last_ping
+            if last is not None and tf <= last:
+                reason = "duplicate_stamp" if tf == last else "stamp_backwards"
+            else:
+                reason = None
+                self._last_ping = tf
+        if reason is not None:
+            return tf, self._finish(PingOutcome(
+                tf, "rejected", reason, f"ping stamp {tf:.6f} s is not after the previous "
+                f"ping's ({last:.6f} s)"), t_start)
+        return tf, None
+
+    def _context(self, t: float):
+        """INS pose / attitude / DVL at t under the lock: dict, or (reason, message)."""
+        cfg = self.config
+        tol, gap = cfg.ins_max_extrapolation, cfg.ins_max_gap
+        with self._lock:
+            b = self._ins.bracket(t, tol, gap)
+            if isinstance(b, str):
+                return self._context_reason("ins", self._ins, b, t)
+            i0, i1, f = b
+            p0, q0, c0 = self._ins.values[i0]
+            p1, q1, c1 = self._ins.values[i1]
+            att_src = None
+            if cfg.attitude_source == "imu":
+                bi = self._imu.bracket(t, tol, gap)
+                if isinstance(bi, str):
+                    return self._context_reason("imu", self._imu, bi, t)
+                j0, j1, g = bi
+                att_src = (self._imu.values[j0], self._imu.values[j1], g)
+            near = self._dvl.nearest(t)
+            n_dvl = len(self._dvl)
+        pos = p0 + f * (p1 - p0)
+        if att_src is None:
+            q = slerp(q0, q1, f) if i0 != i1 else q0
+            covs = [c for c in (c0, c1) if c is not None]
+            cov6 = None
+            if len(covs) == 2:
+                cov6 = c0 + min(max(f, 0.0), 1.0) * (c1 - c0)
+            elif covs:
+                cov6 = covs[0]
+            att_cov = None if cov6 is None else _known_cov(cov6[3:, 3:], (3, 3))
+        else:
+            (qa, ca), (qb, cb), g = att_src
+            q = slerp(qa, qb, g) if qa is not qb else qa
+            att_cov = ca if ca is not None else cb
+            covs = [c for c in (c0, c1) if c is not None]
+            cov6 = covs[0] if covs else None
+        if att_cov is None:
+            att_cov = np.eye(3) * math.radians(self.config.attitude_sigma_default_deg) ** 2
+        altitude, dvl_reason, dvl_msg = None, None, ""
+        if near is None:
+            dvl_reason, dvl_msg = "no_dvl", "no DVL altitude received yet"
+        elif abs(near[0]) > cfg.dvl_max_age:
+            dvl_reason = "dvl_stale"
+            dvl_msg = (f"nearest DVL altitude is {abs(near[0]):.3f} s from the ping "
+                       f"(dvl_max_age {cfg.dvl_max_age} s; {n_dvl} buffered)")
+        else:
+            altitude = float(near[1])
+        return dict(pos=pos, q=np.asarray(q, dtype=float), cov6=cov6, att_cov=att_cov,
+                    altitude=altitude, dvl_reason=dvl_reason, dvl_msg=dvl_msg)
+
+    @staticmethod
+    def _context_reason(kind: str, buf: _Buffer, why: str, t: float) -> tuple[str, str]:
+        if why == "empty":
+            return f"no_{kind}", f"no {kind.upper()} sample received yet"
+        if why == "gap":
+            i1 = bisect.bisect_right(buf.times, t)
+            return f"{kind}_gap", (f"{kind.upper()} samples around the ping are "
+                                   f"{buf.times[i1] - buf.times[i1 - 1]:.3f} s apart")
+        return f"{kind}_extrapolation", (
+            f"ping at {t:.3f} s lies outside the {kind.upper()} buffer "
+            f"[{buf.times[0]:.3f}, {buf.times[-1]:.3f}] s beyond the tolerance")
+
+    def _prior_cov(self, cov6: np.ndarray | None) -> np.ndarray:
+        cfg = self.config
+        c = None if cov6 is None else _known_cov(cov6[:2, :2], (2, 2))
+        if c is None:
+            return np.eye(2) * cfg.default_prior_sigma ** 2
+        w, v = np.linalg.eigh(c)
+        w = np.clip(w, cfg.min_prior_sigma ** 2, cfg.max_prior_sigma ** 2)
+        return (v * w) @ v.T
+
+    def _process(self, t: float, now, beams: np.ndarray, ranges: np.ndarray,
+                 angles: np.ndarray | None, t_start: float) -> PingOutcome:
+        cfg = self.config
+        r = np.where(np.isfinite(ranges) & (ranges > 0) & (ranges <= cfg.fix.max_range),
+                     ranges, np.nan)
+        base = dict(n_beams=int(r.size), n_valid=int(np.count_nonzero(np.isfinite(r))),
+                    angles=angles, ranges=r)
+        ctx = self._context(t)
+        if isinstance(ctx, tuple):
+            reason, msg = ctx
+            return self._finish(PingOutcome(t, REASONS[reason], reason, msg, **base), t_start)
+        pos, q = ctx["pos"], ctx["q"]
+        base.update(prior_position=pos, attitude=q, attitude_covariance=ctx["att_cov"])
+        if ctx["dvl_reason"] is not None and cfg.require_dvl:
+            reason = ctx["dvl_reason"]
+            return self._finish(PingOutcome(t, "skipped", reason, ctx["dvl_msg"], **base),
+                                t_start)
+        eta = 0.0
+        if cfg.heading_reference == "true_north" and self.map.crs is not None:
+            eta = float(grid_convergence(self.map.crs, float(pos[0]), float(pos[1])))
+            if not math.isfinite(eta):
+                eta = 0.0
+        altitude = ctx["altitude"]
+        prior_cov = self._prior_cov(ctx["cov6"])
+        base.update(eta=eta, altitude=altitude, used_dvl=altitude is not None,
+                    prior_covariance=prior_cov)
+        try:
+            ping = ping_from_beams(beams, r, mount_xyz=cfg.sonar_mount_xyz,
+                                   mount_rotation=self._mount, attitude_q=q, eta=eta,
+                                   range_cv=cfg.range_cv, range_sigma_min=cfg.range_sigma_min,
+                                   altitude=altitude, dvl_mount_xyz=cfg.dvl_mount_xyz,
+                                   dvl_sigma=cfg.dvl_sigma, stamp=t)
+        except ValueError as exc:
+            return self._finish(PingOutcome(t, "rejected", "bad_scan",
+                                            f"ping could not be built: {exc}", **base), t_start)
+        if cfg.skip_if_predicted_sigma_above > 0 and bool(self.map.contains(pos[0], pos[1])):
+            try:
+                c = crlb(self.map, ping, pos, cfg.fix.noise,
+                         min_cos_incidence=cfg.fix.min_cos_incidence,
+                         max_range=cfg.fix.max_range)
+                sig = math.sqrt(max(float(c[0, 0] + c[1, 1]), 0.0))
+            except ValueError:
+                sig = float("inf")
+            base["predicted_sigma"] = sig
+            if not sig <= cfg.skip_if_predicted_sigma_above:
+                return self._finish(PingOutcome(
+                    t, "skipped", "predicted_bound", f"CRLB at the prior sqrt(Cxx+Cyy) = "
+                    f"{sig:.2f} m exceeds skip_if_predicted_sigma_above "
+                    f"{cfg.skip_if_predicted_sigma_above} m", **base), t_start)
+        try:
+            fix = estimate_fix(self.map, ping, pos, prior_cov, cfg.fix)
+        except ValueError as exc:
+            return self._finish(PingOutcome(t, "rejected", "estimator_error",
+                                            f"estimator refused the ping: {exc}", **base),
+                                t_start)
+        base["fix"] = fix
+        status, reason, msg = fix.status, fix.status, fix.message
+        finite = bool(np.all(np.isfinite(fix.position)) and np.all(np.isfinite(fix.covariance)))
+        if status == "ok" and not finite:
+            status, reason = "rejected", "non_finite"
+            msg = "estimator returned a non-finite position or covariance"
+        elif status == "ok" and altitude is None:
+            reason = "ok_no_dvl"
+            msg = f"{msg} (no DVL altitude: {ctx['dvl_msg']})"
+        if np.all(np.isfinite(fix.position)):
+            nb = r.size
+            hits = self.map.raycast(fix.position[None, :] + ping.offsets[:nb],
+                                    ping.directions[:nb], max_range=cfg.fix.max_range)
+            base["predicted_ranges"] = hits.t
+        return self._finish(PingOutcome(t, status, reason, msg, **base), t_start)

@@ -1,0 +1,713 @@
+"""The one table of ``fix_node`` parameters, their validation, and conversion to core configs.
+
+ROS-free: used by the node (:mod:`bathy_fix.ros.fix_node` declares exactly these parameters),
+by ``bathy_fix replay --params`` and by ``bathy_fix infomap --params``, so that one
+ROS-style YAML file configures them all.
+
+Usage::
+
+    from bathy_fix.params import load_params, load_params_yaml, validate, PARAMS
+
+    p = load_params("config/fix_node.yaml")          # -> FixNodeParams (validated)
+    raw = load_params_yaml("config/fix_node.yaml")   # -> dict of the overrides in the file
+    p = validate({"range_cv": 0.03})                 # defaults for every other key
+    p.fix_config()                                   # -> bathy_fix.core.estimator.FixConfig
+    p.pipeline_config()                              # -> bathy_fix.core.pipeline.PipelineConfig
+    resolve_map_path(p.map_path)                     # -> pathlib.Path (see its rule)
+
+Every entry of :data:`PARAMS` has a name, a default, a kind (``str``, ``float``, ``int``,
+``bool``, ``float3`` = list of three numbers), a description (used for the ROS
+``ParameterDescriptor``) and a check.  ``validate`` raises :class:`bathy_fix.errors.ConfigError`
+naming the key for an unknown key, a wrong type or a bad value.  Integers are accepted where
+a float is expected (``-p sonar_depression_deg:=20`` arrives as an integer).
+
+YAML layout (as ``--ros-args --params-file`` reads it)::
+
+    fix_node:                 # or /fix_node, /<namespace>/fix_node, or /** (every node)
+      ros__parameters:
+        map_path: maps/demo_bay.tif
+        ...
+
+Keys under ``/**`` apply first, the node's own section overrides them.  ``use_sim_time`` and
+``qos_overrides.*`` are ROS's own parameters: accepted and ignored here.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any, Callable, Mapping
+
+from .errors import ConfigError, MapError
+
+__all__ = [
+    "NODE_NAME",
+    "PARAMS",
+    "PARAM_NAMES",
+    "ROS_BUILTIN_PARAMS",
+    "FixNodeParams",
+    "ParamSpec",
+    "defaults",
+    "load_params",
+    "load_params_yaml",
+    "map_search_dirs",
+    "resolve_map_path",
+    "validate",
+]
+
+NODE_NAME = "fix_node"
+
+#: Parameters that rclpy declares itself (or that ROS tools set); accepted, never ours.
+ROS_BUILTIN_PARAMS = ("use_sim_time", "start_type_description_service")
+_ROS_BUILTIN_PREFIXES = ("qos_overrides.",)
+
+_KINDS = ("str", "float", "int", "bool", "float3")
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One parameter: name, default, kind, description and an optional value check.
+
+    ``check(value)`` gets the converted value and returns None when it is fine, else a
+    phrase saying what is required ("must be > 0").
+    """
+
+    name: str
+    default: Any
+    kind: str
+    description: str
+    check: Callable[[Any], str | None] | None = None
+    choices: tuple[str, ...] | None = None
+
+
+# ----------------------------------------------------------------------------- checks
+def _gt(lo: float) -> Callable[[Any], str | None]:
+    return lambda v: None if v > lo else f"must be > {lo:g}"
+
+
+def _ge(lo: float) -> Callable[[Any], str | None]:
+    return lambda v: None if v >= lo else f"must be >= {lo:g}"
+
+
+def _within(lo: float, hi: float, lo_open: bool = False,
+            hi_open: bool = False) -> Callable[[Any], str | None]:
+    def check(v):
+        ok_lo = v > lo if lo_open else v >= lo
+        ok_hi = v < hi if hi_open else v <= hi
+        if ok_lo and ok_hi:
+            return None
+        return (f"must be in {'(' if lo_open else '['}{lo:g}, {hi:g}"
+                f"{')' if hi_open else ']'}")
+    return check
+
+
+def _topic(allow_empty: bool = False) -> Callable[[Any], str | None]:
+    def check(v: str):
+        if v == "":
+            return None if allow_empty else "must be a topic name, not empty"
+        if any(c.isspace() for c in v) or v.endswith("/") or "//" in v:
+            return "must be a valid ROS topic name (no spaces, no trailing or double '/')"
+        return None
+    return check
+
+
+def _frame(v: str) -> str | None:
+    if any(c.isspace() for c in v):
+        return "must be a frame id without spaces"
+    return None
+
+
+def _nonempty(v: str) -> str | None:
+    return None if v.strip() else "must not be empty"
+
+
+# ----------------------------------------------------------------------------- the table
+_S = ParamSpec
+PARAMS: tuple[ParamSpec, ...] = (
+    # --- map and frames
+    _S("map_path", "maps/demo_bay.tif", "str",
+       "Bathymetry map (GeoTIFF, BAG, netCDF/GMT grd, ESRI ASCII, XYZ or .npz), loaded once at "
+       "start-up. A relative path is looked up in the current directory, then in the package "
+       "share directory (share/bathy_fix), then in the source checkout.", _nonempty),
+    _S("map_crs", "", "str",
+       "CRS of the map when the file has none (e.g. 'EPSG:32619'); '' = take it from the file "
+       "(a map without CRS is a local frame: grid convergence 0).", None),
+    _S("map_depth_positive", False, "bool",
+       "The map stores depth (positive down) rather than elevation (positive up).", None),
+    _S("map_frame", "map", "str",
+       "Frame id of the map (the map's projected CRS, ENU). /ins/odom must be in this frame "
+       "(INS messages in another frame are rejected); fixes are published in it.", _nonempty),
+    _S("base_frame_id", "base_link", "str",
+       "Expected child_frame_id of the INS odometry (warn-level check; '' = no check).", _frame),
+    _S("sonar_frame_id", "sonar_link", "str",
+       "Expected header.frame_id of sonar messages (warn-level check; '' = no check). The "
+       "sonar pose in base_link comes from sonar_mount_xyz / sonar_mount_rpy_deg, not tf.",
+       _frame),
+    _S("dvl_frame_id", "dvl_link", "str",
+       "Expected header.frame_id of the DVL Range messages (warn-level check; '' = no check).",
+       _frame),
+    _S("strict_frames", False, "bool",
+       "Drop sonar / DVL / IMU messages whose frame id differs from the expected one (default: "
+       "warn, count and use them).", None),
+    # --- sonar
+    _S("sonar_input", "scan", "str",
+       "Sonar input: 'scan' (sensor_msgs/LaserScan on scan_topic) or 'points' "
+       "(sensor_msgs/PointCloud2 x, y, z detections in the sonar frame on points_topic).",
+       None, ("scan", "points")),
+    _S("sonar_geometry", "cone", "str",
+       "Beam geometry of a LaserScan: 'cone' (every beam at sonar_depression_deg, LaserScan "
+       "angle = azimuth, CCW; the paper's sonar) or 'plane' (beams in the sonar_link x-y plane, "
+       "tilted only by sonar_mount_rpy_deg; sonar_depression_deg unused). Ignored for points.",
+       None, ("cone", "plane")),
+    _S("sonar_depression_deg", 15.0, "float",
+       "Depression of the cone beams below the sonar x-y plane (deg, downward positive).",
+       _within(-90.0, 90.0, True, True)),
+    _S("sonar_mount_xyz", [0.0, 0.0, 0.0], "float3",
+       "Sonar phase centre in base_link (FLU, m).", None),
+    _S("sonar_mount_rpy_deg", [0.0, 0.0, 0.0], "float3",
+       "Orientation of sonar_link in base_link: roll, pitch, yaw (deg, fixed axes X-Y-Z as "
+       "URDF). Positive pitch tilts the sonar x axis down.", None),
+    _S("range_cv", 0.05, "float",
+       "Sonar range noise coefficient of variation: sigma = max(range_cv * range, "
+       "range_sigma_min).", _within(0.0, 1.0, False, True)),
+    _S("range_sigma_min", 0.1, "float", "Floor of the sonar range sigma (m).", _gt(0.0)),
+    _S("max_range", 500.0, "float",
+       "Longest usable sonar range and ray-cast distance (m); longer ranges count as no "
+       "detection.", _gt(0.0)),
+    _S("min_beams", 8, "int",
+       "Fewer usable rays than this gives status 'too_few_beams'.", _ge(1)),
+    # --- DVL
+    _S("dvl_mount_xyz", [0.0, 0.0, 0.0], "float3",
+       "DVL position in base_link (FLU, m); its altitude is a ray straight down from there.",
+       None),
+    _S("dvl_sigma", 0.1, "float", "DVL altitude standard deviation (m).", _gt(0.0)),
+    _S("require_dvl", True, "bool",
+       "No DVL altitude within dvl_max_age of the ping: true = skip the ping (reason "
+       "'no_dvl' / 'dvl_stale'); false = fix from the sonar alone (reason 'ok_no_dvl').", None),
+    _S("dvl_max_age", 0.5, "float",
+       "Largest |DVL stamp - ping stamp| (s) for the nearest DVL altitude to be used.",
+       _gt(0.0)),
+    # --- INS / attitude / time
+    _S("heading_reference", "true_north", "str",
+       "INS heading reference: 'true_north' (apply the grid convergence of the map CRS at the "
+       "vehicle) or 'grid' (heading already grid-referenced: no convergence).", None,
+       ("true_north", "grid")),
+    _S("ins_max_extrapolation", 0.1, "float",
+       "A ping may lie at most this far (s) beyond the INS buffer (newest or oldest sample); "
+       "the pose is then extrapolated linearly. Further: skipped ('ins_extrapolation').",
+       _ge(0.0)),
+    _S("ins_max_gap", 1.0, "float",
+       "Two INS samples further apart than this (s) are not interpolated between "
+       "('ins_gap').", _gt(0.0)),
+    _S("buffer_sec", 10.0, "float",
+       "Length (s) of the INS / IMU / DVL buffers, counted back from the newest sample.",
+       _gt(0.0)),
+    _S("max_future_sec", 0.5, "float",
+       "Messages stamped more than this (s) ahead of the node clock are rejected "
+       "('stamp_future'). Checked only while the clock runs (not before /clock arrives).",
+       _ge(0.0)),
+    _S("max_ping_age_sec", 0.5, "float",
+       "A ping older than this (s, node clock minus stamp) when its turn comes is dropped "
+       "('stale_ping') so that a backlog never builds up; 0 = never drop. Node only.",
+       _ge(0.0)),
+    _S("attitude_sigma_default_deg", 1.0, "float",
+       "Attitude 1-sigma (deg) put in the fix's rotation covariance when the INS / IMU "
+       "reports none (all zeros, -1 or non-finite).", _gt(0.0)),
+    # --- prior and search
+    _S("search_sigmas", 3.0, "float",
+       "The search covers the prior's uncertainty ellipse out to this many sigmas.", _gt(0.0)),
+    _S("min_prior_sigma", 0.5, "float",
+       "Floor (m) of the prior's horizontal 1-sigma (INS pose covariance x, y, by eigenvalue).",
+       _gt(0.0)),
+    _S("max_prior_sigma", 50.0, "float",
+       "Cap (m) of the prior's horizontal 1-sigma: bounds the search region and its cost.",
+       _gt(0.0)),
+    _S("default_prior_sigma", 5.0, "float",
+       "Prior horizontal 1-sigma (m) used when the INS reports no pose covariance (all "
+       "zeros, -1 or non-finite).", _gt(0.0)),
+    _S("skip_if_predicted_sigma_above", 0.0, "float",
+       "Before matching, evaluate the CRLB at the INS prior; if its horizontal 1-sigma "
+       "sqrt(Cxx + Cyy) exceeds this (m) skip the ping ('predicted_bound'). 0 = never skip.",
+       _ge(0.0)),
+    _S("estimator_method", "lm", "str",
+       "Refinement: 'lm' (Levenberg-Marquardt) or 'cg' (the paper's Polak-Ribiere conjugate "
+       "gradient).", None, ("lm", "cg")),
+    _S("noise_model", "gaussian", "str",
+       "Range likelihood: 'gaussian' (L2) or 'laplace' (the paper's L1, robust).", None,
+       ("gaussian", "laplace")),
+    _S("max_iterations", 40, "int", "Refinement iterations per start.", _ge(1)),
+    _S("search_max_candidates", 2500, "int",
+       "The search lattice is coarsened to stay below this many candidates (bounds the cost "
+       "of a ping).", _ge(1)),
+    _S("max_horizontal_sigma", 10.0, "float",
+       "CRLB horizontal 1-sigma above this (m) makes a fix 'unobservable' (not published).",
+       _gt(0.0)),
+    _S("outlier_sigma", 4.0, "float",
+       "Rays with |residual| above this many sigmas are dropped and the fit repeated "
+       "(0 = off).", _ge(0.0)),
+    _S("ambiguity_loglik", 8.0, "float",
+       "A distinct maximum within this many log-likelihood units of the best makes the fix "
+       "'ambiguous' (not published).", _ge(0.0)),
+    _S("fit_alpha", 1e-3, "float",
+       "Significance of the residual goodness-of-fit test ('bad_fit' below it).",
+       _within(0.0, 1.0, True, True)),
+    # --- topics and publishing
+    _S("scan_topic", "/sonar/scan", "str", "sensor_msgs/LaserScan input (sonar_input scan).",
+       _topic()),
+    _S("points_topic", "/sonar/points", "str",
+       "sensor_msgs/PointCloud2 input (sonar_input points).", _topic()),
+    _S("dvl_topic", "/dvl/altitude", "str", "sensor_msgs/Range DVL altitude input.", _topic()),
+    _S("ins_topic", "/ins/odom", "str",
+       "nav_msgs/Odometry INS input: dead-reckoned pose in map_frame, attitude, pose "
+       "covariance (the prior).", _topic()),
+    _S("imu_topic", "", "str",
+       "sensor_msgs/Imu attitude input; '' = unused (attitude from ins_topic). When set, the "
+       "attitude comes from the IMU (slerp to the ping stamp).", _topic(allow_empty=True)),
+    _S("fix_topic", "/bathy_fix/fix", "str",
+       "geometry_msgs/PoseWithCovarianceStamped output (ok fixes only).", _topic()),
+    _S("predicted_topic", "/bathy_fix/predicted_scan", "str",
+       "sensor_msgs/LaserScan of the ranges predicted at the fix (visualisation).", _topic()),
+    _S("publish_predicted_scan", True, "bool",
+       "Publish predicted_topic for every ping the estimator ran on (LaserScan input only).",
+       None),
+    _S("sensor_qos_depth", 10, "int",
+       "History depth of the sensor-data QoS (best effort, volatile) of the subscriptions.",
+       _ge(1)),
+    _S("diagnostics_period_sec", 1.0, "float", "Period (s) of /diagnostics.", _gt(0.0)),
+    _S("log_throttle_sec", 5.0, "float",
+       "Repeated warnings of one kind are logged at most once per this many seconds.",
+       _ge(0.0)),
+)
+del _S
+
+PARAM_NAMES: tuple[str, ...] = tuple(p.name for p in PARAMS)
+_BY_NAME: dict[str, ParamSpec] = {p.name: p for p in PARAMS}
+
+
+# ----------------------------------------------------------------------------- value object
+@dataclass(frozen=True)
+class FixNodeParams:
+    """Validated ``fix_node`` parameters (one attribute per entry of :data:`PARAMS`).
+
+    Build with :func:`validate`, :func:`load_params` or ``FixNodeParams()`` (defaults).
+    ``float3`` parameters are tuples of three floats.
+    """
+
+    map_path: str = "maps/demo_bay.tif"
+    map_crs: str = ""
+    map_depth_positive: bool = False
+    map_frame: str = "map"
+    base_frame_id: str = "base_link"
+    sonar_frame_id: str = "sonar_link"
+    dvl_frame_id: str = "dvl_link"
+    strict_frames: bool = False
+    sonar_input: str = "scan"
+    sonar_geometry: str = "cone"
+    sonar_depression_deg: float = 15.0
+    sonar_mount_xyz: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    sonar_mount_rpy_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    range_cv: float = 0.05
+    range_sigma_min: float = 0.1
+    max_range: float = 500.0
+    min_beams: int = 8
+    dvl_mount_xyz: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    dvl_sigma: float = 0.1
+    require_dvl: bool = True
+    dvl_max_age: float = 0.5
+    heading_reference: str = "true_north"
+    ins_max_extrapolation: float = 0.1
+    ins_max_gap: float = 1.0
+    buffer_sec: float = 10.0
+    max_future_sec: float = 0.5
+    max_ping_age_sec: float = 0.5
+    attitude_sigma_default_deg: float = 1.0
+    search_sigmas: float = 3.0
+    min_prior_sigma: float = 0.5
+    max_prior_sigma: float = 50.0
+    default_prior_sigma: float = 5.0
+    skip_if_predicted_sigma_above: float = 0.0
+    estimator_method: str = "lm"
+    noise_model: str = "gaussian"
+    max_iterations: int = 40
+    search_max_candidates: int = 2500
+    max_horizontal_sigma: float = 10.0
+    outlier_sigma: float = 4.0
+    ambiguity_loglik: float = 8.0
+    fit_alpha: float = 1e-3
+    scan_topic: str = "/sonar/scan"
+    points_topic: str = "/sonar/points"
+    dvl_topic: str = "/dvl/altitude"
+    ins_topic: str = "/ins/odom"
+    imu_topic: str = ""
+    fix_topic: str = "/bathy_fix/fix"
+    predicted_topic: str = "/bathy_fix/predicted_scan"
+    publish_predicted_scan: bool = True
+    sensor_qos_depth: int = 10
+    diagnostics_period_sec: float = 1.0
+    log_throttle_sec: float = 5.0
+
+    # ------------------------------------------------------------------ conversions
+    def to_dict(self) -> dict[str, Any]:
+        """Plain values (lists for float3) keyed by parameter name, in table order."""
+        out = {}
+        for name in PARAM_NAMES:
+            v = getattr(self, name)
+            out[name] = list(v) if isinstance(v, tuple) else v
+        return out
+
+    def replace(self, **changes: Any) -> "FixNodeParams":
+        """A validated copy with some values changed."""
+        d = self.to_dict()
+        d.update(changes)
+        return validate(d)
+
+    def fix_config(self):
+        """The estimator settings: :class:`bathy_fix.core.estimator.FixConfig`."""
+        from .core.estimator import FixConfig
+
+        return FixConfig(
+            noise=self.noise_model,
+            method=self.estimator_method,
+            max_iterations=self.max_iterations,
+            search_sigmas=self.search_sigmas,
+            search_max_candidates=self.search_max_candidates,
+            outlier_sigma=self.outlier_sigma,
+            min_beams=self.min_beams,
+            fit_alpha=self.fit_alpha,
+            max_horizontal_sigma=self.max_horizontal_sigma,
+            ambiguity_loglik=self.ambiguity_loglik,
+            max_range=self.max_range,
+        )
+
+    def pipeline_config(self):
+        """The per-ping pipeline settings: :class:`bathy_fix.core.pipeline.PipelineConfig`."""
+        from .core.pipeline import PipelineConfig
+
+        return PipelineConfig(
+            sonar_geometry=self.sonar_geometry,
+            sonar_depression_deg=self.sonar_depression_deg,
+            sonar_mount_xyz=self.sonar_mount_xyz,
+            sonar_mount_rpy_deg=self.sonar_mount_rpy_deg,
+            dvl_mount_xyz=self.dvl_mount_xyz,
+            range_cv=self.range_cv,
+            range_sigma_min=self.range_sigma_min,
+            dvl_sigma=self.dvl_sigma,
+            heading_reference=self.heading_reference,
+            attitude_source="imu" if self.imu_topic else "ins",
+            require_dvl=self.require_dvl,
+            dvl_max_age=self.dvl_max_age,
+            ins_max_extrapolation=self.ins_max_extrapolation,
+            ins_max_gap=self.ins_max_gap,
+            buffer_sec=self.buffer_sec,
+            max_future=self.max_future_sec,
+            min_prior_sigma=self.min_prior_sigma,
+            max_prior_sigma=self.max_prior_sigma,
+            default_prior_sigma=self.default_prior_sigma,
+            attitude_sigma_default_deg=self.attitude_sigma_default_deg,
+            skip_if_predicted_sigma_above=self.skip_if_predicted_sigma_above,
+            fix=self.fix_config(),
+        )
+
+    def load_map(self, search_dirs=None):
+        """Load :attr:`map_path` (resolved by :func:`resolve_map_path`) as a BathymetryMap.
+
+        Raises MapError naming the path (and the directories tried) when it does not load.
+        """
+        from .core.bathymetry import BathymetryMap
+
+        path = resolve_map_path(self.map_path, search_dirs)
+        try:
+            return BathymetryMap.from_file(path, crs=self.map_crs or None,
+                                           depth_positive=self.map_depth_positive)
+        except MapError as exc:
+            raise MapError(f"map_path {self.map_path!r} ({path}) does not load: {exc}") from exc
+        except (OSError, ValueError) as exc:
+            raise MapError(f"map_path {self.map_path!r} ({path}) does not load: "
+                           f"{type(exc).__name__}: {exc}") from exc
+
+
+_FIELDS = tuple(f.name for f in fields(FixNodeParams))
+if _FIELDS != PARAM_NAMES:  # pragma: no cover - a programming error caught at import
+    raise RuntimeError("FixNodeParams fields and PARAMS disagree: "
+                       f"{set(_FIELDS) ^ set(PARAM_NAMES)}")
+
+
+def defaults() -> dict[str, Any]:
+    """Default value of every parameter, keyed by name (lists for float3)."""
+    return {p.name: (list(p.default) if isinstance(p.default, list) else p.default)
+            for p in PARAMS}
+
+
+# ----------------------------------------------------------------------------- validation
+def _is_builtin(name: str) -> bool:
+    return name in ROS_BUILTIN_PARAMS or name.startswith(_ROS_BUILTIN_PREFIXES)
+
+
+def _number(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) or (
+        type(v).__module__ == "numpy" and hasattr(v, "dtype") and v.dtype.kind in "iuf"
+        and getattr(v, "ndim", 1) == 0)
+
+
+def _convert(spec: ParamSpec, value: Any) -> Any:
+    key = f"{NODE_NAME} parameter {spec.name!r}"
+    kind = spec.kind
+    if kind == "str":
+        if not isinstance(value, str):
+            raise ConfigError(f"{key} must be a string, got {type(value).__name__} {value!r}")
+        out: Any = value
+        if spec.choices is not None and value not in spec.choices:
+            raise ConfigError(f"{key} must be one of {list(spec.choices)}, got {value!r}")
+    elif kind == "bool":
+        if not isinstance(value, bool):
+            raise ConfigError(f"{key} must be true or false, got {type(value).__name__} "
+                              f"{value!r}")
+        out = value
+    elif kind == "int":
+        if isinstance(value, bool) or not _number(value) or float(value) != int(value):
+            raise ConfigError(f"{key} must be an integer, got {type(value).__name__} "
+                              f"{value!r}")
+        out = int(value)
+    elif kind == "float":
+        if not _number(value):
+            raise ConfigError(f"{key} must be a number, got {type(value).__name__} {value!r}")
+        out = float(value)
+        if not math.isfinite(out):
+            raise ConfigError(f"{key} must be finite, got {value!r}")
+    elif kind == "float3":
+        try:
+            seq = list(value)
+        except TypeError:
+            seq = None
+        if isinstance(value, (str, bytes)) or seq is None or len(seq) != 3 or not all(
+                _number(v) for v in seq):
+            raise ConfigError(f"{key} must be a list of 3 numbers, got {value!r}")
+        out = tuple(float(v) for v in seq)
+        if not all(math.isfinite(v) for v in out):
+            raise ConfigError(f"{key} must be finite, got {value!r}")
+    else:  # pragma: no cover
+        raise AssertionError(kind)
+    if spec.check is not None:
+        problem = spec.check(out)
+        if problem:
+            raise ConfigError(f"{key} {problem}, got {value!r}")
+    return out
+
+
+def validate(values: Mapping[str, Any] | None = None, *, ignore_unknown: bool = False,
+             source: str = "") -> FixNodeParams:
+    """Check parameter values and return a :class:`FixNodeParams` (defaults for the rest).
+
+    Parameters
+    ----------
+    values : mapping name -> value (YAML / ROS parameter values: str, bool, int, float,
+        lists); keys not given take their defaults.  ROS's own parameters (``use_sim_time``,
+        ``qos_overrides.*``) are ignored.
+    ignore_unknown : accept (and drop) keys that are not fix_node parameters
+    source : where the values came from (a file), added to error messages
+
+    Raises
+    ------
+    ConfigError naming the key: unknown key, wrong type, value out of range, inconsistent
+    combination (e.g. ``min_prior_sigma > max_prior_sigma``).
+    """
+    where = f" (in {source})" if source else ""
+    values = dict(values or {})
+    out: dict[str, Any] = {}
+    for name, value in values.items():
+        if not isinstance(name, str):
+            raise ConfigError(f"{NODE_NAME} parameter names must be strings, got {name!r}{where}")
+        if _is_builtin(name):
+            continue
+        spec = _BY_NAME.get(name)
+        if spec is None:
+            if ignore_unknown:
+                continue
+            close = [n for n in PARAM_NAMES if _similar(n, name)]
+            hint = f"; did you mean {close[0]!r}?" if close else ""
+            raise ConfigError(f"unknown {NODE_NAME} parameter {name!r}{where}{hint} "
+                              f"(known: {', '.join(PARAM_NAMES)})")
+        try:
+            out[name] = _convert(spec, value)
+        except ConfigError as exc:
+            raise ConfigError(f"{exc}{where}") from None
+    p = FixNodeParams(**out)
+    _cross_check(p, where)
+    return p
+
+
+def _similar(a: str, b: str) -> bool:
+    import difflib
+
+    return difflib.SequenceMatcher(None, a, b).ratio() > 0.8
+
+
+def _cross_check(p: FixNodeParams, where: str) -> None:
+    def bad(key: str, text: str) -> ConfigError:
+        return ConfigError(f"{NODE_NAME} parameter {key!r} {text}{where}")
+
+    if p.min_prior_sigma > p.max_prior_sigma:
+        raise bad("min_prior_sigma", f"({p.min_prior_sigma}) must be <= max_prior_sigma "
+                                     f"({p.max_prior_sigma})")
+    if not p.min_prior_sigma <= p.default_prior_sigma <= p.max_prior_sigma:
+        raise bad("default_prior_sigma", f"({p.default_prior_sigma}) must lie in "
+                  f"[min_prior_sigma, max_prior_sigma] = [{p.min_prior_sigma}, "
+                  f"{p.max_prior_sigma}]")
+    if p.publish_predicted_scan and p.predicted_topic in (p.fix_topic, p.scan_topic):
+        raise bad("predicted_topic", f"({p.predicted_topic!r}) must differ from fix_topic and "
+                  "scan_topic")
+    inputs = {"scan_topic" if p.sonar_input == "scan" else "points_topic":
+              p.scan_topic if p.sonar_input == "scan" else p.points_topic,
+              "dvl_topic": p.dvl_topic, "ins_topic": p.ins_topic}
+    if p.imu_topic:
+        inputs["imu_topic"] = p.imu_topic
+    seen: dict[str, str] = {}
+    for key, topic in inputs.items():
+        if topic in seen:
+            raise bad(key, f"({topic!r}) is the same topic as {seen[topic]}")
+        if topic == p.fix_topic:
+            raise bad(key, f"({topic!r}) is the same topic as fix_topic")
+        seen[topic] = key
+
+
+# ----------------------------------------------------------------------------- YAML
+def _flatten(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        name = f"{prefix}{k}"
+        if isinstance(v, Mapping):
+            out.update(_flatten(v, name + "."))
+        else:
+            out[name] = v
+    return out
+
+
+def _node_matches(key: str, node_name: str) -> str | None:
+    """'wild' for /** style keys, 'node' for this node's own section, else None."""
+    k = str(key).strip()
+    if k in ("/**", "**"):
+        return "wild"
+    parts = [s for s in k.split("/") if s]
+    if parts and parts[-1] == node_name:  # fix_node, /fix_node, /<namespace>/fix_node
+        return "node"
+    return None
+
+
+def load_params_yaml(path: str | os.PathLike, node_name: str = NODE_NAME) -> dict[str, Any]:
+    """The parameter overrides a ROS-style YAML file gives node ``node_name``.
+
+    Reads ``<node>: ros__parameters: {...}`` (also ``/<node>``, ``/<ns>/<node>``) and
+    ``/**: ros__parameters: {...}``; node-specific keys override wildcard keys; nested
+    mappings are flattened with '.' as ROS does.  Values are returned unvalidated: pass the
+    result to :func:`validate` (or use :func:`load_params`).
+
+    Raises
+    ------
+    ConfigError naming the file: missing / unreadable, not YAML, not the ROS layout, or no
+    section for ``node_name`` and no ``/**`` section.
+    """
+    import yaml
+
+    p = Path(path)
+    try:
+        text = p.read_text()
+    except OSError as exc:
+        raise ConfigError(f"parameter file {str(p)!r} cannot be read: {exc}") from exc
+    try:
+        doc = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"parameter file {str(p)!r} is not valid YAML: {exc}") from exc
+    if doc is None:
+        raise ConfigError(f"parameter file {str(p)!r} is empty")
+    if not isinstance(doc, Mapping):
+        raise ConfigError(f"parameter file {str(p)!r} must map node names to "
+                          "'ros__parameters:' sections")
+    wild: dict[str, Any] = {}
+    own: dict[str, Any] = {}
+    found = False
+    for key, section in doc.items():
+        which = _node_matches(str(key), node_name)
+        if which is None:
+            continue
+        if not isinstance(section, Mapping) or "ros__parameters" not in section:
+            raise ConfigError(f"parameter file {str(p)!r}: section {key!r} must contain "
+                              "'ros__parameters:'")
+        params = section["ros__parameters"] or {}
+        if not isinstance(params, Mapping):
+            raise ConfigError(f"parameter file {str(p)!r}: {key}.ros__parameters must be a "
+                              "mapping of names to values")
+        found = True
+        (wild if which == "wild" else own).update(_flatten(params))
+    if not found:
+        raise ConfigError(f"parameter file {str(p)!r} has no '{node_name}:' (or '/**:') "
+                          f"section; sections found: {[str(k) for k in doc]}")
+    merged = dict(wild)
+    merged.update(own)
+    return merged
+
+
+def load_params(path: str | os.PathLike | None = None, node_name: str = NODE_NAME,
+                overrides: Mapping[str, Any] | None = None) -> FixNodeParams:
+    """Validated parameters from a YAML file (None: defaults), then ``overrides`` on top."""
+    values: dict[str, Any] = {}
+    if path is not None:
+        values.update(load_params_yaml(path, node_name))
+    if overrides:
+        values.update(overrides)
+    return validate(values, source=str(path) if path is not None else "")
+
+
+# ----------------------------------------------------------------------------- map path
+def map_search_dirs() -> list[Path]:
+    """Directories a relative ``map_path`` is looked up in, in order (after the CWD).
+
+    1. the package share directory ``<prefix>/share/bathy_fix`` (ament index, when
+       ``AMENT_PREFIX_PATH`` finds the package);
+    2. the source checkout (the directory holding the ``bathy_fix`` package), so that a
+       run from a clone finds ``maps/demo_bay.tif`` too.
+    """
+    dirs: list[Path] = []
+    try:
+        from ament_index_python.packages import (PackageNotFoundError,
+                                                 get_package_share_directory)
+
+        try:
+            dirs.append(Path(get_package_share_directory("bathy_fix")))
+        except (PackageNotFoundError, KeyError, ValueError, LookupError, OSError):
+            pass
+    except ImportError:
+        pass
+    dirs.append(Path(__file__).resolve().parents[1])
+    return dirs
+
+
+def resolve_map_path(map_path: str | os.PathLike,
+                     search_dirs: list[str | os.PathLike] | None = None) -> Path:
+    """The file ``map_path`` names.
+
+    Rule: ``~`` and ``$VARS`` are expanded; an absolute path is used as is; a relative path
+    is tried against the current working directory first, then each of ``search_dirs``
+    (default :func:`map_search_dirs`: package share directory, then source checkout).
+
+    Raises
+    ------
+    MapError naming the path and every location tried, when none exists.
+    """
+    raw = os.path.expandvars(os.path.expanduser(os.fspath(map_path)))
+    if not raw.strip():
+        raise MapError("map_path is empty: set the fix_node parameter 'map_path'")
+    p = Path(raw)
+    if p.is_absolute():
+        if p.exists():
+            return p
+        raise MapError(f"map_path {os.fspath(map_path)!r} does not exist")
+    tried = [Path.cwd() / p]
+    dirs = map_search_dirs() if search_dirs is None else [Path(d) for d in search_dirs]
+    tried += [Path(d) / p for d in dirs]
+    for cand in tried:
+        if cand.exists():
+            return cand
+    raise MapError(f"map_path {os.fspath(map_path)!r} not found; tried "
+                   f"{', '.join(str(c) for c in tried)}")

@@ -1,0 +1,493 @@
+"""``fix_node``: bathymetric position fixes from sonar pings, DVL altitude and the INS prior.
+
+Thin ROS shell around :class:`bathy_fix.core.pipeline.FixPipeline` (the code replay runs):
+parameters (:mod:`bathy_fix.params`, declared here with their descriptions), message
+conversion (:mod:`bathy_fix.msgconv`), publishing and logging.
+
+Topics (defaults; every name is a parameter)
+--------------------------------------------
+in   /sonar/scan (LaserScan) or /sonar/points (PointCloud2), /dvl/altitude (Range),
+     /ins/odom (Odometry, pose in ``map_frame``), optional IMU (Imu): sensor-data QoS
+out  /bathy_fix/fix (PoseWithCovarianceStamped, frame ``map_frame``, stamp = ping stamp,
+     position = ML fix, orientation = INS attitude at the ping, covariance = CRLB in x, y, z
+     and the INS attitude covariance in rotation): ok fixes only, never NaN / inf;
+     /bathy_fix/predicted_scan (LaserScan, ranges predicted at the fix, the input scan's frame
+     and angles; no prediction -> ``range_max + 1`` so that the message stays finite);
+     /diagnostics (DiagnosticArray) every ``diagnostics_period_sec``.
+
+Threading
+---------
+The estimator takes ~10-150 ms per ping.  The sonar subscription has its own mutually
+exclusive callback group; INS / DVL / IMU and the diagnostics timer share another.
+``main()`` spins a two-thread ``MultiThreadedExecutor``, so buffering and diagnostics go on
+while a ping is being matched (the pipeline's lock is not held during the estimate).  A ping
+whose age exceeds ``max_ping_age_sec`` when its callback starts is dropped (``stale_ping``),
+so a backlog never builds up.  Under a ``SingleThreadedExecutor`` (tests) everything still
+works, sequentially.
+
+Errors
+------
+Start-up: an invalid parameter raises :class:`bathy_fix.errors.ConfigError` naming the key,
+a map that does not load raises :class:`bathy_fix.errors.MapError` naming the path; ``main``
+prints it and exits with status 2.  Running: bad messages are counted, reported in
+diagnostics and logged (throttled per kind, ``log_throttle_sec``); the node keeps running.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import threading
+import time
+from collections import Counter, deque
+from typing import Any
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PoseWithCovarianceStamped
+from nav_msgs.msg import Odometry
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy)
+from sensor_msgs.msg import Imu, LaserScan, PointCloud2, Range
+
+from .. import msgconv
+from ..core.estimator import error_ellipse
+from ..core.pipeline import FixPipeline, PingOutcome
+from ..errors import BathyFixError, ConfigError, MapError
+from ..params import NODE_NAME, PARAM_NAMES, PARAMS, ROS_BUILTIN_PARAMS, FixNodeParams, validate
+
+__all__ = ["FixNode", "main", "sensor_qos"]
+
+
+def sensor_qos(depth: int) -> QoSProfile:
+    """Sensor-data QoS (best effort, volatile, keep last ``depth``)."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
+                      reliability=ReliabilityPolicy.BEST_EFFORT,
+                      durability=DurabilityPolicy.VOLATILE)
+
+
+def _fmt(v: float, digits: int = 3) -> str:
+    return f"{v:.{digits}f}" if math.isfinite(v) else "n/a"
+
+
+class FixNode(Node):
+    """The fix node.  ``**kwargs`` go to ``rclpy.node.Node`` (``context=``,
+    ``parameter_overrides=``, ``cli_args=``, ...).
+
+    Parameters
+    ----------
+    node_name : str, default "fix_node"
+    bmap : BathymetryMap, optional; given, it is used instead of loading ``map_path``
+        (tests, benchmarks)
+
+    Raises
+    ------
+    ConfigError : an invalid or unknown parameter (the message names the key)
+    MapError : the map does not load (the message names the path)
+    """
+
+    def __init__(self, node_name: str = NODE_NAME, *, bmap=None, **kwargs: Any) -> None:
+        super().__init__(node_name, **kwargs)
+        self.params: FixNodeParams = self._declare_parameters()
+        p = self.params
+        self.bmap = bmap if bmap is not None else p.load_map()
+        self.pipeline = FixPipeline(self.bmap, p)
+        self._warm_up()
+
+        self._log_last: dict[str, float] = {}
+        self._events: Counter[str] = Counter()
+        self._latencies: deque[float] = deque(maxlen=200)
+        self._stats_lock = threading.Lock()
+        self._pings_received = 0
+        self._fixes_published = 0
+        self._last_ping_wall: float | None = None
+        self._last_latency = math.nan
+
+        qos = sensor_qos(p.sensor_qos_depth)
+        self._sonar_group = MutuallyExclusiveCallbackGroup()
+        self._sensor_group = MutuallyExclusiveCallbackGroup()
+        if p.sonar_input == "scan":
+            self._sonar_sub = self.create_subscription(LaserScan, p.scan_topic, self._on_scan,
+                                                       qos, callback_group=self._sonar_group)
+        else:
+            self._sonar_sub = self.create_subscription(PointCloud2, p.points_topic,
+                                                       self._on_points, qos,
+                                                       callback_group=self._sonar_group)
+        self._ins_sub = self.create_subscription(Odometry, p.ins_topic, self._on_ins, qos,
+                                                 callback_group=self._sensor_group)
+        self._dvl_sub = self.create_subscription(Range, p.dvl_topic, self._on_dvl, qos,
+                                                 callback_group=self._sensor_group)
+        self._imu_sub = None
+        if p.imu_topic:
+            self._imu_sub = self.create_subscription(Imu, p.imu_topic, self._on_imu, qos,
+                                                     callback_group=self._sensor_group)
+        self.fix_pub = self.create_publisher(PoseWithCovarianceStamped, p.fix_topic, 10)
+        self.predicted_pub = None
+        if p.publish_predicted_scan and p.sonar_input == "scan":
+            self.predicted_pub = self.create_publisher(LaserScan, p.predicted_topic, 10)
+        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self._diag_timer = self.create_timer(p.diagnostics_period_sec, self.publish_diagnostics,
+                                             callback_group=self._sensor_group)
+        b = self.bmap.bounds
+        self.get_logger().info(
+            f"map {self.bmap.source} ({self.bmap.shape[1]} x {self.bmap.shape[0]} nodes, "
+            f"x {b[0]:.0f}..{b[2]:.0f}, y {b[1]:.0f}..{b[3]:.0f}, crs "
+            f"{self.bmap.crs.to_string() if self.bmap.crs is not None else 'none'}); sonar "
+            f"{p.sonar_input} {p.sonar_geometry} on "
+            f"{p.scan_topic if p.sonar_input == 'scan' else p.points_topic}; fixes on "
+            f"{p.fix_topic}")
+
+    # ------------------------------------------------------------------ parameters
+    def _declare_parameters(self) -> FixNodeParams:
+        for spec in PARAMS:
+            extra = f" One of: {', '.join(spec.choices)}." if spec.choices else ""
+            desc = ParameterDescriptor(
+                description=f"{spec.description}{extra} [{spec.kind}, default "
+                            f"{spec.default!r}]",
+                additional_constraints=(f"one of {list(spec.choices)}" if spec.choices
+                                        else ""),
+                dynamic_typing=True, read_only=True)
+            self.declare_parameter(spec.name, spec.default, desc)
+        overrides = getattr(self, "_parameter_overrides", {}) or {}
+        unknown = sorted(n for n in overrides
+                         if n not in PARAM_NAMES and n not in ROS_BUILTIN_PARAMS
+                         and not n.startswith("qos_overrides."))
+        values = {name: self.get_parameter(name).value for name in PARAM_NAMES}
+        for name in unknown:
+            values[name] = overrides[name].value  # validate() names it (with a hint)
+        return validate(values, source=f"node {self.get_fully_qualified_name()}")
+
+    def _warm_up(self) -> None:
+        """Compile the ray caster's kernels now, not on the first ping."""
+        x0, y0, x1, y1 = self.bmap.bounds
+        o = np.array([[0.5 * (x0 + x1), 0.5 * (y0 + y1), 1e4]])
+        d = np.array([[0.0, 0.0, -1.0]])
+        try:
+            self.bmap.raycast(o, d, max_range=2e4)
+            self.bmap.raycast_unchecked(np.repeat(o, 64, 0), np.repeat(d, 64, 0), 2e4)
+        except (ValueError, AttributeError):
+            pass
+
+    # ------------------------------------------------------------------ helpers
+    def _now(self) -> float | None:
+        ns = self.get_clock().now().nanoseconds
+        return ns * 1e-9 if ns > 0 else None  # sim time before the first /clock: no check
+
+    def _warn(self, key: str, text: str) -> None:
+        """Log a warning, at most once per ``log_throttle_sec`` per kind ``key``."""
+        now = time.monotonic()
+        last = self._log_last.get(key)
+        if last is None or now - last >= self.params.log_throttle_sec:
+            self._log_last[key] = now
+            self.get_logger().warning(text)
+
+    def _count(self, key: str) -> None:
+        with self._stats_lock:
+            self._events[key] += 1
+
+    def _check_frame(self, kind: str, got: str, expected: str) -> bool:
+        """Warn on an unexpected frame id; False when the message must be dropped."""
+        if not expected or got == expected:
+            return True
+        self._count(f"{kind}_frame_mismatch")
+        self._warn(f"frame_{kind}", f"{kind} message in frame {got!r}, expected {expected!r}"
+                   f"{' (dropped: strict_frames)' if self.params.strict_frames else ''}")
+        return not self.params.strict_frames
+
+    @staticmethod
+    def _stamp_or_nan(msg: Any) -> float:
+        try:
+            return msgconv.stamp_to_sec(msg.header)
+        except (BathyFixError, ValueError, AttributeError):
+            return math.nan
+
+    # ------------------------------------------------------------------ sensor callbacks
+    def _on_ins(self, msg: Odometry) -> None:
+        try:
+            od = msgconv.odom_to_arrays(msg)
+            if od.frame_id != self.params.map_frame:
+                self._count("ins_wrong_frame")
+                self._warn("ins_frame", f"INS odometry in frame {od.frame_id!r}, expected "
+                           f"map_frame {self.params.map_frame!r}: dropped")
+                return
+            self._check_frame("ins_child", od.child_frame_id, self.params.base_frame_id)
+            why = self.pipeline.add_ins(od.t, od.position, od.orientation, od.pose_covariance,
+                                        now=self._now())
+            if why is not None:
+                self._warn(why, f"INS sample at {od.t:.3f} s refused: {why}")
+        except (BathyFixError, ValueError) as exc:
+            self._count("ins_bad_message")
+            self._warn("ins_bad_message", f"bad INS message: {exc}")
+        except Exception as exc:  # keep running; a bug must not stop the vehicle's node
+            self._count("ins_internal_error")
+            self._warn("ins_internal_error", f"INS callback failed: {type(exc).__name__}: {exc}")
+
+    def _on_dvl(self, msg: Range) -> None:
+        try:
+            rg = msgconv.range_to_altitude(msg)
+            if not self._check_frame("dvl", rg.frame_id, self.params.dvl_frame_id):
+                return
+            if rg.status != "ok":
+                self._count(f"dvl_{rg.status}")
+                return
+            why = self.pipeline.add_dvl(rg.t, rg.altitude, now=self._now())
+            if why is not None:
+                self._warn(why, f"DVL sample at {rg.t:.3f} s refused: {why}")
+        except (BathyFixError, ValueError) as exc:
+            self._count("dvl_bad_message")
+            self._warn("dvl_bad_message", f"bad DVL message: {exc}")
+        except Exception as exc:
+            self._count("dvl_internal_error")
+            self._warn("dvl_internal_error", f"DVL callback failed: {type(exc).__name__}: {exc}")
+
+    def _on_imu(self, msg: Imu) -> None:
+        try:
+            im = msgconv.imu_to_quat(msg)
+            if not self._check_frame("imu", im.frame_id, self.params.base_frame_id):
+                return
+            if not im.has_orientation:
+                self._count("imu_no_orientation")
+                self._warn("imu_no_orientation", "IMU message has no orientation "
+                           "(orientation_covariance[0] == -1)")
+                return
+            why = self.pipeline.add_imu(im.t, im.orientation, im.orientation_covariance,
+                                        now=self._now())
+            if why is not None:
+                self._warn(why, f"IMU sample at {im.t:.3f} s refused: {why}")
+        except (BathyFixError, ValueError) as exc:
+            self._count("imu_bad_message")
+            self._warn("imu_bad_message", f"bad IMU message: {exc}")
+        except Exception as exc:
+            self._count("imu_internal_error")
+            self._warn("imu_internal_error", f"IMU callback failed: {type(exc).__name__}: {exc}")
+
+    # ------------------------------------------------------------------ sonar callbacks
+    def _ping_gate(self, t: float, frame_id: str) -> PingOutcome | None:
+        """Frame and age checks shared by both sonar inputs: an outcome when dropped."""
+        with self._stats_lock:
+            self._pings_received += 1
+            self._last_ping_wall = time.monotonic()
+        if not self._check_frame("sonar", frame_id, self.params.sonar_frame_id):
+            return self.pipeline.reject(t, "wrong_frame", f"sonar frame {frame_id!r} is not "
+                                        f"{self.params.sonar_frame_id!r} (strict_frames)")
+        now = self._now()
+        age_max = self.params.max_ping_age_sec
+        if age_max > 0 and now is not None and math.isfinite(t) and now - t > age_max:
+            return self.pipeline.reject(t, "stale_ping", f"ping is {now - t:.3f} s old when "
+                                        f"its turn came (max_ping_age_sec {age_max})")
+        return None
+
+    def _on_scan(self, msg: LaserScan) -> None:
+        try:
+            try:
+                scan = msgconv.scan_to_arrays(msg)
+            except msgconv.MessageError as exc:
+                with self._stats_lock:
+                    self._pings_received += 1
+                out = self.pipeline.reject(self._stamp_or_nan(msg), "bad_message", str(exc))
+                self._report(out)
+                return
+            out = self._ping_gate(scan.t, scan.frame_id)
+            if out is None:
+                bad = scan.n_error + scan.n_too_close + scan.n_out_of_range
+                if bad:
+                    self._count("beams_invalid")
+                    self._warn("beams_invalid", f"scan at {scan.t:.3f} s: {scan.n_error} NaN, "
+                               f"{scan.n_too_close} -inf, {scan.n_out_of_range} out of "
+                               f"[range_min, range_max] of {scan.ranges.size} ranges")
+                out = self.pipeline.process_scan(scan.t, scan.ranges, scan.angles,
+                                                 now=self._now())
+            self._publish(out, msg)
+        except Exception as exc:
+            self._count("sonar_internal_error")
+            self._warn("sonar_internal_error",
+                       f"sonar callback failed: {type(exc).__name__}: {exc}")
+
+    def _on_points(self, msg: PointCloud2) -> None:
+        try:
+            try:
+                cloud = msgconv.pointcloud_to_points(msg)
+            except msgconv.MessageError as exc:
+                with self._stats_lock:
+                    self._pings_received += 1
+                out = self.pipeline.reject(self._stamp_or_nan(msg), "bad_message", str(exc))
+                self._report(out)
+                return
+            out = self._ping_gate(cloud.t, cloud.frame_id)
+            if out is None:
+                out = self.pipeline.process_points(cloud.t, cloud.points, now=self._now())
+            self._publish(out, msg)
+        except Exception as exc:
+            self._count("sonar_internal_error")
+            self._warn("sonar_internal_error",
+                       f"sonar callback failed: {type(exc).__name__}: {exc}")
+
+    # ------------------------------------------------------------------ output
+    def _report(self, out: PingOutcome) -> None:
+        if out.status != "ok":
+            self._warn(f"ping_{out.reason}", f"ping at {out.stamp:.3f} s: {out.status} "
+                       f"({out.reason}): {out.message}")
+
+    def _publish(self, out: PingOutcome, msg: Any) -> None:
+        self._report(out)
+        if out.ok:
+            fix = self._fix_message(out, msg.header.stamp)
+            if fix is None:
+                self._count("fix_non_finite")
+                self._warn("fix_non_finite", f"fix at {out.stamp:.3f} s is not finite: not "
+                           "published")
+            else:
+                self.fix_pub.publish(fix)
+                now = self._now()
+                with self._stats_lock:
+                    self._fixes_published += 1
+                    if now is not None:
+                        self._last_latency = now - out.stamp
+                        self._latencies.append(self._last_latency)
+        if (self.predicted_pub is not None and out.fix is not None
+                and out.predicted_ranges is not None and isinstance(msg, LaserScan)):
+            self.predicted_pub.publish(self._predicted_message(out, msg))
+
+    def _fix_message(self, out: PingOutcome, stamp: Any) -> PoseWithCovarianceStamped | None:
+        pos = np.asarray(out.fix.position, dtype=float)
+        cov = out.covariance6()
+        q = np.asarray(out.attitude, dtype=float)
+        if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(cov)) and q.shape == (4,)
+                and np.all(np.isfinite(q)) and np.linalg.norm(q) > 0):
+            return None
+        q = q / np.linalg.norm(q)
+        m = PoseWithCovarianceStamped()
+        m.header.stamp = stamp
+        m.header.frame_id = self.params.map_frame
+        m.pose.pose.position.x, m.pose.pose.position.y, m.pose.pose.position.z = (
+            float(v) for v in pos)
+        o = m.pose.pose.orientation
+        o.x, o.y, o.z, o.w = (float(v) for v in q)
+        m.pose.covariance = [float(v) for v in cov.reshape(-1)]
+        return m
+
+    def _predicted_message(self, out: PingOutcome, scan: LaserScan) -> LaserScan:
+        m = LaserScan()
+        m.header = scan.header
+        m.angle_min, m.angle_max = scan.angle_min, scan.angle_max
+        m.angle_increment = scan.angle_increment
+        m.time_increment, m.scan_time = scan.time_increment, scan.scan_time
+        rmax = float(scan.range_max)
+        if not math.isfinite(rmax):
+            rmax = self.params.max_range
+        m.range_min, m.range_max = float(scan.range_min), rmax
+        pred = np.asarray(out.predicted_ranges, dtype=float)
+        m.ranges = np.where(np.isfinite(pred), pred, rmax + 1.0).astype(np.float32)
+        return m
+
+    # ------------------------------------------------------------------ diagnostics
+    def diagnostics_status(self) -> DiagnosticStatus:
+        """The node's DiagnosticStatus now (what publish_diagnostics sends)."""
+        st = DiagnosticStatus()
+        st.name = f"{self.get_name()}: bathymetric fix"
+        st.hardware_id = str(self.bmap.source)
+        c = self.pipeline.counters()
+        last = self.pipeline.last_outcome
+        with self._stats_lock:
+            received, published = self._pings_received, self._fixes_published
+            events = dict(self._events)
+            lat = list(self._latencies)
+            last_wall = self._last_ping_wall
+            last_latency = self._last_latency
+        stale = last_wall is None or (time.monotonic() - last_wall
+                                      > 5.0 * self.params.diagnostics_period_sec + 1.0)
+        if last is None:
+            st.level, st.message = DiagnosticStatus.STALE, "no sonar ping yet"
+        elif stale:
+            st.level = DiagnosticStatus.STALE
+            st.message = f"no sonar ping for {time.monotonic() - last_wall:.1f} s"
+        elif last.ok:
+            st.level, st.message = DiagnosticStatus.OK, f"ok: {last.message}"
+        else:
+            st.level = DiagnosticStatus.WARN
+            st.message = f"{last.status} ({last.reason}): {last.message}"
+        kv: list[tuple[str, str]] = [
+            ("pings_received", str(received)), ("fixes_published", str(published)),
+        ]
+        if last is not None:
+            kv += [("last_status", last.status), ("last_reason", last.reason),
+                   ("last_stamp", _fmt(last.stamp, 6)),
+                   ("beams", str(last.n_beams)), ("beams_valid", str(last.n_valid)),
+                   ("processing_ms", _fmt(1e3 * last.latency, 1))]
+            f = last.fix
+            if f is not None:
+                used = np.asarray(f.used, bool)
+                res = np.asarray(f.residuals, float)
+                rms = (float(np.sqrt(np.mean(res[used] ** 2)))
+                       if used.size == res.size and np.any(used) else math.nan)
+                sig = np.sqrt(np.maximum(np.diag(f.covariance), 0.0))
+                try:
+                    major, minor, angle = error_ellipse(f.covariance[:2, :2])
+                except (ValueError, np.linalg.LinAlgError):
+                    major = minor = angle = math.nan
+                kv += [("beams_used", str(f.n_used)), ("residual_rms", _fmt(rms)),
+                       ("iterations", str(f.iterations)),
+                       ("crlb_sigma_x", _fmt(float(sig[0]))),
+                       ("crlb_sigma_y", _fmt(float(sig[1]))),
+                       ("crlb_sigma_z", _fmt(float(sig[2]))),
+                       ("crlb_major", _fmt(major)), ("crlb_minor", _fmt(minor)),
+                       ("crlb_angle_deg", _fmt(math.degrees(angle), 1)
+                        if math.isfinite(angle) else "n/a")]
+        kv.append(("latency_ms", _fmt(1e3 * last_latency, 1)))
+        if lat:
+            a = np.asarray(lat)
+            kv += [("latency_p50_ms", _fmt(1e3 * float(np.percentile(a, 50)), 1)),
+                   ("latency_p99_ms", _fmt(1e3 * float(np.percentile(a, 99)), 1))]
+        for k, v in sorted(c["statuses"].items()):
+            kv.append((f"status.{k}", str(v)))
+        for k, v in sorted(c["outcomes"].items()):
+            kv.append((f"count.{k}", str(v)))
+        for k, v in sorted(c["inputs"].items()):
+            kv.append((f"input.{k}", str(v)))
+        for k, v in sorted(events.items()):
+            kv.append((f"event.{k}", str(v)))
+        st.values = [KeyValue(key=k, value=v) for k, v in kv]
+        return st
+
+    def publish_diagnostics(self) -> None:
+        try:
+            arr = DiagnosticArray()
+            arr.header.stamp = self.get_clock().now().to_msg()
+            arr.status = [self.diagnostics_status()]
+            self.diag_pub.publish(arr)
+        except Exception as exc:
+            self._warn("diagnostics_error", f"diagnostics failed: {type(exc).__name__}: {exc}")
+
+
+def main(args: list[str] | None = None) -> int:
+    """Console script ``fix_node``: build the node, spin a 2-thread executor, exit cleanly."""
+    rclpy.init(args=args)
+    node = None
+    executor = None
+    try:
+        try:
+            node = FixNode()
+        except (ConfigError, MapError) as exc:
+            print(f"fix_node: {exc}", file=sys.stderr)
+            return 2
+        executor = MultiThreadedExecutor(num_threads=2)
+        executor.add_node(node)
+        try:
+            executor.spin()
+        except (KeyboardInterrupt, ExternalShutdownException):
+            pass
+        return 0
+    finally:
+        if executor is not None:
+            executor.shutdown(timeout_sec=1.0)
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,158 @@
+# fix_node parameters (bathy_fix). Every key is listed with its default value.
+#
+# Used by `ros2 run bathy_fix fix_node --ros-args --params-file config/fix_node.yaml`, by
+# `bathy_fix replay BAG --params config/fix_node.yaml` and by `bathy_fix infomap --params`.
+# Types: strings, true/false, numbers (an integer is accepted where a number is expected),
+# lists of three numbers. An unknown key or a bad value stops start-up with a message that
+# names the key. Keys under a `/**:` section apply to every node; `fix_node:` overrides them.
+#
+# map_path rule: an absolute path is used as is; a relative path is looked up in the current
+# working directory, then in the package share directory (<prefix>/share/bathy_fix, found
+# through AMENT_PREFIX_PATH), then in the source checkout. So `maps/demo_bay.tif` works from
+# the repository root and from an installed package alike.
+
+fix_node:
+  ros__parameters:
+
+    # ---- map and frames
+    # Bathymetry map (GeoTIFF, BAG, netCDF/GMT grd, ESRI ASCII, XYZ or .npz), loaded once at
+    # start-up. A relative path is looked up in the current directory, then in the package share
+    # directory (share/bathy_fix), then in the source checkout.
+    map_path: maps/demo_bay.tif
+    # CRS of the map when the file has none (e.g. 'EPSG:32619'); '' = take it from the file (a
+    # map without CRS is a local frame: grid convergence 0).
+    map_crs: ""
+    # The map stores depth (positive down) rather than elevation (positive up).
+    map_depth_positive: false
+    # Frame id of the map (the map's projected CRS, ENU). /ins/odom must be in this frame (INS
+    # messages in another frame are rejected); fixes are published in it.
+    map_frame: map
+    # Expected child_frame_id of the INS odometry (warn-level check; '' = no check).
+    base_frame_id: base_link
+    # Expected header.frame_id of sonar messages (warn-level check; '' = no check). The sonar
+    # pose in base_link comes from sonar_mount_xyz / sonar_mount_rpy_deg, not tf.
+    sonar_frame_id: sonar_link
+    # Expected header.frame_id of the DVL Range messages (warn-level check; '' = no check).
+    dvl_frame_id: dvl_link
+    # Drop sonar / DVL / IMU messages whose frame id differs from the expected one (default:
+    # warn, count and use them).
+    strict_frames: false
+
+    # ---- sonar
+    # Sonar input: 'scan' (sensor_msgs/LaserScan on scan_topic) or 'points'
+    # (sensor_msgs/PointCloud2 x, y, z detections in the sonar frame on points_topic). One of:
+    # scan, points.
+    sonar_input: scan
+    # Beam geometry of a LaserScan: 'cone' (every beam at sonar_depression_deg, LaserScan angle =
+    # azimuth, CCW; the paper's sonar) or 'plane' (beams in the sonar_link x-y plane, tilted only
+    # by sonar_mount_rpy_deg; sonar_depression_deg unused). Ignored for points. One of: cone,
+    # plane.
+    sonar_geometry: cone
+    # Depression of the cone beams below the sonar x-y plane (deg, downward positive).
+    sonar_depression_deg: 15.0
+    # Sonar phase centre in base_link (FLU, m).
+    sonar_mount_xyz: [0.0, 0.0, 0.0]
+    # Orientation of sonar_link in base_link: roll, pitch, yaw (deg, fixed axes X-Y-Z as URDF).
+    # Positive pitch tilts the sonar x axis down.
+    sonar_mount_rpy_deg: [0.0, 0.0, 0.0]
+    # Sonar range noise coefficient of variation: sigma = max(range_cv * range, range_sigma_min).
+    range_cv: 0.05
+    # Floor of the sonar range sigma (m).
+    range_sigma_min: 0.1
+    # Longest usable sonar range and ray-cast distance (m); longer ranges count as no detection.
+    max_range: 500.0
+    # Fewer usable rays than this gives status 'too_few_beams'.
+    min_beams: 8
+
+    # ---- DVL
+    # DVL position in base_link (FLU, m); its altitude is a ray straight down from there.
+    dvl_mount_xyz: [0.0, 0.0, 0.0]
+    # DVL altitude standard deviation (m).
+    dvl_sigma: 0.1
+    # No DVL altitude within dvl_max_age of the ping: true = skip the ping (reason 'no_dvl' /
+    # 'dvl_stale'); false = fix from the sonar alone (reason 'ok_no_dvl').
+    require_dvl: true
+    # Largest |DVL stamp - ping stamp| (s) for the nearest DVL altitude to be used.
+    dvl_max_age: 0.5
+
+    # ---- INS, attitude and time
+    # INS heading reference: 'true_north' (apply the grid convergence of the map CRS at the
+    # vehicle) or 'grid' (heading already grid-referenced: no convergence). One of: true_north,
+    # grid.
+    heading_reference: true_north
+    # A ping may lie at most this far (s) beyond the INS buffer (newest or oldest sample); the
+    # pose is then extrapolated linearly. Further: skipped ('ins_extrapolation').
+    ins_max_extrapolation: 0.1
+    # Two INS samples further apart than this (s) are not interpolated between ('ins_gap').
+    ins_max_gap: 1.0
+    # Length (s) of the INS / IMU / DVL buffers, counted back from the newest sample.
+    buffer_sec: 10.0
+    # Messages stamped more than this (s) ahead of the node clock are rejected ('stamp_future').
+    # Checked only while the clock runs (not before /clock arrives).
+    max_future_sec: 0.5
+    # A ping older than this (s, node clock minus stamp) when its turn comes is dropped
+    # ('stale_ping') so that a backlog never builds up; 0 = never drop. Node only.
+    max_ping_age_sec: 0.5
+    # Attitude 1-sigma (deg) put in the fix's rotation covariance when the INS / IMU reports none
+    # (all zeros, -1 or non-finite).
+    attitude_sigma_default_deg: 1.0
+
+    # ---- prior, search and estimator
+    # The search covers the prior's uncertainty ellipse out to this many sigmas.
+    search_sigmas: 3.0
+    # Floor (m) of the prior's horizontal 1-sigma (INS pose covariance x, y, by eigenvalue).
+    min_prior_sigma: 0.5
+    # Cap (m) of the prior's horizontal 1-sigma: bounds the search region and its cost.
+    max_prior_sigma: 50.0
+    # Prior horizontal 1-sigma (m) used when the INS reports no pose covariance (all zeros, -1 or
+    # non-finite).
+    default_prior_sigma: 5.0
+    # Before matching, evaluate the CRLB at the INS prior; if its horizontal 1-sigma sqrt(Cxx +
+    # Cyy) exceeds this (m) skip the ping ('predicted_bound'). 0 = never skip.
+    skip_if_predicted_sigma_above: 0.0
+    # Refinement: 'lm' (Levenberg-Marquardt) or 'cg' (the paper's Polak-Ribiere conjugate
+    # gradient). One of: lm, cg.
+    estimator_method: lm
+    # Range likelihood: 'gaussian' (L2) or 'laplace' (the paper's L1, robust). One of: gaussian,
+    # laplace.
+    noise_model: gaussian
+    # Refinement iterations per start.
+    max_iterations: 40
+    # The search lattice is coarsened to stay below this many candidates (bounds the cost of a
+    # ping).
+    search_max_candidates: 2500
+    # CRLB horizontal 1-sigma above this (m) makes a fix 'unobservable' (not published).
+    max_horizontal_sigma: 10.0
+    # Rays with |residual| above this many sigmas are dropped and the fit repeated (0 = off).
+    outlier_sigma: 4.0
+    # A distinct maximum within this many log-likelihood units of the best makes the fix
+    # 'ambiguous' (not published).
+    ambiguity_loglik: 8.0
+    # Significance of the residual goodness-of-fit test ('bad_fit' below it).
+    fit_alpha: 0.001
+
+    # ---- topics and output
+    # sensor_msgs/LaserScan input (sonar_input scan).
+    scan_topic: "/sonar/scan"
+    # sensor_msgs/PointCloud2 input (sonar_input points).
+    points_topic: "/sonar/points"
+    # sensor_msgs/Range DVL altitude input.
+    dvl_topic: "/dvl/altitude"
+    # nav_msgs/Odometry INS input: dead-reckoned pose in map_frame, attitude, pose covariance
+    # (the prior).
+    ins_topic: "/ins/odom"
+    # sensor_msgs/Imu attitude input; '' = unused (attitude from ins_topic). When set, the
+    # attitude comes from the IMU (slerp to the ping stamp).
+    imu_topic: ""
+    # geometry_msgs/PoseWithCovarianceStamped output (ok fixes only).
+    fix_topic: "/bathy_fix/fix"
+    # sensor_msgs/LaserScan of the ranges predicted at the fix (visualisation).
+    predicted_topic: "/bathy_fix/predicted_scan"
+    # Publish predicted_topic for every ping the estimator ran on (LaserScan input only).
+    publish_predicted_scan: true
+    # History depth of the sensor-data QoS (best effort, volatile) of the subscriptions.
+    sensor_qos_depth: 10
+    # Period (s) of /diagnostics.
+    diagnostics_period_sec: 1.0
+    # Repeated warnings of one kind are logged at most once per this many seconds.
+    log_throttle_sec: 5.0
