@@ -1,0 +1,244 @@
+"""Write rosbag2 bags with rosbags: simulated missions and replay outputs.
+
+:class:`BagWriter` wraps :class:`rosbags.rosbag2.Writer` (format version 9, the ROS 2 Jazzy
+typestore, MCAP with zstd chunk compression or sqlite3) with per-topic connections; every
+message is written with its log time equal to its header stamp.  :func:`write_simulation`
+turns the event stream of :mod:`bathy_fix.core.sim` into the topics of DESIGN.md section 5.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any, Callable, Iterable, Mapping
+
+import numpy as np
+from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, \
+    QosTime
+from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
+from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
+
+from ..core import sim
+from ..errors import BagError
+from . import messages as m
+
+__all__ = [
+    "FRAMES",
+    "SIM_TOPICS",
+    "STORAGES",
+    "BagWriter",
+    "sensor_qos",
+    "write_simulation",
+]
+
+#: Storage plugins by name.
+STORAGES = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}
+
+#: Topic of each simulated stream (DESIGN.md section 5); None = not written.
+SIM_TOPICS: dict[str, str | None] = {
+    "scan": "/sonar/scan",
+    "dvl": "/dvl/altitude",
+    "ins": "/ins/odom",
+    "imu": "/ins/imu",
+    "truth": "/ground_truth/odom",
+    "depth": None,
+}
+
+#: Frame ids (REP-103/105 and DESIGN.md section 5).
+FRAMES = {"map": "map", "base": "base_link", "sonar": "sonar_link", "dvl": "dvl_link"}
+
+_ZERO = QosTime(sec=0, nsec=0)
+_INF = QosTime(sec=9223372036, nsec=854775807)
+
+
+def sensor_qos(reliable: bool = False, depth: int = 10) -> Qos:
+    """The QoS a topic is recorded with: sensor data (best effort) or reliable, volatile."""
+    return Qos(history=QosHistory.KEEP_LAST, depth=depth,
+               reliability=QosReliability.RELIABLE if reliable else QosReliability.BEST_EFFORT,
+               durability=QosDurability.VOLATILE, deadline=_INF, lifespan=_INF,
+               liveliness=QosLiveliness.AUTOMATIC, liveliness_lease_duration=_INF,
+               avoid_ros_namespace_conventions=False)
+
+
+class BagWriter:
+    """A rosbag2 being written: one connection per topic, messages in any order.
+
+    Parameters
+    ----------
+    path : output directory (must not exist; its parent is created)
+    storage : "mcap" (zstd chunk compression when ``compress``) or "sqlite3"
+    compress : MCAP chunk compression (storage-level, as ``ros2 bag record`` presets do)
+
+    Use as a context manager; on an exception the bag is still closed (what was written
+    stays readable) and the exception propagates.
+    """
+
+    def __init__(self, path: str | Path, storage: str = "mcap", compress: bool = True) -> None:
+        if storage not in STORAGES:
+            raise BagError(f"storage must be one of {sorted(STORAGES)}, got {storage!r}")
+        self.path = Path(path)
+        if self.path.exists():
+            raise BagError(f"output bag {self.path} exists already: remove it or choose "
+                           "another path")
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.storage = storage
+        self._w = Writer(self.path, version=9, storage_plugin=STORAGES[storage])
+        if storage == "mcap" and compress:
+            self._w.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+        self._conns: dict[str, Any] = {}
+        self._types: dict[str, str] = {}
+        self.counts: dict[str, int] = {}
+        self._open = False
+
+    def __enter__(self) -> "BagWriter":
+        self.open()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def open(self) -> None:
+        try:
+            self._w.open()
+        except WriterError as exc:
+            raise BagError(f"cannot create bag {self.path}: {exc}") from None
+        self._open = True
+
+    def close(self) -> None:
+        if self._open:
+            self._open = False
+            self._w.close()
+
+    def add_topic(self, topic: str, msgtype: str, *, msgdef: str | None = None,
+                  rihs01: str | None = None, qos: Qos | None = None) -> None:
+        """Declare ``topic`` with ``msgtype`` (from the Jazzy typestore unless ``msgdef`` and
+        ``rihs01`` are given, e.g. to copy a connection of another bag)."""
+        if topic in self._conns:
+            if self._types[topic] != msgtype:
+                raise BagError(f"topic {topic} already declared as {self._types[topic]}")
+            return
+        kw: dict[str, Any] = {}
+        if msgdef and rihs01:
+            kw.update(msgdef=msgdef, rihs01=rihs01)
+        else:
+            kw["typestore"] = m.typestore()
+        if qos is not None:
+            kw["offered_qos_profiles"] = [qos]
+        self._conns[topic] = self._w.add_connection(topic, msgtype, **kw)
+        self._types[topic] = msgtype
+        self.counts[topic] = 0
+
+    def write(self, topic: str, ns: int, msg: Any) -> None:
+        """Serialise and write ``msg`` (a rosbags message of the topic's type) at ``ns``."""
+        data = m.typestore().serialize_cdr(msg, self._types[topic])
+        self.write_raw(topic, ns, data)
+
+    def write_raw(self, topic: str, ns: int, data: bytes | memoryview) -> None:
+        """Write already serialised CDR bytes at log time ``ns``."""
+        self._w.write(self._conns[topic], int(ns), data)
+        self.counts[topic] += 1
+
+
+def _to_ns(epoch_ns: int, t: float) -> int:
+    return int(epoch_ns) + int(round(t * 1e9))
+
+
+def _messages(e: sim.Event, ns: int, topics: Mapping[str, str | None],
+              frames: Mapping[str, str]):
+    """(topic, msg) pairs for one simulation event (nothing when its topic is None)."""
+    if isinstance(e, sim.InsOdom):
+        if topics.get("ins"):
+            yield topics["ins"], m.odometry_msg(ns, frames["map"], frames["base"], e.position,
+                                                e.orientation, e.pose_covariance, e.velocity,
+                                                e.angular_velocity, e.twist_covariance)
+    elif isinstance(e, sim.ImuSample):
+        if topics.get("imu"):
+            yield topics["imu"], m.imu_msg(ns, frames["base"], e.orientation,
+                                           e.angular_velocity, e.linear_acceleration,
+                                           e.orientation_covariance,
+                                           e.angular_velocity_covariance,
+                                           e.linear_acceleration_covariance)
+    elif isinstance(e, sim.DvlAltitude):
+        if topics.get("dvl"):
+            yield topics["dvl"], m.range_msg(ns, frames["dvl"], e.altitude, e.min_range,
+                                             e.max_range, e.field_of_view, e.sigma ** 2)
+    elif isinstance(e, sim.SonarScan):
+        if topics.get("scan"):
+            yield topics["scan"], m.laser_scan_msg(ns, frames["sonar"], e.ranges, e.angle_min,
+                                                   e.angle_increment, e.range_min,
+                                                   e.range_max, e.scan_time, e.intensities)
+    elif isinstance(e, sim.GroundTruth):
+        if topics.get("truth"):
+            yield topics["truth"], m.odometry_msg(ns, frames["map"], frames["base"],
+                                                  e.position, e.orientation, None, e.velocity,
+                                                  e.angular_velocity, None)
+    elif isinstance(e, sim.DepthSample):
+        if topics.get("depth"):
+            cov = np.zeros((6, 6))
+            cov[2, 2] = e.sigma ** 2
+            for i in (0, 1, 3, 4, 5):
+                cov[i, i] = -1.0  # not measured (robot_localization convention: ignored)
+            yield topics["depth"], m.pose_cov_stamped_msg(ns, frames["map"], (0.0, 0.0, e.z),
+                                                          (0.0, 0.0, 0.0, 1.0), cov)
+
+
+_TYPES = {"scan": m.LASER_SCAN, "dvl": m.RANGE, "ins": m.ODOMETRY, "imu": m.IMU,
+          "truth": m.ODOMETRY, "depth": m.POSE_COV_STAMPED}
+_RELIABLE = {"ins", "truth", "depth"}
+
+
+def write_simulation(simulation: sim.Simulation, out: str | Path, storage: str = "mcap",
+                     topics: Mapping[str, str | None] | None = None,
+                     frames: Mapping[str, str] | None = None,
+                     progress: bool | Callable[[Iterable], Iterable] = False,
+                     metadata: Mapping[str, str] | None = None) -> dict[str, int]:
+    """Write a simulated mission to a rosbag2 directory ``out``.
+
+    Parameters
+    ----------
+    simulation : :class:`bathy_fix.core.sim.Simulation`
+    out : bag directory to create (must not exist)
+    storage : "mcap" (zstd chunks) or "sqlite3"
+    topics : stream -> topic overrides of :data:`SIM_TOPICS` (None drops a stream)
+    frames : frame-id overrides of :data:`FRAMES`
+    progress : True for a tqdm bar on stderr, or a wrapper ``f(iterable) -> iterable``
+    metadata : extra custom_data for metadata.yaml (str -> str)
+
+    Returns
+    -------
+    dict topic -> number of messages written
+    """
+    tp = dict(SIM_TOPICS, **(topics or {}))
+    fr = dict(FRAMES, **(frames or {}))
+    epoch = simulation.config.epoch_ns
+    events: Iterable[sim.Event] = simulation.events()
+    if progress is True:
+        from tqdm import tqdm
+
+        events = tqdm(events, total=len(simulation), unit="msg", desc="simulate",
+                      dynamic_ncols=True, mininterval=0.5)
+    elif callable(progress):
+        events = progress(events)
+    with BagWriter(out, storage) as w:
+        for key, topic in tp.items():
+            if topic:
+                w.add_topic(topic, _TYPES[key], qos=sensor_qos(reliable=key in _RELIABLE))
+        cfg = simulation.config
+        custom = {
+            "bathy_fix.simulator": "bathy_fix.core.sim",
+            "bathy_fix.seed": str(simulation.seed),
+            "bathy_fix.map": str(simulation.map.source),
+            "bathy_fix.duration_s": f"{simulation.duration:.3f}",
+            "bathy_fix.ping_rate_hz": f"{cfg.sonar.ping_rate:g}",
+            "bathy_fix.sonar_geometry": cfg.sonar.geometry,
+            "bathy_fix.heading_bias_deg": f"{math.degrees(simulation.heading_bias):.4f}",
+            "bathy_fix.velocity_scale": f"{simulation.velocity_scale:.5f}",
+        }
+        custom.update(metadata or {})
+        for k, v in custom.items():
+            w._w.set_custom_data(k, str(v))
+        for e in events:
+            ns = _to_ns(epoch, e.t)
+            for topic, msg in _messages(e, ns, tp, fr):
+                w.write(topic, ns, msg)
+    return dict(w.counts)
