@@ -368,6 +368,7 @@ class EkfRunner:
         self._k_next: int | None = None          # next grid index to emit
         self._counts: Counter[str] = Counter()
         self._last_fix: UpdateResult | None = None
+        self._last_gated: UpdateResult | None = None   # last fix that reached the gate
         self._last_fix_t: float | None = None    # stamp of the last accepted fix
         self._last_accepted_fix_t: float | None = None
         self._consecutive_rejections = 0
@@ -447,6 +448,8 @@ class EkfRunner:
             res = self.ekf.update_fix(t, _vec(fix.position, 3, "position"),
                                       np.asarray(fix.covariance, dtype=float))
         self._last_fix = res
+        if math.isfinite(res.nis):
+            self._last_gated = res
         if res.accepted:
             self._consecutive_rejections = 0
             self._last_fix_t = t
@@ -634,8 +637,9 @@ class EkfRunner:
         dict
             ``initialized`` (bool), ``time`` (filter time, s, or None), ``fixes_accepted``,
             ``fixes_rejected`` (int), ``fix_rejected_by_reason`` (dict reason -> n),
-            ``depth_accepted``, ``depth_rejected``, ``last_fix_reason`` (str or None),
-            ``last_fix_nis``, ``last_fix_mahalanobis`` (float, NaN if none),
+            ``depth_accepted``, ``depth_rejected``, ``last_fix_reason`` (outcome of the last
+            fix, str or None), ``last_fix_nis``, ``last_fix_mahalanobis`` (of the last fix
+            that reached the gate, accepted or not; NaN if none),
             ``consecutive_fix_rejections`` (int), ``heading_bias_deg``, ``velocity_scale``,
             ``time_since_last_accepted_fix`` (s of data time, None if none yet),
             ``position_sigma_horizontal`` (m, sqrt of the largest horizontal eigenvalue),
@@ -651,7 +655,7 @@ class EkfRunner:
         since = None
         if init and self._last_accepted_fix_t is not None:
             since = max(0.0, now - self._last_accepted_fix_t)
-        last = self._last_fix
+        last, gated = self._last_fix, self._last_gated
         sig_h = None
         if init:
             sig_h = float(math.sqrt(max(0.0, np.linalg.eigvalsh(self.ekf.P[:2, :2])[-1])))
@@ -664,8 +668,8 @@ class EkfRunner:
             depth_accepted=counts.get("depth_accepted", 0),
             depth_rejected=dep_rej,
             last_fix_reason=None if last is None else last.reason,
-            last_fix_nis=math.nan if last is None else float(last.nis),
-            last_fix_mahalanobis=math.nan if last is None else float(last.mahalanobis),
+            last_fix_nis=math.nan if gated is None else float(gated.nis),
+            last_fix_mahalanobis=math.nan if gated is None else float(gated.mahalanobis),
             consecutive_fix_rejections=self._consecutive_rejections,
             heading_bias_deg=math.degrees(self.ekf.heading_bias) if init else 0.0,
             velocity_scale=self.ekf.velocity_scale if init else 0.0,

@@ -259,7 +259,7 @@ class FixConfig:
     search_beams: int = 16
     refine_top: int = 8
     search_iterations: int = 8
-    polish_radius: float = 3.0
+    polish_radius: float = 5.0
     z_grid: tuple[float, float] | None = None
     outlier_sigma: float = 4.0
     max_outlier_fraction: float = 0.25
@@ -456,7 +456,7 @@ def _lm(prob: _Problem, p0: np.ndarray, active: np.ndarray, free: np.ndarray,
         g = ev.grad[idx]
         dH = np.maximum(np.diag(H), 1e-9 * max(1.0, float(np.trace(H))))
         improved = False
-        for _ in range(12):
+        for _ in range(6):
             try:
                 step = np.linalg.solve(H + lam * np.diag(dH), g)
             except np.linalg.LinAlgError:

@@ -63,6 +63,7 @@ __all__ = [
     "ALL_HEADINGS_BANDS",
     "SINGLE_HEADING_BANDS",
     "BAND_DESCRIPTIONS",
+    "DEFAULT_SCAN_ANGLES",
     "Bounds",
     "InfoMap",
     "RouteBounds",
@@ -88,6 +89,11 @@ _HEADING_REFS = ("true_north", "grid")
 #: Rays per batched ray cast (bounds memory to a few hundred MB; per-call overhead is
 #: negligible at this size).
 DEFAULT_CHUNK_RAYS = 1_000_000
+
+#: LaserScan angles (rad, counter-clockwise) of the DESIGN.md 4 sonar: 48 beams, 2.5 deg.
+DEFAULT_SCAN_ANGLES = np.radians(58.75 - np.arange(48) * 2.5)
+DEFAULT_SCAN_ANGLES.setflags(write=False)
+
 
 #: Bands of a single-heading map, in GeoTIFF order.
 SINGLE_HEADING_BANDS = ("sigma_h", "cep90", "semi_major", "semi_minor", "orientation",
@@ -115,7 +121,7 @@ BAND_DESCRIPTIONS = {
 
 
 # ----------------------------------------------------------------------------- sensor model
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False, repr=False)
 class SensorModel:
     """Sonar, DVL and noise of the vehicle, and the rules of a usable ray (frozen).
 
@@ -213,6 +219,9 @@ class SensorModel:
             k[-1] = DVL
         return k
 
+    def __repr__(self) -> str:
+        return f"SensorModel({self.describe()})"
+
     def describe(self) -> str:
         """One line for logs and file tags."""
         return (f"{self.beams.shape[0]} beams{' + DVL' if self.dvl else ''}, cv "
@@ -227,7 +236,7 @@ def default_sensor(**overrides: Any) -> SensorModel:
     vehicle origin with no mount rotation, cv 0.05, sigma_min 0.1 m, DVL sigma 0.1 m,
     Gaussian noise, true-north headings.  Keyword arguments override SensorModel fields.
     """
-    beams = cone_beams(np.radians(-15.0), np.radians(np.arange(48) * 2.5 - 58.75))
+    beams = cone_beams(np.radians(-15.0), -DEFAULT_SCAN_ANGLES)
     return SensorModel(beams=beams, **overrides)
 
 
@@ -237,65 +246,55 @@ def _get(params: Any, key: str, default: Any) -> Any:
     return getattr(params, key, default)
 
 
-def sensor_from_params(params: Any) -> SensorModel:
-    """The SensorModel of the fix node's parameters (the one hook to ``bathy_fix.params``).
+def sensor_from_params(params: Any, scan_angles=None) -> SensorModel:
+    """The SensorModel of the fix node's parameters: the one hook to ``bathy_fix.params``.
 
     Parameters
     ----------
-    params : mapping or object with attributes, using the fix node's parameter names
-        (DESIGN.md 5): ``sonar_geometry`` (cone | plane), ``sonar_depression_deg``
-        (depression magnitude, deg, beams point down), ``sonar_beam_count``,
-        ``sonar_fan_deg`` (full azimuth span, deg; or ``sonar_azimuth_spacing_deg``),
+    params : :class:`bathy_fix.params.FixNodeParams`, or any mapping / object with its
+        attribute names; missing keys take the DESIGN.md 4 defaults.  Used:
+        ``sonar_geometry`` (cone | plane), ``sonar_depression_deg`` (downward positive),
         ``sonar_mount_xyz``, ``sonar_mount_rpy_deg``, ``dvl_mount_xyz``, ``range_cv``,
         ``range_sigma_min``, ``dvl_sigma``, ``noise_model``, ``heading_reference``,
-        ``min_cos_incidence``, ``max_range``, ``min_beams``, ``max_horizontal_sigma``.
-        Missing keys take the DESIGN.md 4 defaults.
+        ``max_range``, ``min_beams``, ``max_horizontal_sigma``.
+    scan_angles : (B,) array, rad, the sonar's LaserScan angles (counter-clockwise, to port
+        positive).  The node takes them from each message; before the mission they must be
+        given.  Default :data:`DEFAULT_SCAN_ANGLES` (48 beams over 117.5 deg).
 
     Returns
     -------
-    SensorModel
-
-    Notes
-    -----
-    For ``plane`` geometry the beams lie in the sonar x-y plane (LaserScan semantics) and the
-    mount rotation tilts them; the depression is then applied as an extra mount pitch only if
-    the mount rotation is the identity (a plane sonar needs a tilt to see the seafloor).
+    SensorModel, with the beams built as the fix node builds them
+    (:mod:`bathy_fix.core.pipeline`): cone -> ``cone_beams(-depression, -angles)``, plane ->
+    ``plane_beams(angles)`` tilted only by the mount rotation.
     """
+    from .estimator import FixConfig
+
     d = default_sensor()
+    angles = DEFAULT_SCAN_ANGLES if scan_angles is None else scan_angles
+    angles = np.atleast_1d(np.asarray(angles, dtype=float))
+    if angles.ndim != 1 or angles.size < 1 or not np.all(np.isfinite(angles)):
+        raise ValueError(f"scan_angles must be a finite 1-D array (rad), got {scan_angles!r}")
     geometry = str(_get(params, "sonar_geometry", "cone"))
-    dep = abs(float(_get(params, "sonar_depression_deg", 15.0)))
-    n = int(_get(params, "sonar_beam_count", 48))
-    if n < 1:
-        raise ValueError(f"sonar_beam_count must be >= 1, got {n}")
-    spacing = _get(params, "sonar_azimuth_spacing_deg", None)
-    fan = _get(params, "sonar_fan_deg", None)
-    if spacing is None:
-        spacing = (float(fan) / n) if fan is not None else 2.5
-    az = (np.arange(n) - 0.5 * (n - 1)) * float(spacing)
-    rpy = np.asarray(_get(params, "sonar_mount_rpy_deg", (0.0, 0.0, 0.0)), dtype=float)
-    mount = rotation_rpy_deg(rpy)
+    dep = float(_get(params, "sonar_depression_deg", 15.0))
     if geometry == "cone":
-        beams = cone_beams(np.radians(-dep), np.radians(az))
+        beams = cone_beams(-math.radians(dep), -angles)
     elif geometry == "plane":
-        # LaserScan angles are CCW (to port): theta = -azimuth.
-        beams = plane_beams(np.radians(-az))
-        if np.allclose(rpy, 0.0):
-            # pitch the plane down by the depression (ROS pitch + is nose down)
-            mount = rotation_rpy_deg((0.0, dep, 0.0))
+        beams = plane_beams(angles)
     else:
         raise ValueError(f"sonar_geometry must be 'cone' or 'plane', got {geometry!r}")
     return SensorModel(
         beams=beams,
         sonar_mount_xyz=np.asarray(_get(params, "sonar_mount_xyz", (0.0, 0.0, 0.0)), float),
-        sonar_mount_rotation=mount,
-        dvl=bool(_get(params, "use_dvl", True)),
+        sonar_mount_rotation=rotation_rpy_deg(_get(params, "sonar_mount_rpy_deg",
+                                                   (0.0, 0.0, 0.0))),
+        dvl=True,
         dvl_mount_xyz=np.asarray(_get(params, "dvl_mount_xyz", (0.0, 0.0, 0.0)), float),
         range_cv=float(_get(params, "range_cv", d.range_cv)),
         range_sigma_min=float(_get(params, "range_sigma_min", d.range_sigma_min)),
         dvl_sigma=float(_get(params, "dvl_sigma", d.dvl_sigma)),
         noise=str(_get(params, "noise_model", d.noise)),
         heading_reference=str(_get(params, "heading_reference", d.heading_reference)),
-        min_cos_incidence=float(_get(params, "min_cos_incidence", d.min_cos_incidence)),
+        min_cos_incidence=float(FixConfig().min_cos_incidence),
         max_range=float(_get(params, "max_range", d.max_range)),
         min_rays=int(_get(params, "min_beams", d.min_rays)),
         max_horizontal_sigma=float(_get(params, "max_horizontal_sigma",
@@ -328,7 +327,7 @@ def _etas(bmap: BathymetryMap, sensor: SensorModel, x: np.ndarray, y: np.ndarray
 def _rays(sensor: SensorModel, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Offsets and unit directions (N, n_rays, 3), map frame, for rotations R (N, 3, 3)."""
     body = sensor.beams @ sensor.sonar_mount_rotation.T            # (B, 3) in base_link
-    dirs = np.einsum("nij,bj->nbi", R, body)
+    dirs = body @ np.swapaxes(R, 1, 2)                             # (N, B, 3): R @ beam
     off = np.broadcast_to((R @ sensor.sonar_mount_xyz)[:, None, :], dirs.shape)
     if sensor.dvl:
         n = R.shape[0]
@@ -336,7 +335,7 @@ def _rays(sensor: SensorModel, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         o_dvl = (R @ sensor.dvl_mount_xyz)[:, None, :]
         dirs = np.concatenate([dirs, d_dvl], axis=1)
         off = np.concatenate([off, o_dvl], axis=1)
-    dirs = dirs / np.linalg.norm(dirs, axis=2, keepdims=True)
+    # rotations keep the unit beams unit (to ~1e-16): no renormalisation needed
     return np.ascontiguousarray(off), np.ascontiguousarray(dirs)
 
 
@@ -362,7 +361,7 @@ def _information(bmap: BathymetryMap, pos: np.ndarray, R: np.ndarray,
     factor = 2.0 if sensor.noise == "laplace" else 1.0
     w = np.where(ok, factor / sig**2, 0.0)
     g = np.where(ok[:, :, None], jac, 0.0)
-    J = np.einsum("nk,nki,nkj->nij", w, g, g)
+    J = np.einsum("nk,nki,nkj->nij", w, g, g, optimize=True)
     if sensor.depth_sigma is not None:
         J[:, 2, 2] += factor / sensor.depth_sigma**2
     return J, np.count_nonzero(ok, axis=1), t
