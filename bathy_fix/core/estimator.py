@@ -222,6 +222,8 @@ class FixConfig:
     noise : "gaussian" (L2) or "laplace" (the paper's L1)
     method : "lm" (Levenberg-Marquardt, default) or "cg" (the paper's Polak-Ribière)
     max_iterations : refinement iterations per start
+    cg_rtol : ``method="cg"`` stops when L changes by less than this fraction (the paper's
+        0.01 % = 1e-4; it can stop short of the maximum by a fraction of a sigma)
     search_sigmas : the search covers the prior's ellipse out to this many sigmas
     search_step : lattice spacing (m); None = the map spacing
     search_max_candidates : the lattice is coarsened to stay below this many candidates
@@ -253,6 +255,7 @@ class FixConfig:
     noise: str = "gaussian"
     method: str = "lm"
     max_iterations: int = 40
+    cg_rtol: float = 1e-4
     search_sigmas: float = 3.0
     search_step: float | None = None
     search_max_candidates: int = 4000
@@ -285,6 +288,8 @@ class FixConfig:
                 raise ValueError(f"FixConfig.{name} must be > 0, got {getattr(self, name)!r}")
         if self.search_step is not None and not self.search_step > 0:
             raise ValueError(f"FixConfig.search_step must be > 0 or None, got {self.search_step!r}")
+        if not 0 < self.cg_rtol < 1:
+            raise ValueError(f"FixConfig.cg_rtol must be in (0, 1), got {self.cg_rtol!r}")
         if not 0 < self.fit_alpha < 1:
             raise ValueError(f"FixConfig.fit_alpha must be in (0, 1), got {self.fit_alpha!r}")
         if not 0 <= self.min_cos_incidence < 1:
@@ -497,7 +502,7 @@ def _lm(prob: _Problem, p0: np.ndarray, active: np.ndarray, free: np.ndarray,
 
 def _cg(prob: _Problem, p0: np.ndarray, active: np.ndarray, free: np.ndarray,
         max_iter: int) -> tuple[np.ndarray, _Eval, int, bool]:
-    """The paper's Polak-Ribière conjugate gradient; stops when L changes < 0.01 %."""
+    """The paper's Polak-Ribière conjugate gradient; stops when L changes < cfg.cg_rtol."""
     from scipy.optimize import minimize_scalar
 
     p = p0.astype(float).copy()
@@ -529,7 +534,7 @@ def _cg(prob: _Problem, p0: np.ndarray, active: np.ndarray, free: np.ndarray,
         beta = max(0.0, float(g_new @ (g_new - g)) / max(float(g @ g), 1e-300))
         dirn = g_new + beta * dirn
         p, ev, g = q, ev_q, g_new
-        if change < 1e-4:
+        if change < prob.cfg.cg_rtol:
             converged = True
             break
     return p, ev, it, converged
