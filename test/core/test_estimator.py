@@ -147,8 +147,8 @@ def test_noise_free_truth_is_a_fixed_point_with_a_grazing_ray(rough_map):
     ``min_cos_incidence`` (0.05).  The likelihood then counts that measured ray as a miss
     (``beam_loglik_floor`` = -8) at the truth, so a nearby point where the ray is not grazing
     scores better than the truth itself and the estimator walks away from an exact answer
-    (measured 0.02-0.7 m, i.e. up to 0.7 sigma).  With min_cos_incidence=0 the same pings are
-    recovered to 1e-7 m.
+    (measured at cf2f481: 0.02-0.7 m, up to 0.7 sigma; with min_cos_incidence=0 the same pings
+    were recovered to 1e-7 m).  Regression test.
     """
     m = rough_map
     rng = np.random.default_rng(7)
@@ -185,24 +185,26 @@ def test_lm_and_cg_agree_noise_free(hills_map, bowl_map):
             assert math.sqrt(maha2(d, a.covariance)) < 0.05, (d, a.sigmas)
 
 
-def test_lm_and_cg_agree_noisy(hills_map):
+def test_lm_and_cg_agree_noisy(bowl_map):
     """Same noisy ping, same start: LM and CG within 0.05 sigma (Mahalanobis).
 
-    Measured: CG (the paper's stop, L changing < 0.01 %) ends 0.03-0.26 sigma short of the
-    maximum that LM and scipy's least_squares both find; its log-likelihood is 0.001-0.04
-    below LM's on every ping.
+    On the bowl (exact spline, no grazing rays, one maximum) this isolates the optimisers.
+    Measured: CG with the paper's stop (L changing < 0.01 %) ends 0.02-0.25 sigma short of the
+    maximum that LM (and scipy's least_squares) find, after 3-6 iterations; its log-likelihood
+    is below LM's on every ping by 0.0002-0.03 (= sigma-distance^2 / 2).
     """
-    m = hills_map
+    m = bowl_map
     rng = np.random.default_rng(4)
     cfg_cg = FixConfig(method="cg")
     worst = []
-    for truth in positions(m, rng, 5):
+    for truth in positions(m, rng, 6):
         ping, _ = make_ping(m, truth, rng)
         start = truth + horizontal_offset(rng, 1.5, 2.5, 0.2)
         a = estimate_fix(m, ping, start)
         b = estimate_fix(m, ping, start, config=cfg_cg)
+        assert a.ok and b.ok, (a.message, b.message)
         d = b.position - a.position
-        worst.append((math.sqrt(maha2(d, a.covariance)), a.loglik - b.loglik))
+        worst.append((round(math.sqrt(maha2(d, a.covariance)), 4), round(a.loglik - b.loglik, 5)))
     assert max(w[0] for w in worst) < 0.05, worst
 
 
@@ -238,7 +240,8 @@ def test_search_from_141m_recovers_truth(demo_map):
     xmin, xmax, ymin, ymax = reg.bounds
     prior_cov = np.diag([50.0**2, 50.0**2, 4.0])
     truths = positions(m, rng, 3, (xmin + 100, xmax - 100, ymin + 100, ymax - 100))
-    # first ping noise-free: the search must find the exact global maximum
+    # first ping noise-free: the search must find the exact global maximum (this ping also has
+    # a grazing beam at the truth, cos(incidence) 0.03)
     for k, truth in enumerate(truths):
         ping, _ = make_ping(m, truth, rng, noise_free=(k == 0))
         start = truth + np.array([-100.0, -100.0, 0.0])

@@ -1,0 +1,236 @@
+"""Monte Carlo efficiency study of the single-ping ML fix at the paper's configuration.
+
+Issue 3, "Shown by": on the shipped map (maps/demo_bay.tif, positions over the whole map) and
+on rough relief (its 'rough' region), for Gaussian and Laplace data drawn from the model
+(DESIGN.md 4: 48-beam 15 deg cone, sigma = 0.05 range, DVL sigma 0.1 m, 20 m altitude):
+
+* local fixes, started 3 m off horizontally (z off by N(0, 0.5) m), without a prior covariance
+  (pure local refinement) and with a small one (sigma 3 m, so the search runs):
+  empirical error second moment E[e e^T] of the ok fixes against the mean CRLB (trace ratio
+  and per axis), mean / median NEES, bias, share declined (by status), share of false fixes
+  (called ok but outside the 99.9 % chi^2(3) gate of the fix's own covariance);
+* the search from 141 m and from 300 m off (random bearing; prior sigma = distance / 2.83 so
+  that its 3-sigma ellipse covers the start), on the informative 'rough' region: success
+  (ok and inside the gate), ok-but-wrong, declined.
+
+Targets (issue 3): trace ratio <= 1.15 on ok fixes; false fixes <= 0.5 % (shipped map),
+<= 2 % (rough relief); success >= 99 % from 141 m and >= 95 % from 300 m on informative terrain.
+
+Run: ``.venv/bin/python bench/efficiency.py [--pings 500] [--far-pings 200] [--quick]``.
+Writes bench/results/efficiency.json.  Not part of the test run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import numpy as np  # noqa: E402
+from scipy import stats  # noqa: E402
+
+from _pings import REPO, demo_map, make_ping, true_positions  # noqa: E402
+from bathy_fix.core.estimator import STATUSES, FixConfig, estimate_fix  # noqa: E402
+from bathy_fix.core.terrain import DEMO_REGIONS  # noqa: E402
+
+GATE = float(stats.chi2.ppf(0.999, 3))
+TARGETS = {"trace_ratio": 1.15, "false_shipped": 0.005, "false_rough": 0.02,
+           "success_141": 0.99, "success_300": 0.95}
+
+
+def inset(bounds, d):
+    xmin, xmax, ymin, ymax = bounds
+    return (xmin + d, xmax - d, ymin + d, ymax - d)
+
+
+def run(m, truths, noise, rng, *, local_offset=None, far=None, prior_sigma=None):
+    """One fix per truth.  Returns per-ping records (errors, covariances, statuses, times)."""
+    cfg = FixConfig(noise=noise)
+    errs, covs, status, times = [], [], [], []
+    for truth in truths:
+        ping, _ = make_ping(m, truth, rng, noise=noise)
+        a = rng.uniform(0.0, 2.0 * np.pi)
+        dist = local_offset if far is None else far
+        dz = rng.normal(0.0, 0.5) if far is None else rng.normal(0.0, 1.0)
+        for sign in (1.0, -1.0):  # keep the start on the map
+            start = truth + np.array([sign * dist * math.cos(a), sign * dist * math.sin(a), dz])
+            if m.contains(start[0], start[1]):
+                break
+        cov = None if prior_sigma is None else np.diag([prior_sigma**2, prior_sigma**2,
+                                                        max(1.0, dz * dz * 4)])
+        f = estimate_fix(m, ping, start, cov, config=cfg)
+        errs.append(f.position - truth)
+        covs.append(f.covariance)
+        status.append(f.status)
+        times.append(f.elapsed)
+    return dict(err=np.array(errs), cov=np.array(covs), status=np.array(status),
+                time=np.array(times))
+
+
+def summarise(rec):
+    n = len(rec["status"])
+    ok = rec["status"] == "ok"
+    e, c = rec["err"][ok], rec["cov"][ok]
+    nees = np.array([x @ np.linalg.solve(cc, x) for x, cc in zip(e, c)])
+    inside = nees <= GATE
+    out = dict(n=n, n_ok=int(ok.sum()), share_ok=float(ok.mean()),
+               declined={s: int(np.sum(rec["status"] == s)) for s in STATUSES
+                         if s != "ok" and np.any(rec["status"] == s)},
+               time_ms_p50=float(np.median(rec["time"]) * 1e3),
+               time_ms_p99=float(np.percentile(rec["time"], 99) * 1e3))
+    out["false"] = int(np.sum(~inside))
+    out["false_share_of_ok"] = float(np.mean(~inside)) if ok.any() else float("nan")
+    out["false_share_of_all"] = float(np.sum(~inside) / n)
+    out["success"] = float(np.sum(inside) / n)
+    if ok.sum() >= 3:
+        mse = e.T @ e / len(e)
+        crl = c.mean(axis=0)
+        out["trace_ratio"] = float(np.trace(mse) / np.trace(crl))
+        out["axis_ratio"] = (np.diag(mse) / np.diag(crl)).tolist()
+        ei, ci = e[inside], c[inside]
+        if len(ei) >= 3:
+            out["trace_ratio_inside_gate"] = float(np.trace(ei.T @ ei / len(ei))
+                                                   / np.trace(ci.mean(axis=0)))
+        out["crlb_sigma_mean"] = np.sqrt(np.diag(crl)).tolist()
+        out["rms_error"] = np.sqrt(np.diag(mse)).tolist()
+        out["nees_mean"] = float(nees.mean())
+        out["nees_median"] = float(np.median(nees))
+        out["nees_mean_inside_gate"] = float(nees[inside].mean()) if inside.any() else None
+        out["bias"] = e.mean(axis=0).tolist()
+        out["bias_se"] = (e.std(axis=0) / math.sqrt(len(e))).tolist()
+    return out
+
+
+def fmt_declined(d):
+    return ",".join(f"{k}:{v}" for k, v in d.items()) or "-"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--pings", type=int, default=500, help="pings per local case (500)")
+    ap.add_argument("--far-pings", type=int, default=200,
+                    help="pings per 141 m / 300 m search case (200; the search is slower)")
+    ap.add_argument("--quick", action="store_true", help="60 local / 30 far pings per case")
+    ap.add_argument("--seed", type=int, default=2007)
+    ap.add_argument("--out", type=Path, default=REPO / "bench" / "results" / "efficiency.json")
+    args = ap.parse_args(argv)
+    n_local, n_far = (60, 30) if args.quick else (args.pings, args.far_pings)
+
+    m = demo_map()
+    xmin, ymin, xmax, ymax = m.bounds
+    terrains = {
+        "shipped": (xmin, xmax, ymin, ymax),  # the whole demo map (all its regions)
+        "rough": DEMO_REGIONS["rough"].bounds,
+    }
+    # keep the 75 m-long beams mostly on the map
+    terrains = {k: inset(b, 100.0 if k == "shipped" else 40.0) for k, b in terrains.items()}
+
+    t_all = time.perf_counter()
+    results = {}
+    rows = []
+    case_id = 0
+    for tname, bounds in terrains.items():
+        for noise in ("gaussian", "laplace"):
+            for mode, kw in (("local", dict(local_offset=3.0)),
+                             ("local+prior3m", dict(local_offset=3.0, prior_sigma=3.0))):
+                case_id += 1
+                rng = np.random.default_rng([args.seed, case_id])
+                truths = true_positions(m, rng, n_local, bounds)
+                t0 = time.perf_counter()
+                s = summarise(run(m, truths, noise, rng, **kw))
+                s["wall_s"] = time.perf_counter() - t0
+                key = f"{tname}/{noise}/{mode}"
+                results[key] = s
+                rows.append((key, s))
+                print(f"done {key:34s} {s['wall_s']:.0f} s", flush=True)
+    for noise in ("gaussian", "laplace"):
+        for dist in (141.0, 300.0):
+            case_id += 1
+            rng = np.random.default_rng([args.seed, case_id])
+            truths = true_positions(m, rng, n_far, terrains["rough"])
+            t0 = time.perf_counter()
+            s = summarise(run(m, truths, noise, rng, far=dist, prior_sigma=dist / 2.83))
+            s["wall_s"] = time.perf_counter() - t0
+            key = f"rough/{noise}/search{int(dist)}m"
+            results[key] = s
+            rows.append((key, s))
+            print(f"done {key:34s} {s['wall_s']:.0f} s", flush=True)
+
+    # ---- table
+    print()
+    print(f"paper configuration on maps/demo_bay.tif; local: {n_local} pings/case, "
+          f"far: {n_far} pings/case; seed {args.seed}")
+    hdr = (f"{'case':34s} {'n':>4s} {'ok%':>6s} {'tr.ratio':>8s} {'x/y/z ratio':>17s} "
+           f"{'NEES':>6s} {'med':>5s} {'false%ok':>8s} {'succ%':>6s} {'bias x,y,z (m)':>22s} "
+           f"{'p50ms':>6s}  declined")
+    print(hdr)
+    print("-" * len(hdr))
+    for key, s in rows:
+        ar = s.get("axis_ratio")
+        ars = "/".join(f"{v:.2f}" for v in ar) if ar else "-"
+        b = s.get("bias")
+        bs = ",".join(f"{v:+.3f}" for v in b) if b else "-"
+        print(f"{key:34s} {s['n']:4d} {100 * s['share_ok']:6.1f} "
+              f"{s.get('trace_ratio', float('nan')):8.3f} {ars:>17s} "
+              f"{s.get('nees_mean', float('nan')):6.2f} {s.get('nees_median', float('nan')):5.2f} "
+              f"{100 * s['false_share_of_ok']:8.2f} {100 * s['success']:6.1f} {bs:>22s} "
+              f"{s['time_ms_p50']:6.1f}  {fmt_declined(s['declined'])}")
+
+    # ---- against the targets
+    print()
+    print("targets (issue 3):")
+    verdicts = []
+
+    def check(name, value, target, le=True):
+        good = value <= target if le else value >= target
+        verdicts.append(dict(check=name, value=value, target=target,
+                             relation="<=" if le else ">=", met=bool(good)))
+        print(f"  {'MET ' if good else 'MISS'} {name:52s} {value:8.4f} "
+              f"{'<=' if le else '>='} {target}")
+
+    for key, s in rows:
+        if "search" in key:
+            continue
+        if "trace_ratio" in s:
+            check(f"trace ratio {key}", s["trace_ratio"], TARGETS["trace_ratio"])
+    for key, s in rows:
+        if "search" in key:
+            continue
+        t = TARGETS["false_shipped"] if key.startswith("shipped") else TARGETS["false_rough"]
+        check(f"false fixes (share of ok) {key}", s["false_share_of_ok"], t)
+    for key, s in rows:
+        if "search141" in key:
+            check(f"success {key}", s["success"], TARGETS["success_141"], le=False)
+        if "search300" in key:
+            check(f"success {key}", s["success"], TARGETS["success_300"], le=False)
+    total = time.perf_counter() - t_all
+    print(f"\ntotal wall time {total:.0f} s")
+
+    try:
+        commit = subprocess.run(["git", "-C", str(REPO), "rev-parse", "HEAD"],
+                                capture_output=True, text=True).stdout.strip()
+        dirty = bool(subprocess.run(["git", "-C", str(REPO), "status", "--porcelain",
+                                     "bathy_fix/core"], capture_output=True,
+                                    text=True).stdout.strip())
+    except OSError:
+        commit, dirty = "", None
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(dict(
+        config=dict(pings=n_local, far_pings=n_far, seed=args.seed, quick=args.quick,
+                    gate_chi2_3_999=GATE, local_start="3 m horizontal, z N(0, 0.5) m",
+                    far_prior_sigma="distance / 2.83 (3 sigma covers the start)",
+                    regions={k: list(v) for k, v in terrains.items()},
+                    git_commit=commit, core_dirty=dirty),
+        cases=results, targets=verdicts, wall_s=total), indent=1))
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
