@@ -100,6 +100,8 @@ class FixNode(Node):
 
         self._log_last: dict[str, float] = {}
         self._events: Counter[str] = Counter()
+        #: messages received per input ("sonar", "ins", "dvl", "imu"), bad ones included
+        self.received: Counter[str] = Counter()
         self._latencies: deque[float] = deque(maxlen=200)
         self._stats_lock = threading.Lock()
         self._pings_received = 0
@@ -207,6 +209,7 @@ class FixNode(Node):
 
     # ------------------------------------------------------------------ sensor callbacks
     def _on_ins(self, msg: Odometry) -> None:
+        self.received["ins"] += 1
         try:
             od = msgconv.odom_to_arrays(msg)
             if od.frame_id != self.params.map_frame:
@@ -227,6 +230,7 @@ class FixNode(Node):
             self._warn("ins_internal_error", f"INS callback failed: {type(exc).__name__}: {exc}")
 
     def _on_dvl(self, msg: Range) -> None:
+        self.received["dvl"] += 1
         try:
             rg = msgconv.range_to_altitude(msg)
             if not self._check_frame("dvl", rg.frame_id, self.params.dvl_frame_id):
@@ -245,6 +249,7 @@ class FixNode(Node):
             self._warn("dvl_internal_error", f"DVL callback failed: {type(exc).__name__}: {exc}")
 
     def _on_imu(self, msg: Imu) -> None:
+        self.received["imu"] += 1
         try:
             im = msgconv.imu_to_quat(msg)
             if not self._check_frame("imu", im.frame_id, self.params.base_frame_id):
@@ -282,6 +287,7 @@ class FixNode(Node):
         return None
 
     def _on_scan(self, msg: LaserScan) -> None:
+        self.received["sonar"] += 1
         try:
             try:
                 scan = msgconv.scan_to_arrays(msg)
@@ -308,6 +314,7 @@ class FixNode(Node):
                        f"sonar callback failed: {type(exc).__name__}: {exc}")
 
     def _on_points(self, msg: PointCloud2) -> None:
+        self.received["sonar"] += 1
         try:
             try:
                 cloud = msgconv.pointcloud_to_points(msg)
