@@ -170,6 +170,26 @@ def test_noise_free_truth_is_a_fixed_point_with_a_grazing_ray(rough_map):
     assert found >= 1
 
 
+def test_local_start_off_in_z_does_not_walk_to_a_wrong_ok():
+    """A start 0.6 m off horizontally but 2.4 m off in z (the DVL, sigma 0.1 m, says otherwise):
+    the fix must land on the truth, or at least not call a wrong place `ok`.
+
+    Measured: the first LM step (cost 413 -> 30, dominated by the z residual of the DVL ray)
+    jumps 8 m sideways; LM then converges 11.9 m from the truth (NEES 229, CRLB sigma 0.7/1.6 m)
+    on a local maximum whose residuals pass the fit test (L = -12.7 on noise-free ranges), and
+    the fix is `ok`.  From the same start with z exact it recovers the truth to 1e-11 m.
+    """
+    m = _map(terrain.rough(seed=3, relief_m=1.0))
+    truth = np.array([231.30206734962533, 331.9917923324594, 0.8608197021361441])
+    truth[2] = m.elevation(truth[:1], truth[1:2])[0] + ALTITUDE
+    ping, _ = make_ping(m, truth, None, noise_free=True, heading=0.27059724147768116)
+    start = truth + np.array([0.40712682505764897, -0.45747254352297645, -2.4238330429798784])
+    fix = estimate_fix(m, ping, start)
+    if fix.ok:
+        assert maha2(fix.position - truth, fix.covariance) < GATE_3D, (
+            fix.position - truth, fix.sigmas, fix.loglik)
+
+
 # ----------------------------------------------------------------------------- LM vs CG
 def test_lm_and_cg_agree_noise_free(hills_map, bowl_map):
     rng = np.random.default_rng(3)
