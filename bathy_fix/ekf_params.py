@@ -1,0 +1,545 @@
+"""The one table of ``ekf_node`` parameters, their validation, and conversion to core configs.
+
+ROS-free: used by the node (:mod:`bathy_fix.ros.ekf_node` declares exactly these parameters)
+and by ``bathy_fix replay`` (which runs the same :class:`~bathy_fix.core.ekf_runner.EkfRunner`
+offline), so that one ROS-style YAML file (``config/ekf_node.yaml``) configures both.
+Same layout and rules as :mod:`bathy_fix.params` (the ``fix_node`` table).
+
+Usage::
+
+    from bathy_fix.ekf_params import load_params, load_params_yaml, validate, PARAMS
+
+    p = load_params("config/ekf_node.yaml")          # -> EkfNodeParams (validated)
+    raw = load_params_yaml("config/ekf_node.yaml")   # -> dict of the overrides in the file
+    p = validate({"frequency": 20})                  # defaults for every other key
+    p.ekf_config()                                   # -> bathy_fix.core.ekf.EkfConfig
+    p.runner_config()                                # -> bathy_fix.core.ekf_runner.RunnerConfig
+
+Every entry of :data:`PARAMS` has a name, a default, a kind (``str``, ``float``, ``int``,
+``bool``, ``float3`` = list of three numbers), a description (used for the ROS
+``ParameterDescriptor``) and a check.  :func:`validate` raises
+:class:`bathy_fix.errors.ConfigError` naming the key for an unknown key, a wrong type or a bad
+value.  Integers are accepted where a float is expected.  ``float`` parameters must be finite
+except the two gates (``fix_gate_sigmas``, ``depth_gate_sigmas``: ``.inf`` disables a gate).
+
+YAML layout (as ``--ros-args --params-file`` reads it)::
+
+    ekf_node:                 # or /ekf_node, /<namespace>/ekf_node, or /** (every node)
+      ros__parameters:
+        frequency: 10.0
+        ...
+
+Keys under ``/**`` apply first, the node's own section overrides them.  ``use_sim_time`` and
+``qos_overrides.*`` are ROS's own parameters: accepted and ignored here.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+import os
+from dataclasses import dataclass, fields, make_dataclass
+from pathlib import Path
+from typing import Any, Callable, Mapping
+
+from .errors import ConfigError
+
+__all__ = [
+    "NODE_NAME",
+    "PARAMS",
+    "PARAM_NAMES",
+    "ROS_BUILTIN_PARAMS",
+    "EkfNodeParams",
+    "ParamSpec",
+    "defaults",
+    "load_params",
+    "load_params_yaml",
+    "validate",
+]
+
+NODE_NAME = "ekf_node"
+
+#: Parameters that rclpy declares itself (or that ROS tools set); accepted, never ours.
+ROS_BUILTIN_PARAMS = ("use_sim_time", "start_type_description_service")
+_ROS_BUILTIN_PREFIXES = ("qos_overrides.",)
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One parameter: name, default, kind, description and an optional value check.
+
+    ``check(value)`` gets the converted value and returns None when it is fine, else a
+    phrase saying what is required ("must be > 0").  ``allow_inf``: a ``float`` that may be
+    ``+inf``.
+    """
+
+    name: str
+    default: Any
+    kind: str
+    description: str
+    check: Callable[[Any], str | None] | None = None
+    choices: tuple[str, ...] | None = None
+    allow_inf: bool = False
+
+
+# ----------------------------------------------------------------------------- checks
+def _gt(lo: float) -> Callable[[Any], str | None]:
+    return lambda v: None if v > lo else f"must be > {lo:g}"
+
+
+def _ge(lo: float) -> Callable[[Any], str | None]:
+    return lambda v: None if v >= lo else f"must be >= {lo:g}"
+
+
+def _all_gt(lo: float) -> Callable[[Any], str | None]:
+    return lambda v: None if all(x > lo for x in v) else f"must all be > {lo:g}"
+
+
+def _topic(allow_empty: bool = False) -> Callable[[Any], str | None]:
+    def check(v: str):
+        if v == "":
+            return None if allow_empty else "must be a topic name, not empty"
+        if any(c.isspace() for c in v) or v.endswith("/") or "//" in v:
+            return "must be a valid ROS topic name (no spaces, no trailing or double '/')"
+        return None
+    return check
+
+
+def _frame(v: str) -> str | None:
+    if not v.strip():
+        return "must not be empty"
+    if any(c.isspace() for c in v):
+        return "must be a frame id without spaces"
+    return None
+
+
+# ----------------------------------------------------------------------------- the table
+_S = ParamSpec
+PARAMS: tuple[ParamSpec, ...] = (
+    # --- topics
+    _S("ins_topic", "/ins/odom", "str",
+       "nav_msgs/Odometry INS input: dead-reckoned pose in map_frame (initialisation, "
+       "map -> odom), attitude, twist (velocity) in base_frame_id: the propagation input.",
+       _topic()),
+    _S("fix_topic", "/bathy_fix/fix", "str",
+       "geometry_msgs/PoseWithCovarianceStamped fixes in map_frame (position and its 3x3 "
+       "covariance are used; orientation ignored).", _topic()),
+    _S("depth_topic", "", "str",
+       "geometry_msgs/PoseWithCovarianceStamped depth input in map_frame: pose.position.z is "
+       "the map-frame z of base_link (m, up; lever arm applied), covariance[14] its variance; "
+       "'' = unused.", _topic(allow_empty=True)),
+    _S("set_pose_topic", "set_pose", "str",
+       "geometry_msgs/PoseWithCovarianceStamped re-initialisation (as robot_localization's "
+       "set_pose topic): position, its covariance, and the yaw of the orientation (sets the "
+       "heading bias; an all-zero quaternion keeps bias 0). A zero stamp means 'now'.",
+       _topic()),
+    _S("odom_topic", "/odometry/filtered", "str",
+       "nav_msgs/Odometry output: pose of base_frame_id in map_frame with 6x6 covariance, "
+       "twist in base_frame_id.", _topic()),
+    _S("map_to_odom_topic", "/bathy_fix/map_to_odom", "str",
+       "geometry_msgs/PoseWithCovarianceStamped output: the pose of the INS frame odom in "
+       "map_frame, i.e. the transform mapping the INS dead-reckoned pose onto the filtered "
+       "pose; '' = not published.", _topic(allow_empty=True)),
+    # --- frames
+    _S("map_frame", "map", "str",
+       "Frame id of the map (ENU, the map's projected CRS). INS, fix, depth and set_pose "
+       "messages in another frame are rejected and counted.", _frame),
+    _S("base_frame_id", "base_link", "str",
+       "child_frame_id of the output; the INS odometry's child_frame_id is checked against "
+       "it (warn and count, still used).", _frame),
+    # --- output
+    _S("frequency", 10.0, "float",
+       "Output rate of odom_topic and map_to_odom_topic, Hz (robot_localization's name). "
+       "Stamps lie on the grid k / frequency of INS data time.", _gt(0.0)),
+    _S("max_output_lag", 1.0, "float",
+       "After an INS gap, output grid times older than this (s) before the new sample are "
+       "skipped rather than published in a burst.", _ge(0.0)),
+    _S("diagnostics_period_sec", 1.0, "float", "Period (s, node clock) of /diagnostics.",
+       _gt(0.0)),
+    _S("fix_timeout_sec", 60.0, "float",
+       "Diagnostics WARN when no fix was accepted for this long (s of data time).", _gt(0.0)),
+    _S("ins_timeout_sec", 2.0, "float",
+       "Diagnostics ERROR when no INS message arrived for this long (s, node clock).",
+       _gt(0.0)),
+    _S("max_consecutive_rejections", 5, "int",
+       "Diagnostics WARN when this many fixes in a row were rejected (a filter locked out by "
+       "its own gate looks like this).", _ge(1)),
+    _S("log_throttle_sec", 5.0, "float",
+       "Repeated warnings of one kind are logged at most once per this many seconds.",
+       _ge(0.0)),
+    _S("qos_depth", 50, "int",
+       "History depth of the subscriptions (best effort, volatile: matches reliable and "
+       "best-effort publishers).", _ge(1)),
+    # --- initialisation and fallbacks
+    _S("init_from_ins_covariance", True, "bool",
+       "Initialise the position covariance from the first INS pose covariance (its diagonal "
+       "floored at initial_position_sigma^2); false = use initial_position_sigma.", None),
+    _S("initial_position_sigma", [5.0, 5.0, 1.0], "float3",
+       "Initial position 1-sigma x, y, z (m): used when the INS covariance is not used or "
+       "unusable (all zero, non-finite, not PSD), and as the floor of the INS's.",
+       _all_gt(0.0)),
+    _S("attitude_sigma_default_deg", [0.1, 0.1, 0.5], "float3",
+       "Attitude 1-sigma roll, pitch, yaw (deg) when the INS pose covariance has no usable "
+       "attitude block; the heading-bias variance is added to yaw.", _all_gt(0.0)),
+    _S("velocity_sigma_default", 0.05, "float",
+       "Linear velocity 1-sigma (m/s) when the INS twist covariance is unusable.", _gt(0.0)),
+    _S("angular_velocity_sigma_default", 0.01, "float",
+       "Angular velocity 1-sigma (rad/s) when the INS twist covariance is unusable.",
+       _gt(0.0)),
+    _S("depth_sigma_default", 0.1, "float",
+       "Depth 1-sigma (m) when a depth message's variance (covariance[14]) is unusable.",
+       _gt(0.0)),
+    # --- the filter (bathy_fix.core.ekf.EkfConfig, same names and units)
+    _S("velocity_noise_density", 0.02, "float",
+       "Horizontal velocity white-noise density (m/sqrt(s)); per-sample velocity sigma times "
+       "sqrt(INS period).", _ge(0.0)),
+    _S("vertical_velocity_noise_density", 0.02, "float",
+       "Vertical velocity white-noise density (m/sqrt(s)).", _ge(0.0)),
+    _S("heading_bias_rw", 2e-5, "float", "Heading-bias random walk (rad/sqrt(s)).", _ge(0.0)),
+    _S("velocity_scale_rw", 1e-5, "float", "Velocity scale-error random walk (1/sqrt(s)).",
+       _ge(0.0)),
+    _S("initial_heading_bias_sigma", 0.02, "float",
+       "1-sigma of the INS heading bias at initialisation (rad). With a true-north INS the "
+       "bias also absorbs the grid convergence of the map CRS.", _ge(0.0)),
+    _S("initial_velocity_scale_sigma", 0.02, "float",
+       "1-sigma of the velocity scale error at initialisation.", _ge(0.0)),
+    _S("fix_gate_sigmas", 5.0, "float",
+       "Mahalanobis gate of fixes in sigmas (robot_localization's *_rejection_threshold); "
+       ".inf disables it.", _gt(0.0), allow_inf=True),
+    _S("depth_gate_sigmas", 5.0, "float", "The same for depth; .inf disables it.", _gt(0.0),
+       allow_inf=True),
+    _S("gate_mode", "chi2", "str",
+       "'chi2': NIS against the chi-square quantile with the tail of an n-sigma 1-D test; "
+       "'mahalanobis': sqrt(NIS) > n as robot_localization (stricter in 3-D).", None,
+       ("chi2", "mahalanobis")),
+    _S("min_fix_variance", 1e-4, "float", "Floor of the fix covariance eigenvalues (m^2).",
+       _gt(0.0)),
+    _S("max_fix_variance", 1e8, "float", "Ceiling of the fix covariance eigenvalues (m^2).",
+       _gt(0.0)),
+    _S("min_depth_sigma", 0.01, "float", "Floor of the depth 1-sigma (m).", _gt(0.0)),
+    _S("psd_tolerance", 1e-9, "float",
+       "A fix covariance with an eigenvalue below -psd_tolerance * largest is non-PSD "
+       "(rejected).", _ge(0.0)),
+    _S("history_duration", 2.0, "float",
+       "Span of the history for delayed fixes (s): older fixes are rejected ('too_old').",
+       _ge(0.0)),
+    _S("max_extrapolation", 1.0, "float",
+       "A measurement stamped later than the last INS sample by more than this (s) is "
+       "rejected ('future').", _ge(0.0)),
+    _S("max_dt", 0.5, "float", "Longest propagation sub-step (s).", _gt(0.0)),
+    _S("time_jump_tolerance", 1.0, "float",
+       "An INS stamp older than the previous by more than this (s) is a clock jump (history "
+       "reset, state kept); less is out of order (ignored).", _gt(0.0)),
+    _S("input_timeout", 1.0, "float", "An INS gap longer than this (s) is counted.", _gt(0.0)),
+    _S("max_speed", 20.0, "float", "INS speeds above this (m/s) are ignored as invalid.",
+       _gt(0.0)),
+)
+del _S
+
+PARAM_NAMES: tuple[str, ...] = tuple(p.name for p in PARAMS)
+_BY_NAME: dict[str, ParamSpec] = {p.name: p for p in PARAMS}
+_EKF_KEYS = ("velocity_noise_density", "vertical_velocity_noise_density", "heading_bias_rw",
+             "velocity_scale_rw", "initial_heading_bias_sigma", "initial_velocity_scale_sigma",
+             "fix_gate_sigmas", "depth_gate_sigmas", "gate_mode", "min_fix_variance",
+             "max_fix_variance", "min_depth_sigma", "psd_tolerance", "history_duration",
+             "max_extrapolation", "max_dt", "time_jump_tolerance", "input_timeout",
+             "max_speed")
+
+
+# ----------------------------------------------------------------------------- value object
+class _ParamsBase:
+    """Methods of :class:`EkfNodeParams` (its fields are generated from :data:`PARAMS`)."""
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain values (lists for float3) keyed by parameter name, in table order."""
+        out = {}
+        for name in PARAM_NAMES:
+            v = getattr(self, name)
+            out[name] = list(v) if isinstance(v, tuple) else v
+        return out
+
+    def replace(self, **changes: Any) -> "EkfNodeParams":
+        """A validated copy with some values changed."""
+        d = self.to_dict()
+        d.update(changes)
+        return validate(d)
+
+    def ekf_config(self):
+        """The filter settings: :class:`bathy_fix.core.ekf.EkfConfig`."""
+        from .core.ekf import EkfConfig
+
+        return EkfConfig(**{k: getattr(self, k) for k in _EKF_KEYS})
+
+    def runner_config(self):
+        """The runner settings: :class:`bathy_fix.core.ekf_runner.RunnerConfig`."""
+        from .core.ekf_runner import RunnerConfig
+
+        return RunnerConfig(
+            ekf=self.ekf_config(),
+            rate=self.frequency,
+            max_output_lag=self.max_output_lag,
+            init_from_ins_covariance=self.init_from_ins_covariance,
+            initial_position_sigma=self.initial_position_sigma,
+            default_attitude_sigma=tuple(math.radians(v)
+                                         for v in self.attitude_sigma_default_deg),
+            default_velocity_sigma=self.velocity_sigma_default,
+            default_angular_velocity_sigma=self.angular_velocity_sigma_default,
+        )
+
+
+def _field_default(p: ParamSpec):
+    return tuple(p.default) if isinstance(p.default, list) else p.default
+
+
+EkfNodeParams = make_dataclass(
+    "EkfNodeParams",
+    [(p.name, {"str": str, "float": float, "int": int, "bool": bool,
+               "float3": tuple}[p.kind], _field_default(p)) for p in PARAMS],
+    bases=(_ParamsBase,), frozen=True)
+EkfNodeParams.__module__ = __name__
+EkfNodeParams.__doc__ = (
+    "Validated ``ekf_node`` parameters: one attribute per entry of :data:`PARAMS` "
+    "(``float3`` as tuples).  Build with :func:`validate`, :func:`load_params` or "
+    "``EkfNodeParams()`` (defaults).")
+
+assert tuple(f.name for f in fields(EkfNodeParams)) == PARAM_NAMES
+
+
+def defaults() -> dict[str, Any]:
+    """Default value of every parameter, keyed by name (lists for float3)."""
+    return {p.name: (list(p.default) if isinstance(p.default, list) else p.default)
+            for p in PARAMS}
+
+
+# ----------------------------------------------------------------------------- validation
+def _is_builtin(name: str) -> bool:
+    return name in ROS_BUILTIN_PARAMS or name.startswith(_ROS_BUILTIN_PREFIXES)
+
+
+def _number(v: Any) -> bool:
+    if isinstance(v, bool):
+        return False
+    if isinstance(v, (int, float)):
+        return True
+    return (type(v).__module__ == "numpy" and hasattr(v, "dtype") and v.dtype.kind in "iuf"
+            and getattr(v, "ndim", 1) == 0)
+
+
+def _convert(spec: ParamSpec, value: Any) -> Any:
+    key = f"{NODE_NAME} parameter {spec.name!r}"
+    kind = spec.kind
+    if kind == "str":
+        if not isinstance(value, str):
+            raise ConfigError(f"{key} must be a string, got {type(value).__name__} {value!r}")
+        out: Any = value
+        if spec.choices is not None and value not in spec.choices:
+            raise ConfigError(f"{key} must be one of {list(spec.choices)}, got {value!r}")
+    elif kind == "bool":
+        if not isinstance(value, bool):
+            raise ConfigError(f"{key} must be true or false, got {type(value).__name__} "
+                              f"{value!r}")
+        out = value
+    elif kind == "int":
+        if not _number(value) or not math.isfinite(float(value)) or float(value) != int(value):
+            raise ConfigError(f"{key} must be an integer, got {type(value).__name__} "
+                              f"{value!r}")
+        out = int(value)
+    elif kind == "float":
+        if not _number(value):
+            raise ConfigError(f"{key} must be a number, got {type(value).__name__} {value!r}")
+        out = float(value)
+        if math.isnan(out) or (math.isinf(out) and not (spec.allow_inf and out > 0)):
+            raise ConfigError(f"{key} must be finite{' or .inf' if spec.allow_inf else ''}, "
+                              f"got {value!r}")
+    elif kind == "float3":
+        try:
+            seq = list(value)
+        except TypeError:
+            seq = None
+        if isinstance(value, (str, bytes)) or seq is None or len(seq) != 3 or not all(
+                _number(v) for v in seq):
+            raise ConfigError(f"{key} must be a list of 3 numbers, got {value!r}")
+        out = tuple(float(v) for v in seq)
+        if not all(math.isfinite(v) for v in out):
+            raise ConfigError(f"{key} must be finite, got {value!r}")
+    else:  # pragma: no cover
+        raise AssertionError(kind)
+    if spec.check is not None:
+        problem = spec.check(out)
+        if problem:
+            raise ConfigError(f"{key} {problem}, got {value!r}")
+    return out
+
+
+def validate(values: Mapping[str, Any] | None = None, *, ignore_unknown: bool = False,
+             source: str = "") -> EkfNodeParams:
+    """Check parameter values and return an :class:`EkfNodeParams` (defaults for the rest).
+
+    Parameters
+    ----------
+    values : mapping name -> value
+        YAML / ROS parameter values (str, bool, int, float, lists); keys not given take
+        their defaults.  ROS's own parameters (``use_sim_time``, ``qos_overrides.*``) are
+        ignored.
+    ignore_unknown : bool
+        Accept (and drop) keys that are not ekf_node parameters.
+    source : str
+        Where the values came from (a file), added to error messages.
+
+    Raises
+    ------
+    ConfigError
+        Naming the key: unknown key, wrong type, value out of range, inconsistent
+        combination (e.g. ``min_fix_variance >= max_fix_variance``, two topics the same).
+    """
+    where = f" (in {source})" if source else ""
+    out: dict[str, Any] = {}
+    for name, value in dict(values or {}).items():
+        if not isinstance(name, str):
+            raise ConfigError(f"{NODE_NAME} parameter names must be strings, got "
+                              f"{name!r}{where}")
+        if _is_builtin(name):
+            continue
+        spec = _BY_NAME.get(name)
+        if spec is None:
+            if ignore_unknown:
+                continue
+            close = difflib.get_close_matches(name, PARAM_NAMES, n=1, cutoff=0.8)
+            hint = f"; did you mean {close[0]!r}?" if close else ""
+            raise ConfigError(f"unknown {NODE_NAME} parameter {name!r}{where}{hint} "
+                              f"(known: {', '.join(PARAM_NAMES)})")
+        try:
+            out[name] = _convert(spec, value)
+        except ConfigError as exc:
+            raise ConfigError(f"{exc}{where}") from None
+    p = EkfNodeParams(**out)
+    _cross_check(p, where)
+    return p
+
+
+def _cross_check(p: EkfNodeParams, where: str) -> None:
+    def bad(key: str, text: str) -> ConfigError:
+        return ConfigError(f"{NODE_NAME} parameter {key!r} {text}{where}")
+
+    if p.max_fix_variance <= p.min_fix_variance:
+        raise bad("max_fix_variance", f"({p.max_fix_variance:g}) must exceed "
+                                      f"min_fix_variance ({p.min_fix_variance:g})")
+    topics = [("ins_topic", p.ins_topic), ("fix_topic", p.fix_topic),
+              ("depth_topic", p.depth_topic), ("set_pose_topic", p.set_pose_topic),
+              ("odom_topic", p.odom_topic), ("map_to_odom_topic", p.map_to_odom_topic)]
+    seen: dict[str, str] = {}
+    for key, topic in topics:
+        if not topic:
+            continue
+        norm = topic.lstrip("/")
+        if norm in seen:
+            raise bad(key, f"({topic!r}) is the same topic as {seen[norm]}")
+        seen[norm] = key
+
+
+# ----------------------------------------------------------------------------- YAML
+def _flatten(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        name = f"{prefix}{k}"
+        if isinstance(v, Mapping):
+            out.update(_flatten(v, name + "."))
+        else:
+            out[name] = v
+    return out
+
+
+def _node_matches(key: str, node_name: str) -> str | None:
+    """'wild' for /** style keys, 'node' for this node's own section, else None."""
+    k = str(key).strip()
+    if k in ("/**", "**"):
+        return "wild"
+    parts = [s for s in k.split("/") if s]
+    if parts and parts[-1] == node_name:  # ekf_node, /ekf_node, /<namespace>/ekf_node
+        return "node"
+    return None
+
+
+def load_params_yaml(path: str | os.PathLike, node_name: str = NODE_NAME) -> dict[str, Any]:
+    """The parameter overrides a ROS-style YAML file gives node ``node_name``.
+
+    Reads ``<node>: ros__parameters: {...}`` (also ``/<node>``, ``/<ns>/<node>``) and
+    ``/**: ros__parameters: {...}``; node-specific keys override wildcard keys; nested
+    mappings are flattened with '.' as ROS does.  Values are returned unvalidated: pass the
+    result to :func:`validate` (or use :func:`load_params`).
+
+    Raises
+    ------
+    ConfigError
+        Naming the file: missing / unreadable, not YAML, not the ROS layout, or no section
+        for ``node_name`` and no ``/**`` section.
+    """
+    import yaml
+
+    p = Path(path)
+    try:
+        text = p.read_text()
+    except OSError as exc:
+        raise ConfigError(f"parameter file {str(p)!r} cannot be read: {exc}") from exc
+    try:
+        doc = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"parameter file {str(p)!r} is not valid YAML: {exc}") from exc
+    if doc is None:
+        raise ConfigError(f"parameter file {str(p)!r} is empty")
+    if not isinstance(doc, Mapping):
+        raise ConfigError(f"parameter file {str(p)!r} must map node names to "
+                          "'ros__parameters:' sections")
+    wild: dict[str, Any] = {}
+    own: dict[str, Any] = {}
+    found = False
+    for key, section in doc.items():
+        which = _node_matches(str(key), node_name)
+        if which is None:
+            continue
+        if not isinstance(section, Mapping) or "ros__parameters" not in section:
+            raise ConfigError(f"parameter file {str(p)!r}: section {key!r} must contain "
+                              "'ros__parameters:'")
+        params = section["ros__parameters"] or {}
+        if not isinstance(params, Mapping):
+            raise ConfigError(f"parameter file {str(p)!r}: {key}.ros__parameters must be a "
+                              "mapping of names to values")
+        found = True
+        (wild if which == "wild" else own).update(_flatten(params))
+    if not found:
+        raise ConfigError(f"parameter file {str(p)!r} has no '{node_name}:' (or '/**:') "
+                          f"section; sections found: {[str(k) for k in doc]}")
+    merged = dict(wild)
+    merged.update(own)
+    return merged
+
+
+def load_params(path: str | os.PathLike | None = None, node_name: str = NODE_NAME,
+                overrides: Mapping[str, Any] | None = None) -> EkfNodeParams:
+    """Validated parameters from a YAML file (None: defaults), then ``overrides`` on top.
+
+    A file shared with other nodes (a ``/**`` section, or the replay's single file with a
+    ``fix_node:`` section too) is fine: only this node's keys are read; under ``/**`` keys
+    that are not ekf_node parameters are ignored.
+    """
+    values: dict[str, Any] = {}
+    source = ""
+    if path is not None:
+        source = str(path)
+        values.update(_own_keys(path, node_name))
+    if overrides:
+        values.update(overrides)
+    return validate(values, source=source)
+
+
+def _own_keys(path, node_name: str) -> dict[str, Any]:
+    """Wildcard keys filtered to ours (they target every node), then the node's section."""
+    import yaml
+
+    merged = load_params_yaml(path, node_name)
+    doc = yaml.safe_load(Path(path).read_text())
+    own: dict[str, Any] = {}
+    for key, section in doc.items():
+        if _node_matches(str(key), node_name) == "node":
+            own.update(_flatten(section["ros__parameters"] or {}))
+    return {k: v for k, v in merged.items() if k in own or k in _BY_NAME or _is_builtin(k)}
