@@ -40,6 +40,7 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any, Callable, Mapping
 
+from .core.estimator import FixConfig
 from .errors import ConfigError, MapError
 
 __all__ = [
@@ -53,6 +54,7 @@ __all__ = [
     "load_params",
     "load_params_yaml",
     "map_search_dirs",
+    "render_yaml",
     "resolve_map_path",
     "validate",
 ]
@@ -124,6 +126,8 @@ def _nonempty(v: str) -> str | None:
 
 
 # ----------------------------------------------------------------------------- the table
+#: Estimator knobs default to FixConfig's own defaults (one source of truth).
+_FC = FixConfig()
 _S = ParamSpec
 PARAMS: tuple[ParamSpec, ...] = (
     # --- map and frames
@@ -173,10 +177,10 @@ PARAMS: tuple[ParamSpec, ...] = (
        "Sonar range noise coefficient of variation: sigma = max(range_cv * range, "
        "range_sigma_min).", _within(0.0, 1.0, False, True)),
     _S("range_sigma_min", 0.1, "float", "Floor of the sonar range sigma (m).", _gt(0.0)),
-    _S("max_range", 500.0, "float",
+    _S("max_range", _FC.max_range, "float",
        "Longest usable sonar range and ray-cast distance (m); longer ranges count as no "
        "detection.", _gt(0.0)),
-    _S("min_beams", 8, "int",
+    _S("min_beams", _FC.min_beams, "int",
        "Fewer usable rays than this gives status 'too_few_beams'.", _ge(1)),
     # --- DVL
     _S("dvl_mount_xyz", [0.0, 0.0, 0.0], "float3",
@@ -216,7 +220,7 @@ PARAMS: tuple[ParamSpec, ...] = (
        "Attitude 1-sigma (deg) put in the fix's rotation covariance when the INS / IMU "
        "reports none (all zeros, -1 or non-finite).", _gt(0.0)),
     # --- prior and search
-    _S("search_sigmas", 3.0, "float",
+    _S("search_sigmas", _FC.search_sigmas, "float",
        "The search covers the prior's uncertainty ellipse out to this many sigmas.", _gt(0.0)),
     _S("min_prior_sigma", 0.5, "float",
        "Floor (m) of the prior's horizontal 1-sigma (INS pose covariance x, y, by eigenvalue).",
@@ -231,26 +235,33 @@ PARAMS: tuple[ParamSpec, ...] = (
        "Before matching, evaluate the CRLB at the INS prior; if its horizontal 1-sigma "
        "sqrt(Cxx + Cyy) exceeds this (m) skip the ping ('predicted_bound'). 0 = never skip.",
        _ge(0.0)),
-    _S("estimator_method", "lm", "str",
+    _S("estimator_method", _FC.method, "str",
        "Refinement: 'lm' (Levenberg-Marquardt) or 'cg' (the paper's Polak-Ribiere conjugate "
        "gradient).", None, ("lm", "cg")),
-    _S("noise_model", "gaussian", "str",
+    _S("noise_model", _FC.noise, "str",
        "Range likelihood: 'gaussian' (L2) or 'laplace' (the paper's L1, robust).", None,
        ("gaussian", "laplace")),
-    _S("max_iterations", 40, "int", "Refinement iterations per start.", _ge(1)),
-    _S("search_max_candidates", 2500, "int",
+    _S("max_iterations", _FC.max_iterations, "int", "Refinement iterations per start.", _ge(1)),
+    _S("search_max_candidates", _FC.search_max_candidates, "int",
        "The search lattice is coarsened to stay below this many candidates (bounds the cost "
        "of a ping).", _ge(1)),
-    _S("max_horizontal_sigma", 10.0, "float",
+    _S("search_beams", _FC.search_beams, "int",
+       "At most this many sonar beams (evenly chosen) score the search lattice.", _ge(1)),
+    _S("refine_top", _FC.refine_top, "int",
+       "Number of best, well-separated lattice candidates refined.", _ge(1)),
+    _S("polish_radius", _FC.polish_radius, "float",
+       "After refinement the best maxima are probed on a 1 m lattice of this radius (m) to "
+       "escape occlusion-made local maxima; 0 = off.", _ge(0.0)),
+    _S("max_horizontal_sigma", _FC.max_horizontal_sigma, "float",
        "CRLB horizontal 1-sigma above this (m) makes a fix 'unobservable' (not published).",
        _gt(0.0)),
-    _S("outlier_sigma", 4.0, "float",
+    _S("outlier_sigma", _FC.outlier_sigma, "float",
        "Rays with |residual| above this many sigmas are dropped and the fit repeated "
        "(0 = off).", _ge(0.0)),
-    _S("ambiguity_loglik", 8.0, "float",
+    _S("ambiguity_loglik", _FC.ambiguity_loglik, "float",
        "A distinct maximum within this many log-likelihood units of the best makes the fix "
        "'ambiguous' (not published).", _ge(0.0)),
-    _S("fit_alpha", 1e-3, "float",
+    _S("fit_alpha", _FC.fit_alpha, "float",
        "Significance of the residual goodness-of-fit test ('bad_fit' below it).",
        _within(0.0, 1.0, True, True)),
     # --- topics and publishing
@@ -287,6 +298,10 @@ _BY_NAME: dict[str, ParamSpec] = {p.name: p for p in PARAMS}
 
 
 # ----------------------------------------------------------------------------- value object
+_D: dict[str, Any] = {p.name: (tuple(p.default) if isinstance(p.default, list) else p.default)
+                      for p in PARAMS}
+
+
 @dataclass(frozen=True)
 class FixNodeParams:
     """Validated ``fix_node`` parameters (one attribute per entry of :data:`PARAMS`).
@@ -295,58 +310,61 @@ class FixNodeParams:
     ``float3`` parameters are tuples of three floats.
     """
 
-    map_path: str = "maps/demo_bay.tif"
-    map_crs: str = ""
-    map_depth_positive: bool = False
-    map_frame: str = "map"
-    base_frame_id: str = "base_link"
-    sonar_frame_id: str = "sonar_link"
-    dvl_frame_id: str = "dvl_link"
-    strict_frames: bool = False
-    sonar_input: str = "scan"
-    sonar_geometry: str = "cone"
-    sonar_depression_deg: float = 15.0
-    sonar_mount_xyz: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    sonar_mount_rpy_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    range_cv: float = 0.05
-    range_sigma_min: float = 0.1
-    max_range: float = 500.0
-    min_beams: int = 8
-    dvl_mount_xyz: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    dvl_sigma: float = 0.1
-    require_dvl: bool = True
-    dvl_max_age: float = 0.5
-    heading_reference: str = "true_north"
-    ins_max_extrapolation: float = 0.1
-    ins_max_gap: float = 1.0
-    buffer_sec: float = 10.0
-    max_future_sec: float = 0.5
-    max_ping_age_sec: float = 0.5
-    attitude_sigma_default_deg: float = 1.0
-    search_sigmas: float = 3.0
-    min_prior_sigma: float = 0.5
-    max_prior_sigma: float = 50.0
-    default_prior_sigma: float = 5.0
-    skip_if_predicted_sigma_above: float = 0.0
-    estimator_method: str = "lm"
-    noise_model: str = "gaussian"
-    max_iterations: int = 40
-    search_max_candidates: int = 2500
-    max_horizontal_sigma: float = 10.0
-    outlier_sigma: float = 4.0
-    ambiguity_loglik: float = 8.0
-    fit_alpha: float = 1e-3
-    scan_topic: str = "/sonar/scan"
-    points_topic: str = "/sonar/points"
-    dvl_topic: str = "/dvl/altitude"
-    ins_topic: str = "/ins/odom"
-    imu_topic: str = ""
-    fix_topic: str = "/bathy_fix/fix"
-    predicted_topic: str = "/bathy_fix/predicted_scan"
-    publish_predicted_scan: bool = True
-    sensor_qos_depth: int = 10
-    diagnostics_period_sec: float = 1.0
-    log_throttle_sec: float = 5.0
+    map_path: str = _D["map_path"]
+    map_crs: str = _D["map_crs"]
+    map_depth_positive: bool = _D["map_depth_positive"]
+    map_frame: str = _D["map_frame"]
+    base_frame_id: str = _D["base_frame_id"]
+    sonar_frame_id: str = _D["sonar_frame_id"]
+    dvl_frame_id: str = _D["dvl_frame_id"]
+    strict_frames: bool = _D["strict_frames"]
+    sonar_input: str = _D["sonar_input"]
+    sonar_geometry: str = _D["sonar_geometry"]
+    sonar_depression_deg: float = _D["sonar_depression_deg"]
+    sonar_mount_xyz: tuple[float, float, float] = _D["sonar_mount_xyz"]
+    sonar_mount_rpy_deg: tuple[float, float, float] = _D["sonar_mount_rpy_deg"]
+    range_cv: float = _D["range_cv"]
+    range_sigma_min: float = _D["range_sigma_min"]
+    max_range: float = _D["max_range"]
+    min_beams: int = _D["min_beams"]
+    dvl_mount_xyz: tuple[float, float, float] = _D["dvl_mount_xyz"]
+    dvl_sigma: float = _D["dvl_sigma"]
+    require_dvl: bool = _D["require_dvl"]
+    dvl_max_age: float = _D["dvl_max_age"]
+    heading_reference: str = _D["heading_reference"]
+    ins_max_extrapolation: float = _D["ins_max_extrapolation"]
+    ins_max_gap: float = _D["ins_max_gap"]
+    buffer_sec: float = _D["buffer_sec"]
+    max_future_sec: float = _D["max_future_sec"]
+    max_ping_age_sec: float = _D["max_ping_age_sec"]
+    attitude_sigma_default_deg: float = _D["attitude_sigma_default_deg"]
+    search_sigmas: float = _D["search_sigmas"]
+    min_prior_sigma: float = _D["min_prior_sigma"]
+    max_prior_sigma: float = _D["max_prior_sigma"]
+    default_prior_sigma: float = _D["default_prior_sigma"]
+    skip_if_predicted_sigma_above: float = _D["skip_if_predicted_sigma_above"]
+    estimator_method: str = _D["estimator_method"]
+    noise_model: str = _D["noise_model"]
+    max_iterations: int = _D["max_iterations"]
+    search_max_candidates: int = _D["search_max_candidates"]
+    search_beams: int = _D["search_beams"]
+    refine_top: int = _D["refine_top"]
+    polish_radius: float = _D["polish_radius"]
+    max_horizontal_sigma: float = _D["max_horizontal_sigma"]
+    outlier_sigma: float = _D["outlier_sigma"]
+    ambiguity_loglik: float = _D["ambiguity_loglik"]
+    fit_alpha: float = _D["fit_alpha"]
+    scan_topic: str = _D["scan_topic"]
+    points_topic: str = _D["points_topic"]
+    dvl_topic: str = _D["dvl_topic"]
+    ins_topic: str = _D["ins_topic"]
+    imu_topic: str = _D["imu_topic"]
+    fix_topic: str = _D["fix_topic"]
+    predicted_topic: str = _D["predicted_topic"]
+    publish_predicted_scan: bool = _D["publish_predicted_scan"]
+    sensor_qos_depth: int = _D["sensor_qos_depth"]
+    diagnostics_period_sec: float = _D["diagnostics_period_sec"]
+    log_throttle_sec: float = _D["log_throttle_sec"]
 
     # ------------------------------------------------------------------ conversions
     def to_dict(self) -> dict[str, Any]:
@@ -373,6 +391,9 @@ class FixNodeParams:
             max_iterations=self.max_iterations,
             search_sigmas=self.search_sigmas,
             search_max_candidates=self.search_max_candidates,
+            search_beams=self.search_beams,
+            refine_top=self.refine_top,
+            polish_radius=self.polish_radius,
             outlier_sigma=self.outlier_sigma,
             min_beams=self.min_beams,
             fit_alpha=self.fit_alpha,
@@ -711,3 +732,61 @@ def resolve_map_path(map_path: str | os.PathLike,
             return cand
     raise MapError(f"map_path {os.fspath(map_path)!r} not found; tried "
                    f"{', '.join(str(c) for c in tried)}")
+
+
+# ----------------------------------------------------------------------------- YAML template
+_YAML_HEAD = """\
+# fix_node parameters (bathy_fix). Every key is listed with its default value.
+#
+# Used by `ros2 run bathy_fix fix_node --ros-args --params-file config/fix_node.yaml`, by
+# `bathy_fix replay BAG --params config/fix_node.yaml` and by `bathy_fix infomap --params`.
+# Types: strings, true/false, numbers (an integer is accepted where a number is expected),
+# lists of three numbers. An unknown key or a bad value stops start-up with a message that
+# names the key. Keys under a `/**:` section apply to every node; `fix_node:` overrides them.
+#
+# map_path rule: an absolute path is used as is; a relative path is looked up in the current
+# working directory, then in the package share directory (<prefix>/share/bathy_fix, found
+# through AMENT_PREFIX_PATH), then in the source checkout. So `maps/demo_bay.tif` works from
+# the repository root and from an installed package alike.
+#
+# Regenerate with: python -m bathy_fix.params > config/fix_node.yaml
+"""
+
+_YAML_GROUPS = {"map_path": "map and frames", "sonar_input": "sonar", "dvl_mount_xyz": "DVL",
+                "heading_reference": "INS, attitude and time",
+                "search_sigmas": "prior, search and estimator",
+                "scan_topic": "topics and output"}
+
+
+def _yaml_value(v: Any) -> str:
+    import json
+
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return json.dumps(v) if (v == "" or v.startswith("/") or ":" in v) else v
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(repr(float(a)) for a in v) + "]"
+    return repr(v)
+
+
+def render_yaml(params: FixNodeParams | None = None, node_name: str = NODE_NAME) -> str:
+    """A ROS parameter file listing every key with its description as a comment."""
+    import textwrap
+
+    values = (params or FixNodeParams()).to_dict()
+    lines = [_YAML_HEAD, f"{node_name}:", "  ros__parameters:"]
+    for spec in PARAMS:
+        if spec.name in _YAML_GROUPS:
+            lines += ["", f"    # ---- {_YAML_GROUPS[spec.name]}"]
+        desc = spec.description + (f" One of: {', '.join(spec.choices)}." if spec.choices
+                                   else "")
+        lines += ["    # " + ln for ln in textwrap.wrap(desc, 91)]
+        lines.append(f"    {spec.name}: {_yaml_value(values[spec.name])}")
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":  # pragma: no cover
+    import sys
+
+    sys.stdout.write(render_yaml())

@@ -10,6 +10,8 @@
 # working directory, then in the package share directory (<prefix>/share/bathy_fix, found
 # through AMENT_PREFIX_PATH), then in the source checkout. So `maps/demo_bay.tif` works from
 # the repository root and from an installed package alike.
+#
+# Regenerate with: python -m bathy_fix.params > config/fix_node.yaml
 
 fix_node:
   ros__parameters:
@@ -120,14 +122,21 @@ fix_node:
     max_iterations: 40
     # The search lattice is coarsened to stay below this many candidates (bounds the cost of a
     # ping).
-    search_max_candidates: 2500
+    search_max_candidates: 4000
+    # At most this many sonar beams (evenly chosen) score the search lattice.
+    search_beams: 16
+    # Number of best, well-separated lattice candidates refined.
+    refine_top: 8
+    # After refinement the best maxima are probed on a 1 m lattice of this radius (m) to escape
+    # occlusion-made local maxima; 0 = off.
+    polish_radius: 5.0
     # CRLB horizontal 1-sigma above this (m) makes a fix 'unobservable' (not published).
     max_horizontal_sigma: 10.0
     # Rays with |residual| above this many sigmas are dropped and the fit repeated (0 = off).
     outlier_sigma: 4.0
     # A distinct maximum within this many log-likelihood units of the best makes the fix
     # 'ambiguous' (not published).
-    ambiguity_loglik: 8.0
+    ambiguity_loglik: 5.0
     # Significance of the residual goodness-of-fit test ('bad_fit' below it).
     fit_alpha: 0.001
 

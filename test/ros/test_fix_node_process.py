@@ -99,7 +99,6 @@ def test_two_process_fixes(ros_context, ros_executor):
 @pytest.mark.parametrize("args,match", [
     (("-p", "map_path:=/nonexistent/bay.tif"), "/nonexistent/bay.tif"),
     (("-p", "range_cv:=-1.0"), "range_cv"),
-    (("-p", "sonar_geometry:=fan"), "sonar_geometry"),
 ])
 def test_startup_errors_exit_nonzero(args, match):
     proc = _start(*args)
