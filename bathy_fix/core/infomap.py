@@ -498,18 +498,33 @@ def ellipse_axes(cov) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 def _prob_within(r: np.ndarray, k: np.ndarray, nodes: np.ndarray,
                  weights: np.ndarray) -> np.ndarray:
-    """P(|e| <= r) for e ~ N(0, diag(1, k^2)); vectorised over r, k (same shape).
+    """P(|e| <= r) for e ~ N(0, diag(1, k^2)), 0 < k <= 1; vectorised over r, k (same shape).
 
-    ``2 int_0^r phi(x) erf(sqrt(r^2 - x^2) / (k sqrt 2)) dx`` with ``x = r sin u``
-    (Gauss-Legendre in u on [0, pi/2]): smooth for k >= 0.01.
+    Two smooth forms, each integrated by Gauss-Legendre (``nodes``, ``weights`` on [0, 1]):
+
+    * k >= 0.2: ``2 int_0^r phi(x) erf(sqrt(r^2 - x^2) / (k sqrt 2)) dx`` with
+      ``x = r sin u``, u in [0, pi/2];
+    * k < 0.2: over the narrow axis, ``y = k s``:
+      ``2 int_0^S phi(s) erf(sqrt(r^2 - k^2 s^2) / sqrt 2) ds``, S = min(r / k, 9) (the
+      Gaussian weight is below 1e-17 beyond 9, and r / k > 8 here).
     """
     from scipy.special import erf
 
-    u = nodes[None, :]
     rr, kk = r[:, None], k[:, None]
-    x = rr * np.sin(u)
-    f = np.exp(-0.5 * x * x) / math.sqrt(2 * math.pi) * erf(rr * np.cos(u) / (kk * math.sqrt(2)))
-    return 2.0 * (f * rr * np.cos(u)) @ weights
+    out = np.empty(r.shape)
+    wide = k >= 0.2
+    if wide.any():
+        u = 0.5 * np.pi * nodes[None, :]
+        x = rr[wide] * np.sin(u)
+        f = np.exp(-0.5 * x * x) * erf(rr[wide] * np.cos(u) / (kk[wide] * math.sqrt(2)))
+        out[wide] = (f * rr[wide] * np.cos(u)) @ weights * (np.pi / math.sqrt(2 * np.pi))
+    if (~wide).any():
+        S = np.minimum(rr[~wide] / kk[~wide], 9.0)
+        sn = S * nodes[None, :]
+        arg = np.maximum(rr[~wide] ** 2 - (kk[~wide] * sn) ** 2, 0.0)
+        f = np.exp(-0.5 * sn * sn) * erf(np.sqrt(arg) / math.sqrt(2))
+        out[~wide] = (f @ weights) * S[:, 0] * (2.0 / math.sqrt(2 * np.pi))
+    return out
 
 
 @lru_cache(maxsize=8)
@@ -517,10 +532,10 @@ def _cep_table(p: float) -> tuple[np.ndarray, np.ndarray]:
     """CEP_p / semi_major as a function of k = semi_minor / semi_major on [0, 1]."""
     from scipy.special import ndtri
 
-    k = np.concatenate([[0.0], np.linspace(0.01, 1.0, 200)])
+    k = np.linspace(0.0, 1.0, 201)
     gl_x, gl_w = np.polynomial.legendre.leggauss(200)
-    nodes = 0.25 * np.pi * (gl_x + 1.0)
-    weights = 0.25 * np.pi * gl_w
+    nodes = 0.5 * (gl_x + 1.0)                              # on [0, 1]
+    weights = 0.5 * gl_w
     lo = np.full(k.size, float(ndtri(0.5 + 0.5 * p)))     # the k = 0 value: 1-D Gaussian
     hi = np.full(k.size, math.sqrt(-2.0 * math.log1p(-p)) * 1.0001)  # circular: k = 1
     kk = k[1:]
@@ -539,8 +554,10 @@ def cep_from_axes(semi_major, semi_minor, p: float = 0.9) -> np.ndarray:
 
     Exact for a 2-D Gaussian with the given 1-sigma semi-axes (m), from a table of
     ``CEP / semi_major`` against ``k = semi_minor / semi_major`` (Gauss-Legendre quadrature,
-    cubic interpolation; relative error < 1e-9).  For k < 0.01 the ratio equals the 1-D
-    value ``Phi^-1((1 + p) / 2)`` to 1e-15.  NaN in, NaN out.
+    cubic spline, even in k; relative error < 1e-9).  Also right for needle ellipses
+    (k -> 0: ``Phi^-1((1 + p) / 2) + k^2 / (2 Phi^-1((1 + p) / 2))``), where the 720-point
+    polar quadrature of :func:`bathy_fix.core.estimator.cep` fails (k < 0.01).
+    NaN in, NaN out.
     """
     from scipy.interpolate import CubicSpline
 
@@ -551,10 +568,9 @@ def cep_from_axes(semi_major, semi_minor, p: float = 0.9) -> np.ndarray:
     k_tab, f_tab = _cep_table(float(p))
     with np.errstate(invalid="ignore", divide="ignore"):
         k = np.where(hi > 0, lo / hi, 1.0)
-    spline = CubicSpline(k_tab[1:], f_tab[1:])
+    spline = CubicSpline(k_tab, f_tab, bc_type=((1, 0.0), "not-a-knot"))
     kc = np.clip(np.nan_to_num(k, nan=1.0), 0.0, 1.0)
-    ratio = np.where(kc < 0.01, f_tab[0], spline(np.maximum(kc, 0.01)))
-    out = hi * ratio
+    out = hi * spline(kc)
     return np.where(np.isfinite(a) & np.isfinite(b), out, np.nan)
 
 
