@@ -109,3 +109,7 @@ def _raycast_demo(args: argparse.Namespace) -> int:
     n_hit = int(np.count_nonzero(np.isfinite(hits.t)))
     print(f'{n_hit}/{len(az)} beams hit the seafloor')
     return 0
+
+
+# Subcommands defined in other modules register themselves when imported.
+from bathy_fix import infomap_cli  # noqa: E402,F401  (bathy_fix infomap)

@@ -1,0 +1,177 @@
+"""Tests of ``bathy_fix infomap`` (bathy_fix.infomap_cli): files, georeferencing, routes, errors."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+
+import numpy as np
+import pytest
+import rasterio
+
+from bathy_fix import cli
+from bathy_fix.core import infomap as I
+from bathy_fix.core import terrain as T
+from bathy_fix.core.bathymetry import BathymetryMap
+from bathy_fix.core.mapio import write_geotiff
+
+
+@pytest.fixture(scope="module")
+def small_map(tmp_path_factory):
+    """A 61 x 41-node rough map (5 m) in UTM 19N near the demo site, as a GeoTIFF."""
+    t = T.rough(seed=11, spacing=5.0, extent=(300.0, 200.0), relief_m=2.0,
+                origin=(T.DEMO_ORIGIN[0] + 1000.0, T.DEMO_ORIGIN[1] + 500.0))
+    path = tmp_path_factory.mktemp("maps") / "small.tif"
+    write_geotiff(path, t.x, t.y, t.z, T.DEMO_CRS)
+    return path
+
+
+def _run(*argv) -> int:
+    return cli.main(["infomap", *map(str, argv), "--quiet"])
+
+
+def test_lattice_step1_georeferencing_equals_input(small_map, tmp_path, capsys):
+    out = tmp_path / "out"
+    assert _run(small_map, "--altitude", 10, "--out", out) == 0
+    assert "observable" in capsys.readouterr().out
+    for name in ("infomap.tif", "infomap.png", "infomap.json"):
+        assert (out / name).stat().st_size > 0
+    with rasterio.open(small_map) as src, rasterio.open(out / "infomap.tif") as dst:
+        assert dst.crs == src.crs
+        assert dst.transform.almost_equals(src.transform, precision=1e-9)
+        assert (dst.width, dst.height) == (src.width, src.height)
+        assert dst.count == len(I.SINGLE_HEADING_BANDS)
+        assert [d.split(":")[0] for d in dst.descriptions] == list(I.SINGLE_HEADING_BANDS)
+        assert dst.tags()["AREA_OR_POINT"] == "Area"
+        assert dst.tags()["ALTITUDE_M"] == "10"
+        band1 = dst.read(1)[::-1]  # north-up rows -> ascending y
+    # band 1 equals the core's horizontal 1-sigma (float32 on disk)
+    m = BathymetryMap.from_file(small_map)
+    im = I.infomap(m, 10.0, 0.0)
+    np.testing.assert_allclose(band1, im.band("sigma_h"), rtol=1e-6, equal_nan=True)
+    assert np.isfinite(band1).mean() > 0.5
+    stats = json.loads((out / "infomap.json").read_text())
+    assert stats["lattice_shape"] == [41, 61] and stats["headings_deg"] == [0.0]
+
+
+def test_lattice_step3_is_consistent(small_map, tmp_path):
+    out = tmp_path / "out"
+    assert _run(small_map, "--altitude", 10, "--step", 3, "--heading", 45, "--out", out) == 0
+    with rasterio.open(small_map) as src, rasterio.open(out / "infomap.tif") as dst:
+        s, d = src.transform, dst.transform
+        assert dst.crs == src.crs
+        assert d.a == pytest.approx(3 * s.a) and d.e == pytest.approx(3 * s.e)
+        assert (dst.width, dst.height) == (math.ceil(src.width / 3), math.ceil(src.height / 3))
+        # pixel centres are the lattice nodes: every 3rd map node from the first (the output
+        # extends half a lattice cell past them, i.e. beyond the map's edge by one node)
+        cx, _ = d @ (0.5, 0.5)
+        assert cx == pytest.approx((s @ (0.5, 0.5))[0])
+        m = BathymetryMap.from_file(small_map)
+        ys = [(d @ (0.5, r + 0.5))[1] for r in range(dst.height)]
+        np.testing.assert_allclose(sorted(ys), m.y[::3], atol=1e-6)
+        xs = [(d @ (c + 0.5, 0.5))[0] for c in range(dst.width)]
+        np.testing.assert_allclose(xs, m.x[::3], atol=1e-6)
+
+
+def test_heading_all(small_map, tmp_path):
+    out = tmp_path / "out"
+    assert _run(small_map, "--altitude", 12, "--step", 4, "--heading", "all", "--headings", 4,
+                "--out", out) == 0
+    with rasterio.open(out / "infomap.tif") as dst:
+        assert dst.count == len(I.ALL_HEADINGS_BANDS)
+        assert dst.descriptions[0].startswith("sigma_h: worst heading")
+        assert dst.tags()["HEADINGS_DEG"] == "0 90 180 270"
+        worst, mean = dst.read(1), dst.read(8)
+    ok = np.isfinite(worst)
+    assert ok.any() and np.all(worst[ok] >= mean[ok] - 1e-5)
+
+
+def test_params_file_changes_the_bound(small_map, tmp_path):
+    base = tmp_path / "base"
+    assert _run(small_map, "--altitude", 10, "--step", 5, "--out", base) == 0
+    yaml = tmp_path / "fix_node.yaml"
+    yaml.write_text("fix_node:\n  ros__parameters:\n    range_cv: 0.02\n"
+                    "    max_horizontal_sigma: 50.0\n")
+    tuned = tmp_path / "tuned"
+    assert _run(small_map, "--altitude", 10, "--step", 5, "--params", yaml, "--out", tuned) == 0
+    with rasterio.open(base / "infomap.tif") as a, rasterio.open(tuned / "infomap.tif") as b:
+        sa, sb = a.read(1), b.read(1)
+    both = np.isfinite(sa) & np.isfinite(sb)
+    assert both.any() and np.all(sb[both] < sa[both])
+    assert np.isfinite(sb).sum() >= np.isfinite(sa).sum()
+    assert json.loads((tuned / "infomap.json").read_text())["max_horizontal_sigma_m"] == 50.0
+
+
+def _write_route(path, rows, header="x,y,altitude,heading"):
+    path.write_text(header + "\n" + "\n".join(",".join(map(str, r)) for r in rows) + "\n")
+    return path
+
+
+def test_route(small_map, tmp_path, capsys):
+    m = BathymetryMap.from_file(small_map)
+    x0, y0 = m.x[0], m.y[0]
+    route = _write_route(tmp_path / "wp.csv", [(x0 + 40, y0 + 40, 10, ""),
+                                               (x0 + 260, y0 + 40, 12, 30),
+                                               (x0 + 260, y0 + 160, "", "")])
+    out = tmp_path / "out"
+    assert cli.main(["infomap", str(small_map), "--route", str(route), "--altitude", "15",
+                     "--route-step", "10", "--worth-sigma", "2.5", "--out", str(out)]) == 0
+    assert "worth fixing" in capsys.readouterr().out
+    assert (out / "route.png").stat().st_size > 0
+    with open(out / "route.csv") as f:
+        rows = list(csv.DictReader(f))
+    from bathy_fix.infomap_cli import ROUTE_COLUMNS
+
+    assert tuple(rows[0]) == ROUTE_COLUMNS
+    d = np.array([float(r["distance_m"]) for r in rows])
+    assert d[0] == 0 and d[-1] == pytest.approx(220 + 120)
+    assert np.all(np.diff(d) > 0) and np.all(np.diff(d) <= 10 + 1e-9)
+    sig = np.array([float(r["sigma_h_m"]) for r in rows])
+    worth = np.array([int(r["worth_fixing"]) for r in rows])
+    np.testing.assert_array_equal(worth, (np.nan_to_num(sig, nan=99) <= 2.5).astype(int))
+    alt = np.array([float(r["altitude_m"]) for r in rows])
+    assert alt[0] == 10 and alt[-1] == 15  # the empty cell took --altitude
+    hd = np.array([float(r["heading_deg"]) for r in rows])
+    # leg 0 runs grid east: true heading 90 deg minus the convergence (about +1.6 deg here);
+    # leg 1 takes the CSV heading of waypoint 1
+    from bathy_fix.core.frames import grid_convergence
+
+    eta = np.degrees(grid_convergence(m.crs, x0 + 100, y0 + 40))
+    np.testing.assert_allclose(hd[d < 220], 90.0 - eta, atol=0.01)
+    np.testing.assert_allclose(hd[d >= 220], 30.0)
+    stats = json.loads((out / "route.json").read_text())
+    assert stats["samples"] == len(rows) and stats["waypoints"] == 3
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--out", "{out}"], "--altitude is required"),
+    (["--altitude", "-3", "--out", "{out}"], "--altitude must be > 0"),
+    (["--altitude", "10", "--step", "0", "--out", "{out}"], "--step"),
+    (["--altitude", "10", "--step", "100", "--out", "{out}"], "at least 2 x 2"),
+    (["--altitude", "10", "--params", "{tmp}/missing.yaml", "--out", "{out}"], "missing.yaml"),
+    (["--altitude", "10", "--params", "{tmp}/bad.yaml", "--out", "{out}"], "range_cvv"),
+    (["--altitude", "10", "--route", "{tmp}/bad.csv", "--out", "{out}"], "header must name"),
+    (["--altitude", "10", "--route", "{tmp}/nonnum.csv", "--out", "{out}"], "row 3"),
+    (["--route", "{tmp}/noalt.csv", "--out", "{out}"], "no altitude"),
+    (["--altitude", "10", "--heading", "all", "--route", "{tmp}/noalt.csv", "--out", "{out}"],
+     "heading all"),
+    (["--altitude", "10", "--beams", "0", "--out", "{out}"], "--beams"),
+])
+def test_errors_exit_2(small_map, tmp_path, capsys, argv, message):
+    (tmp_path / "bad.yaml").write_text("fix_node:\n  ros__parameters:\n    range_cvv: 0.1\n")
+    (tmp_path / "bad.csv").write_text("east,north\n1,2\n3,4\n")
+    (tmp_path / "nonnum.csv").write_text("x,y\n1,2\nabc,4\n")
+    (tmp_path / "noalt.csv").write_text("x,y\n1,2\n3,4\n")
+    argv = [a.format(out=tmp_path / "o", tmp=tmp_path) for a in argv]
+    assert cli.main(["infomap", str(small_map), *argv, "--quiet"]) == 2
+    assert message in capsys.readouterr().err
+
+
+def test_help_lists_infomap(capsys):
+    with pytest.raises(SystemExit):
+        cli.main(["infomap", "--help"])
+    text = capsys.readouterr().out
+    for flag in ("--altitude", "--heading", "--step", "--params", "--route", "--worth-sigma",
+                 "--out"):
+        assert flag in text
