@@ -284,8 +284,12 @@ PARAMS: tuple[ParamSpec, ...] = (
        "Publish predicted_topic for every ping the estimator ran on (LaserScan input only).",
        None),
     _S("sensor_qos_depth", 10, "int",
-       "History depth of the sensor-data QoS (best effort, volatile) of the subscriptions.",
-       _ge(1)),
+       "History depth of the sensor-data QoS (best effort, volatile) of the INS, DVL and IMU "
+       "subscriptions.", _ge(1)),
+    _S("sonar_qos_depth", 1, "int",
+       "History depth of the sonar subscription (sensor-data QoS). 1 = always match the newest "
+       "ping: when matching is slower than the ping rate, older queued pings are replaced "
+       "instead of building up latency.", _ge(1)),
     _S("diagnostics_period_sec", 1.0, "float", "Period (s) of /diagnostics.", _gt(0.0)),
     _S("log_throttle_sec", 5.0, "float",
        "Repeated warnings of one kind are logged at most once per this many seconds.",
@@ -363,6 +367,7 @@ class FixNodeParams:
     predicted_topic: str = _D["predicted_topic"]
     publish_predicted_scan: bool = _D["publish_predicted_scan"]
     sensor_qos_depth: int = _D["sensor_qos_depth"]
+    sonar_qos_depth: int = _D["sonar_qos_depth"]
     diagnostics_period_sec: float = _D["diagnostics_period_sec"]
     log_throttle_sec: float = _D["log_throttle_sec"]
 

@@ -159,8 +159,13 @@ fix_node:
     predicted_topic: "/bathy_fix/predicted_scan"
     # Publish predicted_topic for every ping the estimator ran on (LaserScan input only).
     publish_predicted_scan: true
-    # History depth of the sensor-data QoS (best effort, volatile) of the subscriptions.
+    # History depth of the sensor-data QoS (best effort, volatile) of the INS, DVL and IMU
+    # subscriptions.
     sensor_qos_depth: 10
+    # History depth of the sonar subscription (sensor-data QoS). 1 = always match the newest
+    # ping: when matching is slower than the ping rate, older queued pings are replaced instead
+    # of building up latency.
+    sonar_qos_depth: 1
     # Period (s) of /diagnostics.
     diagnostics_period_sec: 1.0
     # Repeated warnings of one kind are logged at most once per this many seconds.

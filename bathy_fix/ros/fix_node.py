@@ -103,6 +103,7 @@ class FixNode(Node):
         #: messages received per input ("sonar", "ins", "dvl", "imu"), bad ones included
         self.received: Counter[str] = Counter()
         self._latencies: deque[float] = deque(maxlen=200)
+        self._processing: deque[float] = deque(maxlen=200)
         self._stats_lock = threading.Lock()
         self._pings_received = 0
         self._fixes_published = 0
@@ -110,14 +111,16 @@ class FixNode(Node):
         self._last_latency = math.nan
 
         qos = sensor_qos(p.sensor_qos_depth)
+        sonar_qos = sensor_qos(p.sonar_qos_depth)
         self._sonar_group = MutuallyExclusiveCallbackGroup()
         self._sensor_group = MutuallyExclusiveCallbackGroup()
         if p.sonar_input == "scan":
             self._sonar_sub = self.create_subscription(LaserScan, p.scan_topic, self._on_scan,
-                                                       qos, callback_group=self._sonar_group)
+                                                       sonar_qos,
+                                                       callback_group=self._sonar_group)
         else:
             self._sonar_sub = self.create_subscription(PointCloud2, p.points_topic,
-                                                       self._on_points, qos,
+                                                       self._on_points, sonar_qos,
                                                        callback_group=self._sonar_group)
         self._ins_sub = self.create_subscription(Odometry, p.ins_topic, self._on_ins, qos,
                                                  callback_group=self._sensor_group)
@@ -341,6 +344,9 @@ class FixNode(Node):
 
     def _publish(self, out: PingOutcome, msg: Any) -> None:
         self._report(out)
+        if out.fix is not None:
+            with self._stats_lock:
+                self._processing.append(out.latency)
         if out.ok:
             fix = self._fix_message(out, msg.header.stamp)
             if fix is None:
@@ -403,6 +409,7 @@ class FixNode(Node):
             received, published = self._pings_received, self._fixes_published
             events = dict(self._events)
             lat = list(self._latencies)
+            proc = list(self._processing)
             last_wall = self._last_ping_wall
             last_latency = self._last_latency
         stale = last_wall is None or (time.monotonic() - last_wall
@@ -449,6 +456,10 @@ class FixNode(Node):
             a = np.asarray(lat)
             kv += [("latency_p50_ms", _fmt(1e3 * float(np.percentile(a, 50)), 1)),
                    ("latency_p99_ms", _fmt(1e3 * float(np.percentile(a, 99)), 1))]
+        if proc:
+            a = np.asarray(proc)
+            kv += [("processing_p50_ms", _fmt(1e3 * float(np.percentile(a, 50)), 1)),
+                   ("processing_p99_ms", _fmt(1e3 * float(np.percentile(a, 99)), 1))]
         for k, v in sorted(c["statuses"].items()):
             kv.append((f"status.{k}", str(v)))
         for k, v in sorted(c["outcomes"].items()):
