@@ -17,7 +17,7 @@ from bathy_fix.core import frames
 from bathy_fix.core.bathymetry import BathymetryMap
 from bathy_fix.core.terrain import DEMO_REGIONS
 
-MAP_PATH = Path(__file__).resolve().parents[2] / "maps" / "demo_bay.tif"
+MAP_PATH = Path(__file__).resolve().parents[1] / "maps" / "demo_bay.tif"
 N_BEAMS = 48
 ANGLE_INC = np.radians(2.5)
 ANGLE_MIN = -0.5 * (N_BEAMS - 1) * ANGLE_INC

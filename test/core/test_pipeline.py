@@ -1,0 +1,364 @@
+"""bathy_fix.core.pipeline.FixPipeline: buffers, time alignment, policies, fixes."""
+
+from __future__ import annotations
+
+import math
+import threading
+
+import numpy as np
+import pytest
+
+from bathy_fix.core import frames
+from bathy_fix.core.bathymetry import BathymetryMap
+from bathy_fix.core.estimator import FixConfig
+from bathy_fix.core.pipeline import (OUTCOME_STATUSES, REASONS, FixPipeline, PingOutcome,
+                                     PipelineConfig)
+
+import pingstream as ps
+
+Q0 = frames.quat_from_hpr(math.radians(60.0), 0.0, 0.0)
+
+
+@pytest.fixture(scope="module")
+def demo_map():
+    return ps.load_map()
+
+
+@pytest.fixture(scope="module")
+def samples(demo_map):
+    return ps.stream(demo_map, 30, t0=100.0, dt=0.5, seed=21)
+
+
+def _feed(pipe: FixPipeline, s: ps.Sample, dvl: bool = True) -> None:
+    for dt in (-0.05, 0.05):
+        pipe.add_ins(s.t + dt, s.ins, s.q, ps.INS_COV6)
+    if dvl:
+        pipe.add_dvl(s.t, s.altitude)
+
+
+def _pipe(bmap, **kw) -> FixPipeline:
+    return FixPipeline(bmap, PipelineConfig(**kw))
+
+
+# ----------------------------------------------------------------------------- fixes
+def test_stream_fixes_consistent_with_crlb(demo_map, samples):
+    pipe = FixPipeline(demo_map)
+    nees, errs = [], []
+    for s in samples:
+        _feed(pipe, s)
+        out = pipe.process_scan(s.t, s.ranges, ps.ANGLES)
+        assert out.status in OUTCOME_STATUSES and REASONS[out.reason] == out.status
+        if out.ok:
+            e = out.position - s.truth
+            c = out.fix.covariance
+            nees.append(float(e[:2] @ np.linalg.solve(c[:2, :2], e[:2])))
+            errs.append(float(np.hypot(*e[:2])))
+            assert out.used_dvl and out.altitude == pytest.approx(s.altitude)
+            assert out.latency > 0 and out.predicted_ranges.shape == (ps.N_BEAMS,)
+            assert np.nanmax(np.abs(out.predicted_ranges - s.ranges) / s.ranges) < 0.5
+    assert len(nees) >= 0.8 * len(samples)
+    assert np.mean(nees) < 4.0 and np.median(errs) < 1.5
+    c = pipe.counters()
+    assert c["outcomes"]["ok"] == len(nees)
+    assert sum(c["statuses"].values()) == len(samples)
+
+
+def test_points_equal_scan(demo_map, samples):
+    s = samples[3]
+    a, b = FixPipeline(demo_map), FixPipeline(demo_map)
+    _feed(a, s)
+    _feed(b, s)
+    o1 = a.process_scan(s.t, s.ranges, ps.ANGLES)
+    pts = frames.cone_beams(-ps.DEPRESSION, -ps.ANGLES) * s.ranges[:, None]
+    pts = np.vstack([pts, [np.nan, 0.0, 0.0], [0.0, 0.0, 0.0]])  # dropped rows
+    o2 = b.process_points(s.t, pts)
+    assert o2.n_beams == ps.N_BEAMS and o2.angles is None
+    assert np.allclose(o1.position, o2.position, atol=1e-6)
+
+
+def test_plane_geometry_with_mount(demo_map):
+    """A plane of beams tilted 20 deg down by the mount pitch, 1 m forward of base_link."""
+    rng = np.random.default_rng(4)
+    mount = frames.rotation_rpy_deg([0.0, 20.0, 0.0])
+    beams = frames.plane_beams(ps.ANGLES)
+    lever = np.array([1.0, 0.0, -0.3])
+    pipe = _pipe(demo_map, sonar_geometry="plane", sonar_mount_rpy_deg=(0.0, 20.0, 0.0),
+                 sonar_mount_xyz=tuple(lever))
+    oks = 0
+    for s in ps.stream(demo_map, 6, t0=10.0, dt=1.0, seed=8):
+        eta = frames.grid_convergence(demo_map.crs, s.truth[0], s.truth[1])
+        off, dirs = frames.beams_to_map(beams, lever, mount, s.q, eta)
+        r = demo_map.raycast(s.truth + off, dirs).t * (1 + 0.05 * rng.standard_normal(48))
+        _feed(pipe, s)
+        out = pipe.process_scan(s.t, r, ps.ANGLES)
+        if out.ok:
+            oks += 1
+            assert np.hypot(*(out.position - s.truth)[:2]) < 3.0
+    assert oks >= 4
+
+
+def test_fix_without_dvl_when_allowed(demo_map, samples):
+    s = samples[5]
+    strict, lax = _pipe(demo_map), _pipe(demo_map, require_dvl=False)
+    for p in (strict, lax):
+        _feed(p, s, dvl=False)
+    assert strict.process_scan(s.t, s.ranges, ps.ANGLES).reason == "no_dvl"
+    out = lax.process_scan(s.t, s.ranges, ps.ANGLES)
+    assert out.fix is not None and not out.used_dvl and out.altitude is None
+    if out.status == "ok":
+        assert out.reason == "ok_no_dvl"
+
+
+def test_predicted_bound_skip(demo_map, samples):
+    s = samples[0]
+    tight = _pipe(demo_map, skip_if_predicted_sigma_above=1e-3)
+    loose = _pipe(demo_map, skip_if_predicted_sigma_above=50.0)
+    for p in (tight, loose):
+        _feed(p, s)
+    o1 = tight.process_scan(s.t, s.ranges, ps.ANGLES)
+    assert o1.reason == "predicted_bound" and o1.fix is None and o1.predicted_sigma > 1e-3
+    o2 = loose.process_scan(s.t, s.ranges, ps.ANGLES)
+    assert o2.fix is not None and 0 < o2.predicted_sigma < 50
+
+
+def test_flat_seafloor_unobservable_and_never_non_finite():
+    x = np.arange(0.0, 1000.0, 5.0)
+    bmap = BathymetryMap.from_grid(x, x, np.full((x.size, x.size), -30.0))
+    pipe = FixPipeline(bmap)
+    q = frames.quat_from_hpr(0.0, 0.0, 0.0)
+    p = np.array([500.0, 500.0, -10.0])
+    beams = frames.cone_beams(-ps.DEPRESSION, -ps.ANGLES)
+    off, dirs = frames.beams_to_map(beams, np.zeros(3), np.eye(3), q, 0.0)
+    r = bmap.raycast(p + off, dirs).t
+    pipe.add_ins(0.0, p, q, ps.INS_COV6)
+    pipe.add_ins(1.0, p, q, ps.INS_COV6)
+    pipe.add_dvl(0.5, 20.0)
+    out = pipe.process_scan(0.5, r, ps.ANGLES)
+    assert out.eta == 0.0  # no CRS: no convergence
+    assert out.status == "unobservable" and not out.ok
+    assert np.all(np.isfinite(out.fix.covariance))
+
+
+# ----------------------------------------------------------------------------- time alignment
+def _context_only(bmap):
+    """A pipeline that stops after the context step (require_dvl, no DVL): prior is reported."""
+    return _pipe(bmap, ins_max_extrapolation=0.1, ins_max_gap=1.0)
+
+
+def test_linear_and_slerp_interpolation(demo_map):
+    pipe = _context_only(demo_map)
+    qa = frames.quat_from_hpr(0.0, 0.0, 0.0)
+    qb = frames.quat_from_hpr(math.radians(40.0), math.radians(4.0), 0.0)
+    pa, pb = np.array([300500.0, 4597500.0, -5.0]), np.array([300501.0, 4597502.0, -5.5])
+    pipe.add_ins(10.0, pa, qa)
+    pipe.add_ins(10.8, pb, qb)
+    out = pipe.process_scan(10.2, [20.0], [0.0])
+    assert out.reason == "no_dvl"
+    assert np.allclose(out.prior_position, pa + 0.25 * (pb - pa))
+    assert np.allclose(out.attitude, frames.slerp(qa, qb, 0.25))
+    # extrapolation within the tolerance: linear from the last two samples
+    out = pipe.process_scan(10.85, [20.0], [0.0])
+    assert out.reason == "no_dvl"
+    assert np.allclose(out.prior_position, pa + (0.85 / 0.8) * (pb - pa))
+    # beyond: refused
+    assert pipe.process_scan(11.0, [20.0], [0.0]).reason == "ins_extrapolation"
+
+
+def test_before_buffer_and_gaps(demo_map):
+    pipe = _context_only(demo_map)
+    p = np.array([300500.0, 4597500.0, -5.0])
+    assert pipe.process_scan(1.0, [20.0], [0.0]).reason == "no_ins"
+    pipe.add_ins(5.0, p, Q0)
+    pipe.add_ins(9.0, p, Q0)
+    assert pipe.process_scan(4.95, [20.0], [0.0]).reason == "no_dvl"  # hold within tolerance
+    pipe.reset()
+    pipe.add_ins(5.0, p, Q0)
+    pipe.add_ins(9.0, p, Q0)
+    assert pipe.process_scan(7.0, [20.0], [0.0]).reason == "ins_gap"
+    pipe.reset()
+    pipe.add_ins(5.0, p, Q0)
+    pipe.add_ins(5.5, p, Q0)
+    assert pipe.process_scan(4.0, [20.0], [0.0]).reason == "ins_extrapolation"
+
+
+def test_dvl_nearest_within_age(demo_map, samples):
+    s = samples[2]
+    pipe = _pipe(demo_map, dvl_max_age=0.3)
+    for dt in (-0.2, 0.2):
+        pipe.add_ins(s.t + dt, s.ins, s.q, ps.INS_COV6)
+    pipe.add_dvl(s.t - 0.25, s.altitude + 1.0)
+    pipe.add_dvl(s.t + 0.1, s.altitude)
+    out = pipe.process_scan(s.t, s.ranges, ps.ANGLES)
+    assert out.altitude == pytest.approx(s.altitude)
+    pipe2 = _pipe(demo_map, dvl_max_age=0.3)
+    for dt in (-0.2, 0.2):
+        pipe2.add_ins(s.t + dt, s.ins, s.q, ps.INS_COV6)
+    pipe2.add_dvl(s.t - 0.5, s.altitude)
+    assert pipe2.process_scan(s.t, s.ranges, ps.ANGLES).reason == "dvl_stale"
+
+
+def test_imu_attitude_source(demo_map):
+    pipe = _pipe(demo_map, attitude_source="imu")
+    p = np.array([300500.0, 4597500.0, -5.0])
+    q_imu = frames.quat_from_hpr(math.radians(10.0), 0.0, 0.0)
+    pipe.add_ins(0.0, p, Q0)
+    pipe.add_ins(1.0, p, Q0)
+    assert pipe.process_scan(0.5, [20.0], [0.0]).reason == "no_imu"
+    pipe.add_imu(0.4, q_imu, np.diag([1e-4, 1e-4, 9e-4]))
+    pipe.add_imu(0.8, q_imu)
+    out = pipe.process_scan(0.6, [20.0], [0.0])
+    assert np.allclose(out.attitude, q_imu) and np.allclose(np.diag(out.attitude_covariance),
+                                                            [1e-4, 1e-4, 9e-4])
+
+
+# ----------------------------------------------------------------------------- bad input
+def test_ping_stamps(demo_map):
+    pipe = _context_only(demo_map)
+    assert pipe.process_scan(math.nan, [20.0], [0.0]).reason == "bad_stamp"
+    assert pipe.process_scan("x", [20.0], [0.0]).reason == "bad_stamp"
+    assert pipe.process_scan(10.0, [20.0], [0.0]).reason == "no_ins"
+    assert pipe.process_scan(10.0, [20.0], [0.0]).reason == "duplicate_stamp"
+    assert pipe.process_scan(9.0, [20.0], [0.0]).reason == "stamp_backwards"
+    assert pipe.process_scan(20.0, [20.0], [0.0], now=19.0).reason == "stamp_future"
+    assert pipe.process_scan(19.2, [20.0], [0.0], now=19.0).reason == "no_ins"  # within 0.5 s
+    assert pipe.last_ping_stamp == 19.2
+
+
+def test_bad_scans(demo_map):
+    pipe = _context_only(demo_map)
+    assert pipe.process_scan(1.0, [1.0, 2.0], [0.0]).reason == "bad_scan"
+    assert pipe.process_scan(2.0, [[1.0]], [[0.0]]).reason == "bad_scan"
+    assert pipe.process_scan(3.0, [], []).reason == "empty_scan"
+    assert pipe.process_scan(4.0, [1.0], [math.nan]).reason == "bad_scan"
+    assert pipe.process_scan(5.0, ["a"], [0.0]).reason == "bad_scan"
+    assert pipe.process_points(6.0, np.ones((3, 2))).reason == "bad_scan"
+    assert pipe.process_points(7.0, np.full((3, 3), np.nan)).reason == "empty_scan"
+    assert pipe.process_points(8.0, []).reason == "empty_scan"
+    out = pipe.process_scan(9.0, [np.nan, np.inf, -np.inf, -1.0, 0.0, 600.0, 20.0],
+                            np.zeros(7))
+    assert out.n_beams == 7 and out.reason == "no_ins"
+    assert pipe.counters()["statuses"]["rejected"] == 8
+
+
+def test_sanitised_ranges(demo_map, samples):
+    s = samples[1]
+    pipe = _pipe(demo_map, fix=FixConfig(max_range=100.0))
+    _feed(pipe, s)
+    r = s.ranges.copy()
+    r[:4] = [np.nan, -1.0, 0.0, 150.0]
+    out = pipe.process_scan(s.t, r, ps.ANGLES)
+    assert out.n_valid == ps.N_BEAMS - 4 and np.isnan(out.ranges[:4]).all()
+
+
+def test_refused_inputs_are_counted(demo_map):
+    pipe = FixPipeline(demo_map)
+    p = [300500.0, 4597500.0, -5.0]
+    assert pipe.add_ins(1.0, p, [0, 0, 0, 0]) == "ins_bad_quaternion"
+    assert pipe.add_ins(1.0, p, [0, 0, np.nan, 1]) == "ins_bad_quaternion"
+    assert pipe.add_ins(1.0, [np.nan, 0, 0], Q0) == "ins_bad_position"
+    assert pipe.add_ins(1.0, [1.0, 2.0], Q0) == "ins_bad_position"
+    assert pipe.add_ins(math.inf, p, Q0) == "ins_bad_stamp"
+    assert pipe.add_ins(100.0, p, Q0, now=10.0) == "ins_stamp_future"
+    assert pipe.add_ins(2.0, p, Q0) is None
+    assert pipe.add_ins(2.0, p, Q0) == "ins_duplicate_stamp"
+    assert pipe.add_ins(1.5, p, Q0) == "ins_stamp_backwards"
+    assert pipe.add_ins(3.0, p, [0, 0, 0, 2.0]) is None  # normalised
+    assert pipe.add_dvl(2.0, math.nan) == "dvl_invalid"
+    assert pipe.add_dvl(2.0, -1.0) == "dvl_invalid"
+    assert pipe.add_dvl(2.0, 12.0) is None
+    assert pipe.add_imu(2.0, [0, 0, 0, 0]) == "imu_bad_quaternion"
+    c = pipe.counters()["inputs"]
+    assert c["ins_ok"] == 2 and c["ins_bad_quaternion"] == 2 and c["dvl_invalid"] == 2
+
+
+def test_reject_records(demo_map):
+    pipe = FixPipeline(demo_map)
+    out = pipe.reject(3.0, "stale_ping", "too old")
+    assert out.status == "skipped" and pipe.counters()["outcomes"] == {"stale_ping": 1}
+    assert pipe.reject(4.0, "bad_message", "x").status == "rejected"
+    assert pipe.last_outcome.reason == "bad_message"
+
+
+# ----------------------------------------------------------------------------- prior, frames
+@pytest.mark.parametrize("cov_xy,expect", [
+    (np.diag([4.0, 9.0]), [4.0, 9.0]),
+    (np.diag([1e-4, 1e6]), [0.25, 2500.0]),  # floored at 0.5 m, capped at 50 m
+    (np.zeros((2, 2)), [25.0, 25.0]),  # not reported: default 5 m
+    (np.diag([-1.0, 4.0]), [25.0, 25.0]),
+    (np.diag([np.nan, 4.0]), [25.0, 25.0]),
+])
+def test_prior_covariance(demo_map, cov_xy, expect):
+    pipe = _context_only(demo_map)
+    c6 = np.zeros((6, 6))
+    c6[:2, :2] = cov_xy
+    p = np.array([300500.0, 4597500.0, -5.0])
+    pipe.add_ins(0.0, p, Q0, c6)
+    pipe.add_ins(1.0, p, Q0, c6)
+    pipe.add_dvl(0.5, 10.0)
+    out = pipe.process_scan(0.5, np.full(48, 30.0), ps.ANGLES)
+    assert np.allclose(np.diag(out.prior_covariance), expect)
+    # attitude covariance not reported -> default 1 deg
+    assert np.allclose(np.diag(out.attitude_covariance), math.radians(1.0) ** 2)
+
+
+def test_grid_convergence_by_heading_reference(demo_map, samples):
+    s = samples[0]
+    true_north, grid = _pipe(demo_map), _pipe(demo_map, heading_reference="grid")
+    for p in (true_north, grid):
+        _feed(p, s)
+    o1 = true_north.process_scan(s.t, s.ranges, ps.ANGLES)
+    o2 = grid.process_scan(s.t, s.ranges, ps.ANGLES)
+    assert o1.eta == pytest.approx(math.radians(1.59), abs=math.radians(0.02))
+    assert o2.eta == 0.0
+    # the stream is true-north referenced: ignoring eta biases the fix
+    if o1.ok and o2.fix is not None:
+        assert np.hypot(*(o1.position - s.truth)[:2]) < np.hypot(*(o2.position - s.truth)[:2]) \
+            + 0.5
+
+
+def test_covariance6_layout(demo_map, samples):
+    s = samples[4]
+    pipe = FixPipeline(demo_map)
+    _feed(pipe, s)
+    out = pipe.process_scan(s.t, s.ranges, ps.ANGLES)
+    c = out.covariance6()
+    assert c.shape == (6, 6) and np.allclose(c[:3, :3], out.fix.covariance)
+    assert np.allclose(c[3:, 3:], ps.INS_COV6[3:, 3:]) and not c[:3, 3:].any()
+    with pytest.raises(ValueError, match="no fix"):
+        PingOutcome(1.0, "skipped", "no_ins", "").covariance6()
+
+
+def test_config_forms(demo_map):
+    from bathy_fix.params import FixNodeParams
+
+    assert FixPipeline(demo_map, FixConfig(noise="laplace")).config.fix.noise == "laplace"
+    p = FixPipeline(demo_map, FixNodeParams(imu_topic="/ins/imu", range_cv=0.03))
+    assert p.config.attitude_source == "imu" and p.config.range_cv == 0.03
+    with pytest.raises(ValueError, match="BathymetryMap"):
+        FixPipeline("map.tif")
+    with pytest.raises(ValueError, match="pipeline_config"):
+        FixPipeline(demo_map, {"range_cv": 0.1})
+    with pytest.raises(ValueError, match="sonar_geometry"):
+        PipelineConfig(sonar_geometry="fan")
+    with pytest.raises(ValueError, match="sonar_mount_xyz"):
+        PipelineConfig(sonar_mount_xyz=(1.0, 2.0))
+    with pytest.raises(ValueError, match="default_prior_sigma"):
+        PipelineConfig(default_prior_sigma=100.0)
+
+
+def test_ins_added_while_estimating(demo_map, samples):
+    """The lock is not held during the estimate: another thread keeps buffering."""
+    pipe = FixPipeline(demo_map)
+    s = samples[6]
+    _feed(pipe, s)
+    added = []
+
+    def feeder():
+        for k in range(50):
+            added.append(pipe.add_ins(s.t + 0.1 + 0.01 * k, s.ins, s.q, ps.INS_COV6))
+
+    th = threading.Thread(target=feeder)
+    th.start()
+    out = pipe.process_scan(s.t, s.ranges, ps.ANGLES)
+    th.join(10)
+    assert out.fix is not None and added.count(None) == 50
