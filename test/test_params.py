@@ -1,0 +1,187 @@
+"""bathy_fix.params: the fix_node parameter table, YAML loading, validation, conversion."""
+
+from __future__ import annotations
+
+from pathlib import Path
+import re
+
+import numpy as np
+import pytest
+
+from bathy_fix import params as P
+from bathy_fix.errors import ConfigError, MapError
+
+REPO = Path(__file__).resolve().parents[1]
+CONFIG = REPO / "config" / "fix_node.yaml"
+
+DESIGN_NAMES = ("map_path", "sonar_geometry", "sonar_depression_deg", "sonar_mount_xyz",
+                "sonar_mount_rpy_deg", "dvl_mount_xyz", "range_cv", "range_sigma_min",
+                "dvl_sigma", "noise_model", "heading_reference")
+
+
+def test_table_is_complete_and_consistent():
+    names = [p.name for p in P.PARAMS]
+    assert len(names) == len(set(names))
+    for n in DESIGN_NAMES:
+        assert n in names
+    for p in P.PARAMS:
+        assert p.description.strip(), p.name
+        assert p.kind in ("str", "float", "int", "bool", "float3")
+        if p.choices:
+            assert p.default in p.choices
+    d = P.FixNodeParams()
+    assert d == P.validate({}) == P.validate(P.defaults())
+    assert (d.sonar_depression_deg, d.range_cv, d.dvl_sigma, d.sonar_geometry,
+            d.noise_model, d.heading_reference) == (15.0, 0.05, 0.1, "cone", "gaussian",
+                                                   "true_north")
+    assert (d.scan_topic, d.points_topic, d.dvl_topic, d.ins_topic, d.imu_topic,
+            d.fix_topic, d.map_frame) == ("/sonar/scan", "/sonar/points", "/dvl/altitude",
+                                          "/ins/odom", "", "/bathy_fix/fix", "map")
+    assert d.skip_if_predicted_sigma_above == 0.0
+
+
+def test_config_yaml_documents_every_key_with_its_default():
+    text = CONFIG.read_text()
+    lines = text.splitlines()
+    for p in P.PARAMS:
+        idx = [i for i, ln in enumerate(lines) if re.match(rf"\s+{p.name}:", ln)]
+        assert len(idx) == 1, f"{p.name} appears {len(idx)} times in {CONFIG}"
+        assert lines[idx[0] - 1].strip().startswith("#"), f"{p.name} has no comment above it"
+    assert P.validate(P.load_params_yaml(CONFIG)) == P.FixNodeParams()
+    assert set(P.load_params_yaml(CONFIG)) == set(P.PARAM_NAMES)
+    assert "relative path" in text and "share" in text  # the map_path rule is documented
+    assert text == P.render_yaml(), "config/fix_node.yaml is stale: python -m bathy_fix.params"
+
+
+def test_yaml_sections(tmp_path):
+    f = tmp_path / "p.yaml"
+    f.write_text("/**:\n  ros__parameters:\n    range_cv: 0.02\n    use_sim_time: true\n"
+                 "    dvl_sigma: 0.3\n"
+                 "/robot/fix_node:\n  ros__parameters:\n    range_cv: 0.04\n"
+                 "ekf_node:\n  ros__parameters:\n    whatever: 1\n")
+    raw = P.load_params_yaml(f)
+    assert raw == {"range_cv": 0.04, "use_sim_time": True, "dvl_sigma": 0.3}
+    p = P.load_params(f, overrides={"noise_model": "laplace"})
+    assert (p.range_cv, p.dvl_sigma, p.noise_model) == (0.04, 0.3, "laplace")
+    f.write_text("fix_node:\n  ros__parameters:\n    nested:\n      a: 1\n")
+    assert P.load_params_yaml(f) == {"nested.a": 1}
+
+
+@pytest.mark.parametrize("text,match", [
+    ("", "empty"),
+    ("- a\n- b\n", "must map node names"),
+    ("fix_node: [1, 2\n", "not valid YAML"),
+    ("ekf_node:\n  ros__parameters:\n    a: 1\n", "no 'fix_node:'"),
+    ("fix_node:\n  range_cv: 0.1\n", "ros__parameters"),
+    ("fix_node:\n  ros__parameters: [1]\n", "mapping"),
+])
+def test_yaml_errors_name_the_file(tmp_path, text, match):
+    f = tmp_path / "bad.yaml"
+    f.write_text(text)
+    with pytest.raises(ConfigError, match=match) as ei:
+        P.load_params_yaml(f)
+    assert "bad.yaml" in str(ei.value)
+
+
+def test_missing_yaml():
+    with pytest.raises(ConfigError, match="nope.yaml"):
+        P.load_params_yaml("/nonexistent/nope.yaml")
+
+
+def test_unknown_key_in_file_names_key_and_file(tmp_path):
+    f = tmp_path / "p.yaml"
+    f.write_text("fix_node:\n  ros__parameters:\n    sonar_depresion_deg: 12.0\n")
+    with pytest.raises(ConfigError, match="sonar_depresion_deg.*p.yaml.*did you mean "
+                                          "'sonar_depression_deg'"):
+        P.load_params(f)
+
+
+@pytest.mark.parametrize("key,value,match", [
+    ("range_cv", "0.05", "must be a number"),
+    ("range_cv", True, "must be a number"),
+    ("range_cv", 1.5, r"must be in \[0, 1\)"),
+    ("range_cv", float("nan"), "finite"),
+    ("range_sigma_min", 0.0, "must be > 0"),
+    ("min_beams", 2.5, "must be an integer"),
+    ("min_beams", True, "must be an integer"),
+    ("min_beams", 0, "must be >= 1"),
+    ("require_dvl", 1, "true or false"),
+    ("require_dvl", "yes", "true or false"),
+    ("sonar_mount_xyz", [1.0, 2.0], "list of 3 numbers"),
+    ("sonar_mount_xyz", "1 2 3", "list of 3 numbers"),
+    ("sonar_mount_xyz", [1.0, "a", 2.0], "list of 3 numbers"),
+    ("sonar_mount_rpy_deg", [0.0, float("inf"), 0.0], "finite"),
+    ("sonar_geometry", "fan", r"one of \['cone', 'plane'\]"),
+    ("sonar_input", "sonar", "one of"),
+    ("estimator_method", "bfgs", "one of"),
+    ("sonar_depression_deg", 90.0, r"\(-90, 90\)"),
+    ("scan_topic", "", "not empty"),
+    ("fix_topic", "/bathy fix", "valid ROS topic"),
+    ("map_path", "  ", "must not be empty"),
+    ("max_prior_sigma", 0.1, "min_prior_sigma"),
+    ("default_prior_sigma", 100.0, "default_prior_sigma"),
+    ("dvl_topic", "/ins/odom", "same topic"),
+    ("predicted_topic", "/bathy_fix/fix", "predicted_topic"),
+    ("map_frame", 3, "must be a string"),
+])
+def test_validate_rejects_naming_the_key(key, value, match):
+    with pytest.raises(ConfigError, match=match) as ei:
+        P.validate({key: value})
+    msg = str(ei.value)
+    assert key in msg or key in ("max_prior_sigma", "dvl_topic"), msg
+
+
+def test_validate_converts():
+    p = P.validate({"sonar_depression_deg": 20, "sonar_mount_xyz": np.array([1, 0, 0]),
+                    "range_cv": np.float32(0.03), "min_beams": 12.0, "use_sim_time": True,
+                    "qos_overrides./sonar/scan.subscription.depth": 5})
+    assert p.sonar_depression_deg == 20.0 and isinstance(p.sonar_depression_deg, float)
+    assert p.sonar_mount_xyz == (1.0, 0.0, 0.0)
+    assert p.range_cv == pytest.approx(0.03) and p.min_beams == 12
+    assert P.validate({"bogus": 1}, ignore_unknown=True) == P.FixNodeParams()
+    assert p.replace(range_cv=0.07).range_cv == 0.07
+    with pytest.raises(ConfigError):
+        p.replace(range_cv=-1.0)
+
+
+def test_core_configs():
+    p = P.validate({"noise_model": "laplace", "estimator_method": "cg", "min_beams": 10,
+                    "max_range": 250.0, "search_sigmas": 2.0, "imu_topic": "/ins/imu",
+                    "sonar_mount_rpy_deg": [0, 10, 0], "max_future_sec": 0.2})
+    fc = p.fix_config()
+    assert (fc.noise, fc.method, fc.min_beams, fc.max_range, fc.search_sigmas) == (
+        "laplace", "cg", 10, 250.0, 2.0)
+    pc = p.pipeline_config()
+    assert pc.fix == fc and pc.attitude_source == "imu" and pc.max_future == 0.2
+    assert pc.sonar_mount_rpy_deg == (0.0, 10.0, 0.0)
+    assert P.FixNodeParams().pipeline_config().attitude_source == "ins"
+
+
+def test_resolve_map_path(tmp_path, monkeypatch):
+    (tmp_path / "share" / "maps").mkdir(parents=True)
+    (tmp_path / "share" / "maps" / "a.tif").write_bytes(b"x")
+    (tmp_path / "cwd").mkdir()
+    monkeypatch.chdir(tmp_path / "cwd")
+    assert P.resolve_map_path("maps/a.tif", [tmp_path / "share"]) == \
+        tmp_path / "share" / "maps" / "a.tif"
+    (tmp_path / "cwd" / "maps").mkdir()
+    (tmp_path / "cwd" / "maps" / "a.tif").write_bytes(b"y")
+    assert P.resolve_map_path("maps/a.tif", [tmp_path / "share"]) == \
+        tmp_path / "cwd" / "maps" / "a.tif"  # the working directory first
+    with pytest.raises(MapError, match="b.tif.*tried"):
+        P.resolve_map_path("maps/b.tif", [tmp_path / "share"])
+    with pytest.raises(MapError, match="does not exist"):
+        P.resolve_map_path(tmp_path / "nope.tif")
+    with pytest.raises(MapError, match="empty"):
+        P.resolve_map_path("")
+    # the demo map is found from anywhere (source checkout / share dir)
+    assert P.resolve_map_path("maps/demo_bay.tif").name == "demo_bay.tif"
+
+
+def test_load_map_errors_name_the_path(tmp_path):
+    junk = tmp_path / "junk.tif"
+    junk.write_bytes(b"not a raster")
+    with pytest.raises(MapError, match="junk.tif"):
+        P.FixNodeParams(map_path=str(junk)).load_map()
+    m = P.FixNodeParams().load_map()
+    assert m.crs is not None and m.shape == (400, 500)
