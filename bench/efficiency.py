@@ -52,7 +52,7 @@ def inset(bounds, d):
 def run(m, truths, noise, rng, *, local_offset=None, far=None, prior_sigma=None):
     """One fix per truth.  Returns per-ping records (errors, covariances, statuses, times)."""
     cfg = FixConfig(noise=noise)
-    errs, covs, status, times = [], [], [], []
+    errs, covs, status, times, info = [], [], [], [], []
     for truth in truths:
         ping, _ = make_ping(m, truth, rng, noise=noise)
         a = rng.uniform(0.0, 2.0 * np.pi)
@@ -69,8 +69,11 @@ def run(m, truths, noise, rng, *, local_offset=None, far=None, prior_sigma=None)
         covs.append(f.covariance)
         status.append(f.status)
         times.append(f.elapsed)
+        info.append(dict(truth=truth.tolist(), start=start.tolist(), message=f.message,
+                         runner_up_delta=f.runner_up_delta, fit_pvalue=f.fit_pvalue,
+                         n_outliers=f.n_outliers, n_used=f.n_used))
     return dict(err=np.array(errs), cov=np.array(covs), status=np.array(status),
-                time=np.array(times))
+                time=np.array(times), info=info)
 
 
 def summarise(rec):
@@ -85,6 +88,12 @@ def summarise(rec):
                time_ms_p50=float(np.median(rec["time"]) * 1e3),
                time_ms_p99=float(np.percentile(rec["time"], 99) * 1e3))
     out["false"] = int(np.sum(~inside))
+    idx_ok = np.flatnonzero(ok)
+    worst = idx_ok[~inside][np.argsort(-nees[~inside])][:12]
+    out["false_fixes"] = [dict(index=int(i), nees=float(nees[np.searchsorted(idx_ok, i)]),
+                               error=rec["err"][i].tolist(),
+                               sigmas=np.sqrt(np.diag(rec["cov"][i])).tolist(),
+                               **rec["info"][i]) for i in worst]
     out["false_share_of_ok"] = float(np.mean(~inside)) if ok.any() else float("nan")
     out["false_share_of_all"] = float(np.sum(~inside) / n)
     out["success"] = float(np.sum(inside) / n)
@@ -118,6 +127,7 @@ def main(argv=None) -> int:
                     help="pings per 141 m / 300 m search case (200; the search is slower)")
     ap.add_argument("--quick", action="store_true", help="60 local / 30 far pings per case")
     ap.add_argument("--seed", type=int, default=2007)
+    ap.add_argument("--only", default="", help="run only the cases whose name contains this")
     ap.add_argument("--out", type=Path, default=REPO / "bench" / "results" / "efficiency.json")
     args = ap.parse_args(argv)
     n_local, n_far = (60, 30) if args.quick else (args.pings, args.far_pings)
@@ -140,24 +150,28 @@ def main(argv=None) -> int:
             for mode, kw in (("local", dict(local_offset=3.0)),
                              ("local+prior3m", dict(local_offset=3.0, prior_sigma=3.0))):
                 case_id += 1
+                key = f"{tname}/{noise}/{mode}"
+                if args.only not in key:
+                    continue
                 rng = np.random.default_rng([args.seed, case_id])
                 truths = true_positions(m, rng, n_local, bounds)
                 t0 = time.perf_counter()
                 s = summarise(run(m, truths, noise, rng, **kw))
                 s["wall_s"] = time.perf_counter() - t0
-                key = f"{tname}/{noise}/{mode}"
                 results[key] = s
                 rows.append((key, s))
                 print(f"done {key:34s} {s['wall_s']:.0f} s", flush=True)
     for noise in ("gaussian", "laplace"):
         for dist in (141.0, 300.0):
             case_id += 1
+            key = f"rough/{noise}/search{int(dist)}m"
+            if args.only not in key:
+                continue
             rng = np.random.default_rng([args.seed, case_id])
             truths = true_positions(m, rng, n_far, terrains["rough"])
             t0 = time.perf_counter()
             s = summarise(run(m, truths, noise, rng, far=dist, prior_sigma=dist / 2.83))
             s["wall_s"] = time.perf_counter() - t0
-            key = f"rough/{noise}/search{int(dist)}m"
             results[key] = s
             rows.append((key, s))
             print(f"done {key:34s} {s['wall_s']:.0f} s", flush=True)

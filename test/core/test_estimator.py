@@ -275,6 +275,34 @@ def test_search_from_141m_recovers_truth(demo_map):
             assert maha2(e, fix.covariance) <= GATE_3D
 
 
+def test_search_from_141m_does_not_miss_the_true_maximum(demo_map):
+    """bench/efficiency.py, rough/gaussian/search141m, ping 39 (seed [2007, 9]), reproduced.
+
+    Measured: the search returns `ok` 217 m from the truth (L = -42.1, fit p = 0.12, rival
+    25 units worse), while refinement started at the truth reaches L = -22.1 (fit p = 0.55);
+    the prior's log density differs by only 1 unit between the two.  The lattice missed the
+    true (global) maximum and the judgement called a wrong local one ok.  6 % of the 200 pings
+    of that case are ok-but-wrong (2 of them by > 100 m).
+    """
+    m = demo_map
+    xmin, xmax, ymin, ymax = terrain.DEMO_REGIONS["rough"].bounds
+    rng = np.random.default_rng([2007, 9])
+    truths = positions(m, rng, 200, (xmin + 40, xmax - 40, ymin + 40, ymax - 40))
+    for i, truth in enumerate(truths[:40]):
+        ping, _ = make_ping(m, truth, rng)
+        a, dz = rng.uniform(0.0, 2.0 * np.pi), rng.normal(0.0, 1.0)
+    start = truth + np.array([141.0 * math.cos(a), 141.0 * math.sin(a), dz])
+    assert m.contains(start[0], start[1])
+    cov = np.diag([(141.0 / 2.83) ** 2, (141.0 / 2.83) ** 2, max(1.0, 4 * dz * dz)])
+    fix = estimate_fix(m, ping, start, cov)
+    at_truth = estimate_fix(m, ping, truth)
+    assert at_truth.ok
+    if fix.ok:
+        assert maha2(fix.position - truth, fix.covariance) < GATE_3D, (
+            fix.position - truth, fix.loglik, at_truth.loglik)
+    assert fix.loglik >= at_truth.loglik - 5.0, (fix.status, fix.loglik, at_truth.loglik)
+
+
 # ----------------------------------------------------------------------------- unobservable
 def test_flat_seafloor_is_never_ok(flat_map, demo_map):
     rng = np.random.default_rng(8)
