@@ -75,6 +75,7 @@ STATUSES = ("ok", "ambiguous", "unobservable", "bad_fit", "not_converged", "too_
 UNOBSERVABLE_SIGMA = 1.0e4
 
 _NOISE = ("gaussian", "laplace")
+_MAX_STEP = 5.0  # m, longest refinement step: the quadratic model is only locally valid
 _METHODS = ("lm", "cg")
 
 
@@ -222,8 +223,9 @@ class FixConfig:
     noise : "gaussian" (L2) or "laplace" (the paper's L1)
     method : "lm" (Levenberg-Marquardt, default) or "cg" (the paper's Polak-Ribière)
     max_iterations : refinement iterations per start
-    cg_rtol : ``method="cg"`` stops when L changes by less than this fraction (the paper's
-        0.01 % = 1e-4; it can stop short of the maximum by a fraction of a sigma)
+    cg_rtol : ``method="cg"`` stops when L changes by less than this fraction.  The paper
+        used 0.01 % (1e-4), which stops 0.02-0.25 sigma short of the maximum; the default is
+        tighter so that CG and LM agree (set 1e-4 to reproduce the paper)
     search_sigmas : the search covers the prior's ellipse out to this many sigmas
     search_step : lattice spacing (m); None = the map spacing
     search_max_candidates : the lattice is coarsened to stay below this many candidates
@@ -255,7 +257,7 @@ class FixConfig:
     noise: str = "gaussian"
     method: str = "lm"
     max_iterations: int = 40
-    cg_rtol: float = 1e-4
+    cg_rtol: float = 1e-7
     search_sigmas: float = 3.0
     search_step: float | None = None
     search_max_candidates: int = 4000
@@ -470,8 +472,8 @@ def _lm(prob: _Problem, p0: np.ndarray, active: np.ndarray, free: np.ndarray,
                 continue
             # Keep steps modest: the model is only locally valid (occlusion jumps).
             nstep = float(np.linalg.norm(step))
-            if nstep > 20.0:
-                step *= 20.0 / nstep
+            if nstep > _MAX_STEP:
+                step *= _MAX_STEP / nstep
             predicted = float(g @ step - 0.5 * step @ H @ step)
             q = p.copy()
             q[idx] += step
@@ -750,9 +752,10 @@ def _polish(prob: _Problem, p: np.ndarray, ev: _Eval, active: np.ndarray, cfg: F
             rounds: int = 4):
     """Escape the jagged local maxima that occlusion edges create on rough relief.
 
-    Probes L (one batched ray cast) at +-0.5 and +-1 CRLB sigma along the bound's principal
-    axes and on a horizontal micro-lattice of radius ``cfg.polish_radius`` (step 1 m, z from
-    the DVL as in the search); if a probe beats the current point, refinement restarts there.
+    Probes L (one batched ray cast) at +-1/4, 1/2 and 1 CRLB sigma along the bound's
+    principal axes and their diagonals, and on a horizontal micro-lattice of radius
+    ``cfg.polish_radius`` (step 1 m, z from the DVL as in the search); if a probe beats the
+    current point, refinement restarts there.
     Returns p, ev, extra iterations.
     """
     extra = 0
@@ -767,7 +770,14 @@ def _polish(prob: _Problem, p: np.ndarray, ev: _Eval, active: np.ndarray, cfg: F
                                cfg.max_range, rays=active & ev.hit)
         w, v = np.linalg.eigh(_invert_information(J))
         axes = (v * np.sqrt(np.maximum(w, 0.0))).T  # rows: 1-sigma principal displacements
-        probes = p[None, :] + np.concatenate([k * axes for k in (0.5, -0.5, 1.0, -1.0)])
+        # principal axes and their pairwise diagonals, at 1/4, 1/2 and 1 sigma, both signs
+        dirs = [axes[0], axes[1], axes[2]]
+        for i in range(3):
+            for j in range(i + 1, 3):
+                dirs += [(axes[i] + axes[j]) / math.sqrt(2.0), (axes[i] - axes[j]) / math.sqrt(2.0)]
+        dirs = np.array(dirs)
+        probes = p[None, :] + np.concatenate([k * dirs for k in (0.25, -0.25, 0.5, -0.5,
+                                                                 1.0, -1.0)])
         if r > 0:
             xy = p[None, :2] + ring
             probes = np.vstack([probes, np.column_stack([xy, _candidate_z(prob, xy, p[2])])])
@@ -887,11 +897,16 @@ def estimate_fix(bmap: BathymetryMap, ping: Ping, prior_position, prior_covarian
 
     # ---- starts: the prior alone, or the best distinct points of a search lattice
     candidates = 0
-    starts = [p0]
+    start = p0.copy()
+    if ping.z is None:
+        # z from the DVL altitude below the prior (sigma 0.1 m) rather than the prior's z: a
+        # wrong z otherwise dominates the first steps and can throw the fit metres sideways.
+        start[2] = _candidate_z(prob, p0[None, :2], p0[2])[0]
+    starts = [start]
     if cov0 is not None:
         starts, candidates = _search(prob, p0, cov0, base)
         if not starts:
-            starts = [p0]
+            starts = [start]
 
     # ---- refine every start, keep the best
     results = []
