@@ -234,7 +234,8 @@ class FixConfig:
     search_iterations : iterations of the short climb from each lattice start (the best
         maxima then get ``max_iterations``)
     polish_radius : after refinement the best maxima are probed on a horizontal lattice of
-        this radius (m, 1 m step) to escape occlusion-made local maxima; 0 disables
+        this radius (m) and step ``polish_step`` (m) to escape occlusion-made local maxima;
+        0 disables
     z_grid : None, or (half_width, step) in m: the paper's variant, x and y refined at each
         fixed z in ``prior_z +- half_width``
     outlier_sigma : after refinement, rays with |residual| > this many sigmas are dropped
@@ -264,7 +265,8 @@ class FixConfig:
     search_beams: int = 16
     refine_top: int = 8
     search_iterations: int = 8
-    polish_radius: float = 5.0
+    polish_radius: float = 4.5
+    polish_step: float = 1.5
     z_grid: tuple[float, float] | None = None
     outlier_sigma: float = 4.0
     max_outlier_fraction: float = 0.25
@@ -282,7 +284,7 @@ class FixConfig:
             raise ValueError(f"FixConfig.noise must be one of {_NOISE}, got {self.noise!r}")
         if self.method not in _METHODS:
             raise ValueError(f"FixConfig.method must be one of {_METHODS}, got {self.method!r}")
-        positive = ("max_iterations", "search_sigmas", "search_max_candidates", "search_beams",
+        positive = ("polish_step", "max_iterations", "search_sigmas", "search_max_candidates", "search_beams",
                     "refine_top", "min_beams", "max_horizontal_sigma", "ambiguity_distance",
                     "max_range")
         for name in positive:
@@ -754,13 +756,13 @@ def _polish(prob: _Problem, p: np.ndarray, ev: _Eval, active: np.ndarray, cfg: F
 
     Probes L (one batched ray cast) at +-1/4, 1/2 and 1 CRLB sigma along the bound's
     principal axes and their diagonals, and on a horizontal micro-lattice of radius
-    ``cfg.polish_radius`` (step 1 m, z from the DVL as in the search); if a probe beats the
-    current point, refinement restarts there.
+    ``cfg.polish_radius`` (step ``cfg.polish_step``, z from the DVL as in the search); if a
+    probe beats the current point, refinement restarts there.
     Returns p, ev, extra iterations.
     """
     extra = 0
     r = cfg.polish_radius
-    g = np.arange(-r, r + 0.5, 1.0) if r > 0 else np.zeros(1)
+    g = np.arange(-r, r + 1e-9, cfg.polish_step) if r > 0 else np.zeros(1)
     gx, gy = np.meshgrid(g, g)
     ring = np.column_stack([gx.ravel(), gy.ravel()])
     ring = ring[np.hypot(ring[:, 0], ring[:, 1]) <= r + 1e-9]
