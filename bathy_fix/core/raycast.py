@@ -37,7 +37,7 @@ from scipy.optimize import brentq
 __all__ = ["cast_rays", "quartic_coefficients", "raycast_reference", "PARALLEL_MIN_RAYS"]
 
 #: Batches smaller than this run on one thread (thread start-up costs more than it saves).
-PARALLEL_MIN_RAYS = 16384
+PARALLEL_MIN_RAYS = 4096
 
 _NEWTON_TOL = 1e-12  # m, on the cell-local parameter
 _MAX_NEWTON = 60
