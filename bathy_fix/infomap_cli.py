@@ -53,8 +53,9 @@ def _heading_arg(text: str):
 
 
 ARGUMENTS = [
-    (("map",), {"metavar": "MAP", "help": "bathymetry map (GeoTIFF, BAG, netCDF, ASCII, XYZ, "
-                                          ".npz)"}),
+    (("map",), {"metavar": "MAP", "nargs": "?", "default": None,
+                "help": "bathymetry map (GeoTIFF, BAG, netCDF, ASCII, XYZ, .npz); default the "
+                        "map_path of --params"}),
     (("--altitude",), {"type": float, "metavar": "M",
                        "help": "vehicle altitude above the seafloor (m); in route mode the "
                                "default for waypoints without an altitude"}),
@@ -222,6 +223,12 @@ def run_infomap(args: argparse.Namespace) -> int:
     params = load_params(args.params)
     sensor = sensor_for(params, beams=args.beams, beam_spacing_deg=args.beam_spacing,
                         max_sigma=args.max_sigma)
+    if args.map is None:
+        if args.params is None:
+            raise ValueError("give a MAP, or --params whose map_path names one")
+        from bathy_fix.params import resolve_map_path
+
+        args.map = str(resolve_map_path(params.map_path))
     bmap = BathymetryMap.from_file(args.map, crs=args.map_crs or params.map_crs or None,
                                    depth_positive=args.depth_positive
                                    or params.map_depth_positive)
@@ -393,10 +400,14 @@ def _relief(ax, bmap, max_px: int = 1600):
     ax.imshow(shade, cmap="gray", origin="lower", extent=extent, vmin=0, vmax=1,
               interpolation="bilinear")
     if finite.any() and np.nanmax(z) > np.nanmin(z):
+        from scipy import ndimage
+
+        # contours of the smoothed relief: the large-scale shape, not every boulder
+        zs = ndimage.gaussian_filter(zf, sigma=max(1.0, min(z.shape) / 150.0))
         levels = MaxNLocator(nbins=8).tick_values(np.nanmin(z), np.nanmax(z))
-        cs = ax.contour(x, y, np.ma.masked_where(~finite, z), levels=levels, colors="k",
+        cs = ax.contour(x, y, np.ma.masked_where(~finite, zs), levels=levels, colors="k",
                         linewidths=0.4, alpha=0.55)
-        ax.clabel(cs, fmt="%g m", fontsize=6, inline=True)
+        ax.clabel(cs, cs.levels[::2], fmt="%g m", fontsize=6, inline=True)
     ax.set_aspect("equal")
     ax.set_xlabel("easting (m)")
     ax.set_ylabel("northing (m)")
@@ -416,15 +427,12 @@ def _log_norm(values, vmax: float):
 
 def _log_ticks(cb, norm) -> None:
     """1-2-5 ticks with plain labels on a log colour bar."""
-    import numpy as np
-
     lo, hi = norm.vmin, norm.vmax
     ticks = [m * 10.0**e for e in range(math.floor(math.log10(lo)), math.ceil(math.log10(hi)) + 1)
              for m in (1, 2, 5) if lo * (1 - 1e-9) <= m * 10.0**e <= hi * (1 + 1e-9)]
     cb.set_ticks(ticks)
     cb.set_ticklabels([f"{t:g}" for t in ticks])
     cb.minorticks_off()
-    del np
 
 
 def plot_infomap(bmap, im, path: str | os.PathLike, *, worth_sigma: float = 3.0,

@@ -1,4 +1,4 @@
-"""Tests of ``bathy_fix infomap`` (bathy_fix.infomap_cli): files, georeferencing, routes, errors."""
+"""Tests of `bathy_fix infomap` (bathy_fix.infomap_cli): files, georeferencing, routes, errors."""
 
 from __future__ import annotations
 
@@ -175,3 +175,14 @@ def test_help_lists_infomap(capsys):
     for flag in ("--altitude", "--heading", "--step", "--params", "--route", "--worth-sigma",
                  "--out"):
         assert flag in text
+
+
+def test_map_from_params(small_map, tmp_path, capsys):
+    yaml = tmp_path / "fix_node.yaml"
+    yaml.write_text(f"fix_node:\n  ros__parameters:\n    map_path: {small_map}\n")
+    out = tmp_path / "out"
+    assert cli.main(["infomap", "--params", str(yaml), "--altitude", "10", "--step", "6",
+                     "--out", str(out), "--quiet"]) == 0
+    assert json.loads((out / "infomap.json").read_text())["map"] == str(small_map)
+    assert cli.main(["infomap", "--altitude", "10", "--out", str(out), "--quiet"]) == 2
+    assert "give a MAP" in capsys.readouterr().err

@@ -47,7 +47,7 @@ and 10 m), or the position is off the map / in a hole.  Its summary values are N
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from functools import lru_cache
 from typing import Any, NamedTuple
