@@ -312,13 +312,15 @@ def _body_to_map(heading, pitch, roll, eta) -> np.ndarray:
 
 def _etas(bmap: BathymetryMap, sensor: SensorModel, x: np.ndarray, y: np.ndarray,
           eta) -> np.ndarray:
-    """Grid convergence (rad) at (x, y): given, zero (grid headings / no CRS) or eq. 7."""
+    """Grid convergence (rad) at (x, y): zero (grid headings / no CRS), given, or eq. 7."""
+    if sensor.heading_reference == "grid":
+        return np.zeros(x.shape)
     if eta is not None:
         e = np.broadcast_to(np.asarray(eta, dtype=float), x.shape)
         if not np.all(np.isfinite(e)):
             raise ValueError("eta must be finite")
         return np.array(e)
-    if sensor.heading_reference == "grid" or bmap.crs is None or x.size == 0:
+    if bmap.crs is None or x.size == 0:
         return np.zeros(x.shape)
     e = np.asarray(grid_convergence(bmap.crs, x, y), dtype=float)
     return np.where(np.isfinite(e), e, 0.0)
@@ -424,7 +426,7 @@ def bounds_at(bmap: BathymetryMap, positions, heading, sensor: SensorModel | Non
     sensor : SensorModel, default :func:`default_sensor`
     pitch, roll : float or (N,) array, rad (paper sign); default level
     eta : None (compute the grid convergence at every position, paper eq. 7), or float /
-        (N,) array of it (rad)
+        (N,) array of it (rad); always 0 for ``heading_reference == "grid"``
     chunk_rays : rays per batched ray cast (memory bound)
     progress : optional callable, called with the number of positions finished per chunk
 
@@ -627,8 +629,6 @@ def _reduce_headings(per: list[dict[str, np.ndarray]], headings: np.ndarray) -> 
         out["cep90_mean"] = np.where(n_obs > 0, np.nansum(cep, axis=1) / n_obs, np.nan)
     out["worst_heading"] = np.degrees(headings[worst]) % 360.0
     out["observable_fraction"] = n_obs / sh.shape[1]
-    on_map = np.stack([np.isfinite(d["n_rays"]) for d in per], axis=1).all(axis=1)
-    out["worst_heading"] = np.where(on_map, out["worst_heading"], np.nan)
     out["observable"] = n_obs == sh.shape[1]
     return out
 
