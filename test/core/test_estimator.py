@@ -174,10 +174,10 @@ def test_local_start_off_in_z_does_not_walk_to_a_wrong_ok():
     """A start 0.6 m off horizontally but 2.4 m off in z (the DVL, sigma 0.1 m, says otherwise):
     the fix must land on the truth, or at least not call a wrong place `ok`.
 
-    Measured: the first LM step (cost 413 -> 30, dominated by the z residual of the DVL ray)
-    jumps 8 m sideways; LM then converges 11.9 m from the truth (NEES 229, CRLB sigma 0.7/1.6 m)
-    on a local maximum whose residuals pass the fit test (L = -12.7 on noise-free ranges), and
-    the fix is `ok`.  From the same start with z exact it recovers the truth to 1e-11 m.
+    Regression: at 29abbf6 the first LM step (cost 413 -> 30, dominated by the z residual of
+    the DVL ray) jumped 8 m sideways; LM converged 11.9 m from the truth (NEES 229, CRLB sigma
+    0.7/1.6 m) on a local maximum whose residuals passed the fit test (L = -12.7 on noise-free
+    ranges), and the fix was `ok`.  Fixed by 7e5f77d (start z from the DVL, 5 m step cap).
     """
     m = _map(terrain.rough(seed=3, relief_m=1.0))
     truth = np.array([231.30206734962533, 331.9917923324594, 0.8608197021361441])
@@ -209,9 +209,9 @@ def test_lm_and_cg_agree_noisy(bowl_map):
     """Same noisy ping, same start: LM and CG within 0.05 sigma (Mahalanobis).
 
     On the bowl (exact spline, no grazing rays, one maximum) this isolates the optimisers.
-    Measured: CG with the paper's stop (L changing < 0.01 %) ends 0.02-0.25 sigma short of the
-    maximum that LM (and scipy's least_squares) find, after 3-6 iterations; its log-likelihood
-    is below LM's on every ping by 0.0002-0.03 (= sigma-distance^2 / 2).
+    With the paper's stop (L changing < 0.01 %, ``cg_rtol=1e-4``) CG ended 0.02-0.25 sigma
+    short of the maximum that LM (and scipy's least_squares) find, after 3-6 iterations (its L
+    0.0002-0.03 below LM's); the default ``cg_rtol`` (1e-7 since 7e5f77d) meets 0.05 sigma.
     """
     m = bowl_map
     rng = np.random.default_rng(4)
@@ -645,6 +645,16 @@ def test_prior_off_the_map(rough_map, good_ping):
     (dict(z_grid=(1.0, 0.0)), "z_grid"),
     (dict(z_grid=(-1.0, 0.1)), "z_grid"),
     (dict(max_iterations=float("nan")), "max_iterations"),
+    (dict(cg_rtol=0.0), "cg_rtol"),
+    (dict(cg_rtol=1.0), "cg_rtol"),
+    (dict(polish_step=0.0), "polish_step"),
+    # accepted at 7e5f77d, then fail inside estimate_fix (TypeError from range(), or a
+    # ValueError naming max_iterations for search_iterations=0) or are silently reinterpreted
+    (dict(max_iterations=2.5), "max_iterations"),
+    (dict(search_iterations=0), "search_iterations"),
+    (dict(refine_top=1.5), "refine_top"),
+    (dict(min_beams=2.5), "min_beams"),
+    (dict(polish_radius=-1.0), "polish_radius"),
 ])
 def test_fix_config_rejects_invalid_values(kwargs, match):
     with pytest.raises(ValueError, match=match):
