@@ -399,11 +399,13 @@ def test_nees_consistent_on_data_from_the_model(hills_map, noise):
     For 3 dof the NEES mean is 3 (its standard error at 160 pings is ~0.2).  The band
     [2.4, 4.5] allows for what a single ping cannot avoid: measured-range sigmas bias the fit
     toward short ranges (forward of the vehicle; ~0.3 on the NEES), and the CRLB at the
-    estimate rather than at the truth.  Measured (this seed): Gaussian 3.4, nothing beyond the
-    99.9 % gate.  Laplace 5.2 with 6 % beyond the gate; an exact L1 optimiser started at the
-    truth gives 4.8-5.0 on the same pings: the Laplace CRLB (weight 2/sigma^2) is asymptotic,
-    and the sample median of n Laplace draws has variance 1.24x (n = 49) to 1.45x (n = 10) the
-    bound, so the reported Laplace covariance is optimistic for one ping.
+    estimate rather than at the truth.  Measured (these seeds, fc4a410): Gaussian 3.23
+    (median 2.55), nothing beyond the 99.9 % gate.  Laplace 5.74 (median 2.89) with 8 % beyond
+    the gate; on such pings an exact L1 optimiser (Nelder-Mead) started at the truth gives
+    4.8-5.0 with 3 % beyond: the Laplace CRLB (weight 2/sigma^2) is asymptotic, and the sample
+    median of n Laplace draws has variance 1.24x (n = 49) to 1.45x (n = 10) the bound, so the
+    reported Laplace covariance is optimistic for one ping (a finite-sample inflation, or the
+    observed information, would be honest).
     """
     m = hills_map
     rng = np.random.default_rng(30 if noise == "gaussian" else 31)
