@@ -729,24 +729,13 @@ def error_ellipse(cov2, k: float = 1.0) -> tuple[float, float, float]:
 def cep(cov2, p: float = 0.9) -> float:
     """Radius (m) of the circle about the mean holding probability p of a 2-D Gaussian.
 
-    Exact: P(r) = 1/(2 pi s1 s2) * integral over theta of (1 - exp(-r^2 a/2)) / a, with
-    a(theta) = cos^2/s1^2 + sin^2/s2^2, solved for P(r) = p (CEP90 for p = 0.9).
+    Exact (CEP90 for p = 0.9), including needle ellipses; see
+    :func:`bathy_fix.core.infomap.cep_from_axes`, which this calls.
     """
-    from scipy.optimize import brentq
+    from .infomap import cep_from_axes
 
-    if not 0 < p < 1:
-        raise ValueError(f"p must be in (0, 1), got {p}")
     smaj, smin, _ = error_ellipse(cov2)
-    if smaj == 0:
-        return 0.0
-    smin = max(smin, 1e-9 * smaj)
-    th = np.linspace(0, 2 * np.pi, 721)[:-1]
-    a = np.cos(th) ** 2 / smaj**2 + np.sin(th) ** 2 / smin**2
-
-    def prob(r):
-        return float(np.mean((1 - np.exp(-0.5 * r * r * a)) / a)) / (smaj * smin) - p
-
-    return float(brentq(prob, 0.0, 10 * smaj))
+    return float(cep_from_axes(smaj, smin, p))
 
 
 # ----------------------------------------------------------------------------- the fix
