@@ -129,7 +129,7 @@ fix_node:
     refine_top: 8
     # After refinement the best maxima are probed on a 1 m lattice of this radius (m) to escape
     # occlusion-made local maxima; 0 = off.
-    polish_radius: 5.0
+    polish_radius: 4.5
     # CRLB horizontal 1-sigma above this (m) makes a fix 'unobservable' (not published).
     max_horizontal_sigma: 10.0
     # Rays with |residual| above this many sigmas are dropped and the fit repeated (0 = off).
