@@ -122,7 +122,7 @@ fix_node:
     max_iterations: 40
     # The search lattice is coarsened to stay below this many candidates (bounds the cost of a
     # ping).
-    search_max_candidates: 4000
+    search_max_candidates: 6000
     # At most this many sonar beams (evenly chosen) score the search lattice.
     search_beams: 16
     # Number of best, well-separated lattice candidates refined.

@@ -227,7 +227,9 @@ class FixConfig:
         used 0.01 % (1e-4), which stops 0.02-0.25 sigma short of the maximum; the default is
         tighter so that CG and LM agree (set 1e-4 to reproduce the paper)
     search_sigmas : the search covers the prior's ellipse out to this many sigmas
-    search_step : lattice spacing (m); None = the map spacing
+    search_step : lattice spacing (m); None = the finest step, not below
+        ``search_min_step``, that keeps the lattice within ``search_max_candidates``
+    search_min_step : finest automatic lattice spacing (m)
     search_max_candidates : the lattice is coarsened to stay below this many candidates
     search_beams : at most this many sonar beams (evenly chosen) score the lattice
     refine_top : number of best, well-separated lattice candidates refined
@@ -261,7 +263,8 @@ class FixConfig:
     cg_rtol: float = 1e-7
     search_sigmas: float = 3.0
     search_step: float | None = None
-    search_max_candidates: int = 4000
+    search_min_step: float = 2.0
+    search_max_candidates: int = 6000
     search_beams: int = 16
     refine_top: int = 8
     search_iterations: int = 8
@@ -284,7 +287,7 @@ class FixConfig:
             raise ValueError(f"FixConfig.noise must be one of {_NOISE}, got {self.noise!r}")
         if self.method not in _METHODS:
             raise ValueError(f"FixConfig.method must be one of {_METHODS}, got {self.method!r}")
-        positive = ("polish_step", "max_iterations", "search_sigmas", "search_max_candidates", "search_beams",
+        positive = ("search_min_step", "polish_step", "max_iterations", "search_sigmas", "search_max_candidates", "search_beams",
                     "refine_top", "min_beams", "max_horizontal_sigma", "ambiguity_distance",
                     "max_range")
         for name in positive:
@@ -580,15 +583,19 @@ def _fit_outliers(prob: _Problem, p: np.ndarray, base: np.ndarray, cfg: FixConfi
 
 
 # ----------------------------------------------------------------------------- search
-def _lattice(prior_xy: np.ndarray, cov_xy: np.ndarray, cfg: FixConfig,
-             spacing: float) -> np.ndarray:
-    """(C, 2) lattice points inside the prior's search_sigmas ellipse (always incl. centre)."""
+def _lattice(prior_xy: np.ndarray, cov_xy: np.ndarray, cfg: FixConfig):
+    """(C, 2) lattice points inside the prior's search_sigmas ellipse (always incl. centre).
+
+    The step is ``search_step``, or the finest step (not below ``search_min_step``) that keeps
+    the lattice within ``search_max_candidates``.  Returns (points, step).
+    """
     k = cfg.search_sigmas
     half = k * np.sqrt(np.diag(cov_xy))
-    step = cfg.search_step if cfg.search_step is not None else spacing
     area = math.pi * k * k * math.sqrt(max(np.linalg.det(cov_xy), 0.0))
-    if area / step**2 > cfg.search_max_candidates:
-        step = math.sqrt(area / cfg.search_max_candidates)
+    if cfg.search_step is not None:
+        step = cfg.search_step
+    else:
+        step = max(cfg.search_min_step, math.sqrt(area / cfg.search_max_candidates))
     nx = int(np.ceil(half[0] / step))
     ny = int(np.ceil(half[1] / step))
     gx = np.arange(-nx, nx + 1) * step
@@ -622,15 +629,15 @@ def _candidate_z(prob: _Problem, xy: np.ndarray, prior_z: float) -> np.ndarray:
 def _search(prob: _Problem, p0: np.ndarray, cov0: np.ndarray, base: np.ndarray):
     """Starts for refinement from a two-stage lattice over the prior's ellipse.
 
-    Stage 1 scores a lattice of step s (``search_step`` or the map spacing, coarsened to at
-    most ``search_max_candidates``) with up to ``search_beams`` sonar beams plus the other rays,
-    tempered by ``blur = s / 2`` and capped per ray.  Stage 2 re-scores a 5 x 5 lattice of step
-    s / 2.5 around each of the best ``4 refine_top`` distinct stage-1 points with every ray.
-    Returns (the best ``refine_top`` distinct stage-2 points, candidates scored).
+    Stage 1 scores a lattice of step s (see :func:`_lattice`) with up to ``search_beams`` sonar
+    beams plus the other rays, tempered by ``blur = s / 2``, capped per ray and profiled over
+    z.  When s is coarser than ``1.25 search_min_step``, stage 2 re-scores a 5 x 5 lattice of
+    step s / 2.5 around each of the best ``refine_top`` distinct stage-1 points with every ray.
+    Returns (the best ``refine_top`` distinct points, candidates scored).
     """
     cfg = prob.cfg
     ping = prob.ping
-    xy, step = _lattice(p0[:2], cov0[:2, :2], cfg, min(prob.map.spacing))
+    xy, step = _lattice(p0[:2], cov0[:2, :2], cfg)
     cands = np.column_stack([xy, _candidate_z(prob, xy, p0[2])])
     sonar = np.flatnonzero(base & (ping.kinds == SONAR))
     if sonar.size > cfg.search_beams:
@@ -640,6 +647,9 @@ def _search(prob: _Problem, p0: np.ndarray, cov0: np.ndarray, base: np.ndarray):
     scores, dz = prob.loglik_many(cands, rows, cap=True, blur=0.5 * step, profile_z=prof)
     if prof:
         cands[:, 2] += dz
+    if step <= 1.25 * cfg.search_min_step:
+        pick = _pick_distinct(cands, scores, cfg.refine_top, max(step, 5.0))
+        return [cands[i] for i in pick], cands.shape[0]
     pick = _pick_distinct(cands, scores, 2 * cfg.refine_top, 1.5 * step)
     fine = step / 2.5
     g = np.arange(-2, 3) * fine
@@ -740,7 +750,7 @@ def cep(cov2, p: float = 0.9) -> float:
 
 # ----------------------------------------------------------------------------- the fix
 def _polish(prob: _Problem, p: np.ndarray, ev: _Eval, active: np.ndarray, cfg: FixConfig,
-            rounds: int = 4):
+            rounds: int = 3, lattice: bool = True):
     """Escape the jagged local maxima that occlusion edges create on rough relief.
 
     Probes L (one batched ray cast) at +-1/4, 1/2 and 1 CRLB sigma along the bound's
@@ -750,7 +760,7 @@ def _polish(prob: _Problem, p: np.ndarray, ev: _Eval, active: np.ndarray, cfg: F
     Returns p, ev, extra iterations.
     """
     extra = 0
-    r = cfg.polish_radius
+    r = cfg.polish_radius if lattice else 0.0
     g = np.arange(-r, r + 1e-9, cfg.polish_step) if r > 0 else np.zeros(1)
     gx, gy = np.meshgrid(g, g)
     ring = np.column_stack([gx.ravel(), gy.ravel()])
@@ -894,7 +904,9 @@ def estimate_fix(bmap: BathymetryMap, ping: Ping, prior_position, prior_covarian
         # wrong z otherwise dominates the first steps and can throw the fit metres sideways.
         start[2] = _candidate_z(prob, p0[None, :2], p0[2])[0]
     starts = [start]
-    if cov0 is not None:
+    radius = 0.0 if cov0 is None else cfg.search_sigmas * math.sqrt(
+        float(np.linalg.eigvalsh(cov0[:2, :2]).max()))
+    if radius > cfg.polish_radius:  # a smaller region is covered by the polish lattice
         starts, candidates = _search(prob, p0, cov0, base)
         if not starts:
             starts = [start]
@@ -902,7 +914,7 @@ def estimate_fix(bmap: BathymetryMap, ping: Ping, prior_position, prior_covarian
     # ---- refine every start, keep the best
     results = []
     if len(starts) > 1:
-        # A short climb from every start, then the full treatment for the best two.
+        # A short climb from every start, then the full treatment for the best three.
         quick = replace(cfg, max_iterations=cfg.search_iterations)
         climbed = []
         for s in starts:
@@ -914,17 +926,17 @@ def estimate_fix(bmap: BathymetryMap, ping: Ping, prior_position, prior_covarian
         for _, p in climbed:
             if all(np.hypot(*(p[:2] - q[:2])) > 1.0 for q in kept):
                 kept.append(p)
-        starts = kept[:4]
+        starts = kept[:3]
 
     def score(ev: _Eval, active: np.ndarray) -> float:
         # Comparable across active sets: each ray dropped as an outlier counts the floor.
         return ev.loglik + cfg.beam_loglik_floor * int(np.count_nonzero(base & ~active))
 
-    for s in starts[:4]:
+    for s in starts[:3]:
         p, ev, iters, conv, active = _fit_outliers(prob, s, base, cfg)
         results.append([score(ev, active), p, ev, iters, conv, active])
     results.sort(key=lambda r: -r[0])
-    for r in results:  # polish every maximum: the answer and its rivals
+    for r in results[:2]:  # polish the answer and its strongest rival
         p, ev, extra = _polish(prob, r[1], r[2], r[5], cfg)
         r[0:4] = [score(ev, r[5]), p, ev, r[3] + extra]
     results.sort(key=lambda r: -r[0])
