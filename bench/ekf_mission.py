@@ -15,7 +15,17 @@ claimed CRLB-like covariance) so that the filter can be judged on its own:
 Prints horizontal RMSE of the EKF and of the INS alone, the final INS error, mean NEES
 (position, dim 3, and full state, dim 5, sampled at 1 Hz), fixes accepted / rejected, run time.
 
+``--real-fixes``: instead, the whole chain on a map (default maps/demo_bay.tif): the mission
+simulator (:mod:`bathy_fix.core.sim`: lawnmower over the map, its INS / DVL / multibeam
+models), real fixes from the per-ping pipeline (:class:`bathy_fix.core.pipeline.FixPipeline`,
+i.e. :func:`bathy_fix.core.estimator.estimate_fix`) on one ping every ``--fix-period`` s, and
+the filter driven by :class:`bathy_fix.core.ekf_runner.EkfRunner` exactly as ekf_node and
+replay drive it (1 Hz output).  Slow (about 0.1 s per fix): use ``--fix-period 2`` or more.
+Also prints the statuses of the pings, the mean error of the ok fixes (a bias the filter
+cannot remove) and the EKF error per 10 % of the mission.
+
 Run:  cd /work/main && .venv/bin/python bench/ekf_mission.py [--seed 0] [--duration 3600]
+      .venv/bin/python bench/ekf_mission.py --real-fixes --duration 900 --fix-period 2
 """
 
 from __future__ import annotations
@@ -65,7 +75,15 @@ def main(argv=None) -> dict:
     ap.add_argument("--latency", type=float, default=0.6, help="fix delivery delay, s")
     ap.add_argument("--bias-deg", type=float, default=1.5)
     ap.add_argument("--scale", type=float, default=0.025)
+    ap.add_argument("--real-fixes", action="store_true",
+                    help="simulated sonar on a map, fixes from the estimator (slow)")
+    ap.add_argument("--map", default="maps/demo_bay.tif", help="map for --real-fixes")
+    ap.add_argument("--region", default="rough",
+                    help="--real-fixes: lawnmower inside this DEMO_REGIONS box of the demo map "
+                         "(rough, sand_waves, sloping, flat, ...) or 'map' (whole map)")
     args = ap.parse_args(argv)
+    if args.real_fixes:
+        return real_fix_mission(args)
 
     rng = np.random.default_rng(args.seed)
     dt = 0.1
@@ -175,6 +193,123 @@ def main(argv=None) -> dict:
     print(f"run time    {run_s:.1f} s for {k} INS samples ({1e6 * run_s / k:.0f} us/sample)")
     ok = out["ekf_rmse"] <= 3.0 and ins_final >= 30.0
     print(f"target (EKF RMSE <= 3 m, INS final >= 30 m): {'MET' if ok else 'NOT MET'}")
+    return out
+
+
+def real_fix_mission(args) -> dict:
+    """The chain simulator -> FixPipeline -> EkfRunner on a map (see the module docstring)."""
+    from collections import Counter
+
+    from bathy_fix.core import sim as S
+    from bathy_fix.core.bathymetry import BathymetryMap
+    from bathy_fix.core.ekf_runner import EkfRunner, FixSample, InsSample, RunnerConfig
+    from bathy_fix.core.frames import quat_to_matrix
+    from bathy_fix.core.pipeline import FixPipeline, PipelineConfig
+
+    rng = np.random.default_rng(args.seed)
+    bmap = BathymetryMap.from_file(args.map)
+    if args.region == "map":
+        path = S.map_lawnmower(bmap, args.duration, speed=args.speed)
+    else:
+        from bathy_fix.core.terrain import DEMO_REGIONS
+
+        r = DEMO_REGIONS[args.region]
+        margin, spacing = 50.0, 50.0
+        leg = (r.ymax - r.ymin) - 2 * margin              # north-south legs
+        turn = math.pi * spacing / 2                      # n legs, n - 1 turns
+        n = max(1, math.ceil((args.speed * args.duration + turn + 1.0) / (leg + turn)))
+        path = S.lawnmower((r.xmin + margin, r.ymin + margin), 0.0, leg, spacing, n)
+    sim = S.simulate(bmap, S.SimConfig(path=path, duration=args.duration, speed=args.speed),
+                     seed=args.seed)
+    pipe = FixPipeline(bmap, PipelineConfig())
+    runner = EkfRunner(RunnerConfig(rate=1.0))
+    statuses: Counter[str] = Counter()
+    pending = []                      # (arrival, FixSample, is_false)
+    results_true, results_false, fix_err, outs = [], [], [], []
+    next_ping, fix_time = 0.0, 0.0
+    t0 = time.perf_counter()
+    for ev in sim.events():
+        if isinstance(ev, S.InsOdom):
+            pipe.add_ins(ev.t, ev.position, ev.orientation, ev.pose_covariance)
+            while pending and pending[0][0] <= ev.t:
+                _, fix, false = pending.pop(0)
+                (results_false if false else results_true).append(runner.add_fix(fix))
+            pc = ev.pose_covariance
+            new = runner.add_ins(InsSample(ev.t, ev.velocity, ev.orientation, ev.position,
+                                           pc[:3, :3], pc[3:, 3:], ev.angular_velocity,
+                                           ev.twist_covariance))
+            outs += new
+        elif isinstance(ev, S.DvlAltitude):
+            pipe.add_dvl(ev.t, ev.altitude)
+        elif isinstance(ev, S.SonarScan) and ev.t >= next_ping:
+            next_ping = ev.t + args.fix_period
+            angles = ev.angle_min + ev.angle_increment * np.arange(len(ev.ranges))
+            a = time.perf_counter()
+            out = pipe.process_scan(ev.t, ev.ranges, angles)
+            fix_time += time.perf_counter() - a
+            statuses[out.status] += 1
+            if not out.ok:
+                continue
+            z = np.array(out.fix.position, dtype=float)
+            fix_err.append(z - sim.truth(np.array([out.stamp])).position[0])
+            false = bool(rng.random() < args.false_rate)
+            if false:
+                ang = rng.uniform(0, 2 * math.pi)
+                z = z + 50.0 * np.array([math.cos(ang), math.sin(ang), 0.0])
+            arrival = out.stamp + args.latency * rng.uniform(0.5, 1.5)
+            pending.append((arrival, FixSample(out.stamp, z, out.fix.covariance), false))
+            pending.sort(key=lambda e: e[0])
+    run_s = time.perf_counter() - t0
+
+    t = np.array([o.t for o in outs])
+    truth = sim.truth(t).position
+    e = np.array([o.position for o in outs]) - truth
+    # the INS dead-reckoned pose at each output time, from T_map_odom * T_ins = T_filtered
+    p_ins = np.array([quat_to_matrix(o.map_to_odom.rotation).T
+                      @ (o.position - o.map_to_odom.translation) for o in outs])
+    e_ins = p_ins - truth
+    eh, eh_ins = np.linalg.norm(e[:, :2], axis=1), np.linalg.norm(e_ins[:, :2], axis=1)
+    nees3 = np.array([v @ np.linalg.solve(o.P[:3, :3], v) for v, o in zip(e, outs)])
+    rms = lambda v: float(np.sqrt(np.mean(v ** 2)))
+    fe = np.array(fix_err) if fix_err else np.zeros((0, 3))
+    d = runner.diagnostics()
+    out = dict(
+        ekf_rmse=rms(eh), ekf_median=float(np.median(eh)), ekf_p90=float(np.percentile(eh, 90)),
+        ins_rmse=rms(eh_ins), ins_final=float(eh_ins[-1]), nees3=float(np.mean(nees3)),
+        nees3_median=float(np.median(nees3)),
+        true_accepted=sum(r.accepted for r in results_true), true_total=len(results_true),
+        false_rejected=sum(not r.accepted for r in results_false),
+        false_total=len(results_false), fix_bias=fe.mean(axis=0).tolist() if len(fe) else None,
+        statuses=dict(statuses), run_s=run_s, fix_s=fix_time,
+    )
+    dist = args.speed * args.duration
+    print(f"real fixes: {args.map} ({args.region}), lawnmower {args.duration:.0f} s at "
+          f"{args.speed} m/s "
+          f"({dist:.0f} m), seed {args.seed}; one ping every {args.fix_period:g} s, "
+          f"{args.false_rate:.0%} false (50 m), latency ~{args.latency} s")
+    print(f"sim INS     heading bias {math.degrees(sim.heading_bias):.2f} deg, scale "
+          f"{sim.velocity_scale:.4f}, initial offset {np.round(sim.initial_offset[:2], 1)} m")
+    print(f"pings       {dict(statuses)}; {1e3 * fix_time / max(1, sum(statuses.values())):.0f}"
+          f" ms per ping")
+    if len(fe):
+        print(f"ok fixes    mean error {np.round(fe.mean(axis=0), 3)} m (+/- "
+              f"{np.round(fe.std(axis=0) / math.sqrt(len(fe)), 3)}), median horizontal "
+              f"{np.median(np.linalg.norm(fe[:, :2], axis=1)):.2f} m")
+    print(f"INS alone   horizontal RMSE {out['ins_rmse']:7.2f} m   final error "
+          f"{out['ins_final']:6.2f} m")
+    print(f"EKF         horizontal RMSE {out['ekf_rmse']:7.2f} m   median {out['ekf_median']:.2f}"
+          f" m, p90 {out['ekf_p90']:.2f} m")
+    print(f"NEES        position mean {out['nees3']:.1f}, median {out['nees3_median']:.1f} "
+          f"(expect 3)")
+    print(f"fixes       true accepted {out['true_accepted']}/{out['true_total']}, false "
+          f"rejected {out['false_rejected']}/{out['false_total']}; rejected by reason "
+          f"{d['fix_rejected_by_reason']}")
+    print(f"estimates   heading bias {d['heading_bias_deg']:.3f} deg (INS bias + grid "
+          f"convergence), scale {d['velocity_scale']:.4f}")
+    tenth = np.array_split(np.arange(len(t)), 10)
+    print("EKF error per 10 % of the mission (RMSE m): "
+          + " ".join(f"{rms(eh[i]):.2f}" for i in tenth if len(i)))
+    print(f"run time    {run_s:.0f} s ({fix_time:.0f} s in the fix pipeline)")
     return out
 
 
