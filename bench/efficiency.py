@@ -96,6 +96,17 @@ def summarise(rec):
                                **rec["info"][i]) for i in worst]
     out["false_share_of_ok"] = float(np.mean(~inside)) if ok.any() else float("nan")
     out["false_share_of_all"] = float(np.sum(~inside) / n)
+    out["false_gross_10m"] = int(np.sum(np.hypot(e[:, 0], e[:, 1]) > 10.0)) if ok.any() else 0
+    # by the fix's own CRLB horizontal 1-sigma: where are the false fixes?
+    sig_h = np.sqrt([np.linalg.eigvalsh(cc[:2, :2]).max() for cc in c]) if ok.any() else []
+    sig_h = np.asarray(sig_h)
+    out["by_sigma_h"] = {}
+    for lo, hi in ((0.0, 1.0), (1.0, 2.0), (2.0, 5.0), (5.0, np.inf)):
+        sel = (sig_h >= lo) & (sig_h < hi)
+        if sel.any():
+            out["by_sigma_h"][f"{lo:g}-{hi:g}"] = dict(
+                n=int(sel.sum()), nees_mean=float(nees[sel].mean()),
+                false_share=float(np.mean(~inside[sel])))
     out["success"] = float(np.sum(inside) / n)
     if ok.sum() >= 3:
         mse = e.T @ e / len(e)
@@ -223,6 +234,11 @@ def main(argv=None) -> int:
             check(f"success {key}", s["success"], TARGETS["success_141"], le=False)
         if "search300" in key:
             check(f"success {key}", s["success"], TARGETS["success_300"], le=False)
+    print("\nok fixes by their CRLB horizontal 1-sigma (m): n / mean NEES / false %")
+    for key, s in rows:
+        cells = [f"{b}: {v['n']}/{v['nees_mean']:.1f}/{100 * v['false_share']:.1f}"
+                 for b, v in s.get("by_sigma_h", {}).items()]
+        print(f"  {key:34s} " + "   ".join(cells) + f"   (gross > 10 m: {s['false_gross_10m']})")
     total = time.perf_counter() - t_all
     print(f"\ntotal wall time {total:.0f} s")
 
