@@ -250,8 +250,11 @@ PARAMS: tuple[ParamSpec, ...] = (
     _S("refine_top", _FC.refine_top, "int",
        "Number of best, well-separated lattice candidates refined.", _ge(1)),
     _S("polish_radius", _FC.polish_radius, "float",
-       "After refinement the best maxima are probed on a 1 m lattice of this radius (m) to "
-       "escape occlusion-made local maxima; 0 = off.", _ge(0.0)),
+       "After refinement the best maxima are probed on a lattice of this radius (m, step "
+       "1.5 m) to escape occlusion-made local maxima; 0 = off.", _ge(0.0)),
+    _S("map_sigma", _FC.map_sigma, "float",
+       "Vertical uncertainty of the map itself (m), added in quadrature to every ray's sigma "
+       "(sonar and DVL) in the likelihood and the bound.", _ge(0.0)),
     _S("max_horizontal_sigma", _FC.max_horizontal_sigma, "float",
        "CRLB horizontal 1-sigma above this (m) makes a fix 'unobservable' (not published).",
        _gt(0.0)),
@@ -259,8 +262,8 @@ PARAMS: tuple[ParamSpec, ...] = (
        "Rays with |residual| above this many sigmas are dropped and the fit repeated "
        "(0 = off).", _ge(0.0)),
     _S("ambiguity_loglik", _FC.ambiguity_loglik, "float",
-       "A distinct maximum within this many log-likelihood units of the best makes the fix "
-       "'ambiguous' (not published).", _ge(0.0)),
+       "A distinct maximum whose log posterior (log-likelihood plus the prior's log density) "
+       "is within this of the fix's makes it 'ambiguous' (not published).", _ge(0.0)),
     _S("fit_alpha", _FC.fit_alpha, "float",
        "Significance of the residual goodness-of-fit test ('bad_fit' below it).",
        _within(0.0, 1.0, True, True)),
@@ -354,6 +357,7 @@ class FixNodeParams:
     search_beams: int = _D["search_beams"]
     refine_top: int = _D["refine_top"]
     polish_radius: float = _D["polish_radius"]
+    map_sigma: float = _D["map_sigma"]
     max_horizontal_sigma: float = _D["max_horizontal_sigma"]
     outlier_sigma: float = _D["outlier_sigma"]
     ambiguity_loglik: float = _D["ambiguity_loglik"]
@@ -399,6 +403,7 @@ class FixNodeParams:
             search_beams=self.search_beams,
             refine_top=self.refine_top,
             polish_radius=self.polish_radius,
+            map_sigma=self.map_sigma,
             outlier_sigma=self.outlier_sigma,
             min_beams=self.min_beams,
             fit_alpha=self.fit_alpha,

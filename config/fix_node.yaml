@@ -127,15 +127,18 @@ fix_node:
     search_beams: 16
     # Number of best, well-separated lattice candidates refined.
     refine_top: 8
-    # After refinement the best maxima are probed on a 1 m lattice of this radius (m) to escape
-    # occlusion-made local maxima; 0 = off.
+    # After refinement the best maxima are probed on a lattice of this radius (m, step 1.5 m) to
+    # escape occlusion-made local maxima; 0 = off.
     polish_radius: 4.5
+    # Vertical uncertainty of the map itself (m), added in quadrature to every ray's sigma (sonar
+    # and DVL) in the likelihood and the bound.
+    map_sigma: 0.2
     # CRLB horizontal 1-sigma above this (m) makes a fix 'unobservable' (not published).
     max_horizontal_sigma: 10.0
     # Rays with |residual| above this many sigmas are dropped and the fit repeated (0 = off).
     outlier_sigma: 4.0
-    # A distinct maximum within this many log-likelihood units of the best makes the fix
-    # 'ambiguous' (not published).
+    # A distinct maximum whose log posterior (log-likelihood plus the prior's log density) is
+    # within this of the fix's makes it 'ambiguous' (not published).
     ambiguity_loglik: 5.0
     # Significance of the residual goodness-of-fit test ('bad_fit' below it).
     fit_alpha: 0.001

@@ -230,6 +230,8 @@ class FixConfig:
     search_step : lattice spacing (m); None = the finest step, not below
         ``search_min_step``, that keeps the lattice within ``search_max_candidates``
     search_min_step : finest automatic lattice spacing (m)
+    search_smoothing : stage 1 scores the lattice on the map low-passed by a Gaussian of
+        this many lattice steps (1 sigma), so that basins are as wide as the step; 0 = off
     search_max_candidates : the lattice is coarsened to stay below this many candidates
     search_beams : at most this many sonar beams (evenly chosen) score the lattice
     refine_top : number of best, well-separated lattice candidates refined
@@ -255,6 +257,10 @@ class FixConfig:
     beam_loglik_floor : during the search, a ray contributes at least this to L (caps the
         penalty of one occluded or missing beam); also the penalty of a ray that does not hit
     max_range : rays are cast at most this far (m)
+    map_sigma : vertical uncertainty of the map itself (m), added in quadrature to every
+        ray's sigma in the likelihood and in the bound.  The map is not the seafloor: on rough
+        relief a 5 m grid misrepresents it by decimetres, and the DVL ray (sigma 0.1 m), which
+        alone pins the tightest axis of the bound, is the most affected
     """
 
     noise: str = "gaussian"
@@ -264,6 +270,7 @@ class FixConfig:
     search_sigmas: float = 3.0
     search_step: float | None = None
     search_min_step: float = 2.0
+    search_smoothing: float = 0.5
     search_max_candidates: int = 6000
     search_beams: int = 16
     refine_top: int = 8
@@ -281,18 +288,26 @@ class FixConfig:
     ambiguity_distance: float = 5.0
     beam_loglik_floor: float = -8.0
     max_range: float = 500.0
+    map_sigma: float = 0.2
 
     def __post_init__(self) -> None:
         if self.noise not in _NOISE:
             raise ValueError(f"FixConfig.noise must be one of {_NOISE}, got {self.noise!r}")
         if self.method not in _METHODS:
             raise ValueError(f"FixConfig.method must be one of {_METHODS}, got {self.method!r}")
-        positive = ("search_min_step", "polish_step", "max_iterations", "search_sigmas", "search_max_candidates", "search_beams",
-                    "refine_top", "min_beams", "max_horizontal_sigma", "ambiguity_distance",
-                    "max_range")
+        integers = ("max_iterations", "search_iterations", "search_max_candidates",
+                    "search_beams", "refine_top", "min_beams")
+        for name in integers:
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v <= 0:
+                raise ValueError(f"FixConfig.{name} must be a positive integer, got {v!r}")
+        positive = ("search_min_step", "polish_step", "search_sigmas", "max_horizontal_sigma",
+                    "ambiguity_distance", "max_range")
         for name in positive:
             if not getattr(self, name) > 0:
                 raise ValueError(f"FixConfig.{name} must be > 0, got {getattr(self, name)!r}")
+        if not self.polish_radius >= 0:
+            raise ValueError(f"FixConfig.polish_radius must be >= 0, got {self.polish_radius!r}")
         if self.search_step is not None and not self.search_step > 0:
             raise ValueError(f"FixConfig.search_step must be > 0 or None, got {self.search_step!r}")
         if not 0 < self.cg_rtol < 1:
@@ -303,6 +318,8 @@ class FixConfig:
             raise ValueError("FixConfig.min_cos_incidence must be in [0, 1)")
         if not 0 <= self.max_outlier_fraction < 1:
             raise ValueError("FixConfig.max_outlier_fraction must be in [0, 1)")
+        if not (self.map_sigma >= 0 and math.isfinite(self.map_sigma)):
+            raise ValueError(f"FixConfig.map_sigma must be finite and >= 0, got {self.map_sigma!r}")
         if self.outlier_sigma < 0 or self.ambiguity_loglik < 0:
             raise ValueError("FixConfig.outlier_sigma and ambiguity_loglik must be >= 0")
         if self.beam_loglik_floor >= 0:
@@ -420,7 +437,8 @@ class _Problem:
         return _Eval(ll, grad, info, t, jac, hit)
 
     def loglik_many(self, cands: np.ndarray, rows: np.ndarray, cap: bool,
-                    blur: float = 0.0, profile_z: bool = False):
+                    blur: float = 0.0, profile_z: bool = False,
+                    bmap: BathymetryMap | None = None):
         """Log-likelihood of each candidate position (C, 3) over rays ``rows``, one batch.
 
         Rays that do not hit usably count ``beam_loglik_floor``; with ``cap`` every ray's
@@ -430,7 +448,9 @@ class _Problem:
         ``blur`` this equals ``evaluate(p, active).loglik`` for each candidate.
         With ``profile_z`` the likelihood is profiled over z (first order, see
         :func:`bathy_fix.core.likelihood.lattice_loglik`) and ``(scores, dz)`` is returned.
+        ``bmap`` replaces the map (e.g. a smoothed one for a coarse lattice).
         """
+        bmap = self.map if bmap is None else bmap
         cands = np.ascontiguousarray(cands, dtype=float)
         out = np.empty(cands.shape[0])
         dz = np.zeros(cands.shape[0])
@@ -438,7 +458,7 @@ class _Problem:
                            self.ping.offsets, self.ping.directions, self.ping.ranges,
                            self.scale, self.laplace, self.cfg.beam_loglik_floor, bool(cap),
                            float(blur), self.cfg.min_cos_incidence, self.cfg.max_range,
-                           *self.map.kernel_arrays, out, profile_z, dz)
+                           *bmap.kernel_arrays, out, profile_z, dz)
         self.ray_casts += cands.shape[0] * rows.size
         if self.ping.z is not None:
             ez = float(self.ping.z) - cands[:, 2]
@@ -644,7 +664,9 @@ def _search(prob: _Problem, p0: np.ndarray, cov0: np.ndarray, base: np.ndarray):
         sonar = sonar[np.linspace(0, sonar.size - 1, cfg.search_beams).round().astype(int)]
     rows = np.union1d(sonar, np.flatnonzero(base & (ping.kinds != SONAR)))
     prof = ping.z is None  # a depth measurement pins z; otherwise profile over it
-    scores, dz = prob.loglik_many(cands, rows, cap=True, blur=0.5 * step, profile_z=prof)
+    coarse = prob.map.smoothed(cfg.search_smoothing * step) if cfg.search_smoothing > 0 else None
+    scores, dz = prob.loglik_many(cands, rows, cap=True, blur=0.5 * step, profile_z=prof,
+                                  bmap=coarse)
     if prof:
         cands[:, 2] += dz
     if step <= 1.25 * cfg.search_min_step:
@@ -682,12 +704,14 @@ def _pick_distinct(cands: np.ndarray, scores: np.ndarray, k: int, radius: float)
 # ----------------------------------------------------------------------------- bound
 def fisher_information(bmap: BathymetryMap, ping: Ping, position, noise: str = "gaussian",
                        min_cos_incidence: float = 0.05, max_range: float = 500.0,
-                       rays: np.ndarray | None = None) -> np.ndarray:
+                       rays: np.ndarray | None = None, map_sigma: float = 0.0) -> np.ndarray:
     """Fisher information J (3, 3) of the position at ``position`` (eqs 20-25).
 
     Uses the rays with a measured range that hit the seafloor (not grazing) at ``position``;
     ``rays`` (bool (B,)) restricts them further.  Weights: 1/sigma^2 (Gaussian) or
-    2/sigma^2 (Laplace).  A depth measurement adds 1/z_sigma^2 (x 2 for Laplace) on z.
+    2/sigma^2 (Laplace), with every ray's sigma first widened by ``map_sigma`` in quadrature
+    (as :func:`estimate_fix` does with ``FixConfig.map_sigma``).  A depth measurement adds
+    1/z_sigma^2 (x 2 for Laplace) on z.
     """
     if noise not in _NOISE:
         raise ValueError(f"noise must be one of {_NOISE}, got {noise!r}")
@@ -700,7 +724,7 @@ def fisher_information(bmap: BathymetryMap, ping: Ping, position, noise: str = "
     ok = np.isfinite(h.t) & (h.cos_incidence >= min_cos_incidence)
     ok &= np.isfinite(h.jacobian).all(axis=1)
     factor = 2.0 if noise == "laplace" else 1.0
-    w = factor / ping.sigmas[rows][ok] ** 2
+    w = factor / (ping.sigmas[rows][ok] ** 2 + map_sigma**2)
     J = (h.jacobian[ok] * w[:, None]).T @ h.jacobian[ok]
     if ping.z is not None:
         J[2, 2] += factor / ping.z_sigma**2
@@ -718,7 +742,10 @@ def crlb(bmap: BathymetryMap, ping: Ping, position, noise: str = "gaussian", **k
     """Cramér-Rao lower bound (3, 3) (m^2) of the position at ``position``: ``J^-1``.
 
     Where J is singular (flat seafloor: x, y unobservable) the result is regularised to stay
-    finite with sigmas up to UNOBSERVABLE_SIGMA on the unobservable axes.
+    finite with sigmas up to UNOBSERVABLE_SIGMA on the unobservable axes.  Keyword arguments
+    (``min_cos_incidence``, ``max_range``, ``rays``, ``map_sigma``) go to
+    :func:`fisher_information`; ``Fix.covariance`` equals ``crlb(..., rays=fix.used,
+    map_sigma=config.map_sigma)`` at ``fix.position``.
     """
     return _invert_information(fisher_information(bmap, ping, position, noise, **kwargs))
 
@@ -870,12 +897,15 @@ def estimate_fix(bmap: BathymetryMap, ping: Ping, prior_position, prior_covarian
 
     Returns
     -------
-    Fix.  Bad data never raises: it gives a status.  Programming errors (wrong shapes,
+    Fix.  Its covariance is ``crlb`` of the ping with every sigma widened by
+    ``config.map_sigma``.  Bad data never raises: it gives a status.  Programming errors (wrong shapes,
     non-finite or non-positive-definite prior) raise ValueError.
     """
     t_start = time.perf_counter()
     p0, cov0 = _validate_prior(prior_position, prior_covariance)
     cfg = config
+    if cfg.map_sigma > 0:
+        ping = replace(ping, sigmas=np.sqrt(ping.sigmas**2 + cfg.map_sigma**2))
     prob = _Problem(bmap, ping, cfg)
     nan3 = np.full(3, np.nan)
     B = ping.n_rays
