@@ -215,26 +215,6 @@ class BathymetryMap:
         """Lower-left corners (..., 2) of knot cells (ix, iy), m."""
         return np.stack([self.spline.bx[np.asarray(ix)], self.spline.by[np.asarray(iy)]], -1)
 
-    def smoothed(self, scale: float) -> "BathymetryMap":
-        """This map low-passed with a Gaussian of ``scale`` m (1 sigma), cached per scale.
-
-        Holes stay holes (normalised convolution over valid nodes only).  Used by the fix
-        search to score a coarse lattice on relief whose occlusions and basins are as wide as
-        the lattice step.
-        """
-        cache = self.__dict__.setdefault("_smoothed", {})
-        key = round(float(scale), 3)
-        if key not in cache:
-            finite = np.isfinite(self.z)
-            sig = (key / self.spacing[1], key / self.spacing[0])
-            num = ndimage.gaussian_filter(np.where(finite, self.z, 0.0), sig, mode="nearest")
-            den = ndimage.gaussian_filter(finite.astype(float), sig, mode="nearest")
-            with np.errstate(invalid="ignore", divide="ignore"):
-                zs = np.where(finite, num / den, np.nan)
-            cache[key] = BathymetryMap(self.x, self.y, zs, crs=self.crs,
-                                       source=f"{self.source} smoothed {key} m")
-        return cache[key]
-
     # ------------------------------------------------------------------ ray casting
     def raycast(self, origins, directions, max_range: float | None = None) -> RayHits:
         """Exact first intersection of rays with the spline seafloor (eqs 14-15).

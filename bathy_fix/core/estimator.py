@@ -230,8 +230,6 @@ class FixConfig:
     search_step : lattice spacing (m); None = the finest step, not below
         ``search_min_step``, that keeps the lattice within ``search_max_candidates``
     search_min_step : finest automatic lattice spacing (m)
-    search_smoothing : stage 1 scores the lattice on the map low-passed by a Gaussian of
-        this many lattice steps (1 sigma), so that basins are as wide as the step; 0 = off
     search_max_candidates : the lattice is coarsened to stay below this many candidates
     search_beams : at most this many sonar beams (evenly chosen) score the lattice
     refine_top : number of best, well-separated lattice candidates refined
@@ -270,7 +268,6 @@ class FixConfig:
     search_sigmas: float = 3.0
     search_step: float | None = None
     search_min_step: float = 2.0
-    search_smoothing: float = 0.5
     search_max_candidates: int = 6000
     search_beams: int = 16
     refine_top: int = 8
@@ -437,8 +434,7 @@ class _Problem:
         return _Eval(ll, grad, info, t, jac, hit)
 
     def loglik_many(self, cands: np.ndarray, rows: np.ndarray, cap: bool,
-                    blur: float = 0.0, profile_z: bool = False,
-                    bmap: BathymetryMap | None = None):
+                    blur: float = 0.0, profile_z: bool = False):
         """Log-likelihood of each candidate position (C, 3) over rays ``rows``, one batch.
 
         Rays that do not hit usably count ``beam_loglik_floor``; with ``cap`` every ray's
@@ -448,9 +444,7 @@ class _Problem:
         ``blur`` this equals ``evaluate(p, active).loglik`` for each candidate.
         With ``profile_z`` the likelihood is profiled over z (first order, see
         :func:`bathy_fix.core.likelihood.lattice_loglik`) and ``(scores, dz)`` is returned.
-        ``bmap`` replaces the map (e.g. a smoothed one for a coarse lattice).
         """
-        bmap = self.map if bmap is None else bmap
         cands = np.ascontiguousarray(cands, dtype=float)
         out = np.empty(cands.shape[0])
         dz = np.zeros(cands.shape[0])
@@ -458,7 +452,7 @@ class _Problem:
                            self.ping.offsets, self.ping.directions, self.ping.ranges,
                            self.scale, self.laplace, self.cfg.beam_loglik_floor, bool(cap),
                            float(blur), self.cfg.min_cos_incidence, self.cfg.max_range,
-                           *bmap.kernel_arrays, out, profile_z, dz)
+                           *self.map.kernel_arrays, out, profile_z, dz)
         self.ray_casts += cands.shape[0] * rows.size
         if self.ping.z is not None:
             ez = float(self.ping.z) - cands[:, 2]
@@ -664,9 +658,7 @@ def _search(prob: _Problem, p0: np.ndarray, cov0: np.ndarray, base: np.ndarray):
         sonar = sonar[np.linspace(0, sonar.size - 1, cfg.search_beams).round().astype(int)]
     rows = np.union1d(sonar, np.flatnonzero(base & (ping.kinds != SONAR)))
     prof = ping.z is None  # a depth measurement pins z; otherwise profile over it
-    coarse = prob.map.smoothed(cfg.search_smoothing * step) if cfg.search_smoothing > 0 else None
-    scores, dz = prob.loglik_many(cands, rows, cap=True, blur=0.5 * step, profile_z=prof,
-                                  bmap=coarse)
+    scores, dz = prob.loglik_many(cands, rows, cap=True, blur=0.5 * step, profile_z=prof)
     if prof:
         cands[:, 2] += dz
     if step <= 1.25 * cfg.search_min_step:

@@ -1109,13 +1109,15 @@ def simulate(bmap: BathymetryMap, config: SimConfig, seed: int = 0) -> Simulatio
 
 # =========================================================================== the demo
 def demo_path() -> Path:
-    """The demo mission's track on maps/demo_bay.tif (EPSG:32619).
+    """The demo mission's track on maps/demo_bay.tif (EPSG:32619): 600 m grid-west.
 
-    A straight run grid-east along y = 4597600 from the channel floor (x = 299830: nearly
-    flat, 15 cm roughness: no horizontal fix) up the east channel wall (sloping: fixes
-    constrained across the slope only) onto the rocky shelf (rough: good fixes), 1050 m.
+    A straight run along y = 4597600 from the rocky shelf (x = 300570, rough: good fixes from
+    the first ping, which pull the EKF in from the INS's 15 m initial error) down the east
+    channel wall (sloping: fixes constrained across the slope only; ambiguous along it) onto
+    the channel floor (x = 299970: nearly flat, 15 cm roughness under 4 m of range noise: no
+    usable horizontal fix, the EKF coasts on its corrected dead reckoning).
     """
-    return straight_run((299830.0, 4597600.0), (300880.0, 4597600.0))
+    return straight_run((300570.0, 4597600.0), (299970.0, 4597600.0))
 
 
 def demo_config(duration: float | None = None, **overrides: Any) -> SimConfig:
