@@ -113,3 +113,4 @@ def _raycast_demo(args: argparse.Namespace) -> int:
 
 # Subcommands defined in other modules register themselves when imported.
 from bathy_fix import infomap_cli  # noqa: E402,F401  (bathy_fix infomap)
+from bathy_fix.bag import commands as _bag_commands  # noqa: E402,F401  (simulate, replay)

@@ -1,0 +1,613 @@
+"""Offline replay: run the fix node's per-ping code (and the EKF node's filter) over a rosbag2.
+
+``bathy_fix replay BAG --out OUT`` (:func:`replay`) reads any rosbag2 with the topics of
+DESIGN.md section 5 -- from ``bathy_fix simulate`` or recorded with ``ros2 bag record`` -- and
+feeds its messages in log-time order to exactly what the nodes run:
+
+* :class:`bathy_fix.core.pipeline.FixPipeline` (configured by the ``fix_node`` parameters,
+  :mod:`bathy_fix.params`), each message read by :mod:`bathy_fix.msgconv` and dispatched as
+  ``fix_node``'s callbacks do (frame checks, DVL status, malformed scans rejected and
+  counted);
+* :class:`bathy_fix.core.ekf_runner.EkfRunner` (the ``ekf_node`` parameters,
+  :mod:`bathy_fix.ekf_params`), fed the INS odometry (:mod:`bathy_fix.ekf_msgconv`) and every
+  ok fix at its ping stamp.
+
+Outputs in OUT: ``bag/`` (every input topic copied, plus ``/bathy_fix/fix``
+PoseWithCovarianceStamped and ``/odometry/filtered`` Odometry; same storage as the input),
+``summary.json`` (:func:`bathy_fix.bag.summary.summarize`) and ``report.png``
+(:mod:`bathy_fix.bag.report`).  Whatever could be processed is written even when reading
+stops early (a truncated bag) or is interrupted.
+
+Parallel replay (``jobs > 1``): pings are independent given the INS / DVL / IMU streams, so
+worker processes (spawned) each read the bag, feed every INS / DVL / IMU message to their own
+FixPipeline and process every ``jobs``-th ping; the main process then makes the sequential
+pass (bag copy, EKF, outputs) with those outcomes.  Ping-stamp order checks are replicated so
+that the outcomes equal those of a single pipeline.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import multiprocessing as mp
+import os
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from .. import ekf_msgconv, msgconv
+from ..errors import BagError, BathyFixError
+from . import messages as m
+from .reader import BagReader, RawMessage
+from .writer import BagWriter, sensor_qos
+
+__all__ = ["ReplayData", "ReplayOptions", "replay", "required_topics"]
+
+SCAN, POINTS, ODOM, RANGE, IMU = (m.LASER_SCAN, "sensor_msgs/msg/PointCloud2", m.ODOMETRY,
+                                  m.RANGE, m.IMU)
+
+
+@dataclass
+class ReplayOptions:
+    """How to replay.
+
+    Attributes
+    ----------
+    params : FixNodeParams (``bathy_fix.params``); None = defaults
+    ekf_params : EkfNodeParams (``bathy_fix.ekf_params``); None = defaults
+    ekf : run the EKF and write /odometry/filtered
+    truth_topic : ground-truth nav_msgs/Odometry (simulated bags); '' = none
+    bmap : a BathymetryMap to use instead of loading ``params.map_path``
+    jobs : worker processes for the pings (1 = in process)
+    progress : tqdm progress bar on stderr
+    write_bag, write_report : produce OUT/bag and OUT/report.png
+    storage : output bag storage ("mcap" / "sqlite3"); None = as the input
+    """
+
+    params: Any = None
+    ekf_params: Any = None
+    ekf: bool = True
+    truth_topic: str = "/ground_truth/odom"
+    bmap: Any = None
+    jobs: int = 1
+    progress: bool = True
+    write_bag: bool = True
+    write_report: bool = True
+    storage: str | None = None
+
+
+@dataclass
+class ReplayData:
+    """Everything a replay produced, for the summary and the report (arrays in SI units).
+
+    Attributes
+    ----------
+    outcomes : list of PingOutcome, in bag order
+    ins : (N, 1 + 3 + 2) t, position, horizontal variances (x, y) of the INS
+    truth : (M, 4) t, position of the ground truth (empty without truth)
+    ekf : (K, 1 + 3 + 9) t, position, position covariance (row-major) of the EKF outputs
+    ekf_diagnostics : dict or None, :meth:`EkfRunner.diagnostics`
+    pipeline_counters : dict, :meth:`FixPipeline.counters` (merged over workers)
+    messages : Counter topic -> messages read
+    stamp_backwards : Counter topic -> header stamps older than the previous on that topic
+    bad_messages : Counter role -> messages that did not convert
+    warnings : list of str
+    truncated : str or None
+    wall : dict stage -> seconds
+    bag_span : (start, end) s of the log times read
+    """
+
+    outcomes: list = field(default_factory=list)
+    ins: np.ndarray = field(default_factory=lambda: np.zeros((0, 6)))
+    truth: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))
+    ekf: np.ndarray = field(default_factory=lambda: np.zeros((0, 13)))
+    ekf_diagnostics: dict | None = None
+    pipeline_counters: dict = field(default_factory=dict)
+    messages: Counter = field(default_factory=Counter)
+    stamp_backwards: Counter = field(default_factory=Counter)
+    bad_messages: Counter = field(default_factory=Counter)
+    warnings: list = field(default_factory=list)
+    truncated: str | None = None
+    wall: dict = field(default_factory=dict)
+    bag_span: tuple = (math.nan, math.nan)
+    bag_path: str = ""
+    map_source: str = ""
+    map_bounds: tuple = ()
+    params: Any = None
+    jobs: int = 1
+
+
+# ----------------------------------------------------------------------------- topics
+def required_topics(params, truth_topic: str = "") -> dict[str, tuple[str, str, bool]]:
+    """role -> (topic, message type, required) for a replay with ``params``."""
+    roles: dict[str, tuple[str, str, bool]] = {}
+    if params.sonar_input == "points":
+        roles["sonar"] = (params.points_topic, POINTS, True)
+    else:
+        roles["sonar"] = (params.scan_topic, SCAN, True)
+    roles["ins"] = (params.ins_topic, ODOM, True)
+    roles["dvl"] = (params.dvl_topic, RANGE, bool(params.require_dvl))
+    if params.imu_topic:
+        roles["imu"] = (params.imu_topic, IMU, True)
+    if truth_topic:
+        roles["truth"] = (truth_topic, ODOM, False)
+    return roles
+
+
+def _check_topics(reader: BagReader, roles: dict[str, tuple[str, str, bool]]) -> list[str]:
+    """Raise BagError for missing required topics or wrong types; warnings for the rest."""
+    missing, wrong, notes = [], [], []
+    for role, (topic, mtype, req) in roles.items():
+        t = reader.topics.get(topic)
+        if t is None:
+            if req:
+                missing.append(f"{topic} ({mtype}, {role})")
+            elif role != "truth":
+                notes.append(f"optional topic {topic} ({role}) is not in the bag")
+            continue
+        if t.msgtype != mtype:
+            wrong.append(f"{topic} has type {t.msgtype}, the {role} input needs {mtype}")
+        elif t.count == 0:
+            (missing if req else notes).append(f"{topic} ({mtype}, {role}) has no messages")
+    if missing or wrong:
+        parts = []
+        if missing:
+            parts.append("missing topics: " + "; ".join(missing))
+        if wrong:
+            parts.append("unsupported message types: " + "; ".join(wrong))
+        raise BagError(f"{reader.path}: cannot replay: {'. '.join(parts)}. The bag has: "
+                       f"{reader.describe_topics()}. Topic names are fix_node parameters "
+                       "(scan_topic, ins_topic, dvl_topic, imu_topic): set them with --params")
+    return notes
+
+
+# ----------------------------------------------------------------------------- feeding
+class _Feeder:
+    """Message dispatch as fix_node's callbacks do it (see bathy_fix.ros.fix_node)."""
+
+    def __init__(self, pipe, params, roles, data: ReplayData) -> None:
+        self.pipe, self.p, self.data = pipe, params, data
+        self.topic_role = {t: r for r, (t, _, _) in roles.items()}
+        self.frame_mismatch: Counter = Counter()
+
+    def _frame_ok(self, kind: str, got: str, expected: str) -> bool:
+        if not expected or got == expected:
+            return True
+        self.frame_mismatch[kind] += 1
+        return not self.p.strict_frames
+
+    def ins(self, msg) -> Any:
+        od = msgconv.odom_to_arrays(msg)
+        if od.frame_id != self.p.map_frame:
+            self.data.bad_messages["ins_wrong_frame"] += 1
+            return None
+        self._frame_ok("ins_child", od.child_frame_id, self.p.base_frame_id)
+        self.pipe.add_ins(od.t, od.position, od.orientation, od.pose_covariance)
+        return od
+
+    def dvl(self, msg) -> None:
+        rg = msgconv.range_to_altitude(msg)
+        if not self._frame_ok("dvl", rg.frame_id, self.p.dvl_frame_id):
+            return
+        if rg.status != "ok":
+            self.data.bad_messages[f"dvl_{rg.status}"] += 1
+            return
+        self.pipe.add_dvl(rg.t, rg.altitude)
+
+    def imu(self, msg) -> None:
+        im = msgconv.imu_to_quat(msg)
+        if not self._frame_ok("imu", im.frame_id, self.p.base_frame_id):
+            return
+        if not im.has_orientation:
+            self.data.bad_messages["imu_no_orientation"] += 1
+            return
+        self.pipe.add_imu(im.t, im.orientation, im.orientation_covariance)
+
+    @staticmethod
+    def sonar_arrays(msg, kind: str) -> tuple[float, str, tuple]:
+        """(t, frame, payload) of a sonar message; raises MessageError when malformed."""
+        if kind == "scan":
+            a = msgconv.scan_to_arrays(msg)
+            return a.t, a.frame_id, (a.ranges, a.angles)
+        a = msgconv.pointcloud_to_points(msg)
+        return a.t, a.frame_id, (a.points,)
+
+    def reaches_pipeline(self, frame: str) -> bool:
+        """False when strict_frames drops a ping of this frame before the pipeline."""
+        return not (self.p.strict_frames and self.p.sonar_frame_id
+                    and frame != self.p.sonar_frame_id)
+
+    def sonar(self, msg, kind: str, arrays: tuple | None = None):
+        """PingOutcome of one sonar message (as fix_node's sonar callbacks)."""
+        if arrays is None:
+            try:
+                arrays = self.sonar_arrays(msg, kind)
+            except msgconv.MessageError as exc:
+                try:
+                    t = msgconv.stamp_to_sec(msg.header)
+                except (BathyFixError, ValueError, AttributeError):
+                    t = math.nan
+                return self.pipe.reject(t, "bad_message", str(exc))
+        t, frame, payload = arrays
+        if not self._frame_ok("sonar", frame, self.p.sonar_frame_id):
+            return self.pipe.reject(t, "wrong_frame", f"sonar frame {frame!r} is not "
+                                    f"{self.p.sonar_frame_id!r} (strict_frames)")
+        if kind == "scan":
+            return self.pipe.process_scan(t, *payload)
+        return self.pipe.process_points(t, *payload)
+
+
+def _make_pipeline(bmap, params):
+    from ..core.pipeline import FixPipeline
+
+    return FixPipeline(bmap, params.pipeline_config())
+
+
+# ----------------------------------------------------------------------------- workers
+_WORK: dict[str, Any] = {}
+
+
+def _init_worker(bag, params, roles, jobs, bmap, counter) -> None:
+    """Pool initializer (spawned processes: nothing is inherited but these arguments)."""
+    try:  # share the cores among the workers instead of oversubscribing them
+        import numba
+
+        numba.set_num_threads(max(1, numba.config.NUMBA_NUM_THREADS // jobs))
+    except (ImportError, ValueError):  # pragma: no cover
+        pass
+    _WORK.update(bag=bag, params=params, roles=roles, jobs=jobs, bmap=bmap, counter=counter)
+
+
+def _worker(w: int) -> tuple[list, dict]:
+    """Process the pings k with k % jobs == w; returns ([(k, outcome)], pipeline counters)."""
+    bag, params, roles, jobs, bmap, counter = (_WORK[k] for k in (
+        "bag", "params", "roles", "jobs", "bmap", "counter"))
+    data = ReplayData()
+    pipe = _make_pipeline(bmap, params)
+    feed = _Feeder(pipe, params, roles, data)
+    sonar_topic = roles["sonar"][0]
+    kind = "points" if params.sonar_input == "points" else "scan"
+    want = {roles[r][0] for r in ("sonar", "ins", "dvl", "imu") if r in roles}
+    out: list = []
+    k = -1
+    running = -math.inf
+    with BagReader(bag) as reader:
+        for raw in reader.messages(want):
+            role = feed.topic_role.get(raw.topic)
+            if raw.topic == sonar_topic:
+                k += 1
+            try:
+                msg = BagReader.deserialize(raw.data, raw.msgtype)
+                m.stamp_ns(msg.header.stamp)
+            except Exception:  # noqa: BLE001 - the main pass records undecodable messages
+                continue
+            try:
+                if raw.topic == sonar_topic:
+                    try:
+                        arrays = feed.sonar_arrays(msg, kind)
+                    except msgconv.MessageError:
+                        arrays = None
+                    t = arrays[0] if arrays is not None else math.nan
+                    # stamps that the single pipeline would have remembered (passed the
+                    # conversion and the frame gate, finite)
+                    counts = (arrays is not None and math.isfinite(t)
+                              and feed.reaches_pipeline(arrays[1]))
+                    if k % jobs == w:
+                        last = pipe.last_ping_stamp
+                        if counts and t <= running and (last is None or t > last):
+                            why = "duplicate_stamp" if t == running else "stamp_backwards"
+                            o = pipe.reject(t, why, f"ping stamp {t:.6f} s is not after the "
+                                            f"previous ping's ({running:.6f} s)")
+                        else:
+                            o = feed.sonar(msg, kind, arrays)
+                        out.append((k, o))
+                        with counter.get_lock():
+                            counter.value += 1
+                    if counts:
+                        running = max(running, t)
+                elif role == "ins":
+                    feed.ins(msg)
+                elif role == "dvl":
+                    feed.dvl(msg)
+                elif role == "imu":
+                    feed.imu(msg)
+            except (BathyFixError, ValueError):
+                continue  # counted by the main pass
+    return out, pipe.counters()
+
+
+def _parallel_outcomes(bag: Path, params, roles, jobs: int, bmap, progress, n_pings) -> tuple:
+    # spawn, not fork: a forked child of a process that has run numba / threads can deadlock
+    ctx = mp.get_context("spawn")
+    counter = ctx.Value("i", 0)
+    bar = _bar(progress, n_pings, "ping")
+    try:
+        with ctx.Pool(jobs, initializer=_init_worker,
+                      initargs=(str(bag), params, roles, jobs, bmap, counter)) as pool:
+            res = pool.map_async(_worker, range(jobs))
+            last = 0
+            while not res.ready():
+                res.wait(0.25)
+                if bar is not None:
+                    v = counter.value
+                    bar.update(v - last)
+                    last = v
+            results = res.get()
+        if bar is not None:
+            bar.update(counter.value - last)
+    finally:
+        if bar is not None:
+            bar.close()
+    outcomes: dict[int, Any] = {}
+    counters = {"outcomes": Counter(), "statuses": Counter()}
+    for out, c in results:
+        outcomes.update(dict(out))
+        counters["outcomes"].update(c["outcomes"])
+        counters["statuses"].update(c["statuses"])
+    counters["outcomes"] = dict(counters["outcomes"])
+    counters["statuses"] = dict(counters["statuses"])
+    return outcomes, counters
+
+
+def _bar(progress, total, unit):
+    if not progress:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=total, unit=unit, desc="replay", dynamic_ncols=True, mininterval=0.5,
+                smoothing=0.1)
+
+
+# ----------------------------------------------------------------------------- replay
+def _load_params(options: ReplayOptions):
+    from .. import ekf_params as ep
+    from .. import params as fp
+
+    p = options.params if options.params is not None else fp.validate({})
+    e = options.ekf_params if options.ekf_params is not None else ep.validate({})
+    return p, e
+
+
+def _fix_msg(out, stamp_ns: int, frame: str):
+    pos = np.asarray(out.fix.position, dtype=float)
+    cov = out.covariance6()
+    q = np.asarray(out.attitude, dtype=float)
+    if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(cov)) and q.shape == (4,)
+            and np.all(np.isfinite(q)) and np.linalg.norm(q) > 0):
+        return None
+    return m.pose_cov_stamped_msg(stamp_ns, frame, pos, q / np.linalg.norm(q), cov)
+
+
+def _odom_msg(state, frame: str, child: str):
+    ns = int(round(state.t * 1e9))
+    return m.odometry_msg(ns, frame, child, state.position, state.orientation,
+                          state.pose_covariance, state.velocity_body,
+                          state.angular_velocity_body, state.twist_covariance)
+
+
+def replay(bag: str | os.PathLike, out: str | os.PathLike,
+           options: ReplayOptions | None = None) -> ReplayData:
+    """Replay ``bag`` into ``out`` (see the module docstring).
+
+    Returns
+    -------
+    ReplayData (also summarised in ``out/summary.json``).
+
+    Raises
+    ------
+    BagError
+        ``bag`` is not a rosbag2, lacks a required topic or has a wrong message type on one
+        (the message names what is missing and what the bag has); ``out/bag`` exists.
+    MapError, ConfigError
+        The map does not load; a parameter is invalid.
+    """
+    from . import summary as summ
+
+    opts = options or ReplayOptions()
+    params, ekf_params = _load_params(opts)
+    bag = Path(bag)
+    out = Path(out)
+    data = ReplayData(bag_path=str(bag), params=params, jobs=max(1, int(opts.jobs)))
+    t_all = time.perf_counter()
+    bmap = None
+    reader = BagReader(bag)
+    try:
+        roles = required_topics(params, opts.truth_topic)
+        data.warnings += _check_topics(reader, roles)
+        if reader.truncated:
+            data.warnings.append(reader.truncated)
+        out.mkdir(parents=True, exist_ok=True)
+        if opts.write_bag and (out / "bag").exists():
+            raise BagError(f"{out / 'bag'} exists already: remove it or choose another --out")
+        t0 = time.perf_counter()
+        bmap = opts.bmap if opts.bmap is not None else params.load_map()
+        data.map_source, data.map_bounds = str(bmap.source), tuple(bmap.bounds)
+        data.wall["map_load"] = time.perf_counter() - t0
+        _run(reader, bag, out, opts, params, ekf_params, roles, bmap, data)
+    finally:
+        data.truncated = reader.truncated
+        reader.close()
+        data.wall["total"] = time.perf_counter() - t_all
+    _coverage_warning(data)
+    s = summ.summarize(data, bmap)
+    (out / "summary.json").write_text(json.dumps(s, indent=2, allow_nan=False) + "\n")
+    if opts.write_report:
+        t0 = time.perf_counter()
+        from .report import write_report
+
+        try:
+            write_report(data, bmap, out / "report.png", params)
+        except Exception as exc:  # noqa: BLE001 - the report must not lose the replay
+            data.warnings.append(f"report.png could not be drawn: {type(exc).__name__}: {exc}")
+        data.wall["report"] = time.perf_counter() - t0
+    return data
+
+
+def _coverage_warning(data: ReplayData) -> None:
+    n_off = sum(1 for o in data.outcomes if o.status == "off_map")
+    if not n_off:
+        return
+    b = data.map_bounds
+    ins = data.ins
+    track = (f"; the INS track spans x {ins[:, 1].min():.0f}..{ins[:, 1].max():.0f}, "
+             f"y {ins[:, 2].min():.0f}..{ins[:, 2].max():.0f}" if ins.shape[0] else "")
+    data.warnings.append(f"the map does not cover the track: {n_off} of {len(data.outcomes)} "
+                         f"pings have the INS position off the map (map x {b[0]:.0f}..{b[2]:.0f},"
+                         f" y {b[1]:.0f}..{b[3]:.0f}{track})")
+
+
+def _run(reader: BagReader, bag: Path, out: Path, opts: ReplayOptions, params, ekf_params,
+         roles, bmap, data: ReplayData) -> None:
+    from ..core.ekf_runner import EkfRunner, FixSample
+
+    jobs = data.jobs
+    sonar_topic = roles["sonar"][0]
+    n_pings = reader.topics[sonar_topic].count
+    precomputed = counters = None
+    if jobs > 1:
+        t0 = time.perf_counter()
+        precomputed, counters = _parallel_outcomes(bag, params, roles, jobs, bmap,
+                                                   opts.progress, n_pings)
+        data.wall["pings_parallel"] = time.perf_counter() - t0
+    pipe = _make_pipeline(bmap, params)
+    feed = _Feeder(pipe, params, roles, data)
+    runner = EkfRunner(ekf_params.runner_config()) if opts.ekf else None
+    kind = "points" if params.sonar_input == "points" else "scan"
+    writer = None
+    fix_topic, odom_topic = params.fix_topic, ekf_params.odom_topic
+    map_frame, base_frame = params.map_frame, ekf_params.base_frame_id
+    if opts.write_bag:
+        writer = BagWriter(out / "bag", opts.storage or reader.storage)
+        writer.open()
+        for t in reader.topics.values():
+            if t.name in (fix_topic, odom_topic):
+                data.warnings.append(f"input topic {t.name} is replaced by the replay's output")
+                continue
+            if t.msgtype in m.typestore().types:
+                writer.add_topic(t.name, t.msgtype)
+            elif t.msgdef and t.rihs01:
+                writer.add_topic(t.name, t.msgtype, msgdef=t.msgdef, rihs01=t.rihs01)
+            else:
+                data.warnings.append(f"input topic {t.name} ({t.msgtype}) not copied: type "
+                                     "unknown to the Jazzy typestore")
+        writer.add_topic(fix_topic, m.POSE_COV_STAMPED, qos=sensor_qos(reliable=True))
+        if runner is not None:
+            writer.add_topic(odom_topic, m.ODOMETRY, qos=sensor_qos(reliable=True))
+    copied = set(writer.counts) if writer is not None else set()
+    ins_rows, truth_rows, ekf_rows = [], [], []
+    last_stamp: dict[str, int] = {}
+    span = [None, None]
+    bar = _bar(opts.progress and jobs == 1, n_pings, "ping")
+    k = -1
+    t_loop = time.perf_counter()
+    t_pipe = 0.0
+    t_ekf = 0.0
+    try:
+        for raw in reader.messages():
+            data.messages[raw.topic] += 1
+            span[0] = raw.log_ns if span[0] is None else span[0]
+            span[1] = raw.log_ns
+            if writer is not None and raw.topic in copied:
+                writer.write_raw(raw.topic, raw.log_ns, raw.data)
+            role = feed.topic_role.get(raw.topic)
+            if role is None:
+                continue
+            try:
+                msg = BagReader.deserialize(raw.data, raw.msgtype)
+                ns = m.stamp_ns(msg.header.stamp)
+            except Exception as exc:  # noqa: BLE001 - a corrupt message is data, not a crash
+                data.bad_messages[f"{role}_undecodable"] += 1
+                if role == "sonar":
+                    k += 1
+                    o = pipe.reject(math.nan, "bad_message", f"undecodable message: {exc}")
+                    data.outcomes.append(o)
+                continue
+            prev = last_stamp.get(raw.topic)
+            if prev is not None and ns < prev:
+                data.stamp_backwards[raw.topic] += 1
+            last_stamp[raw.topic] = ns if prev is None else max(prev, ns)
+            try:
+                if role == "sonar":
+                    k += 1
+                    if precomputed is not None:
+                        o = precomputed.get(k)
+                        if o is None:
+                            o = pipe.reject(ns * 1e-9, "bad_message", "ping lost by a worker")
+                    else:
+                        t0 = time.perf_counter()
+                        o = feed.sonar(msg, kind)
+                        t_pipe += time.perf_counter() - t0
+                    data.outcomes.append(o)
+                    if bar is not None:
+                        bar.update(1)
+                    if o.ok:
+                        fm = _fix_msg(o, ns, map_frame)
+                        if fm is not None:
+                            if writer is not None:
+                                writer.write(fix_topic, raw.log_ns, fm)
+                            if runner is not None:
+                                t0 = time.perf_counter()
+                                runner.add_fix(FixSample(o.stamp, o.fix.position,
+                                                         o.fix.covariance))
+                                t_ekf += time.perf_counter() - t0
+                elif role == "ins":
+                    od = feed.ins(msg)
+                    if od is None:
+                        continue
+                    pc = od.pose_covariance
+                    ins_rows.append((od.t, *od.position, pc[0, 0], pc[1, 1]))
+                    if runner is not None:
+                        t0 = time.perf_counter()
+                        s = ekf_msgconv.ins_from_odom(msg, ekf_params.map_frame)
+                        if not isinstance(s, str):
+                            for st in runner.add_ins(s):
+                                ekf_rows.append((st.t, *st.position,
+                                                 *st.pose_covariance[:3, :3].reshape(-1)))
+                                if writer is not None:
+                                    writer.write(odom_topic, max(raw.log_ns,
+                                                                 int(round(st.t * 1e9))),
+                                                 _odom_msg(st, map_frame, base_frame))
+                        t_ekf += time.perf_counter() - t0
+                elif role == "truth":
+                    od = msgconv.odom_to_arrays(msg)
+                    truth_rows.append((od.t, *od.position))
+                elif role == "dvl":
+                    feed.dvl(msg)
+                elif role == "imu":
+                    feed.imu(msg)
+            except (BathyFixError, ValueError) as exc:
+                data.bad_messages[f"{role}_bad_message"] += 1
+                if len(data.warnings) < 50:
+                    data.warnings.append(f"{raw.topic} message at {ns * 1e-9:.3f} s: {exc}")
+    except KeyboardInterrupt:
+        data.warnings.append("interrupted: outputs hold what was processed")
+    finally:
+        if bar is not None:
+            bar.close()
+        if writer is not None:
+            writer.close()
+        data.wall["loop"] = time.perf_counter() - t_loop
+        data.wall["pipeline"] = t_pipe
+        data.wall["ekf"] = t_ekf
+        data.ins = np.array(ins_rows, dtype=float).reshape(-1, 6)
+        data.truth = np.array(truth_rows, dtype=float).reshape(-1, 4)
+        data.ekf = np.array(ekf_rows, dtype=float).reshape(-1, 13)
+        data.ekf_diagnostics = runner.diagnostics() if runner is not None else None
+        data.pipeline_counters = pipe.counters()
+        if counters is not None:  # ping outcomes come from the workers
+            data.pipeline_counters.update(outcomes=counters["outcomes"],
+                                          statuses=counters["statuses"])
+        if feed.frame_mismatch:
+            data.warnings.append("frame ids differ from the parameters (used anyway unless "
+                                 "strict_frames): " + ", ".join(
+                                     f"{k} x{v}" for k, v in feed.frame_mismatch.items()))
+        for topic, n in data.stamp_backwards.items():
+            data.warnings.append(f"{topic}: {n} message(s) stamped earlier than the previous "
+                                 "one (out of order; the pipeline rejects such pings and INS "
+                                 "samples and counts them)")
+        if span[0] is not None:
+            data.bag_span = (span[0] * 1e-9, span[1] * 1e-9)
