@@ -305,7 +305,8 @@ def waypoint_path(points: Sequence[Sequence[float]], turn_radius: float) -> Path
 
 def lawnmower(origin: Sequence[float], bearing_deg: float, leg_length: float,
               spacing: float, n_legs: int, first_turn: str = "right") -> Path:
-    """A lawnmower survey: ``n_legs`` parallel legs joined by semicircular turns.
+    """A lawnmower survey: ``n_legs`` parallel legs of ``leg_length`` joined by semicircular
+    turns (outside the legs), turning alternately right and left.
 
     Parameters
     ----------
@@ -324,18 +325,18 @@ def lawnmower(origin: Sequence[float], bearing_deg: float, leg_length: float,
     if first_turn not in ("right", "left"):
         raise ValueError(f"first_turn must be 'right' or 'left', got {first_turn!r}")
     b = math.radians(float(bearing_deg))
-    along = np.array([math.sin(b), math.cos(b)])
-    side = np.array([math.cos(b), -math.sin(b)])  # to the right of the first leg
-    if first_turn == "left":
-        side = -side
-    if n_legs == 1:
-        return straight_run((x0, y0), np.array([x0, y0]) + L * along)
-    pts = []
+    turn = 1.0 if first_turn == "right" else -1.0      # curvature sign of the first turn
+    R = S / 2.0
+    segs: list[Segment] = []
+    x, y, brg = x0, y0, b
     for k in range(int(n_legs)):
-        a = np.array([x0, y0]) + k * S * side
-        ends = (a, a + L * along) if k % 2 == 0 else (a + L * along, a)
-        pts.extend(ends)
-    return waypoint_path(pts, S / 2.0)
+        segs.append(Line(x, y, brg, L))
+        x, y, brg = segs[-1].end
+        if k < n_legs - 1:
+            segs.append(Arc(x, y, brg, turn / R, math.pi * R))
+            x, y, brg = segs[-1].end
+            turn = -turn
+    return Path(segs)
 
 
 def map_lawnmower(bmap: BathymetryMap, duration: float, speed: float = 1.5,
