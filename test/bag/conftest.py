@@ -1,0 +1,36 @@
+"""Shared fixtures of the bag tests: the demo map, a short simulated mission, its bags."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from bathy_fix.bag.writer import write_simulation
+from bathy_fix.core import sim
+from bathy_fix.core.bathymetry import BathymetryMap
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture(scope="session")
+def demo_map() -> BathymetryMap:
+    return BathymetryMap.from_file(ROOT / "maps" / "demo_bay.tif")
+
+
+@pytest.fixture(scope="session")
+def short_sim(demo_map) -> sim.Simulation:
+    """25 s over the rough shelf of the demo map (good fixes), INS 15 m off, 2 Hz pings."""
+    path = sim.straight_run((300480.0, 4597600.0), (300700.0, 4597600.0))
+    return sim.simulate(demo_map, sim.SimConfig(path=path, duration=25.0), seed=4)
+
+
+@pytest.fixture(scope="session")
+def sim_bags(short_sim, tmp_path_factory) -> dict[str, Path]:
+    """The short mission written as MCAP and as sqlite3."""
+    root = tmp_path_factory.mktemp("bags")
+    out = {}
+    for storage in ("mcap", "sqlite3"):
+        out[storage] = root / f"short_{storage}"
+        write_simulation(short_sim, out[storage], storage=storage)
+    return out

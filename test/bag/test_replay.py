@@ -1,0 +1,221 @@
+"""simulate -> replay round trips, replay outputs, and replay of bad bags."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+from rosbags.rosbag2 import Reader
+from rosbags.typesys import Stores, get_typestore
+
+from bathy_fix.bag.reader import BagReader
+from bathy_fix.bag.replay import ReplayOptions, replay
+from bathy_fix.bag.writer import BagWriter, write_simulation
+from bathy_fix.cli import main
+from bathy_fix.core import sim, terrain
+from bathy_fix.core.bathymetry import BathymetryMap
+from bathy_fix.errors import BagError
+
+TS = get_typestore(Stores.ROS2_JAZZY)
+
+
+@pytest.fixture(scope="module")
+def replayed(sim_bags, demo_map, tmp_path_factory):
+    """The short mission replayed: MCAP in process (with report), sqlite3 with 2 workers."""
+    root = tmp_path_factory.mktemp("replay")
+    a = replay(sim_bags["mcap"], root / "mcap",
+               ReplayOptions(bmap=demo_map, jobs=1, progress=False))
+    b = replay(sim_bags["sqlite3"], root / "sqlite3",
+               ReplayOptions(bmap=demo_map, jobs=2, progress=False, write_report=False))
+    return {"mcap": (root / "mcap", a), "sqlite3": (root / "sqlite3", b)}
+
+
+def test_round_trip_fixes_consistent_with_their_covariance(replayed):
+    out, data = replayed["mcap"]
+    s = json.loads((out / "summary.json").read_text())
+    p = s["pings"]
+    assert p["total"] == 50
+    assert p["ok"] >= 0.7 * p["total"], p
+    f = s["fixes"]
+    assert f["horizontal_error_m"]["median"] < 1.5
+    assert f["vertical_error_m"]["median"] < 0.5
+    # consistency: horizontal NEES near its chi-square(2) value, few outside the 99.9 % gate
+    assert 0.5 < f["nees_horizontal"]["median"] < 3.0, f["nees_horizontal"]
+    assert f["nees_horizontal"]["fraction_outside_99_9"] <= 0.1
+    assert f["crlb_sigma_h_m"]["median"] < 1.5
+    # the EKF pulls in from the INS's 15 m initial error and stays there
+    assert s["ins"]["horizontal_error_m"]["final"] > 12.0
+    assert s["ekf"]["horizontal_error_m"]["final"] < 2.0
+    assert s["ekf"]["fixes_accepted"] >= 0.8 * p["ok"]
+    assert s["truncated"] is None
+    assert s["timing"]["per_fix_ms"]["n"] == p["total"]
+    assert (out / "report.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_storage_and_workers_do_not_change_the_outcomes(replayed):
+    a = replayed["mcap"][1].outcomes
+    b = replayed["sqlite3"][1].outcomes
+    assert len(a) == len(b) == 50
+    for x, y in zip(a, b):
+        assert (x.stamp, x.status, x.reason) == (y.stamp, y.status, y.reason)
+        if x.fix is not None:
+            np.testing.assert_array_equal(x.fix.position, y.fix.position)
+            np.testing.assert_array_equal(x.fix.covariance, y.fix.covariance)
+
+
+@pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
+def test_output_bag_types_and_stamps(replayed, sim_bags, storage):
+    out, data = replayed[storage]
+    ok = [o for o in data.outcomes if o.ok]
+    scans = {}
+    with Reader(sim_bags[storage]) as r:
+        inputs = {c.topic: c.msgcount for c in r.connections}
+        for c, ns, raw in r.messages([x for x in r.connections if x.topic == "/sonar/scan"]):
+            scans[ns] = TS.deserialize_cdr(raw, c.msgtype).header.stamp
+    with Reader(out / "bag") as r:
+        types = {c.topic: c.msgtype for c in r.connections}
+        assert types["/bathy_fix/fix"] == "geometry_msgs/msg/PoseWithCovarianceStamped"
+        assert types["/odometry/filtered"] == "nav_msgs/msg/Odometry"
+        counts = {c.topic: c.msgcount for c in r.connections}
+        for t, n in inputs.items():
+            assert counts[t] == n                                   # inputs copied
+        assert counts["/bathy_fix/fix"] == len(ok)
+        fixes, odo = [], []
+        for c, ns, raw in r.messages():
+            if c.topic == "/bathy_fix/fix":
+                fixes.append((ns, TS.deserialize_cdr(raw, c.msgtype)))
+            elif c.topic == "/odometry/filtered":
+                odo.append(TS.deserialize_cdr(raw, c.msgtype))
+    for (ns, msg), o in zip(fixes, ok):
+        st = msg.header.stamp
+        assert (st.sec, st.nanosec) == (scans[ns].sec, scans[ns].nanosec)   # the ping stamp
+        assert st.sec + st.nanosec * 1e-9 == pytest.approx(o.stamp, abs=1e-6)
+        assert msg.header.frame_id == "map"
+        np.testing.assert_allclose([msg.pose.pose.position.x, msg.pose.pose.position.y,
+                                    msg.pose.pose.position.z], o.fix.position)
+        cov = np.asarray(msg.pose.covariance).reshape(6, 6)
+        np.testing.assert_allclose(cov[:3, :3], o.fix.covariance)
+        assert np.all(np.isfinite(cov))
+    t = np.array([m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for m in odo])
+    assert len(odo) >= 10 * 24
+    assert np.all(np.diff(t) > 0)
+    np.testing.assert_allclose(np.round(t * 10) / 10, t, atol=1e-6)       # the 10 Hz grid
+    assert {m.header.frame_id for m in odo} == {"map"}
+    assert {m.child_frame_id for m in odo} == {"base_link"}
+
+
+def test_missing_topic_says_which_and_what_was_found(short_sim, demo_map, tmp_path):
+    bag = tmp_path / "nodvl"
+    write_simulation(short_sim, bag, topics={"dvl": None})
+    with pytest.raises(BagError) as exc:
+        replay(bag, tmp_path / "out", ReplayOptions(bmap=demo_map, progress=False))
+    msg = str(exc.value)
+    assert "missing topics: /dvl/altitude (sensor_msgs/msg/Range" in msg
+    assert "/sonar/scan (sensor_msgs/msg/LaserScan, 50 msgs)" in msg
+    assert "require_dvl" in msg or "--params" in msg
+
+
+def test_unknown_message_type_on_a_configured_topic(short_sim, demo_map, tmp_path):
+    bag = tmp_path / "wrongtype"
+    write_simulation(short_sim, bag, topics={"ins": None, "depth": "/ins/odom"})
+    with pytest.raises(BagError, match="/ins/odom has type geometry_msgs/msg/"
+                                       "PoseWithCovarianceStamped, the ins input needs "
+                                       "nav_msgs/msg/Odometry"):
+        replay(bag, tmp_path / "out", ReplayOptions(bmap=demo_map, progress=False))
+
+
+def test_truncated_bag_writes_what_could_be_processed(sim_bags, demo_map, tmp_path):
+    bad = tmp_path / "cut"
+    shutil.copytree(sim_bags["sqlite3"], bad)
+    db = next(bad.glob("*.db3"))
+    db.write_bytes(db.read_bytes()[: db.stat().st_size // 2])
+    data = replay(bad, tmp_path / "out", ReplayOptions(bmap=demo_map, progress=False,
+                                                       write_report=False))
+    s = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert s["truncated"] and "truncated" in s["truncated"]
+    assert 5 < s["pings"]["total"] < 40
+    assert s["pings"]["ok"] > 0
+    with Reader(tmp_path / "out" / "bag") as r:       # a complete, readable output bag
+        counts = {c.topic: c.msgcount for c in r.connections}
+    assert counts["/bathy_fix/fix"] == s["pings"]["ok"] == len([o for o in data.outcomes
+                                                               if o.ok])
+
+
+def test_out_of_order_messages_are_counted_not_fatal(sim_bags, demo_map, tmp_path):
+    src = sim_bags["mcap"]
+    bag = tmp_path / "shuffled"
+    with BagReader(src) as r, BagWriter(bag, "mcap") as w:
+        for t in r.topics.values():
+            w.add_topic(t.name, t.msgtype)
+        k = {"/sonar/scan": 0, "/ins/odom": 0}
+        for m in r.messages():
+            data = m.data
+            if m.topic in k:
+                k[m.topic] += 1
+                # header stamps in the past: two pings 1 s back, one INS sample 5 s back
+                back = {("/sonar/scan", 10): 1, ("/sonar/scan", 20): 1,
+                        ("/ins/odom", 100): 5}.get((m.topic, k[m.topic]))
+                if back:
+                    msg = BagReader.deserialize(m.data, m.msgtype)
+                    msg.header.stamp.sec -= back
+                    data = TS.serialize_cdr(msg, m.msgtype)
+            w.write_raw(m.topic, m.log_ns, data)
+    data = replay(bag, tmp_path / "out", ReplayOptions(bmap=demo_map, progress=False,
+                                                       write_report=False))
+    s = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert s["stamps_out_of_order"] == {"/sonar/scan": 2, "/ins/odom": 1}
+    assert s["pings"]["by_reason"]["stamp_backwards"] == 2
+    assert any("out of order" in w for w in s["warnings"])
+    assert s["pings"]["ok"] >= 30
+
+
+def test_map_not_covering_the_track(sim_bags, tmp_path, capsys):
+    t = terrain.rough(seed=1, extent=(500.0, 500.0), origin=(100000.0, 200000.0))
+    small = tmp_path / "far.npz"
+    np.savez(small, x=t.x, y=t.y, z=t.z, crs="EPSG:32619")
+    bmap = BathymetryMap.from_grid(t.x, t.y, t.z, crs="EPSG:32619")
+    data = replay(sim_bags["mcap"], tmp_path / "out",
+                  ReplayOptions(bmap=bmap, progress=False, write_report=False, ekf=False))
+    s = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert s["pings"]["by_status"] == {"off_map": 50}
+    assert any("does not cover the track" in w for w in s["warnings"])
+    rc = main(["replay", str(sim_bags["mcap"]), "--out", str(tmp_path / "cli"), "--map",
+               str(small), "--quiet", "--no-report", "-j", "1"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "does not cover the track" in err and "Traceback" not in err
+    assert (tmp_path / "cli" / "summary.json").exists()
+    assert len(data.outcomes) == 50
+
+
+def test_cli_user_errors_have_no_traceback(tmp_path, capsys):
+    rc = main(["replay", str(tmp_path / "nope"), "--out", str(tmp_path / "o"), "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "bathy_fix replay: error:" in err and "does not exist" in err
+    (tmp_path / "x.txt").write_text("not a bag")
+    rc = main(["replay", str(tmp_path), "--out", str(tmp_path / "o"), "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "is not a rosbag2" in err and "Traceback" not in err
+    rc = main(["simulate", "--map", str(tmp_path / "none.tif"), "--duration", "5",
+               "--out", str(tmp_path / "s")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "error:" in err and "Traceback" not in err
+
+
+def test_cli_simulate_writes_a_bag(tmp_path, capsys):
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    out = tmp_path / "demo"
+    rc = main(["simulate", "--map", str(root / "maps" / "demo_bay.tif"), "--duration", "8",
+               "--seed", "3", "--out", str(out), "--storage", "sqlite3", "--quiet"])
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert "route demo" in text and "/sonar/scan 16" in text
+    with BagReader(out) as r:
+        assert r.storage == "sqlite3"
+        assert r.topics["/ins/odom"].count == 81
+    rc = main(["simulate", "--map", str(root / "maps" / "demo_bay.tif"), "--duration", "8",
+               "--out", str(out), "--quiet"])
+    assert rc == 2 and "exists already" in capsys.readouterr().err
