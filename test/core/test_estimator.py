@@ -230,7 +230,14 @@ def test_lm_and_cg_agree_noisy(bowl_map):
 
 def test_z_grid_variant(hills_map):
     """The paper's z-grid variant: noise-free it lands on the truth to within its z step; with
-    noise it agrees with free LM within a fraction of a sigma."""
+    noise it agrees with free LM within a fraction of a sigma.
+
+    Measured at 162eb5b: on the second noisy ping they differ by 1.26 sigma and the z-grid
+    answer is the better one (L -17.59 vs LM's -18.23).  LM stops at an occlusion edge: 0.2 of
+    the way toward the z-grid answer the edge beam's first hit jumps to a ridge crest at
+    grazing incidence (t 74.9 -> 57.1 m, cos 0.001), L falls by 12, and LM sits at the edge with
+    a whitened gradient of (0.05, 0.04, -1.74): not a stationary point, yet the fix is ok.
+    """
     m = hills_map
     rng = np.random.default_rng(5)
     cfg = FixConfig(z_grid=(1.0, 0.05))
@@ -392,24 +399,30 @@ def test_sand_waves_from_141m_never_a_wrong_ok(demo_map):
 
 
 # ----------------------------------------------------------------------------- consistency
+@pytest.mark.parametrize("map_sigma", [0.0, None], ids=["exact_model", "default_map_sigma"])
 @pytest.mark.parametrize("noise", ["gaussian", "laplace"])
-def test_nees_consistent_on_data_from_the_model(hills_map, noise):
+def test_nees_consistent_on_data_from_the_model(hills_map, noise, map_sigma):
     """NEES of ok local fixes on a smooth hill field, 160 pings of data drawn from the model.
 
-    For 3 dof the NEES mean is 3 (its standard error at 160 pings is ~0.2).  The band
-    [2.4, 4.5] allows for what a single ping cannot avoid: measured-range sigmas bias the fit
-    toward short ranges (forward of the vehicle; ~0.3 on the NEES), and the CRLB at the
-    estimate rather than at the truth.  Measured (these seeds, fc4a410): Gaussian 3.23
-    (median 2.55), nothing beyond the 99.9 % gate.  Laplace 5.74 (median 2.89) with 8 % beyond
-    the gate; on such pings an exact L1 optimiser (Nelder-Mead) started at the truth gives
-    4.8-5.0 with 3 % beyond: the Laplace CRLB (weight 2/sigma^2) is asymptotic, and the sample
-    median of n Laplace draws has variance 1.24x (n = 49) to 1.45x (n = 10) the bound, so the
-    reported Laplace covariance is optimistic for one ping (a finite-sample inflation, or the
-    observed information, would be honest).
+    The data carry range noise only (no map error), so ``map_sigma=0`` is the exact model;
+    the default ``map_sigma`` (0.2 m, widening every ray's sigma, 0.1 -> 0.22 m for the DVL)
+    should then be conservative.  For 3 dof the NEES mean is 3 (standard error ~0.2 at 160
+    pings).  The band [2.0, 4.5] and at most 2 % beyond the 99.9 % gate allow for what one ping
+    cannot avoid: measured-range sigmas bias the fit toward short ranges (forward of the
+    vehicle; ~0.3 on the NEES), and the CRLB is taken at the estimate, not the truth.
+
+    Measured at 162eb5b (these seeds), exact model: Gaussian 3.23 (median 2.55), none beyond the
+    gate; Laplace 5.73 (median 2.89), 8 % beyond.  Default map_sigma: Gaussian 2.66, Laplace
+    3.74 but still 4.4 % beyond the gate.  An exact L1 optimiser (Nelder-Mead) started at the
+    truth gives 4.8-5.0 with 3 % beyond on such pings: the Laplace CRLB (weight 2/sigma^2) is
+    asymptotic -- the median of n Laplace draws has variance 1.24x (n = 49) to 1.45x (n = 10)
+    the bound -- so the Laplace covariance is optimistic for one ping (a finite-sample
+    inflation or the observed information would be honest); map_sigma hides it in the mean only.
     """
     m = hills_map
     rng = np.random.default_rng(30 if noise == "gaussian" else 31)
-    cfg = FixConfig(noise=noise)
+    cfg = FixConfig(noise=noise) if map_sigma is None else FixConfig(noise=noise,
+                                                                     map_sigma=map_sigma)
     nees = []
     declined = 0
     for truth in positions(m, rng, 160):
@@ -423,7 +436,7 @@ def test_nees_consistent_on_data_from_the_model(hills_map, noise):
     nees = np.array(nees)
     assert declined <= 8
     outside = float(np.mean(nees > GATE_3D))
-    assert 2.4 <= nees.mean() <= 4.5, (nees.mean(), np.median(nees), outside)
+    assert 2.0 <= nees.mean() <= 4.5, (nees.mean(), np.median(nees), outside)
     assert outside <= 0.02, (nees.mean(), outside)
 
 
@@ -473,8 +486,14 @@ def test_fix_covariance_is_crlb_at_the_estimate(rough_map):
     ping, _ = make_ping(rough_map, truth, rng)
     fix = estimate_fix(rough_map, ping, truth + horizontal_offset(rng, 1, 2))
     assert fix.ok
-    C = crlb(rough_map, ping, fix.position, rays=fix.used)
+    C = crlb(rough_map, ping, fix.position, rays=fix.used, map_sigma=FixConfig().map_sigma)
     np.testing.assert_allclose(fix.covariance, C, rtol=1e-9)
+    # map_sigma widens every ray's sigma in quadrature
+    w = ping.sigmas**2 + 0.3**2
+    J = fisher_information(rough_map, Ping(ping.offsets, ping.directions, ping.ranges,
+                                           np.sqrt(w), ping.kinds), fix.position)
+    np.testing.assert_allclose(fisher_information(rough_map, ping, fix.position, map_sigma=0.3),
+                               J, rtol=1e-12)
 
 
 def test_error_ellipse_known_cases():
