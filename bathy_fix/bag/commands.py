@@ -12,7 +12,6 @@ handlers so that ``bathy_fix --help`` stays fast.
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 from pathlib import Path
 
@@ -124,10 +123,12 @@ def _simulate(args: argparse.Namespace) -> int:
              (("--no-ekf",), {"action": "store_true", "help": "do not run the EKF"}),
              (("--no-report",), {"action": "store_true", "help": "do not draw report.png"}),
              (("--jobs", "-j"), {"type": int, "default": 0,
-                                 "help": "worker processes for the pings (default: CPU count, "
-                                         "at most 4; 1 = in process)"}),
+                                 "help": "worker processes for the pings (default 0 = auto: "
+                                         "the CPU count, at most 4, for bags of 200 pings or "
+                                         "more; 1 = in process)"}),
              (("--force",), {"action": "store_true",
-                             "help": "replace OUT/bag, summary.json, report.png if present"}),
+                             "help": "replace OUT/bag even if it is not an earlier replay's "
+                                     "output (an earlier replay's is always replaced)"}),
              (("--quiet",), {"action": "store_true", "help": "no progress bar"}),
          ])
 def _replay(args: argparse.Namespace) -> int:
@@ -136,14 +137,15 @@ def _replay(args: argparse.Namespace) -> int:
     from .. import ekf_params as ep
     from .. import params as fp
     from ..errors import ConfigError
-    from .replay import ReplayOptions, replay
+    from .replay import ReplayOptions, is_replay_output, replay
     from .summary import format_table, summarize
 
     out = Path(args.out)
     if (out / "bag").exists():
-        if not args.force:
-            raise BagError(f"{out / 'bag'} exists already: remove it, choose another --out or "
-                           "pass --force")
+        # an earlier replay's output is replaced (make demo twice); anything else needs --force
+        if not (args.force or is_replay_output(out / "bag")):
+            raise BagError(f"{out / 'bag'} exists and is not a replay output: remove it, "
+                           "choose another --out or pass --force")
         shutil.rmtree(out / "bag")
     params = fp.load_params(args.params) if args.params else fp.validate({})
     if args.ekf_params:
@@ -160,9 +162,10 @@ def _replay(args: argparse.Namespace) -> int:
         from ..core.bathymetry import BathymetryMap
 
         bmap = BathymetryMap.from_file(args.map)
-    jobs = args.jobs if args.jobs > 0 else min(4, os.cpu_count() or 1)
+    if args.jobs < 0:
+        raise ValueError(f"--jobs must be >= 0, got {args.jobs}")
     opts = ReplayOptions(params=params, ekf_params=ekf, ekf=not args.no_ekf,
-                         truth_topic=args.truth_topic, bmap=bmap, jobs=jobs,
+                         truth_topic=args.truth_topic, bmap=bmap, jobs=args.jobs,
                          progress=not args.quiet, write_report=not args.no_report)
     data = replay(args.bag, out, opts)
     s = summarize(data)

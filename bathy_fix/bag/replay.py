@@ -45,7 +45,24 @@ from . import messages as m
 from .reader import BagReader, RawMessage
 from .writer import BagWriter, sensor_qos
 
-__all__ = ["ReplayData", "ReplayOptions", "replay", "required_topics"]
+__all__ = ["REPLAY_MARKER", "ReplayData", "ReplayOptions", "is_replay_output", "replay",
+           "required_topics"]
+
+#: with ``jobs=0`` (auto), bags with fewer pings than this are replayed in process (starting
+#: workers costs a few seconds).
+AUTO_JOBS_MIN_PINGS = 200
+
+#: custom_data key of a replay's output bag (its value: the input bag).
+REPLAY_MARKER = "bathy_fix.replay_of"
+
+
+def is_replay_output(bag_dir: str | os.PathLike) -> bool:
+    """True when ``bag_dir`` is the output bag of an earlier replay (safe to replace)."""
+    meta = Path(bag_dir) / "metadata.yaml"
+    try:
+        return REPLAY_MARKER in meta.read_text()
+    except OSError:
+        return False
 
 SCAN, POINTS, ODOM, RANGE, IMU = (m.LASER_SCAN, "sensor_msgs/msg/PointCloud2", m.ODOMETRY,
                                   m.RANGE, m.IMU)
@@ -62,7 +79,8 @@ class ReplayOptions:
     ekf : run the EKF and write /odometry/filtered
     truth_topic : ground-truth nav_msgs/Odometry (simulated bags); '' = none
     bmap : a BathymetryMap to use instead of loading ``params.map_path``
-    jobs : worker processes for the pings (1 = in process)
+    jobs : worker processes for the pings (1 = in process; 0 = auto: the CPU count, at most
+        4, for bags of at least AUTO_JOBS_MIN_PINGS pings, else 1)
     progress : tqdm progress bar on stderr
     write_bag, write_report : produce OUT/bag and OUT/report.png
     storage : output bag storage ("mcap" / "sqlite3"); None = as the input
@@ -411,7 +429,7 @@ def replay(bag: str | os.PathLike, out: str | os.PathLike,
     params, ekf_params = _load_params(opts)
     bag = Path(bag)
     out = Path(out)
-    data = ReplayData(bag_path=str(bag), params=params, jobs=max(1, int(opts.jobs)))
+    data = ReplayData(bag_path=str(bag), params=params, jobs=int(opts.jobs))
     t_all = time.perf_counter()
     bmap = None
     reader = BagReader(bag)
@@ -464,9 +482,13 @@ def _run(reader: BagReader, bag: Path, out: Path, opts: ReplayOptions, params, e
          roles, bmap, data: ReplayData) -> None:
     from ..core.ekf_runner import EkfRunner, FixSample
 
-    jobs = data.jobs
     sonar_topic = roles["sonar"][0]
     n_pings = reader.topics[sonar_topic].count
+    jobs = data.jobs
+    if jobs <= 0:
+        many = n_pings is None or n_pings >= AUTO_JOBS_MIN_PINGS
+        jobs = min(4, os.cpu_count() or 1) if many else 1
+    data.jobs = jobs
     precomputed = counters = None
     if jobs > 1:
         t0 = time.perf_counter()
@@ -483,6 +505,7 @@ def _run(reader: BagReader, bag: Path, out: Path, opts: ReplayOptions, params, e
     if opts.write_bag:
         writer = BagWriter(out / "bag", opts.storage or reader.storage)
         writer.open()
+        writer.set_custom_data(REPLAY_MARKER, str(bag))
         for t in reader.topics.values():
             if t.name in (fix_topic, odom_topic):
                 data.warnings.append(f"input topic {t.name} is replaced by the replay's output")

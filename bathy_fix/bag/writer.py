@@ -128,6 +128,10 @@ class BagWriter:
         self._types[topic] = msgtype
         self.counts[topic] = 0
 
+    def set_custom_data(self, key: str, value: str) -> None:
+        """A custom_data entry of metadata.yaml (str -> str)."""
+        self._w.set_custom_data(key, str(value))
+
     def write(self, topic: str, ns: int, msg: Any) -> None:
         """Serialise and write ``msg`` (a rosbags message of the topic's type) at ``ns``."""
         data = m.typestore().serialize_cdr(msg, self._types[topic])
@@ -236,7 +240,7 @@ def write_simulation(simulation: sim.Simulation, out: str | Path, storage: str =
         }
         custom.update(metadata or {})
         for k, v in custom.items():
-            w._w.set_custom_data(k, str(v))
+            w.set_custom_data(k, v)
         for e in events:
             ns = _to_ns(epoch, e.t)
             for topic, msg in _messages(e, ns, tp, fr):

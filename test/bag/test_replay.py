@@ -219,3 +219,11 @@ def test_cli_simulate_writes_a_bag(tmp_path, capsys):
     rc = main(["simulate", "--map", str(root / "maps" / "demo_bay.tif"), "--duration", "8",
                "--out", str(out), "--quiet"])
     assert rc == 2 and "exists already" in capsys.readouterr().err
+    # replaying twice into one directory replaces the earlier replay's outputs (make demo)
+    for _ in range(2):
+        rc = main(["replay", str(out), "--out", str(tmp_path / "r"), "--quiet", "--no-report"])
+        assert rc == 0, capsys.readouterr().err
+    assert "pings 16" in capsys.readouterr().out
+    (tmp_path / "other" / "bag").mkdir(parents=True)
+    rc = main(["replay", str(out), "--out", str(tmp_path / "other"), "--quiet"])
+    assert rc == 2 and "not a replay output" in capsys.readouterr().err
