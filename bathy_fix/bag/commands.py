@@ -56,6 +56,9 @@ def _xy(text: str) -> tuple[float, float]:
                                 "help": "multibeam geometry (default cone)"}),
              (("--noise",), {"choices": ("gaussian", "laplace"), "default": "gaussian",
                              "help": "range noise distribution (default gaussian)"}),
+             (("--depth-topic",), {"default": "",
+                                   "help": "also write the depth sensor (map z as "
+                                           "PoseWithCovarianceStamped) on this topic"}),
              (("--quiet",), {"action": "store_true", "help": "no progress bar"}),
          ])
 def _simulate(args: argparse.Namespace) -> int:
@@ -94,7 +97,9 @@ def _simulate(args: argparse.Namespace) -> int:
     cfg = sim.SimConfig(path=path, duration=args.duration, speed=args.speed,
                         altitude=args.altitude, depth=args.depth, sonar=sonar)
     simulation = sim.simulate(bmap, cfg, seed=args.seed)
+    topics = {"depth": args.depth_topic} if args.depth_topic else None
     counts = write_simulation(simulation, out, storage=args.storage, progress=not args.quiet,
+                              topics=topics,
                               metadata={"bathy_fix.route": route,
                                         "bathy_fix.command": " ".join(sys.argv[1:])})
     size = sum(f.stat().st_size for f in out.iterdir())

@@ -9,8 +9,8 @@ feeds its messages in log-time order to exactly what the nodes run:
   ``fix_node``'s callbacks do (frame checks, DVL status, malformed scans rejected and
   counted);
 * :class:`bathy_fix.core.ekf_runner.EkfRunner` (the ``ekf_node`` parameters,
-  :mod:`bathy_fix.ekf_params`), fed the INS odometry (:mod:`bathy_fix.ekf_msgconv`) and every
-  ok fix at its ping stamp.
+  :mod:`bathy_fix.ekf_params`), fed the INS odometry (:mod:`bathy_fix.ekf_msgconv`), every
+  ok fix at its ping stamp, and the depth topic when ``depth_topic`` is set.
 
 Outputs in OUT: ``bag/`` (every input topic copied, plus ``/bathy_fix/fix``
 PoseWithCovarianceStamped and ``/odometry/filtered`` Odometry; same storage as the input),
@@ -435,6 +435,8 @@ def replay(bag: str | os.PathLike, out: str | os.PathLike,
     reader = BagReader(bag)
     try:
         roles = required_topics(params, opts.truth_topic)
+        if opts.ekf and ekf_params.depth_topic:
+            roles["depth"] = (ekf_params.depth_topic, m.POSE_COV_STAMPED, False)
         data.warnings += _check_topics(reader, roles)
         if reader.truncated:
             data.warnings.append(reader.truncated)
@@ -598,6 +600,14 @@ def _run(reader: BagReader, bag: Path, out: Path, opts: ReplayOptions, params, e
                 elif role == "truth":
                     od = msgconv.odom_to_arrays(msg)
                     truth_rows.append((od.t, *od.position))
+                elif role == "depth":
+                    if runner is not None:
+                        dp = ekf_msgconv.depth_from_pose(msg, ekf_params.map_frame,
+                                                         ekf_params.depth_sigma_default)
+                        if isinstance(dp, str):
+                            data.bad_messages[f"depth_{dp}"] += 1
+                        else:
+                            runner.add_depth(dp)
                 elif role == "dvl":
                     feed.dvl(msg)
                 elif role == "imu":

@@ -156,6 +156,8 @@ def summarize(data, bmap=None) -> dict[str, Any]:
             "fixes_accepted": int(d.get("fixes_accepted", 0)),
             "fixes_rejected": int(d.get("fixes_rejected", 0)),
             "rejected_by_reason": dict(d.get("fix_rejected_by_reason", {})),
+            "depth_accepted": int(d.get("depth_accepted", 0)),
+            "depth_rejected": int(d.get("depth_rejected", 0)),
             "heading_bias_deg": _f(d.get("heading_bias_deg")),
             "velocity_scale": _f(d.get("velocity_scale")),
             "final_sigma_h_m": _f(d.get("position_sigma_horizontal")),
