@@ -55,7 +55,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from .bathymetry import BathymetryMap
-from .estimator import DVL, SONAR, UNOBSERVABLE_SIGMA, Ping, ping_from_beams
+from .estimator import DVL, SONAR, UNOBSERVABLE_SIGMA, FixConfig, Ping, ping_from_beams
 from .frames import (cone_beams, grid_convergence, plane_beams, quat_from_hpr, quat_to_matrix,
                      rotation_rpy_deg, true_to_grid_matrix)
 
@@ -134,6 +134,8 @@ class SensorModel:
     dvl_mount_xyz : (3,) ndarray, DVL position in ``base_link`` (m)
     range_cv, range_sigma_min : sonar noise ``sigma = max(cv * range, sigma_min)`` (-, m)
     dvl_sigma : DVL altitude 1-sigma (m)
+    map_sigma : the map's vertical uncertainty (m), added in quadrature to every ray's sigma
+        as :class:`bathy_fix.core.estimator.FixConfig` ``map_sigma`` does for a fix
     depth_sigma : 1-sigma (m) of a depth sensor measuring z directly, or None (none used)
     noise : "gaussian" (weight 1/sigma^2) or "laplace" (2/sigma^2)
     heading_reference : "true_north" (apply grid convergence) or "grid"
@@ -151,6 +153,7 @@ class SensorModel:
     range_cv: float = 0.05
     range_sigma_min: float = 0.1
     dvl_sigma: float = 0.1
+    map_sigma: float = FixConfig().map_sigma
     depth_sigma: float | None = None
     noise: str = "gaussian"
     heading_reference: str = "true_north"
@@ -185,6 +188,10 @@ class SensorModel:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"SensorModel.{name} must be finite and > 0, got {v!r}")
+        if not (isinstance(self.map_sigma, (int, float)) and math.isfinite(self.map_sigma)
+                and self.map_sigma >= 0):
+            raise ValueError(f"SensorModel.map_sigma must be finite and >= 0, "
+                             f"got {self.map_sigma!r}")
         if self.depth_sigma is not None and not (math.isfinite(self.depth_sigma)
                                                  and self.depth_sigma > 0):
             raise ValueError(f"SensorModel.depth_sigma must be > 0 or None, "
@@ -226,7 +233,8 @@ class SensorModel:
         """One line for logs and file tags."""
         return (f"{self.beams.shape[0]} beams{' + DVL' if self.dvl else ''}, cv "
                 f"{self.range_cv:g}, sigma_min {self.range_sigma_min:g} m, DVL sigma "
-                f"{self.dvl_sigma:g} m, {self.noise}, heading {self.heading_reference}")
+                f"{self.dvl_sigma:g} m, map sigma {self.map_sigma:g} m, {self.noise}, "
+                f"heading {self.heading_reference}")
 
 
 def default_sensor(**overrides: Any) -> SensorModel:
@@ -292,6 +300,7 @@ def sensor_from_params(params: Any, scan_angles=None) -> SensorModel:
         range_cv=float(_get(params, "range_cv", d.range_cv)),
         range_sigma_min=float(_get(params, "range_sigma_min", d.range_sigma_min)),
         dvl_sigma=float(_get(params, "dvl_sigma", d.dvl_sigma)),
+        map_sigma=float(_get(params, "map_sigma", d.map_sigma)),
         noise=str(_get(params, "noise_model", d.noise)),
         heading_reference=str(_get(params, "heading_reference", d.heading_reference)),
         min_cos_incidence=float(FixConfig().min_cos_incidence),
@@ -361,7 +370,7 @@ def _information(bmap: BathymetryMap, pos: np.ndarray, R: np.ndarray,
     if sensor.dvl:
         sig[:, -1] = sensor.dvl_sigma
     factor = 2.0 if sensor.noise == "laplace" else 1.0
-    w = np.where(ok, factor / sig**2, 0.0)
+    w = np.where(ok, factor / (sig**2 + sensor.map_sigma**2), 0.0)
     g = np.where(ok[:, :, None], jac, 0.0)
     J = np.einsum("nk,nki,nkj->nij", w, g, g, optimize=True)
     if sensor.depth_sigma is not None:

@@ -38,7 +38,8 @@ def _crlb_ref(bmap, pos, heading, sensor, pitch=0.0, roll=0.0):
     """estimator.crlb at pos for the sensor's noise-free ping (the per-position route)."""
     ping = I.predicted_ping(bmap, pos, heading, sensor, pitch=pitch, roll=roll)
     return E.crlb(bmap, ping, pos, noise=sensor.noise,
-                  min_cos_incidence=sensor.min_cos_incidence, max_range=sensor.max_range)
+                  min_cos_incidence=sensor.min_cos_incidence, max_range=sensor.max_range,
+                  map_sigma=sensor.map_sigma)
 
 
 def _rel(a, b):
