@@ -2,16 +2,17 @@ rosbag2_bagfile_information:
   compression_format: ''
   compression_mode: ''
   custom_data:
-    bathy_fix.command: simulate --map maps/demo_bay.tif --duration 390 --seed 7 
+    bathy_fix.command: simulate --map maps/demo_bay.tif --duration 390 --seed 9 
       --out bags/demo --quiet
     bathy_fix.duration_s: '390.000'
-    bathy_fix.heading_bias_deg: '0.4500'
+    bathy_fix.heading_bias_deg: '-0.0500'
     bathy_fix.map: maps/demo_bay.tif
     bathy_fix.ping_rate_hz: '2'
     bathy_fix.route: demo
-    bathy_fix.seed: '7'
+    bathy_fix.seed: '9'
     bathy_fix.simulator: bathy_fix.core.sim
     bathy_fix.sonar_geometry: cone
+    bathy_fix.velocity_misalignment_deg: '-0.4000'
     bathy_fix.velocity_scale: '-0.00600'
   duration:
     nanoseconds: 390000000000

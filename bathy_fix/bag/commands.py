@@ -107,7 +107,8 @@ def _simulate(args: argparse.Namespace) -> int:
           + ", ".join(f"{t} {n}" for t, n in counts.items()))
     print(f"  {args.duration:g} s at {args.speed:g} m/s, route {route} ({path.length:.0f} m "
           f"path), seed {args.seed}; INS heading bias "
-          f"{math.degrees(simulation.heading_bias):+.2f} deg, velocity scale "
+          f"{math.degrees(simulation.heading_bias):+.2f} deg, velocity misalignment "
+          f"{math.degrees(simulation.velocity_misalignment):+.2f} deg, scale "
           f"{simulation.velocity_scale:+.4f}, initial offset "
           f"{math.hypot(*simulation.initial_offset[:2]):.1f} m")
     return 0

@@ -76,7 +76,7 @@ def _ellipse(ax, center, cov2, k=2.0, **kw):
 
 def choose_example_ping(outcomes, truth_at=None):
     """The ping to show as Fig. 3: among the ok fixes with most beams and the tighter half of
-    the CRLBs that agree with the truth (within 2 sigma), the one whose INS prior was farthest
+    the CRLBs that agree with the truth (within 1 sigma), the one whose INS prior was farthest
     from the fix (so that the two predictions differ visibly)."""
     def usable(o):
         return (o.fix is not None and o.predicted_ranges is not None and o.ranges is not None
@@ -98,7 +98,7 @@ def choose_example_ping(outcomes, truth_at=None):
         for o in pool:
             tr = truth_at(o.stamp)
             if tr is not None and np.all(np.isfinite(tr)):
-                if np.hypot(*(o.fix.position[:2] - tr[:2])) < max(2 * sig(o), 0.5):
+                if np.hypot(*(o.fix.position[:2] - tr[:2])) < max(sig(o), 0.5):
                     good.append(o)
         pool = good or pool
 

@@ -237,6 +237,8 @@ def write_simulation(simulation: sim.Simulation, out: str | Path, storage: str =
             "bathy_fix.sonar_geometry": cfg.sonar.geometry,
             "bathy_fix.heading_bias_deg": f"{math.degrees(simulation.heading_bias):.4f}",
             "bathy_fix.velocity_scale": f"{simulation.velocity_scale:.5f}",
+            "bathy_fix.velocity_misalignment_deg":
+                f"{math.degrees(simulation.velocity_misalignment):.4f}",
         }
         custom.update(metadata or {})
         for k, v in custom.items():

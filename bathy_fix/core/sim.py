@@ -42,13 +42,14 @@ Sensors
   referred to the map datum).
 * **INS** (:class:`InsModel`): dead reckoning of the measured body velocity with the
   measured attitude, both corrupted as in a real INS/DVL: a constant heading bias (the INS
-  yaw is ``true yaw + b``, counter-clockwise) and velocity scale error (measured speed =
-  ``(1 + s)`` true speed) of random sign, random walks of both, white velocity and attitude
-  noise, and an initial position offset (15 m by default, random direction).  With the
-  defaults (0.45 deg, 0.6 %) a straight run drifts by about 1 % of the distance travelled on
-  top of the initial offset.  Horizontal position is dead reckoned; z is depth aided.  The
-  reported pose covariance grows as ``sigma0^2 + (drift_fraction * distance)^2`` per
-  horizontal axis.
+  yaw is ``true yaw + b``, counter-clockwise; 0.05 deg), a yaw misalignment of the measured
+  velocity (0.4 deg) and a velocity scale error (measured speed = ``(1 + s)`` true speed,
+  0.6 %), all of random sign, random walks of bias and scale, white velocity and attitude
+  noise, and an initial position offset (15 m by default, random direction).  A straight run
+  drifts by about 1 % of the distance travelled on top of the initial offset; the heading the
+  sonar beams are pointed with is good to 0.05 deg, as a navigation-grade INS's is.
+  Horizontal position is dead reckoned; z is depth aided.  The reported pose covariance grows
+  as ``sigma0^2 + (drift_fraction * distance)^2`` per horizontal axis.
 * **IMU**: the INS attitude, body rates and specific force (gravity included, FLU).
 * **Ground truth**: the true pose and body velocity.
 
@@ -517,7 +518,12 @@ class InsModel:
         unless ``initial_offset_xy`` is given
     initial_offset_xy : (2,) m or None: the exact initial error in x, y
     initial_sigma : reported initial horizontal 1-sigma per axis (m)
-    heading_bias_deg : magnitude of the constant heading bias (deg); random sign
+    heading_bias_deg : magnitude of the constant bias of the reported heading (deg); random
+        sign.  It rotates the dead-reckoned velocity and the sonar beams alike
+    velocity_misalignment_deg : magnitude of the yaw misalignment of the measured (DVL)
+        velocity in base_link (deg, random sign): it rotates the dead-reckoned velocity only,
+        so it drifts the INS without biasing the beams (a navigation-grade INS heading is
+        good to ~0.05 deg; most DVL/INS drift comes from the DVL's scale and alignment)
     velocity_scale : magnitude of the velocity scale error (fraction); random sign
     heading_bias_rw : heading bias random walk (rad / sqrt(s))
     velocity_scale_rw : scale error random walk (1 / sqrt(s))
@@ -534,7 +540,8 @@ class InsModel:
     initial_offset: float = 15.0
     initial_offset_xy: tuple[float, float] | None = None
     initial_sigma: float = 10.0
-    heading_bias_deg: float = 0.45
+    heading_bias_deg: float = 0.05
+    velocity_misalignment_deg: float = 0.4
     velocity_scale: float = 0.006
     heading_bias_rw: float = 2e-5
     velocity_scale_rw: float = 1e-5
@@ -550,7 +557,8 @@ class InsModel:
         _pos("InsModel.rate", self.rate)
         _pos("InsModel.initial_sigma", self.initial_sigma)
         _pos("InsModel.depth_sigma", self.depth_sigma)
-        for name in ("initial_offset", "heading_bias_deg", "velocity_scale", "heading_bias_rw",
+        for name in ("initial_offset", "heading_bias_deg", "velocity_misalignment_deg",
+                     "velocity_scale", "heading_bias_rw",
                      "velocity_scale_rw", "velocity_noise", "attitude_noise_deg",
                      "heading_noise_deg", "drift_fraction", "angular_rate_noise",
                      "accel_noise"):
@@ -564,8 +572,9 @@ class InsModel:
     def perfect(self) -> "InsModel":
         """A copy whose dead reckoning is exact (no offset, bias, scale or noise)."""
         return replace(self, initial_offset=0.0, initial_offset_xy=None, heading_bias_deg=0.0,
-                       velocity_scale=0.0, heading_bias_rw=0.0, velocity_scale_rw=0.0,
-                       velocity_noise=0.0, attitude_noise_deg=0.0, heading_noise_deg=0.0)
+                       velocity_misalignment_deg=0.0, velocity_scale=0.0, heading_bias_rw=0.0,
+                       velocity_scale_rw=0.0, velocity_noise=0.0, attitude_noise_deg=0.0,
+                       heading_noise_deg=0.0)
 
 
 @dataclass(frozen=True)
@@ -805,6 +814,7 @@ class Simulation:
     map : BathymetryMap
     seed : int
     heading_bias : float, rad, initial INS heading bias (INS yaw minus true yaw, CCW)
+    velocity_misalignment : float, rad, yaw of the measured velocity in base_link (CCW)
     velocity_scale : float, initial velocity scale error
     initial_offset : (3,) m, initial INS position error
     """
@@ -827,9 +837,10 @@ class Simulation:
         self._pitch_noise = _sinusoids(rng, deg)
         self._crab = _sinusoids(rng, deg, periods=(10.0, 60.0))
         ins = config.ins
-        sign = rng.choice([-1.0, 1.0], 2)
+        sign = rng.choice([-1.0, 1.0], 3)
         self.heading_bias = float(sign[0] * math.radians(ins.heading_bias_deg))
         self.velocity_scale = float(sign[1] * ins.velocity_scale)
+        self.velocity_misalignment = float(sign[2] * math.radians(ins.velocity_misalignment_deg))
         if ins.initial_offset_xy is not None:
             off = np.array([*ins.initial_offset_xy, 0.0])
         else:
@@ -933,8 +944,11 @@ class Simulation:
             [[0.0], np.cumsum(rng.normal(0, ins.heading_bias_rw * math.sqrt(dt), n - 1))])
         sc = self.velocity_scale + np.concatenate(
             [[0.0], np.cumsum(rng.normal(0, ins.velocity_scale_rw * math.sqrt(dt), n - 1))])
-        v_meas = (1.0 + sc)[:, None] * tr.velocity_body \
-            + rng.normal(0, ins.velocity_noise, (n, 3))
+        cm, sm = math.cos(self.velocity_misalignment), math.sin(self.velocity_misalignment)
+        vb = tr.velocity_body
+        v_rot = np.column_stack([cm * vb[:, 0] - sm * vb[:, 1], sm * vb[:, 0] + cm * vb[:, 1],
+                                 vb[:, 2]])
+        v_meas = (1.0 + sc)[:, None] * v_rot + rng.normal(0, ins.velocity_noise, (n, 3))
         att_err = np.radians(ins.attitude_noise_deg) * rng.standard_normal((n, 2))
         yaw_err = b + math.radians(ins.heading_noise_deg) * rng.standard_normal(n)
         q_err = frames.quat_from_rpy(att_err[:, 0], att_err[:, 1], yaw_err)  # world frame

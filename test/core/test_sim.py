@@ -232,11 +232,17 @@ def test_ins_drifts_about_one_percent_of_distance(rough_map):
         var = np.array([e.pose_covariance[0, 0] for e in ins])
         assert np.all(np.diff(var) >= 0) and var[0] == pytest.approx(100.0)
         assert math.sqrt(var[-1]) == pytest.approx(math.hypot(10, 0.01 * dist), rel=1e-6)
-        # heading bias: INS yaw minus true yaw, +-0.45 deg
+        # heading bias: INS yaw minus true yaw, +-0.05 deg; velocity misalignment +-0.4 deg
         yi = frames.rpy_from_quat(np.array([e.orientation for e in ins]))[2]
         yt = frames.rpy_from_quat(np.array([e.orientation for e in gt]))[2]
         dyaw = np.degrees(np.angle(np.exp(1j * (yi - yt))))
-        assert abs(abs(np.median(dyaw)) - 0.45) < 0.05
+        assert abs(abs(np.median(dyaw)) - 0.05) < 0.01
+        vi = np.array([e.velocity for e in ins])
+        vt = np.array([e.velocity for e in gt])
+        mis = np.degrees(np.median(np.arctan2(vi[:, 1], vi[:, 0]) - np.arctan2(vt[:, 1],
+                                                                              vt[:, 0])))
+        assert abs(abs(mis) - 0.4) < 0.02
+        assert mis == pytest.approx(math.degrees(s.velocity_misalignment), abs=0.02)
 
 
 def test_perfect_ins_dead_reckons_the_truth(rough_map):
