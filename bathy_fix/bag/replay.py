@@ -35,14 +35,14 @@ import time
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
 from .. import ekf_msgconv, msgconv
 from ..errors import BagError, BathyFixError
 from . import messages as m
-from .reader import BagReader, RawMessage
+from .reader import BagReader
 from .writer import BagWriter, sensor_qos
 
 __all__ = ["REPLAY_MARKER", "ReplayData", "ReplayOptions", "is_replay_output", "replay",

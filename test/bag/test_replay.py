@@ -14,7 +14,7 @@ from bathy_fix.bag.reader import BagReader
 from bathy_fix.bag.replay import ReplayOptions, replay
 from bathy_fix.bag.writer import BagWriter, write_simulation
 from bathy_fix.cli import main
-from bathy_fix.core import sim, terrain
+from bathy_fix.core import terrain
 from bathy_fix.core.bathymetry import BathymetryMap
 from bathy_fix.errors import BagError
 
