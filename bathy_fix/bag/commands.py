@@ -40,9 +40,10 @@ def _xy(text: str) -> tuple[float, float]:
              (("--storage",), {"choices": ("mcap", "sqlite3"), "default": "mcap",
                                "help": "rosbag2 storage (default mcap, zstd chunks)"}),
              (("--route",), {"choices": _ROUTES, "default": "auto",
-                             "help": "track: demo (the demo map's run), lawnmower over the map, "
-                                     "straight from --start along --heading; auto = demo on "
-                                     "the demo map, else lawnmower"}),
+                             "help": "track: demo (the demo map's 600 m run), lawnmower over "
+                                     "the map, straight from --start along --heading; auto = "
+                                     "demo on the demo map when it is long enough, else "
+                                     "lawnmower"}),
              (("--start",), {"type": _xy, "help": "start X,Y for --route straight (map m)"}),
              (("--heading",), {"type": float, "default": 90.0,
                                "help": "grid bearing of a straight route (deg, default 90)"}),
@@ -78,8 +79,9 @@ def _simulate(args: argparse.Namespace) -> int:
     is_demo = (bmap.crs is not None and bmap.crs.to_epsg() == 32619
                and abs(bmap.x[0] - DEMO_ORIGIN[0]) < 1 and abs(bmap.y[0] - DEMO_ORIGIN[1]) < 1)
     route = args.route
-    if route == "auto":
-        route = "demo" if is_demo else "lawnmower"
+    if route == "auto":  # the demo run while it is long enough, else a lawnmower
+        fits = args.duration * args.speed <= sim.demo_path().length
+        route = "demo" if is_demo and fits else "lawnmower"
     if route == "demo":
         path = sim.demo_path()
     elif route == "lawnmower":
