@@ -247,7 +247,14 @@ class FixConfig:
     min_beams : fewer usable rays than this gives "too_few_beams"
     min_cos_incidence : rays meeting the seafloor more obliquely (grazing) are unusable
     fit_alpha : significance of the goodness-of-fit test (chi-square / gamma)
-    max_horizontal_sigma : CRLB horizontal 1-sigma above this (m) is "unobservable"
+    max_horizontal_sigma : CRLB horizontal 1-sigma above this (m) is "unobservable".  Weak
+        relief makes the bound unreliable: on the shipped map 6-11 % of fixes with a bound of
+        2-5 m lay outside their 99.9 % gate, none below 2 m (bench/efficiency.py)
+    max_whitened_gradient : (Gaussian) a gradient of L larger than this in CRLB-whitened
+        units at the estimate means it sits against an occlusion edge, not at a maximum
+    laplace_covariance_scale : the Laplace CRLB (weight 2 / sigma^2) is asymptotic; one
+        ping of ~49 rays is not (the median of 49 Laplace draws already has 1.24 x its
+        bound's variance), so Laplace fixes report the bound times this
     ambiguity_loglik : a distinct maximum whose log posterior (log-likelihood plus the
         prior's log density, when a prior covariance is given) is within this of the fix's
         makes the fix "ambiguous" (5: odds below ~150 : 1)
@@ -280,12 +287,14 @@ class FixConfig:
     min_beams: int = 8
     min_cos_incidence: float = 0.05
     fit_alpha: float = 1e-3
-    max_horizontal_sigma: float = 10.0
+    max_horizontal_sigma: float = 3.0
     ambiguity_loglik: float = 5.0
     ambiguity_distance: float = 5.0
     beam_loglik_floor: float = -8.0
     max_range: float = 500.0
     map_sigma: float = 0.2
+    max_whitened_gradient: float = 1.5
+    laplace_covariance_scale: float = 1.6
 
     def __post_init__(self) -> None:
         if self.noise not in _NOISE:
@@ -299,7 +308,7 @@ class FixConfig:
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v <= 0:
                 raise ValueError(f"FixConfig.{name} must be a positive integer, got {v!r}")
         positive = ("search_min_step", "polish_step", "search_sigmas", "max_horizontal_sigma",
-                    "ambiguity_distance", "max_range")
+                    "ambiguity_distance", "max_range", "max_whitened_gradient")
         for name in positive:
             if not getattr(self, name) > 0:
                 raise ValueError(f"FixConfig.{name} must be > 0, got {getattr(self, name)!r}")
@@ -315,6 +324,9 @@ class FixConfig:
             raise ValueError("FixConfig.min_cos_incidence must be in [0, 1)")
         if not 0 <= self.max_outlier_fraction < 1:
             raise ValueError("FixConfig.max_outlier_fraction must be in [0, 1)")
+        if not (self.laplace_covariance_scale >= 1 and math.isfinite(self.laplace_covariance_scale)):
+            raise ValueError("FixConfig.laplace_covariance_scale must be finite and >= 1, "
+                             f"got {self.laplace_covariance_scale!r}")
         if not (self.map_sigma >= 0 and math.isfinite(self.map_sigma)):
             raise ValueError(f"FixConfig.map_sigma must be finite and >= 0, got {self.map_sigma!r}")
         if self.outlier_sigma < 0 or self.ambiguity_loglik < 0:
@@ -737,7 +749,8 @@ def crlb(bmap: BathymetryMap, ping: Ping, position, noise: str = "gaussian", **k
     finite with sigmas up to UNOBSERVABLE_SIGMA on the unobservable axes.  Keyword arguments
     (``min_cos_incidence``, ``max_range``, ``rays``, ``map_sigma``) go to
     :func:`fisher_information`; ``Fix.covariance`` equals ``crlb(..., rays=fix.used,
-    map_sigma=config.map_sigma)`` at ``fix.position``.
+    map_sigma=config.map_sigma)`` at ``fix.position`` (Gaussian noise; Laplace fixes scale it
+    by ``FixConfig.laplace_covariance_scale``).
     """
     return _invert_information(fisher_information(bmap, ping, position, noise, **kwargs))
 
@@ -890,7 +903,7 @@ def estimate_fix(bmap: BathymetryMap, ping: Ping, prior_position, prior_covarian
     Returns
     -------
     Fix.  Its covariance is ``crlb`` of the ping with every sigma widened by
-    ``config.map_sigma``.  Bad data never raises: it gives a status.  Programming errors (wrong shapes,
+    ``config.map_sigma`` (times ``config.laplace_covariance_scale`` for Laplace noise).  Bad data never raises: it gives a status.  Programming errors (wrong shapes,
     non-finite or non-positive-definite prior) raise ValueError.
     """
     t_start = time.perf_counter()
@@ -973,6 +986,8 @@ def estimate_fix(bmap: BathymetryMap, ping: Ping, prior_position, prior_covarian
     J = fisher_information(bmap, ping, p, cfg.noise, cfg.min_cos_incidence, cfg.max_range,
                            rays=used)
     cov = _invert_information(J)
+    if prob.laplace:
+        cov = cov * cfg.laplace_covariance_scale
     common = dict(loglik=ll, iterations=iters, residuals=resid, predicted=ev.t, used=used,
                   n_used=n_used, n_outliers=n_out, candidates=candidates)
 
@@ -1029,6 +1044,14 @@ def estimate_fix(bmap: BathymetryMap, ping: Ping, prior_position, prior_covarian
         return finish("not_converged", p, cov, "refinement did not reach a local maximum "
                       f"(whitened curvature {np.round(np.diag(H), 3).tolist()}, optimiser "
                       f"converged={conv})", **common)
+    if not prob.laplace and cfg.z_grid is None:  # L1's gradient is a sign sum, and a z grid
+        # holds z off its optimum: neither is zero at its answer
+        w_c, v_c = np.linalg.eigh(cov)
+        g_w = (v_c * np.sqrt(np.maximum(w_c, 0.0))).T @ ev.grad
+        if float(np.linalg.norm(g_w)) > cfg.max_whitened_gradient:
+            return finish("not_converged", p, cov, "the estimate sits against an occlusion "
+                          f"edge, not at a maximum (whitened gradient {np.round(g_w, 2).tolist()})",
+                          **common)
     if runner is not None and delta < cfg.ambiguity_loglik:
         far = float(np.hypot(*(runner[1][:2] - p[:2])))
         return finish("ambiguous", p, cov, f"a distinct maximum {far:.1f} m away has posterior "
