@@ -41,7 +41,7 @@ Unobservable
 A position is *unobservable* where fewer than ``min_rays`` rays (sonar beams and DVL) hit
 usably, or the 1-sigma semi-major axis of the horizontal error ellipse exceeds
 ``max_horizontal_sigma`` (the estimator's own "unobservable" rule, FixConfig defaults 8 rays
-and 10 m), or the position is off the map / in a hole.  Its summary values are NaN.
+and 3 m), or the position is off the map / in a hole.  Its summary values are NaN.
 """
 
 from __future__ import annotations
@@ -159,8 +159,8 @@ class SensorModel:
     heading_reference: str = "true_north"
     min_cos_incidence: float = 0.05
     max_range: float = 500.0
-    min_rays: int = 8
-    max_horizontal_sigma: float = 10.0
+    min_rays: int = FixConfig().min_beams
+    max_horizontal_sigma: float = FixConfig().max_horizontal_sigma
 
     def __post_init__(self) -> None:
         b = np.asarray(self.beams, dtype=float)
