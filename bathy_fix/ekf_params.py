@@ -38,11 +38,22 @@ from __future__ import annotations
 import difflib
 import math
 import os
-from dataclasses import dataclass, fields, make_dataclass
+from dataclasses import fields, make_dataclass
 from pathlib import Path
-from typing import Any, Callable, Mapping
+from typing import Any, Mapping
 
 from .errors import ConfigError
+from .paramtable import ROS_BUILTIN_PARAMS, ParamsBase, ParamSpec, defaults_of, field_default
+from .paramtable import all_gt as _all_gt
+from .paramtable import flatten as _flatten
+from .paramtable import frame_id as _frame_id
+from .paramtable import ge as _ge
+from .paramtable import gt as _gt
+from .paramtable import is_builtin as _is_builtin
+from .paramtable import load_params_yaml as _load_params_yaml
+from .paramtable import node_matches as _node_matches
+from .paramtable import topic as _topic
+from .paramtable import validate_values as _validate_values
 
 __all__ = [
     "NODE_NAME",
@@ -59,58 +70,7 @@ __all__ = [
 
 NODE_NAME = "ekf_node"
 
-#: Parameters that rclpy declares itself (or that ROS tools set); accepted, never ours.
-ROS_BUILTIN_PARAMS = ("use_sim_time", "start_type_description_service")
-_ROS_BUILTIN_PREFIXES = ("qos_overrides.",)
-
-
-@dataclass(frozen=True)
-class ParamSpec:
-    """One parameter: name, default, kind, description and an optional value check.
-
-    ``check(value)`` gets the converted value and returns None when it is fine, else a
-    phrase saying what is required ("must be > 0").  ``allow_inf``: a ``float`` that may be
-    ``+inf``.
-    """
-
-    name: str
-    default: Any
-    kind: str
-    description: str
-    check: Callable[[Any], str | None] | None = None
-    choices: tuple[str, ...] | None = None
-    allow_inf: bool = False
-
-
-# ----------------------------------------------------------------------------- checks
-def _gt(lo: float) -> Callable[[Any], str | None]:
-    return lambda v: None if v > lo else f"must be > {lo:g}"
-
-
-def _ge(lo: float) -> Callable[[Any], str | None]:
-    return lambda v: None if v >= lo else f"must be >= {lo:g}"
-
-
-def _all_gt(lo: float) -> Callable[[Any], str | None]:
-    return lambda v: None if all(x > lo for x in v) else f"must all be > {lo:g}"
-
-
-def _topic(allow_empty: bool = False) -> Callable[[Any], str | None]:
-    def check(v: str):
-        if v == "":
-            return None if allow_empty else "must be a topic name, not empty"
-        if any(c.isspace() for c in v) or v.endswith("/") or "//" in v:
-            return "must be a valid ROS topic name (no spaces, no trailing or double '/')"
-        return None
-    return check
-
-
-def _frame(v: str) -> str | None:
-    if not v.strip():
-        return "must not be empty"
-    if any(c.isspace() for c in v):
-        return "must be a frame id without spaces"
-    return None
+_frame = _frame_id(allow_empty=False)
 
 
 # ----------------------------------------------------------------------------- the table
@@ -247,22 +207,8 @@ _EKF_KEYS = ("velocity_noise_density", "vertical_velocity_noise_density", "headi
 
 
 # ----------------------------------------------------------------------------- value object
-class _ParamsBase:
+class _ParamsBase(ParamsBase):
     """Methods of :class:`EkfNodeParams` (its fields are generated from :data:`PARAMS`)."""
-
-    def to_dict(self) -> dict[str, Any]:
-        """Plain values (lists for float3) keyed by parameter name, in table order."""
-        out = {}
-        for name in PARAM_NAMES:
-            v = getattr(self, name)
-            out[name] = list(v) if isinstance(v, tuple) else v
-        return out
-
-    def replace(self, **changes: Any) -> "EkfNodeParams":
-        """A validated copy with some values changed."""
-        d = self.to_dict()
-        d.update(changes)
-        return validate(d)
 
     def ekf_config(self):
         """The filter settings: :class:`bathy_fix.core.ekf.EkfConfig`."""
@@ -287,14 +233,10 @@ class _ParamsBase:
         )
 
 
-def _field_default(p: ParamSpec):
-    return tuple(p.default) if isinstance(p.default, list) else p.default
-
-
 EkfNodeParams = make_dataclass(
     "EkfNodeParams",
     [(p.name, {"str": str, "float": float, "int": int, "bool": bool,
-               "float3": tuple}[p.kind], _field_default(p)) for p in PARAMS],
+               "float3": tuple}[p.kind], field_default(p)) for p in PARAMS],
     bases=(_ParamsBase,), frozen=True)
 EkfNodeParams.__module__ = __name__
 EkfNodeParams.__doc__ = (
@@ -307,70 +249,10 @@ assert tuple(f.name for f in fields(EkfNodeParams)) == PARAM_NAMES
 
 def defaults() -> dict[str, Any]:
     """Default value of every parameter, keyed by name (lists for float3)."""
-    return {p.name: (list(p.default) if isinstance(p.default, list) else p.default)
-            for p in PARAMS}
+    return defaults_of(PARAMS)
 
 
 # ----------------------------------------------------------------------------- validation
-def _is_builtin(name: str) -> bool:
-    return name in ROS_BUILTIN_PARAMS or name.startswith(_ROS_BUILTIN_PREFIXES)
-
-
-def _number(v: Any) -> bool:
-    if isinstance(v, bool):
-        return False
-    if isinstance(v, (int, float)):
-        return True
-    return (type(v).__module__ == "numpy" and hasattr(v, "dtype") and v.dtype.kind in "iuf"
-            and getattr(v, "ndim", 1) == 0)
-
-
-def _convert(spec: ParamSpec, value: Any) -> Any:
-    key = f"{NODE_NAME} parameter {spec.name!r}"
-    kind = spec.kind
-    if kind == "str":
-        if not isinstance(value, str):
-            raise ConfigError(f"{key} must be a string, got {type(value).__name__} {value!r}")
-        out: Any = value
-        if spec.choices is not None and value not in spec.choices:
-            raise ConfigError(f"{key} must be one of {list(spec.choices)}, got {value!r}")
-    elif kind == "bool":
-        if not isinstance(value, bool):
-            raise ConfigError(f"{key} must be true or false, got {type(value).__name__} "
-                              f"{value!r}")
-        out = value
-    elif kind == "int":
-        if not _number(value) or not math.isfinite(float(value)) or float(value) != int(value):
-            raise ConfigError(f"{key} must be an integer, got {type(value).__name__} "
-                              f"{value!r}")
-        out = int(value)
-    elif kind == "float":
-        if not _number(value):
-            raise ConfigError(f"{key} must be a number, got {type(value).__name__} {value!r}")
-        out = float(value)
-        if math.isnan(out) or (math.isinf(out) and not (spec.allow_inf and out > 0)):
-            raise ConfigError(f"{key} must be finite{' or .inf' if spec.allow_inf else ''}, "
-                              f"got {value!r}")
-    elif kind == "float3":
-        try:
-            seq = list(value)
-        except TypeError:
-            seq = None
-        if isinstance(value, (str, bytes)) or seq is None or len(seq) != 3 or not all(
-                _number(v) for v in seq):
-            raise ConfigError(f"{key} must be a list of 3 numbers, got {value!r}")
-        out = tuple(float(v) for v in seq)
-        if not all(math.isfinite(v) for v in out):
-            raise ConfigError(f"{key} must be finite, got {value!r}")
-    else:  # pragma: no cover
-        raise AssertionError(kind)
-    if spec.check is not None:
-        problem = spec.check(out)
-        if problem:
-            raise ConfigError(f"{key} {problem}, got {value!r}")
-    return out
-
-
 def validate(values: Mapping[str, Any] | None = None, *, ignore_unknown: bool = False,
              source: str = "") -> EkfNodeParams:
     """Check parameter values and return an :class:`EkfNodeParams` (defaults for the rest).
@@ -393,28 +275,20 @@ def validate(values: Mapping[str, Any] | None = None, *, ignore_unknown: bool = 
         combination (e.g. ``min_fix_variance >= max_fix_variance``, two topics the same).
     """
     where = f" (in {source})" if source else ""
-    out: dict[str, Any] = {}
-    for name, value in dict(values or {}).items():
-        if not isinstance(name, str):
-            raise ConfigError(f"{NODE_NAME} parameter names must be strings, got "
-                              f"{name!r}{where}")
-        if _is_builtin(name):
-            continue
-        spec = _BY_NAME.get(name)
-        if spec is None:
-            if ignore_unknown:
-                continue
-            close = difflib.get_close_matches(name, PARAM_NAMES, n=1, cutoff=0.8)
-            hint = f"; did you mean {close[0]!r}?" if close else ""
-            raise ConfigError(f"unknown {NODE_NAME} parameter {name!r}{where}{hint} "
-                              f"(known: {', '.join(PARAM_NAMES)})")
-        try:
-            out[name] = _convert(spec, value)
-        except ConfigError as exc:
-            raise ConfigError(f"{exc}{where}") from None
+    out = _validate_values(values, _BY_NAME, NODE_NAME, ignore_unknown=ignore_unknown,
+                           where=where, suggest=_suggest)
     p = EkfNodeParams(**out)
     _cross_check(p, where)
     return p
+
+
+EkfNodeParams._validate = staticmethod(validate)  # for EkfNodeParams.replace
+
+
+def _suggest(name: str) -> str | None:
+    """The parameter whose spelling is closest to ``name`` (difflib, cutoff 0.8)."""
+    close = difflib.get_close_matches(name, PARAM_NAMES, n=1, cutoff=0.8)
+    return close[0] if close else None
 
 
 def _cross_check(p: EkfNodeParams, where: str) -> None:
@@ -438,28 +312,6 @@ def _cross_check(p: EkfNodeParams, where: str) -> None:
 
 
 # ----------------------------------------------------------------------------- YAML
-def _flatten(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for k, v in d.items():
-        name = f"{prefix}{k}"
-        if isinstance(v, Mapping):
-            out.update(_flatten(v, name + "."))
-        else:
-            out[name] = v
-    return out
-
-
-def _node_matches(key: str, node_name: str) -> str | None:
-    """'wild' for /** style keys, 'node' for this node's own section, else None."""
-    k = str(key).strip()
-    if k in ("/**", "**"):
-        return "wild"
-    parts = [s for s in k.split("/") if s]
-    if parts and parts[-1] == node_name:  # ekf_node, /ekf_node, /<namespace>/ekf_node
-        return "node"
-    return None
-
-
 def load_params_yaml(path: str | os.PathLike, node_name: str = NODE_NAME) -> dict[str, Any]:
     """The parameter overrides a ROS-style YAML file gives node ``node_name``.
 
@@ -474,44 +326,7 @@ def load_params_yaml(path: str | os.PathLike, node_name: str = NODE_NAME) -> dic
         Naming the file: missing / unreadable, not YAML, not the ROS layout, or no section
         for ``node_name`` and no ``/**`` section.
     """
-    import yaml
-
-    p = Path(path)
-    try:
-        text = p.read_text()
-    except OSError as exc:
-        raise ConfigError(f"parameter file {str(p)!r} cannot be read: {exc}") from exc
-    try:
-        doc = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"parameter file {str(p)!r} is not valid YAML: {exc}") from exc
-    if doc is None:
-        raise ConfigError(f"parameter file {str(p)!r} is empty")
-    if not isinstance(doc, Mapping):
-        raise ConfigError(f"parameter file {str(p)!r} must map node names to "
-                          "'ros__parameters:' sections")
-    wild: dict[str, Any] = {}
-    own: dict[str, Any] = {}
-    found = False
-    for key, section in doc.items():
-        which = _node_matches(str(key), node_name)
-        if which is None:
-            continue
-        if not isinstance(section, Mapping) or "ros__parameters" not in section:
-            raise ConfigError(f"parameter file {str(p)!r}: section {key!r} must contain "
-                              "'ros__parameters:'")
-        params = section["ros__parameters"] or {}
-        if not isinstance(params, Mapping):
-            raise ConfigError(f"parameter file {str(p)!r}: {key}.ros__parameters must be a "
-                              "mapping of names to values")
-        found = True
-        (wild if which == "wild" else own).update(_flatten(params))
-    if not found:
-        raise ConfigError(f"parameter file {str(p)!r} has no '{node_name}:' (or '/**:') "
-                          f"section; sections found: {[str(k) for k in doc]}")
-    merged = dict(wild)
-    merged.update(own)
-    return merged
+    return _load_params_yaml(path, node_name)
 
 
 def load_params(path: str | os.PathLike | None = None, node_name: str = NODE_NAME,

@@ -34,14 +34,22 @@ Keys under ``/**`` apply first, the node's own section overrides them.  ``use_si
 
 from __future__ import annotations
 
-import math
 import os
 from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import Any, Callable, Mapping
+from typing import Any, Mapping
 
 from .core.estimator import FixConfig
 from .errors import ConfigError, MapError
+from .paramtable import ROS_BUILTIN_PARAMS, ParamsBase, ParamSpec, defaults_of, field_default
+from .paramtable import frame_id as _frame_id
+from .paramtable import ge as _ge
+from .paramtable import gt as _gt
+from .paramtable import load_params_yaml as _load_params_yaml
+from .paramtable import nonempty as _nonempty
+from .paramtable import topic as _topic
+from .paramtable import validate_values as _validate_values
+from .paramtable import within as _within
 
 __all__ = [
     "NODE_NAME",
@@ -61,68 +69,7 @@ __all__ = [
 
 NODE_NAME = "fix_node"
 
-#: Parameters that rclpy declares itself (or that ROS tools set); accepted, never ours.
-ROS_BUILTIN_PARAMS = ("use_sim_time", "start_type_description_service")
-_ROS_BUILTIN_PREFIXES = ("qos_overrides.",)
-
-_KINDS = ("str", "float", "int", "bool", "float3")
-
-
-@dataclass(frozen=True)
-class ParamSpec:
-    """One parameter: name, default, kind, description and an optional value check.
-
-    ``check(value)`` gets the converted value and returns None when it is fine, else a
-    phrase saying what is required ("must be > 0").
-    """
-
-    name: str
-    default: Any
-    kind: str
-    description: str
-    check: Callable[[Any], str | None] | None = None
-    choices: tuple[str, ...] | None = None
-
-
-# ----------------------------------------------------------------------------- checks
-def _gt(lo: float) -> Callable[[Any], str | None]:
-    return lambda v: None if v > lo else f"must be > {lo:g}"
-
-
-def _ge(lo: float) -> Callable[[Any], str | None]:
-    return lambda v: None if v >= lo else f"must be >= {lo:g}"
-
-
-def _within(lo: float, hi: float, lo_open: bool = False,
-            hi_open: bool = False) -> Callable[[Any], str | None]:
-    def check(v):
-        ok_lo = v > lo if lo_open else v >= lo
-        ok_hi = v < hi if hi_open else v <= hi
-        if ok_lo and ok_hi:
-            return None
-        return (f"must be in {'(' if lo_open else '['}{lo:g}, {hi:g}"
-                f"{')' if hi_open else ']'}")
-    return check
-
-
-def _topic(allow_empty: bool = False) -> Callable[[Any], str | None]:
-    def check(v: str):
-        if v == "":
-            return None if allow_empty else "must be a topic name, not empty"
-        if any(c.isspace() for c in v) or v.endswith("/") or "//" in v:
-            return "must be a valid ROS topic name (no spaces, no trailing or double '/')"
-        return None
-    return check
-
-
-def _frame(v: str) -> str | None:
-    if any(c.isspace() for c in v):
-        return "must be a frame id without spaces"
-    return None
-
-
-def _nonempty(v: str) -> str | None:
-    return None if v.strip() else "must not be empty"
+_frame = _frame_id(allow_empty=True)  # '' = no check
 
 
 # ----------------------------------------------------------------------------- the table
@@ -305,12 +252,11 @@ _BY_NAME: dict[str, ParamSpec] = {p.name: p for p in PARAMS}
 
 
 # ----------------------------------------------------------------------------- value object
-_D: dict[str, Any] = {p.name: (tuple(p.default) if isinstance(p.default, list) else p.default)
-                      for p in PARAMS}
+_D: dict[str, Any] = {p.name: field_default(p) for p in PARAMS}
 
 
 @dataclass(frozen=True)
-class FixNodeParams:
+class FixNodeParams(ParamsBase):
     """Validated ``fix_node`` parameters (one attribute per entry of :data:`PARAMS`).
 
     Build with :func:`validate`, :func:`load_params` or ``FixNodeParams()`` (defaults).
@@ -376,20 +322,7 @@ class FixNodeParams:
     log_throttle_sec: float = _D["log_throttle_sec"]
 
     # ------------------------------------------------------------------ conversions
-    def to_dict(self) -> dict[str, Any]:
-        """Plain values (lists for float3) keyed by parameter name, in table order."""
-        out = {}
-        for name in PARAM_NAMES:
-            v = getattr(self, name)
-            out[name] = list(v) if isinstance(v, tuple) else v
-        return out
-
-    def replace(self, **changes: Any) -> "FixNodeParams":
-        """A validated copy with some values changed."""
-        d = self.to_dict()
-        d.update(changes)
-        return validate(d)
-
+    # (to_dict and replace come from ParamsBase)
     def fix_config(self):
         """The estimator settings: :class:`bathy_fix.core.estimator.FixConfig`."""
         from .core.estimator import FixConfig
@@ -467,66 +400,10 @@ if _FIELDS != PARAM_NAMES:  # pragma: no cover - a programming error caught at i
 
 def defaults() -> dict[str, Any]:
     """Default value of every parameter, keyed by name (lists for float3)."""
-    return {p.name: (list(p.default) if isinstance(p.default, list) else p.default)
-            for p in PARAMS}
+    return defaults_of(PARAMS)
 
 
 # ----------------------------------------------------------------------------- validation
-def _is_builtin(name: str) -> bool:
-    return name in ROS_BUILTIN_PARAMS or name.startswith(_ROS_BUILTIN_PREFIXES)
-
-
-def _number(v: Any) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) or (
-        type(v).__module__ == "numpy" and hasattr(v, "dtype") and v.dtype.kind in "iuf"
-        and getattr(v, "ndim", 1) == 0)
-
-
-def _convert(spec: ParamSpec, value: Any) -> Any:
-    key = f"{NODE_NAME} parameter {spec.name!r}"
-    kind = spec.kind
-    if kind == "str":
-        if not isinstance(value, str):
-            raise ConfigError(f"{key} must be a string, got {type(value).__name__} {value!r}")
-        out: Any = value
-        if spec.choices is not None and value not in spec.choices:
-            raise ConfigError(f"{key} must be one of {list(spec.choices)}, got {value!r}")
-    elif kind == "bool":
-        if not isinstance(value, bool):
-            raise ConfigError(f"{key} must be true or false, got {type(value).__name__} "
-                              f"{value!r}")
-        out = value
-    elif kind == "int":
-        if isinstance(value, bool) or not _number(value) or float(value) != int(value):
-            raise ConfigError(f"{key} must be an integer, got {type(value).__name__} "
-                              f"{value!r}")
-        out = int(value)
-    elif kind == "float":
-        if not _number(value):
-            raise ConfigError(f"{key} must be a number, got {type(value).__name__} {value!r}")
-        out = float(value)
-        if not math.isfinite(out):
-            raise ConfigError(f"{key} must be finite, got {value!r}")
-    elif kind == "float3":
-        try:
-            seq = list(value)
-        except TypeError:
-            seq = None
-        if isinstance(value, (str, bytes)) or seq is None or len(seq) != 3 or not all(
-                _number(v) for v in seq):
-            raise ConfigError(f"{key} must be a list of 3 numbers, got {value!r}")
-        out = tuple(float(v) for v in seq)
-        if not all(math.isfinite(v) for v in out):
-            raise ConfigError(f"{key} must be finite, got {value!r}")
-    else:  # pragma: no cover
-        raise AssertionError(kind)
-    if spec.check is not None:
-        problem = spec.check(out)
-        if problem:
-            raise ConfigError(f"{key} {problem}, got {value!r}")
-    return out
-
-
 def validate(values: Mapping[str, Any] | None = None, *, ignore_unknown: bool = False,
              source: str = "") -> FixNodeParams:
     """Check parameter values and return a :class:`FixNodeParams` (defaults for the rest).
@@ -545,28 +422,20 @@ def validate(values: Mapping[str, Any] | None = None, *, ignore_unknown: bool = 
     combination (e.g. ``min_prior_sigma > max_prior_sigma``).
     """
     where = f" (in {source})" if source else ""
-    values = dict(values or {})
-    out: dict[str, Any] = {}
-    for name, value in values.items():
-        if not isinstance(name, str):
-            raise ConfigError(f"{NODE_NAME} parameter names must be strings, got {name!r}{where}")
-        if _is_builtin(name):
-            continue
-        spec = _BY_NAME.get(name)
-        if spec is None:
-            if ignore_unknown:
-                continue
-            close = [n for n in PARAM_NAMES if _similar(n, name)]
-            hint = f"; did you mean {close[0]!r}?" if close else ""
-            raise ConfigError(f"unknown {NODE_NAME} parameter {name!r}{where}{hint} "
-                              f"(known: {', '.join(PARAM_NAMES)})")
-        try:
-            out[name] = _convert(spec, value)
-        except ConfigError as exc:
-            raise ConfigError(f"{exc}{where}") from None
+    out = _validate_values(values, _BY_NAME, NODE_NAME, ignore_unknown=ignore_unknown,
+                           where=where, suggest=_suggest)
     p = FixNodeParams(**out)
     _cross_check(p, where)
     return p
+
+
+FixNodeParams._validate = staticmethod(validate)  # for FixNodeParams.replace
+
+
+def _suggest(name: str) -> str | None:
+    """The first parameter (table order) whose spelling is close to ``name``."""
+    close = [n for n in PARAM_NAMES if _similar(n, name)]
+    return close[0] if close else None
 
 
 def _similar(a: str, b: str) -> bool:
@@ -604,28 +473,6 @@ def _cross_check(p: FixNodeParams, where: str) -> None:
 
 
 # ----------------------------------------------------------------------------- YAML
-def _flatten(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for k, v in d.items():
-        name = f"{prefix}{k}"
-        if isinstance(v, Mapping):
-            out.update(_flatten(v, name + "."))
-        else:
-            out[name] = v
-    return out
-
-
-def _node_matches(key: str, node_name: str) -> str | None:
-    """'wild' for /** style keys, 'node' for this node's own section, else None."""
-    k = str(key).strip()
-    if k in ("/**", "**"):
-        return "wild"
-    parts = [s for s in k.split("/") if s]
-    if parts and parts[-1] == node_name:  # fix_node, /fix_node, /<namespace>/fix_node
-        return "node"
-    return None
-
-
 def load_params_yaml(path: str | os.PathLike, node_name: str = NODE_NAME) -> dict[str, Any]:
     """The parameter overrides a ROS-style YAML file gives node ``node_name``.
 
@@ -639,44 +486,7 @@ def load_params_yaml(path: str | os.PathLike, node_name: str = NODE_NAME) -> dic
     ConfigError naming the file: missing / unreadable, not YAML, not the ROS layout, or no
     section for ``node_name`` and no ``/**`` section.
     """
-    import yaml
-
-    p = Path(path)
-    try:
-        text = p.read_text()
-    except OSError as exc:
-        raise ConfigError(f"parameter file {str(p)!r} cannot be read: {exc}") from exc
-    try:
-        doc = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"parameter file {str(p)!r} is not valid YAML: {exc}") from exc
-    if doc is None:
-        raise ConfigError(f"parameter file {str(p)!r} is empty")
-    if not isinstance(doc, Mapping):
-        raise ConfigError(f"parameter file {str(p)!r} must map node names to "
-                          "'ros__parameters:' sections")
-    wild: dict[str, Any] = {}
-    own: dict[str, Any] = {}
-    found = False
-    for key, section in doc.items():
-        which = _node_matches(str(key), node_name)
-        if which is None:
-            continue
-        if not isinstance(section, Mapping) or "ros__parameters" not in section:
-            raise ConfigError(f"parameter file {str(p)!r}: section {key!r} must contain "
-                              "'ros__parameters:'")
-        params = section["ros__parameters"] or {}
-        if not isinstance(params, Mapping):
-            raise ConfigError(f"parameter file {str(p)!r}: {key}.ros__parameters must be a "
-                              "mapping of names to values")
-        found = True
-        (wild if which == "wild" else own).update(_flatten(params))
-    if not found:
-        raise ConfigError(f"parameter file {str(p)!r} has no '{node_name}:' (or '/**:') "
-                          f"section; sections found: {[str(k) for k in doc]}")
-    merged = dict(wild)
-    merged.update(own)
-    return merged
+    return _load_params_yaml(path, node_name)
 
 
 def load_params(path: str | os.PathLike | None = None, node_name: str = NODE_NAME,
