@@ -5,9 +5,9 @@ DESIGN.md section 5 -- from ``bathy_fix simulate`` or recorded with ``ros2 bag r
 feeds its messages in log-time order to exactly what the nodes run:
 
 * :class:`bathy_fix.core.pipeline.FixPipeline` (configured by the ``fix_node`` parameters,
-  :mod:`bathy_fix.params`), each message read by :mod:`bathy_fix.msgconv` and dispatched as
-  ``fix_node``'s callbacks do (frame checks, DVL status, malformed scans rejected and
-  counted);
+  :mod:`bathy_fix.params`), each message read by :mod:`bathy_fix.msgconv` and dispatched by
+  :class:`bathy_fix.feed.SensorFeed` as in ``fix_node`` (frame checks, DVL status,
+  malformed scans rejected and counted);
 * :class:`bathy_fix.core.ekf_runner.EkfRunner` (the ``ekf_node`` parameters,
   :mod:`bathy_fix.ekf_params`), fed the INS odometry (:mod:`bathy_fix.ekf_msgconv`), every
   ok fix at its ping stamp, and the depth topic when ``depth_topic`` is set.
@@ -41,6 +41,7 @@ import numpy as np
 
 from .. import ekf_msgconv, msgconv
 from ..errors import BagError, BathyFixError
+from ..feed import SensorFeed, fix_pose
 from . import messages as m
 from .reader import BagReader
 from .writer import BagWriter, sensor_qos
@@ -184,79 +185,26 @@ def _check_topics(reader: BagReader, roles: dict[str, tuple[str, str, bool]]) ->
 
 
 # ----------------------------------------------------------------------------- feeding
-class _Feeder:
-    """Message dispatch as fix_node's callbacks do it (see bathy_fix.ros.fix_node)."""
+class _Feeder(SensorFeed):
+    """Message dispatch as fix_node's callbacks do it (:class:`bathy_fix.feed.SensorFeed`),
+    counting dropped messages and frame mismatches into the replay's data."""
 
     def __init__(self, pipe, params, roles, data: ReplayData) -> None:
-        self.pipe, self.p, self.data = pipe, params, data
+        super().__init__(pipe, params)
+        self.p, self.data = params, data
         self.topic_role = {t: r for r, (t, _, _) in roles.items()}
         self.frame_mismatch: Counter = Counter()
 
-    def _frame_ok(self, kind: str, got: str, expected: str) -> bool:
-        if not expected or got == expected:
-            return True
+    def on_frame_mismatch(self, kind: str, got: str, expected: str) -> None:
         self.frame_mismatch[kind] += 1
-        return not self.p.strict_frames
 
-    def ins(self, msg) -> Any:
-        od = msgconv.odom_to_arrays(msg)
-        if od.frame_id != self.p.map_frame:
-            self.data.bad_messages["ins_wrong_frame"] += 1
-            return None
-        self._frame_ok("ins_child", od.child_frame_id, self.p.base_frame_id)
-        self.pipe.add_ins(od.t, od.position, od.orientation, od.pose_covariance)
-        return od
-
-    def dvl(self, msg) -> None:
-        rg = msgconv.range_to_altitude(msg)
-        if not self._frame_ok("dvl", rg.frame_id, self.p.dvl_frame_id):
-            return
-        if rg.status != "ok":
-            self.data.bad_messages[f"dvl_{rg.status}"] += 1
-            return
-        self.pipe.add_dvl(rg.t, rg.altitude)
-
-    def imu(self, msg) -> None:
-        im = msgconv.imu_to_quat(msg)
-        if not self._frame_ok("imu", im.frame_id, self.p.base_frame_id):
-            return
-        if not im.has_orientation:
-            self.data.bad_messages["imu_no_orientation"] += 1
-            return
-        self.pipe.add_imu(im.t, im.orientation, im.orientation_covariance)
-
-    @staticmethod
-    def sonar_arrays(msg, kind: str) -> tuple[float, str, tuple]:
-        """(t, frame, payload) of a sonar message; raises MessageError when malformed."""
-        if kind == "scan":
-            a = msgconv.scan_to_arrays(msg)
-            return a.t, a.frame_id, (a.ranges, a.angles)
-        a = msgconv.pointcloud_to_points(msg)
-        return a.t, a.frame_id, (a.points,)
+    def on_dropped(self, key: str, text: str | None) -> None:
+        self.data.bad_messages[key] += 1
 
     def reaches_pipeline(self, frame: str) -> bool:
         """False when strict_frames drops a ping of this frame before the pipeline."""
         return not (self.p.strict_frames and self.p.sonar_frame_id
                     and frame != self.p.sonar_frame_id)
-
-    def sonar(self, msg, kind: str, arrays: tuple | None = None):
-        """PingOutcome of one sonar message (as fix_node's sonar callbacks)."""
-        if arrays is None:
-            try:
-                arrays = self.sonar_arrays(msg, kind)
-            except msgconv.MessageError as exc:
-                try:
-                    t = msgconv.stamp_to_sec(msg.header)
-                except (BathyFixError, ValueError, AttributeError):
-                    t = math.nan
-                return self.pipe.reject(t, "bad_message", str(exc))
-        t, frame, payload = arrays
-        if not self._frame_ok("sonar", frame, self.p.sonar_frame_id):
-            return self.pipe.reject(t, "wrong_frame", f"sonar frame {frame!r} is not "
-                                    f"{self.p.sonar_frame_id!r} (strict_frames)")
-        if kind == "scan":
-            return self.pipe.process_scan(t, *payload)
-        return self.pipe.process_points(t, *payload)
 
 
 def _make_pipeline(bmap, params):
@@ -306,14 +254,14 @@ def _worker(w: int) -> tuple[list, dict]:
             try:
                 if raw.topic == sonar_topic:
                     try:
-                        arrays = feed.sonar_arrays(msg, kind)
+                        arrays = feed.convert_sonar(msg, kind)
                     except msgconv.MessageError:
                         arrays = None
-                    t = arrays[0] if arrays is not None else math.nan
+                    t = arrays.t if arrays is not None else math.nan
                     # stamps that the single pipeline would have remembered (passed the
                     # conversion and the frame gate, finite)
                     counts = (arrays is not None and math.isfinite(t)
-                              and feed.reaches_pipeline(arrays[1]))
+                              and feed.reaches_pipeline(arrays.frame_id))
                     if k % jobs == w:
                         last = pipe.last_ping_stamp
                         if counts and t <= running and (last is None or t > last):
@@ -391,13 +339,11 @@ def _load_params(options: ReplayOptions):
 
 
 def _fix_msg(out, stamp_ns: int, frame: str):
-    pos = np.asarray(out.fix.position, dtype=float)
-    cov = out.covariance6()
-    q = np.asarray(out.attitude, dtype=float)
-    if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(cov)) and q.shape == (4,)
-            and np.all(np.isfinite(q)) and np.linalg.norm(q) > 0):
+    pose = fix_pose(out)
+    if pose is None:
         return None
-    return m.pose_cov_stamped_msg(stamp_ns, frame, pos, q / np.linalg.norm(q), cov)
+    pos, q, cov = pose
+    return m.pose_cov_stamped_msg(stamp_ns, frame, pos, q, cov)
 
 
 def _odom_msg(state, frame: str, child: str):

@@ -2,7 +2,7 @@
 
 Thin ROS shell around :class:`bathy_fix.core.pipeline.FixPipeline` (the code replay runs):
 parameters (:mod:`bathy_fix.params`, declared here with their descriptions), message
-conversion (:mod:`bathy_fix.msgconv`), publishing and logging.
+dispatch (:class:`bathy_fix.feed.SensorFeed`, shared with replay), publishing and logging.
 
 Topics (defaults; every name is a parameter)
 --------------------------------------------
@@ -54,10 +54,10 @@ from rclpy.node import Node
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy)
 from sensor_msgs.msg import Imu, LaserScan, PointCloud2, Range
 
-from .. import msgconv
 from ..core.estimator import error_ellipse
 from ..core.pipeline import FixPipeline, PingOutcome
 from ..errors import BathyFixError, ConfigError, MapError
+from ..feed import SensorFeed, fix_pose
 from ..params import NODE_NAME, PARAM_NAMES, PARAMS, ROS_BUILTIN_PARAMS, FixNodeParams, validate
 
 __all__ = ["FixNode", "main", "sensor_qos"]
@@ -72,6 +72,67 @@ def sensor_qos(depth: int) -> QoSProfile:
 
 def _fmt(v: float, digits: int = 3) -> str:
     return f"{v:.{digits}f}" if math.isfinite(v) else "n/a"
+
+
+class _NodeFeed(SensorFeed):
+    """fix_node's counters, throttled warnings, clock and ping-age gate around the shared
+    dispatch of :class:`bathy_fix.feed.SensorFeed` (the node's pipeline and parameters)."""
+
+    def __init__(self, node: "FixNode") -> None:  # no super().__init__: properties below
+        self._node = node
+
+    @property
+    def pipeline(self) -> FixPipeline:
+        return self._node.pipeline
+
+    @property
+    def params(self) -> FixNodeParams:
+        return self._node.params
+
+    def now(self) -> float | None:
+        return self._node._now()
+
+    def on_frame_mismatch(self, kind: str, got: str, expected: str) -> None:
+        self._node._count(f"{kind}_frame_mismatch")
+        self._node._warn(f"frame_{kind}", f"{kind} message in frame {got!r}, expected "
+                         f"{expected!r}"
+                         f"{' (dropped: strict_frames)' if self.params.strict_frames else ''}")
+
+    #: throttle keys of the drop warnings that differ from their event key
+    _WARN_KEYS = {"ins_wrong_frame": "ins_frame"}
+
+    def on_dropped(self, key: str, text: str | None) -> None:
+        self._node._count(key)
+        if text is not None:
+            self._node._warn(self._WARN_KEYS.get(key, key), text)
+
+    def on_refused(self, key: str, text: str) -> None:
+        self._node._warn(key, text)
+
+    def on_ping(self, converted: Any) -> None:
+        n = self._node
+        with n._stats_lock:
+            n._pings_received += 1
+            if converted is not None:
+                n._last_ping_wall = time.monotonic()
+
+    def ping_gate(self, kind: str, converted: Any) -> PingOutcome | None:
+        """Drop a ping older than max_ping_age_sec; warn on invalid beams of a scan."""
+        t = converted.t
+        now = self.now()
+        age_max = self.params.max_ping_age_sec
+        if age_max > 0 and now is not None and math.isfinite(t) and now - t > age_max:
+            return self.pipeline.reject(t, "stale_ping", f"ping is {now - t:.3f} s old when "
+                                        f"its turn came (max_ping_age_sec {age_max})")
+        if kind == "scan":
+            scan = converted
+            bad = scan.n_error + scan.n_too_close + scan.n_out_of_range
+            if bad:
+                self._node._count("beams_invalid")
+                self._node._warn("beams_invalid", f"scan at {scan.t:.3f} s: {scan.n_error} NaN, "
+                                 f"{scan.n_too_close} -inf, {scan.n_out_of_range} out of "
+                                 f"[range_min, range_max] of {scan.ranges.size} ranges")
+        return None
 
 
 class FixNode(Node):
@@ -96,6 +157,7 @@ class FixNode(Node):
         p = self.params
         self.bmap = bmap if bmap is not None else p.load_map()
         self.pipeline = FixPipeline(self.bmap, p)
+        self._feed = _NodeFeed(self)
         self._warm_up()
 
         self._log_last: dict[str, float] = {}
@@ -194,37 +256,11 @@ class FixNode(Node):
         with self._stats_lock:
             self._events[key] += 1
 
-    def _check_frame(self, kind: str, got: str, expected: str) -> bool:
-        """Warn on an unexpected frame id; False when the message must be dropped."""
-        if not expected or got == expected:
-            return True
-        self._count(f"{kind}_frame_mismatch")
-        self._warn(f"frame_{kind}", f"{kind} message in frame {got!r}, expected {expected!r}"
-                   f"{' (dropped: strict_frames)' if self.params.strict_frames else ''}")
-        return not self.params.strict_frames
-
-    @staticmethod
-    def _stamp_or_nan(msg: Any) -> float:
-        try:
-            return msgconv.stamp_to_sec(msg.header)
-        except (BathyFixError, ValueError, AttributeError):
-            return math.nan
-
     # ------------------------------------------------------------------ sensor callbacks
     def _on_ins(self, msg: Odometry) -> None:
         self.received["ins"] += 1
         try:
-            od = msgconv.odom_to_arrays(msg)
-            if od.frame_id != self.params.map_frame:
-                self._count("ins_wrong_frame")
-                self._warn("ins_frame", f"INS odometry in frame {od.frame_id!r}, expected "
-                           f"map_frame {self.params.map_frame!r}: dropped")
-                return
-            self._check_frame("ins_child", od.child_frame_id, self.params.base_frame_id)
-            why = self.pipeline.add_ins(od.t, od.position, od.orientation, od.pose_covariance,
-                                        now=self._now())
-            if why is not None:
-                self._warn(why, f"INS sample at {od.t:.3f} s refused: {why}")
+            self._feed.ins(msg)
         except (BathyFixError, ValueError) as exc:
             self._count("ins_bad_message")
             self._warn("ins_bad_message", f"bad INS message: {exc}")
@@ -235,15 +271,7 @@ class FixNode(Node):
     def _on_dvl(self, msg: Range) -> None:
         self.received["dvl"] += 1
         try:
-            rg = msgconv.range_to_altitude(msg)
-            if not self._check_frame("dvl", rg.frame_id, self.params.dvl_frame_id):
-                return
-            if rg.status != "ok":
-                self._count(f"dvl_{rg.status}")
-                return
-            why = self.pipeline.add_dvl(rg.t, rg.altitude, now=self._now())
-            if why is not None:
-                self._warn(why, f"DVL sample at {rg.t:.3f} s refused: {why}")
+            self._feed.dvl(msg)
         except (BathyFixError, ValueError) as exc:
             self._count("dvl_bad_message")
             self._warn("dvl_bad_message", f"bad DVL message: {exc}")
@@ -254,18 +282,7 @@ class FixNode(Node):
     def _on_imu(self, msg: Imu) -> None:
         self.received["imu"] += 1
         try:
-            im = msgconv.imu_to_quat(msg)
-            if not self._check_frame("imu", im.frame_id, self.params.base_frame_id):
-                return
-            if not im.has_orientation:
-                self._count("imu_no_orientation")
-                self._warn("imu_no_orientation", "IMU message has no orientation "
-                           "(orientation_covariance[0] == -1)")
-                return
-            why = self.pipeline.add_imu(im.t, im.orientation, im.orientation_covariance,
-                                        now=self._now())
-            if why is not None:
-                self._warn(why, f"IMU sample at {im.t:.3f} s refused: {why}")
+            self._feed.imu(msg)
         except (BathyFixError, ValueError) as exc:
             self._count("imu_bad_message")
             self._warn("imu_bad_message", f"bad IMU message: {exc}")
@@ -274,63 +291,16 @@ class FixNode(Node):
             self._warn("imu_internal_error", f"IMU callback failed: {type(exc).__name__}: {exc}")
 
     # ------------------------------------------------------------------ sonar callbacks
-    def _ping_gate(self, t: float, frame_id: str) -> PingOutcome | None:
-        """Frame and age checks shared by both sonar inputs: an outcome when dropped."""
-        with self._stats_lock:
-            self._pings_received += 1
-            self._last_ping_wall = time.monotonic()
-        if not self._check_frame("sonar", frame_id, self.params.sonar_frame_id):
-            return self.pipeline.reject(t, "wrong_frame", f"sonar frame {frame_id!r} is not "
-                                        f"{self.params.sonar_frame_id!r} (strict_frames)")
-        now = self._now()
-        age_max = self.params.max_ping_age_sec
-        if age_max > 0 and now is not None and math.isfinite(t) and now - t > age_max:
-            return self.pipeline.reject(t, "stale_ping", f"ping is {now - t:.3f} s old when "
-                                        f"its turn came (max_ping_age_sec {age_max})")
-        return None
-
     def _on_scan(self, msg: LaserScan) -> None:
-        self.received["sonar"] += 1
-        try:
-            try:
-                scan = msgconv.scan_to_arrays(msg)
-            except msgconv.MessageError as exc:
-                with self._stats_lock:
-                    self._pings_received += 1
-                out = self.pipeline.reject(self._stamp_or_nan(msg), "bad_message", str(exc))
-                self._report(out)
-                return
-            out = self._ping_gate(scan.t, scan.frame_id)
-            if out is None:
-                bad = scan.n_error + scan.n_too_close + scan.n_out_of_range
-                if bad:
-                    self._count("beams_invalid")
-                    self._warn("beams_invalid", f"scan at {scan.t:.3f} s: {scan.n_error} NaN, "
-                               f"{scan.n_too_close} -inf, {scan.n_out_of_range} out of "
-                               f"[range_min, range_max] of {scan.ranges.size} ranges")
-                out = self.pipeline.process_scan(scan.t, scan.ranges, scan.angles,
-                                                 now=self._now())
-            self._publish(out, msg)
-        except Exception as exc:
-            self._count("sonar_internal_error")
-            self._warn("sonar_internal_error",
-                       f"sonar callback failed: {type(exc).__name__}: {exc}")
+        self._on_sonar(msg, "scan")
 
     def _on_points(self, msg: PointCloud2) -> None:
+        self._on_sonar(msg, "points")
+
+    def _on_sonar(self, msg: Any, kind: str) -> None:
         self.received["sonar"] += 1
         try:
-            try:
-                cloud = msgconv.pointcloud_to_points(msg)
-            except msgconv.MessageError as exc:
-                with self._stats_lock:
-                    self._pings_received += 1
-                out = self.pipeline.reject(self._stamp_or_nan(msg), "bad_message", str(exc))
-                self._report(out)
-                return
-            out = self._ping_gate(cloud.t, cloud.frame_id)
-            if out is None:
-                out = self.pipeline.process_points(cloud.t, cloud.points, now=self._now())
-            self._publish(out, msg)
+            self._publish(self._feed.sonar(msg, kind), msg)
         except Exception as exc:
             self._count("sonar_internal_error")
             self._warn("sonar_internal_error",
@@ -366,13 +336,10 @@ class FixNode(Node):
             self.predicted_pub.publish(self._predicted_message(out, msg))
 
     def _fix_message(self, out: PingOutcome, stamp: Any) -> PoseWithCovarianceStamped | None:
-        pos = np.asarray(out.fix.position, dtype=float)
-        cov = out.covariance6()
-        q = np.asarray(out.attitude, dtype=float)
-        if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(cov)) and q.shape == (4,)
-                and np.all(np.isfinite(q)) and np.linalg.norm(q) > 0):
+        pose = fix_pose(out)
+        if pose is None:
             return None
-        q = q / np.linalg.norm(q)
+        pos, q, cov = pose
         m = PoseWithCovarianceStamped()
         m.header.stamp = stamp
         m.header.frame_id = self.params.map_frame
