@@ -103,6 +103,19 @@ def _first_root(c0, c1, c2, c3, c4, length, brk, crit):
 
     f(s) = c0 s^4 + c1 s^3 + c2 s^2 + c3 s + c4 (surface minus ray height).
     """
+    # Bernstein bound on [0, length]: f lies in the convex hull of its Bernstein
+    # coefficients, so if all are negative the ray stays above the surface in this cell.
+    L = length
+    a1 = c3 * L
+    a2 = c2 * L * L
+    a3 = c1 * L * L * L
+    a4 = c0 * L * L * L * L
+    b1 = c4 + 0.25 * a1
+    b2 = c4 + 0.5 * a1 + a2 / 6.0
+    b3 = c4 + 0.75 * a1 + 0.5 * a2 + 0.25 * a3
+    b4 = c4 + a1 + a2 + a3 + a4
+    if b1 < 0.0 and b2 < 0.0 and b3 < 0.0 and b4 < 0.0:
+        return -1.0
     # Break points: where f'' = 12 c0 s^2 + 6 c1 s + 2 c2 vanishes.  brk, crit: scratch (6,)
     nb = 0
     brk[nb] = 0.0
