@@ -446,7 +446,7 @@ class _Problem:
         return _Eval(ll, grad, info, t, jac, hit)
 
     def loglik_many(self, cands: np.ndarray, rows: np.ndarray, cap: bool,
-                    blur: float = 0.0, profile_z: bool = False):
+                    blur: float = 0.0, profile_z: bool = False, cutoff: float = -np.inf):
         """Log-likelihood of each candidate position (C, 3) over rays ``rows``, one batch.
 
         Rays that do not hit usably count ``beam_loglik_floor``; with ``cap`` every ray's
@@ -456,6 +456,8 @@ class _Problem:
         ``blur`` this equals ``evaluate(p, active).loglik`` for each candidate.
         With ``profile_z`` the likelihood is profiled over z (first order, see
         :func:`bathy_fix.core.likelihood.lattice_loglik`) and ``(scores, dz)`` is returned.
+        ``cutoff``: candidates that cannot reach it stop early and score below it (their
+        value is then only a bound).
         """
         cands = np.ascontiguousarray(cands, dtype=float)
         out = np.empty(cands.shape[0])
@@ -464,7 +466,8 @@ class _Problem:
                            self.ping.offsets, self.ping.directions, self.ping.ranges,
                            self.scale, self.laplace, self.cfg.beam_loglik_floor, bool(cap),
                            float(blur), self.cfg.min_cos_incidence, self.cfg.max_range,
-                           *self.map.kernel_arrays, out, profile_z, dz)
+                           *self.map.kernel_arrays, out, profile_z, dz,
+                           -np.inf if profile_z else cutoff)
         self.ray_casts += cands.shape[0] * rows.size
         if self.ping.z is not None:
             ez = float(self.ping.z) - cands[:, 2]
@@ -814,7 +817,7 @@ def _polish(prob: _Problem, p: np.ndarray, ev: _Eval, active: np.ndarray, cfg: F
         if r > 0:
             xy = p[None, :2] + ring
             probes = np.vstack([probes, np.column_stack([xy, _candidate_z(prob, xy, p[2])])])
-        lls = prob.loglik_many(probes, rows, cap=False)
+        lls = prob.loglik_many(probes, rows, cap=False, cutoff=ev.loglik)
         k = int(np.argmax(lls))
         if not lls[k] > ev.loglik + 1e-6:
             break

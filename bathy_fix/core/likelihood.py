@@ -108,17 +108,21 @@ def eval_ping(p, offsets, dirs, ranges, scale, active, laplace, floor, min_cos, 
 
 @numba.njit(cache=True)
 def _candidate_loglik(c, cands, rows, offsets, dirs, ranges, scale, laplace, floor, cap, blur,
-                      profile_z, min_cos, tmax, bx, by, mx, my, coef, cellmax, zmax, buf, a,
-                      tmp, brk, crit, es, ds, ss):
+                      profile_z, cutoff, min_cos, tmax, bx, by, mx, my, coef, cellmax, zmax,
+                      buf, a, tmp, brk, crit, es, ds, ss):
     """(log-likelihood, dz) of candidate c; es, ds, ss: scratch (rows.size,).
 
     With ``profile_z`` the likelihood is profiled over z to first order: every ray's range
     moves by dz / D_i (dt/dz0 = 1 / D), and dz = median(e_i D_i) aligns the typical ray, so a
-    candidate is not judged by the error of its guessed z.
+    candidate is not judged by the error of its guessed z.  Without it, every ray's term is
+    <= 0, so once the running sum falls below ``cutoff`` the candidate cannot reach it: the
+    cast stops there and returns that partial (still below ``cutoff``) sum.
     """
     ll = 0.0
     n = 0
     for k in range(rows.size):
+        if not profile_z and ll < cutoff:
+            return ll, 0.0
         i = rows[k]
         vx = dirs[i, 0]
         vy = dirs[i, 1]
@@ -137,6 +141,11 @@ def _candidate_loglik(c, cands, rows, offsets, dirs, ranges, scale, laplace, flo
         if blur > 0.0:
             # sigma_eff = sqrt(sigma^2 + blur^2); the scale s is sigma (or sigma / sqrt 2)
             s = s * math.sqrt(1.0 + (blur * blur) / (s * s * (2.0 if laplace else 1.0)))
+        if not profile_z:
+            e = ranges[i] - t
+            term = -abs(e) / s if laplace else -0.5 * (e / s) ** 2
+            ll += floor if cap and term < floor else term
+            continue
         es[n] = ranges[i] - t
         ds[n] = j2  # dt/dz0 = 1 / D
         ss[n] = s
@@ -161,7 +170,8 @@ def _candidate_loglik(c, cands, rows, offsets, dirs, ranges, scale, laplace, flo
 
 @numba.njit(cache=True)
 def _lattice_serial(cands, rows, offsets, dirs, ranges, scale, laplace, floor, cap, blur,
-                    profile_z, min_cos, tmax, bx, by, mx, my, coef, cellmax, zmax, out, out_dz):
+                    profile_z, cutoff, min_cos, tmax, bx, by, mx, my, coef, cellmax, zmax, out,
+                    out_dz):
     buf = np.empty(3)
     a = np.empty((3, 3))
     tmp = np.empty((3, 3))
@@ -173,14 +183,14 @@ def _lattice_serial(cands, rows, offsets, dirs, ranges, scale, laplace, floor, c
     for c in range(cands.shape[0]):
         out[c], out_dz[c] = _candidate_loglik(
             c, cands, rows, offsets, dirs, ranges, scale, laplace, floor, cap, blur, profile_z,
-            min_cos, tmax, bx, by, mx, my, coef, cellmax, zmax, buf, a, tmp, brk, crit, es, ds,
-            ss)
+            cutoff, min_cos, tmax, bx, by, mx, my, coef, cellmax, zmax, buf, a, tmp, brk, crit,
+            es, ds, ss)
 
 
 @numba.njit(cache=True, parallel=True)
 def _lattice_parallel(cands, rows, offsets, dirs, ranges, scale, laplace, floor, cap, blur,
-                      profile_z, min_cos, tmax, bx, by, mx, my, coef, cellmax, zmax, out, out_dz,
-                      nchunk):
+                      profile_z, cutoff, min_cos, tmax, bx, by, mx, my, coef, cellmax, zmax, out,
+                      out_dz, nchunk):
     n = cands.shape[0]
     size = (n + nchunk - 1) // nchunk
     for ch in numba.prange(nchunk):
@@ -195,24 +205,25 @@ def _lattice_parallel(cands, rows, offsets, dirs, ranges, scale, laplace, floor,
         for c in range(ch * size, min(n, (ch + 1) * size)):
             out[c], out_dz[c] = _candidate_loglik(
                 c, cands, rows, offsets, dirs, ranges, scale, laplace, floor, cap, blur,
-                profile_z, min_cos, tmax, bx, by, mx, my, coef, cellmax, zmax, buf, a, tmp, brk,
-                crit, es, ds, ss)
+                profile_z, cutoff, min_cos, tmax, bx, by, mx, my, coef, cellmax, zmax, buf, a,
+                tmp, brk, crit, es, ds, ss)
 
 
 def lattice_loglik(cands, rows, offsets, dirs, ranges, scale, laplace, floor, cap, blur,
                    min_cos, tmax, bx, by, mx, my, coef, cellmax, zmax, out, profile_z=False,
-                   out_dz=None):
+                   out_dz=None, cutoff=-np.inf):
     """Log-likelihood of each candidate position (C, 3) over rays ``rows``; writes out (C,).
 
     With ``cap`` each ray's contribution is floored at ``floor``; ``blur`` (m) is added in
     quadrature to every ray's sigma (tempering); ``profile_z`` profiles each candidate's
     likelihood over z to first order and writes the z shift to ``out_dz`` (C,).  Large
-    batches run on all threads.
+    batches run on all threads.  ``cutoff`` (without ``profile_z``): a candidate whose sum
+    falls below it stops early and reports a value below it (for "does any beat this?").
     """
     if out_dz is None:
         out_dz = np.empty(cands.shape[0])
     args = (cands, rows, offsets, dirs, ranges, scale, laplace, floor, cap, blur,
-            bool(profile_z), min_cos, tmax, bx, by, mx, my, coef, cellmax, zmax, out, out_dz)
+            bool(profile_z), float(cutoff), min_cos, tmax, bx, by, mx, my, coef, cellmax, zmax, out, out_dz)
     if cands.shape[0] * rows.size >= PARALLEL_MIN_RAYS:
         _lattice_parallel(*args, 8 * numba.get_num_threads())
     else:
