@@ -20,7 +20,7 @@ import math
 import numba
 import numpy as np
 
-from .raycast import PARALLEL_MIN_RAYS, _cast_one
+from .raycast import PARALLEL_MIN_RAYS, _cast_one, scratch
 
 __all__ = ["eval_ping", "lattice_loglik"]
 
@@ -54,11 +54,7 @@ def eval_ping(p, offsets, dirs, ranges, scale, active, laplace, floor, min_cos, 
     [L, dL/dx, dL/dy, dL/dz, info (3 x 3) row-major].  ``info`` is the Gauss-Newton
     curvature (Gaussian) or its iteratively reweighted form (Laplace).
     """
-    buf = np.empty(3)
-    a = np.empty((3, 3))
-    tmp = np.empty((3, 3))
-    brk = np.empty(6)
-    crit = np.empty(6)
+    buf, a, tmp, brk, crit = scratch()
     for k in range(13):
         out_sums[k] = 0.0
     ll = 0.0
@@ -172,11 +168,7 @@ def _candidate_loglik(c, cands, rows, offsets, dirs, ranges, scale, laplace, flo
 def _lattice_serial(cands, rows, offsets, dirs, ranges, scale, laplace, floor, cap, blur,
                     profile_z, cutoff, min_cos, tmax, bx, by, mx, my, coef, cellmax, zmax, out,
                     out_dz):
-    buf = np.empty(3)
-    a = np.empty((3, 3))
-    tmp = np.empty((3, 3))
-    brk = np.empty(6)
-    crit = np.empty(6)
+    buf, a, tmp, brk, crit = scratch()
     es = np.empty(rows.size)
     ds = np.empty(rows.size)
     ss = np.empty(rows.size)
@@ -194,11 +186,7 @@ def _lattice_parallel(cands, rows, offsets, dirs, ranges, scale, laplace, floor,
     n = cands.shape[0]
     size = (n + nchunk - 1) // nchunk
     for ch in numba.prange(nchunk):
-        buf = np.empty(3)
-        a = np.empty((3, 3))
-        tmp = np.empty((3, 3))
-        brk = np.empty(6)
-        crit = np.empty(6)
+        buf, a, tmp, brk, crit = scratch()
         es = np.empty(rows.size)
         ds = np.empty(rows.size)
         ss = np.empty(rows.size)

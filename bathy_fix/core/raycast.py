@@ -334,12 +334,14 @@ def _cast_one(x0, y0, z0, vx, vy, vz, tmax, bx, by, mx, my, coef, cellmax, zmax,
 
 
 @numba.njit(cache=True)
+def scratch():
+    """Scratch arrays of one ray walk: (buf (3,), a (3, 3), tmp (3, 3), brk (6,), crit (6,))."""
+    return np.empty(3), np.empty((3, 3)), np.empty((3, 3)), np.empty(6), np.empty(6)
+
+
+@numba.njit(cache=True)
 def _cast_serial(org, dirs, tmax, bx, by, mx, my, coef, cellmax, zmax, out):
-    buf = np.empty(3)
-    a = np.empty((3, 3))
-    tmp = np.empty((3, 3))
-    brk = np.empty(6)
-    crit = np.empty(6)
+    buf, a, tmp, brk, crit = scratch()
     for r in range(org.shape[0]):
         _cast_one(org[r, 0], org[r, 1], org[r, 2], dirs[r, 0], dirs[r, 1], dirs[r, 2],
                   tmax, bx, by, mx, my, coef, cellmax, zmax, buf, a, tmp, brk, crit)
@@ -353,11 +355,7 @@ def _cast_parallel(org, dirs, tmax, bx, by, mx, my, coef, cellmax, zmax, out, nc
     n = org.shape[0]
     size = (n + nchunk - 1) // nchunk
     for c in numba.prange(nchunk):
-        buf = np.empty(3)
-        a = np.empty((3, 3))
-        tmp = np.empty((3, 3))
-        brk = np.empty(6)
-        crit = np.empty(6)
+        buf, a, tmp, brk, crit = scratch()
         for r in range(c * size, min(n, (c + 1) * size)):
             _cast_one(org[r, 0], org[r, 1], org[r, 2], dirs[r, 0], dirs[r, 1], dirs[r, 2],
                       tmax, bx, by, mx, my, coef, cellmax, zmax, buf, a, tmp, brk, crit)
