@@ -359,7 +359,10 @@ def main(args: list[str] | None = None) -> int:
             executor.shutdown()
         if node is not None:
             node.destroy_node()
-        rclpy.try_shutdown()
+        try:
+            rclpy.try_shutdown()
+        except RuntimeError:
+            pass  # rclpy's SIGINT handler shut the context down between its check and ours
     return 0
 
 

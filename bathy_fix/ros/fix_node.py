@@ -471,7 +471,10 @@ def main(args: list[str] | None = None) -> int:
             executor.shutdown(timeout_sec=1.0)
         if node is not None:
             node.destroy_node()
-        rclpy.try_shutdown()
+        try:
+            rclpy.try_shutdown()
+        except RuntimeError:
+            pass  # rclpy's SIGINT handler shut the context down between its check and ours
 
 
 if __name__ == "__main__":
