@@ -58,6 +58,7 @@ from bathy_fix.ekf_msgconv import (MessageError, depth_from_pose, fix_from_pose,
 from bathy_fix.ekf_params import NODE_NAME, PARAMS, EkfNodeParams, validate
 from bathy_fix.errors import ConfigError
 from bathy_fix.msgconv import sec_to_stamp
+from bathy_fix.ros.teardown import teardown
 
 __all__ = ["EkfNode", "main"]
 
@@ -355,14 +356,7 @@ def main(args: list[str] | None = None) -> int:
             raise
         # Ctrl-C during start-up: rclpy's signal handler already shut the context down
     finally:
-        if executor is not None:
-            executor.shutdown()
-        if node is not None:
-            node.destroy_node()
-        try:
-            rclpy.try_shutdown()
-        except RuntimeError:
-            pass  # rclpy's SIGINT handler shut the context down between its check and ours
+        teardown(node, executor, timeout_sec=None)
     return 0
 
 

@@ -59,6 +59,7 @@ from ..core.pipeline import FixPipeline, PingOutcome
 from ..errors import BathyFixError, ConfigError, MapError
 from ..feed import SensorFeed, fix_pose
 from ..params import NODE_NAME, PARAM_NAMES, PARAMS, ROS_BUILTIN_PARAMS, FixNodeParams, validate
+from .teardown import teardown
 
 __all__ = ["FixNode", "main", "sensor_qos"]
 
@@ -467,14 +468,7 @@ def main(args: list[str] | None = None) -> int:
             pass
         return 0
     finally:
-        if executor is not None:
-            executor.shutdown(timeout_sec=1.0)
-        if node is not None:
-            node.destroy_node()
-        try:
-            rclpy.try_shutdown()
-        except RuntimeError:
-            pass  # rclpy's SIGINT handler shut the context down between its check and ours
+        teardown(node, executor)
 
 
 if __name__ == "__main__":

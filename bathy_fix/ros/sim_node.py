@@ -45,6 +45,7 @@ from rosgraph_msgs.msg import Clock
 
 from ..errors import BagError, BathyFixError, ConfigError, MapError
 from .convert import ConversionError, rclpy_class, to_rclpy
+from .teardown import teardown
 
 __all__ = ["SIM_PARAMS", "SimNode", "main"]
 
@@ -420,14 +421,7 @@ def main(args: list[str] | None = None) -> int:
     finally:
         if node is not None:
             node.stop()
-        if executor is not None:
-            executor.shutdown(timeout_sec=1.0)
-        if node is not None:
-            node.destroy_node()
-        try:
-            rclpy.try_shutdown()
-        except RuntimeError:
-            pass  # rclpy's SIGINT handler shut the context down between its check and ours
+        teardown(node, executor)
 
 
 if __name__ == "__main__":
