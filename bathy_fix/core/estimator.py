@@ -1061,8 +1061,3 @@ def estimate_fix(bmap: BathymetryMap, ping: Ping, prior_position, prior_covarian
                       f"odds only exp({delta:.2f}) below the fix", **common)
     return finish("ok", p, cov, f"{n_used} rays, CRLB horizontal 1-sigma {sig_h:.2f} m",
                   **common)
-
-
-def with_noise(config: FixConfig, noise: str) -> FixConfig:
-    """A copy of ``config`` with another noise model."""
-    return replace(config, noise=noise)
