@@ -76,6 +76,10 @@ UNOBSERVABLE_SIGMA = 1.0e4
 
 _NOISE = ("gaussian", "laplace")
 _MAX_STEP = 5.0  # m, longest refinement step: the quadratic model is only locally valid
+# A rejected step whose predicted gain in L is below this ends the refinement: at an occlusion
+# kink the model keeps predicting gains the jagged likelihood does not give, and damping
+# further only buys statistically meaningless gains at the price of one ray cast each.
+_NEGLIGIBLE_GAIN = 1e-3
 _METHODS = ("lm", "cg")
 
 
@@ -238,6 +242,12 @@ class FixConfig:
     polish_radius : after refinement the best maxima are probed on a horizontal lattice of
         this radius (m) and step ``polish_step`` (m) to escape occlusion-made local maxima;
         0 disables
+    polish_min_gain : (Gaussian) a polish probe restarts the refinement only if it beats the
+        current point by more than this in L.  Smaller gains are the jagged steps of one
+        occlusion edge next to the maximum, worth far less than the maximum's own uncertainty
+        (a gain of 0.5 is a 1-sigma move), and each restart costs a climb and another probe
+        round.  Laplace fits ignore it: the L1 maximum is a kink that the reweighted
+        refinement approaches in small steps, so there every gain counts
     z_grid : None, or (half_width, step) in m: the paper's variant, x and y refined at each
         fixed z in ``prior_z +- half_width``
     outlier_sigma : after refinement, rays with |residual| > this many sigmas are dropped
@@ -281,6 +291,7 @@ class FixConfig:
     search_iterations: int = 8
     polish_radius: float = 4.5
     polish_step: float = 1.5
+    polish_min_gain: float = 0.1
     z_grid: tuple[float, float] | None = None
     outlier_sigma: float = 4.0
     max_outlier_fraction: float = 0.25
@@ -329,6 +340,9 @@ class FixConfig:
                              f"got {self.laplace_covariance_scale!r}")
         if not (self.map_sigma >= 0 and math.isfinite(self.map_sigma)):
             raise ValueError(f"FixConfig.map_sigma must be finite and >= 0, got {self.map_sigma!r}")
+        if not (self.polish_min_gain >= 0 and math.isfinite(self.polish_min_gain)):
+            raise ValueError("FixConfig.polish_min_gain must be finite and >= 0, "
+                             f"got {self.polish_min_gain!r}")
         if self.outlier_sigma < 0 or self.ambiguity_loglik < 0:
             raise ValueError("FixConfig.outlier_sigma and ambiguity_loglik must be >= 0")
         if self.beam_loglik_floor >= 0:
@@ -525,6 +539,8 @@ def _lm(prob: _Problem, p0: np.ndarray, active: np.ndarray, free: np.ndarray,
                 lam = max(lam * max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3), 1e-9)
                 nu = 2.0
                 break
+            if predicted < _NEGLIGIBLE_GAIN:
+                break  # even the best local step would gain nothing that matters
             lam *= nu
             nu *= 2.0
         if not improved:
@@ -801,9 +817,9 @@ def _polish(prob: _Problem, p: np.ndarray, ev: _Eval, active: np.ndarray, cfg: F
     ring = np.column_stack([gx.ravel(), gy.ravel()])
     ring = ring[np.hypot(ring[:, 0], ring[:, 1]) <= r + 1e-9]
     rows = np.flatnonzero(active)
+    min_gain = 1e-6 if prob.laplace else cfg.polish_min_gain
     for _ in range(rounds):
-        J = fisher_information(prob.map, prob.ping, p, cfg.noise, cfg.min_cos_incidence,
-                               cfg.max_range, rays=active & ev.hit)
+        J = _information_at(prob, ev, active)
         w, v = np.linalg.eigh(_invert_information(J))
         axes = (v * np.sqrt(np.maximum(w, 0.0))).T  # rows: 1-sigma principal displacements
         # principal axes and their pairwise diagonals, at 1/4, 1/2 and 1 sigma, both signs
@@ -817,13 +833,30 @@ def _polish(prob: _Problem, p: np.ndarray, ev: _Eval, active: np.ndarray, cfg: F
         if r > 0:
             xy = p[None, :2] + ring
             probes = np.vstack([probes, np.column_stack([xy, _candidate_z(prob, xy, p[2])])])
-        lls = prob.loglik_many(probes, rows, cap=False, cutoff=ev.loglik)
+        lls = prob.loglik_many(probes, rows, cap=False, cutoff=ev.loglik + min_gain)
         k = int(np.argmax(lls))
-        if not lls[k] > ev.loglik + 1e-6:
+        if not lls[k] > ev.loglik + min_gain:
             break
         p, ev, iters, _ = _refine(prob, probes[k], active, cfg)
         extra += iters
     return p, ev, extra
+
+
+def _information_at(prob: _Problem, ev: _Eval, rays: np.ndarray) -> np.ndarray:
+    """Fisher information (3, 3) at the point ``ev`` was evaluated at, over ``rays`` (bool (B,)).
+
+    Equals :func:`fisher_information` there without casting the rays again: ``ev`` holds each
+    active ray's Jacobian and usability (hit, not grazing) already.  ``rays`` must lie within
+    the rays ``ev`` was evaluated over.
+    """
+    ping = prob.ping
+    ok = rays & ev.hit
+    factor = 2.0 if prob.laplace else 1.0
+    jac = ev.jac[ok]
+    J = (jac * (factor / ping.sigmas[ok] ** 2)[:, None]).T @ jac
+    if ping.z is not None:
+        J[2, 2] += factor / ping.z_sigma**2
+    return J
 
 
 def _numerical_hessian(prob: _Problem, p: np.ndarray, active: np.ndarray, cov: np.ndarray,
@@ -986,9 +1019,7 @@ def estimate_fix(bmap: BathymetryMap, ping: Ping, prior_position, prior_covarian
     n_out = int(np.count_nonzero(base & ~active))
     resid = np.full(B, np.nan)
     resid[used] = (ping.ranges[used] - ev.t[used]) / ping.sigmas[used]
-    J = fisher_information(bmap, ping, p, cfg.noise, cfg.min_cos_incidence, cfg.max_range,
-                           rays=used)
-    cov = _invert_information(J)
+    cov = _invert_information(_information_at(prob, ev, used))
     if prob.laplace:
         cov = cov * cfg.laplace_covariance_scale
     common = dict(loglik=ll, iterations=iters, residuals=resid, predicted=ev.t, used=used,
