@@ -34,6 +34,7 @@ __all__ = [
     "MessageError",
     "depth_from_pose",
     "fix_from_pose",
+    "ins_from_arrays",
     "ins_from_odom",
     "odometry_fields",
     "pose_cov_to_arrays",
@@ -67,10 +68,15 @@ def _zero_stamp(header: Any) -> bool:
 
 def ins_from_odom(msg: Any, map_frame: str = "map") -> InsSample | str:
     """INS sample of a ``nav_msgs/Odometry`` (pose in ``map_frame``, twist in base_link)."""
-    o = odom_to_arrays(msg)
+    return ins_from_arrays(odom_to_arrays(msg), msg.header, map_frame)
+
+
+def ins_from_arrays(o: Any, header: Any, map_frame: str = "map") -> InsSample | str:
+    """:func:`ins_from_odom` of an Odometry already converted by
+    :func:`bathy_fix.msgconv.odom_to_arrays` (``o``; ``header`` the message's header)."""
     if o.frame_id != map_frame:
         return "frame"
-    if _zero_stamp(msg.header):
+    if _zero_stamp(header):
         return "stamp"
     return InsSample(o.t, o.linear, o.orientation, position=o.position,
                      position_covariance=o.pose_covariance[:3, :3],

@@ -55,8 +55,10 @@ __all__ = [
     "NODE_NAME",
     "PARAMS",
     "PARAM_NAMES",
+    "EKF_ODOM_TOPIC",
     "ROS_BUILTIN_PARAMS",
     "FixNodeParams",
+    "check_closed_loop",
     "ParamSpec",
     "defaults",
     "load_params",
@@ -222,7 +224,9 @@ PARAMS: tuple[ParamSpec, ...] = (
     _S("dvl_topic", "/dvl/altitude", "str", "sensor_msgs/Range DVL altitude input.", _topic()),
     _S("ins_topic", "/ins/odom", "str",
        "nav_msgs/Odometry INS input: dead-reckoned pose in map_frame, attitude, pose "
-       "covariance (the prior).", _topic()),
+       "covariance (the prior). '/odometry/filtered' (ekf_node's output) closes the loop: the "
+       "filter's posterior becomes the prior, so a converged filter makes every fix a local "
+       "refinement; imu_topic must then give the INS attitude.", _topic()),
     _S("imu_topic", "", "str",
        "sensor_msgs/Imu attitude input; '' = unused (attitude from ins_topic). When set, the "
        "attitude comes from the IMU (slerp to the ping stamp).", _topic(allow_empty=True)),
@@ -444,6 +448,30 @@ def _similar(a: str, b: str) -> bool:
     return difflib.SequenceMatcher(None, a, b).ratio() > 0.8
 
 
+#: ekf_node's output topic by default (``bathy_fix.ekf_params`` ``odom_topic``): fix_node's
+#: ``ins_topic`` pointed at it closes the loop (the filter's posterior is the fixes' prior).
+EKF_ODOM_TOPIC = "/odometry/filtered"
+
+
+def check_closed_loop(p: FixNodeParams, where: str = "") -> None:
+    """Raise ConfigError when a closed-loop configuration cannot point the beams right.
+
+    With ``ins_topic`` = the EKF's output the pose, its covariance *and the attitude* would
+    come from the EKF.  The EKF's published attitude is the INS attitude rotated by the
+    estimated heading bias, and that bias absorbs everything that turns the dead-reckoned
+    track (grid convergence, DVL yaw misalignment), not only the INS heading error: beams
+    pointed with it are off by about 2 deg on the demo map (measured on a 30 s rough-relief
+    replay: median fix error 0.78 m instead of 0.49 m, EKF median error 0.49 m instead of
+    0.16 m).  The attitude must come from the INS itself: ``imu_topic``.
+    """
+    if not p.imu_topic:
+        raise ConfigError(
+            f"{NODE_NAME} parameter 'imu_topic' must be set (e.g. '/ins/imu') when ins_topic "
+            f"({p.ins_topic!r}) is the EKF's output (closed loop): the EKF's attitude has its "
+            "heading-bias estimate removed, which also absorbs grid convergence and the DVL "
+            f"misalignment, so the sonar beams need the INS attitude{where}")
+
+
 def _cross_check(p: FixNodeParams, where: str) -> None:
     def bad(key: str, text: str) -> ConfigError:
         return ConfigError(f"{NODE_NAME} parameter {key!r} {text}{where}")
@@ -463,6 +491,8 @@ def _cross_check(p: FixNodeParams, where: str) -> None:
               "dvl_topic": p.dvl_topic, "ins_topic": p.ins_topic}
     if p.imu_topic:
         inputs["imu_topic"] = p.imu_topic
+    if p.ins_topic == EKF_ODOM_TOPIC:  # closed loop through ekf_node's default output
+        check_closed_loop(p, where)
     seen: dict[str, str] = {}
     for key, topic in inputs.items():
         if topic in seen:

@@ -151,7 +151,9 @@ fix_node:
     # sensor_msgs/Range DVL altitude input.
     dvl_topic: "/dvl/altitude"
     # nav_msgs/Odometry INS input: dead-reckoned pose in map_frame, attitude, pose covariance
-    # (the prior).
+    # (the prior). '/odometry/filtered' (ekf_node's output) closes the loop: the filter's
+    # posterior becomes the prior, so a converged filter makes every fix a local refinement;
+    # imu_topic must then give the INS attitude.
     ins_topic: "/ins/odom"
     # sensor_msgs/Imu attitude input; '' = unused (attitude from ins_topic). When set, the
     # attitude comes from the IMU (slerp to the ping stamp).

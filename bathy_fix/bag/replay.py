@@ -32,7 +32,7 @@ import math
 import multiprocessing as mp
 import os
 import time
-from collections import Counter
+from collections import Counter, deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -40,14 +40,15 @@ from typing import Any
 import numpy as np
 
 from .. import ekf_msgconv, msgconv
-from ..errors import BagError, BathyFixError
+from ..errors import BagError, BathyFixError, ConfigError
 from ..feed import SensorFeed, fix_pose
+from ..params import check_closed_loop
 from . import messages as m
 from .reader import BagReader
 from .writer import BagWriter, sensor_qos
 
-__all__ = ["REPLAY_MARKER", "ReplayData", "ReplayOptions", "is_replay_output", "replay",
-           "required_topics"]
+__all__ = ["REPLAY_MARKER", "ReplayData", "ReplayOptions", "is_closed_loop", "is_replay_output",
+           "replay", "replay_roles", "required_topics", "topic_roles"]
 
 #: with ``jobs=0`` (auto), bags with fewer pings than this are replayed in process (starting
 #: workers costs a few seconds).
@@ -115,6 +116,7 @@ class ReplayData:
     stamp_backwards : Counter topic -> header stamps older than the previous on that topic
     bad_messages : Counter role -> messages that did not convert
     warnings : list of str
+    closed_loop : bool, the fixes' prior was the EKF's output (:func:`is_closed_loop`)
     truncated : str or None
     wall : dict stage -> seconds
     bag_span : (start, end) s of the log times read
@@ -138,6 +140,7 @@ class ReplayData:
     map_bounds: tuple = ()
     params: Any = None
     jobs: int = 1
+    closed_loop: bool = False
 
 
 # ----------------------------------------------------------------------------- topics
@@ -157,10 +160,58 @@ def required_topics(params, truth_topic: str = "") -> dict[str, tuple[str, str, 
     return roles
 
 
+def topic_roles(roles: dict[str, tuple[str, str, bool]]) -> dict[str, tuple[str, ...]]:
+    """topic -> the roles its messages play (one topic may feed several: /ins/odom is both
+    the fix pipeline's INS and the EKF's)."""
+    out: dict[str, tuple[str, ...]] = {}
+    for role, (topic, _, _) in roles.items():
+        out[topic] = out.get(topic, ()) + (role,)
+    return out
+
+
+def is_closed_loop(params, ekf_params) -> bool:
+    """True when the fix node's INS input is the EKF's output (``ins_topic == odom_topic``):
+    the prior of every fix is then the filter's posterior, as on a vehicle where fix_node
+    subscribes to ekf_node's ``/odometry/filtered``."""
+    return params.ins_topic == ekf_params.odom_topic
+
+
+def replay_roles(params, ekf_params, ekf: bool, truth_topic: str = ""
+                 ) -> dict[str, tuple[str, str, bool]]:
+    """role -> (topic, type, required) of a replay: the fix pipeline's inputs
+    (:func:`required_topics`) plus the EKF's INS input (role ``ekf_ins``) and depth.
+
+    Closed loop (:func:`is_closed_loop`): the pipeline's ``ins`` role is not read from the bag
+    (the replay's own EKF output feeds it), so only the EKF's ``ins_topic`` must be there.
+
+    Raises
+    ------
+    ConfigError
+        Closed loop without the EKF, or without ``imu_topic``.
+    """
+    roles = required_topics(params, truth_topic)
+    if is_closed_loop(params, ekf_params):
+        if not ekf:
+            raise ConfigError(f"fix_node ins_topic {params.ins_topic!r} is the EKF's output "
+                              "(closed loop): the replay needs the EKF (drop --no-ekf) or an "
+                              "INS topic")
+        check_closed_loop(params)
+        del roles["ins"]
+    if ekf:
+        roles["ekf_ins"] = (ekf_params.ins_topic, ODOM, True)
+        if ekf_params.depth_topic:
+            roles["depth"] = (ekf_params.depth_topic, m.POSE_COV_STAMPED, False)
+    return roles
+
+
 def _check_topics(reader: BagReader, roles: dict[str, tuple[str, str, bool]]) -> list[str]:
     """Raise BagError for missing required topics or wrong types; warnings for the rest."""
     missing, wrong, notes = [], [], []
+    seen = set()
     for role, (topic, mtype, req) in roles.items():
+        if topic in seen:  # one topic, several roles: report it once
+            continue
+        seen.add(topic)
         t = reader.topics.get(topic)
         if t is None:
             if req:
@@ -192,7 +243,7 @@ class _Feeder(SensorFeed):
     def __init__(self, pipe, params, roles, data: ReplayData) -> None:
         super().__init__(pipe, params)
         self.p, self.data = params, data
-        self.topic_role = {t: r for r, (t, _, _) in roles.items()}
+        self.topic_roles = topic_roles(roles)
         self.frame_mismatch: Counter = Counter()
 
     def on_frame_mismatch(self, kind: str, got: str, expected: str) -> None:
@@ -243,7 +294,7 @@ def _worker(w: int) -> tuple[list, dict]:
     running = -math.inf
     with BagReader(bag) as reader:
         for raw in reader.messages(want):
-            role = feed.topic_role.get(raw.topic)
+            these = feed.topic_roles.get(raw.topic, ())
             if raw.topic == sonar_topic:
                 k += 1
             try:
@@ -275,12 +326,14 @@ def _worker(w: int) -> tuple[list, dict]:
                             counter.value += 1
                     if counts:
                         running = max(running, t)
-                elif role == "ins":
-                    feed.ins(msg)
-                elif role == "dvl":
-                    feed.dvl(msg)
-                elif role == "imu":
-                    feed.imu(msg)
+                else:
+                    for role in these:
+                        if role == "ins":
+                            feed.ins(msg)
+                        elif role == "dvl":
+                            feed.dvl(msg)
+                        elif role == "imu":
+                            feed.imu(msg)
             except (BathyFixError, ValueError):
                 continue  # counted by the main pass
     return out, pipe.counters()
@@ -380,9 +433,7 @@ def replay(bag: str | os.PathLike, out: str | os.PathLike,
     bmap = None
     reader = BagReader(bag)
     try:
-        roles = required_topics(params, opts.truth_topic)
-        if opts.ekf and ekf_params.depth_topic:
-            roles["depth"] = (ekf_params.depth_topic, m.POSE_COV_STAMPED, False)
+        roles = replay_roles(params, ekf_params, opts.ekf, opts.truth_topic)
         data.warnings += _check_topics(reader, roles)
         if reader.truncated:
             data.warnings.append(reader.truncated)
@@ -436,7 +487,15 @@ def _run(reader: BagReader, bag: Path, out: Path, opts: ReplayOptions, params, e
     if jobs <= 0:
         many = n_pings is None or n_pings >= AUTO_JOBS_MIN_PINGS
         jobs = min(4, os.cpu_count() or 1) if many else 1
+    closed = opts.ekf and is_closed_loop(params, ekf_params)
+    if closed and jobs > 1:
+        if data.jobs > 1:  # asked for explicitly (0 = auto says nothing)
+            data.warnings.append(f"closed loop (ins_topic {params.ins_topic} = the EKF's "
+                                 f"output): every prior depends on the previous fixes, so the "
+                                 f"pings are matched in sequence: {jobs} jobs -> 1")
+        jobs = 1
     data.jobs = jobs
+    data.closed_loop = closed
     precomputed = counters = None
     if jobs > 1:
         t0 = time.perf_counter()
@@ -475,8 +534,78 @@ def _run(reader: BagReader, bag: Path, out: Path, opts: ReplayOptions, params, e
     bar = _bar(opts.progress and jobs == 1, n_pings, "ping")
     k = -1
     t_loop = time.perf_counter()
-    t_pipe = 0.0
-    t_ekf = 0.0
+    clock = {"pipe": 0.0, "ekf": 0.0}
+    # Closed loop: a ping waits until the EKF has published a state at or after its stamp
+    # (the prior then brackets the ping, as the INS does in open loop), then it is matched
+    # and its fix fused at its own stamp (the EKF replays its short history).  A ping whose
+    # bracket never comes (INS gap, bag end) is released once the bag's log time is
+    # ins_max_gap past it: the pipeline then decides (extrapolation / ins_gap).
+    pending: deque = deque()
+    prior = {"t": -math.inf}   # newest EKF state fed to the pipeline (s)
+    release_lag = max(params.ins_max_gap, 1.0)
+
+    def ping(raw, msg, ns, exc) -> None:
+        """Match one sonar message (exc: why it did not decode) and fuse its fix."""
+        nonlocal k
+        k += 1
+        if exc is not None:
+            o = pipe.reject(math.nan, "bad_message", f"undecodable message: {exc}")
+            data.outcomes.append(o)
+            return
+        if precomputed is not None:
+            o = precomputed.get(k)
+            if o is None:
+                o = pipe.reject(ns * 1e-9, "bad_message", "ping lost by a worker")
+        else:
+            t0 = time.perf_counter()
+            o = feed.sonar(msg, kind)
+            clock["pipe"] += time.perf_counter() - t0
+        data.outcomes.append(o)
+        if bar is not None:
+            bar.update(1)
+        if not o.ok:
+            return
+        fm = _fix_msg(o, ns, map_frame)
+        if fm is None:
+            return
+        if writer is not None:
+            writer.write(fix_topic, raw.log_ns, fm)
+        if runner is not None:
+            t0 = time.perf_counter()
+            runner.add_fix(FixSample(o.stamp, o.fix.position, o.fix.covariance))
+            clock["ekf"] += time.perf_counter() - t0
+
+    def release(now_s: float) -> None:
+        """Match the pending pings whose prior is there (or that waited long enough)."""
+        while pending and (pending[0][0] <= prior["t"] or pending[0][0] + release_lag < now_s):
+            _, (raw, msg, ns, exc) = pending.popleft()
+            try:
+                ping(raw, msg, ns, exc)
+            except (BathyFixError, ValueError) as err:
+                data.bad_messages["sonar_bad_message"] += 1
+                if len(data.warnings) < 50:
+                    data.warnings.append(f"{raw.topic} message at {ns * 1e-9:.3f} s: {err}")
+
+    def ekf_ins(raw, msg, od) -> None:
+        """Feed one INS message to the EKF; write (and in closed loop, feed) its outputs."""
+        if od is None:
+            od = msgconv.odom_to_arrays(msg)
+        if closed:
+            pc = od.pose_covariance
+            ins_rows.append((od.t, *od.position, pc[0, 0], pc[1, 1]))
+        t0 = time.perf_counter()
+        s = ekf_msgconv.ins_from_arrays(od, msg.header, ekf_params.map_frame)
+        states = [] if isinstance(s, str) else runner.add_ins(s)
+        clock["ekf"] += time.perf_counter() - t0
+        for st in states:
+            ekf_rows.append((st.t, *st.position, *st.pose_covariance[:3, :3].reshape(-1)))
+            om = _odom_msg(st, map_frame, base_frame)
+            if writer is not None:
+                writer.write(odom_topic, max(raw.log_ns, int(round(st.t * 1e9))), om)
+            if closed:  # what fix_node receives on ins_topic = /odometry/filtered
+                if feed.ins(om) is not None:
+                    prior["t"] = max(prior["t"], st.t)
+
     try:
         for raw in reader.messages():
             data.messages[raw.topic] += 1
@@ -484,84 +613,61 @@ def _run(reader: BagReader, bag: Path, out: Path, opts: ReplayOptions, params, e
             span[1] = raw.log_ns
             if writer is not None and raw.topic in copied:
                 writer.write_raw(raw.topic, raw.log_ns, raw.data)
-            role = feed.topic_role.get(raw.topic)
-            if role is None:
+            these = feed.topic_roles.get(raw.topic)
+            if these is None:
                 continue
+            first = these[0]
             try:
                 msg = BagReader.deserialize(raw.data, raw.msgtype)
                 ns = m.stamp_ns(msg.header.stamp)
             except Exception as exc:  # noqa: BLE001 - a corrupt message is data, not a crash
-                data.bad_messages[f"{role}_undecodable"] += 1
-                if role == "sonar":
-                    k += 1
-                    o = pipe.reject(math.nan, "bad_message", f"undecodable message: {exc}")
-                    data.outcomes.append(o)
+                data.bad_messages[f"{first}_undecodable"] += 1
+                if first == "sonar":
+                    if pending:
+                        pending.append((-math.inf, (raw, None, 0, exc)))
+                    else:
+                        ping(raw, None, 0, exc)
                 continue
             prev = last_stamp.get(raw.topic)
             if prev is not None and ns < prev:
                 data.stamp_backwards[raw.topic] += 1
             last_stamp[raw.topic] = ns if prev is None else max(prev, ns)
-            try:
-                if role == "sonar":
-                    k += 1
-                    if precomputed is not None:
-                        o = precomputed.get(k)
-                        if o is None:
-                            o = pipe.reject(ns * 1e-9, "bad_message", "ping lost by a worker")
-                    else:
-                        t0 = time.perf_counter()
-                        o = feed.sonar(msg, kind)
-                        t_pipe += time.perf_counter() - t0
-                    data.outcomes.append(o)
-                    if bar is not None:
-                        bar.update(1)
-                    if o.ok:
-                        fm = _fix_msg(o, ns, map_frame)
-                        if fm is not None:
-                            if writer is not None:
-                                writer.write(fix_topic, raw.log_ns, fm)
-                            if runner is not None:
-                                t0 = time.perf_counter()
-                                runner.add_fix(FixSample(o.stamp, o.fix.position,
-                                                         o.fix.covariance))
-                                t_ekf += time.perf_counter() - t0
-                elif role == "ins":
-                    od = feed.ins(msg)
-                    if od is None:
-                        continue
-                    pc = od.pose_covariance
-                    ins_rows.append((od.t, *od.position, pc[0, 0], pc[1, 1]))
-                    if runner is not None:
-                        t0 = time.perf_counter()
-                        s = ekf_msgconv.ins_from_odom(msg, ekf_params.map_frame)
-                        if not isinstance(s, str):
-                            for st in runner.add_ins(s):
-                                ekf_rows.append((st.t, *st.position,
-                                                 *st.pose_covariance[:3, :3].reshape(-1)))
-                                if writer is not None:
-                                    writer.write(odom_topic, max(raw.log_ns,
-                                                                 int(round(st.t * 1e9))),
-                                                 _odom_msg(st, map_frame, base_frame))
-                        t_ekf += time.perf_counter() - t0
-                elif role == "truth":
-                    od = msgconv.odom_to_arrays(msg)
-                    truth_rows.append((od.t, *od.position))
-                elif role == "depth":
-                    if runner is not None:
+            od = None
+            for role in these:
+                try:
+                    if role == "sonar":
+                        if closed and (pending or ns * 1e-9 > prior["t"]):
+                            pending.append((ns * 1e-9, (raw, msg, ns, None)))
+                        else:
+                            ping(raw, msg, ns, None)
+                    elif role == "ins":
+                        od = feed.ins(msg)
+                        if od is not None:
+                            pc = od.pose_covariance
+                            ins_rows.append((od.t, *od.position, pc[0, 0], pc[1, 1]))
+                    elif role == "ekf_ins":
+                        ekf_ins(raw, msg, od)
+                    elif role == "truth":
+                        o = msgconv.odom_to_arrays(msg)
+                        truth_rows.append((o.t, *o.position))
+                    elif role == "depth":
                         dp = ekf_msgconv.depth_from_pose(msg, ekf_params.map_frame,
                                                          ekf_params.depth_sigma_default)
                         if isinstance(dp, str):
                             data.bad_messages[f"depth_{dp}"] += 1
                         else:
                             runner.add_depth(dp)
-                elif role == "dvl":
-                    feed.dvl(msg)
-                elif role == "imu":
-                    feed.imu(msg)
-            except (BathyFixError, ValueError) as exc:
-                data.bad_messages[f"{role}_bad_message"] += 1
-                if len(data.warnings) < 50:
-                    data.warnings.append(f"{raw.topic} message at {ns * 1e-9:.3f} s: {exc}")
+                    elif role == "dvl":
+                        feed.dvl(msg)
+                    elif role == "imu":
+                        feed.imu(msg)
+                except (BathyFixError, ValueError) as exc:
+                    data.bad_messages[f"{role}_bad_message"] += 1
+                    if len(data.warnings) < 50:
+                        data.warnings.append(f"{raw.topic} message at {ns * 1e-9:.3f} s: {exc}")
+            if pending:
+                release(raw.log_ns * 1e-9)
+        release(math.inf)
     except KeyboardInterrupt:
         data.warnings.append("interrupted: outputs hold what was processed")
     finally:
@@ -570,8 +676,8 @@ def _run(reader: BagReader, bag: Path, out: Path, opts: ReplayOptions, params, e
         if writer is not None:
             writer.close()
         data.wall["loop"] = time.perf_counter() - t_loop
-        data.wall["pipeline"] = t_pipe
-        data.wall["ekf"] = t_ekf
+        data.wall["pipeline"] = clock["pipe"]
+        data.wall["ekf"] = clock["ekf"]
         data.ins = np.array(ins_rows, dtype=float).reshape(-1, 6)
         data.truth = np.array(truth_rows, dtype=float).reshape(-1, 4)
         data.ekf = np.array(ekf_rows, dtype=float).reshape(-1, 13)

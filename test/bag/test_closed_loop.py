@@ -1,0 +1,139 @@
+"""Closed-loop replay: fix_node's ins_topic = the EKF's output, the filter's posterior as prior."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from bathy_fix import params as fp
+from bathy_fix.bag.reader import BagReader
+from bathy_fix.bag.replay import ReplayOptions, is_closed_loop, replay
+from bathy_fix.ekf_params import validate as ekf_validate
+from bathy_fix.errors import ConfigError
+
+CLOSED = {"ins_topic": "/odometry/filtered", "imu_topic": "/ins/imu"}
+
+
+@pytest.fixture(scope="module")
+def loops(sim_bags, demo_map, tmp_path_factory):
+    """The short mission (INS 15 m off, sigma 10 m) replayed open and closed loop."""
+    root = tmp_path_factory.mktemp("loops")
+    out = {}
+    for name, over in (("open", {}), ("closed", CLOSED)):
+        data = replay(sim_bags["mcap"], root / name,
+                      ReplayOptions(params=fp.validate(over), bmap=demo_map, jobs=1,
+                                    progress=False, write_report=False))
+        out[name] = (root / name, data)
+    return out
+
+
+def _ray_casts(data) -> int:
+    return sum(o.fix.ray_casts for o in data.outcomes if o.fix is not None)
+
+
+def _candidates(data) -> int:
+    return sum(o.fix.candidates for o in data.outcomes if o.fix is not None)
+
+
+def test_is_closed_loop_compares_ins_topic_with_the_ekf_output():
+    assert not is_closed_loop(fp.validate({}), ekf_validate({}))
+    assert is_closed_loop(fp.validate(CLOSED), ekf_validate({}))
+    assert is_closed_loop(fp.validate({"ins_topic": "/nav/filtered", "imu_topic": "/ins/imu"}),
+                          ekf_validate({"odom_topic": "/nav/filtered"}))
+
+
+def test_closed_loop_fixes_consistent_and_ekf_bounded(loops):
+    out, data = loops["closed"]
+    assert data.closed_loop and not loops["open"][1].closed_loop
+    s = json.loads((out / "summary.json").read_text())
+    p = s["pings"]
+    assert p["total"] == 50
+    assert p["ok"] >= 0.7 * p["total"], p
+    f = s["fixes"]
+    assert f["horizontal_error_m"]["median"] < 1.5
+    assert 0.5 < f["nees_horizontal"]["median"] < 3.0, f["nees_horizontal"]
+    assert f["nees_horizontal"]["fraction_outside_99_9"] <= 0.1
+    # the EKF pulls in from the 15 m initial error and stays there
+    e = s["ekf"]["horizontal_error_m"]
+    assert e["final"] < 2.0
+    assert s["ekf"]["fixes_accepted"] >= 0.8 * p["ok"]
+    # no worse than open loop (the fixes stay the ML estimate; only the prior changed)
+    o = json.loads((loops["open"][0] / "summary.json").read_text())
+    assert e["median"] <= 1.5 * o["ekf"]["horizontal_error_m"]["median"] + 0.1
+    assert p["ok"] >= o["pings"]["ok"] - 5
+    # the summary's INS track is still the INS (not the EKF that fed the pipeline)
+    assert s["ins"]["horizontal_error_m"]["final"] > 12.0
+
+
+def test_closed_loop_prior_is_the_ekf_output_at_the_ping(loops):
+    """The pipeline's prior is the EKF's published state interpolated at the ping stamp
+    (bracketing states, not extrapolation), with the EKF's covariance once converged."""
+    _, data = loops["closed"]
+    ekf = data.ekf
+    n = 0
+    for o in data.outcomes:
+        if o.prior_position is None:
+            continue
+        i = np.searchsorted(ekf[:, 0], o.stamp)
+        assert 0 < i < ekf.shape[0] and ekf[i - 1, 0] <= o.stamp <= ekf[i, 0]
+        expect = np.array([np.interp(o.stamp, ekf[i - 1:i + 1, 0], ekf[i - 1:i + 1, c])
+                           for c in (1, 2, 3)])
+        assert np.allclose(o.prior_position, expect, atol=1e-6)
+        n += 1
+    assert n >= 45
+    # after convergence the prior is the EKF's sub-metre uncertainty (clamped at
+    # min_prior_sigma 0.5 m), not the INS's growing 10 m
+    late = [o for o in data.outcomes[-20:] if o.prior_covariance is not None]
+    sig = [np.sqrt(np.linalg.eigvalsh(o.prior_covariance).max()) for o in late]
+    assert late and max(sig) < 1.0, sig
+    op = [o for o in loops["open"][1].outcomes[-20:] if o.prior_covariance is not None]
+    assert min(np.sqrt(np.linalg.eigvalsh(o.prior_covariance).max()) for o in op) > 9.0
+
+
+def test_closed_loop_is_cheaper_than_open_loop(loops):
+    """Counted, not timed: a converged filter turns the 30 m search into a local refinement."""
+    op, cl = loops["open"][1], loops["closed"][1]
+    assert _ray_casts(cl) < 0.5 * _ray_casts(op), (_ray_casts(cl), _ray_casts(op))
+    assert _candidates(cl) < 0.2 * _candidates(op), (_candidates(cl), _candidates(op))
+    # the search still runs while the filter is uncertain (the first pings)
+    first = next(o for o in cl.outcomes if o.fix is not None)
+    assert first.fix.candidates > 0
+
+
+def test_closed_loop_output_bag(loops):
+    out, data = loops["closed"]
+    with BagReader(out / "bag") as r:
+        assert r.topics["/bathy_fix/fix"].count == sum(o.ok for o in data.outcomes)
+        assert r.topics["/odometry/filtered"].count == data.ekf.shape[0]
+        last = -1
+        for raw in r.messages(["/bathy_fix/fix", "/odometry/filtered"]):
+            assert raw.log_ns >= last  # readers see log-time order
+            last = raw.log_ns
+            msg = BagReader.deserialize(raw.data, raw.msgtype)
+            assert msg.header.frame_id == "map"
+            assert np.all(np.isfinite(msg.pose.covariance))
+
+
+def test_closed_loop_runs_in_one_job(sim_bags, demo_map, tmp_path):
+    data = replay(sim_bags["mcap"], tmp_path / "o",
+                  ReplayOptions(params=fp.validate(CLOSED), bmap=demo_map, jobs=2,
+                                progress=False, write_report=False, write_bag=False))
+    assert data.jobs == 1
+    assert any("closed loop" in w and "2 jobs -> 1" in w for w in data.warnings)
+
+
+def test_closed_loop_needs_the_ekf_and_the_ins_attitude(sim_bags, demo_map, tmp_path):
+    with pytest.raises(ConfigError, match="needs the EKF"):
+        replay(sim_bags["mcap"], tmp_path / "a",
+               ReplayOptions(params=fp.validate(CLOSED), bmap=demo_map, ekf=False,
+                             progress=False, write_report=False))
+    # the EKF's published attitude has its heading-bias estimate removed: not for beams
+    with pytest.raises(ConfigError, match="imu_topic"):
+        fp.validate({"ins_topic": "/odometry/filtered"})
+    p = fp.validate({"ins_topic": "/nav/filtered"})
+    with pytest.raises(ConfigError, match="imu_topic"):
+        replay(sim_bags["mcap"], tmp_path / "b",
+               ReplayOptions(params=p, ekf_params=ekf_validate({"odom_topic": "/nav/filtered"}),
+                             bmap=demo_map, progress=False, write_report=False))
