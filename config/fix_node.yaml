@@ -126,7 +126,7 @@ fix_node:
     # At most this many sonar beams (evenly chosen) score the search lattice.
     search_beams: 16
     # Number of best, well-separated lattice candidates refined.
-    refine_top: 8
+    refine_top: 12
     # After refinement the best maxima are probed on a lattice of this radius (m, step 1.5 m) to
     # escape occlusion-made local maxima; 0 = off.
     polish_radius: 4.5

@@ -261,7 +261,11 @@ class FixConfig:
         relief makes the bound unreliable: on the shipped map 6-11 % of fixes with a bound of
         2-5 m lay outside their 99.9 % gate, none below 2 m (bench/efficiency.py)
     max_whitened_gradient : (Gaussian) a gradient of L larger than this in CRLB-whitened
-        units at the estimate means it sits against an occlusion edge, not at a maximum
+        units at the estimate means it sits against an occlusion edge, not at a maximum.
+        A safety net only: the polish probes (1/4 to 1 sigma along every principal axis) are
+        the convergence test that matters.  At 1.5 it declined 6 % of local fixes on rough
+        relief and removed no false one (bench/efficiency.py); gradients of 1.5-3 are the
+        common mark of an occlusion-edge maximum that no nearby point beats
     laplace_covariance_scale : the Laplace CRLB (weight 2 / sigma^2) is asymptotic; one
         ping of ~49 rays is not (the median of 49 Laplace draws already has 1.24 x its
         bound's variance), so Laplace fixes report the bound times this
@@ -287,7 +291,7 @@ class FixConfig:
     search_min_step: float = 2.0
     search_max_candidates: int = 6000
     search_beams: int = 16
-    refine_top: int = 8
+    refine_top: int = 12
     search_iterations: int = 8
     polish_radius: float = 4.5
     polish_step: float = 1.5
@@ -304,7 +308,7 @@ class FixConfig:
     beam_loglik_floor: float = -8.0
     max_range: float = 500.0
     map_sigma: float = 0.2
-    max_whitened_gradient: float = 1.5
+    max_whitened_gradient: float = 4.0
     laplace_covariance_scale: float = 1.6
 
     def __post_init__(self) -> None:
