@@ -80,6 +80,7 @@ _MAX_STEP = 5.0  # m, longest refinement step: the quadratic model is only local
 # kink the model keeps predicting gains the jagged likelihood does not give, and damping
 # further only buys statistically meaningless gains at the price of one ray cast each.
 _NEGLIGIBLE_GAIN = 1e-3
+_MIN_REJECT_DAMPING = 1.0  # lambda after a rejected step: (H + diag H) halves a GN step
 _METHODS = ("lm", "cg")
 
 
@@ -545,7 +546,10 @@ def _lm(prob: _Problem, p0: np.ndarray, active: np.ndarray, free: np.ndarray,
                 break
             if predicted < _NEGLIGIBLE_GAIN:
                 break  # even the best local step would gain nothing that matters
-            lam *= nu
+            # A rejected step crossed an occlusion jump or left the model's reach: damp at
+            # once to at least half the Gauss-Newton step (growing damping from 1e-3 by
+            # doubling would first retry nearly the same step several times).
+            lam = max(lam * nu, _MIN_REJECT_DAMPING)
             nu *= 2.0
         if not improved:
             # No ascent step exists at any damping: a (local) maximum to working precision.
@@ -808,10 +812,11 @@ def _polish(prob: _Problem, p: np.ndarray, ev: _Eval, active: np.ndarray, cfg: F
             rounds: int = 3, lattice: bool = True):
     """Escape the jagged local maxima that occlusion edges create on rough relief.
 
-    Probes L (one batched ray cast) at +-1/4, 1/2 and 1 CRLB sigma along the bound's
-    principal axes and their diagonals, and on a horizontal micro-lattice of radius
+    Probes L (one batched ray cast) at +-1/2 and 1 (Laplace also 1/4) CRLB sigma along the
+    bound's principal axes and their diagonals, and on a horizontal micro-lattice of radius
     ``cfg.polish_radius`` (step ``cfg.polish_step``, z from the DVL as in the search); if a
-    probe beats the current point, refinement restarts there.
+    probe beats the current point (by ``cfg.polish_min_gain``, Gaussian), refinement restarts
+    there.
     Returns p, ev, extra iterations.
     """
     extra = 0
@@ -822,6 +827,9 @@ def _polish(prob: _Problem, p: np.ndarray, ev: _Eval, active: np.ndarray, cfg: F
     ring = ring[np.hypot(ring[:, 0], ring[:, 1]) <= r + 1e-9]
     rows = np.flatnonzero(active)
     min_gain = 1e-6 if prob.laplace else cfg.polish_min_gain
+    # L1's maximum is a kink the reweighted refinement stops short of: Laplace fits also
+    # probe at 1/4 sigma.  Gaussian gains that close are below polish_min_gain anyway.
+    scales = (0.25, -0.25, 0.5, -0.5, 1.0, -1.0) if prob.laplace else (0.5, -0.5, 1.0, -1.0)
     for _ in range(rounds):
         J = _information_at(prob, ev, active)
         w, v = np.linalg.eigh(_invert_information(J))
@@ -832,8 +840,7 @@ def _polish(prob: _Problem, p: np.ndarray, ev: _Eval, active: np.ndarray, cfg: F
             for j in range(i + 1, 3):
                 dirs += [(axes[i] + axes[j]) / math.sqrt(2.0), (axes[i] - axes[j]) / math.sqrt(2.0)]
         dirs = np.array(dirs)
-        probes = p[None, :] + np.concatenate([k * dirs for k in (0.25, -0.25, 0.5, -0.5,
-                                                                 1.0, -1.0)])
+        probes = p[None, :] + np.concatenate([k * dirs for k in scales])
         if r > 0:
             xy = p[None, :2] + ring
             probes = np.vstack([probes, np.column_stack([xy, _candidate_z(prob, xy, p[2])])])
