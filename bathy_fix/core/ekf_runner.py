@@ -76,7 +76,7 @@ from typing import Iterable, Iterator, NamedTuple, Union
 import numpy as np
 
 from bathy_fix.core.ekf import DIM_X, EkfConfig, State, TrnEkf, UpdateResult
-from bathy_fix.core.frames import quat_multiply, quat_to_matrix, rpy_from_quat
+from bathy_fix.core.frames import rpy_from_quat
 from bathy_fix.errors import ConfigError
 
 __all__ = [
@@ -323,13 +323,51 @@ def _usable_cov(C, n: int) -> np.ndarray | None:
     if C is None:
         return None
     C = np.asarray(C, dtype=float)
-    if C.shape != (n, n) or not np.all(np.isfinite(C)):
+    if C.shape != (n, n) or not np.isfinite(C).all():
         return None
     C = 0.5 * (C + C.T)
     w = np.linalg.eigvalsh(C)
     if w[-1] <= 0.0 or w[0] < -1e-9 * w[-1]:
         return None
     return C
+
+
+class _CovCache:
+    """:func:`_usable_cov` of the last input seen: INS covariances rarely change between
+    samples, and the eigen-decomposition was a tenth of the cost of an output."""
+
+    __slots__ = ("n", "key", "value")
+
+    def __init__(self, n: int) -> None:
+        self.n, self.key, self.value = n, None, None
+
+    def __call__(self, C) -> np.ndarray | None:
+        if C is None:
+            return None
+        C = np.asarray(C, dtype=float)
+        key = (C.shape, C.tobytes())
+        if key != self.key:
+            self.key, self.value = key, _usable_cov(C, self.n)
+        return self.value
+
+
+def _qmat(q: np.ndarray) -> np.ndarray:
+    """Rotation matrix of a unit quaternion (x, y, z, w), as :func:`frames.quat_to_matrix`
+    (scalar arithmetic: the vectorised version costs ~40 us for one quaternion)."""
+    x, y, z, w = (float(v) for v in q)
+    return np.array([
+        [1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y)],
+        [2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x)],
+        [2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y)]])
+
+
+def _yaw_times(yaw: float, q: np.ndarray) -> np.ndarray:
+    """Rz(yaw) * q for a unit quaternion q (x, y, z, w): :func:`frames.quat_multiply` of
+    :func:`_yaw_quat`, in scalar arithmetic."""
+    z1, w1 = math.sin(0.5 * yaw), math.cos(0.5 * yaw)
+    x2, y2, z2, w2 = (float(v) for v in q)
+    return np.array([w1 * x2 - z1 * y2, w1 * y2 + z1 * x2, w1 * z2 + z1 * w2,
+                     w1 * w2 - z1 * z2])
 
 
 def _yaw_quat(yaw: float) -> np.ndarray:
@@ -341,7 +379,7 @@ def _wrap(a: float) -> float:
 
 
 def _finite(*arrays) -> bool:
-    return all(a is None or bool(np.all(np.isfinite(a))) for a in arrays)
+    return all(a is None or bool(np.isfinite(a).all()) for a in arrays)
 
 
 # --------------------------------------------------------------------------------------------
@@ -372,6 +410,8 @@ class EkfRunner:
         self._last_fix_t: float | None = None    # stamp of the last accepted fix
         self._last_accepted_fix_t: float | None = None
         self._consecutive_rejections = 0
+        self._attitude_cov = _CovCache(3)
+        self._twist_cov = _CovCache(6)
 
     # ---------------------------------------------------------------- inputs
 
@@ -573,16 +613,16 @@ class EkfRunner:
         x, P = self.ekf.peek(t)
         b, s = float(x[State.HEADING_BIAS]), float(x[State.VEL_SCALE])
         k = 1.0 + s
-        q_ins = ins.attitude_q / np.linalg.norm(ins.attitude_q)
-        orientation = quat_multiply(_yaw_quat(-b), q_ins)
-        A = _usable_cov(ins.attitude_covariance, 3)
+        q_ins = ins.attitude_q / math.sqrt(float(ins.attitude_q @ ins.attitude_q))
+        orientation = _yaw_times(-b, q_ins)
+        A = self._attitude_cov(ins.attitude_covariance)
         if A is None:
             A = np.diag(np.square(cfg.default_attitude_sigma))
         pose_cov = self.ekf.pose_covariance(A, P=P)
 
         v = ins.velocity_body / k
         w = np.zeros(3) if ins.angular_velocity is None else ins.angular_velocity
-        T = _usable_cov(ins.twist_covariance, 6)
+        T = self._twist_cov(ins.twist_covariance)
         if T is None:
             T = np.diag([cfg.default_velocity_sigma ** 2] * 3
                         + [cfg.default_angular_velocity_sigma ** 2] * 3)
@@ -597,9 +637,9 @@ class EkfRunner:
         twist_cov = 0.5 * (twist_cov + twist_cov.T)
 
         m2o = None
-        if ins.position is not None and np.all(np.isfinite(ins.position)):
+        if ins.position is not None and np.isfinite(ins.position).all():
             dt = max(0.0, t - ins.t)
-            p_ins = ins.position + dt * (quat_to_matrix(q_ins) @ ins.velocity_body)
+            p_ins = ins.position + dt * (_qmat(q_ins) @ ins.velocity_body)
             c, sn = math.cos(b), math.sin(b)
             Rc = np.array([[c, sn, 0.0], [-sn, c, 0.0], [0.0, 0.0, 1.0]])   # Rz(-b)
             trans = x[_POS] - Rc @ p_ins
