@@ -378,7 +378,8 @@ class Fix:
     fit_statistic : float, chi-square (Gaussian) or sum |r|/b (Laplace) over used rays
     fit_pvalue : float, upper-tail probability of that statistic under the model
     hessian_eigenvalues : (3,) ndarray, of the numerical Hessian of L at the estimate in
-        CRLB-whitened coordinates (about -1 each for a well-modelled maximum)
+        CRLB-whitened coordinates (about -1 each for a well-modelled maximum; for Laplace the
+        bound before ``laplace_covariance_scale``)
     runner_up : (3,) ndarray or None, strongest distinct competing maximum; runner_up_delta
         its log posterior deficit (log-likelihood plus prior log density)
     candidates : int, lattice candidates scored;  ray_casts : int, rays cast in total
@@ -816,8 +817,9 @@ def _polish(prob: _Problem, p: np.ndarray, ev: _Eval, active: np.ndarray, cfg: F
     bound's principal axes and their diagonals, and on a horizontal micro-lattice of radius
     ``cfg.polish_radius`` (step ``cfg.polish_step``, z from the DVL as in the search); if a
     probe beats the current point (by ``cfg.polish_min_gain``, Gaussian), refinement restarts
-    there.
-    Returns p, ev, extra iterations.
+    there.  Returns p, ev, extra iterations, and the whitened Hessian (3, 3) of L at p from the
+    final round's 1/2-sigma probes (see :func:`_numerical_hessian`), or None if every round
+    moved p.
     """
     extra = 0
     r = cfg.polish_radius if lattice else 0.0
@@ -829,28 +831,36 @@ def _polish(prob: _Problem, p: np.ndarray, ev: _Eval, active: np.ndarray, cfg: F
     min_gain = 1e-6 if prob.laplace else cfg.polish_min_gain
     # L1's maximum is a kink the reweighted refinement stops short of: Laplace fits also
     # probe at 1/4 sigma.  Gaussian gains that close are below polish_min_gain anyway.
-    scales = (0.25, -0.25, 0.5, -0.5, 1.0, -1.0) if prob.laplace else (0.5, -0.5, 1.0, -1.0)
+    scales = (0.25, -0.25, 1.0, -1.0) if prob.laplace else (1.0, -1.0)
     for _ in range(rounds):
         J = _information_at(prob, ev, active)
         w, v = np.linalg.eigh(_invert_information(J))
         axes = (v * np.sqrt(np.maximum(w, 0.0))).T  # rows: 1-sigma principal displacements
-        # principal axes and their pairwise diagonals, at 1/4, 1/2 and 1 sigma, both signs
+        # principal axes and their pairwise diagonals, both signs: at 1/2 sigma the points of
+        # the curvature check (evaluated in full, so that the last round gives the Hessian),
+        # at 1 sigma (and 1/4 for Laplace) with early stopping
         dirs = [axes[0], axes[1], axes[2]]
-        for i in range(3):
-            for j in range(i + 1, 3):
-                dirs += [(axes[i] + axes[j]) / math.sqrt(2.0), (axes[i] - axes[j]) / math.sqrt(2.0)]
+        for i, j in _PAIRS:
+            dirs += [(axes[i] + axes[j]) / math.sqrt(2.0), (axes[i] - axes[j]) / math.sqrt(2.0)]
         dirs = np.array(dirs)
+        near = p[None, :] + _hessian_offsets(axes, _HESSIAN_H)
         probes = p[None, :] + np.concatenate([k * dirs for k in scales])
         if r > 0:
             xy = p[None, :2] + ring
             probes = np.vstack([probes, np.column_stack([xy, _candidate_z(prob, xy, p[2])])])
+        f_near = prob.loglik_many(near, rows, cap=False)
         lls = prob.loglik_many(probes, rows, cap=False, cutoff=ev.loglik + min_gain)
         k = int(np.argmax(lls))
-        if not lls[k] > ev.loglik + min_gain:
-            break
-        p, ev, iters, _ = _refine(prob, probes[k], active, cfg)
+        k_near = int(np.argmax(f_near))
+        if f_near[k_near] > lls[k]:
+            best, best_ll = near[k_near], f_near[k_near]
+        else:
+            best, best_ll = probes[k], lls[k]
+        if not best_ll > ev.loglik + min_gain:
+            return p, ev, extra, _hessian_from(ev.loglik, f_near, _HESSIAN_H)
+        p, ev, iters, _ = _refine(prob, best, active, cfg)
         extra += iters
-    return p, ev, extra
+    return p, ev, extra, None
 
 
 def _information_at(prob: _Problem, ev: _Eval, rays: np.ndarray) -> np.ndarray:
@@ -870,31 +880,48 @@ def _information_at(prob: _Problem, ev: _Eval, rays: np.ndarray) -> np.ndarray:
     return J
 
 
-def _numerical_hessian(prob: _Problem, p: np.ndarray, active: np.ndarray, cov: np.ndarray,
-                       h: float = 0.5) -> np.ndarray:
+_HESSIAN_H = 0.5  # sigmas: the curvature check's step
+_PAIRS = ((0, 1), (0, 2), (1, 2))
+
+
+def _hessian_offsets(axes: np.ndarray, h: float) -> np.ndarray:
+    """(18, 3) displacements of the central-difference Hessian: rows ``axes`` (3, 3) are the
+    1-sigma principal displacements; order: +-h a_i (i = 0, 1, 2), then for each pair (i, j)
+    of ``_PAIRS``: h (a_i + a_j), h (a_i - a_j), -h (a_i - a_j), -h (a_i + a_j)."""
+    st = h * axes
+    pts = []
+    for i in range(3):
+        pts += [st[i], -st[i]]
+    for i, j in _PAIRS:
+        pts += [st[i] + st[j], st[i] - st[j], -st[i] + st[j], -st[i] - st[j]]
+    return np.array(pts)
+
+
+def _hessian_from(f0: float, f: np.ndarray, h: float) -> np.ndarray:
+    """Whitened Hessian (3, 3) from L at the centre (f0) and at :func:`_hessian_offsets` (f)."""
+    H = np.zeros((3, 3))
+    for i in range(3):
+        H[i, i] = (f[2 * i] - 2 * f0 + f[2 * i + 1]) / h**2
+    for k, (i, j) in enumerate(_PAIRS):
+        fpp, fpm, fmp, fmm = f[6 + 4 * k: 10 + 4 * k]
+        H[i, j] = H[j, i] = (fpp - fpm - fmp + fmm) / (4 * h * h)
+    return H
+
+
+def _numerical_hessian(prob: _Problem, p: np.ndarray, ev: _Eval, active: np.ndarray,
+                       cov: np.ndarray, h: float = _HESSIAN_H) -> np.ndarray:
     """Hessian of L at p in whitened principal-axis coordinates (3, 3), central differences.
 
     Coordinates ``u`` with ``p = p_hat + V S u`` (``cov = V S^2 V^T``): a well-modelled maximum
     has a Hessian near ``-I`` there.  Steps of ``h`` sigmas probe the maximum at the scale of
     its own uncertainty, so the small jumps that occlusion edges put into L do not dominate.
+    ``ev`` is the evaluation at p.  (:func:`_polish` gets the same from its last round.)
     """
     w, v = np.linalg.eigh(cov)
-    steps = (v * np.sqrt(np.maximum(w, 1e-12)) * h).T  # row i: u_i = h
-    pts = [np.zeros(3)]
-    for i in range(3):
-        pts += [steps[i], -steps[i]]
-    pairs = [(i, j) for i in range(3) for j in range(i + 1, 3)]
-    for i, j in pairs:
-        pts += [steps[i] + steps[j], steps[i] - steps[j], -steps[i] + steps[j],
-                -steps[i] - steps[j]]
-    f = prob.loglik_many(p[None, :] + np.array(pts), np.flatnonzero(active), cap=False)
-    H = np.zeros((3, 3))
-    for i in range(3):
-        H[i, i] = (f[1 + 2 * i] - 2 * f[0] + f[2 + 2 * i]) / h**2
-    for k, (i, j) in enumerate(pairs):
-        fpp, fpm, fmp, fmm = f[7 + 4 * k: 11 + 4 * k]
-        H[i, j] = H[j, i] = (fpp - fpm - fmp + fmm) / (4 * h * h)
-    return H
+    axes = (v * np.sqrt(np.maximum(w, 1e-12))).T
+    f = prob.loglik_many(p[None, :] + _hessian_offsets(axes, h), np.flatnonzero(active),
+                         cap=False)
+    return _hessian_from(ev.loglik, f, h)
 
 
 def _fit_test(prob: _Problem, ev: _Eval, used: np.ndarray) -> tuple[float, float]:
@@ -1018,21 +1045,23 @@ def estimate_fix(bmap: BathymetryMap, ping: Ping, prior_position, prior_covarian
         p, ev, iters, conv, active = _fit_outliers(prob, s, base, cfg)
         results.append([score(ev, active), p, ev, iters, conv, active])
     results.sort(key=lambda r: -r[0])
+    for r in results:
+        r.append(None)  # the whitened Hessian at r's point, when the polish gives it
     for r in results[:2]:  # polish the answer and its strongest rival
-        p, ev, extra = _polish(prob, r[1], r[2], r[5], cfg)
+        p, ev, extra, H = _polish(prob, r[1], r[2], r[5], cfg)
         r[0:4] = [score(ev, r[5]), p, ev, r[3] + extra]
+        r[6] = H
     results.sort(key=lambda r: -r[0])
     for r in results:
         r.append(r[5] & np.isfinite(r[2].t))  # used: active rays with a predicted range
-    ll, p, ev, iters, conv, active, used = results[0]
+    ll, p, ev, iters, conv, active, H, used = results[0]
 
     n_used = int(np.count_nonzero(used))
     n_out = int(np.count_nonzero(base & ~active))
     resid = np.full(B, np.nan)
     resid[used] = (ping.ranges[used] - ev.t[used]) / ping.sigmas[used]
-    cov = _invert_information(_information_at(prob, ev, used))
-    if prob.laplace:
-        cov = cov * cfg.laplace_covariance_scale
+    bound = _invert_information(_information_at(prob, ev, used))
+    cov = bound * cfg.laplace_covariance_scale if prob.laplace else bound
     common = dict(loglik=ll, iterations=iters, residuals=resid, predicted=ev.t, used=used,
                   n_used=n_used, n_outliers=n_out, candidates=candidates)
 
@@ -1042,7 +1071,8 @@ def estimate_fix(bmap: BathymetryMap, ping: Ping, prior_position, prior_covarian
     stat, pval = _fit_test(prob, ev, used)
     common.update(fit_statistic=stat, fit_pvalue=pval)
     sig_h = math.sqrt(max(np.linalg.eigvalsh(cov[:2, :2]).max(), 0.0))
-    H = _numerical_hessian(prob, p, active, cov)
+    if H is None:
+        H = _numerical_hessian(prob, p, ev, active, bound)
     heig = np.linalg.eigvalsh(0.5 * (H + H.T))
     common.update(hessian_eigenvalues=heig)
     # Concave along each principal axis at the 1/2-sigma scale.  The cross terms are left
