@@ -509,6 +509,7 @@ def _lm(prob: _Problem, p0: np.ndarray, active: np.ndarray, free: np.ndarray,
     ev = prob.evaluate(p, active)
     lam = 1e-3
     nu = 2.0
+    last_gain = math.inf  # gain of the last accepted step
     idx = np.flatnonzero(free)
     converged = False
     it = 0
@@ -538,8 +539,15 @@ def _lm(prob: _Problem, p0: np.ndarray, active: np.ndarray, free: np.ndarray,
                 improved = True
                 # Converged: a full Gauss-Newton step gains nothing more (smooth case, to
                 # machine precision), or heavy damping only creeps along an occlusion or
-                # grazing edge for statistically negligible gains (< 0.01 in L).
-                if nstep < 1e-9 or gain < 1e-10 or (lam >= 1.0 and gain < 1e-2):
+                # grazing edge for statistically negligible gains (< 0.01 in L), or the gains
+                # fall below _NEGLIGIBLE_GAIN only linearly (each > 0.1 x the one before):
+                # creeping along a jagged ridge of L, or Gauss-Newton's linear rate with
+                # non-zero residuals; what is left to gain is then negligible too.  (Near a
+                # zero-residual maximum the gains fall quadratically, and it goes on to
+                # machine precision.)
+                creeping = gain < _NEGLIGIBLE_GAIN and gain > 0.1 * last_gain
+                last_gain = gain
+                if nstep < 1e-9 or gain < 1e-10 or (lam >= 1.0 and gain < 1e-2) or creeping:
                     converged = True
                 rho = gain / predicted if predicted > 0 else 1.0
                 lam = max(lam * max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3), 1e-9)
