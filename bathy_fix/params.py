@@ -241,9 +241,10 @@ PARAMS: tuple[ParamSpec, ...] = (
        "History depth of the sensor-data QoS (best effort, volatile) of the INS, DVL and IMU "
        "subscriptions.", _ge(1)),
     _S("sonar_qos_depth", 1, "int",
-       "History depth of the sonar subscription (sensor-data QoS). 1 = always match the newest "
-       "ping: when matching is slower than the ping rate, older queued pings are replaced "
-       "instead of building up latency.", _ge(1)),
+       "Pings that may wait for the estimator (the node's queue, oldest first; the sonar "
+       "subscription's DDS history holds at least 10). 1 = always match the newest ping: when "
+       "matching is slower than the ping rate, a waiting ping is replaced by the next one "
+       "('stale_ping', counted) instead of building up latency.", _ge(1)),
     _S("diagnostics_period_sec", 1.0, "float", "Period (s) of /diagnostics.", _gt(0.0)),
     _S("log_throttle_sec", 5.0, "float",
        "Repeated warnings of one kind are logged at most once per this many seconds.",

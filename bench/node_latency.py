@@ -1,25 +1,46 @@
-"""sim_node -> fix_node over DDS: latency from ping stamp to fix publication, and drops.
+"""sim_node -> fix_node over DDS: latency from ping stamp to fix publication, drops, stages.
 
-Three processes on this host (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, a private
-ROS_DOMAIN_ID): ``fix_node`` (the product, default parameters, maps/demo_bay.tif),
-``sim_node`` in live mode (a mission across the demo map's rough region, the paper's sonar
-at ``--rate`` Hz, INS / DVL / IMU / truth at their simulator rates, stamps = wall clock) and
-this script, which listens to /sonar/scan, /bathy_fix/fix, /ground_truth/odom and
+Processes on this host (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, a private ROS_DOMAIN_ID):
+``fix_node`` (the product, default parameters, maps/demo_bay.tif), ``sim_node`` in live mode
+(a mission across the demo map's rough region, the paper's sonar at ``--rate`` Hz, INS / DVL
+/ truth at their simulator rates, stamps = wall clock), in the ``loop`` case ``ekf_node``
+too, and this script, which listens to /sonar/scan, /bathy_fix/fix, /ground_truth/odom and
 /diagnostics.
+
+Cases (``--case``, repeatable; default ``ins``):
+
+* ``ins``: fix_node's prior is the INS (/ins/odom), whose reported 1-sigma starts at
+  ``--ins-sigma`` and grows with the drift: every ping is a search over the prior's 3-sigma
+  region (a search runs when that radius exceeds 4.5 m).
+* ``loop``: closed loop.  ``ekf_node`` fuses /ins/odom and /bathy_fix/fix into
+  /odometry/filtered, and fix_node's prior comes from it (``ins_topic:=/odometry/filtered``,
+  attitude from ``imu_topic:=/ins/imu``, as ``bathy_fix.params.check_closed_loop`` requires):
+  once the EKF has converged its sigma is well under a metre, so fixes are local refinements.
+
+Figures, per case:
 
 * latency = (wall time a fix arrives here) - (its header stamp = the ping stamp); the DDS
   hop to this process is included (well under 1 ms on loopback).
-* drops = pings sim_node published that fix_node never processed: lost in the sensor-data
-  QoS queue (best effort, keep last ``sensor_qos_depth``) plus pings fix_node dropped as stale
-  (older than ``max_ping_age_sec`` when their turn came).  Pings processed but not ok (e.g.
-  ambiguous) are not drops; they are counted by status.
+* pings published = /sonar/scan messages this script received (reliable, depth 1000; sim_node
+  publishes reliable).  lost = published - received by fix_node's callback (DDS / QoS
+  queue).  Each ping fix_node received has exactly one outcome (fix_node's diagnostics:
+  ``status.*``, ``count.<reason>``).  drops = pings that never had the estimator run on them:
+  lost + dropped by fix_node as ``stale_ping`` (too old when their turn came, or replaced in
+  a full queue) + still pending at the end.  Pings the estimator ran on but did not accept
+  (ambiguous, bad_fit, ...) and pings skipped for missing context (no INS / DVL) are not
+  drops: they are in the status mix.
+* stages (fix_node's diagnostics, its last 1200 pings): receive delay (stamp -> sonar callback:
+  sim_node's publish lag + DDS + executor), queue wait (callback -> worker), processing (the
+  pipeline), and here: stamp -> arrival of the scan at this script (sim_node lag + DDS).
+* CPU seconds used by each process during the run, and the load average.
 
 Usage::
 
     .venv/bin/python bench/node_latency.py [--duration 60] [--rate 20] [--ins-sigma 10]
-        [--fix-param key:=value ...]
+        [--case ins] [--case loop] [--fix-param key:=value ...] [--numba-threads N]
 
-Prints the figures (and a JSON line with them).  Not part of the test run.
+Prints the figures of each case, a table, and one JSON line per case.  Not part of the test
+run.
 """
 
 from __future__ import annotations
@@ -37,6 +58,8 @@ import time
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+CLK_TCK = os.sysconf("SC_CLK_TCK")
+
 
 def _env() -> dict[str, str]:
     env = dict(os.environ)
@@ -46,19 +69,34 @@ def _env() -> dict[str, str]:
     return env
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--duration", type=float, default=60.0, help="mission length (s)")
-    ap.add_argument("--rate", type=float, default=20.0, help="ping rate (Hz)")
-    ap.add_argument("--ins-sigma", type=float, default=10.0,
-                    help="initial INS horizontal 1-sigma and offset (m); sets the search size")
-    ap.add_argument("--seed", type=int, default=1)
-    ap.add_argument("--fix-param", action="append", default=[], metavar="KEY:=VALUE",
-                    help="extra fix_node parameter (repeatable)")
-    args = ap.parse_args(argv)
-    os.environ.update(_env())
-    env = dict(os.environ)
+def _cpu_seconds(pid: int) -> float | None:
+    """utime + stime of a live process (s), None when it is gone."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / CLK_TCK
+    except (OSError, IndexError, ValueError):
+        return None
 
+
+def _threads(pid: int) -> int | None:
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            for line in f:
+                if line.startswith("Threads:"):
+                    return int(line.split()[1])
+    except (OSError, ValueError):
+        pass
+    return None
+
+
+def _pct(a, q):
+    import numpy as np
+
+    return float(np.percentile(a, q)) if len(a) else None
+
+
+def run_case(case: str, args, env: dict[str, str]) -> dict:
     import numpy as np
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
@@ -70,10 +108,22 @@ def main(argv: list[str] | None = None) -> int:
     from sensor_msgs.msg import LaserScan
 
     fix_args = ["-p", f"map_path:={REPO / 'maps' / 'demo_bay.tif'}"]
+    if case == "loop":
+        # pose and covariance from the EKF, attitude from the INS itself (params.check_closed_loop)
+        fix_args += ["-p", "ins_topic:=/odometry/filtered", "-p", "imu_topic:=/ins/imu"]
     for kv in args.fix_param:
         fix_args += ["-p", kv]
-    fix = subprocess.Popen([sys.executable, "-m", "bathy_fix.ros.fix_node", "--ros-args",
-                            *fix_args], cwd=REPO, env=env)
+    fix_env = dict(env)
+    if args.numba_threads:
+        fix_env["NUMBA_NUM_THREADS"] = str(args.numba_threads)
+    procs: dict[str, subprocess.Popen] = {}
+    procs["fix_node"] = subprocess.Popen(
+        [sys.executable, "-m", "bathy_fix.ros.fix_node", "--ros-args", *fix_args],
+        cwd=REPO, env=fix_env)
+    if case == "loop":
+        procs["ekf_node"] = subprocess.Popen(
+            [sys.executable, "-m", "bathy_fix.ros.ekf_node", "--ros-args", "--params-file",
+             str(REPO / "config" / "ekf_node.yaml")], cwd=REPO, env=env)
     sim_cmd = [sys.executable, "-m", "bathy_fix.ros.sim_node", "--ros-args",
                "-p", "mission:=rough", "-p", f"duration_sec:={args.duration:.1f}",
                "-p", f"ping_rate_hz:={args.rate:.3f}", "-p", f"seed:={args.seed}",
@@ -81,14 +131,16 @@ def main(argv: list[str] | None = None) -> int:
                "-p", f"ins_initial_offset:={args.ins_sigma:.3f}",
                "-p", "wait_for_topic:=/sonar/scan", "-p", "wait_timeout_sec:=60.0",
                "-p", "start_delay_sec:=1.0", "-p", "topics:=/sonar/scan,/dvl/altitude,"
-               "/ins/odom,/ground_truth/odom"]
+               "/ins/odom,/ground_truth/odom" + (",/ins/imu" if case == "loop" else "")]
 
-    rclpy.init()
-    node = Node("node_latency_bench")
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    node = Node("node_latency_bench", context=ctx)
     pings: dict[int, float] = {}
     fixes: list[tuple[int, float, np.ndarray, np.ndarray]] = []
     truth: list[tuple[float, np.ndarray]] = []
     diag: list = []
+    ekf_diag: list = []
 
     def ns(stamp) -> int:
         return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
@@ -98,6 +150,13 @@ def main(argv: list[str] | None = None) -> int:
         fixes.append((ns(m.header.stamp), time.time(), np.array([p.x, p.y, p.z]),
                       np.asarray(m.pose.covariance).reshape(6, 6)[:2, :2]))
 
+    def on_diag(m):
+        for s in m.status:
+            if s.name.startswith("fix_node"):
+                diag.append(s)
+            elif s.name.startswith("ekf_node"):
+                ekf_diag.append(s)
+
     rel = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
     node.create_subscription(PoseWithCovarianceStamped, "/bathy_fix/fix", on_fix, rel)
     node.create_subscription(LaserScan, "/sonar/scan",
@@ -106,53 +165,90 @@ def main(argv: list[str] | None = None) -> int:
         Odometry, "/ground_truth/odom",
         lambda m: truth.append((ns(m.header.stamp) * 1e-9, np.array(
             [m.pose.pose.position.x, m.pose.pose.position.y]))), rel)
-    node.create_subscription(DiagnosticArray, "/diagnostics",
-                             lambda m: diag.append(m) if any(
-                                 s.name.startswith("fix_node") for s in m.status) else None,
-                             10)
-    ex = SingleThreadedExecutor()
+    node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 50)
+    ex = SingleThreadedExecutor(context=ctx)
     ex.add_node(node)
-    sim = None
+    cpu0: dict[str, float] = {}
+    cpu1: dict[str, float] = {}
+    threads: dict[str, int | None] = {}
+    bench_cpu0 = time.process_time()
+
+    def sample_cpu() -> None:
+        for name, p in procs.items():
+            c = _cpu_seconds(p.pid)
+            if c is not None:
+                cpu1[name] = c
+                cpu0.setdefault(name, c)
+                threads[name] = _threads(p.pid)
+
     rc = 0
+    load_start = os.getloadavg()
     try:
-        # fix_node is up when its diagnostics arrive
+        # fix_node (and ekf_node) are up when their diagnostics arrive
         t0 = time.monotonic()
-        while not diag and time.monotonic() - t0 < 60 and fix.poll() is None:
+        while time.monotonic() - t0 < 60 and all(p.poll() is None for p in procs.values()):
+            if diag and (case != "loop" or ekf_diag):
+                break
             ex.spin_once(timeout_sec=0.1)
-        if not diag:
-            print("fix_node did not start", file=sys.stderr)
-            return 1
-        sim = subprocess.Popen(sim_cmd, cwd=REPO, env=env)
+        if not diag or (case == "loop" and not ekf_diag):
+            print(f"{case}: fix_node / ekf_node did not start", file=sys.stderr)
+            return {"case": case, "error": "nodes did not start"}
+        cpu0.clear()
+        sample_cpu()
+        bench_cpu0 = time.process_time()
+        procs["sim_node"] = sim = subprocess.Popen(sim_cmd, cwd=REPO, env=env)
         t_end = time.monotonic() + args.duration + 90.0
+        next_sample = 0.0
         while sim.poll() is None and time.monotonic() < t_end:
             ex.spin_once(timeout_sec=0.05)
-        n_diag = len(diag)
+            if time.monotonic() >= next_sample:
+                sample_cpu()
+                next_sample = time.monotonic() + 0.5
+        # the end: wait (bounded) until fix_node has an outcome for every ping it received
+        # and has reported it
         t1 = time.monotonic()
-        while (time.monotonic() - t1 < 5.0) and len(diag) < n_diag + 3:
+
+        def settled() -> bool:
+            if not diag:
+                return False
+            kv = {v.key: v.value for v in diag[-1].values}
+            done = sum(int(v) for k, v in kv.items() if k.startswith("status."))
+            return int(kv.get("pings_pending", 1)) == 0 and done >= int(
+                kv.get("pings_received", 0)) and int(kv.get("pings_received", 0)) >= len(
+                pings) - 50
+        n_diag = len(diag)
+        while time.monotonic() - t1 < 10.0 and not (settled() and len(diag) >= n_diag + 2):
             ex.spin_once(timeout_sec=0.05)
+        sample_cpu()
     finally:
-        for p in (sim, fix):
-            if p is not None and p.poll() is None:
+        bench_cpu = time.process_time() - bench_cpu0
+        for p in procs.values():
+            if p.poll() is None:
                 p.send_signal(signal.SIGINT)
-        for p in (sim, fix):
-            if p is not None:
-                try:
-                    p.wait(15)
-                except subprocess.TimeoutExpired:
-                    p.kill()
+        for p in procs.values():
+            try:
+                p.wait(15)
+            except subprocess.TimeoutExpired:
+                p.kill()
+        sim = procs.get("sim_node")
         if sim is not None and sim.returncode not in (0, None):
             rc = 1
         ex.shutdown()
         node.destroy_node()
-        rclpy.try_shutdown()
+        ctx.try_shutdown()
 
-    kv = {v.key: v.value for s in diag[-1].status for v in s.values} if diag else {}
+    kv = {v.key: v.value for v in diag[-1].values} if diag else {}
     received = int(kv.get("pings_received", 0))
-    stale = int(kv.get("count.stale_ping", 0))
+    pending = int(kv.get("pings_pending", 0))
     statuses = {k[len("status."):]: int(v) for k, v in kv.items() if k.startswith("status.")}
-    lat = np.array([(w - s * 1e-9) for s, w, _, _ in fixes]) * 1e3
+    reasons = {k[len("count."):]: int(v) for k, v in kv.items() if k.startswith("count.")}
+    stale = reasons.get("stale_ping", 0)
+    queue_full = int(kv.get("event.ping_queue_full", 0))
     published = len(pings)
-    drops = (published - received) + stale
+    lost = published - received
+    drops = lost + stale + pending
+    lat = np.array([(w - s * 1e-9) for s, w, _, _ in fixes]) * 1e3
+    arrive = np.array([(w - s * 1e-9) for s, w in pings.items()]) * 1e3
     errs, nees = [], []
     if truth:
         tt = np.array([t for t, _ in truth])
@@ -164,38 +260,124 @@ def main(argv: list[str] | None = None) -> int:
                 e = p[:2] - ref
                 errs.append(float(np.hypot(*e)))
                 nees.append(float(e @ np.linalg.solve(c, e)))
+
+    def diag_ms(key):
+        v = kv.get(key)
+        try:
+            return float(v) if v is not None else None
+        except ValueError:
+            return None
+
+    ekf_kv = {v.key: v.value for v in ekf_diag[-1].values} if ekf_diag else {}
     res = {
-        "duration_s": args.duration, "ping_rate_hz": args.rate, "ins_sigma_m": args.ins_sigma,
+        "case": case, "duration_s": args.duration, "ping_rate_hz": args.rate,
+        "ins_sigma_m": args.ins_sigma, "numba_threads": args.numba_threads or "default",
+        "fix_params": args.fix_param,
         "pings_published": published, "pings_received_by_fix_node": received,
-        "stale_dropped": stale, "drops": drops, "fixes_published": len(fixes),
-        "statuses": statuses,
-        "latency_ms_p50": float(np.percentile(lat, 50)) if lat.size else None,
-        "latency_ms_p90": float(np.percentile(lat, 90)) if lat.size else None,
-        "latency_ms_p99": float(np.percentile(lat, 99)) if lat.size else None,
+        "lost_before_fix_node": lost, "stale_dropped": stale,
+        "replaced_in_full_queue": queue_full, "pending_at_end": pending, "drops": drops,
+        "fixes_published": len(fixes), "statuses": statuses, "reasons": reasons,
+        "latency_ms_p50": _pct(lat, 50), "latency_ms_p90": _pct(lat, 90),
+        "latency_ms_p99": _pct(lat, 99),
         "latency_ms_max": float(lat.max()) if lat.size else None,
-        "fix_node_processing_ms_p50": float(kv.get("processing_p50_ms", "nan")),
-        "fix_node_processing_ms_p99": float(kv.get("processing_p99_ms", "nan")),
+        "scan_arrival_here_ms_p50": _pct(arrive, 50), "scan_arrival_here_ms_p99": _pct(arrive, 99),
+        "fix_node_receive_delay_ms_p50": diag_ms("receive_delay_p50_ms"),
+        "fix_node_receive_delay_ms_p99": diag_ms("receive_delay_p99_ms"),
+        "fix_node_queue_wait_ms_p50": diag_ms("queue_wait_p50_ms"),
+        "fix_node_queue_wait_ms_p99": diag_ms("queue_wait_p99_ms"),
+        "fix_node_processing_ms_p50": diag_ms("processing_p50_ms"),
+        "fix_node_processing_ms_p99": diag_ms("processing_p99_ms"),
         "fix_error_m_median": float(np.median(errs)) if errs else None,
         "nees_2d_mean": float(np.mean(nees)) if nees else None,
-        "cpus": os.cpu_count(), "load_avg_1min": os.getloadavg()[0],
+        "ekf_fixes_accepted": ekf_kv.get("fixes_accepted"),
+        "ekf_fixes_rejected": ekf_kv.get("fixes_rejected"),
+        "ekf_sigma_horizontal_m_end": ekf_kv.get("position_sigma_horizontal_m"),
+        "cpu_s": {**{k: round(cpu1[k] - cpu0.get(k, cpu1[k]), 1) for k in cpu1},
+                  "bench": round(bench_cpu, 1)},
+        "threads": threads,
+        "cpus": os.cpu_count(), "load_avg_start": [round(v, 2) for v in load_start],
+        "load_avg_end": [round(v, 2) for v in os.getloadavg()],
+        "returncode": rc,
     }
+    _print_case(res)
+    return res
+
+
+def _f(v, fmt="{:.1f}") -> str:
+    return "n/a" if v is None else fmt.format(v)
+
+
+def _print_case(r: dict) -> None:
     print()
-    print(f"node_latency: {args.duration:.0f} s at {args.rate:g} Hz, INS sigma "
-          f"{args.ins_sigma:g} m, {os.cpu_count()} CPUs (load {os.getloadavg()[0]:.1f})")
-    print(f"  pings published {published}, received by fix_node {received}, dropped "
-          f"{drops} ({published - received} in the QoS queue, {stale} stale)")
-    print(f"  fixes published {len(fixes)}; statuses {statuses}")
-    if lat.size:
-        print(f"  latency stamp -> fix: p50 {res['latency_ms_p50']:.1f} ms, p90 "
-              f"{res['latency_ms_p90']:.1f} ms, p99 {res['latency_ms_p99']:.1f} ms, max "
-              f"{res['latency_ms_max']:.1f} ms")
-    print(f"  fix_node time in the pipeline (last 200 estimates): p50 "
-          f"{kv.get('processing_p50_ms')} ms, p99 {kv.get('processing_p99_ms')} ms")
-    if errs:
-        print(f"  fix error vs truth: median {res['fix_error_m_median']:.2f} m, mean 2-D NEES "
-              f"{res['nees_2d_mean']:.2f}")
-    print(json.dumps(res))
-    return rc
+    print(f"node_latency [{r['case']}]: {r['duration_s']:.0f} s at {r['ping_rate_hz']:g} Hz, "
+          f"INS sigma {r['ins_sigma_m']:g} m, numba threads {r['numba_threads']}, "
+          f"{r['cpus']} CPUs, load {r['load_avg_start']} -> {r['load_avg_end']}")
+    print(f"  pings published {r['pings_published']}, received by fix_node "
+          f"{r['pings_received_by_fix_node']} (lost {r['lost_before_fix_node']}); dropped "
+          f"unestimated {r['drops']} (stale_ping {r['stale_dropped']}, of which replaced in a "
+          f"full queue {r['replaced_in_full_queue']}; pending at the end {r['pending_at_end']})")
+    print(f"  fixes published {r['fixes_published']}; statuses {r['statuses']}")
+    print(f"  reasons {r['reasons']}")
+    print(f"  latency stamp -> fix: p50 {_f(r['latency_ms_p50'])} ms, p90 "
+          f"{_f(r['latency_ms_p90'])} ms, p99 {_f(r['latency_ms_p99'])} ms, max "
+          f"{_f(r['latency_ms_max'])} ms")
+    print(f"  stages p50 / p99 (ms): scan arrival here {_f(r['scan_arrival_here_ms_p50'])} / "
+          f"{_f(r['scan_arrival_here_ms_p99'])}; fix_node receive "
+          f"{_f(r['fix_node_receive_delay_ms_p50'])} / {_f(r['fix_node_receive_delay_ms_p99'])}"
+          f", queue wait {_f(r['fix_node_queue_wait_ms_p50'])} / "
+          f"{_f(r['fix_node_queue_wait_ms_p99'])}, processing "
+          f"{_f(r['fix_node_processing_ms_p50'])} / {_f(r['fix_node_processing_ms_p99'])}")
+    print(f"  CPU s: {r['cpu_s']}; threads {r['threads']}")
+    if r["fix_error_m_median"] is not None:
+        print(f"  fix error vs truth: median {r['fix_error_m_median']:.2f} m, mean 2-D NEES "
+              f"{r['nees_2d_mean']:.2f}")
+    if r["case"] == "loop":
+        print(f"  ekf_node: fixes accepted {r['ekf_fixes_accepted']}, rejected "
+              f"{r['ekf_fixes_rejected']}, horizontal sigma at the end "
+              f"{r['ekf_sigma_horizontal_m_end']} m")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--duration", type=float, default=60.0, help="mission length (s)")
+    ap.add_argument("--rate", type=float, default=20.0, help="ping rate (Hz)")
+    ap.add_argument("--ins-sigma", type=float, default=10.0,
+                    help="initial INS horizontal 1-sigma and offset (m); sets the search size")
+    ap.add_argument("--case", action="append", choices=("ins", "loop"),
+                    help="ins: INS prior; loop: EKF prior (ekf_node); repeatable, default ins")
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--numba-threads", type=int, default=0,
+                    help="NUMBA_NUM_THREADS of the fix_node process (0 = numba's default)")
+    ap.add_argument("--fix-param", action="append", default=[], metavar="KEY:=VALUE",
+                    help="extra fix_node parameter (repeatable)")
+    ap.add_argument("--json-out", type=Path, help="append each case's JSON line to this file")
+    args = ap.parse_args(argv)
+    os.environ.update(_env())
+    env = dict(os.environ)
+    results = []
+    for case in args.case or ["ins"]:
+        results.append(run_case(case, args, env))
+    print()
+    print("| case | INS sigma | p50 ms | p99 ms | max ms | drops (of published) | lost | "
+          "ok fixes | processing p50/p99 ms | load 1-min start/end |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    for r in results:
+        if "error" in r:
+            print(f"| {r['case']} | error: {r['error']} |")
+            continue
+        print(f"| {r['case']} | {r['ins_sigma_m']:g} m | {_f(r['latency_ms_p50'])} | "
+              f"{_f(r['latency_ms_p99'])} | {_f(r['latency_ms_max'])} | {r['drops']} "
+              f"({r['pings_published']}) | {r['lost_before_fix_node']} | "
+              f"{r['statuses'].get('ok', 0)} | {_f(r['fix_node_processing_ms_p50'])}/"
+              f"{_f(r['fix_node_processing_ms_p99'])} | {r['load_avg_start'][0]}/"
+              f"{r['load_avg_end'][0]} |")
+    for r in results:
+        line = json.dumps(r)
+        print(line)
+        if args.json_out is not None:
+            with open(args.json_out, "a") as f:
+                f.write(line + "\n")
+    return 1 if any("error" in r or r.get("returncode") for r in results) else 0
 
 
 if __name__ == "__main__":

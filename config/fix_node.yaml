@@ -167,9 +167,10 @@ fix_node:
     # History depth of the sensor-data QoS (best effort, volatile) of the INS, DVL and IMU
     # subscriptions.
     sensor_qos_depth: 10
-    # History depth of the sonar subscription (sensor-data QoS). 1 = always match the newest
-    # ping: when matching is slower than the ping rate, older queued pings are replaced instead
-    # of building up latency.
+    # Pings that may wait for the estimator (the node's queue, oldest first; the sonar
+    # subscription's DDS history holds at least 10). 1 = always match the newest ping: when
+    # matching is slower than the ping rate, a waiting ping is replaced by the next one
+    # ('stale_ping', counted) instead of building up latency.
     sonar_qos_depth: 1
     # Period (s) of /diagnostics.
     diagnostics_period_sec: 1.0

@@ -17,14 +17,21 @@ out  /bathy_fix/fix (PoseWithCovarianceStamped, frame ``map_frame``, stamp = pin
 
 Threading
 ---------
-The estimator takes ~10-150 ms per ping.  The sonar subscription has its own mutually
-exclusive callback group; INS / DVL / IMU and the diagnostics timer share another.
-``main()`` spins a two-thread ``MultiThreadedExecutor``, so buffering and diagnostics go on
-while a ping is being matched (the pipeline's lock is not held during the estimate).  A ping
-whose age exceeds ``max_ping_age_sec`` when its callback starts is dropped (``stale_ping``),
-so a backlog never builds up.  Under a ``SingleThreadedExecutor`` (tests) everything still
-works, sequentially.
+The estimator takes ~10-150 ms per ping and its numba kernels hold the GIL, so it does not
+run in an executor callback.  The sonar callback only stamps the message and appends it to a
+queue of pending pings; one worker thread (``fix_node_worker``, started by the constructor,
+joined by ``destroy_node``) takes them oldest first, converts, matches and publishes
+(``publish`` is thread-safe).  INS / DVL / IMU callbacks and the diagnostics timer therefore
+never wait for a ping, and ``main()`` spins a ``SingleThreadedExecutor``.
 
+Pings are dropped in two places only, each counted and reported as ``stale_ping`` (status
+``skipped``): a ping older than ``max_ping_age_sec`` when the worker takes it, and the oldest
+pending ping when a new one arrives with ``sonar_qos_depth`` pings already waiting (1 = keep
+only the newest).  The DDS history of the sonar subscription is at least
+:data:`MIN_SONAR_DDS_DEPTH` deep, so that no ping is lost unseen while the callback waits for
+the GIL.  Diagnostics report the time of each stage (``receive_delay``: stamp to callback,
+i.e. publisher lag + DDS + executor; ``queue_wait``: callback to worker; ``processing``: the
+pipeline; ``latency``: stamp to publication of the fix).
 Errors
 ------
 Start-up: an invalid parameter raises :class:`bathy_fix.errors.ConfigError` naming the key,
@@ -48,8 +55,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy)
 from sensor_msgs.msg import Imu, LaserScan, PointCloud2, Range
@@ -57,11 +63,17 @@ from sensor_msgs.msg import Imu, LaserScan, PointCloud2, Range
 from ..core.estimator import error_ellipse
 from ..core.pipeline import FixPipeline, PingOutcome
 from ..errors import BathyFixError, ConfigError, MapError
-from ..feed import SensorFeed, fix_pose
+from ..feed import SensorFeed, fix_pose, stamp_or_nan
 from ..params import NODE_NAME, PARAM_NAMES, PARAMS, ROS_BUILTIN_PARAMS, FixNodeParams, validate
 from .teardown import teardown
 
-__all__ = ["FixNode", "main", "sensor_qos"]
+__all__ = ["MIN_SONAR_DDS_DEPTH", "FixNode", "main", "sensor_qos"]
+
+#: Smallest DDS history depth of the sonar subscription (``sonar_qos_depth`` applies to the
+#: node's own queue, where every dropped ping is counted).
+MIN_SONAR_DDS_DEPTH = 10
+
+_STAGE_WINDOW = 1200  # pings whose stage times the diagnostics percentiles cover
 
 
 def sensor_qos(depth: int) -> QoSProfile:
@@ -112,9 +124,8 @@ class _NodeFeed(SensorFeed):
 
     def on_ping(self, converted: Any) -> None:
         n = self._node
-        with n._stats_lock:
-            n._pings_received += 1
-            if converted is not None:
+        if converted is not None:
+            with n._stats_lock:
                 n._last_ping_wall = time.monotonic()
 
     def ping_gate(self, kind: str, converted: Any) -> PingOutcome | None:
@@ -165,41 +176,47 @@ class FixNode(Node):
         self._events: Counter[str] = Counter()
         #: messages received per input ("sonar", "ins", "dvl", "imu"), bad ones included
         self.received: Counter[str] = Counter()
-        self._latencies: deque[float] = deque(maxlen=200)
-        self._processing: deque[float] = deque(maxlen=200)
+        #: per-stage times (s) of the last 1200 pings (1 min at 20 Hz): stamp -> callback,
+        #: callback -> worker,
+        #: pipeline, stamp -> fix publication
+        self._receive_delay: deque[float] = deque(maxlen=_STAGE_WINDOW)
+        self._queue_wait: deque[float] = deque(maxlen=_STAGE_WINDOW)
+        self._processing: deque[float] = deque(maxlen=_STAGE_WINDOW)
+        self._latencies: deque[float] = deque(maxlen=_STAGE_WINDOW)
         self._stats_lock = threading.Lock()
         self._pings_received = 0
         self._fixes_published = 0
         self._last_ping_wall: float | None = None
         self._last_latency = math.nan
 
+        # pings waiting for the worker: (message, kind, monotonic time of the callback), and
+        # pings replaced in the full queue, whose stale_ping outcome the worker records (the
+        # callback never waits for the pipeline's lock)
+        self._pending: deque[tuple[Any, str, float]] = deque()
+        self._replaced: deque[Any] = deque()
+        self._pending_cv = threading.Condition()
+        self._stopping = False
+        self._busy = False
+
         qos = sensor_qos(p.sensor_qos_depth)
-        sonar_qos = sensor_qos(p.sonar_qos_depth)
-        self._sonar_group = MutuallyExclusiveCallbackGroup()
-        self._sensor_group = MutuallyExclusiveCallbackGroup()
+        sonar_qos = sensor_qos(max(p.sonar_qos_depth, MIN_SONAR_DDS_DEPTH))
         if p.sonar_input == "scan":
             self._sonar_sub = self.create_subscription(LaserScan, p.scan_topic, self._on_scan,
-                                                       sonar_qos,
-                                                       callback_group=self._sonar_group)
+                                                       sonar_qos)
         else:
             self._sonar_sub = self.create_subscription(PointCloud2, p.points_topic,
-                                                       self._on_points, sonar_qos,
-                                                       callback_group=self._sonar_group)
-        self._ins_sub = self.create_subscription(Odometry, p.ins_topic, self._on_ins, qos,
-                                                 callback_group=self._sensor_group)
-        self._dvl_sub = self.create_subscription(Range, p.dvl_topic, self._on_dvl, qos,
-                                                 callback_group=self._sensor_group)
+                                                       self._on_points, sonar_qos)
+        self._ins_sub = self.create_subscription(Odometry, p.ins_topic, self._on_ins, qos)
+        self._dvl_sub = self.create_subscription(Range, p.dvl_topic, self._on_dvl, qos)
         self._imu_sub = None
         if p.imu_topic:
-            self._imu_sub = self.create_subscription(Imu, p.imu_topic, self._on_imu, qos,
-                                                     callback_group=self._sensor_group)
+            self._imu_sub = self.create_subscription(Imu, p.imu_topic, self._on_imu, qos)
         self.fix_pub = self.create_publisher(PoseWithCovarianceStamped, p.fix_topic, 10)
         self.predicted_pub = None
         if p.publish_predicted_scan and p.sonar_input == "scan":
             self.predicted_pub = self.create_publisher(LaserScan, p.predicted_topic, 10)
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self._diag_timer = self.create_timer(p.diagnostics_period_sec, self.publish_diagnostics,
-                                             callback_group=self._sensor_group)
+        self._diag_timer = self.create_timer(p.diagnostics_period_sec, self.publish_diagnostics)
         b = self.bmap.bounds
         self.get_logger().info(
             f"map {self.bmap.source} ({self.bmap.shape[1]} x {self.bmap.shape[0]} nodes, "
@@ -208,6 +225,8 @@ class FixNode(Node):
             f"{p.sonar_input} {p.sonar_geometry} on "
             f"{p.scan_topic if p.sonar_input == 'scan' else p.points_topic}; fixes on "
             f"{p.fix_topic}")
+        self._worker = threading.Thread(target=self._work, name="fix_node_worker", daemon=True)
+        self._worker.start()
 
     # ------------------------------------------------------------------ parameters
     def _declare_parameters(self) -> FixNodeParams:
@@ -299,13 +318,90 @@ class FixNode(Node):
         self._on_sonar(msg, "points")
 
     def _on_sonar(self, msg: Any, kind: str) -> None:
+        """Queue the ping for the worker; never blocks on the estimator."""
         self.received["sonar"] += 1
         try:
-            self._publish(self._feed.sonar(msg, kind), msg)
+            now = self._now()
+            t = stamp_or_nan(msg)
+            with self._stats_lock:
+                self._pings_received += 1
+                if now is not None and math.isfinite(t):
+                    self._receive_delay.append(now - t)
+            full = False
+            with self._pending_cv:
+                self._pending.append((msg, kind, time.monotonic()))
+                if len(self._pending) > self.params.sonar_qos_depth:
+                    self._replaced.append(self._pending.popleft()[0])
+                    full = True
+                self._pending_cv.notify()
+            if full:
+                self._count("ping_queue_full")
         except Exception as exc:
             self._count("sonar_internal_error")
             self._warn("sonar_internal_error",
                        f"sonar callback failed: {type(exc).__name__}: {exc}")
+
+    # ------------------------------------------------------------------ worker
+    def _work(self) -> None:
+        """Worker thread: match pending pings oldest first until destroy_node()."""
+        depth = self.params.sonar_qos_depth
+        while True:
+            with self._pending_cv:
+                while not (self._pending or self._replaced or self._stopping):
+                    self._pending_cv.wait()
+                if self._stopping:
+                    return
+                replaced = list(self._replaced)
+                self._replaced.clear()
+                job = self._pending.popleft() if self._pending else None
+                self._busy = True
+            try:
+                for old in replaced:
+                    self._report(self.pipeline.reject(
+                        stamp_or_nan(old), "stale_ping", f"replaced by a newer ping: {depth} "
+                        f"ping(s) were waiting (sonar_qos_depth)"))
+                if job is not None:
+                    msg, kind, t_cb = job
+                    with self._stats_lock:
+                        self._queue_wait.append(time.monotonic() - t_cb)
+                    self._publish(self._feed.sonar(msg, kind), msg)
+            except Exception as exc:  # a bug, or the context shut down under us: keep going
+                self._count("sonar_internal_error")
+                self._warn("sonar_internal_error",
+                           f"ping processing failed: {type(exc).__name__}: {exc}")
+            finally:
+                with self._pending_cv:
+                    self._busy = False
+                    self._pending_cv.notify_all()
+
+    def pending(self) -> int:
+        """Pings received and not yet finished by the worker (queued + in progress)."""
+        with self._pending_cv:
+            return len(self._pending) + len(self._replaced) + int(self._busy)
+
+    def wait_idle(self, timeout_sec: float) -> bool:
+        """Block until the worker has finished every ping received so far (True), or
+        ``timeout_sec`` passes (False).  For tests and benchmarks."""
+        deadline = time.monotonic() + timeout_sec
+        with self._pending_cv:
+            while self._pending or self._replaced or self._busy:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return False
+                self._pending_cv.wait(left)
+            return True
+
+    def destroy_node(self) -> None:
+        """Stop the worker (after the ping in progress, unmatched pings are abandoned), then
+        destroy the node."""
+        worker = getattr(self, "_worker", None)
+        if worker is not None:
+            with self._pending_cv:
+                self._stopping = True
+                self._pending_cv.notify_all()
+            if worker is not threading.current_thread():
+                worker.join(timeout=5.0)
+        super().destroy_node()
 
     # ------------------------------------------------------------------ output
     def _report(self, out: PingOutcome) -> None:
@@ -376,8 +472,9 @@ class FixNode(Node):
         with self._stats_lock:
             received, published = self._pings_received, self._fixes_published
             events = dict(self._events)
-            lat = list(self._latencies)
-            proc = list(self._processing)
+            stages = {"receive_delay": list(self._receive_delay),
+                      "queue_wait": list(self._queue_wait),
+                      "processing": list(self._processing), "latency": list(self._latencies)}
             last_wall = self._last_ping_wall
             last_latency = self._last_latency
         stale = last_wall is None or (time.monotonic() - last_wall
@@ -393,7 +490,8 @@ class FixNode(Node):
             st.level = DiagnosticStatus.WARN
             st.message = f"{last.status} ({last.reason}): {last.message}"
         kv: list[tuple[str, str]] = [
-            ("pings_received", str(received)), ("fixes_published", str(published)),
+            ("pings_received", str(received)), ("pings_pending", str(self.pending())),
+            ("fixes_published", str(published)),
         ]
         if last is not None:
             kv += [("last_status", last.status), ("last_reason", last.reason),
@@ -420,14 +518,11 @@ class FixNode(Node):
                        ("crlb_angle_deg", _fmt(math.degrees(angle), 1)
                         if math.isfinite(angle) else "n/a")]
         kv.append(("latency_ms", _fmt(1e3 * last_latency, 1)))
-        if lat:
-            a = np.asarray(lat)
-            kv += [("latency_p50_ms", _fmt(1e3 * float(np.percentile(a, 50)), 1)),
-                   ("latency_p99_ms", _fmt(1e3 * float(np.percentile(a, 99)), 1))]
-        if proc:
-            a = np.asarray(proc)
-            kv += [("processing_p50_ms", _fmt(1e3 * float(np.percentile(a, 50)), 1)),
-                   ("processing_p99_ms", _fmt(1e3 * float(np.percentile(a, 99)), 1))]
+        for stage, values in stages.items():
+            if values:
+                a = 1e3 * np.asarray(values)
+                kv += [(f"{stage}_p50_ms", _fmt(float(np.percentile(a, 50)), 1)),
+                       (f"{stage}_p99_ms", _fmt(float(np.percentile(a, 99)), 1))]
         for k, v in sorted(c["statuses"].items()):
             kv.append((f"status.{k}", str(v)))
         for k, v in sorted(c["outcomes"].items()):
@@ -450,7 +545,7 @@ class FixNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    """Console script ``fix_node``: build the node, spin a 2-thread executor, exit cleanly."""
+    """Console script ``fix_node``: build the node, spin an executor, exit cleanly."""
     rclpy.init(args=args)
     node = None
     executor = None
@@ -460,7 +555,7 @@ def main(args: list[str] | None = None) -> int:
         except (ConfigError, MapError) as exc:
             print(f"fix_node: {exc}", file=sys.stderr)
             return 2
-        executor = MultiThreadedExecutor(num_threads=2)
+        executor = SingleThreadedExecutor()
         executor.add_node(node)
         try:
             executor.spin()

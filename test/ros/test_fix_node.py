@@ -16,6 +16,7 @@ from bathy_fix.msgconv import stamp_to_sec
 
 import pingstream as ps
 from fixnode_harness import Harness, now_minus
+from ros_helpers import spin_until
 
 
 @pytest.fixture(scope="module")
@@ -246,3 +247,58 @@ def test_map_that_does_not_load(ros_context, tmp_path):
     with pytest.raises(MapError, match="junk.tif"):
         FixNode(context=ros_context, parameter_overrides=[Parameter("map_path",
                                                                     value=str(junk))])
+
+
+# ----------------------------------------------------------------------------- worker thread
+@pytest.mark.parametrize("depth", [1, 3])
+def test_pings_queue_for_the_worker_and_callbacks_never_block(ros_context, ros_executor,
+                                                              demo_map, depth):
+    """The sonar callback only queues; with the worker stuck on a ping, later pings are still
+    received, the queue keeps the newest ``sonar_qos_depth``, and every ping gets one outcome
+    (the replaced ones ``stale_ping``)."""
+    h = Harness(ros_context, ros_executor, {"sonar_qos_depth": depth}, bmap=demo_map)
+    node = h.node
+    samples = ps.stream(demo_map, 6, t0=now_minus(20.0), dt=0.2, seed=7)
+    for s in samples:
+        h.send_context(s)
+    n = len(samples)
+    # The worker needs the pipeline's lock for the first ping's stamp check: holding it here
+    # keeps the worker on that ping while the others arrive.  The callbacks must not need it.
+    with node.pipeline._lock:
+        for k, s in enumerate(samples):
+            h.scan_pub.publish(ps.scan_msg(s.t, s.ranges))
+            h._wait("sonar", k + 1)
+            if k == 0:  # the worker has taken the first ping (and is stuck on it)
+                assert spin_until(ros_executor, lambda: node._busy and not node._pending, 5.0)
+        assert node.pending() == n
+        assert node._events["ping_queue_full"] == max(n - 1 - depth, 0)
+    assert node.wait_idle(60.0)
+    assert spin_until(ros_executor, lambda: h._n_outcomes() >= n, 10.0)
+    c = node.pipeline.counters()
+    replaced = max(n - 1 - depth, 0)
+    assert sum(c["outcomes"].values()) == n
+    assert c["outcomes"].get("stale_ping", 0) == replaced
+    # the first ping and the newest ``depth`` ones were matched, oldest first
+    assert node.pipeline.last_outcome.stamp == pytest.approx(samples[-1].t, abs=1e-6)
+    assert c["outcomes"].get("ok", 0) >= 1, c
+    assert spin_until(ros_executor, lambda: len(h.fixes) >= c["outcomes"].get("ok", 0), 5.0)
+    stamps = [stamp_to_sec(f.header) for f in h.fixes]
+    assert stamps == sorted(stamps)
+    kept = {round(samples[0].t, 6)} | {round(s.t, 6) for s in samples[n - depth:]}
+    assert {round(t, 6) for t in stamps} <= kept
+    d = h.latest_diag()
+    assert d["pings_received"] == str(n) and d["pings_pending"] == "0"
+    assert d.get("count.stale_ping", "0") == str(replaced)
+    for key in ("receive_delay_p99_ms", "queue_wait_p99_ms", "processing_p99_ms",
+                "latency_p99_ms"):
+        assert key in d and math.isfinite(float(d[key])), key
+
+
+def test_destroy_node_stops_the_worker(ros_context, demo_map):
+    from bathy_fix.ros.fix_node import FixNode
+
+    node = FixNode(context=ros_context, bmap=demo_map)
+    worker = node._worker
+    assert worker.is_alive()
+    node.destroy_node()
+    assert not worker.is_alive()
