@@ -87,13 +87,17 @@ class Harness:
         n_out = self._n_outcomes() + 1
         n = self.node.received["sonar"] + 1
         n_fix = self.node._fixes_published
+        n_got = len(self.fixes)
         self.scan_pub.publish(msg)
         self._wait("sonar", n)
         assert spin_until(self.executor, lambda: self._n_outcomes() >= n_out, timeout)
+        # the worker counts the outcome before it publishes: wait until it is done
+        assert self.node.wait_idle(timeout), "fix node worker did not finish the ping"
         out = self.node.pipeline.last_outcome
         if out.ok:  # wait for the fix to come back to the peer
-            want = len(self.fixes) + (self.node._fixes_published - n_fix)
-            spin_until(self.executor, lambda: len(self.fixes) >= want, 5.0)
+            want = n_got + (self.node._fixes_published - n_fix)
+            assert spin_until(self.executor, lambda: len(self.fixes) >= want, 5.0), \
+                "the published fix did not reach the peer"
         return out
 
     def _n_outcomes(self) -> int:
