@@ -12,6 +12,7 @@ from pathlib import Path
 import signal
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -66,6 +67,37 @@ def test_two_process_fixes(ros_context, ros_executor):
             assert wait_for_match(ros_executor, ep, 1, timeout_sec=60.0), \
                 f"fix_node process did not come up: {proc.poll()}"
         samples = ps.stream(bmap, 8, t0=now_minus(20.0), dt=0.1, seed=11)
+
+        def counts() -> dict[str, int]:
+            if not diags:
+                return {}
+            return {v.key: int(v.value) for v in diags[-1].status[0].values
+                    if v.key.startswith(("input.", "status."))}
+
+        def processed() -> int:
+            return sum(v for k, v in counts().items() if k.startswith("status."))
+
+        # Our side seeing fix_node's endpoints does not mean fix_node has matched ours yet
+        # (endpoint discovery is asynchronous per side; a lost announcement is resent only
+        # seconds later): until it has, what we publish is dropped.  Probe every stream with
+        # messages stamped before the samples until fix_node's diagnostics count them.
+        t_probe = samples[0].t - 1.0
+        probes = [("input.ins_ok", lambda t: ins.publish(ps.odom_msg(t, samples[0].ins,
+                                                                     samples[0].q))),
+                  ("input.dvl_ok", lambda t: dvl.publish(ps.range_msg(t, ps.ALTITUDE))),
+                  # no valid beam: an outcome (too_few_beams), never a fix
+                  ("status.", lambda t: scan.publish(ps.scan_msg(t, np.full(ps.N_BEAMS,
+                                                                           np.nan))))]
+        for key, send in probes:
+            def seen(key=key) -> bool:
+                return sum(v for k, v in counts().items() if k.startswith(key)) > 0
+            deadline = time.monotonic() + 30.0
+            while not seen() and time.monotonic() < deadline:
+                t_probe += 0.01
+                send(t_probe)
+                spin_until(ros_executor, seen, 0.5)
+            assert seen(), f"fix_node never reported a probe message ({key}): {counts()}"
+        n_probes = processed()
         for s in samples:
             for dt in (-0.05, 0.0, 0.05):
                 ins.publish(ps.odom_msg(s.t + dt, s.ins, s.q))
@@ -75,13 +107,7 @@ def test_two_process_fixes(ros_context, ros_executor):
             scan.publish(ps.scan_msg(s.t, s.ranges))
             spin_until(ros_executor, lambda: len(fixes) > n, 5.0)
 
-        def processed() -> int:
-            if not diags:
-                return 0
-            kv = {v.key: v.value for v in diags[-1].status[0].values}
-            return sum(int(v) for k, v in kv.items() if k.startswith("status."))
-
-        assert spin_until(ros_executor, lambda: processed() >= len(samples), 10.0)
+        assert spin_until(ros_executor, lambda: processed() >= n_probes + len(samples), 10.0)
         assert len(fixes) >= 0.6 * len(samples)
         truth = {round(s.t, 6): s.truth for s in samples}
         for f in fixes:
