@@ -24,10 +24,16 @@ The estimator
    Laplace, iteratively reweighted), or the paper's Polak-Ribière conjugate gradient
    (``method="cg"``), or the paper's z-grid variant (x, y refined at each of a set of fixed z).
    Beams beyond ``outlier_sigma`` are then dropped and the fit repeated.
-3. **Judgement**: enough usable beams; converged; a local maximum (numerical Hessian of L
-   negative definite); residuals consistent with the noise model (chi-square / gamma test);
-   the bound observable (horizontal 1-sigma below ``max_horizontal_sigma``); no competing
-   maximum elsewhere with comparable likelihood.  ``Fix.ok`` only when all hold.
+3. **Polish**: probes at 1/2 and 1 sigma along the bound's principal axes and a micro-lattice
+   of radius ``polish_radius`` around the answer; a better probe restarts the refinement
+   (occlusion edges make L jagged, with local maxima a climb cannot leave).  The final round's
+   1/2-sigma probes give the whitened Hessian, its micro-lattice the nearby rivals.
+4. **Judgement**: enough usable beams; converged; a local maximum (whitened Hessian of L
+   concave along every principal axis); residuals consistent with the noise model
+   (chi-square / gamma test); the bound observable (horizontal 1-sigma below
+   ``max_horizontal_sigma``); no competing maximum with comparable posterior odds, neither
+   among the search's other maxima nor next to the fix outside its own 99.9 % gate.
+   ``Fix.ok`` only when all hold.
 
 The covariance reported is the CRLB at the estimate; when the information is singular it is
 regularised to stay finite (``UNOBSERVABLE_SIGMA``) and the fix is not ok.
@@ -80,6 +86,8 @@ _MAX_STEP = 5.0  # m, longest refinement step: the quadratic model is only local
 # kink the model keeps predicting gains the jagged likelihood does not give, and damping
 # further only buys statistically meaningless gains at the price of one ray cast each.
 _NEGLIGIBLE_GAIN = 1e-3
+_GATE_3D = float(stats.chi2.ppf(0.999, 3))  # 99.9 % gate of a 3-D Gaussian (16.27)
+_RIVAL_MARGIN = 5.0  # a micro-lattice point this far below a rival's maximum may still climb it
 _MIN_REJECT_DAMPING = 1.0  # lambda after a rejected step: (H + diag H) halves a GN step
 _METHODS = ("lm", "cg")
 
@@ -272,8 +280,13 @@ class FixConfig:
         bound's variance), so Laplace fixes report the bound times this
     ambiguity_loglik : a distinct maximum whose log posterior (log-likelihood plus the
         prior's log density, when a prior covariance is given) is within this of the fix's
-        makes the fix "ambiguous" (5: odds below ~150 : 1)
-    ambiguity_distance : maxima closer than max(this, 3 CRLB sigma) (m) count as one
+        makes the fix "ambiguous" (5: odds below ~150 : 1).  Distinct: another of the
+        search's maxima (see ``ambiguity_distance``), or one climbed from the polish
+        micro-lattice that lies outside the fix's 99.9 % gate.  The second kind is what
+        made most false fixes on rough relief: a maximum 3-4 m (4-6 sigma) away, as likely
+        as the fix (bench/efficiency.py)
+    ambiguity_distance : the search's maxima closer than max(this, 3 CRLB sigma) (m) count
+        as one
     beam_loglik_floor : during the search, a ray contributes at least this to L (caps the
         penalty of one occluded or missing beam); also the penalty of a ray that does not hit
     max_range : rays are cast at most this far (m)
@@ -830,11 +843,7 @@ def _polish(prob: _Problem, p: np.ndarray, ev: _Eval, active: np.ndarray, cfg: F
     moved p.
     """
     extra = 0
-    r = cfg.polish_radius if lattice else 0.0
-    g = np.arange(-r, r + 1e-9, cfg.polish_step) if r > 0 else np.zeros(1)
-    gx, gy = np.meshgrid(g, g)
-    ring = np.column_stack([gx.ravel(), gy.ravel()])
-    ring = ring[np.hypot(ring[:, 0], ring[:, 1]) <= r + 1e-9]
+    ring = _polish_ring(cfg) if lattice else np.zeros((1, 2))
     rows = np.flatnonzero(active)
     min_gain = 1e-6 if prob.laplace else cfg.polish_min_gain
     # L1's maximum is a kink the reweighted refinement stops short of: Laplace fits also
@@ -853,22 +862,93 @@ def _polish(prob: _Problem, p: np.ndarray, ev: _Eval, active: np.ndarray, cfg: F
         dirs = np.array(dirs)
         near = p[None, :] + _hessian_offsets(axes, _HESSIAN_H)
         probes = p[None, :] + np.concatenate([k * dirs for k in scales])
-        if r > 0:
-            xy = p[None, :2] + ring
-            probes = np.vstack([probes, np.column_stack([xy, _candidate_z(prob, xy, p[2])])])
         f_near = prob.loglik_many(near, rows, cap=False)
         lls = prob.loglik_many(probes, rows, cap=False, cutoff=ev.loglik + min_gain)
-        k = int(np.argmax(lls))
-        k_near = int(np.argmax(f_near))
-        if f_near[k_near] > lls[k]:
-            best, best_ll = near[k_near], f_near[k_near]
-        else:
-            best, best_ll = probes[k], lls[k]
+        lattice_pts = _RingScores(*_score_ring(prob, p, ev, J, ring, rows, cfg, min_gain))
+        cand_sets = ((near, f_near), (probes, lls),
+                     (lattice_pts.inside, lattice_pts.inside_ll),
+                     (lattice_pts.outside, lattice_pts.outside_ll))
+        best, best_ll = None, -np.inf
+        for pts, vals in cand_sets:
+            if vals.size and vals.max() > best_ll:
+                k = int(np.argmax(vals))
+                best, best_ll = pts[k], vals[k]
         if not best_ll > ev.loglik + min_gain:
-            return p, ev, extra, _hessian_from(ev.loglik, f_near, _HESSIAN_H)
+            return p, ev, extra, _hessian_from(ev.loglik, f_near, _HESSIAN_H), lattice_pts
         p, ev, iters, _ = _refine(prob, best, active, cfg)
         extra += iters
-    return p, ev, extra, None
+    return p, ev, extra, None, None
+
+
+class _RingScores(NamedTuple):
+    """The polish micro-lattice around a point, split by that point's 99.9 % gate."""
+
+    inside: np.ndarray  # (K1, 3) points inside the gate
+    inside_ll: np.ndarray  # (K1,) L, exact where above the point's L + polish gain
+    outside: np.ndarray  # (K2, 3) points outside the gate: candidate rivals
+    outside_ll: np.ndarray  # (K2,) L, exact where above the rival floor
+
+
+def _score_ring(prob: _Problem, p: np.ndarray, ev: _Eval, J: np.ndarray, ring: np.ndarray,
+                rows: np.ndarray, cfg: FixConfig, min_gain: float):
+    """Score the micro-lattice ``ring`` (K, 2) around p (z from the DVL).
+
+    Points inside p's 99.9 % gate (information ``J``) only matter if they beat p (early stop
+    at L(p) + ``min_gain``); those outside may be rivals (see :func:`_near_rival`), so they
+    are scored down to L(p) - ``ambiguity_loglik`` - ``_RIVAL_MARGIN``.
+    """
+    if ring.shape[0] < 2:
+        e3 = np.empty((0, 3))
+        return e3, np.empty(0), e3, np.empty(0)
+    xy = p[None, :2] + ring
+    cands = np.column_stack([xy, _candidate_z(prob, xy, p[2])])
+    d = cands - p[None, :]
+    far = np.einsum("ni,ij,nj->n", d, J, d) > _GATE_3D
+    inside, outside = cands[~far], cands[far]
+    inside_ll = prob.loglik_many(inside, rows, cap=False, cutoff=ev.loglik + min_gain)
+    floor = ev.loglik - cfg.ambiguity_loglik - _RIVAL_MARGIN
+    outside_ll = (prob.loglik_many(outside, rows, cap=False, cutoff=floor) if outside.size
+                  else np.empty(0))
+    return inside, inside_ll, outside, outside_ll
+
+
+def _polish_ring(cfg: FixConfig) -> np.ndarray:
+    """(K, 2) horizontal offsets (m) of the polish micro-lattice: step ``polish_step`` within
+    ``polish_radius`` (just the centre when the radius is 0)."""
+    r = cfg.polish_radius
+    g = np.arange(-r, r + 1e-9, cfg.polish_step) if r > 0 else np.zeros(1)
+    gx, gy = np.meshgrid(g, g)
+    ring = np.column_stack([gx.ravel(), gy.ravel()])
+    return ring[np.hypot(ring[:, 0], ring[:, 1]) <= r + 1e-9]
+
+
+def _near_rival(prob: _Problem, p: np.ndarray, ev: _Eval, active: np.ndarray,
+                J: np.ndarray, ring: _RingScores | None, cfg: FixConfig):
+    """The strongest competing maximum near p, outside p's own 99.9 % gate, or None.
+
+    The search's starts are ``search_min_step`` or more apart, and on rough and on weak
+    relief a second maximum a few sigma away, about as likely as the fix, is what puts a fix
+    outside its gate.  From the polish micro-lattice around p (``ring``, the polish's last
+    round; scored here if None) it climbs (``search_iterations``) from the best two points
+    outside the gate of information ``J`` whose L comes within ``ambiguity_loglik`` +
+    ``_RIVAL_MARGIN`` of p's.  Returns ``(loglik, point)`` of the best maximum reached that
+    is still outside the gate, or None.
+    """
+    rows = np.flatnonzero(active)
+    if ring is None:
+        ring = _RingScores(*_score_ring(prob, p, ev, J, _polish_ring(cfg), rows, cfg,
+                                        cfg.polish_min_gain))
+    floor = ev.loglik - cfg.ambiguity_loglik - _RIVAL_MARGIN
+    best = None
+    quick = replace(cfg, max_iterations=cfg.search_iterations)
+    for k in np.argsort(-ring.outside_ll)[:2]:
+        if not ring.outside_ll[k] > floor:
+            break
+        q, evq, _, _ = _refine(prob, ring.outside[k], active, quick)
+        dq = q - p
+        if float(dq @ J @ dq) > _GATE_3D and (best is None or evq.loglik > best[0]):
+            best = (evq.loglik, q)
+    return best
 
 
 def _information_at(prob: _Problem, ev: _Eval, rays: np.ndarray) -> np.ndarray:
@@ -1054,15 +1134,15 @@ def estimate_fix(bmap: BathymetryMap, ping: Ping, prior_position, prior_covarian
         results.append([score(ev, active), p, ev, iters, conv, active])
     results.sort(key=lambda r: -r[0])
     for r in results:
-        r.append(None)  # the whitened Hessian at r's point, when the polish gives it
+        r += [None, None]  # the whitened Hessian and the ring scores, when the polish gives them
     for r in results[:2]:  # polish the answer and its strongest rival
-        p, ev, extra, H = _polish(prob, r[1], r[2], r[5], cfg)
+        p, ev, extra, H, ring = _polish(prob, r[1], r[2], r[5], cfg)
         r[0:4] = [score(ev, r[5]), p, ev, r[3] + extra]
-        r[6] = H
+        r[6:8] = [H, ring]
     results.sort(key=lambda r: -r[0])
     for r in results:
         r.append(r[5] & np.isfinite(r[2].t))  # used: active rays with a predicted range
-    ll, p, ev, iters, conv, active, H, used = results[0]
+    ll, p, ev, iters, conv, active, H, ring, used = results[0]
 
     n_used = int(np.count_nonzero(used))
     n_out = int(np.count_nonzero(base & ~active))
@@ -1105,9 +1185,20 @@ def estimate_fix(bmap: BathymetryMap, ping: Ping, prior_position, prior_covarian
         if np.hypot(*(r[1][:2] - p[:2])) > sep:
             d = (ll + logprior(p)) - (r[0] + logprior(r[1]))
             if d < delta:
-                runner, delta = r, d
+                runner, delta = r[1], d
     if runner is not None:
-        common.update(runner_up=runner[1], runner_up_delta=delta)
+        common.update(runner_up=runner, runner_up_delta=delta)
+
+    def near_rival_verdict():
+        # run only for a fix that passed every other test: it costs a micro-lattice and climbs
+        nonlocal runner, delta
+        near = _near_rival(prob, p, ev, active, _information_at(prob, ev, used), ring, cfg)
+        if near is not None:
+            d = (ll + logprior(p)) - (near[0] + cfg.beam_loglik_floor * n_out + logprior(near[1]))
+            if d < delta:
+                runner, delta = near[1], d
+        if runner is not None:
+            common.update(runner_up=runner, runner_up_delta=delta)
 
     if sig_h > cfg.max_horizontal_sigma:
         return finish("unobservable", p, cov, f"CRLB horizontal 1-sigma {sig_h:.1f} m exceeds "
@@ -1135,8 +1226,9 @@ def estimate_fix(bmap: BathymetryMap, ping: Ping, prior_position, prior_covarian
             return finish("not_converged", p, cov, "the estimate sits against an occlusion "
                           f"edge, not at a maximum (whitened gradient {np.round(g_w, 2).tolist()})",
                           **common)
+    near_rival_verdict()
     if runner is not None and delta < cfg.ambiguity_loglik:
-        far = float(np.hypot(*(runner[1][:2] - p[:2])))
+        far = float(np.hypot(*(runner[:2] - p[:2])))
         return finish("ambiguous", p, cov, f"a distinct maximum {far:.1f} m away has posterior "
                       f"odds only exp({delta:.2f}) below the fix", **common)
     return finish("ok", p, cov, f"{n_used} rays, CRLB horizontal 1-sigma {sig_h:.2f} m",
