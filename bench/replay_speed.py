@@ -8,13 +8,17 @@ the EKF, output bag written, no report) in several settings:
   distance): the search covers +-3 sigma, about +-30 m;
 * ``good prior``: an INS that is 2 m off and says so (sigma 2 m): a small search region;
 * ``jobs=N``: the default case with N worker processes;
+* ``closed loop (prior from EKF)``: the default bag with fix_node's ``ins_topic`` set to the
+  EKF's output (``/odometry/filtered``, attitude from ``/ins/imu``): once the filter has
+  converged every fix is a local refinement instead of a +-30 m search;
 
 then profiles the estimator on the same pings (cProfile) to split its time into the lattice
 search, the refinement climbs (Levenberg-Marquardt), the polish step and the rest.
 
-Target (issue 4): >= 50x real time.  Each case prints: pings, wall time, real-time factor,
-pipeline ms per ping (p50 / p99), and the time outside the pipeline (bag reading, message
-conversion, EKF, bag writing).
+Target (issue 4): >= 50x real time.  Each case prints: pings, ok fixes, wall time, real-time
+factor, pipeline ms per ping (p50 / p99), the time outside the pipeline (bag reading, message
+conversion, EKF, bag writing), the EKF's share of it, ray casts and search candidates per ping
+(counts: robust to a loaded machine), and the median horizontal fix and EKF errors.
 
 Run:  cd /work/main && .venv/bin/python bench/replay_speed.py [--duration 30] [--region rough]
 """
@@ -59,11 +63,18 @@ def make_bag(bmap, out: Path, duration: float, rate: float, region: str, ins: si
     write_simulation(sim.simulate(bmap, cfg, seed=seed), out)
 
 
-def run_case(name: str, bag: Path, out: Path, bmap, jobs: int = 1) -> dict:
+#: fix_node parameters of the closed-loop case (bathy_fix.params.check_closed_loop)
+CLOSED_LOOP = {"ins_topic": "/odometry/filtered", "imu_topic": "/ins/imu"}
+
+
+def run_case(name: str, bag: Path, out: Path, bmap, jobs: int = 1,
+             params: dict | None = None) -> dict:
+    from bathy_fix import params as fp
+
     shutil.rmtree(out, ignore_errors=True)
     t0 = time.perf_counter()
-    data = replay(bag, out, ReplayOptions(bmap=bmap, jobs=jobs, progress=False,
-                                          write_report=False))
+    data = replay(bag, out, ReplayOptions(params=fp.validate(params or {}), bmap=bmap,
+                                          jobs=jobs, progress=False, write_report=False))
     wall = time.perf_counter() - t0
     s = summarize(data, bmap)
     lat = np.array([o.latency for o in data.outcomes if o.fix is not None])
@@ -71,14 +82,24 @@ def run_case(name: str, bag: Path, out: Path, bmap, jobs: int = 1) -> dict:
     pipeline = w.get("pipeline", 0.0) if jobs == 1 else w.get("pings_parallel", 0.0)
     other = wall - pipeline
     dur = s["bag_duration_s"]
+    fixes = [o.fix for o in data.outcomes if o.fix is not None]
+    n = max(len(data.outcomes), 1)
+    ekf_err = ((s.get("ekf") or {}).get("horizontal_error_m") or {}).get("median")
     row = dict(case=name, pings=len(data.outcomes), ok=s["pings"]["ok"], wall=wall,
                rtf=dur / wall, p50=np.median(lat) * 1e3 if lat.size else math.nan,
                p99=np.percentile(lat, 99) * 1e3 if lat.size else math.nan,
                pipeline=pipeline, other=other, ekf=w.get("ekf", 0.0),
-               err=(s["fixes"].get("horizontal_error_m") or {}).get("median"))
-    print(f"{name:<22} {row['pings']:5d} {row['ok']:5d} {wall:7.1f} {row['rtf']:7.2f}x "
+               rays=sum(f.ray_casts for f in fixes) / n,
+               cands=sum(f.candidates for f in fixes) / n,
+               err=(s["fixes"].get("horizontal_error_m") or {}).get("median"), ekf_err=ekf_err)
+
+    def r2(v):
+        return "n/a" if v is None else f"{v:.2f}"
+
+    print(f"{name:<30} {row['pings']:5d} {row['ok']:5d} {wall:7.1f} {row['rtf']:7.2f}x "
           f"{row['p50']:7.1f} {row['p99']:7.1f} {pipeline:8.1f} {other:7.1f} {row['ekf']:6.2f}"
-          f"  {row['err'] if row['err'] is None else round(row['err'], 2)}", flush=True)
+          f" {row['rays']:8.0f} {row['cands']:6.0f}  {r2(row['err']):>5} {r2(ekf_err):>5}",
+          flush=True)
     return row
 
 
@@ -164,21 +185,28 @@ def main(argv=None) -> int:
         print(f"replay speed: {args.duration:g} s over the {args.region} region, "
               f"{args.ping_rate:g} Hz pings, {os.cpu_count()} CPUs "
               f"(load average {os.getloadavg()[0]:.1f})")
-        print(f"{'case':<22} {'pings':>5} {'ok':>5} {'wall s':>7} {'speed':>8} "
-              f"{'p50 ms':>7} {'p99 ms':>7} {'pipe s':>8} {'other s':>7} {'ekf s':>6}  "
-              "fix err m")
+        print(f"{'case':<30} {'pings':>5} {'ok':>5} {'wall s':>7} {'speed':>8} "
+              f"{'p50 ms':>7} {'p99 ms':>7} {'pipe s':>8} {'other s':>7} {'ekf s':>6} "
+              f"{'rays/pg':>8} {'cand/pg':>6}  {'fix m':>5} {'ekf m':>5}")
         rows = [run_case("default (INS 10 m)", bag, tmp / "o1", bmap),
                 run_case("good prior (INS 2 m)", good, tmp / "o2", bmap)]
         if args.jobs > 1:
             rows.append(run_case(f"default, jobs={args.jobs}", bag, tmp / "o3", bmap,
                                  args.jobs))
+        rows.append(run_case("closed loop (prior from EKF)", bag, tmp / "o4", bmap,
+                             params=CLOSED_LOOP))
         best = max(r["rtf"] for r in rows)
         per_ping_budget = 1e3 / (50 * args.ping_rate)
         print(f"\nbest {best:.2f}x real time; target 50x needs <= {per_ping_budget:.1f} ms per "
               f"ping at {args.ping_rate:g} Hz (all stages)")
-        other = rows[0]["other"] / max(rows[0]["pings"], 1) * 1e3
-        print(f"outside the pipeline (read, convert, EKF, write): {other:.2f} ms per ping "
-              f"-> {1e3 / args.ping_rate / max(other, 1e-9):.0f}x real time on its own")
+        for r in (rows[0], rows[-1]):
+            other = r["other"] / max(r["pings"], 1) * 1e3
+            print(f"outside the pipeline (read, convert, EKF, write), {r['case']}: "
+                  f"{other:.2f} ms per ping (EKF {r['ekf'] / max(r['pings'], 1) * 1e3:.2f}) "
+                  f"-> {1e3 / args.ping_rate / max(other, 1e-9):.0f}x real time on its own")
+        print(f"closed loop / default: {rows[-1]['rays'] / max(rows[0]['rays'], 1):.2f} of the "
+              f"ray casts, {rows[-1]['cands'] / max(rows[0]['cands'], 1):.3f} of the search "
+              f"candidates, {rows[0]['wall'] / rows[-1]['wall']:.1f}x faster")
         if not args.no_profile:
             profile_estimator(bag, bmap)
     finally:
