@@ -134,7 +134,7 @@ fix_node:
     # and DVL) in the likelihood and the bound.
     map_sigma: 0.2
     # CRLB horizontal 1-sigma above this (m) makes a fix 'unobservable' (not published).
-    max_horizontal_sigma: 3.0
+    max_horizontal_sigma: 2.0
     # Rays with |residual| above this many sigmas are dropped and the fit repeated (0 = off).
     outlier_sigma: 4.0
     # A distinct maximum whose log posterior (log-likelihood plus the prior's log density) is

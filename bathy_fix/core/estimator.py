@@ -267,8 +267,10 @@ class FixConfig:
     min_cos_incidence : rays meeting the seafloor more obliquely (grazing) are unusable
     fit_alpha : significance of the goodness-of-fit test (chi-square / gamma)
     max_horizontal_sigma : CRLB horizontal 1-sigma above this (m) is "unobservable".  Weak
-        relief makes the bound unreliable: on the shipped map 6-11 % of fixes with a bound of
-        2-5 m lay outside their 99.9 % gate, none below 2 m (bench/efficiency.py)
+        relief makes the bound unreliable: on the shipped map (1500 local fixes started 3 m
+        off, bench/efficiency.py's setting) 5 of 28 ok fixes with a bound of 2-3 m lay
+        outside their 99.9 % gate, 6-22 m off (the likelihood's only maximum, not a missed
+        one), against 2 of 173 below 2 m.  Smooth synthetic hills stay consistent to ~3 m
     max_whitened_gradient : (Gaussian) a gradient of L larger than this in CRLB-whitened
         units at the estimate means it sits against an occlusion edge, not at a maximum.
         A safety net only: the polish probes (1/4 to 1 sigma along every principal axis) are
@@ -316,7 +318,7 @@ class FixConfig:
     min_beams: int = 8
     min_cos_incidence: float = 0.05
     fit_alpha: float = 1e-3
-    max_horizontal_sigma: float = 3.0
+    max_horizontal_sigma: float = 2.0
     ambiguity_loglik: float = 5.0
     ambiguity_distance: float = 5.0
     beam_loglik_floor: float = -8.0

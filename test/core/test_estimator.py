@@ -31,6 +31,10 @@ CV = 0.05
 DVL_SIGMA = 0.1
 ALTITUDE = 20.0
 GATE_3D = float(stats.chi2.ppf(0.999, 3))  # 16.27
+#: The smooth synthetic maps here (hills, bowl, egg crate) give bounds of 1.5-3 m and stay
+#: consistent there; the default max_horizontal_sigma (2 m) is set for the weak relief of the
+#: shipped map, so the tests that use them raise it to 3 m.
+SMOOTH = dict(max_horizontal_sigma=3.0)
 CENTRE = (150.0, 350.0, 150.0, 350.0)  # interior of the 500 m test maps: beams stay on them
 
 
@@ -197,12 +201,12 @@ def test_local_start_off_in_z_does_not_walk_to_a_wrong_ok():
 # ----------------------------------------------------------------------------- LM vs CG
 def test_lm_and_cg_agree_noise_free(hills_map, bowl_map):
     rng = np.random.default_rng(3)
-    cfg_cg = FixConfig(method="cg")
+    cfg_cg = FixConfig(method="cg", **SMOOTH)
     for m in (hills_map, bowl_map):
         for truth in positions(m, rng, 3):
             ping, _ = make_ping(m, truth, rng, noise_free=True)
             start = truth + horizontal_offset(rng, 1.5, 2.5, 0.2)
-            a = estimate_fix(m, ping, start)
+            a = estimate_fix(m, ping, start, config=FixConfig(**SMOOTH))
             b = estimate_fix(m, ping, start, config=cfg_cg)
             assert a.ok and b.ok, (a.message, b.message)
             d = b.position - a.position
@@ -219,12 +223,12 @@ def test_lm_and_cg_agree_noisy(bowl_map):
     """
     m = bowl_map
     rng = np.random.default_rng(4)
-    cfg_cg = FixConfig(method="cg")
+    cfg_cg = FixConfig(method="cg", **SMOOTH)
     worst = []
     for truth in positions(m, rng, 6):
         ping, _ = make_ping(m, truth, rng)
         start = truth + horizontal_offset(rng, 1.5, 2.5, 0.2)
-        a = estimate_fix(m, ping, start)
+        a = estimate_fix(m, ping, start, config=FixConfig(**SMOOTH))
         b = estimate_fix(m, ping, start, config=cfg_cg)
         assert a.ok and b.ok, (a.message, b.message)
         d = b.position - a.position
@@ -245,7 +249,7 @@ def test_z_grid_variant(hills_map):
     """
     m = hills_map
     rng = np.random.default_rng(5)
-    cfg = FixConfig(z_grid=(1.0, 0.05))
+    cfg = FixConfig(z_grid=(1.0, 0.05), **SMOOTH)
     for truth in positions(m, rng, 2):
         ping, _ = make_ping(m, truth, rng, noise_free=True)
         start = truth + horizontal_offset(rng, 1.5, 2.5, 0.02)
@@ -256,7 +260,7 @@ def test_z_grid_variant(hills_map):
     for truth in positions(m, rng, 3):
         ping, _ = make_ping(m, truth, rng)
         start = truth + horizontal_offset(rng, 1.5, 2.5, 0.0)
-        a = estimate_fix(m, ping, start)
+        a = estimate_fix(m, ping, start, config=FixConfig(**SMOOTH))
         b = estimate_fix(m, ping, start, config=cfg)
         assert b.ok, b.message
         assert a.ok, a.message
@@ -385,11 +389,12 @@ def test_egg_crate_is_ambiguous_not_ok():
     rng = np.random.default_rng(11)
     for truth in positions(m, rng, 2, (250, 350, 250, 350)):
         ping, _ = make_ping(m, truth, rng)
-        local = estimate_fix(m, ping, truth + horizontal_offset(rng, 1.5, 2.0, 0.0))
+        local = estimate_fix(m, ping, truth + horizontal_offset(rng, 1.5, 2.0, 0.0),
+                             config=FixConfig(**SMOOTH))
         assert local.ok, local.message
         assert maha2(local.position - truth, local.covariance) < GATE_3D
         fix = estimate_fix(m, ping, truth + horizontal_offset(rng, 10, 20),
-                           np.diag([40.0**2, 40.0**2, 4.0]))
+                           np.diag([40.0**2, 40.0**2, 4.0]), FixConfig(**SMOOTH))
         assert not fix.ok
         assert fix.status == "ambiguous", fix.message
         assert fix.runner_up is not None
@@ -436,8 +441,8 @@ def test_nees_consistent_on_data_from_the_model(hills_map, noise, map_sigma):
     """
     m = hills_map
     rng = np.random.default_rng(30 if noise == "gaussian" else 31)
-    cfg = FixConfig(noise=noise) if map_sigma is None else FixConfig(noise=noise,
-                                                                     map_sigma=map_sigma)
+    cfg = (FixConfig(noise=noise, **SMOOTH) if map_sigma is None
+           else FixConfig(noise=noise, map_sigma=map_sigma, **SMOOTH))
     nees = []
     declined = 0
     for truth in positions(m, rng, 160):
