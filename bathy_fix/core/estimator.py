@@ -840,9 +840,12 @@ def _polish(prob: _Problem, p: np.ndarray, ev: _Eval, active: np.ndarray, cfg: F
     bound's principal axes and their diagonals, and on a horizontal micro-lattice of radius
     ``cfg.polish_radius`` (step ``cfg.polish_step``, z from the DVL as in the search); if a
     probe beats the current point (by ``cfg.polish_min_gain``, Gaussian), refinement restarts
-    there.  Returns p, ev, extra iterations, and the whitened Hessian (3, 3) of L at p from the
-    final round's 1/2-sigma probes (see :func:`_numerical_hessian`), or None if every round
-    moved p.
+    there.  When none does, it climbs from the likeliest micro-lattice points outside p's
+    99.9 % gate (:func:`_climb_rivals`): a better maximum found so is moved to, a lesser one is
+    the nearby rival.  Returns p, ev, extra iterations, the whitened Hessian (3, 3) of L at p
+    from the final round's 1/2-sigma probes (see :func:`_numerical_hessian`) and the rival
+    ``(loglik, point)`` (or None).  After ``rounds`` moves a last round only judges: a
+    better maximum outside the gate then comes back as the rival (an ambiguous fix).
     """
     extra = 0
     ring = _polish_ring(cfg) if lattice else np.zeros((1, 2))
@@ -851,7 +854,8 @@ def _polish(prob: _Problem, p: np.ndarray, ev: _Eval, active: np.ndarray, cfg: F
     # L1's maximum is a kink the reweighted refinement stops short of: Laplace fits also
     # probe at 1/4 sigma.  Gaussian gains that close are below polish_min_gain anyway.
     scales = (0.25, -0.25, 1.0, -1.0) if prob.laplace else (1.0, -1.0)
-    for _ in range(rounds):
+    for rnd in range(rounds + 1):  # the last round only judges: it does not move p
+        last = rnd == rounds
         J = _information_at(prob, ev, active)
         w, v = np.linalg.eigh(_invert_information(J))
         axes = (v * np.sqrt(np.maximum(w, 0.0))).T  # rows: 1-sigma principal displacements
@@ -875,11 +879,17 @@ def _polish(prob: _Problem, p: np.ndarray, ev: _Eval, active: np.ndarray, cfg: F
             if vals.size and vals.max() > best_ll:
                 k = int(np.argmax(vals))
                 best, best_ll = pts[k], vals[k]
-        if not best_ll > ev.loglik + min_gain:
-            return p, ev, extra, _hessian_from(ev.loglik, f_near, _HESSIAN_H), lattice_pts
+        if last or not best_ll > ev.loglik + min_gain:
+            # no probe beats p: climb from the likeliest lattice points outside its gate
+            rival, iters = _climb_rivals(prob, p, ev, active, J, lattice_pts, cfg)
+            extra += iters
+            if last or rival is None or not rival[1].loglik > ev.loglik + min_gain:
+                H = _hessian_from(ev.loglik, f_near, _HESSIAN_H)
+                return p, ev, extra, H, None if rival is None else (rival[1].loglik, rival[0])
+            best = rival[0]  # a better maximum the probes only grazed: move there
         p, ev, iters, _ = _refine(prob, best, active, cfg)
         extra += iters
-    return p, ev, extra, None, None
+    raise AssertionError("unreachable: the last round returns")
 
 
 class _RingScores(NamedTuple):
@@ -896,7 +906,7 @@ def _score_ring(prob: _Problem, p: np.ndarray, ev: _Eval, J: np.ndarray, ring: n
     """Score the micro-lattice ``ring`` (K, 2) around p (z from the DVL).
 
     Points inside p's 99.9 % gate (information ``J``) only matter if they beat p (early stop
-    at L(p) + ``min_gain``); those outside may be rivals (see :func:`_near_rival`), so they
+    at L(p) + ``min_gain``); those outside may be rivals (see :func:`_climb_rivals`), so they
     are scored down to L(p) - ``ambiguity_loglik`` - ``_RIVAL_MARGIN``.
     """
     if ring.shape[0] < 2:
@@ -924,33 +934,30 @@ def _polish_ring(cfg: FixConfig) -> np.ndarray:
     return ring[np.hypot(ring[:, 0], ring[:, 1]) <= r + 1e-9]
 
 
-def _near_rival(prob: _Problem, p: np.ndarray, ev: _Eval, active: np.ndarray,
-                J: np.ndarray, ring: _RingScores | None, cfg: FixConfig):
-    """The strongest competing maximum near p, outside p's own 99.9 % gate, or None.
+def _climb_rivals(prob: _Problem, p: np.ndarray, ev: _Eval, active: np.ndarray,
+                  J: np.ndarray, ring: _RingScores, cfg: FixConfig):
+    """The best maximum climbed from the micro-lattice outside p's 99.9 % gate.
 
     The search's starts are ``search_min_step`` or more apart, and on rough and on weak
-    relief a second maximum a few sigma away, about as likely as the fix, is what puts a fix
-    outside its gate.  From the polish micro-lattice around p (``ring``, the polish's last
-    round; scored here if None) it climbs (``search_iterations``) from the best two points
+    relief a second maximum a few sigma away, about as likely as p, is what puts a fix
+    outside its gate.  Climbs (``search_iterations``) from the best two lattice points
     outside the gate of information ``J`` whose L comes within ``ambiguity_loglik`` +
-    ``_RIVAL_MARGIN`` of p's.  Returns ``(loglik, point)`` of the best maximum reached that
-    is still outside the gate, or None.
+    ``_RIVAL_MARGIN`` of p's.  Returns ``((point, eval), iterations)``, the point None when
+    no climb ends outside the gate.
     """
-    rows = np.flatnonzero(active)
-    if ring is None:
-        ring = _RingScores(*_score_ring(prob, p, ev, J, _polish_ring(cfg), rows, cfg,
-                                        cfg.polish_min_gain))
     floor = ev.loglik - cfg.ambiguity_loglik - _RIVAL_MARGIN
     best = None
+    iters = 0
     quick = replace(cfg, max_iterations=cfg.search_iterations)
     for k in np.argsort(-ring.outside_ll)[:2]:
         if not ring.outside_ll[k] > floor:
             break
-        q, evq, _, _ = _refine(prob, ring.outside[k], active, quick)
+        q, evq, it, _ = _refine(prob, ring.outside[k], active, quick)
+        iters += it
         dq = q - p
-        if float(dq @ J @ dq) > _GATE_3D and (best is None or evq.loglik > best[0]):
-            best = (evq.loglik, q)
-    return best
+        if float(dq @ J @ dq) > _GATE_3D and (best is None or evq.loglik > best[1].loglik):
+            best = (q, evq)
+    return best, iters
 
 
 def _information_at(prob: _Problem, ev: _Eval, rays: np.ndarray) -> np.ndarray:
@@ -1136,15 +1143,15 @@ def estimate_fix(bmap: BathymetryMap, ping: Ping, prior_position, prior_covarian
         results.append([score(ev, active), p, ev, iters, conv, active])
     results.sort(key=lambda r: -r[0])
     for r in results:
-        r += [None, None]  # the whitened Hessian and the ring scores, when the polish gives them
+        r += [None, None]  # the whitened Hessian and the nearby rival, when polished
     for r in results[:2]:  # polish the answer and its strongest rival
-        p, ev, extra, H, ring = _polish(prob, r[1], r[2], r[5], cfg)
+        p, ev, extra, H, near = _polish(prob, r[1], r[2], r[5], cfg)
         r[0:4] = [score(ev, r[5]), p, ev, r[3] + extra]
-        r[6:8] = [H, ring]
+        r[6:8] = [H, near]
     results.sort(key=lambda r: -r[0])
     for r in results:
         r.append(r[5] & np.isfinite(r[2].t))  # used: active rays with a predicted range
-    ll, p, ev, iters, conv, active, H, ring, used = results[0]
+    ll, p, ev, iters, conv, active, H, near, used = results[0]
 
     n_used = int(np.count_nonzero(used))
     n_out = int(np.count_nonzero(base & ~active))
@@ -1188,19 +1195,12 @@ def estimate_fix(bmap: BathymetryMap, ping: Ping, prior_position, prior_covarian
             d = (ll + logprior(p)) - (r[0] + logprior(r[1]))
             if d < delta:
                 runner, delta = r[1], d
+    if near is not None:  # the polish's best maximum outside the fix's gate
+        d = (ll + logprior(p)) - (near[0] + cfg.beam_loglik_floor * n_out + logprior(near[1]))
+        if d < delta:
+            runner, delta = near[1], d
     if runner is not None:
         common.update(runner_up=runner, runner_up_delta=delta)
-
-    def near_rival_verdict():
-        # run only for a fix that passed every other test: it costs a micro-lattice and climbs
-        nonlocal runner, delta
-        near = _near_rival(prob, p, ev, active, _information_at(prob, ev, used), ring, cfg)
-        if near is not None:
-            d = (ll + logprior(p)) - (near[0] + cfg.beam_loglik_floor * n_out + logprior(near[1]))
-            if d < delta:
-                runner, delta = near[1], d
-        if runner is not None:
-            common.update(runner_up=runner, runner_up_delta=delta)
 
     if sig_h > cfg.max_horizontal_sigma:
         return finish("unobservable", p, cov, f"CRLB horizontal 1-sigma {sig_h:.1f} m exceeds "
@@ -1228,7 +1228,6 @@ def estimate_fix(bmap: BathymetryMap, ping: Ping, prior_position, prior_covarian
             return finish("not_converged", p, cov, "the estimate sits against an occlusion "
                           f"edge, not at a maximum (whitened gradient {np.round(g_w, 2).tolist()})",
                           **common)
-    near_rival_verdict()
     if runner is not None and delta < cfg.ambiguity_loglik:
         far = float(np.hypot(*(runner[:2] - p[:2])))
         return finish("ambiguous", p, cov, f"a distinct maximum {far:.1f} m away has posterior "
