@@ -14,7 +14,8 @@ Cases (``--case``, repeatable; default ``ins``):
   region (a search runs when that radius exceeds 4.5 m).
 * ``loop``: closed loop.  ``ekf_node`` fuses /ins/odom and /bathy_fix/fix into
   /odometry/filtered, and fix_node's prior comes from it (``ins_topic:=/odometry/filtered``,
-  attitude from ``imu_topic:=/ins/imu``, as ``bathy_fix.params.check_closed_loop`` requires):
+  attitude from ``imu_topic:=/ins/imu``, as ``bathy_fix.params.check_closed_loop`` requires;
+  ``ins_max_extrapolation:=0.25``, since the filtered pose lags the ping by up to 0.2 s):
   once the EKF has converged its sigma is well under a metre, so fixes are local refinements.
 
 Figures, per case:
@@ -59,6 +60,9 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 CLK_TCK = os.sysconf("SC_CLK_TCK")
+
+#: fix_node ins_max_extrapolation (s) in the loop case (see run_case)
+LOOP_INS_MAX_EXTRAPOLATION = 0.25
 
 
 def _env() -> dict[str, str]:
@@ -111,6 +115,11 @@ def run_case(case: str, args, env: dict[str, str]) -> dict:
     if case == "loop":
         # pose and covariance from the EKF, attitude from the INS itself (params.check_closed_loop)
         fix_args += ["-p", "ins_topic:=/odometry/filtered", "-p", "imu_topic:=/ins/imu"]
+        # ekf_node publishes on its 10 Hz grid of INS time (state at k/10 s once the INS
+        # sample at or after it arrives), so the newest filtered pose is up to 0.1 s (grid)
+        # + 0.1 s (INS period) older than a ping: with the default 0.1 s nearly every ping is
+        # 'ins_extrapolation' (measured: 598 of 600).
+        fix_args += ["-p", f"ins_max_extrapolation:={LOOP_INS_MAX_EXTRAPOLATION}"]
     for kv in args.fix_param:
         fix_args += ["-p", kv]
     fix_env = dict(env)
@@ -141,6 +150,7 @@ def run_case(case: str, args, env: dict[str, str]) -> dict:
     truth: list[tuple[float, np.ndarray]] = []
     diag: list = []
     ekf_diag: list = []
+    filtered: list[tuple[float, np.ndarray, np.ndarray]] = []
 
     def ns(stamp) -> int:
         return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
@@ -166,6 +176,12 @@ def run_case(case: str, args, env: dict[str, str]) -> dict:
         lambda m: truth.append((ns(m.header.stamp) * 1e-9, np.array(
             [m.pose.pose.position.x, m.pose.pose.position.y]))), rel)
     node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 50)
+    if case == "loop":
+        node.create_subscription(
+            Odometry, "/odometry/filtered",
+            lambda m: filtered.append((ns(m.header.stamp) * 1e-9, np.array(
+                [m.pose.pose.position.x, m.pose.pose.position.y]), np.asarray(
+                m.pose.covariance).reshape(6, 6)[:2, :2])), rel)
     ex = SingleThreadedExecutor(context=ctx)
     ex.add_node(node)
     cpu0: dict[str, float] = {}
@@ -248,18 +264,28 @@ def run_case(case: str, args, env: dict[str, str]) -> dict:
     lost = published - received
     drops = lost + stale + pending
     lat = np.array([(w - s * 1e-9) for s, w, _, _ in fixes]) * 1e3
+    # steady state: fixes of pings stamped --settle s or more after the first ping
+    t_first = min(pings) if pings else 0
+    lat_ss = np.array([(w - s * 1e-9) for s, w, _, _ in fixes
+                       if s - t_first >= args.settle * 1e9]) * 1e3
     arrive = np.array([(w - s * 1e-9) for s, w in pings.items()]) * 1e3
-    errs, nees = [], []
+    errs, nees, ekf_errs, ekf_nees = [], [], [], []
     if truth:
         tt = np.array([t for t, _ in truth])
         xy = np.array([p for _, p in truth])
-        for s, _, p, c in fixes:
-            t = s * 1e-9
+
+        def score(t, p, c, errs, nees):
             if tt[0] <= t <= tt[-1]:
                 ref = np.array([np.interp(t, tt, xy[:, 0]), np.interp(t, tt, xy[:, 1])])
                 e = p[:2] - ref
                 errs.append(float(np.hypot(*e)))
                 nees.append(float(e @ np.linalg.solve(c, e)))
+
+        for s, _, p, c in fixes:
+            score(s * 1e-9, p, c, errs, nees)
+        for t, p, c in filtered:
+            if t - t_first * 1e-9 >= args.settle:
+                score(t, p, c, ekf_errs, ekf_nees)
 
     def diag_ms(key):
         v = kv.get(key)
@@ -280,6 +306,9 @@ def run_case(case: str, args, env: dict[str, str]) -> dict:
         "latency_ms_p50": _pct(lat, 50), "latency_ms_p90": _pct(lat, 90),
         "latency_ms_p99": _pct(lat, 99),
         "latency_ms_max": float(lat.max()) if lat.size else None,
+        "settle_s": args.settle, "steady_fixes": int(lat_ss.size),
+        "steady_latency_ms_p50": _pct(lat_ss, 50), "steady_latency_ms_p99": _pct(lat_ss, 99),
+        "steady_latency_ms_max": float(lat_ss.max()) if lat_ss.size else None,
         "scan_arrival_here_ms_p50": _pct(arrive, 50), "scan_arrival_here_ms_p99": _pct(arrive, 99),
         "fix_node_receive_delay_ms_p50": diag_ms("receive_delay_p50_ms"),
         "fix_node_receive_delay_ms_p99": diag_ms("receive_delay_p99_ms"),
@@ -292,6 +321,9 @@ def run_case(case: str, args, env: dict[str, str]) -> dict:
         "ekf_fixes_accepted": ekf_kv.get("fixes_accepted"),
         "ekf_fixes_rejected": ekf_kv.get("fixes_rejected"),
         "ekf_sigma_horizontal_m_end": ekf_kv.get("position_sigma_horizontal_m"),
+        "ekf_error_m_median": float(np.median(ekf_errs)) if ekf_errs else None,
+        "ekf_error_m_p90": _pct(ekf_errs, 90),
+        "ekf_nees_2d_mean": float(np.mean(ekf_nees)) if ekf_nees else None,
         "cpu_s": {**{k: round(cpu1[k] - cpu0.get(k, cpu1[k]), 1) for k in cpu1},
                   "bench": round(bench_cpu, 1)},
         "threads": threads,
@@ -321,6 +353,9 @@ def _print_case(r: dict) -> None:
     print(f"  latency stamp -> fix: p50 {_f(r['latency_ms_p50'])} ms, p90 "
           f"{_f(r['latency_ms_p90'])} ms, p99 {_f(r['latency_ms_p99'])} ms, max "
           f"{_f(r['latency_ms_max'])} ms")
+    print(f"  after the first {r['settle_s']:g} s ({r['steady_fixes']} fixes): p50 "
+          f"{_f(r['steady_latency_ms_p50'])} ms, p99 {_f(r['steady_latency_ms_p99'])} ms, max "
+          f"{_f(r['steady_latency_ms_max'])} ms")
     print(f"  stages p50 / p99 (ms): scan arrival here {_f(r['scan_arrival_here_ms_p50'])} / "
           f"{_f(r['scan_arrival_here_ms_p99'])}; fix_node receive "
           f"{_f(r['fix_node_receive_delay_ms_p50'])} / {_f(r['fix_node_receive_delay_ms_p99'])}"
@@ -334,7 +369,10 @@ def _print_case(r: dict) -> None:
     if r["case"] == "loop":
         print(f"  ekf_node: fixes accepted {r['ekf_fixes_accepted']}, rejected "
               f"{r['ekf_fixes_rejected']}, horizontal sigma at the end "
-              f"{r['ekf_sigma_horizontal_m_end']} m")
+              f"{r['ekf_sigma_horizontal_m_end']} m; /odometry/filtered error vs truth after "
+              f"{r['settle_s']:g} s: median {_f(r['ekf_error_m_median'], '{:.2f}')} m, p90 "
+              f"{_f(r['ekf_error_m_p90'], '{:.2f}')} m, mean 2-D NEES "
+              f"{_f(r['ekf_nees_2d_mean'], '{:.1f}')}")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -346,6 +384,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--case", action="append", choices=("ins", "loop"),
                     help="ins: INS prior; loop: EKF prior (ekf_node); repeatable, default ins")
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--settle", type=float, default=5.0,
+                    help="steady-state figures leave out pings of the first SETTLE s")
     ap.add_argument("--numba-threads", type=int, default=0,
                     help="NUMBA_NUM_THREADS of the fix_node process (0 = numba's default)")
     ap.add_argument("--fix-param", action="append", default=[], metavar="KEY:=VALUE",
@@ -358,15 +398,16 @@ def main(argv: list[str] | None = None) -> int:
     for case in args.case or ["ins"]:
         results.append(run_case(case, args, env))
     print()
-    print("| case | INS sigma | p50 ms | p99 ms | max ms | drops (of published) | lost | "
-          "ok fixes | processing p50/p99 ms | load 1-min start/end |")
-    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    print("| case | INS sigma | p50 ms | p99 ms | max ms | p99 after settle | drops (of "
+          "published) | lost | ok fixes | processing p50/p99 ms | load 1-min start/end |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for r in results:
         if "error" in r:
             print(f"| {r['case']} | error: {r['error']} |")
             continue
         print(f"| {r['case']} | {r['ins_sigma_m']:g} m | {_f(r['latency_ms_p50'])} | "
-              f"{_f(r['latency_ms_p99'])} | {_f(r['latency_ms_max'])} | {r['drops']} "
+              f"{_f(r['latency_ms_p99'])} | {_f(r['latency_ms_max'])} | "
+              f"{_f(r['steady_latency_ms_p99'])} | {r['drops']} "
               f"({r['pings_published']}) | {r['lost_before_fix_node']} | "
               f"{r['statuses'].get('ok', 0)} | {_f(r['fix_node_processing_ms_p50'])}/"
               f"{_f(r['fix_node_processing_ms_p99'])} | {r['load_avg_start'][0]}/"

@@ -22,7 +22,10 @@ run in an executor callback.  The sonar callback only stamps the message and app
 queue of pending pings; one worker thread (``fix_node_worker``, started by the constructor,
 joined by ``destroy_node``) takes them oldest first, converts, matches and publishes
 (``publish`` is thread-safe).  INS / DVL / IMU callbacks and the diagnostics timer therefore
-never wait for a ping, and ``main()`` spins a ``SingleThreadedExecutor``.
+never wait for a ping to be matched, and ``main()`` spins a ``SingleThreadedExecutor``.  They
+do wait for the GIL while a numba kernel runs (the kernels are not ``nogil``): a few ms
+typically, tens of ms in a search.  ``pending()`` and ``wait_idle()`` tell tests and tools
+whether the worker has caught up.
 
 Pings are dropped in two places only, each counted and reported as ``stale_ping`` (status
 ``skipped``): a ping older than ``max_ping_age_sec`` when the worker takes it, and the oldest
@@ -31,7 +34,8 @@ only the newest).  The DDS history of the sonar subscription is at least
 :data:`MIN_SONAR_DDS_DEPTH` deep, so that no ping is lost unseen while the callback waits for
 the GIL.  Diagnostics report the time of each stage (``receive_delay``: stamp to callback,
 i.e. publisher lag + DDS + executor; ``queue_wait``: callback to worker; ``processing``: the
-pipeline; ``latency``: stamp to publication of the fix).
+pipeline; ``latency``: stamp to publication of the fix), p50 and p99 of the last 1200 pings.
+
 Errors
 ------
 Start-up: an invalid parameter raises :class:`bathy_fix.errors.ConfigError` naming the key,

@@ -9,7 +9,9 @@ Two modes:
   ``restamp`` is true (every stamp shifted by one offset so that the bag starts now).
 * **live** (``bag_path`` empty): simulates a mission with :mod:`bathy_fix.core.sim` (the
   simulator the bags are made with) over ``map_path`` and publishes it as it happens: stamps
-  are ``start + t`` with ``start`` the wall clock when playback begins.
+  are ``start + t`` with ``start`` the wall clock when playback begins.  The mission is
+  simulated once, at start-up (about 1.3 s for 60 s of 20 Hz pings); playback does no ray
+  casting.
 
 Timing: a player thread paces messages on the wall clock (``time.monotonic``); it only calls
 ``publish`` (thread-safe in rclpy), so the node is spun by an executor like any other.  With
@@ -243,8 +245,11 @@ class SimNode(Node):
                 self._publisher(topic, types[key])
         self._source = self._live_items
         self._sim_mod = sim
+        # The whole mission (ray casts included) is simulated here, at start-up: playback
+        # only converts each event to its message (~0.06 ms) ahead of its due time.
+        n_events = len(simulation)
         self.get_logger().info(f"live simulation: {simulation!r}, "
-                               f"{len(simulation)} messages at {self.cfg['rate']}x")
+                               f"{n_events} messages at {self.cfg['rate']}x")
 
     def _build_simulation(self):
         from ..core import sim
