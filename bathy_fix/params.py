@@ -55,6 +55,7 @@ __all__ = [
     "NODE_NAME",
     "PARAMS",
     "PARAM_NAMES",
+    "CLOSED_LOOP_MIN_EXTRAPOLATION",
     "EKF_ODOM_TOPIC",
     "ROS_BUILTIN_PARAMS",
     "FixNodeParams",
@@ -226,7 +227,8 @@ PARAMS: tuple[ParamSpec, ...] = (
        "nav_msgs/Odometry INS input: dead-reckoned pose in map_frame, attitude, pose "
        "covariance (the prior). '/odometry/filtered' (ekf_node's output) closes the loop: the "
        "filter's posterior becomes the prior, so a converged filter makes every fix a local "
-       "refinement; imu_topic must then give the INS attitude.", _topic()),
+       "refinement; imu_topic must then give the INS attitude and ins_max_extrapolation be "
+       ">= 0.2 s (the filtered pose lags a ping).", _topic()),
     _S("imu_topic", "", "str",
        "sensor_msgs/Imu attitude input; '' = unused (attitude from ins_topic). When set, the "
        "attitude comes from the IMU (slerp to the ping stamp).", _topic(allow_empty=True)),
@@ -454,6 +456,10 @@ def _similar(a: str, b: str) -> bool:
 EKF_ODOM_TOPIC = "/odometry/filtered"
 
 
+#: smallest ins_max_extrapolation (s) of a closed loop (two ekf_node periods at 10 Hz)
+CLOSED_LOOP_MIN_EXTRAPOLATION = 0.2
+
+
 def check_closed_loop(p: FixNodeParams, where: str = "") -> None:
     """Raise ConfigError when a closed-loop configuration cannot point the beams right.
 
@@ -464,7 +470,19 @@ def check_closed_loop(p: FixNodeParams, where: str = "") -> None:
     pointed with it are off by about 2 deg on the demo map (measured on a 30 s rough-relief
     replay: median fix error 0.78 m instead of 0.49 m, EKF median error 0.49 m instead of
     0.16 m).  The attitude must come from the INS itself: ``imu_topic``.
+
+    ekf_node publishes on a grid of INS time (every 0.1 s at its default 10 Hz), each state
+    once the INS sample at or after it has arrived, so the newest filtered pose is up to two
+    periods older than a ping: ``ins_max_extrapolation`` must cover that
+    (:data:`CLOSED_LOOP_MIN_EXTRAPOLATION`; with the default 0.1 s nearly every ping over
+    DDS is skipped as ``ins_extrapolation``).
     """
+    if p.ins_max_extrapolation < CLOSED_LOOP_MIN_EXTRAPOLATION:
+        raise ConfigError(
+            f"{NODE_NAME} parameter 'ins_max_extrapolation' ({p.ins_max_extrapolation} s) must "
+            f"be >= {CLOSED_LOOP_MIN_EXTRAPOLATION} s when ins_topic ({p.ins_topic!r}) is the "
+            "EKF's output (closed loop): the filtered pose lags a ping by up to two output "
+            f"periods of ekf_node (0.1 s each at 10 Hz){where}")
     if not p.imu_topic:
         raise ConfigError(
             f"{NODE_NAME} parameter 'imu_topic' must be set (e.g. '/ins/imu') when ins_topic "

@@ -64,7 +64,8 @@ def make_bag(bmap, out: Path, duration: float, rate: float, region: str, ins: si
 
 
 #: fix_node parameters of the closed-loop case (bathy_fix.params.check_closed_loop)
-CLOSED_LOOP = {"ins_topic": "/odometry/filtered", "imu_topic": "/ins/imu"}
+CLOSED_LOOP = {"ins_topic": "/odometry/filtered", "imu_topic": "/ins/imu",
+               "ins_max_extrapolation": 0.25}
 
 
 def run_case(name: str, bag: Path, out: Path, bmap, jobs: int = 1,

@@ -153,7 +153,8 @@ fix_node:
     # nav_msgs/Odometry INS input: dead-reckoned pose in map_frame, attitude, pose covariance
     # (the prior). '/odometry/filtered' (ekf_node's output) closes the loop: the filter's
     # posterior becomes the prior, so a converged filter makes every fix a local refinement;
-    # imu_topic must then give the INS attitude.
+    # imu_topic must then give the INS attitude and ins_max_extrapolation be >= 0.2 s (the
+    # filtered pose lags a ping).
     ins_topic: "/ins/odom"
     # sensor_msgs/Imu attitude input; '' = unused (attitude from ins_topic). When set, the
     # attitude comes from the IMU (slerp to the ping stamp).

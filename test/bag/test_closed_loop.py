@@ -13,7 +13,8 @@ from bathy_fix.bag.replay import ReplayOptions, is_closed_loop, replay
 from bathy_fix.ekf_params import validate as ekf_validate
 from bathy_fix.errors import ConfigError
 
-CLOSED = {"ins_topic": "/odometry/filtered", "imu_topic": "/ins/imu"}
+CLOSED = {"ins_topic": "/odometry/filtered", "imu_topic": "/ins/imu",
+          "ins_max_extrapolation": 0.25}
 
 
 @pytest.fixture(scope="module")
@@ -40,7 +41,7 @@ def _candidates(data) -> int:
 def test_is_closed_loop_compares_ins_topic_with_the_ekf_output():
     assert not is_closed_loop(fp.validate({}), ekf_validate({}))
     assert is_closed_loop(fp.validate(CLOSED), ekf_validate({}))
-    assert is_closed_loop(fp.validate({"ins_topic": "/nav/filtered", "imu_topic": "/ins/imu"}),
+    assert is_closed_loop(fp.validate(dict(CLOSED, ins_topic="/nav/filtered")),
                           ekf_validate({"odom_topic": "/nav/filtered"}))
 
 
@@ -53,7 +54,10 @@ def test_closed_loop_fixes_consistent_and_ekf_bounded(loops):
     assert p["ok"] >= 0.7 * p["total"], p
     f = s["fixes"]
     assert f["horizontal_error_m"]["median"] < 1.5
-    assert 0.5 < f["nees_horizontal"]["median"] < 3.0, f["nees_horizontal"]
+    # Below the open loop's (~1.3 here): a climb from an accurate prior stops short where
+    # the seafloor pins the position weakly, so a fix's error partly inherits the prior's and
+    # is smaller than its CRLB says.  The fixes are not independent of the filter any more.
+    assert 0.3 < f["nees_horizontal"]["median"] < 3.0, f["nees_horizontal"]
     assert f["nees_horizontal"]["fraction_outside_99_9"] <= 0.1
     # the EKF pulls in from the 15 m initial error and stays there
     e = s["ekf"]["horizontal_error_m"]
@@ -131,9 +135,38 @@ def test_closed_loop_needs_the_ekf_and_the_ins_attitude(sim_bags, demo_map, tmp_
                              progress=False, write_report=False))
     # the EKF's published attitude has its heading-bias estimate removed: not for beams
     with pytest.raises(ConfigError, match="imu_topic"):
-        fp.validate({"ins_topic": "/odometry/filtered"})
-    p = fp.validate({"ins_topic": "/nav/filtered"})
+        fp.validate(dict(CLOSED, imu_topic=""))
+    # over ROS the filtered pose lags a ping by up to two EKF periods
+    with pytest.raises(ConfigError, match="ins_max_extrapolation"):
+        fp.validate(dict(CLOSED, ins_max_extrapolation=0.1))
+    p = fp.validate({"ins_topic": "/nav/filtered", "ins_max_extrapolation": 0.25})
     with pytest.raises(ConfigError, match="imu_topic"):
         replay(sim_bags["mcap"], tmp_path / "b",
                ReplayOptions(params=p, ekf_params=ekf_validate({"odom_topic": "/nav/filtered"}),
                              bmap=demo_map, progress=False, write_report=False))
+
+
+def test_closed_loop_recovers_from_a_confident_wrong_start(demo_map, tmp_path):
+    """The EKF starts 6 m off and claims 0.5 m (INS and filter both overconfident): the
+    fixes (polish lattice +-4.5 m, then the climb) still find the seafloor's answer, the
+    gate lets them in as the filter's covariance grows, and the loop pulls in instead of
+    locking onto the wrong prior."""
+    from bathy_fix.bag.summary import summarize
+    from bathy_fix.bag.writer import write_simulation
+    from bathy_fix.core import sim
+
+    ins = sim.InsModel(initial_offset=6.0, initial_sigma=0.5)
+    path = sim.straight_run((300480.0, 4597600.0), (300780.0, 4597600.0))
+    s = sim.simulate(demo_map, sim.SimConfig(path=path, duration=40.0, ins=ins), seed=4)
+    write_simulation(s, tmp_path / "bag")
+    ekf = ekf_validate({"initial_position_sigma": [0.5, 0.5, 1.0]})
+    data = replay(tmp_path / "bag", tmp_path / "out",
+                  ReplayOptions(params=fp.validate(CLOSED), ekf_params=ekf, bmap=demo_map,
+                                progress=False, write_report=False, write_bag=False))
+    sm = summarize(data, demo_map)
+    e = sm["ekf"]["horizontal_error_m"]
+    assert e["max"] > 5.0            # it did start wrong
+    assert e["final"] < 1.5, e       # and is not stuck there
+    assert sm["ekf"]["fixes_accepted"] >= 40, sm["ekf"]
+    late = [o for o in data.outcomes[-20:] if o.ok]
+    assert len(late) >= 15
