@@ -193,10 +193,7 @@ class BathymetryMap:
         NaN outside the map, in cells touched by missing data, and for non-finite inputs.
         """
         x, y = np.broadcast_arrays(np.asarray(x, dtype=float), np.asarray(y, dtype=float))
-        ok = self._valid_at(x, y)
-        out = np.full(x.shape, np.nan)
-        out[ok] = self.spline.evaluate(x[ok], y[ok])
-        return out
+        return _rc.surface_heights(x, y, *self.kernel_arrays[:5], self._cellmax)
 
     def gradient(self, x, y) -> np.ndarray:
         """Surface slopes (dz/dx, dz/dy) at (x, y): shape (..., 2), NaN where no data."""

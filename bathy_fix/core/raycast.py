@@ -34,7 +34,8 @@ import numba
 import numpy as np
 from scipy.optimize import brentq
 
-__all__ = ["cast_rays", "quartic_coefficients", "raycast_reference", "PARALLEL_MIN_RAYS"]
+__all__ = ["cast_rays", "quartic_coefficients", "raycast_reference", "surface_heights",
+           "PARALLEL_MIN_RAYS"]
 
 #: Batches smaller than this run on one thread (thread start-up costs more than it saves).
 PARALLEL_MIN_RAYS = 4096
@@ -362,6 +363,45 @@ def _cast_parallel(org, dirs, tmax, bx, by, mx, my, coef, cellmax, zmax, out, nc
             out[r, 0] = buf[0]
             out[r, 1] = buf[1]
             out[r, 2] = buf[2]
+
+
+@numba.njit(cache=True)
+def _heights(xs, ys, bx, by, mx, my, coef, cellmax, out):
+    ncx = bx.size - 1
+    ncy = by.size - 1
+    for k in range(xs.size):
+        x = xs[k]
+        y = ys[k]
+        out[k] = np.nan
+        if not (bx[0] <= x <= bx[ncx] and by[0] <= y <= by[ncy]):  # also false for NaN
+            continue
+        ix = min(np.searchsorted(bx, x, side="right") - 1, ncx - 1)
+        iy = min(np.searchsorted(by, y, side="right") - 1, ncy - 1)
+        if not cellmax[iy, ix] == cellmax[iy, ix]:  # a cell touched by missing data
+            continue
+        X = x - bx[ix]
+        Y = y - by[iy]
+        acc = 0.0
+        for q in range(3):
+            wy = Y * Y * my[iy, 0, q] + Y * my[iy, 1, q] + my[iy, 2, q]
+            row = 0.0
+            for p in range(3):
+                row += (X * X * mx[ix, 0, p] + X * mx[ix, 1, p] + mx[ix, 2, p]) * coef[iy + q, ix + p]
+            acc += wy * row
+        out[k] = acc
+
+
+def surface_heights(xs, ys, bx, by, mx, my, coef, cellmax) -> np.ndarray:
+    """Spline elevation (m) at points (xs, ys) (any one shape); NaN off the map or in cells
+    whose ``cellmax`` is NaN.  The compiled twin of ``QuadraticSpline.evaluate`` (same
+    basis, summed in another order: equal to ~1e-12 m), for the many points of a search."""
+    xs = np.asarray(xs, dtype=float)
+    shape = xs.shape
+    xs = np.ascontiguousarray(xs.reshape(-1))
+    ys = np.ascontiguousarray(np.asarray(ys, dtype=float).reshape(-1))
+    out = np.empty(xs.size)
+    _heights(xs, ys, bx, by, mx, my, coef, cellmax, out)
+    return out.reshape(shape)
 
 
 def cell_max(spline, valid_cells) -> np.ndarray:
