@@ -743,16 +743,25 @@ def _search(prob: _Problem, p0: np.ndarray, cov0: np.ndarray, base: np.ndarray):
 
 
 def _pick_distinct(cands: np.ndarray, scores: np.ndarray, k: int, radius: float) -> np.ndarray:
-    """Indices of the k best candidates at least ``radius`` apart (greedy suppression)."""
+    """Indices of the k best candidates at least ``radius`` apart (greedy suppression).
+
+    Each pick suppresses every candidate within ``radius`` of it at once (one vectorised
+    distance per pick, not one per pair: the search hands over thousands of candidates).
+    """
     order = np.argsort(-scores)
+    order = order[np.isfinite(scores[order])]
+    xy = cands[order, :2]
+    alive = np.ones(order.size, dtype=bool)
     chosen: list[int] = []
-    for i in order:
-        if not np.isfinite(scores[i]):
+    j = 0
+    while len(chosen) < k:
+        rest = np.flatnonzero(alive[j:])
+        if rest.size == 0:
             break
-        if all(np.hypot(*(cands[i, :2] - cands[j, :2])) >= radius for j in chosen):
-            chosen.append(int(i))
-            if len(chosen) == k:
-                break
+        j += int(rest[0])
+        chosen.append(int(order[j]))
+        alive &= np.sum((xy - xy[j]) ** 2, axis=1) >= radius * radius
+        j += 1
     return np.array(chosen, dtype=int)
 
 
