@@ -132,8 +132,9 @@ def _simulate(args: argparse.Namespace) -> int:
              (("--no-report",), {"action": "store_true", "help": "do not draw report.png"}),
              (("--jobs", "-j"), {"type": int, "default": 0,
                                  "help": "worker processes for the pings (default 0 = auto: "
-                                         "the CPU count, at most 4, for bags of 200 pings or "
-                                         "more; 1 = in process)"}),
+                                         "the idle CPUs, at most 4, for bags of 200 pings or "
+                                         "more; 1 = in process; a closed loop always runs in "
+                                         "process)"}),
              (("--force",), {"action": "store_true",
                              "help": "replace OUT/bag even if it is not an earlier replay's "
                                      "output (an earlier replay's is always replaced)"}),

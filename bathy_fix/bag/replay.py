@@ -18,6 +18,12 @@ PoseWithCovarianceStamped and ``/odometry/filtered`` Odometry; same storage as t
 (:mod:`bathy_fix.bag.report`).  Whatever could be processed is written even when reading
 stops early (a truncated bag) or is interrupted.
 
+Closed loop (:func:`is_closed_loop`: the fix node's ``ins_topic`` is the EKF's
+``odom_topic``): every state the inline EKF publishes is fed to the pipeline as the Odometry
+fix_node would receive on that topic, so each fix's prior is the filter's posterior.  A ping
+waits until a state at or after its stamp exists (the prior brackets it), then its fix is
+fused at its stamp.  Pings depend on the fixes before them: one job.
+
 Parallel replay (``jobs > 1``): pings are independent given the INS / DVL / IMU streams, so
 worker processes (spawned) each read the bag, feed every INS / DVL / IMU message to their own
 FixPipeline and process every ``jobs``-th ping; the main process then makes the sequential
@@ -47,8 +53,8 @@ from . import messages as m
 from .reader import BagReader
 from .writer import BagWriter, sensor_qos
 
-__all__ = ["REPLAY_MARKER", "ReplayData", "ReplayOptions", "is_closed_loop", "is_replay_output",
-           "replay", "replay_roles", "required_topics", "topic_roles"]
+__all__ = ["REPLAY_MARKER", "ReplayData", "ReplayOptions", "auto_jobs", "is_closed_loop",
+           "is_replay_output", "replay", "replay_roles", "required_topics", "topic_roles"]
 
 #: with ``jobs=0`` (auto), bags with fewer pings than this are replayed in process (starting
 #: workers costs a few seconds).
@@ -56,6 +62,29 @@ AUTO_JOBS_MIN_PINGS = 200
 
 #: custom_data key of a replay's output bag (its value: the input bag).
 REPLAY_MARKER = "bathy_fix.replay_of"
+
+
+def auto_jobs(n_pings: int | None) -> int:
+    """Worker processes of ``jobs=0``: 1 for bags of fewer than AUTO_JOBS_MIN_PINGS pings,
+    else the CPUs that are idle now (usable CPUs minus the 1-minute load average, rounded),
+    at least 1 and at most 4.
+
+    Workers pay off only on idle cores: a worker starts in ~2.6 s here (spawn, imports,
+    numba caches), and a single process already runs the search lattice on every numba
+    thread.  Measured on 2 shared cores (bench/replay_speed.py, 300 pings): 10.8 s with 2
+    jobs against 11.9 s with 1 when quiet, 30.0 s against 19.3 s at load 3.
+    """
+    if n_pings is not None and n_pings < AUTO_JOBS_MIN_PINGS:
+        return 1
+    try:
+        cpus = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # pragma: no cover - not Linux
+        cpus = os.cpu_count() or 1
+    try:
+        idle = cpus - os.getloadavg()[0]
+    except OSError:  # pragma: no cover - no load average
+        idle = cpus
+    return max(1, min(4, cpus, int(idle + 0.5)))
 
 
 def is_replay_output(bag_dir: str | os.PathLike) -> bool:
@@ -81,8 +110,9 @@ class ReplayOptions:
     ekf : run the EKF and write /odometry/filtered
     truth_topic : ground-truth nav_msgs/Odometry (simulated bags); '' = none
     bmap : a BathymetryMap to use instead of loading ``params.map_path``
-    jobs : worker processes for the pings (1 = in process; 0 = auto: the CPU count, at most
-        4, for bags of at least AUTO_JOBS_MIN_PINGS pings, else 1)
+    jobs : worker processes for the pings (1 = in process; 0 = auto, :func:`auto_jobs`: the
+        idle CPUs, at most 4, for bags of at least AUTO_JOBS_MIN_PINGS pings, else 1); a
+        closed loop (:func:`is_closed_loop`) always runs in process
     progress : tqdm progress bar on stderr
     write_bag, write_report : produce OUT/bag and OUT/report.png
     storage : output bag storage ("mcap" / "sqlite3"); None = as the input
@@ -485,8 +515,7 @@ def _run(reader: BagReader, bag: Path, out: Path, opts: ReplayOptions, params, e
     n_pings = reader.topics[sonar_topic].count
     jobs = data.jobs
     if jobs <= 0:
-        many = n_pings is None or n_pings >= AUTO_JOBS_MIN_PINGS
-        jobs = min(4, os.cpu_count() or 1) if many else 1
+        jobs = auto_jobs(n_pings)
     closed = opts.ekf and is_closed_loop(params, ekf_params)
     if closed and jobs > 1:
         if data.jobs > 1:  # asked for explicitly (0 = auto says nothing)

@@ -170,3 +170,19 @@ def test_closed_loop_recovers_from_a_confident_wrong_start(demo_map, tmp_path):
     assert sm["ekf"]["fixes_accepted"] >= 40, sm["ekf"]
     late = [o for o in data.outcomes[-20:] if o.ok]
     assert len(late) >= 15
+
+
+def test_auto_jobs_small_bags_and_busy_machines_in_process(monkeypatch):
+    import os
+
+    from bathy_fix.bag import replay as rp
+
+    assert rp.auto_jobs(rp.AUTO_JOBS_MIN_PINGS - 1) == 1
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1})
+    monkeypatch.setattr(os, "getloadavg", lambda: (0.1, 0.1, 0.1))
+    assert rp.auto_jobs(1000) == 2 and rp.auto_jobs(None) == 2
+    monkeypatch.setattr(os, "getloadavg", lambda: (1.7, 1.0, 1.0))  # others use the cores
+    assert rp.auto_jobs(1000) == 1
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: set(range(16)))
+    monkeypatch.setattr(os, "getloadavg", lambda: (0.0, 0.0, 0.0))
+    assert rp.auto_jobs(1000) == 4
