@@ -98,14 +98,16 @@ def test_two_process_fixes(ros_context, ros_executor):
                 spin_until(ros_executor, seen, 0.5)
             assert seen(), f"fix_node never reported a probe message ({key}): {counts()}"
         n_probes = processed()
-        for s in samples:
+        for k, s in enumerate(samples):
             for dt in (-0.05, 0.0, 0.05):
                 ins.publish(ps.odom_msg(s.t + dt, s.ins, s.q))
             dvl.publish(ps.range_msg(s.t, s.altitude))
             spin_until(ros_executor, lambda: False, 0.15)  # let the context arrive first
             n = len(fixes)
             scan.publish(ps.scan_msg(s.t, s.ranges))
-            spin_until(ros_executor, lambda: len(fixes) > n, 5.0)
+            # until its fix is back, or fix_node reports an outcome for it that is not ok
+            spin_until(ros_executor, lambda: len(fixes) > n or (
+                processed() >= n_probes + k + 1 and counts().get("status.ok", 0) == n), 5.0)
 
         assert spin_until(ros_executor, lambda: processed() >= n_probes + len(samples), 10.0)
         assert len(fixes) >= 0.6 * len(samples)
