@@ -186,3 +186,16 @@ def test_auto_jobs_small_bags_and_busy_machines_in_process(monkeypatch):
     monkeypatch.setattr(os, "sched_getaffinity", lambda pid: set(range(16)))
     monkeypatch.setattr(os, "getloadavg", lambda: (0.0, 0.0, 0.0))
     assert rp.auto_jobs(1000) == 4
+
+
+def test_shipped_closed_loop_config():
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[2] / "config" / "closed_loop.yaml"
+    p = fp.load_params(path)
+    assert is_closed_loop(p, ekf_validate({}))
+    assert p.imu_topic == "/ins/imu" and p.ins_max_extrapolation >= 0.2
+    # every other key keeps fix_node.yaml's value
+    base = fp.validate({}).to_dict()
+    diff = {k for k, v in p.to_dict().items() if base[k] != v}
+    assert diff == {"ins_topic", "imu_topic", "ins_max_extrapolation"}, diff
