@@ -98,7 +98,29 @@ def _root_quartic_monotone(c0, c1, c2, c3, c4, lo, hi):
     return s
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
+def _cell_of(b, x):
+    """Index i of the cell [b[i], b[i+1]) holding x, for b[0] <= x <= b[-1] (the last cell
+    for x == b[-1]): ``searchsorted(b, x, "right") - 1``, clipped.
+
+    Guesses from the mean cell width, then steps: on a regular grid (every knot axis of a
+    raster: uniform but for the 1.5-spacing end cells) that is a step or two instead of a
+    binary search, whose mispredicted branches cost ~50 ns per call.  Any axis stays correct.
+    """
+    n = b.size - 1
+    i = int((x - b[0]) * n / (b[n] - b[0]))
+    if i > n - 1:
+        i = n - 1
+    if i < 0:
+        i = 0
+    while i > 0 and b[i] > x:
+        i -= 1
+    while i < n - 1 and b[i + 1] <= x:
+        i += 1
+    return i
+
+
+@numba.njit(cache=True, inline="always")
 def _first_root(c0, c1, c2, c3, c4, length, brk, crit):
     """Smallest s in [0, length] with f(s) >= 0 for f(0) < 0, or -1 if none.
 
@@ -179,7 +201,7 @@ def _first_root(c0, c1, c2, c3, c4, length, brk, crit):
     return -1.0
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _cast_one(x0, y0, z0, vx, vy, vz, tmax, bx, by, mx, my, coef, cellmax, zmax, out, a, tmp,
               brk, crit):
     """Cast one ray; writes t, p_x, p_y into out[0:3] (t NaN = no hit).
@@ -193,12 +215,8 @@ def _cast_one(x0, y0, z0, vx, vy, vz, tmax, bx, by, mx, my, coef, cellmax, zmax,
     ncy = by.size - 1
     if not (bx[0] <= x0 <= bx[ncx] and by[0] <= y0 <= by[ncy]):
         return
-    ix = np.searchsorted(bx, x0, side="right") - 1
-    iy = np.searchsorted(by, y0, side="right") - 1
-    if ix > ncx - 1:
-        ix = ncx - 1
-    if iy > ncy - 1:
-        iy = ncy - 1
+    ix = _cell_of(bx, x0)
+    iy = _cell_of(by, y0)
     sx = 1 if vx > 0.0 else (-1 if vx < 0.0 else 0)
     sy = 1 if vy > 0.0 else (-1 if vy < 0.0 else 0)
     t_enter = 0.0
@@ -235,7 +253,8 @@ def _cast_one(x0, y0, z0, vx, vy, vz, tmax, bx, by, mx, my, coef, cellmax, zmax,
             t_exit = t_enter
         # Lowest ray height inside the cell against the cell's highest possible surface.
         z_out = z0 + vz * t_exit
-        if min(z_in, z_out) <= cmax or first:
+        # (In the first cell an origin above cmax is above the seafloor: no quartic needed.)
+        if min(z_in, z_out) <= cmax:
             # a = Mx @ C_sub^T @ My^T ;  C_sub^T[p, q] = coef[iy + q, ix + p]
             for i in range(3):
                 for q in range(3):
@@ -294,10 +313,8 @@ def _cast_one(x0, y0, z0, vx, vy, vz, tmax, bx, by, mx, my, coef, cellmax, zmax,
             # minus the ray height z_in + s vz
             c3 -= vz
             c4 -= z_in
-            if first:
-                first = False
-                if c4 > 0.0:
-                    return  # origin below the seafloor
+            if first and c4 > 0.0:
+                return  # origin below the seafloor
             length = t_exit - t_enter
             if length >= 0.0:
                 s = _first_root(c0, c1, c2, c3, c4, length, brk, crit)
@@ -320,6 +337,7 @@ def _cast_one(x0, y0, z0, vx, vy, vz, tmax, bx, by, mx, my, coef, cellmax, zmax,
                     out[1] = dpx
                     out[2] = dpy
                     return
+        first = False
         if t_exit >= tmax or (sx == 0 and sy == 0):
             return
         # Ray climbing above every node of the map never comes down again.
@@ -375,8 +393,8 @@ def _heights(xs, ys, bx, by, mx, my, coef, cellmax, out):
         out[k] = np.nan
         if not (bx[0] <= x <= bx[ncx] and by[0] <= y <= by[ncy]):  # also false for NaN
             continue
-        ix = min(np.searchsorted(bx, x, side="right") - 1, ncx - 1)
-        iy = min(np.searchsorted(by, y, side="right") - 1, ncy - 1)
+        ix = _cell_of(bx, x)
+        iy = _cell_of(by, y)
         if not cellmax[iy, ix] == cellmax[iy, ix]:  # a cell touched by missing data
             continue
         X = x - bx[ix]
