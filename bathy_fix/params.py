@@ -201,7 +201,8 @@ PARAMS: tuple[ParamSpec, ...] = (
        "Number of best, well-separated lattice candidates refined.", _ge(1)),
     _S("polish_radius", _FC.polish_radius, "float",
        "After refinement the best maxima are probed on a lattice of this radius (m, step "
-       "1.5 m) to escape occlusion-made local maxima; 0 = off.", _ge(0.0)),
+       "1.5 m) to escape occlusion-made local maxima, and climbed from outside the fix's "
+       "99.9 % gate to find nearby rivals; 0 = off.", _ge(0.0)),
     _S("map_sigma", _FC.map_sigma, "float",
        "Vertical uncertainty of the map itself (m), added in quadrature to every ray's sigma "
        "(sonar and DVL) in the likelihood and the bound.", _ge(0.0)),
@@ -212,8 +213,9 @@ PARAMS: tuple[ParamSpec, ...] = (
        "Rays with |residual| above this many sigmas are dropped and the fit repeated "
        "(0 = off).", _ge(0.0)),
     _S("ambiguity_loglik", _FC.ambiguity_loglik, "float",
-       "A distinct maximum whose log posterior (log-likelihood plus the prior's log density) "
-       "is within this of the fix's makes it 'ambiguous' (not published).", _ge(0.0)),
+       "A distinct maximum (another of the search's, or a nearby one outside the fix's "
+       "99.9 % gate) whose log posterior (log-likelihood plus the prior's log density) is "
+       "within this of the fix's makes it 'ambiguous' (not published).", _ge(0.0)),
     _S("fit_alpha", _FC.fit_alpha, "float",
        "Significance of the residual goodness-of-fit test ('bad_fit' below it).",
        _within(0.0, 1.0, True, True)),

@@ -128,7 +128,8 @@ fix_node:
     # Number of best, well-separated lattice candidates refined.
     refine_top: 12
     # After refinement the best maxima are probed on a lattice of this radius (m, step 1.5 m) to
-    # escape occlusion-made local maxima; 0 = off.
+    # escape occlusion-made local maxima, and climbed from outside the fix's 99.9 % gate to find
+    # nearby rivals; 0 = off.
     polish_radius: 4.5
     # Vertical uncertainty of the map itself (m), added in quadrature to every ray's sigma (sonar
     # and DVL) in the likelihood and the bound.
@@ -137,8 +138,9 @@ fix_node:
     max_horizontal_sigma: 2.0
     # Rays with |residual| above this many sigmas are dropped and the fit repeated (0 = off).
     outlier_sigma: 4.0
-    # A distinct maximum whose log posterior (log-likelihood plus the prior's log density) is
-    # within this of the fix's makes it 'ambiguous' (not published).
+    # A distinct maximum (another of the search's, or a nearby one outside the fix's 99.9 % gate)
+    # whose log posterior (log-likelihood plus the prior's log density) is within this of the
+    # fix's makes it 'ambiguous' (not published).
     ambiguity_loglik: 5.0
     # Significance of the residual goodness-of-fit test ('bad_fit' below it).
     fit_alpha: 0.001
