@@ -253,14 +253,36 @@ class FixNode(Node):
         return validate(values, source=f"node {self.get_fully_qualified_name()}")
 
     def _warm_up(self) -> None:
-        """Compile the ray caster's kernels now, not on the first ping."""
+        """Compile (or load from numba's cache) every kernel a ping uses now, not on the first
+        ping: ray casts, then one synthetic ping through a throwaway pipeline (search and
+        refinement; this node's counters are not touched).  Never fails start-up."""
         x0, y0, x1, y1 = self.bmap.bounds
         o = np.array([[0.5 * (x0 + x1), 0.5 * (y0 + y1), 1e4]])
         d = np.array([[0.0, 0.0, -1.0]])
         try:
-            self.bmap.raycast(o, d, max_range=2e4)
+            hit = self.bmap.raycast(o, d, max_range=2e4)
             self.bmap.raycast_unchecked(np.repeat(o, 64, 0), np.repeat(d, 64, 0), 2e4)
         except (ValueError, AttributeError):
+            return
+        z = o[0, 2] - float(hit.t[0])
+        if not math.isfinite(z):
+            return  # no data at the map centre: the first ping pays for the rest
+        p = self.params
+        alt = 20.0
+        pos = np.array([o[0, 0], o[0, 1], z + alt])
+        q = np.array([0.0, 0.0, 0.0, 1.0])
+        cov6 = np.diag([100.0, 100.0, 1.0, 1e-4, 1e-4, 1e-4])  # 10 m: a search
+        angles = np.radians(np.linspace(-60.0, 60.0, 49))
+        ranges = np.full(angles.size, alt / math.sin(math.radians(max(p.sonar_depression_deg,
+                                                                          5.0))))
+        try:
+            pipe = FixPipeline(self.bmap, p)
+            for t in (0.9, 1.0, 1.1):
+                pipe.add_ins(t, pos, q, cov6)
+                pipe.add_imu(t, q)
+            pipe.add_dvl(1.0, alt)
+            pipe.process_scan(1.0, ranges, angles)
+        except Exception:  # noqa: BLE001 - a warm-up must never stop start-up
             pass
 
     # ------------------------------------------------------------------ helpers
