@@ -1128,6 +1128,7 @@ def estimate_fix(bmap: BathymetryMap, ping: Ping, prior_position, prior_covarian
 
     # ---- refine every start, keep the best
     results = []
+    others: list[tuple[float, np.ndarray]] = []  # climbed maxima not refined further
     if len(starts) > 1:
         # A short climb from every start, then the full treatment for the best three.
         quick = replace(cfg, max_iterations=cfg.search_iterations)
@@ -1137,11 +1138,15 @@ def estimate_fix(bmap: BathymetryMap, ping: Ping, prior_position, prior_covarian
             climbed.append((ev.loglik, p))
         climbed.sort(key=lambda r: -r[0])
         # keep distinct maxima only (two starts may climb to the same one)
-        kept: list[np.ndarray] = []
-        for _, p in climbed:
-            if all(np.hypot(*(p[:2] - q[:2])) > 1.0 for q in kept):
-                kept.append(p)
-        starts = kept[:3]
+        kept: list[tuple[float, np.ndarray]] = []
+        for ll_c, p in climbed:
+            if all(np.hypot(*(p[:2] - q[:2])) > 1.0 for _, q in kept):
+                kept.append((ll_c, p))
+        starts = [p for _, p in kept[:3]]
+        # The rest still testify in the ambiguity test, with the L of their short climb (a
+        # lower bound of their maximum's): ranked by likelihood alone, a maximum the prior
+        # favours can sit below the best three
+        others = kept[3:]
 
     def score(ev: _Eval, active: np.ndarray) -> float:
         # Comparable across active sets: each ray dropped as an outlier counts the floor.
@@ -1204,6 +1209,11 @@ def estimate_fix(bmap: BathymetryMap, ping: Ping, prior_position, prior_covarian
             d = (ll + logprior(p)) - (r[0] + logprior(r[1]))
             if d < delta:
                 runner, delta = r[1], d
+    for ll_o, q in others:
+        if np.hypot(*(q[:2] - p[:2])) > sep:
+            d = (ll + logprior(p)) - (ll_o + logprior(q))
+            if d < delta:
+                runner, delta = q, d
     if near is not None:  # the polish's best maximum outside the fix's gate
         d = (ll + logprior(p)) - (near[0] + cfg.beam_loglik_floor * n_out + logprior(near[1]))
         if d < delta:
