@@ -392,9 +392,13 @@ class FixNode(Node):
                         self._queue_wait.append(time.monotonic() - t_cb)
                     self._publish(self._feed.sonar(msg, kind), msg)
             except Exception as exc:  # a bug, or the context shut down under us: keep going
-                self._count("sonar_internal_error")
-                self._warn("sonar_internal_error",
-                           f"ping processing failed: {type(exc).__name__}: {exc}")
+                try:
+                    self._count("sonar_internal_error")
+                    if not self._stopping:
+                        self._warn("sonar_internal_error",
+                                   f"ping processing failed: {type(exc).__name__}: {exc}")
+                except Exception:  # noqa: BLE001 - logging during shutdown; the thread lives on
+                    pass
             finally:
                 with self._pending_cv:
                     self._busy = False
