@@ -842,7 +842,7 @@ def cep(cov2, p: float = 0.9) -> float:
 
 # ----------------------------------------------------------------------------- the fix
 def _polish(prob: _Problem, p: np.ndarray, ev: _Eval, active: np.ndarray, cfg: FixConfig,
-            rounds: int = 3, lattice: bool = True):
+            prior_sigma: float | None = None, rounds: int = 3):
     """Escape the jagged local maxima that occlusion edges create on rough relief.
 
     Probes L (one batched ray cast) at +-1/2 and 1 (Laplace also 1/4) CRLB sigma along the
@@ -857,7 +857,6 @@ def _polish(prob: _Problem, p: np.ndarray, ev: _Eval, active: np.ndarray, cfg: F
     better maximum outside the gate then comes back as the rival (an ambiguous fix).
     """
     extra = 0
-    ring = _polish_ring(cfg) if lattice else np.zeros((1, 2))
     rows = np.flatnonzero(active)
     min_gain = 1e-6 if prob.laplace else cfg.polish_min_gain
     # L1's maximum is a kink the reweighted refinement stops short of: Laplace fits also
@@ -879,6 +878,7 @@ def _polish(prob: _Problem, p: np.ndarray, ev: _Eval, active: np.ndarray, cfg: F
         probes = p[None, :] + np.concatenate([k * dirs for k in scales])
         f_near = prob.loglik_many(near, rows, cap=False)
         lls = prob.loglik_many(probes, rows, cap=False, cutoff=ev.loglik + min_gain)
+        ring = _polish_ring(cfg, _ring_radius(cfg, prior_sigma, w))
         lattice_pts = _RingScores(*_score_ring(prob, p, ev, J, ring, rows, cfg, min_gain))
         cand_sets = ((near, f_near), (probes, lls),
                      (lattice_pts.inside, lattice_pts.inside_ll),
@@ -933,11 +933,24 @@ def _score_ring(prob: _Problem, p: np.ndarray, ev: _Eval, J: np.ndarray, ring: n
     return inside, inside_ll, outside, outside_ll
 
 
-def _polish_ring(cfg: FixConfig) -> np.ndarray:
+def _ring_radius(cfg: FixConfig, prior_sigma: float | None, bound_eigs: np.ndarray) -> float:
+    """Radius (m) of the polish micro-lattice: ``polish_radius``, or with a prior (largest
+    horizontal sigma ``prior_sigma``) the smaller region where the maximum can lie,
+    ``search_sigmas`` times the prior's and the bound's sigmas (eigenvalues ``bound_eigs``
+    of the current bound) added in quadrature.  Beyond it a rival's prior density alone
+    would exceed the ambiguity test's odds, and with an EKF's prior (decimetres) the lattice
+    shrinks to a few points."""
+    if prior_sigma is None:
+        return cfg.polish_radius
+    spread = math.sqrt(prior_sigma**2 + max(float(np.max(bound_eigs)), 0.0))
+    return min(cfg.polish_radius, cfg.search_sigmas * spread)
+
+
+def _polish_ring(cfg: FixConfig, r: float) -> np.ndarray:
     """(K, 2) horizontal offsets (m) of the polish micro-lattice: step ``polish_step`` within
-    ``polish_radius`` (just the centre when the radius is 0)."""
-    r = cfg.polish_radius
-    g = np.arange(-r, r + 1e-9, cfg.polish_step) if r > 0 else np.zeros(1)
+    radius ``r`` (just the centre when it is below one step)."""
+    n = int(math.floor(r / cfg.polish_step + 1e-9)) if r > 0 else 0
+    g = np.arange(-n, n + 1) * cfg.polish_step
     gx, gy = np.meshgrid(g, g)
     ring = np.column_stack([gx.ravel(), gy.ravel()])
     return ring[np.hypot(ring[:, 0], ring[:, 1]) <= r + 1e-9]
@@ -1128,6 +1141,8 @@ def estimate_fix(bmap: BathymetryMap, ping: Ping, prior_position, prior_covarian
 
     # ---- refine every start, keep the best
     results = []
+    prior_sigma = (None if cov0 is None
+                   else math.sqrt(float(np.linalg.eigvalsh(cov0[:2, :2]).max())))
     others: list[tuple[float, np.ndarray]] = []  # climbed maxima not refined further
     if len(starts) > 1:
         # A short climb from every start, then the full treatment for the best three.
@@ -1159,7 +1174,7 @@ def estimate_fix(bmap: BathymetryMap, ping: Ping, prior_position, prior_covarian
     for r in results:
         r += [None, None]  # the whitened Hessian and the nearby rival, when polished
     for r in results[:2]:  # polish the answer and its strongest rival
-        p, ev, extra, H, near = _polish(prob, r[1], r[2], r[5], cfg)
+        p, ev, extra, H, near = _polish(prob, r[1], r[2], r[5], cfg, prior_sigma)
         r[0:4] = [score(ev, r[5]), p, ev, r[3] + extra]
         r[6:8] = [H, near]
     results.sort(key=lambda r: -r[0])
