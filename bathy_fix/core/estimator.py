@@ -525,28 +525,22 @@ def _lm(prob: _Problem, p0: np.ndarray, active: np.ndarray, free: np.ndarray,
     lam = 1e-3
     nu = 2.0
     last_gain = math.inf  # gain of the last accepted step
-    idx = np.flatnonzero(free)
+    free = np.ascontiguousarray(free, dtype=np.bool_)
+    step = np.empty(3)
     converged = False
     it = 0
     for it in range(1, max_iter + 1):
-        H = ev.info[np.ix_(idx, idx)]
-        g = ev.grad[idx]
-        dH = np.maximum(np.diag(H), 1e-9 * max(1.0, float(np.trace(H))))
         improved = False
         for _ in range(6):
-            try:
-                step = np.linalg.solve(H + lam * np.diag(dH), g)
-            except np.linalg.LinAlgError:
+            # Keep steps modest (at most _MAX_STEP): the model is only locally valid
+            # (occlusion jumps).
+            solved, predicted, nstep = _lk.damped_step(ev.info, ev.grad, free, lam, _MAX_STEP,
+                                                        step)
+            if not solved:
                 lam *= nu
                 nu *= 2.0
                 continue
-            # Keep steps modest: the model is only locally valid (occlusion jumps).
-            nstep = float(np.linalg.norm(step))
-            if nstep > _MAX_STEP:
-                step *= _MAX_STEP / nstep
-            predicted = float(g @ step - 0.5 * step @ H @ step)
-            q = p.copy()
-            q[idx] += step
+            q = p + step
             ev_q = prob.evaluate(q, active)
             gain = ev_q.loglik - ev.loglik
             if gain >= 0.0:

@@ -22,7 +22,7 @@ import numpy as np
 
 from .raycast import PARALLEL_MIN_RAYS, _cast_one, scratch
 
-__all__ = ["eval_ping", "lattice_loglik"]
+__all__ = ["damped_step", "eval_ping", "lattice_loglik"]
 
 _D_MIN = 1e-9  # below this |D| a hit is grazing (as bathymetry.GRAZING_D_MIN)
 
@@ -216,3 +216,70 @@ def lattice_loglik(cands, rows, offsets, dirs, ranges, scale, laplace, floor, ca
         _lattice_parallel(*args, 8 * numba.get_num_threads())
     else:
         _lattice_serial(*args)
+
+
+@numba.njit(cache=True)
+def damped_step(info, grad, free, lam, max_step, step):
+    """One Levenberg-Marquardt trial step over the free axes; writes ``step`` (3,).
+
+    Solves ``(H + lam diag(dH)) s = g`` on the free axes (others get 0), with ``H = info``,
+    ``g = grad`` and ``dH = max(diag H, 1e-9 max(1, trace H))`` (Marquardt's scaling), by
+    Gaussian elimination with partial pivoting; a step longer than ``max_step`` (m) is
+    shortened to it.  Returns ``(solved, predicted gain g.s - s.H.s / 2, length before
+    shortening)``; ``solved`` is False for a singular system.  Compiled because the
+    refinement takes thousands of these per search and numpy's call overheads on 3 x 3
+    arrays cost more than the solve.
+    """
+    idx = np.empty(3, dtype=np.int64)
+    n = 0
+    for i in range(3):
+        step[i] = 0.0
+        if free[i]:
+            idx[n] = i
+            n += 1
+    tr = 0.0
+    for a in range(n):
+        tr += info[idx[a], idx[a]]
+    floor = 1e-9 * max(1.0, tr)
+    A = np.empty((3, 4))
+    for a in range(n):
+        for b in range(n):
+            A[a, b] = info[idx[a], idx[b]]
+        A[a, a] += lam * max(info[idx[a], idx[a]], floor)
+        A[a, n] = grad[idx[a]]
+    for c in range(n):  # elimination with partial pivoting
+        piv = c
+        for r in range(c + 1, n):
+            if abs(A[r, c]) > abs(A[piv, c]):
+                piv = r
+        if not (abs(A[piv, c]) > 0.0) or not np.isfinite(A[piv, c]):
+            return False, 0.0, 0.0
+        if piv != c:
+            for k in range(n + 1):
+                A[c, k], A[piv, k] = A[piv, k], A[c, k]
+        for r in range(c + 1, n):
+            f = A[r, c] / A[c, c]
+            for k in range(c, n + 1):
+                A[r, k] -= f * A[c, k]
+    x = np.zeros(3)
+    for c in range(n - 1, -1, -1):
+        acc = A[c, n]
+        for k in range(c + 1, n):
+            acc -= A[c, k] * x[k]
+        x[c] = acc / A[c, c]
+    norm = 0.0
+    for a in range(n):
+        norm += x[a] * x[a]
+    norm = math.sqrt(norm)
+    if not np.isfinite(norm):
+        return False, 0.0, 0.0
+    scale = max_step / norm if norm > max_step else 1.0
+    for a in range(n):
+        step[idx[a]] = x[a] * scale
+    pred = 0.0
+    for i in range(3):
+        hs = 0.0
+        for j in range(3):
+            hs += info[i, j] * step[j]
+        pred += grad[i] * step[i] - 0.5 * step[i] * hs
+    return True, pred, norm
