@@ -284,8 +284,9 @@ def test_pings_queue_for_the_worker_and_callbacks_never_block(ros_context, ros_e
     assert spin_until(ros_executor, lambda: len(h.fixes) >= c["outcomes"].get("ok", 0), 5.0)
     stamps = [stamp_to_sec(f.header) for f in h.fixes]
     assert stamps == sorted(stamps)
-    kept = {round(samples[0].t, 6)} | {round(s.t, 6) for s in samples[n - depth:]}
-    assert {round(t, 6) for t in stamps} <= kept
+    kept = np.array([samples[0].t] + [s.t for s in samples[n - depth:]])
+    for t in stamps:  # within 1 us (stamps are whole nanoseconds)
+        assert np.min(np.abs(kept - t)) < 1e-6, (t, kept)
     d = h.latest_diag()
     assert d["pings_received"] == str(n) and d["pings_pending"] == "0"
     assert d.get("count.stale_ping", "0") == str(replaced)

@@ -111,12 +111,17 @@ def test_two_process_fixes(ros_context, ros_executor):
 
         assert spin_until(ros_executor, lambda: processed() >= n_probes + len(samples), 10.0)
         assert len(fixes) >= 0.6 * len(samples)
-        truth = {round(s.t, 6): s.truth for s in samples}
+        ts = np.array([s.t for s in samples])
         for f in fixes:
             assert f.header.frame_id == "map"
             t = f.header.stamp.sec + f.header.stamp.nanosec * 1e-9
+            # the sample of this stamp (matched within 1 us: a stamp is whole nanoseconds, so
+            # rounding both to 6 decimals could land on either side of a half microsecond)
+            k = int(np.argmin(np.abs(ts - t)))
+            assert abs(ts[k] - t) < 1e-6, (t, ts)
             p = f.pose.pose.position
-            assert np.hypot(p.x - truth[round(t, 6)][0], p.y - truth[round(t, 6)][1]) < 5.0
+            truth = samples[k].truth
+            assert np.hypot(p.x - truth[0], p.y - truth[1]) < 5.0
             assert np.all(np.isfinite(f.pose.covariance))
     finally:
         rc, out, err = _stop(proc)
