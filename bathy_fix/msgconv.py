@@ -105,8 +105,12 @@ def sec_to_stamp(t: float) -> tuple[int, int]:
     t = float(t)
     if not math.isfinite(t):
         raise ValueError(f"t must be finite, got {t!r}")
-    ns = round(t * 1e9)
-    sec, nsec = divmod(ns, 1_000_000_000)
+    # Split first: t * 1e9 at epoch times (~1.7e18) is past 2^53 and would round by up to
+    # 128 ns; t - floor(t) is exact, so this is the nanosecond nearest to t itself.
+    sec = math.floor(t)
+    nsec = round((t - sec) * 1e9)
+    if nsec >= 1_000_000_000:
+        sec, nsec = sec + 1, nsec - 1_000_000_000
     return int(sec), int(nsec)
 
 

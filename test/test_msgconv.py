@@ -42,6 +42,19 @@ def test_stamps_round_trip():
         msgconv.sec_to_stamp(math.nan)
 
 
+def test_stamp_is_the_nanosecond_nearest_to_the_float():
+    """At epoch times t * 1e9 is past 2^53; the stamp must still be t's own nearest ns."""
+    from fractions import Fraction
+
+    rng = np.random.default_rng(4)
+    for t in np.concatenate([rng.uniform(1.6e9, 1.8e9, 500), rng.uniform(0.0, 100.0, 100),
+                             [1_700_000_000.9999999, -2.5]]):
+        sec, nsec = msgconv.sec_to_stamp(float(t))
+        assert 0 <= nsec < 1_000_000_000
+        exact = Fraction(float(t)) * 10**9
+        assert abs(Fraction(sec * 10**9 + nsec) - exact) <= Fraction(1, 2), (t, sec, nsec)
+
+
 # ----------------------------------------------------------------------------- LaserScan
 def test_scan_rep117_and_limits():
     r = [10.0, math.nan, math.inf, -math.inf, -3.0, 0.2, 150.0, 20.0]
