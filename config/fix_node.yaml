@@ -171,10 +171,11 @@ fix_node:
     # subscriptions.
     sensor_qos_depth: 10
     # Pings that may wait for the estimator (the node's queue, oldest first; the sonar
-    # subscription's DDS history holds at least 10). 1 = always match the newest ping: when
-    # matching is slower than the ping rate, a waiting ping is replaced by the next one
-    # ('stale_ping', counted) instead of building up latency.
-    sonar_qos_depth: 1
+    # subscription's DDS history holds at least 10). When it is full the oldest waiting ping is
+    # replaced by the next one ('stale_ping', counted) instead of building up latency. 2 absorbs
+    # one slow ping (a search) without a drop: 0 drops in 1200 at 20 Hz where 1 dropped 1-2
+    # (bench/node_latency.py); 1 = always match the newest.
+    sonar_qos_depth: 2
     # Period (s) of /diagnostics.
     diagnostics_period_sec: 1.0
     # Repeated warnings of one kind are logged at most once per this many seconds.
