@@ -88,6 +88,10 @@ _MAX_STEP = 5.0  # m, longest refinement step: the quadratic model is only local
 _NEGLIGIBLE_GAIN = 1e-3
 _GATE_3D = float(stats.chi2.ppf(0.999, 3))  # 99.9 % gate of a 3-D Gaussian (16.27)
 _RIVAL_MARGIN = 5.0  # a micro-lattice point this far below a rival's maximum may still climb it
+# The rival of a search is polished only within this (plus ambiguity_loglik) of the answer's
+# L: polish gains above 20 were not seen (bench/efficiency.py), and the priors of two points in
+# a 3-sigma region differ by at most 4.5
+_RIVAL_POLISH_MARGIN = 25.0
 _MIN_REJECT_DAMPING = 1.0  # lambda after a rejected step: (H + diag H) halves a GN step
 _METHODS = ("lm", "cg")
 
@@ -1167,7 +1171,9 @@ def estimate_fix(bmap: BathymetryMap, ping: Ping, prior_position, prior_covarian
     results.sort(key=lambda r: -r[0])
     for r in results:
         r += [None, None]  # the whitened Hessian and the nearby rival, when polished
-    for r in results[:2]:  # polish the answer and its strongest rival
+    for k, r in enumerate(results[:2]):  # polish the answer and its strongest rival
+        if k and r[0] < results[0][0] - cfg.ambiguity_loglik - _RIVAL_POLISH_MARGIN:
+            break  # a polish could not lift this rival into the ambiguity test's reach
         p, ev, extra, H, near = _polish(prob, r[1], r[2], r[5], cfg, prior_sigma)
         r[0:4] = [score(ev, r[5]), p, ev, r[3] + extra]
         r[6:8] = [H, near]
