@@ -34,3 +34,20 @@ def sim_bags(short_sim, tmp_path_factory) -> dict[str, Path]:
         out[storage] = root / f"short_{storage}"
         write_simulation(short_sim, out[storage], storage=storage)
     return out
+
+
+@pytest.fixture(scope="session")
+def checked_summary():
+    """``f(out_dir) -> summary dict`` after the checks every replay of ``short_sim`` passes:
+    all 50 pings accounted for, at least 70 % ok, median horizontal fix error under 1.5 m."""
+    import json
+
+    def check(out: Path) -> dict:
+        s = json.loads((Path(out) / "summary.json").read_text())
+        p = s["pings"]
+        assert p["total"] == 50
+        assert p["ok"] >= 0.7 * p["total"], p
+        assert s["fixes"]["horizontal_error_m"]["median"] < 1.5
+        return s
+
+    return check

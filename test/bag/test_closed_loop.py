@@ -45,15 +45,11 @@ def test_is_closed_loop_compares_ins_topic_with_the_ekf_output():
                           ekf_validate({"odom_topic": "/nav/filtered"}))
 
 
-def test_closed_loop_fixes_consistent_and_ekf_bounded(loops):
+def test_closed_loop_fixes_consistent_and_ekf_bounded(loops, checked_summary):
     out, data = loops["closed"]
     assert data.closed_loop and not loops["open"][1].closed_loop
-    s = json.loads((out / "summary.json").read_text())
-    p = s["pings"]
-    assert p["total"] == 50
-    assert p["ok"] >= 0.7 * p["total"], p
-    f = s["fixes"]
-    assert f["horizontal_error_m"]["median"] < 1.5
+    s = checked_summary(out)
+    p, f = s["pings"], s["fixes"]
     # Below the open loop's (~1.3 here): a climb from an accurate prior stops short where
     # the seafloor pins the position weakly, so a fix's error partly inherits the prior's and
     # is smaller than its CRLB says.  The fixes are not independent of the filter any more.

@@ -32,14 +32,10 @@ def replayed(sim_bags, demo_map, tmp_path_factory):
     return {"mcap": (root / "mcap", a), "sqlite3": (root / "sqlite3", b)}
 
 
-def test_round_trip_fixes_consistent_with_their_covariance(replayed):
+def test_round_trip_fixes_consistent_with_their_covariance(replayed, checked_summary):
     out, data = replayed["mcap"]
-    s = json.loads((out / "summary.json").read_text())
-    p = s["pings"]
-    assert p["total"] == 50
-    assert p["ok"] >= 0.7 * p["total"], p
-    f = s["fixes"]
-    assert f["horizontal_error_m"]["median"] < 1.5
+    s = checked_summary(out)
+    p, f = s["pings"], s["fixes"]
     assert f["vertical_error_m"]["median"] < 0.5
     # consistency: horizontal NEES near its chi-square(2) value, few outside the 99.9 % gate
     assert 0.5 < f["nees_horizontal"]["median"] < 3.0, f["nees_horizontal"]
