@@ -44,7 +44,7 @@ def _hit_geometry(buf, vx, vy, vz, min_cos):
     return True, t, -px / D, -py / D, 1.0 / D
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def eval_ping(p, offsets, dirs, ranges, scale, active, laplace, floor, min_cos, tmax,
               bx, by, mx, my, coef, cellmax, zmax, out_t, out_jac, out_hit, out_sums):
     """Log-likelihood, gradient and curvature of one ping at position p (3,).
@@ -164,7 +164,7 @@ def _candidate_loglik(c, cands, rows, offsets, dirs, ranges, scale, laplace, flo
     return ll, dz
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _lattice_serial(cands, rows, offsets, dirs, ranges, scale, laplace, floor, cap, blur,
                     profile_z, cutoff, min_cos, tmax, bx, by, mx, my, coef, cellmax, zmax, out,
                     out_dz):
@@ -179,7 +179,7 @@ def _lattice_serial(cands, rows, offsets, dirs, ranges, scale, laplace, floor, c
             es, ds, ss)
 
 
-@numba.njit(cache=True, parallel=True)
+@numba.njit(cache=True, parallel=True, nogil=True)
 def _lattice_parallel(cands, rows, offsets, dirs, ranges, scale, laplace, floor, cap, blur,
                       profile_z, cutoff, min_cos, tmax, bx, by, mx, my, coef, cellmax, zmax, out,
                       out_dz, nchunk):
@@ -218,7 +218,7 @@ def lattice_loglik(cands, rows, offsets, dirs, ranges, scale, laplace, floor, ca
         _lattice_serial(*args)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def damped_step(info, grad, free, lam, max_step, step):
     """One Levenberg-Marquardt trial step over the free axes; writes ``step`` (3,).
 

@@ -358,7 +358,7 @@ def scratch():
     return np.empty(3), np.empty((3, 3)), np.empty((3, 3)), np.empty(6), np.empty(6)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _cast_serial(org, dirs, tmax, bx, by, mx, my, coef, cellmax, zmax, out):
     buf, a, tmp, brk, crit = scratch()
     for r in range(org.shape[0]):
@@ -369,7 +369,7 @@ def _cast_serial(org, dirs, tmax, bx, by, mx, my, coef, cellmax, zmax, out):
         out[r, 2] = buf[2]
 
 
-@numba.njit(cache=True, parallel=True)
+@numba.njit(cache=True, parallel=True, nogil=True)
 def _cast_parallel(org, dirs, tmax, bx, by, mx, my, coef, cellmax, zmax, out, nchunk):
     n = org.shape[0]
     size = (n + nchunk - 1) // nchunk
@@ -383,7 +383,7 @@ def _cast_parallel(org, dirs, tmax, bx, by, mx, my, coef, cellmax, zmax, out, nc
             out[r, 2] = buf[2]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _heights(xs, ys, bx, by, mx, my, coef, cellmax, out):
     ncx = bx.size - 1
     ncy = by.size - 1
