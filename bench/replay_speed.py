@@ -149,7 +149,6 @@ def profile_estimator(bag: Path, bmap, n: int = 60) -> None:
                         ("_refine", "refinement climbs (LM)"),
                         ("_fit_outliers", "outlier refits (incl. climbs)"),
                         ("_polish", "polish (micro-lattice + re-climbs)"),
-                        ("_numerical_hessian", "numerical Hessian"),
                         ("fisher_information", "Fisher information / CRLB"),
                         ("crlb", "CRLB skip test")):
         if func in by_name:

@@ -844,13 +844,13 @@ def _polish(prob: _Problem, p: np.ndarray, ev: _Eval, active: np.ndarray, cfg: F
     """Escape the jagged local maxima that occlusion edges create on rough relief.
 
     Probes L (one batched ray cast) at +-1/2 and 1 (Laplace also 1/4) CRLB sigma along the
-    bound's principal axes and their diagonals, and on a horizontal micro-lattice of radius
-    ``cfg.polish_radius`` (step ``cfg.polish_step``, z from the DVL as in the search); if a
+    bound's principal axes and their diagonals, and on a horizontal micro-lattice (radius
+    :func:`_ring_radius`, step ``cfg.polish_step``, z from the DVL as in the search); if a
     probe beats the current point (by ``cfg.polish_min_gain``, Gaussian), refinement restarts
     there.  When none does, it climbs from the likeliest micro-lattice points outside p's
     99.9 % gate (:func:`_climb_rivals`): a better maximum found so is moved to, a lesser one is
     the nearby rival.  Returns p, ev, extra iterations, the whitened Hessian (3, 3) of L at p
-    from the final round's 1/2-sigma probes (see :func:`_numerical_hessian`) and the rival
+    from the final round's 1/2-sigma probes (:func:`_hessian_from`) and the rival
     ``(loglik, point)`` (or None).  After ``rounds`` moves a last round only judges: a
     better maximum outside the gate then comes back as the rival (an ambiguous fix).
     """
@@ -877,7 +877,7 @@ def _polish(prob: _Problem, p: np.ndarray, ev: _Eval, active: np.ndarray, cfg: F
         f_near = prob.loglik_many(near, rows, cap=False)
         lls = prob.loglik_many(probes, rows, cap=False, cutoff=ev.loglik + min_gain)
         ring = _polish_ring(cfg, _ring_radius(cfg, prior_sigma, w))
-        lattice_pts = _RingScores(*_score_ring(prob, p, ev, J, ring, rows, cfg, min_gain))
+        lattice_pts = _score_ring(prob, p, ev, J, ring, rows, cfg, min_gain)
         cand_sets = ((near, f_near), (probes, lls),
                      (lattice_pts.inside, lattice_pts.inside_ll),
                      (lattice_pts.outside, lattice_pts.outside_ll))
@@ -905,30 +905,31 @@ class _RingScores(NamedTuple):
     inside: np.ndarray  # (K1, 3) points inside the gate
     inside_ll: np.ndarray  # (K1,) L, exact where above the point's L + polish gain
     outside: np.ndarray  # (K2, 3) points outside the gate: candidate rivals
-    outside_ll: np.ndarray  # (K2,) L, exact where above the rival floor
+    outside_ll: np.ndarray  # (K2,) L, exact where above ``floor``
+    floor: float  # L(p) - ambiguity_loglik - _RIVAL_MARGIN: no rival starts below it
 
 
 def _score_ring(prob: _Problem, p: np.ndarray, ev: _Eval, J: np.ndarray, ring: np.ndarray,
-                rows: np.ndarray, cfg: FixConfig, min_gain: float):
+                rows: np.ndarray, cfg: FixConfig, min_gain: float) -> _RingScores:
     """Score the micro-lattice ``ring`` (K, 2) around p (z from the DVL).
 
     Points inside p's 99.9 % gate (information ``J``) only matter if they beat p (early stop
     at L(p) + ``min_gain``); those outside may be rivals (see :func:`_climb_rivals`), so they
     are scored down to L(p) - ``ambiguity_loglik`` - ``_RIVAL_MARGIN``.
     """
+    floor = ev.loglik - cfg.ambiguity_loglik - _RIVAL_MARGIN
     if ring.shape[0] < 2:
         e3 = np.empty((0, 3))
-        return e3, np.empty(0), e3, np.empty(0)
+        return _RingScores(e3, np.empty(0), e3, np.empty(0), floor)
     xy = p[None, :2] + ring
     cands = np.column_stack([xy, _candidate_z(prob, xy, p[2])])
     d = cands - p[None, :]
     far = np.einsum("ni,ij,nj->n", d, J, d) > _GATE_3D
     inside, outside = cands[~far], cands[far]
     inside_ll = prob.loglik_many(inside, rows, cap=False, cutoff=ev.loglik + min_gain)
-    floor = ev.loglik - cfg.ambiguity_loglik - _RIVAL_MARGIN
     outside_ll = (prob.loglik_many(outside, rows, cap=False, cutoff=floor) if outside.size
                   else np.empty(0))
-    return inside, inside_ll, outside, outside_ll
+    return _RingScores(inside, inside_ll, outside, outside_ll, floor)
 
 
 def _ring_radius(cfg: FixConfig, prior_sigma: float | None, bound_eigs: np.ndarray) -> float:
@@ -961,16 +962,14 @@ def _climb_rivals(prob: _Problem, p: np.ndarray, ev: _Eval, active: np.ndarray,
     The search's starts are ``search_min_step`` or more apart, and on rough and on weak
     relief a second maximum a few sigma away, about as likely as p, is what puts a fix
     outside its gate.  Climbs (``search_iterations``) from the best two lattice points
-    outside the gate of information ``J`` whose L comes within ``ambiguity_loglik`` +
-    ``_RIVAL_MARGIN`` of p's.  Returns ``((point, eval), iterations)``, the point None when
+    outside the gate of information ``J`` whose L is above ``ring.floor``.  Returns ``((point, eval), iterations)``, the point None when
     no climb ends outside the gate.
     """
-    floor = ev.loglik - cfg.ambiguity_loglik - _RIVAL_MARGIN
     best = None
     iters = 0
     quick = replace(cfg, max_iterations=cfg.search_iterations)
     for k in np.argsort(-ring.outside_ll)[:2]:
-        if not ring.outside_ll[k] > floor:
+        if not ring.outside_ll[k] > ring.floor:
             break
         q, evq, it, _ = _refine(prob, ring.outside[k], active, quick)
         iters += it
@@ -1023,22 +1022,6 @@ def _hessian_from(f0: float, f: np.ndarray, h: float) -> np.ndarray:
         fpp, fpm, fmp, fmm = f[6 + 4 * k: 10 + 4 * k]
         H[i, j] = H[j, i] = (fpp - fpm - fmp + fmm) / (4 * h * h)
     return H
-
-
-def _numerical_hessian(prob: _Problem, p: np.ndarray, ev: _Eval, active: np.ndarray,
-                       cov: np.ndarray, h: float = _HESSIAN_H) -> np.ndarray:
-    """Hessian of L at p in whitened principal-axis coordinates (3, 3), central differences.
-
-    Coordinates ``u`` with ``p = p_hat + V S u`` (``cov = V S^2 V^T``): a well-modelled maximum
-    has a Hessian near ``-I`` there.  Steps of ``h`` sigmas probe the maximum at the scale of
-    its own uncertainty, so the small jumps that occlusion edges put into L do not dominate.
-    ``ev`` is the evaluation at p.  (:func:`_polish` gets the same from its last round.)
-    """
-    w, v = np.linalg.eigh(cov)
-    axes = (v * np.sqrt(np.maximum(w, 1e-12))).T
-    f = prob.loglik_many(p[None, :] + _hessian_offsets(axes, h), np.flatnonzero(active),
-                         cap=False)
-    return _hessian_from(ev.loglik, f, h)
 
 
 def _fit_test(prob: _Problem, ev: _Eval, used: np.ndarray) -> tuple[float, float]:
@@ -1130,17 +1113,16 @@ def estimate_fix(bmap: BathymetryMap, ping: Ping, prior_position, prior_covarian
         # wrong z otherwise dominates the first steps and can throw the fit metres sideways.
         start[2] = _candidate_z(prob, p0[None, :2], p0[2])[0]
     starts = [start]
-    radius = 0.0 if cov0 is None else cfg.search_sigmas * math.sqrt(
-        float(np.linalg.eigvalsh(cov0[:2, :2]).max()))
-    if radius > cfg.polish_radius:  # a smaller region is covered by the polish lattice
+    prior_sigma = (None if cov0 is None
+                   else math.sqrt(float(np.linalg.eigvalsh(cov0[:2, :2]).max())))
+    # a region within polish_radius is covered by the polish lattice
+    if prior_sigma is not None and cfg.search_sigmas * prior_sigma > cfg.polish_radius:
         starts, candidates = _search(prob, p0, cov0, base)
         if not starts:
             starts = [start]
 
     # ---- refine every start, keep the best
     results = []
-    prior_sigma = (None if cov0 is None
-                   else math.sqrt(float(np.linalg.eigvalsh(cov0[:2, :2]).max())))
     others: list[tuple[float, np.ndarray]] = []  # climbed maxima not refined further
     if len(starts) > 1:
         # A short climb from every start, then the full treatment for the best three.
@@ -1171,6 +1153,7 @@ def estimate_fix(bmap: BathymetryMap, ping: Ping, prior_position, prior_covarian
     results.sort(key=lambda r: -r[0])
     for r in results:
         r += [None, None]  # the whitened Hessian and the nearby rival, when polished
+    # results[0] is always polished, and a polish never lowers a score: the answer has its H
     for k, r in enumerate(results[:2]):  # polish the answer and its strongest rival
         if k and r[0] < results[0][0] - cfg.ambiguity_loglik - _RIVAL_POLISH_MARGIN:
             break  # a polish could not lift this rival into the ambiguity test's reach
@@ -1197,8 +1180,6 @@ def estimate_fix(bmap: BathymetryMap, ping: Ping, prior_position, prior_covarian
     stat, pval = _fit_test(prob, ev, used)
     common.update(fit_statistic=stat, fit_pvalue=pval)
     sig_h = math.sqrt(max(np.linalg.eigvalsh(cov[:2, :2]).max(), 0.0))
-    if H is None:
-        H = _numerical_hessian(prob, p, ev, active, bound)
     heig = np.linalg.eigvalsh(0.5 * (H + H.T))
     common.update(hessian_eigenvalues=heig)
     # Concave along each principal axis at the 1/2-sigma scale.  The cross terms are left
@@ -1217,22 +1198,18 @@ def estimate_fix(bmap: BathymetryMap, ping: Ping, prior_position, prior_covarian
     else:
         def logprior(q):
             return 0.0
+    # rivals as (score, point): the search's other maxima, and the polish's best one next to
+    # the fix (outside its gate already; climbed with the fix's active rays)
+    rivals = [(r[0], r[1]) for r in results[1:]] + others
+    rivals = [(q_ll, q) for q_ll, q in rivals if np.hypot(*(q[:2] - p[:2])) > sep]
+    if near is not None:
+        rivals.append((near[0] + cfg.beam_loglik_floor * n_out, near[1]))
     runner = None
     delta = float("inf")
-    for r in results[1:]:
-        if np.hypot(*(r[1][:2] - p[:2])) > sep:
-            d = (ll + logprior(p)) - (r[0] + logprior(r[1]))
-            if d < delta:
-                runner, delta = r[1], d
-    for ll_o, q in others:
-        if np.hypot(*(q[:2] - p[:2])) > sep:
-            d = (ll + logprior(p)) - (ll_o + logprior(q))
-            if d < delta:
-                runner, delta = q, d
-    if near is not None:  # the polish's best maximum outside the fix's gate
-        d = (ll + logprior(p)) - (near[0] + cfg.beam_loglik_floor * n_out + logprior(near[1]))
+    for q_ll, q in rivals:
+        d = (ll + logprior(p)) - (q_ll + logprior(q))
         if d < delta:
-            runner, delta = near[1], d
+            runner, delta = q, d
     if runner is not None:
         common.update(runner_up=runner, runner_up_delta=delta)
 
