@@ -193,7 +193,7 @@ class BathymetryMap:
         NaN outside the map, in cells touched by missing data, and for non-finite inputs.
         """
         x, y = np.broadcast_arrays(np.asarray(x, dtype=float), np.asarray(y, dtype=float))
-        return _rc.surface_heights(x, y, *self.kernel_arrays[:5], self._cellmax)
+        return _rc.surface_heights(x, y, *self.kernel_arrays[:6])
 
     def gradient(self, x, y) -> np.ndarray:
         """Surface slopes (dz/dx, dz/dy) at (x, y): shape (..., 2), NaN where no data."""
