@@ -78,7 +78,7 @@ from filterpy.kalman import ExtendedKalmanFilter
 from scipy.special import erfc
 from scipy.stats import chi2
 
-from bathy_fix.core.frames import quat_multiply
+from bathy_fix.core.frames import quat_multiply, quat_to_matrix
 from bathy_fix.errors import ConfigError
 
 __all__ = ["State", "EkfConfig", "UpdateResult", "TrnEkf", "gate_threshold"]
@@ -278,17 +278,6 @@ def gate_threshold(sigmas: float, dim: int, mode: str = "chi2") -> float:
 
 # --------------------------------------------------------------------------------------------
 # small math helpers
-
-
-def _quat_to_matrix(q: np.ndarray) -> np.ndarray:
-    """Rotation matrix of a unit quaternion (x, y, z, w), body -> map: the formula of
-    :func:`frames.quat_to_matrix` in scalar arithmetic (that one is vectorised and costs
-    ~40 us for a single quaternion, a sixth of an INS sample here)."""
-    x, y, z, w = (float(v) for v in q)
-    return np.array([
-        [1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y)],
-        [2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x)],
-        [2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y)]])
 
 
 def _wrap(a: float) -> float:
@@ -527,7 +516,7 @@ class TrnEkf:
                 and float(np.linalg.norm(v)) <= self.config.max_speed):
             self._counts["ins_invalid"] += 1
             return
-        u = _quat_to_matrix(q / nq) @ v
+        u = quat_to_matrix(q / nq) @ v
         self._counts["ins_samples"] += 1
         if t <= self._t_ins:
             if self._t_ins - t > self.config.time_jump_tolerance:

@@ -76,7 +76,7 @@ from typing import Iterable, Iterator, NamedTuple, Union
 import numpy as np
 
 from bathy_fix.core.ekf import DIM_X, EkfConfig, State, TrnEkf, UpdateResult
-from bathy_fix.core.frames import rpy_from_quat
+from bathy_fix.core.frames import quat_multiply, quat_to_matrix, rpy_from_quat
 from bathy_fix.errors import ConfigError
 
 __all__ = [
@@ -351,25 +351,6 @@ class _CovCache:
         return self.value
 
 
-def _qmat(q: np.ndarray) -> np.ndarray:
-    """Rotation matrix of a unit quaternion (x, y, z, w), as :func:`frames.quat_to_matrix`
-    (scalar arithmetic: the vectorised version costs ~40 us for one quaternion)."""
-    x, y, z, w = (float(v) for v in q)
-    return np.array([
-        [1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y)],
-        [2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x)],
-        [2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y)]])
-
-
-def _yaw_times(yaw: float, q: np.ndarray) -> np.ndarray:
-    """Rz(yaw) * q for a unit quaternion q (x, y, z, w): :func:`frames.quat_multiply` of
-    :func:`_yaw_quat`, in scalar arithmetic."""
-    z1, w1 = math.sin(0.5 * yaw), math.cos(0.5 * yaw)
-    x2, y2, z2, w2 = (float(v) for v in q)
-    return np.array([w1 * x2 - z1 * y2, w1 * y2 + z1 * x2, w1 * z2 + z1 * w2,
-                     w1 * w2 - z1 * z2])
-
-
 def _yaw_quat(yaw: float) -> np.ndarray:
     return np.array([0.0, 0.0, math.sin(0.5 * yaw), math.cos(0.5 * yaw)])
 
@@ -614,7 +595,7 @@ class EkfRunner:
         b, s = float(x[State.HEADING_BIAS]), float(x[State.VEL_SCALE])
         k = 1.0 + s
         q_ins = ins.attitude_q / math.sqrt(float(ins.attitude_q @ ins.attitude_q))
-        orientation = _yaw_times(-b, q_ins)
+        orientation = quat_multiply(_yaw_quat(-b), q_ins)
         A = self._attitude_cov(ins.attitude_covariance)
         if A is None:
             A = np.diag(np.square(cfg.default_attitude_sigma))
@@ -639,7 +620,7 @@ class EkfRunner:
         m2o = None
         if ins.position is not None and np.isfinite(ins.position).all():
             dt = max(0.0, t - ins.t)
-            p_ins = ins.position + dt * (_qmat(q_ins) @ ins.velocity_body)
+            p_ins = ins.position + dt * (quat_to_matrix(q_ins) @ ins.velocity_body)
             c, sn = math.cos(b), math.sin(b)
             Rc = np.array([[c, sn, 0.0], [-sn, c, 0.0], [0.0, 0.0, 1.0]])   # Rz(-b)
             trans = x[_POS] - Rc @ p_ins

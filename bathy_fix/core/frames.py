@@ -25,6 +25,7 @@ Eq. (4) of the paper is misprinted; :func:`rot_delta` implements the corrected m
 
 from __future__ import annotations
 
+import math
 from functools import lru_cache
 from typing import Any
 
@@ -107,6 +108,23 @@ def _quat(value: Any, name: str) -> np.ndarray:
     if np.any(norm < 1e-12):
         raise ValueError(f"{name} has zero norm: not a rotation")
     return arr / norm
+
+
+def _unit4(value: Any, name: str) -> tuple[float, float, float, float] | None:
+    """One float64 (4,) quaternion as normalised floats, with :func:`_quat`'s checks and
+    messages; None for anything else (the vectorised path takes it).  A single quaternion
+    through numpy's vectorised arithmetic costs ~15-30 us; the INS and EKF paths convert one
+    per sample."""
+    if not (isinstance(value, np.ndarray) and value.shape == (4,)
+            and value.dtype == np.float64):
+        return None
+    x, y, z, w = value.tolist()
+    if not all(math.isfinite(c) for c in (x, y, z, w)):
+        raise ValueError(f"{name} must be finite, got {value!r}")
+    norm = math.sqrt(x * x + y * y + z * z + w * w)
+    if norm < 1e-12:
+        raise ValueError(f"{name} has zero norm: not a rotation")
+    return x / norm, y / norm, z / norm, w / norm
 
 
 # --------------------------------------------------------------------- paper rotations
@@ -389,6 +407,13 @@ def quat_to_matrix(q: Any) -> np.ndarray:
     ValueError
         Wrong shape, non-finite or zero-norm ``q``.
     """
+    one = _unit4(q, "q")
+    if one is not None:
+        x, y, z, w = one
+        return np.array([
+            [1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y)],
+            [2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x)],
+            [2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y)]])
     q = _quat(q, "q")
     x, y, z, w = np.moveaxis(q, -1, 0)
     xx, yy, zz = x * x, y * y, z * z
@@ -466,6 +491,13 @@ def quat_multiply(q1: Any, q2: Any) -> np.ndarray:
         Unit quaternion with ``quat_to_matrix(q1 * q2) == quat_to_matrix(q1) @
         quat_to_matrix(q2)``.
     """
+    one1, one2 = _unit4(q1, "q1"), _unit4(q2, "q2")
+    if one1 is not None and one2 is not None:
+        (x1, y1, z1, w1), (x2, y2, z2, w2) = one1, one2
+        return np.array([w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+                         w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+                         w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+                         w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2])
     a = _quat(q1, "q1")
     b = _quat(q2, "q2")
     x1, y1, z1, w1 = np.moveaxis(a, -1, 0)

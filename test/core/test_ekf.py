@@ -15,8 +15,8 @@ from hypothesis import strategies as st
 from scipy.spatial.distance import mahalanobis as scipy_mahalanobis
 from scipy.stats import chi2
 
-from bathy_fix.core.ekf import (DIM_X, EkfConfig, State, TrnEkf, UpdateResult, _quat_to_matrix,
-                                gate_threshold)
+from bathy_fix.core.ekf import DIM_X, EkfConfig, State, TrnEkf, UpdateResult, gate_threshold
+from bathy_fix.core.frames import quat_to_matrix
 
 # --------------------------------------------------------------------------------------------
 # a small kinematic simulator consistent with the filter's error model
@@ -611,7 +611,7 @@ def test_learns_heading_bias_and_scale_and_dead_reckoning_improves():
     ekf_drift = np.linalg.norm(ekf.position[:2] - run.p[-1, :2])
     ins = run.p[k0].copy()
     for k in range(k0, len(run.t) - 1):
-        ins += (run.t[k + 1] - run.t[k]) * (_quat_to_matrix(run.q_ins[k]) @ run.v_meas[k])
+        ins += (run.t[k + 1] - run.t[k]) * (quat_to_matrix(run.q_ins[k]) @ run.v_meas[k])
     ins_drift = np.linalg.norm(ins[:2] - run.p[-1, :2])
     print(f"600 s without fixes: EKF drift {ekf_drift:.2f} m, INS drift {ins_drift:.2f} m")
     assert ekf_drift < 0.25 * ins_drift

@@ -403,23 +403,6 @@ def test_bad_calls_raise_value_error():
     assert not r.add_fix(FixSample(math.inf, P0, np.eye(3))).accepted
 
 
-@given(st.lists(st.floats(-1.0, 1.0), min_size=4, max_size=4), st.floats(-math.pi, math.pi))
-@settings(max_examples=60, deadline=None)
-def test_scalar_quaternion_helpers_equal_frames(q, yaw):
-    """The runner's and the filter's scalar fast paths give core.frames' results."""
-    from bathy_fix.core import ekf as ekf_mod
-    from bathy_fix.core import ekf_runner as er
-
-    q = np.asarray(q)
-    if np.linalg.norm(q) < 1e-3:
-        q = np.array([0.0, 0.0, 0.0, 1.0])
-    q = q / np.linalg.norm(q)
-    R = quat_to_matrix(q)
-    assert np.allclose(er._qmat(q), R, atol=1e-12)
-    assert np.allclose(ekf_mod._quat_to_matrix(q), R, atol=1e-12)
-    assert np.allclose(er._yaw_times(yaw, q), quat_multiply(er._yaw_quat(yaw), q), atol=1e-12)
-
-
 def test_covariance_cache_follows_its_input():
     from bathy_fix.core.ekf_runner import _CovCache
 

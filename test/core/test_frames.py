@@ -440,3 +440,25 @@ def test_core_frames_imports_no_ros():
             "assert not bad, bad")
     root = Path(__file__).resolve().parents[2]
     subprocess.run([sys.executable, "-c", code], check=True, cwd=root)
+
+
+@given(st.lists(st.floats(-1.0, 1.0), min_size=4, max_size=4),
+       st.lists(st.floats(-1.0, 1.0), min_size=4, max_size=4))
+@settings(max_examples=60, deadline=None)
+def test_single_quaternion_path_equals_the_batched_one(a, b):
+    """One (4,) float quaternion takes a scalar path: same results as a batch of one."""
+    a, b = np.asarray(a), np.asarray(b)
+    a = a if np.linalg.norm(a) > 1e-3 else np.array([0.0, 0.0, 0.0, 1.0])
+    b = b if np.linalg.norm(b) > 1e-3 else np.array([0.0, 0.0, 0.0, 1.0])
+    assert np.allclose(fr.quat_to_matrix(a), fr.quat_to_matrix(a[None])[0], atol=1e-12)
+    assert np.allclose(fr.quat_multiply(a, b), fr.quat_multiply(a[None], b[None])[0],
+                       atol=1e-12)
+
+
+def test_single_quaternion_path_rejects_bad_input():
+    with pytest.raises(ValueError, match="q must be finite"):
+        fr.quat_to_matrix(np.array([np.nan, 0.0, 0.0, 1.0]))
+    with pytest.raises(ValueError, match="q has zero norm"):
+        fr.quat_to_matrix(np.zeros(4))
+    with pytest.raises(ValueError, match="q2 has zero norm"):
+        fr.quat_multiply(np.array([0.0, 0.0, 0.0, 1.0]), np.zeros(4))
