@@ -194,7 +194,11 @@ PARAMS: tuple[ParamSpec, ...] = (
     _S("max_iterations", _FC.max_iterations, "int", "Refinement iterations per start.", _ge(1)),
     _S("search_max_candidates", _FC.search_max_candidates, "int",
        "The search lattice is coarsened to stay below this many candidates (bounds the cost "
-       "of a ping).", _ge(1)),
+       "of a ping), down to search_max_step.", _ge(1)),
+    _S("search_max_step", _FC.search_max_step, "float",
+       "Coarsest search lattice spacing (m): a wider prior region gets more candidates "
+       "instead, so a search's cost grows with its area (a 300 m-off prior: ~26,000).",
+       _ge(_FC.search_min_step)),
     _S("search_beams", _FC.search_beams, "int",
        "At most this many sonar beams (evenly chosen) score the search lattice.", _ge(1)),
     _S("refine_top", _FC.refine_top, "int",
@@ -310,6 +314,7 @@ class FixNodeParams(ParamsBase):
     noise_model: str = _D["noise_model"]
     max_iterations: int = _D["max_iterations"]
     search_max_candidates: int = _D["search_max_candidates"]
+    search_max_step: float = _D["search_max_step"]
     search_beams: int = _D["search_beams"]
     refine_top: int = _D["refine_top"]
     polish_radius: float = _D["polish_radius"]
@@ -343,6 +348,7 @@ class FixNodeParams(ParamsBase):
             max_iterations=self.max_iterations,
             search_sigmas=self.search_sigmas,
             search_max_candidates=self.search_max_candidates,
+            search_max_step=self.search_max_step,
             search_beams=self.search_beams,
             refine_top=self.refine_top,
             polish_radius=self.polish_radius,

@@ -121,8 +121,11 @@ fix_node:
     # Refinement iterations per start.
     max_iterations: 40
     # The search lattice is coarsened to stay below this many candidates (bounds the cost of a
-    # ping).
+    # ping), down to search_max_step.
     search_max_candidates: 6000
+    # Coarsest search lattice spacing (m): a wider prior region gets more candidates instead, so
+    # a search's cost grows with its area (a 300 m-off prior: ~26,000).
+    search_max_step: 3.5
     # At most this many sonar beams (evenly chosen) score the search lattice.
     search_beams: 16
     # Number of best, well-separated lattice candidates refined.

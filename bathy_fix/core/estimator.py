@@ -245,9 +245,16 @@ class FixConfig:
         tighter so that CG and LM agree (set 1e-4 to reproduce the paper)
     search_sigmas : the search covers the prior's ellipse out to this many sigmas
     search_step : lattice spacing (m); None = the finest step, not below
-        ``search_min_step``, that keeps the lattice within ``search_max_candidates``
+        ``search_min_step``, that keeps the lattice within ``search_max_candidates``, but
+        never coarser than ``search_max_step``
     search_min_step : finest automatic lattice spacing (m)
-    search_max_candidates : the lattice is coarsened to stay below this many candidates
+    search_max_candidates : the lattice is coarsened to stay below this many candidates,
+        down to ``search_max_step``
+    search_max_step : coarsest automatic lattice spacing (m): a wider prior region gets more
+        candidates instead (the cost of a search then grows with the region's area).  On
+        rough relief the likelihood's peaks are a few metres wide and a coarser lattice
+        steps over them: from 300 m off (bench/efficiency.py, 200 pings, Gaussian) a 7.3 m
+        step had 10 bad fits (wrong maxima) and 88.5 % success, a 3.5 m step 2 and 94 %
     search_beams : at most this many sonar beams (evenly chosen) score the lattice
     refine_top : number of best, well-separated lattice candidates refined
     search_iterations : iterations of the short climb from each lattice start (the best
@@ -268,7 +275,13 @@ class FixConfig:
     max_outlier_fraction : more unexplained rays (outliers, or a measured range where the map
         predicts no usable hit) than this fraction makes the fit bad
     min_beams : fewer usable rays than this gives "too_few_beams"
-    min_cos_incidence : rays meeting the seafloor more obliquely (grazing) are unusable
+    min_cos_incidence : rays meeting the seafloor more obliquely keep their residual in L
+        but add nothing to the gradient or the bound.  Near grazing, dt/dp grows as
+        1 / cos(incidence) and holds only within centimetres of an occlusion edge: counting
+        it made the bound overconfident where beams graze ridges.  On the shipped map (2000
+        local fixes, Gaussian) 0.05 put 2.9 % of ok fixes outside their 99.9 % gate, 0.15
+        0.4 %, with as many ok fixes (bench/efficiency.py); the bound is then conservative
+        (trace ratio 0.6-0.7 on rough relief instead of 0.9-1.0)
     fit_alpha : significance of the goodness-of-fit test (chi-square / gamma)
     max_horizontal_sigma : CRLB horizontal 1-sigma above this (m) is "unobservable".  Weak
         relief makes the bound unreliable: on the shipped map (1500 local fixes started 3 m
@@ -310,6 +323,7 @@ class FixConfig:
     search_step: float | None = None
     search_min_step: float = 2.0
     search_max_candidates: int = 6000
+    search_max_step: float = 3.5
     search_beams: int = 16
     refine_top: int = 12
     search_iterations: int = 8
@@ -320,7 +334,7 @@ class FixConfig:
     outlier_sigma: float = 4.0
     max_outlier_fraction: float = 0.25
     min_beams: int = 8
-    min_cos_incidence: float = 0.05
+    min_cos_incidence: float = 0.15
     fit_alpha: float = 1e-3
     max_horizontal_sigma: float = 2.0
     ambiguity_loglik: float = 5.0
@@ -342,7 +356,7 @@ class FixConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v <= 0:
                 raise ValueError(f"FixConfig.{name} must be a positive integer, got {v!r}")
-        positive = ("search_min_step", "polish_step", "search_sigmas", "max_horizontal_sigma",
+        positive = ("search_min_step", "search_max_step", "polish_step", "search_sigmas", "max_horizontal_sigma",
                     "ambiguity_distance", "max_range", "max_whitened_gradient")
         for name in positive:
             if not getattr(self, name) > 0:
@@ -355,6 +369,9 @@ class FixConfig:
             raise ValueError(f"FixConfig.cg_rtol must be in (0, 1), got {self.cg_rtol!r}")
         if not 0 < self.fit_alpha < 1:
             raise ValueError(f"FixConfig.fit_alpha must be in (0, 1), got {self.fit_alpha!r}")
+        if not self.search_max_step >= self.search_min_step:
+            raise ValueError(f"FixConfig.search_max_step ({self.search_max_step!r}) must be >= "
+                             f"search_min_step ({self.search_min_step!r})")
         if not 0 <= self.min_cos_incidence < 1:
             raise ValueError("FixConfig.min_cos_incidence must be in [0, 1)")
         if not 0 <= self.max_outlier_fraction < 1:
@@ -437,11 +454,13 @@ class Fix:
 # ----------------------------------------------------------------------------- evaluation
 class _Eval(NamedTuple):
     loglik: float  # model log-likelihood over active rays (+ depth), missing = floor
-    grad: np.ndarray  # (3,) dL/dp
+    grad: np.ndarray  # (3,) dL/dp over the usable rays (hit, not grazing): what LM climbs
     info: np.ndarray  # (3, 3) Gauss-Newton / IRLS curvature (positive semi-definite)
     t: np.ndarray  # (B,) predicted ranges
     jac: np.ndarray  # (B, 3) dt/dp
     hit: np.ndarray  # (B,) usable for the gradient (hit, not grazing); t finite = predicted
+    grad_all: np.ndarray  # (3,) dL/dp of the whole L, grazing rays' residuals included: CG's
+    #   line searches climb that L, so its directions must come from this gradient
 
 
 class _Problem:
@@ -461,7 +480,7 @@ class _Problem:
         t = np.empty(B)
         jac = np.empty((B, 3))
         hit = np.empty(B, dtype=np.bool_)
-        sums = np.empty(13)
+        sums = np.empty(16)
         _lk.eval_ping(np.ascontiguousarray(p, dtype=float), self.ping.offsets,
                       self.ping.directions, self.ping.ranges, self.scale,
                       np.ascontiguousarray(active), self.laplace, self.cfg.beam_loglik_floor,
@@ -470,7 +489,8 @@ class _Problem:
         self.ray_casts += int(np.count_nonzero(active))
         ll = float(sums[0])
         grad = sums[1:4].copy()
-        info = sums[4:].reshape(3, 3).copy()
+        info = sums[4:13].reshape(3, 3).copy()
+        grad_all = sums[13:16].copy()
         if self.ping.z is not None:
             ez = float(self.ping.z) - p[2]
             if self.laplace:
@@ -481,8 +501,9 @@ class _Problem:
                 ll -= 0.5 * (ez / self.ping.z_sigma) ** 2
                 wz = 1.0 / self.ping.z_sigma ** 2
             grad[2] += wz * ez
+            grad_all[2] += wz * ez
             info[2, 2] += wz
-        return _Eval(ll, grad, info, t, jac, hit)
+        return _Eval(ll, grad, info, t, jac, hit, grad_all)
 
     def loglik_many(self, cands: np.ndarray, rows: np.ndarray, cap: bool,
                     blur: float = 0.0, profile_z: bool = False, cutoff: float = -np.inf):
@@ -589,7 +610,7 @@ def _cg(prob: _Problem, p0: np.ndarray, active: np.ndarray, free: np.ndarray,
 
     p = p0.astype(float).copy()
     ev = prob.evaluate(p, active)
-    g = ev.grad * free
+    g = ev.grad_all * free
     dirn = g.copy()
     converged = False
     it = 0
@@ -612,7 +633,7 @@ def _cg(prob: _Problem, p0: np.ndarray, active: np.ndarray, free: np.ndarray,
             converged = True
             break
         change = abs(ev_q.loglik - ev.loglik) / max(abs(ev.loglik), 1e-12)
-        g_new = ev_q.grad * free
+        g_new = ev_q.grad_all * free
         beta = max(0.0, float(g_new @ (g_new - g)) / max(float(g @ g), 1e-300))
         dirn = g_new + beta * dirn
         p, ev, g = q, ev_q, g_new
@@ -662,7 +683,8 @@ def _lattice(prior_xy: np.ndarray, cov_xy: np.ndarray, cfg: FixConfig):
     """(C, 2) lattice points inside the prior's search_sigmas ellipse (always incl. centre).
 
     The step is ``search_step``, or the finest step (not below ``search_min_step``) that keeps
-    the lattice within ``search_max_candidates``.  Returns (points, step).
+    the lattice within ``search_max_candidates``, capped at ``search_max_step``.  Returns
+    (points, step).
     """
     k = cfg.search_sigmas
     half = k * np.sqrt(np.diag(cov_xy))
@@ -670,7 +692,8 @@ def _lattice(prior_xy: np.ndarray, cov_xy: np.ndarray, cfg: FixConfig):
     if cfg.search_step is not None:
         step = cfg.search_step
     else:
-        step = max(cfg.search_min_step, math.sqrt(area / cfg.search_max_candidates))
+        step = min(cfg.search_max_step,
+                   max(cfg.search_min_step, math.sqrt(area / cfg.search_max_candidates)))
     nx = int(np.ceil(half[0] / step))
     ny = int(np.ceil(half[1] / step))
     gx = np.arange(-nx, nx + 1) * step
@@ -765,7 +788,8 @@ def _pick_distinct(cands: np.ndarray, scores: np.ndarray, k: int, radius: float)
 
 # ----------------------------------------------------------------------------- bound
 def fisher_information(bmap: BathymetryMap, ping: Ping, position, noise: str = "gaussian",
-                       min_cos_incidence: float = 0.05, max_range: float = 500.0,
+                       min_cos_incidence: float = FixConfig.min_cos_incidence,
+                       max_range: float = 500.0,
                        rays: np.ndarray | None = None, map_sigma: float = 0.0) -> np.ndarray:
     """Fisher information J (3, 3) of the position at ``position`` (eqs 20-25).
 

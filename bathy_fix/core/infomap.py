@@ -157,7 +157,7 @@ class SensorModel:
     depth_sigma: float | None = None
     noise: str = "gaussian"
     heading_reference: str = "true_north"
-    min_cos_incidence: float = 0.05
+    min_cos_incidence: float = FixConfig().min_cos_incidence
     max_range: float = 500.0
     min_rays: int = FixConfig().min_beams
     max_horizontal_sigma: float = FixConfig().max_horizontal_sigma

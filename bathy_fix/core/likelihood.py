@@ -44,18 +44,29 @@ def _hit_geometry(buf, vx, vy, vz, min_cos):
     return True, t, -px / D, -py / D, 1.0 / D
 
 
+@numba.njit(cache=True, inline="always")
+def _grazing_jacobian(buf, vx, vy, vz):
+    """dt/d(x0, y0, z0) of a grazing hit (zeros at a tangent, D <= _D_MIN)."""
+    D = buf[1] * vx + buf[2] * vy - vz
+    if D <= _D_MIN:
+        return 0.0, 0.0, 0.0
+    return -buf[1] / D, -buf[2] / D, 1.0 / D
+
+
 @numba.njit(cache=True, nogil=True)
 def eval_ping(p, offsets, dirs, ranges, scale, active, laplace, floor, min_cos, tmax,
               bx, by, mx, my, coef, cellmax, zmax, out_t, out_jac, out_hit, out_sums):
     """Log-likelihood, gradient and curvature of one ping at position p (3,).
 
     Writes predicted ranges ``out_t`` (B,), Jacobians ``out_jac`` (B, 3) and usability
-    ``out_hit`` (B,) for the active rays (others NaN / False), and ``out_sums`` (13,):
-    [L, dL/dx, dL/dy, dL/dz, info (3 x 3) row-major].  ``info`` is the Gauss-Newton
-    curvature (Gaussian) or its iteratively reweighted form (Laplace).
+    ``out_hit`` (B,) for the active rays (others NaN / False), and ``out_sums`` (16,):
+    [L, dL/dx, dL/dy, dL/dz, info (3 x 3) row-major, dL/dp (3) with the grazing rays].
+    The first gradient and ``info`` (the Gauss-Newton curvature, Gaussian, or its
+    iteratively reweighted form, Laplace) leave grazing rays out; the last gradient is the
+    whole L's, which counts their residuals.
     """
     buf, a, tmp, brk, crit = scratch()
-    for k in range(13):
+    for k in range(16):
         out_sums[k] = 0.0
     ll = 0.0
     for i in range(ranges.size):
@@ -80,18 +91,25 @@ def eval_ping(p, offsets, dirs, ranges, scale, active, laplace, floor, min_cos, 
         s = scale[i]
         if laplace:
             ll -= abs(e) / s
+            w = 1.0 / (s * max(abs(e), 1e-3 * s))
         else:
             ll -= 0.5 * (e / s) ** 2
+            w = 1.0 / (s * s)
         if not ok:
-            continue  # grazing: its range counts, its unstable derivative does not
+            # grazing: its range counts, its unstable derivative steers nothing but the
+            # whole-L gradient
+            g0, g1, g2 = _grazing_jacobian(buf, vx, vy, vz)
+            out_sums[13] += w * e * g0
+            out_sums[14] += w * e * g1
+            out_sums[15] += w * e * g2
+            continue
         out_hit[i] = True
         out_jac[i, 0] = j0
         out_jac[i, 1] = j1
         out_jac[i, 2] = j2
-        if laplace:
-            w = 1.0 / (s * max(abs(e), 1e-3 * s))
-        else:
-            w = 1.0 / (s * s)
+        out_sums[13] += w * e * j0
+        out_sums[14] += w * e * j1
+        out_sums[15] += w * e * j2
         out_sums[1] += w * e * j0
         out_sums[2] += w * e * j1
         out_sums[3] += w * e * j2

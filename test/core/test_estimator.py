@@ -152,9 +152,10 @@ def test_noise_free_truth_is_a_fixed_point_with_a_grazing_ray(rough_map):
     """Started AT the truth of a noise-free ping, the estimate must stay there.
 
     On rough relief a beam can meet the seafloor at the truth with cos(incidence) below
-    ``min_cos_incidence`` (0.05).  The likelihood then counts that measured ray as a miss
-    (``beam_loglik_floor`` = -8) at the truth, so a nearby point where the ray is not grazing
-    scores better than the truth itself and the estimator walks away from an exact answer
+    0.05 (the default ``min_cos_incidence`` was 0.05).  The likelihood then counted that
+    measured ray as a miss (``beam_loglik_floor`` = -8) at the truth, so a nearby point where
+    the ray is not grazing scored better than the truth itself and the estimator walked away
+    from an exact answer
     (measured at cf2f481: 0.02-0.7 m, up to 0.7 sigma; with min_cos_incidence=0 the same pings
     were recovered to 1e-7 m).  Regression test.
     """
@@ -427,9 +428,13 @@ def test_nees_consistent_on_data_from_the_model(hills_map, noise, map_sigma):
     The data carry range noise only (no map error), so ``map_sigma=0`` is the exact model;
     the default ``map_sigma`` (0.2 m, widening every ray's sigma, 0.1 -> 0.22 m for the DVL)
     should then be conservative.  For 3 dof the NEES mean is 3 (standard error ~0.2 at 160
-    pings).  The band [2.0, 4.5] and at most 2 % beyond the 99.9 % gate allow for what one ping
-    cannot avoid: measured-range sigmas bias the fit toward short ranges (forward of the
-    vehicle; ~0.3 on the NEES), and the CRLB is taken at the estimate, not the truth.
+    pings).  The band [1.75, 4.5] and at most 2 % beyond the 99.9 % gate allow for what one
+    ping cannot avoid: measured-range sigmas bias the fit toward short ranges (forward of the
+    vehicle; ~0.3 on the NEES), and the CRLB is taken at the estimate, not the truth; and for
+    the conservative choices: the default map_sigma, and near-grazing rays (cos(incidence)
+    below ``min_cos_incidence`` = 0.15) left out of the bound.  With that default (was 0.05):
+    Gaussian 2.79 exact model / 2.19 default map_sigma (was 3.26 / 2.71), Laplace 3.37 / 1.93
+    (was 3.62 / 2.29), beyond the gate 0 / 0 % and 1.9 / 0.7 %.
 
     Measured at 162eb5b (these seeds), exact model: Gaussian 3.23 (median 2.55), none beyond the
     gate; Laplace 5.73 (median 2.89), 8 % beyond.  Default map_sigma: Gaussian 2.66, Laplace
@@ -456,7 +461,7 @@ def test_nees_consistent_on_data_from_the_model(hills_map, noise, map_sigma):
     nees = np.array(nees)
     assert declined <= 8
     outside = float(np.mean(nees > GATE_3D))
-    assert 2.0 <= nees.mean() <= 4.5, (nees.mean(), np.median(nees), outside)
+    assert 1.75 <= nees.mean() <= 4.5, (nees.mean(), np.median(nees), outside)
     assert outside <= 0.02, (nees.mean(), outside)
 
 
