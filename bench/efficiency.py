@@ -16,7 +16,9 @@ on rough relief (its 'rough' region), for Gaussian and Laplace data drawn from t
 Targets (issue 3): trace ratio <= 1.15 on ok fixes; false fixes <= 0.5 % (shipped map),
 <= 2 % (rough relief); success >= 99 % from 141 m and >= 95 % from 300 m on informative terrain.
 
-Run: ``.venv/bin/python bench/efficiency.py [--pings 500] [--far-pings 200] [--quick]``.
+Run: ``.venv/bin/python bench/efficiency.py [--pings 500] [--shipped-pings 2000]
+[--far-pings 200] [--quick]``.  The shipped map gets more pings: ~88 % of them are over flat
+or weakly sloping floor (``unobservable``), and with ~60 ok fixes a single false one is 1.7 %.
 Writes bench/results/efficiency.json.  Not part of the test run.
 """
 
@@ -58,8 +60,11 @@ def run(m, truths, noise, rng, *, local_offset=None, far=None, prior_sigma=None)
         a = rng.uniform(0.0, 2.0 * np.pi)
         dist = local_offset if far is None else far
         dz = rng.normal(0.0, 0.5) if far is None else rng.normal(0.0, 1.0)
-        for sign in (1.0, -1.0):  # keep the start on the map
-            start = truth + np.array([sign * dist * math.cos(a), sign * dist * math.sin(a), dz])
+        # keep the start on the map (a prior off the map is bad input, status "off_map"):
+        # the opposite bearing, then up to 8 bearings a quarter turn apart
+        for b in a + np.array([0.0, np.pi, 0.5 * np.pi, 1.5 * np.pi, 0.25 * np.pi,
+                               0.75 * np.pi, 1.25 * np.pi, 1.75 * np.pi]):
+            start = truth + np.array([dist * math.cos(b), dist * math.sin(b), dz])
             if m.contains(start[0], start[1]):
                 break
         cov = None if prior_sigma is None else np.diag([prior_sigma**2, prior_sigma**2,
@@ -133,7 +138,11 @@ def fmt_declined(d):
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--pings", type=int, default=500, help="pings per local case (500)")
+    ap.add_argument("--pings", type=int, default=500,
+                    help="pings per local case on rough relief (500)")
+    ap.add_argument("--shipped-pings", type=int, default=2000,
+                    help="pings per local case on the shipped map (2000: only ~12 %% of them "
+                         "give an ok fix, and 0.5 %% false needs a few hundred ok fixes)")
     ap.add_argument("--far-pings", type=int, default=200,
                     help="pings per 141 m / 300 m search case (200; the search is slower)")
     ap.add_argument("--quick", action="store_true", help="60 local / 30 far pings per case")
@@ -142,6 +151,7 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, default=REPO / "bench" / "results" / "efficiency.json")
     args = ap.parse_args(argv)
     n_local, n_far = (60, 30) if args.quick else (args.pings, args.far_pings)
+    n_shipped = 240 if args.quick else args.shipped_pings
 
     m = demo_map()
     xmin, ymin, xmax, ymax = m.bounds
@@ -165,7 +175,8 @@ def main(argv=None) -> int:
                 if args.only not in key:
                     continue
                 rng = np.random.default_rng([args.seed, case_id])
-                truths = true_positions(m, rng, n_local, bounds)
+                truths = true_positions(m, rng, n_shipped if tname == "shipped" else n_local,
+                                        bounds)
                 t0 = time.perf_counter()
                 s = summarise(run(m, truths, noise, rng, **kw))
                 s["wall_s"] = time.perf_counter() - t0
@@ -189,8 +200,8 @@ def main(argv=None) -> int:
 
     # ---- table
     print()
-    print(f"paper configuration on maps/demo_bay.tif; local: {n_local} pings/case, "
-          f"far: {n_far} pings/case; seed {args.seed}")
+    print(f"paper configuration on maps/demo_bay.tif; local: {n_shipped} (shipped) / "
+          f"{n_local} (rough) pings/case, far: {n_far} pings/case; seed {args.seed}")
     hdr = (f"{'case':34s} {'n':>4s} {'ok%':>6s} {'tr.ratio':>8s} {'x/y/z ratio':>17s} "
            f"{'NEES':>6s} {'med':>5s} {'false%ok':>8s} {'succ%':>6s} {'bias x,y,z (m)':>22s} "
            f"{'p50ms':>6s}  declined")
@@ -252,7 +263,8 @@ def main(argv=None) -> int:
         commit, dirty = "", None
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(dict(
-        config=dict(pings=n_local, far_pings=n_far, seed=args.seed, quick=args.quick,
+        config=dict(pings=n_local, shipped_pings=n_shipped, far_pings=n_far, seed=args.seed,
+                    quick=args.quick,
                     gate_chi2_3_999=GATE, local_start="3 m horizontal, z N(0, 0.5) m",
                     far_prior_sigma="distance / 2.83 (3 sigma covers the start)",
                     regions={k: list(v) for k, v in terrains.items()},
