@@ -1152,19 +1152,26 @@ def estimate_fix(bmap: BathymetryMap, ping: Ping, prior_position, prior_covarian
         # A short climb from every start, then the full treatment for the best three.
         quick = replace(cfg, max_iterations=cfg.search_iterations)
         climbed = []
+        rows = np.flatnonzero(base)
         for s in starts:
             p, ev, iters, conv = _refine(prob, s, base, quick)
-            climbed.append((ev.loglik, p))
-        climbed.sort(key=lambda r: -r[0])
+            climbed.append((p, ev.loglik))
+        # Ranked by the robust score (each ray's term floored at beam_loglik_floor), which is
+        # what the full treatment's score comes to once outliers are dropped: by the plain L
+        # a gross outlier or two decide the ranking (the demo bag's 24 m false fix: the truth's
+        # climbs scored -346 with its outliers, -52.5 without, and were not refined)
+        robust = prob.loglik_many(np.array([p for p, _ in climbed]), rows, cap=True)
+        climbed = sorted(((float(r), p) for (p, _), r in zip(climbed, robust)),
+                         key=lambda r: -r[0])
         # keep distinct maxima only (two starts may climb to the same one)
         kept: list[tuple[float, np.ndarray]] = []
         for ll_c, p in climbed:
             if all(np.hypot(*(p[:2] - q[:2])) > 1.0 for _, q in kept):
                 kept.append((ll_c, p))
         starts = [p for _, p in kept[:3]]
-        # The rest still testify in the ambiguity test, with the L of their short climb (a
-        # lower bound of their maximum's): ranked by likelihood alone, a maximum the prior
-        # favours can sit below the best three
+        # The rest still testify in the ambiguity test, with the robust score of their short
+        # climb (a lower bound of their maximum's): ranked by likelihood alone, a maximum the
+        # prior favours can sit below the best three
         others = kept[3:]
 
     def score(ev: _Eval, active: np.ndarray) -> float:

@@ -419,6 +419,26 @@ def test_sand_waves_from_141m_never_a_wrong_ok(demo_map):
             assert maha2(fix.position - truth, fix.covariance) < GATE_3D, fix.message
 
 
+def test_search_ranks_its_climbs_robustly_with_gross_outliers(demo_map):
+    """A ping of the demo bag (t = 128.0 s) with gross outliers, searched from the INS prior
+    (17 m off, sigma 10 m): the search must find the truth's maximum, not call a worse one ok.
+
+    Regression: at c829f37 the climbed starts were ranked by their plain L, which three gross
+    outliers dominate: the climbs next to the truth scored -346, a wrong maximum 24 m away
+    -325, so only the wrong ones were refined and the fix was ok 24 m off (L -55.8 once its
+    outliers were dropped, against -52.5 at the truth's, unobservable, maximum).
+    """
+    d = np.load(Path(__file__).parent / "data" / "demo_ping_with_outliers.npz")
+    ping = Ping(offsets=d["offsets"], directions=d["directions"], ranges=d["ranges"],
+                sigmas=d["sigmas"], kinds=d["kinds"])
+    truth = d["truth"]
+    fix = estimate_fix(demo_map, ping, d["prior"], d["prior_covariance"])
+    at_truth = estimate_fix(demo_map, ping, truth)
+    assert fix.loglik >= at_truth.loglik - 0.5, (fix.status, fix.position - truth)
+    if fix.ok:
+        assert maha2(fix.position - truth, fix.covariance) < GATE_3D, fix.message
+
+
 # ----------------------------------------------------------------------------- consistency
 @pytest.mark.parametrize("map_sigma", [0.0, None], ids=["exact_model", "default_map_sigma"])
 @pytest.mark.parametrize("noise", ["gaussian", "laplace"])
