@@ -434,7 +434,9 @@ def test_search_ranks_its_climbs_robustly_with_gross_outliers(demo_map):
     truth = d["truth"]
     fix = estimate_fix(demo_map, ping, d["prior"], d["prior_covariance"])
     at_truth = estimate_fix(demo_map, ping, truth)
-    assert fix.loglik >= at_truth.loglik - 0.5, (fix.status, fix.position - truth)
+    # the truth's basin (its maximum is unobservable: sigma_h 2.8 m), not the one 24 m away
+    assert np.hypot(*(fix.position - at_truth.position)[:2]) < 5.0, (fix.status,
+                                                                     fix.position - truth)
     if fix.ok:
         assert maha2(fix.position - truth, fix.covariance) < GATE_3D, fix.message
 
