@@ -256,7 +256,8 @@ class FixConfig:
         steps over them: from 300 m off (bench/efficiency.py, 200 pings, Gaussian) a 7.3 m
         step had 10 bad fits (wrong maxima) and 88.5 % success, a 3.5 m step 2 and 94 %
     search_beams : at most this many sonar beams (evenly chosen) score the lattice
-    refine_top : number of best, well-separated lattice candidates refined
+    refine_top : number of best, well-separated lattice candidates refined (times the
+        lattice's size over ``search_max_candidates`` when ``search_max_step`` makes it larger)
     search_iterations : iterations of the short climb from each lattice start (the best
         maxima then get ``max_iterations``)
     polish_radius : after refinement the best maxima are probed on a horizontal lattice of
@@ -731,7 +732,8 @@ def _search(prob: _Problem, p0: np.ndarray, cov0: np.ndarray, base: np.ndarray):
     beams plus the other rays, tempered by ``blur = s / 2``, capped per ray and profiled over
     z.  When s is coarser than ``1.25 search_min_step``, stage 2 re-scores a 5 x 5 lattice of
     step s / 2.5 around each of the best ``refine_top`` distinct stage-1 points with every ray.
-    Returns (the best ``refine_top`` distinct points, candidates scored).
+    Returns (the best ``refine_top`` distinct points -- more, in proportion, when the lattice
+    exceeds ``search_max_candidates`` -- and the number of candidates scored).
     """
     cfg = prob.cfg
     ping = prob.ping
@@ -745,10 +747,16 @@ def _search(prob: _Problem, p0: np.ndarray, cov0: np.ndarray, base: np.ndarray):
     scores, dz = prob.loglik_many(cands, rows, cap=True, blur=0.5 * step, profile_z=prof)
     if prof:
         cands[:, 2] += dz
+    # A lattice held at search_max_step beyond search_max_candidates covers a wider region
+    # with as many look-alike maxima per area: its starts grow in proportion (from 300 m off,
+    # 26,500 candidates and 12 starts missed the truth's maximum in 3 of 200 pings, each then
+    # a gross false fix; bench/efficiency.py --seed 11)
+    top = max(cfg.refine_top,
+              round(cfg.refine_top * cands.shape[0] / cfg.search_max_candidates))
     if step <= 1.25 * cfg.search_min_step:
-        pick = _pick_distinct(cands, scores, cfg.refine_top, max(step, 5.0))
+        pick = _pick_distinct(cands, scores, top, max(step, 5.0))
         return [cands[i] for i in pick], cands.shape[0]
-    pick = _pick_distinct(cands, scores, 2 * cfg.refine_top, 1.5 * step)
+    pick = _pick_distinct(cands, scores, 2 * top, 1.5 * step)
     fine = step / 2.5
     g = np.arange(-2, 3) * fine
     gx, gy = np.meshgrid(g, g)
@@ -759,7 +767,7 @@ def _search(prob: _Problem, p0: np.ndarray, cov0: np.ndarray, base: np.ndarray):
                                     profile_z=prof)
     if prof:
         cands2[:, 2] += dz2
-    pick2 = _pick_distinct(cands2, scores2, cfg.refine_top, max(step, 5.0))
+    pick2 = _pick_distinct(cands2, scores2, top, max(step, 5.0))
     return [cands2[i] for i in pick2], cands.shape[0] + cands2.shape[0]
 
 
