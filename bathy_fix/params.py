@@ -202,7 +202,8 @@ PARAMS: tuple[ParamSpec, ...] = (
     _S("search_beams", _FC.search_beams, "int",
        "At most this many sonar beams (evenly chosen) score the search lattice.", _ge(1)),
     _S("refine_top", _FC.refine_top, "int",
-       "Number of best, well-separated lattice candidates refined.", _ge(1)),
+       "Number of best, well-separated lattice candidates refined (more, in proportion, when "
+       "search_max_step makes the lattice larger than search_max_candidates).", _ge(1)),
     _S("polish_radius", _FC.polish_radius, "float",
        "After refinement the best maxima are probed on a lattice of this radius (m, step "
        "1.5 m) to escape occlusion-made local maxima, and climbed from outside the fix's "

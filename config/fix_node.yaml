@@ -128,7 +128,8 @@ fix_node:
     search_max_step: 3.5
     # At most this many sonar beams (evenly chosen) score the search lattice.
     search_beams: 16
-    # Number of best, well-separated lattice candidates refined.
+    # Number of best, well-separated lattice candidates refined (more, in proportion, when
+    # search_max_step makes the lattice larger than search_max_candidates).
     refine_top: 12
     # After refinement the best maxima are probed on a lattice of this radius (m, step 1.5 m) to
     # escape occlusion-made local maxima, and climbed from outside the fix's 99.9 % gate to find
