@@ -92,6 +92,10 @@ _RIVAL_MARGIN = 5.0  # a micro-lattice point this far below a rival's maximum ma
 # L: polish gains above 20 were not seen (bench/efficiency.py), and the priors of two points in
 # a 3-sigma region differ by at most 4.5
 _RIVAL_POLISH_MARGIN = 25.0
+# search_max_step holds the lattice fine up to this many times search_max_candidates (a prior
+# 3-sigma radius of ~500 m); beyond, the step coarsens again, so that one ping's search stays
+# near a second instead of growing with the region's area without bound
+_LATTICE_GROWTH_CAP = 16
 _MIN_REJECT_DAMPING = 1.0  # lambda after a rejected step: (H + diag H) halves a GN step
 _METHODS = ("lm", "cg")
 
@@ -251,7 +255,8 @@ class FixConfig:
     search_max_candidates : the lattice is coarsened to stay below this many candidates,
         down to ``search_max_step``
     search_max_step : coarsest automatic lattice spacing (m): a wider prior region gets more
-        candidates instead (the cost of a search then grows with the region's area).  On
+        candidates instead (the cost of a search then grows with the region's area, up to 16
+        times ``search_max_candidates``, a 3-sigma radius of ~500 m; beyond, the step grows).  On
         rough relief the likelihood's peaks are a few metres wide and a coarser lattice
         steps over them: from 300 m off (bench/efficiency.py, 200 pings, Gaussian) a 7.3 m
         step had 10 bad fits (wrong maxima) and 88.5 % success, a 3.5 m step 2 and 94 %
@@ -684,8 +689,8 @@ def _lattice(prior_xy: np.ndarray, cov_xy: np.ndarray, cfg: FixConfig):
     """(C, 2) lattice points inside the prior's search_sigmas ellipse (always incl. centre).
 
     The step is ``search_step``, or the finest step (not below ``search_min_step``) that keeps
-    the lattice within ``search_max_candidates``, capped at ``search_max_step``.  Returns
-    (points, step).
+    the lattice within ``search_max_candidates``, capped at ``search_max_step`` (but never
+    more than ``_LATTICE_GROWTH_CAP`` times the candidates).  Returns (points, step).
     """
     k = cfg.search_sigmas
     half = k * np.sqrt(np.diag(cov_xy))
@@ -695,6 +700,7 @@ def _lattice(prior_xy: np.ndarray, cov_xy: np.ndarray, cfg: FixConfig):
     else:
         step = min(cfg.search_max_step,
                    max(cfg.search_min_step, math.sqrt(area / cfg.search_max_candidates)))
+        step = max(step, math.sqrt(area / (_LATTICE_GROWTH_CAP * cfg.search_max_candidates)))
     nx = int(np.ceil(half[0] / step))
     ny = int(np.ceil(half[1] / step))
     gx = np.arange(-nx, nx + 1) * step

@@ -419,6 +419,24 @@ def test_sand_waves_from_141m_never_a_wrong_ok(demo_map):
             assert maha2(fix.position - truth, fix.covariance) < GATE_3D, fix.message
 
 
+def test_search_lattice_step_and_size_limits():
+    """search_max_step holds the step at 3.5 m as the prior widens, up to 16 x
+    search_max_candidates; a still wider prior coarsens the step again (bounded cost)."""
+    from bathy_fix.core.estimator import _lattice
+    cfg = FixConfig()
+    centre = np.array([0.0, 0.0])
+    sizes = {}
+    for sigma in (10.0, 50.0, 106.0, 1000.0):
+        pts, step = _lattice(centre, np.eye(2) * sigma**2, cfg)
+        sizes[sigma] = (len(pts), step)
+    assert sizes[10.0][1] == cfg.search_min_step                 # fine enough already
+    assert 3.3 < sizes[50.0][1] < cfg.search_max_step            # 141 m off: the cap decides
+    assert sizes[106.0][1] == cfg.search_max_step                # 300 m off: step held ...
+    assert sizes[106.0][0] > 4 * cfg.search_max_candidates       # ... with ~26,000 candidates
+    assert sizes[1000.0][1] > cfg.search_max_step                # 3 km: coarser again,
+    assert sizes[1000.0][0] <= 16.5 * cfg.search_max_candidates  # and bounded
+
+
 def test_search_ranks_its_climbs_robustly_with_gross_outliers(demo_map):
     """A ping of the demo bag (t = 128.0 s) with gross outliers, searched from the INS prior
     (17 m off, sigma 10 m): the search must find the truth's maximum, not call a worse one ok.
