@@ -197,7 +197,8 @@ PARAMS: tuple[ParamSpec, ...] = (
        "of a ping), down to search_max_step.", _ge(1)),
     _S("search_max_step", _FC.search_max_step, "float",
        "Coarsest search lattice spacing (m): a wider prior region gets more candidates "
-       "instead, so a search's cost grows with its area (a 300 m-off prior: ~26,000).",
+       "instead, so a search's cost grows with its area (a 300 m-off prior: ~26,000), up to 16 x "
+       "search_max_candidates; wider regions coarsen again.",
        _ge(_FC.search_min_step)),
     _S("search_beams", _FC.search_beams, "int",
        "At most this many sonar beams (evenly chosen) score the search lattice.", _ge(1)),

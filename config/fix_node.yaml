@@ -124,7 +124,8 @@ fix_node:
     # ping), down to search_max_step.
     search_max_candidates: 6000
     # Coarsest search lattice spacing (m): a wider prior region gets more candidates instead, so
-    # a search's cost grows with its area (a 300 m-off prior: ~26,000).
+    # a search's cost grows with its area (a 300 m-off prior: ~26,000), up to 16 x
+    # search_max_candidates; wider regions coarsen again.
     search_max_step: 3.5
     # At most this many sonar beams (evenly chosen) score the search lattice.
     search_beams: 16
