@@ -362,8 +362,9 @@ class FixConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v <= 0:
                 raise ValueError(f"FixConfig.{name} must be a positive integer, got {v!r}")
-        positive = ("search_min_step", "search_max_step", "polish_step", "search_sigmas", "max_horizontal_sigma",
-                    "ambiguity_distance", "max_range", "max_whitened_gradient")
+        positive = ("search_min_step", "search_max_step", "polish_step", "search_sigmas",
+                    "max_horizontal_sigma", "ambiguity_distance", "max_range",
+                    "max_whitened_gradient")
         for name in positive:
             if not getattr(self, name) > 0:
                 raise ValueError(f"FixConfig.{name} must be > 0, got {getattr(self, name)!r}")
