@@ -419,6 +419,25 @@ def test_sand_waves_from_141m_never_a_wrong_ok(demo_map):
             assert maha2(fix.position - truth, fix.covariance) < GATE_3D, fix.message
 
 
+def test_wide_search_finds_the_truths_maximum(demo_map):
+    """A rough-relief ping searched from 300 m off (prior sigma 106 m, ~28,500 candidates):
+    the fix may be declined, but must not be ok far from the truth.
+
+    Regression (bench/efficiency.py --seed 11, search300m ping 98): with 12 starts for a lattice
+    4.4 x search_max_candidates the truth's maximum (posterior 3.3 nats above the answer's)
+    was never climbed, and the fix was ok 235 m off.  With the starts scaled it is found:
+    the fix lands on it (ambiguous: a rival within the odds threshold).
+    """
+    d = np.load(Path(__file__).parent / "data" / "rough_ping_300m_search.npz")
+    ping = Ping(offsets=d["offsets"], directions=d["directions"], ranges=d["ranges"],
+                sigmas=d["sigmas"], kinds=d["kinds"])
+    truth = d["truth"]
+    fix = estimate_fix(demo_map, ping, d["prior"], d["prior_covariance"])
+    assert np.hypot(*(fix.position - truth)[:2]) < 5.0, (fix.status, fix.position - truth)
+    if fix.ok:
+        assert maha2(fix.position - truth, fix.covariance) < GATE_3D, fix.message
+
+
 def test_search_lattice_step_and_size_limits():
     """search_max_step holds the step at 3.5 m as the prior widens, up to 16 x
     search_max_candidates; a still wider prior coarsens the step again (bounded cost)."""
