@@ -916,7 +916,10 @@ def _polish(prob: _Problem, p: np.ndarray, ev: _Eval, active: np.ndarray, cfg: F
         f_near = prob.loglik_many(near, rows, cap=False)
         lls = prob.loglik_many(probes, rows, cap=False, cutoff=ev.loglik + min_gain)
         ring = _polish_ring(cfg, _ring_radius(cfg, prior_sigma, w))
-        lattice_pts = _score_ring(prob, p, ev, J, ring, rows, cfg, min_gain)
+        # the gate is the reported covariance's (for Laplace the bound times its scale): a
+        # maximum inside it is covered by the fix's own uncertainty, not a rival
+        J_gate = J / cfg.laplace_covariance_scale if prob.laplace else J
+        lattice_pts = _score_ring(prob, p, ev, J_gate, ring, rows, cfg, min_gain)
         cand_sets = ((near, f_near), (probes, lls),
                      (lattice_pts.inside, lattice_pts.inside_ll),
                      (lattice_pts.outside, lattice_pts.outside_ll))
@@ -927,7 +930,7 @@ def _polish(prob: _Problem, p: np.ndarray, ev: _Eval, active: np.ndarray, cfg: F
                 best, best_ll = pts[k], vals[k]
         if last or not best_ll > ev.loglik + min_gain:
             # no probe beats p: climb from the likeliest lattice points outside its gate
-            rival, iters = _climb_rivals(prob, p, ev, active, J, lattice_pts, cfg)
+            rival, iters = _climb_rivals(prob, p, ev, active, J_gate, lattice_pts, cfg)
             extra += iters
             if last or rival is None or not rival[1].loglik > ev.loglik + min_gain:
                 H = _hessian_from(ev.loglik, f_near, _HESSIAN_H)
