@@ -287,7 +287,7 @@ class FixConfig:
         it made the bound overconfident where beams graze ridges.  On the shipped map (2000
         local fixes, Gaussian) 0.05 put 2.9 % of ok fixes outside their 99.9 % gate, 0.15
         0.4 %, with as many ok fixes (bench/efficiency.py); the bound is then conservative
-        (trace ratio 0.6-0.7 on rough relief instead of 0.9-1.0)
+        (trace ratio 0.5-0.6 on rough relief, Gaussian, instead of 0.7-0.9)
     fit_alpha : significance of the goodness-of-fit test (chi-square / gamma)
     max_horizontal_sigma : CRLB horizontal 1-sigma above this (m) is "unobservable".  Weak
         relief makes the bound unreliable: on the shipped map (1500 local fixes started 3 m
@@ -302,7 +302,8 @@ class FixConfig:
         common mark of an occlusion-edge maximum that no nearby point beats
     laplace_covariance_scale : the Laplace CRLB (weight 2 / sigma^2) is asymptotic; one
         ping of ~49 rays is not (the median of 49 Laplace draws already has 1.24 x its
-        bound's variance), so Laplace fixes report the bound times this
+        bound's variance), so Laplace fixes report the bound times this; the polish's rival
+        gate is that reported covariance's (a maximum inside it is no rival)
     ambiguity_loglik : a distinct maximum whose log posterior (log-likelihood plus the
         prior's log density, when a prior covariance is given) is within this of the fix's
         makes the fix "ambiguous" (5: odds below ~150 : 1).  Distinct: another of the
