@@ -29,7 +29,11 @@ _D_MIN = 1e-9  # below this |D| a hit is grazing (as bathymetry.GRAZING_D_MIN)
 
 @numba.njit(cache=True, inline="always")
 def _hit_geometry(buf, vx, vy, vz, min_cos):
-    """From (t, p_x, p_y) -> (usable, t, dt/dx0, dt/dy0, dt/dz0)."""
+    """From (t, p_x, p_y) -> (usable, t, dt/dx0, dt/dy0, dt/dz0).
+
+    A grazing hit (cosine of incidence below ``min_cos``) is not usable but keeps its
+    derivative; it is zero only without a hit or at a tangent (D <= _D_MIN).
+    """
     t = buf[0]
     if not (t == t):
         return False, t, 0.0, 0.0, 0.0
@@ -39,18 +43,7 @@ def _hit_geometry(buf, vx, vy, vz, min_cos):
     if D <= _D_MIN:
         return False, t, 0.0, 0.0, 0.0
     cos_inc = D / math.sqrt(1.0 + px * px + py * py)
-    if cos_inc < min_cos:
-        return False, t, 0.0, 0.0, 0.0
-    return True, t, -px / D, -py / D, 1.0 / D
-
-
-@numba.njit(cache=True, inline="always")
-def _grazing_jacobian(buf, vx, vy, vz):
-    """dt/d(x0, y0, z0) of a grazing hit (zeros at a tangent, D <= _D_MIN)."""
-    D = buf[1] * vx + buf[2] * vy - vz
-    if D <= _D_MIN:
-        return 0.0, 0.0, 0.0
-    return -buf[1] / D, -buf[2] / D, 1.0 / D
+    return cos_inc >= min_cos, t, -px / D, -py / D, 1.0 / D
 
 
 @numba.njit(cache=True, nogil=True)
@@ -95,21 +88,15 @@ def eval_ping(p, offsets, dirs, ranges, scale, active, laplace, floor, min_cos, 
         else:
             ll -= 0.5 * (e / s) ** 2
             w = 1.0 / (s * s)
+        out_sums[13] += w * e * j0  # the whole L's gradient, grazing rays included
+        out_sums[14] += w * e * j1
+        out_sums[15] += w * e * j2
         if not ok:
-            # grazing: its range counts, its unstable derivative steers nothing but the
-            # whole-L gradient
-            g0, g1, g2 = _grazing_jacobian(buf, vx, vy, vz)
-            out_sums[13] += w * e * g0
-            out_sums[14] += w * e * g1
-            out_sums[15] += w * e * g2
-            continue
+            continue  # grazing: its range counts, its unstable derivative steers nothing else
         out_hit[i] = True
         out_jac[i, 0] = j0
         out_jac[i, 1] = j1
         out_jac[i, 2] = j2
-        out_sums[13] += w * e * j0
-        out_sums[14] += w * e * j1
-        out_sums[15] += w * e * j2
         out_sums[1] += w * e * j0
         out_sums[2] += w * e * j1
         out_sums[3] += w * e * j2
