@@ -1005,8 +1005,8 @@ def _climb_rivals(prob: _Problem, p: np.ndarray, ev: _Eval, active: np.ndarray,
     The search's starts are ``search_min_step`` or more apart, and on rough and on weak
     relief a second maximum a few sigma away, about as likely as p, is what puts a fix
     outside its gate.  Climbs (``search_iterations``) from the best two lattice points
-    outside the gate of information ``J`` whose L is above ``ring.floor``.  Returns ``((point, eval), iterations)``, the point None when
-    no climb ends outside the gate.
+    outside the gate of information ``J`` whose L is above ``ring.floor``.  Returns
+    ``((point, eval), iterations)``, the point None when no climb ends outside the gate.
     """
     best = None
     iters = 0
@@ -1170,18 +1170,13 @@ def estimate_fix(bmap: BathymetryMap, ping: Ping, prior_position, prior_covarian
     if len(starts) > 1:
         # A short climb from every start, then the full treatment for the best three.
         quick = replace(cfg, max_iterations=cfg.search_iterations)
-        climbed = []
-        rows = np.flatnonzero(base)
-        for s in starts:
-            p, ev, iters, conv = _refine(prob, s, base, quick)
-            climbed.append((p, ev.loglik))
+        peaks = np.array([_refine(prob, s, base, quick)[0] for s in starts])
         # Ranked by the robust score (each ray's term floored at beam_loglik_floor), which is
         # what the full treatment's score comes to once outliers are dropped: by the plain L
         # a gross outlier or two decide the ranking (the demo bag's 24 m false fix: the truth's
         # climbs scored -346 with its outliers, -52.5 without, and were not refined)
-        robust = prob.loglik_many(np.array([p for p, _ in climbed]), rows, cap=True)
-        climbed = sorted(((float(r), p) for (p, _), r in zip(climbed, robust)),
-                         key=lambda r: -r[0])
+        robust = prob.loglik_many(peaks, np.flatnonzero(base), cap=True)
+        climbed = sorted(zip(robust.tolist(), peaks), key=lambda r: -r[0])
         # keep distinct maxima only (two starts may climb to the same one)
         kept: list[tuple[float, np.ndarray]] = []
         for ll_c, p in climbed:
