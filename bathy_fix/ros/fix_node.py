@@ -18,10 +18,10 @@ out  /bathy_fix/fix (PoseWithCovarianceStamped, frame ``map_frame``, stamp = pin
 Threading
 ---------
 The estimator takes ~5-150 ms per ping, so it does not run in an executor callback (its
-numba kernels release the GIL, ``nogil``, but the Python between them does not).  The sonar callback only stamps the message and appends it to a
-queue of pending pings; one worker thread (``fix_node_worker``, started by the constructor,
-joined by ``destroy_node``) takes them oldest first, converts, matches and publishes
-(``publish`` is thread-safe).  INS / DVL / IMU callbacks and the diagnostics timer therefore
+numba kernels release the GIL, ``nogil``, but the Python between them does not).  The sonar
+callback only stamps the message and appends it to a queue of pending pings; one worker
+thread (``fix_node_worker``, started by the constructor, joined by ``destroy_node``) takes
+them oldest first, converts, matches and publishes (``publish`` is thread-safe).  INS / DVL / IMU callbacks and the diagnostics timer therefore
 never wait for a ping to be matched, and ``main()`` spins a ``SingleThreadedExecutor``.  They
 wait for the GIL only while the worker runs Python (stamp to sonar callback p99 4 ms during
 10 m searches, 18 ms before the kernels were ``nogil``; bench/node_latency.py).
@@ -181,8 +181,7 @@ class FixNode(Node):
         #: messages received per input ("sonar", "ins", "dvl", "imu"), bad ones included
         self.received: Counter[str] = Counter()
         #: per-stage times (s) of the last 1200 pings (1 min at 20 Hz): stamp -> callback,
-        #: callback -> worker,
-        #: pipeline, stamp -> fix publication
+        #: callback -> worker, pipeline, stamp -> fix publication
         self._receive_delay: deque[float] = deque(maxlen=_STAGE_WINDOW)
         self._queue_wait: deque[float] = deque(maxlen=_STAGE_WINDOW)
         self._processing: deque[float] = deque(maxlen=_STAGE_WINDOW)
@@ -404,17 +403,21 @@ class FixNode(Node):
                     self._busy = False
                     self._pending_cv.notify_all()
 
+    def _outstanding(self) -> int:
+        """Pings queued, replaced but not yet reported, or in progress; hold _pending_cv."""
+        return len(self._pending) + len(self._replaced) + int(self._busy)
+
     def pending(self) -> int:
         """Pings received and not yet finished by the worker (queued + in progress)."""
         with self._pending_cv:
-            return len(self._pending) + len(self._replaced) + int(self._busy)
+            return self._outstanding()
 
     def wait_idle(self, timeout_sec: float) -> bool:
         """Block until the worker has finished every ping received so far (True), or
         ``timeout_sec`` passes (False).  For tests and benchmarks."""
         deadline = time.monotonic() + timeout_sec
         with self._pending_cv:
-            while self._pending or self._replaced or self._busy:
+            while self._outstanding():
                 left = deadline - time.monotonic()
                 if left <= 0:
                     return False

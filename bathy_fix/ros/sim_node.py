@@ -247,9 +247,8 @@ class SimNode(Node):
         self._sim_mod = sim
         # The whole mission (ray casts included) is simulated here, at start-up: playback
         # only converts each event to its message (~0.06 ms) ahead of its due time.
-        n_events = len(simulation)
         self.get_logger().info(f"live simulation: {simulation!r}, "
-                               f"{n_events} messages at {self.cfg['rate']}x")
+                               f"{len(simulation)} messages at {self.cfg['rate']}x")
 
     def _build_simulation(self):
         from ..core import sim
