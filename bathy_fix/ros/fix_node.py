@@ -21,10 +21,11 @@ The estimator takes ~5-150 ms per ping, so it does not run in an executor callba
 numba kernels release the GIL, ``nogil``, but the Python between them does not).  The sonar
 callback only stamps the message and appends it to a queue of pending pings; one worker
 thread (``fix_node_worker``, started by the constructor, joined by ``destroy_node``) takes
-them oldest first, converts, matches and publishes (``publish`` is thread-safe).  INS / DVL / IMU callbacks and the diagnostics timer therefore
-never wait for a ping to be matched, and ``main()`` spins a ``SingleThreadedExecutor``.  They
-wait for the GIL only while the worker runs Python (stamp to sonar callback p99 4 ms during
-10 m searches, 18 ms before the kernels were ``nogil``; bench/node_latency.py).
+them oldest first, converts, matches and publishes (``publish`` is thread-safe).  INS / DVL
+/ IMU callbacks and the diagnostics timer therefore never wait for a ping to be matched, and
+``main()`` spins a ``SingleThreadedExecutor``.  They wait for the GIL only while the worker
+runs Python (stamp to sonar callback p99 4 ms during 10 m searches, 18 ms before the kernels
+were ``nogil``; bench/node_latency.py).
 ``pending()`` and ``wait_idle()`` tell tests and tools whether the worker has caught up.
 
 Pings are dropped in two places only, each counted and reported as ``stale_ping`` (status
