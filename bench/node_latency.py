@@ -13,9 +13,10 @@ Cases (``--case``, repeatable; default ``ins``):
   ``--ins-sigma`` and grows with the drift: every ping is a search over the prior's 3-sigma
   region (a search runs when that radius exceeds 4.5 m).
 * ``loop``: closed loop.  ``ekf_node`` fuses /ins/odom and /bathy_fix/fix into
-  /odometry/filtered, and fix_node's prior comes from it (``ins_topic:=/odometry/filtered``,
-  attitude from ``imu_topic:=/ins/imu``, as ``bathy_fix.params.check_closed_loop`` requires;
-  ``ins_max_extrapolation:=0.25``, since the filtered pose lags the ping by up to 0.2 s):
+  /odometry/filtered, and fix_node's prior comes from it (``--params-file
+  config/closed_loop.yaml``: ``ins_topic`` /odometry/filtered, attitude from ``imu_topic``
+  /ins/imu, as ``bathy_fix.params.check_closed_loop`` requires, ``ins_max_extrapolation``
+  0.25 s, since the filtered pose lags the ping by up to 0.2 s):
   once the EKF has converged its sigma is well under a metre, so fixes are local refinements.
 
 Figures, per case:
@@ -61,8 +62,8 @@ sys.path.insert(0, str(REPO))
 
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 
-#: fix_node ins_max_extrapolation (s) in the loop case (see run_case)
-LOOP_INS_MAX_EXTRAPOLATION = 0.25
+#: fix_node's closed-loop overrides of the loop case, as shipped
+CLOSED_LOOP_YAML = REPO / "config" / "closed_loop.yaml"
 
 
 def _env() -> dict[str, str]:
@@ -113,13 +114,10 @@ def run_case(case: str, args, env: dict[str, str]) -> dict:
 
     fix_args = ["-p", f"map_path:={REPO / 'maps' / 'demo_bay.tif'}"]
     if case == "loop":
-        # pose and covariance from the EKF, attitude from the INS itself (params.check_closed_loop)
-        fix_args += ["-p", "ins_topic:=/odometry/filtered", "-p", "imu_topic:=/ins/imu"]
-        # ekf_node publishes on its 10 Hz grid of INS time (state at k/10 s once the INS
-        # sample at or after it arrives), so the newest filtered pose is up to 0.1 s (grid)
-        # + 0.1 s (INS period) older than a ping: with the default 0.1 s nearly every ping is
-        # 'ins_extrapolation' (measured: 598 of 600).
-        fix_args += ["-p", f"ins_max_extrapolation:={LOOP_INS_MAX_EXTRAPOLATION}"]
+        # the shipped closed-loop overrides: pose and covariance from the EKF, attitude from
+        # the INS itself, ins_max_extrapolation 0.25 s (params.check_closed_loop; with the
+        # default 0.1 s nearly every ping was 'ins_extrapolation', measured 598 of 600)
+        fix_args += ["--params-file", str(CLOSED_LOOP_YAML)]
     for kv in args.fix_param:
         fix_args += ["-p", kv]
     fix_env = dict(env)

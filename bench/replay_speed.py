@@ -63,18 +63,17 @@ def make_bag(bmap, out: Path, duration: float, rate: float, region: str, ins: si
     write_simulation(sim.simulate(bmap, cfg, seed=seed), out)
 
 
-#: fix_node parameters of the closed-loop case (bathy_fix.params.check_closed_loop)
-CLOSED_LOOP = {"ins_topic": "/odometry/filtered", "imu_topic": "/ins/imu",
-               "ins_max_extrapolation": 0.25}
+#: fix_node's closed-loop overrides, as shipped (bathy_fix.params.check_closed_loop)
+CLOSED_LOOP_YAML = ROOT / "config" / "closed_loop.yaml"
 
 
 def run_case(name: str, bag: Path, out: Path, bmap, jobs: int = 1,
-             params: dict | None = None) -> dict:
+             params_file: Path | None = None) -> dict:
     from bathy_fix import params as fp
 
     shutil.rmtree(out, ignore_errors=True)
     t0 = time.perf_counter()
-    data = replay(bag, out, ReplayOptions(params=fp.validate(params or {}), bmap=bmap,
+    data = replay(bag, out, ReplayOptions(params=fp.load_params(params_file), bmap=bmap,
                                           jobs=jobs, progress=False, write_report=False))
     wall = time.perf_counter() - t0
     s = summarize(data, bmap)
@@ -194,7 +193,7 @@ def main(argv=None) -> int:
             rows.append(run_case(f"default, jobs={args.jobs}", bag, tmp / "o3", bmap,
                                  args.jobs))
         rows.append(run_case("closed loop (prior from EKF)", bag, tmp / "o4", bmap,
-                             params=CLOSED_LOOP))
+                             params_file=CLOSED_LOOP_YAML))
         best = max(r["rtf"] for r in rows)
         per_ping_budget = 1e3 / (50 * args.ping_rate)
         print(f"\nbest {best:.2f}x real time; target 50x needs <= {per_ping_budget:.1f} ms per "
