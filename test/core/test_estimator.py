@@ -152,7 +152,7 @@ def test_noise_free_truth_is_a_fixed_point_with_a_grazing_ray(rough_map):
     """Started AT the truth of a noise-free ping, the estimate must stay there.
 
     On rough relief a beam can meet the seafloor at the truth with cos(incidence) below
-    0.05 (the default ``min_cos_incidence`` was 0.05).  The likelihood then counted that
+    0.05 (then the default ``min_cos_incidence``).  The likelihood then counted that
     measured ray as a miss (``beam_loglik_floor`` = -8) at the truth, so a nearby point where
     the ray is not grazing scored better than the truth itself and the estimator walked away
     from an exact answer
@@ -419,6 +419,15 @@ def test_sand_waves_from_141m_never_a_wrong_ok(demo_map):
             assert maha2(fix.position - truth, fix.covariance) < GATE_3D, fix.message
 
 
+def _recorded_ping(name: str):
+    """(Ping, the npz) of a regression ping in test/core/data: its rays, ``prior``,
+    ``prior_covariance`` and ``truth``."""
+    d = np.load(Path(__file__).parent / "data" / name)
+    ping = Ping(offsets=d["offsets"], directions=d["directions"], ranges=d["ranges"],
+                sigmas=d["sigmas"], kinds=d["kinds"])
+    return ping, d
+
+
 def test_wide_search_finds_the_truths_maximum(demo_map):
     """A rough-relief ping searched from 300 m off (prior sigma 106 m, ~28,500 candidates):
     the fix may be declined, but must not be ok far from the truth.
@@ -428,9 +437,7 @@ def test_wide_search_finds_the_truths_maximum(demo_map):
     was never climbed, and the fix was ok 235 m off.  With the starts scaled it is found:
     the fix lands on it (ambiguous: a rival within the odds threshold).
     """
-    d = np.load(Path(__file__).parent / "data" / "rough_ping_300m_search.npz")
-    ping = Ping(offsets=d["offsets"], directions=d["directions"], ranges=d["ranges"],
-                sigmas=d["sigmas"], kinds=d["kinds"])
+    ping, d = _recorded_ping("rough_ping_300m_search.npz")
     truth = d["truth"]
     fix = estimate_fix(demo_map, ping, d["prior"], d["prior_covariance"])
     assert np.hypot(*(fix.position - truth)[:2]) < 5.0, (fix.status, fix.position - truth)
@@ -465,9 +472,7 @@ def test_search_ranks_its_climbs_robustly_with_gross_outliers(demo_map):
     -325, so only the wrong ones were refined and the fix was ok 24 m off (L -55.8 once its
     outliers were dropped, against -52.5 at the truth's, unobservable, maximum).
     """
-    d = np.load(Path(__file__).parent / "data" / "demo_ping_with_outliers.npz")
-    ping = Ping(offsets=d["offsets"], directions=d["directions"], ranges=d["ranges"],
-                sigmas=d["sigmas"], kinds=d["kinds"])
+    ping, d = _recorded_ping("demo_ping_with_outliers.npz")
     truth = d["truth"]
     fix = estimate_fix(demo_map, ping, d["prior"], d["prior_covariance"])
     at_truth = estimate_fix(demo_map, ping, truth)

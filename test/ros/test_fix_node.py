@@ -37,8 +37,8 @@ def test_fix_stream_consistent_with_covariance(ros_context, ros_executor, demo_m
             assert len(h.fixes) == n_before + 1
             f = h.fixes[-1]
             assert f.header.frame_id == "map"
-            # the ping's stamp (msgconv.sec_to_stamp rounds t * 1e9, 256 ns steps at 1.8e9 s;
-            # isclose's default rel_tol would allow 1.8 s here)
+            # the ping's stamp, to the whole nanosecond sec_to_stamp gives (isclose's default
+            # rel_tol would allow 1.8 s here)
             assert abs(stamp_to_sec(f.header) - s.t) < 1e-6
             p = f.pose.pose.position
             e = np.array([p.x, p.y, p.z]) - s.truth
