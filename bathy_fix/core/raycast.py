@@ -404,7 +404,8 @@ def _heights(xs, ys, bx, by, mx, my, coef, cellmax, out):
             wy = Y * Y * my[iy, 0, q] + Y * my[iy, 1, q] + my[iy, 2, q]
             row = 0.0
             for p in range(3):
-                row += (X * X * mx[ix, 0, p] + X * mx[ix, 1, p] + mx[ix, 2, p]) * coef[iy + q, ix + p]
+                wx = X * X * mx[ix, 0, p] + X * mx[ix, 1, p] + mx[ix, 2, p]
+                row += wx * coef[iy + q, ix + p]
             acc += wy * row
         out[k] = acc
 
