@@ -6,6 +6,7 @@ Launch-free: private Context (ros_context fixture), SingleThreadedExecutor, boun
 from __future__ import annotations
 
 import math
+import threading
 
 import numpy as np
 import pytest
@@ -264,16 +265,33 @@ def test_pings_queue_for_the_worker_and_callbacks_never_block(ros_context, ros_e
     for s in samples:
         h.send_context(s)
     n = len(samples)
-    # The worker needs the pipeline's lock for the first ping's stamp check: holding it here
-    # keeps the worker on that ping while the others arrive.  The callbacks must not need it.
-    with node.pipeline._lock:
+    # Hold the worker inside its first ping with an event that nothing else touches.  (This
+    # test used to hold the pipeline's lock instead; the diagnostics timer, which runs on this
+    # thread's executor, needs that lock too, so a slow machine deadlocked here in CI.)
+    release, taken = threading.Event(), threading.Event()
+    feed_sonar = node._feed.sonar
+
+    def held_sonar(msg, kind):
+        if not taken.is_set():
+            taken.set()
+            release.wait(60.0)
+        return feed_sonar(msg, kind)
+
+    node._feed.sonar = held_sonar
+    try:
         for k, s in enumerate(samples):
             h.scan_pub.publish(ps.scan_msg(s.t, s.ranges))
             h._wait("sonar", k + 1)
-            if k == 0:  # the worker has taken the first ping (and is stuck on it)
-                assert spin_until(ros_executor, lambda: node._busy and not node._pending, 5.0)
+            if k == 0:  # the worker has taken the first ping (and is held on it)
+                assert spin_until(ros_executor,
+                                  lambda: taken.is_set() and node._busy and not node._pending,
+                                  5.0)
+        # the diagnostics timer keeps running while the worker is held
+        assert h.latest_diag()["pings_pending"] == str(n)
         assert node.pending() == n
         assert node._events["ping_queue_full"] == max(n - 1 - depth, 0)
+    finally:
+        release.set()
     assert node.wait_idle(60.0)
     assert spin_until(ros_executor, lambda: h._n_outcomes() >= n, 10.0)
     c = node.pipeline.counters()
