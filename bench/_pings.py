@@ -12,6 +12,7 @@ estimator come from the MEASURED ranges (:func:`range_sigmas`), as a real system
 from __future__ import annotations
 
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
@@ -91,6 +92,6 @@ def make_ping(bmap: BathymetryMap, truth, rng: np.random.Generator, noise: str =
     else:
         raise ValueError(f"noise must be 'gaussian' or 'laplace', got {noise!r}")
     sig = np.append(range_sigmas(d[:N_BEAMS], cv), dvl_sigma)
-    ping = Ping(offsets=g.offsets, directions=g.directions, ranges=d, sigmas=sig,
-                kinds=g.kinds)
-    return ping, t
+    # the template's noise model (range_cv, range_sigma_min) comes along, as from
+    # ping_from_beams: the estimator's final refinement takes the sigmas at predicted ranges
+    return replace(g, ranges=d, sigmas=sig), t

@@ -34,6 +34,15 @@ The estimator
    ``max_horizontal_sigma``); no competing maximum with comparable posterior odds, neither
    among the search's other maxima nor next to the fix outside its own 99.9 % gate.
    ``Fix.ok`` only when all hold.
+5. **Reweighting** (pings with a noise model, ``Ping.range_cv``: every ping
+   :func:`ping_from_beams` builds): the answer is refined once more with each sonar sigma
+   taken from the range *predicted* at the answer instead of the measured one, and the bound
+   and residuals use those sigmas.  With ``sigma = cv * d`` from the measurement the weights
+   follow the noise (a short range gets a small sigma, a large weight): the Gaussian
+   estimate then behaves as if every range were ``2 cv^2`` (0.5 %) short, which at the
+   paper's cv put z 0.06 m (0.3 sigma) low and, fused at 10 Hz, made the EKF overconfident.
+   The search and the judgement keep the measured sigmas: they must not move with the
+   position they compare.  A noise-free ping is unchanged (predicted = measured).
 
 The covariance reported is the CRLB at the estimate; when the information is singular it is
 regularised to stay finite (``UNOBSERVABLE_SIGMA``) and the fix is not ok.
@@ -96,6 +105,11 @@ _RIVAL_POLISH_MARGIN = 25.0
 # 3-sigma radius of ~500 m); beyond, the step coarsens again, so that one ping's search stays
 # near a second instead of growing with the region's area without bound
 _LATTICE_GROWTH_CAP = 16
+#: reweighting (step 5): a ray's sigma is taken at most this many sigmas from its measurement
+_REWEIGHT_CLIP = 2.0
+#: ... and its correction is not taken beyond this (m): measured rms 0.2 m sideways, 0.08 m in
+#: z on rough relief; a longer step (an unobservable axis: flat floor) is not this correction
+_REWEIGHT_MAX_STEP = 1.0
 _MIN_REJECT_DAMPING = 1.0  # lambda after a rejected step: (H + diag H) halves a GN step
 _METHODS = ("lm", "cg")
 
@@ -118,6 +132,11 @@ class Ping:
         a depth sensor referred to the map datum
     z_sigma : float, its standard deviation (m)
     stamp : float, ping time (s); informational
+    range_cv, range_sigma_min : None, or (B,) arrays: the noise model the sigmas came from,
+        ``sigma_i = max(range_cv_i * range_i, range_sigma_min_i)`` (``range_cv_i = 0``: a
+        fixed sigma, e.g. the DVL's).  When given, :func:`estimate_fix` and :func:`crlb` take
+        the sigmas at the *predicted* ranges (:meth:`sigmas_at`, module docstring step 5);
+        None keeps ``sigmas`` as they are.
     """
 
     offsets: np.ndarray
@@ -128,6 +147,8 @@ class Ping:
     z: float | None = None
     z_sigma: float = 0.1
     stamp: float = float("nan")
+    range_cv: np.ndarray | None = None
+    range_sigma_min: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         d = np.asarray(self.directions, dtype=float)
@@ -169,6 +190,34 @@ class Ping:
         object.__setattr__(self, "ranges", r)
         object.__setattr__(self, "sigmas", s)
         object.__setattr__(self, "kinds", k)
+        if (self.range_cv is None) != (self.range_sigma_min is None):
+            raise ValueError("Ping.range_cv and Ping.range_sigma_min go together (both or "
+                             "neither)")
+        if self.range_cv is not None:
+            cv = np.asarray(self.range_cv, dtype=float)
+            smin = np.asarray(self.range_sigma_min, dtype=float)
+            cv = np.full(b, float(cv)) if cv.ndim == 0 else cv
+            smin = np.full(b, float(smin)) if smin.ndim == 0 else smin
+            if cv.shape != (b,) or smin.shape != (b,):
+                raise ValueError(f"Ping.range_cv and range_sigma_min must have shape ({b},), "
+                                 f"got {cv.shape} and {smin.shape}")
+            if not (np.all(np.isfinite(cv) & (cv >= 0)) and np.all(np.isfinite(smin)
+                                                                     & (smin > 0))):
+                raise ValueError("Ping.range_cv must be finite and >= 0, range_sigma_min "
+                                 "finite and > 0")
+            object.__setattr__(self, "range_cv", cv)
+            object.__setattr__(self, "range_sigma_min", smin)
+
+    def sigmas_at(self, t: np.ndarray) -> np.ndarray:
+        """(B,) sigmas at ranges ``t`` (e.g. predicted): the noise model where ``range_cv``
+        is positive and ``t`` finite, ``sigmas`` elsewhere (and everywhere without a model)."""
+        if self.range_cv is None:
+            return self.sigmas
+        t = np.asarray(t, dtype=float)
+        model = (self.range_cv > 0) & np.isfinite(t)
+        tm = np.where(model, np.abs(t), 0.0)
+        return np.where(model, np.maximum(self.range_cv * tm, self.range_sigma_min),
+                        self.sigmas)
 
     @property
     def n_rays(self) -> int:
@@ -184,7 +233,9 @@ def range_sigmas(ranges, cv: float = 0.05, sigma_min: float = 0.1) -> np.ndarray
     """Sonar range standard deviations ``max(cv * d, sigma_min)`` from the MEASURED ranges.
 
     Taking sigma from the measurement (not the prediction) keeps the weights fixed while the
-    position moves.  Non-finite ranges get ``sigma_min`` (they are dropped anyway).
+    position moves: the search and the judgement use these.  The final refinement takes them
+    at the predicted ranges instead (:meth:`Ping.sigmas_at`; the module docstring's step 5
+    says why).  Non-finite ranges get ``sigma_min`` (they are dropped anyway).
     """
     if not (cv >= 0 and sigma_min > 0):
         raise ValueError(f"need cv >= 0 and sigma_min > 0, got cv={cv}, sigma_min={sigma_min}")
@@ -223,6 +274,8 @@ def ping_from_beams(beam_dirs_sensor, ranges, *, mount_xyz, mount_rotation, atti
         raise ValueError(f"ranges has {r.size} values for {dirs.shape[0]} beams")
     sig = range_sigmas(r, range_cv, range_sigma_min)
     kinds = np.zeros(r.size, dtype=np.int8)
+    cv = np.full(r.size, float(range_cv))
+    smin = np.full(r.size, float(range_sigma_min))
     if altitude is not None:
         o_dvl, d_dvl = down_ray(dvl_mount_xyz, attitude_q, eta)
         off = np.vstack([off, o_dvl[None]])
@@ -230,8 +283,10 @@ def ping_from_beams(beam_dirs_sensor, ranges, *, mount_xyz, mount_rotation, atti
         r = np.append(r, float(altitude))
         sig = np.append(sig, float(dvl_sigma))
         kinds = np.append(kinds, np.int8(DVL))
+        cv = np.append(cv, 0.0)  # the DVL's sigma is fixed
+        smin = np.append(smin, float(dvl_sigma))
     return Ping(offsets=off, directions=dirs, ranges=r, sigmas=sig, kinds=kinds, z=z,
-                z_sigma=z_sigma, stamp=stamp)
+                z_sigma=z_sigma, stamp=stamp, range_cv=cv, range_sigma_min=smin)
 
 
 # ----------------------------------------------------------------------------- config/result
@@ -409,13 +464,16 @@ class Fix:
     Attributes
     ----------
     position : (3,) ndarray, estimate in the map frame (m)
-    covariance : (3, 3) ndarray, CRLB at the estimate (m^2), always finite
+    covariance : (3, 3) ndarray, CRLB at the estimate (m^2), always finite; with the
+        ping's noise model its sigmas are those at the predicted ranges (module step 5)
     ok : bool, safe to fuse (status == "ok")
     status : str, one of STATUSES
-    loglik : float, log-likelihood at the estimate (model terms, constants dropped); rays
-        dropped as outliers or without a usable predicted hit count ``beam_loglik_floor``
+    loglik : float, log-likelihood of the measured-sigma fit the judgement compared (model
+        terms, constants dropped) at its maximum, i.e. before the reweighting's few-cm move;
+        rays dropped as outliers or without a usable predicted hit count ``beam_loglik_floor``
     iterations : int, refinement iterations of the chosen start
-    residuals : (B,) ndarray, (d - t) / sigma per ray, NaN where unused
+    residuals : (B,) ndarray, (d - t) / sigma per ray at the estimate, with the ping's
+        (measured) sigmas, NaN where unused
     predicted : (B,) ndarray, predicted ranges at the estimate (m), NaN where no hit
     used : (B,) bool ndarray, rays that entered the final fit
     n_used, n_dropped, n_outliers : int; dropped = no measured range
@@ -670,6 +728,54 @@ def _refine(prob: _Problem, p0: np.ndarray, active: np.ndarray, cfg: FixConfig):
     return best[0], best[1], total, best[3]
 
 
+def _reweighted(prob: _Problem, raw: Ping, widened, p: np.ndarray, ev: _Eval,
+                active: np.ndarray, cfg: FixConfig):
+    """Step 5 of the module docstring: the answer with the sonar sigmas taken at the ranges
+    predicted at p.  Returns (the problem with those sigmas, p, its eval).
+
+    One Newton step on the change of weights alone, ``dp = J_new^-1 (g_new - g_old)`` with
+    both gradients at p over the same rays (``ev``'s ranges and Jacobian: no extra cast):
+    where the measured-sigma refinement stopped is kept, only the weights' effect on the
+    maximum is added.  It is of order ``2 cv^2`` times the ranges, centimetres, a gain in L
+    below the refinement's negligible-gain stops, and a re-climb on the jagged L of rough
+    relief mostly rejects its own first step (in a trial, 125 of 150 rough pings), so it is
+    not re-climbed.  A step longer than one sigma of the new bound is not such a correction and
+    is not taken.  It moves z in the z-grid variant too: the grid is how that variant
+    searches z, the weights' effect is the same for every method.  ``widened`` adds the map's
+    sigma in quadrature.
+    """
+    ping = prob.ping
+    sig_old = ping.sigmas
+    # the model's sigma at the predicted range, but no further than _REWEIGHT_CLIP measured
+    # sigmas from the measured range: where the prediction jumped to another ridge its sigma
+    # says nothing about this ray, and the change of weight would grow with the residual cubed
+    reach = _REWEIGHT_CLIP * raw.sigmas
+    t_c = np.clip(ev.t, ping.ranges - reach, ping.ranges + reach)
+    sig_new = widened(raw.sigmas_at(np.where(np.isfinite(ev.t), t_c, np.nan)))
+    casts = prob.ray_casts
+    new = _Problem(prob.map, replace(ping, sigmas=sig_new), cfg)
+    new.ray_casts = casts
+    rows = active & ev.hit
+    r = ping.ranges[rows] - ev.t[rows]
+    if new.laplace:  # L1's gradient: sign(r) / b per ray, b = sigma / sqrt(2)
+        dw = math.sqrt(2.0) * np.sign(r) * (1.0 / sig_new[rows] - 1.0 / sig_old[rows])
+    else:
+        dw = r * (1.0 / sig_new[rows] ** 2 - 1.0 / sig_old[rows] ** 2)
+    dg = ev.jac[rows].T @ dw
+    J = _information_at(new, ev, active)
+    dp = _invert_information(J) @ dg  # regularised: finite where J is singular (flat floor)
+    if not (np.all(np.isfinite(dp)) and float(dp @ J @ dp) <= 1.0
+            and float(np.linalg.norm(dp)) <= _REWEIGHT_MAX_STEP):
+        dp = np.zeros(3)
+    q = p + dp
+    ev_q = new.evaluate(q, active)
+    # the bound at q: the model's sigmas at q's predicted ranges, unclipped, as crlb() takes
+    # them, so that Fix.covariance is crlb(...) at Fix.position
+    final = _Problem(prob.map, replace(ping, sigmas=widened(raw.sigmas_at(ev_q.t))), cfg)
+    final.ray_casts = new.ray_casts
+    return final, q, ev_q
+
+
 def _fit_outliers(prob: _Problem, p: np.ndarray, base: np.ndarray, cfg: FixConfig):
     """Refine, drop rays beyond outlier_sigma, refine again (at most 3 rounds)."""
     active = base.copy()
@@ -812,8 +918,9 @@ def fisher_information(bmap: BathymetryMap, ping: Ping, position, noise: str = "
     Uses the rays with a measured range that hit the seafloor (not grazing) at ``position``;
     ``rays`` (bool (B,)) restricts them further.  Weights: 1/sigma^2 (Gaussian) or
     2/sigma^2 (Laplace), with every ray's sigma first widened by ``map_sigma`` in quadrature
-    (as :func:`estimate_fix` does with ``FixConfig.map_sigma``).  A depth measurement adds
-    1/z_sigma^2 (x 2 for Laplace) on z.
+    (as :func:`estimate_fix` does with ``FixConfig.map_sigma``).  A ping with a noise model
+    (``Ping.range_cv``) takes its sigmas at the ranges predicted at ``position``.  A depth
+    measurement adds 1/z_sigma^2 (x 2 for Laplace) on z.
     """
     if noise not in _NOISE:
         raise ValueError(f"noise must be one of {_NOISE}, got {noise!r}")
@@ -826,7 +933,10 @@ def fisher_information(bmap: BathymetryMap, ping: Ping, position, noise: str = "
     ok = np.isfinite(h.t) & (h.cos_incidence >= min_cos_incidence)
     ok &= np.isfinite(h.jacobian).all(axis=1)
     factor = 2.0 if noise == "laplace" else 1.0
-    w = factor / (ping.sigmas[rows][ok] ** 2 + map_sigma**2)
+    t_all = np.full(ping.n_rays, np.nan)
+    t_all[rows] = h.t
+    sig = ping.sigmas_at(t_all)[rows]
+    w = factor / (sig[ok] ** 2 + map_sigma**2)
     J = (h.jacobian[ok] * w[:, None]).T @ h.jacobian[ok]
     if ping.z is not None:
         J[2, 2] += factor / ping.z_sigma**2
@@ -1126,8 +1236,12 @@ def estimate_fix(bmap: BathymetryMap, ping: Ping, prior_position, prior_covarian
     t_start = time.perf_counter()
     p0, cov0 = _validate_prior(prior_position, prior_covariance)
     cfg = config
-    if cfg.map_sigma > 0:
-        ping = replace(ping, sigmas=np.sqrt(ping.sigmas**2 + cfg.map_sigma**2))
+    raw = ping
+
+    def widened(sig: np.ndarray) -> np.ndarray:  # the map's own uncertainty, in quadrature
+        return np.sqrt(sig**2 + cfg.map_sigma**2) if cfg.map_sigma > 0 else sig
+
+    ping = replace(raw, sigmas=widened(raw.sigmas))
     prob = _Problem(bmap, ping, cfg)
     nan3 = np.full(3, np.nan)
     B = ping.n_rays
@@ -1209,6 +1323,15 @@ def estimate_fix(bmap: BathymetryMap, ping: Ping, prior_position, prior_covarian
     for r in results:
         r.append(r[5] & np.isfinite(r[2].t))  # used: active rays with a predicted range
     ll, p, ev, iters, conv, active, H, near, used = results[0]
+    # With a noise model the answer moves by the reweighting (step 5), and the bound is taken
+    # there with the sigmas at its predicted ranges.  The judgement (fit test, gradient check,
+    # usable rays) stays at the measured-sigma maximum it was made for: the move is ~0.15 m
+    # rms sideways, and on rough relief that alone can carry a ray across an occlusion edge
+    # (measured: judged after the move, 24 of 400 rough pings became bad_fit, against 1).
+    j_prob, j_ev, j_used = prob, ev, used
+    if raw.range_cv is not None:
+        prob, p, ev = _reweighted(prob, raw, widened, p, ev, active, cfg)
+        used = active & np.isfinite(ev.t)
 
     n_used = int(np.count_nonzero(used))
     n_out = int(np.count_nonzero(base & ~active))
@@ -1219,10 +1342,11 @@ def estimate_fix(bmap: BathymetryMap, ping: Ping, prior_position, prior_covarian
     common = dict(loglik=ll, iterations=iters, residuals=resid, predicted=ev.t, used=used,
                   n_used=n_used, n_outliers=n_out, candidates=candidates)
 
-    if n_used < cfg.min_beams:
-        return finish("too_few_beams", p, cov, f"only {n_used} rays hit the map usably at the "
-                      f"estimate, need {cfg.min_beams}", **common)
-    stat, pval = _fit_test(prob, ev, used)
+    n_judged = int(np.count_nonzero(j_used))
+    if min(n_used, n_judged) < cfg.min_beams:
+        return finish("too_few_beams", p, cov, f"only {min(n_used, n_judged)} rays hit the "
+                      f"map usably at the estimate, need {cfg.min_beams}", **common)
+    stat, pval = _fit_test(j_prob, j_ev, j_used)
     common.update(fit_statistic=stat, fit_pvalue=pval)
     sig_h = math.sqrt(max(np.linalg.eigvalsh(cov[:2, :2]).max(), 0.0))
     heig = np.linalg.eigvalsh(0.5 * (H + H.T))
@@ -1263,14 +1387,14 @@ def estimate_fix(bmap: BathymetryMap, ping: Ping, prior_position, prior_covarian
                       f"{cfg.max_horizontal_sigma} m: the seafloor here does not fix x, y",
                       **common)
     n_valid = int(np.count_nonzero(base))
-    n_unexplained = n_valid - n_used  # outliers plus rays the map cannot explain (no hit)
+    n_unexplained = n_valid - n_judged  # outliers plus rays the map cannot explain (no hit)
     if n_unexplained > cfg.max_outlier_fraction * n_valid:
         return finish("bad_fit", p, cov, f"{n_unexplained} of {n_valid} measured rays are "
                       f"unexplained at the estimate ({n_out} outliers, "
                       f"{n_unexplained - n_out} with no predicted hit)", **common)
     if pval < cfg.fit_alpha:
         return finish("bad_fit", p, cov, f"residuals inconsistent with the {cfg.noise} noise "
-                      f"model (statistic {stat:.1f} over {n_used} rays, p = {pval:.2g})",
+                      f"model (statistic {stat:.1f} over {n_judged} rays, p = {pval:.2g})",
                       **common)
     if not concave:
         return finish("not_converged", p, cov, "refinement did not reach a local maximum "
@@ -1279,7 +1403,7 @@ def estimate_fix(bmap: BathymetryMap, ping: Ping, prior_position, prior_covarian
     if not prob.laplace and cfg.z_grid is None:  # L1's gradient is a sign sum, and a z grid
         # holds z off its optimum: neither is zero at its answer
         w_c, v_c = np.linalg.eigh(cov)
-        g_w = (v_c * np.sqrt(np.maximum(w_c, 0.0))).T @ ev.grad
+        g_w = (v_c * np.sqrt(np.maximum(w_c, 0.0))).T @ j_ev.grad
         if float(np.linalg.norm(g_w)) > cfg.max_whitened_gradient:
             return finish("not_converged", p, cov, "the estimate sits against an occlusion "
                           f"edge, not at a maximum (whitened gradient {np.round(g_w, 2).tolist()})",

@@ -10,6 +10,7 @@ estimator's users must.  Every random draw is seeded.
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -66,7 +67,7 @@ def make_ping(m: BathymetryMap, truth, rng, noise: str = "gaussian", noise_free:
     else:
         d = t + rng.laplace(0.0, sig / math.sqrt(2.0))
     sigmas = np.append(range_sigmas(d[:N_BEAMS], CV), DVL_SIGMA)
-    return Ping(g.offsets, g.directions, d, sigmas, g.kinds), t
+    return replace(g, ranges=d, sigmas=sigmas), t  # with the template's noise model
 
 
 def positions(m: BathymetryMap, rng, n: int, bounds=CENTRE) -> np.ndarray:
@@ -558,15 +559,50 @@ def test_fisher_information_against_finite_differences(bowl_map, hills_map):
             tm = m.raycast(truth - dp + ping.offsets, ping.directions).t
             G[:, k] = (tp - tm) / (2 * h)
         assert np.all(np.isfinite(G))
-        w = 1.0 / ping.sigmas**2
+        # the sigmas of the ranges predicted at truth (the ping's noise model), not measured
+        t0 = m.raycast(truth + ping.offsets, ping.directions).t
+        sig = np.append(np.maximum(CV * t0[:N_BEAMS], 0.1), DVL_SIGMA)
+        np.testing.assert_allclose(ping.sigmas_at(t0), sig, rtol=1e-12)
+        assert not np.allclose(sig, ping.sigmas, rtol=1e-3)  # noisy: they do differ
+        w = 1.0 / sig**2
         J_fd = (G * w[:, None]).T @ G
         J = fisher_information(m, ping, truth)
         np.testing.assert_allclose(J, J_fd, rtol=1e-5, atol=1e-8 * np.abs(J).max())
         # a depth measurement adds 1/z_sigma^2 on z
-        pz = Ping(ping.offsets, ping.directions, ping.ranges, ping.sigmas, ping.kinds,
-                  z=float(truth[2]), z_sigma=0.05)
+        pz = replace(ping, z=float(truth[2]), z_sigma=0.05)
         Jz = fisher_information(m, pz, truth)
         np.testing.assert_allclose(Jz - J, np.diag([0.0, 0.0, 400.0]), atol=1e-6 * 400)
+
+
+@pytest.mark.slow
+def test_sigmas_at_predicted_ranges_remove_the_weighting_bias(bowl_map):
+    """Sigmas from the measured ranges bias the Gaussian fix: a short range gets a small
+    sigma, so the fit acts as if every range were 2 cv^2 (0.5 %) short.  The final
+    reweighting (sigmas at the predicted ranges, estimator step 5) removes it.
+
+    One geometry, 200 noisy pings, each fixed with and without the ping's noise model.
+    Measured at its introduction: whitened bias (x, y, z) (0.14, 0.47, 0.29) without the
+    model, (0.04, 0.13, 0.08) with it; standard errors 0.07.
+    """
+    rng = np.random.default_rng(21)
+    truth = positions(bowl_map, rng, 1)[0]
+    cfg = FixConfig(map_sigma=0.0, **SMOOTH)  # the data carry no map error
+    white = {True: [], False: []}
+    for _ in range(200):
+        ping, _ = make_ping(bowl_map, truth, rng, heading=0.4)
+        start = truth + np.r_[rng.normal(0.0, 0.3, 2), 0.0]
+        for model in (True, False):
+            p = ping if model else replace(ping, range_cv=None, range_sigma_min=None)
+            fix = estimate_fix(bowl_map, p, start, config=cfg)
+            assert fix.ok, fix.message
+            white[model].append((fix.position - truth) / fix.sigmas)
+    for model, w in white.items():
+        w = np.array(w)
+        bias, se = w.mean(axis=0), w.std(axis=0) / math.sqrt(len(w))
+        if model:
+            assert np.all(np.abs(bias) < 3.0 * se), (bias, se)
+        else:  # the effect the reweighting is for is there to remove
+            assert np.max(np.abs(bias) / se) > 4.0, (bias, se)
 
 
 def test_fix_covariance_is_crlb_at_the_estimate(rough_map):
@@ -577,8 +613,9 @@ def test_fix_covariance_is_crlb_at_the_estimate(rough_map):
     assert fix.ok
     C = crlb(rough_map, ping, fix.position, rays=fix.used, map_sigma=FixConfig().map_sigma)
     np.testing.assert_allclose(fix.covariance, C, rtol=1e-9)
-    # map_sigma widens every ray's sigma in quadrature
-    w = ping.sigmas**2 + 0.3**2
+    # map_sigma widens every ray's sigma (the model's, at the predicted ranges) in quadrature
+    t = rough_map.raycast(fix.position + ping.offsets, ping.directions).t
+    w = ping.sigmas_at(t)**2 + 0.3**2
     J = fisher_information(rough_map, Ping(ping.offsets, ping.directions, ping.ranges,
                                            np.sqrt(w), ping.kinds), fix.position)
     np.testing.assert_allclose(fisher_information(rough_map, ping, fix.position, map_sigma=0.3),

@@ -168,9 +168,13 @@ def test_single_ridge_ellipse_along_the_ridge(direction):
 def test_bound_against_monte_carlo_scatter(bowl):
     """Empirical horizontal error of estimate_fix over 200 noisy pings vs the predicted bound.
 
-    Smooth terrain (a bowl: no occlusion), local refinement from the truth +- 0.5 m.
+    Smooth terrain (a bowl: no occlusion), local refinement from the truth +- 0.5 m.  The
+    data carry no map error, so the bound and the fixes assume none (``map_sigma`` 0): with
+    the default 0.2 m the DVL's 0.1 m counts as 0.22 m in the bound only, and the scatter
+    sat 10-25 % below it (ratios 0.75-0.91 once the fix's measured-sigma bias was removed).
     """
-    sensor = I.default_sensor()
+    sensor = I.default_sensor(map_sigma=0.0)
+    cfg = E.FixConfig(map_sigma=0.0)
     rng = np.random.default_rng(20240607)
     B = sensor.beams.shape[0]
     cx, cy = bowl.x[0] + 150.0, bowl.y[0] + 150.0
@@ -187,7 +191,7 @@ def test_bound_against_monte_carlo_scatter(bowl):
             alt = t[B] + rng.standard_normal() * sensor.dvl_sigma
             ping = I.sensor_ping(sensor, ranges, alt, hd, eta=eta)
             start = p + np.r_[rng.normal(0.0, 0.5, 2), 0.0]
-            fix = E.estimate_fix(bowl, ping, start, None)
+            fix = E.estimate_fix(bowl, ping, start, None, config=cfg)
             assert fix.status != "off_map"
             err.append(fix.position - p)
         e = np.array(err)
