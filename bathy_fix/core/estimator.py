@@ -532,12 +532,15 @@ class _Eval(NamedTuple):
 class _Problem:
     """Ray casts and likelihood for one ping on one map (counts the rays it casts)."""
 
-    def __init__(self, bmap: BathymetryMap, ping: Ping, cfg: FixConfig) -> None:
+    def __init__(self, bmap: BathymetryMap, ping: Ping, cfg: FixConfig,
+                 sigmas: np.ndarray | None = None) -> None:
         self.map = bmap
         self.ping = ping
         self.cfg = cfg
         self.laplace = cfg.noise == "laplace"
-        self.scale = ping.sigmas / math.sqrt(2.0) if self.laplace else ping.sigmas
+        #: (B,) the sigmas the likelihood uses: the ping's, or those of the reweighting
+        self.sigmas = ping.sigmas if sigmas is None else sigmas
+        self.scale = self.sigmas / math.sqrt(2.0) if self.laplace else self.sigmas
         self.ray_casts = 0
 
     def evaluate(self, p: np.ndarray, active: np.ndarray) -> _Eval:
@@ -745,7 +748,7 @@ def _reweighted(prob: _Problem, raw: Ping, widened, p: np.ndarray, ev: _Eval,
     sigma in quadrature.
     """
     ping = prob.ping
-    sig_old = ping.sigmas
+    sig_old = prob.sigmas
     # the model's sigma at the predicted range, but no further than _REWEIGHT_CLIP measured
     # sigmas from the measured range: where the prediction jumped to another ridge its sigma
     # says nothing about this ray, and the change of weight would grow with the residual cubed
@@ -753,7 +756,7 @@ def _reweighted(prob: _Problem, raw: Ping, widened, p: np.ndarray, ev: _Eval,
     t_c = np.clip(ev.t, ping.ranges - reach, ping.ranges + reach)
     sig_new = widened(raw.sigmas_at(np.where(np.isfinite(ev.t), t_c, np.nan)))
     casts = prob.ray_casts
-    new = _Problem(prob.map, replace(ping, sigmas=sig_new), cfg)
+    new = _Problem(prob.map, ping, cfg, sigmas=sig_new)
     new.ray_casts = casts
     rows = active & ev.hit
     r = ping.ranges[rows] - ev.t[rows]
@@ -771,7 +774,7 @@ def _reweighted(prob: _Problem, raw: Ping, widened, p: np.ndarray, ev: _Eval,
     ev_q = new.evaluate(q, active)
     # the bound at q: the model's sigmas at q's predicted ranges, unclipped, as crlb() takes
     # them, so that Fix.covariance is crlb(...) at Fix.position
-    final = _Problem(prob.map, replace(ping, sigmas=widened(raw.sigmas_at(ev_q.t))), cfg)
+    final = _Problem(prob.map, ping, cfg, sigmas=widened(raw.sigmas_at(ev_q.t)))
     final.ray_casts = new.ray_casts
     return final, q, ev_q
 
@@ -782,7 +785,7 @@ def _fit_outliers(prob: _Problem, p: np.ndarray, base: np.ndarray, cfg: FixConfi
     p, ev, iters, conv = _refine(prob, p, active, cfg)
     if cfg.outlier_sigma > 0:
         for _ in range(3):
-            r = (prob.ping.ranges - ev.t) / prob.ping.sigmas
+            r = (prob.ping.ranges - ev.t) / prob.sigmas
             out = active & np.isfinite(ev.t) & (np.abs(r) > cfg.outlier_sigma)
             if not out.any():
                 break
@@ -1143,7 +1146,7 @@ def _information_at(prob: _Problem, ev: _Eval, rays: np.ndarray) -> np.ndarray:
     ok = rays & ev.hit
     factor = 2.0 if prob.laplace else 1.0
     jac = ev.jac[ok]
-    J = (jac * (factor / ping.sigmas[ok] ** 2)[:, None]).T @ jac
+    J = (jac * (factor / prob.sigmas[ok] ** 2)[:, None]).T @ jac
     if ping.z is not None:
         J[2, 2] += factor / ping.z_sigma**2
     return J
