@@ -35,14 +35,16 @@ The estimator
    among the search's other maxima nor next to the fix outside its own 99.9 % gate.
    ``Fix.ok`` only when all hold.
 5. **Reweighting** (pings with a noise model, ``Ping.range_cv``: every ping
-   :func:`ping_from_beams` builds): the answer is refined once more with each sonar sigma
-   taken from the range *predicted* at the answer instead of the measured one, and the bound
-   and residuals use those sigmas.  With ``sigma = cv * d`` from the measurement the weights
-   follow the noise (a short range gets a small sigma, a large weight): the Gaussian
-   estimate then behaves as if every range were ``2 cv^2`` (0.5 %) short, which at the
-   paper's cv put z 0.06 m (0.3 sigma) low and, fused at 10 Hz, made the EKF overconfident.
-   The search and the judgement keep the measured sigmas: they must not move with the
-   position they compare.  A noise-free ping is unchanged (predicted = measured).
+   :func:`ping_from_beams` builds): the answer moves by the effect of taking each sonar
+   sigma at the range *predicted* there instead of the measured one (one Newton step,
+   :func:`_reweighted`), and the bound is taken at the moved answer with those sigmas.  With
+   ``sigma = cv * d`` from the measurement the weights follow the noise (a short range gets
+   a small sigma, a large weight): the Gaussian estimate then behaves as if every range were
+   ``2 cv^2`` (0.5 %) short, which at the paper's cv put z 0.06 m (0.3 sigma) low and, fused
+   at 10 Hz, made the EKF overconfident.  The search and the judgement (step 4, and the
+   residuals reported) keep the measured sigmas at the measured-sigma maximum: their scores
+   must not move with the position they compare.  A noise-free ping is unchanged
+   (predicted = measured).
 
 The covariance reported is the CRLB at the estimate; when the information is singular it is
 regularised to stay finite (``UNOBSERVABLE_SIGMA``) and the fix is not ok.
@@ -1328,7 +1330,7 @@ def estimate_fix(bmap: BathymetryMap, ping: Ping, prior_position, prior_covarian
     ll, p, ev, iters, conv, active, H, near, used = results[0]
     # With a noise model the answer moves by the reweighting (step 5), and the bound is taken
     # there with the sigmas at its predicted ranges.  The judgement (fit test, gradient check,
-    # usable rays) stays at the measured-sigma maximum it was made for: the move is ~0.15 m
+    # usable rays) stays at the measured-sigma maximum it was made for: the move is ~0.2 m
     # rms sideways, and on rough relief that alone can carry a ray across an occlusion edge
     # (measured: judged after the move, 24 of 400 rough pings became bad_fit, against 1).
     j_prob, j_ev, j_used = prob, ev, used
