@@ -35,7 +35,6 @@ Keys under ``/**`` apply first, the node's own section overrides them.  ``use_si
 
 from __future__ import annotations
 
-import difflib
 import math
 import os
 from dataclasses import fields, make_dataclass
@@ -276,19 +275,13 @@ def validate(values: Mapping[str, Any] | None = None, *, ignore_unknown: bool = 
     """
     where = f" (in {source})" if source else ""
     out = _validate_values(values, _BY_NAME, NODE_NAME, ignore_unknown=ignore_unknown,
-                           where=where, suggest=_suggest)
+                           where=where)
     p = EkfNodeParams(**out)
     _cross_check(p, where)
     return p
 
 
 EkfNodeParams._validate = staticmethod(validate)  # for EkfNodeParams.replace
-
-
-def _suggest(name: str) -> str | None:
-    """The parameter whose spelling is closest to ``name`` (difflib, cutoff 0.8)."""
-    close = difflib.get_close_matches(name, PARAM_NAMES, n=1, cutoff=0.8)
-    return close[0] if close else None
 
 
 def _cross_check(p: EkfNodeParams, where: str) -> None:

@@ -441,25 +441,13 @@ def validate(values: Mapping[str, Any] | None = None, *, ignore_unknown: bool = 
     """
     where = f" (in {source})" if source else ""
     out = _validate_values(values, _BY_NAME, NODE_NAME, ignore_unknown=ignore_unknown,
-                           where=where, suggest=_suggest)
+                           where=where)
     p = FixNodeParams(**out)
     _cross_check(p, where)
     return p
 
 
 FixNodeParams._validate = staticmethod(validate)  # for FixNodeParams.replace
-
-
-def _suggest(name: str) -> str | None:
-    """The first parameter (table order) whose spelling is close to ``name``."""
-    close = [n for n in PARAM_NAMES if _similar(n, name)]
-    return close[0] if close else None
-
-
-def _similar(a: str, b: str) -> bool:
-    import difflib
-
-    return difflib.SequenceMatcher(None, a, b).ratio() > 0.8
 
 
 #: ekf_node's output topic by default (``bathy_fix.ekf_params`` ``odom_topic``): fix_node's

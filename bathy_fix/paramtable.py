@@ -13,6 +13,7 @@ whose message names the node and the key.
 
 from __future__ import annotations
 
+import difflib
 import math
 import os
 from dataclasses import dataclass, fields
@@ -28,6 +29,7 @@ __all__ = [
     "ParamSpec",
     "ParamsBase",
     "all_gt",
+    "closest",
     "convert",
     "defaults_of",
     "field_default",
@@ -235,8 +237,8 @@ def defaults_of(params: Sequence[ParamSpec]) -> dict[str, Any]:
 
 
 def validate_values(values: Mapping[str, Any] | None, by_name: Mapping[str, ParamSpec],
-                    node_name: str, *, ignore_unknown: bool = False, where: str = "",
-                    suggest: Callable[[str], str | None] | None = None) -> dict[str, Any]:
+                    node_name: str, *, ignore_unknown: bool = False,
+                    where: str = "") -> dict[str, Any]:
     """Convert and check ``values`` against a table; the converted values by name.
 
     Parameters
@@ -251,13 +253,12 @@ def validate_values(values: Mapping[str, Any] | None, by_name: Mapping[str, Para
         Drop keys that are not in the table instead of raising.
     where : str
         Appended to error messages (e.g. ``" (in p.yaml)"``).
-    suggest : callable name -> known name or None, optional
-        Spelling hint for an unknown key ("did you mean ...?").
 
     Raises
     ------
     ConfigError
-        Non-string or unknown key, or a value :func:`convert` refuses.
+        Non-string or unknown key (with the closest known name as a hint, :func:`closest`),
+        or a value :func:`convert` refuses.
     """
     known = list(by_name)
     out: dict[str, Any] = {}
@@ -271,7 +272,7 @@ def validate_values(values: Mapping[str, Any] | None, by_name: Mapping[str, Para
         if spec is None:
             if ignore_unknown:
                 continue
-            close = suggest(name) if suggest is not None else None
+            close = closest(name, known)
             hint = f"; did you mean {close!r}?" if close else ""
             raise ConfigError(f"unknown {node_name} parameter {name!r}{where}{hint} "
                               f"(known: {', '.join(known)})")
@@ -280,6 +281,12 @@ def validate_values(values: Mapping[str, Any] | None, by_name: Mapping[str, Para
         except ConfigError as exc:
             raise ConfigError(f"{exc}{where}") from None
     return out
+
+
+def closest(name: str, known: list[str]) -> str | None:
+    """The known name spelled most like ``name`` (difflib ratio above 0.8), or None."""
+    close = difflib.get_close_matches(name, known, n=1, cutoff=0.8)
+    return close[0] if close else None
 
 
 # ----------------------------------------------------------------------------- YAML
