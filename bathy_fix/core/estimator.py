@@ -1234,9 +1234,10 @@ def estimate_fix(bmap: BathymetryMap, ping: Ping, prior_position, prior_covarian
 
     Returns
     -------
-    Fix.  Its covariance is ``crlb`` of the ping with every sigma widened by
-    ``config.map_sigma`` (times ``config.laplace_covariance_scale`` for Laplace noise).  Bad data never raises: it gives a status.  Programming errors (wrong shapes,
-    non-finite or non-positive-definite prior) raise ValueError.
+    Fix.  Its covariance is ``crlb`` of the ping at ``Fix.position`` with every sigma widened
+    by ``config.map_sigma`` (times ``config.laplace_covariance_scale`` for Laplace noise).
+    Bad data never raises: it gives a status.  Programming errors (wrong shapes, non-finite
+    or non-positive-definite prior) raise ValueError.
     """
     t_start = time.perf_counter()
     p0, cov0 = _validate_prior(prior_position, prior_covariance)

@@ -21,8 +21,8 @@ from scipy import stats
 
 from bathy_fix.core import frames, terrain
 from bathy_fix.core.bathymetry import BathymetryMap
-from bathy_fix.core.estimator import (STATUSES, UNOBSERVABLE_SIGMA, FixConfig, Ping, cep, crlb,
-                                      error_ellipse, estimate_fix, fisher_information,
+from bathy_fix.core.estimator import (DVL, SONAR, STATUSES, UNOBSERVABLE_SIGMA, FixConfig, Ping,
+                                      cep, crlb, error_ellipse, estimate_fix, fisher_information,
                                       ping_from_beams, range_sigmas)
 
 REPO = Path(__file__).resolve().parents[2]
@@ -724,6 +724,33 @@ def test_bad_sigmas_raise(good_ping, value):
     s[4] = value
     with pytest.raises(ValueError, match="sigmas"):
         Ping(ping.offsets, ping.directions, ping.ranges, s, ping.kinds)
+
+
+def test_noise_model_fields_checked(good_ping):
+    """Ping.range_cv / range_sigma_min: both or neither, shape (B,) (or a scalar), finite,
+    cv >= 0 and sigma_min > 0; sigmas_at applies them only where cv > 0 and t is finite."""
+    _, ping = good_ping
+    B = ping.n_rays
+    assert ping.range_cv is not None  # ping_from_beams sets the model; the DVL's cv is 0
+    assert ping.range_cv[ping.kinds == DVL].tolist() == [0.0]
+    for bad, match in (((np.full(B, 0.05), None), "together"),
+                       ((np.full(B - 1, 0.05), np.full(B - 1, 0.1)), "shape"),
+                       ((np.full(B, -0.05), np.full(B, 0.1)), ">= 0"),
+                       ((np.full(B, np.nan), np.full(B, 0.1)), "finite"),
+                       ((np.full(B, 0.05), np.zeros(B)), "> 0")):
+        with pytest.raises(ValueError, match=match):
+            replace(ping, range_cv=bad[0], range_sigma_min=bad[1])
+    p = replace(ping, range_cv=0.05, range_sigma_min=0.1)  # scalars broadcast
+    assert p.range_cv.shape == (B,)
+    t = np.full(B, 40.0)
+    t[0] = np.nan
+    sig = ping.sigmas_at(t)
+    assert sig[0] == ping.sigmas[0]  # no predicted range: the measured sigma
+    sonar = (ping.kinds == SONAR) & np.isfinite(t)
+    np.testing.assert_allclose(sig[sonar], 0.05 * 40.0)
+    assert sig[ping.kinds == DVL] == ping.sigmas[ping.kinds == DVL]  # fixed
+    bare = replace(ping, range_cv=None, range_sigma_min=None)
+    assert bare.sigmas_at(t) is bare.sigmas
 
 
 def test_shape_mismatch_raises(good_ping):
