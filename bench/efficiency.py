@@ -245,6 +245,14 @@ def main(argv=None) -> int:
             check(f"success {key}", s["success"], TARGETS["success_141"], le=False)
         if "search300" in key:
             check(f"success {key}", s["success"], TARGETS["success_300"], le=False)
+    # No target, but a systematic error the bound cannot show and an EKF fusing many fixes
+    # amplifies (the measured-range sigmas once put every Gaussian case 6-11 standard errors low)
+    print("\nbias of the ok fixes in standard errors of the mean, x / y / z (beyond 3 marked *):")
+    for key, s in rows:
+        if "bias" in s:
+            cells = [f"{b / se:+5.1f}{'*' if abs(b) > 3.0 * se else ' '}"
+                     for b, se in zip(s["bias"], s["bias_se"])]
+            print(f"  {key:34s} " + " ".join(cells))
     print("\nok fixes by their CRLB horizontal 1-sigma (m): n / mean NEES / false %")
     for key, s in rows:
         cells = [f"{b}: {v['n']}/{v['nees_mean']:.1f}/{100 * v['false_share']:.1f}"
