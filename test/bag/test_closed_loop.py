@@ -195,3 +195,34 @@ def test_shipped_closed_loop_config():
     base = fp.validate({}).to_dict()
     diff = {k for k, v in p.to_dict().items() if base[k] != v}
     assert diff == {"ins_topic", "imu_topic", "ins_max_extrapolation"}, diff
+
+
+@pytest.mark.slow
+def test_ekf_consistent_when_fusing_every_ping_at_10_hz(demo_map, tmp_path):
+    """30 s over the rough shelf at 10 Hz, closed loop: the EKF fuses ~290 fixes.  Its 3-D
+    NEES after the first 10 s stays near its chi-square(3) mean of 3.
+
+    Any systematic error in the fixes shows here: the EKF's sigma shrinks to centimetres
+    while a bias does not average out.  With the sonar sigmas from the measured ranges alone
+    (the fixes ~0.06 m low) this mission gave 6.9, and seeds 2 and 3 gave 12.7 and 13.1; with
+    the estimator's reweighting it gives 1.3 (seeds 2, 3: 2.2, 1.8).
+    """
+    from bathy_fix.bag.summary import interp_truth
+    from bathy_fix.bag.writer import write_simulation
+    from bathy_fix.core import sim
+
+    cfg = sim.SimConfig(path=sim.straight_run((300480.0, 4597600.0), (300900.0, 4597600.0)),
+                        duration=30.0, sonar=sim.SonarModel(ping_rate=10.0), ins=sim.InsModel())
+    write_simulation(sim.simulate(demo_map, cfg, seed=1), tmp_path / "bag")
+    data = replay(tmp_path / "bag", tmp_path / "out",
+                  ReplayOptions(params=fp.validate(CLOSED), bmap=demo_map, jobs=1,
+                                progress=False, write_report=False))
+    assert sum(o.ok for o in data.outcomes) >= 250
+    t = data.ekf[:, 0]
+    truth = interp_truth(data.truth, t)
+    keep = np.all(np.isfinite(truth), axis=1) & (t - t[0] >= 10.0)
+    assert keep.sum() >= 150
+    err = data.ekf[keep, 1:4] - truth[keep]
+    cov = data.ekf[keep, 4:].reshape(-1, 3, 3)
+    nees = np.einsum("ni,ni->n", err, np.linalg.solve(cov, err[..., None])[..., 0])
+    assert nees.mean() < 4.0, (nees.mean(), np.sqrt(np.mean(err**2, axis=0)))
