@@ -545,6 +545,12 @@ class _Problem:
         self.scale = self.sigmas / math.sqrt(2.0) if self.laplace else self.sigmas
         self.ray_casts = 0
 
+    def with_sigmas(self, sigmas: np.ndarray) -> _Problem:
+        """The same ping, map and settings with other sigmas; the ray count carries on."""
+        other = _Problem(self.map, self.ping, self.cfg, sigmas=sigmas)
+        other.ray_casts = self.ray_casts
+        return other
+
     def evaluate(self, p: np.ndarray, active: np.ndarray) -> _Eval:
         """Likelihood, gradient and curvature at p over the active rays (bool (B,))."""
         B = self.ping.n_rays
@@ -733,8 +739,7 @@ def _refine(prob: _Problem, p0: np.ndarray, active: np.ndarray, cfg: FixConfig):
     return best[0], best[1], total, best[3]
 
 
-def _reweighted(prob: _Problem, raw: Ping, widened, p: np.ndarray, ev: _Eval,
-                active: np.ndarray, cfg: FixConfig):
+def _reweighted(prob: _Problem, widened, p: np.ndarray, ev: _Eval, active: np.ndarray):
     """Step 5 of the module docstring: the answer with the sonar sigmas taken at the ranges
     predicted at p.  Returns (the problem with those sigmas, p, its eval).
 
@@ -754,12 +759,10 @@ def _reweighted(prob: _Problem, raw: Ping, widened, p: np.ndarray, ev: _Eval,
     # the model's sigma at the predicted range, but no further than _REWEIGHT_CLIP measured
     # sigmas from the measured range: where the prediction jumped to another ridge its sigma
     # says nothing about this ray, and the change of weight would grow with the residual cubed
-    reach = _REWEIGHT_CLIP * raw.sigmas
+    reach = _REWEIGHT_CLIP * ping.sigmas
     t_c = np.clip(ev.t, ping.ranges - reach, ping.ranges + reach)
-    sig_new = widened(raw.sigmas_at(np.where(np.isfinite(ev.t), t_c, np.nan)))
-    casts = prob.ray_casts
-    new = _Problem(prob.map, ping, cfg, sigmas=sig_new)
-    new.ray_casts = casts
+    sig_new = widened(ping.sigmas_at(np.where(np.isfinite(ev.t), t_c, np.nan)))
+    new = prob.with_sigmas(sig_new)
     rows = active & ev.hit
     r = ping.ranges[rows] - ev.t[rows]
     if new.laplace:  # L1's gradient: sign(r) / b per ray, b = sigma / sqrt(2)
@@ -776,9 +779,7 @@ def _reweighted(prob: _Problem, raw: Ping, widened, p: np.ndarray, ev: _Eval,
     ev_q = new.evaluate(q, active)
     # the bound at q: the model's sigmas at q's predicted ranges, unclipped, as crlb() takes
     # them, so that Fix.covariance is crlb(...) at Fix.position
-    final = _Problem(prob.map, ping, cfg, sigmas=widened(raw.sigmas_at(ev_q.t)))
-    final.ray_casts = new.ray_casts
-    return final, q, ev_q
+    return new.with_sigmas(widened(ping.sigmas_at(ev_q.t))), q, ev_q
 
 
 def _fit_outliers(prob: _Problem, p: np.ndarray, base: np.ndarray, cfg: FixConfig):
@@ -1242,13 +1243,11 @@ def estimate_fix(bmap: BathymetryMap, ping: Ping, prior_position, prior_covarian
     t_start = time.perf_counter()
     p0, cov0 = _validate_prior(prior_position, prior_covariance)
     cfg = config
-    raw = ping
 
     def widened(sig: np.ndarray) -> np.ndarray:  # the map's own uncertainty, in quadrature
         return np.sqrt(sig**2 + cfg.map_sigma**2) if cfg.map_sigma > 0 else sig
 
-    ping = replace(raw, sigmas=widened(raw.sigmas))
-    prob = _Problem(bmap, ping, cfg)
+    prob = _Problem(bmap, ping, cfg, sigmas=widened(ping.sigmas))
     nan3 = np.full(3, np.nan)
     B = ping.n_rays
     base = ping.valid.copy()
@@ -1335,14 +1334,14 @@ def estimate_fix(bmap: BathymetryMap, ping: Ping, prior_position, prior_covarian
     # rms sideways, and on rough relief that alone can carry a ray across an occlusion edge
     # (measured: judged after the move, 24 of 400 rough pings became bad_fit, against 1).
     j_prob, j_ev, j_used = prob, ev, used
-    if raw.range_cv is not None:
-        prob, p, ev = _reweighted(prob, raw, widened, p, ev, active, cfg)
+    if ping.range_cv is not None:
+        prob, p, ev = _reweighted(prob, widened, p, ev, active)
         used = active & np.isfinite(ev.t)
 
     n_used = int(np.count_nonzero(used))
     n_out = int(np.count_nonzero(base & ~active))
     resid = np.full(B, np.nan)
-    resid[used] = (ping.ranges[used] - ev.t[used]) / ping.sigmas[used]
+    resid[used] = (ping.ranges[used] - ev.t[used]) / j_prob.sigmas[used]
     bound = _invert_information(_information_at(prob, ev, used))
     cov = bound * cfg.laplace_covariance_scale if prob.laplace else bound
     common = dict(loglik=ll, iterations=iters, residuals=resid, predicted=ev.t, used=used,
