@@ -56,18 +56,31 @@ def _poly3(c0, c1, c2, c3, s):
 
 @numba.njit(cache=True)
 def _root_cubic_monotone(d0, d1, d2, d3, lo, hi, flo):
-    """Root of the cubic d in [lo, hi] where it is monotone and changes sign (flo = d(lo))."""
+    """Root of the cubic d in [lo, hi] where it is monotone and changes sign (flo = d(lo)).
+
+    Safeguarded Newton as in :func:`_root_quartic_monotone` (bisection whenever a step
+    leaves the bracket): a handful of steps where plain bisection to ``_NEWTON_TOL`` took ~40.
+    """
+    rising = flo < 0.0
+    s = 0.5 * (lo + hi)
     for _ in range(_MAX_NEWTON):
-        mid = 0.5 * (lo + hi)
-        fm = _poly3(d0, d1, d2, d3, mid)
-        if (fm < 0.0) == (flo < 0.0):
-            lo = mid
-            flo = fm
+        f = _poly3(d0, d1, d2, d3, s)
+        if (f < 0.0) == rising:
+            lo = s
         else:
-            hi = mid
-        if hi - lo < _NEWTON_TOL:
-            break
-    return 0.5 * (lo + hi)
+            hi = s
+        df = (3.0 * d0 * s + 2.0 * d1) * s + d2
+        step_ok = False
+        if df != 0.0:
+            sn = s - f / df
+            if lo < sn < hi:
+                step_ok = True
+        if not step_ok:
+            sn = 0.5 * (lo + hi)
+        if abs(sn - s) < _NEWTON_TOL or hi - lo < _NEWTON_TOL:
+            return sn
+        s = sn
+    return s
 
 
 @numba.njit(cache=True)
