@@ -17,7 +17,7 @@ Targets (issue 3): trace ratio <= 1.15 on ok fixes; false fixes <= 0.5 % (shippe
 <= 2 % (rough relief); success >= 99 % from 141 m and >= 95 % from 300 m on informative terrain.
 
 Run: ``.venv/bin/python bench/efficiency.py [--pings 500] [--shipped-pings 2000]
-[--far-pings 200] [--quick]``.  The shipped map gets more pings: ~88 % of them are over flat
+[--far-pings 500] [--quick]``.  The shipped map gets more pings: ~88 % of them are over flat
 or weakly sloping floor (``unobservable``), and with ~60 ok fixes a single false one is 1.7 %.
 Writes bench/results/efficiency.json.  Not part of the test run.
 """
@@ -143,8 +143,9 @@ def main(argv=None) -> int:
     ap.add_argument("--shipped-pings", type=int, default=2000,
                     help="pings per local case on the shipped map (2000: only ~12 %% of them "
                          "give an ok fix, and 0.5 %% false needs a few hundred ok fixes)")
-    ap.add_argument("--far-pings", type=int, default=200,
-                    help="pings per 141 m / 300 m search case (200; the search is slower)")
+    ap.add_argument("--far-pings", type=int, default=500,
+                    help="pings per 141 m / 300 m search case (500, as issue 3 asks of every "
+                         "case; ~10 min in all)")
     ap.add_argument("--quick", action="store_true", help="60 local / 30 far pings per case")
     ap.add_argument("--seed", type=int, default=2007)
     ap.add_argument("--only", default="", help="run only the cases whose name contains this")
