@@ -51,9 +51,11 @@ def inset(bounds, d):
     return (xmin + d, xmax - d, ymin + d, ymax - d)
 
 
-def run(m, truths, noise, rng, *, local_offset=None, far=None, prior_sigma=None):
-    """One fix per truth.  Returns per-ping records (errors, covariances, statuses, times)."""
-    cfg = FixConfig(noise=noise)
+def run(m, truths, noise, rng, *, local_offset=None, far=None, prior_sigma=None,
+        overrides=None):
+    """One fix per truth.  Returns per-ping records (errors, covariances, statuses, times).
+    ``overrides``: FixConfig fields to change from the defaults (``--set``)."""
+    cfg = FixConfig(noise=noise, **(overrides or {}))
     errs, covs, status, times, info = [], [], [], [], []
     for truth in truths:
         ping, _ = make_ping(m, truth, rng, noise=noise)
@@ -136,6 +138,30 @@ def fmt_declined(d):
     return ",".join(f"{k}:{v}" for k, v in d.items()) or "-"
 
 
+def parse_overrides(items) -> dict:
+    """``["field=value", ...]`` -> FixConfig keyword arguments, typed like the defaults."""
+    import dataclasses
+
+    fields = {f.name: f for f in dataclasses.fields(FixConfig)}
+    out = {}
+    for item in items:
+        name, sep, text = item.partition("=")
+        if not sep or name not in fields:
+            raise SystemExit(f"--set {item!r}: expected FIELD=VALUE with FIELD one of "
+                             f"{sorted(fields)}")
+        default = getattr(FixConfig(), name)
+        if isinstance(default, str):
+            out[name] = text
+        elif isinstance(default, bool):
+            out[name] = text.lower() in ("1", "true", "yes")
+        elif isinstance(default, int):
+            out[name] = int(text)
+        else:  # float, or None (search_step)
+            out[name] = float(text)
+    FixConfig(**out)  # validate now, not after the first cases
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--pings", type=int, default=500,
@@ -149,8 +175,12 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="60 local / 30 far pings per case")
     ap.add_argument("--seed", type=int, default=2007)
     ap.add_argument("--only", default="", help="run only the cases whose name contains this")
+    ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                    help="override a FixConfig default for an A/B run (repeatable), e.g. "
+                         "--set search_beams=24")
     ap.add_argument("--out", type=Path, default=REPO / "bench" / "results" / "efficiency.json")
     args = ap.parse_args(argv)
+    overrides = parse_overrides(args.set)
     n_local, n_far = (60, 30) if args.quick else (args.pings, args.far_pings)
     n_shipped = 240 if args.quick else args.shipped_pings
 
@@ -179,7 +209,7 @@ def main(argv=None) -> int:
                 truths = true_positions(m, rng, n_shipped if tname == "shipped" else n_local,
                                         bounds)
                 t0 = time.perf_counter()
-                s = summarise(run(m, truths, noise, rng, **kw))
+                s = summarise(run(m, truths, noise, rng, overrides=overrides, **kw))
                 s["wall_s"] = time.perf_counter() - t0
                 results[key] = s
                 rows.append((key, s))
@@ -193,7 +223,8 @@ def main(argv=None) -> int:
             rng = np.random.default_rng([args.seed, case_id])
             truths = true_positions(m, rng, n_far, terrains["rough"])
             t0 = time.perf_counter()
-            s = summarise(run(m, truths, noise, rng, far=dist, prior_sigma=dist / 2.83))
+            s = summarise(run(m, truths, noise, rng, far=dist, prior_sigma=dist / 2.83,
+                                  overrides=overrides))
             s["wall_s"] = time.perf_counter() - t0
             results[key] = s
             rows.append((key, s))
@@ -202,7 +233,8 @@ def main(argv=None) -> int:
     # ---- table
     print()
     print(f"paper configuration on maps/demo_bay.tif; local: {n_shipped} (shipped) / "
-          f"{n_local} (rough) pings/case, far: {n_far} pings/case; seed {args.seed}")
+          f"{n_local} (rough) pings/case, far: {n_far} pings/case; seed {args.seed}"
+          + (f"; FixConfig overrides {overrides}" if overrides else ""))
     hdr = (f"{'case':34s} {'n':>4s} {'ok%':>6s} {'tr.ratio':>8s} {'x/y/z ratio':>17s} "
            f"{'NEES':>6s} {'med':>5s} {'false%ok':>8s} {'succ%':>6s} {'bias x,y,z (m)':>22s} "
            f"{'p50ms':>6s}  declined")
@@ -273,7 +305,7 @@ def main(argv=None) -> int:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(dict(
         config=dict(pings=n_local, shipped_pings=n_shipped, far_pings=n_far, seed=args.seed,
-                    quick=args.quick,
+                    quick=args.quick, overrides=overrides,
                     gate_chi2_3_999=GATE, local_start="3 m horizontal, z N(0, 0.5) m",
                     far_prior_sigma="distance / 2.83 (3 sigma covers the start)",
                     regions={k: list(v) for k, v in terrains.items()},
