@@ -16,9 +16,9 @@ on rough relief (its 'rough' region), for Gaussian and Laplace data drawn from t
 Targets (issue 3): trace ratio <= 1.15 on ok fixes; false fixes <= 0.5 % (shipped map),
 <= 2 % (rough relief); success >= 99 % from 141 m and >= 95 % from 300 m on informative terrain.
 
-Run: ``.venv/bin/python bench/efficiency.py [--pings 500] [--shipped-pings 2000]
+Run: ``.venv/bin/python bench/efficiency.py [--pings 500] [--shipped-pings 6000]
 [--far-pings 500] [--quick]``.  The shipped map gets more pings: ~88 % of them are over flat
-or weakly sloping floor (``unobservable``), and with ~60 ok fixes a single false one is 1.7 %.
+or weakly sloping floor (``unobservable``): 6000 pings give ~750 ok fixes.
 Writes bench/results/efficiency.json.  Not part of the test run.
 """
 
@@ -166,9 +166,10 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--pings", type=int, default=500,
                     help="pings per local case on rough relief (500)")
-    ap.add_argument("--shipped-pings", type=int, default=2000,
-                    help="pings per local case on the shipped map (2000: only ~12 %% of them "
-                         "give an ok fix, and 0.5 %% false needs a few hundred ok fixes)")
+    ap.add_argument("--shipped-pings", type=int, default=6000,
+                    help="pings per local case on the shipped map (6000: only ~12 %% of them "
+                         "give an ok fix, and 0.5 %% false needs several hundred ok fixes: "
+                         "2000 pings had shown 2 false of 240 ok where 6000 showed 9 of 755)")
     ap.add_argument("--far-pings", type=int, default=500,
                     help="pings per 141 m / 300 m search case (500, as issue 3 asks of every "
                          "case; ~10 min in all)")

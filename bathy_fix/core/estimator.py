@@ -25,8 +25,9 @@ The estimator
    (``method="cg"``), or the paper's z-grid variant (x, y refined at each of a set of fixed z).
    Beams beyond ``outlier_sigma`` are then dropped and the fit repeated.
 3. **Polish**: probes at 1/2 and 1 sigma along the bound's principal axes and a micro-lattice
-   of radius ``polish_radius`` around the answer; a better probe restarts the refinement
-   (occlusion edges make L jagged, with local maxima a climb cannot leave).  The final round's
+   of radius ``polish_radius`` (at least 5 bound sigmas) around the answer; a better probe
+   restarts the refinement (occlusion edges make L jagged, with local maxima a climb cannot
+   leave).  Rays dropped as outliers still count in that comparison, at least the floor each.  The final round's
    1/2-sigma probes give the whitened Hessian, its micro-lattice the nearby rivals.
 4. **Judgement**: enough usable beams; converged; a local maximum (whitened Hessian of L
    concave along every principal axis); residuals consistent with the noise model
@@ -98,6 +99,8 @@ _MAX_STEP = 5.0  # m, longest refinement step: the quadratic model is only local
 # further only buys statistically meaningless gains at the price of one ray cast each.
 _NEGLIGIBLE_GAIN = 1e-3
 _GATE_3D = float(stats.chi2.ppf(0.999, 3))  # 99.9 % gate of a 3-D Gaussian (16.27)
+#: the polish micro-lattice reaches at least this many bound sigmas (past the 99.9 % gate)
+_RING_GATE_SIGMAS = 5.0
 _RIVAL_MARGIN = 5.0  # a micro-lattice point this far below a rival's maximum may still climb it
 # The rival of a search is polished only within this (plus ambiguity_loglik) of the answer's
 # L: polish gains above 20 were not seen (bench/efficiency.py), and the priors of two points in
@@ -323,8 +326,9 @@ class FixConfig:
     search_iterations : iterations of the short climb from each lattice start (the best
         maxima then get ``max_iterations``)
     polish_radius : after refinement the best maxima are probed on a horizontal lattice of
-        this radius (m) and step ``polish_step`` (m) to escape occlusion-made local maxima;
-        0 disables
+        this radius (m) and step ``polish_step`` (m) to escape occlusion-made local maxima
+        and find nearby rivals; a bound broader than ``polish_radius / 5`` widens both in
+        proportion (the lattice reaches 5 bound sigmas, past the 99.9 % gate); 0 disables
     polish_min_gain : (Gaussian) a polish probe restarts the refinement only if it beats the
         current point by more than this in L.  Smaller gains are the jagged steps of one
         occlusion edge next to the maximum, worth far less than the maximum's own uncertainty
@@ -583,7 +587,8 @@ class _Problem:
         return _Eval(ll, grad, info, t, jac, hit, grad_all)
 
     def loglik_many(self, cands: np.ndarray, rows: np.ndarray, cap: bool,
-                    blur: float = 0.0, profile_z: bool = False, cutoff: float = -np.inf):
+                    blur: float = 0.0, profile_z: bool = False, cutoff: float = -np.inf,
+                    depth: bool = True):
         """Log-likelihood of each candidate position (C, 3) over rays ``rows``, one batch.
 
         Rays that do not hit usably count ``beam_loglik_floor``; with ``cap`` every ray's
@@ -594,7 +599,8 @@ class _Problem:
         With ``profile_z`` the likelihood is profiled over z (first order, see
         :func:`bathy_fix.core.likelihood.lattice_loglik`) and ``(scores, dz)`` is returned.
         ``cutoff``: candidates that cannot reach it stop early and score below it (their
-        value is then only a bound).
+        value is then only a bound).  ``depth=False`` leaves out the depth measurement's term
+        (for a second batch over other rays of the same candidates).
         """
         cands = np.ascontiguousarray(cands, dtype=float)
         out = np.empty(cands.shape[0])
@@ -606,7 +612,7 @@ class _Problem:
                            *self.map.kernel_arrays, out, profile_z, dz,
                            -np.inf if profile_z else cutoff)
         self.ray_casts += cands.shape[0] * rows.size
-        if self.ping.z is not None:
+        if depth and self.ping.z is not None:
             ez = float(self.ping.z) - cands[:, 2]
             s = self.ping.z_sigma
             out += -np.abs(ez) / (s / math.sqrt(2)) if self.laplace else -0.5 * (ez / s) ** 2
@@ -996,7 +1002,7 @@ def cep(cov2, p: float = 0.9) -> float:
 
 # ----------------------------------------------------------------------------- the fix
 def _polish(prob: _Problem, p: np.ndarray, ev: _Eval, active: np.ndarray, cfg: FixConfig,
-            prior_sigma: float | None = None, rounds: int = 3):
+            prior_sigma: float | None = None, rounds: int = 3, base: np.ndarray | None = None):
     """Escape the jagged local maxima that occlusion edges create on rough relief.
 
     Probes L (one batched ray cast) at +-1/2 and 1 (Laplace also 1/4) CRLB sigma along the
@@ -1006,18 +1012,36 @@ def _polish(prob: _Problem, p: np.ndarray, ev: _Eval, active: np.ndarray, cfg: F
     there.  When none does, it climbs from the likeliest micro-lattice points outside p's
     99.9 % gate (:func:`_climb_rivals`): a better maximum found so is moved to, a lesser one is
     the nearby rival.  Returns p, ev, extra iterations, the whitened Hessian (3, 3) of L at p
-    from the final round's 1/2-sigma probes (:func:`_hessian_from`) and the rival
-    ``(loglik, point)`` (or None).  After ``rounds`` moves a last round only judges: a
-    better maximum outside the gate then comes back as the rival (an ambiguous fix).
+    from the final round's 1/2-sigma probes (:func:`_hessian_from`), the rival
+    ``(loglik, point)`` (or None) and the active rays.  After ``rounds`` moves a last round
+    only judges: a better maximum outside the gate then comes back as the rival (an
+    ambiguous fix).
+
+    ``base`` (bool (B,)): the rays before outlier rejection.  Rays of ``base`` that ``active``
+    dropped as outliers still count in the probes' comparison with p, each at least
+    ``beam_loglik_floor`` (as :func:`estimate_fix` scores a fit): outliers decided at a
+    point that was not yet the maximum otherwise lock the polish out of the maximum where
+    they fit (on the shipped map, fixes 2-7 m off whose true maximum, 1-2 m away and up to
+    16 better in L, the active rays alone did not show).  A probe that wins so is refitted
+    with outliers decided afresh (:func:`_fit_outliers`).
     """
     extra = 0
-    rows = np.flatnonzero(active)
+    base = active if base is None else base
     min_gain = 1e-6 if prob.laplace else cfg.polish_min_gain
     # L1's maximum is a kink the reweighted refinement stops short of: Laplace fits also
     # probe at 1/4 sigma.  Gaussian gains that close are below polish_min_gain anyway.
     scales = (0.25, -0.25, 1.0, -1.0) if prob.laplace else (1.0, -1.0)
     for rnd in range(rounds + 1):  # the last round only judges: it does not move p
         last = rnd == rounds
+        rows = np.flatnonzero(active)
+        dropped = np.flatnonzero(base & ~active)
+
+        def with_dropped(pts, vals):  # + the dropped rays' terms, each floored
+            if dropped.size == 0 or pts.shape[0] == 0:
+                return vals
+            return vals + prob.loglik_many(pts, dropped, cap=True, depth=False)
+
+        cur = float(with_dropped(p[None, :], np.array([ev.loglik]))[0])  # = score(p), Gaussian
         J = _information_at(prob, ev, active)
         w, v = np.linalg.eigh(_invert_information(J))
         axes = (v * np.sqrt(np.maximum(w, 0.0))).T  # rows: 1-sigma principal displacements
@@ -1031,27 +1055,41 @@ def _polish(prob: _Problem, p: np.ndarray, ev: _Eval, active: np.ndarray, cfg: F
         near = p[None, :] + _hessian_offsets(axes, _HESSIAN_H)
         probes = p[None, :] + np.concatenate([k * dirs for k in scales])
         f_near = prob.loglik_many(near, rows, cap=False)
-        lls = prob.loglik_many(probes, rows, cap=False, cutoff=ev.loglik + min_gain)
+        # the dropped rays' terms are <= 0: an active sum below cur + min_gain cannot win
+        lls = prob.loglik_many(probes, rows, cap=False, cutoff=cur + min_gain)
         ring = _polish_ring(cfg, _ring_radius(cfg, prior_sigma, w))
         # the gate is the reported covariance's (for Laplace the bound times its scale): a
         # maximum inside it is covered by the fix's own uncertainty, not a rival
         J_gate = J / cfg.laplace_covariance_scale if prob.laplace else J
-        lattice_pts = _score_ring(prob, p, ev, J_gate, ring, rows, cfg, min_gain)
+        lattice_pts = _score_ring(prob, p, ev, J_gate, ring, rows, cfg, min_gain,
+                                  beat=cur + min_gain)
         cand_sets = ((near, f_near), (probes, lls),
                      (lattice_pts.inside, lattice_pts.inside_ll),
                      (lattice_pts.outside, lattice_pts.outside_ll))
         best, best_ll = None, -np.inf
         for pts, vals in cand_sets:
+            vals = with_dropped(pts, vals)
             if vals.size and vals.max() > best_ll:
                 k = int(np.argmax(vals))
                 best, best_ll = pts[k], vals[k]
-        if last or not best_ll > ev.loglik + min_gain:
+        refit = False
+        if not last and best_ll > cur + min_gain and dropped.size:
+            # a refit with the outliers decided afresh; kept only if its score is better
+            q, ev_q, iters, _, act_q = _fit_outliers(prob, best, base, cfg)
+            extra += iters
+            n_out = int(np.count_nonzero(base & ~act_q))
+            if ev_q.loglik + cfg.beam_loglik_floor * n_out > cur:
+                p, ev, active = q, ev_q, act_q
+                continue
+            best_ll = -np.inf  # it was not: judge p as it is
+        if last or not best_ll > cur + min_gain:
             # no probe beats p: climb from the likeliest lattice points outside its gate
             rival, iters = _climb_rivals(prob, p, ev, active, J_gate, lattice_pts, cfg)
             extra += iters
             if last or rival is None or not rival[1].loglik > ev.loglik + min_gain:
                 H = _hessian_from(ev.loglik, f_near, _HESSIAN_H)
-                return p, ev, extra, H, None if rival is None else (rival[1].loglik, rival[0])
+                near_rival = None if rival is None else (rival[1].loglik, rival[0])
+                return p, ev, extra, H, near_rival, active
             best = rival[0]  # a better maximum the probes only grazed: move there
         p, ev, iters, _ = _refine(prob, best, active, cfg)
         extra += iters
@@ -1069,7 +1107,8 @@ class _RingScores(NamedTuple):
 
 
 def _score_ring(prob: _Problem, p: np.ndarray, ev: _Eval, J: np.ndarray, ring: np.ndarray,
-                rows: np.ndarray, cfg: FixConfig, min_gain: float) -> _RingScores:
+                rows: np.ndarray, cfg: FixConfig, min_gain: float,
+                beat: float | None = None) -> _RingScores:
     """Score the micro-lattice ``ring`` (K, 2) around p (z from the DVL).
 
     Points inside p's 99.9 % gate (information ``J``) only matter if they beat p (early stop
@@ -1085,30 +1124,39 @@ def _score_ring(prob: _Problem, p: np.ndarray, ev: _Eval, J: np.ndarray, ring: n
     d = cands - p[None, :]
     far = np.einsum("ni,ij,nj->n", d, J, d) > _GATE_3D
     inside, outside = cands[~far], cands[far]
-    inside_ll = prob.loglik_many(inside, rows, cap=False, cutoff=ev.loglik + min_gain)
+    beat = ev.loglik + min_gain if beat is None else beat
+    inside_ll = prob.loglik_many(inside, rows, cap=False, cutoff=beat)
     outside_ll = (prob.loglik_many(outside, rows, cap=False, cutoff=floor) if outside.size
                   else np.empty(0))
     return _RingScores(inside, inside_ll, outside, outside_ll, floor)
 
 
 def _ring_radius(cfg: FixConfig, prior_sigma: float | None, bound_eigs: np.ndarray) -> float:
-    """Radius (m) of the polish micro-lattice: ``polish_radius``, or with a prior (largest
-    horizontal sigma ``prior_sigma``) the smaller region where the maximum can lie,
-    ``search_sigmas`` times the prior's and the bound's sigmas (eigenvalues ``bound_eigs``
-    of the current bound) added in quadrature.  Beyond it a rival's prior density alone
-    would exceed the ambiguity test's odds, and with an EKF's prior (decimetres) the lattice
-    shrinks to a few points."""
+    """Radius (m) of the polish micro-lattice.
+
+    At least ``polish_radius``, and at least ``_RING_GATE_SIGMAS`` times the current bound's
+    largest sigma (eigenvalues ``bound_eigs``): the rivals the lattice looks for lie outside
+    the fix's 99.9 % gate (4.03 sigma along that axis), so a lattice inside the gate finds none.
+    With a prior (largest horizontal sigma ``prior_sigma``) no more than the region where the
+    maximum can lie, ``search_sigmas`` times the prior's and the bound's sigmas added in
+    quadrature: beyond it a rival's prior density alone would exceed the ambiguity test's
+    odds, and with an EKF's prior (decimetres) the lattice shrinks to a few points."""
+    big = math.sqrt(max(float(np.max(bound_eigs)), 0.0))
+    r = max(cfg.polish_radius, _RING_GATE_SIGMAS * big)
     if prior_sigma is None:
-        return cfg.polish_radius
-    spread = math.sqrt(prior_sigma**2 + max(float(np.max(bound_eigs)), 0.0))
-    return min(cfg.polish_radius, cfg.search_sigmas * spread)
+        return r
+    return min(r, cfg.search_sigmas * math.hypot(prior_sigma, big))
 
 
 def _polish_ring(cfg: FixConfig, r: float) -> np.ndarray:
-    """(K, 2) horizontal offsets (m) of the polish micro-lattice: step ``polish_step`` within
-    radius ``r`` (just the centre when it is below one step)."""
-    n = int(math.floor(r / cfg.polish_step + 1e-9)) if r > 0 else 0
-    g = np.arange(-n, n + 1) * cfg.polish_step
+    """(K, 2) horizontal offsets (m) of the polish micro-lattice within radius ``r`` (just the
+    centre when it is below one step).  The step is ``polish_step``, widened in proportion
+    where ``r`` exceeds ``polish_radius`` (a broad bound: its maxima are as broad), so that
+    the lattice keeps its ~29 points."""
+    step = cfg.polish_step * max(1.0, r / cfg.polish_radius) if cfg.polish_radius > 0 \
+        else cfg.polish_step
+    n = int(math.floor(r / step + 1e-9)) if r > 0 else 0
+    g = np.arange(-n, n + 1) * step
     gx, gy = np.meshgrid(g, g)
     ring = np.column_stack([gx.ravel(), gy.ravel()])
     return ring[np.hypot(ring[:, 0], ring[:, 1]) <= r + 1e-9]
@@ -1321,8 +1369,10 @@ def estimate_fix(bmap: BathymetryMap, ping: Ping, prior_position, prior_covarian
     for k, r in enumerate(results[:2]):  # polish the answer and its strongest rival
         if k and r[0] < results[0][0] - cfg.ambiguity_loglik - _RIVAL_POLISH_MARGIN:
             break  # a polish could not lift this rival into the ambiguity test's reach
-        p, ev, extra, H, near = _polish(prob, r[1], r[2], r[5], cfg, prior_sigma)
-        r[0:4] = [score(ev, r[5]), p, ev, r[3] + extra]
+        p, ev, extra, H, near, act = _polish(prob, r[1], r[2], r[5], cfg, prior_sigma,
+                                             base=base)
+        r[0:4] = [score(ev, act), p, ev, r[3] + extra]
+        r[5] = act
         r[6:8] = [H, near]
     results.sort(key=lambda r: -r[0])
     for r in results:

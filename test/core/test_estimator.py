@@ -422,11 +422,58 @@ def test_sand_waves_from_141m_never_a_wrong_ok(demo_map):
 
 def _recorded_ping(name: str):
     """(Ping, the npz) of a regression ping in test/core/data: its rays, ``prior``,
-    ``prior_covariance`` and ``truth``."""
+    ``prior_covariance`` (when the fix had one), ``truth`` and, when recorded, the noise
+    model (``range_cv``, ``range_sigma_min``)."""
     d = np.load(Path(__file__).parent / "data" / name)
+    model = ({} if "range_cv" not in d else
+             dict(range_cv=d["range_cv"], range_sigma_min=d["range_sigma_min"]))
     ping = Ping(offsets=d["offsets"], directions=d["directions"], ranges=d["ranges"],
-                sigmas=d["sigmas"], kinds=d["kinds"])
+                sigmas=d["sigmas"], kinds=d["kinds"], **model)
     return ping, d
+
+
+def test_polish_counts_the_rays_dropped_as_outliers(demo_map):
+    """A shipped-map ping refined from 3 m off (no prior covariance; bench/efficiency.py
+    shipped/gaussian/local, 6000 pings, seed 2007).  Two rays were dropped as outliers at a
+    point that was not yet the maximum; over the rest the polish saw no better point, and the
+    fix was ok 1.8 m off with NEES 19.5 (outside its gate), while 1.8 m away lay the maximum
+    where those rays fit, 15 higher in L.  The polish now scores its probes with the dropped
+    rays too (each at least beam_loglik_floor) and refits from a winner: the fix lands there."""
+    ping, d = _recorded_ping("shipped_ping_outlier_lock.npz")
+    fix = estimate_fix(demo_map, ping, d["prior"])
+    at_truth = estimate_fix(demo_map, ping, d["truth"])
+    assert fix.ok, fix.message
+    assert maha2(fix.position - d["truth"], fix.covariance) < GATE_3D
+    assert np.hypot(*(fix.position - at_truth.position)[:2]) < 0.5
+    assert fix.n_outliers == 0 and fix.loglik > at_truth.loglik - 1.0  # the same maximum
+
+
+def test_polish_looks_for_rivals_beyond_a_broad_gate(demo_map):
+    """A shipped-map ping with a bound of 1.5 m (gate ~6 m) refined from 3 m off: the polish
+    lattice (radius polish_radius = 4.5 m) lay inside the gate, so it could find no rival,
+    and the fix was ok 7.6 m off (NEES 25).  The lattice now reaches 5 bound sigmas: the
+    maximum 9 m away is climbed, and the fix is not ok."""
+    ping, d = _recorded_ping("shipped_ping_rival_beyond_ring.npz")
+    fix = estimate_fix(demo_map, ping, d["prior"])
+    if fix.ok:
+        assert maha2(fix.position - d["truth"], fix.covariance) < GATE_3D, fix.message
+    assert fix.runner_up is not None and fix.runner_up_delta < FixConfig().ambiguity_loglik
+
+
+def test_polish_ring_reaches_past_the_gate():
+    """The polish micro-lattice covers at least 5 bound sigmas (the 99.9 % gate is 4.03), at
+    most search_sigmas x (prior and bound sigmas in quadrature), with ~29 points."""
+    from bathy_fix.core.estimator import _polish_ring, _ring_radius
+    cfg = FixConfig()
+    assert _ring_radius(cfg, None, np.array([0.01, 0.25, 0.5])) == cfg.polish_radius
+    assert _ring_radius(cfg, None, np.array([0.01, 1.0, 4.0])) == pytest.approx(10.0)
+    assert _ring_radius(cfg, 0.2, np.array([0.01, 0.25, 4.0])) == pytest.approx(
+        3.0 * math.hypot(0.2, 2.0))
+    assert _ring_radius(cfg, 0.1, np.array([0.01, 0.01, 0.04])) == pytest.approx(
+        3.0 * math.hypot(0.1, 0.2))
+    small, big = _polish_ring(cfg, cfg.polish_radius), _polish_ring(cfg, 10.0)
+    assert len(small) == len(big) == 29
+    assert np.abs(big).max() == pytest.approx(10.0)  # step 1.5 * 10 / 4.5: 3 steps out
 
 
 def test_wide_search_finds_the_truths_maximum(demo_map):
