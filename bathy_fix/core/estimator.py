@@ -1017,8 +1017,9 @@ def _polish(prob: _Problem, p: np.ndarray, ev: _Eval, active: np.ndarray, cfg: F
     only judges: a better maximum outside the gate then comes back as the rival (an
     ambiguous fix).
 
-    ``base`` (bool (B,)): the rays before outlier rejection.  Rays of ``base`` that ``active``
-    dropped as outliers still count in the probes' comparison with p, each at least
+    ``base`` (bool (B,)): the rays before outlier rejection.  For Gaussian fits, rays of
+    ``base`` that ``active`` dropped as outliers still count in the probes' comparison with p,
+    each at least
     ``beam_loglik_floor`` (as :func:`estimate_fix` scores a fit): outliers decided at a
     point that was not yet the maximum otherwise lock the polish out of the maximum where
     they fit (on the shipped map, fixes 2-7 m off whose true maximum, 1-2 m away and up to
@@ -1034,7 +1035,9 @@ def _polish(prob: _Problem, p: np.ndarray, ev: _Eval, active: np.ndarray, cfg: F
     for rnd in range(rounds + 1):  # the last round only judges: it does not move p
         last = rnd == rounds
         rows = np.flatnonzero(active)
-        dropped = np.flatnonzero(base & ~active)
+        # Gaussian only: there the floor (-8) is the term at outlier_sigma (4), so the
+        # score is estimate_fix's; for Laplace (floor at 5.7 sigma) see _ring_radius
+        dropped = np.flatnonzero(base & ~active) if not prob.laplace else rows[:0]
 
         def with_dropped(pts, vals):  # + the dropped rays' terms, each floored
             if dropped.size == 0 or pts.shape[0] == 0:
@@ -1057,7 +1060,7 @@ def _polish(prob: _Problem, p: np.ndarray, ev: _Eval, active: np.ndarray, cfg: F
         f_near = prob.loglik_many(near, rows, cap=False)
         # the dropped rays' terms are <= 0: an active sum below cur + min_gain cannot win
         lls = prob.loglik_many(probes, rows, cap=False, cutoff=cur + min_gain)
-        ring = _polish_ring(cfg, _ring_radius(cfg, prior_sigma, w))
+        ring = _polish_ring(cfg, _ring_radius(cfg, prior_sigma, w, widen=not prob.laplace))
         # the gate is the reported covariance's (for Laplace the bound times its scale): a
         # maximum inside it is covered by the fix's own uncertainty, not a rival
         J_gate = J / cfg.laplace_covariance_scale if prob.laplace else J
@@ -1131,18 +1134,23 @@ def _score_ring(prob: _Problem, p: np.ndarray, ev: _Eval, J: np.ndarray, ring: n
     return _RingScores(inside, inside_ll, outside, outside_ll, floor)
 
 
-def _ring_radius(cfg: FixConfig, prior_sigma: float | None, bound_eigs: np.ndarray) -> float:
+def _ring_radius(cfg: FixConfig, prior_sigma: float | None, bound_eigs: np.ndarray,
+                 widen: bool = True) -> float:
     """Radius (m) of the polish micro-lattice.
 
-    At least ``polish_radius``, and at least ``_RING_GATE_SIGMAS`` times the current bound's
-    largest sigma (eigenvalues ``bound_eigs``): the rivals the lattice looks for lie outside
-    the fix's 99.9 % gate (4.03 sigma along that axis), so a lattice inside the gate finds none.
+    At least ``polish_radius``, and (``widen``) at least ``_RING_GATE_SIGMAS`` times the
+    current bound's largest sigma (eigenvalues ``bound_eigs``): the rivals the lattice looks
+    for lie outside the fix's 99.9 % gate (4.03 sigma along that axis), so a lattice inside
+    the gate finds none.  Laplace fits do not widen: every gain moves their polish (its
+    maxima are kinks), and with the wider lattice and the dropped rays counted (see
+    :func:`_polish`) 3 of their ok fixes were gross false ones (bench/efficiency.py, seed 2007:
+    shipped map 2 of 698, 141 m search 1 of 485; none without).
     With a prior (largest horizontal sigma ``prior_sigma``) no more than the region where the
     maximum can lie, ``search_sigmas`` times the prior's and the bound's sigmas added in
     quadrature: beyond it a rival's prior density alone would exceed the ambiguity test's
     odds, and with an EKF's prior (decimetres) the lattice shrinks to a few points."""
     big = math.sqrt(max(float(np.max(bound_eigs)), 0.0))
-    r = max(cfg.polish_radius, _RING_GATE_SIGMAS * big)
+    r = max(cfg.polish_radius, _RING_GATE_SIGMAS * big) if widen else cfg.polish_radius
     if prior_sigma is None:
         return r
     return min(r, cfg.search_sigmas * math.hypot(prior_sigma, big))
