@@ -208,7 +208,9 @@ PARAMS: tuple[ParamSpec, ...] = (
     _S("polish_radius", _FC.polish_radius, "float",
        "After refinement the best maxima are probed on a lattice of this radius (m, step "
        "1.5 m) to escape occlusion-made local maxima, and climbed from outside the fix's "
-       "99.9 % gate to find nearby rivals; 0 = off.", _ge(0.0)),
+       "99.9 % gate to find nearby rivals; Gaussian fits widen radius and step in proportion "
+       "to reach 5 bound sigmas when the bound is broader than radius / 5; 0 = off.",
+       _ge(0.0)),
     _S("map_sigma", _FC.map_sigma, "float",
        "Vertical uncertainty of the map itself (m), added in quadrature to every ray's sigma "
        "(sonar and DVL) in the likelihood and the bound.", _ge(0.0)),

@@ -134,7 +134,8 @@ fix_node:
     refine_top: 12
     # After refinement the best maxima are probed on a lattice of this radius (m, step 1.5 m) to
     # escape occlusion-made local maxima, and climbed from outside the fix's 99.9 % gate to find
-    # nearby rivals; 0 = off.
+    # nearby rivals; Gaussian fits widen radius and step in proportion to reach 5 bound sigmas
+    # when the bound is broader than radius / 5; 0 = off.
     polish_radius: 4.5
     # Vertical uncertainty of the map itself (m), added in quadrature to every ray's sigma (sonar
     # and DVL) in the likelihood and the bound.
