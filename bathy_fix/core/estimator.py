@@ -1015,7 +1015,8 @@ def _polish(prob: _Problem, p: np.ndarray, ev: _Eval, active: np.ndarray, cfg: F
     from the final round's 1/2-sigma probes (:func:`_hessian_from`), the rival
     ``(loglik, point)`` (or None) and the active rays.  After ``rounds`` moves a last round
     only judges: a better maximum outside the gate then comes back as the rival (an
-    ambiguous fix).
+    ambiguous fix).  A point the polish moved away from that lies outside the final gate is
+    a rival too.
 
     ``base`` (bool (B,)): the rays before outlier rejection.  For Gaussian fits, rays of
     ``base`` that ``active`` dropped as outliers still count in the probes' comparison with p,
@@ -1028,6 +1029,15 @@ def _polish(prob: _Problem, p: np.ndarray, ev: _Eval, active: np.ndarray, cfg: F
     """
     extra = 0
     base = active if base is None else base
+    n_base = int(np.count_nonzero(base))
+    # the maxima a move left behind, as (score, point): one outside the final gate is as much
+    # a rival as one climbed from the lattice (a move to a better maximum 7-15 m away on weak
+    # relief otherwise forgot the truth's, 3-6 below it)
+    left: list[tuple[float, np.ndarray]] = []
+
+    def score_of(ev_: _Eval, active_: np.ndarray) -> float:  # as estimate_fix scores a fit
+        return ev_.loglik + cfg.beam_loglik_floor * (n_base - int(np.count_nonzero(active_)))
+
     min_gain = 1e-6 if prob.laplace else cfg.polish_min_gain
     # L1's maximum is a kink the reweighted refinement stops short of: Laplace fits also
     # probe at 1/4 sigma.  Gaussian gains that close are below polish_min_gain anyway.
@@ -1082,6 +1092,7 @@ def _polish(prob: _Problem, p: np.ndarray, ev: _Eval, active: np.ndarray, cfg: F
             extra += iters
             n_out = int(np.count_nonzero(base & ~act_q))
             if ev_q.loglik + cfg.beam_loglik_floor * n_out > cur:
+                left.append((score_of(ev, active), p))
                 p, ev, active = q, ev_q, act_q
                 continue
             best_ll = -np.inf  # it was not: judge p as it is
@@ -1092,8 +1103,16 @@ def _polish(prob: _Problem, p: np.ndarray, ev: _Eval, active: np.ndarray, cfg: F
             if last or rival is None or not rival[1].loglik > ev.loglik + min_gain:
                 H = _hessian_from(ev.loglik, f_near, _HESSIAN_H)
                 near_rival = None if rival is None else (rival[1].loglik, rival[0])
+                # (a left maximum's L on this fit's rays: its score less this fit's floors)
+                floors = cfg.beam_loglik_floor * (n_base - int(np.count_nonzero(active)))
+                for sc, q in left:
+                    dq = q - p
+                    if (float(dq @ J_gate @ dq) > _GATE_3D
+                            and (near_rival is None or sc - floors > near_rival[0])):
+                        near_rival = (sc - floors, q)
                 return p, ev, extra, H, near_rival, active
             best = rival[0]  # a better maximum the probes only grazed: move there
+        left.append((score_of(ev, active), p))
         p, ev, iters, _ = _refine(prob, best, active, cfg)
         extra += iters
     raise AssertionError("unreachable: the last round returns")

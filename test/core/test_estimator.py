@@ -460,6 +460,19 @@ def test_polish_looks_for_rivals_beyond_a_broad_gate(demo_map):
     assert fix.runner_up is not None and fix.runner_up_delta < FixConfig().ambiguity_loglik
 
 
+def test_a_maximum_the_polish_moved_away_from_is_a_rival(demo_map):
+    """A rough-relief ping refined from 3 m off (bench/efficiency.py rough/gaussian/local, seed
+    2007): the polish left the maximum it started on for one 2.2 m away, outside that one's
+    99.9 % gate and only exp(1.6) likelier.  At 7b5f402 the maximum it left was forgotten and
+    the fix was ok; a rival at such odds makes it ambiguous, as it would if the polish lattice
+    had climbed it."""
+    ping, d = _recorded_ping("rough_ping_left_maximum.npz")
+    fix = estimate_fix(demo_map, ping, d["prior"])
+    assert fix.status == "ambiguous", fix.message
+    assert fix.runner_up is not None and 1.5 < np.hypot(*(fix.runner_up - fix.position)[:2]) < 3
+    assert 0.0 <= fix.runner_up_delta < FixConfig().ambiguity_loglik
+
+
 def test_polish_ring_reaches_past_the_gate():
     """The polish micro-lattice covers at least 5 bound sigmas (the 99.9 % gate is 4.03), at
     most search_sigmas x (prior and bound sigmas in quadrature), with ~29 points."""
