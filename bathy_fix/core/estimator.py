@@ -1079,24 +1079,28 @@ def _polish(prob: _Problem, p: np.ndarray, ev: _Eval, active: np.ndarray, cfg: F
         cand_sets = ((near, f_near), (probes, lls),
                      (lattice_pts.inside, lattice_pts.inside_ll),
                      (lattice_pts.outside, lattice_pts.outside_ll))
+        # the best probe over the active rays (as before outliers counted), and with the
+        # dropped rays' terms added (the same when no ray is dropped)
         best, best_ll = None, -np.inf
+        best_r, best_r_ll = None, -np.inf
         for pts, vals in cand_sets:
-            vals = with_dropped(pts, vals)
             if vals.size and vals.max() > best_ll:
                 k = int(np.argmax(vals))
                 best, best_ll = pts[k], vals[k]
-        refit = False
-        if not last and best_ll > cur + min_gain and dropped.size:
+            vals_r = with_dropped(pts, vals)
+            if vals_r.size and vals_r.max() > best_r_ll:
+                k = int(np.argmax(vals_r))
+                best_r, best_r_ll = pts[k], vals_r[k]
+        if not last and best_r_ll > cur + min_gain and dropped.size:
             # a refit with the outliers decided afresh; kept only if its score is better
-            q, ev_q, iters, _, act_q = _fit_outliers(prob, best, base, cfg)
+            q, ev_q, iters, _, act_q = _fit_outliers(prob, best_r, base, cfg)
             extra += iters
-            n_out = int(np.count_nonzero(base & ~act_q))
-            if ev_q.loglik + cfg.beam_loglik_floor * n_out > cur:
+            if score_of(ev_q, act_q) > cur:
                 left.append((score_of(ev, active), p))
                 p, ev, active = q, ev_q, act_q
                 continue
-            best_ll = -np.inf  # it was not: judge p as it is
-        if last or not best_ll > cur + min_gain:
+        # otherwise the move over the same rays, when a probe beats p over them
+        if last or not best_ll > ev.loglik + min_gain:
             # no probe beats p: climb from the likeliest lattice points outside its gate
             rival, iters = _climb_rivals(prob, p, ev, active, J_gate, lattice_pts, cfg)
             extra += iters

@@ -473,6 +473,18 @@ def test_a_maximum_the_polish_moved_away_from_is_a_rival(demo_map):
     assert 0.0 <= fix.runner_up_delta < FixConfig().ambiguity_loglik
 
 
+def test_a_rejected_outlier_refit_still_moves_over_the_same_rays(demo_map):
+    """A simulated closed-loop ping with outliers (bench/replay_speed.py's bag, 60 s, seed 1;
+    prior from the EKF).  A probe beat the fit; the refit with outliers decided afresh scored
+    no better, and at 5d12902 the polish then stopped at a point a probe had beaten over its
+    own rays: not a maximum (whitened curvature +0.11), so not_converged (7 of 600 pings of
+    that bag, none at 5ec10b7).  It now makes the move over the same rays, as before."""
+    ping, d = _recorded_ping("sim_ping_rejected_refit.npz")
+    fix = estimate_fix(demo_map, ping, d["prior"], d["prior_covariance"])
+    assert fix.status != "not_converged", fix.message
+    assert np.all(fix.hessian_eigenvalues < 0)
+
+
 def test_polish_ring_reaches_past_the_gate():
     """The polish micro-lattice covers at least 5 bound sigmas (the 99.9 % gate is 4.03), at
     most search_sigmas x (prior and bound sigmas in quadrature), with ~29 points."""
