@@ -128,7 +128,7 @@ fix_node:
     # search_max_candidates; wider regions coarsen again.
     search_max_step: 3.5
     # At most this many sonar beams (evenly chosen) score the search lattice.
-    search_beams: 16
+    search_beams: 24
     # Number of best, well-separated lattice candidates refined (more, in proportion, when
     # search_max_step makes the lattice larger than search_max_candidates).
     refine_top: 12

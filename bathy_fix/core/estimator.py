@@ -320,7 +320,10 @@ class FixConfig:
         rough relief the likelihood's peaks are a few metres wide and a coarser lattice
         steps over them: from 300 m off (bench/efficiency.py, 200 pings, Gaussian) a 7.3 m
         step had 10 bad fits (wrong maxima) and 88.5 % success, a 3.5 m step 2 and 94 %
-    search_beams : at most this many sonar beams (evenly chosen) score the lattice
+    search_beams : at most this many sonar beams (evenly chosen) score the lattice.  With 16
+        the truth's basin ranked 31st to past 200th among the first stage's distinct picks in
+        3 of 4 gross search misses from 141 m (bench/efficiency.py), 1st-4th with 24; 24
+        also removed the one gross false fix of 500 such searches on seed 11 (196 m off)
     refine_top : number of best, well-separated lattice candidates refined (times the
         lattice's size over ``search_max_candidates`` when ``search_max_step`` makes it larger)
     search_iterations : iterations of the short climb from each lattice start (the best
@@ -392,7 +395,7 @@ class FixConfig:
     search_min_step: float = 2.0
     search_max_candidates: int = 6000
     search_max_step: float = 3.5
-    search_beams: int = 16
+    search_beams: int = 24
     refine_top: int = 12
     search_iterations: int = 8
     polish_radius: float = 4.5
