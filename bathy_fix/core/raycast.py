@@ -55,35 +55,6 @@ def _poly3(c0, c1, c2, c3, s):
 
 
 @numba.njit(cache=True)
-def _root_cubic_monotone(d0, d1, d2, d3, lo, hi, flo):
-    """Root of the cubic d in [lo, hi] where it is monotone and changes sign (flo = d(lo)).
-
-    Safeguarded Newton as in :func:`_root_quartic_monotone` (bisection whenever a step
-    leaves the bracket): a handful of steps where plain bisection to ``_NEWTON_TOL`` took ~40.
-    """
-    rising = flo < 0.0
-    s = 0.5 * (lo + hi)
-    for _ in range(_MAX_NEWTON):
-        f = _poly3(d0, d1, d2, d3, s)
-        if (f < 0.0) == rising:
-            lo = s
-        else:
-            hi = s
-        df = (3.0 * d0 * s + 2.0 * d1) * s + d2
-        step_ok = False
-        if df != 0.0:
-            sn = s - f / df
-            if lo < sn < hi:
-                step_ok = True
-        if not step_ok:
-            sn = 0.5 * (lo + hi)
-        if abs(sn - s) < _NEWTON_TOL or hi - lo < _NEWTON_TOL:
-            return sn
-        s = sn
-    return s
-
-
-@numba.njit(cache=True)
 def _root_quartic_monotone(c0, c1, c2, c3, c4, lo, hi):
     """Root of quartic f in [lo, hi], f(lo) < 0 <= f(hi), f monotone there.
 
@@ -195,7 +166,9 @@ def _first_root(c0, c1, c2, c3, c4, length, brk, crit):
         flo = _poly3(d0, d1, d2, d3, lo)
         fhi = _poly3(d0, d1, d2, d3, hi)
         if (flo < 0.0 and fhi > 0.0) or (flo > 0.0 and fhi < 0.0):
-            crit[nc] = _root_cubic_monotone(d0, d1, d2, d3, lo, hi, flo)
+            # the cubic is the quartic with c0 = 0, its sign flipped where it falls
+            sg = 1.0 if flo < 0.0 else -1.0
+            crit[nc] = _root_quartic_monotone(0.0, sg * d0, sg * d1, sg * d2, sg * d3, lo, hi)
             nc += 1
     crit[nc] = length
     nc += 1
