@@ -27,8 +27,9 @@ The estimator
 3. **Polish**: probes at 1/2 and 1 sigma along the bound's principal axes and a micro-lattice
    of radius ``polish_radius`` (at least 5 bound sigmas) around the answer; a better probe
    restarts the refinement (occlusion edges make L jagged, with local maxima a climb cannot
-   leave).  Rays dropped as outliers still count in that comparison, at least the floor each.  The final round's
-   1/2-sigma probes give the whitened Hessian, its micro-lattice the nearby rivals.
+   leave).  Rays dropped as outliers still count in that comparison, at least the floor each.
+   The final round's 1/2-sigma probes give the whitened Hessian, its micro-lattice the
+   nearby rivals.
 4. **Judgement**: enough usable beams; converged; a local maximum (whitened Hessian of L
    concave along every principal axis); residuals consistent with the noise model
    (chi-square / gamma test); the bound observable (horizontal 1-sigma below
@@ -791,6 +792,12 @@ def _reweighted(prob: _Problem, widened, p: np.ndarray, ev: _Eval, active: np.nd
     return new.with_sigmas(widened(ping.sigmas_at(ev_q.t))), q, ev_q
 
 
+def _fit_score(ev: _Eval, active: np.ndarray, base: np.ndarray, cfg: FixConfig) -> float:
+    """L of a fit over its active rays, each ray of ``base`` it dropped as an outlier counting
+    ``beam_loglik_floor``: comparable across active sets."""
+    return ev.loglik + cfg.beam_loglik_floor * int(np.count_nonzero(base & ~active))
+
+
 def _fit_outliers(prob: _Problem, p: np.ndarray, base: np.ndarray, cfg: FixConfig):
     """Refine, drop rays beyond outlier_sigma, refine again (at most 3 rounds)."""
     active = base.copy()
@@ -1023,24 +1030,18 @@ def _polish(prob: _Problem, p: np.ndarray, ev: _Eval, active: np.ndarray, cfg: F
 
     ``base`` (bool (B,)): the rays before outlier rejection.  For Gaussian fits, rays of
     ``base`` that ``active`` dropped as outliers still count in the probes' comparison with p,
-    each at least
-    ``beam_loglik_floor`` (as :func:`estimate_fix` scores a fit): outliers decided at a
-    point that was not yet the maximum otherwise lock the polish out of the maximum where
-    they fit (on the shipped map, fixes 2-7 m off whose true maximum, 1-2 m away and up to
-    16 better in L, the active rays alone did not show).  A probe that wins so is refitted
-    with outliers decided afresh (:func:`_fit_outliers`).
+    each at least ``beam_loglik_floor`` (as :func:`_fit_score` scores a fit): outliers
+    decided at a point that was not yet the maximum otherwise lock the polish out of the
+    maximum where they fit (on the shipped map, fixes 2-7 m off whose true maximum, 1-2 m
+    away and up to 16 better in L, the active rays alone did not show).  A probe that wins so
+    is refitted with outliers decided afresh (:func:`_fit_outliers`).
     """
     extra = 0
     base = active if base is None else base
-    n_base = int(np.count_nonzero(base))
-    # the maxima a move left behind, as (score, point): one outside the final gate is as much
-    # a rival as one climbed from the lattice (a move to a better maximum 7-15 m away on weak
-    # relief otherwise forgot the truth's, 3-6 below it)
+    # the maxima a move left behind, as (_fit_score, point): one outside the final gate is as
+    # much a rival as one climbed from the lattice (a move to a better maximum 7-15 m away on
+    # weak relief otherwise forgot the truth's, 3-6 below it)
     left: list[tuple[float, np.ndarray]] = []
-
-    def score_of(ev_: _Eval, active_: np.ndarray) -> float:  # as estimate_fix scores a fit
-        return ev_.loglik + cfg.beam_loglik_floor * (n_base - int(np.count_nonzero(active_)))
-
     min_gain = 1e-6 if prob.laplace else cfg.polish_min_gain
     # L1's maximum is a kink the reweighted refinement stops short of: Laplace fits also
     # probe at 1/4 sigma.  Gaussian gains that close are below polish_min_gain anyway.
@@ -1077,8 +1078,7 @@ def _polish(prob: _Problem, p: np.ndarray, ev: _Eval, active: np.ndarray, cfg: F
         # the gate is the reported covariance's (for Laplace the bound times its scale): a
         # maximum inside it is covered by the fix's own uncertainty, not a rival
         J_gate = J / cfg.laplace_covariance_scale if prob.laplace else J
-        lattice_pts = _score_ring(prob, p, ev, J_gate, ring, rows, cfg, min_gain,
-                                  beat=cur + min_gain)
+        lattice_pts = _score_ring(prob, p, ev, J_gate, ring, rows, cfg, cur + min_gain)
         cand_sets = ((near, f_near), (probes, lls),
                      (lattice_pts.inside, lattice_pts.inside_ll),
                      (lattice_pts.outside, lattice_pts.outside_ll))
@@ -1098,8 +1098,8 @@ def _polish(prob: _Problem, p: np.ndarray, ev: _Eval, active: np.ndarray, cfg: F
             # a refit with the outliers decided afresh; kept only if its score is better
             q, ev_q, iters, _, act_q = _fit_outliers(prob, best_r, base, cfg)
             extra += iters
-            if score_of(ev_q, act_q) > cur:
-                left.append((score_of(ev, active), p))
+            if _fit_score(ev_q, act_q, base, cfg) > cur:
+                left.append((_fit_score(ev, active, base, cfg), p))
                 p, ev, active = q, ev_q, act_q
                 continue
         # otherwise the move over the same rays, when a probe beats p over them
@@ -1111,7 +1111,7 @@ def _polish(prob: _Problem, p: np.ndarray, ev: _Eval, active: np.ndarray, cfg: F
                 H = _hessian_from(ev.loglik, f_near, _HESSIAN_H)
                 near_rival = None if rival is None else (rival[1].loglik, rival[0])
                 # (a left maximum's L on this fit's rays: its score less this fit's floors)
-                floors = cfg.beam_loglik_floor * (n_base - int(np.count_nonzero(active)))
+                floors = cfg.beam_loglik_floor * int(np.count_nonzero(base & ~active))
                 for sc, q in left:
                     dq = q - p
                     if (float(dq @ J_gate @ dq) > _GATE_3D
@@ -1119,7 +1119,7 @@ def _polish(prob: _Problem, p: np.ndarray, ev: _Eval, active: np.ndarray, cfg: F
                         near_rival = (sc - floors, q)
                 return p, ev, extra, H, near_rival, active
             best = rival[0]  # a better maximum the probes only grazed: move there
-        left.append((score_of(ev, active), p))
+        left.append((_fit_score(ev, active, base, cfg), p))
         p, ev, iters, _ = _refine(prob, best, active, cfg)
         extra += iters
     raise AssertionError("unreachable: the last round returns")
@@ -1136,13 +1136,13 @@ class _RingScores(NamedTuple):
 
 
 def _score_ring(prob: _Problem, p: np.ndarray, ev: _Eval, J: np.ndarray, ring: np.ndarray,
-                rows: np.ndarray, cfg: FixConfig, min_gain: float,
-                beat: float | None = None) -> _RingScores:
+                rows: np.ndarray, cfg: FixConfig, beat: float) -> _RingScores:
     """Score the micro-lattice ``ring`` (K, 2) around p (z from the DVL).
 
     Points inside p's 99.9 % gate (information ``J``) only matter if they beat p (early stop
-    at L(p) + ``min_gain``); those outside may be rivals (see :func:`_climb_rivals`), so they
-    are scored down to L(p) - ``ambiguity_loglik`` - ``_RIVAL_MARGIN``.
+    below ``beat``: L(p) plus the polish's gain); those outside may be rivals (see
+    :func:`_climb_rivals`), so they are scored down to L(p) - ``ambiguity_loglik`` -
+    ``_RIVAL_MARGIN``.
     """
     floor = ev.loglik - cfg.ambiguity_loglik - _RIVAL_MARGIN
     if ring.shape[0] < 2:
@@ -1153,7 +1153,6 @@ def _score_ring(prob: _Problem, p: np.ndarray, ev: _Eval, J: np.ndarray, ring: n
     d = cands - p[None, :]
     far = np.einsum("ni,ij,nj->n", d, J, d) > _GATE_3D
     inside, outside = cands[~far], cands[far]
-    beat = ev.loglik + min_gain if beat is None else beat
     inside_ll = prob.loglik_many(inside, rows, cap=False, cutoff=beat)
     outside_ll = (prob.loglik_many(outside, rows, cap=False, cutoff=floor) if outside.size
                   else np.empty(0))
@@ -1390,8 +1389,7 @@ def estimate_fix(bmap: BathymetryMap, ping: Ping, prior_position, prior_covarian
         others = kept[3:]
 
     def score(ev: _Eval, active: np.ndarray) -> float:
-        # Comparable across active sets: each ray dropped as an outlier counts the floor.
-        return ev.loglik + cfg.beam_loglik_floor * int(np.count_nonzero(base & ~active))
+        return _fit_score(ev, active, base, cfg)
 
     for s in starts[:3]:
         p, ev, iters, conv, active = _fit_outliers(prob, s, base, cfg)
