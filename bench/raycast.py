@@ -101,7 +101,7 @@ def bench_raycast(n_pos: int, n_ref: int) -> None:
     threads = numba.get_num_threads()
     hits = m.raycast(o, d, max_range=MAX_RANGE)
     t_par = best_of(lambda: m.raycast(o, d, max_range=MAX_RANGE))
-    kernel = (m.spline, m._cellmax, m._zmax, o, d, MAX_RANGE)
+    kernel = (m.spline, m._cellmax, m._blockmax, m._zmax, o, d, MAX_RANGE)
     t_kpar = best_of(lambda: rc.cast_rays(*kernel))
     numba.set_num_threads(1)
     try:

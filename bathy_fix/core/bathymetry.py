@@ -132,6 +132,7 @@ class BathymetryMap:
                            f"{source}")
         self._zmax = float(np.nanmax(self.spline.coef))
         self._cellmax = _rc.cell_max(self.spline, self.valid_cells)
+        self._blockmax = _rc.block_max(self._cellmax)
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -241,14 +242,14 @@ class BathymetryMap:
             tmax = float(max_range)
             if not tmax > 0:
                 raise ValueError(f"max_range must be positive, got {max_range!r}")
-        raw = _rc.cast_rays(self.spline, self._cellmax, self._zmax, o, d, tmax)
+        raw = _rc.cast_rays(self.spline, self._cellmax, self._blockmax, self._zmax, o, d, tmax)
         return _hits_from_raw(raw, o, d)
 
     @property
     def kernel_arrays(self) -> tuple:
-        """(bx, by, mx, my, coef, cellmax, zmax): the arrays compiled kernels walk."""
+        """(bx, by, mx, my, coef, cellmax, blockmax, zmax): the arrays compiled kernels walk."""
         sp = self.spline
-        return sp.bx, sp.by, sp.mx, sp.my, sp.coef, self._cellmax, self._zmax
+        return sp.bx, sp.by, sp.mx, sp.my, sp.coef, self._cellmax, self._blockmax, self._zmax
 
     def raycast_unchecked(self, origins: np.ndarray, directions: np.ndarray,
                           max_range: float = np.inf) -> RayHits:
@@ -257,8 +258,8 @@ class BathymetryMap:
         ``origins``, ``directions``: (N, 3) C-contiguous float64, directions already unit and
         finite; ``max_range`` a positive float (inf for none).
         """
-        raw = _rc.cast_rays(self.spline, self._cellmax, self._zmax, origins, directions,
-                            max_range)
+        raw = _rc.cast_rays(self.spline, self._cellmax, self._blockmax, self._zmax, origins,
+                            directions, max_range)
         return _hits_from_raw(raw, origins, directions)
 
     def raycast_reference(self, origins, directions, max_range: float = 300.0,

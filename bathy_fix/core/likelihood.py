@@ -48,7 +48,7 @@ def _hit_geometry(buf, vx, vy, vz, min_cos):
 
 @numba.njit(cache=True, nogil=True)
 def eval_ping(p, offsets, dirs, ranges, scale, active, laplace, floor, min_cos, tmax,
-              bx, by, mx, my, coef, cellmax, zmax, out_t, out_jac, out_hit, out_sums):
+              bx, by, mx, my, coef, cellmax, blockmax, zmax, out_t, out_jac, out_hit, out_sums):
     """Log-likelihood, gradient and curvature of one ping at position p (3,).
 
     Writes predicted ranges ``out_t`` (B,), Jacobians ``out_jac`` (B, 3) and usability
@@ -74,7 +74,7 @@ def eval_ping(p, offsets, dirs, ranges, scale, active, laplace, floor, min_cos, 
         vy = dirs[i, 1]
         vz = dirs[i, 2]
         _cast_one(p[0] + offsets[i, 0], p[1] + offsets[i, 1], p[2] + offsets[i, 2], vx, vy, vz,
-                  tmax, bx, by, mx, my, coef, cellmax, zmax, buf, a, tmp, brk, crit)
+                  tmax, bx, by, mx, my, coef, cellmax, blockmax, zmax, buf, a, tmp, brk, crit)
         ok, t, j0, j1, j2 = _hit_geometry(buf, vx, vy, vz, min_cos)
         out_t[i] = t
         if not (t == t):
@@ -109,8 +109,8 @@ def eval_ping(p, offsets, dirs, ranges, scale, active, laplace, floor, min_cos, 
 
 @numba.njit(cache=True)
 def _candidate_loglik(c, cands, rows, offsets, dirs, ranges, scale, laplace, floor, cap, blur,
-                      profile_z, cutoff, min_cos, tmax, bx, by, mx, my, coef, cellmax, zmax,
-                      buf, a, tmp, brk, crit, es, ds, ss):
+                      profile_z, cutoff, min_cos, tmax, bx, by, mx, my, coef, cellmax, blockmax,
+                      zmax, buf, a, tmp, brk, crit, es, ds, ss):
     """(log-likelihood, dz) of candidate c; es, ds, ss: scratch (rows.size,).
 
     With ``profile_z`` the likelihood is profiled over z to first order: every ray's range
@@ -130,7 +130,7 @@ def _candidate_loglik(c, cands, rows, offsets, dirs, ranges, scale, laplace, flo
         vz = dirs[i, 2]
         _cast_one(cands[c, 0] + offsets[i, 0], cands[c, 1] + offsets[i, 1],
                   cands[c, 2] + offsets[i, 2], vx, vy, vz, tmax, bx, by, mx, my, coef,
-                  cellmax, zmax, buf, a, tmp, brk, crit)
+                  cellmax, blockmax, zmax, buf, a, tmp, brk, crit)
         ok, t, j0, j1, j2 = _hit_geometry(buf, vx, vy, vz, min_cos)
         if not (t == t):
             ll += floor
@@ -171,8 +171,8 @@ def _candidate_loglik(c, cands, rows, offsets, dirs, ranges, scale, laplace, flo
 
 @numba.njit(cache=True, nogil=True)
 def _lattice_serial(cands, rows, offsets, dirs, ranges, scale, laplace, floor, cap, blur,
-                    profile_z, cutoff, min_cos, tmax, bx, by, mx, my, coef, cellmax, zmax, out,
-                    out_dz):
+                    profile_z, cutoff, min_cos, tmax, bx, by, mx, my, coef, cellmax, blockmax,
+                    zmax, out, out_dz):
     buf, a, tmp, brk, crit = scratch()
     es = np.empty(rows.size)
     ds = np.empty(rows.size)
@@ -180,14 +180,14 @@ def _lattice_serial(cands, rows, offsets, dirs, ranges, scale, laplace, floor, c
     for c in range(cands.shape[0]):
         out[c], out_dz[c] = _candidate_loglik(
             c, cands, rows, offsets, dirs, ranges, scale, laplace, floor, cap, blur, profile_z,
-            cutoff, min_cos, tmax, bx, by, mx, my, coef, cellmax, zmax, buf, a, tmp, brk, crit,
-            es, ds, ss)
+            cutoff, min_cos, tmax, bx, by, mx, my, coef, cellmax, blockmax, zmax, buf, a, tmp,
+            brk, crit, es, ds, ss)
 
 
 @numba.njit(cache=True, parallel=True, nogil=True)
 def _lattice_parallel(cands, rows, offsets, dirs, ranges, scale, laplace, floor, cap, blur,
-                      profile_z, cutoff, min_cos, tmax, bx, by, mx, my, coef, cellmax, zmax, out,
-                      out_dz, nchunk):
+                      profile_z, cutoff, min_cos, tmax, bx, by, mx, my, coef, cellmax, blockmax,
+                      zmax, out, out_dz, nchunk):
     n = cands.shape[0]
     size = (n + nchunk - 1) // nchunk
     for ch in numba.prange(nchunk):
@@ -198,13 +198,13 @@ def _lattice_parallel(cands, rows, offsets, dirs, ranges, scale, laplace, floor,
         for c in range(ch * size, min(n, (ch + 1) * size)):
             out[c], out_dz[c] = _candidate_loglik(
                 c, cands, rows, offsets, dirs, ranges, scale, laplace, floor, cap, blur,
-                profile_z, cutoff, min_cos, tmax, bx, by, mx, my, coef, cellmax, zmax, buf, a,
-                tmp, brk, crit, es, ds, ss)
+                profile_z, cutoff, min_cos, tmax, bx, by, mx, my, coef, cellmax, blockmax, zmax,
+                buf, a, tmp, brk, crit, es, ds, ss)
 
 
 def lattice_loglik(cands, rows, offsets, dirs, ranges, scale, laplace, floor, cap, blur,
-                   min_cos, tmax, bx, by, mx, my, coef, cellmax, zmax, out, profile_z=False,
-                   out_dz=None, cutoff=-np.inf):
+                   min_cos, tmax, bx, by, mx, my, coef, cellmax, blockmax, zmax, out,
+                   profile_z=False, out_dz=None, cutoff=-np.inf):
     """Log-likelihood of each candidate position (C, 3) over rays ``rows``; writes out (C,).
 
     With ``cap`` each ray's contribution is floored at ``floor``; ``blur`` (m) is added in
@@ -216,7 +216,8 @@ def lattice_loglik(cands, rows, offsets, dirs, ranges, scale, laplace, floor, ca
     if out_dz is None:
         out_dz = np.empty(cands.shape[0])
     args = (cands, rows, offsets, dirs, ranges, scale, laplace, floor, cap, blur,
-            bool(profile_z), float(cutoff), min_cos, tmax, bx, by, mx, my, coef, cellmax, zmax, out, out_dz)
+            bool(profile_z), float(cutoff), min_cos, tmax, bx, by, mx, my, coef, cellmax,
+            blockmax, zmax, out, out_dz)
     if cands.shape[0] * rows.size >= PARALLEL_MIN_RAYS:
         _lattice_parallel(*args, 8 * numba.get_num_threads())
     else:

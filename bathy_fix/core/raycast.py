@@ -11,7 +11,10 @@ monotone, and the first monotone piece on which ``f`` changes sign holds the hit
 safeguarded Newton.  No crossing can be missed, unlike bracketing by marching.
 
 Cells the ray passes above are skipped without forming the quartic: the spline over a cell
-lies below the largest of its nine B-spline coefficients (convex hull property).
+lies below the largest of its nine B-spline coefficients (convex hull property).  Before
+that, a coarse walk skips whole blocks of ``BLOCK`` x ``BLOCK`` cells the ray passes above
+(:func:`block_max`); it starts the cell walk at the first block the ray may touch, at the
+same parameter the cell walk would have reached there, so hits are bit-identical.
 
 The kernel works in a cell-local parameter ``s = t - t_enter`` and local coordinates, which
 keeps the quartic well conditioned; :func:`quartic_coefficients` gives the paper's global
@@ -39,6 +42,9 @@ __all__ = ["cast_rays", "quartic_coefficients", "raycast_reference", "surface_he
 
 #: Batches smaller than this run on one thread (thread start-up costs more than it saves).
 PARALLEL_MIN_RAYS = 4096
+
+#: Side (cells) of the blocks the coarse walk skips (see :func:`block_max`).
+BLOCK = 4
 
 _NEWTON_TOL = 1e-12  # m, on the cell-local parameter
 _MAX_NEWTON = 60
@@ -188,8 +194,8 @@ def _first_root(c0, c1, c2, c3, c4, length, brk, crit):
 
 
 @numba.njit(cache=True, inline="always")
-def _cast_one(x0, y0, z0, vx, vy, vz, tmax, bx, by, mx, my, coef, cellmax, zmax, out, a, tmp,
-              brk, crit):
+def _cast_one(x0, y0, z0, vx, vy, vz, tmax, bx, by, mx, my, coef, cellmax, blockmax, zmax, out,
+              a, tmp, brk, crit):
     """Cast one ray; writes t, p_x, p_y into out[0:3] (t NaN = no hit).
 
     a, tmp : (3, 3) and brk, crit : (6,) scratch arrays (no allocation per ray).
@@ -207,6 +213,46 @@ def _cast_one(x0, y0, z0, vx, vy, vz, tmax, bx, by, mx, my, coef, cellmax, zmax,
     sy = 1 if vy > 0.0 else (-1 if vy < 0.0 else 0)
     t_enter = 0.0
     first = True
+    if sx != 0 or sy != 0:
+        # Coarse walk: whole blocks of BLOCK x BLOCK cells the ray passes above are skipped.
+        nbx = blockmax.shape[1]
+        nby = blockmax.shape[0]
+        jx = ix // BLOCK
+        jy = iy // BLOCK
+        while True:
+            bmax = blockmax[jy, jx]
+            if not bmax == bmax:  # NaN: a cell of the block is unusable; the fine walk says
+                break
+            tx = np.inf
+            ty = np.inf
+            if sx > 0:
+                tx = (bx[min((jx + 1) * BLOCK, ncx)] - x0) / vx
+            elif sx < 0:
+                tx = (bx[jx * BLOCK] - x0) / vx
+            if sy > 0:
+                ty = (by[min((jy + 1) * BLOCK, ncy)] - y0) / vy
+            elif sy < 0:
+                ty = (by[jy * BLOCK] - y0) / vy
+            t_exit = max(min(tx, ty, tmax), t_enter)
+            if min(z0 + vz * t_enter, z0 + vz * t_exit) <= bmax:
+                break  # the ray may meet the surface in this block: walk its cells
+            if t_exit >= tmax:
+                return
+            if vz >= 0.0 and z0 + vz * t_exit > zmax:
+                return
+            if tx <= ty:
+                jx += sx
+            if ty <= tx:
+                jy += sy
+            if jx < 0 or jx >= nbx or jy < 0 or jy >= nby:
+                return
+            t_enter = t_exit
+            first = False
+        if not first:
+            # the block's entry point lies above the surface (above the skipped block's
+            # bound), so the origin check below is not needed
+            ix = _cell_of(bx, min(max(x0 + vx * t_enter, bx[0]), bx[ncx]))
+            iy = _cell_of(by, min(max(y0 + vy * t_enter, by[0]), by[ncy]))
     while True:
         cmax = cellmax[iy, ix]
         if not cmax == cmax:  # NaN: a cell touched by missing data
@@ -345,25 +391,28 @@ def scratch():
 
 
 @numba.njit(cache=True, nogil=True)
-def _cast_serial(org, dirs, tmax, bx, by, mx, my, coef, cellmax, zmax, out):
+def _cast_serial(org, dirs, tmax, bx, by, mx, my, coef, cellmax, blockmax, zmax, out):
     buf, a, tmp, brk, crit = scratch()
     for r in range(org.shape[0]):
         _cast_one(org[r, 0], org[r, 1], org[r, 2], dirs[r, 0], dirs[r, 1], dirs[r, 2],
-                  tmax, bx, by, mx, my, coef, cellmax, zmax, buf, a, tmp, brk, crit)
+                  tmax, bx, by, mx, my, coef, cellmax, blockmax, zmax, buf, a, tmp, brk,
+                  crit)
         out[r, 0] = buf[0]
         out[r, 1] = buf[1]
         out[r, 2] = buf[2]
 
 
 @numba.njit(cache=True, parallel=True, nogil=True)
-def _cast_parallel(org, dirs, tmax, bx, by, mx, my, coef, cellmax, zmax, out, nchunk):
+def _cast_parallel(org, dirs, tmax, bx, by, mx, my, coef, cellmax, blockmax, zmax, out,
+                   nchunk):
     n = org.shape[0]
     size = (n + nchunk - 1) // nchunk
     for c in numba.prange(nchunk):
         buf, a, tmp, brk, crit = scratch()
         for r in range(c * size, min(n, (c + 1) * size)):
             _cast_one(org[r, 0], org[r, 1], org[r, 2], dirs[r, 0], dirs[r, 1], dirs[r, 2],
-                      tmax, bx, by, mx, my, coef, cellmax, zmax, buf, a, tmp, brk, crit)
+                      tmax, bx, by, mx, my, coef, cellmax, blockmax, zmax, buf, a, tmp, brk,
+                      crit)
             out[r, 0] = buf[0]
             out[r, 1] = buf[1]
             out[r, 2] = buf[2]
@@ -424,7 +473,25 @@ def cell_max(spline, valid_cells) -> np.ndarray:
     return np.ascontiguousarray(m32)
 
 
-def cast_rays(spline, cellmax, zmax, origins, directions, max_range=np.inf):
+def block_max(cellmax: np.ndarray, block: int = BLOCK) -> np.ndarray:
+    """(ceil(ncy / block), ceil(ncx / block)) float32 upper bound of the surface over each
+    block of ``block`` x ``block`` knot cells (the last row and column of blocks may be
+    smaller): the largest ``cellmax`` of its cells, NaN if any of them is NaN (unusable).
+
+    The ray walk skips a whole block the ray passes above (about 4x fewer steps over the
+    first tens of metres of a shallow sonar ray); a block with an unusable cell is always
+    walked cell by cell, so that a ray crossing that cell ends there as before.
+    """
+    ncy, ncx = cellmax.shape
+    nby, nbx = -(-ncy // block), -(-ncx // block)
+    pad = np.full((nby * block, nbx * block), -np.inf, dtype=np.float32)
+    pad[:ncy, :ncx] = cellmax
+    blocks = pad.reshape(nby, block, nbx, block)
+    # NaN propagates through max: a block with an unusable cell gets NaN
+    return np.ascontiguousarray(blocks.max(axis=(1, 3)))
+
+
+def cast_rays(spline, cellmax, blockmax, zmax, origins, directions, max_range=np.inf):
     """Exact first hits of rays on the spline surface (low level; see BathymetryMap.raycast).
 
     Parameters
@@ -432,6 +499,7 @@ def cast_rays(spline, cellmax, zmax, origins, directions, max_range=np.inf):
     spline : QuadraticSpline
     cellmax : (ncy, ncx) float32 ndarray from :func:`cell_max` (NaN = cell touched by
         missing data)
+    blockmax : float32 ndarray from :func:`block_max` of ``cellmax``
     zmax : float, largest B-spline coefficient (upper bound of the surface), m
     origins : (N, 3) float64 C-contiguous ndarray, map frame (m)
     directions : (N, 3) float64 C-contiguous ndarray, unit vectors, map frame
@@ -443,7 +511,7 @@ def cast_rays(spline, cellmax, zmax, origins, directions, max_range=np.inf):
     """
     out = np.empty((origins.shape[0], 3))
     args = (origins, directions, float(max_range), spline.bx, spline.by, spline.mx, spline.my,
-            spline.coef, cellmax, float(zmax), out)
+            spline.coef, cellmax, blockmax, float(zmax), out)
     if origins.shape[0] >= PARALLEL_MIN_RAYS:
         _cast_parallel(*args, 8 * numba.get_num_threads())
     else:

@@ -528,6 +528,37 @@ def test_rays_entering_a_hole_give_nan(holed, rbs_of):
                             min_hits=20)
 
 
+def test_block_max_bounds_its_cells_and_marks_blocks_with_unusable_cells(holed):
+    m, _ = holed
+    cm, bm, k = m._cellmax, m._blockmax, rc.BLOCK
+    ncy, ncx = cm.shape
+    assert bm.shape == (-(-ncy // k), -(-ncx // k)) and bm.dtype == np.float32
+    for jy in range(bm.shape[0]):
+        for jx in range(bm.shape[1]):
+            cells = cm[jy * k:(jy + 1) * k, jx * k:(jx + 1) * k]
+            if np.isnan(cells).any():
+                assert np.isnan(bm[jy, jx]), (jy, jx)
+            else:
+                assert bm[jy, jx] == cells.max(), (jy, jx)
+    assert np.isnan(bm).sum() >= 4  # the block hole spans at least 2 x 2 blocks
+
+
+def test_rays_passing_high_over_a_hole_end_there(holed):
+    """The coarse walk skips only blocks of usable cells: a ray that crosses an unusable cell,
+    even far above the relief, ends there (NaN) as the cell walk has it; the same ray shifted
+    clear of the hole hits."""
+    m, (rows, cols) = holed
+    y_mid = 0.5 * (m.y[rows.start] + m.y[rows.stop - 1])
+    x_hole = m.x[cols.start]
+    # 8 deg down from 30-40 m above the relief, 150 m west of the hole: it crosses the
+    # hole's cells ~10 m above the relief and would land 210-290 m on, past it
+    o = np.array([[x_hole - 150.0, y_mid, -20.0]])
+    d = _dirs(np.array([np.radians(8.0)]), np.array([0.0]))
+    assert np.isnan(m.raycast(o, d).t[0])
+    clear = o + np.array([[0.0, m.y[rows.stop + 8] - y_mid, 0.0]])
+    assert np.isfinite(m.raycast(clear, d).t[0])
+
+
 def _holed_rbs(m: BathymetryMap) -> RectBivariateSpline:
     """scipy's spline through the map's gap-filled nodes (nearest valid neighbour)."""
     finite = np.isfinite(m.z)
