@@ -200,5 +200,6 @@ class SensorFeed:
             return out
         if kind == "scan":
             return self.pipeline.process_scan(t, converted.ranges, converted.angles,
-                                              now=self.now())
+                                              now=self.now(),
+                                              intensities=converted.intensities)
         return self.pipeline.process_points(t, converted.points, now=self.now())

@@ -128,6 +128,9 @@ class ScanArrays(NamedTuple):
     n_too_close : int, -inf values
     n_error : int, NaN values
     n_out_of_range : int, finite values outside [range_min, range_max] (negative included)
+    intensities : (B,) float64 ndarray, or None when the message has none (LaserScan: an
+        empty array) or not one per range (device-specific units; see the fix node's
+        ``range_sigma_from_intensity``)
     """
 
     t: float
@@ -138,6 +141,7 @@ class ScanArrays(NamedTuple):
     n_too_close: int = 0
     n_error: int = 0
     n_out_of_range: int = 0
+    intensities: np.ndarray | None = None
 
     @property
     def n_valid(self) -> int:
@@ -192,7 +196,14 @@ def scan_to_arrays(msg: Any) -> ScanArrays:
         inside = fin & (r >= rmin) & (r <= rmax)
     n_out = int(np.count_nonzero(fin & ~inside))
     ranges = np.where(inside, r, np.nan)
-    return ScanArrays(t, ranges, angles, _frame(msg), n_pinf, n_ninf, n_nan, n_out)
+    inten = getattr(msg, "intensities", None)
+    try:
+        inten = None if inten is None else np.asarray(inten, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        inten = None
+    if inten is not None and inten.size != n:
+        inten = None  # none (empty), or not one per beam: unusable either way
+    return ScanArrays(t, ranges, angles, _frame(msg), n_pinf, n_ninf, n_nan, n_out, inten)
 
 
 # ----------------------------------------------------------------------------- PointCloud2

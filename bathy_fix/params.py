@@ -127,6 +127,16 @@ PARAMS: tuple[ParamSpec, ...] = (
        "Sonar range noise coefficient of variation: sigma = max(range_cv * range, "
        "range_sigma_min).", _within(0.0, 1.0, False, True)),
     _S("range_sigma_min", 0.1, "float", "Floor of the sonar range sigma (m).", _gt(0.0)),
+    _S("range_sigma_from_intensity", False, "bool",
+       "Divide each LaserScan beam's sigma by its intensity, read as the beam's amplitude "
+       "relative to a nominal beam (1 = the beam range_cv describes; lower = weaker, noisier; "
+       "bathy_fix simulate writes them so). Intensities are clipped to [intensity_min, 1]; a "
+       "non-finite one counts as intensity_min, a scan without one per beam as nominal (counted "
+       "as 'scan_intensities_missing'). Raw backscatter in driver units is not such an "
+       "amplitude: leave this off for it. Point clouds: not used.", None),
+    _S("intensity_min", 0.2, "float",
+       "Lowest relative intensity range_sigma_from_intensity uses (a beam's sigma grows at "
+       "most 1 / intensity_min times).", _within(0.0, 1.0, True, False)),
     _S("max_range", _FC.max_range, "float",
        "Longest usable sonar range and ray-cast distance (m); longer ranges count as no "
        "detection.", _gt(0.0)),
@@ -296,6 +306,8 @@ class FixNodeParams(ParamsBase):
     sonar_mount_rpy_deg: tuple[float, float, float] = _D["sonar_mount_rpy_deg"]
     range_cv: float = _D["range_cv"]
     range_sigma_min: float = _D["range_sigma_min"]
+    range_sigma_from_intensity: bool = _D["range_sigma_from_intensity"]
+    intensity_min: float = _D["intensity_min"]
     max_range: float = _D["max_range"]
     min_beams: int = _D["min_beams"]
     dvl_mount_xyz: tuple[float, float, float] = _D["dvl_mount_xyz"]
@@ -377,6 +389,8 @@ class FixNodeParams(ParamsBase):
             dvl_mount_xyz=self.dvl_mount_xyz,
             range_cv=self.range_cv,
             range_sigma_min=self.range_sigma_min,
+            range_sigma_from_intensity=self.range_sigma_from_intensity,
+            intensity_min=self.intensity_min,
             dvl_sigma=self.dvl_sigma,
             heading_reference=self.heading_reference,
             attitude_source="imu" if self.imu_topic else "ins",

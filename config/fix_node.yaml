@@ -61,6 +61,16 @@ fix_node:
     range_cv: 0.05
     # Floor of the sonar range sigma (m).
     range_sigma_min: 0.1
+    # Divide each LaserScan beam's sigma by its intensity, read as the beam's amplitude relative
+    # to a nominal beam (1 = the beam range_cv describes; lower = weaker, noisier; bathy_fix
+    # simulate writes them so). Intensities are clipped to [intensity_min, 1]; a non-finite one
+    # counts as intensity_min, a scan without one per beam as nominal (counted as
+    # 'scan_intensities_missing'). Raw backscatter in driver units is not such an amplitude:
+    # leave this off for it. Point clouds: not used.
+    range_sigma_from_intensity: false
+    # Lowest relative intensity range_sigma_from_intensity uses (a beam's sigma grows at most 1 /
+    # intensity_min times).
+    intensity_min: 0.2
     # Longest usable sonar range and ray-cast distance (m); longer ranges count as no detection.
     max_range: 500.0
     # Fewer usable rays than this gives status 'too_few_beams'.

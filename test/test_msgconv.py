@@ -124,6 +124,18 @@ def test_scan_rosbags_message():
                             -0.1, 0.1, 0.5, 100.0, 0.5, np.ones(3))
     s = msgconv.scan_to_arrays(msg)
     assert s.t == 2.5 and s.frame_id == "sonar_link" and s.n_valid == 2
+    assert s.intensities.tolist() == [1.0, 1.0, 1.0]
+
+
+def test_scan_intensities_one_per_beam_or_none():
+    m = _scan_ns([10.0, 20.0, 30.0])
+    assert msgconv.scan_to_arrays(m).intensities is None  # empty: the device gives none
+    m.intensities = [1.0, 0.5, float("nan")]
+    i = msgconv.scan_to_arrays(m).intensities
+    assert i.dtype == np.float64 and i[:2].tolist() == [1.0, 0.5] and np.isnan(i[2])
+    m.intensities = [1.0, 0.5]  # not one per range: unusable, the scan itself is fine
+    s = msgconv.scan_to_arrays(m)
+    assert s.intensities is None and s.n_valid == 3
 
 
 # ----------------------------------------------------------------------------- PointCloud2

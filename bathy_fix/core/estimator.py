@@ -254,7 +254,7 @@ def ping_from_beams(beam_dirs_sensor, ranges, *, mount_xyz, mount_rotation, atti
                     eta: float = 0.0, range_cv: float = 0.05, range_sigma_min: float = 0.1,
                     altitude: float | None = None, dvl_mount_xyz=(0.0, 0.0, 0.0),
                     dvl_sigma: float = 0.1, z: float | None = None, z_sigma: float = 0.1,
-                    stamp: float = float("nan")) -> Ping:
+                    stamp: float = float("nan"), beam_noise_gain=None) -> Ping:
     """Build a Ping from sonar beams in the sensor frame plus the DVL altitude.
 
     Parameters
@@ -271,6 +271,9 @@ def ping_from_beams(beam_dirs_sensor, ranges, *, mount_xyz, mount_rotation, atti
     dvl_mount_xyz : (3,) DVL lever arm in base_link (m)
     dvl_sigma : DVL altitude standard deviation (m)
     z, z_sigma : optional direct measurement of the vehicle's map-frame z and its sigma
+    beam_noise_gain : None, or (B,) finite factors > 0 multiplying each sonar beam's sigma
+        (its ``range_cv`` and ``range_sigma_min`` alike): beams weaker than the nominal one
+        that ``range_cv`` describes
     """
     from .frames import beams_to_map, down_ray
 
@@ -282,6 +285,14 @@ def ping_from_beams(beam_dirs_sensor, ranges, *, mount_xyz, mount_rotation, atti
     kinds = np.zeros(r.size, dtype=np.int8)
     cv = np.full(r.size, float(range_cv))
     smin = np.full(r.size, float(range_sigma_min))
+    if beam_noise_gain is not None:
+        g = np.asarray(beam_noise_gain, dtype=float).reshape(-1)
+        if g.shape != r.shape:
+            raise ValueError(f"beam_noise_gain has {g.size} values for {r.size} beams")
+        if not np.all(np.isfinite(g) & (g > 0)):
+            raise ValueError("beam_noise_gain must be finite and > 0 (bad at beams "
+                             f"{np.flatnonzero(~(np.isfinite(g) & (g > 0)))[:5].tolist()})")
+        sig, cv, smin = sig * g, cv * g, smin * g
     if altitude is not None:
         o_dvl, d_dvl = down_ray(dvl_mount_xyz, attitude_q, eta)
         off = np.vstack([off, o_dvl[None]])

@@ -129,6 +129,8 @@ class PipelineConfig:
     sonar_mount_xyz, sonar_mount_rpy_deg : sonar_link in base_link (FLU m; roll, pitch, yaw)
     dvl_mount_xyz : DVL position in base_link (m)
     range_cv, range_sigma_min : sonar sigma = max(cv * range, sigma_min)
+    range_sigma_from_intensity : divide each scan beam's sigma by its relative intensity,
+        clipped to [intensity_min, 1] (:meth:`FixPipeline.process_scan`)
     dvl_sigma : DVL altitude sigma
     heading_reference : "true_north" (apply grid convergence) or "grid"
     attitude_source : "ins" (attitude of add_ins) or "imu" (add_imu)
@@ -152,6 +154,8 @@ class PipelineConfig:
     dvl_mount_xyz: tuple[float, float, float] = (0.0, 0.0, 0.0)
     range_cv: float = 0.05
     range_sigma_min: float = 0.1
+    range_sigma_from_intensity: bool = False
+    intensity_min: float = 0.2
     dvl_sigma: float = 0.1
     heading_reference: str = "true_north"
     attitude_source: str = "ins"
@@ -192,6 +196,9 @@ class PipelineConfig:
             if not getattr(self, name) > 0:
                 raise ValueError(f"PipelineConfig.{name} must be > 0, got "
                                  f"{getattr(self, name)!r}")
+        if not 0.0 < self.intensity_min <= 1.0:
+            raise ValueError("PipelineConfig.intensity_min must be in (0, 1], got "
+                             f"{self.intensity_min!r}")
         for name in ("range_cv", "ins_max_extrapolation", "max_future",
                      "skip_if_predicted_sigma_above"):
             if not getattr(self, name) >= 0:
@@ -543,8 +550,15 @@ class FixPipeline:
         return self._last_ping
 
     # ------------------------------------------------------------------ pings
-    def process_scan(self, t: float, ranges, angles, now: float | None = None) -> PingOutcome:
-        """One LaserScan-style ping: ranges (B,) m and angles (B,) rad (CCW)."""
+    def process_scan(self, t: float, ranges, angles, now: float | None = None,
+                     intensities=None) -> PingOutcome:
+        """One LaserScan-style ping: ranges (B,) m and angles (B,) rad (CCW).
+
+        ``intensities``: None, or (B,) relative beam amplitudes; with
+        ``range_sigma_from_intensity`` each beam's sigma is divided by its intensity clipped to
+        [intensity_min, 1] (a non-finite one counts as intensity_min).  Without one per beam the
+        beams are nominal and the ping counts in ``inputs['scan_intensities_missing']``.
+        """
         t_start = time.perf_counter()
         tf, early = self._check_stamp(t, now, t_start)
         if early is not None:
@@ -570,7 +584,25 @@ class FixPipeline:
             beams = cone_beams(-math.radians(cfg.sonar_depression_deg), -a)
         else:
             beams = plane_beams(a)
-        return self._process(tf, now, beams, r, a, t_start)
+        gain = None
+        if cfg.range_sigma_from_intensity:
+            gain = self._intensity_gain(intensities, r.size)
+        return self._process(tf, now, beams, r, a, t_start, gain)
+
+    def _intensity_gain(self, intensities, n: int) -> np.ndarray | None:
+        """(n,) sigma factors 1 / clip(intensity, intensity_min, 1), or None (nominal beams,
+        counted) when ``intensities`` is not n numbers."""
+        lo = self.config.intensity_min
+        try:
+            i = None if intensities is None else np.asarray(intensities, dtype=float).reshape(-1)
+        except (TypeError, ValueError):
+            i = None
+        if i is None or i.size != n:
+            with self._lock:
+                self._inputs["scan_intensities_missing"] += 1
+            return None
+        i = np.where(np.isfinite(i), i, lo)
+        return 1.0 / np.clip(i, lo, 1.0)
 
     def process_points(self, t: float, points, now: float | None = None) -> PingOutcome:
         """One ping of detections (N, 3) in the sonar frame (m); NaN / zero rows dropped."""
@@ -696,7 +728,8 @@ class FixPipeline:
         return (v * w) @ v.T
 
     def _process(self, t: float, now, beams: np.ndarray, ranges: np.ndarray,
-                 angles: np.ndarray | None, t_start: float) -> PingOutcome:
+                 angles: np.ndarray | None, t_start: float,
+                 gain: np.ndarray | None = None) -> PingOutcome:
         cfg = self.config
         r = np.where(np.isfinite(ranges) & (ranges > 0) & (ranges <= cfg.fix.max_range),
                      ranges, np.nan)
@@ -726,7 +759,7 @@ class FixPipeline:
                                    mount_rotation=self._mount, attitude_q=q, eta=eta,
                                    range_cv=cfg.range_cv, range_sigma_min=cfg.range_sigma_min,
                                    altitude=altitude, dvl_mount_xyz=cfg.dvl_mount_xyz,
-                                   dvl_sigma=cfg.dvl_sigma, stamp=t)
+                                   dvl_sigma=cfg.dvl_sigma, stamp=t, beam_noise_gain=gain)
         except ValueError as exc:
             return self._finish(PingOutcome(t, "rejected", "bad_scan",
                                             f"ping could not be built: {exc}", **base), t_start)

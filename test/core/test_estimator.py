@@ -850,6 +850,30 @@ def test_shape_mismatch_raises(good_ping):
     assert p.offsets.shape == o.shape and p.sigmas.shape == r.shape
 
 
+def test_ping_from_beams_beam_noise_gain():
+    """Each beam's sigma, range_cv and floor scale by its gain; the DVL's stay."""
+    r = np.linspace(1.0, 60.0, N_BEAMS)  # short ranges sit on the floor, long ones on cv
+    kw = dict(mount_xyz=[0, 0, 0], mount_rotation=np.eye(3), attitude_q=[0, 0, 0, 1],
+              altitude=20.0, range_cv=0.05, range_sigma_min=0.5, dvl_sigma=0.1)
+    g = np.linspace(1.0, 2.0, N_BEAMS)
+    a = ping_from_beams(BEAMS, r, **kw)
+    b = ping_from_beams(BEAMS, r, beam_noise_gain=g, **kw)
+    np.testing.assert_allclose(b.sigmas[:-1], g * np.maximum(0.05 * r, 0.5), rtol=1e-15)
+    np.testing.assert_allclose(b.range_cv[:-1], 0.05 * g, rtol=1e-15)
+    np.testing.assert_allclose(b.range_sigma_min[:-1], 0.5 * g, rtol=1e-15)
+    assert b.sigmas[-1] == a.sigmas[-1] == 0.1 and b.range_cv[-1] == 0.0
+    t = r * 1.1  # the noise model at other (predicted) ranges follows the gain too
+    np.testing.assert_allclose(b.sigmas_at(np.append(t, 20.0))[:-1],
+                               g * np.maximum(0.05 * t, 0.5), rtol=1e-15)
+    with pytest.raises(ValueError, match="beam_noise_gain has"):
+        ping_from_beams(BEAMS, r, beam_noise_gain=g[:-1], **kw)
+    for bad in (0.0, -1.0, np.nan, np.inf):
+        h = g.copy()
+        h[3] = bad
+        with pytest.raises(ValueError, match=r"beam_noise_gain must be finite and > 0 .*\[3\]"):
+            ping_from_beams(BEAMS, r, beam_noise_gain=h, **kw)
+
+
 def test_bad_prior_raises(rough_map, good_ping):
     truth, ping = good_ping
     with pytest.raises(ValueError, match="positive definite"):

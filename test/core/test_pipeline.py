@@ -240,6 +240,49 @@ def test_bad_scans(demo_map):
     assert pipe.counters()["statuses"]["rejected"] == 8
 
 
+def test_beam_sigmas_from_intensities(demo_map, samples):
+    """range_sigma_from_intensity: each beam's sigma over its intensity, clipped to
+    [intensity_min, 1]; non-finite = intensity_min; none (or off) = nominal beams."""
+    s = samples[2]
+
+    def fix(intensities, **kw):
+        pipe = _pipe(demo_map, **kw)
+        _feed(pipe, s)
+        out = pipe.process_scan(s.t, s.ranges, ps.ANGLES, intensities=intensities)
+        assert out.fix is not None, out.message
+        return out, pipe.counters()["inputs"]
+
+    nominal, _ = fix(None)
+    on = dict(range_sigma_from_intensity=True, intensity_min=0.25)
+    # intensities of 1 or more, or the option off: the nominal fix exactly
+    for inten, kw in ((np.ones(ps.N_BEAMS), on), (np.full(ps.N_BEAMS, 3.0), on),
+                      (np.full(ps.N_BEAMS, 0.5), {})):
+        o, _ = fix(inten, **kw)
+        np.testing.assert_array_equal(o.fix.covariance, nominal.fix.covariance)
+        np.testing.assert_array_equal(o.position, nominal.position)
+    # no intensities with the option on: nominal, and counted
+    o, inputs = fix(None, **on)
+    np.testing.assert_array_equal(o.fix.covariance, nominal.fix.covariance)
+    assert inputs["scan_intensities_missing"] == 1
+    o, inputs = fix(np.ones(3), **on)
+    assert inputs["scan_intensities_missing"] == 1
+    # weak beams: larger sigmas there, a broader bound; the fix's residuals are whitened by
+    # the weak beams' sigmas (twice the nominal at intensity 0.5)
+    weak = np.ones(ps.N_BEAMS)
+    weak[30:] = 0.5
+    o, _ = fix(weak, **on)
+    assert np.trace(o.fix.covariance) > np.trace(nominal.fix.covariance)
+    # a NaN intensity counts as intensity_min, one below it is clipped to it
+    a = weak.copy()
+    a[5], a[6] = np.nan, 0.01
+    b = weak.copy()
+    b[5] = b[6] = 0.25
+    oa, _ = fix(a, **on)
+    ob, _ = fix(b, **on)
+    np.testing.assert_array_equal(oa.fix.covariance, ob.fix.covariance)
+    np.testing.assert_array_equal(oa.position, ob.position)
+
+
 def test_sanitised_ranges(demo_map, samples):
     s = samples[1]
     pipe = _pipe(demo_map, fix=FixConfig(max_range=100.0))
