@@ -194,6 +194,32 @@ def _first_root(c0, c1, c2, c3, c4, length, brk, crit):
 
 
 @numba.njit(cache=True, inline="always")
+def _exit_t(b, lo, hi, x0, v, s):
+    """Ray parameter at which ``x0 + t v`` leaves [b[lo], b[hi]] along one axis (``s``: the
+    sign of v; inf when the ray does not move along it)."""
+    if s > 0:
+        return (b[hi] - x0) / v
+    if s < 0:
+        return (b[lo] - x0) / v
+    return np.inf
+
+
+@numba.njit(cache=True, inline="always")
+def _next(ix, iy, sx, sy, tx, ty, nx, ny, t_exit, tmax, z_exit, vz, zmax):
+    """The (x, y) index pair of the cell or block a ray enters on leaving this one at
+    ``t_exit`` = min(tx, ty) (both at a corner; ray height there ``z_exit``), and whether the
+    walk goes on: not past ``tmax``, not climbing above every node (``zmax``), still on the
+    nx x ny grid."""
+    if t_exit >= tmax or (vz >= 0.0 and z_exit > zmax):
+        return ix, iy, False
+    if tx <= ty:
+        ix += sx
+    if ty <= tx:
+        iy += sy
+    return ix, iy, 0 <= ix < nx and 0 <= iy < ny
+
+
+@numba.njit(cache=True, inline="always")
 def _cast_one(x0, y0, z0, vx, vy, vz, tmax, bx, by, mx, my, coef, cellmax, blockmax, zmax, out,
               a, tmp, brk, crit):
     """Cast one ray; writes t, p_x, p_y into out[0:3] (t NaN = no hit).
@@ -223,28 +249,14 @@ def _cast_one(x0, y0, z0, vx, vy, vz, tmax, bx, by, mx, my, coef, cellmax, block
             bmax = blockmax[jy, jx]
             if not bmax == bmax:  # NaN: a cell of the block is unusable; the fine walk says
                 break
-            tx = np.inf
-            ty = np.inf
-            if sx > 0:
-                tx = (bx[min((jx + 1) * BLOCK, ncx)] - x0) / vx
-            elif sx < 0:
-                tx = (bx[jx * BLOCK] - x0) / vx
-            if sy > 0:
-                ty = (by[min((jy + 1) * BLOCK, ncy)] - y0) / vy
-            elif sy < 0:
-                ty = (by[jy * BLOCK] - y0) / vy
+            tx = _exit_t(bx, jx * BLOCK, min((jx + 1) * BLOCK, ncx), x0, vx, sx)
+            ty = _exit_t(by, jy * BLOCK, min((jy + 1) * BLOCK, ncy), y0, vy, sy)
             t_exit = max(min(tx, ty, tmax), t_enter)
             if min(z0 + vz * t_enter, z0 + vz * t_exit) <= bmax:
                 break  # the ray may meet the surface in this block: walk its cells
-            if t_exit >= tmax:
-                return
-            if vz >= 0.0 and z0 + vz * t_exit > zmax:
-                return
-            if tx <= ty:
-                jx += sx
-            if ty <= tx:
-                jy += sy
-            if jx < 0 or jx >= nbx or jy < 0 or jy >= nby:
+            jx, jy, go_on = _next(jx, jy, sx, sy, tx, ty, nbx, nby, t_exit, tmax,
+                                  z0 + vz * t_exit, vz, zmax)
+            if not go_on:
                 return
             t_enter = t_exit
             first = False
@@ -258,16 +270,8 @@ def _cast_one(x0, y0, z0, vx, vy, vz, tmax, bx, by, mx, my, coef, cellmax, block
         if not cmax == cmax:  # NaN: a cell touched by missing data
             return
         # Parameter at which the ray leaves this cell.
-        tx = np.inf
-        ty = np.inf
-        if sx > 0:
-            tx = (bx[ix + 1] - x0) / vx
-        elif sx < 0:
-            tx = (bx[ix] - x0) / vx
-        if sy > 0:
-            ty = (by[iy + 1] - y0) / vy
-        elif sy < 0:
-            ty = (by[iy] - y0) / vy
+        tx = _exit_t(bx, ix, ix + 1, x0, vx, sx)
+        ty = _exit_t(by, iy, iy + 1, y0, vy, sy)
         z_in = z0 + vz * t_enter
         t_exit = min(tx, ty, tmax)
         if t_exit == np.inf:
@@ -370,16 +374,12 @@ def _cast_one(x0, y0, z0, vx, vy, vz, tmax, bx, by, mx, my, coef, cellmax, block
                     out[2] = dpy
                     return
         first = False
-        if t_exit >= tmax or (sx == 0 and sy == 0):
-            return
-        # Ray climbing above every node of the map never comes down again.
-        if vz >= 0.0 and z0 + vz * t_exit > zmax:
-            return
-        if tx <= ty:
-            ix += sx
-        if ty <= tx:
-            iy += sy
-        if ix < 0 or ix >= ncx or iy < 0 or iy >= ncy:
+        if sx == 0 and sy == 0:
+            return  # a vertical ray has only this cell
+        # (a ray climbing above every node of the map never comes down again)
+        ix, iy, go_on = _next(ix, iy, sx, sy, tx, ty, ncx, ncy, t_exit, tmax,
+                              z0 + vz * t_exit, vz, zmax)
+        if not go_on:
             return
         t_enter = t_exit
 
