@@ -42,13 +42,11 @@ from collections import Counter
 from typing import Any, Callable
 
 import numpy as np
-import rclpy
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
@@ -58,7 +56,7 @@ from bathy_fix.ekf_msgconv import (MessageError, depth_from_pose, fix_from_pose,
 from bathy_fix.ekf_params import NODE_NAME, PARAMS, EkfNodeParams, validate
 from bathy_fix.errors import ConfigError
 from bathy_fix.msgconv import sec_to_stamp
-from bathy_fix.ros.teardown import teardown
+from bathy_fix.ros.lifecycle import run_node
 
 __all__ = ["EkfNode", "main"]
 
@@ -339,25 +337,7 @@ def main(args: list[str] | None = None) -> int:
 
     Returns 0 on Ctrl-C / external shutdown, 2 when a parameter is invalid.
     """
-    rclpy.init(args=args)
-    node = executor = None
-    try:
-        node = EkfNode()
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        executor.spin()
-    except ConfigError as exc:
-        print(f"ekf_node: invalid parameter: {exc}", file=sys.stderr)
-        return 2
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except Exception:
-        if rclpy.ok():
-            raise
-        # Ctrl-C during start-up: rclpy's signal handler already shut the context down
-    finally:
-        teardown(node, executor, timeout_sec=None)
-    return 0
+    return run_node("ekf_node", EkfNode, (ConfigError,), args, shutdown_timeout=None)
 
 
 if __name__ == "__main__":

@@ -55,12 +55,10 @@ from collections import Counter, deque
 from typing import Any
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy)
 from sensor_msgs.msg import Imu, LaserScan, PointCloud2, Range
@@ -70,7 +68,7 @@ from ..core.pipeline import FixPipeline, PingOutcome
 from ..errors import BathyFixError, ConfigError, MapError
 from ..feed import SensorFeed, fix_pose, stamp_or_nan
 from ..params import NODE_NAME, PARAM_NAMES, PARAMS, ROS_BUILTIN_PARAMS, FixNodeParams, validate
-from .teardown import teardown
+from .lifecycle import run_node
 
 __all__ = ["MIN_SONAR_DDS_DEPTH", "FixNode", "main", "sensor_qos"]
 
@@ -579,25 +577,12 @@ class FixNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    """Console script ``fix_node``: build the node, spin an executor, exit cleanly."""
-    rclpy.init(args=args)
-    node = None
-    executor = None
-    try:
-        try:
-            node = FixNode()
-        except (ConfigError, MapError) as exc:
-            print(f"fix_node: {exc}", file=sys.stderr)
-            return 2
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        try:
-            executor.spin()
-        except (KeyboardInterrupt, ExternalShutdownException):
-            pass
-        return 0
-    finally:
-        teardown(node, executor)
+    """Console script ``fix_node``: build the node, spin an executor, exit cleanly.
+
+    Returns 0 on Ctrl-C / external shutdown (also while the map loads), 2 when a parameter
+    is invalid or the map does not load.
+    """
+    return run_node("fix_node", FixNode, (ConfigError, MapError), args)
 
 
 if __name__ == "__main__":

@@ -40,14 +40,13 @@ from typing import Any, Callable, Iterator
 
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 
 from ..errors import BagError, BathyFixError, ConfigError, MapError
 from .convert import ConversionError, rclpy_class, to_rclpy
-from .teardown import teardown
+from .lifecycle import run_node
 
 __all__ = ["SIM_PARAMS", "SimNode", "main"]
 
@@ -399,33 +398,28 @@ def _type_name(msg: Any) -> str:
     return f"{mod}/msg/{type(msg).__name__}"
 
 
-def main(args: list[str] | None = None) -> int:
-    """Console script ``sim_node``: play, spin, exit at the end (or on Ctrl-C)."""
-    rclpy.init(args=args)
-    node = None
-    executor = None
+def _play(node: SimNode, executor) -> int:
+    """Spin while the player publishes; 1 when it stopped on an error."""
+    node.start()
     try:
-        try:
-            node = SimNode()
-        except (ConfigError, BagError, MapError, ConversionError) as exc:
-            print(f"sim_node: {exc}", file=sys.stderr)
-            return 2
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        node.start()
-        try:
-            while rclpy.ok() and not (node.done and node.cfg["exit_when_done"]):
-                executor.spin_once(timeout_sec=0.1)
-        except (KeyboardInterrupt, ExternalShutdownException):
-            pass
-        if node.error:
-            print(f"sim_node: {node.error}", file=sys.stderr)
-            return 1
-        return 0
+        while rclpy.ok() and not (node.done and node.cfg["exit_when_done"]):
+            executor.spin_once(timeout_sec=0.1)
     finally:
-        if node is not None:
-            node.stop()
-        teardown(node, executor)
+        node.stop()
+    if node.error:
+        print(f"sim_node: {node.error}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def main(args: list[str] | None = None) -> int:
+    """Console script ``sim_node``: play, spin, exit at the end (or on Ctrl-C).
+
+    Returns 0 at the end of the bag or on Ctrl-C, 1 when playing failed, 2 for a bad
+    parameter, bag or map.
+    """
+    return run_node("sim_node", SimNode, (ConfigError, BagError, MapError, ConversionError),
+                    args, spin=_play)
 
 
 if __name__ == "__main__":
