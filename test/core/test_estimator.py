@@ -19,17 +19,18 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy import stats
 
-from bathy_fix.core import frames, terrain
+from bathy_fix.core import terrain
 from bathy_fix.core.bathymetry import BathymetryMap
 from bathy_fix.core.estimator import (DVL, SONAR, STATUSES, UNOBSERVABLE_SIGMA, FixConfig, Ping,
                                       cep, crlb, error_ellipse, estimate_fix, fisher_information,
                                       ping_from_beams, range_sigmas)
+# the pings of bench/efficiency.py: the paper's cone, noise drawn from the model under test
+from bathy_fix.core.montecarlo import CV, DVL_SIGMA, N_BEAMS
+from bathy_fix.core.montecarlo import PAPER_BEAMS as BEAMS
+from bathy_fix.core.montecarlo import model_ping as make_ping
+from bathy_fix.core.montecarlo import ping_template as geometry
 
 REPO = Path(__file__).resolve().parents[2]
-N_BEAMS = 48
-BEAMS = frames.cone_beams(np.radians(-15.0), np.radians(np.arange(N_BEAMS) * 2.5 - 58.75))
-CV = 0.05
-DVL_SIGMA = 0.1
 ALTITUDE = 20.0
 GATE_3D = float(stats.chi2.ppf(0.999, 3))  # 16.27
 #: The smooth synthetic maps here (hills, bowl, egg crate) give bounds of 1.5-3 m and stay
@@ -42,32 +43,6 @@ CENTRE = (150.0, 350.0, 150.0, 350.0)  # interior of the 500 m test maps: beams 
 # ----------------------------------------------------------------------------- helpers
 def _map(t: terrain.Terrain) -> BathymetryMap:
     return BathymetryMap.from_grid(t.x, t.y, t.z)
-
-
-def geometry(heading: float, pitch: float = 0.0, roll: float = 0.0) -> Ping:
-    """Template ping (48 sonar rays + DVL) for an attitude; its ranges are dummies."""
-    q = frames.quat_from_hpr(heading, pitch, roll)
-    return ping_from_beams(BEAMS, np.ones(N_BEAMS), mount_xyz=[0.0, 0.0, 0.0],
-                           mount_rotation=np.eye(3), attitude_q=q, altitude=1.0)
-
-
-def make_ping(m: BathymetryMap, truth, rng, noise: str = "gaussian", noise_free: bool = False,
-              heading: float | None = None) -> tuple[Ping, np.ndarray]:
-    """A ping at ``truth`` with noise from ``noise``; returns (ping, true ranges)."""
-    if heading is None:
-        heading = rng.uniform(0.0, 2.0 * np.pi)
-    g = geometry(heading)
-    truth = np.asarray(truth, dtype=float)
-    t = m.raycast(truth[None, :] + g.offsets, g.directions).t
-    sig = np.append(CV * t[:N_BEAMS], DVL_SIGMA)
-    if noise_free:
-        d = t.copy()
-    elif noise == "gaussian":
-        d = t + sig * rng.standard_normal(t.size)
-    else:
-        d = t + rng.laplace(0.0, sig / math.sqrt(2.0))
-    sigmas = np.append(range_sigmas(d[:N_BEAMS], CV), DVL_SIGMA)
-    return replace(g, ranges=d, sigmas=sigmas), t  # with the template's noise model
 
 
 def positions(m: BathymetryMap, rng, n: int, bounds=CENTRE) -> np.ndarray:
@@ -872,6 +847,24 @@ def test_ping_from_beams_beam_noise_gain():
         h[3] = bad
         with pytest.raises(ValueError, match=r"beam_noise_gain must be finite and > 0 .*\[3\]"):
             ping_from_beams(BEAMS, r, beam_noise_gain=h, **kw)
+
+
+def test_model_ping_draws_from_the_named_model(rough_map):
+    """The Monte Carlo pings: noise-free ranges are the ray caster's; the Gaussian and Laplace
+    draws have the model's spread (sigma = cv x true range); an unknown model is an error."""
+    truth = positions(rough_map, np.random.default_rng(3), 1)[0]
+    ping, t = make_ping(rough_map, truth, None, noise_free=True, heading=0.3)
+    np.testing.assert_array_equal(ping.ranges, t)
+    for noise in ("gaussian", "laplace"):
+        rng = np.random.default_rng(4)
+        z = np.concatenate([(lambda p, t: (p.ranges - t)[:N_BEAMS] / (CV * t[:N_BEAMS]))(
+            *make_ping(rough_map, truth, rng, noise=noise, heading=0.3)) for _ in range(200)])
+        z = z[np.isfinite(z)]
+        assert abs(np.std(z) - 1.0) < 0.05, noise
+        kurt = float(stats.kurtosis(z))  # excess: 0 Gaussian, 3 Laplace
+        assert (abs(kurt) < 0.5) if noise == "gaussian" else (2.0 < kurt < 4.5), (noise, kurt)
+    with pytest.raises(ValueError, match="noise must be"):
+        make_ping(rough_map, truth, np.random.default_rng(0), noise="cauchy")
 
 
 def test_bad_prior_raises(rough_map, good_ping):
