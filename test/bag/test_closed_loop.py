@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,8 +14,9 @@ from bathy_fix.bag.replay import ReplayOptions, is_closed_loop, replay
 from bathy_fix.ekf_params import validate as ekf_validate
 from bathy_fix.errors import ConfigError
 
-CLOSED = {"ins_topic": "/odometry/filtered", "imu_topic": "/ins/imu",
-          "ins_max_extrapolation": 0.25}
+CLOSED_YAML = Path(__file__).resolve().parents[2] / "config" / "closed_loop.yaml"
+#: the shipped closed-loop overrides (ins_topic = the EKF's output, ...)
+CLOSED = fp.load_params_yaml(CLOSED_YAML)
 
 
 @pytest.fixture(scope="module")
@@ -185,10 +187,7 @@ def test_auto_jobs_small_bags_and_busy_machines_in_process(monkeypatch):
 
 
 def test_shipped_closed_loop_config():
-    from pathlib import Path
-
-    path = Path(__file__).resolve().parents[2] / "config" / "closed_loop.yaml"
-    p = fp.load_params(path)
+    p = fp.load_params(CLOSED_YAML)
     assert is_closed_loop(p, ekf_validate({}))
     assert p.imu_topic == "/ins/imu" and p.ins_max_extrapolation >= 0.2
     # every other key keeps fix_node.yaml's value
