@@ -39,7 +39,7 @@ import math
 import os
 from dataclasses import fields, make_dataclass
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 from .errors import ConfigError
 from .paramtable import ROS_BUILTIN_PARAMS, ParamsBase, ParamSpec, defaults_of, field_default
@@ -51,6 +51,7 @@ from .paramtable import gt as _gt
 from .paramtable import is_builtin as _is_builtin
 from .paramtable import load_params_yaml as _load_params_yaml
 from .paramtable import node_matches as _node_matches
+from .paramtable import paths_of as _paths_of
 from .paramtable import topic as _topic
 from .paramtable import validate_values as _validate_values
 
@@ -322,29 +323,33 @@ def load_params_yaml(path: str | os.PathLike, node_name: str = NODE_NAME) -> dic
     return _load_params_yaml(path, node_name)
 
 
-def load_params(path: str | os.PathLike | None = None, node_name: str = NODE_NAME,
-                overrides: Mapping[str, Any] | None = None) -> EkfNodeParams:
-    """Validated parameters from a YAML file (None: defaults), then ``overrides`` on top.
+def load_params(path: str | os.PathLike | Sequence[str | os.PathLike] | None = None,
+                node_name: str = NODE_NAME, overrides: Mapping[str, Any] | None = None,
+                missing_ok: bool = False) -> EkfNodeParams:
+    """Validated parameters from a YAML file, or from several layered in order (later files
+    override earlier keys); None: defaults.  ``overrides`` go on top.  ``missing_ok``: a file
+    without a section for the node adds nothing.
 
     A file shared with other nodes (a ``/**`` section, or the replay's single file with a
     ``fix_node:`` section too) is fine: only this node's keys are read; under ``/**`` keys
     that are not ekf_node parameters are ignored.
     """
+    paths = _paths_of(path)
     values: dict[str, Any] = {}
-    source = ""
-    if path is not None:
-        source = str(path)
-        values.update(_own_keys(path, node_name))
+    for p in paths:
+        values.update(_own_keys(p, node_name, missing_ok))
     if overrides:
         values.update(overrides)
-    return validate(values, source=source)
+    return validate(values, source=", ".join(str(p) for p in paths))
 
 
-def _own_keys(path, node_name: str) -> dict[str, Any]:
+def _own_keys(path, node_name: str, missing_ok: bool = False) -> dict[str, Any]:
     """Wildcard keys filtered to ours (they target every node), then the node's section."""
     import yaml
 
-    merged = load_params_yaml(path, node_name)
+    merged = _load_params_yaml(path, node_name, missing_ok=missing_ok)
+    if not merged:
+        return merged
     doc = yaml.safe_load(Path(path).read_text())
     own: dict[str, Any] = {}
     for key, section in doc.items():

@@ -37,7 +37,7 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 from .core.estimator import FixConfig
 from .errors import ConfigError, MapError
@@ -47,6 +47,7 @@ from .paramtable import ge as _ge
 from .paramtable import gt as _gt
 from .paramtable import load_params_yaml as _load_params_yaml
 from .paramtable import nonempty as _nonempty
+from .paramtable import paths_of as _paths_of
 from .paramtable import topic as _topic
 from .paramtable import validate_values as _validate_values
 from .paramtable import within as _within
@@ -553,15 +554,20 @@ def load_params_yaml(path: str | os.PathLike, node_name: str = NODE_NAME) -> dic
     return _load_params_yaml(path, node_name)
 
 
-def load_params(path: str | os.PathLike | None = None, node_name: str = NODE_NAME,
-                overrides: Mapping[str, Any] | None = None) -> FixNodeParams:
-    """Validated parameters from a YAML file (None: defaults), then ``overrides`` on top."""
+def load_params(path: str | os.PathLike | Sequence[str | os.PathLike] | None = None,
+                node_name: str = NODE_NAME, overrides: Mapping[str, Any] | None = None,
+                missing_ok: bool = False) -> FixNodeParams:
+    """Validated parameters from a YAML file, or from several layered in order (later files
+    override earlier keys, as repeated ``--params-file``); None: defaults.  ``overrides`` go
+    on top.  ``missing_ok``: a file without a section for the node adds nothing."""
+    paths = _paths_of(path)
     values: dict[str, Any] = {}
-    if path is not None:
-        values.update(load_params_yaml(path, node_name))
+    for p in paths:
+        values.update(_load_params_yaml(p, node_name, missing_ok=missing_ok))
     if overrides:
         values.update(overrides)
-    return validate(values, source=str(path) if path is not None else "")
+    return validate(values, source=", ".join(str(p) for p in paths))
+
 
 
 # ----------------------------------------------------------------------------- map path

@@ -313,19 +313,47 @@ def node_matches(key: str, node_name: str) -> str | None:
     return None
 
 
-def load_params_yaml(path: str | os.PathLike, node_name: str) -> dict[str, Any]:
+def load_params_yaml(path: str | os.PathLike, node_name: str,
+                     missing_ok: bool = False) -> dict[str, Any]:
     """The parameter overrides a ROS-style YAML file gives node ``node_name``.
 
     Reads ``<node>: ros__parameters: {...}`` (also ``/<node>``, ``/<ns>/<node>``) and
     ``/**: ros__parameters: {...}``; node-specific keys override wildcard keys; nested
     mappings are flattened with '.' as ROS does.  Values are returned unvalidated.
+    ``missing_ok``: a file with no section for the node gives {} instead of an error.
 
     Raises
     ------
     ConfigError
-        Naming the file: missing / unreadable, not YAML, not the ROS layout, or no section
-        for ``node_name`` and no ``/**`` section.
+        Naming the file: missing / unreadable, not YAML, not the ROS layout, or (unless
+        ``missing_ok``) no section for ``node_name`` and no ``/**`` section.
     """
+    merged = _sections(path, node_name)
+    if merged is None:
+        if missing_ok:
+            return {}
+        raise ConfigError(f"parameter file {str(path)!r} has no '{node_name}:' (or '/**:') "
+                          f"section; sections found: {_section_names(path)}")
+    return merged
+
+
+def paths_of(path) -> list:
+    """The parameter files of a ``load_params(path)``: None -> [], one path -> [path], a
+    sequence of paths -> a list of them (layered in that order)."""
+    if path is None:
+        return []
+    if isinstance(path, (str, os.PathLike)):
+        return [path]
+    return list(path)
+
+
+def has_section(path: str | os.PathLike, node_name: str) -> bool:
+    """Whether the file has a ``node_name`` (or ``/**``) section (ConfigError as
+    :func:`load_params_yaml` for a file that is not a ROS parameter file)."""
+    return _sections(path, node_name) is not None
+
+
+def _read_doc(path: str | os.PathLike) -> Mapping:
     import yaml
 
     p = Path(path)
@@ -342,6 +370,18 @@ def load_params_yaml(path: str | os.PathLike, node_name: str) -> dict[str, Any]:
     if not isinstance(doc, Mapping):
         raise ConfigError(f"parameter file {str(p)!r} must map node names to "
                           "'ros__parameters:' sections")
+    return doc
+
+
+def _section_names(path) -> list[str]:
+    return [str(k) for k in _read_doc(path)]
+
+
+def _sections(path, node_name: str) -> dict[str, Any] | None:
+    """The node's flattened keys (wildcard ones overridden by its own), None without a
+    section for it."""
+    p = Path(path)
+    doc = _read_doc(p)
     wild: dict[str, Any] = {}
     own: dict[str, Any] = {}
     found = False
@@ -359,8 +399,7 @@ def load_params_yaml(path: str | os.PathLike, node_name: str) -> dict[str, Any]:
         found = True
         (wild if which == "wild" else own).update(flatten(params))
     if not found:
-        raise ConfigError(f"parameter file {str(p)!r} has no '{node_name}:' (or '/**:') "
-                          f"section; sections found: {[str(k) for k in doc]}")
+        return None
     merged = dict(wild)
     merged.update(own)
     return merged

@@ -6,7 +6,7 @@ handlers so that ``bathy_fix --help`` stays fast.
 ::
 
     bathy_fix simulate --map maps/demo_bay.tif --duration 300 --seed 1 --out bags/demo
-    bathy_fix replay bags/demo --out demo_out [--params config/fix_node.yaml]
+    bathy_fix replay bags/demo --out demo_out [--params config/fix_node.yaml ...]
 """
 
 from __future__ import annotations
@@ -121,10 +121,13 @@ def _simulate(args: argparse.Namespace) -> int:
          arguments=[
              (("bag",), {"help": "rosbag2 directory (or .mcap / .db3 file)"}),
              (("--out",), {"required": True, "help": "output directory"}),
-             (("--params",), {"help": "fix_node parameter YAML (e.g. config/fix_node.yaml); an "
-                                      "ekf_node section in it configures the EKF"}),
+             (("--params",), {"action": "append", "metavar": "YAML",
+                              "help": "parameter YAML with a fix_node and / or an ekf_node "
+                                      "section (e.g. config/fix_node.yaml); repeat it to "
+                                      "layer files, later ones overriding earlier keys (as "
+                                      "--params-file)"}),
              (("--ekf-params",), {"help": "ekf_node parameter YAML (default: the ekf_node "
-                                          "section of --params, else defaults)"}),
+                                          "sections of --params, else defaults)"}),
              (("--map",), {"help": "map to use instead of the parameter map_path"}),
              (("--truth-topic",), {"default": "/ground_truth/odom",
                                    "help": "ground-truth Odometry topic ('' = none)"}),
@@ -146,6 +149,7 @@ def _replay(args: argparse.Namespace) -> int:
     from .. import ekf_params as ep
     from .. import params as fp
     from ..errors import ConfigError
+    from ..paramtable import has_section
     from .replay import ReplayOptions, is_replay_output, replay
     from .summary import format_table, summarize
 
@@ -156,16 +160,14 @@ def _replay(args: argparse.Namespace) -> int:
             raise BagError(f"{out / 'bag'} exists and is not a replay output: remove it, "
                            "choose another --out or pass --force")
         shutil.rmtree(out / "bag")
-    params = fp.load_params(args.params) if args.params else fp.validate({})
-    if args.ekf_params:
-        ekf = ep.load_params(args.ekf_params)
-    elif args.params:
-        try:
-            ekf = ep.load_params(args.params)
-        except ConfigError:
-            ekf = ep.validate({})  # the file has no ekf_node section
-    else:
-        ekf = ep.validate({})
+    paths = args.params or []
+    for p in paths:
+        if not (has_section(p, fp.NODE_NAME) or has_section(p, ep.NODE_NAME)):
+            raise ConfigError(f"parameter file {p!r} has no '{fp.NODE_NAME}:', "
+                              f"'{ep.NODE_NAME}:' or '/**:' section")
+    params = fp.load_params(paths, missing_ok=True)
+    ekf = (ep.load_params(args.ekf_params) if args.ekf_params
+           else ep.load_params(paths, missing_ok=True))
     bmap = None
     if args.map:
         from ..core.bathymetry import BathymetryMap

@@ -205,6 +205,42 @@ def test_cli_user_errors_have_no_traceback(tmp_path, capsys):
     assert rc == 2 and "error:" in err and "Traceback" not in err
 
 
+def test_cli_params_files_layer_in_order(sim_bags, tmp_path, capsys):
+    """--params repeated: later files override earlier keys; a file may hold only an
+    ekf_node section; a bad value in any of them is an error naming it (exit 2)."""
+    def yaml(name, node, **kv):
+        path = tmp_path / name
+        path.write_text(f"{node}:\n  ros__parameters:\n"
+                        + "".join(f"    {k}: {v}\n" for k, v in kv.items()))
+        return str(path)
+
+    strict = yaml("strict.yaml", "fix_node", min_beams=1000)
+    ekf_only = yaml("ekf.yaml", "ekf_node", frequency=5.0)
+    relaxed = yaml("relaxed.yaml", "fix_node", min_beams=10)
+
+    def statuses(*files):
+        out = tmp_path / f"r{len(files)}"
+        args = ["replay", str(sim_bags["mcap"]), "--out", str(out), "--quiet", "--no-report",
+                "-j", "1"]
+        for f in files:
+            args += ["--params", f]
+        assert main(args) == 0, capsys.readouterr().err
+        return json.loads((out / "summary.json").read_text())["pings"]["by_status"]
+
+    assert statuses(strict, ekf_only) == {"too_few_beams": 50}
+    assert "ok" in statuses(strict, ekf_only, relaxed)
+    bad = yaml("bad.yaml", "ekf_node", frequency=-3.0)
+    rc = main(["replay", str(sim_bags["mcap"]), "--out", str(tmp_path / "b"), "--quiet",
+               "--params", strict, "--params", bad])
+    err = capsys.readouterr().err
+    assert rc == 2 and "frequency" in err and "Traceback" not in err
+    none = yaml("none.yaml", "other_node", a=1)
+    rc = main(["replay", str(sim_bags["mcap"]), "--out", str(tmp_path / "n"), "--quiet",
+               "--params", none])
+    assert rc == 2 and "has no 'fix_node:', 'ekf_node:' or '/**:' section" in \
+        capsys.readouterr().err
+
+
 def test_cli_simulate_writes_a_bag(tmp_path, capsys):
     from pathlib import Path
 
