@@ -53,6 +53,31 @@ def test_config_yaml_documents_every_key_with_its_default():
     assert text == P.render_yaml(), "config/fix_node.yaml is stale: python -m bathy_fix.params"
 
 
+def test_sim_sonar_config_sets_only_the_intensity_key():
+    """config/sim_sonar.yaml (make demo's) changes range_sigma_from_intensity and nothing else,
+    and layers on the closed-loop file without undoing it."""
+    sim_sonar = CONFIG.parent / "sim_sonar.yaml"
+    p = P.load_params(sim_sonar)
+    base = P.validate({}).to_dict()
+    assert {k for k, v in p.to_dict().items() if base[k] != v} == {"range_sigma_from_intensity"}
+    assert p.range_sigma_from_intensity and p.pipeline_config().range_sigma_from_intensity
+    both = P.load_params([CONFIG.parent / "closed_loop.yaml", sim_sonar])
+    assert both.range_sigma_from_intensity and both.ins_topic == "/odometry/filtered"
+
+
+def test_layered_files_override_in_order(tmp_path):
+    a, b, c = tmp_path / "a.yaml", tmp_path / "b.yaml", tmp_path / "c.yaml"
+    a.write_text("fix_node:\n  ros__parameters:\n    range_cv: 0.02\n    dvl_sigma: 0.3\n")
+    b.write_text("/**:\n  ros__parameters:\n    range_cv: 0.04\n")
+    c.write_text("ekf_node:\n  ros__parameters:\n    frequency: 5.0\n")
+    p = P.load_params([a, b])
+    assert (p.range_cv, p.dvl_sigma) == (0.04, 0.3)
+    with pytest.raises(ConfigError, match="no 'fix_node:'"):
+        P.load_params([a, c])
+    assert P.load_params([a, c], missing_ok=True).range_cv == 0.02
+    assert P.load_params([]) == P.FixNodeParams()
+
+
 def test_yaml_sections(tmp_path):
     f = tmp_path / "p.yaml"
     f.write_text("/**:\n  ros__parameters:\n    range_cv: 0.02\n    use_sim_time: true\n"
