@@ -115,6 +115,9 @@ def test_scan_rclpy_message():
     assert s.t == 100.5
     assert s.ranges[0] == 1.0 and np.isnan(s.ranges[1:]).all()
     assert s.ranges.dtype == np.float64
+    assert s.intensities is None  # an rclpy message's empty array.array
+    m.intensities = [1.0, 0.5, 0.25, 1.0]
+    assert msgconv.scan_to_arrays(m).intensities.tolist() == [1.0, 0.5, 0.25, 1.0]
 
 
 def test_scan_rosbags_message():
