@@ -22,9 +22,10 @@ API
     #   the future-stamp check, None = no check.  Returns None when the sample was buffered.
     pipe.add_imu(t, q, cov3=None, now=None) -> None | reason str   # attitude_source "imu"
     pipe.add_dvl(t, altitude, now=None) -> None | reason str       # altitude m, NaN = none
-    out = pipe.process_scan(t, ranges, angles, now=None) -> PingOutcome
+    out = pipe.process_scan(t, ranges, angles, now=None, intensities=None) -> PingOutcome
     #   ranges (B,) m (NaN / inf / <= 0 / > max_range = no detection); angles (B,) rad,
-    #   LaserScan convention (CCW from the sonar x axis)
+    #   LaserScan convention (CCW from the sonar x axis); intensities (B,) relative beam
+    #   amplitudes, used with range_sigma_from_intensity
     out = pipe.process_points(t, points, now=None) -> PingOutcome
     #   points (N, 3) detections in the sonar frame (m); NaN rows dropped
     pipe.reject(t, reason, message, status="rejected") -> PingOutcome   # e.g. a message
