@@ -61,7 +61,7 @@ demo: venv
 	@export ROS_DOMAIN_ID=$$(( RANDOM % 101 + 1 )) ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST \
 	        AMENT_PREFIX_PATH=$(VENV); \
 	if [ -d bags/demo ]; then \
-	    $(PY) -m bathy_fix replay bags/demo --out demo_out --params config/sim_sonar.yaml; \
+	    $(PY) -m bathy_fix replay bags/demo --out demo_out; \
 	else \
 	    echo "make demo: bags/demo not found; running the ray-cast demo"; \
 	    $(PY) -m bathy_fix raycast-demo; \

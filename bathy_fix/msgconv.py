@@ -130,7 +130,7 @@ class ScanArrays(NamedTuple):
     n_out_of_range : int, finite values outside [range_min, range_max] (negative included)
     intensities : (B,) float64 ndarray, or None when the message has none (LaserScan: an
         empty array) or not one per range (device-specific units; see the fix node's
-        ``range_sigma_from_intensity``)
+        ``scan_intensities``)
     """
 
     t: float

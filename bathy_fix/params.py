@@ -35,7 +35,7 @@ Keys under ``/**`` apply first, the node's own section overrides them.  ``use_si
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
@@ -68,6 +68,7 @@ __all__ = [
     "map_search_dirs",
     "render_yaml",
     "resolve_map_path",
+    "resolve_scan_intensities",
     "validate",
 ]
 
@@ -128,16 +129,19 @@ PARAMS: tuple[ParamSpec, ...] = (
        "Sonar range noise coefficient of variation: sigma = max(range_cv * range, "
        "range_sigma_min).", _within(0.0, 1.0, False, True)),
     _S("range_sigma_min", 0.1, "float", "Floor of the sonar range sigma (m).", _gt(0.0)),
-    _S("range_sigma_from_intensity", False, "bool",
-       "Divide each LaserScan beam's sigma by its intensity, read as the beam's amplitude "
-       "relative to a nominal beam (1 = the beam range_cv describes; lower = weaker, noisier; "
-       "bathy_fix simulate writes them so). Intensities are clipped to [intensity_min, 1]; a "
-       "non-finite one counts as intensity_min, a scan without one per beam as nominal (counted "
-       "as 'scan_intensities_missing'). Raw backscatter in driver units is not such an "
-       "amplitude: leave this off for it. Point clouds: not used.", None),
+    _S("scan_intensities", "auto", "str",
+       "What the LaserScan intensities are. 'relative_amplitude': each beam's amplitude "
+       "relative to a nominal beam (1 = the beam range_cv describes; lower = weaker, noisier), "
+       "and each beam's sigma is divided by it, clipped to [intensity_min, 1] (a non-finite one "
+       "counts as intensity_min; a scan without one per beam stays nominal, counted as "
+       "'scan_intensities_missing'). 'ignore': every beam nominal. 'auto': relative_amplitude "
+       "where the source declares its intensities so, which a bag from bathy_fix simulate does "
+       "in its metadata, else ignore (a live topic declares nothing). A driver's raw "
+       "backscatter is not a relative amplitude. Point clouds: not used.",
+       None, ("auto", "relative_amplitude", "ignore")),
     _S("intensity_min", 0.2, "float",
-       "Lowest relative intensity range_sigma_from_intensity uses (a beam's sigma grows at "
-       "most 1 / intensity_min times).", _within(0.0, 1.0, True, False)),
+       "Lowest relative intensity scan_intensities 'relative_amplitude' uses (a beam's sigma "
+       "grows at most 1 / intensity_min times).", _within(0.0, 1.0, True, False)),
     _S("max_range", _FC.max_range, "float",
        "Longest usable sonar range and ray-cast distance (m); longer ranges count as no "
        "detection.", _gt(0.0)),
@@ -307,7 +311,7 @@ class FixNodeParams(ParamsBase):
     sonar_mount_rpy_deg: tuple[float, float, float] = _D["sonar_mount_rpy_deg"]
     range_cv: float = _D["range_cv"]
     range_sigma_min: float = _D["range_sigma_min"]
-    range_sigma_from_intensity: bool = _D["range_sigma_from_intensity"]
+    scan_intensities: str = _D["scan_intensities"]
     intensity_min: float = _D["intensity_min"]
     max_range: float = _D["max_range"]
     min_beams: int = _D["min_beams"]
@@ -379,7 +383,10 @@ class FixNodeParams(ParamsBase):
         )
 
     def pipeline_config(self):
-        """The per-ping pipeline settings: :class:`bathy_fix.core.pipeline.PipelineConfig`."""
+        """The per-ping pipeline settings: :class:`bathy_fix.core.pipeline.PipelineConfig`.
+
+        ``scan_intensities`` 'auto' counts as 'ignore' here: a source that declares its
+        intensities (a simulator bag) resolves it first (:func:`resolve_scan_intensities`)."""
         from .core.pipeline import PipelineConfig
 
         return PipelineConfig(
@@ -390,7 +397,7 @@ class FixNodeParams(ParamsBase):
             dvl_mount_xyz=self.dvl_mount_xyz,
             range_cv=self.range_cv,
             range_sigma_min=self.range_sigma_min,
-            range_sigma_from_intensity=self.range_sigma_from_intensity,
+            range_sigma_from_intensity=self.scan_intensities == "relative_amplitude",
             intensity_min=self.intensity_min,
             dvl_sigma=self.dvl_sigma,
             heading_reference=self.heading_reference,
@@ -568,6 +575,21 @@ def load_params(path: str | os.PathLike | Sequence[str | os.PathLike] | None = N
         values.update(overrides)
     return validate(values, source=", ".join(str(p) for p in paths))
 
+
+
+# ----------------------------------------------------------------------------- intensities
+#: What a source may declare its LaserScan intensities to be (see ``scan_intensities``).
+INTENSITY_KINDS = ("relative_amplitude",)
+
+
+def resolve_scan_intensities(params: FixNodeParams, declared: str | None) -> FixNodeParams:
+    """``params`` with ``scan_intensities`` 'auto' made what the source ``declared`` (one of
+    :data:`INTENSITY_KINDS`) or 'ignore' (None, or a kind this version does not know);
+    explicit settings are kept."""
+    if params.scan_intensities != "auto":
+        return params
+    return replace(params, scan_intensities=declared if declared in INTENSITY_KINDS
+                   else "ignore")
 
 
 # ----------------------------------------------------------------------------- map path

@@ -61,15 +61,17 @@ fix_node:
     range_cv: 0.05
     # Floor of the sonar range sigma (m).
     range_sigma_min: 0.1
-    # Divide each LaserScan beam's sigma by its intensity, read as the beam's amplitude relative
-    # to a nominal beam (1 = the beam range_cv describes; lower = weaker, noisier; bathy_fix
-    # simulate writes them so). Intensities are clipped to [intensity_min, 1]; a non-finite one
-    # counts as intensity_min, a scan without one per beam as nominal (counted as
-    # 'scan_intensities_missing'). Raw backscatter in driver units is not such an amplitude:
-    # leave this off for it. Point clouds: not used.
-    range_sigma_from_intensity: false
-    # Lowest relative intensity range_sigma_from_intensity uses (a beam's sigma grows at most 1 /
-    # intensity_min times).
+    # What the LaserScan intensities are. 'relative_amplitude': each beam's amplitude relative to
+    # a nominal beam (1 = the beam range_cv describes; lower = weaker, noisier), and each beam's
+    # sigma is divided by it, clipped to [intensity_min, 1] (a non-finite one counts as
+    # intensity_min; a scan without one per beam stays nominal, counted as
+    # 'scan_intensities_missing'). 'ignore': every beam nominal. 'auto': relative_amplitude where
+    # the source declares its intensities so, which a bag from bathy_fix simulate does in its
+    # metadata, else ignore (a live topic declares nothing). A driver's raw backscatter is not a
+    # relative amplitude. Point clouds: not used. One of: auto, relative_amplitude, ignore.
+    scan_intensities: auto
+    # Lowest relative intensity scan_intensities 'relative_amplitude' uses (a beam's sigma grows
+    # at most 1 / intensity_min times).
     intensity_min: 0.2
     # Longest usable sonar range and ray-cast distance (m); longer ranges count as no detection.
     max_range: 500.0

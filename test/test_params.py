@@ -54,15 +54,33 @@ def test_config_yaml_documents_every_key_with_its_default():
 
 
 def test_sim_sonar_config_sets_only_the_intensity_key():
-    """config/sim_sonar.yaml (make demo's) changes range_sigma_from_intensity and nothing else,
-    and layers on the closed-loop file without undoing it."""
+    """config/sim_sonar.yaml changes scan_intensities and nothing else, and layers on the
+    closed-loop file without undoing it."""
     sim_sonar = CONFIG.parent / "sim_sonar.yaml"
     p = P.load_params(sim_sonar)
     base = P.validate({}).to_dict()
-    assert {k for k, v in p.to_dict().items() if base[k] != v} == {"range_sigma_from_intensity"}
-    assert p.range_sigma_from_intensity and p.pipeline_config().range_sigma_from_intensity
+    assert {k for k, v in p.to_dict().items() if base[k] != v} == {"scan_intensities"}
+    assert p.scan_intensities == "relative_amplitude"
+    assert p.pipeline_config().range_sigma_from_intensity
     both = P.load_params([CONFIG.parent / "closed_loop.yaml", sim_sonar])
-    assert both.range_sigma_from_intensity and both.ins_topic == "/odometry/filtered"
+    assert both.scan_intensities == "relative_amplitude"
+    assert both.ins_topic == "/odometry/filtered"
+
+
+def test_scan_intensities_auto_follows_what_the_source_declares():
+    auto = P.validate({})
+    assert auto.scan_intensities == "auto" and not auto.pipeline_config().range_sigma_from_intensity
+    on = P.resolve_scan_intensities(auto, "relative_amplitude")
+    assert on.scan_intensities == "relative_amplitude"
+    assert on.pipeline_config().range_sigma_from_intensity
+    for declared in (None, "snr_db"):  # nothing, or a kind this version does not know
+        assert P.resolve_scan_intensities(auto, declared).scan_intensities == "ignore"
+    for explicit in ("ignore", "relative_amplitude"):  # an explicit setting wins
+        p = P.validate({"scan_intensities": explicit})
+        assert P.resolve_scan_intensities(p, "relative_amplitude" if explicit == "ignore"
+                                          else None).scan_intensities == explicit
+    with pytest.raises(ConfigError, match="scan_intensities"):
+        P.validate({"scan_intensities": "yes"})
 
 
 def test_layered_files_override_in_order(tmp_path):

@@ -48,13 +48,13 @@ import numpy as np
 from .. import ekf_msgconv, msgconv
 from ..errors import BagError, BathyFixError, ConfigError
 from ..feed import SensorFeed, fix_pose
-from ..params import check_closed_loop
+from ..params import check_closed_loop, resolve_scan_intensities
 from . import messages as m
 from .reader import BagReader
-from .writer import BagWriter, sensor_qos
+from .writer import SCAN_INTENSITIES_KEY, SIMULATOR_KEY, BagWriter, sensor_qos
 
-__all__ = ["REPLAY_MARKER", "ReplayData", "ReplayOptions", "auto_jobs", "is_closed_loop",
-           "is_replay_output", "replay", "replay_roles", "required_topics", "topic_roles"]
+__all__ = ["REPLAY_MARKER", "ReplayData", "ReplayOptions", "auto_jobs",
+           "declared_scan_intensities", "is_closed_loop", "is_replay_output", "replay", "replay_roles", "required_topics", "topic_roles"]
 
 #: with ``jobs=0`` (auto), bags with fewer pings than this are replayed in process (starting
 #: workers costs a few seconds).
@@ -85,6 +85,26 @@ def auto_jobs(n_pings: int | None) -> int:
     except OSError:  # pragma: no cover - no load average
         idle = cpus
     return max(1, min(4, cpus, int(idle + 0.5)))
+
+
+def declared_scan_intensities(bag: str | os.PathLike) -> str | None:
+    """What ``bag``'s metadata.yaml declares its LaserScan intensities to be
+    (``bathy_fix.scan_intensities``, or 'relative_amplitude' for any bag written by
+    ``bathy_fix simulate``), None when it declares nothing (a recording, a bare storage file,
+    a replay's output)."""
+    import yaml
+
+    meta = Path(bag) / "metadata.yaml"
+    try:
+        doc = yaml.safe_load(meta.read_text())
+        custom = doc["rosbag2_bagfile_information"].get("custom_data") or {}
+    except (OSError, yaml.YAMLError, TypeError, KeyError, AttributeError):
+        return None
+    if not isinstance(custom, dict) or REPLAY_MARKER in custom:
+        return None
+    if SCAN_INTENSITIES_KEY in custom:
+        return str(custom[SCAN_INTENSITIES_KEY])
+    return "relative_amplitude" if custom.get(SIMULATOR_KEY) == "bathy_fix.core.sim" else None
 
 
 def is_replay_output(bag_dir: str | os.PathLike) -> bool:
@@ -147,6 +167,8 @@ class ReplayData:
     bad_messages : Counter role -> messages that did not convert
     warnings : list of str
     closed_loop : bool, the fixes' prior was the EKF's output (:func:`is_closed_loop`)
+    scan_intensities : the fix node's ``scan_intensities`` as used ('auto' resolved)
+    scan_intensities_declared : what the bag's metadata declares them to be, or None
     truncated : str or None
     wall : dict stage -> seconds
     bag_span : (start, end) s of the log times read
@@ -171,6 +193,8 @@ class ReplayData:
     params: Any = None
     jobs: int = 1
     closed_loop: bool = False
+    scan_intensities: str = "ignore"
+    scan_intensities_declared: str | None = None
 
 
 # ----------------------------------------------------------------------------- topics
@@ -458,7 +482,11 @@ def replay(bag: str | os.PathLike, out: str | os.PathLike,
     params, ekf_params = _load_params(opts)
     bag = Path(bag)
     out = Path(out)
-    data = ReplayData(bag_path=str(bag), params=params, jobs=int(opts.jobs))
+    declared = declared_scan_intensities(bag)
+    params = resolve_scan_intensities(params, declared)
+    data = ReplayData(bag_path=str(bag), params=params, jobs=int(opts.jobs),
+                      scan_intensities=params.scan_intensities,
+                      scan_intensities_declared=declared)
     t_all = time.perf_counter()
     bmap = None
     reader = BagReader(bag)

@@ -131,6 +131,8 @@ def summarize(data, bmap=None) -> dict[str, Any]:
                   "by_status": dict(sorted(status.items(), key=lambda kv: -kv[1])),
                   "by_reason": dict(sorted(reason.items(), key=lambda kv: -kv[1]))},
         "inputs": dict(data.pipeline_counters.get("inputs", {})),
+        "scan_intensities": {"used": data.scan_intensities,
+                             "declared_by_bag": data.scan_intensities_declared},
         "bad_messages": dict(data.bad_messages),
         "stamps_out_of_order": dict(data.stamp_backwards),
         "has_ground_truth": bool(has_truth),
@@ -227,6 +229,10 @@ def format_table(s: dict[str, Any]) -> str:
                  f"{sum(s['messages'].values())} messages; map {s['map']}")
     lines.append(f"pings {p['total']}: " + ", ".join(f"{k} {v}" for k, v in
                                                     p["by_status"].items()))
+    si = s.get("scan_intensities") or {}
+    if si.get("used") == "relative_amplitude":
+        src = "declared by the bag" if si.get("declared_by_bag") else "scan_intensities"
+        lines.append(f"beam sigmas from the scan intensities (relative amplitudes, {src})")
     f = s["fixes"]
     rows = [("", "n", "median", "p90", "RMSE", "max", "final", "NEES", ">99.9%")]
 

@@ -24,12 +24,21 @@ from . import messages as m
 
 __all__ = [
     "FRAMES",
+    "SCAN_INTENSITIES_KEY",
+    "SIMULATOR_KEY",
     "SIM_TOPICS",
     "STORAGES",
     "BagWriter",
     "sensor_qos",
     "write_simulation",
 ]
+
+#: custom_data key naming the simulator that wrote a bag.
+SIMULATOR_KEY = "bathy_fix.simulator"
+#: custom_data key declaring what the bag's LaserScan intensities are (fix_node's
+#: ``scan_intensities``); bags of every bathy_fix version write the simulator key, only later
+#: ones this one: a simulator bag without it has relative amplitudes too.
+SCAN_INTENSITIES_KEY = "bathy_fix.scan_intensities"
 
 #: Storage plugins by name.
 STORAGES = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}
@@ -229,7 +238,9 @@ def write_simulation(simulation: sim.Simulation, out: str | Path, storage: str =
                 w.add_topic(topic, _TYPES[key], qos=sensor_qos(reliable=key in _RELIABLE))
         cfg = simulation.config
         custom = {
-            "bathy_fix.simulator": "bathy_fix.core.sim",
+            SIMULATOR_KEY: "bathy_fix.core.sim",
+            # each beam's LaserScan intensity is 1 / its noise gain (fix_node scan_intensities)
+            SCAN_INTENSITIES_KEY: "relative_amplitude",
             "bathy_fix.seed": str(simulation.seed),
             "bathy_fix.map": str(simulation.map.source),
             "bathy_fix.duration_s": f"{simulation.duration:.3f}",

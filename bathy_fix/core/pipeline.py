@@ -25,7 +25,7 @@ API
     out = pipe.process_scan(t, ranges, angles, now=None, intensities=None) -> PingOutcome
     #   ranges (B,) m (NaN / inf / <= 0 / > max_range = no detection); angles (B,) rad,
     #   LaserScan convention (CCW from the sonar x axis); intensities (B,) relative beam
-    #   amplitudes, used with range_sigma_from_intensity
+    #   amplitudes, used with range_sigma_from_intensity (fix_node: scan_intensities)
     out = pipe.process_points(t, points, now=None) -> PingOutcome
     #   points (N, 3) detections in the sonar frame (m); NaN rows dropped
     pipe.reject(t, reason, message, status="rejected") -> PingOutcome   # e.g. a message

@@ -241,6 +241,50 @@ def test_cli_params_files_layer_in_order(sim_bags, tmp_path, capsys):
         capsys.readouterr().err
 
 
+def test_scan_intensities_auto_follows_the_bags_declaration(sim_bags, short_sim, demo_map,
+                                                         tmp_path):
+    """A bag from the simulator declares relative-amplitude intensities (explicitly; older
+    ones by their simulator key); 'auto' then weights the beams by them, 'ignore' does not,
+    and a bag that declares nothing (a bare storage file, a replay's output) is ignored."""
+    from bathy_fix import params as fp
+    from bathy_fix.bag.replay import declared_scan_intensities
+
+    assert declared_scan_intensities(sim_bags["mcap"]) == "relative_amplitude"
+    old = tmp_path / "old"  # a simulator bag of before the explicit key
+    write_simulation(short_sim, old, metadata={})
+    meta = old / "metadata.yaml"
+    meta.write_text("\n".join(ln for ln in meta.read_text().splitlines()
+                              if "bathy_fix.scan_intensities" not in ln) + "\n")
+    assert declared_scan_intensities(old) == "relative_amplitude"
+    bare = next(sim_bags["mcap"].glob("*.mcap"))
+    assert declared_scan_intensities(bare) is None
+
+    def run(name, bag, **params):
+        data = replay(bag, tmp_path / name, ReplayOptions(
+            params=fp.validate(params), bmap=demo_map, progress=False, write_report=False,
+            ekf=False))
+        s = json.loads((tmp_path / name / "summary.json").read_text())
+        return data, s
+
+    auto, s_auto = run("auto", sim_bags["mcap"])
+    assert s_auto["scan_intensities"] == {"used": "relative_amplitude",
+                                          "declared_by_bag": "relative_amplitude"}
+    off, s_off = run("off", sim_bags["mcap"], scan_intensities="ignore")
+    assert s_off["scan_intensities"]["used"] == "ignore"
+    # the weak beams (36-47: noise up to 1.6x) get their larger sigmas: their whitened
+    # residuals shrink to ~1, the nominal beams' stay
+    def rms(data, beams):
+        r = np.concatenate([o.fix.residuals[beams] for o in data.outcomes if o.ok])
+        return float(np.sqrt(np.nanmean(r ** 2)))
+
+    weak, nominal = np.arange(40, 48), np.arange(0, 30)
+    assert rms(auto, weak) < 0.85 * rms(off, weak), (rms(auto, weak), rms(off, weak))
+    assert abs(rms(auto, nominal) / rms(off, nominal) - 1.0) < 0.1
+    assert declared_scan_intensities(tmp_path / "auto" / "bag") is None  # a replay's output
+    _, s_bare = run("bare", bare)
+    assert s_bare["scan_intensities"] == {"used": "ignore", "declared_by_bag": None}
+
+
 def test_cli_simulate_writes_a_bag(tmp_path, capsys):
     from pathlib import Path
 

@@ -241,8 +241,9 @@ def test_bad_scans(demo_map):
 
 
 def test_beam_sigmas_from_intensities(demo_map, samples):
-    """range_sigma_from_intensity: each beam's sigma over its intensity, clipped to
-    [intensity_min, 1]; non-finite = intensity_min; none (or off) = nominal beams."""
+    """range_sigma_from_intensity (fix_node: scan_intensities 'relative_amplitude'): each
+    beam's sigma over its intensity, clipped to [intensity_min, 1]; non-finite =
+    intensity_min; none (or off) = nominal beams."""
     s = samples[2]
 
     def fix(intensities, **kw):
