@@ -90,8 +90,8 @@ def auto_jobs(n_pings: int | None) -> int:
 def declared_scan_intensities(bag: str | os.PathLike) -> str | None:
     """What ``bag``'s metadata.yaml declares its LaserScan intensities to be
     (``bathy_fix.scan_intensities``, or 'relative_amplitude' for any bag written by
-    ``bathy_fix simulate``), None when it declares nothing (a recording, a bare storage file,
-    a replay's output)."""
+    ``bathy_fix simulate``), None when it declares nothing (a recording, a bare storage file).
+    A replay's output bag carries its input's declaration (it copies the input's scans)."""
     import yaml
 
     meta = Path(bag) / "metadata.yaml"
@@ -100,7 +100,7 @@ def declared_scan_intensities(bag: str | os.PathLike) -> str | None:
         custom = doc["rosbag2_bagfile_information"].get("custom_data") or {}
     except (OSError, yaml.YAMLError, TypeError, KeyError, AttributeError):
         return None
-    if not isinstance(custom, dict) or REPLAY_MARKER in custom:
+    if not isinstance(custom, dict):
         return None
     if SCAN_INTENSITIES_KEY in custom:
         return str(custom[SCAN_INTENSITIES_KEY])
@@ -570,6 +570,8 @@ def _run(reader: BagReader, bag: Path, out: Path, opts: ReplayOptions, params, e
         writer = BagWriter(out / "bag", opts.storage or reader.storage)
         writer.open()
         writer.set_custom_data(REPLAY_MARKER, str(bag))
+        if data.scan_intensities_declared:  # the copied scans keep what they are
+            writer.set_custom_data(SCAN_INTENSITIES_KEY, data.scan_intensities_declared)
         for t in reader.topics.values():
             if t.name in (fix_topic, odom_topic):
                 data.warnings.append(f"input topic {t.name} is replaced by the replay's output")

@@ -245,7 +245,8 @@ def test_scan_intensities_auto_follows_the_bags_declaration(sim_bags, short_sim,
                                                          tmp_path):
     """A bag from the simulator declares relative-amplitude intensities (explicitly; older
     ones by their simulator key); 'auto' then weights the beams by them, 'ignore' does not,
-    and a bag that declares nothing (a bare storage file, a replay's output) is ignored."""
+    and a bag that declares nothing (a bare storage file) is ignored; a replay's output bag
+    keeps its input's declaration."""
     from bathy_fix import params as fp
     from bathy_fix.bag.replay import declared_scan_intensities
 
@@ -280,7 +281,7 @@ def test_scan_intensities_auto_follows_the_bags_declaration(sim_bags, short_sim,
     weak, nominal = np.arange(40, 48), np.arange(0, 30)
     assert rms(auto, weak) < 0.85 * rms(off, weak), (rms(auto, weak), rms(off, weak))
     assert abs(rms(auto, nominal) / rms(off, nominal) - 1.0) < 0.1
-    assert declared_scan_intensities(tmp_path / "auto" / "bag") is None  # a replay's output
+    assert declared_scan_intensities(tmp_path / "auto" / "bag") == "relative_amplitude"
     _, s_bare = run("bare", bare)
     assert s_bare["scan_intensities"] == {"used": "ignore", "declared_by_bag": None}
 
