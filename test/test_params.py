@@ -69,7 +69,8 @@ def test_sim_sonar_config_sets_only_the_intensity_key():
 
 def test_scan_intensities_auto_follows_what_the_source_declares():
     auto = P.validate({})
-    assert auto.scan_intensities == "auto" and not auto.pipeline_config().range_sigma_from_intensity
+    assert auto.scan_intensities == "auto"
+    assert not auto.pipeline_config().range_sigma_from_intensity
     on = P.resolve_scan_intensities(auto, "relative_amplitude")
     assert on.scan_intensities == "relative_amplitude"
     assert on.pipeline_config().range_sigma_from_intensity

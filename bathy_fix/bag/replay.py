@@ -54,7 +54,8 @@ from .reader import BagReader
 from .writer import SCAN_INTENSITIES_KEY, SIMULATOR_KEY, BagWriter, sensor_qos
 
 __all__ = ["REPLAY_MARKER", "ReplayData", "ReplayOptions", "auto_jobs",
-           "declared_scan_intensities", "is_closed_loop", "is_replay_output", "replay", "replay_roles", "required_topics", "topic_roles"]
+           "declared_scan_intensities", "is_closed_loop", "is_replay_output", "replay",
+           "replay_roles", "required_topics", "topic_roles"]
 
 #: with ``jobs=0`` (auto), bags with fewer pings than this are replayed in process (starting
 #: workers costs a few seconds).
