@@ -576,7 +576,6 @@ def load_params(path: str | os.PathLike | Sequence[str | os.PathLike] | None = N
     return validate(values, source=", ".join(str(p) for p in paths))
 
 
-
 # ----------------------------------------------------------------------------- intensities
 #: What a source may declare its LaserScan intensities to be (see ``scan_intensities``).
 INTENSITY_KINDS = ("relative_amplitude",)

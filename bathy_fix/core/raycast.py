@@ -473,20 +473,21 @@ def cell_max(spline, valid_cells) -> np.ndarray:
     return np.ascontiguousarray(m32)
 
 
-def block_max(cellmax: np.ndarray, block: int = BLOCK) -> np.ndarray:
-    """(ceil(ncy / block), ceil(ncx / block)) float32 upper bound of the surface over each
-    block of ``block`` x ``block`` knot cells (the last row and column of blocks may be
+def block_max(cellmax: np.ndarray) -> np.ndarray:
+    """(ceil(ncy / BLOCK), ceil(ncx / BLOCK)) float32 upper bound of the surface over each
+    block of ``BLOCK`` x ``BLOCK`` knot cells (the last row and column of blocks may be
     smaller): the largest ``cellmax`` of its cells, NaN if any of them is NaN (unusable).
+    The block size is the compiled walk's constant, so it is not a parameter here.
 
     The ray walk skips a whole block the ray passes above (about 4x fewer steps over the
     first tens of metres of a shallow sonar ray); a block with an unusable cell is always
     walked cell by cell, so that a ray crossing that cell ends there as before.
     """
     ncy, ncx = cellmax.shape
-    nby, nbx = -(-ncy // block), -(-ncx // block)
-    pad = np.full((nby * block, nbx * block), -np.inf, dtype=np.float32)
+    nby, nbx = -(-ncy // BLOCK), -(-ncx // BLOCK)
+    pad = np.full((nby * BLOCK, nbx * BLOCK), -np.inf, dtype=np.float32)
     pad[:ncy, :ncx] = cellmax
-    blocks = pad.reshape(nby, block, nbx, block)
+    blocks = pad.reshape(nby, BLOCK, nbx, BLOCK)
     # NaN propagates through max: a block with an unusable cell gets NaN
     return np.ascontiguousarray(blocks.max(axis=(1, 3)))
 
