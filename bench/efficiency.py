@@ -11,7 +11,10 @@ on rough relief (its 'rough' region), for Gaussian and Laplace data drawn from t
   (called ok but outside the 99.9 % chi^2(3) gate of the fix's own covariance);
 * the search from 141 m and from 300 m off (random bearing; prior sigma = distance / 2.83 so
   that its 3-sigma ellipse covers the start), on the informative 'rough' region: success
-  (ok and inside the gate), ok-but-wrong, declined.
+  (ok and inside the gate), ok-but-wrong, declined.  Each far ping is also refined from the
+  truth itself without a prior: the share of those fixes ok and inside the gate is the
+  terrain's ceiling for the search (a ping whose own likelihood has a second maximum as good
+  as the truth's is ambiguous wherever the search starts).
 
 Targets (issue 3): trace ratio <= 1.15 on ok fixes; false fixes <= 0.5 % (shipped map),
 <= 2 % (rough relief); success >= 99 % from 141 m and >= 95 % from 300 m on informative terrain.
@@ -56,7 +59,7 @@ def run(m, truths, noise, rng, *, local_offset=None, far=None, prior_sigma=None,
     """One fix per truth.  Returns per-ping records (errors, covariances, statuses, times).
     ``overrides``: FixConfig fields to change from the defaults (``--set``)."""
     cfg = FixConfig(noise=noise, **(overrides or {}))
-    errs, covs, status, times, info = [], [], [], [], []
+    errs, covs, status, times, info, ceiling = [], [], [], [], [], []
     for truth in truths:
         ping, _ = make_ping(m, truth, rng, noise=noise)
         a = rng.uniform(0.0, 2.0 * np.pi)
@@ -72,6 +75,12 @@ def run(m, truths, noise, rng, *, local_offset=None, far=None, prior_sigma=None,
         cov = None if prior_sigma is None else np.diag([prior_sigma**2, prior_sigma**2,
                                                         max(1.0, dz * dz * 4)])
         f = estimate_fix(m, ping, start, cov, config=cfg)
+        if far is not None:
+            # the same ping refined from the truth itself, without a prior: what the terrain
+            # allows this ping, whatever the search does (a ceiling of the far case's success)
+            g = estimate_fix(m, ping, truth, None, config=cfg)
+            eg = g.position - truth
+            ceiling.append(g.ok and float(eg @ np.linalg.solve(g.covariance, eg)) <= GATE)
         errs.append(f.position - truth)
         covs.append(f.covariance)
         status.append(f.status)
@@ -80,7 +89,7 @@ def run(m, truths, noise, rng, *, local_offset=None, far=None, prior_sigma=None,
                          runner_up_delta=f.runner_up_delta, fit_pvalue=f.fit_pvalue,
                          n_outliers=f.n_outliers, n_used=f.n_used))
     return dict(err=np.array(errs), cov=np.array(covs), status=np.array(status),
-                time=np.array(times), info=info)
+                time=np.array(times), info=info, ceiling=np.array(ceiling, dtype=bool))
 
 
 def summarise(rec):
@@ -115,6 +124,11 @@ def summarise(rec):
                 n=int(sel.sum()), nees_mean=float(nees[sel].mean()),
                 false_share=float(np.mean(~inside[sel])))
     out["success"] = float(np.sum(inside) / n)
+    if rec["ceiling"].size:
+        good = np.zeros(n, dtype=bool)
+        good[idx_ok[inside]] = True
+        out["ceiling"] = float(rec["ceiling"].mean())
+        out["success_where_ceiling"] = float(good[rec["ceiling"]].mean())
     if ok.sum() >= 3:
         mse = e.T @ e / len(e)
         crl = c.mean(axis=0)
@@ -279,6 +293,10 @@ def main(argv=None) -> int:
             check(f"success {key}", s["success"], TARGETS["success_141"], le=False)
         if "search300" in key:
             check(f"success {key}", s["success"], TARGETS["success_300"], le=False)
+        if "ceiling" in s:
+            print(f"       the same pings refined from the truth (no prior): {100 * s['ceiling']:.1f} "
+                  f"% ok and inside the gate; the search succeeds on "
+                  f"{100 * s['success_where_ceiling']:.1f} % of those")
     # No target, but a systematic error the bound cannot show and an EKF fusing many fixes
     # amplifies (the measured-range sigmas once put every Gaussian case 6-11 standard errors low)
     print("\nbias of the ok fixes in standard errors of the mean, x / y / z (beyond 3 marked *):")
