@@ -14,7 +14,9 @@ on rough relief (its 'rough' region), for Gaussian and Laplace data drawn from t
   (ok and inside the gate), ok-but-wrong, declined.  Each far ping is also refined from the
   truth itself without a prior: the share of those fixes ok and inside the gate is the
   terrain's ceiling for the search (a ping whose own likelihood has a second maximum as good
-  as the truth's is ambiguous wherever the search starts).
+  as the truth's is ambiguous wherever the search starts), and the likelier of the two
+  maxima (the search's, the truth's) lying outside its gate shows pings on which the
+  likelihood itself prefers a wrong place.
 
 Targets (issue 3): trace ratio <= 1.15 on ok fixes; false fixes <= 0.5 % (shipped map),
 <= 2 % (rough relief); success >= 99 % from 141 m and >= 95 % from 300 m on informative terrain.
@@ -59,7 +61,7 @@ def run(m, truths, noise, rng, *, local_offset=None, far=None, prior_sigma=None,
     """One fix per truth.  Returns per-ping records (errors, covariances, statuses, times).
     ``overrides``: FixConfig fields to change from the defaults (``--set``)."""
     cfg = FixConfig(noise=noise, **(overrides or {}))
-    errs, covs, status, times, info, ceiling = [], [], [], [], [], []
+    errs, covs, status, times, info, ceiling, ml_wrong = [], [], [], [], [], [], []
     for truth in truths:
         ping, _ = make_ping(m, truth, rng, noise=noise)
         a = rng.uniform(0.0, 2.0 * np.pi)
@@ -81,6 +83,11 @@ def run(m, truths, noise, rng, *, local_offset=None, far=None, prior_sigma=None,
             g = estimate_fix(m, ping, truth, None, config=cfg)
             eg = g.position - truth
             ceiling.append(g.ok and float(eg @ np.linalg.solve(g.covariance, eg)) <= GATE)
+            # the likelier of the two maxima (the search's answer, the truth's): outside its
+            # gate, the likelihood itself points elsewhere, whatever finds or judges it
+            h = f if f.loglik >= g.loglik else g
+            eh = h.position - truth
+            ml_wrong.append(float(eh @ np.linalg.solve(h.covariance, eh)) > GATE)
         errs.append(f.position - truth)
         covs.append(f.covariance)
         status.append(f.status)
@@ -89,7 +96,8 @@ def run(m, truths, noise, rng, *, local_offset=None, far=None, prior_sigma=None,
                          runner_up_delta=f.runner_up_delta, fit_pvalue=f.fit_pvalue,
                          n_outliers=f.n_outliers, n_used=f.n_used))
     return dict(err=np.array(errs), cov=np.array(covs), status=np.array(status),
-                time=np.array(times), info=info, ceiling=np.array(ceiling, dtype=bool))
+                time=np.array(times), info=info, ceiling=np.array(ceiling, dtype=bool),
+                ml_wrong=np.array(ml_wrong, dtype=bool))
 
 
 def summarise(rec):
@@ -129,6 +137,7 @@ def summarise(rec):
         good[idx_ok[inside]] = True
         out["ceiling"] = float(rec["ceiling"].mean())
         out["success_where_ceiling"] = float(good[rec["ceiling"]].mean())
+        out["ml_wrong"] = float(rec["ml_wrong"].mean())
     if ok.sum() >= 3:
         mse = e.T @ e / len(e)
         crl = c.mean(axis=0)
@@ -296,7 +305,8 @@ def main(argv=None) -> int:
         if "ceiling" in s:
             print(f"       the same pings refined from the truth (no prior): {100 * s['ceiling']:.1f} "
                   f"% ok and inside the gate; the search succeeds on "
-                  f"{100 * s['success_where_ceiling']:.1f} % of those")
+                  f"{100 * s['success_where_ceiling']:.1f} % of those; the likelier of the "
+                  f"two maxima lies outside its gate on {100 * s['ml_wrong']:.1f} % of the pings")
     # No target, but a systematic error the bound cannot show and an EKF fusing many fixes
     # amplifies (the measured-range sigmas once put every Gaussian case 6-11 standard errors low)
     print("\nbias of the ok fixes in standard errors of the mean, x / y / z (beyond 3 marked *):")

@@ -387,8 +387,8 @@ class FixConfig:
         micro-lattice that lies outside the fix's 99.9 % gate.  The second kind is what
         made most false fixes on rough relief: a maximum 3-4 m (4-6 sigma) away, as likely
         as the fix (bench/efficiency.py)
-    ambiguity_distance : the search's maxima closer than max(this, 3 CRLB sigma) (m) count
-        as one
+    ambiguity_distance : the search's maxima closer than max(this, 3 CRLB sigma) (m) and
+        inside the fix's 99.9 % gate count as one
     beam_loglik_floor : during the search, a ray contributes at least this to L (caps the
         penalty of one occluded or missing beam); also the penalty of a ray that does not hit
     max_range : rays are cast at most this far (m)
@@ -1467,8 +1467,18 @@ def estimate_fix(bmap: BathymetryMap, ping: Ping, prior_position, prior_covarian
             return 0.0
     # rivals as (score, point): the search's other maxima, and the polish's best one next to
     # the fix (outside its gate already; climbed with the fix's active rays)
+    # A search maximum is distinct when it lies farther than sep or outside the fix's 99.9 %
+    # gate (as the polish's rivals are): two of the search's maxima 2.8 and 4.2 m apart, each
+    # outside the other's gate and 2.1 and 1.5 nats apart, were otherwise one maximum, and the
+    # likelier, the wrong one, an ok fix (bench/efficiency.py, 141 m, seed 2007: pings 164, 429)
+    info = np.linalg.inv(cov)
+
+    def distinct(q):
+        dq = q - p
+        return bool(np.hypot(dq[0], dq[1]) > sep or float(dq @ info @ dq) > _GATE_3D)
+
     rivals = [(r[0], r[1]) for r in results[1:]] + others
-    rivals = [(q_ll, q) for q_ll, q in rivals if np.hypot(*(q[:2] - p[:2])) > sep]
+    rivals = [(q_ll, q) for q_ll, q in rivals if distinct(q)]
     if near is not None:
         rivals.append((near[0] + cfg.beam_loglik_floor * n_out, near[1]))
     runner = None

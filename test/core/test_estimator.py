@@ -493,6 +493,21 @@ def test_wide_search_finds_the_truths_maximum(demo_map):
         assert maha2(fix.position - truth, fix.covariance) < GATE_3D, fix.message
 
 
+def test_a_near_search_maximum_outside_the_gate_is_a_rival(demo_map):
+    """A rough-relief ping searched from 141 m off (bench/efficiency.py rough/gaussian/
+    search141m, seed 2007, ping 164).  The search refined two maxima 2.8 m apart, each outside
+    the other's 99.9 % gate; the wrong one is 2.1 nats likelier.  At 6d45223 the other, closer
+    than ambiguity_distance (5 m), counted as the same maximum, and the fix was ok 2.8 m off
+    (NEES 34).  Outside the gate it is a rival: the fix is ambiguous."""
+    ping, d = _recorded_ping("rough_ping_141m_near_search_maximum.npz")
+    fix = estimate_fix(demo_map, ping, d["prior"], d["prior_covariance"])
+    if fix.ok:
+        assert maha2(fix.position - d["truth"], fix.covariance) < GATE_3D, fix.message
+    assert fix.runner_up is not None
+    assert np.hypot(*(fix.runner_up - fix.position)[:2]) < FixConfig().ambiguity_distance
+    assert fix.runner_up_delta < FixConfig().ambiguity_loglik
+
+
 def test_search_lattice_step_and_size_limits():
     """search_max_step holds the step at 3.5 m as the prior widens, up to 16 x
     search_max_candidates; a still wider prior coarsens the step again (bounded cost)."""
