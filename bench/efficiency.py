@@ -16,7 +16,8 @@ on rough relief (its 'rough' region), for Gaussian and Laplace data drawn from t
   terrain's ceiling for the search (a ping whose own likelihood has a second maximum as good
   as the truth's is ambiguous wherever the search starts), and the likelier of the two
   maxima (the search's, the truth's) lying outside its gate shows pings on which the
-  likelihood itself prefers a wrong place.
+  likelihood itself prefers a wrong place.  The far cases are also re-judged at lower
+  ``ambiguity_loglik`` (the answers as they are; only the verdict of the last test changes).
 
 Targets (issue 3): trace ratio <= 1.15 on ok fixes; false fixes <= 0.5 % (shipped map),
 <= 2 % (rough relief); success >= 99 % from 141 m and >= 95 % from 300 m on informative terrain.
@@ -47,6 +48,7 @@ from bathy_fix.core.estimator import STATUSES, FixConfig, estimate_fix  # noqa: 
 from bathy_fix.core.terrain import DEMO_REGIONS  # noqa: E402
 
 GATE = float(stats.chi2.ppf(0.999, 3))
+AMBIGUITY_SWEEP = (5.0, 3.0, 1.0, 0.0)  # ambiguity_loglik values the far cases are re-judged at
 TARGETS = {"trace_ratio": 1.15, "false_shipped": 0.005, "false_rough": 0.02,
            "success_141": 0.99, "success_300": 0.95}
 
@@ -138,6 +140,19 @@ def summarise(rec):
         out["ceiling"] = float(rec["ceiling"].mean())
         out["success_where_ceiling"] = float(good[rec["ceiling"]].mean())
         out["ml_wrong"] = float(rec["ml_wrong"].mean())
+        # ambiguity_loglik is the estimator's last test: a fix declined `ambiguous` passed all
+        # the others, so a lower threshold would have made it ok (its position unchanged; the
+        # rival search, which also reads the threshold, is not re-run)
+        nees_all = np.array([x @ np.linalg.solve(cc, x) for x, cc in zip(rec["err"], rec["cov"])])
+        delta = np.array([i["runner_up_delta"] if i["runner_up_delta"] is not None else np.inf
+                          for i in rec["info"]], dtype=float)
+        out["by_ambiguity_loglik"] = {}
+        for thr in AMBIGUITY_SWEEP:
+            called = ok | ((rec["status"] == "ambiguous") & (delta >= thr))
+            good_t = called & (nees_all <= GATE)
+            out["by_ambiguity_loglik"][f"{thr:g}"] = dict(
+                success=float(good_t.mean()),
+                false_share_of_ok=float((called & ~good_t).sum() / max(called.sum(), 1)))
     if ok.sum() >= 3:
         mse = e.T @ e / len(e)
         crl = c.mean(axis=0)
@@ -307,6 +322,11 @@ def main(argv=None) -> int:
                   f"% ok and inside the gate; the search succeeds on "
                   f"{100 * s['success_where_ceiling']:.1f} % of those; the likelier of the "
                   f"two maxima lies outside its gate on {100 * s['ml_wrong']:.1f} % of the pings")
+            sweep = s["by_ambiguity_loglik"]
+            print("       judged at ambiguity_loglik " + " / ".join(sweep) + ": success "
+                  + " / ".join(f"{100 * v['success']:.1f}" for v in sweep.values())
+                  + " %, false " + " / ".join(f"{100 * v['false_share_of_ok']:.2f}"
+                                               for v in sweep.values()) + " % of ok")
     # No target, but a systematic error the bound cannot show and an EKF fusing many fixes
     # amplifies (the measured-range sigmas once put every Gaussian case 6-11 standard errors low)
     print("\nbias of the ok fixes in standard errors of the mean, x / y / z (beyond 3 marked *):")
