@@ -399,11 +399,15 @@ def _type_name(msg: Any) -> str:
 
 
 def _play(node: SimNode, executor) -> int:
-    """Spin while the player publishes; 1 when it stopped on an error."""
+    """Spin while the player publishes; 1 when it stopped on an error, even when Ctrl-C then
+    ends the spinning (``exit_when_done: false`` keeps a failed player's node up)."""
     node.start()
     try:
         while rclpy.ok() and not (node.done and node.cfg["exit_when_done"]):
             executor.spin_once(timeout_sec=0.1)
+    except KeyboardInterrupt:
+        if not node.error:
+            raise
     finally:
         node.stop()
     if node.error:

@@ -254,3 +254,46 @@ def test_sim_node_main_exit_codes(small_bag, tmp_path):
     bad = subprocess.run([sys.executable, "-m", "bathy_fix.ros.sim_node", "--ros-args", "-p",
                           f"bag_path:={tmp_path / 'missing_bag'}"], **run)
     assert bad.returncode == 2 and "missing_bag" in bad.stderr and "Traceback" not in bad.stderr
+
+
+class _StoppedPlayer:
+    """What _play sees of a SimNode whose player has stopped on an error, kept up
+    (``exit_when_done: false``)."""
+
+    def __init__(self, error):
+        self.error, self.done, self.cfg = error, True, {"exit_when_done": False}
+        self.stopped = False
+
+    def start(self):
+        pass
+
+    def stop(self):
+        self.stopped = True
+
+
+class _CtrlC:
+    def spin_once(self, timeout_sec=None):
+        raise KeyboardInterrupt
+
+
+@pytest.mark.parametrize("error", [None, "BagError: /sonar/scan: truncated record"])
+def test_ctrl_c_after_a_playback_error_still_exits_1(capsys, error):
+    """Ctrl-C ends a failed player's spinning: exit 1 with its error, not 0 (a clean player
+    still lets the KeyboardInterrupt through, which run_node makes an exit 0).  On rclpy's
+    default context, which _play's loop checks, as sim_node's main() runs it."""
+    import rclpy
+
+    from bathy_fix.ros.sim_node import _play
+
+    node = _StoppedPlayer(error)
+    rclpy.init(args=[])
+    try:
+        if error is None:
+            with pytest.raises(KeyboardInterrupt):
+                _play(node, _CtrlC())
+        else:
+            assert _play(node, _CtrlC()) == 1
+            assert capsys.readouterr().err == f"sim_node: {error}\n"
+    finally:
+        rclpy.try_shutdown()
+    assert node.stopped
