@@ -10,8 +10,9 @@ on rough relief (its 'rough' region), for Gaussian and Laplace data drawn from t
   and per axis), mean / median NEES, bias, share declined (by status), share of false fixes
   (called ok but outside the 99.9 % chi^2(3) gate of the fix's own covariance);
 * the search from 141 m and from 300 m off (random bearing; prior sigma = distance / 2.83 so
-  that its 3-sigma ellipse covers the start), on the informative 'rough' region: success
-  (ok and inside the gate), ok-but-wrong, declined.  Each far ping is also refined from the
+  that its 3-sigma ellipse covers the start), on the demo map's 'rough' region and on a
+  synthetic relief twice as strong (:func:`relief_map`, RMS 4 m): success (ok and inside the
+  gate), ok-but-wrong, declined.  Each far ping is also refined from the
   truth itself without a prior: the share of those fixes ok and inside the gate is the
   terrain's ceiling for the search (a ping whose own likelihood has a second maximum as good
   as the truth's is ambiguous wherever the search starts), and the likelier of the two
@@ -51,6 +52,22 @@ GATE = float(stats.chi2.ppf(0.999, 3))
 AMBIGUITY_SWEEP = (5.0, 3.0, 1.0, 0.0)  # ambiguity_loglik values the far cases are re-judged at
 TARGETS = {"trace_ratio": 1.15, "false_shipped": 0.005, "false_rough": 0.02,
            "success_141": 0.99, "success_300": 0.95}
+
+
+RELIEF_KEY = "relief4m"
+
+
+def relief_map():
+    """Strongly informative terrain for the far cases: fractal relief of RMS 4 m (the rest
+    :func:`bathy_fix.core.terrain.rough`'s defaults: seed 0, corner wavelength 60 m, 5 m
+    grid) over 1400 x 1400 m, about twice the demo 'rough' region's relief.  Returns (map,
+    bounds of the truths: the central 600 x 600 m, so that a start 300 m off is on the map)."""
+    from bathy_fix.core.bathymetry import BathymetryMap
+    from bathy_fix.core.terrain import rough
+
+    t = rough(relief_m=4.0, extent=(1400.0, 1400.0))
+    return (BathymetryMap.from_grid(t.x, t.y, t.z, crs="EPSG:32619"),
+            (400.0, 1000.0, 400.0, 1000.0))
 
 
 def inset(bounds, d):
@@ -253,26 +270,33 @@ def main(argv=None) -> int:
                 results[key] = s
                 rows.append((key, s))
                 print(f"done {key:34s} {s['wall_s']:.0f} s", flush=True)
-    for noise in ("gaussian", "laplace"):
-        for dist in (141.0, 300.0):
-            case_id += 1
-            key = f"rough/{noise}/search{int(dist)}m"
-            if args.only not in key:
-                continue
-            rng = np.random.default_rng([args.seed, case_id])
-            truths = true_positions(m, rng, n_far, terrains["rough"])
-            t0 = time.perf_counter()
-            s = summarise(run(m, truths, noise, rng, far=dist, prior_sigma=dist / 2.83,
-                                  overrides=overrides))
-            s["wall_s"] = time.perf_counter() - t0
-            results[key] = s
-            rows.append((key, s))
-            print(f"done {key:34s} {s['wall_s']:.0f} s", flush=True)
+    far_maps = {"rough": (m, terrains["rough"])}
+    if any(args.only in f"{RELIEF_KEY}/{n}/search{d}m" for n in ("gaussian", "laplace")
+           for d in (141, 300)):
+        far_maps[RELIEF_KEY] = relief_map()
+    # the demo region's cases first: their seeds (case_id) as before the relief cases came
+    for tname, noise, dist in [(t, n, d) for t in far_maps for n in ("gaussian", "laplace")
+                               for d in (141.0, 300.0)]:
+        case_id += 1
+        key = f"{tname}/{noise}/search{int(dist)}m"
+        if args.only not in key:
+            continue
+        fm, fb = far_maps[tname]
+        rng = np.random.default_rng([args.seed, case_id])
+        truths = true_positions(fm, rng, n_far, fb)
+        t0 = time.perf_counter()
+        s = summarise(run(fm, truths, noise, rng, far=dist, prior_sigma=dist / 2.83,
+                          overrides=overrides))
+        s["wall_s"] = time.perf_counter() - t0
+        results[key] = s
+        rows.append((key, s))
+        print(f"done {key:34s} {s['wall_s']:.0f} s", flush=True)
 
     # ---- table
     print()
-    print(f"paper configuration on maps/demo_bay.tif; local: {n_shipped} (shipped) / "
-          f"{n_local} (rough) pings/case, far: {n_far} pings/case; seed {args.seed}"
+    print(f"paper configuration on maps/demo_bay.tif ({RELIEF_KEY}: synthetic relief of RMS "
+          f"4 m, relief_map()); local: {n_shipped} (shipped) / {n_local} (rough) pings/case, "
+          f"far: {n_far} pings/case; seed {args.seed}"
           + (f"; FixConfig overrides {overrides}" if overrides else ""))
     hdr = (f"{'case':34s} {'n':>4s} {'ok%':>6s} {'tr.ratio':>8s} {'x/y/z ratio':>17s} "
            f"{'NEES':>6s} {'med':>5s} {'false%ok':>8s} {'succ%':>6s} {'bias x,y,z (m)':>22s} "
@@ -358,6 +382,8 @@ def main(argv=None) -> int:
                     gate_chi2_3_999=GATE, local_start="3 m horizontal, z N(0, 0.5) m",
                     far_prior_sigma="distance / 2.83 (3 sigma covers the start)",
                     regions={k: list(v) for k, v in terrains.items()},
+                    relief_terrain=("terrain.rough(relief_m=4.0, extent=(1400, 1400)), truths "
+                                    "in x, y 400-1000 m"),
                     git_commit=commit, core_dirty=dirty),
         cases=results, targets=verdicts, wall_s=total), indent=1))
     print(f"wrote {args.out}")
