@@ -26,7 +26,7 @@ Targets (issue 3): trace ratio <= 1.15 on ok fixes; false fixes <= 0.5 % (shippe
 Run: ``.venv/bin/python bench/efficiency.py [--pings 500] [--shipped-pings 6000]
 [--far-pings 500] [--quick]``.  The shipped map gets more pings: ~88 % of them are over flat
 or weakly sloping floor (``unobservable``): 6000 pings give ~750 ok fixes.
-Writes bench/results/efficiency.json.  Not part of the test run.
+Writes bench/results/efficiency.json (~20 min here).  Not part of the test run.
 """
 
 from __future__ import annotations
@@ -227,7 +227,7 @@ def main(argv=None) -> int:
                          "2000 pings had shown 2 false of 240 ok where 6000 showed 9 of 755)")
     ap.add_argument("--far-pings", type=int, default=500,
                     help="pings per 141 m / 300 m search case (500, as issue 3 asks of every "
-                         "case; ~10 min in all)")
+                         "case, on the demo region and the synthetic relief)")
     ap.add_argument("--quick", action="store_true", help="60 local / 30 far pings per case")
     ap.add_argument("--seed", type=int, default=2007)
     ap.add_argument("--only", default="", help="run only the cases whose name contains this")
@@ -342,8 +342,8 @@ def main(argv=None) -> int:
         if "search300" in key:
             check(f"success {key}", s["success"], TARGETS["success_300"], le=False)
         if "ceiling" in s:
-            print(f"       the same pings refined from the truth (no prior): {100 * s['ceiling']:.1f} "
-                  f"% ok and inside the gate; the search succeeds on "
+            print("       the same pings refined from the truth (no prior): "
+                  f"{100 * s['ceiling']:.1f} % ok and inside the gate; the search succeeds on "
                   f"{100 * s['success_where_ceiling']:.1f} % of those; the likelier of the "
                   f"two maxima lies outside its gate on {100 * s['ml_wrong']:.1f} % of the pings")
             sweep = s["by_ambiguity_loglik"]
