@@ -38,19 +38,17 @@ from __future__ import annotations
 import math
 import os
 from dataclasses import fields, make_dataclass
-from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 from .errors import ConfigError
 from .paramtable import ROS_BUILTIN_PARAMS, ParamsBase, ParamSpec, defaults_of, field_default
 from .paramtable import all_gt as _all_gt
-from .paramtable import flatten as _flatten
 from .paramtable import frame_id as _frame_id
 from .paramtable import ge as _ge
 from .paramtable import gt as _gt
 from .paramtable import is_builtin as _is_builtin
+from .paramtable import load_params_sections as _load_params_sections
 from .paramtable import load_params_yaml as _load_params_yaml
-from .paramtable import node_matches as _node_matches
 from .paramtable import paths_of as _paths_of
 from .paramtable import topic as _topic
 from .paramtable import validate_values as _validate_values
@@ -345,14 +343,7 @@ def load_params(path: str | os.PathLike | Sequence[str | os.PathLike] | None = N
 
 def _own_keys(path, node_name: str, missing_ok: bool = False) -> dict[str, Any]:
     """Wildcard keys filtered to ours (they target every node), then the node's section."""
-    import yaml
-
-    merged = _load_params_yaml(path, node_name, missing_ok=missing_ok)
-    if not merged:
-        return merged
-    doc = yaml.safe_load(Path(path).read_text())
-    own: dict[str, Any] = {}
-    for key, section in doc.items():
-        if _node_matches(str(key), node_name) == "node":
-            own.update(_flatten(section["ros__parameters"] or {}))
-    return {k: v for k, v in merged.items() if k in own or k in _BY_NAME or _is_builtin(k)}
+    wild, own = _load_params_sections(path, node_name, missing_ok)
+    keys = {k: v for k, v in wild.items() if k in _BY_NAME or _is_builtin(k)}
+    keys.update(own)
+    return keys

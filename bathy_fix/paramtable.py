@@ -328,13 +328,24 @@ def load_params_yaml(path: str | os.PathLike, node_name: str,
         Naming the file: missing / unreadable, not YAML, not the ROS layout, or (unless
         ``missing_ok``) no section for ``node_name`` and no ``/**`` section.
     """
-    merged = _sections(path, node_name)
-    if merged is None:
+    wild, own = load_params_sections(path, node_name, missing_ok)
+    merged = dict(wild)
+    merged.update(own)
+    return merged
+
+
+def load_params_sections(path: str | os.PathLike, node_name: str,
+                         missing_ok: bool = False) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The file's flattened keys for ``node_name`` kept apart, from one read: ``(wildcard
+    keys (``/**``), the node's own keys)``; :func:`load_params_yaml` is the two merged, and
+    raises as it does (``missing_ok``: ({}, {}) for a file with no section for the node)."""
+    split = _sections(path, node_name)
+    if split is None:
         if missing_ok:
-            return {}
+            return {}, {}
         raise ConfigError(f"parameter file {str(path)!r} has no '{node_name}:' (or '/**:') "
                           f"section; sections found: {_section_names(path)}")
-    return merged
+    return split
 
 
 def paths_of(path) -> list:
@@ -377,9 +388,9 @@ def _section_names(path) -> list[str]:
     return [str(k) for k in _read_doc(path)]
 
 
-def _sections(path, node_name: str) -> dict[str, Any] | None:
-    """The node's flattened keys (wildcard ones overridden by its own), None without a
-    section for it."""
+def _sections(path, node_name: str) -> tuple[dict[str, Any], dict[str, Any]] | None:
+    """The node's flattened keys as (wildcard keys, its own keys), None without a section
+    for it."""
     p = Path(path)
     doc = _read_doc(p)
     wild: dict[str, Any] = {}
@@ -400,6 +411,4 @@ def _sections(path, node_name: str) -> dict[str, Any] | None:
         (wild if which == "wild" else own).update(flatten(params))
     if not found:
         return None
-    merged = dict(wild)
-    merged.update(own)
-    return merged
+    return wild, own
