@@ -36,32 +36,25 @@ from bathy_fix.bag.summary import summarize  # noqa: E402
 from bathy_fix.core import sim  # noqa: E402
 from bathy_fix.core.bathymetry import BathymetryMap  # noqa: E402
 
-GATE = 16.27  # chi2(3) 99.9 %
-
-
 def one(bag: Path, out: Path, bmap, closed: bool, mode: str) -> dict:
     params = fp.load_params([CLOSED_LOOP_YAML] if closed else [],
                             overrides={"scan_intensities": mode})
     data = replay(bag, out, ReplayOptions(params=params, bmap=bmap, progress=False,
                                           write_report=False, write_bag=False, jobs=1))
-    tr = data.truth
-    status = collections.Counter()
-    nees, err = [], []
-    for o in data.outcomes:
-        if o.fix is None:
-            continue
-        status[o.fix.status] += 1
-        if o.ok:
-            t = np.array([np.interp(o.stamp, tr[:, 0], tr[:, k]) for k in (1, 2, 3)])
-            e = o.fix.position - t
-            nees.append(float(e @ np.linalg.solve(o.fix.covariance, e)))
-            err.append(float(np.hypot(e[0], e[1])))
+    status = collections.Counter(o.fix.status for o in data.outcomes if o.fix is not None)
+    # the ok fixes' NEES and errors against the bag's truth, as summary.json has them
     s = summarize(data, bmap)
+    fixes = s["fixes"]
+    nees = fixes.get("nees") or {}
+    n_ok = nees.get("n", 0)
+
+    def val(v):
+        return np.nan if v is None else v
+
     ekf = ((s.get("ekf") or {}).get("horizontal_error_m") or {}).get("median")
-    nees = np.array(nees)
-    return dict(status=status, n_ok=len(nees), nees=float(nees.mean()) if nees.size else np.nan,
-                outside=int((nees > GATE).sum()), err=float(np.median(err)) if err else np.nan,
-                ekf=ekf if ekf is not None else np.nan)
+    return dict(status=status, n_ok=n_ok, nees=val(nees.get("mean")),
+                outside=round(val(nees.get("fraction_outside_99_9")) * n_ok) if n_ok else 0,
+                err=val((fixes.get("horizontal_error_m") or {}).get("median")), ekf=val(ekf))
 
 
 def main(argv=None) -> int:
