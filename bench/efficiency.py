@@ -123,7 +123,10 @@ def summarise(rec):
     n = len(rec["status"])
     ok = rec["status"] == "ok"
     e, c = rec["err"][ok], rec["cov"][ok]
-    nees = np.array([x @ np.linalg.solve(cc, x) for x, cc in zip(e, c)])
+    # every fix's NEES against its own covariance (the far cases' re-judgement needs the
+    # declined ones too); the ok fixes' are the statistics below
+    nees_all = np.array([x @ np.linalg.solve(cc, x) for x, cc in zip(rec["err"], rec["cov"])])
+    nees = nees_all[ok]
     inside = nees <= GATE
     out = dict(n=n, n_ok=int(ok.sum()), share_ok=float(ok.mean()),
                declined={s: int(np.sum(rec["status"] == s)) for s in STATUSES
@@ -160,7 +163,6 @@ def summarise(rec):
         # ambiguity_loglik is the estimator's last test: a fix declined `ambiguous` passed all
         # the others, so a lower threshold would have made it ok (its position unchanged; the
         # rival search, which also reads the threshold, is not re-run)
-        nees_all = np.array([x @ np.linalg.solve(cc, x) for x, cc in zip(rec["err"], rec["cov"])])
         delta = np.array([i["runner_up_delta"] if i["runner_up_delta"] is not None else np.inf
                           for i in rec["info"]], dtype=float)
         out["by_ambiguity_loglik"] = {}
