@@ -1,8 +1,9 @@
 """Shared set-up of the estimator benches: the shipped map, true positions, and pings.
 
 Pings come from :func:`bathy_fix.core.montecarlo.model_ping` (the paper's configuration,
-DESIGN.md 4, noise drawn from the estimator's own model), the generator the estimator's
-tests use too.  The vehicle flies ``ALTITUDE`` m above the seafloor with a random heading.
+:mod:`bathy_fix.core.sensors`, noise drawn from the estimator's own model), the generator the
+estimator's tests use too.  The vehicle flies ``ALTITUDE`` m above the seafloor with a random
+heading.
 """
 
 from __future__ import annotations

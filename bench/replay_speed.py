@@ -139,7 +139,7 @@ def profile_estimator(bag: Path, bmap, n: int = 60) -> None:
     st = pstats.Stats(prof)
     by_name = {}
     for (fname, _line, func), (_cc, _nc, _tt, ct, _callers) in st.stats.items():
-        if fname.endswith(("estimator.py", "pipeline.py")):
+        if f"{os.sep}estimator{os.sep}" in fname or fname.endswith("pipeline.py"):
             by_name[func] = by_name.get(func, 0.0) + ct
     whole = by_name.get("process_scan", total)
     print(f"\nestimator profile over {k} pings ({whole / k * 1e3:.1f} ms per ping, cumulative "

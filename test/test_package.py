@@ -29,17 +29,18 @@ CONSOLE_SCRIPTS = {
     'ekf_node': 'bathy_fix.ros.ekf_node:main',
     'sim_node': 'bathy_fix.ros.sim_node:main',
 }
-# Top-level names that bathy_fix.core must never pull in (DESIGN.md 5, STYLE.md).
+# Top-level names that bathy_fix.core must never pull in: the core is pure (no ROS).
 FORBIDDEN_PREFIXES = ('rclpy', 'rosbags', 'builtin_interfaces', 'rosidl', 'rpyutils')
 FORBIDDEN_SUFFIXES = ('_msgs', '_srvs', '_interfaces')
 
 
 def _core_modules() -> list[str]:
-    mods = ['bathy_fix.core']
-    mods += sorted(
-        f'bathy_fix.core.{p.stem}' for p in CORE_DIR.glob('*.py') if p.stem != '__init__'
-    )
-    return mods
+    """bathy_fix.core and every module and package below it."""
+    mods = []
+    for p in sorted(CORE_DIR.rglob('*.py')):
+        parts = p.relative_to(REPO).with_suffix('').parts
+        mods.append('.'.join(parts[:-1] if parts[-1] == '__init__' else parts))
+    return sorted(mods)
 
 
 def test_package_xml_parses_and_names_the_deps():

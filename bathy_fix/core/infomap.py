@@ -1,14 +1,15 @@
 """Fix-ability maps: the Cramér-Rao bound of a one-ping fix, evaluated before the mission.
 
 The CRLB of a terrain fix depends only on the map, the sensor geometry and the noise model
-(DESIGN.md 3.5), so it can be computed anywhere on the map in advance: to plan routes through
-terrain that gives fixes, and to skip map-matching where it cannot help (the seed paper's
-closing point).  This module evaluates it for many vehicle positions at once: one batched ray
-cast of all positions x rays per chunk, and ``J = sum_i w_i grad t_i grad t_i^T`` per position
-with :func:`numpy.einsum`.  It is the vectorised twin of
-:func:`bathy_fix.core.estimator.crlb` (equal to it to rounding) and uses the same rules:
-rays that do not hit, that graze (``cos_incidence < min_cos_incidence``) or reach beyond
-``max_range`` carry no information, and a singular ``J`` is regularised with
+(the paper's eqs 20-25), so it can be computed anywhere on the map in advance: to plan
+routes through terrain that gives fixes, and to skip map-matching where it cannot help (the
+seed paper's closing point).  The sensors come as a :class:`SensorModel`; the command line
+builds one from the fix node's parameters.  This module evaluates the bound for many vehicle
+positions at once: one batched ray cast of all positions x rays per chunk, and
+``J = sum_i w_i grad t_i grad t_i^T`` per position with :func:`numpy.einsum`.  It is the
+vectorised twin of :func:`bathy_fix.core.estimator.crlb` (equal to it to rounding) and uses
+the same rules: rays that do not hit, that graze (``cos_incidence < min_cos_incidence``) or
+reach beyond ``max_range`` carry no information, and a singular ``J`` is regularised with
 :data:`~bathy_fix.core.estimator.UNOBSERVABLE_SIGMA`.
 
 Noise before the mission
@@ -33,31 +34,33 @@ What the bound does not see
 The CRLB is local: it is the curvature of the likelihood at the true position.  It does not
 see competing distant maxima (periodic sand waves, parallel ridges), where the estimator's
 ambiguity test, not the bound, decides.  Occlusion jumps on rough relief also carry
-information the derivatives miss (DESIGN 3.5): the bound is a planning figure, not a
+information the derivatives miss: the bound is a planning figure, not a
 guarantee.
 
 Unobservable
 ------------
 A position is *unobservable* where fewer than ``min_rays`` rays (sonar beams and DVL) hit
 usably, or the 1-sigma semi-major axis of the horizontal error ellipse exceeds
-``max_horizontal_sigma`` (the estimator's own "unobservable" rule, FixConfig defaults 8 rays
-and 3 m), or the position is off the map / in a hole.  Its summary values are NaN.
+``max_horizontal_sigma`` (the estimator's own "unobservable" rule; FixConfig's ``min_beams``
+and ``max_horizontal_sigma`` by default), or the position is off the map / in a hole.  Its
+summary values are NaN.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from functools import lru_cache
 from typing import Any, NamedTuple
 
 import numpy as np
 
 from .bathymetry import BathymetryMap
-from .estimator import DVL, SONAR, UNOBSERVABLE_SIGMA, FixConfig, Ping, ping_from_beams
-from .frames import (cone_beams, grid_convergence, plane_beams, quat_from_hpr, quat_to_matrix,
-                     rotation_rpy_deg, true_to_grid_matrix)
+from .estimator import DVL, SONAR, FixConfig, Ping, cep_from_axes, ping_from_beams
+from .estimator.bound import _invert_information
+from .frames import grid_convergence, quat_from_hpr, quat_to_matrix, true_to_grid_matrix
+from .sensors import (PAPER_DVL_SIGMA, PAPER_RANGE_CV, PAPER_RANGE_SIGMA_MIN, check_noise,
+                      paper_beams, paper_scan_angles)
 
 __all__ = [
     "ALL_HEADINGS_BANDS",
@@ -78,21 +81,19 @@ __all__ = [
     "positions_at_altitude",
     "predicted_ping",
     "route_samples",
-    "sensor_from_params",
     "sensor_ping",
     "summarize",
 ]
 
-_NOISE = ("gaussian", "laplace")
 _HEADING_REFS = ("true_north", "grid")
 
 #: Rays per batched ray cast (bounds memory to a few hundred MB; per-call overhead is
 #: negligible at this size).
 DEFAULT_CHUNK_RAYS = 1_000_000
 
-#: LaserScan angles (rad, counter-clockwise) of the DESIGN.md 4 sonar: 48 beams, 2.5 deg.
-DEFAULT_SCAN_ANGLES = np.radians(58.75 - np.arange(48) * 2.5)
-DEFAULT_SCAN_ANGLES.setflags(write=False)
+#: LaserScan angles (rad, counter-clockwise) of the paper's sonar: 48 beams, 2.5 deg
+#: (:func:`bathy_fix.core.sensors.paper_scan_angles`).
+DEFAULT_SCAN_ANGLES = paper_scan_angles()
 
 
 #: Bands of a single-heading map, in GeoTIFF order.
@@ -150,9 +151,9 @@ class SensorModel:
     sonar_mount_rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
     dvl: bool = True
     dvl_mount_xyz: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    range_cv: float = 0.05
-    range_sigma_min: float = 0.1
-    dvl_sigma: float = 0.1
+    range_cv: float = PAPER_RANGE_CV
+    range_sigma_min: float = PAPER_RANGE_SIGMA_MIN
+    dvl_sigma: float = PAPER_DVL_SIGMA
     map_sigma: float = FixConfig().map_sigma
     depth_sigma: float | None = None
     noise: str = "gaussian"
@@ -196,8 +197,7 @@ class SensorModel:
                                                  and self.depth_sigma > 0):
             raise ValueError(f"SensorModel.depth_sigma must be > 0 or None, "
                              f"got {self.depth_sigma!r}")
-        if self.noise not in _NOISE:
-            raise ValueError(f"SensorModel.noise must be one of {_NOISE}, got {self.noise!r}")
+        check_noise(self.noise, "SensorModel.noise")
         if self.heading_reference not in _HEADING_REFS:
             raise ValueError(f"SensorModel.heading_reference must be one of {_HEADING_REFS}, "
                              f"got {self.heading_reference!r}")
@@ -238,77 +238,13 @@ class SensorModel:
 
 
 def default_sensor(**overrides: Any) -> SensorModel:
-    """The paper's configuration (DESIGN.md 4): a 48-beam 15-degree-depression cone.
+    """The paper's configuration (:mod:`bathy_fix.core.sensors`): the 48-beam cone.
 
     Azimuths ``-58.75 .. +58.75`` deg at 2.5 deg (the 120 deg fan), sonar and DVL at the
     vehicle origin with no mount rotation, cv 0.05, sigma_min 0.1 m, DVL sigma 0.1 m,
     Gaussian noise, true-north headings.  Keyword arguments override SensorModel fields.
     """
-    beams = cone_beams(np.radians(-15.0), -DEFAULT_SCAN_ANGLES)
-    return SensorModel(beams=beams, **overrides)
-
-
-def _get(params: Any, key: str, default: Any) -> Any:
-    if isinstance(params, Mapping):
-        return params.get(key, default)
-    return getattr(params, key, default)
-
-
-def sensor_from_params(params: Any, scan_angles=None) -> SensorModel:
-    """The SensorModel of the fix node's parameters: the one hook to ``bathy_fix.params``.
-
-    Parameters
-    ----------
-    params : :class:`bathy_fix.params.FixNodeParams`, or any mapping / object with its
-        attribute names; missing keys take the DESIGN.md 4 defaults.  Used:
-        ``sonar_geometry`` (cone | plane), ``sonar_depression_deg`` (downward positive),
-        ``sonar_mount_xyz``, ``sonar_mount_rpy_deg``, ``dvl_mount_xyz``, ``range_cv``,
-        ``range_sigma_min``, ``dvl_sigma``, ``noise_model``, ``heading_reference``,
-        ``max_range``, ``min_beams``, ``max_horizontal_sigma``.
-    scan_angles : (B,) array, rad, the sonar's LaserScan angles (counter-clockwise, to port
-        positive).  The node takes them from each message; before the mission they must be
-        given.  Default :data:`DEFAULT_SCAN_ANGLES` (48 beams over 117.5 deg).
-
-    Returns
-    -------
-    SensorModel, with the beams built as the fix node builds them
-    (:mod:`bathy_fix.core.pipeline`): cone -> ``cone_beams(-depression, -angles)``, plane ->
-    ``plane_beams(angles)`` tilted only by the mount rotation.
-    """
-    from .estimator import FixConfig
-
-    d = default_sensor()
-    angles = DEFAULT_SCAN_ANGLES if scan_angles is None else scan_angles
-    angles = np.atleast_1d(np.asarray(angles, dtype=float))
-    if angles.ndim != 1 or angles.size < 1 or not np.all(np.isfinite(angles)):
-        raise ValueError(f"scan_angles must be a finite 1-D array (rad), got {scan_angles!r}")
-    geometry = str(_get(params, "sonar_geometry", "cone"))
-    dep = float(_get(params, "sonar_depression_deg", 15.0))
-    if geometry == "cone":
-        beams = cone_beams(-math.radians(dep), -angles)
-    elif geometry == "plane":
-        beams = plane_beams(angles)
-    else:
-        raise ValueError(f"sonar_geometry must be 'cone' or 'plane', got {geometry!r}")
-    return SensorModel(
-        beams=beams,
-        sonar_mount_xyz=np.asarray(_get(params, "sonar_mount_xyz", (0.0, 0.0, 0.0)), float),
-        sonar_mount_rotation=rotation_rpy_deg(_get(params, "sonar_mount_rpy_deg",
-                                                   (0.0, 0.0, 0.0))),
-        dvl=True,
-        dvl_mount_xyz=np.asarray(_get(params, "dvl_mount_xyz", (0.0, 0.0, 0.0)), float),
-        range_cv=float(_get(params, "range_cv", d.range_cv)),
-        range_sigma_min=float(_get(params, "range_sigma_min", d.range_sigma_min)),
-        dvl_sigma=float(_get(params, "dvl_sigma", d.dvl_sigma)),
-        map_sigma=float(_get(params, "map_sigma", d.map_sigma)),
-        noise=str(_get(params, "noise_model", d.noise)),
-        heading_reference=str(_get(params, "heading_reference", d.heading_reference)),
-        min_cos_incidence=float(FixConfig().min_cos_incidence),
-        max_range=float(_get(params, "max_range", d.max_range)),
-        min_rays=int(_get(params, "min_beams", d.min_rays)),
-        max_horizontal_sigma=float(_get(params, "max_horizontal_sigma",
-                                        d.max_horizontal_sigma)),
-    )
+    return SensorModel(beams=paper_beams(), **overrides)
 
 
 # ----------------------------------------------------------------------------- geometry
@@ -376,12 +312,6 @@ def _information(bmap: BathymetryMap, pos: np.ndarray, R: np.ndarray,
     if sensor.depth_sigma is not None:
         J[:, 2, 2] += factor / sensor.depth_sigma**2
     return J, np.count_nonzero(ok, axis=1), t
-
-
-def _invert(J: np.ndarray) -> np.ndarray:
-    """Regularised inverse of (N, 3, 3) information, as estimator.crlb does."""
-    C = np.linalg.inv(J + np.eye(3) / UNOBSERVABLE_SIGMA**2)
-    return 0.5 * (C + np.swapaxes(C, 1, 2))
 
 
 def positions_at_altitude(bmap: BathymetryMap, x, y, altitude) -> np.ndarray:
@@ -466,7 +396,7 @@ def bounds_at(bmap: BathymetryMap, positions, heading, sensor: SensorModel | Non
         sel = idx[s:s + step]
         R = _body_to_map(h[sel], pt[sel], rl[sel], e[sel])
         J, cnt[sel], _ = _information(bmap, p[sel], R, sensor)
-        cov[sel] = _invert(J)
+        cov[sel] = _invert_information(J)
         if progress is not None:
             progress(int(sel.size))
     if progress is not None and idx.size < n:
@@ -505,84 +435,6 @@ def ellipse_axes(cov) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         a = np.where(a > np.pi / 2, a - np.pi, a)
         ang[good] = np.where(a <= -np.pi / 2, a + np.pi, a)
     return smaj.reshape(shape), smin.reshape(shape), ang.reshape(shape)
-
-
-def _prob_within(r: np.ndarray, k: np.ndarray, nodes: np.ndarray,
-                 weights: np.ndarray) -> np.ndarray:
-    """P(|e| <= r) for e ~ N(0, diag(1, k^2)), 0 < k <= 1; vectorised over r, k (same shape).
-
-    Two smooth forms, each integrated by Gauss-Legendre (``nodes``, ``weights`` on [0, 1]):
-
-    * k >= 0.2: ``2 int_0^r phi(x) erf(sqrt(r^2 - x^2) / (k sqrt 2)) dx`` with
-      ``x = r sin u``, u in [0, pi/2];
-    * k < 0.2: over the narrow axis, ``y = k s``:
-      ``2 int_0^S phi(s) erf(sqrt(r^2 - k^2 s^2) / sqrt 2) ds``, S = min(r / k, 9) (the
-      Gaussian weight is below 1e-17 beyond 9, and r / k > 8 here).
-    """
-    from scipy.special import erf
-
-    rr, kk = r[:, None], k[:, None]
-    out = np.empty(r.shape)
-    wide = k >= 0.2
-    if wide.any():
-        u = 0.5 * np.pi * nodes[None, :]
-        x = rr[wide] * np.sin(u)
-        f = np.exp(-0.5 * x * x) * erf(rr[wide] * np.cos(u) / (kk[wide] * math.sqrt(2)))
-        out[wide] = (f * rr[wide] * np.cos(u)) @ weights * (np.pi / math.sqrt(2 * np.pi))
-    if (~wide).any():
-        S = np.minimum(rr[~wide] / kk[~wide], 9.0)
-        sn = S * nodes[None, :]
-        arg = np.maximum(rr[~wide] ** 2 - (kk[~wide] * sn) ** 2, 0.0)
-        f = np.exp(-0.5 * sn * sn) * erf(np.sqrt(arg) / math.sqrt(2))
-        out[~wide] = (f @ weights) * S[:, 0] * (2.0 / math.sqrt(2 * np.pi))
-    return out
-
-
-@lru_cache(maxsize=8)
-def _cep_table(p: float) -> tuple[np.ndarray, np.ndarray]:
-    """CEP_p / semi_major as a function of k = semi_minor / semi_major on [0, 1]."""
-    from scipy.special import ndtri
-
-    k = np.linspace(0.0, 1.0, 201)
-    gl_x, gl_w = np.polynomial.legendre.leggauss(200)
-    nodes = 0.5 * (gl_x + 1.0)                              # on [0, 1]
-    weights = 0.5 * gl_w
-    lo = np.full(k.size, float(ndtri(0.5 + 0.5 * p)))     # the k = 0 value: 1-D Gaussian
-    hi = np.full(k.size, math.sqrt(-2.0 * math.log1p(-p)) * 1.0001)  # circular: k = 1
-    kk = k[1:]
-    a, b = lo[1:].copy(), hi[1:].copy()
-    for _ in range(48):                                     # bisection to ~1e-14
-        mid = 0.5 * (a + b)
-        below = _prob_within(mid, kk, nodes, weights) < p
-        a = np.where(below, mid, a)
-        b = np.where(below, b, mid)
-    f = np.concatenate([lo[:1], 0.5 * (a + b)])
-    return k, f
-
-
-def cep_from_axes(semi_major, semi_minor, p: float = 0.9) -> np.ndarray:
-    """Vectorised CEP (m): radius of the circle about the mean holding probability p.
-
-    Exact for a 2-D Gaussian with the given 1-sigma semi-axes (m), from a table of
-    ``CEP / semi_major`` against ``k = semi_minor / semi_major`` (Gauss-Legendre quadrature,
-    cubic spline, even in k; relative error < 1e-9).  Also right for needle ellipses
-    (k -> 0: ``Phi^-1((1 + p) / 2) + k^2 / (2 Phi^-1((1 + p) / 2))``), where the 720-point
-    polar quadrature of :func:`bathy_fix.core.estimator.cep` fails (k < 0.01).
-    NaN in, NaN out.
-    """
-    from scipy.interpolate import CubicSpline
-
-    if not 0 < p < 1:
-        raise ValueError(f"p must be in (0, 1), got {p}")
-    a, b = np.broadcast_arrays(np.asarray(semi_major, float), np.asarray(semi_minor, float))
-    hi, lo = np.maximum(a, b), np.minimum(a, b)
-    k_tab, f_tab = _cep_table(float(p))
-    with np.errstate(invalid="ignore", divide="ignore"):
-        k = np.where(hi > 0, lo / hi, 1.0)
-    spline = CubicSpline(k_tab, f_tab, bc_type=((1, 0.0), "not-a-knot"))
-    kc = np.clip(np.nan_to_num(k, nan=1.0), 0.0, 1.0)
-    out = hi * spline(kc)
-    return np.where(np.isfinite(a) & np.isfinite(b), out, np.nan)
 
 
 def summarize(bounds: Bounds, sensor: SensorModel | None = None,
@@ -753,7 +605,7 @@ def infomap(bmap: BathymetryMap, altitude: float, headings=0.0,
         for h in hs:
             R = _body_to_map(h, pitch, roll, eta[sel])
             J, cnt, _ = _information(bmap, pos[sel], R, sensor)
-            per.append(summarize(Bounds(_invert(J), cnt), sensor))
+            per.append(summarize(Bounds(_invert_information(J), cnt), sensor))
             if progress is not None:
                 progress(int(sel.size))
         res = per[0] if hs.size == 1 else _reduce_headings(per, hs)

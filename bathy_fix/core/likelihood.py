@@ -9,8 +9,8 @@ Model (see :mod:`bathy_fix.core.estimator`): ray i has measured range ``d_i`` an
 ``s_i`` (sigma for Gaussian, ``b = sigma / sqrt(2)`` for Laplace).  A ray that does not hit
 with a hit contributes its residual term; one with no predicted hit contributes ``floor``.
 A grazing hit (cosine of incidence below ``min_cos``) keeps its residual term but gives no
-gradient or information: its range derivative is unstable (DESIGN 3.4), and dropping the
-whole term would make L jump where a ray crosses the threshold.
+gradient or information: its range derivative grows as 1 / cos(incidence) and is
+unstable, and dropping the whole term would make L jump where a ray crosses the threshold.
 """
 
 from __future__ import annotations

@@ -1,8 +1,8 @@
 """Pings drawn from the estimator's own measurement model, for Monte Carlo studies.
 
-The paper's configuration (DESIGN.md 4): a forward-looking 48-beam cone at 15 deg
-depression, 120 deg fan at 2.5 deg spacing, range noise sigma = 0.05 x range, DVL altitude
-sigma = 0.1 m; sonar and DVL at base_link (no lever arms).  Noise is drawn from the model
+The paper's configuration (:mod:`bathy_fix.core.sensors`): a forward-looking 48-beam cone at
+15 deg depression, 120 deg fan at 2.5 deg spacing, range noise sigma = 0.05 x range, DVL
+altitude sigma = 0.1 m; sonar and DVL at base_link (no lever arms).  Noise is drawn from the model
 :func:`bathy_fix.core.estimator.estimate_fix` assumes: Gaussian with sigma_i = cv * t_i
 (the TRUE range t_i), or Laplace with b_i = sigma_i / sqrt(2) (the same variance); the
 sigmas handed to the estimator come from the MEASURED ranges (``range_sigmas``), as a real
@@ -22,14 +22,18 @@ import numpy as np
 from . import frames
 from .bathymetry import BathymetryMap
 from .estimator import Ping, ping_from_beams, range_sigmas
+from .sensors import PAPER_DVL_SIGMA, PAPER_N_BEAMS, PAPER_RANGE_CV, check_noise, paper_beams
 
 __all__ = ["CV", "DVL_SIGMA", "N_BEAMS", "PAPER_BEAMS", "model_ping", "ping_template"]
 
-N_BEAMS = 48
-#: (48, 3) sonar-frame (FLU) beam vectors of the paper's cone, scan order.
-PAPER_BEAMS = frames.cone_beams(np.radians(-15.0), np.radians(np.arange(N_BEAMS) * 2.5 - 58.75))
-CV = 0.05
-DVL_SIGMA = 0.1
+#: The paper's sonar (:mod:`bathy_fix.core.sensors`): beams per ping, and (``PAPER_BEAMS``)
+#: their (48, 3) sonar-frame (FLU) unit vectors on the cone in scan order, the order of the
+#: first 48 ranges of every ping here.
+N_BEAMS = PAPER_N_BEAMS
+PAPER_BEAMS = paper_beams()
+#: The paper's noise: sonar range coefficient of variation, DVL altitude sigma (m).
+CV = PAPER_RANGE_CV
+DVL_SIGMA = PAPER_DVL_SIGMA
 
 
 def ping_template(heading: float, pitch: float = 0.0, roll: float = 0.0) -> Ping:
@@ -50,8 +54,7 @@ def model_ping(bmap: BathymetryMap, truth, rng: np.random.Generator | None,
     ping carries the template's noise model (``range_cv``, ``range_sigma_min``), as from
     ``ping_from_beams``.  ``rng`` may be None with ``noise_free`` and a ``heading``.
     """
-    if noise not in ("gaussian", "laplace"):
-        raise ValueError(f"noise must be 'gaussian' or 'laplace', got {noise!r}")
+    check_noise(noise)
     if heading is None:
         heading = rng.uniform(0.0, 2.0 * np.pi)
     g = ping_template(heading, pitch, roll)

@@ -1,8 +1,9 @@
 """Tests of bathy_fix.core.estimator: the single-ping ML fix, its CRLB, statuses, bad input.
 
-Pings use the paper's configuration (DESIGN.md 4): a forward-looking cone of 48 beams at 15 deg
-depression over a 120 deg fan (2.5 deg spacing), range sigma = 0.05 * range, the DVL altitude
-as a ray straight down with sigma = 0.1 m, the vehicle 20 m above the seafloor, 5 m maps.
+Pings use the paper's configuration (bathy_fix.core.sensors): a forward-looking cone of 48
+beams at 15 deg depression over a 120 deg fan (2.5 deg spacing), range sigma = 0.05 * range,
+the DVL altitude as a ray straight down with sigma = 0.1 m, the vehicle 20 m above the
+seafloor, 5 m maps.
 Noise is drawn from the model under test; sigmas are taken from the MEASURED ranges, as the
 estimator's users must.  Every random draw is seeded.
 """
@@ -218,11 +219,12 @@ def test_z_grid_variant(hills_map):
     noise it agrees with free LM within a fraction of a sigma.
 
     Measured at 162eb5b: on the second noisy ping they differ by 1.26 sigma and the z-grid
-    answer is the better one (L -17.59 vs LM's -18.23; 1.56 sigma since 53fc8dc).  LM stops at an occlusion edge: 0.2 of
-    the way toward the z-grid answer the edge beam's first hit jumps to a ridge crest at
-    grazing incidence (t 74.9 -> 57.1 m, cos 0.001), L falls by 12, and LM sits at the edge with
-    a whitened gradient of (0.05, 0.04, -1.74): not a stationary point of the smooth part,
-    but a maximum that no probe within 1 sigma beats (FixConfig.max_whitened_gradient is 4).
+    answer is the better one (L -17.59 vs LM's -18.23; 1.56 sigma since 53fc8dc).  LM stops at
+    an occlusion edge: 0.2 of the way toward the z-grid answer the edge beam's first hit jumps
+    to a ridge crest at grazing incidence (t 74.9 -> 57.1 m, cos 0.001), L falls by 12, and LM
+    sits at the edge with a whitened gradient of (0.05, 0.04, -1.74): not a stationary point of
+    the smooth part, but a maximum that no probe within 1 sigma beats
+    (FixConfig.max_whitened_gradient is 4).
     """
     m = hills_map
     rng = np.random.default_rng(5)
@@ -974,7 +976,8 @@ def mixed_map():
     return BathymetryMap.from_grid(t.x, t.y, z)
 
 
-@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=40, deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(x=st.floats(-60.0, 560.0), y=st.floats(-60.0, 560.0), heading=st.floats(0.0, 6.283),
        dx=st.floats(-5.0, 5.0), dy=st.floats(-5.0, 5.0), seed=st.integers(0, 2**16),
        laplace=st.booleans())

@@ -207,12 +207,15 @@ def _cep_exact(smaj, smin, p=0.9):
 
     def prob(r):
         if k < 0.3:
-            f = lambda s: stats.norm.pdf(s) * math.erf(
-                math.sqrt(max(r * r - (k * s) ** 2, 0.0)) / math.sqrt(2))
+            def f(s):
+                return stats.norm.pdf(s) * math.erf(
+                    math.sqrt(max(r * r - (k * s) ** 2, 0.0)) / math.sqrt(2))
             return 2 * integrate.quad(f, 0, min(r / k, 12.0), epsabs=1e-15, epsrel=1e-13,
                                       limit=400)[0]
-        f = lambda x: stats.norm.pdf(x) * math.erf(math.sqrt(max(r * r - x * x, 0.0))
-                                                   / (k * math.sqrt(2)))
+
+        def f(x):
+            return stats.norm.pdf(x) * math.erf(math.sqrt(max(r * r - x * x, 0.0))
+                                                / (k * math.sqrt(2)))
         return 2 * integrate.quad(f, 0, r, epsabs=1e-15, epsrel=1e-13, limit=400)[0]
 
     return smaj * optimize.brentq(lambda r: prob(r) - p, 0.0, 5.0, xtol=1e-15)
@@ -346,30 +349,6 @@ def test_sensor_model_validation():
             replace(good, **{field: value})
     assert good.n_rays == 49 and good.kinds[-1] == E.DVL and good.kinds[0] == E.SONAR
     assert "48 beams + DVL" in repr(good)
-
-
-def test_sensor_from_params():
-    params = pytest.importorskip("bathy_fix.params")
-    d = I.default_sensor()
-    s = I.sensor_from_params(params.validate({}))
-    np.testing.assert_allclose(s.beams, d.beams, atol=1e-15)
-    assert (s.range_cv, s.dvl_sigma, s.noise, s.min_rays, s.max_horizontal_sigma) == \
-        (d.range_cv, d.dvl_sigma, d.noise, d.min_rays, d.max_horizontal_sigma)
-    p = params.validate({"sonar_depression_deg": 25.0, "sonar_mount_xyz": [1.0, 0.0, -0.2],
-                         "sonar_mount_rpy_deg": [0.0, 5.0, 0.0], "range_cv": 0.02,
-                         "noise_model": "laplace", "heading_reference": "grid",
-                         "min_beams": 12, "max_horizontal_sigma": 4.0})
-    s = I.sensor_from_params(p, scan_angles=np.radians([-10.0, 0.0, 10.0]))
-    # the node's construction (core.pipeline): cone_beams(-depression, -angles)
-    np.testing.assert_allclose(s.beams, F.cone_beams(-math.radians(25.0),
-                                                     -np.radians([-10.0, 0.0, 10.0])))
-    np.testing.assert_allclose(s.sonar_mount_rotation, F.rotation_rpy_deg((0.0, 5.0, 0.0)))
-    assert (s.range_cv, s.noise, s.heading_reference, s.min_rays,
-            s.max_horizontal_sigma) == (0.02, "laplace", "grid", 12, 4.0)
-    plane = I.sensor_from_params({"sonar_geometry": "plane"}, scan_angles=[0.0, 0.5])
-    np.testing.assert_allclose(plane.beams, F.plane_beams([0.0, 0.5]))
-    with pytest.raises(ValueError, match="sonar_geometry"):
-        I.sensor_from_params({"sonar_geometry": "fan"})
 
 
 def test_predicted_ping_is_noise_free(demo):

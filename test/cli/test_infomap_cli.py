@@ -1,4 +1,5 @@
-"""Tests of `bathy_fix infomap` (bathy_fix.infomap_cli): files, georeferencing, routes, errors."""
+"""Tests of `bathy_fix infomap` (bathy_fix.cli.infomap): files, georeferencing, routes, the
+sensor model of the parameters, errors."""
 
 from __future__ import annotations
 
@@ -11,10 +12,13 @@ import pytest
 import rasterio
 
 from bathy_fix import cli
+from bathy_fix.cli.infomap import ROUTE_COLUMNS, sensor_from_params
+from bathy_fix.core import frames as F
 from bathy_fix.core import infomap as I
 from bathy_fix.core import terrain as T
 from bathy_fix.core.bathymetry import BathymetryMap
 from bathy_fix.core.mapio import write_geotiff
+from bathy_fix.params import validate
 
 
 @pytest.fixture(scope="module")
@@ -121,8 +125,6 @@ def test_route(small_map, tmp_path, capsys):
     assert (out / "route.png").stat().st_size > 0
     with open(out / "route.csv") as f:
         rows = list(csv.DictReader(f))
-    from bathy_fix.infomap_cli import ROUTE_COLUMNS
-
     assert tuple(rows[0]) == ROUTE_COLUMNS
     d = np.array([float(r["distance_m"]) for r in rows])
     assert d[0] == 0 and d[-1] == pytest.approx(220 + 120)
@@ -186,3 +188,26 @@ def test_map_from_params(small_map, tmp_path, capsys):
     assert json.loads((out / "infomap.json").read_text())["map"] == str(small_map)
     assert cli.main(["infomap", "--altitude", "10", "--out", str(out), "--quiet"]) == 2
     assert "give a MAP" in capsys.readouterr().err
+
+
+def test_sensor_from_params():
+    d = I.default_sensor()
+    s = sensor_from_params(validate({}))
+    np.testing.assert_allclose(s.beams, d.beams, atol=1e-15)
+    assert (s.range_cv, s.dvl_sigma, s.noise, s.min_rays, s.max_horizontal_sigma) == \
+        (d.range_cv, d.dvl_sigma, d.noise, d.min_rays, d.max_horizontal_sigma)
+    p = validate({"sonar_depression_deg": 25.0, "sonar_mount_xyz": [1.0, 0.0, -0.2],
+                  "sonar_mount_rpy_deg": [0.0, 5.0, 0.0], "range_cv": 0.02,
+                  "noise_model": "laplace", "heading_reference": "grid",
+                  "min_beams": 12, "max_horizontal_sigma": 4.0})
+    s = sensor_from_params(p, scan_angles=np.radians([-10.0, 0.0, 10.0]))
+    # the node's construction (core.pipeline): cone_beams(-depression, -angles)
+    np.testing.assert_allclose(s.beams, F.cone_beams(-math.radians(25.0),
+                                                     -np.radians([-10.0, 0.0, 10.0])))
+    np.testing.assert_allclose(s.sonar_mount_rotation, F.rotation_rpy_deg((0.0, 5.0, 0.0)))
+    assert (s.range_cv, s.noise, s.heading_reference, s.min_rays,
+            s.max_horizontal_sigma) == (0.02, "laplace", "grid", 12, 4.0)
+    plane = sensor_from_params({"sonar_geometry": "plane"}, scan_angles=[0.0, 0.5])
+    np.testing.assert_allclose(plane.beams, F.plane_beams([0.0, 0.5]))
+    with pytest.raises(ValueError, match="sonar_geometry"):
+        sensor_from_params({"sonar_geometry": "fan"})

@@ -1,7 +1,9 @@
 """``bathy_fix infomap``: fix-ability maps and route evaluation before the mission.
 
-The computation is :mod:`bathy_fix.core.infomap` (pure); this module parses arguments, reads
-the map, the parameter file and the waypoints, shows a progress bar, and writes the files:
+The computation is :mod:`bathy_fix.core.infomap` (pure) and the figures are
+:mod:`bathy_fix.plots.infomap`; this module parses arguments, reads the map, the parameter
+file and the waypoints, turns the fix node's parameters into the core's sensor model
+(:func:`sensor_from_params`), shows a progress bar, and writes the files:
 
 * lattice mode: ``DIR/infomap.tif`` (the map's CRS, pixel-is-area, pixel centres at the
   lattice positions; bands named in their descriptions, band 1 = predicted horizontal 1-sigma
@@ -27,13 +29,16 @@ import math
 import os
 import sys
 import time
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from bathy_fix.cli import command
+from ..core.sensors import PAPER_BEAM_SPACING_DEG, PAPER_DEPRESSION_DEG, PAPER_N_BEAMS
 
-__all__ = ["ARGUMENTS", "load_params", "read_waypoints", "run_infomap", "sensor_for",
-           "plot_infomap", "plot_route", "write_route_csv"]
+__all__ = ["ARGUMENTS", "HELP", "ROUTE_COLUMNS", "load_params", "read_waypoints", "run",
+           "sensor_for", "sensor_from_params", "write_route_csv"]
+
+HELP = "predicted fix quality (CRLB) over a map or along a route"
 
 ROUTE_COLUMNS = ("distance_m", "x", "y", "z", "altitude_m", "heading_deg", "sigma_h_m",
                  "cep90_m", "semi_major_m", "semi_minor_m", "orientation_deg", "sigma_z_m",
@@ -71,11 +76,11 @@ ARGUMENTS = [
     (("--params",), {"default": None, "metavar": "YAML",
                      "help": "fix_node parameter file (config/fix_node.yaml): sonar geometry, "
                              "mounts, noise, thresholds; default: the built-in defaults"}),
-    (("--beams",), {"type": int, "default": 48, "metavar": "N",
-                    "help": "sonar beams (LaserScan ranges per ping), 48"}),
-    (("--beam-spacing",), {"type": float, "default": 2.5, "metavar": "DEG",
-                           "help": "angle between beams (deg), 2.5: the fan is symmetric "
-                                   "about the sonar x axis"}),
+    (("--beams",), {"type": int, "default": PAPER_N_BEAMS, "metavar": "N",
+                    "help": f"sonar beams (LaserScan ranges per ping), {PAPER_N_BEAMS}"}),
+    (("--beam-spacing",), {"type": float, "default": PAPER_BEAM_SPACING_DEG, "metavar": "DEG",
+                           "help": f"angle between beams (deg), {PAPER_BEAM_SPACING_DEG:g}: the "
+                                   "fan is symmetric about the sonar x axis"}),
     (("--route",), {"default": None, "metavar": "CSV",
                     "help": "evaluate a route instead of the lattice: waypoints CSV with "
                             "columns x, y[, altitude][, heading]"}),
@@ -86,7 +91,7 @@ ARGUMENTS = [
                                   "1-sigma is at most this (m), 3"}),
     (("--max-sigma",), {"type": float, "default": None, "metavar": "M",
                         "help": "unobservable above this 1-sigma semi-major axis (m); default "
-                                "max_horizontal_sigma of the parameters (10)"}),
+                                "max_horizontal_sigma of the parameters"}),
     (("--map-crs",), {"default": None, "metavar": "CRS",
                       "help": "CRS of a map file that has none (e.g. EPSG:32619)"}),
     (("--depth-positive",), {"action": "store_true",
@@ -98,32 +103,95 @@ ARGUMENTS = [
 ]
 
 
-@command("infomap", help="predicted fix quality (CRLB) over a map or along a route",
-         arguments=ARGUMENTS)
-def _infomap(args: argparse.Namespace) -> int:
-    return run_infomap(args)
-
-
 # ----------------------------------------------------------------------------- inputs
 def load_params(path: str | os.PathLike | None):
     """Validated fix_node parameters from ``path`` (None: the defaults)."""
-    from bathy_fix.params import load_params as _load
+    from ..params import load_params as _load
 
     return _load(path)
 
 
-def sensor_for(params, *, beams: int = 48, beam_spacing_deg: float = 2.5,
+def _get(params: Any, key: str, default: Any) -> Any:
+    if isinstance(params, Mapping):
+        return params.get(key, default)
+    return getattr(params, key, default)
+
+
+def sensor_from_params(params: Any, scan_angles=None):
+    """The core :class:`~bathy_fix.core.infomap.SensorModel` of the fix node's parameters.
+
+    Parameters
+    ----------
+    params : :class:`bathy_fix.params.FixNodeParams`, or any mapping / object with its
+        attribute names; missing keys take the paper's defaults (``default_sensor``).  Used:
+        ``sonar_geometry`` (cone | plane), ``sonar_depression_deg`` (downward positive),
+        ``sonar_mount_xyz``, ``sonar_mount_rpy_deg``, ``dvl_mount_xyz``, ``range_cv``,
+        ``range_sigma_min``, ``dvl_sigma``, ``map_sigma``, ``noise_model``,
+        ``heading_reference``, ``max_range``, ``min_beams``, ``max_horizontal_sigma``.
+    scan_angles : (B,) array, rad, the sonar's LaserScan angles (counter-clockwise, to port
+        positive).  The node takes them from each message; before the mission they must be
+        given.  Default: the paper's fan (48 beams over 117.5 deg).
+
+    Returns
+    -------
+    SensorModel, with the beams built as the fix node builds them
+    (:mod:`bathy_fix.core.pipeline`): cone -> ``cone_beams(-depression, -angles)``, plane ->
+    ``plane_beams(angles)`` tilted only by the mount rotation.
+    """
+    import numpy as np
+
+    from ..core.estimator import FixConfig
+    from ..core.frames import cone_beams, plane_beams, rotation_rpy_deg
+    from ..core.infomap import SensorModel, default_sensor
+    from ..core.sensors import paper_scan_angles
+
+    d = default_sensor()
+    angles = paper_scan_angles() if scan_angles is None else scan_angles
+    angles = np.atleast_1d(np.asarray(angles, dtype=float))
+    if angles.ndim != 1 or angles.size < 1 or not np.all(np.isfinite(angles)):
+        raise ValueError(f"scan_angles must be a finite 1-D array (rad), got {scan_angles!r}")
+    geometry = str(_get(params, "sonar_geometry", "cone"))
+    dep = float(_get(params, "sonar_depression_deg", PAPER_DEPRESSION_DEG))
+    if geometry == "cone":
+        beams = cone_beams(-math.radians(dep), -angles)
+    elif geometry == "plane":
+        beams = plane_beams(angles)
+    else:
+        raise ValueError(f"sonar_geometry must be 'cone' or 'plane', got {geometry!r}")
+    return SensorModel(
+        beams=beams,
+        sonar_mount_xyz=np.asarray(_get(params, "sonar_mount_xyz", (0.0, 0.0, 0.0)), float),
+        sonar_mount_rotation=rotation_rpy_deg(_get(params, "sonar_mount_rpy_deg",
+                                                   (0.0, 0.0, 0.0))),
+        dvl=True,
+        dvl_mount_xyz=np.asarray(_get(params, "dvl_mount_xyz", (0.0, 0.0, 0.0)), float),
+        range_cv=float(_get(params, "range_cv", d.range_cv)),
+        range_sigma_min=float(_get(params, "range_sigma_min", d.range_sigma_min)),
+        dvl_sigma=float(_get(params, "dvl_sigma", d.dvl_sigma)),
+        map_sigma=float(_get(params, "map_sigma", d.map_sigma)),
+        noise=str(_get(params, "noise_model", d.noise)),
+        heading_reference=str(_get(params, "heading_reference", d.heading_reference)),
+        min_cos_incidence=float(FixConfig().min_cos_incidence),
+        max_range=float(_get(params, "max_range", d.max_range)),
+        min_rays=int(_get(params, "min_beams", d.min_rays)),
+        max_horizontal_sigma=float(_get(params, "max_horizontal_sigma",
+                                        d.max_horizontal_sigma)),
+    )
+
+
+def sensor_for(params, *, beams: int = PAPER_N_BEAMS,
+               beam_spacing_deg: float = PAPER_BEAM_SPACING_DEG,
                max_sigma: float | None = None):
     """The core SensorModel for fix_node ``params`` and a symmetric fan of ``beams``."""
     import numpy as np
 
-    from bathy_fix.core.infomap import sensor_from_params
+    from ..core.sensors import fan_angles
 
     if isinstance(beams, bool) or beams < 1:
         raise ValueError(f"--beams must be >= 1, got {beams}")
     if not (math.isfinite(beam_spacing_deg) and beam_spacing_deg >= 0):
         raise ValueError(f"--beam-spacing must be >= 0 (deg), got {beam_spacing_deg}")
-    angles = np.radians((0.5 * (beams - 1) - np.arange(beams)) * beam_spacing_deg)
+    angles = fan_angles(beams, beam_spacing_deg)
     if np.any(np.abs(angles) >= np.pi):
         raise ValueError(f"{beams} beams at {beam_spacing_deg} deg span more than 360 deg")
     sensor = sensor_from_params(params, scan_angles=angles)
@@ -204,11 +272,11 @@ def read_waypoints(path: str | os.PathLike, default_altitude: float | None = Non
 
 
 # ----------------------------------------------------------------------------- run
-def run_infomap(args: argparse.Namespace) -> int:
+def run(args: argparse.Namespace) -> int:
     """The ``infomap`` command (see :data:`ARGUMENTS`); returns the exit code."""
     import numpy as np
 
-    from bathy_fix.core.bathymetry import BathymetryMap
+    from ..core.bathymetry import BathymetryMap
 
     if args.step < 1:
         raise ValueError(f"--step must be >= 1, got {args.step}")
@@ -226,7 +294,7 @@ def run_infomap(args: argparse.Namespace) -> int:
     if args.map is None:
         if args.params is None:
             raise ValueError("give a MAP, or --params whose map_path names one")
-        from bathy_fix.params import resolve_map_path
+        from ..params import resolve_map_path
 
         args.map = str(resolve_map_path(params.map_path))
     bmap = BathymetryMap.from_file(args.map, crs=args.map_crs or params.map_crs or None,
@@ -255,9 +323,10 @@ def _progress(total: int, quiet: bool, desc: str):
 def _run_lattice(args, bmap, sensor, headings, out: Path) -> int:
     import numpy as np
 
-    from bathy_fix import __version__
-    from bathy_fix.core.infomap import infomap, lattice_axes
-    from bathy_fix.core.mapio import write_geotiff
+    from .. import __version__
+    from ..core.infomap import infomap, lattice_axes
+    from ..core.mapio import write_geotiff
+    from ..plots.infomap import plot_infomap
 
     lx, ly = lattice_axes(bmap, args.step)
     total = lx.size * ly.size * headings.size
@@ -323,7 +392,8 @@ def _run_lattice(args, bmap, sensor, headings, out: Path) -> int:
 def _run_route(args, bmap, sensor, out: Path) -> int:
     import numpy as np
 
-    from bathy_fix.core.infomap import evaluate_route
+    from ..core.infomap import evaluate_route
+    from ..plots.infomap import plot_route
 
     if args.heading == "all":
         raise ValueError("--heading all is for the lattice; a route has one heading per leg "
@@ -380,200 +450,3 @@ def write_route_csv(rb, path: str | os.PathLike) -> None:
         for i in range(rb.distance.size):
             w.writerow([f"{c[i]:.3f}" if np.isfinite(c[i]) else "nan" for c in cols]
                        + [int(rb.n_rays[i]), int(bool(rb.worth_fixing[i]))])
-
-
-def _relief(ax, bmap, max_px: int = 1600):
-    """Shaded relief and depth contours of the map on ``ax``; returns the extent."""
-    import numpy as np
-    from matplotlib.colors import LightSource
-    from matplotlib.ticker import MaxNLocator
-
-    s = max(1, int(math.ceil(max(bmap.shape) / max_px)))
-    z = bmap.z[::s, ::s]
-    x, y = bmap.x[::s], bmap.y[::s]
-    dx, dy = bmap.spacing[0] * s, bmap.spacing[1] * s
-    finite = np.isfinite(z)
-    zf = np.where(finite, z, np.nanmean(z))
-    shade = LightSource(azdeg=315, altdeg=45).hillshade(zf, vert_exag=3.0, dx=dx, dy=dy)
-    shade = np.ma.masked_where(~finite, shade)
-    extent = (x[0] - dx / 2, x[-1] + dx / 2, y[0] - dy / 2, y[-1] + dy / 2)
-    ax.imshow(shade, cmap="gray", origin="lower", extent=extent, vmin=0, vmax=1,
-              interpolation="bilinear")
-    if finite.any() and np.nanmax(z) > np.nanmin(z):
-        from scipy import ndimage
-
-        # contours of the smoothed relief: the large-scale shape, not every boulder
-        zs = ndimage.gaussian_filter(zf, sigma=max(1.0, min(z.shape) / 150.0))
-        levels = MaxNLocator(nbins=8).tick_values(np.nanmin(z), np.nanmax(z))
-        cs = ax.contour(x, y, np.ma.masked_where(~finite, zs), levels=levels, colors="k",
-                        linewidths=0.4, alpha=0.55)
-        ax.clabel(cs, cs.levels[::2], fmt="%g m", fontsize=6, inline=True)
-    ax.set_aspect("equal")
-    ax.set_xlabel("easting (m)")
-    ax.set_ylabel("northing (m)")
-    ax.ticklabel_format(useOffset=False, style="plain")
-    return extent
-
-
-def _log_norm(values, vmax: float):
-    import numpy as np
-    from matplotlib.colors import LogNorm
-
-    v = values[np.isfinite(values)]
-    lo = float(np.min(v)) if v.size else 0.1
-    lo = 10 ** math.floor(math.log10(max(lo, 1e-3)))
-    return LogNorm(vmin=min(lo, vmax / 10), vmax=vmax)
-
-
-def _log_ticks(cb, norm) -> None:
-    """1-2-5 ticks with plain labels on a log colour bar."""
-    lo, hi = norm.vmin, norm.vmax
-    ticks = [m * 10.0**e for e in range(math.floor(math.log10(lo)), math.ceil(math.log10(hi)) + 1)
-             for m in (1, 2, 5) if lo * (1 - 1e-9) <= m * 10.0**e <= hi * (1 + 1e-9)]
-    cb.set_ticks(ticks)
-    cb.set_ticklabels([f"{t:g}" for t in ticks])
-    cb.minorticks_off()
-
-
-def plot_infomap(bmap, im, path: str | os.PathLike, *, worth_sigma: float = 3.0,
-                 vmax: float = 10.0, title: str = "") -> None:
-    """PNG of an InfoMap: horizontal 1-sigma (log colours) over shaded relief.
-
-    One panel for a single heading; worst and mean over headings for several.  Hatched:
-    on the map but unobservable.  White contour: ``worth_sigma``.
-    """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
-    from matplotlib.patches import Patch
-
-    panels = [("sigma_h", "predicted horizontal 1-sigma")]
-    if im.headings.size > 1:
-        panels = [("sigma_h", "worst heading: horizontal 1-sigma"),
-                  ("sigma_h_mean", "mean over headings: horizontal 1-sigma")]
-    w = bmap.x[-1] - bmap.x[0]
-    h = bmap.y[-1] - bmap.y[0]
-    pw = 7.0
-    ph = max(3.0, min(pw * h / max(w, 1e-9), 12.0)) + 0.8
-    fig, axes = plt.subplots(1, len(panels), figsize=(pw * len(panels) + 1.2, ph),
-                             squeeze=False, constrained_layout=True)
-    norm = _log_norm(np.concatenate([im.band(n).ravel() for n, _ in panels]), vmax)
-    X, Y = np.meshgrid(im.x, im.y)
-    on_map = np.isfinite(bmap.elevation(X, Y))
-    sx = (im.x[1] - im.x[0]) / 2
-    sy = (im.y[1] - im.y[0]) / 2
-    ext = (im.x[0] - sx, im.x[-1] + sx, im.y[0] - sy, im.y[-1] + sy)
-    cmap = matplotlib.colormaps["RdYlGn_r"].with_extremes(bad=(0.0, 0.0, 0.0, 0.0))
-    art = None
-    for ax, (name, label) in zip(axes[0], panels):
-        extent = _relief(ax, bmap)
-        band = im.band(name)
-        art = ax.imshow(np.ma.masked_invalid(band), cmap=cmap, norm=norm, origin="lower",
-                        extent=ext, alpha=0.72, interpolation="nearest")
-        unobs = on_map & ~np.isfinite(band)
-        if unobs.any() and im.x.size > 1 and im.y.size > 1:
-            ax.contourf(X, Y, unobs.astype(float), levels=[0.5, 1.5], colors="none",
-                        hatches=["////"])
-        if np.isfinite(band).any() and np.nanmin(band) < worth_sigma < np.nanmax(band):
-            ax.contour(X, Y, np.nan_to_num(band, nan=np.inf), levels=[worth_sigma],
-                       colors="white", linewidths=1.1)
-        ax.set_xlim(extent[0], extent[1])
-        ax.set_ylim(extent[2], extent[3])
-        ax.set_title(label, fontsize=10)
-        ax.legend(handles=[Patch(facecolor="none", edgecolor="k", hatch="////",
-                                 label="unobservable"),
-                           Patch(facecolor="none", edgecolor="white",
-                                 label=f"{worth_sigma:g} m contour")],
-                  loc="lower right", fontsize=7, framealpha=0.7, facecolor="0.6")
-    cb = fig.colorbar(art, ax=axes[0].tolist(), shrink=0.9)
-    _log_ticks(cb, norm)
-    cb.set_label("predicted horizontal 1-sigma sqrt(Cxx+Cyy) (m, log scale)")
-    if title:
-        fig.suptitle(title, fontsize=11)
-    fig.savefig(path, dpi=130)
-    plt.close(fig)
-
-
-def plot_route(bmap, rb, waypoints, path: str | os.PathLike, *, vmax: float = 10.0,
-               title: str = "") -> None:
-    """PNG of a RouteBounds: the bound along track (top) and the route on the map (bottom)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
-    from matplotlib.collections import LineCollection
-
-    fig, (a1, a2) = plt.subplots(2, 1, figsize=(9, 11), constrained_layout=True,
-                                 gridspec_kw={"height_ratios": [1, 2]})
-    d = rb.distance
-    top = max(vmax, float(np.nanmax(rb.sigma_h)) if np.isfinite(rb.sigma_h).any() else vmax)
-    for lo, hi, colour, label in _runs(d, rb.worth_fixing, "tab:green", "worth fixing") + \
-            _runs(d, ~np.isfinite(rb.sigma_h), "0.6", "unobservable"):
-        a1.axvspan(lo, hi, color=colour, alpha=0.18, lw=0, label=label)
-    a1.semilogy(d, rb.sigma_h, color="k", lw=1.2, label="horizontal 1-sigma")
-    a1.semilogy(d, rb.cep90, color="tab:blue", lw=0.9, ls="--", label="CEP90")
-    a1.semilogy(d, rb.semi_minor, color="tab:purple", lw=0.7, ls=":",
-                label="ellipse semi-minor")
-    a1.axhline(rb.worth_sigma, color="tab:green", lw=1.0,
-               label=f"worth-fixing threshold {rb.worth_sigma:g} m")
-    v = np.concatenate([rb.sigma_h, rb.semi_minor])
-    v = v[np.isfinite(v)]
-    a1.set_ylim(max(min(float(v.min()) * 0.7, rb.worth_sigma / 3), 1e-3) if v.size else 0.1,
-                top * 1.5)
-    a1.set_xlim(d[0], d[-1] if d[-1] > d[0] else d[0] + 1)
-    a1.set_xlabel("along-track distance (m)")
-    a1.set_ylabel("predicted bound (m)")
-    handles, labels = a1.get_legend_handles_labels()
-    seen = {}
-    for hnd, lab in zip(handles, labels):
-        seen.setdefault(lab, hnd)
-    a1.legend(seen.values(), seen.keys(), fontsize=7, loc="upper right", ncol=2)
-    a1.grid(True, which="both", alpha=0.3)
-    if title:
-        a1.set_title(title, fontsize=10)
-
-    _relief(a2, bmap)
-    pts = np.column_stack([rb.x, rb.y])
-    segs = np.stack([pts[:-1], pts[1:]], axis=1)
-    val = 0.5 * (rb.sigma_h[:-1] + rb.sigma_h[1:])
-    norm = _log_norm(rb.sigma_h, vmax)
-    cmap = matplotlib.colormaps["RdYlGn_r"]
-    good = np.isfinite(val)
-    if (~good).any():
-        a2.add_collection(LineCollection(segs[~good], colors="0.35", linewidths=2.0,
-                                         linestyles="dashed", label="unobservable"))
-    lc = LineCollection(segs[good], cmap=cmap, norm=norm, linewidths=3.0)
-    lc.set_array(val[good])
-    a2.add_collection(lc)
-    wp = np.asarray(waypoints)
-    a2.plot(wp[:, 0], wp[:, 1], "o", ms=5, mfc="white", mec="k")
-    for i, (x, y) in enumerate(wp):
-        a2.annotate(str(i), (x, y), xytext=(4, 4), textcoords="offset points", fontsize=8)
-    pad = 0.15 * max(np.ptp(wp[:, 0]), np.ptp(wp[:, 1]), 100.0)
-    a2.set_xlim(max(wp[:, 0].min() - pad, bmap.x[0]), min(wp[:, 0].max() + pad, bmap.x[-1]))
-    a2.set_ylim(max(wp[:, 1].min() - pad, bmap.y[0]), min(wp[:, 1].max() + pad, bmap.y[-1]))
-    cb = fig.colorbar(lc, ax=a2, shrink=0.8)
-    _log_ticks(cb, norm)
-    cb.set_label("predicted horizontal 1-sigma (m, log scale)")
-    a2.set_title("route (dashed grey: unobservable)", fontsize=10)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-
-
-def _runs(d, mask, colour, label):
-    """(start, end, colour, label) of the contiguous True runs of ``mask`` along ``d``."""
-    import numpy as np
-
-    out = []
-    m = np.asarray(mask, bool)
-    if not m.any():
-        return out
-    edges = np.flatnonzero(np.diff(np.concatenate([[0], m.astype(int), [0]])))
-    for s, e in zip(edges[::2], edges[1::2]):
-        lo = d[s] - (0.5 * (d[s] - d[s - 1]) if s > 0 else 0.0)
-        hi = d[e - 1] + (0.5 * (d[e] - d[e - 1]) if e < d.size else 0.0)
-        out.append((lo, hi, colour, label))
-    return out

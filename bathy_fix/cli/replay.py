@@ -1,0 +1,95 @@
+"""``bathy_fix replay``: the fix node's pipeline and the EKF over a rosbag2.
+
+::
+
+    bathy_fix replay bags/demo --out demo_out [--params config/fix_node.yaml ...]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+__all__ = ["ARGUMENTS", "HELP", "run"]
+
+HELP = ("run the fix node's pipeline and the EKF over a rosbag2; write OUT/bag, "
+        "OUT/summary.json, OUT/report.png")
+
+ARGUMENTS = [
+    (("bag",), {"help": "rosbag2 directory (or .mcap / .db3 file)"}),
+    (("--out",), {"required": True, "help": "output directory"}),
+    (("--params",), {"action": "append", "metavar": "YAML",
+                     "help": "parameter YAML with a fix_node and / or an ekf_node "
+                             "section (e.g. config/fix_node.yaml); repeat it to "
+                             "layer files, later ones overriding earlier keys (as "
+                             "--params-file)"}),
+    (("--ekf-params",), {"help": "ekf_node parameter YAML (default: the ekf_node "
+                                 "sections of --params, else defaults)"}),
+    (("--map",), {"help": "map to use instead of the parameter map_path"}),
+    (("--truth-topic",), {"default": "/ground_truth/odom",
+                          "help": "ground-truth Odometry topic ('' = none)"}),
+    (("--no-ekf",), {"action": "store_true", "help": "do not run the EKF"}),
+    (("--no-report",), {"action": "store_true", "help": "do not draw report.png"}),
+    (("--jobs", "-j"), {"type": int, "default": 0,
+                        "help": "worker processes for the pings (default 0 = auto: "
+                                "the idle CPUs, at most 4, for bags of 200 pings or "
+                                "more; 1 = in process; a closed loop always runs in "
+                                "process)"}),
+    (("--force",), {"action": "store_true",
+                    "help": "replace OUT/bag even if it is not an earlier replay's "
+                            "output (an earlier replay's is always replaced)"}),
+    (("--quiet",), {"action": "store_true", "help": "no progress bar"}),
+]
+
+
+def run(args: argparse.Namespace) -> int:
+    """The ``replay`` command; returns the exit code."""
+    import shutil
+
+    from .. import ekf_params as ep
+    from .. import params as fp
+    from ..bag.replay import ReplayOptions, is_replay_output, replay
+    from ..bag.summary import format_table, summarize
+    from ..errors import BagError, ConfigError
+    from ..paramtable import has_section
+
+    out = Path(args.out)
+    if (out / "bag").exists():
+        # an earlier replay's output is replaced (make demo twice); anything else needs --force
+        if not (args.force or is_replay_output(out / "bag")):
+            raise BagError(f"{out / 'bag'} exists and is not a replay output: remove it, "
+                           "choose another --out or pass --force")
+        shutil.rmtree(out / "bag")
+    paths = args.params or []
+    for p in paths:
+        if not (has_section(p, fp.NODE_NAME) or has_section(p, ep.NODE_NAME)):
+            raise ConfigError(f"parameter file {p!r} has no '{fp.NODE_NAME}:', "
+                              f"'{ep.NODE_NAME}:' or '/**:' section")
+    params = fp.load_params(paths, missing_ok=True)
+    ekf = (ep.load_params(args.ekf_params) if args.ekf_params
+           else ep.load_params(paths, missing_ok=True))
+    bmap = None
+    if args.map:
+        from ..core.bathymetry import BathymetryMap
+
+        bmap = BathymetryMap.from_file(args.map)
+    if args.jobs < 0:
+        raise ValueError(f"--jobs must be >= 0, got {args.jobs}")
+    opts = ReplayOptions(params=params, ekf_params=ekf, ekf=not args.no_ekf,
+                         truth_topic=args.truth_topic, bmap=bmap, jobs=args.jobs,
+                         progress=not args.quiet, write_report=not args.no_report)
+    data = replay(args.bag, out, opts)
+    s = summarize(data)
+    print(format_table(s))
+    outs = [str(out / "summary.json")]
+    if (out / "report.png").exists() and not args.no_report:
+        outs.append(str(out / "report.png"))
+    if (out / "bag").exists():
+        outs.append(str(out / "bag"))
+    print("wrote " + ", ".join(outs))
+    if s["pings"]["total"] and s["map_coverage"]["pings_off_map"] == s["pings"]["total"]:
+        print(f"bathy_fix replay: error: the map {data.map_source} does not cover the track "
+              "(every ping's INS position is off the map)", file=sys.stderr)
+        return 2
+    return 0

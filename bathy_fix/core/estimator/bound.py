@@ -1,0 +1,209 @@
+"""The Cramér-Rao bound of a fix (paper eqs 20-25) and the figures drawn from it.
+
+The Fisher information of the position is ``J = sum_i w_i grad t_i grad t_i^T`` over the
+rays that hit the seafloor usably, with ``w_i = 1 / sigma_i^2`` (Gaussian) or
+``2 / sigma_i^2`` (Laplace); the bound is ``J^-1``, regularised where ``J`` is singular so
+that it stays finite (:data:`UNOBSERVABLE_SIGMA`).  :func:`error_ellipse`, :func:`cep` and
+the vectorised :func:`cep_from_axes` summarise a horizontal covariance.
+"""
+
+from __future__ import annotations
+
+import math
+from functools import lru_cache
+from typing import TYPE_CHECKING
+
+import numpy as np
+from scipy import stats
+
+from ..bathymetry import BathymetryMap
+from ..sensors import check_noise
+from .config import FixConfig
+from .ping import Ping
+
+if TYPE_CHECKING:
+    from .problem import _Eval, _Problem
+
+__all__ = ["UNOBSERVABLE_SIGMA", "cep", "cep_from_axes", "crlb", "error_ellipse",
+           "fisher_information"]
+
+#: A singular information matrix is regularised so that no axis exceeds this 1-sigma (m).
+UNOBSERVABLE_SIGMA = 1.0e4
+
+#: 99.9 % gate of a 3-D Gaussian (16.27): a point beyond it, in the fix's information
+#: metric, is distinct from the fix.
+_GATE_3D = float(stats.chi2.ppf(0.999, 3))
+
+
+def fisher_information(bmap: BathymetryMap, ping: Ping, position, noise: str = "gaussian",
+                       min_cos_incidence: float = FixConfig.min_cos_incidence,
+                       max_range: float = 500.0,
+                       rays: np.ndarray | None = None, map_sigma: float = 0.0) -> np.ndarray:
+    """Fisher information J (3, 3) of the position at ``position`` (eqs 20-25).
+
+    Uses the rays with a measured range that hit the seafloor (not grazing) at ``position``;
+    ``rays`` (bool (B,)) restricts them further.  Weights: 1/sigma^2 (Gaussian) or
+    2/sigma^2 (Laplace), with every ray's sigma first widened by ``map_sigma`` in quadrature
+    (as :func:`estimate_fix` does with ``FixConfig.map_sigma``).  A ping with a noise model
+    (``Ping.range_cv``) takes its sigmas at the ranges predicted at ``position``.  A depth
+    measurement adds 1/z_sigma^2 (x 2 for Laplace) on z.
+    """
+    check_noise(noise)
+    p = np.asarray(position, dtype=float).reshape(-1)
+    if p.shape != (3,) or not np.all(np.isfinite(p)):
+        raise ValueError(f"position must be a finite (3,) vector, got {position!r}")
+    sel = ping.valid if rays is None else (ping.valid & np.asarray(rays, bool))
+    rows = np.flatnonzero(sel)
+    h = bmap.raycast(p[None, :] + ping.offsets[rows], ping.directions[rows], max_range=max_range)
+    ok = np.isfinite(h.t) & (h.cos_incidence >= min_cos_incidence)
+    ok &= np.isfinite(h.jacobian).all(axis=1)
+    factor = 2.0 if noise == "laplace" else 1.0
+    t_all = np.full(ping.n_rays, np.nan)
+    t_all[rows] = h.t
+    sig = ping.sigmas_at(t_all)[rows]
+    w = factor / (sig[ok] ** 2 + map_sigma**2)
+    J = (h.jacobian[ok] * w[:, None]).T @ h.jacobian[ok]
+    if ping.z is not None:
+        J[2, 2] += factor / ping.z_sigma**2
+    return J
+
+
+def _invert_information(J: np.ndarray) -> np.ndarray:
+    """J^-1 of (..., 3, 3) information, regularised so no axis exceeds UNOBSERVABLE_SIGMA;
+    symmetric and finite."""
+    reg = J + np.eye(3) / UNOBSERVABLE_SIGMA**2
+    C = np.linalg.inv(reg)
+    return 0.5 * (C + np.swapaxes(C, -1, -2))
+
+
+def _information_at(prob: _Problem, ev: _Eval, rays: np.ndarray) -> np.ndarray:
+    """Fisher information (3, 3) at the point ``ev`` was evaluated at, over ``rays`` (bool (B,)).
+
+    Equals :func:`fisher_information` there without casting the rays again: ``ev`` holds each
+    active ray's Jacobian and usability (hit, not grazing) already.  ``rays`` must lie within
+    the rays ``ev`` was evaluated over.
+    """
+    ping = prob.ping
+    ok = rays & ev.hit
+    factor = 2.0 if prob.laplace else 1.0
+    jac = ev.jac[ok]
+    J = (jac * (factor / prob.sigmas[ok] ** 2)[:, None]).T @ jac
+    if ping.z is not None:
+        J[2, 2] += factor / ping.z_sigma**2
+    return J
+
+
+def crlb(bmap: BathymetryMap, ping: Ping, position, noise: str = "gaussian", **kwargs):
+    """Cramér-Rao lower bound (3, 3) (m^2) of the position at ``position``: ``J^-1``.
+
+    Where J is singular (flat seafloor: x, y unobservable) the result is regularised to stay
+    finite with sigmas up to UNOBSERVABLE_SIGMA on the unobservable axes.  Keyword arguments
+    (``min_cos_incidence``, ``max_range``, ``rays``, ``map_sigma``) go to
+    :func:`fisher_information`; ``Fix.covariance`` equals ``crlb(..., rays=fix.used,
+    map_sigma=config.map_sigma)`` at ``fix.position`` (Gaussian noise; Laplace fixes scale it
+    by ``FixConfig.laplace_covariance_scale``).
+    """
+    return _invert_information(fisher_information(bmap, ping, position, noise, **kwargs))
+
+
+def error_ellipse(cov2, k: float = 1.0) -> tuple[float, float, float]:
+    """Semi-axes (major, minor) (m) and orientation (rad, CCW from +x) of the k-sigma ellipse.
+
+    The k-sigma ellipse of a 2-D Gaussian holds 1 - exp(-k^2 / 2) of it (39 % for 1 sigma,
+    86.5 % for 2 sigma).
+    """
+    c = np.asarray(cov2, dtype=float)[:2, :2]
+    w, v = np.linalg.eigh(0.5 * (c + c.T))
+    w = np.maximum(w, 0.0)
+    angle = math.atan2(v[1, 1], v[0, 1])
+    return k * math.sqrt(w[1]), k * math.sqrt(w[0]), angle
+
+
+def cep(cov2, p: float = 0.9) -> float:
+    """Radius (m) of the circle about the mean holding probability p of a 2-D Gaussian.
+
+    Exact (CEP90 for p = 0.9), including needle ellipses: :func:`cep_from_axes` of the
+    ellipse's semi-axes.
+    """
+    smaj, smin, _ = error_ellipse(cov2)
+    return float(cep_from_axes(smaj, smin, p))
+
+
+def _prob_within(r: np.ndarray, k: np.ndarray, nodes: np.ndarray,
+                 weights: np.ndarray) -> np.ndarray:
+    """P(|e| <= r) for e ~ N(0, diag(1, k^2)), 0 < k <= 1; vectorised over r, k (same shape).
+
+    Two smooth forms, each integrated by Gauss-Legendre (``nodes``, ``weights`` on [0, 1]):
+
+    * k >= 0.2: ``2 int_0^r phi(x) erf(sqrt(r^2 - x^2) / (k sqrt 2)) dx`` with
+      ``x = r sin u``, u in [0, pi/2];
+    * k < 0.2: over the narrow axis, ``y = k s``:
+      ``2 int_0^S phi(s) erf(sqrt(r^2 - k^2 s^2) / sqrt 2) ds``, S = min(r / k, 9) (the
+      Gaussian weight is below 1e-17 beyond 9, and r / k > 8 here).
+    """
+    from scipy.special import erf
+
+    rr, kk = r[:, None], k[:, None]
+    out = np.empty(r.shape)
+    wide = k >= 0.2
+    if wide.any():
+        u = 0.5 * np.pi * nodes[None, :]
+        x = rr[wide] * np.sin(u)
+        f = np.exp(-0.5 * x * x) * erf(rr[wide] * np.cos(u) / (kk[wide] * math.sqrt(2)))
+        out[wide] = (f * rr[wide] * np.cos(u)) @ weights * (np.pi / math.sqrt(2 * np.pi))
+    if (~wide).any():
+        S = np.minimum(rr[~wide] / kk[~wide], 9.0)
+        sn = S * nodes[None, :]
+        arg = np.maximum(rr[~wide] ** 2 - (kk[~wide] * sn) ** 2, 0.0)
+        f = np.exp(-0.5 * sn * sn) * erf(np.sqrt(arg) / math.sqrt(2))
+        out[~wide] = (f @ weights) * S[:, 0] * (2.0 / math.sqrt(2 * np.pi))
+    return out
+
+
+@lru_cache(maxsize=8)
+def _cep_table(p: float) -> tuple[np.ndarray, np.ndarray]:
+    """CEP_p / semi_major as a function of k = semi_minor / semi_major on [0, 1]."""
+    from scipy.special import ndtri
+
+    k = np.linspace(0.0, 1.0, 201)
+    gl_x, gl_w = np.polynomial.legendre.leggauss(200)
+    nodes = 0.5 * (gl_x + 1.0)                              # on [0, 1]
+    weights = 0.5 * gl_w
+    lo = np.full(k.size, float(ndtri(0.5 + 0.5 * p)))     # the k = 0 value: 1-D Gaussian
+    hi = np.full(k.size, math.sqrt(-2.0 * math.log1p(-p)) * 1.0001)  # circular: k = 1
+    kk = k[1:]
+    a, b = lo[1:].copy(), hi[1:].copy()
+    for _ in range(48):                                     # bisection to ~1e-14
+        mid = 0.5 * (a + b)
+        below = _prob_within(mid, kk, nodes, weights) < p
+        a = np.where(below, mid, a)
+        b = np.where(below, b, mid)
+    f = np.concatenate([lo[:1], 0.5 * (a + b)])
+    return k, f
+
+
+def cep_from_axes(semi_major, semi_minor, p: float = 0.9) -> np.ndarray:
+    """Vectorised CEP (m): radius of the circle about the mean holding probability p.
+
+    Exact for a 2-D Gaussian with the given 1-sigma semi-axes (m), from a table of
+    ``CEP / semi_major`` against ``k = semi_minor / semi_major`` (Gauss-Legendre quadrature,
+    cubic spline, even in k; relative error < 1e-9).  Also right for needle ellipses
+    (k -> 0: ``Phi^-1((1 + p) / 2) + k^2 / (2 Phi^-1((1 + p) / 2))``), where a polar
+    quadrature of the density fails (k < 0.01).
+    NaN in, NaN out.
+    """
+    from scipy.interpolate import CubicSpline
+
+    if not 0 < p < 1:
+        raise ValueError(f"p must be in (0, 1), got {p}")
+    a, b = np.broadcast_arrays(np.asarray(semi_major, float), np.asarray(semi_minor, float))
+    hi, lo = np.maximum(a, b), np.minimum(a, b)
+    k_tab, f_tab = _cep_table(float(p))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        k = np.where(hi > 0, lo / hi, 1.0)
+    spline = CubicSpline(k_tab, f_tab, bc_type=((1, 0.0), "not-a-knot"))
+    kc = np.clip(np.nan_to_num(k, nan=1.0), 0.0, 1.0)
+    out = hi * spline(kc)
+    return np.where(np.isfinite(a) & np.isfinite(b), out, np.nan)
+
+

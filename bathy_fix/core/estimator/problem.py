@@ -1,0 +1,122 @@
+"""One ping's likelihood on one map: predicted ranges, log-likelihood, gradient, curvature.
+
+:class:`_Problem` binds a ping, a map and the settings, evaluates the log-likelihood ``L``
+of a position over a chosen set of rays (the compiled kernels of
+:mod:`bathy_fix.core.likelihood`), scores many candidate positions in one batch, and counts
+the rays it casts.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+
+from .. import likelihood as _lk
+from ..bathymetry import BathymetryMap
+from .config import FixConfig
+from .ping import Ping
+
+__all__: list[str] = []
+
+
+def _widened(sigmas: np.ndarray, map_sigma: float) -> np.ndarray:
+    """(B,) sigmas with the map's own vertical uncertainty ``map_sigma`` added in quadrature."""
+    return np.sqrt(sigmas**2 + map_sigma**2) if map_sigma > 0 else sigmas
+
+
+class _Eval(NamedTuple):
+    loglik: float  # model log-likelihood over active rays (+ depth), missing = floor
+    grad: np.ndarray  # (3,) dL/dp over the usable rays (hit, not grazing): what LM climbs
+    info: np.ndarray  # (3, 3) Gauss-Newton / IRLS curvature (positive semi-definite)
+    t: np.ndarray  # (B,) predicted ranges
+    jac: np.ndarray  # (B, 3) dt/dp
+    hit: np.ndarray  # (B,) usable for the gradient (hit, not grazing); t finite = predicted
+    grad_all: np.ndarray  # (3,) dL/dp of the whole L, grazing rays' residuals included: CG's
+    #   line searches climb that L, so its directions must come from this gradient
+
+
+class _Problem:
+    """Ray casts and likelihood for one ping on one map (counts the rays it casts)."""
+
+    def __init__(self, bmap: BathymetryMap, ping: Ping, cfg: FixConfig,
+                 sigmas: np.ndarray | None = None) -> None:
+        self.map = bmap
+        self.ping = ping
+        self.cfg = cfg
+        self.laplace = cfg.noise == "laplace"
+        #: (B,) the sigmas the likelihood uses: the ping's, or those of the reweighting
+        self.sigmas = ping.sigmas if sigmas is None else sigmas
+        self.scale = self.sigmas / math.sqrt(2.0) if self.laplace else self.sigmas
+        self.ray_casts = 0
+
+    def with_sigmas(self, sigmas: np.ndarray) -> _Problem:
+        """The same ping, map and settings with other sigmas; the ray count carries on."""
+        other = _Problem(self.map, self.ping, self.cfg, sigmas=sigmas)
+        other.ray_casts = self.ray_casts
+        return other
+
+    def evaluate(self, p: np.ndarray, active: np.ndarray) -> _Eval:
+        """Likelihood, gradient and curvature at p over the active rays (bool (B,))."""
+        B = self.ping.n_rays
+        t = np.empty(B)
+        jac = np.empty((B, 3))
+        hit = np.empty(B, dtype=np.bool_)
+        sums = np.empty(16)
+        _lk.eval_ping(np.ascontiguousarray(p, dtype=float), self.ping.offsets,
+                      self.ping.directions, self.ping.ranges, self.scale,
+                      np.ascontiguousarray(active), self.laplace, self.cfg.beam_loglik_floor,
+                      self.cfg.min_cos_incidence, self.cfg.max_range, *self.map.kernel_arrays,
+                      t, jac, hit, sums)
+        self.ray_casts += int(np.count_nonzero(active))
+        ll = float(sums[0])
+        grad = sums[1:4].copy()
+        info = sums[4:13].reshape(3, 3).copy()
+        grad_all = sums[13:16].copy()
+        if self.ping.z is not None:
+            ez = float(self.ping.z) - p[2]
+            if self.laplace:
+                bz = self.ping.z_sigma / math.sqrt(2.0)
+                ll -= abs(ez) / bz
+                wz = 1.0 / (bz * max(abs(ez), 1e-3 * bz))
+            else:
+                ll -= 0.5 * (ez / self.ping.z_sigma) ** 2
+                wz = 1.0 / self.ping.z_sigma ** 2
+            grad[2] += wz * ez
+            grad_all[2] += wz * ez
+            info[2, 2] += wz
+        return _Eval(ll, grad, info, t, jac, hit, grad_all)
+
+    def loglik_many(self, cands: np.ndarray, rows: np.ndarray, cap: bool,
+                    blur: float = 0.0, profile_z: bool = False, cutoff: float = -np.inf,
+                    depth: bool = True):
+        """Log-likelihood of each candidate position (C, 3) over rays ``rows``, one batch.
+
+        Rays that do not hit usably count ``beam_loglik_floor``; with ``cap`` every ray's
+        contribution is also floored there (the robust score of the search lattice).
+        ``blur`` (m) is added in quadrature to every sigma: a tempered likelihood whose peaks
+        are wide enough to be seen from a lattice point ``~blur`` away.  Without ``cap`` and
+        ``blur`` this equals ``evaluate(p, active).loglik`` for each candidate.
+        With ``profile_z`` the likelihood is profiled over z (first order, see
+        :func:`bathy_fix.core.likelihood.lattice_loglik`) and ``(scores, dz)`` is returned.
+        ``cutoff``: candidates that cannot reach it stop early and score below it (their
+        value is then only a bound).  ``depth=False`` leaves out the depth measurement's term
+        (for a second batch over other rays of the same candidates).
+        """
+        cands = np.ascontiguousarray(cands, dtype=float)
+        out = np.empty(cands.shape[0])
+        dz = np.zeros(cands.shape[0])
+        _lk.lattice_loglik(cands, np.ascontiguousarray(rows, dtype=np.int64),
+                           self.ping.offsets, self.ping.directions, self.ping.ranges,
+                           self.scale, self.laplace, self.cfg.beam_loglik_floor, bool(cap),
+                           float(blur), self.cfg.min_cos_incidence, self.cfg.max_range,
+                           *self.map.kernel_arrays, out, profile_z, dz,
+                           -np.inf if profile_z else cutoff)
+        self.ray_casts += cands.shape[0] * rows.size
+        if depth and self.ping.z is not None:
+            ez = float(self.ping.z) - cands[:, 2]
+            s = self.ping.z_sigma
+            out += -np.abs(ez) / (s / math.sqrt(2)) if self.laplace else -0.5 * (ez / s) ** 2
+        return (out, dz) if profile_z else out
+

@@ -1,0 +1,260 @@
+"""Climbing the likelihood: Levenberg-Marquardt, the paper's conjugate gradient, outliers.
+
+:func:`_refine` climbs from a start with the configured method (and the paper's z-grid
+variant); :func:`_fit_outliers` refines, drops the rays beyond ``outlier_sigma`` and refines
+again, giving a :class:`_Candidate`; :func:`_reweighted` moves the answer by the effect of
+taking the sonar sigmas at the predicted ranges (step 4 of :mod:`bathy_fix.core.estimator`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .. import likelihood as _lk
+from .bound import _information_at, _invert_information
+from .config import FixConfig
+from .problem import _Eval, _Problem, _widened
+
+__all__: list[str] = []
+
+_MAX_STEP = 5.0  # m, longest refinement step: the quadratic model is only locally valid
+# A rejected step whose predicted gain in L is below this ends the refinement: at an occlusion
+# kink the model keeps predicting gains the jagged likelihood does not give, and damping
+# further only buys statistically meaningless gains at the price of one ray cast each.
+_NEGLIGIBLE_GAIN = 1e-3
+_MIN_REJECT_DAMPING = 1.0  # lambda after a rejected step: (H + diag H) halves a GN step
+#: reweighting (step 4): a ray's sigma is taken at most this many sigmas from its measurement
+_REWEIGHT_CLIP = 2.0
+#: ... and its correction is not taken beyond this (m): measured rms 0.2 m sideways, 0.08 m in
+#: z on rough relief; a longer step (an unobservable axis: flat floor) is not this correction
+_REWEIGHT_MAX_STEP = 1.0
+
+
+@dataclass
+class _Candidate:
+    """A maximum of L on its way to becoming the fix, or a rival of it.
+
+    Attributes
+    ----------
+    score : float, L over the active rays with every ray of the base set that the fit dropped
+        as an outlier counted at ``beam_loglik_floor`` (:func:`_fit_score`): comparable
+        between candidates with different active rays
+    position : (3,) ndarray, map frame (m)
+    ev : _Eval at ``position`` over ``active``
+    iterations : int, refinement iterations spent on it
+    converged : bool, the last refinement's own convergence flag
+    active : (B,) bool ndarray, the rays in the fit (the base set less its outliers)
+    hessian : (3, 3) ndarray or None, the whitened Hessian of L from the polish's probes
+        (None until polished)
+    near_rival : ``(loglik, point)`` or None, the polish's best maximum outside the 99.9 %
+        gate, L over this candidate's active rays
+    """
+
+    score: float
+    position: np.ndarray
+    ev: _Eval
+    iterations: int
+    converged: bool
+    active: np.ndarray
+    hessian: np.ndarray | None = None
+    near_rival: tuple[float, np.ndarray] | None = None
+
+    @property
+    def used(self) -> np.ndarray:
+        """(B,) bool: active rays with a predicted range."""
+        return self.active & np.isfinite(self.ev.t)
+
+
+def _lm(prob: _Problem, p0: np.ndarray, active: np.ndarray, free: np.ndarray,
+        max_iter: int) -> tuple[np.ndarray, _Eval, int, bool]:
+    """Levenberg-Marquardt maximisation of L over the free axes. Returns p, eval, iters, conv.
+
+    Damping follows the gain ratio rho = actual / predicted gain (Nielsen's rule): a step
+    is taken when L rises; lambda shrinks by up to 3 when the quadratic model is good and
+    grows (2, 4, 8, ...) when it is not.
+    """
+    p = p0.astype(float).copy()
+    ev = prob.evaluate(p, active)
+    lam = 1e-3
+    nu = 2.0
+    last_gain = math.inf  # gain of the last accepted step
+    free = np.ascontiguousarray(free, dtype=np.bool_)
+    step = np.empty(3)
+    converged = False
+    it = 0
+    for it in range(1, max_iter + 1):
+        improved = False
+        for _ in range(6):
+            # Keep steps modest (at most _MAX_STEP): the model is only locally valid
+            # (occlusion jumps).
+            solved, predicted, nstep = _lk.damped_step(ev.info, ev.grad, free, lam, _MAX_STEP,
+                                                        step)
+            if not solved:
+                lam *= nu
+                nu *= 2.0
+                continue
+            q = p + step
+            ev_q = prob.evaluate(q, active)
+            gain = ev_q.loglik - ev.loglik
+            if gain >= 0.0:
+                p, ev = q, ev_q
+                improved = True
+                # Converged: a full Gauss-Newton step gains nothing more (smooth case, to
+                # machine precision), or heavy damping only creeps along an occlusion or
+                # grazing edge for statistically negligible gains (< 0.01 in L), or the gains
+                # fall below _NEGLIGIBLE_GAIN only linearly (each > 0.1 x the one before):
+                # creeping along a jagged ridge of L, or Gauss-Newton's linear rate with
+                # non-zero residuals; what is left to gain is then negligible too.  (Near a
+                # zero-residual maximum the gains fall quadratically, and it goes on to
+                # machine precision.)
+                creeping = gain < _NEGLIGIBLE_GAIN and gain > 0.1 * last_gain
+                last_gain = gain
+                if nstep < 1e-9 or gain < 1e-10 or (lam >= 1.0 and gain < 1e-2) or creeping:
+                    converged = True
+                rho = gain / predicted if predicted > 0 else 1.0
+                lam = max(lam * max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3), 1e-9)
+                nu = 2.0
+                break
+            if predicted < _NEGLIGIBLE_GAIN:
+                break  # even the best local step would gain nothing that matters
+            # A rejected step crossed an occlusion jump or left the model's reach: damp at
+            # once to at least half the Gauss-Newton step (growing damping from 1e-3 by
+            # doubling would first retry nearly the same step several times).
+            lam = max(lam * nu, _MIN_REJECT_DAMPING)
+            nu *= 2.0
+        if not improved:
+            # No ascent step exists at any damping: a (local) maximum to working precision.
+            converged = True
+            break
+        if converged:
+            break
+    return p, ev, it, converged
+
+
+def _cg(prob: _Problem, p0: np.ndarray, active: np.ndarray, free: np.ndarray,
+        max_iter: int) -> tuple[np.ndarray, _Eval, int, bool]:
+    """The paper's Polak-Ribière conjugate gradient; stops when L changes < cfg.cg_rtol."""
+    from scipy.optimize import minimize_scalar
+
+    p = p0.astype(float).copy()
+    ev = prob.evaluate(p, active)
+    g = ev.grad_all * free
+    dirn = g.copy()
+    converged = False
+    it = 0
+    for it in range(1, 10 * max_iter + 1):
+        nd = float(np.linalg.norm(dirn))
+        if nd < 1e-12:
+            converged = True
+            break
+        u = dirn / nd
+
+        def neg(a, p=p, u=u):
+            return -prob.evaluate(p + a * u, active).loglik
+
+        # Bracket along the ascent direction, then Brent's line search.
+        res = minimize_scalar(neg, bounds=(0.0, 20.0), method="bounded",
+                              options={"xatol": 1e-4})
+        q = p + res.x * u
+        ev_q = prob.evaluate(q, active)
+        if ev_q.loglik < ev.loglik:
+            converged = True
+            break
+        change = abs(ev_q.loglik - ev.loglik) / max(abs(ev.loglik), 1e-12)
+        g_new = ev_q.grad_all * free
+        beta = max(0.0, float(g_new @ (g_new - g)) / max(float(g @ g), 1e-300))
+        dirn = g_new + beta * dirn
+        p, ev, g = q, ev_q, g_new
+        if change < prob.cfg.cg_rtol:
+            converged = True
+            break
+    return p, ev, it, converged
+
+
+def _refine(prob: _Problem, p0: np.ndarray, active: np.ndarray, cfg: FixConfig):
+    """Refine from p0 with the configured method (and z-grid variant). -> p, ev, iters, conv."""
+    method = _lm if cfg.method == "lm" else _cg
+    if cfg.z_grid is None:
+        return method(prob, p0, active, np.ones(3, bool), cfg.max_iterations)
+    hw, st = cfg.z_grid
+    zs = p0[2] + np.arange(-hw, hw + 0.5 * st, st)
+    best = None
+    total = 0
+    for z in zs:
+        q0 = p0.copy()
+        q0[2] = z
+        res = method(prob, q0, active, np.array([True, True, False]), cfg.max_iterations)
+        total += res[2]
+        if best is None or res[1].loglik > best[1].loglik:
+            best = res
+    return best[0], best[1], total, best[3]
+
+def _fit_score(ev: _Eval, active: np.ndarray, base: np.ndarray, cfg: FixConfig) -> float:
+    """L of a fit over its active rays, each ray of ``base`` it dropped as an outlier counting
+    ``beam_loglik_floor``: comparable across active sets."""
+    return ev.loglik + cfg.beam_loglik_floor * int(np.count_nonzero(base & ~active))
+
+
+def _fit_outliers(prob: _Problem, p: np.ndarray, base: np.ndarray,
+                  cfg: FixConfig) -> _Candidate:
+    """Refine from p over the rays ``base``, drop rays beyond outlier_sigma, refine again
+    (at most 3 rounds)."""
+    active = base.copy()
+    p, ev, iters, conv = _refine(prob, p, active, cfg)
+    if cfg.outlier_sigma > 0:
+        for _ in range(3):
+            r = (prob.ping.ranges - ev.t) / prob.sigmas
+            out = active & np.isfinite(ev.t) & (np.abs(r) > cfg.outlier_sigma)
+            if not out.any():
+                break
+            active = active & ~out
+            p, ev, more, conv = _refine(prob, p, active, cfg)
+            iters += more
+    return _Candidate(_fit_score(ev, active, base, cfg), p, ev, iters, conv, active)
+
+def _reweighted(prob: _Problem, p: np.ndarray, ev: _Eval, active: np.ndarray):
+    """Step 4 of :mod:`bathy_fix.core.estimator`: the answer with the sonar sigmas taken at
+    the ranges predicted at p.  Returns (the problem with those sigmas, p, its eval).
+
+    One Newton step on the change of weights alone, ``dp = J_new^-1 (g_new - g_old)`` with
+    both gradients at p over the same rays (``ev``'s ranges and Jacobian: no extra cast):
+    where the measured-sigma refinement stopped is kept, only the weights' effect on the
+    maximum is added.  It is of order ``2 cv^2`` times the ranges, centimetres, a gain in L
+    below the refinement's negligible-gain stops, and a re-climb on the jagged L of rough
+    relief mostly rejects its own first step (in a trial, 125 of 150 rough pings), so it is
+    not re-climbed.  A step longer than one sigma of the new bound is not such a correction and
+    is not taken.  It moves z in the z-grid variant too: the grid is how that variant
+    searches z, the weights' effect is the same for every method.  Every sigma is widened by
+    the map's (``FixConfig.map_sigma``) in quadrature.
+    """
+    ping = prob.ping
+    sig_old = prob.sigmas
+    # the model's sigma at the predicted range, but no further than _REWEIGHT_CLIP measured
+    # sigmas from the measured range: where the prediction jumped to another ridge its sigma
+    # says nothing about this ray, and the change of weight would grow with the residual cubed
+    reach = _REWEIGHT_CLIP * ping.sigmas
+    t_c = np.clip(ev.t, ping.ranges - reach, ping.ranges + reach)
+    map_sigma = prob.cfg.map_sigma
+    sig_new = _widened(ping.sigmas_at(np.where(np.isfinite(ev.t), t_c, np.nan)), map_sigma)
+    new = prob.with_sigmas(sig_new)
+    rows = active & ev.hit
+    r = ping.ranges[rows] - ev.t[rows]
+    if new.laplace:  # L1's gradient: sign(r) / b per ray, b = sigma / sqrt(2)
+        dw = math.sqrt(2.0) * np.sign(r) * (1.0 / sig_new[rows] - 1.0 / sig_old[rows])
+    else:
+        dw = r * (1.0 / sig_new[rows] ** 2 - 1.0 / sig_old[rows] ** 2)
+    dg = ev.jac[rows].T @ dw
+    J = _information_at(new, ev, active)
+    dp = _invert_information(J) @ dg  # regularised: finite where J is singular (flat floor)
+    if not (np.all(np.isfinite(dp)) and float(dp @ J @ dp) <= 1.0
+            and float(np.linalg.norm(dp)) <= _REWEIGHT_MAX_STEP):
+        dp = np.zeros(3)
+    q = p + dp
+    ev_q = new.evaluate(q, active)
+    # the bound at q: the model's sigmas at q's predicted ranges, unclipped, as crlb() takes
+    # them, so that Fix.covariance is crlb(...) at Fix.position
+    return new.with_sigmas(_widened(ping.sigmas_at(ev_q.t), map_sigma)), q, ev_q
+
