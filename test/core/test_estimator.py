@@ -998,3 +998,37 @@ def test_fix_invariants(mixed_map, x, y, heading, dx, dy, seed, laplace):
     assert fix.n_dropped == np.count_nonzero(~ping.valid)
     if fix.status != "off_map":
         assert np.all(np.isfinite(fix.position))
+
+
+def test_judge_tests_in_order():
+    """judge() reads the evidence in a fixed order; each failing test names itself, and the
+    first failing one decides."""
+    from bathy_fix.core.estimator.judge import _Evidence, judge
+
+    cfg = FixConfig()
+    good = _Evidence(n_valid=49, n_used=45, n_judged=45, n_outliers=2, sigma_h=0.8,
+                     fit_statistic=40.0, fit_pvalue=0.5, hessian=-np.eye(3), converged=True,
+                     whitened_gradient=np.array([0.1, -0.2, 0.3]), runner_up=None)
+    status, message = judge(good, cfg)
+    assert (status, message) == ("ok", "45 rays, CRLB horizontal 1-sigma 0.80 m")
+    failing = [  # (change, status, words of the message), in the order of the tests
+        (dict(n_used=7), "too_few_beams", "only 7 rays hit the map usably"),
+        (dict(sigma_h=2.5), "unobservable", "CRLB horizontal 1-sigma 2.5 m exceeds 2.0 m"),
+        (dict(n_judged=36), "bad_fit", "13 of 49 measured rays are unexplained"),
+        (dict(fit_pvalue=1e-4), "bad_fit", "residuals inconsistent with the gaussian"),
+        (dict(hessian=np.diag([-1.0, 0.2, -1.0])), "not_converged", "local maximum"),
+        (dict(whitened_gradient=np.array([0.0, 4.5, 0.0])), "not_converged", "occlusion edge"),
+        (dict(runner_up=np.array([3.0, 4.0, 0.0]), runner_up_delta=2.0,
+              runner_up_distance=5.0), "ambiguous", "5.0 m away has posterior odds only exp(2"),
+    ]
+    for k, (change, expect, words) in enumerate(failing):
+        status, message = judge(replace(good, **change), cfg)
+        assert status == expect and words in message, (change, status, message)
+        # with every later test failing too, this one still decides
+        worse = good
+        for later, _, _ in failing[k:]:
+            worse = replace(worse, **later)
+        assert judge(worse, cfg)[0] == expect
+    # not judged: Laplace fits and the z grid carry no gradient test; a weak rival is no rival
+    assert judge(replace(good, whitened_gradient=None), cfg)[0] == "ok"
+    assert judge(replace(good, runner_up=np.zeros(3), runner_up_delta=6.0), cfg)[0] == "ok"
