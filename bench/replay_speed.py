@@ -20,7 +20,8 @@ factor, pipeline ms per ping (p50 / p99), the time outside the pipeline (bag rea
 conversion, EKF, bag writing), the EKF's share of it, ray casts and search candidates per ping
 (counts: robust to a loaded machine), and the median horizontal fix and EKF errors.
 
-Run:  cd /work/main && .venv/bin/python bench/replay_speed.py [--duration 30] [--region rough]
+Run from the repository root:  .venv/bin/python bench/replay_speed.py [--duration 30]
+[--region rough]
 """
 
 from __future__ import annotations
