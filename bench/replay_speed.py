@@ -20,7 +20,8 @@ factor, pipeline ms per ping (p50 / p99), the time outside the pipeline (bag rea
 conversion, EKF, bag writing), the EKF's share of it, ray casts and search candidates per ping
 (counts: robust to a loaded machine), and the median horizontal fix and EKF errors.
 
-Run:  cd /work/main && .venv/bin/python bench/replay_speed.py [--duration 30] [--region rough]
+Run from the repository root:  .venv/bin/python bench/replay_speed.py [--duration 30]
+[--region rough]
 """
 
 from __future__ import annotations
@@ -139,7 +140,7 @@ def profile_estimator(bag: Path, bmap, n: int = 60) -> None:
     st = pstats.Stats(prof)
     by_name = {}
     for (fname, _line, func), (_cc, _nc, _tt, ct, _callers) in st.stats.items():
-        if fname.endswith(("estimator.py", "pipeline.py")):
+        if f"{os.sep}estimator{os.sep}" in fname or fname.endswith("pipeline.py"):
             by_name[func] = by_name.get(func, 0.0) + ct
     whole = by_name.get("process_scan", total)
     print(f"\nestimator profile over {k} pings ({whole / k * 1e3:.1f} ms per ping, cumulative "
