@@ -21,7 +21,11 @@ API
     #   covariance (x, y, z, rot x, rot y, rot z) or None; now = the receiver's clock (s) for
     #   the future-stamp check, None = no check.  Returns None when the sample was buffered.
     pipe.add_imu(t, q, cov3=None, now=None) -> None | reason str   # attitude_source "imu"
+    pipe.add_prior(t, position, cov6=None, now=None) -> None | reason str  # prior_source
+    #   "prior": the prior's position and covariance (a filter's posterior), map frame
     pipe.add_dvl(t, altitude, now=None) -> None | reason str       # altitude m, NaN = none
+    pipe.ping_waits_for(t, now=None) -> tuple of stream names      # () = ready (see below)
+    pipe.ping_ready(t, now=None) -> bool
     out = pipe.process_scan(t, ranges, angles, now=None, intensities=None) -> PingOutcome
     #   ranges (B,) m (NaN / inf / <= 0 / > max_range = no detection); angles (B,) rad,
     #   LaserScan convention (CCW from the sonar x axis); intensities (B,) relative beam
@@ -36,8 +40,35 @@ API
 
 ``PingOutcome``: ``stamp, status, reason, message, fix (Fix | None), prior_position (3,),
 prior_covariance (2, 2), attitude (4,), attitude_covariance (3, 3), eta, altitude,
-used_dvl, n_beams, n_valid, angles, ranges, predicted_ranges, predicted_sigma, latency``;
-``ok``, ``position``, ``covariance6()``.
+used_dvl, dvl_rule, dvl_stamps, dvl_offset (3,), n_beams, n_valid, angles, ranges,
+predicted_ranges, predicted_sigma, latency``; ``ok``, ``position``, ``covariance6()``.
+
+Time alignment
+--------------
+A ping is matched with the sensor state *at its own stamp*, whatever order the messages
+arrived in: arrival order between topics is never a reason to skip.  Samples of one topic
+must come in stamp order; one older than (or equal to) the newest of its topic is refused
+and counted (``ins_stamp_backwards``, ``dvl_duplicate_stamp``, ...).
+
+* INS, IMU and prior: interpolated between the samples that bracket the stamp (step 3).
+* DVL altitude (step 4): with samples on both sides of the ping, each within
+  ``dvl_max_age``, the altitude is interpolated linearly between them (``dvl_rule``
+  "interpolated").  With one sample within ``dvl_max_age`` only, its ray is cast from where
+  the DVL was *at that sample's stamp*: the DVL row of the Ping gets the offset
+  ``R(q(t_dvl)) dvl_mount_xyz + (p_ins(t_dvl) - p_ins(t_ping))``, the INS's own motion
+  between the two stamps (relative motion: its drift over a fraction of a second, not its
+  absolute error), so that a DVL at any rate and phase is used ("own_stamp").  Further than
+  ``dvl_max_age``: ``dvl_stale``, the message says how far.  ``dvl_max_age`` bounds the time
+  between the two stamps, not the arrival order.
+* Readiness: :meth:`FixPipeline.ping_waits_for` names the streams a ping still waits for:
+  those whose newest sample is older than the stamp, while a later sample could still be
+  used -- INS / IMU / prior until ``ins_max_gap`` after their newest sample (a later one no
+  longer brackets the ping), and at least ``ins_max_extrapolation`` after the stamp; the
+  DVL until ``dvl_max_age`` after the stamp (waited for when ``require_dvl`` or once a DVL
+  sample has arrived).  ``now`` is the clock the samples arrive on (the node
+  clock, a bag's log time); past these horizons waiting cannot help.  fix_node holds a ping
+  until it is ready or ``sync_timeout`` passes; replay holds it until it is ready or the
+  bag's log time has passed the horizons.  Then the ping is processed with what there is.
 
 What a ping goes through
 ------------------------
@@ -50,17 +81,20 @@ What a ping goes through
    samples (``no_ins``, ``ins_gap``); beyond the buffer by up to ``ins_max_extrapolation``
    the last (first) two samples are extrapolated, further is ``ins_extrapolation``.  With
    ``attitude_source="imu"`` the attitude comes from the IMU buffer the same way
-   (``no_imu``, ``imu_gap``, ``imu_extrapolation``).
-4. DVL altitude: the sample nearest in time within ``dvl_max_age``; none: skip (``no_dvl`` /
-   ``dvl_stale``) when ``require_dvl``, else fix from the sonar alone (reason
-   ``ok_no_dvl`` when ok).
+   (``no_imu``, ``imu_gap``, ``imu_extrapolation``); with ``prior_source="prior"`` the prior's
+   position and covariance come from the prior buffer (``no_prior``, ``prior_gap``,
+   ``prior_extrapolation``) while the INS still gives the attitude and the motion.
+4. DVL altitude as above (``no_dvl`` / ``dvl_stale``; ``dvl_ins_gap`` when the INS cannot
+   place a single sample); without one: skip when ``require_dvl``, else fix from the sonar
+   alone (reason ``ok_no_dvl`` when ok).
 5. Grid convergence eta: ``heading_reference == "true_north"`` and the map has a CRS:
    :func:`bathy_fix.core.frames.grid_convergence` at the prior; else 0.
 6. Beams: cone -> ``cone_beams(-depression, -angles)`` (LaserScan angles are CCW, the
    paper's azimuth is positive to starboard); plane -> ``plane_beams(angles)``; points ->
    unit vectors to the detections.  The sonar mount (xyz, rpy) and the attitude take them to
-   the map frame (:func:`bathy_fix.core.estimator.ping_from_beams`).
-7. Prior covariance: the INS pose covariance x-y block, eigenvalues clamped to
+   the map frame (:func:`bathy_fix.core.estimator.ping_from_beams`); a single DVL sample's
+   row gets its own-stamp offset (step 4).
+7. Prior covariance: the INS (or prior) pose covariance x-y block, eigenvalues clamped to
    ``[min_prior_sigma^2, max_prior_sigma^2]``; unknown (all zero, negative diagonal,
    non-finite) -> ``default_prior_sigma``.
 8. Optional skip: ``skip_if_predicted_sigma_above > 0`` evaluates the CRLB at the prior;
@@ -81,14 +115,14 @@ import math
 import threading
 import time
 from collections import Counter
-from dataclasses import dataclass, field
-from typing import Any
+from dataclasses import dataclass, field, replace
+from typing import Any, NamedTuple
 
 import numpy as np
 
 from .bathymetry import BathymetryMap
 from .estimator import STATUSES, Fix, FixConfig, crlb, estimate_fix, ping_from_beams
-from .frames import cone_beams, grid_convergence, plane_beams, rotation_rpy_deg, slerp
+from .frames import cone_beams, down_ray, grid_convergence, plane_beams, rotation_rpy_deg, slerp
 
 __all__ = [
     "OUTCOME_STATUSES",
@@ -112,7 +146,9 @@ REASONS.update({
     # missing context / policy
     "no_ins": "skipped", "ins_extrapolation": "skipped", "ins_gap": "skipped",
     "no_imu": "skipped", "imu_extrapolation": "skipped", "imu_gap": "skipped",
-    "no_dvl": "skipped", "dvl_stale": "skipped", "predicted_bound": "skipped",
+    "no_prior": "skipped", "prior_extrapolation": "skipped", "prior_gap": "skipped",
+    "no_dvl": "skipped", "dvl_stale": "skipped", "dvl_ins_gap": "skipped",
+    "predicted_bound": "skipped",
     "stale_ping": "skipped",
 })
 
@@ -135,8 +171,10 @@ class PipelineConfig:
     dvl_sigma : DVL altitude sigma
     heading_reference : "true_north" (apply grid convergence) or "grid"
     attitude_source : "ins" (attitude of add_ins) or "imu" (add_imu)
+    prior_source : "ins" (the prior is the INS pose of add_ins) or "prior" (add_prior: e.g. a
+        filter's posterior; the INS still gives the attitude and the relative motion)
     require_dvl : skip pings with no DVL altitude within dvl_max_age
-    dvl_max_age : largest |t_dvl - t_ping| for the nearest DVL sample
+    dvl_max_age : largest |t_dvl - t_ping| of a DVL sample used (module docstring)
     ins_max_extrapolation : largest distance of a ping beyond the INS / IMU buffer
     ins_max_gap : largest spacing of two samples interpolated between
     buffer_sec : buffers keep this long back from their newest sample
@@ -160,6 +198,7 @@ class PipelineConfig:
     dvl_sigma: float = 0.1
     heading_reference: str = "true_north"
     attitude_source: str = "ins"
+    prior_source: str = "ins"
     require_dvl: bool = True
     dvl_max_age: float = 0.5
     ins_max_extrapolation: float = 0.1
@@ -176,7 +215,8 @@ class PipelineConfig:
     def __post_init__(self) -> None:
         choices = {"sonar_geometry": ("cone", "plane"),
                    "heading_reference": ("true_north", "grid"),
-                   "attitude_source": ("ins", "imu")}
+                   "attitude_source": ("ins", "imu"),
+                   "prior_source": ("ins", "prior")}
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
                 raise ValueError(f"PipelineConfig.{name} must be one of {allowed}, got "
@@ -233,6 +273,11 @@ class PingOutcome:
     eta : float, grid convergence used (rad)
     altitude : float or None, DVL altitude used (m)
     used_dvl : bool
+    dvl_rule : "" (no DVL), "interpolated" (between two samples) or "own_stamp" (one sample,
+        cast from the DVL's position at its stamp; module docstring)
+    dvl_stamps : tuple of the stamps (s) of the DVL samples used
+    dvl_offset : (3,) ndarray or None, the DVL ray's origin minus the vehicle position at the
+        ping, map frame (m): the rotated lever arm, plus the INS motion to the DVL stamp
     n_beams : int, sonar beams in the input;  n_valid : int, of them with a usable range
     angles : (B,) ndarray or None, LaserScan angles (rad); None for point input
     ranges : (B,) ndarray or None, measured sonar ranges after sanitising (m, NaN = none)
@@ -254,6 +299,9 @@ class PingOutcome:
     eta: float = 0.0
     altitude: float | None = None
     used_dvl: bool = False
+    dvl_rule: str = ""
+    dvl_stamps: tuple[float, ...] = ()
+    dvl_offset: np.ndarray | None = None
     n_beams: int = 0
     n_valid: int = 0
     angles: np.ndarray | None = None
@@ -346,16 +394,28 @@ class _Buffer:
         ta, tb = self.times[i0], self.times[i1]
         return i0, i1, (t - ta) / (tb - ta)
 
-    def nearest(self, t: float) -> tuple[float, Any] | None:
-        if not self.times:
-            return None
-        i = bisect.bisect_left(self.times, t)
-        best = None
-        for j in (i - 1, i):
-            if 0 <= j < len(self.times):
-                if best is None or abs(self.times[j] - t) < abs(self.times[best] - t):
-                    best = j
-        return self.times[best] - t, self.values[best]
+    def newest(self) -> float | None:
+        return self.times[-1] if self.times else None
+
+
+class _Dvl(NamedTuple):
+    """The DVL altitude chosen for a ping (under the lock; step 4 of the module docstring)."""
+
+    altitude: float | None
+    rule: str = ""                    # "", "interpolated", "own_stamp"
+    stamps: tuple[float, ...] = ()
+    motion: np.ndarray | None = None  # (3,) INS motion from the ping to the DVL stamp (m)
+    q: np.ndarray | None = None       # attitude at the DVL stamp (own_stamp), or None
+    reason: str | None = None         # why there is none
+    message: str = ""
+
+
+def _lerp_cov(c0: np.ndarray | None, c1: np.ndarray | None, f: float) -> np.ndarray | None:
+    """Covariances of two bracketing samples interpolated (f clipped to [0, 1]); the one
+    reported when the other is not; None when neither is."""
+    if c0 is not None and c1 is not None:
+        return c0 + min(max(f, 0.0), 1.0) * (c1 - c0)
+    return c0 if c0 is not None else c1
 
 
 def _stamp_reason(t: Any, now: float | None, max_future: float) -> tuple[float, str | None]:
@@ -429,6 +489,7 @@ class FixPipeline:
         self._lock = threading.Lock()
         self._ins = _Buffer(config.buffer_sec)
         self._imu = _Buffer(config.buffer_sec)
+        self._prior = _Buffer(config.buffer_sec)
         self._dvl = _Buffer(config.buffer_sec)
         self._last_ping: float | None = None
         self._outcomes: Counter[str] = Counter()
@@ -492,6 +553,21 @@ class FixPipeline:
 
         return self._add("imu", self._imu, t, value, now)
 
+    def add_prior(self, t: float, position, cov6=None, now: float | None = None) -> str | None:
+        """Buffer a prior sample (used when ``prior_source == "prior"``): a position (3,) in the
+        map frame (m) and its (6, 6) / (36,) pose covariance or None (zeros / -1 / non-finite:
+        not reported).  Returns None or a ``prior_*`` reason."""
+        def value():
+            try:
+                p = np.asarray(position, dtype=float).reshape(-1)
+            except (TypeError, ValueError):
+                return None, "bad_position"
+            if p.shape != (3,) or not np.all(np.isfinite(p)):
+                return None, "bad_position"
+            return (p, _known_cov(cov6, (6, 6))), None
+
+        return self._add("prior", self._prior, t, value, now)
+
     def add_dvl(self, t: float, altitude, now: float | None = None) -> str | None:
         """Buffer a DVL altitude (m, > 0).  NaN / inf / <= 0 is refused (``dvl_invalid``)."""
         def value():
@@ -510,8 +586,61 @@ class FixPipeline:
         with self._lock:
             self._ins.clear()
             self._imu.clear()
+            self._prior.clear()
             self._dvl.clear()
             self._last_ping = None
+
+    # ------------------------------------------------------------------ readiness
+    def _streams(self) -> list[tuple[str, _Buffer]]:
+        """(name, buffer) of every stream a ping uses (the DVL's: see ping_waits_for)."""
+        cfg = self.config
+        out = [("ins", self._ins)]
+        if cfg.attitude_source == "imu":
+            out.append(("imu", self._imu))
+        if cfg.prior_source == "prior":
+            out.append(("prior", self._prior))
+        if cfg.require_dvl or len(self._dvl):
+            out.append(("dvl", self._dvl))
+        return out
+
+    def ping_waits_for(self, t: Any, now: float | None = None) -> tuple[str, ...]:
+        """The streams (``ins``, ``imu``, ``prior``, ``dvl``) a ping stamped ``t`` still
+        waits for; empty = ready (module docstring, "Time alignment").
+
+        A stream is waited for while its newest sample is older than ``t`` and ``now`` (the
+        clock the samples arrive on, s; None = unknown) is not past the last time a later
+        sample could be used: INS / IMU / prior ``ins_max_gap`` after their newest sample (a
+        later one no longer brackets the ping) but at least ``ins_max_extrapolation`` after
+        ``t``, the DVL ``dvl_max_age`` after ``t``.  The DVL is waited for when ``require_dvl`` or once a DVL
+        sample has been received.  A non-finite ``t`` waits for nothing.
+        """
+        try:
+            tf = float(t)
+        except (TypeError, ValueError):
+            return ()
+        if not math.isfinite(tf):
+            return ()
+        cfg = self.config
+        clock = None if now is None or not math.isfinite(float(now)) else float(now)
+        waits = []
+        with self._lock:
+            for name, buf in self._streams():
+                newest = buf.newest()
+                if newest is not None and newest >= tf:
+                    continue
+                if name == "dvl":
+                    until = tf + cfg.dvl_max_age
+                else:
+                    until = tf + cfg.ins_max_extrapolation
+                    if newest is not None:
+                        until = max(until, newest + cfg.ins_max_gap)
+                if clock is None or clock <= until:
+                    waits.append(name)
+        return tuple(waits)
+
+    def ping_ready(self, t: Any, now: float | None = None) -> bool:
+        """True when :meth:`ping_waits_for` names no stream."""
+        return not self.ping_waits_for(t, now)
 
     # ------------------------------------------------------------------ bookkeeping
     def _finish(self, out: PingOutcome, t_start: float | None = None) -> PingOutcome:
@@ -657,55 +786,99 @@ class FixPipeline:
                 f"ping's ({last:.6f} s)"), t_start)
         return tf, None
 
-    def _context(self, t: float):
-        """INS pose / attitude / DVL at t under the lock: dict, or (reason, message)."""
+    def _ins_at(self, t: float, tol: float):
+        """INS (position (3,), q (4,), cov6 or None) at t, or a bracket reason; under the lock."""
+        b = self._ins.bracket(t, tol, self.config.ins_max_gap)
+        if isinstance(b, str):
+            return b
+        i0, i1, f = b
+        p0, q0, c0 = self._ins.values[i0]
+        p1, q1, c1 = self._ins.values[i1]
+        q = slerp(q0, q1, f) if i0 != i1 else q0
+        return p0 + f * (p1 - p0), np.asarray(q, dtype=float), _lerp_cov(c0, c1, f)
+
+    def _imu_at(self, t: float, tol: float):
+        """IMU (q (4,), cov3 or None) at t, or a bracket reason; under the lock."""
+        b = self._imu.bracket(t, tol, self.config.ins_max_gap)
+        if isinstance(b, str):
+            return b
+        i0, i1, f = b
+        (qa, ca), (qb, cb) = self._imu.values[i0], self._imu.values[i1]
+        q = slerp(qa, qb, f) if i0 != i1 else qa
+        return np.asarray(q, dtype=float), (ca if ca is not None else cb)
+
+    def _prior_at(self, t: float, tol: float):
+        """Prior (position (3,), cov6 or None) at t, or a bracket reason; under the lock."""
+        b = self._prior.bracket(t, tol, self.config.ins_max_gap)
+        if isinstance(b, str):
+            return b
+        i0, i1, f = b
+        (p0, c0), (p1, c1) = self._prior.values[i0], self._prior.values[i1]
+        return p0 + f * (p1 - p0), _lerp_cov(c0, c1, f)
+
+    def _dvl_at(self, t: float, ins_pos: np.ndarray) -> _Dvl:
+        """The DVL altitude for a ping at t (step 4); under the lock."""
         cfg = self.config
-        tol, gap = cfg.ins_max_extrapolation, cfg.ins_max_gap
-        with self._lock:
-            b = self._ins.bracket(t, tol, gap)
-            if isinstance(b, str):
-                return self._context_reason("ins", self._ins, b, t)
-            i0, i1, f = b
-            p0, q0, c0 = self._ins.values[i0]
-            p1, q1, c1 = self._ins.values[i1]
-            att_src = None
+        times, age = self._dvl.times, cfg.dvl_max_age
+        n = len(times)
+        if n == 0:
+            return _Dvl(None, reason="no_dvl", message="no DVL altitude received yet")
+        i = bisect.bisect_left(times, t)  # first sample at or after t
+        near = [j for j in (i - 1, i) if 0 <= j < n and abs(times[j] - t) <= age]
+        vals = self._dvl.values
+        if len(near) == 2:
+            ta, tb = times[near[0]], times[near[1]]
+            f = (t - ta) / (tb - ta)
+            alt = vals[near[0]] + f * (vals[near[1]] - vals[near[0]])
+            return _Dvl(float(alt), "interpolated", (ta, tb))
+        if near:
+            td = times[near[0]]
+            if td == t:
+                return _Dvl(float(vals[near[0]]), "own_stamp", (td,), np.zeros(3))
+            tol = cfg.ins_max_extrapolation + abs(td - t)
+            ins = self._ins_at(td, tol)
+            if isinstance(ins, str):
+                return _Dvl(None, reason="dvl_ins_gap", message=(
+                    f"the DVL altitude {td - t:+.3f} s from the ping cannot be placed: no INS "
+                    f"motion to its stamp ({ins}; INS buffer {self._ins.times[0]:.3f} .. "
+                    f"{self._ins.times[-1]:.3f} s)"))
+            q_d = ins[1]
             if cfg.attitude_source == "imu":
-                bi = self._imu.bracket(t, tol, gap)
-                if isinstance(bi, str):
-                    return self._context_reason("imu", self._imu, bi, t)
-                j0, j1, g = bi
-                att_src = (self._imu.values[j0], self._imu.values[j1], g)
-            near = self._dvl.nearest(t)
-            n_dvl = len(self._dvl)
-        pos = p0 + f * (p1 - p0)
-        if att_src is None:
-            q = slerp(q0, q1, f) if i0 != i1 else q0
-            covs = [c for c in (c0, c1) if c is not None]
-            cov6 = None
-            if len(covs) == 2:
-                cov6 = c0 + min(max(f, 0.0), 1.0) * (c1 - c0)
-            elif covs:
-                cov6 = covs[0]
+                att = self._imu_at(td, tol)
+                q_d = None if isinstance(att, str) else att[0]
+            return _Dvl(float(vals[near[0]]), "own_stamp", (td,), ins[0] - ins_pos, q_d)
+        d = min(abs(times[j] - t) for j in (i - 1, i) if 0 <= j < n)
+        return _Dvl(None, reason="dvl_stale", message=(
+            f"nearest DVL altitude is {d:.3f} s from the ping (dvl_max_age {age} s; {n} "
+            f"buffered, newest {times[-1] - t:+.3f} s from the ping)"))
+
+    def _context(self, t: float):
+        """INS pose / attitude / prior / DVL at t (steps 3-4): dict, or (reason, message)."""
+        cfg = self.config
+        tol = cfg.ins_max_extrapolation
+        with self._lock:
+            ins = self._ins_at(t, tol)
+            if isinstance(ins, str):
+                return self._context_reason("ins", self._ins, ins, t)
+            pos, q, cov6 = ins
             att_cov = None if cov6 is None else _known_cov(cov6[3:, 3:], (3, 3))
-        else:
-            (qa, ca), (qb, cb), g = att_src
-            q = slerp(qa, qb, g) if qa is not qb else qa
-            att_cov = ca if ca is not None else cb
-            covs = [c for c in (c0, c1) if c is not None]
-            cov6 = covs[0] if covs else None
+            if cfg.attitude_source == "imu":
+                att = self._imu_at(t, tol)
+                if isinstance(att, str):
+                    return self._context_reason("imu", self._imu, att, t)
+                q, att_cov = att
+            prior_pos, prior_cov6 = pos, cov6
+            if cfg.prior_source == "prior":
+                pr = self._prior_at(t, tol)
+                if isinstance(pr, str):
+                    return self._context_reason("prior", self._prior, pr, t)
+                prior_pos, prior_cov6 = pr
+            dvl = self._dvl_at(t, pos)
+            if dvl.rule:
+                self._inputs[f"ping_dvl_{dvl.rule}"] += 1
         if att_cov is None:
-            att_cov = np.eye(3) * math.radians(self.config.attitude_sigma_default_deg) ** 2
-        altitude, dvl_reason, dvl_msg = None, None, ""
-        if near is None:
-            dvl_reason, dvl_msg = "no_dvl", "no DVL altitude received yet"
-        elif abs(near[0]) > cfg.dvl_max_age:
-            dvl_reason = "dvl_stale"
-            dvl_msg = (f"nearest DVL altitude is {abs(near[0]):.3f} s from the ping "
-                       f"(dvl_max_age {cfg.dvl_max_age} s; {n_dvl} buffered)")
-        else:
-            altitude = float(near[1])
-        return dict(pos=pos, q=np.asarray(q, dtype=float), cov6=cov6, att_cov=att_cov,
-                    altitude=altitude, dvl_reason=dvl_reason, dvl_msg=dvl_msg)
+            att_cov = np.eye(3) * math.radians(cfg.attitude_sigma_default_deg) ** 2
+        return dict(pos=prior_pos, q=q, cov6=prior_cov6, att_cov=att_cov, dvl=dvl)
 
     @staticmethod
     def _context_reason(kind: str, buf: _Buffer, why: str, t: float) -> tuple[str, str]:
@@ -728,6 +901,26 @@ class FixPipeline:
         w = np.clip(w, cfg.min_prior_sigma ** 2, cfg.max_prior_sigma ** 2)
         return (v * w) @ v.T
 
+    def _build_ping(self, t: float, beams: np.ndarray, r: np.ndarray, q: np.ndarray,
+                    eta: float, dvl: _Dvl, gain: np.ndarray | None):
+        """Step 6: the Ping (map frame) of sanitised ranges ``r`` and the DVL choice ``dvl``.
+
+        A single DVL sample ("own_stamp") is cast from where the DVL was at its stamp: its
+        row's offset is the lever arm rotated by the attitude at that stamp plus the INS
+        motion from the ping to it.  Raises ValueError (bad beams or gains)."""
+        cfg = self.config
+        ping = ping_from_beams(beams, r, mount_xyz=cfg.sonar_mount_xyz,
+                               mount_rotation=self._mount, attitude_q=q, eta=eta,
+                               range_cv=cfg.range_cv, range_sigma_min=cfg.range_sigma_min,
+                               altitude=dvl.altitude, dvl_mount_xyz=cfg.dvl_mount_xyz,
+                               dvl_sigma=cfg.dvl_sigma, stamp=t, beam_noise_gain=gain)
+        if dvl.altitude is None or dvl.motion is None:
+            return ping
+        lever, _ = down_ray(cfg.dvl_mount_xyz, q if dvl.q is None else dvl.q, eta)
+        off = ping.offsets.copy()
+        off[-1] = lever + dvl.motion
+        return replace(ping, offsets=off)
+
     def _process(self, t: float, now, beams: np.ndarray, ranges: np.ndarray,
                  angles: np.ndarray | None, t_start: float,
                  gain: np.ndarray | None = None) -> PingOutcome:
@@ -740,30 +933,27 @@ class FixPipeline:
         if isinstance(ctx, tuple):
             reason, msg = ctx
             return self._finish(PingOutcome(t, REASONS[reason], reason, msg, **base), t_start)
-        pos, q = ctx["pos"], ctx["q"]
+        pos, q, dvl = ctx["pos"], ctx["q"], ctx["dvl"]
         base.update(prior_position=pos, attitude=q, attitude_covariance=ctx["att_cov"])
-        if ctx["dvl_reason"] is not None and cfg.require_dvl:
-            reason = ctx["dvl_reason"]
-            return self._finish(PingOutcome(t, "skipped", reason, ctx["dvl_msg"], **base),
+        if dvl.reason is not None and cfg.require_dvl:
+            return self._finish(PingOutcome(t, "skipped", dvl.reason, dvl.message, **base),
                                 t_start)
         eta = 0.0
         if cfg.heading_reference == "true_north" and self.map.crs is not None:
             eta = float(grid_convergence(self.map.crs, float(pos[0]), float(pos[1])))
             if not math.isfinite(eta):
                 eta = 0.0
-        altitude = ctx["altitude"]
+        altitude = dvl.altitude
         prior_cov = self._prior_cov(ctx["cov6"])
         base.update(eta=eta, altitude=altitude, used_dvl=altitude is not None,
-                    prior_covariance=prior_cov)
+                    prior_covariance=prior_cov, dvl_rule=dvl.rule, dvl_stamps=dvl.stamps)
         try:
-            ping = ping_from_beams(beams, r, mount_xyz=cfg.sonar_mount_xyz,
-                                   mount_rotation=self._mount, attitude_q=q, eta=eta,
-                                   range_cv=cfg.range_cv, range_sigma_min=cfg.range_sigma_min,
-                                   altitude=altitude, dvl_mount_xyz=cfg.dvl_mount_xyz,
-                                   dvl_sigma=cfg.dvl_sigma, stamp=t, beam_noise_gain=gain)
+            ping = self._build_ping(t, beams, r, q, eta, dvl, gain)
         except ValueError as exc:
             return self._finish(PingOutcome(t, "rejected", "bad_scan",
                                             f"ping could not be built: {exc}", **base), t_start)
+        if altitude is not None:
+            base["dvl_offset"] = ping.offsets[-1].copy()
         if cfg.skip_if_predicted_sigma_above > 0 and bool(self.map.contains(pos[0], pos[1])):
             try:
                 c = crlb(self.map, ping, pos, cfg.fix.noise,
@@ -792,7 +982,7 @@ class FixPipeline:
             msg = "estimator returned a non-finite position or covariance"
         elif status == "ok" and altitude is None:
             reason = "ok_no_dvl"
-            msg = f"{msg} (no DVL altitude: {ctx['dvl_msg']})"
+            msg = f"{msg} (no DVL altitude: {dvl.message})"
         if np.all(np.isfinite(fix.position)):
             nb = r.size
             hits = self.map.raycast(fix.position[None, :] + ping.offsets[:nb],

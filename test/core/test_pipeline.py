@@ -181,20 +181,263 @@ def test_before_buffer_and_gaps(demo_map):
     assert pipe.process_scan(4.0, [20.0], [0.0]).reason == "ins_extrapolation"
 
 
-def test_dvl_nearest_within_age(demo_map, samples):
-    s = samples[2]
-    pipe = _pipe(demo_map, dvl_max_age=0.3)
-    for dt in (-0.2, 0.2):
-        pipe.add_ins(s.t + dt, s.ins, s.q, ps.INS_COV6)
-    pipe.add_dvl(s.t - 0.25, s.altitude + 1.0)
-    pipe.add_dvl(s.t + 0.1, s.altitude)
-    out = pipe.process_scan(s.t, s.ranges, ps.ANGLES)
-    assert out.altitude == pytest.approx(s.altitude)
-    pipe2 = _pipe(demo_map, dvl_max_age=0.3)
-    for dt in (-0.2, 0.2):
-        pipe2.add_ins(s.t + dt, s.ins, s.q, ps.INS_COV6)
-    pipe2.add_dvl(s.t - 0.5, s.altitude)
-    assert pipe2.process_scan(s.t, s.ranges, ps.ANGLES).reason == "dvl_stale"
+# DVL alignment (module docstring, "Time alignment"): a sloping plane z = Z0 + SLOPE (x - X0),
+# whose quadratic spline is exact, and a vehicle at constant depth running up-slope along x,
+# so that the altitude changes along track: dh/dt = -SLOPE * SPEED.
+X0, Z0, SLOPE, SPEED, DEPTH = 500.0, -40.0, 0.1, 2.0, -15.0
+INS_ERR = np.array([3.0, -2.0, 0.4])  # the INS's absolute error (its relative motion is exact)
+
+
+@pytest.fixture(scope="module")
+def slope_map():
+    x = np.arange(0.0, 1000.0, 5.0)
+    z = Z0 + SLOPE * (x - X0)
+    return BathymetryMap.from_grid(x, x, np.broadcast_to(z, (x.size, x.size)).copy())
+
+
+def _truth(t: float) -> np.ndarray:
+    return np.array([X0 + SPEED * t, 500.0, DEPTH])
+
+
+def _altitude(t: float) -> float:
+    """Exact altitude at t: the vehicle's z minus the plane below it."""
+    p = _truth(t)
+    return float(p[2] - (Z0 + SLOPE * (p[0] - X0)))
+
+
+def _yaw_q(t: float) -> np.ndarray:
+    """A heading turning 10 deg/s, so that the lever arm's rotation differs between stamps."""
+    return frames.quat_from_rpy(0.0, 0.0, math.radians(20.0 + 10.0 * t))
+
+
+def _slope_pipe(bmap, ins_times, dvl, **kw) -> FixPipeline:
+    pipe = _pipe(bmap, **kw)
+    for t in ins_times:
+        assert pipe.add_ins(t, _truth(t) + INS_ERR, _yaw_q(t), ps.INS_COV6) is None
+    for t, alt in dvl:
+        assert pipe.add_dvl(t, alt) is None
+    return pipe
+
+
+def _ping(bmap, pipe, t):
+    beams = frames.cone_beams(-ps.DEPRESSION, -ps.ANGLES)
+    off, dirs = frames.beams_to_map(beams, np.zeros(3), np.eye(3), _yaw_q(t), 0.0)
+    r = bmap.raycast(_truth(t) + off, dirs).t
+    return pipe.process_scan(t, r, ps.ANGLES)
+
+
+def _cast_down(bmap, origin) -> float:
+    return float(bmap.raycast(np.asarray(origin)[None], np.array([[0.0, 0.0, -1.0]])).t[0])
+
+
+def test_dvl_single_sample_cast_from_its_own_stamp(slope_map):
+    """One DVL sample 0.4 s before the ping (the next 0.6 s after it, beyond dvl_max_age): its
+    ray starts where the DVL was at its stamp, so that the cast from the true ping position
+    plus the outcome's DVL offset returns the measured altitude exactly, where a cast from
+    the ping position would be SLOPE * SPEED * 0.4 = 8 cm off."""
+    from scipy.spatial.transform import Rotation
+
+    lever = np.array([1.2, -0.3, -0.5])
+    t, td = 3.0, 2.6
+
+    def measured(tk):  # the true DVL's altitude: from its lever arm, straight down
+        return _cast_down(slope_map, _truth(tk) + Rotation.from_quat(_yaw_q(tk)).apply(lever))
+
+    pipe = _slope_pipe(slope_map, np.arange(2.0, 3.25, 0.1),
+                       [(td, measured(td)), (td + 1.0, measured(td + 1.0))],
+                       dvl_mount_xyz=tuple(lever))
+    out = _ping(slope_map, pipe, t)
+    assert out.dvl_rule == "own_stamp" and out.dvl_stamps == (td,)
+    assert out.altitude == pytest.approx(measured(td))
+    # independent route: the lever arm rotated by the attitude at the DVL stamp (scipy), plus
+    # the true motion between the stamps (the INS error is constant, so its motion is exact)
+    R_d = Rotation.from_quat(_yaw_q(td)).as_matrix()
+    expect = R_d @ lever + (_truth(td) - _truth(t))
+    np.testing.assert_allclose(out.dvl_offset, expect, atol=1e-9)
+    foot = _cast_down(slope_map, _truth(t) + out.dvl_offset)
+    assert foot == pytest.approx(out.altitude, abs=1e-9)
+    naive = _cast_down(slope_map, _truth(t) + R_d @ lever)
+    assert abs(naive - out.altitude) == pytest.approx(SLOPE * SPEED * (t - td), abs=1e-6)
+    assert pipe.counters()["inputs"]["ping_dvl_own_stamp"] == 1
+
+
+def test_dvl_after_the_ping_is_cast_from_its_own_stamp(slope_map):
+    """The single sample may as well be after the ping (a DVL on its own clock)."""
+    t, td = 3.0, 3.3
+    pipe = _slope_pipe(slope_map, np.arange(2.0, 3.55, 0.1), [(2.0, _altitude(2.0)),
+                                                           (td, _altitude(td))])
+    out = _ping(slope_map, pipe, t)
+    assert out.dvl_rule == "own_stamp" and out.dvl_stamps == (td,)
+    np.testing.assert_allclose(out.dvl_offset, _truth(td) - _truth(t), atol=1e-9)
+    assert _cast_down(slope_map, _truth(t) + out.dvl_offset) == pytest.approx(_altitude(td),
+                                                                              abs=1e-9)
+
+
+def test_dvl_bracketing_samples_interpolated(slope_map):
+    """Samples on both sides within dvl_max_age: the altitude is interpolated linearly (exact
+    here: the altitude is linear in time over a plane), the ray from the ping position."""
+    t, ta, tb = 3.0, 2.8, 3.1
+    pipe = _slope_pipe(slope_map, np.arange(2.0, 3.25, 0.1),
+                       [(ta, _altitude(ta) + 0.3), (tb, _altitude(tb) - 0.6)])
+    out = _ping(slope_map, pipe, t)
+    f = (t - ta) / (tb - ta)
+    assert out.dvl_rule == "interpolated" and out.dvl_stamps == (ta, tb)
+    assert out.altitude == pytest.approx((1 - f) * (_altitude(ta) + 0.3)
+                                         + f * (_altitude(tb) - 0.6))
+    np.testing.assert_allclose(out.dvl_offset, 0.0, atol=1e-12)
+    clean = _slope_pipe(slope_map, np.arange(2.0, 3.25, 0.1),
+                        [(ta, _altitude(ta)), (tb, _altitude(tb))])
+    assert _ping(slope_map, clean, t).altitude == pytest.approx(_altitude(t), abs=1e-9)
+    # a sample at the ping's own stamp is used as it is
+    exact = _slope_pipe(slope_map, np.arange(2.0, 3.25, 0.1), [(t, _altitude(t))])
+    o = _ping(slope_map, exact, t)
+    assert o.dvl_rule == "own_stamp" and o.altitude == _altitude(t)
+    np.testing.assert_allclose(o.dvl_offset, 0.0, atol=1e-12)
+
+
+def test_dvl_further_than_max_age_is_stale_and_says_how_far(slope_map):
+    """A DVL sample 0.9 s from every ping: skipped with the distance; require_dvl false fixes
+    from the sonar alone and says why."""
+    t = 3.0
+    dvl = [(t - 0.9, _altitude(t - 0.9)), (t + 0.9, _altitude(t + 0.9))]
+    pipe = _slope_pipe(slope_map, np.arange(2.0, 4.0, 0.1), dvl, dvl_max_age=0.5)
+    out = _ping(slope_map, pipe, t)
+    assert out.reason == "dvl_stale" and out.status == "skipped" and not out.used_dvl
+    assert "0.900 s from the ping" in out.message and "dvl_max_age 0.5" in out.message
+    lax = _slope_pipe(slope_map, np.arange(2.0, 4.0, 0.1), dvl, require_dvl=False)
+    o = _ping(slope_map, lax, t)
+    assert o.fix is not None and o.altitude is None and o.dvl_rule == ""
+    assert o.dvl_offset is None
+    if o.status == "ok":
+        assert o.reason == "ok_no_dvl" and "0.900 s" in o.message
+
+
+def test_dvl_in_an_ins_gap_cannot_be_placed(slope_map):
+    """The INS cannot give its motion to the DVL stamp: a named reason, not a guess."""
+    t, td = 3.0, 2.6
+    ins = [1.0, 2.0, 2.95, 3.05]  # 2.0 .. 2.95 is a gap (ins_max_gap 0.5)
+    pipe = _slope_pipe(slope_map, ins, [(td, _altitude(td))], ins_max_gap=0.5)
+    out = _ping(slope_map, pipe, t)
+    assert out.reason == "dvl_ins_gap" and "cannot be placed" in out.message
+
+
+def test_ping_waits_for_the_samples_after_its_stamp(slope_map):
+    """Readiness: every stream the ping uses has a sample at or after its stamp, or a later
+    sample could no longer be used (the clock is past its horizon)."""
+    t = 3.0
+    pipe = _pipe(slope_map, dvl_max_age=0.5, ins_max_gap=1.0, ins_max_extrapolation=0.1)
+    assert pipe.ping_waits_for(t) == ("ins", "dvl")
+    assert pipe.ping_waits_for(t, now=t + 0.05) == ("ins", "dvl")
+    assert pipe.ping_waits_for(t, now=t + 0.2) == ("dvl",)  # no INS yet: 0.1 s horizon
+    assert pipe.ping_waits_for(t, now=t + 0.6) == ()
+    assert pipe.ping_waits_for(math.nan) == () and pipe.ping_waits_for("x") == ()
+    for tk in (2.6, 2.7, 2.8, 2.9, 2.95):
+        pipe.add_ins(tk, _truth(tk), _yaw_q(tk))
+    assert pipe.ping_waits_for(t) == ("ins", "dvl")
+    assert pipe.ping_waits_for(t, now=3.9) == ("ins",)   # newest 2.95 + ins_max_gap
+    assert pipe.ping_waits_for(t, now=3.96) == ()
+    pipe.add_ins(3.05, _truth(3.05), _yaw_q(3.05))
+    assert pipe.ping_waits_for(t) == ("dvl",) and not pipe.ping_ready(t)
+    pipe.add_dvl(2.8, 20.0)
+    assert pipe.ping_waits_for(t) == ("dvl",)        # written after the scan: still coming
+    pipe.add_dvl(3.0, 20.0)
+    assert pipe.ping_waits_for(t) == () and pipe.ping_ready(t)
+    # after an INS drop-out the next sample can still help up to ins_max_extrapolation
+    assert pipe.ping_waits_for(9.0, now=9.05) == ("ins", "dvl")
+    assert pipe.ping_waits_for(9.0, now=9.2) == ("dvl",)
+    # the DVL is not waited for when it is optional and none was ever received
+    lax = _pipe(slope_map, require_dvl=False)
+    lax.add_ins(3.1, _truth(3.1), _yaw_q(3.1))
+    assert lax.ping_waits_for(t) == ()
+    lax.add_dvl(2.0, 20.0)
+    assert lax.ping_waits_for(t) == ("dvl",)
+    # the attitude and prior streams are waited for when the pipeline uses them
+    both = _pipe(slope_map, attitude_source="imu", prior_source="prior")
+    both.add_ins(3.1, _truth(3.1), _yaw_q(3.1))
+    assert both.ping_waits_for(t) == ("imu", "prior", "dvl")
+    both.add_imu(3.0, _yaw_q(3.0))
+    both.add_prior(3.2, _truth(3.2))
+    both.add_dvl(3.4, 20.0)
+    assert both.ping_waits_for(t) == ()
+
+
+def test_after_the_scan_arrival_order_is_normal(slope_map):
+    """A 1 Hz DVL stamped at the ping's time but buffered after the scan arrived, and the
+    INS sample after the stamp arriving last: the ping waits, then uses exactly them."""
+    pipe = _pipe(slope_map)
+    ins = np.arange(0.0, 3.95, 0.1)
+    for tk in ins[ins < 3.0]:
+        pipe.add_ins(tk, _truth(tk) + INS_ERR, _yaw_q(tk), ps.INS_COV6)
+    pipe.add_dvl(2.0, _altitude(2.0))            # the previous ping's altitude, 1 s old
+    t = 3.0
+    assert pipe.ping_waits_for(t) == ("ins", "dvl")   # the scan has arrived
+    pipe.add_dvl(t, _altitude(t))                     # then its DVL ...
+    pipe.add_ins(3.0, _truth(3.0) + INS_ERR, _yaw_q(3.0), ps.INS_COV6)  # ... then the INS
+    assert pipe.ping_ready(t)
+    out = _ping(slope_map, pipe, t)
+    assert out.altitude == _altitude(t) and out.dvl_stamps == (t,)
+    np.testing.assert_allclose(out.prior_position, _truth(t) + INS_ERR, atol=1e-9)
+    # what used to happen: matched when the scan arrived, with the previous altitude
+    early = _pipe(slope_map)
+    for tk in ins[ins < 3.0]:
+        early.add_ins(tk, _truth(tk) + INS_ERR, _yaw_q(tk), ps.INS_COV6)
+    early.add_dvl(2.0, _altitude(2.0))
+    assert _ping(slope_map, early, t).reason == "dvl_stale"
+
+
+def test_samples_of_one_topic_out_of_order_are_refused(slope_map):
+    pipe = _pipe(slope_map)
+    assert pipe.add_dvl(3.0, 20.0) is None
+    assert pipe.add_dvl(2.9, 20.0) == "dvl_stamp_backwards"
+    assert pipe.add_dvl(3.0, 21.0) == "dvl_duplicate_stamp"
+    assert pipe.add_prior(1.0, [0.0, 0.0, 0.0]) is None
+    assert pipe.add_prior(0.5, [0.0, 0.0, 0.0]) == "prior_stamp_backwards"
+    assert pipe.add_prior(2.0, [np.nan, 0.0, 0.0]) == "prior_bad_position"
+    c = pipe.counters()["inputs"]
+    assert c["dvl_stamp_backwards"] == 1 and c["dvl_duplicate_stamp"] == 1
+    assert c["prior_stamp_backwards"] == 1 and c["prior_ok"] == 1
+    assert pipe._dvl.values == [20.0]  # the buffered sample kept its value
+
+
+def test_prior_from_its_own_stream(slope_map):
+    """prior_source "prior": position and covariance from add_prior (a filter's posterior);
+    the INS still gives the attitude and the motion to a DVL sample's stamp."""
+    t, td = 3.0, 2.7
+    pipe = _slope_pipe(slope_map, np.arange(2.0, 3.25, 0.1), [(td, _altitude(td))],
+                       prior_source="prior")
+    assert _ping(slope_map, pipe, t).reason == "no_prior"
+    c6 = np.diag([0.5, 0.8, 0.1, 1.0, 1.0, 1.0])
+    pipe.add_prior(2.9, _truth(2.9) + [0.2, 0.1, 0.0], c6)
+    pipe.add_prior(3.1, _truth(3.1) + [0.4, 0.1, 0.0], 3 * c6)
+    out = _ping(slope_map, pipe, t + 0.01)
+    f = (t + 0.01 - 2.9) / 0.2
+    np.testing.assert_allclose(out.prior_position, _truth(t + 0.01) + [0.2 + 0.2 * f, 0.1, 0.0],
+                               atol=1e-9)
+    np.testing.assert_allclose(np.diag(out.prior_covariance), (1 + 2 * f) * np.array([0.5, 0.8]))
+    np.testing.assert_allclose(out.attitude, frames.slerp(_yaw_q(3.0), _yaw_q(3.1), 0.1),
+                               atol=1e-12)
+    # the attitude covariance is the INS's, not the prior's
+    np.testing.assert_allclose(out.attitude_covariance, ps.INS_COV6[3:, 3:])
+    np.testing.assert_allclose(out.dvl_offset, _truth(td) - _truth(t + 0.01), atol=1e-9)
+    assert _ping(slope_map, pipe, 3.3).reason == "prior_extrapolation"
+
+
+def test_ins_drop_out_named_and_recovered(demo_map, samples):
+    """5 s without INS: the pings in it are skipped with a reason, the next ones are fixed."""
+    pipe = FixPipeline(demo_map)
+    reasons = []
+    for s in samples[:20]:
+        out_of_ins = samples[4].t <= s.t < samples[4].t + 5.0
+        if not out_of_ins:
+            _feed(pipe, s, dvl=False)
+        pipe.add_dvl(s.t, s.altitude)
+        out = pipe.process_scan(s.t, s.ranges, ps.ANGLES)
+        reasons.append(out.reason)
+        assert out.prior_position is None or np.all(np.isfinite(out.prior_position))
+    dropped = reasons[4:14]
+    assert set(dropped) <= {"ins_gap", "ins_extrapolation"}, dropped
+    assert "ins_extrapolation" in dropped
+    assert sum(r == "ok" for r in reasons[14:]) >= 4, reasons
 
 
 def test_imu_attitude_source(demo_map):
