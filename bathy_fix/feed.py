@@ -10,7 +10,8 @@ and handed to the pipeline.
 message                what :class:`SensorFeed` does
 =====================  ================================================================
 nav_msgs/Odometry      dropped unless ``header.frame_id == map_frame``; ``child_frame_id``
-                       checked against ``base_frame_id``; ``add_ins``
+                       checked against ``base_frame_id``; ``add_ins`` (``ins_topic``), or
+                       ``add_prior`` (``prior_topic``: its pose and covariance only)
 sensor_msgs/Range      frame checked against ``dvl_frame_id``; dropped unless the range is
                        valid; ``add_dvl``
 sensor_msgs/Imu        frame checked against ``base_frame_id``; dropped without an
@@ -85,8 +86,8 @@ class SensorFeed:
     on_frame_mismatch(kind, got, expected) : a frame id differs from the expected one
         (``kind`` ``ins_child``, ``dvl``, ``imu`` or ``sonar``).
     on_dropped(key, text) : a message was dropped before the pipeline (``key``
-        ``ins_wrong_frame``, ``dvl_<status>``, ``imu_no_orientation``; ``text`` a log
-        sentence or None).
+        ``ins_wrong_frame``, ``prior_wrong_frame``, ``dvl_<status>``, ``imu_no_orientation``;
+        ``text`` a log sentence or None).
     on_refused(key, text) : the pipeline refused an INS / DVL / IMU sample (``key`` is its
         reason).
     on_ping(converted) : a sonar message is handled (``converted`` None when malformed).
@@ -143,6 +144,20 @@ class SensorFeed:
                                     now=self.now())
         if why is not None:
             self.on_refused(why, f"INS sample at {od.t:.3f} s refused: {why}")
+        return od
+
+    def prior(self, msg: Any) -> msgconv.OdomArrays | None:
+        """Feed one nav_msgs/Odometry of ``prior_topic`` (its pose and covariance are the
+        prior; its attitude is not used); its arrays, or None when dropped (wrong frame)."""
+        p = self.params
+        od = msgconv.odom_to_arrays(msg)
+        if od.frame_id != p.map_frame:
+            self.on_dropped("prior_wrong_frame", f"prior odometry in frame {od.frame_id!r}, "
+                            f"expected map_frame {p.map_frame!r}: dropped")
+            return None
+        why = self.pipeline.add_prior(od.t, od.position, od.pose_covariance, now=self.now())
+        if why is not None:
+            self.on_refused(why, f"prior sample at {od.t:.3f} s refused: {why}")
         return od
 
     def dvl(self, msg: Any) -> None:

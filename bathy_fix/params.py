@@ -156,7 +156,10 @@ PARAMS: tuple[ParamSpec, ...] = (
        "No DVL altitude within dvl_max_age of the ping: true = skip the ping (reason "
        "'no_dvl' / 'dvl_stale'); false = fix from the sonar alone (reason 'ok_no_dvl').", None),
     _S("dvl_max_age", 0.5, "float",
-       "Largest |DVL stamp - ping stamp| (s) for the nearest DVL altitude to be used.",
+       "Largest |DVL stamp - ping stamp| (s) of a DVL altitude used: samples on both sides of "
+       "the ping within it are interpolated; a single one is cast from where the DVL was at "
+       "its own stamp (the INS's motion between the stamps), so a DVL at any rate and phase "
+       "is used. It bounds the time between the stamps, not the order the messages arrive in.",
        _gt(0.0)),
     # --- INS / attitude / time
     _S("heading_reference", "true_north", "str",
@@ -178,9 +181,17 @@ PARAMS: tuple[ParamSpec, ...] = (
        "('stamp_future'). Checked only while the clock runs (not before /clock arrives).",
        _ge(0.0)),
     _S("max_ping_age_sec", 0.5, "float",
-       "A ping older than this (s, node clock minus stamp) when its turn comes is dropped "
-       "('stale_ping') so that a backlog never builds up; 0 = never drop. Node only.",
-       _ge(0.0)),
+       "A ping older than this (s, node clock minus stamp, not counting its sync_timeout "
+       "hold) when its turn comes is dropped ('stale_ping') so that a backlog never builds "
+       "up; 0 = never drop. Node only.", _ge(0.0)),
+    _S("sync_timeout", 0.25, "float",
+       "fix_node holds a ping until every stream it uses (INS, IMU, prior, DVL) has a sample "
+       "at or after its stamp, or until this long (s, node clock) after the ping arrived, "
+       "then matches it with what there is. 0.25 s covers the INS's next sample at 5 Hz or "
+       "more, a DVL altitude written just after its scan, and in closed loop the filtered "
+       "pose, which lags a ping by up to two ekf_node periods (0.2 s at 10 Hz); a slow DVL's "
+       "next sample is not waited for beyond it: its last one is cast from its own stamp. "
+       "0 = no hold. Node only (replay looks ahead in the bag).", _ge(0.0)),
     _S("attitude_sigma_default_deg", 1.0, "float",
        "Attitude 1-sigma (deg) put in the fix's rotation covariance when the INS / IMU "
        "reports none (all zeros, -1 or non-finite).", _gt(0.0)),
@@ -250,13 +261,20 @@ PARAMS: tuple[ParamSpec, ...] = (
     _S("dvl_topic", "/dvl/altitude", "str", "sensor_msgs/Range DVL altitude input.", _topic()),
     _S("ins_topic", "/ins/odom", "str",
        "nav_msgs/Odometry INS input: dead-reckoned pose in map_frame, attitude, pose "
-       "covariance (the prior). '/odometry/filtered' (ekf_node's output) closes the loop: the "
-       "filter's posterior becomes the prior, so a converged filter makes every fix a local "
-       "refinement; imu_topic must then give the INS attitude and ins_max_extrapolation be "
-       ">= 0.2 s (the filtered pose lags a ping).", _topic()),
+       "covariance. It gives the attitude (unless imu_topic), the vehicle's motion between "
+       "stamps, and the prior (unless prior_topic). The older closed-loop form, "
+       "'/odometry/filtered' here, needs imu_topic for the attitude.", _topic()),
     _S("imu_topic", "", "str",
        "sensor_msgs/Imu attitude input; '' = unused (attitude from ins_topic). When set, the "
        "attitude comes from the IMU (slerp to the ping stamp).", _topic(allow_empty=True)),
+    _S("prior_topic", "", "str",
+       "nav_msgs/Odometry whose pose and covariance are the fixes' prior; '' = the prior is "
+       "ins_topic's. '/odometry/filtered' (ekf_node's output) closes the loop: the filter's "
+       "posterior becomes the prior, so a converged filter makes every fix a local "
+       "refinement, while the attitude (true north; fix_node applies the grid convergence) "
+       "and the motion between stamps stay the INS's: never the filtered attitude, whose "
+       "heading-bias estimate absorbs the convergence. ins_max_extrapolation must then be >= "
+       "0.2 s (the filtered pose lags a ping).", _topic(allow_empty=True)),
     _S("fix_topic", "/bathy_fix/fix", "str",
        "geometry_msgs/PoseWithCovarianceStamped output (ok fixes only).", _topic()),
     _S("predicted_topic", "/bathy_fix/predicted_scan", "str",
@@ -268,11 +286,13 @@ PARAMS: tuple[ParamSpec, ...] = (
        "History depth of the sensor-data QoS (best effort, volatile) of the INS, DVL and IMU "
        "subscriptions.", _ge(1)),
     _S("sonar_qos_depth", 2, "int",
-       "Pings that may wait for the estimator (the node's queue, oldest first; the sonar "
-       "subscription's DDS history holds at least 10). When it is full the oldest waiting "
-       "ping is replaced by the next one ('stale_ping', counted) instead of building up "
-       "latency. 2 absorbs one slow ping (a search) without a drop: 0 drops in 1200 at 20 Hz "
-       "where 1 dropped 1-2 (bench/node_latency.py); 1 = always match the newest.", _ge(1)),
+       "Pings that may wait for the estimator once their sync_timeout hold is over (the "
+       "node's queue, oldest first; pings still within their hold are not a backlog; the "
+       "sonar subscription's DDS history holds at least 10). When it is full the oldest "
+       "waiting ping is replaced by the next one ('stale_ping', counted) instead of building "
+       "up latency. 2 absorbs one slow ping (a search) without a drop: 0 drops in 1200 at "
+       "20 Hz where 1 dropped 1-2 (bench/node_latency.py); 1 = always match the newest.",
+       _ge(1)),
     _S("diagnostics_period_sec", 1.0, "float", "Period (s) of /diagnostics.", _gt(0.0)),
     _S("log_throttle_sec", 5.0, "float",
        "Repeated warnings of one kind are logged at most once per this many seconds.",
@@ -325,6 +345,7 @@ class FixNodeParams(ParamsBase):
     buffer_sec: float = _D["buffer_sec"]
     max_future_sec: float = _D["max_future_sec"]
     max_ping_age_sec: float = _D["max_ping_age_sec"]
+    sync_timeout: float = _D["sync_timeout"]
     attitude_sigma_default_deg: float = _D["attitude_sigma_default_deg"]
     search_sigmas: float = _D["search_sigmas"]
     min_prior_sigma: float = _D["min_prior_sigma"]
@@ -349,6 +370,7 @@ class FixNodeParams(ParamsBase):
     dvl_topic: str = _D["dvl_topic"]
     ins_topic: str = _D["ins_topic"]
     imu_topic: str = _D["imu_topic"]
+    prior_topic: str = _D["prior_topic"]
     fix_topic: str = _D["fix_topic"]
     predicted_topic: str = _D["predicted_topic"]
     publish_predicted_scan: bool = _D["publish_predicted_scan"]
@@ -402,6 +424,7 @@ class FixNodeParams(ParamsBase):
             dvl_sigma=self.dvl_sigma,
             heading_reference=self.heading_reference,
             attitude_source="imu" if self.imu_topic else "ins",
+            prior_source="prior" if self.prior_topic else "ins",
             require_dvl=self.require_dvl,
             dvl_max_age=self.dvl_max_age,
             ins_max_extrapolation=self.ins_max_extrapolation,
@@ -475,7 +498,8 @@ FixNodeParams._validate = staticmethod(validate)  # for FixNodeParams.replace
 
 
 #: ekf_node's output topic by default (``bathy_fix.ekf_params`` ``odom_topic``): fix_node's
-#: ``ins_topic`` pointed at it closes the loop (the filter's posterior is the fixes' prior).
+#: ``prior_topic`` (or, in the older form, ``ins_topic``) pointed at it closes the loop (the
+#: filter's posterior is the fixes' prior).
 EKF_ODOM_TOPIC = "/odometry/filtered"
 
 
@@ -486,32 +510,36 @@ CLOSED_LOOP_MIN_EXTRAPOLATION = 0.2
 def check_closed_loop(p: FixNodeParams, where: str = "") -> None:
     """Raise ConfigError when a closed-loop configuration cannot point the beams right.
 
-    With ``ins_topic`` = the EKF's output the pose, its covariance *and the attitude* would
+    Two forms: ``prior_topic`` = the EKF's output (the prior from the filter; the attitude
+    and the motion between stamps from ``ins_topic``, the INS), or the older ``ins_topic`` =
+    the EKF's output.  In the older form the pose, its covariance *and the attitude* would
     come from the EKF.  The EKF's published attitude is the INS attitude rotated by the
     estimated heading bias, and that bias absorbs everything that turns the dead-reckoned
     track (grid convergence, DVL yaw misalignment), not only the INS heading error: beams
     pointed with it are off by about 2 deg on the demo map (measured on a 30 s rough-relief
     replay: median fix error 0.78 m instead of 0.49 m, EKF median error 0.49 m instead of
-    0.16 m).  The attitude must come from the INS itself: ``imu_topic``.
+    0.16 m).  The attitude must then come from the INS itself: ``imu_topic``.
 
     ekf_node publishes on a grid of INS time (every 0.1 s at its default 10 Hz), each state
     once the INS sample at or after it has arrived, so the newest filtered pose is up to two
     periods older than a ping: ``ins_max_extrapolation`` must cover that
-    (:data:`CLOSED_LOOP_MIN_EXTRAPOLATION`; with the default 0.1 s nearly every ping over
-    DDS is skipped as ``ins_extrapolation``).
+    (:data:`CLOSED_LOOP_MIN_EXTRAPOLATION`) for the pings matched before it arrives
+    (``sync_timeout`` 0, or a late filter).
     """
+    topic = "prior_topic" if p.prior_topic else "ins_topic"
     if p.ins_max_extrapolation < CLOSED_LOOP_MIN_EXTRAPOLATION:
         raise ConfigError(
             f"{NODE_NAME} parameter 'ins_max_extrapolation' ({p.ins_max_extrapolation} s) must "
-            f"be >= {CLOSED_LOOP_MIN_EXTRAPOLATION} s when ins_topic ({p.ins_topic!r}) is the "
-            "EKF's output (closed loop): the filtered pose lags a ping by up to two output "
-            f"periods of ekf_node (0.1 s each at 10 Hz){where}")
-    if not p.imu_topic:
+            f"be >= {CLOSED_LOOP_MIN_EXTRAPOLATION} s when {topic} "
+            f"({getattr(p, topic)!r}) is the EKF's output (closed loop): the filtered pose "
+            f"lags a ping by up to two output periods of ekf_node (0.1 s each at 10 Hz){where}")
+    if not p.prior_topic and not p.imu_topic:
         raise ConfigError(
             f"{NODE_NAME} parameter 'imu_topic' must be set (e.g. '/ins/imu') when ins_topic "
             f"({p.ins_topic!r}) is the EKF's output (closed loop): the EKF's attitude has its "
             "heading-bias estimate removed, which also absorbs grid convergence and the DVL "
-            f"misalignment, so the sonar beams need the INS attitude{where}")
+            "misalignment, so the sonar beams need the INS attitude. Or keep ins_topic the "
+            f"INS and set prior_topic to the EKF's output instead{where}")
 
 
 def _cross_check(p: FixNodeParams, where: str) -> None:
@@ -533,7 +561,13 @@ def _cross_check(p: FixNodeParams, where: str) -> None:
               "dvl_topic": p.dvl_topic, "ins_topic": p.ins_topic}
     if p.imu_topic:
         inputs["imu_topic"] = p.imu_topic
-    if p.ins_topic == EKF_ODOM_TOPIC:  # closed loop through ekf_node's default output
+    if p.prior_topic:
+        inputs["prior_topic"] = p.prior_topic
+        if p.ins_topic == EKF_ODOM_TOPIC:
+            raise bad("ins_topic", f"({p.ins_topic!r}) is the EKF's output while prior_topic "
+                      f"({p.prior_topic!r}) gives the prior: ins_topic must then be the INS, "
+                      "whose attitude and motion the pings use")
+    if EKF_ODOM_TOPIC in (p.ins_topic, p.prior_topic):  # closed loop via ekf_node's default
         check_closed_loop(p, where)
     seen: dict[str, str] = {}
     for key, topic in inputs.items():

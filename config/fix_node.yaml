@@ -86,7 +86,10 @@ fix_node:
     # No DVL altitude within dvl_max_age of the ping: true = skip the ping (reason 'no_dvl' /
     # 'dvl_stale'); false = fix from the sonar alone (reason 'ok_no_dvl').
     require_dvl: true
-    # Largest |DVL stamp - ping stamp| (s) for the nearest DVL altitude to be used.
+    # Largest |DVL stamp - ping stamp| (s) of a DVL altitude used: samples on both sides of the
+    # ping within it are interpolated; a single one is cast from where the DVL was at its own
+    # stamp (the INS's motion between the stamps), so a DVL at any rate and phase is used. It
+    # bounds the time between the stamps, not the order the messages arrive in.
     dvl_max_age: 0.5
 
     # ---- INS, attitude and time
@@ -104,9 +107,18 @@ fix_node:
     # Messages stamped more than this (s) ahead of the node clock are rejected ('stamp_future').
     # Checked only while the clock runs (not before /clock arrives).
     max_future_sec: 0.5
-    # A ping older than this (s, node clock minus stamp) when its turn comes is dropped
-    # ('stale_ping') so that a backlog never builds up; 0 = never drop. Node only.
+    # A ping older than this (s, node clock minus stamp, not counting its sync_timeout hold) when
+    # its turn comes is dropped ('stale_ping') so that a backlog never builds up; 0 = never drop.
+    # Node only.
     max_ping_age_sec: 0.5
+    # fix_node holds a ping until every stream it uses (INS, IMU, prior, DVL) has a sample at or
+    # after its stamp, or until this long (s, node clock) after the ping arrived, then matches it
+    # with what there is. 0.25 s covers the INS's next sample at 5 Hz or more, a DVL altitude
+    # written just after its scan, and in closed loop the filtered pose, which lags a ping by up
+    # to two ekf_node periods (0.2 s at 10 Hz); a slow DVL's next sample is not waited for beyond
+    # it: its last one is cast from its own stamp. 0 = no hold. Node only (replay looks ahead in
+    # the bag).
+    sync_timeout: 0.25
     # Attitude 1-sigma (deg) put in the fix's rotation covariance when the INS / IMU reports none
     # (all zeros, -1 or non-finite).
     attitude_sigma_default_deg: 1.0
@@ -170,15 +182,22 @@ fix_node:
     points_topic: "/sonar/points"
     # sensor_msgs/Range DVL altitude input.
     dvl_topic: "/dvl/altitude"
-    # nav_msgs/Odometry INS input: dead-reckoned pose in map_frame, attitude, pose covariance
-    # (the prior). '/odometry/filtered' (ekf_node's output) closes the loop: the filter's
-    # posterior becomes the prior, so a converged filter makes every fix a local refinement;
-    # imu_topic must then give the INS attitude and ins_max_extrapolation be >= 0.2 s (the
-    # filtered pose lags a ping).
+    # nav_msgs/Odometry INS input: dead-reckoned pose in map_frame, attitude, pose covariance. It
+    # gives the attitude (unless imu_topic), the vehicle's motion between stamps, and the prior
+    # (unless prior_topic). The older closed-loop form, '/odometry/filtered' here, needs
+    # imu_topic for the attitude.
     ins_topic: "/ins/odom"
     # sensor_msgs/Imu attitude input; '' = unused (attitude from ins_topic). When set, the
     # attitude comes from the IMU (slerp to the ping stamp).
     imu_topic: ""
+    # nav_msgs/Odometry whose pose and covariance are the fixes' prior; '' = the prior is
+    # ins_topic's. '/odometry/filtered' (ekf_node's output) closes the loop: the filter's
+    # posterior becomes the prior, so a converged filter makes every fix a local refinement,
+    # while the attitude (true north; fix_node applies the grid convergence) and the motion
+    # between stamps stay the INS's: never the filtered attitude, whose heading-bias estimate
+    # absorbs the convergence. ins_max_extrapolation must then be >= 0.2 s (the filtered pose
+    # lags a ping).
+    prior_topic: ""
     # geometry_msgs/PoseWithCovarianceStamped output (ok fixes only).
     fix_topic: "/bathy_fix/fix"
     # sensor_msgs/LaserScan of the ranges predicted at the fix (visualisation).
@@ -188,7 +207,8 @@ fix_node:
     # History depth of the sensor-data QoS (best effort, volatile) of the INS, DVL and IMU
     # subscriptions.
     sensor_qos_depth: 10
-    # Pings that may wait for the estimator (the node's queue, oldest first; the sonar
+    # Pings that may wait for the estimator once their sync_timeout hold is over (the node's
+    # queue, oldest first; pings still within their hold are not a backlog; the sonar
     # subscription's DDS history holds at least 10). When it is full the oldest waiting ping is
     # replaced by the next one ('stale_ping', counted) instead of building up latency. 2 absorbs
     # one slow ping (a search) without a drop: 0 drops in 1200 at 20 Hz where 1 dropped 1-2

@@ -64,7 +64,7 @@ def test_sim_sonar_config_sets_only_the_intensity_key():
     assert p.pipeline_config().range_sigma_from_intensity
     both = P.load_params([CONFIG.parent / "closed_loop.yaml", sim_sonar])
     assert both.scan_intensities == "relative_amplitude"
-    assert both.ins_topic == "/odometry/filtered"
+    assert both.prior_topic == "/odometry/filtered" and both.ins_topic == "/ins/odom"
 
 
 def test_scan_intensities_auto_follows_what_the_source_declares():
@@ -229,3 +229,39 @@ def test_load_map_errors_name_the_path(tmp_path):
         P.FixNodeParams(map_path=str(junk)).load_map()
     m = P.FixNodeParams().load_map()
     assert m.crs is not None and m.shape == (400, 500)
+
+
+def test_prior_topic_and_closed_loop_forms():
+    """prior_topic = the EKF's output (attitude and motion from ins_topic, no IMU needed),
+    or the older ins_topic = the EKF's output with imu_topic; both need the extrapolation."""
+    new = P.validate({"prior_topic": "/odometry/filtered", "ins_max_extrapolation": 0.25})
+    pc = new.pipeline_config()
+    assert (pc.prior_source, pc.attitude_source) == ("prior", "ins")
+    assert new.ins_topic == "/ins/odom" and new.imu_topic == ""
+    old = P.validate({"ins_topic": "/odometry/filtered", "imu_topic": "/ins/imu",
+                      "ins_max_extrapolation": 0.25})
+    assert (old.pipeline_config().prior_source, old.pipeline_config().attitude_source) == (
+        "ins", "imu")
+    with pytest.raises(ConfigError, match="ins_max_extrapolation.*prior_topic"):
+        P.validate({"prior_topic": "/odometry/filtered"})
+    with pytest.raises(ConfigError, match="imu_topic.*Or keep ins_topic the INS"):
+        P.validate({"ins_topic": "/odometry/filtered", "ins_max_extrapolation": 0.25})
+    with pytest.raises(ConfigError, match="ins_topic.*must then be the INS"):
+        P.validate({"ins_topic": "/odometry/filtered", "prior_topic": "/nav/prior",
+                    "imu_topic": "/ins/imu", "ins_max_extrapolation": 0.25})
+    with pytest.raises(ConfigError, match="prior_topic.*same topic as ins_topic"):
+        P.validate({"prior_topic": "/ins/odom"})
+    with pytest.raises(ConfigError, match="prior_topic.*same topic as fix_topic"):
+        P.validate({"prior_topic": "/bathy_fix/fix"})
+    # another filter's output as prior: not ekf_node's, so no closed-loop check
+    assert P.validate({"prior_topic": "/nav/prior"}).pipeline_config().prior_source == "prior"
+    # the shipped closed loop, layered on the defaults: the new form
+    p = P.load_params([CONFIG, CONFIG.parent / "closed_loop.yaml"])
+    assert (p.prior_topic, p.ins_topic, p.imu_topic) == ("/odometry/filtered", "/ins/odom", "")
+
+
+def test_sync_timeout():
+    assert P.FixNodeParams().sync_timeout == 0.25
+    assert P.validate({"sync_timeout": 0}).sync_timeout == 0.0
+    with pytest.raises(ConfigError, match="sync_timeout"):
+        P.validate({"sync_timeout": -0.1})

@@ -7,7 +7,8 @@ dispatch (:class:`bathy_fix.feed.SensorFeed`, shared with replay), publishing an
 Topics (defaults; every name is a parameter)
 --------------------------------------------
 in   /sonar/scan (LaserScan) or /sonar/points (PointCloud2), /dvl/altitude (Range),
-     /ins/odom (Odometry, pose in ``map_frame``), optional IMU (Imu): sensor-data QoS
+     /ins/odom (Odometry, pose in ``map_frame``), optional IMU (Imu), optional prior
+     (Odometry on ``prior_topic``, e.g. ekf_node's /odometry/filtered): sensor-data QoS
 out  /bathy_fix/fix (PoseWithCovarianceStamped, frame ``map_frame``, stamp = ping stamp,
      position = ML fix, orientation = INS attitude at the ping, covariance = CRLB in x, y, z
      and the INS attitude covariance in rotation): ok fixes only, never NaN / inf;
@@ -21,21 +22,34 @@ The estimator takes ~5-150 ms per ping, so it does not run in an executor callba
 numba kernels release the GIL, ``nogil``, but the Python between them does not).  The sonar
 callback only stamps the message and appends it to a queue of pending pings; one worker
 thread (``fix_node_worker``, started by the constructor, joined by ``destroy_node``) takes
-them oldest first, converts, matches and publishes (``publish`` is thread-safe).  INS / DVL
-/ IMU callbacks and the diagnostics timer therefore never wait for a ping to be matched, and
-``main()`` spins a ``SingleThreadedExecutor``.  They wait for the GIL only while the worker
+them oldest first, holds each until the samples after its stamp are there, converts,
+matches and publishes (``publish`` is thread-safe).  INS / DVL / IMU / prior callbacks and
+the diagnostics timer therefore never wait for a ping to be matched, and ``main()`` spins a
+``SingleThreadedExecutor``.  They wait for the GIL only while the worker
 runs Python (stamp to sonar callback p99 4 ms during 10 m searches, 18 ms before the kernels
 were ``nogil``; bench/node_latency.py).
 ``pending()`` and ``wait_idle()`` tell tests and tools whether the worker has caught up.
 
+Hold: a ping is matched with the sensor state at its own stamp
+(:mod:`bathy_fix.core.pipeline`, "Time alignment"), so the worker holds the oldest ping
+until :meth:`FixPipeline.ping_waits_for` names no stream (every stream it uses has a sample
+at or after its stamp, or a later one could no longer be used), or until ``sync_timeout``
+(node clock: sim time under ``use_sim_time``) after the ping arrived; then it is matched with
+what there is, and every stream still missing is counted (``event.sync_timeout_<stream>``).
+The worker waits on a condition that each INS / DVL / IMU / prior sample signals, with the
+time left as its timeout: it never polls.  Later pings need later samples, so holding the
+oldest holds nothing back that could be matched.
+
 Pings are dropped in two places only, each counted and reported as ``stale_ping`` (status
-``skipped``): a ping older than ``max_ping_age_sec`` when the worker takes it, and the oldest
-pending ping when a new one arrives with ``sonar_qos_depth`` pings already waiting (1 = keep
-only the newest).  The DDS history of the sonar subscription is at least
+``skipped``): a ping older than ``max_ping_age_sec`` (not counting its hold) when its turn
+comes, and the oldest pending ping when a new one arrives with ``sonar_qos_depth`` pings
+already waiting whose hold is over (pings younger than ``sync_timeout`` are not a backlog;
+1 = keep only the newest).  The DDS history of the sonar subscription is at least
 :data:`MIN_SONAR_DDS_DEPTH` deep, so that no ping is lost unseen while the callback waits for
 the GIL.  Diagnostics report the time of each stage (``receive_delay``: stamp to callback,
-i.e. publisher lag + DDS + executor; ``queue_wait``: callback to worker; ``processing``: the
-pipeline; ``latency``: stamp to publication of the fix), p50 and p99 of the last 1200 pings.
+i.e. publisher lag + DDS + executor; ``queue_wait``: callback to the worker's turn;
+``hold``: waiting for the samples after the stamp; ``processing``: the pipeline;
+``latency``: stamp to publication of the fix), p50 and p99 of the last 1200 pings.
 
 Errors
 ------
@@ -136,9 +150,13 @@ class _NodeFeed(SensorFeed):
         t = converted.t
         now = self.now()
         age_max = self.params.max_ping_age_sec
-        if age_max > 0 and now is not None and math.isfinite(t) and now - t > age_max:
+        held = self._node._held
+        if (age_max > 0 and now is not None and math.isfinite(t)
+                and now - t - held > age_max):
             return self.pipeline.reject(t, "stale_ping", f"ping is {now - t:.3f} s old when "
-                                        f"its turn came (max_ping_age_sec {age_max})")
+                                        f"its turn came, {held:.3f} s of it held for the "
+                                        f"samples after its stamp (max_ping_age_sec "
+                                        f"{age_max}, not counting the hold)")
         if kind == "scan":
             scan = converted
             bad = scan.n_error + scan.n_too_close + scan.n_out_of_range
@@ -177,12 +195,15 @@ class FixNode(Node):
 
         self._log_last: dict[str, float] = {}
         self._events: Counter[str] = Counter()
-        #: messages received per input ("sonar", "ins", "dvl", "imu"), bad ones included
+        #: messages received per input ("sonar", "ins", "dvl", "imu", "prior"), bad ones
+        #: included
         self.received: Counter[str] = Counter()
         #: per-stage times (s) of the last 1200 pings (1 min at 20 Hz): stamp -> callback,
-        #: callback -> worker, pipeline, stamp -> fix publication
+        #: callback -> the worker's turn, hold for the samples after the stamp, pipeline,
+        #: stamp -> fix publication
         self._receive_delay: deque[float] = deque(maxlen=_STAGE_WINDOW)
         self._queue_wait: deque[float] = deque(maxlen=_STAGE_WINDOW)
+        self._holds: deque[float] = deque(maxlen=_STAGE_WINDOW)
         self._processing: deque[float] = deque(maxlen=_STAGE_WINDOW)
         self._latencies: deque[float] = deque(maxlen=_STAGE_WINDOW)
         self._stats_lock = threading.Lock()
@@ -191,14 +212,16 @@ class FixNode(Node):
         self._last_ping_wall: float | None = None
         self._last_latency = math.nan
 
-        # pings waiting for the worker: (message, kind, monotonic time of the callback), and
-        # pings replaced in the full queue, whose stale_ping outcome the worker records (the
-        # callback never waits for the pipeline's lock)
-        self._pending: deque[tuple[Any, str, float]] = deque()
+        # pings waiting for the worker: (message, kind, monotonic time and node clock time of
+        # the callback), and pings replaced in the full queue, whose stale_ping outcome the
+        # worker records (the callback never waits for the pipeline's lock)
+        self._pending: deque[tuple[Any, str, float, float | None]] = deque()
         self._replaced: deque[Any] = deque()
         self._pending_cv = threading.Condition()
         self._stopping = False
         self._busy = False
+        self._holding = False  # the worker holds a ping: sensor samples wake it
+        self._held = 0.0       # the hold of the ping being matched (s)
 
         qos = sensor_qos(p.sensor_qos_depth)
         sonar_qos = sensor_qos(max(p.sonar_qos_depth, MIN_SONAR_DDS_DEPTH))
@@ -213,6 +236,10 @@ class FixNode(Node):
         self._imu_sub = None
         if p.imu_topic:
             self._imu_sub = self.create_subscription(Imu, p.imu_topic, self._on_imu, qos)
+        self._prior_sub = None
+        if p.prior_topic:
+            self._prior_sub = self.create_subscription(Odometry, p.prior_topic, self._on_prior,
+                                                       qos)
         self.fix_pub = self.create_publisher(PoseWithCovarianceStamped, p.fix_topic, 10)
         self.predicted_pub = None
         if p.publish_predicted_scan and p.sonar_input == "scan":
@@ -278,6 +305,7 @@ class FixNode(Node):
             for t in (0.9, 1.0, 1.1):
                 pipe.add_ins(t, pos, q, cov6)
                 pipe.add_imu(t, q)
+                pipe.add_prior(t, pos, cov6)
             pipe.add_dvl(1.0, alt)
             pipe.process_scan(1.0, ranges, angles)
         except Exception:  # noqa: BLE001 - a warm-up must never stop start-up
@@ -287,6 +315,14 @@ class FixNode(Node):
     def _now(self) -> float | None:
         ns = self.get_clock().now().nanoseconds
         return ns * 1e-9 if ns > 0 else None  # sim time before the first /clock: no check
+
+    def _since(self, mono: float, clock: float | None) -> float:
+        """Seconds since the moment (monotonic ``mono``, node clock ``clock``): on the node
+        clock (sim time under use_sim_time) when it ran then and runs now, else monotonic."""
+        now = self._now()
+        if clock is not None and now is not None:
+            return now - clock
+        return time.monotonic() - mono
 
     def _warn(self, key: str, text: str) -> None:
         """Log a warning, at most once per ``log_throttle_sec`` per kind ``key``."""
@@ -301,38 +337,34 @@ class FixNode(Node):
             self._events[key] += 1
 
     # ------------------------------------------------------------------ sensor callbacks
-    def _on_ins(self, msg: Odometry) -> None:
-        self.received["ins"] += 1
+    def _on_sensor(self, kind: str, feed: Any, msg: Any) -> None:
+        """Feed one INS / DVL / IMU / prior message; errors counted and logged; then wake a
+        worker that holds a ping for the samples after its stamp."""
+        self.received[kind] += 1
         try:
-            self._feed.ins(msg)
+            feed(msg)
         except (BathyFixError, ValueError) as exc:
-            self._count("ins_bad_message")
-            self._warn("ins_bad_message", f"bad INS message: {exc}")
+            self._count(f"{kind}_bad_message")
+            self._warn(f"{kind}_bad_message", f"bad {kind.upper()} message: {exc}")
         except Exception as exc:  # keep running; a bug must not stop the vehicle's node
-            self._count("ins_internal_error")
-            self._warn("ins_internal_error", f"INS callback failed: {type(exc).__name__}: {exc}")
+            self._count(f"{kind}_internal_error")
+            self._warn(f"{kind}_internal_error",
+                       f"{kind.upper()} callback failed: {type(exc).__name__}: {exc}")
+        if self._holding:  # read without the lock: the worker sets it before it checks
+            with self._pending_cv:
+                self._pending_cv.notify_all()
+
+    def _on_ins(self, msg: Odometry) -> None:
+        self._on_sensor("ins", self._feed.ins, msg)
 
     def _on_dvl(self, msg: Range) -> None:
-        self.received["dvl"] += 1
-        try:
-            self._feed.dvl(msg)
-        except (BathyFixError, ValueError) as exc:
-            self._count("dvl_bad_message")
-            self._warn("dvl_bad_message", f"bad DVL message: {exc}")
-        except Exception as exc:
-            self._count("dvl_internal_error")
-            self._warn("dvl_internal_error", f"DVL callback failed: {type(exc).__name__}: {exc}")
+        self._on_sensor("dvl", self._feed.dvl, msg)
 
     def _on_imu(self, msg: Imu) -> None:
-        self.received["imu"] += 1
-        try:
-            self._feed.imu(msg)
-        except (BathyFixError, ValueError) as exc:
-            self._count("imu_bad_message")
-            self._warn("imu_bad_message", f"bad IMU message: {exc}")
-        except Exception as exc:
-            self._count("imu_internal_error")
-            self._warn("imu_internal_error", f"IMU callback failed: {type(exc).__name__}: {exc}")
+        self._on_sensor("imu", self._feed.imu, msg)
+
+    def _on_prior(self, msg: Odometry) -> None:
+        self._on_sensor("prior", self._feed.prior, msg)
 
     # ------------------------------------------------------------------ sonar callbacks
     def _on_scan(self, msg: LaserScan) -> None:
@@ -353,11 +385,11 @@ class FixNode(Node):
                     self._receive_delay.append(now - t)
             full = False
             with self._pending_cv:
-                self._pending.append((msg, kind, time.monotonic()))
-                if len(self._pending) > self.params.sonar_qos_depth:
+                self._pending.append((msg, kind, time.monotonic(), now))
+                if self._due() > self.params.sonar_qos_depth:
                     self._replaced.append(self._pending.popleft()[0])
                     full = True
-                self._pending_cv.notify()
+                self._pending_cv.notify_all()
             if full:
                 self._count("ping_queue_full")
         except Exception as exc:
@@ -366,6 +398,40 @@ class FixNode(Node):
                        f"sonar callback failed: {type(exc).__name__}: {exc}")
 
     # ------------------------------------------------------------------ worker
+    def _due(self) -> int:
+        """Pending pings whose sync_timeout hold is over (the oldest ones); hold _pending_cv."""
+        timeout = self.params.sync_timeout
+        n = 0
+        for _, _, mono, clock in self._pending:
+            if self._since(mono, clock) < timeout:
+                break
+            n += 1
+        return n
+
+    def _hold(self, msg: Any, mono: float, clock: float | None) -> float:
+        """Hold a ping until the pipeline has the samples after its stamp or sync_timeout has
+        passed since it arrived (module docstring, "Hold"); the time held (s)."""
+        timeout = self.params.sync_timeout
+        t = stamp_or_nan(msg)
+        if timeout <= 0 or not math.isfinite(t):
+            return 0.0
+        start = (time.monotonic(), self._now())
+        waits: tuple[str, ...] = ()
+        with self._pending_cv:
+            self._holding = True
+            try:
+                while not self._stopping:
+                    waits = self.pipeline.ping_waits_for(t, self._now())
+                    left = timeout - self._since(mono, clock)
+                    if not waits or left <= 0:
+                        break
+                    self._pending_cv.wait(left)  # a sensor sample, a new ping or the timeout
+            finally:
+                self._holding = False
+        for name in waits:
+            self._count(f"sync_timeout_{name}")
+        return max(self._since(*start), 0.0)
+
     def _work(self) -> None:
         """Worker thread: match pending pings oldest first until destroy_node()."""
         depth = self.params.sonar_qos_depth
@@ -385,9 +451,12 @@ class FixNode(Node):
                         stamp_or_nan(old), "stale_ping", f"replaced by a newer ping: {depth} "
                         f"ping(s) were waiting (sonar_qos_depth)"))
                 if job is not None:
-                    msg, kind, t_cb = job
+                    msg, kind, mono, clock = job
                     with self._stats_lock:
-                        self._queue_wait.append(time.monotonic() - t_cb)
+                        self._queue_wait.append(time.monotonic() - mono)
+                    self._held = self._hold(msg, mono, clock)
+                    with self._stats_lock:
+                        self._holds.append(self._held)
                     self._publish(self._feed.sonar(msg, kind), msg)
             except Exception as exc:  # a bug, or the context shut down under us: keep going
                 try:
@@ -505,7 +574,7 @@ class FixNode(Node):
             received, published = self._pings_received, self._fixes_published
             events = dict(self._events)
             stages = {"receive_delay": list(self._receive_delay),
-                      "queue_wait": list(self._queue_wait),
+                      "queue_wait": list(self._queue_wait), "hold": list(self._holds),
                       "processing": list(self._processing), "latency": list(self._latencies)}
             last_wall = self._last_ping_wall
             last_latency = self._last_latency

@@ -258,8 +258,10 @@ def test_pings_queue_for_the_worker_and_callbacks_never_block(ros_context, ros_e
                                                               demo_map, depth):
     """The sonar callback only queues; with the worker stuck on a ping, later pings are still
     received, the queue keeps the newest ``sonar_qos_depth``, and every ping gets one outcome
-    (the replaced ones ``stale_ping``)."""
-    h = Harness(ros_context, ros_executor, {"sonar_qos_depth": depth}, bmap=demo_map)
+    (the replaced ones ``stale_ping``).  No hold (sync_timeout 0): every waiting ping is
+    due at once, so the queue policy is seen alone."""
+    h = Harness(ros_context, ros_executor, {"sonar_qos_depth": depth, "sync_timeout": 0.0},
+                bmap=demo_map)
     node = h.node
     samples = ps.stream(demo_map, 6, t0=now_minus(20.0), dt=0.2, seed=7)
     for s in samples:
@@ -310,8 +312,8 @@ def test_pings_queue_for_the_worker_and_callbacks_never_block(ros_context, ros_e
     d = h.latest_diag()
     assert d["pings_received"] == str(n) and d["pings_pending"] == "0"
     assert d.get("count.stale_ping", "0") == str(replaced)
-    for key in ("receive_delay_p99_ms", "queue_wait_p99_ms", "processing_p99_ms",
-                "latency_p99_ms"):
+    for key in ("receive_delay_p99_ms", "queue_wait_p99_ms", "hold_p99_ms",
+                "processing_p99_ms", "latency_p99_ms"):
         assert key in d and math.isfinite(float(d[key])), key
 
 
