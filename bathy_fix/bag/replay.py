@@ -18,17 +18,33 @@ PoseWithCovarianceStamped and ``/odometry/filtered`` Odometry; same storage as t
 (:mod:`bathy_fix.bag.report`).  Whatever could be processed is written even when reading
 stops early (a truncated bag) or is interrupted.
 
-Closed loop (:func:`is_closed_loop`: the fix node's ``ins_topic`` is the EKF's
-``odom_topic``): every state the inline EKF publishes is fed to the pipeline as the Odometry
-fix_node would receive on that topic, so each fix's prior is the filter's posterior.  A ping
-waits until a state at or after its stamp exists (the prior brackets it), then its fix is
-fused at its stamp.  Pings depend on the fixes before them: one job.
+Look-ahead: a ping is matched with the sensor state at its own stamp (the pipeline's rule,
+:mod:`bathy_fix.core.pipeline` "Time alignment"), so replay holds each ping, in bag order,
+until :meth:`FixPipeline.ping_waits_for` names no stream, with the bag's log time as the
+clock: every stream the ping uses has a sample at or after its stamp (a DVL altitude written
+after its scan, the next INS sample, the EKF state after it in closed loop), or the bag's
+log time has passed the last moment a later sample could be used -- ``dvl_max_age`` after the
+stamp for the DVL, ``ins_max_gap`` after the newest sample (and at least
+``ins_max_extrapolation`` after the stamp) for the INS / IMU / prior.  Pings past that are
+released before the next message is fed, so a message logged beyond the horizon is never
+used; at the end of the bag every held ping is released.  The rule depends on the stamps,
+the log times and the samples only, not on the arrival order between topics.
 
-Parallel replay (``jobs > 1``): pings are independent given the INS / DVL / IMU streams, so
-worker processes (spawned) each read the bag, feed every INS / DVL / IMU message to their own
-FixPipeline and process every ``jobs``-th ping; the main process then makes the sequential
-pass (bag copy, EKF, outputs) with those outcomes.  Ping-stamp order checks are replicated so
-that the outcomes equal those of a single pipeline.
+Closed loop (:func:`is_closed_loop`: fix_node's ``prior_topic``, or in the older form its
+``ins_topic``, is the EKF's ``odom_topic``): every state the inline EKF publishes is fed to
+the pipeline as the Odometry fix_node would receive on that topic, so each fix's prior is the
+filter's posterior; the look-ahead then holds a ping until a state at or after its stamp
+exists (the prior brackets it), and its fix is fused at its stamp.  With ``prior_topic`` the
+attitude and motion come from the bag's INS (``ins_topic``).  Pings depend on the fixes
+before them: one job.
+
+Parallel replay (``jobs > 1``): pings are independent given the INS / DVL / IMU / prior
+streams, so worker processes (spawned) each read the bag, feed every such message to their
+own FixPipeline and process every ``jobs``-th ping under the same look-ahead (the rule is
+monotone in the stamp, so a worker holding only its own pings releases each at the same
+message as the single pipeline would); the main process then makes the sequential pass (bag
+copy, EKF, outputs) with those outcomes.  Ping-stamp order checks are replicated so that the
+outcomes equal those of a single pipeline.
 """
 
 from __future__ import annotations
@@ -47,7 +63,7 @@ import numpy as np
 
 from .. import ekf_msgconv, msgconv
 from ..errors import BagError, BathyFixError, ConfigError
-from ..feed import SensorFeed, fix_pose
+from ..feed import SensorFeed, fix_pose, stamp_or_nan
 from ..params import check_closed_loop, resolve_scan_intensities
 from . import messages as m
 from .reader import BagReader
@@ -210,6 +226,8 @@ def required_topics(params, truth_topic: str = "") -> dict[str, tuple[str, str, 
     roles["dvl"] = (params.dvl_topic, RANGE, bool(params.require_dvl))
     if params.imu_topic:
         roles["imu"] = (params.imu_topic, IMU, True)
+    if params.prior_topic:
+        roles["prior"] = (params.prior_topic, ODOM, True)
     if truth_topic:
         roles["truth"] = (truth_topic, ODOM, False)
     return roles
@@ -225,10 +243,16 @@ def topic_roles(roles: dict[str, tuple[str, str, bool]]) -> dict[str, tuple[str,
 
 
 def is_closed_loop(params, ekf_params) -> bool:
-    """True when the fix node's INS input is the EKF's output (``ins_topic == odom_topic``):
-    the prior of every fix is then the filter's posterior, as on a vehicle where fix_node
-    subscribes to ekf_node's ``/odometry/filtered``."""
-    return params.ins_topic == ekf_params.odom_topic
+    """True when the fix node's prior is the EKF's output (``prior_topic``, or in the older
+    form ``ins_topic``, equal to its ``odom_topic``): the prior of every fix is then the
+    filter's posterior, as on a vehicle where fix_node subscribes to ekf_node's
+    ``/odometry/filtered``."""
+    return ekf_params.odom_topic in (params.prior_topic, params.ins_topic)
+
+
+def _loop_role(params, ekf_params) -> str:
+    """The pipeline role the EKF's output feeds in closed loop: 'prior' or (older) 'ins'."""
+    return "prior" if params.prior_topic == ekf_params.odom_topic else "ins"
 
 
 def replay_roles(params, ekf_params, ekf: bool, truth_topic: str = ""
@@ -236,22 +260,29 @@ def replay_roles(params, ekf_params, ekf: bool, truth_topic: str = ""
     """role -> (topic, type, required) of a replay: the fix pipeline's inputs
     (:func:`required_topics`) plus the EKF's INS input (role ``ekf_ins``) and depth.
 
-    Closed loop (:func:`is_closed_loop`): the pipeline's ``ins`` role is not read from the bag
-    (the replay's own EKF output feeds it), so only the EKF's ``ins_topic`` must be there.
+    Closed loop (:func:`is_closed_loop`): the pipeline's ``prior`` role (older form: its
+    ``ins`` role) is not read from the bag (the replay's own EKF output feeds it); with
+    ``prior_topic`` the bag needs only ``ins_topic`` (the INS), the sonar and the DVL.
 
     Raises
     ------
     ConfigError
-        Closed loop without the EKF, or without ``imu_topic``.
+        Closed loop without the EKF; the older form without ``imu_topic``.
     """
     roles = required_topics(params, truth_topic)
     if is_closed_loop(params, ekf_params):
+        role = _loop_role(params, ekf_params)
+        topic = roles[role][0]
+        if role == "ins" and params.prior_topic:
+            raise ConfigError(f"fix_node ins_topic {topic!r} is the EKF's output while "
+                              f"prior_topic {params.prior_topic!r} gives the prior: ins_topic "
+                              "must be the INS (its attitude and motion)")
         if not ekf:
-            raise ConfigError(f"fix_node ins_topic {params.ins_topic!r} is the EKF's output "
-                              "(closed loop): the replay needs the EKF (drop --no-ekf) or an "
-                              "INS topic")
+            raise ConfigError(f"fix_node {role}_topic {topic!r} is the EKF's output (closed "
+                              f"loop): the replay needs the EKF (drop --no-ekf) or a "
+                              f"{role.upper()} topic in the bag")
         check_closed_loop(params)
-        del roles["ins"]
+        del roles[role]
     if ekf:
         roles["ekf_ins"] = (ekf_params.ins_topic, ODOM, True)
         if ekf_params.depth_topic:
@@ -319,6 +350,32 @@ def _make_pipeline(bmap, params):
     return FixPipeline(bmap, params.pipeline_config())
 
 
+class _LookAhead:
+    """Pings held in bag order until the pipeline is ready for them (module docstring).
+
+    ``add(t, item)`` queues a ping stamped ``t`` (NaN: due at once, behind the others);
+    ``due(now)`` pops, oldest first, the items whose ping is ready at log time ``now`` (s;
+    ``math.inf`` at the end of the bag: all of them).  Release is strictly first in, first
+    out: a later ping needs later samples, so it is never ready before an earlier one.
+    """
+
+    def __init__(self, pipe) -> None:
+        self.pipe = pipe
+        self.items: deque = deque()
+
+    def __len__(self) -> int:
+        return len(self.items)
+
+    def add(self, t: float, item: Any) -> None:
+        self.items.append((t, item))
+
+    def due(self, now: float) -> list:
+        out = []
+        while self.items and self.pipe.ping_ready(self.items[0][0], now):
+            out.append(self.items.popleft()[1])
+        return out
+
+
 # ----------------------------------------------------------------------------- workers
 _WORK: dict[str, Any] = {}
 
@@ -335,7 +392,8 @@ def _init_worker(bag, params, roles, jobs, bmap, counter) -> None:
 
 
 def _worker(w: int) -> tuple[list, dict]:
-    """Process the pings k with k % jobs == w; returns ([(k, outcome)], pipeline counters)."""
+    """Process the pings k with k % jobs == w under the look-ahead of the sequential pass;
+    returns ([(k, outcome)], pipeline counters)."""
     bag, params, roles, jobs, bmap, counter = (_WORK[k] for k in (
         "bag", "params", "roles", "jobs", "bmap", "counter"))
     data = ReplayData()
@@ -343,13 +401,37 @@ def _worker(w: int) -> tuple[list, dict]:
     feed = _Feeder(pipe, params, roles, data)
     sonar_topic = roles["sonar"][0]
     kind = "points" if params.sonar_input == "points" else "scan"
-    want = {roles[r][0] for r in ("sonar", "ins", "dvl", "imu") if r in roles}
+    want = {roles[r][0] for r in ("sonar", "ins", "dvl", "imu", "prior") if r in roles}
     out: list = []
+    held = _LookAhead(pipe)
+
+    def match(item) -> None:
+        k, msg, arrays, counts, running = item
+        t = arrays.t if arrays is not None else math.nan
+        last = pipe.last_ping_stamp
+        if counts and t <= running and (last is None or t > last):
+            why = "duplicate_stamp" if t == running else "stamp_backwards"
+            o = pipe.reject(t, why, f"ping stamp {t:.6f} s is not after the previous "
+                            f"ping's ({running:.6f} s)")
+        else:
+            o = feed.sonar(msg, kind, arrays)
+        out.append((k, o))
+        with counter.get_lock():
+            counter.value += 1
+
+    def release(now: float) -> None:
+        for item in held.due(now):
+            try:
+                match(item)
+            except (BathyFixError, ValueError):
+                continue  # counted by the main pass
+
     k = -1
     running = -math.inf
     with BagReader(bag) as reader:
         for raw in reader.messages(want):
-            these = feed.topic_roles.get(raw.topic, ())
+            now = raw.log_ns * 1e-9
+            release(now)  # before the message: pings whose horizon the bag has passed
             if raw.topic == sonar_topic:
                 k += 1
             try:
@@ -369,28 +451,23 @@ def _worker(w: int) -> tuple[list, dict]:
                     counts = (arrays is not None and math.isfinite(t)
                               and feed.reaches_pipeline(arrays.frame_id))
                     if k % jobs == w:
-                        last = pipe.last_ping_stamp
-                        if counts and t <= running and (last is None or t > last):
-                            why = "duplicate_stamp" if t == running else "stamp_backwards"
-                            o = pipe.reject(t, why, f"ping stamp {t:.6f} s is not after the "
-                                            f"previous ping's ({running:.6f} s)")
-                        else:
-                            o = feed.sonar(msg, kind, arrays)
-                        out.append((k, o))
-                        with counter.get_lock():
-                            counter.value += 1
+                        held.add(stamp_or_nan(msg), (k, msg, arrays, counts, running))
                     if counts:
                         running = max(running, t)
                 else:
-                    for role in these:
+                    for role in feed.topic_roles.get(raw.topic, ()):
                         if role == "ins":
                             feed.ins(msg)
                         elif role == "dvl":
                             feed.dvl(msg)
                         elif role == "imu":
                             feed.imu(msg)
+                        elif role == "prior":
+                            feed.prior(msg)
             except (BathyFixError, ValueError):
-                continue  # counted by the main pass
+                pass  # counted by the main pass
+            release(now)
+        release(math.inf)
     return out, pipe.counters()
 
 
@@ -417,14 +494,15 @@ def _parallel_outcomes(bag: Path, params, roles, jobs: int, bmap, progress, n_pi
         if bar is not None:
             bar.close()
     outcomes: dict[int, Any] = {}
-    counters = {"outcomes": Counter(), "statuses": Counter()}
+    counters = {"outcomes": Counter(), "statuses": Counter(), "pings": Counter()}
     for out, c in results:
         outcomes.update(dict(out))
         counters["outcomes"].update(c["outcomes"])
         counters["statuses"].update(c["statuses"])
-    counters["outcomes"] = dict(counters["outcomes"])
-    counters["statuses"] = dict(counters["statuses"])
-    return outcomes, counters
+        # per-ping input counts (how the DVL was aligned): only the workers see the pings
+        counters["pings"].update({key: n for key, n in c["inputs"].items()
+                                  if key.startswith("ping_")})
+    return outcomes, {key: dict(v) for key, v in counters.items()}
 
 
 def _bar(progress, total, unit):
@@ -595,14 +673,12 @@ def _run(reader: BagReader, bag: Path, out: Path, opts: ReplayOptions, params, e
     k = -1
     t_loop = time.perf_counter()
     clock = {"pipe": 0.0, "ekf": 0.0}
-    # Closed loop: a ping waits until the EKF has published a state at or after its stamp
-    # (the prior then brackets the ping, as the INS does in open loop), then it is matched
-    # and its fix fused at its own stamp (the EKF replays its short history).  A ping whose
-    # bracket never comes (INS gap, bag end) is released once the bag's log time is
-    # ins_max_gap past it: the pipeline then decides (extrapolation / ins_gap).
-    pending: deque = deque()
-    prior = {"t": -math.inf}   # newest EKF state fed to the pipeline (s)
-    release_lag = max(params.ins_max_gap, 1.0)
+    # The look-ahead (module docstring): every ping waits in bag order until the pipeline
+    # has the samples after its stamp or the log time is past their horizon; in closed loop
+    # the EKF's states are one of those streams, so a ping waits until a state at or after
+    # its stamp exists, and its fix is fused at its own stamp (the EKF replays its history).
+    held = _LookAhead(pipe)
+    loop_role = _loop_role(params, ekf_params) if closed else None
 
     def ping(raw, msg, ns, exc) -> None:
         """Match one sonar message (exc: why it did not decode) and fuse its fix."""
@@ -636,9 +712,8 @@ def _run(reader: BagReader, bag: Path, out: Path, opts: ReplayOptions, params, e
             clock["ekf"] += time.perf_counter() - t0
 
     def release(now_s: float) -> None:
-        """Match the pending pings whose prior is there (or that waited long enough)."""
-        while pending and (pending[0][0] <= prior["t"] or pending[0][0] + release_lag < now_s):
-            _, (raw, msg, ns, exc) = pending.popleft()
+        """Match the held pings that are ready at log time now_s (s), oldest first."""
+        for raw, msg, ns, exc in held.due(now_s):
             try:
                 ping(raw, msg, ns, exc)
             except (BathyFixError, ValueError) as err:
@@ -650,7 +725,7 @@ def _run(reader: BagReader, bag: Path, out: Path, opts: ReplayOptions, params, e
         """Feed one INS message to the EKF; write (and in closed loop, feed) its outputs."""
         if od is None:
             od = msgconv.odom_to_arrays(msg)
-        if closed:
+        if "ins" not in roles:  # older closed-loop form: the INS feeds only the EKF
             pc = od.pose_covariance
             ins_rows.append((od.t, *od.position, pc[0, 0], pc[1, 1]))
         t0 = time.perf_counter()
@@ -662,12 +737,14 @@ def _run(reader: BagReader, bag: Path, out: Path, opts: ReplayOptions, params, e
             om = _odom_msg(st, map_frame, base_frame)
             if writer is not None:
                 writer.write(odom_topic, max(raw.log_ns, int(round(st.t * 1e9))), om)
-            if closed:  # what fix_node receives on ins_topic = /odometry/filtered
-                if feed.ins(om) is not None:
-                    prior["t"] = max(prior["t"], st.t)
+            if loop_role == "prior":  # what fix_node receives on prior_topic
+                feed.prior(om)
+            elif loop_role == "ins":  # ... on ins_topic = /odometry/filtered (older form)
+                feed.ins(om)
 
     try:
         for raw in reader.messages():
+            release(raw.log_ns * 1e-9)  # pings whose horizon the bag has now passed
             data.messages[raw.topic] += 1
             span[0] = raw.log_ns if span[0] is None else span[0]
             span[1] = raw.log_ns
@@ -683,10 +760,8 @@ def _run(reader: BagReader, bag: Path, out: Path, opts: ReplayOptions, params, e
             except Exception as exc:  # noqa: BLE001 - a corrupt message is data, not a crash
                 data.bad_messages[f"{first}_undecodable"] += 1
                 if first == "sonar":
-                    if pending:
-                        pending.append((-math.inf, (raw, None, 0, exc)))
-                    else:
-                        ping(raw, None, 0, exc)
+                    held.add(math.nan, (raw, None, 0, exc))
+                    release(raw.log_ns * 1e-9)
                 continue
             prev = last_stamp.get(raw.topic)
             if prev is not None and ns < prev:
@@ -696,10 +771,7 @@ def _run(reader: BagReader, bag: Path, out: Path, opts: ReplayOptions, params, e
             for role in these:
                 try:
                     if role == "sonar":
-                        if closed and (pending or ns * 1e-9 > prior["t"]):
-                            pending.append((ns * 1e-9, (raw, msg, ns, None)))
-                        else:
-                            ping(raw, msg, ns, None)
+                        held.add(stamp_or_nan(msg), (raw, msg, ns, None))
                     elif role == "ins":
                         od = feed.ins(msg)
                         if od is not None:
@@ -721,12 +793,13 @@ def _run(reader: BagReader, bag: Path, out: Path, opts: ReplayOptions, params, e
                         feed.dvl(msg)
                     elif role == "imu":
                         feed.imu(msg)
+                    elif role == "prior":
+                        feed.prior(msg)
                 except (BathyFixError, ValueError) as exc:
                     data.bad_messages[f"{role}_bad_message"] += 1
                     if len(data.warnings) < 50:
                         data.warnings.append(f"{raw.topic} message at {ns * 1e-9:.3f} s: {exc}")
-            if pending:
-                release(raw.log_ns * 1e-9)
+            release(raw.log_ns * 1e-9)
         release(math.inf)
     except KeyboardInterrupt:
         data.warnings.append("interrupted: outputs hold what was processed")
@@ -746,6 +819,7 @@ def _run(reader: BagReader, bag: Path, out: Path, opts: ReplayOptions, params, e
         if counters is not None:  # ping outcomes come from the workers
             data.pipeline_counters.update(outcomes=counters["outcomes"],
                                           statuses=counters["statuses"])
+            data.pipeline_counters["inputs"].update(counters["pings"])
         if feed.frame_mismatch:
             data.warnings.append("frame ids differ from the parameters (used anyway unless "
                                  "strict_frames): " + ", ".join(

@@ -608,11 +608,12 @@ class FixPipeline:
         waits for; empty = ready (module docstring, "Time alignment").
 
         A stream is waited for while its newest sample is older than ``t`` and ``now`` (the
-        clock the samples arrive on, s; None = unknown) is not past the last time a later
-        sample could be used: INS / IMU / prior ``ins_max_gap`` after their newest sample (a
-        later one no longer brackets the ping) but at least ``ins_max_extrapolation`` after
-        ``t``, the DVL ``dvl_max_age`` after ``t``.  The DVL is waited for when ``require_dvl`` or once a DVL
-        sample has been received.  A non-finite ``t`` waits for nothing.
+        clock the samples arrive on, s; None = unknown; inf = the streams have ended) is not
+        past the last time a later sample could be used: INS / IMU / prior ``ins_max_gap``
+        after their newest sample (a later one no longer brackets the ping) but at least
+        ``ins_max_extrapolation`` after ``t``; the DVL ``dvl_max_age`` after ``t``.  The DVL
+        is waited for when ``require_dvl`` or once a DVL sample has been received.  A
+        non-finite ``t`` waits for nothing.
         """
         try:
             tf = float(t)
@@ -621,7 +622,7 @@ class FixPipeline:
         if not math.isfinite(tf):
             return ()
         cfg = self.config
-        clock = None if now is None or not math.isfinite(float(now)) else float(now)
+        clock = None if now is None or math.isnan(float(now)) else float(now)  # inf: past all
         waits = []
         with self._lock:
             for name, buf in self._streams():

@@ -131,9 +131,10 @@ def test_closed_loop_needs_the_ekf_and_the_ins_attitude(sim_bags, demo_map, tmp_
         replay(sim_bags["mcap"], tmp_path / "a",
                ReplayOptions(params=fp.validate(CLOSED), bmap=demo_map, ekf=False,
                              progress=False, write_report=False))
-    # the EKF's published attitude has its heading-bias estimate removed: not for beams
+    # the EKF's published attitude has its heading-bias estimate removed: not for beams (the
+    # older form, ins_topic = the EKF's output, needs the IMU's)
     with pytest.raises(ConfigError, match="imu_topic"):
-        fp.validate(dict(CLOSED, imu_topic=""))
+        fp.validate({"ins_topic": "/odometry/filtered", "ins_max_extrapolation": 0.25})
     # over ROS the filtered pose lags a ping by up to two EKF periods
     with pytest.raises(ConfigError, match="ins_max_extrapolation"):
         fp.validate(dict(CLOSED, ins_max_extrapolation=0.1))
@@ -187,13 +188,15 @@ def test_auto_jobs_small_bags_and_busy_machines_in_process(monkeypatch):
 
 
 def test_shipped_closed_loop_config():
+    """The prior from the EKF, the attitude and motion from /ins/odom: no Imu topic."""
     p = fp.load_params(CLOSED_YAML)
     assert is_closed_loop(p, ekf_validate({}))
-    assert p.imu_topic == "/ins/imu" and p.ins_max_extrapolation >= 0.2
+    assert p.prior_topic == "/odometry/filtered" and p.ins_topic == "/ins/odom"
+    assert p.imu_topic == "" and p.ins_max_extrapolation >= 0.2
     # every other key keeps fix_node.yaml's value
     base = fp.validate({}).to_dict()
     diff = {k for k, v in p.to_dict().items() if base[k] != v}
-    assert diff == {"ins_topic", "imu_topic", "ins_max_extrapolation"}, diff
+    assert diff == {"prior_topic", "ins_max_extrapolation"}, diff
 
 
 @pytest.mark.slow
