@@ -57,7 +57,9 @@ and counted (``ins_stamp_backwards``, ``dvl_duplicate_stamp``, ...).
   the DVL was *at that sample's stamp*: the DVL row of the Ping gets the offset
   ``R(q(t_dvl)) dvl_mount_xyz + (p_ins(t_dvl) - p_ins(t_ping))``, the INS's own motion
   between the two stamps (relative motion: its drift over a fraction of a second, not its
-  absolute error), so that a DVL at any rate and phase is used ("own_stamp").  Further than
+  absolute error; vertically the trend of its z over ``dvl_max_age`` around the ping, since
+  an INS z is often a noisy depth sample per message), so that a DVL at any rate and phase
+  is used ("own_stamp").  Further than
   ``dvl_max_age``: ``dvl_stale``, the message says how far.  ``dvl_max_age`` bounds the time
   between the two stamps, not the arrival order.
 * Readiness: :meth:`FixPipeline.ping_waits_for` names the streams a ping still waits for:
@@ -817,6 +819,26 @@ class FixPipeline:
         (p0, c0), (p1, c1) = self._prior.values[i0], self._prior.values[i1]
         return p0 + f * (p1 - p0), _lerp_cov(c0, c1, f)
 
+    def _climb_rate(self, t: float) -> float | None:
+        """Vertical speed (m/s) of the INS around t: the slope of a least-squares line
+        through the z of its samples within dvl_max_age of t; None with fewer than 3.
+
+        The vertical part of the motion to a DVL stamp comes from this trend rather than
+        from two interpolated z values: an INS z is often a depth sample per message, whose
+        noise over a fraction of a second can exceed the motion (the simulator's 0.05 m per
+        sample gave 0.047 m rms of spurious motion where the vehicle held its depth); ten
+        samples at 10 Hz divide it by ~20.  Horizontally the INS integrates its velocity:
+        its interpolated positions are smooth.  Under the lock."""
+        times = self._ins.times
+        lo = bisect.bisect_left(times, t - self.config.dvl_max_age)
+        hi = bisect.bisect_right(times, t + self.config.dvl_max_age)
+        if hi - lo < 3:
+            return None
+        dt = np.asarray(times[lo:hi]) - t
+        z = np.array([v[0][2] for v in self._ins.values[lo:hi]])
+        dt -= dt.mean()
+        return float(dt @ (z - z.mean()) / (dt @ dt))
+
     def _dvl_at(self, t: float, ins_pos: np.ndarray) -> _Dvl:
         """The DVL altitude for a ping at t (step 4); under the lock."""
         cfg = self.config
@@ -847,7 +869,11 @@ class FixPipeline:
             if cfg.attitude_source == "imu":
                 att = self._imu_at(td, tol)
                 q_d = None if isinstance(att, str) else att[0]
-            return _Dvl(float(vals[near[0]]), "own_stamp", (td,), ins[0] - ins_pos, q_d)
+            motion = ins[0] - ins_pos
+            rate = self._climb_rate(t)
+            if rate is not None:
+                motion[2] = rate * (td - t)
+            return _Dvl(float(vals[near[0]]), "own_stamp", (td,), motion, q_d)
         d = min(abs(times[j] - t) for j in (i - 1, i) if 0 <= j < n)
         return _Dvl(None, reason="dvl_stale", message=(
             f"nearest DVL altitude is {d:.3f} s from the ping (dvl_max_age {age} s; {n} "

@@ -40,11 +40,16 @@ def _candidates(data) -> int:
     return sum(o.fix.candidates for o in data.outcomes if o.fix is not None)
 
 
-def test_is_closed_loop_compares_ins_topic_with_the_ekf_output():
+def test_is_closed_loop_compares_the_prior_with_the_ekf_output():
+    """prior_topic (or, in the older form, ins_topic) = the EKF's odom_topic."""
     assert not is_closed_loop(fp.validate({}), ekf_validate({}))
     assert is_closed_loop(fp.validate(CLOSED), ekf_validate({}))
-    assert is_closed_loop(fp.validate(dict(CLOSED, ins_topic="/nav/filtered")),
+    assert not is_closed_loop(fp.validate(CLOSED), ekf_validate({"odom_topic": "/nav/x"}))
+    assert is_closed_loop(fp.validate(dict(CLOSED, prior_topic="/nav/filtered")),
                           ekf_validate({"odom_topic": "/nav/filtered"}))
+    older = {"ins_topic": "/nav/filtered", "imu_topic": "/ins/imu",
+             "ins_max_extrapolation": 0.25}
+    assert is_closed_loop(fp.validate(older), ekf_validate({"odom_topic": "/nav/filtered"}))
 
 
 def test_closed_loop_fixes_consistent_and_ekf_bounded(loops, checked_summary):

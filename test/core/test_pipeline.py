@@ -273,6 +273,34 @@ def test_dvl_after_the_ping_is_cast_from_its_own_stamp(slope_map):
                                                                               abs=1e-9)
 
 
+def test_dvl_vertical_motion_from_the_ins_depth_trend(slope_map):
+    """An INS z that is a noisy depth sample per message (5 cm here) while the vehicle
+    climbs at 0.3 m/s: the vertical motion to the DVL stamp is the trend of z over
+    dvl_max_age around the ping, not the difference of two noisy samples."""
+    rng = np.random.default_rng(5)
+    t, td, climb = 3.0, 2.65, 0.3
+    ins_t = np.arange(2.0, 3.55, 0.1)
+    errs, naive = [], []
+    for _ in range(40):
+        pipe = _pipe(slope_map)
+        noisy = {}
+        for tk in ins_t:
+            p = _truth(tk) + INS_ERR + [0.0, 0.0, climb * tk + 0.05 * rng.standard_normal()]
+            noisy[round(tk, 2)] = p[2]
+            pipe.add_ins(tk, p, _yaw_q(tk), ps.INS_COV6)
+        pipe.add_dvl(td, 20.0)
+        out = _ping(slope_map, pipe, t)
+        assert out.dvl_rule == "own_stamp"
+        errs.append(out.dvl_offset[2] - climb * (td - t))
+        # what two interpolated samples would give (2.65 is between 2.6 and 2.7)
+        naive.append(0.5 * (noisy[2.6] + noisy[2.7]) - noisy[3.0] - climb * (td - t))
+    rms = float(np.sqrt(np.mean(np.square(errs))))
+    assert rms < 0.03 and rms < 0.5 * float(np.sqrt(np.mean(np.square(naive)))), (rms, naive)
+    assert abs(np.mean(errs)) < 0.01  # unbiased
+    # horizontally the interpolated INS motion, exactly
+    np.testing.assert_allclose(out.dvl_offset[:2], (_truth(td) - _truth(t))[:2], atol=1e-9)
+
+
 def test_dvl_bracketing_samples_interpolated(slope_map):
     """Samples on both sides within dvl_max_age: the altitude is interpolated linearly (exact
     here: the altitude is linear in time over a plane), the ray from the ping position."""
