@@ -28,7 +28,9 @@ stamp for the DVL, ``ins_max_gap`` after the newest sample (and at least
 ``ins_max_extrapolation`` after the stamp) for the INS / IMU / prior.  Pings past that are
 released before the next message is fed, so a message logged beyond the horizon is never
 used; at the end of the bag every held ping is released.  The rule depends on the stamps,
-the log times and the samples only, not on the arrival order between topics.
+the log times and the samples only, not on the arrival order between topics.  (Stamps far
+behind the log times, from another clock, make every ping due at once: it is then matched
+on arrival, with the samples logged before it.)
 
 Closed loop (:func:`is_closed_loop`: fix_node's ``prior_topic``, or in the older form its
 ``ins_topic``, is the EKF's ``odom_topic``): every state the inline EKF publishes is fed to
@@ -362,9 +364,6 @@ class _LookAhead:
     def __init__(self, pipe) -> None:
         self.pipe = pipe
         self.items: deque = deque()
-
-    def __len__(self) -> int:
-        return len(self.items)
 
     def add(self, t: float, item: Any) -> None:
         self.items.append((t, item))

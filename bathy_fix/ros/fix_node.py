@@ -399,11 +399,12 @@ class FixNode(Node):
 
     # ------------------------------------------------------------------ worker
     def _due(self) -> int:
-        """Pending pings whose sync_timeout hold is over (the oldest ones); hold _pending_cv."""
+        """Pending pings whose sync_timeout hold is over (the oldest ones; a clock that went
+        back ends every hold); hold _pending_cv."""
         timeout = self.params.sync_timeout
         n = 0
         for _, _, mono, clock in self._pending:
-            if self._since(mono, clock) < timeout:
+            if 0.0 <= self._since(mono, clock) < timeout:
                 break
             n += 1
         return n
@@ -422,8 +423,9 @@ class FixNode(Node):
             try:
                 while not self._stopping:
                     waits = self.pipeline.ping_waits_for(t, self._now())
-                    left = timeout - self._since(mono, clock)
-                    if not waits or left <= 0:
+                    elapsed = self._since(mono, clock)
+                    left = timeout - elapsed
+                    if not waits or left <= 0 or elapsed < 0:  # < 0: the clock went back
                         break
                     self._pending_cv.wait(left)  # a sensor sample, a new ping or the timeout
             finally:
