@@ -204,3 +204,57 @@ def test_bad_sensor_timing_named_and_recovered(ros_context, ros_executor, demo_m
     assert d["input.dvl_stamp_backwards"] == "1"
     assert int(d["count.dvl_stale"]) == len(dropped) + len(stale)
     assert d["_message"].startswith("ok") or "dvl" not in d["last_reason"]
+
+
+def test_closed_loop_over_ros_without_an_imu(ros_context, ros_executor, demo_map):
+    """config/closed_loop.yaml's form live: fix_node's prior from ekf_node's
+    /odometry/filtered, its attitude and motion from /ins/odom; no Imu topic is read."""
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+    from bathy_fix import params as fp
+    from bathy_fix.core import sim
+    from bathy_fix.core.terrain import DEMO_REGIONS
+    from bathy_fix.ros.ekf_node import EkfNode
+    from bathy_fix.ros.fix_node import FixNode
+    from bathy_fix.ros.sim_node import SimNode
+
+    closed = fp.load_params_yaml(ps.MAP_PATH.parents[1] / "config" / "closed_loop.yaml")
+    assert "imu_topic" not in closed
+    fix = FixNode(context=ros_context, bmap=demo_map, parameter_overrides=[
+        Parameter(k, value=v) for k, v in closed.items()])
+    assert fix._imu_sub is None and fix._prior_sub is not None
+    ekf = EkfNode(context=ros_context)
+    peer = Node("closed_loop_sync_peer", context=ros_context)
+    fixes: list = []
+    peer.create_subscription(PoseWithCovarianceStamped, "/bathy_fix/fix", fixes.append,
+                             QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+    r = DEMO_REGIONS["rough"]
+    cfg = sim.SimConfig(path=sim.straight_run((r.xmin + 20, r.center[1]),
+                                              (r.xmax - 20, r.center[1])),
+                        duration=8.0, sonar=sim.SonarModel(ping_rate=2.0))
+    node = SimNode(context=ros_context, simulation=sim.simulate(demo_map, cfg, seed=3),
+                   parameter_overrides=[Parameter("start_delay_sec", value=0.0),
+                                        Parameter("wait_for_topic", value="/sonar/scan")])
+    for n in (fix, ekf, peer, node):
+        ros_executor.add_node(n)
+    assert spin_until(ros_executor, lambda: (
+        node._pubs["/sonar/scan"].get_subscription_count() > 0
+        and node._pubs["/ins/odom"].get_subscription_count() > 1   # fix_node and ekf_node
+        and ekf.odom_pub.get_subscription_count() > 0), 10.0)
+    node.start()
+    assert spin_until(ros_executor, lambda: node.done, 30.0)
+    n_pings = node.published["/sonar/scan"]
+    spin_until(ros_executor, lambda: sum(fix.pipeline.counters()["statuses"].values())
+               >= n_pings, 10.0)
+    assert node.error is None
+    c = fix.pipeline.counters()
+    assert c["inputs"].get("prior_ok", 0) > 0 and c["inputs"].get("ins_ok", 0) > 0, c
+    assert fix.received["imu"] == 0
+    assert c["statuses"].get("ok", 0) >= 0.5 * n_pings, c
+    assert fixes
+    assert ekf.runner.diagnostics()["fixes_accepted"] >= 0.5 * c["statuses"]["ok"]
+    last = fix.pipeline.last_outcome
+    assert np.sqrt(np.linalg.eigvalsh(last.prior_covariance).max()) < 2.0, last
