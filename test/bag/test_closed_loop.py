@@ -40,11 +40,16 @@ def _candidates(data) -> int:
     return sum(o.fix.candidates for o in data.outcomes if o.fix is not None)
 
 
-def test_is_closed_loop_compares_ins_topic_with_the_ekf_output():
+def test_is_closed_loop_compares_the_prior_with_the_ekf_output():
+    """prior_topic (or, in the older form, ins_topic) = the EKF's odom_topic."""
     assert not is_closed_loop(fp.validate({}), ekf_validate({}))
     assert is_closed_loop(fp.validate(CLOSED), ekf_validate({}))
-    assert is_closed_loop(fp.validate(dict(CLOSED, ins_topic="/nav/filtered")),
+    assert not is_closed_loop(fp.validate(CLOSED), ekf_validate({"odom_topic": "/nav/x"}))
+    assert is_closed_loop(fp.validate(dict(CLOSED, prior_topic="/nav/filtered")),
                           ekf_validate({"odom_topic": "/nav/filtered"}))
+    older = {"ins_topic": "/nav/filtered", "imu_topic": "/ins/imu",
+             "ins_max_extrapolation": 0.25}
+    assert is_closed_loop(fp.validate(older), ekf_validate({"odom_topic": "/nav/filtered"}))
 
 
 def test_closed_loop_fixes_consistent_and_ekf_bounded(loops, checked_summary):
@@ -131,9 +136,10 @@ def test_closed_loop_needs_the_ekf_and_the_ins_attitude(sim_bags, demo_map, tmp_
         replay(sim_bags["mcap"], tmp_path / "a",
                ReplayOptions(params=fp.validate(CLOSED), bmap=demo_map, ekf=False,
                              progress=False, write_report=False))
-    # the EKF's published attitude has its heading-bias estimate removed: not for beams
+    # the EKF's published attitude has its heading-bias estimate removed: not for beams (the
+    # older form, ins_topic = the EKF's output, needs the IMU's)
     with pytest.raises(ConfigError, match="imu_topic"):
-        fp.validate(dict(CLOSED, imu_topic=""))
+        fp.validate({"ins_topic": "/odometry/filtered", "ins_max_extrapolation": 0.25})
     # over ROS the filtered pose lags a ping by up to two EKF periods
     with pytest.raises(ConfigError, match="ins_max_extrapolation"):
         fp.validate(dict(CLOSED, ins_max_extrapolation=0.1))
@@ -187,13 +193,15 @@ def test_auto_jobs_small_bags_and_busy_machines_in_process(monkeypatch):
 
 
 def test_shipped_closed_loop_config():
+    """The prior from the EKF, the attitude and motion from /ins/odom: no Imu topic."""
     p = fp.load_params(CLOSED_YAML)
     assert is_closed_loop(p, ekf_validate({}))
-    assert p.imu_topic == "/ins/imu" and p.ins_max_extrapolation >= 0.2
+    assert p.prior_topic == "/odometry/filtered" and p.ins_topic == "/ins/odom"
+    assert p.imu_topic == "" and p.ins_max_extrapolation >= 0.2
     # every other key keeps fix_node.yaml's value
     base = fp.validate({}).to_dict()
     diff = {k for k, v in p.to_dict().items() if base[k] != v}
-    assert diff == {"ins_topic", "imu_topic", "ins_max_extrapolation"}, diff
+    assert diff == {"prior_topic", "ins_max_extrapolation"}, diff
 
 
 @pytest.mark.slow
