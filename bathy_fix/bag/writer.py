@@ -1,16 +1,21 @@
 """Write rosbag2 bags with rosbags: simulated missions and replay outputs.
 
 :class:`BagWriter` wraps :class:`rosbags.rosbag2.Writer` (format version 9, the ROS 2 Jazzy
-typestore, MCAP with zstd chunk compression or sqlite3) with per-topic connections; every
-message is written with its log time equal to its header stamp.  :func:`write_simulation`
-turns the event stream of :mod:`bathy_fix.core.sim` into the topics of DESIGN.md section 5.
+typestore, MCAP with zstd chunk compression or sqlite3) with per-topic connections; each
+message is written at the log time the caller gives, which need not be its header stamp (a
+recorder logs a message when it arrives).  :func:`write_simulation` turns the event stream of
+:mod:`bathy_fix.core.sim` into the topics of the package's topic table (:data:`SIM_TOPICS`):
+each message stamped with its event's time and logged at its arrival time
+(:meth:`bathy_fix.core.sim.Simulation.arrivals`: the stamp itself unless the simulation has
+perturbations such as a transport delay), in arrival order; :func:`event_messages` builds
+one event's messages.
 """
 
 from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Any, Callable, Iterable, Mapping
+from typing import Any, Callable, Iterable, Iterator, Mapping
 
 import numpy as np
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, \
@@ -29,6 +34,7 @@ __all__ = [
     "SIM_TOPICS",
     "STORAGES",
     "BagWriter",
+    "event_messages",
     "sensor_qos",
     "write_simulation",
 ]
@@ -141,14 +147,17 @@ class BagWriter:
         """A custom_data entry of metadata.yaml (str -> str)."""
         self._w.set_custom_data(key, str(value))
 
-    def write(self, topic: str, ns: int, msg: Any) -> None:
-        """Serialise and write ``msg`` (a rosbags message of the topic's type) at ``ns``."""
+    def write(self, topic: str, log_ns: int, msg: Any) -> None:
+        """Serialise and write ``msg`` (a rosbags message of the topic's type) at log time
+        ``log_ns`` (int, ns since the epoch: when the recorder received it; the message's
+        header stamp is its own and may differ)."""
         data = m.typestore().serialize_cdr(msg, self._types[topic])
-        self.write_raw(topic, ns, data)
+        self.write_raw(topic, log_ns, data)
 
-    def write_raw(self, topic: str, ns: int, data: bytes | memoryview) -> None:
-        """Write already serialised CDR bytes at log time ``ns``."""
-        self._w.write(self._conns[topic], int(ns), data)
+    def write_raw(self, topic: str, log_ns: int, data: bytes | memoryview) -> None:
+        """Write already serialised CDR bytes at log time ``log_ns`` (int, ns).  Readers
+        return messages in log-time order whatever the order of writing."""
+        self._w.write(self._conns[topic], int(log_ns), data)
         self.counts[topic] += 1
 
 
@@ -156,9 +165,18 @@ def _to_ns(epoch_ns: int, t: float) -> int:
     return int(epoch_ns) + int(round(t * 1e9))
 
 
-def _messages(e: sim.Event, ns: int, topics: Mapping[str, str | None],
-              frames: Mapping[str, str]):
-    """(topic, msg) pairs for one simulation event (nothing when its topic is None)."""
+def event_messages(e: sim.Event, ns: int, topics: Mapping[str, str | None],
+                   frames: Mapping[str, str]) -> Iterator[tuple[str, Any]]:
+    """(topic, rosbags message) pairs of one simulation event, stamped ``ns``.
+
+    Parameters
+    ----------
+    e : a :data:`bathy_fix.core.sim.Event`
+    ns : header stamp (int, ns since the epoch): ``epoch_ns + e.t`` in a bag
+    topics : stream -> topic (:data:`SIM_TOPICS`' keys); a stream whose topic is None or
+        missing yields nothing
+    frames : frame ids (:data:`FRAMES`' keys)
+    """
     if isinstance(e, sim.InsOdom):
         if topics.get("ins"):
             yield topics["ins"], m.odometry_msg(ns, frames["map"], frames["base"], e.position,
@@ -220,18 +238,23 @@ def write_simulation(simulation: sim.Simulation, out: str | Path, storage: str =
     Returns
     -------
     dict topic -> number of messages written
+
+    Each message is stamped ``epoch_ns + event.t`` and logged at ``epoch_ns + log_t`` of its
+    :class:`bathy_fix.core.sim.Arrival`, in arrival order.  The custom_data of metadata.yaml
+    names the simulator, seed, map and main settings, and lists the perturbations and the
+    sea surface when the simulation has them.
     """
     tp = dict(SIM_TOPICS, **(topics or {}))
     fr = dict(FRAMES, **(frames or {}))
     epoch = simulation.config.epoch_ns
-    events: Iterable[sim.Event] = simulation.events()
+    arrivals: Iterable[sim.Arrival] = simulation.arrivals()
     if progress is True:
         from tqdm import tqdm
 
-        events = tqdm(events, total=len(simulation), unit="msg", desc="simulate",
-                      dynamic_ncols=True, mininterval=0.5)
+        arrivals = tqdm(arrivals, total=len(simulation), unit="msg", desc="simulate",
+                        dynamic_ncols=True, mininterval=0.5)
     elif callable(progress):
-        events = progress(events)
+        arrivals = progress(arrivals)
     with BagWriter(out, storage) as w:
         for key, topic in tp.items():
             if topic:
@@ -251,11 +274,33 @@ def write_simulation(simulation: sim.Simulation, out: str | Path, storage: str =
             "bathy_fix.velocity_misalignment_deg":
                 f"{math.degrees(simulation.velocity_misalignment):.4f}",
         }
+        custom.update(_variation(cfg))
         custom.update(metadata or {})
         for k, v in custom.items():
             w.set_custom_data(k, v)
-        for e in events:
-            ns = _to_ns(epoch, e.t)
-            for topic, msg in _messages(e, ns, tp, fr):
-                w.write(topic, ns, msg)
+        for a in arrivals:
+            e = a.event
+            log_ns = _to_ns(epoch, a.log_t)
+            for topic, msg in event_messages(e, _to_ns(epoch, e.t), tp, fr):
+                w.write(topic, log_ns, msg)
     return dict(w.counts)
+
+
+def _variation(cfg: sim.SimConfig) -> dict[str, str]:
+    """custom_data entries of the settings that make a mission depart from the defaults'
+    timing and vertical reference (none for a default mission)."""
+    out = {}
+    if cfg.perturbations:
+        out["bathy_fix.perturbations"] = "; ".join(repr(p) for p in cfg.perturbations)
+    if not cfg.sea_surface.is_datum:
+        out["bathy_fix.sea_surface"] = repr(cfg.sea_surface)
+    if cfg.dvl.clock != "own":
+        out["bathy_fix.dvl_clock"] = f"{cfg.dvl.clock} (offset {cfg.dvl.ping_offset:g} s)"
+    ins = cfg.ins
+    flags = [n for n, v in (("no heave in the twist", not ins.twist_heave),
+                            ("pose covariance not reported", not ins.report_pose_covariance),
+                            ("twist covariance not reported", not ins.report_twist_covariance))
+             if v]
+    if flags:
+        out["bathy_fix.ins_reports"] = ", ".join(flags)
+    return out

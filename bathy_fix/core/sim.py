@@ -1,8 +1,9 @@
 """Simulated AUV missions over a bathymetry map: truth, INS, IMU, DVL, depth and multibeam.
 
 Pure (numpy, no ROS, no rosbags): :func:`simulate` returns a :class:`Simulation` whose
-:meth:`~Simulation.events` is a time-ordered stream of typed events (NamedTuples) that the bag
-writer (:mod:`bathy_fix.bag.writer`) and the live ``sim_node`` both consume.
+:meth:`~Simulation.arrivals` is the stream of typed events (NamedTuples), each with the time
+it arrives, that the bag writer (:mod:`bathy_fix.bag.writer`) and the live ``sim_node`` both
+consume.
 
 Frames and conventions (DESIGN.md section 2)
 --------------------------------------------
@@ -37,9 +38,10 @@ Sensors
   dropouts); more dropouts beyond half the maximum range.  NaN = no return (no hit, beyond
   ``max_range``, or a dropout).  Ping times are offset from the INS clock.
 * **DVL altitude** (:class:`DvlModel`): a ray straight down (world -z) from the DVL lever
-  arm, sigma 0.1 m; NaN beyond its range.
-* **Depth**: the vehicle's map z with sigma ``InsModel.depth_sigma`` (a depth sensor
-  referred to the map datum).
+  arm, sigma 0.1 m; NaN beyond its range.  On its own clock, or sampled at the pings'
+  stamps.
+* **Depth**: the vehicle's z below the sea surface (:class:`SeaSurface`: at the map datum
+  by default, or offset from it with a tide) with sigma ``InsModel.depth_sigma``.
 * **INS** (:class:`InsModel`): dead reckoning of the measured body velocity with the
   measured attitude, both corrupted as in a real INS/DVL: a constant heading bias (the INS
   yaw is ``true yaw + b``, counter-clockwise; 0.05 deg), a yaw misalignment of the measured
@@ -48,10 +50,22 @@ Sensors
   noise, and an initial position offset (15 m by default, random direction).  A straight run
   drifts by about 1 % of the distance travelled on top of the initial offset; the heading the
   sonar beams are pointed with is good to 0.05 deg, as a navigation-grade INS's is.
-  Horizontal position is dead reckoned; z is depth aided.  The reported pose covariance grows
-  as ``sigma0^2 + (drift_fraction * distance)^2`` per horizontal axis.
+  Horizontal position is dead reckoned; z is the pressure depth (relative to the sea
+  surface).  The reported pose covariance grows as ``sigma0^2 + (drift_fraction *
+  distance)^2`` per horizontal axis (or is not reported: all zeros).  The twist carries the
+  vehicle's heave, or not (:attr:`InsModel.twist_heave`).
 * **IMU**: the INS attitude, body rates and specific force (gravity included, FLU).
 * **Ground truth**: the true pose and body velocity.
+
+Timing
+------
+Every message is stamped with the time it was measured and, by default, arrives (its bag log
+time) at that instant, in stamp order.  :attr:`SimConfig.perturbations` changes that per
+stream (``"truth"``, ``"ins"``, ``"imu"``, ``"depth"``, ``"dvl"``, ``"scan"``):
+:class:`Delay` (transport delay: e.g. a DVL written after the scan of the same instant),
+:class:`Dropout` (a window with no messages), :class:`StampShift` (a vehicle clock step, or a
+driver stamping on receipt) and :class:`OutOfOrder` (an occasional message arriving after
+its successor).  The ground truth stays in the map frame, at the true time of each stamp.
 
 Rates (defaults): INS, IMU and ground truth 10 Hz; DVL 5 Hz; sonar 2 Hz.  2 Hz is the
 default ping rate because a 15-deg forward-looking cone at 20 m altitude sees the seafloor
@@ -75,8 +89,12 @@ from .bathymetry import BathymetryMap
 
 __all__ = [
     "GRAVITY",
+    "STREAMS",
     "Arc",
+    "Arrival",
+    "Delay",
     "DepthSample",
+    "Dropout",
     "DvlAltitude",
     "DvlModel",
     "Event",
@@ -85,12 +103,16 @@ __all__ = [
     "InsModel",
     "InsOdom",
     "Line",
+    "OutOfOrder",
     "Path",
     "PathSample",
+    "Perturbation",
+    "SeaSurface",
     "SimConfig",
     "Simulation",
     "SonarModel",
     "SonarScan",
+    "StampShift",
     "TruthState",
     "demo_config",
     "demo_path",
@@ -114,6 +136,16 @@ def _pos(name: str, v: Any, allow_zero: bool = False) -> float:
     if not math.isfinite(f) or f < 0 or (f == 0 and not allow_zero):
         raise ValueError(f"{name} must be {'>= 0' if allow_zero else '> 0'} and finite, "
                          f"got {v!r}")
+    return f
+
+
+def _finite(name: str, v: Any) -> float:
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number, got {v!r}") from None
+    if not math.isfinite(f):
+        raise ValueError(f"{name} must be finite, got {v!r}")
     return f
 
 
@@ -483,7 +515,14 @@ class DvlModel:
 
     Attributes
     ----------
+    clock : "own" (samples at ``rate`` from ``phase``, independent of the sonar) or "ping"
+        (one sample at every ping's stamp plus ``ping_offset``, as a DVL triggered by the
+        multibeam or a driver that stamps its altitude with the ping's time; ``rate`` and
+        ``phase`` are then unused).  When the sample is written (before or after the scan)
+        is a transport delay of the event stream: :class:`Delay`
     rate : Hz;  phase : first sample time (s)
+    ping_offset : with clock "ping": sample time minus the ping's stamp (s, any sign);
+        samples outside the mission are dropped
     sigma : altitude noise 1-sigma (m), Gaussian
     min_range, max_range : m; outside: NaN
     field_of_view : rad, reported in sensor_msgs/Range
@@ -496,8 +535,13 @@ class DvlModel:
     min_range: float = 0.3
     max_range: float = 120.0
     field_of_view: float = math.radians(4.0)
+    clock: str = "own"
+    ping_offset: float = 0.0
 
     def __post_init__(self) -> None:
+        if self.clock not in ("own", "ping"):
+            raise ValueError(f"DvlModel.clock must be 'own' or 'ping', got {self.clock!r}")
+        _finite("DvlModel.ping_offset", self.ping_offset)
         _pos("DvlModel.rate", self.rate)
         _pos("DvlModel.phase", self.phase, allow_zero=True)
         _pos("DvlModel.sigma", self.sigma, allow_zero=True)
@@ -530,10 +574,20 @@ class InsModel:
     velocity_noise : white noise on each body velocity sample (m/s, 1-sigma)
     attitude_noise_deg : white noise on reported roll and pitch (deg, 1-sigma)
     heading_noise_deg : white noise on reported heading (deg, 1-sigma)
-    depth_sigma : depth sensor 1-sigma (m); the INS z is depth aided
+    depth_sigma : depth sensor 1-sigma (m): the INS pose z is the pressure depth (relative to
+        the sea surface, :class:`SeaSurface`) with this noise, and its reported z variance
+        is ``depth_sigma ** 2``
     drift_fraction : reported horizontal sigma growth per metre travelled (1 % of distance)
     angular_rate_noise : gyro white noise (rad/s), IMU only
     accel_noise : accelerometer white noise (m/s^2), IMU only
+    twist_heave : True: the reported body velocity is the full 3-D measured velocity (the
+        vehicle's climb included).  False: its vertical component in the map frame is zero
+        (rotated with the reported attitude, the twist is horizontal), as from an INS whose
+        DVL velocity carries no heave while the vehicle follows the terrain; the
+        dead-reckoned horizontal position is the same either way
+    report_pose_covariance : False: the pose covariance is all zeros (not reported), as many
+        INS drivers publish it
+    report_twist_covariance : False: the twist covariance is all zeros (not reported)
     """
 
     rate: float = 10.0
@@ -552,8 +606,15 @@ class InsModel:
     drift_fraction: float = 0.01
     angular_rate_noise: float = 1e-4
     accel_noise: float = 0.01
+    twist_heave: bool = True
+    report_pose_covariance: bool = True
+    report_twist_covariance: bool = True
 
     def __post_init__(self) -> None:
+        for name in ("twist_heave", "report_pose_covariance", "report_twist_covariance"):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise ValueError(f"InsModel.{name} must be True or False, got "
+                                 f"{getattr(self, name)!r}")
         _pos("InsModel.rate", self.rate)
         _pos("InsModel.initial_sigma", self.initial_sigma)
         _pos("InsModel.depth_sigma", self.depth_sigma)
@@ -578,6 +639,206 @@ class InsModel:
 
 
 @dataclass(frozen=True)
+class SeaSurface:
+    """Height of the sea surface above the map's vertical datum (m, up) over the mission.
+
+    The map (and the ground truth) are referred to a chart datum; a pressure depth is
+    referred to the moving sea surface.  The INS pose z and the depth sensor's z are
+    ``map z - h(t)`` (plus their noise), with
+
+    ``h(t) = datum_offset + tide_amplitude * sin(2 pi t / tide_period + tide_phase)``.
+
+    The default (all zero) is a sea surface at the map datum: depth z = map z.
+
+    Attributes
+    ----------
+    datum_offset : m, mean sea level above the map datum (any sign; a chart datum at the
+        lowest astronomical tide lies a metre or more below mean sea level)
+    tide_amplitude : m, >= 0
+    tide_period : s, > 0 (default 44714 s: the M2 lunar semidiurnal tide, 12.42 h)
+    tide_phase_deg : tide phase at t = 0 (deg; 90 = high water at the start: a mission of
+        minutes then sees almost the whole amplitude as a constant offset)
+    """
+
+    datum_offset: float = 0.0
+    tide_amplitude: float = 0.0
+    tide_period: float = 44714.0
+    tide_phase_deg: float = 0.0
+
+    def __post_init__(self) -> None:
+        _finite("SeaSurface.datum_offset", self.datum_offset)
+        _pos("SeaSurface.tide_amplitude", self.tide_amplitude, allow_zero=True)
+        _pos("SeaSurface.tide_period", self.tide_period)
+        _finite("SeaSurface.tide_phase_deg", self.tide_phase_deg)
+
+    @property
+    def is_datum(self) -> bool:
+        """True when the sea surface is the map datum at every time (h = 0)."""
+        return self.datum_offset == 0.0 and self.tide_amplitude == 0.0
+
+    def height(self, t: Any) -> np.ndarray:
+        """h(t) (m, up, same shape as ``t`` in s)."""
+        t = np.asarray(t, dtype=float)
+        return self.datum_offset + self.tide_amplitude * np.sin(
+            2.0 * np.pi * t / self.tide_period + math.radians(self.tide_phase_deg))
+
+
+# =========================================================================== perturbations
+#: Names of the simulated streams, as the perturbations select them (the keys of the bag
+#: writer's topic table): ground truth, INS odometry, IMU, depth sensor, DVL altitude, scans.
+STREAMS: tuple[str, ...] = ("truth", "ins", "imu", "depth", "dvl", "scan")
+
+
+def _streams(owner: str, v: Any) -> tuple[str, ...]:
+    names = (v,) if isinstance(v, str) else tuple(v) if isinstance(v, (tuple, list)) else ()
+    bad = [n for n in names if n not in STREAMS]
+    if not names or bad:
+        raise ValueError(f"{owner}.streams must name one or more of {', '.join(STREAMS)}; "
+                         f"got {v!r}")
+    return names
+
+
+class _Timing:
+    """Times of one stream's events while the perturbations apply: true time ``tau`` (what
+    the values describe), header stamp, log (arrival) time, kept or not; (N,) arrays, s."""
+
+    def __init__(self, tau: np.ndarray) -> None:
+        self.tau = tau
+        self.stamp = tau.copy()
+        self.log = tau.copy()
+        self.keep = np.ones(tau.shape, dtype=bool)
+
+
+@dataclass(frozen=True)
+class Delay:
+    """Transport delay: the streams' messages reach the recorder ``seconds`` (plus a uniform
+    random ``jitter`` in [0, jitter)) after they were measured; their stamps are unchanged.
+
+    E.g. ``Delay("dvl", 0.15)`` with ``Delay("scan", 0.1)``: each DVL altitude is written
+    after the scan of the same instant.  Delays add up.
+
+    Attributes
+    ----------
+    streams : a name of :data:`STREAMS` or a sequence of them
+    seconds : s, >= 0
+    jitter : s, >= 0 (seeded by the simulation's seed); a jitter longer than a stream's
+        period lets its messages arrive out of order
+    """
+
+    streams: Any
+    seconds: float
+    jitter: float = 0.0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "streams", _streams("Delay", self.streams))
+        _pos("Delay.seconds", self.seconds, allow_zero=True)
+        _pos("Delay.jitter", self.jitter, allow_zero=True)
+
+    def apply(self, tm: _Timing, rng: np.random.Generator) -> None:
+        tm.log = tm.log + self.seconds
+        if self.jitter > 0:
+            tm.log = tm.log + self.jitter * rng.random(tm.log.shape)
+
+
+@dataclass(frozen=True)
+class Dropout:
+    """A drop-out: the streams publish nothing measured in [start, start + duration) (s).
+
+    Attributes
+    ----------
+    streams : a name of :data:`STREAMS` or a sequence of them (e.g. ``("ins", "imu")``)
+    start : s of mission time;  duration : s, > 0
+    """
+
+    streams: Any
+    start: float
+    duration: float
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "streams", _streams("Dropout", self.streams))
+        _finite("Dropout.start", self.start)
+        _pos("Dropout.duration", self.duration)
+
+    def apply(self, tm: _Timing, rng: np.random.Generator) -> None:
+        tm.keep &= ~((tm.tau >= self.start) & (tm.tau < self.start + self.duration))
+
+
+@dataclass(frozen=True)
+class StampShift:
+    """Stamps off the true time: every message of the streams measured at or after ``start``
+    is stamped ``shift`` s later than it was measured; log times are unchanged.
+
+    Over every stream (the default) from some ``start``, a vehicle clock step; on one stream
+    from the start, a driver that stamps messages when it receives them (with a
+    :class:`Delay` of the same length: the data then lag their stamps by it).  The ground
+    truth is shifted with the streams it names, so that it stays the truth at each stamp
+    when ``streams`` includes "truth".
+
+    Attributes
+    ----------
+    shift : s, any sign
+    start : s of mission time (default 0: from the start)
+    streams : names of :data:`STREAMS` (default all)
+    """
+
+    shift: float
+    start: float = 0.0
+    streams: Any = STREAMS
+
+    def __post_init__(self) -> None:
+        _finite("StampShift.shift", self.shift)
+        _finite("StampShift.start", self.start)
+        object.__setattr__(self, "streams", _streams("StampShift", self.streams))
+
+    def apply(self, tm: _Timing, rng: np.random.Generator) -> None:
+        tm.stamp = np.where(tm.tau >= self.start, tm.stamp + self.shift, tm.stamp)
+
+
+@dataclass(frozen=True)
+class OutOfOrder:
+    """Occasional reordering on one topic: message ``first``, ``first + every``, ... of each
+    of the streams (counted among those kept, in arrival order) arrives ``lag`` s after its
+    successor, so that its stamp is older than the one received before it.
+
+    Attributes
+    ----------
+    streams : a name of :data:`STREAMS` or a sequence of them
+    every : int >= 2;  first : int >= 0 (default ``every - 1``)
+    lag : s after the successor's arrival, > 0 (1 ms)
+    """
+
+    streams: Any
+    every: int
+    first: int | None = None
+    lag: float = 1e-3
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "streams", _streams("OutOfOrder", self.streams))
+        for name, lo in (("every", 2), ("first", 0)):
+            v = getattr(self, name)
+            if name == "first" and v is None:
+                continue
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
+                raise ValueError(f"OutOfOrder.{name} must be an integer >= {lo}, got {v!r}")
+        if self.first is None:
+            object.__setattr__(self, "first", int(self.every) - 1)
+        _pos("OutOfOrder.lag", self.lag)
+
+    def apply(self, tm: _Timing, rng: np.random.Generator) -> None:
+        kept = np.flatnonzero(tm.keep)
+        order = kept[np.argsort(tm.log[kept], kind="stable")]
+        log = tm.log.copy()
+        for j in range(int(self.first), order.size - 1, int(self.every)):
+            log[order[j]] = tm.log[order[j + 1]] + self.lag
+        tm.log = log
+
+
+#: The perturbation types (:attr:`SimConfig.perturbations`).
+Perturbation = Union[Delay, Dropout, StampShift, OutOfOrder]
+_PERTURBATIONS = (Delay, Dropout, StampShift, OutOfOrder)
+
+
+@dataclass(frozen=True)
 class SimConfig:
     """A simulated mission.
 
@@ -599,6 +860,11 @@ class SimConfig:
     truth_rate : ground-truth rate (Hz); None = the INS rate
     depth_rate : depth-sensor rate (Hz); 0 = no depth events
     epoch_ns : absolute time of t = 0 (ns since the Unix epoch) for bags and nodes
+    sea_surface : :class:`SeaSurface`, what the INS and depth z are relative to (default:
+        the map datum)
+    perturbations : sequence of :class:`Delay`, :class:`Dropout`, :class:`StampShift`,
+        :class:`OutOfOrder`, applied in order to the streams each names (see
+        :meth:`Simulation.arrivals`); default none: every message arrives at its stamp
     """
 
     path: Path
@@ -616,8 +882,21 @@ class SimConfig:
     truth_rate: float | None = None
     depth_rate: float = 1.0
     epoch_ns: int = 1_700_000_000 * 10**9
+    sea_surface: SeaSurface = field(default_factory=SeaSurface)
+    perturbations: tuple[Perturbation, ...] = ()
 
     def __post_init__(self) -> None:
+        if not isinstance(self.sea_surface, SeaSurface):
+            raise ValueError(f"SimConfig.sea_surface must be a SeaSurface, got "
+                             f"{type(self.sea_surface).__name__}")
+        if not isinstance(self.perturbations, (tuple, list)):
+            raise ValueError(f"SimConfig.perturbations must be a sequence, got "
+                             f"{type(self.perturbations).__name__}")
+        bad = [p for p in self.perturbations if not isinstance(p, _PERTURBATIONS)]
+        if bad:
+            raise ValueError(f"SimConfig.perturbations must hold Delay, Dropout, StampShift or "
+                             f"OutOfOrder objects, got {bad[0]!r}")
+        object.__setattr__(self, "perturbations", tuple(self.perturbations))
         if not isinstance(self.path, Path):
             raise ValueError(f"SimConfig.path must be a Path, got {type(self.path).__name__}")
         _pos("SimConfig.speed", self.speed)
@@ -655,13 +934,16 @@ class InsOdom(NamedTuple):
 
     Attributes
     ----------
-    t : s since mission start
-    position : (3,) m, map frame (horizontal dead reckoned, z depth aided)
+    t : s since mission start (the stamp)
+    position : (3,) m, map frame horizontally (dead reckoned); z = minus the pressure depth
+        below the sea surface (the map z when the surface is at the map datum)
     orientation : (4,) quaternion (x, y, z, w), base_link -> true-north ENU, heading biased
-    velocity : (3,) m/s, measured body velocity (base_link, FLU)
+    velocity : (3,) m/s, measured body velocity (base_link, FLU); horizontal in the map
+        frame (no heave) when ``InsModel.twist_heave`` is False
     angular_velocity : (3,) rad/s, base_link
-    pose_covariance : (6, 6) (x, y, z, rot x, rot y, rot z), m^2 and rad^2
-    twist_covariance : (6, 6) (vx, vy, vz, wx, wy, wz)
+    pose_covariance : (6, 6) (x, y, z, rot x, rot y, rot z), m^2 and rad^2; zeros when not
+        reported
+    twist_covariance : (6, 6) (vx, vy, vz, wx, wy, wz); zeros when not reported
     """
 
     t: float
@@ -713,7 +995,8 @@ class DvlAltitude(NamedTuple):
 
 
 class DepthSample(NamedTuple):
-    """Depth sensor: the vehicle's map-frame z (m, up) with its 1-sigma (m)."""
+    """Depth sensor: the vehicle's z (m, up) below the sea surface (:class:`SeaSurface`; the
+    map-frame z when the surface is at the map datum) with its 1-sigma (m)."""
 
     t: float
     z: float
@@ -764,6 +1047,19 @@ Event = Union[InsOdom, ImuSample, DvlAltitude, DepthSample, SonarScan, GroundTru
 # order among events with equal stamps: truth first, then INS, IMU, depth, DVL, sonar
 _ORDER = {GroundTruth: 0, InsOdom: 1, ImuSample: 2, DepthSample: 3, DvlAltitude: 4,
           SonarScan: 5}
+
+
+class Arrival(NamedTuple):
+    """An event and when it reaches the recorder / subscriber.
+
+    Attributes
+    ----------
+    log_t : s since mission start (the bag's log time; the event's ``t`` is its header stamp)
+    event : Event
+    """
+
+    log_t: float
+    event: Event
 
 
 class TruthState(NamedTuple):
@@ -847,7 +1143,7 @@ class Simulation:
             a = rng.uniform(0, 2 * np.pi)
             off = ins.initial_offset * np.array([math.cos(a), math.sin(a), 0.0])
         self.initial_offset = off
-        self._events: list[Event] | None = None
+        self._events: list[Arrival] | None = None
         self._seed_streams = rng.integers(0, 2**63 - 1, 4)
 
     # ------------------------------------------------------------------ vertical profile
@@ -962,6 +1258,11 @@ class Simulation:
         pos[1:, :2] = pos[0, :2] + np.cumsum(u[:-1, :2] * dt, axis=0)
         pos[:, 2] = tr.position[:, 2] + self.initial_offset[2] \
             + rng.normal(0, ins.depth_sigma, n)
+        if not cfg.sea_surface.is_datum:      # pressure depth: below the moving surface
+            pos[:, 2] -= cfg.sea_surface.height(t)
+        if not ins.twist_heave:               # the reported twist: horizontal in the map
+            u_flat = np.column_stack([u[:, 0], u[:, 1], np.zeros(n)])
+            v_meas = np.einsum("nji,nj->ni", Rg, u_flat)
         dist = cfg.speed * t
         var_h = ins.initial_sigma ** 2 + (ins.drift_fraction * dist) ** 2
         att_var = np.radians(max(ins.attitude_noise_deg, 1e-3)) ** 2
@@ -969,6 +1270,8 @@ class Simulation:
         rate_var = max(ins.angular_rate_noise, 1e-6) ** 2
         omega = tr.angular_velocity + rng.normal(0, ins.angular_rate_noise, (n, 3))
         twist_cov = np.diag([max(ins.velocity_noise, 1e-3) ** 2] * 3 + [rate_var] * 3)
+        if not ins.report_twist_covariance:
+            twist_cov = np.zeros((6, 6))
         # specific force: body-frame (acceleration + gravity), from the grid-frame velocity
         h = 0.05
         a_map = (self.truth(t + h).velocity_map - self.truth(t - h).velocity_map) / (2 * h)
@@ -980,9 +1283,10 @@ class Simulation:
         odo, imu = [], []
         for k in range(n):
             pc = np.zeros((6, 6))
-            pc[0, 0] = pc[1, 1] = var_h[k]
-            pc[2, 2] = ins.depth_sigma ** 2
-            pc[3:, 3:] = ori_cov
+            if ins.report_pose_covariance:
+                pc[0, 0] = pc[1, 1] = var_h[k]
+                pc[2, 2] = ins.depth_sigma ** 2
+                pc[3:, 3:] = ori_cov
             odo.append(InsOdom(float(t[k]), pos[k], q_ins[k], v_meas[k], omega[k], pc,
                                twist_cov))
             imu.append(ImuSample(float(t[k]), q_ins[k], omega[k], acc[k], ori_cov,
@@ -1051,8 +1355,12 @@ class Simulation:
                 for k in range(n)]
 
     def _dvl_stream(self, rng: np.random.Generator) -> list[DvlAltitude]:
-        dvl = self.config.dvl
-        t = self._times(dvl.rate, dvl.phase)
+        dvl, son = self.config.dvl, self.config.sonar
+        if dvl.clock == "ping":
+            t = self._times(son.ping_rate, son.ping_phase) + dvl.ping_offset
+            t = t[(t >= 0) & (t <= self.duration)]
+        else:
+            t = self._times(dvl.rate, dvl.phase)
         if len(t) == 0:
             return []
         alt = self.exact_altitudes(t) + rng.normal(0, dvl.sigma, len(t))
@@ -1066,6 +1374,8 @@ class Simulation:
             return []
         t = self._times(cfg.depth_rate, 0.021)
         z = self.truth(t).position[:, 2] + rng.normal(0, cfg.ins.depth_sigma, len(t))
+        if not cfg.sea_surface.is_datum:
+            z -= cfg.sea_surface.height(t)
         return [DepthSample(float(tk), float(zk), cfg.ins.depth_sigma) for tk, zk in zip(t, z)]
 
     def _truth_stream(self) -> list[GroundTruth]:
@@ -1075,22 +1385,53 @@ class Simulation:
         return [GroundTruth(float(t[k]), tr.position[k], tr.orientation[k],
                             tr.velocity_body[k], tr.angular_velocity[k]) for k in range(len(t))]
 
-    def _build(self) -> list[Event]:
+    def _build(self) -> list[Arrival]:
         # independent generators per stream: changing one sensor leaves the others alone
         rngs = [np.random.default_rng(int(s)) for s in self._seed_streams]
         odo, imu = self._ins_stream(rngs[0])
-        streams: list[list[Event]] = [self._truth_stream(), odo, imu,
-                                      self._depth_stream(rngs[3]),
-                                      self._dvl_stream(rngs[2]), self._sonar_stream(rngs[1])]
-        events = [e for s in streams for e in s]
-        events.sort(key=lambda e: (e.t, _ORDER[type(e)]))
-        return events
+        streams: dict[str, list[Event]] = {
+            "truth": self._truth_stream(), "ins": odo, "imu": imu,
+            "depth": self._depth_stream(rngs[3]), "dvl": self._dvl_stream(rngs[2]),
+            "scan": self._sonar_stream(rngs[1])}
+        out: list[Arrival] = []
+        for name, evs in streams.items():
+            out += self._perturb(name, evs)
+        out.sort(key=lambda a: (a.log_t, _ORDER[type(a.event)]))
+        return out
 
-    def events(self) -> Iterator[Event]:
-        """The time-ordered event stream (computed once, then cached)."""
+    def _perturb(self, name: str, events: list[Event]) -> list[Arrival]:
+        """One stream's arrivals after the perturbations that name it (in their order)."""
+        mine = [(i, p) for i, p in enumerate(self.config.perturbations) if name in p.streams]
+        if not mine or not events:
+            return [Arrival(e.t, e) for e in events]
+        tm = _Timing(np.array([e.t for e in events], dtype=float))
+        for i, p in mine:
+            # a generator per (perturbation, stream), apart from the sensors' draws
+            p.apply(tm, np.random.default_rng([self.seed, i, STREAMS.index(name)]))
+        out = []
+        for k in np.flatnonzero(tm.keep):
+            e = events[k]
+            if tm.stamp[k] != e.t:
+                e = e._replace(t=float(tm.stamp[k]))
+            out.append(Arrival(float(tm.log[k]), e))
+        return out
+
+    def arrivals(self) -> Iterator[Arrival]:
+        """Every message with its arrival (log) time, in arrival order (computed once).
+
+        Each event is measured at its true time (the values describe the vehicle then); the
+        perturbations of :attr:`SimConfig.perturbations` drop events (:class:`Dropout`),
+        shift stamps (:class:`StampShift`: the event's ``t``) and delay or reorder arrivals
+        (:class:`Delay`, :class:`OutOfOrder`).  Without perturbations ``log_t == event.t``
+        and the order is by stamp (ties: truth, INS, IMU, depth, DVL, sonar).
+        """
         if self._events is None:
             self._events = self._build()
         return iter(self._events)
+
+    def events(self) -> Iterator[Event]:
+        """The events in arrival order (:meth:`arrivals`; by stamp without perturbations)."""
+        return (a.event for a in self.arrivals())
 
     def __len__(self) -> int:
         if self._events is None:

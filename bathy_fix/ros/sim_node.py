@@ -230,7 +230,7 @@ class SimNode(Node):
         if simulation is None:
             simulation = self._build_simulation()
         self.simulation = simulation
-        self._messages = getattr(writer, "event_messages", None) or writer._messages
+        self._messages = writer.event_messages
         topics = {k: v for k, v in writer.SIM_TOPICS.items()
                   if v and (self._want is None or v in self._want)}
         if not topics:
@@ -293,15 +293,17 @@ class SimNode(Node):
 
     def _live_items(self) -> Iterator[_Item]:
         topics, frames = self._live_topics, self._frames
-        for e in self.simulation.events():
-            ns = int(round(e.t * 1e9))
-            for topic, msg in self._messages(e, ns, topics, frames):
+        # published at each message's arrival time, stamped with its event's (they differ
+        # only when the simulation has perturbations such as a transport delay)
+        for a in self.simulation.arrivals():
+            ns = int(round(a.event.t * 1e9))
+            for topic, msg in self._messages(a.event, ns, topics, frames):
                 def build(offset: int, msg=msg):
                     out = to_rclpy(msg)
                     if offset:
                         _shift_stamps(out, offset)
                     return out
-                yield _Item(ns, topic, "", build)
+                yield _Item(int(round(a.log_t * 1e9)), topic, "", build)
 
     # ------------------------------------------------------------------ playback
     def start(self) -> None:

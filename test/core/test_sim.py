@@ -259,3 +259,231 @@ def test_map_lawnmower_fits_the_map(rough_map):
     assert s.duration == 1500.0
     with pytest.raises(MapError, match="too small"):
         sim.map_lawnmower(rough_map, duration=100000.0)
+
+
+# ----------------------------------------------------------------------------- defaults
+def test_defaults_reproduce_the_simulator_before_the_timing_options(rough_map):
+    """Values of a default mission as the simulator wrote them before perturbations, the DVL
+    clock, the sea surface and the INS reporting options existed (same seed, same order)."""
+    s = _run(rough_map, duration=20.0, seed=5)
+    ins, imu = _of(s, sim.InsOdom), _of(s, sim.ImuSample)
+    np.testing.assert_allclose(ins[0].position, [298808.88992360956, 4596512.081773803,
+                                                 -19.68717745039259], rtol=1e-12)
+    np.testing.assert_allclose(ins[-1].position, [298839.09373927896, 4596511.889013958,
+                                                  -20.72315424982401], rtol=1e-12)
+    np.testing.assert_allclose(ins[-1].velocity, [1.5315459390430373, 0.021760139267511358,
+                                                  -0.027704336015319256], rtol=1e-9)
+    np.testing.assert_allclose(imu[10].linear_acceleration,
+                               [0.006283464862746989, 0.11101451636346969, 9.809838467579564],
+                               rtol=1e-9)
+    scan = _of(s, sim.SonarScan)[7].ranges
+    assert np.nansum(scan) == pytest.approx(3338.4489189373908, rel=1e-9)
+    assert np.isnan(scan).sum() == 2
+    dvl = _of(s, sim.DvlAltitude)[3]
+    assert (dvl.t, dvl.altitude) == pytest.approx((0.613, 19.00485218797866), rel=1e-9)
+    assert _of(s, sim.DepthSample)[2].z == pytest.approx(-19.771657663228893, rel=1e-12)
+    names = [type(e).__name__ for e in list(s.events())[:6]]
+    assert names == ["GroundTruth", "InsOdom", "ImuSample", "DvlAltitude", "DepthSample",
+                     "SonarScan"]
+    arr = list(s.arrivals())
+    assert all(a.log_t == a.event.t for a in arr)
+    # perturbations that change nothing give the very same stream
+    noop = _run(rough_map, duration=20.0, seed=5, perturbations=(
+        sim.Delay(sim.STREAMS, 0.0), sim.Dropout("dvl", 500.0, 5.0), sim.StampShift(0.0)))
+    for a, b in zip(arr, noop.arrivals()):
+        assert a.log_t == b.log_t and type(a.event) is type(b.event)
+        for fa, fb in zip(a.event, b.event):
+            np.testing.assert_array_equal(fa, fb)
+
+
+# ----------------------------------------------------------------------------- timing
+def _same_values(a, b):
+    """Two events equal in every field but the stamp."""
+    assert type(a) is type(b)
+    for fa, fb in zip(a[1:], b[1:]):
+        np.testing.assert_array_equal(fa, fb)
+
+
+def test_dvl_with_the_ping_written_after_the_scan(rough_map):
+    dvl = sim.DvlModel(clock="ping")
+    delays = (sim.Delay("scan", 0.1), sim.Delay("dvl", 0.15))
+    plain = _run(rough_map, duration=20.0, seed=2, dvl=dvl)
+    s = _run(rough_map, duration=20.0, seed=2, dvl=dvl, perturbations=delays)
+    scans, dvls = _of(s, sim.SonarScan), _of(s, sim.DvlAltitude)
+    assert [d.t for d in dvls] == [e.t for e in scans]          # sampled at the ping stamps
+    for a, b in zip(dvls, _of(plain, sim.DvlAltitude)):
+        assert a.t == b.t and a.altitude == b.altitude            # stamps and values kept
+    arr = list(s.arrivals())
+    for a in arr:
+        want = {sim.SonarScan: 0.1, sim.DvlAltitude: 0.15}.get(type(a.event), 0.0)
+        assert a.log_t == pytest.approx(a.event.t + want, abs=1e-12)
+    assert np.all(np.diff([a.log_t for a in arr]) >= 0)          # in arrival order
+    pos = {(type(a.event), a.event.t): i for i, a in enumerate(arr)}
+    for e in scans:   # each altitude arrives after the scan of its instant, before the next
+        i = pos[(sim.DvlAltitude, e.t)]
+        assert i > pos[(sim.SonarScan, e.t)]
+        assert all(type(x.event) is not sim.SonarScan for x in arr[pos[(sim.SonarScan, e.t)]
+                                                                    + 1:i])
+    # an offset from every ping: the DVL samples 0.9 s after each ping (inside the mission)
+    off = _of(_run(rough_map, duration=20.0, dvl=sim.DvlModel(clock="ping", ping_offset=0.9)),
+              sim.DvlAltitude)
+    t_ping = np.array([e.t for e in scans])
+    np.testing.assert_allclose([d.t for d in off], t_ping[t_ping + 0.9 <= 20.0] + 0.9)
+
+
+def test_delay_jitter_is_seeded_and_bounded(rough_map):
+    p = (sim.Delay("ins", 0.02, jitter=0.01),)
+    a = [x for x in _run(rough_map, duration=10.0, seed=4, perturbations=p).arrivals()
+         if isinstance(x.event, sim.InsOdom)]
+    b = [x for x in _run(rough_map, duration=10.0, seed=4, perturbations=p).arrivals()
+         if isinstance(x.event, sim.InsOdom)]
+    lag = np.array([x.log_t - x.event.t for x in a])
+    assert [x.log_t for x in a] == [x.log_t for x in b]
+    assert lag.min() >= 0.02 - 1e-12 and lag.max() < 0.03 and lag.std() > 0.002
+
+
+def test_dropout_windows_are_empty(rough_map):
+    drops = (sim.Dropout("dvl", 4.0, 5.0), sim.Dropout(("ins", "imu"), 10.0, 5.0),
+             sim.Dropout("scan", 12.0, 5.0))
+    plain = _run(rough_map, duration=20.0, seed=1)
+    s = _run(rough_map, duration=20.0, seed=1, perturbations=drops)
+    windows = {sim.DvlAltitude: (4.0, 9.0), sim.InsOdom: (10.0, 15.0),
+               sim.ImuSample: (10.0, 15.0), sim.SonarScan: (12.0, 17.0)}
+    for kind in (sim.DvlAltitude, sim.InsOdom, sim.ImuSample, sim.SonarScan, sim.GroundTruth,
+                 sim.DepthSample):
+        lo, hi = windows.get(kind, (np.inf, np.inf))
+        want = [e for e in _of(plain, kind) if not lo <= e.t < hi]
+        got = _of(s, kind)
+        assert len(got) == len(want)
+        if kind in windows:
+            assert len(want) < len(_of(plain, kind))
+        for a, b in zip(got, want):
+            assert a.t == b.t
+            _same_values(a, b)
+    assert len(_of(s, sim.DvlAltitude)) == 100 - 25 and len(_of(s, sim.SonarScan)) == 40 - 10
+
+
+def test_clock_step_shifts_every_stamp_from_its_time(rough_map):
+    plain = _run(rough_map, duration=20.0, seed=3)
+    s = _run(rough_map, duration=20.0, seed=3, perturbations=(sim.StampShift(2.5, start=8.0),))
+    a, b = list(s.arrivals()), list(plain.arrivals())
+    assert len(a) == len(b)
+    for x, y in zip(a, b):                     # the same arrivals, the same values
+        assert x.log_t == y.log_t
+        _same_values(x.event, y.event)
+        assert x.event.t == (y.event.t + 2.5 if y.event.t >= 8.0 else y.event.t)
+    # one stream only (a driver stamping on receipt): the others keep their stamps
+    one = _run(rough_map, duration=20.0, seed=3, perturbations=(
+        sim.StampShift(0.05, streams="dvl"), sim.Delay("dvl", 0.05)))
+    late = [x for x in one.arrivals() if isinstance(x.event, sim.DvlAltitude)]
+    for x, y in zip(late, _of(plain, sim.DvlAltitude)):
+        assert x.event.t == pytest.approx(y.t + 0.05, abs=1e-12)
+        assert x.log_t == pytest.approx(x.event.t, abs=1e-12)   # stamped when received
+        _same_values(x.event, y)
+    assert [e.t for e in _of(one, sim.InsOdom)] == [e.t for e in _of(plain, sim.InsOdom)]
+
+
+def test_out_of_order_messages_arrive_after_their_successor(rough_map):
+    s = _run(rough_map, duration=20.0, seed=3, perturbations=(sim.OutOfOrder("ins", every=20),))
+    ins = [a for a in s.arrivals() if isinstance(a.event, sim.InsOdom)]
+    t = np.array([a.event.t for a in ins])
+    back = np.flatnonzero(np.diff(t) < 0)
+    assert back.size == 10                     # messages 19, 39, ..., 199 of 201
+    np.testing.assert_allclose(t[back], np.arange(20, 201, 20) * 0.1)       # the successors
+    np.testing.assert_allclose(t[back + 1], np.arange(19, 200, 20) * 0.1)   # then the late one
+    for k in back:
+        assert ins[k + 1].log_t == pytest.approx(ins[k].log_t + 1e-3)
+    others = [a for a in s.arrivals() if not isinstance(a.event, sim.InsOdom)]
+    assert all(a.log_t == a.event.t for a in others)
+
+
+# ----------------------------------------------------------------------------- INS reports
+def _map_velocity(e: sim.InsOdom, eta: float) -> np.ndarray:
+    """The reported twist in the map frame, as a consumer rotates it (attitude, then eta)."""
+    v_enu = frames.quat_to_matrix(e.orientation[None])[0] @ e.velocity
+    return frames.true_to_grid_matrix(np.array([eta]))[0] @ v_enu
+
+
+def test_twist_without_heave_has_no_vertical_map_velocity(rough_map):
+    heave = _run(rough_map, duration=60.0, seed=7)
+    flat = _run(rough_map, duration=60.0, seed=7, ins=sim.InsModel(twist_heave=False))
+    a, b = _of(heave, sim.InsOdom), _of(flat, sim.InsOdom)
+    eta = heave.truth([e.t for e in a]).eta
+    vz_heave = np.array([_map_velocity(e, h)[2] for e, h in zip(a, eta)])
+    vz_flat = np.array([_map_velocity(e, h)[2] for e, h in zip(b, eta)])
+    np.testing.assert_allclose(vz_flat, 0.0, atol=1e-12)
+    # with heave the twist climbs with the vehicle (terrain following over rough relief)
+    climb = heave.truth([e.t for e in a]).velocity_map[:, 2]
+    assert np.std(climb) > 0.05
+    assert np.sqrt(np.mean((vz_heave - climb) ** 2)) < 0.05
+    # the same horizontal twist, dead reckoning and pose either way
+    for x, y, h in zip(a, b, eta):
+        np.testing.assert_allclose(_map_velocity(x, h)[:2], _map_velocity(y, h)[:2],
+                                   atol=1e-12)
+        np.testing.assert_array_equal(x.position, y.position)
+        np.testing.assert_array_equal(x.orientation, y.orientation)
+
+
+def test_covariances_not_reported_are_zero(rough_map):
+    ins = sim.InsModel(depth_sigma=0.1, report_pose_covariance=False,
+                       report_twist_covariance=False)
+    s = _run(rough_map, duration=5.0, ins=ins)
+    for e in _of(s, sim.InsOdom):
+        assert not e.pose_covariance.any() and not e.twist_covariance.any()
+    reported = _of(_run(rough_map, duration=5.0, ins=sim.InsModel(depth_sigma=0.1)), sim.InsOdom)
+    assert reported[0].pose_covariance[2, 2] == pytest.approx(0.01)   # z: depth, sigma 0.1 m
+    for x, y in zip(_of(s, sim.InsOdom), reported):
+        np.testing.assert_array_equal(x.position, y.position)
+
+
+def test_tide_and_datum_offset_move_ins_and_depth_z_not_the_truth(rough_map):
+    sea = sim.SeaSurface(datum_offset=2.0, tide_amplitude=0.5, tide_period=600.0,
+                         tide_phase_deg=30.0)
+    plain = _run(rough_map, duration=60.0, seed=8)
+    s = _run(rough_map, duration=60.0, seed=8, sea_surface=sea)
+    for kind in (sim.InsOdom, sim.DepthSample):
+        for x, y in zip(_of(s, kind), _of(plain, kind)):
+            h = 2.0 + 0.5 * math.sin(2 * math.pi * x.t / 600.0 + math.radians(30.0))
+            z_x = x.position[2] if kind is sim.InsOdom else x.z
+            z_y = y.position[2] if kind is sim.InsOdom else y.z
+            assert z_x == pytest.approx(z_y - h, abs=1e-9)
+            if kind is sim.InsOdom:
+                np.testing.assert_array_equal(x.position[:2], y.position[:2])
+    for kind in (sim.GroundTruth, sim.DvlAltitude, sim.SonarScan):
+        for x, y in zip(_of(s, kind), _of(plain, kind)):
+            assert x.t == y.t
+            _same_values(x, y)
+    assert sea.height(np.array([0.0]))[0] == pytest.approx(2.25)
+    assert sim.SeaSurface().is_datum and not sea.is_datum
+
+
+# ----------------------------------------------------------------------------- bad options
+@pytest.mark.parametrize("make, match", [
+    (lambda: sim.Delay("sonar", 0.1), "Delay.streams"),
+    (lambda: sim.Delay((), 0.1), "Delay.streams"),
+    (lambda: sim.Delay("dvl", -0.1), "Delay.seconds"),
+    (lambda: sim.Delay("dvl", 0.1, jitter=math.nan), "Delay.jitter"),
+    (lambda: sim.Dropout("ins", 10.0, 0.0), "Dropout.duration"),
+    (lambda: sim.Dropout("ins", math.inf, 5.0), "Dropout.start"),
+    (lambda: sim.StampShift(math.nan), "StampShift.shift"),
+    (lambda: sim.StampShift(1.0, streams=["ins", "gps"]), "StampShift.streams"),
+    (lambda: sim.OutOfOrder("ins", every=1), "OutOfOrder.every"),
+    (lambda: sim.OutOfOrder("ins", every=5, first=-1), "OutOfOrder.first"),
+    (lambda: sim.OutOfOrder("ins", every=5, lag=0.0), "OutOfOrder.lag"),
+    (lambda: sim.DvlModel(clock="sonar"), "DvlModel.clock"),
+    (lambda: sim.DvlModel(clock="ping", ping_offset=math.inf), "DvlModel.ping_offset"),
+    (lambda: sim.InsModel(twist_heave="no"), "InsModel.twist_heave"),
+    (lambda: sim.InsModel(report_pose_covariance=None), "InsModel.report_pose_covariance"),
+    (lambda: sim.SeaSurface(tide_period=0.0), "SeaSurface.tide_period"),
+    (lambda: sim.SeaSurface(tide_amplitude=-0.5), "SeaSurface.tide_amplitude"),
+    (lambda: sim.SeaSurface(datum_offset="high"), "SeaSurface.datum_offset"),
+    (lambda: sim.SimConfig(path=sim.straight_run((0, 0), (100, 0)),
+                           perturbations=[("dvl", 0.1)]), "SimConfig.perturbations"),
+    (lambda: sim.SimConfig(path=sim.straight_run((0, 0), (100, 0)),
+                           perturbations=sim.Delay("dvl", 0.1)), "SimConfig.perturbations"),
+    (lambda: sim.SimConfig(path=sim.straight_run((0, 0), (100, 0)), sea_surface=0.5),
+     "SimConfig.sea_surface"),
+])
+def test_bad_timing_and_ins_options_name_the_field(make, match):
+    with pytest.raises(ValueError, match=match):
+        make()
