@@ -1,12 +1,20 @@
 """Navigation on missions that look foreign: sensor timing, heave-free twist, tide, drop-outs.
 
-Every variant is one simulated mission (:mod:`bathy_fix.core.sim`) over the rough part of
-maps/demo_bay.tif (the "rough" region of :data:`bathy_fix.core.terrain.DEMO_REGIONS`: rocky
-outcrops and boulders, slopes 5-24 deg, the relief a user's survey of such ground gives; the
-same shipped map the other benches and the demo use, so that their figures compare), written
-as a rosbag2 and replayed in process by :func:`bathy_fix.bag.replay.replay` with the shipped
-parameters, open loop (the fixes' prior is the INS) and closed loop
-(config/closed_loop.yaml: the prior is the EKF's output).
+Every variant is one simulated mission (:mod:`bathy_fix.core.sim`) written as a rosbag2 and
+replayed in process by :func:`bathy_fix.bag.replay.replay` with the shipped parameters, open
+loop (the fixes' prior is the INS) and closed loop (config/closed_loop.yaml: the prior is the
+EKF's output).
+
+Terrain (``--terrain``): ``relief`` (default), fractal relief from
+:func:`bathy_fix.core.terrain.rough` with an RMS of 4 m (corner wavelength 60 m, seed 0,
+5 m grid, 1400 m square at the demo site's origin and CRS, mean depth 40 m), about twice the
+demo map's rough region; or ``demo``, the rough region of maps/demo_bay.tif (rocky outcrops
+and boulders, slopes 5-24 deg).  The synthetic relief is the default because a vehicle that
+follows the terrain over it moves vertically as over rocky field relief (vertical speed
+0.15 m/s RMS, 9 m of depth change in 240 s), which is what exposes a filter integrating a
+twist without heave in a mission of minutes; over the demo region the same run climbs 3 m
+at 0.06 m/s RMS, a drift that takes far longer than these missions to build.  Both are
+informative nearly everywhere (the bound of almost every ping is under 1 m).
 
 The mission: a straight run north at 1.5 m/s, 12 m above the seafloor (terrain following),
 48-beam 15-deg cone; INS 15 m off at the start, drifting about 1 % of the distance, pose z =
@@ -42,8 +50,8 @@ where it has them):
 * **rejected**: ok fixes the EKF rejected (summary), and of them the *good* fixes rejected
   after convergence (good = the fix's own 3-D NEES against the truth <= 16.27, inside its
   99.9 % gate: a consistent filter has no reason to reject it; over the whole mission when
-  the filter never converged).  The bench records each
-  fix's update result by wrapping ``EkfRunner.add_fix`` during the replay;
+  the filter never converged).  The bench records each fix's update result by wrapping
+  ``EkfRunner.add_fix`` during the replay;
 * **reinit**: re-initialisations of the filter (summary key with "reinit" in its name when
   the EKF reports one; 0 otherwise).
 
@@ -51,7 +59,7 @@ Targets (PASS / MISS): used >= 90 %; EKF RMSE <= 0.6 x fix RMSE and <= 0.5 m; NE
 [1, 6]; no good fix rejected after convergence.
 
 Run:  .venv/bin/python bench/nav_robustness.py [--quick] [--only p2_dvl5,field] [--seed 1]
-      [--duration 240] [--no-closed] [--json OUT.json]
+      [--duration 240] [--terrain relief|demo] [--no-closed] [--json OUT.json]
 A full run (11 variants of 240 s, open and closed loop) takes about 15 minutes on 2 shared
 cores; ``--quick`` (60 s missions) about 4.  Progress goes to stderr, the tables to stdout.
 """
@@ -83,12 +91,10 @@ from bathy_fix import params as fp  # noqa: E402
 from bathy_fix.bag.replay import ReplayOptions, replay  # noqa: E402
 from bathy_fix.bag.summary import GATE_999, fix_table, interp_truth  # noqa: E402
 from bathy_fix.bag.writer import write_simulation  # noqa: E402
-from bathy_fix.core import frames, sim  # noqa: E402
+from bathy_fix.core import frames, sim, terrain  # noqa: E402
 from bathy_fix.core.bathymetry import BathymetryMap  # noqa: E402
 
 CLOSED_LOOP_YAML = ROOT / "config" / "closed_loop.yaml"
-#: the run: x = 300700 (the rough region's middle), northwards from y = 4597200
-START = (300700.0, 4597200.0)
 SPEED = 1.5
 ALTITUDE = 12.0
 #: s of transport delay by stream (the DVL's when on its own clock)
@@ -139,6 +145,19 @@ VARIANTS = [
 
 
 # ----------------------------------------------------------------------------- missions
+def terrain_map(kind: str) -> tuple[BathymetryMap, tuple[float, float], str]:
+    """(map, start of the northward run (x, y) m, description) of ``--terrain``."""
+    if kind == "demo":
+        # x = 300700: the middle of the rough region; 600 m of it northwards from y = 4597200
+        return (BathymetryMap.from_file(ROOT / "maps" / "demo_bay.tif"), (300700.0, 4597200.0),
+                "the rough region of maps/demo_bay.tif")
+    x0, y0 = terrain.DEMO_ORIGIN
+    t = terrain.rough(seed=0, extent=(1400.0, 1400.0), relief_m=4.0, elevation=-40.0,
+                      origin=(x0, y0))
+    return (BathymetryMap.from_grid(t.x, t.y, t.z, crs=terrain.DEMO_CRS), (x0 + 700.0, y0 + 400.0),
+            "terrain.rough relief of RMS 4 m (seed 0, 1400 m square, mean depth 40 m)")
+
+
 def dropout_windows(v: Variant, duration: float) -> list[tuple[tuple[str, ...], float]]:
     """(streams, start s) of the variant's drop-outs: DVL at 30 %, INS at 50 %, sonar at 70 %
     of the mission."""
@@ -148,8 +167,8 @@ def dropout_windows(v: Variant, duration: float) -> list[tuple[tuple[str, ...], 
             (("scan",), 0.7 * duration)]
 
 
-def sim_config(v: Variant, duration: float) -> sim.SimConfig:
-    path = sim.straight_run(START, (START[0], START[1] + SPEED * duration + 1.0))
+def sim_config(v: Variant, duration: float, start: tuple[float, float]) -> sim.SimConfig:
+    path = sim.straight_run(start, (start[0], start[1] + SPEED * duration + 1.0))
     dvl = (sim.DvlModel(clock="ping") if v.dvl_with_ping else sim.DvlModel(rate=v.dvl_rate))
     delay = dict(DELAY, dvl=DELAY["scan"] + DVL_AFTER if v.dvl_with_ping else DELAY["dvl"])
     pert: list[Any] = [sim.Delay(k, s) for k, s in delay.items()]
@@ -300,10 +319,10 @@ def targets(f: dict) -> dict[str, bool]:
     }
 
 
-def run_variant(v: Variant, duration: float, seed: int, bmap, tmp: Path, closed: bool,
+def run_variant(v: Variant, duration: float, seed: int, bmap, start, tmp: Path, closed: bool,
                 say) -> dict:
     t0 = time.perf_counter()
-    s = sim.simulate(bmap, sim_config(v, duration), seed=seed)
+    s = sim.simulate(bmap, sim_config(v, duration, start), seed=seed)
     bag = tmp / v.name
     write_simulation(s, bag)
     out: dict[str, Any] = {"variant": v.name, "text": v.text, "duration_s": duration,
@@ -319,6 +338,9 @@ def run_variant(v: Variant, duration: float, seed: int, bmap, tmp: Path, closed:
             data = replay(bag, tmp / f"{v.name}_{loop}", opts)
         summ = json.loads((tmp / f"{v.name}_{loop}" / "summary.json").read_text())
         f = figures(s, v, data, summ, dec)
+        fed = (summ.get("ekf") or {}).get("fixes_accepted", 0) + (f["rejected"] or 0)
+        if len(dec) != fed:
+            say(f"  warning: {len(dec)} EKF fix updates recorded, the summary counts {fed}")
         f["replay_s"] = time.perf_counter() - t1
         f["targets"] = targets(f)
         out[loop] = f
@@ -387,6 +409,8 @@ def main(argv=None) -> int:
                     help="mission seconds (240; 60 with --quick); 10-300")
     ap.add_argument("--only", default="", help="comma-separated variant names")
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--terrain", choices=("relief", "demo"), default="relief",
+                    help="synthetic relief of RMS 4 m (default) or the demo map's rough region")
     ap.add_argument("--no-closed", action="store_true", help="open loop only")
     ap.add_argument("--json", type=Path, default=None, help="write the figures as JSON here")
     args = ap.parse_args(argv)
@@ -406,11 +430,13 @@ def main(argv=None) -> int:
         print(f"[{time.perf_counter() - t_all:6.0f} s] {msg}", file=sys.stderr, flush=True)
 
     print(_header(args, len(chosen)), flush=True)
-    bmap = BathymetryMap.from_file(ROOT / "maps" / "demo_bay.tif")
+    bmap, start, where = terrain_map(args.terrain)
+    print(f"# terrain: {where}; run north from ({start[0]:.0f}, {start[1]:.0f}) at {SPEED} m/s, "
+          f"{ALTITUDE:g} m altitude", flush=True)
     tmp = Path(tempfile.mkdtemp(prefix="nav_robustness_"))
     results = []
     try:
-        warm = sim.simulate(bmap, sim_config(VARIANTS[0], 10.0), seed=args.seed)
+        warm = sim.simulate(bmap, sim_config(VARIANTS[0], 10.0, start), seed=args.seed)
         write_simulation(warm, tmp / "warm")
         replay(tmp / "warm", tmp / "warm_out", ReplayOptions(bmap=bmap, progress=False,
                                                              write_bag=False,
@@ -418,7 +444,7 @@ def main(argv=None) -> int:
         say("JIT caches warm")
         for i, v in enumerate(chosen):
             say(f"[{i + 1}/{len(chosen)}] {v.name}: {v.text}")
-            results.append(run_variant(v, args.duration, args.seed, bmap, tmp,
+            results.append(run_variant(v, args.duration, args.seed, bmap, start, tmp,
                                        not args.no_closed, say))
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -441,7 +467,8 @@ def main(argv=None) -> int:
     print(f"\n{n_pass} of {n_all} variant runs meet every target; wall time {wall:.0f} s "
           f"({os.cpu_count()} CPUs, load {os.getloadavg()[0]:.2f} after)")
     if args.json:
-        args.json.write_text(json.dumps({"args": {k: (str(v) if isinstance(v, Path) else v)
+        args.json.write_text(json.dumps({"terrain": where,
+                                         "args": {k: (str(v) if isinstance(v, Path) else v)
                                                   for k, v in vars(args).items()
                                                   if k != "json"},
                                          "results": results}, indent=2) + "\n")

@@ -735,6 +735,7 @@ class Delay:
         _pos("Delay.jitter", self.jitter, allow_zero=True)
 
     def apply(self, tm: _Timing, rng: np.random.Generator) -> None:
+        """Perturb one stream's timing ``tm`` in place (``rng``: the stream's generator)."""
         tm.log = tm.log + self.seconds
         if self.jitter > 0:
             tm.log = tm.log + self.jitter * rng.random(tm.log.shape)
@@ -760,6 +761,7 @@ class Dropout:
         _pos("Dropout.duration", self.duration)
 
     def apply(self, tm: _Timing, rng: np.random.Generator) -> None:
+        """Perturb one stream's timing ``tm`` in place (``rng``: the stream's generator)."""
         tm.keep &= ~((tm.tau >= self.start) & (tm.tau < self.start + self.duration))
 
 
@@ -791,6 +793,7 @@ class StampShift:
         object.__setattr__(self, "streams", _streams("StampShift", self.streams))
 
     def apply(self, tm: _Timing, rng: np.random.Generator) -> None:
+        """Perturb one stream's timing ``tm`` in place (``rng``: the stream's generator)."""
         tm.stamp = np.where(tm.tau >= self.start, tm.stamp + self.shift, tm.stamp)
 
 
@@ -825,6 +828,7 @@ class OutOfOrder:
         _pos("OutOfOrder.lag", self.lag)
 
     def apply(self, tm: _Timing, rng: np.random.Generator) -> None:
+        """Perturb one stream's timing ``tm`` in place (``rng``: the stream's generator)."""
         kept = np.flatnonzero(tm.keep)
         order = kept[np.argsort(tm.log[kept], kind="stable")]
         log = tm.log.copy()
@@ -1102,7 +1106,8 @@ class Simulation:
     """A simulated mission: the truth as functions of time and the sensor event stream.
 
     Build with :func:`simulate`.  Deterministic given the seed: every random draw comes from
-    ``numpy.random.default_rng(seed)`` in a fixed order.
+    ``numpy.random.default_rng(seed)`` in a fixed order (a perturbation's, e.g. a delay
+    jitter, from a generator of its own seeded by (seed, its index, the stream)).
 
     Attributes
     ----------
