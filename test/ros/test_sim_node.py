@@ -297,3 +297,31 @@ def test_ctrl_c_after_a_playback_error_still_exits_1(capsys, error):
     finally:
         rclpy.try_shutdown()
     assert node.stopped
+
+
+def test_live_items_are_due_at_arrival_stamped_at_measurement(ros_context, demo_map):
+    """A perturbed simulation: each message is published at its arrival (log) time and
+    carries its measurement stamp (a DVL written after the scan of its instant)."""
+    from bathy_fix.core import sim as S
+    from bathy_fix.ros.sim_node import SimNode
+
+    r = S.straight_run((300480.0, 4597600.0), (300560.0, 4597600.0))
+    cfg = S.SimConfig(path=r, duration=3.0, dvl=S.DvlModel(clock="ping"),
+                      perturbations=(S.Delay("scan", 0.1), S.Delay("dvl", 0.15)))
+    simulation = S.simulate(demo_map, cfg, seed=1)
+    node = SimNode(context=ros_context, simulation=simulation,
+                   parameter_overrides=[Parameter("start_delay_sec", value=0.0)])
+    try:
+        items = list(node._live_items())
+        arrivals = [a for a in simulation.arrivals() if not isinstance(a.event, S.DepthSample)]
+        assert len(items) == len(arrivals)
+        for it, a in zip(items, arrivals):
+            assert it.ns == round(a.log_t * 1e9)
+            st = it.build(0).header.stamp
+            assert st.sec * 10**9 + st.nanosec == round(a.event.t * 1e9)
+        dvl = [it for it in items if it.topic == "/dvl/altitude"]
+        assert dvl and all(it.ns - (it.build(0).header.stamp.sec * 10**9
+                                    + it.build(0).header.stamp.nanosec) == 150_000_000
+                           for it in dvl)
+    finally:
+        node.destroy_node()
