@@ -60,8 +60,10 @@ Targets (PASS / MISS): used >= 90 %; EKF RMSE <= 0.6 x fix RMSE and <= 0.5 m; NE
 
 Run:  .venv/bin/python bench/nav_robustness.py [--quick] [--only p2_dvl5,field] [--seed 1]
       [--duration 240] [--terrain relief|demo] [--no-closed] [--json OUT.json]
-A full run (11 variants of 240 s, open and closed loop) takes about 15 minutes on 2 shared
-cores; ``--quick`` (60 s missions) about 4.  Progress goes to stderr, the tables to stdout.
+A full run (11 variants of 240 s, open and closed loop) takes 10 minutes of CPU: 20 minutes
+of wall time on 2 cores shared at a load of 5.  ``--quick`` (45 s missions): 1.4 minutes of
+CPU, under 2 minutes of wall time at a load of 4.  Progress goes to stderr, the tables to
+stdout.
 """
 
 from __future__ import annotations
@@ -404,9 +406,9 @@ def _header(args, n: int) -> str:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="60 s missions (development)")
+    ap.add_argument("--quick", action="store_true", help="45 s missions (development)")
     ap.add_argument("--duration", type=float, default=None,
-                    help="mission seconds (240; 60 with --quick); 10-300")
+                    help="mission seconds (240; 45 with --quick); 10-300")
     ap.add_argument("--only", default="", help="comma-separated variant names")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--terrain", choices=("relief", "demo"), default="relief",
@@ -415,7 +417,7 @@ def main(argv=None) -> int:
     ap.add_argument("--json", type=Path, default=None, help="write the figures as JSON here")
     args = ap.parse_args(argv)
     if args.duration is None:
-        args.duration = 60.0 if args.quick else 240.0
+        args.duration = 45.0 if args.quick else 240.0
     if not 10.0 <= args.duration <= 300.0:
         ap.error(f"--duration must be in [10, 300] s, got {args.duration:g}")
     names = [n.strip() for n in args.only.split(",") if n.strip()]
