@@ -64,20 +64,29 @@ from .sensors import (PAPER_DVL_SIGMA, PAPER_RANGE_CV, PAPER_RANGE_SIGMA_MIN, ch
 
 __all__ = [
     "ALL_HEADINGS_BANDS",
-    "SINGLE_HEADING_BANDS",
     "BAND_DESCRIPTIONS",
     "DEFAULT_SCAN_ANGLES",
+    "DEFAULT_TILE",
+    "SINGLE_HEADING_BANDS",
+    "SPLINE_DECAY",
+    "SPLINE_MARGIN_NODES",
     "Bounds",
     "InfoMap",
     "RouteBounds",
     "SensorModel",
+    "Tile",
+    "TileResult",
     "bounds_at",
     "cep_from_axes",
     "default_sensor",
     "ellipse_axes",
     "evaluate_route",
+    "footprint_reach",
     "infomap",
+    "infomap_tile",
+    "infomap_tiled",
     "lattice_axes",
+    "lattice_tiles",
     "positions_at_altitude",
     "predicted_ping",
     "route_samples",
@@ -583,13 +592,38 @@ def infomap(bmap: BathymetryMap, altitude: float, headings=0.0,
 
     t0 = time.perf_counter()
     sensor = default_sensor() if sensor is None else sensor
+    a = _check_altitude(altitude)
+    hs = _check_headings(headings)
+    x, y = lattice_axes(bmap, step)
+    bands, names = _lattice_bands(bmap, x, y, a, hs, sensor, pitch, roll, chunk_rays, progress)
+    return InfoMap(x=x, y=y, bands=bands, names=names, headings=hs, altitude=a,
+                   elapsed=time.perf_counter() - t0)
+
+
+def _check_altitude(altitude) -> float:
     a = float(altitude)
     if not (math.isfinite(a) and a > 0):
         raise ValueError(f"altitude must be finite and > 0 (m), got {altitude!r}")
+    return a
+
+
+def _check_headings(headings) -> np.ndarray:
     hs = np.atleast_1d(np.asarray(headings, dtype=float)).reshape(-1)
     if hs.size < 1 or not np.all(np.isfinite(hs)):
         raise ValueError(f"headings must be finite, got {headings!r}")
-    x, y = lattice_axes(bmap, step)
+    return hs
+
+
+def _lattice_bands(bmap: BathymetryMap, x: np.ndarray, y: np.ndarray, a: float,
+                   hs: np.ndarray, sensor: SensorModel, pitch: float, roll: float,
+                   chunk_rays: int, progress: Callable[[int], Any] | None
+                   ) -> tuple[np.ndarray, tuple[str, ...]]:
+    """Bands (nb, ny, nx) at the positions ``(x[i], y[j])`` of ``bmap`` (any subset of its
+    area), vehicle ``a`` m above the seafloor; and their names.
+
+    Each position's figures depend on that position alone (one batched ray cast per chunk,
+    per-position sums), so any partition of the positions gives the same bits.
+    """
     xx, yy = np.meshgrid(x, y)
     pos = positions_at_altitude(bmap, xx.ravel(), yy.ravel(), a)
     good = np.isfinite(pos).all(axis=1)
@@ -613,9 +647,253 @@ def infomap(bmap: BathymetryMap, altitude: float, headings=0.0,
             bands[b, sel] = res[name]
     if progress is not None and idx.size < pos.shape[0]:
         progress(int((pos.shape[0] - idx.size) * hs.size))
-    bands = bands.reshape(len(names), y.size, x.size)
-    return InfoMap(x=x, y=y, bands=bands, names=names, headings=hs, altitude=a,
-                   elapsed=time.perf_counter() - t0)
+    return bands.reshape(len(names), y.size, x.size), names
+
+
+# ----------------------------------------------------------------------------- tiles
+#: Per node, the factor by which a change of one node's B-spline coefficient falls off along
+#: the grid: the root ``3 - 2 sqrt 2`` of ``z^2 - 6 z + 1``, the characteristic equation of
+#: the interpolation system ``(c[i-1] + 6 c[i] + c[i+1]) / 8 = z[i]`` of the quadratic spline
+#: with midpoint knots.
+SPLINE_DECAY = 3.0 - 2.0 * math.sqrt(2.0)
+
+#: Nodes of halo beyond the beams' footprint, so that a tile's own spline equals the whole
+#: map's where its rays go: a window's edge changes the coefficients ``SPLINE_DECAY ** n``
+#: times less ``n`` nodes in, and ``SPLINE_DECAY ** 24 = 4e-19``, below the rounding of
+#: float64 coefficients unless a map's elevations are 1000 times smaller than its relief.
+SPLINE_MARGIN_NODES = 24
+
+#: Default tile side (lattice positions): 65,536 positions, ~2 s a heading on one core, and
+#: a GeoTIFF block size.
+DEFAULT_TILE = 256
+
+
+def footprint_reach(sensor: SensorModel, drop: float, headings=0.0, *, pitch: float = 0.0,
+                    roll: float = 0.0) -> float:
+    """Horizontal distance (m) from the vehicle that no ray passes before its hit.
+
+    A ray ``k`` leaves its origin (offset ``o_k`` from the vehicle, map frame) along the unit
+    direction ``d_k`` and is cast at most ``max_range`` far.  A ray that descends
+    (``d_k,z < 0``) has met the seafloor by the time it is below its lowest point, i.e.
+    within ``t_k = (drop + o_k,z) / -d_k,z`` with ``drop`` the vehicle's height above that
+    point; any other ray may go the whole ``max_range``.  So every ray stays within
+
+        reach = max_k  |o_k,h| + |d_k,h| min(max_range, t_k)
+
+    horizontally (``|.|_h``: the horizontal norm), for the sensor's beams and DVL at these
+    ``headings``, ``pitch`` and ``roll`` (rad; the grid convergence turns about the vertical
+    and changes no horizontal norm).  For the paper's 15 deg cone over a flat floor
+    ``drop`` = altitude: ``reach = altitude / tan 15 deg`` = 3.73 altitude.
+
+    Parameters
+    ----------
+    sensor : SensorModel
+    drop : float, m, >= 0; ``inf`` (unknown floor) gives the max_range bound
+    headings : float or (H,) array, rad;  pitch, roll : float, rad (paper sign)
+    """
+    d = float(drop)
+    if not d >= 0:
+        raise ValueError(f"drop must be >= 0 (m), got {drop!r}")
+    hs = _check_headings(headings)
+    R = _body_to_map(hs, pitch, roll, np.zeros(hs.size))
+    off, dirs = _rays(sensor, R)                                     # (H, k, 3)
+    t = np.full(dirs.shape[:2], float(sensor.max_range))
+    down = dirs[..., 2] < 0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_down = np.maximum(d + off[..., 2], 0.0) / -dirs[..., 2]
+    t[down] = np.minimum(t[down], t_down[down])
+    reach = np.hypot(off[..., 0], off[..., 1]) + np.hypot(dirs[..., 0], dirs[..., 1]) * t
+    return float(np.max(reach))
+
+
+class Tile(NamedTuple):
+    """A block of lattice positions computed as one task.
+
+    Attributes
+    ----------
+    row, col : tile indices, north-up (row 0 holds the northernmost positions), as the
+        blocks of the GeoTIFF written from them
+    j0, j1, i0, i1 : the lattice positions ``j0 <= j < j1`` (ascending northing) and
+        ``i0 <= i < i1`` (ascending easting)
+    """
+
+    row: int
+    col: int
+    j0: int
+    j1: int
+    i0: int
+    i1: int
+
+    @property
+    def key(self) -> str:
+        """A stable name, e.g. ``r00003c00012``."""
+        return f"r{self.row:05d}c{self.col:05d}"
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(rows, columns) of lattice positions."""
+        return self.j1 - self.j0, self.i1 - self.i0
+
+
+def lattice_tiles(shape: tuple[int, int], size: int = DEFAULT_TILE) -> list[Tile]:
+    """The tiles of a lattice of ``shape`` (ny, nx) positions, ``size`` x ``size`` each.
+
+    Tiles start at the lattice's north-west corner (the GeoTIFF's first pixel), so that each
+    is whole blocks of a GeoTIFF with ``size``-pixel blocks; the last row and column of tiles
+    may be smaller.  Ordered row by row from the north.
+    """
+    ny, nx = (int(v) for v in shape)
+    if isinstance(size, bool) or int(size) != size or size < 1:
+        raise ValueError(f"tile size must be an integer >= 1 (positions), got {size!r}")
+    if ny < 1 or nx < 1:
+        raise ValueError(f"lattice shape must be positive, got {shape!r}")
+    size = int(size)
+    out = []
+    for r, top in enumerate(range(0, ny, size)):
+        j1 = ny - top
+        j0 = max(j1 - size, 0)
+        for c, i0 in enumerate(range(0, nx, size)):
+            out.append(Tile(r, c, j0, j1, i0, min(i0 + size, nx)))
+    return out
+
+
+class TileResult(NamedTuple):
+    """The bands of one tile and how they were computed.
+
+    Attributes
+    ----------
+    tile : Tile
+    bands : (nb, rows, cols) ndarray, float64, ``bands[b, j, i]`` at lattice position
+        ``(tile.j0 + j, tile.i0 + i)``; NaN as in :class:`InfoMap`
+    names : tuple of str, the band names
+    on_map : int, positions of the tile on the map (finite seafloor under them)
+    halo : int, nodes read around the tile's nodes (each side, before clipping at the map)
+    reach : float, m, the footprint the halo covers (:func:`footprint_reach`)
+    elapsed : float, s
+    """
+
+    tile: Tile
+    bands: np.ndarray
+    names: tuple[str, ...]
+    on_map: int
+    halo: int
+    reach: float
+    elapsed: float
+
+
+def _usable(z: np.ndarray) -> bool:
+    """True if z has a 3 x 3 block of valid nodes (a knot cell BathymetryMap can use)."""
+    from scipy import ndimage
+
+    f = np.isfinite(z)
+    if z.shape[0] < 3 or z.shape[1] < 3 or not f.any():
+        return False
+    return bool(ndimage.minimum_filter(f.astype(np.uint8), size=3, mode="constant",
+                                       cval=0)[1:-1, 1:-1].any())
+
+
+def _window(grid, tile: Tile, step: int, halo: int) -> tuple[int, int, int, int]:
+    """Node window (j0, j1, i0, i1) of the tile's nodes plus ``halo`` nodes, in the grid."""
+    ny, nx = grid.shape
+    return (max(tile.j0 * step - halo, 0), min((tile.j1 - 1) * step + halo + 1, ny),
+            max(tile.i0 * step - halo, 0), min((tile.i1 - 1) * step + halo + 1, nx))
+
+
+def infomap_tile(grid, tile: Tile, altitude: float, headings=0.0,
+                 sensor: SensorModel | None = None, *, step: int = 1, pitch: float = 0.0,
+                 roll: float = 0.0, chunk_rays: int = DEFAULT_CHUNK_RAYS,
+                 halo: int | None = None) -> TileResult:
+    """The fix bound at one tile's lattice positions, from a window of the map.
+
+    The window is the tile's nodes plus a halo on each side: the beams' footprint
+    :func:`footprint_reach` in nodes, plus :data:`SPLINE_MARGIN_NODES` so that the window's
+    own spline equals the whole map's along every ray, plus one node for the window's edge
+    knot cell.  The footprint needs the drop from the vehicle to the lowest seafloor the rays
+    can meet, which is known only once the window is read: the first window assumes a flat
+    floor (drop = altitude); the drop is then taken from the window (highest vehicle z of the
+    tile minus the lowest B-spline coefficient of the window, below which the spline cannot
+    go), and the window is widened and read again until it covers the footprint of that
+    drop (or the whole map).  The window depends only on the tile and the map, so the tile's
+    bands are the same bits wherever and in whatever order tiles are computed, and equal to
+    :func:`infomap` of the whole map at those positions (the test suite checks it bit for
+    bit).
+
+    Parameters
+    ----------
+    grid : :class:`bathy_fix.core.mapio.GridWindows` (or any object with ``x``, ``y``,
+        ``crs``, ``shape`` and ``read(rows, cols)``)
+    tile : Tile of :func:`lattice_tiles` of the lattice ``lattice_axes(grid, step)``
+    altitude, headings, sensor, step, pitch, roll, chunk_rays : as :func:`infomap`
+    halo : nodes, or None (computed as above); a fixed halo is for studies and tests
+
+    Returns
+    -------
+    TileResult
+    """
+    import time
+
+    t0 = time.perf_counter()
+    sensor = default_sensor() if sensor is None else sensor
+    a = _check_altitude(altitude)
+    hs = _check_headings(headings)
+    x, y = lattice_axes(grid, step)
+    if not (0 <= tile.j0 < tile.j1 <= y.size and 0 <= tile.i0 < tile.i1 <= x.size):
+        raise ValueError(f"tile {tile} lies outside the {y.size} x {x.size} lattice")
+    tx, ty = x[tile.i0:tile.i1], y[tile.j0:tile.j1]
+    spacing = float(min(np.min(np.diff(grid.x)), np.min(np.diff(grid.y))))
+    reach = footprint_reach(sensor, a, hs, pitch=pitch, roll=roll)
+    while True:
+        h = halo if halo is not None else \
+            math.ceil(reach / spacing) + SPLINE_MARGIN_NODES + 1
+        w = _window(grid, tile, step, h)
+        z = grid.read(w[:2], w[2:])
+        if not _usable(z):
+            names = SINGLE_HEADING_BANDS if hs.size == 1 else ALL_HEADINGS_BANDS
+            bands = np.full((len(names),) + tile.shape, np.nan)
+            return TileResult(tile, bands, names, 0, h, reach, time.perf_counter() - t0)
+        wmap = BathymetryMap.from_grid(grid.x[w[2]:w[3]], grid.y[w[0]:w[1]], z, crs=grid.crs)
+        if halo is not None:
+            break
+        zv = positions_at_altitude(wmap, *np.meshgrid(tx, ty), a)[..., 2]
+        if not np.isfinite(zv).any():
+            break
+        drop = float(np.nanmax(zv)) - float(np.min(wmap.spline.coef))
+        need = footprint_reach(sensor, max(drop, 0.0), hs, pitch=pitch, roll=roll)
+        if need <= reach or w == (0, grid.shape[0], 0, grid.shape[1]):
+            break
+        reach = need
+    bands, names = _lattice_bands(wmap, tx, ty, a, hs, sensor, pitch, roll, chunk_rays, None)
+    on_map = int(np.count_nonzero(np.isfinite(
+        positions_at_altitude(wmap, *np.meshgrid(tx, ty), a)[..., 2])))
+    return TileResult(tile, bands, names, on_map, h, reach, time.perf_counter() - t0)
+
+
+def infomap_tiled(grid, altitude: float, headings=0.0, sensor: SensorModel | None = None, *,
+                  step: int = 1, tile: int = DEFAULT_TILE, pitch: float = 0.0,
+                  roll: float = 0.0, chunk_rays: int = DEFAULT_CHUNK_RAYS,
+                  progress: Callable[[int], Any] | None = None) -> InfoMap:
+    """:func:`infomap` of a map read tile by tile (:func:`infomap_tile`), in this process.
+
+    Reading and computing take memory by the tile, but the result is assembled here, so
+    this is for maps whose fix-ability map fits in memory; ``bathy_fix infomap`` writes the
+    tiles to a GeoTIFF instead.  ``progress`` is called with the positions of each finished
+    tile.  Equal to ``infomap(BathymetryMap.from_file(...), ...)`` bit for bit.
+    """
+    import time
+
+    t0 = time.perf_counter()
+    hs = _check_headings(headings)
+    x, y = lattice_axes(grid, step)
+    names = SINGLE_HEADING_BANDS if hs.size == 1 else ALL_HEADINGS_BANDS
+    bands = np.full((len(names), y.size, x.size), np.nan)
+    for t in lattice_tiles((y.size, x.size), tile):
+        r = infomap_tile(grid, t, altitude, hs, sensor, step=step, pitch=pitch, roll=roll,
+                         chunk_rays=chunk_rays)
+        bands[:, t.j0:t.j1, t.i0:t.i1] = r.bands
+        if progress is not None:
+            progress(t.shape[0] * t.shape[1])
+    return InfoMap(x=x, y=y, bands=bands, names=names, headings=hs,
+                   altitude=_check_altitude(altitude), elapsed=time.perf_counter() - t0)
 
 
 # ----------------------------------------------------------------------------- pings

@@ -32,6 +32,7 @@ surface: for terrain-relative navigation, supply projected maps where possible.
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 import re
@@ -44,11 +45,12 @@ import pyproj
 import rasterio
 import rasterio.errors
 import rasterio.warp
+import rasterio.windows
 from affine import Affine
 
 from bathy_fix.errors import MapError
 
-__all__ = ["GridData", "read_grid", "write_geotiff", "utm_crs_for"]
+__all__ = ["GridData", "GridWindows", "read_grid", "write_geotiff", "utm_crs_for"]
 
 # Relative tolerance on the uniformity of node spacing (npz input).
 _SPACING_RTOL = 1e-6
@@ -196,20 +198,8 @@ def read_grid(
         z, transform, file_crs, source = _read_raster(spath, band)
         file_depth = False
 
-    if crs is not None:
-        out_crs = _to_pyproj(crs, f"map file {spath!r}: crs=")
-    elif file_crs is not None:
-        out_crs = _to_pyproj(file_crs, f"map file {spath!r}")
-    else:
-        raise MapError(f"map file {spath!r} has no CRS; pass crs=... (e.g. 'EPSG:32619')")
-
-    if transform.b != 0.0 or transform.d != 0.0:
-        raise MapError(
-            f"map file {spath!r}: rotated or sheared geotransform {tuple(transform)[:6]} is "
-            "not supported (warp it to a north-up grid first)"
-        )
-    if transform.a == 0.0 or transform.e == 0.0:
-        raise MapError(f"map file {spath!r}: degenerate geotransform {tuple(transform)[:6]}")
+    out_crs = _resolve_crs(spath, crs, file_crs)
+    _check_transform(spath, transform)
 
     if out_crs.is_geographic:
         z, transform, out_crs, note = _reproject_to_utm(spath, z, transform, out_crs)
@@ -231,25 +221,211 @@ def read_grid(
     return GridData(np.ascontiguousarray(x), np.ascontiguousarray(y), z, out_crs, source)
 
 
-def _read_raster(path: str, band: int) -> tuple[np.ndarray, Affine, Any, str]:
-    """Open with rasterio; return (z with NaN, transform, CRS or None, source)."""
+def _resolve_crs(spath: str, crs: Any, file_crs: Any) -> pyproj.CRS:
+    """The map's CRS: ``crs`` if given, else the file's; MapError when there is none."""
+    if crs is not None:
+        return _to_pyproj(crs, f"map file {spath!r}: crs=")
+    if file_crs is not None:
+        return _to_pyproj(file_crs, f"map file {spath!r}")
+    raise MapError(f"map file {spath!r} has no CRS; pass crs=... (e.g. 'EPSG:32619')")
+
+
+def _check_transform(spath: str, transform: Affine) -> None:
+    """MapError for a rotated, sheared or degenerate geotransform."""
+    if transform.b != 0.0 or transform.d != 0.0:
+        raise MapError(
+            f"map file {spath!r}: rotated or sheared geotransform {tuple(transform)[:6]} is "
+            "not supported (warp it to a north-up grid first)"
+        )
+    if transform.a == 0.0 or transform.e == 0.0:
+        raise MapError(f"map file {spath!r}: degenerate geotransform {tuple(transform)[:6]}")
+
+
+class GridWindows:
+    """A bathymetry file in node coordinates, read window by window.
+
+    The windowed twin of :func:`read_grid` (same parameters, rules and errors): the
+    constructor reads only the file's metadata, and :meth:`read` returns any window of the
+    grid that ``read_grid`` would return, value for value (same masking, scale, offset,
+    flips and depth sign).  Rasters are read with rasterio windows, so memory follows the
+    window, not the map.  ``.npz`` archives and geographic rasters (reprojected to UTM as a
+    whole) are read whole, once per process, and windows are cut from memory.
+
+    An instance holds no open file and pickles as its arguments, so that Dask workers that
+    see the same file at the same path can read their own windows.
+
+    Attributes
+    ----------
+    path : str, the file (or GDAL name)
+    x : (nx,) ndarray, node eastings (m), ascending;  y : (ny,) ndarray, node northings (m)
+    crs : pyproj.CRS, projected, metres
+    shape : (ny, nx)
+    source : str, as :attr:`GridData.source`
+    windowed : bool, False when the file is held whole in memory (npz, geographic)
+    """
+
+    def __init__(self, path: str | os.PathLike[str], *, crs: Any = None,
+                 depth_positive: bool = False, band: int = 1) -> None:
+        spath = os.fspath(path)
+        self._args = (spath, crs if crs is None or isinstance(crs, (str, int)) else
+                      _to_pyproj(crs, "crs").to_wkt(), bool(depth_positive), band)
+        self._setup()
+
+    def __getstate__(self) -> tuple:
+        return self._args
+
+    def __setstate__(self, state: tuple) -> None:
+        self._args = state
+        self._setup()
+
+    def _setup(self) -> None:
+        spath, crs, depth, band = self._args
+        self.path = spath
+        if not os.path.exists(spath) and not _is_gdal_name(spath):
+            raise MapError(f"map file {spath!r}: no such file")
+        if os.path.isdir(spath):
+            raise MapError(f"map file {spath!r}: is a directory, not a raster file")
+        meta = None if spath.lower().endswith(".npz") else self._raster_meta(spath, band)
+        if meta is None or meta[2].is_geographic:
+            g = _whole_grid(spath, crs, depth, band, _file_stamp(spath))
+            self.x, self.y, self.crs, self.source = g.x, g.y, g.crs, g.source
+            self.windowed = False
+            return
+        transform, (scale, offset), out_crs, driver = meta
+        _check_metric(out_crs, f"map file {spath!r}")
+        ny, nx = self._raster_shape
+        x = transform.c + (np.arange(nx) + 0.5) * transform.a
+        y = transform.f + (np.arange(ny) + 0.5) * transform.e
+        self._flip_x, self._flip_y = transform.a < 0.0, transform.e < 0.0
+        self.x = np.ascontiguousarray(x[::-1] if self._flip_x else x)
+        self.y = np.ascontiguousarray(y[::-1] if self._flip_y else y)
+        self.crs = out_crs
+        self.source = f"{spath} [{driver} band {band}]"
+        self._scale, self._offset = scale, offset
+        self.windowed = True
+
+    def _raster_meta(self, spath: str, band: int):
+        """(transform, (scale, offset), CRS, driver) of a raster, with read_grid's checks."""
+        _check_band(spath, band)
+        try:
+            with warnings.catch_warnings(), rasterio.Env(GTIFF_POINT_GEO_IGNORE="NO"):
+                warnings.simplefilter("ignore", rasterio.errors.NotGeoreferencedWarning)
+                with rasterio.open(spath) as ds:
+                    band_meta = _band_meta(ds, spath, band)
+                    transform, file_crs, driver = ds.transform, ds.crs, ds.driver
+                    self._raster_shape = (ds.height, ds.width)
+        except MapError:
+            raise
+        except (rasterio.errors.RasterioError, OSError) as exc:
+            raise MapError(f"map file {spath!r}: not a readable raster ({exc})") from exc
+        if transform.is_identity and file_crs is None:
+            raise MapError(f"map file {spath!r}: not georeferenced (no geotransform, no CRS)")
+        out_crs = _resolve_crs(spath, self._args[1], file_crs)
+        _check_transform(spath, transform)
+        return transform, band_meta, out_crs, driver
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(ny, nx) node counts."""
+        return self.y.size, self.x.size
+
+    def read(self, rows: tuple[int, int], cols: tuple[int, int]) -> np.ndarray:
+        """Elevations of the nodes ``rows[0] <= j < rows[1]``, ``cols[0] <= i < cols[1]``.
+
+        Returns
+        -------
+        (rows[1] - rows[0], cols[1] - cols[0]) ndarray of float64, ``z[j, i]`` at
+        ``(x[cols[0] + i], y[rows[0] + j])``, elevation (m, up), NaN = no data.
+
+        Raises
+        ------
+        ValueError for a window outside the grid or empty; MapError when the file cannot be
+        read (it names the file).
+        """
+        ny, nx = self.shape
+        j0, j1 = (int(v) for v in rows)
+        i0, i1 = (int(v) for v in cols)
+        if not (0 <= j0 < j1 <= ny and 0 <= i0 < i1 <= nx):
+            raise ValueError(f"window rows {rows}, cols {cols} is empty or outside the "
+                             f"{ny} x {nx} grid of {self.path!r}")
+        spath, crs, depth, band = self._args
+        if not self.windowed:
+            g = _whole_grid(spath, crs, depth, band, _file_stamp(spath))
+            return g.z[j0:j1, i0:i1].copy()
+        r0, r1 = (ny - j1, ny - j0) if self._flip_y else (j0, j1)
+        c0, c1 = (nx - i1, nx - i0) if self._flip_x else (i0, i1)
+        window = rasterio.windows.Window(c0, r0, c1 - c0, r1 - r0)
+        try:
+            with warnings.catch_warnings(), rasterio.Env(GTIFF_POINT_GEO_IGNORE="NO"):
+                warnings.simplefilter("ignore", rasterio.errors.NotGeoreferencedWarning)
+                with rasterio.open(spath) as ds:
+                    data = ds.read(band, window=window, masked=True)
+        except (rasterio.errors.RasterioError, OSError) as exc:
+            raise MapError(f"map file {spath!r}: window rows {r0}:{r1}, cols {c0}:{c1} "
+                           f"cannot be read ({exc})") from exc
+        z = _to_float(data, self._scale, self._offset)
+        if self._flip_y:
+            z = z[::-1, :]
+        if self._flip_x:
+            z = z[:, ::-1]
+        if depth:
+            z = -z
+        return np.ascontiguousarray(z)
+
+
+def _file_stamp(path: str) -> tuple[int, int]:
+    """(size, mtime ns) of a file, (0, 0) for a GDAL name: part of the whole-grid cache key."""
+    try:
+        st = os.stat(path)
+    except OSError:
+        return 0, 0
+    return st.st_size, st.st_mtime_ns
+
+
+@functools.lru_cache(maxsize=2)
+def _whole_grid(path: str, crs: Any, depth_positive: bool, band: int,
+                stamp: tuple[int, int]) -> GridData:
+    """read_grid, kept per process for GridWindows of maps that are read whole."""
+    del stamp  # a key only: a rewritten file is read again
+    return read_grid(path, crs=crs, depth_positive=depth_positive, band=band)
+
+
+def _check_band(path: str, band: Any) -> None:
     if isinstance(band, bool) or not isinstance(band, (int, np.integer)) or band < 1:
         raise MapError(f"map file {path!r}: band must be an integer >= 1, got {band!r}")
+
+
+def _band_meta(ds: Any, path: str, band: int) -> tuple[Any, Any]:
+    """(scale, offset) of ``band`` of an open dataset; MapError when it has no such band."""
+    if ds.count == 0:
+        subs = list(ds.subdatasets)
+        hint = f"; open one of its subdatasets: {subs[:8]}" if subs else ""
+        raise MapError(f"map file {path!r}: contains no raster bands{hint}")
+    if band > ds.count:
+        raise MapError(f"map file {path!r}: band {band} requested, file has {ds.count}")
+    scale = ds.scales[band - 1] if ds.scales else 1.0
+    offset = ds.offsets[band - 1] if ds.offsets else 0.0
+    return scale, offset
+
+
+def _to_float(data: np.ma.MaskedArray, scale: Any, offset: Any) -> np.ndarray:
+    """A masked band (window) as float64 with NaN for nodata, scale and offset applied."""
+    z = np.ma.filled(data.astype(np.float64), np.nan)
+    z[~np.isfinite(z)] = np.nan
+    if scale not in (None, 1.0) or offset not in (None, 0.0):
+        z = z * (1.0 if scale is None else scale) + (0.0 if offset is None else offset)
+    return z
+
+
+def _read_raster(path: str, band: int) -> tuple[np.ndarray, Affine, Any, str]:
+    """Open with rasterio; return (z with NaN, transform, CRS or None, source)."""
+    _check_band(path, band)
     try:
         with warnings.catch_warnings(), rasterio.Env(GTIFF_POINT_GEO_IGNORE="NO"):
             warnings.simplefilter("ignore", rasterio.errors.NotGeoreferencedWarning)
             with rasterio.open(path) as ds:
-                if ds.count == 0:
-                    subs = list(ds.subdatasets)
-                    hint = f"; open one of its subdatasets: {subs[:8]}" if subs else ""
-                    raise MapError(f"map file {path!r}: contains no raster bands{hint}")
-                if band > ds.count:
-                    raise MapError(
-                        f"map file {path!r}: band {band} requested, file has {ds.count}"
-                    )
+                scale, offset = _band_meta(ds, path, band)
                 data = ds.read(band, masked=True)
-                scale = ds.scales[band - 1] if ds.scales else 1.0
-                offset = ds.offsets[band - 1] if ds.offsets else 0.0
                 transform = ds.transform
                 file_crs = ds.crs
                 driver = ds.driver
@@ -259,11 +435,7 @@ def _read_raster(path: str, band: int) -> tuple[np.ndarray, Affine, Any, str]:
         raise MapError(f"map file {path!r}: not a readable raster ({exc})") from exc
     if transform.is_identity and file_crs is None:
         raise MapError(f"map file {path!r}: not georeferenced (no geotransform, no CRS)")
-    z = np.ma.filled(data.astype(np.float64), np.nan)
-    z[~np.isfinite(z)] = np.nan
-    if scale not in (None, 1.0) or offset not in (None, 0.0):
-        z = z * (1.0 if scale is None else scale) + (0.0 if offset is None else offset)
-    return z, transform, file_crs, f"{path} [{driver} band {band}]"
+    return _to_float(data, scale, offset), transform, file_crs, f"{path} [{driver} band {band}]"
 
 
 def _read_npz(path: str) -> tuple[np.ndarray, Affine, Any, bool, str]:
