@@ -5,7 +5,8 @@ Every module belongs to one layer (:data:`LAYERS`), and the layers are ranked
 
 0. ``base``: the package's version and its domain errors;
 1. ``core``: the numerical core (numpy, scipy, ...; no ROS), which the core-purity test of
-   ``test_package.py`` also checks;
+   ``test_package.py`` also checks; and, beside it, ``batch``: running many independent tasks
+   in process or on Dask (knows nothing of maps or bags; the core knows nothing of Dask);
 2. ``interfaces`` and ``plots``: ROS-shaped but ROS-free parameter tables, message <-> array
    conversions and the sensor feed; figures of maps and fixes;
 3. ``bag``: rosbag2 reading and writing, and the offline replay;
@@ -35,6 +36,7 @@ PACKAGE = 'bathy_fix'
 LAYERS: dict[str, str] = {
     'bathy_fix.errors': 'base',
     'bathy_fix.core': 'core',
+    'bathy_fix.batch': 'batch',
     'bathy_fix.paramtable': 'interfaces',
     'bathy_fix.params': 'interfaces',
     'bathy_fix.ekf_params': 'interfaces',
@@ -54,6 +56,7 @@ ROOT_LAYER = 'base'
 RANKS: dict[str, int] = {
     'base': 0,
     'core': 1,
+    'batch': 1,
     'interfaces': 2,
     'plots': 2,
     'bag': 3,
