@@ -98,6 +98,21 @@ ARGUMENTS = [
                              "help": "the map stores depth (positive down)"}),
     (("--chunk-rays",), {"type": int, "default": 1_000_000, "metavar": "N",
                          "help": "rays per batched ray cast (memory bound), 1000000"}),
+    (("--tile",), {"type": int, "default": 256, "metavar": "N",
+                   "help": "lattice positions a side per tile, a multiple of 16 (256): the "
+                           "unit of work, of memory and of the GeoTIFF's blocks"}),
+    (("--workers",), {"type": int, "default": None, "metavar": "N",
+                      "help": "compute the tiles on a Dask LocalCluster of N worker processes "
+                              "(at most one per CPU); default: in this process"}),
+    (("--scheduler",), {"default": None, "metavar": "ADDRESS",
+                        "help": "compute the tiles on the Dask cluster of this scheduler "
+                                "(tcp://host:8786); its workers must read MAP at the same "
+                                "path"}),
+    (("--scheduler-timeout",), {"type": float, "default": 10.0, "metavar": "S",
+                                "help": "seconds to wait for the scheduler and a worker (10)"}),
+    (("--force",), {"action": "store_true",
+                    "help": "overwrite a finished output in --out, or discard an unfinished "
+                            "run made there with other settings"}),
     (("--quiet",), {"action": "store_true", "help": "no progress bar"}),
     (("--out",), {"required": True, "metavar": "DIR", "help": "output directory"}),
 ]
@@ -288,6 +303,13 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--altitude must be > 0 (m), got {args.altitude}")
     if args.chunk_rays < 1:
         raise ValueError(f"--chunk-rays must be >= 1, got {args.chunk_rays}")
+    if args.tile < 16 or args.tile % 16:
+        raise ValueError(f"--tile must be a multiple of 16 (GeoTIFF blocks), got {args.tile}")
+    if args.scheduler is not None and args.workers is not None:
+        raise ValueError("--scheduler and --workers exclude each other: the tiles run on the "
+                         "scheduler's cluster or on a LocalCluster started here")
+    if not (math.isfinite(args.scheduler_timeout) and args.scheduler_timeout > 0):
+        raise ValueError(f"--scheduler-timeout must be > 0 (s), got {args.scheduler_timeout}")
     params = load_params(args.params)
     sensor = sensor_for(params, beams=args.beams, beam_spacing_deg=args.beam_spacing,
                         max_sigma=args.max_sigma)
@@ -297,12 +319,18 @@ def run(args: argparse.Namespace) -> int:
         from ..params import resolve_map_path
 
         args.map = str(resolve_map_path(params.map_path))
-    bmap = BathymetryMap.from_file(args.map, crs=args.map_crs or params.map_crs or None,
-                                   depth_positive=args.depth_positive
-                                   or params.map_depth_positive)
+    crs = args.map_crs or params.map_crs or None
+    depth = args.depth_positive or params.map_depth_positive
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     if args.route is not None:
+        if args.workers is not None or args.scheduler is not None:
+            raise ValueError("--workers and --scheduler are for the lattice; a route is "
+                             "evaluated in this process")
+        bmap = BathymetryMap.from_file(args.map, crs=crs, depth_positive=depth)
+        if (out / "route.json").exists() and not args.force:
+            raise ValueError(f"{out / 'route.json'} is a finished route evaluation; pass "
+                             "--force to overwrite it")
+        out.mkdir(parents=True, exist_ok=True)
         return _run_route(args, bmap, sensor, out)
     if args.altitude is None:
         raise ValueError("--altitude is required (m above the seafloor)")
@@ -310,83 +338,186 @@ def run(args: argparse.Namespace) -> int:
         headings = np.arange(args.headings) * (2 * np.pi / args.headings)
     else:
         headings = np.array([math.radians(args.heading if args.heading is not None else 0.0)])
-    return _run_lattice(args, bmap, sensor, headings, out)
+    from ..core.mapio import GridWindows
+
+    path = os.path.abspath(args.map) if os.path.exists(args.map) else args.map
+    grid = GridWindows(path, crs=crs, depth_positive=depth)
+    out.mkdir(parents=True, exist_ok=True)
+    return _run_lattice(args, grid, sensor, headings, out)
 
 
-def _progress(total: int, quiet: bool, desc: str):
+def _scheduler(args):
+    """The :class:`bathy_fix.batch.Scheduler` of ``--workers`` / ``--scheduler``."""
+    from ..batch import Scheduler, cap_workers, usable_cpus
+
+    t = args.scheduler_timeout
+    if args.scheduler is not None:
+        return Scheduler(address=args.scheduler, connect_timeout=t)
+    if args.workers is None:
+        return Scheduler()
+    n, why = cap_workers(args.workers)
+    if why:
+        print(f"infomap: {why}", file=sys.stderr)
+    # the CPUs shared out: each worker's ray caster gets its part, BLAS none of its own
+    threads = str(max(1, usable_cpus() // n))
+    env = {"NUMBA_NUM_THREADS": threads, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1",
+           "MKL_NUM_THREADS": "1"}
+    return Scheduler(workers=n, worker_env=env, connect_timeout=t)
+
+
+def _compute(args, grid, sensor, headings, tiles, store, sched):
+    """Compute the missing tiles with a progress bar of tiles; (report, results) or None
+    when interrupted."""
     from tqdm import tqdm
 
-    return tqdm(total=total, unit=" pos", unit_scale=True, desc=desc, disable=quiet,
-                file=sys.stderr, mininterval=0.5, dynamic_ncols=True)
+    from . import infomap_tiles as T
+
+    have = sum(store.has(t.key) for t in tiles)
+    if have:
+        print(f"infomap: resuming: {have} of {len(tiles)} tiles are already in {store.root}",
+              file=sys.stderr)
+    with sched, tqdm(total=len(tiles), initial=have, unit=" tile", desc="infomap",
+                     disable=args.quiet, file=sys.stderr, mininterval=0.5,
+                     dynamic_ncols=True) as bar:
+        try:
+            return T.compute_tiles(store, grid, tiles, sched, altitude=args.altitude,
+                                   headings=headings, sensor=sensor, step=args.step,
+                                   chunk_rays=args.chunk_rays, progress=bar.update)
+        except KeyboardInterrupt:
+            return None
 
 
-def _run_lattice(args, bmap, sensor, headings, out: Path) -> int:
-    import numpy as np
+def _run_lattice(args, grid, sensor, headings, out: Path) -> int:
+    from ..core.infomap import (ALL_HEADINGS_BANDS, SINGLE_HEADING_BANDS, band_descriptions,
+                                lattice_axes, lattice_tiles)
+    from . import infomap_tiles as T
 
-    from .. import __version__
-    from ..core.infomap import infomap, lattice_axes
-    from ..core.mapio import write_geotiff
+    x, y = lattice_axes(grid, args.step)
+    tiles = lattice_tiles((y.size, x.size), args.tile)
+    fp = T.fingerprint(grid, sensor, altitude=args.altitude, headings=headings,
+                       step=args.step, tile=args.tile, map_crs=args.map_crs,
+                       depth_positive=args.depth_positive)
+    store = T.open_store(out, fp, force=args.force, finished=("infomap.tif",))
+    sched = _scheduler(args)
+    try:
+        report = _compute(args, grid, sensor, headings, tiles, store, sched)
+    except ValueError:  # no scheduler: leave no empty store behind to block a changed rerun
+        if not any(store.has(t.key) for t in tiles):
+            store.remove()
+        raise
+    kept = sum(store.has(t.key) for t in tiles)
+    if report is None:
+        print(f"infomap: interrupted; {kept} of {len(tiles)} tiles are kept in {store.root}: "
+              "rerun the same command to compute the rest", file=sys.stderr)
+        return 130
+    if report.failed:
+        for f in report.failed:
+            t = next(t for t in tiles if t.key == f.key)
+            print(f"infomap: tile {f.key} (lattice rows {t.j0}:{t.j1}, columns {t.i0}:{t.i1}) "
+                  f"failed: {f.error}: {f.message}", file=sys.stderr)
+        print(f"infomap: {len(report.failed)} of {len(tiles)} tiles failed on "
+              f"{report.where}; the {kept} finished tiles are kept in {store.root}: rerun the "
+              "same command to compute only the missing ones", file=sys.stderr)
+        return 1
+    names = SINGLE_HEADING_BANDS if headings.size == 1 else ALL_HEADINGS_BANDS
+    descriptions = band_descriptions(names, headings.size)
+    tif = out / "infomap.tif"
+    T.write_tiles_geotiff(tif, store, tiles, x, y, grid.crs, descriptions,
+                          _tags(args, sensor, headings), tile=args.tile)
+    stats = _lattice_stats(args, grid, sensor, headings, x, y, tiles, store, report,
+                           descriptions)
+    png = out / "infomap.png"
+    bmap, im = T.preview(grid, store, tiles, x, y, names, headings, args.altitude)
     from ..plots.infomap import plot_infomap
 
-    lx, ly = lattice_axes(bmap, args.step)
-    total = lx.size * ly.size * headings.size
-    with _progress(total, args.quiet, "infomap") as bar:
-        im = infomap(bmap, args.altitude, headings, sensor, step=args.step,
-                     chunk_rays=args.chunk_rays, progress=bar.update)
-    sig = im.band("sigma_h")
-    heading_deg = [round(math.degrees(h), 6) for h in headings]
-    tags = {
+    heading_deg = stats["headings_deg"]
+    plot_infomap(bmap, im, png, worth_sigma=args.worth_sigma,
+                 vmax=sensor.max_horizontal_sigma, title=f"{Path(args.map).name}: altitude "
+                 f"{args.altitude:g} m, " + ("heading " + f"{heading_deg[0]:g} deg"
+                                             if headings.size == 1 else
+                                             f"{headings.size} headings"))
+    stats["files"] = [str(tif), str(png)]
+    (out / "infomap.json").write_text(json.dumps(stats, indent=2) + "\n")
+    store.remove()
+    med = stats["sigma_h_percentiles_m"]["50"] if stats["sigma_h_percentiles_m"] else math.nan
+    print(f"infomap: {x.size} x {y.size} positions x {headings.size} heading(s) in "
+          f"{stats['elapsed_s']:.1f} s ({stats['position_headings_per_s']} /s); observable "
+          f"{100 * stats['observable_fraction']:.1f} % of the map, median sigma_h {med:.2f} m, "
+          f"worth fixing (<= {args.worth_sigma:g} m) {100 * stats['worth_fraction']:.1f} %")
+    print(f"tiles: {len(tiles)} of {args.tile} x {args.tile} positions, "
+          f"{len(report.completed)} computed on {report.where}, {len(report.skipped)} kept from "
+          f"an earlier run")
+    print(f"wrote {tif}, {png}, {out / 'infomap.json'}")
+    return 0
+
+
+def _tags(args, sensor, headings) -> dict[str, str]:
+    from .. import __version__
+
+    return {
         "BATHY_FIX_PRODUCT": "infomap (predicted one-ping fix CRLB)",
         "BATHY_FIX_VERSION": __version__,
         "SOURCE_MAP": str(args.map),
         "ALTITUDE_M": f"{args.altitude:g}",
-        "HEADINGS_DEG": " ".join(f"{h:g}" for h in heading_deg),
+        "HEADINGS_DEG": " ".join(f"{round(math.degrees(h), 6):g}" for h in headings),
         "HEADING_REFERENCE": sensor.heading_reference,
         "LATTICE_STEP_NODES": str(args.step),
         "SENSOR": sensor.describe(),
         "UNOBSERVABLE": (f"semi-major 1-sigma > {sensor.max_horizontal_sigma:g} m or fewer "
                          f"than {sensor.min_rays} usable rays"),
     }
-    tif = out / "infomap.tif"
-    write_geotiff(tif, im.x, im.y, im.bands, bmap.crs, descriptions=im.descriptions,
-                  tags=tags)
-    png = out / "infomap.png"
-    plot_infomap(bmap, im, png, worth_sigma=args.worth_sigma,
-                 vmax=sensor.max_horizontal_sigma, title=f"{Path(args.map).name}: altitude "
-                 f"{args.altitude:g} m, " + ("heading " + f"{heading_deg[0]:g} deg"
-                                             if headings.size == 1 else
-                                             f"{headings.size} headings"))
-    on_map = np.isfinite(bmap.elevation(*np.meshgrid(im.x, im.y)))
-    n_on = int(np.count_nonzero(on_map))
-    obs = np.isfinite(sig)
-    stats: dict[str, Any] = {
-        "map": str(args.map), "crs": bmap.crs.to_string() if bmap.crs else None,
-        "map_shape": list(bmap.shape), "lattice_shape": [int(im.y.size), int(im.x.size)],
-        "step": args.step, "altitude_m": args.altitude, "headings_deg": heading_deg,
+
+
+def _lattice_stats(args, grid, sensor, headings, x, y, tiles, store, report,
+                   descriptions) -> dict[str, Any]:
+    """infomap.json's figures, read back tile by tile (exact percentiles of float32 sigma_h
+    as written)."""
+    import numpy as np
+
+    from . import infomap_tiles as T
+
+    n_on, halos, reach = T.tile_counts(store, tiles)
+    n_obs = n_worth = 0
+    for t in tiles:
+        sig = store.load(t.key)["bands"][0]
+        ok = np.isfinite(sig)
+        n_obs += int(np.count_nonzero(ok))
+        n_worth += int(np.count_nonzero(ok & (np.nan_to_num(sig, nan=np.inf)
+                                              <= args.worth_sigma)))
+
+    def values():
+        for t in tiles:
+            sig = store.load(t.key)["bands"][0]
+            yield sig[np.isfinite(sig)]
+
+    qs = (5, 25, 50, 75, 95)
+    pct = T.exact_percentiles(values, qs)
+    done = {t.key: t for t in tiles}
+    computed = sum(done[k].shape[0] * done[k].shape[1] for k in report.completed)
+    el = report.elapsed
+    return {
+        "map": str(args.map), "crs": grid.crs.to_string() if grid.crs else None,
+        "map_shape": list(grid.shape), "lattice_shape": [int(y.size), int(x.size)],
+        "step": args.step, "altitude_m": args.altitude,
+        "headings_deg": [round(math.degrees(h), 6) for h in headings],
         "sensor": sensor.describe(), "params": args.params,
         "max_horizontal_sigma_m": sensor.max_horizontal_sigma, "min_rays": sensor.min_rays,
-        "worth_sigma_m": args.worth_sigma, "bands": list(im.descriptions),
-        "positions": int(im.x.size * im.y.size), "positions_on_map": n_on,
-        "elapsed_s": round(im.elapsed, 3),
-        "position_headings_per_s": round(total / im.elapsed, 1) if im.elapsed > 0 else None,
-        "observable_fraction": round(float(np.count_nonzero(obs)) / max(n_on, 1), 4),
-        "worth_fraction": round(float(np.count_nonzero(obs & (np.nan_to_num(sig, nan=np.inf)
-                                                              <= args.worth_sigma)))
-                                / max(n_on, 1), 4),
-        "sigma_h_percentiles_m": ({str(q): round(float(v), 4) for q, v in
-                                   zip((5, 25, 50, 75, 95),
-                                       np.percentile(sig[obs], (5, 25, 50, 75, 95)))}
-                                  if obs.any() else None),
-        "files": [str(tif), str(png)],
+        "worth_sigma_m": args.worth_sigma, "bands": list(descriptions),
+        "positions": int(x.size * y.size), "positions_on_map": n_on,
+        "elapsed_s": round(el, 3),
+        "position_headings_per_s": (round(computed * headings.size / el, 1)
+                                    if el > 0 and computed else None),
+        "observable_fraction": round(n_obs / max(n_on, 1), 4),
+        "worth_fraction": round(n_worth / max(n_on, 1), 4),
+        "sigma_h_percentiles_m": ({str(q): round(float(v), 4) for q, v in zip(qs, pct)}
+                                  if pct is not None else None),
+        "tiles": {"size": args.tile, "count": len(tiles),
+                  "computed": len(report.completed), "kept_from_earlier_run":
+                  len(report.skipped), "halo_nodes": [int(halos.min()), int(halos.max())],
+                  "footprint_m": [round(float(reach.min()), 2), round(float(reach.max()), 2)]},
+        "scheduler": report.where,
+        "complete": True,
     }
-    (out / "infomap.json").write_text(json.dumps(stats, indent=2) + "\n")
-    med = stats["sigma_h_percentiles_m"]["50"] if obs.any() else float("nan")
-    print(f"infomap: {im.x.size} x {im.y.size} positions x {headings.size} heading(s) in "
-          f"{im.elapsed:.1f} s ({stats['position_headings_per_s']} /s); observable "
-          f"{100 * stats['observable_fraction']:.1f} % of the map, median sigma_h {med:.2f} m, "
-          f"worth fixing (<= {args.worth_sigma:g} m) {100 * stats['worth_fraction']:.1f} %")
-    print(f"wrote {tif}, {png}, {out / 'infomap.json'}")
-    return 0
 
 
 def _run_route(args, bmap, sensor, out: Path) -> int:

@@ -76,6 +76,7 @@ __all__ = [
     "SensorModel",
     "Tile",
     "TileResult",
+    "band_descriptions",
     "bounds_at",
     "cep_from_axes",
     "default_sensor",
@@ -553,17 +554,23 @@ class InfoMap:
     @property
     def descriptions(self) -> tuple[str, ...]:
         """GeoTIFF band descriptions."""
-        multi = self.headings.size > 1
-        worst = {"sigma_h", "cep90", "semi_major", "semi_minor", "orientation", "sigma_z"}
-        out = []
-        for n in self.names:
-            d = BAND_DESCRIPTIONS[n]
-            if multi and n in worst:
-                d = "worst heading: " + d
-            if multi and n == "n_rays":
-                d = "minimum over headings: " + d
-            out.append(f"{n}: {d}")
-        return tuple(out)
+        return band_descriptions(self.names, self.headings.size)
+
+
+def band_descriptions(names: tuple[str, ...], n_headings: int) -> tuple[str, ...]:
+    """GeoTIFF band descriptions ``"name: what it is"`` of bands ``names`` over
+    ``n_headings`` headings (several: the worst heading's figures, "minimum" ray counts)."""
+    multi = n_headings > 1
+    worst = {"sigma_h", "cep90", "semi_major", "semi_minor", "orientation", "sigma_z"}
+    out = []
+    for n in names:
+        d = BAND_DESCRIPTIONS[n]
+        if multi and n in worst:
+            d = "worst heading: " + d
+        if multi and n == "n_rays":
+            d = "minimum over headings: " + d
+        out.append(f"{n}: {d}")
+    return tuple(out)
 
 
 def infomap(bmap: BathymetryMap, altitude: float, headings=0.0,
