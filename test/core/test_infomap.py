@@ -439,3 +439,132 @@ def test_georeferencing_of_lattice_axes(demo, tmp_path):
         np.testing.assert_allclose(g.x, demo.x[::step], rtol=0, atol=1e-6)
         np.testing.assert_allclose(g.y, demo.y[::step], rtol=0, atol=1e-6)
         assert g.crs == demo.crs
+
+
+# ----------------------------------------------------------------------------- tiles
+@pytest.fixture(scope="module")
+def holed_tif(tmp_path_factory):
+    """A 150 x 130-node rough 5 m map with a hole, as a GeoTIFF: larger than a tile's
+    window, so that 16-position tiles cross many window edges."""
+    from bathy_fix.core.mapio import write_geotiff
+
+    t = T.rough(seed=5, spacing=5.0, extent=(5.0 * 149, 5.0 * 129), relief_m=2.0,
+                origin=(T.DEMO_ORIGIN[0] + 2000.0, T.DEMO_ORIGIN[1]))
+    z = t.z.copy()
+    z[40:51, 60:85] = np.nan
+    path = tmp_path_factory.mktemp("tiles") / "holed.tif"
+    write_geotiff(path, t.x, t.y, z, T.DEMO_CRS)
+    return path
+
+
+@pytest.mark.parametrize("headings, step", [(0.4, 1), (np.arange(3) * 2.1, 2)])
+def test_tiled_equals_whole_map_bit_for_bit(holed_tif, headings, step):
+    from bathy_fix.core.mapio import GridWindows
+
+    grid = GridWindows(holed_tif)
+    whole = I.infomap(BathymetryMap.from_file(holed_tif), 12.0, headings, step=step)
+    tiles = I.lattice_tiles(whole.band("sigma_h").shape, 16)
+    r = I.infomap_tile(grid, tiles[len(tiles) // 2], 12.0, headings, step=step)
+    # the window is smaller than the map: the halo really cuts it
+    assert (2 * r.halo + 16 * step) < min(grid.shape)
+    tiled = I.infomap_tiled(grid, 12.0, headings, step=step, tile=16)
+    assert tiled.names == whole.names
+    np.testing.assert_array_equal(tiled.x, whole.x)
+    np.testing.assert_array_equal(tiled.y, whole.y)
+    np.testing.assert_array_equal(tiled.bands, whole.bands)  # NaN where NaN, else same bits
+    assert np.isfinite(whole.band("sigma_h")).mean() > 0.5
+
+
+def test_a_halo_short_of_the_footprint_changes_the_map(holed_tif):
+    """The check above can fail: with 3 nodes of halo the tiles' rays leave their window."""
+    from bathy_fix.core.mapio import GridWindows
+
+    grid = GridWindows(holed_tif)
+    whole = I.infomap(BathymetryMap.from_file(holed_tif), 12.0, 0.4)
+    differ = 0
+    for t in I.lattice_tiles(whole.band("sigma_h").shape, 16)[:6]:
+        r = I.infomap_tile(grid, t, 12.0, 0.4, halo=3)
+        ref = whole.bands[:, t.j0:t.j1, t.i0:t.i1]
+        differ += np.count_nonzero(~np.all((r.bands == ref) | (np.isnan(r.bands)
+                                                               & np.isnan(ref)), axis=0))
+    assert differ > 100
+
+
+def test_tile_result_fields(holed_tif):
+    from bathy_fix.core.mapio import GridWindows
+
+    grid = GridWindows(holed_tif)
+    t = I.lattice_tiles((grid.shape[0], grid.shape[1]), 32)[0]
+    r = I.infomap_tile(grid, t, 12.0, 0.0)
+    assert r.tile == t and r.bands.shape == (len(I.SINGLE_HEADING_BANDS), 32, 32)
+    assert r.on_map == 32 * 32 and r.elapsed > 0
+    spacing = 5.0
+    # the halo covers the footprint of the drop the window shows, plus the spline margin
+    assert r.halo == math.ceil(r.reach / spacing) + I.SPLINE_MARGIN_NODES + 1
+    assert I.footprint_reach(I.default_sensor(), 12.0) < r.reach <= 500.0
+    with pytest.raises(ValueError, match="outside"):
+        I.infomap_tile(grid, I.Tile(0, 0, 0, 500, 0, 4), 12.0)
+
+
+def test_lattice_tiles_cover_the_lattice_once():
+    tiles = I.lattice_tiles((37, 50), 16)
+    cover = np.zeros((37, 50), int)
+    for t in tiles:
+        cover[t.j0:t.j1, t.i0:t.i1] += 1
+    assert np.all(cover == 1) and len(tiles) == 3 * 4
+    # north-up rows of whole 16-pixel blocks: tile row r spans raster rows 16 r .. 16 r + 15
+    assert [(t.row, t.col) for t in tiles][:5] == [(0, 0), (0, 1), (0, 2), (0, 3), (1, 0)]
+    assert tiles[0].j1 == 37 and tiles[0].j0 == 21
+    assert tiles[-1].j0 == 0 and tiles[-1].shape == (5, 2)
+    assert len({t.key for t in tiles}) == len(tiles) and tiles[5].key == "r00001c00001"
+    for bad in (0, 2.5, True):
+        with pytest.raises(ValueError, match="tile size"):
+            I.lattice_tiles((10, 10), bad)
+
+
+def test_footprint_reach_is_where_rays_meet_a_flat_floor():
+    """Over a flat floor the bound is reached: each descending ray hits exactly
+    drop / -d_z along itself; with lever arms it is the triangle inequality's |o_h| + |d_h| t,
+    never short of the true reach."""
+    rng = np.random.default_rng(3)
+    x = np.arange(0.0, 2005.0, 5.0)
+    flat = BathymetryMap.from_grid(x, x, np.full((x.size, x.size), -50.0))
+    pos = np.array([1000.0, 1000.0, -30.0])
+    arms = dict(sonar_mount_xyz=np.array([1.5, 0.3, -0.4]),
+                dvl_mount_xyz=np.array([-0.6, 0.0, -0.3]))
+    for mounts in ({}, arms):
+        s = I.default_sensor(sonar_mount_rotation=F.rotation_rpy_deg((3.0, 8.0, -2.0)),
+                             max_range=900.0, heading_reference="grid", **mounts)
+        for heading, pitch, roll in [(0.0, 0.0, 0.0), (1.1, 0.05, -0.04)]:
+            R = I._body_to_map(heading, pitch, roll, 0.0)
+            off, dirs = I._rays(s, R)
+            h = flat.raycast(pos + off[0], dirs[0], max_range=s.max_range)
+            assert np.all(np.isfinite(h.t))
+            reach = np.max(np.hypot(h.points[:, 0] - pos[0], h.points[:, 1] - pos[1]))
+            got = I.footprint_reach(s, 20.0, heading, pitch=pitch, roll=roll)
+            if not mounts:
+                assert got == pytest.approx(reach, rel=1e-9)
+            else:
+                assert reach <= got <= reach + 2 * np.max(np.hypot(off[0, :, 0], off[0, :, 1]))
+    # the paper's cone, level: drop / tan 15 deg
+    assert I.footprint_reach(I.default_sensor(), 20.0) == pytest.approx(
+        20.0 / math.tan(math.radians(15.0)), rel=1e-12)
+    # no floor known: max_range; and never beyond it
+    d = I.default_sensor(max_range=120.0)
+    assert I.footprint_reach(d, math.inf) == pytest.approx(120.0 * math.cos(math.radians(15)))
+    assert I.footprint_reach(d, 1e6, rng.uniform(0, 6, 5)) <= 120.0
+    with pytest.raises(ValueError, match="drop"):
+        I.footprint_reach(d, -1.0)
+
+
+def test_spline_margin_rests_on_the_coefficient_decay():
+    """A window's edge perturbs its spline's coefficients by SPLINE_DECAY per node inward."""
+    from bathy_fix.core.spline import QuadraticSpline
+
+    t = T.rough(seed=2, spacing=5.0, extent=(5.0 * 199, 5.0 * 9), relief_m=2.0)
+    whole = QuadraticSpline(t.x, t.y, t.z).coef
+    part = QuadraticSpline(t.x[60:], t.y, t.z[:, 60:]).coef
+    err = np.max(np.abs(part - whole[:, 60:]), axis=0)       # by node from the window edge
+    rate = np.exp(np.polyfit(np.arange(2, 14), np.log(err[2:14]), 1)[0])
+    assert rate == pytest.approx(I.SPLINE_DECAY, rel=0.05)
+    assert I.SPLINE_DECAY ** I.SPLINE_MARGIN_NODES < 1e-18
