@@ -274,6 +274,8 @@ class Scheduler:
                               self.allowed_failures}):
             self._cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1,
                                          processes=self.processes, dashboard_address=None,
+                                         # its bare HTTP server (no dashboard) on any port
+                                         scheduler_kwargs={"dashboard_address": ":0"},
                                          silence_logs=logging.ERROR, **kwargs)
         try:
             self.client = Client(self._cluster, set_as_default=False)

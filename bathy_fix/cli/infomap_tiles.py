@@ -302,7 +302,8 @@ def exact_percentiles(chunks: Callable[[], Iterable[np.ndarray]],
         n += k.size
     if n == 0:
         return None
-    pos = [(n - 1) * float(q) / 100.0 for q in qs]
+    # numpy's "linear" rule, operation for operation (so that the last bit agrees)
+    pos = [(n - 1) * (float(q) / 100.0) for q in qs]
     ranks = sorted({r for p in pos for r in (math.floor(p), min(math.floor(p) + 1, n - 1))})
     cum = np.cumsum(hist)
     where = {r: int(np.searchsorted(cum, r, side="right")) for r in ranks}
@@ -321,7 +322,9 @@ def exact_percentiles(chunks: Callable[[], Iterable[np.ndarray]],
     for p in pos:
         r = math.floor(p)
         a, b = stat[r], stat[min(r + 1, n - 1)]
-        out.append(a + (b - a) * (p - r))
+        t = p - r
+        d = b - a
+        out.append(b - d * (1 - t) if t >= 0.5 else a + d * t)
     return out
 
 
