@@ -8,7 +8,9 @@ of positions x 49 rays per chunk, J by einsum, ellipse, CEP) with the default se
 * a warm-up (numba compilation, CEP table), then positions per second on a timed
   sub-lattice of ``--sub`` x ``--sub`` positions (best of 2), and the 1000 x 1000 time it
   extrapolates to;
-* unless ``--no-full``, the full 1000 x 1000 run once (wall time, positions/s, peak RSS);
+* unless ``--no-full``, the full 1000 x 1000 run once (wall time, positions/s, peak RSS), and
+  the same lattice tile by tile (:func:`~bathy_fix.core.infomap.infomap_tiled` over a scratch
+  GeoTIFF of the map): its time and whether it is bit-identical;
 * the same for ``--heading all`` (8 headings) by extrapolation from the sub-lattice;
 * the shipped demo map (400 x 500) at step 1, one heading, for reference.
 
@@ -118,6 +120,24 @@ def main(argv=None) -> int:
               f"({1e6 / dt:,.0f} positions/s), peak RSS {rss:.0f} MB  [target <= 120 s]; "
               f"observable {100 * obs.mean():.0f} %")
         assert done[0] == 1_000_000
+
+    if not args.no_full:
+        import tempfile
+
+        from bathy_fix.core.mapio import GridWindows, write_geotiff
+
+        with tempfile.TemporaryDirectory() as tmp:
+            tif = Path(tmp) / "map.tif"
+            write_geotiff(tif, m.x, m.y, m.z, m.crs, dtype="float64")
+            t0 = time.perf_counter()
+            tiled = I.infomap_tiled(GridWindows(tif), ALTITUDE, 0.0)
+            dt = time.perf_counter() - t0
+        same = bool(np.array_equal(tiled.bands, im.bands, equal_nan=True))
+        res.update(tiled_seconds=round(dt, 1), tiled_positions_per_s=round(1e6 / dt),
+                   tiled_bit_identical=same)
+        print(f"TILED 1000 x 1000 (256 x 256-position tiles read by window, in process): "
+              f"{dt:.1f} s ({1e6 / dt:,.0f} positions/s); bit-identical to the full run: "
+              f"{same}")
 
     demo = BathymetryMap.from_file(REPO / "maps" / "demo_bay.tif")
     dt, im = timed(lambda: I.infomap(demo, ALTITUDE, 0.0))

@@ -5,13 +5,22 @@ The computation is :mod:`bathy_fix.core.infomap` (pure) and the figures are
 file and the waypoints, turns the fix node's parameters into the core's sensor model
 (:func:`sensor_from_params`), shows a progress bar, and writes the files:
 
-* lattice mode: ``DIR/infomap.tif`` (the map's CRS, pixel-is-area, pixel centres at the
-  lattice positions; bands named in their descriptions, band 1 = predicted horizontal 1-sigma
-  ``sqrt(Cxx + Cyy)`` in metres, NaN = unobservable), ``DIR/infomap.png`` (the bound over
-  shaded relief, depth contours, the ``--worth-sigma`` contour, log colour bar) and
-  ``DIR/infomap.json`` (settings, timing, statistics);
+* lattice mode: ``DIR/infomap.tif``, a Cloud Optimized GeoTIFF (the map's CRS,
+  pixel-is-area, pixel centres at the lattice positions; bands named in their descriptions,
+  band 1 = predicted horizontal 1-sigma ``sqrt(Cxx + Cyy)`` in metres, NaN = unobservable),
+  ``DIR/infomap.png`` (the bound over shaded relief, depth contours, the ``--worth-sigma``
+  contour, log colour bar) and ``DIR/infomap.json`` (settings, timing, statistics, tiles);
 * route mode (``--route waypoints.csv``): ``DIR/route.csv`` (one row per sample),
   ``DIR/route.png`` (the bound along track and a map view) and ``DIR/route.json``.
+
+The lattice is computed in tiles of ``--tile`` x ``--tile`` positions, each from a window of
+the map (:mod:`bathy_fix.cli.infomap_tiles`), so that memory follows the tile, not the map:
+in this process by default, on a Dask LocalCluster of ``--workers N`` processes, or on the
+cluster of the Dask scheduler at ``--scheduler ADDRESS`` (whose workers must read MAP at the
+same path).  The GeoTIFF is the same bits whichever runs it.  A tile that fails is reported
+(exit code 1) while the others are kept in ``DIR/infomap.tiles/``; rerunning the same
+command computes only the missing tiles.  An output that would overwrite a finished one, or
+an unfinished run made with other settings, is refused unless ``--force``.
 
 Waypoint CSV: a header row naming the columns ``x, y`` (map-frame easting / northing in the
 map's CRS, m) and optionally ``altitude`` (m above the seafloor; empty cells take

@@ -345,7 +345,7 @@ def preview(grid, store: TileStore, tiles, x: np.ndarray, y: np.ndarray, names, 
     strip = max(s, 256 // s * s)
     for j0 in range(0, ny, strip):
         z = grid.read((j0, min(j0 + strip, ny)), (0, nx))
-        rows.append(z[(-j0) % s::s, ::s])
+        rows.append(z[(-j0) % s::s, ::s].copy())  # not a view: the strip goes
     bmap = BathymetryMap.from_grid(grid.x[::s], grid.y[::s], np.vstack(rows), crs=grid.crs)
     k = max(1, math.ceil(max(y.size, x.size) / max_nodes))
     bands = np.full((len(names), len(range(0, y.size, k)), len(range(0, x.size, k))),

@@ -37,6 +37,20 @@ ambiguity test, not the bound, decides.  Occlusion jumps on rough relief also ca
 information the derivatives miss: the bound is a planning figure, not a
 guarantee.
 
+Tiles
+-----
+A large map is computed tile by tile (:func:`infomap_tile`, :func:`lattice_tiles`): each
+tile reads only a window of the map (:class:`bathy_fix.core.mapio.GridWindows`), its
+positions plus a halo of ``ceil(reach / spacing) + SPLINE_MARGIN_NODES + 1`` nodes a side.
+``reach`` is :func:`footprint_reach`: the horizontal distance no ray passes before its hit,
+from the sensor's beams, lever arms and attitude, ``max_range`` and the drop from the
+vehicle to the lowest seafloor in reach (known once the window is read, so a window that
+turns out too small is widened).  The spline margin makes the window's own spline equal
+the whole map's where the rays go (the interpolation's coefficients feel a window's edge
+``SPLINE_DECAY`` times less per node inward).  Every position's figures depend on that
+position alone, so tiled and whole-map results are the same bits, whatever the tile size,
+order or machine that computes them.
+
 Unobservable
 ------------
 A position is *unobservable* where fewer than ``min_rays`` rays (sonar beams and DVL) hit

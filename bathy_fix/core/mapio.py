@@ -8,6 +8,9 @@ Everything here converts a file into *node* coordinates, the convention of
 * ``z`` (ny, nx) elevation (m, positive up, negative below the vertical datum), NaN = no data;
 * ``crs`` a projected :class:`pyproj.CRS` whose horizontal axes are in metres.
 
+:func:`read_grid` reads a whole grid; :class:`GridWindows` reads any window of it, value for
+value the same, with rasterio windows (memory by the window, not the map).
+
 Georeferencing conventions
 --------------------------
 GDAL's geotransform always addresses pixel *corners* (the "area" convention), whatever the
