@@ -404,8 +404,7 @@ def _run_lattice(args, grid, sensor, headings, out: Path) -> int:
     x, y = lattice_axes(grid, args.step)
     tiles = lattice_tiles((y.size, x.size), args.tile)
     fp = T.fingerprint(grid, sensor, altitude=args.altitude, headings=headings,
-                       step=args.step, tile=args.tile, map_crs=args.map_crs,
-                       depth_positive=args.depth_positive)
+                       step=args.step, tile=args.tile)
     store = T.open_store(out, fp, force=args.force, finished=("infomap.tif",))
     sched = _scheduler(args)
     try:

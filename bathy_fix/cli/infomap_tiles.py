@@ -51,8 +51,8 @@ def _digest(*arrays: Any) -> str:
     return h.hexdigest()[:16]
 
 
-def fingerprint(grid, sensor, *, altitude: float, headings, step: int, tile: int,
-                map_crs: Any, depth_positive: bool) -> dict[str, Any]:
+def fingerprint(grid, sensor, *, altitude: float, headings, step: int,
+                tile: int) -> dict[str, Any]:
     """What a tile's bands depend on, as JSON-able values (two runs with equal fingerprints
     compute the same bits for every tile)."""
     from .. import __version__
@@ -68,8 +68,9 @@ def fingerprint(grid, sensor, *, altitude: float, headings, step: int, tile: int
         "map": os.path.abspath(grid.path) if os.path.exists(grid.path) else grid.path,
         "map_size_mtime": stamp,
         "map_shape": list(grid.shape),
-        "map_crs": None if map_crs is None else str(map_crs),
-        "depth_positive": bool(depth_positive),
+        "map_band": int(grid.band),
+        "map_crs": hashlib.sha256(grid.crs.to_wkt().encode()).hexdigest()[:16],
+        "depth_positive": bool(grid.depth_positive),
         "altitude_m": float(altitude).hex(),
         "headings_rad": [float(h).hex() for h in np.atleast_1d(headings)],
         "step": int(step),

@@ -264,6 +264,7 @@ class GridWindows:
     crs : pyproj.CRS, projected, metres
     shape : (ny, nx)
     source : str, as :attr:`GridData.source`
+    depth_positive : bool, band : int, as given
     windowed : bool, False when the file is held whole in memory (npz, geographic)
     """
 
@@ -284,6 +285,8 @@ class GridWindows:
     def _setup(self) -> None:
         spath, crs, depth, band = self._args
         self.path = spath
+        self.depth_positive = depth
+        self.band = band
         if not os.path.exists(spath) and not _is_gdal_name(spath):
             raise MapError(f"map file {spath!r}: no such file")
         if os.path.isdir(spath):
