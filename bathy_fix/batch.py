@@ -270,13 +270,17 @@ class Scheduler:
         kwargs: dict[str, Any] = {}
         if self.processes and self.worker_env:
             kwargs["env"] = self.worker_env
-        with dask.config.set({"distributed.scheduler.allowed-failures":
-                              self.allowed_failures}):
-            self._cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1,
-                                         processes=self.processes, dashboard_address=None,
-                                         # its bare HTTP server (no dashboard) on any port
-                                         scheduler_kwargs={"dashboard_address": ":0"},
-                                         silence_logs=logging.ERROR, **kwargs)
+        try:
+            with dask.config.set({"distributed.scheduler.allowed-failures":
+                                  self.allowed_failures}):
+                self._cluster = LocalCluster(
+                    n_workers=self.workers, threads_per_worker=1, processes=self.processes,
+                    dashboard_address=None, silence_logs=logging.ERROR,
+                    # its bare HTTP server (no dashboard) on any free port
+                    scheduler_kwargs={"dashboard_address": ":0"}, **kwargs)
+        except (OSError, RuntimeError, TimeoutError) as exc:
+            raise SchedulerError(f"could not start a LocalCluster of {self.workers} "
+                                 f"workers: {exc}") from exc
         try:
             self.client = Client(self._cluster, set_as_default=False)
             self.client.wait_for_workers(self.workers, timeout=max(self.connect_timeout, 60.0))

@@ -405,7 +405,8 @@ def _run_lattice(args, grid, sensor, headings, out: Path) -> int:
     tiles = lattice_tiles((y.size, x.size), args.tile)
     fp = T.fingerprint(grid, sensor, altitude=args.altitude, headings=headings,
                        step=args.step, tile=args.tile)
-    store = T.open_store(out, fp, force=args.force, finished=("infomap.tif",))
+    store = T.open_store(out, fp, force=args.force,
+                         finished=("infomap.tif", "infomap.json", "infomap.png"))
     sched = _scheduler(args)
     try:
         report = _compute(args, grid, sensor, headings, tiles, store, sched)
