@@ -167,6 +167,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--tiles", type=int, default=4, help="tiles per run (256 x 256 each)")
     ap.add_argument("--sizes", type=int, nargs="+", default=[1000, 4000, 10000])
+    ap.add_argument("--part", choices=("workers", "sizes", "both"), default="both")
     ap.add_argument("--json", default=None, help="also write the figures to this JSON file")
     ap.add_argument("--child", nargs=5, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
@@ -183,14 +184,15 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory(prefix="infomap_scale_") as tmp:
         scratch = Path(tmp)
         maps = {}
-        for n in sorted(set(args.sizes) | {1000}):
+        need = set(args.sizes) if args.part != "workers" else set()
+        for n in sorted(need | ({1000} if args.part != "sizes" else set())):
             t0 = time.perf_counter()
             maps[n] = scratch / f"map{n}.tif"
             write_map(maps[n], n)
             print(f"{n} x {n} map written in {time.perf_counter() - t0:.1f} s "
                   f"({maps[n].stat().st_size / 1e6:.0f} MB)")
         print("\n1. workers (1,000 x 1,000 map, the same tiles each run):")
-        for w, th in [(0, cpus), (1, 1), (2, 1), (1, 2)]:
+        for w, th in [(0, cpus), (1, 1), (2, 1), (1, 2)] if args.part != "sizes" else []:
             r = _child(maps[1000], args.tiles, w, th, scratch)
             res["workers"].append(r)
             where = "in process" if not w else f"{w} worker(s) x {th} thread(s)"
@@ -201,7 +203,7 @@ def main(argv=None) -> int:
                   f"peak RSS client {r['peak_rss_mb']} MB, worker "
                   f"{r['peak_worker_rss_mb']} MB)")
         print("\n2. map size (in process, the same number of tiles):")
-        for n in args.sizes:
+        for n in args.sizes if args.part != "workers" else []:
             r = _child(maps[n], args.tiles, 0, cpus, scratch)
             full_s = n * n / r["positions_per_s"]
             r["whole_map_extrapolated_s"] = round(full_s)

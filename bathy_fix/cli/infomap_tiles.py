@@ -39,8 +39,9 @@ __all__ = ["PREVIEW_NODES", "STORE_NAME", "TileStore", "compute_tiles", "exact_p
 #: The tile store's folder, inside the output folder.
 STORE_NAME = "infomap.tiles"
 
-#: Nodes a side of the decimated map and lattice the figure is drawn from.
-PREVIEW_NODES = 1600
+#: Nodes a side of the decimated map and lattice the figure is drawn from: about the
+#: figure's own pixels (a 7-inch panel at 130 dpi), so that its memory stops growing there.
+PREVIEW_NODES = 1000
 
 
 # ----------------------------------------------------------------------------- fingerprint
