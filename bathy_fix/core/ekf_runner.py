@@ -46,10 +46,57 @@ Initialisation
 From the first INS sample that carries a finite ``position``: covariance the INS's
 ``position_covariance`` (when ``init_from_ins_covariance`` and usable: finite, symmetric PSD,
 not all zero) with its diagonal floored at ``initial_position_sigma ** 2``, else
-``diag(initial_position_sigma ** 2)``.  INS samples before that are counted
+``diag(initial_position_sigma ** 2)``.  Vertically the INS z is in the depth sensor's datum,
+not the map's: when it is measured (its variance finite and > 0) the filter starts with
+``Z + VERTICAL_OFFSET`` known to that variance (floored) and Z uncertain by the offset's
+initial 1-sigma on top (``cov(Z, offset) = -sigma_d^2``); when it is not, Z starts with a
+1-sigma of ``_UNMEASURED_Z_SIGMA`` (no information).  INS samples before that are counted
 (``ins_before_init``).  :meth:`EkfRunner.set_pose` re-initialises at any time (as
 robot_localization's ``set_pose``): heading bias from the INS attitude and the requested
 attitude when one is given, velocity scale reset.
+
+Depth
+-----
+The vertical position comes from a depth source, so that z never drifts with a twist that
+lacks heave: the INS pose z when ``ins_depth`` and its variance says it is measured (an
+all-zero pose covariance means "not measured"), and / or :meth:`EkfRunner.add_depth`
+(``depth_messages``: the node's ``depth_topic``).  Both read ``Z + VERTICAL_OFFSET``.  An INS
+reports its depth at 10-50 Hz from a filter that smooths a pressure sensor: consecutive
+values share their error (waves, the INS's own filter), so fusing each as independent would
+claim ten to fifty times the information there is.  At most one depth update is taken per
+``depth_period`` s of data time (default 1 s, the correlation time of such errors); between
+them the heave state carries the vertical motion.
+
+Integrity (:mod:`bathy_fix.core.ekf_integrity`)
+-----------------------------------------------
+- *Confirmation*: a fix in the filter's confirmation band (``"unconfirmed"``, see
+  :mod:`bathy_fix.core.ekf`) is held; if the next fix agrees with it (INS-relative motion
+  removed, within ``reinit_max_span`` s), it is fused at its own stamp
+  (:meth:`TrnEkf.confirm_fix`, while it is still in the filter's history) and the next one
+  is fused as confirmed too (``confirmed_fixes``); otherwise it is dropped
+  (``unconfirmed_dropped``; it stays counted ``fix_unconfirmed``).
+- *Re-initialisation*: fixes that fail the 3-D test (``"gate"`` or ``"horizontal_only"``)
+  and are finite in x, y, z form a run, cleared by an accepted fix.  When the last
+  ``reinit_min_fixes`` of the run lie within ``reinit_max_span`` s and agree pairwise, the
+  filter is re-initialised to their fused estimate (counted ``reinitializations``; the
+  reason is kept in :meth:`EkfRunner.diagnostics`): position and covariance from the fixes;
+  heading bias, scale and heave kept with their variances; the depth datum's z kept, so the
+  vertical offset becomes the old ``Z + offset`` minus the new Z.  A single fix never
+  re-initialises (``reinit_min_fixes >= 2``), nor do disagreeing ones.
+- *Health*: :class:`~bathy_fix.core.ekf_integrity.HealthMonitor` (``ok`` / ``degraded`` /
+  ``lost``); every output carries it.  A ``lost`` filter publishes its horizontal
+  covariance widened to at least ``lost_position_sigma ** 2`` per axis (the prior a
+  closed-loop fix_node searches over), so that the search can reach the vehicle again.
+- *Clock steps*: an INS sample after a gap longer than ``input_timeout`` is a *clock step*,
+  not a drop-out, when the held velocity says the vehicle should have covered at least
+  ``clock_step_min_distance`` m across the gap and the INS's own dead-reckoned position moved
+  less than half of that: the INS ran on while the stamps jumped.  The filter is then not
+  propagated across the gap: its state is declared to refer to one nominal INS interval before
+  the new sample (:meth:`TrnEkf.rebase_time`) and propagates over that interval only
+  (``clock_steps``; health ``degraded`` with the reason until a fix is accepted or the filter
+  re-initialises from the next agreeing fixes).  A real drop-out (the INS moved as far as the
+  held velocity says) is propagated as before.  Without INS positions the two cannot be told
+  apart: the gap is propagated and re-initialisation recovers if the fixes disagree.
 
 Outputs (:class:`FilteredState`)
 --------------------------------
@@ -58,8 +105,10 @@ Outputs (:class:`FilteredState`)
   attitude covariance and the heading-bias variance added to yaw (and its cross-covariance
   with the position);
 - twist in ``base_link``: the INS velocity corrected for the scale error, ``v / (1 + s)``
-  (the heading bias does not change a body-frame velocity), its covariance including the
-  scale uncertainty; the INS angular velocity passed through;
+  (the heading bias does not change a body-frame velocity), plus the estimated heave rotated
+  into ``base_link``, its covariance including the scale and heave uncertainties; the INS
+  angular velocity passed through;
+- ``health``: the health when the state was emitted (``"ok"``, ``"degraded"``, ``"lost"``);
 - ``map_to_odom``: the transform ``T`` with ``T * T_ins = T_filtered`` where ``T_ins`` is the
   INS dead-reckoned pose (REP-105: ``odom`` is the INS's drifting frame), i.e. rotation
   ``Rz(-b)`` and translation ``p - Rz(-b) p_ins``, with its covariance from the filter state
@@ -75,7 +124,9 @@ from typing import Iterable, Iterator, NamedTuple, Union
 
 import numpy as np
 
-from bathy_fix.core.ekf import DIM_X, EkfConfig, State, TrnEkf, UpdateResult
+from bathy_fix.core.ekf import DIM_X, EkfConfig, State, TrnEkf, UpdateResult, gate_threshold
+from bathy_fix.core.ekf_integrity import (HEALTH_STATES, FixRecord, HealthMonitor, Odometer,
+                                          agree, combine, motion_covariance)
 from bathy_fix.core.frames import quat_multiply, quat_to_matrix, rpy_from_quat
 from bathy_fix.errors import ConfigError
 
@@ -92,6 +143,8 @@ __all__ = [
 ]
 
 _POS = slice(State.X, State.Z + 1)
+#: 1-sigma of Z at initialisation when the INS z is not measured (no information), m.
+_UNMEASURED_Z_SIGMA = 1000.0
 
 
 # --------------------------------------------------------------------------------------------
@@ -201,7 +254,8 @@ class FilteredState(NamedTuple):
     orientation : (4,) ndarray
         Corrected attitude (x, y, z, w), base_link -> map.
     pose_covariance : (6, 6) ndarray
-        (x, y, z, rot x, rot y, rot z), row-major flatten = geometry_msgs layout.
+        (x, y, z, rot x, rot y, rot z), row-major flatten = geometry_msgs layout; the
+        horizontal block widened when ``health`` is ``"lost"`` (module docstring).
     velocity_body : (3,) ndarray
         Corrected linear velocity in base_link, m/s.
     angular_velocity_body : (3,) ndarray
@@ -214,10 +268,12 @@ class FilteredState(NamedTuple):
         Estimated velocity scale error.
     map_to_odom : MapToOdom or None
         Correction of the INS dead reckoning (None without INS position).
-    x : (5,) ndarray
+    x : (DIM_X,) ndarray
         Full state (:class:`~bathy_fix.core.ekf.State` order).
-    P : (5, 5) ndarray
-        Full state covariance.
+    P : (DIM_X, DIM_X) ndarray
+        Full state covariance (the filter's own: not widened when ``lost``).
+    health : str
+        ``"ok"``, ``"degraded"`` or ``"lost"`` when the state was emitted (module docstring).
     """
 
     t: float
@@ -232,6 +288,7 @@ class FilteredState(NamedTuple):
     map_to_odom: MapToOdom | None
     x: np.ndarray
     P: np.ndarray
+    health: str = "ok"
 
 
 # --------------------------------------------------------------------------------------------
@@ -276,6 +333,34 @@ class RunnerConfig:
         Default 0.05.
     default_angular_velocity_sigma : float
         Angular velocity 1-sigma per axis, rad/s, likewise.  Default 0.01.
+    ins_depth : bool
+        Fuse the INS pose z as a depth when its variance is measured.  Default True.
+    depth_messages : bool
+        Fuse :meth:`EkfRunner.add_depth` samples (else they are counted ``depth_ignored``).
+        Default True.
+    depth_period : float
+        At most one depth update per this many seconds of data time (s, >= 0; 0 = every
+        sample).  Default 1.0 (module docstring, "Depth").
+    reinit_min_fixes : int
+        Agreeing fixes outside the gate that re-initialise the filter (>= 2).  Default 5.
+    reinit_max_span : float
+        Those fixes lie within this many seconds; also the longest wait for a confirmation
+        (s, > 0).  Default 60.
+    health_window : int
+        Fixes in the health monitor's window (>= 1).  Default 20.
+    lost_after_rejections : int
+        Consecutive gate failures that make the filter ``lost`` (>= 1).  Default 5.
+    degraded_rejected_fraction : float
+        ``degraded`` above this fraction of 3-D gate failures in the window (0-1).
+        Default 0.25.
+    degraded_nis_per_dim : float
+        ``degraded`` above this median NIS per dimension in the window (> 0).  Default 3.
+    lost_position_sigma : float
+        While ``lost``, the published horizontal 1-sigma is at least this, m (> 0).
+        Default 20.
+    clock_step_min_distance : float
+        A gap is judged a clock step only when the held velocity predicts at least this
+        displacement across it, m (> 0).  Default 2.
     """
 
     ekf: EkfConfig = field(default_factory=EkfConfig)
@@ -287,22 +372,45 @@ class RunnerConfig:
         math.radians(0.1), math.radians(0.1), math.radians(0.5))
     default_velocity_sigma: float = 0.05
     default_angular_velocity_sigma: float = 0.01
+    ins_depth: bool = True
+    depth_messages: bool = True
+    depth_period: float = 1.0
+    reinit_min_fixes: int = 5
+    reinit_max_span: float = 60.0
+    health_window: int = 20
+    lost_after_rejections: int = 5
+    degraded_rejected_fraction: float = 0.25
+    degraded_nis_per_dim: float = 3.0
+    lost_position_sigma: float = 20.0
+    clock_step_min_distance: float = 2.0
 
     def __post_init__(self) -> None:
         if not isinstance(self.ekf, EkfConfig):
             raise ConfigError(f"RunnerConfig.ekf must be an EkfConfig, got "
                               f"{type(self.ekf).__name__}")
+        ge0 = ("max_output_lag", "depth_period")
         for name in ("rate", "max_output_lag", "default_velocity_sigma",
-                     "default_angular_velocity_sigma"):
+                     "default_angular_velocity_sigma", "depth_period", "reinit_max_span",
+                     "degraded_rejected_fraction", "degraded_nis_per_dim",
+                     "lost_position_sigma", "clock_step_min_distance"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
                 raise ConfigError(f"RunnerConfig.{name} must be a finite number, got {v!r}")
-            if v < 0 or (v == 0 and name != "max_output_lag"):
+            if v < 0 or (v == 0 and name not in ge0):
                 raise ConfigError(f"RunnerConfig.{name} must be "
-                                  f"{'>= 0' if name == 'max_output_lag' else '> 0'}, got {v!r}")
-        if not isinstance(self.init_from_ins_covariance, bool):
-            raise ConfigError("RunnerConfig.init_from_ins_covariance must be a bool, got "
-                              f"{self.init_from_ins_covariance!r}")
+                                  f"{'>= 0' if name in ge0 else '> 0'}, got {v!r}")
+        if self.degraded_rejected_fraction > 1:
+            raise ConfigError("RunnerConfig.degraded_rejected_fraction must be <= 1, got "
+                              f"{self.degraded_rejected_fraction!r}")
+        for name, lo in (("reinit_min_fixes", 2), ("health_window", 1),
+                         ("lost_after_rejections", 1)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < lo:
+                raise ConfigError(f"RunnerConfig.{name} must be an integer >= {lo}, got {v!r}")
+        for name in ("init_from_ins_covariance", "ins_depth", "depth_messages"):
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigError(f"RunnerConfig.{name} must be a bool, got "
+                                  f"{getattr(self, name)!r}")
         for name in ("initial_position_sigma", "default_attitude_sigma"):
             object.__setattr__(self, name, _sigma_tuple(getattr(self, name), 3, name))
 
@@ -367,6 +475,25 @@ def _finite(*arrays) -> bool:
 # the runner
 
 
+def _measured_z_variance(C) -> float:
+    """The z variance of an INS position covariance (3, 3) when it says z is measured
+    (finite, > 0), else NaN (None, all zero, non-finite)."""
+    if C is None:
+        return math.nan
+    C = np.asarray(C, dtype=float)
+    if C.shape != (3, 3):
+        return math.nan
+    v = float(C[2, 2])
+    return v if math.isfinite(v) and v > 0 else math.nan
+
+
+class _Held(NamedTuple):
+    """A fix in the confirmation band waiting for the next one."""
+
+    record: FixRecord
+    entry: list                      # its HealthMonitor window entry
+
+
 class EkfRunner:
     """Feeds :class:`TrnEkf` from INS samples, fixes, depths and set-pose requests; emits
     :class:`FilteredState` s on a fixed grid of data time (see the module docstring).
@@ -384,6 +511,7 @@ class EkfRunner:
         self.config = config
         self.ekf = TrnEkf(config.ekf)
         self._ins: InsSample | None = None      # last accepted INS sample (validated arrays)
+        self._ins_period: float | None = None    # last regular INS interval, s
         self._k_next: int | None = None          # next grid index to emit
         self._counts: Counter[str] = Counter()
         self._last_fix: UpdateResult | None = None
@@ -393,6 +521,16 @@ class EkfRunner:
         self._consecutive_rejections = 0
         self._attitude_cov = _CovCache(3)
         self._twist_cov = _CovCache(6)
+        self._last_depth_t: float | None = None
+        self._odometer = Odometer(2.0 * config.reinit_max_span + config.ekf.history_duration)
+        self._run: list[FixRecord] = []          # consecutive fixes that failed the 3-D test
+        self._held: _Held | None = None
+        self._monitor = HealthMonitor(config.health_window, config.lost_after_rejections,
+                                      config.degraded_rejected_fraction,
+                                      config.degraded_nis_per_dim)
+        self._health = ("ok", "no fixes judged yet")
+        self._notes: dict[str, str] = {}         # last re-initialisation / clock step
+        self._agree_thr = gate_threshold(config.ekf.fix_gate_sigmas, 3, config.ekf.gate_mode)
 
     # ---------------------------------------------------------------- inputs
 
@@ -438,8 +576,12 @@ class EkfRunner:
         out: list[FilteredState] = []
         forward = t > self.ekf.ins_time
         if forward and self._ins is not None:
-            out += self._emit(t, inclusive=False)
+            if self._clock_step(s):
+                self._k_next = None
+            else:
+                out += self._emit(t, inclusive=False)
         before = self.ekf.counts
+        prev = self._ins
         self.ekf.predict(t, s.velocity_body, s.attitude_q)
         after = self.ekf.counts
 
@@ -449,25 +591,43 @@ class EkfRunner:
         if grew("time_jumps"):
             self._k_next = None           # restart the output grid at the new time
             self._last_fix_t = self._last_accepted_fix_t = None
+            self._discontinuity()
             self._ins = s
         elif grew("ins_samples") and not (grew("ins_out_of_order") or grew("ins_invalid")):
+            if prev is not None and 0 < t - prev.t <= self.config.ekf.input_timeout:
+                self._ins_period = t - prev.t
             self._ins = s
         else:
             return out
+        zvar = _measured_z_variance(s.position_covariance)
+        self._odometer.add(t, s.position, self.ekf.held_input,
+                           zvar if s.position is not None else math.nan)
+        if self.config.ins_depth and s.position is not None and math.isfinite(zvar) \
+                and math.isfinite(s.position[2]) and self._depth_due(t):
+            res = self.ekf.update_depth(t, float(s.position[2]), math.sqrt(zvar))
+            self._counts["depth_from_ins"] += 1
+            if res.accepted:
+                self._last_depth_t = t
         if self._k_next is None:
             self._k_next = math.ceil(t * self.config.rate - 1e-9)
         out += self._emit(t, inclusive=True)
         return out
 
     def add_fix(self, fix: FixSample) -> UpdateResult:
-        """Fuse a fix at its stamp (see :meth:`TrnEkf.update_fix`); returns the outcome."""
+        """Fuse a fix at its stamp (see :meth:`TrnEkf.update_fix` and the module docstring:
+        confirmation, re-initialisation, health); returns the outcome."""
         t = float(fix.t)
         if not math.isfinite(t):
             res = UpdateResult(False, "nonfinite")
             self._counts["fix_invalid_stamp"] += 1
         else:
-            res = self.ekf.update_fix(t, _vec(fix.position, 3, "position"),
-                                      np.asarray(fix.covariance, dtype=float))
+            pos = _vec(fix.position, 3, "position")
+            cov = np.asarray(fix.covariance, dtype=float)
+            rec = self._record(t, pos, cov)
+            confirmed = rec is not None and self._confirm_held(rec)
+            res = self.ekf.update_fix(t, pos, cov, confirmed=confirmed)
+            if math.isfinite(res.nis):
+                self._judge(res, rec)
         self._last_fix = res
         if math.isfinite(res.nis):
             self._last_gated = res
@@ -478,15 +638,27 @@ class EkfRunner:
                 self._last_accepted_fix_t = t
         elif res.reason != "not_initialized":
             self._consecutive_rejections += 1
+        self._health = self._monitor.state()
         return res
 
     def add_depth(self, depth: DepthSample) -> UpdateResult:
-        """Fuse a depth measurement at its stamp (see :meth:`TrnEkf.update_depth`)."""
+        """Fuse a depth measurement at its stamp (see :meth:`TrnEkf.update_depth`), at most one
+        per ``depth_period`` (``"decimated"`` otherwise; ``"ignored"`` when
+        ``depth_messages`` is off)."""
         t = float(depth.t)
         if not math.isfinite(t):
             self._counts["depth_invalid_stamp"] += 1
             return UpdateResult(False, "nonfinite")
-        return self.ekf.update_depth(t, float(depth.z), float(depth.sigma))
+        if not self.config.depth_messages:
+            self._counts["depth_ignored"] += 1
+            return UpdateResult(False, "ignored")
+        if not self._depth_due(t):
+            self._counts["depth_decimated"] += 1
+            return UpdateResult(False, "decimated")
+        res = self.ekf.update_depth(t, float(depth.z), float(depth.sigma))
+        if res.accepted:
+            self._last_depth_t = t
+        return res
 
     def set_pose(self, request: SetPose) -> bool:
         """Re-initialise the filter (robot_localization ``set_pose``).
@@ -506,9 +678,7 @@ class EkfRunner:
         if t is None or p.shape != (3,) or not np.all(np.isfinite(p)) or C is None:
             self._counts["set_pose_invalid"] += 1
             return False
-        P = np.zeros((DIM_X, DIM_X))
-        P[_POS, _POS] = C
-        P[State.VEL_SCALE, State.VEL_SCALE] = cfg.ekf.initial_velocity_scale_sigma ** 2
+        P = self.ekf.default_covariance(C)
         bias, var_b = 0.0, cfg.ekf.initial_heading_bias_sigma ** 2
         q = request.attitude_q
         if q is not None and self._ins is not None:
@@ -525,13 +695,10 @@ class EkfRunner:
         except ValueError:
             self._counts["set_pose_invalid"] += 1
             return False
-        ins = self._ins
-        if ins is not None:                 # hold the last INS input again (zero-order hold)
-            if float(t) < ins.t:
-                self.ekf.predict(float(t), ins.velocity_body, ins.attitude_q)
-            self.ekf.predict(ins.t, ins.velocity_body, ins.attitude_q)
+        self._rehold(float(t))
         self._counts["set_pose"] += 1
         self._consecutive_rejections = 0
+        self._reset_integrity()
         return True
 
     # ---------------------------------------------------------------- internals
@@ -554,8 +721,31 @@ class EkfRunner:
             self._counts["init_default_covariance"] += 1
         else:
             C = C + np.diag(np.maximum(0.0, floor - np.diag(C)))
-        self.ekf.initialize(s.t, s.position, C)
+        P = self.ekf.default_covariance(C)
+        var_d = P[State.VERTICAL_OFFSET, State.VERTICAL_OFFSET]
+        if math.isfinite(_measured_z_variance(s.position_covariance)):
+            # the INS z is the depth datum's: Z + offset known, Z uncertain by the offset
+            P[State.Z, State.Z] += var_d
+            P[State.Z, State.VERTICAL_OFFSET] = P[State.VERTICAL_OFFSET, State.Z] = -var_d
+        else:
+            P[State.Z, :] = P[:, State.Z] = 0.0
+            P[State.Z, State.Z] = _UNMEASURED_Z_SIGMA ** 2
+            self._counts["init_z_unmeasured"] += 1
+        self.ekf.initialize(s.t, s.position, P)
         self._counts["init_from_ins"] += 1
+
+    def _rehold(self, t: float) -> None:
+        """After a re-initialisation at ``t``: hold the last INS input again (zero-order
+        hold) up to the last INS stamp."""
+        ins = self._ins
+        if ins is not None:
+            if t < ins.t:
+                self.ekf.predict(t, ins.velocity_body, ins.attitude_q)
+            self.ekf.predict(ins.t, ins.velocity_body, ins.attitude_q)
+
+    def _depth_due(self, t: float) -> bool:
+        last = self._last_depth_t
+        return last is None or t < last or t - last >= self.config.depth_period - 1e-9
 
     def _emit(self, t: float, inclusive: bool) -> list[FilteredState]:
         """States for the grid times before (or at, when ``inclusive``) ``t``."""
@@ -577,8 +767,157 @@ class EkfRunner:
                 self._counts["outputs_nonfinite"] += 1
                 continue
             self._counts["outputs"] += 1
+            self._counts[f"outputs_{st.health}"] += 1
             out.append(st)
         return out
+
+    # ---------------------------------------------------------------- integrity
+
+    def _clock_step(self, s: InsSample) -> bool:
+        """Detect a forward clock step before ``s`` (module docstring); if so, rebase the
+        filter so that it propagates over one nominal interval only."""
+        prev = self._ins
+        gap = s.t - self.ekf.ins_time
+        if gap <= self.config.ekf.input_timeout or prev is None:
+            return False
+        if s.position is None or prev.position is None or not (
+                np.all(np.isfinite(s.position)) and np.all(np.isfinite(prev.position))):
+            return False
+        u = self.ekf.held_input
+        due = math.hypot(u[0], u[1]) * gap
+        moved = math.hypot(*(s.position[:2] - prev.position[:2]))
+        if due < self.config.clock_step_min_distance or moved >= 0.5 * due:
+            return False
+        nominal = min(self._ins_period or 0.1, gap)
+        self.ekf.rebase_time(s.t - nominal)
+        self._counts["clock_steps"] += 1
+        self._discontinuity()
+        note = (f"clock step: INS stamps jumped {gap:+.1f} s at t={s.t:.3f} while the INS "
+                f"moved {moved:.2f} m where the held velocity needs {due:.0f} m: not "
+                f"propagated")
+        self._notes["last_clock_step"] = note
+        self._monitor.note = note
+        self._health = self._monitor.state()
+        return True
+
+    def _discontinuity(self) -> None:
+        """Stamps before a clock discontinuity cannot be compared with those after it."""
+        self._odometer.clear()
+        self._run.clear()
+        if self._held is not None:
+            HealthMonitor.resolve(self._held.entry, False)
+            self._held = None
+        self._last_depth_t = None
+
+    def _reset_integrity(self) -> None:
+        self._run.clear()
+        self._held = None
+        self._monitor.reset()
+        self._health = self._monitor.state()
+
+    def _record(self, t: float, pos: np.ndarray, cov: np.ndarray) -> FixRecord | None:
+        """The fix as a FixRecord (covariance floored as the filter floors it), or None when
+        it cannot be compared (non-finite, not PSD, no odometer at its stamp)."""
+        if not (np.all(np.isfinite(pos)) and cov.shape == (3, 3) and np.all(np.isfinite(cov))):
+            return None
+        odo = self._odometer.at(t)
+        if odo is None:
+            return None
+        C = 0.5 * (cov + cov.T)
+        w, V = np.linalg.eigh(C)
+        cfg = self.config.ekf
+        if w[0] < -cfg.psd_tolerance * max(abs(w[-1]), cfg.min_fix_variance) or w[-1] <= 0:
+            return None
+        C = (V * np.clip(w, cfg.min_fix_variance, cfg.max_fix_variance)) @ V.T
+        return FixRecord(t, pos.copy(), 0.5 * (C + C.T), odo[0], odo[1])
+
+    def _motion(self, a: FixRecord, b: FixRecord) -> np.ndarray:
+        cfg = self.config.ekf
+        return motion_covariance(
+            b.odometer - a.odometer, b.t - a.t,
+            velocity_noise_density=cfg.velocity_noise_density,
+            vertical_velocity_noise_density=cfg.vertical_velocity_noise_density,
+            relative_sigma=math.hypot(cfg.initial_heading_bias_sigma,
+                                      cfg.initial_velocity_scale_sigma),
+            heave_sigma=cfg.heave_sigma, z_variances=(a.z_variance, b.z_variance))
+
+    def _confirm_held(self, rec: FixRecord) -> bool:
+        """Settle the held fix against ``rec``: True when they agree (the held fix is then
+        fused at its stamp and ``rec`` counts as confirmed)."""
+        held, self._held = self._held, None
+        if held is None:
+            return False
+        h = held.record
+        if abs(rec.t - h.t) <= self.config.reinit_max_span \
+                and agree([h, rec], self._agree_thr, self._motion):
+            r = self.ekf.confirm_fix(h.t, h.position)
+            HealthMonitor.resolve(held.entry, r is not None and r.accepted)
+            self._counts["confirmed_fixes"] += 1
+            return True
+        HealthMonitor.resolve(held.entry, False)
+        self._counts["unconfirmed_dropped"] += 1
+        return False
+
+    def _judge(self, res: UpdateResult, rec: FixRecord | None) -> None:
+        """Health window, confirmation hold and re-initialisation run for a gated fix."""
+        if res.reason == "unconfirmed":
+            entry = self._monitor.add(res.nis, res.dim, "pending")
+            if rec is not None:
+                self._held = _Held(rec, entry)
+            else:
+                HealthMonitor.resolve(entry, False)
+            return
+        if res.reason == "accepted":
+            self._monitor.add(res.nis, res.dim, "accepted")
+            self._run.clear()
+            return
+        if res.reason not in ("gate", "horizontal_only"):
+            return
+        self._monitor.add(res.nis, res.dim, "gate" if res.reason == "gate" else "rejected")
+        if rec is None:
+            return
+        self._run.append(rec)
+        n = self.config.reinit_min_fixes
+        last = self._run[-n:]
+        if len(last) == n and last[-1].t - min(r.t for r in last) <= self.config.reinit_max_span \
+                and agree(last, self._agree_thr, self._motion):
+            self._reinitialize(last)
+
+    def _reinitialize(self, records: list[FixRecord]) -> None:
+        """Re-initialise the filter to agreeing fixes (module docstring, "Integrity")."""
+        t, p, C = combine(records, self._motion)
+        x_old, P_old = self.ekf.x, self.ekf.P
+        # x_new = A x_old + B p: position from the fixes; bias, scale, heave kept; the depth
+        # datum's z (Z + offset) kept, so offset_new = Z_old + offset_old - Z_new
+        A = np.zeros((DIM_X, DIM_X))
+        B = np.zeros((DIM_X, 3))
+        B[_POS, :] = np.eye(3)
+        for k in (State.HEADING_BIAS, State.VEL_SCALE, State.HEAVE):
+            A[k, k] = 1.0
+        A[State.VERTICAL_OFFSET, State.Z] = A[State.VERTICAL_OFFSET, State.VERTICAL_OFFSET] = 1.0
+        B[State.VERTICAL_OFFSET, 2] = -1.0
+        x = A @ x_old + B @ p
+        P = A @ P_old @ A.T + B @ C @ B.T
+        jump = float(np.linalg.norm(p[:2] - x_old[:2]))
+        try:
+            self.ekf.initialize(t, x[_POS], 0.5 * (P + P.T),
+                                heading_bias=float(x[State.HEADING_BIAS]),
+                                velocity_scale=float(x[State.VEL_SCALE]),
+                                heave=float(x[State.HEAVE]),
+                                vertical_offset=float(x[State.VERTICAL_OFFSET]))
+        except ValueError:
+            self._counts["reinitialization_failed"] += 1
+            return
+        self._rehold(t)
+        self._counts["reinitializations"] += 1
+        self._notes["last_reinitialization"] = (
+            f"re-initialised at t={t:.3f} from {len(records)} agreeing fixes outside the gate: "
+            f"moved {jump:.2f} m horizontally, {p[2] - x_old[State.Z]:+.2f} m vertically")
+        self._consecutive_rejections = 0
+        self._reset_integrity()
+        self._health = ("ok", self._notes["last_reinitialization"])
+
+    # ---------------------------------------------------------------- outputs
 
     def state_at(self, t: float) -> FilteredState | None:
         """The state predicted to ``t`` (>= the filter time) with the held INS input.
@@ -593,58 +932,85 @@ class EkfRunner:
         cfg = self.config
         x, P = self.ekf.peek(t)
         b, s = float(x[State.HEADING_BIAS]), float(x[State.VEL_SCALE])
-        k = 1.0 + s
         q_ins = ins.attitude_q / math.sqrt(float(ins.attitude_q @ ins.attitude_q))
         orientation = quat_multiply(_yaw_quat(-b), q_ins)
         A = self._attitude_cov(ins.attitude_covariance)
         if A is None:
             A = np.diag(np.square(cfg.default_attitude_sigma))
         pose_cov = self.ekf.pose_covariance(A, P=P)
-
-        v = ins.velocity_body / k
-        w = np.zeros(3) if ins.angular_velocity is None else ins.angular_velocity
-        T = self._twist_cov(ins.twist_covariance)
-        if T is None:
-            T = np.diag([cfg.default_velocity_sigma ** 2] * 3
-                        + [cfg.default_angular_velocity_sigma ** 2] * 3)
-        J = np.zeros((6, 6 + 1))        # d output / d (ins twist (6), s)
-        J[:3, :3] = np.eye(3) / k
-        J[3:, 3:6] = np.eye(3)
-        J[:3, 6] = -ins.velocity_body / (k * k)
-        Tin = np.zeros((7, 7))
-        Tin[:6, :6] = T
-        Tin[6, 6] = P[State.VEL_SCALE, State.VEL_SCALE]
-        twist_cov = J @ Tin @ J.T
-        twist_cov = 0.5 * (twist_cov + twist_cov.T)
-
-        m2o = None
-        if ins.position is not None and np.isfinite(ins.position).all():
-            dt = max(0.0, t - ins.t)
-            p_ins = ins.position + dt * (quat_to_matrix(q_ins) @ ins.velocity_body)
-            c, sn = math.cos(b), math.sin(b)
-            Rc = np.array([[c, sn, 0.0], [-sn, c, 0.0], [0.0, 0.0, 1.0]])   # Rz(-b)
-            trans = x[_POS] - Rc @ p_ins
-            d_rc_db = np.array([-sn * p_ins[0] + c * p_ins[1], -c * p_ins[0] - sn * p_ins[1], 0.0])
-            G = np.zeros((6, DIM_X))
-            G[:3, _POS] = np.eye(3)
-            G[:3, State.HEADING_BIAS] = -d_rc_db
-            G[5, State.HEADING_BIAS] = -1.0
-            m2o_cov = G @ P @ G.T
-            m2o = MapToOdom(trans, _yaw_quat(-b), 0.5 * (m2o_cov + m2o_cov.T))
+        health = self._health[0]
+        if health == "lost":
+            w_min = float(np.linalg.eigvalsh(pose_cov[:2, :2])[0])
+            pose_cov[:2, :2] += np.eye(2) * max(0.0, cfg.lost_position_sigma ** 2 - w_min)
+        v, w, twist_cov = self._twist(ins, q_ins, x, P)
+        m2o = self._map_to_odom(ins, q_ins, t, x, P)
         if not _finite(x, P, orientation, pose_cov, v, w, twist_cov,
                        None if m2o is None else m2o.translation,
                        None if m2o is None else m2o.covariance):
             return None
         return FilteredState(float(t), x[_POS].copy(), orientation, pose_cov, v, w.copy(),
-                             twist_cov, b, s, m2o, x, P)
+                             twist_cov, b, s, m2o, x, P, health)
+
+    def _twist(self, ins: InsSample, q_ins: np.ndarray, x: np.ndarray, P: np.ndarray):
+        """Corrected body velocity ``v / (1 + s) + R^T (0, 0, w)``, angular velocity, and
+        their 6x6 covariance from the INS twist covariance and the (s, w) block of P."""
+        cfg = self.config
+        k = 1.0 + float(x[State.VEL_SCALE])
+        up_body = quat_to_matrix(q_ins)[2, :]            # R^T e_z: map up in base_link
+        v = ins.velocity_body / k + float(x[State.HEAVE]) * up_body
+        w = np.zeros(3) if ins.angular_velocity is None else ins.angular_velocity
+        T = self._twist_cov(ins.twist_covariance)
+        if T is None:
+            T = np.diag([cfg.default_velocity_sigma ** 2] * 3
+                        + [cfg.default_angular_velocity_sigma ** 2] * 3)
+        J = np.zeros((6, 6 + 2))        # d output / d (ins twist (6), s, w)
+        J[:3, :3] = np.eye(3) / k
+        J[3:, 3:6] = np.eye(3)
+        J[:3, 6] = -ins.velocity_body / (k * k)
+        J[:3, 7] = up_body
+        Tin = np.zeros((8, 8))
+        Tin[:6, :6] = T
+        sw = [State.VEL_SCALE, State.HEAVE]
+        Tin[6:, 6:] = P[np.ix_(sw, sw)]
+        twist_cov = J @ Tin @ J.T
+        return v, w, 0.5 * (twist_cov + twist_cov.T)
+
+    @staticmethod
+    def _map_to_odom(ins: InsSample, q_ins: np.ndarray, t: float, x: np.ndarray,
+                     P: np.ndarray) -> MapToOdom | None:
+        """Pose of the INS frame odom in map (module docstring), None without INS position."""
+        if ins.position is None or not np.isfinite(ins.position).all():
+            return None
+        b = float(x[State.HEADING_BIAS])
+        dt = max(0.0, t - ins.t)
+        p_ins = ins.position + dt * (quat_to_matrix(q_ins) @ ins.velocity_body)
+        c, sn = math.cos(b), math.sin(b)
+        Rc = np.array([[c, sn, 0.0], [-sn, c, 0.0], [0.0, 0.0, 1.0]])   # Rz(-b)
+        trans = x[_POS] - Rc @ p_ins
+        d_rc_db = np.array([-sn * p_ins[0] + c * p_ins[1], -c * p_ins[0] - sn * p_ins[1], 0.0])
+        G = np.zeros((6, DIM_X))
+        G[:3, _POS] = np.eye(3)
+        G[:3, State.HEADING_BIAS] = -d_rc_db
+        G[5, State.HEADING_BIAS] = -1.0
+        m2o_cov = G @ P @ G.T
+        return MapToOdom(trans, _yaw_quat(-b), 0.5 * (m2o_cov + m2o_cov.T))
 
     # ---------------------------------------------------------------- diagnostics
 
     @property
+    def health(self) -> tuple[str, str]:
+        """``(health, reason)`` now: ``"ok"``, ``"degraded"`` or ``"lost"`` (module
+        docstring) and why."""
+        return self._health
+
+    @property
     def counts(self) -> dict[str, int]:
-        """Runner counters (``outputs``, ``outputs_skipped``, ``outputs_nonfinite``,
-        ``ins_before_init``, ``init_from_ins``, ``init_default_covariance``, ``set_pose``,
-        ``set_pose_invalid``, ``*_invalid_stamp``) merged with the filter's
+        """Runner counters (``outputs``, ``outputs_<health>``, ``outputs_skipped``,
+        ``outputs_nonfinite``, ``ins_before_init``, ``init_from_ins``,
+        ``init_default_covariance``, ``init_z_unmeasured``, ``set_pose``,
+        ``set_pose_invalid``, ``*_invalid_stamp``, ``depth_from_ins``, ``depth_decimated``,
+        ``depth_ignored``, ``confirmed_fixes``, ``unconfirmed_dropped``,
+        ``reinitializations``, ``clock_steps``) merged with the filter's
         (:attr:`TrnEkf.counts`)."""
         out = dict(self.ekf.counts)
         out.update({k: v for k, v in self._counts.items() if v})
@@ -656,22 +1022,30 @@ class EkfRunner:
         Returns
         -------
         dict
-            ``initialized`` (bool), ``time`` (filter time, s, or None), ``fixes_accepted``,
-            ``fixes_rejected`` (int), ``fix_rejected_by_reason`` (dict reason -> n),
-            ``depth_accepted``, ``depth_rejected``, ``last_fix_reason`` (outcome of the last
-            fix, str or None), ``last_fix_nis``, ``last_fix_mahalanobis`` (of the last fix
-            that reached the gate, accepted or not; NaN if none),
-            ``consecutive_fix_rejections`` (int), ``heading_bias_deg``, ``velocity_scale``,
-            ``time_since_last_accepted_fix`` (s of data time, None if none yet),
-            ``position_sigma_horizontal`` (m, sqrt of the largest horizontal eigenvalue),
-            ``counts`` (all counters).
+            ``initialized`` (bool), ``time`` (filter time, s, or None), ``fixes_accepted``
+            (fully), ``fixes_horizontal_only``, ``fixes_rejected`` (int; a fix held for
+            confirmation and then confirmed is counted by its final outcome),
+            ``fix_rejected_by_reason`` (dict reason -> n), ``depth_accepted``,
+            ``depth_rejected``, ``last_fix_reason`` (outcome of the last fix, str or None),
+            ``last_fix_nis``, ``last_fix_mahalanobis`` (of the last fix that reached the
+            gate, accepted or not; NaN if none), ``consecutive_fix_rejections`` (int),
+            ``heading_bias_deg``, ``velocity_scale``, ``heave`` (m/s), ``vertical_offset``
+            (m), ``vertical_offset_sigma`` (m), ``time_since_last_accepted_fix`` (s of data
+            time, None if none yet), ``position_sigma_horizontal`` (m, sqrt of the largest
+            horizontal eigenvalue), ``health``, ``health_reason``, ``health_window_n``,
+            ``health_window_rejected_fraction``, ``health_window_nis_per_dim_median``,
+            ``outputs_by_health`` (dict health -> outputs emitted in it),
+            ``reinitializations``, ``clock_steps``, ``last_reinitialization``,
+            ``last_clock_step`` (str or None), ``counts`` (all counters).
         """
         counts = self.counts
         init = self.ekf.is_initialized
         fix_rej = {k[4:]: v for k, v in counts.items()
-                   if k.startswith("fix_") and k != "fix_accepted"}
+                   if k.startswith("fix_") and k not in ("fix_accepted", "fix_horizontal_only")}
         dep_rej = sum(v for k, v in counts.items()
-                      if k.startswith("depth_") and k != "depth_accepted")
+                      if k.startswith("depth_") and k not in (
+                          "depth_accepted", "depth_from_ins", "depth_decimated",
+                          "depth_ignored"))
         now = max(self.ekf.time, self.ekf.ins_time) if init else None
         since = None
         if init and self._last_accepted_fix_t is not None:
@@ -680,10 +1054,13 @@ class EkfRunner:
         sig_h = None
         if init:
             sig_h = float(math.sqrt(max(0.0, np.linalg.eigvalsh(self.ekf.P[:2, :2])[-1])))
+        stats = self._monitor.stats()
+        d_var = self.ekf.P[State.VERTICAL_OFFSET, State.VERTICAL_OFFSET] if init else math.nan
         return dict(
             initialized=init,
             time=now,
             fixes_accepted=counts.get("fix_accepted", 0),
+            fixes_horizontal_only=counts.get("fix_horizontal_only", 0),
             fixes_rejected=sum(fix_rej.values()),
             fix_rejected_by_reason=fix_rej,
             depth_accepted=counts.get("depth_accepted", 0),
@@ -694,7 +1071,20 @@ class EkfRunner:
             consecutive_fix_rejections=self._consecutive_rejections,
             heading_bias_deg=math.degrees(self.ekf.heading_bias) if init else 0.0,
             velocity_scale=self.ekf.velocity_scale if init else 0.0,
+            heave=self.ekf.heave if init else 0.0,
+            vertical_offset=self.ekf.vertical_offset if init else 0.0,
+            vertical_offset_sigma=math.sqrt(max(0.0, d_var)) if init else None,
             time_since_last_accepted_fix=since,
             position_sigma_horizontal=sig_h,
+            health=self._health[0],
+            health_reason=self._health[1],
+            health_window_n=stats["window_n"],
+            health_window_rejected_fraction=stats["window_rejected_fraction"],
+            health_window_nis_per_dim_median=stats["window_nis_per_dim_median"],
+            outputs_by_health={h: counts.get(f"outputs_{h}", 0) for h in HEALTH_STATES},
+            reinitializations=counts.get("reinitializations", 0),
+            clock_steps=counts.get("clock_steps", 0),
+            last_reinitialization=self._notes.get("last_reinitialization"),
+            last_clock_step=self._notes.get("last_clock_step"),
             counts=counts,
         )

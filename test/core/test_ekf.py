@@ -16,7 +16,19 @@ from scipy.spatial.distance import mahalanobis as scipy_mahalanobis
 from scipy.stats import chi2
 
 from bathy_fix.core.ekf import DIM_X, EkfConfig, State, TrnEkf, UpdateResult, gate_threshold
+from bathy_fix.core.ekf import _gauss_markov
 from bathy_fix.core.frames import quat_to_matrix
+
+#: The states the kinematic simulator below models (it has neither heave nor a depth datum).
+MODELLED = slice(State.X, State.HEAVE)
+N_MODELLED = State.HEAVE - State.X
+
+
+def cfg_kinematic(**kw) -> EkfConfig:
+    """A filter whose model is the simulator's: the twist's heave is right (heave_sigma 0)
+    and every fix is fused on its own merits (no confirmation band: nothing here holds a
+    fix back for a second one, the runner does)."""
+    return EkfConfig(**{"heave_sigma": 0.0, "confirm_gate_sigmas": math.inf, **kw})
 
 # --------------------------------------------------------------------------------------------
 # a small kinematic simulator consistent with the filter's error model
@@ -80,7 +92,7 @@ def simulate(rng, cfg: EkfConfig, duration=300.0, dt=0.2, speed=1.5, b0=0.02, s0
 
 
 def truth_at(run: Run, tf: float) -> np.ndarray:
-    """True state (5,) at time tf (held velocity since the previous sample)."""
+    """True state (DIM_X,) at time tf (held velocity since the previous sample)."""
     k = int(np.searchsorted(run.t, tf, side="right") - 1)
     dtf = tf - run.t[k]
     vel = run.v_body[0] * np.array([math.cos(run.yaw[k]), math.sin(run.yaw[k]), 0.0])
@@ -105,15 +117,15 @@ def random_fix_cov(rng) -> np.ndarray:
 def init_filter(rng, run: Run, cfg: EkfConfig, pos_sigma=3.0) -> TrnEkf:
     """Filter initialised with an error drawn from its own initial covariance."""
     ekf = TrnEkf(cfg)
-    P0 = np.diag([pos_sigma ** 2, pos_sigma ** 2, 1.0, cfg.initial_heading_bias_sigma ** 2,
-                  cfg.initial_velocity_scale_sigma ** 2])
+    P0 = ekf.default_covariance(np.diag([pos_sigma ** 2, pos_sigma ** 2, 1.0]))
     x0 = truth_at(run, 0.0) + rng.multivariate_normal(np.zeros(DIM_X), P0)
     ekf.initialize(0.0, x0[:3], P0, heading_bias=x0[State.HEADING_BIAS],
-                   velocity_scale=x0[State.VEL_SCALE])
+                   velocity_scale=x0[State.VEL_SCALE], heave=x0[State.HEAVE],
+                   vertical_offset=x0[State.VERTICAL_OFFSET])
     return ekf
 
 
-def nees(ekf: TrnEkf, xt: np.ndarray, idx=slice(None)) -> float:
+def nees(ekf: TrnEkf, xt: np.ndarray, idx=MODELLED) -> float:
     e = ekf.x - xt
     e[State.HEADING_BIAS] = (e[State.HEADING_BIAS] + math.pi) % (2 * math.pi) - math.pi
     e = e[idx]
@@ -150,7 +162,8 @@ def assert_healthy(ekf: TrnEkf) -> None:
     P = ekf.P
     assert np.all(np.isfinite(ekf.x)) and np.all(np.isfinite(P))
     assert np.allclose(P, P.T, rtol=0, atol=1e-12 * max(1.0, np.abs(P).max()))
-    assert np.linalg.eigvalsh(P).min() > 0
+    assert np.linalg.eigvalsh(P).min() >= -1e-12 * max(1.0, np.abs(P).max())
+    assert np.linalg.eigvalsh(P[MODELLED, MODELLED]).min() > 0
 
 
 # --------------------------------------------------------------------------------------------
@@ -205,7 +218,7 @@ def test_F_jacobian_against_central_differences():
     ekf = TrnEkf()
     for _ in range(20):
         x = np.concatenate([rng.normal(0, 100, 3), [rng.uniform(-0.5, 0.5)],
-                            [rng.uniform(-0.2, 0.2)]])
+                            [rng.uniform(-0.2, 0.2)], [rng.normal(0, 0.3)], [rng.normal(0, 3)]])
         u = rng.normal(0, 2, 3)
         dt = rng.uniform(0.01, 2.0)
         F, _ = ekf.transition(x, u, dt)
@@ -215,7 +228,7 @@ def test_F_jacobian_against_central_differences():
             xp, xm = x.copy(), x.copy()
             xp[j] += h
             xm[j] -= h
-            Fn[:, j] = (TrnEkf.motion_model(xp, u, dt) - TrnEkf.motion_model(xm, u, dt)) / (2 * h)
+            Fn[:, j] = (ekf.motion_model(xp, u, dt) - ekf.motion_model(xm, u, dt)) / (2 * h)
         np.testing.assert_allclose(F, Fn, atol=1e-7)
 
 
@@ -223,9 +236,10 @@ def test_H_jacobians_against_central_differences():
     rng = np.random.default_rng(2)
     ekf = TrnEkf()
     x = rng.normal(0, 10, DIM_X)
-    z, H, R, _ = ekf._build("fix", (np.array([1.0, 2.0, 3.0]), np.eye(3)))
+    z, H, R, _ = ekf._build("fix", (np.array([1.0, 2.0, 3.0]), np.eye(3), False))
     _, Hd, _, _ = ekf._build("depth", (-50.0, 0.1))
-    for Hm, hx in ((H, lambda x: x[:3]), (Hd, lambda x: x[[State.Z]])):
+    for Hm, hx in ((H, lambda x: x[:3]),
+                   (Hd, lambda x: x[[State.Z]] + x[[State.VERTICAL_OFFSET]])):
         Hn = np.zeros_like(Hm)
         for j in range(DIM_X):
             xp, xm = x.copy(), x.copy()
@@ -234,21 +248,23 @@ def test_H_jacobians_against_central_differences():
             Hn[:, j] = (hx(xp) - hx(xm)) / 2e-6
         np.testing.assert_allclose(Hm, Hn, atol=1e-8)
     # a fix with a NaN z component is a horizontal fix: two rows
-    z2, H2, _, _ = ekf._build("fix", (np.array([1.0, 2.0, math.nan]), np.eye(3)))
+    z2, H2, _, _ = ekf._build("fix", (np.array([1.0, 2.0, math.nan]), np.eye(3), False))
     assert H2.shape == (2, DIM_X) and np.array_equal(z2, [1.0, 2.0])
 
 
 def test_process_noise_is_exact_under_splitting():
     """Propagating dt in one step or in sub-steps gives the same mean and covariance."""
     cfg = EkfConfig(velocity_noise_density=0.05, heading_bias_rw=1e-3, velocity_scale_rw=1e-3,
+                    heave_sigma=0.3, heave_time_constant=7.0, vertical_offset_rw=0.01,
                     max_dt=100.0)
     ekf = TrnEkf(cfg)
-    P0 = np.diag([4.0, 4.0, 1.0, 1e-3, 1e-4])
-    ekf.initialize(0.0, [0, 0, -10], P0, heading_bias=0.03, velocity_scale=0.02)
+    P0 = np.diag([4.0, 4.0, 1.0, 1e-3, 1e-4, 0.04, 4.0])
+    init = dict(heading_bias=0.03, velocity_scale=0.02, heave=0.2, vertical_offset=1.5)
+    ekf.initialize(0.0, [0, 0, -10], P0, **init)
     ekf.predict(0.0, [1.5, 0.2, 0.1], yaw_quat(0.7))
     ekf.predict(30.0, [1.5, 0.2, 0.1], yaw_quat(0.7))
     fine = TrnEkf(EkfConfig(**{**cfg.__dict__, "max_dt": 0.01}))
-    fine.initialize(0.0, [0, 0, -10], P0, heading_bias=0.03, velocity_scale=0.02)
+    fine.initialize(0.0, [0, 0, -10], P0, **init)
     fine.predict(0.0, [1.5, 0.2, 0.1], yaw_quat(0.7))
     fine.predict(30.0, [1.5, 0.2, 0.1], yaw_quat(0.7))
     np.testing.assert_allclose(ekf.x, fine.x, rtol=1e-12, atol=1e-9)
@@ -293,11 +309,19 @@ def test_update_matches_filterpy_and_scipy_mahalanobis():
 
 
 def test_depth_update():
+    """A depth reads Z + VERTICAL_OFFSET: with the offset unknown (sigma_d) it moves Z by
+    P_ZZ / (P_ZZ + P_dd + R) of the innovation and the offset by P_dd / (...)."""
     ekf = TrnEkf()
     ekf.initialize(0.0, [0, 0, -50], np.diag([4.0, 4.0, 1.0]))
+    var_d = EkfConfig().initial_vertical_offset_sigma ** 2
     r = ekf.update_depth(0.0, -49.0, 0.1)
     assert r.accepted and r.dim == 1
-    assert ekf.position[2] == pytest.approx(-50 + 1.0 / (1 + 0.01))
+    assert r.nis == pytest.approx(1.0 / (1 + var_d + 0.01))
+    assert ekf.position[2] == pytest.approx(-50 + 1.0 / (1 + var_d + 0.01))
+    assert ekf.vertical_offset == pytest.approx(var_d / (1 + var_d + 0.01))
+    # Z + offset is now known to about the depth sigma: a depth 20 m away is outside the gate
+    assert ekf.P[[State.Z, State.VERTICAL_OFFSET]][:, [State.Z, State.VERTICAL_OFFSET]].sum() \
+        == pytest.approx(1 / (1 / (1 + var_d) + 1 / 0.01))
     assert ekf.update_depth(0.0, -30.0, 0.1).reason == "gate"
     assert ekf.update_depth(0.0, math.nan, 0.1).reason == "nonfinite"
     assert ekf.update_depth(0.0, -50.0, -1.0).reason == "non_psd"
@@ -310,14 +334,14 @@ def test_depth_update():
 
 
 def test_nees_within_chi2_band_monte_carlo():
-    """100 seeded runs x 300 s lawnmower, fixes every 10 s: full-state (dim 5) NEES.
+    """100 seeded runs x 300 s lawnmower, fixes every 10 s: NEES of the 5 modelled states.
 
     NEES is taken after each fix update.  Its average over the runs at each fix time must lie
     in the 95 % two-sided band chi2(n_runs * 5) / n_runs for most fix times, and so must the
     grand mean (errors are strongly correlated in time within a run, so the grand mean is
     compared with the same band, not with a band for n_runs * n_times samples).
     """
-    cfg = EkfConfig()
+    cfg = cfg_kinematic()
     n_runs = 100
     all_nees, all_pos = [], []
     for i in range(n_runs):
@@ -329,7 +353,7 @@ def test_nees_within_chi2_band_monte_carlo():
         all_nees.append([r["nees"] for r in rec])
         all_pos.append([r["nees_pos"] for r in rec])
     nees_k = np.mean(all_nees, axis=0)            # average over runs, per fix time
-    lo, hi = chi2.ppf([0.025, 0.975], n_runs * DIM_X) / n_runs
+    lo, hi = chi2.ppf([0.025, 0.975], n_runs * N_MODELLED) / n_runs
     mean = float(np.mean(nees_k))
     print(f"NEES dim5 mean {mean:.3f} band [{lo:.3f}, {hi:.3f}] "
           f"in-band {np.mean((nees_k > lo) & (nees_k < hi)):.2f}; "
@@ -345,7 +369,7 @@ def test_nees_within_chi2_band_monte_carlo():
 
 
 def test_gating_rejects_false_fixes_and_track_stays_good():
-    cfg = EkfConfig()
+    cfg = cfg_kinematic()
     rng = np.random.default_rng(7)
     run = simulate(rng, cfg, duration=1200.0)
     ekf = init_filter(rng, run, cfg)
@@ -366,7 +390,7 @@ def test_gating_rejects_false_fixes_and_track_stays_good():
 
 
 def test_without_gate_false_fixes_hurt():
-    cfg = EkfConfig(fix_gate_sigmas=math.inf)
+    cfg = cfg_kinematic(fix_gate_sigmas=math.inf)
     rng = np.random.default_rng(7)
     run = simulate(rng, cfg, duration=1200.0)
     ekf = init_filter(rng, run, cfg)
@@ -385,7 +409,7 @@ def _feed(ekf, run, k0, k1):
 
 
 def test_delayed_fix_equals_on_time_fix():
-    cfg = EkfConfig()
+    cfg = cfg_kinematic()
     rng = np.random.default_rng(11)
     run = simulate(rng, cfg, duration=60.0, dt=0.1)
     fixes = []
@@ -444,7 +468,7 @@ def test_delayed_fix_equals_on_time_fix():
 
 
 def test_too_old_and_future_fixes_rejected():
-    cfg = EkfConfig(history_duration=2.0, max_extrapolation=1.0)
+    cfg = cfg_kinematic(history_duration=2.0, max_extrapolation=1.0)
     rng = np.random.default_rng(12)
     run = simulate(rng, cfg, duration=30.0, dt=0.1)
     ekf = init_filter(rng, run, cfg)
@@ -461,7 +485,7 @@ def test_too_old_and_future_fixes_rejected():
 
 
 def _running_filter(seed=13, duration=30.0):
-    cfg = EkfConfig()
+    cfg = cfg_kinematic()
     rng = np.random.default_rng(seed)
     run = simulate(rng, cfg, duration=duration, dt=0.1)
     ekf = init_filter(rng, run, cfg)
@@ -495,7 +519,8 @@ def test_bad_fix_covariances_rejected():
     r = ekf.update_fix(t, p, C)
     assert r.accepted
     assert_healthy(ekf)
-    assert ekf.P[0, 0] < 2e-4
+    floor = ekf.config.min_fix_variance
+    assert 0.5 * floor < ekf.P[0, 0] < floor
     with pytest.raises(ValueError, match="covariance"):
         ekf.update_fix(t, p, np.eye(2))
     with pytest.raises(ValueError, match="position"):
@@ -589,7 +614,7 @@ def test_property_garbage_never_breaks_the_filter(ops):
 
 
 def test_learns_heading_bias_and_scale_and_dead_reckoning_improves():
-    cfg = EkfConfig()
+    cfg = cfg_kinematic()
     rng = np.random.default_rng(21)
     b0, s0 = 0.03, 0.02
     run = simulate(rng, cfg, duration=1800.0, b0=b0, s0=s0, leg=300.0)

@@ -85,12 +85,16 @@ def test_runner_equals_trnekf_driven_by_hand():
     # feeding an extra INS sample at each grid time with the held input (zero-order hold)
     hand, plain = TrnEkf(cfg.ekf), TrnEkf(cfg.ekf)
     s0 = samples[0]
-    C0 = np.diag([25.0, 25.0, 1.0])         # INS 2 m / 0.5 m floored at 5 m / 1 m
+    P = hand.default_covariance(np.diag([25.0, 25.0, 1.0]))  # INS 2 m / 0.5 m floored
+    var_d = cfg.ekf.initial_vertical_offset_sigma ** 2          # the INS z is measured:
+    P[State.Z, State.Z] += var_d                                # Z + offset known to 1 m
+    P[State.Z, State.VERTICAL_OFFSET] = P[State.VERTICAL_OFFSET, State.Z] = -var_d
     for f in (hand, plain):
-        f.initialize(s0.t, s0.position, C0)
+        f.initialize(s0.t, s0.position, P)
     expected = []
     k_next = math.ceil(s0.t * 10 - 1e-9)
     held = None
+    last_depth = -math.inf
     for ev in events:
         if isinstance(ev, InsSample):
             while held is not None and k_next / 10 < ev.t - 1e-9:
@@ -100,6 +104,10 @@ def test_runner_equals_trnekf_driven_by_hand():
             hand.predict(ev.t, ev.velocity_body, ev.attitude_q)
             plain.predict(ev.t, ev.velocity_body, ev.attitude_q)
             held = (ev.velocity_body, ev.attitude_q)
+            if ev.t - last_depth >= cfg.depth_period - 1e-9:   # the INS z, once a second
+                last_depth = ev.t
+                for f in (hand, plain):
+                    assert f.update_depth(ev.t, ev.position[2], 0.5).accepted
             if abs(k_next / 10 - ev.t) <= 1e-9:
                 expected.append((k_next / 10, hand.x, hand.P))
                 k_next += 1
@@ -117,6 +125,7 @@ def test_runner_equals_trnekf_driven_by_hand():
     np.testing.assert_allclose(runner.ekf.P, plain.P, rtol=1e-9, atol=1e-15)
     d = runner.diagnostics()
     assert d["fixes_accepted"] == plain.counts["fix_accepted"] and d["fixes_rejected"] == 0
+    assert d["depth_accepted"] == plain.counts["depth_accepted"] == 60    # 60 s, 1 Hz
 
 
 # --------------------------------------------------------------------------------------------
@@ -194,17 +203,23 @@ def test_out_of_order_ins_emits_nothing():
 def test_initialisation_from_ins_covariance_floored_or_default():
     s = InsSample(T0, [1.0, 0, 0], [0, 0, 0, 1], position=P0,
                   position_covariance=np.diag([100.0, 0.01, 4.0]))
-    r = EkfRunner(RunnerConfig(initial_position_sigma=(2.0, 2.0, 0.5)))
+    var_d = EkfConfig().initial_vertical_offset_sigma ** 2
+    r = EkfRunner(RunnerConfig(initial_position_sigma=(2.0, 2.0, 0.5), ins_depth=False))
     r.add_ins(s)
-    np.testing.assert_allclose(np.diag(r.ekf.position_covariance), [100.0, 4.0, 4.0])
+    # the measured INS z is the depth datum's: Z is uncertain by the datum offset on top
+    np.testing.assert_allclose(np.diag(r.ekf.position_covariance), [100.0, 4.0, 4.0 + var_d])
+    zd = [State.Z, State.VERTICAL_OFFSET]
+    assert r.ekf.P[np.ix_(zd, zd)].sum() == pytest.approx(4.0)     # var(Z + offset)
     for bad in (None, np.zeros((3, 3)), np.full((3, 3), np.nan), -np.eye(3)):
         r = EkfRunner(RunnerConfig(initial_position_sigma=(2.0, 2.0, 0.5)))
         r.add_ins(s._replace(position_covariance=bad))
-        np.testing.assert_allclose(np.diag(r.ekf.position_covariance), [4.0, 4.0, 0.25])
-        assert r.counts["init_default_covariance"] == 1
-    r = EkfRunner(RunnerConfig(init_from_ins_covariance=False))
+        # z not measured: no information on Z; no depth from the INS
+        np.testing.assert_allclose(np.diag(r.ekf.position_covariance), [4.0, 4.0, 1e6])
+        assert r.counts["init_default_covariance"] == 1 and r.counts["init_z_unmeasured"] == 1
+        assert "depth_from_ins" not in r.counts
+    r = EkfRunner(RunnerConfig(init_from_ins_covariance=False, ins_depth=False))
     r.add_ins(s)
-    np.testing.assert_allclose(np.diag(r.ekf.position_covariance), [25.0, 25.0, 1.0])
+    np.testing.assert_allclose(np.diag(r.ekf.position_covariance), [25.0, 25.0, 1.0 + var_d])
 
 
 def test_no_output_before_an_ins_position():
@@ -282,9 +297,12 @@ def test_outputs_map_to_odom_twist_and_covariances():
                                atol=1e-12)
     assert m2o.covariance[5, 5] == pytest.approx(last.P[State.HEADING_BIAS,
                                                         State.HEADING_BIAS])
-    # twist: scale-corrected body velocity; angular passed through
+    # twist: scale-corrected body velocity plus the heave (map up in base_link); angular
+    # passed through
+    up_body = quat_to_matrix(ins.attitude_q).T @ [0.0, 0.0, 1.0]
     np.testing.assert_allclose(last.velocity_body,
-                               ins.velocity_body / (1 + last.velocity_scale), atol=1e-12)
+                               ins.velocity_body / (1 + last.velocity_scale)
+                               + last.x[State.HEAVE] * up_body, atol=1e-12)
     np.testing.assert_allclose(last.angular_velocity_body, [0, 0, 0.01])
     assert last.twist_covariance[0, 0] > 1e-4 / (1 + last.velocity_scale) ** 2
     # the filter learnt the INS errors, so the output is near the truth, and yaw corrected
@@ -359,12 +377,21 @@ def test_property_garbage_never_emits_nonfinite(ops):
 def test_depth_update_through_runner():
     rng = np.random.default_rng(10)
     samples, truth = ins_stream(rng, duration=10.0, dt=0.2)
-    runner = EkfRunner()
+    runner = EkfRunner(RunnerConfig(ins_depth=False))
     list(runner.run(samples[:20]))
     r = runner.add_depth(DepthSample(samples[19].t, truth[19][2] + 0.05, 0.1))
     assert r.accepted
-    assert runner.ekf.position_covariance[2, 2] < 0.011
+    zd = [State.Z, State.VERTICAL_OFFSET]
+    assert runner.ekf.P[np.ix_(zd, zd)].sum() < 0.011          # var(Z + offset)
     assert runner.diagnostics()["depth_accepted"] == 1
+    # at most one per depth_period (1 s) of data time
+    assert runner.add_depth(DepthSample(samples[19].t + 0.5, truth[19][2], 0.1)).reason \
+        == "decimated"
+    assert runner.add_depth(DepthSample(samples[19].t + 1.0, truth[19][2], 0.1)).accepted
+    assert runner.counts["depth_decimated"] == 1
+    off = EkfRunner(RunnerConfig(depth_messages=False))
+    list(off.run(samples[:5]))
+    assert off.add_depth(DepthSample(samples[4].t, truth[4][2], 0.1)).reason == "ignored"
 
 
 # --------------------------------------------------------------------------------------------
