@@ -20,7 +20,9 @@ Every entry of :data:`PARAMS` has a name, a default, a kind (``str``, ``float``,
 ``ParameterDescriptor``) and a check.  :func:`validate` raises
 :class:`bathy_fix.errors.ConfigError` naming the key for an unknown key, a wrong type or a bad
 value.  Integers are accepted where a float is expected.  ``float`` parameters must be finite
-except the two gates (``fix_gate_sigmas``, ``depth_gate_sigmas``: ``.inf`` disables a gate).
+except the gates (``fix_gate_sigmas``, ``confirm_gate_sigmas``, ``depth_gate_sigmas``: ``.inf``
+disables a gate).  ``config/ekf_node.yaml`` is :func:`render_yaml`'s output (regenerate with
+``python -m bathy_fix.ekf_params > config/ekf_node.yaml``; a test fails when it is stale).
 
 YAML layout (as ``--ros-args --params-file`` reads it)::
 
@@ -52,6 +54,7 @@ from .paramtable import load_params_yaml as _load_params_yaml
 from .paramtable import paths_of as _paths_of
 from .paramtable import topic as _topic
 from .paramtable import validate_values as _validate_values
+from .paramtable import within as _within
 
 __all__ = [
     "NODE_NAME",
@@ -63,6 +66,7 @@ __all__ = [
     "defaults",
     "load_params",
     "load_params_yaml",
+    "render_yaml",
     "validate",
 ]
 
@@ -84,8 +88,9 @@ PARAMS: tuple[ParamSpec, ...] = (
        "covariance are used; orientation ignored).", _topic()),
     _S("depth_topic", "", "str",
        "geometry_msgs/PoseWithCovarianceStamped depth input in map_frame: pose.position.z is "
-       "the map-frame z of base_link (m, up; lever arm applied), covariance[14] its variance; "
-       "'' = unused.", _topic(allow_empty=True)),
+       "the z of base_link in the depth sensor's datum (m, up; lever arm applied; the filter "
+       "estimates that datum's offset from the map's), covariance[14] its variance; '' = "
+       "unused.", _topic(allow_empty=True)),
     _S("set_pose_topic", "set_pose", "str",
        "geometry_msgs/PoseWithCovarianceStamped re-initialisation (as robot_localization's "
        "set_pose topic): position, its covariance, and the yaw of the orientation (sets the "
@@ -128,6 +133,43 @@ PARAMS: tuple[ParamSpec, ...] = (
     _S("qos_depth", 50, "int",
        "History depth of the subscriptions (best effort, volatile: matches reliable and "
        "best-effort publishers).", _ge(1)),
+    # --- depth
+    _S("depth_source", "auto", "str",
+       "Where the vertical position comes from: 'ins_pose' = the INS pose z when its variance "
+       "(pose covariance[14]) is finite and > 0 (an all-zero covariance means not measured); "
+       "'depth_topic' = depth_topic (must be set); 'auto' = depth_topic when set, else the "
+       "INS pose z; 'none' = no depth (z from the twist and the fixes).", None,
+       ("auto", "ins_pose", "depth_topic", "none")),
+    _S("depth_period", 1.0, "float",
+       "At most one depth update per this many seconds of data time (0 = every sample). An "
+       "INS reports a smoothed depth at 10-50 Hz whose consecutive errors are shared; one "
+       "value per correlation time (about 1 s) is the information there is.", _ge(0.0)),
+    # --- integrity: re-initialisation, health, clock steps
+    _S("reinit_min_fixes", 5, "int",
+       "This many consecutive fixes outside the gate that agree with each other (after the "
+       "INS-relative motion between their stamps) re-initialise the filter to them; >= 2, so "
+       "a single outlier never does.", _ge(2)),
+    _S("reinit_max_span", 60.0, "float",
+       "Those fixes lie within this many seconds; also the longest a fix in the confirmation "
+       "band waits for the next one (s).", _gt(0.0)),
+    _S("health_window", 20, "int",
+       "Fixes in the health monitor's window (the last ones that reached the gate).", _ge(1)),
+    _S("lost_after_rejections", 5, "int",
+       "Health 'lost' after this many consecutive fixes outside the gate.", _ge(1)),
+    _S("degraded_rejected_fraction", 0.25, "float",
+       "Health 'degraded' when more than this fraction of the window's fixes failed the 3-D "
+       "gate (outside it, or fused in x, y only).", _within(0.0, 1.0, lo_open=True)),
+    _S("degraded_nis_per_dim", 3.0, "float",
+       "Health 'degraded' when the window's median NIS per dimension exceeds this (1 is "
+       "consistent; 3 means a covariance about 2x too small in sigma).", _gt(0.0)),
+    _S("lost_position_sigma", 20.0, "float",
+       "While health is 'lost' the published horizontal 1-sigma is at least this (m): the "
+       "prior a closed-loop fix_node searches over, widened so that it reaches the vehicle.",
+       _gt(0.0)),
+    _S("clock_step_min_distance", 2.0, "float",
+       "An INS gap longer than input_timeout is a clock step (not propagated) when the held "
+       "velocity predicts at least this displacement across it (m) and the INS position "
+       "moved less than half of it.", _gt(0.0)),
     # --- initialisation and fallbacks
     _S("init_from_ins_covariance", True, "bool",
        "Initialise the position covariance from the first INS pose covariance (its diagonal "
@@ -161,17 +203,48 @@ PARAMS: tuple[ParamSpec, ...] = (
        "bias also absorbs the grid convergence of the map CRS.", _ge(0.0)),
     _S("initial_velocity_scale_sigma", 0.02, "float",
        "1-sigma of the velocity scale error at initialisation.", _ge(0.0)),
+    _S("heave_sigma", 0.2, "float",
+       "Steady-state 1-sigma of the vertical velocity missing from the INS twist (m/s; "
+       "first-order Gauss-Markov, estimated from depth and fixes). A twist computed with a "
+       "level attitude while the vehicle follows the relief has none; 0 trusts the twist.",
+       _ge(0.0)),
+    _S("heave_time_constant", 10.0, "float",
+       "Correlation time of that missing heave (s).", _gt(0.0)),
+    _S("initial_vertical_offset_sigma", 3.0, "float",
+       "Initial 1-sigma of the offset between the depth datum (INS z, depth_topic) and the "
+       "map's vertical datum (m): chart datum vs mean sea level, tide, sound speed.",
+       _ge(0.0)),
+    _S("vertical_offset_rw", 0.005, "float",
+       "Random walk of that offset (m/sqrt(s)): covers a 0.5 m semi-diurnal tide.", _ge(0.0)),
     _S("fix_gate_sigmas", 5.0, "float",
-       "Mahalanobis gate of fixes in sigmas (robot_localization's *_rejection_threshold); "
-       ".inf disables it.", _gt(0.0), allow_inf=True),
+       "Gate of fixes in sigmas (robot_localization's *_rejection_threshold); .inf disables "
+       "it.", _gt(0.0), allow_inf=True),
+    _S("confirm_gate_sigmas", 3.0, "float",
+       "Fixes between this gate and fix_gate_sigmas are fused only once the next fix agrees "
+       "with them (a single fix far in the prior's tail must not decide the state); .inf or "
+       ">= fix_gate_sigmas disables the band.", _gt(0.0), allow_inf=True),
+    _S("decouple_fix_vertical", True, "bool",
+       "Fuse a fix's x-y and z as two measurements with the block-diagonal bound "
+       "diag(C_xy / (1 - w), C_zz / w), which covers the fix covariance C whatever its x-z "
+       "cross-covariance (the CRLB's is a linearisation the relief does not honour); false = "
+       "the full 3x3.", None),
+    _S("fix_vertical_share", 0.1, "float",
+       "w of that bound: the share of a fix's information given to z (fixes are needed "
+       "vertically only for the depth datum's offset).", _within(0.0, 1.0, True, True)),
+    _S("horizontal_gate", True, "bool",
+       "When a fix fails the 3-D gate but its x, y pass the 2-D gate, fuse x, y alone (a "
+       "vertical disagreement - datum, tide, sound speed - says nothing against them).",
+       None),
     _S("depth_gate_sigmas", 5.0, "float", "The same for depth; .inf disables it.", _gt(0.0),
        allow_inf=True),
     _S("gate_mode", "chi2", "str",
        "'chi2': NIS against the chi-square quantile with the tail of an n-sigma 1-D test; "
        "'mahalanobis': sqrt(NIS) > n as robot_localization (stricter in 3-D).", None,
        ("chi2", "mahalanobis")),
-    _S("min_fix_variance", 1e-4, "float", "Floor of the fix covariance eigenvalues (m^2).",
-       _gt(0.0)),
+    _S("min_fix_variance", 1e-3, "float",
+       "Floor of the fix covariance eigenvalues (m^2), applied before the gate: no single-ping "
+       "fix of the paper's configuration can beat 3.2 cm (its bound is about 3.4 cm "
+       "vertically at 5 m altitude, 14 cm horizontally).", _gt(0.0)),
     _S("max_fix_variance", 1e8, "float", "Ceiling of the fix covariance eigenvalues (m^2).",
        _gt(0.0)),
     _S("min_depth_sigma", 0.01, "float", "Floor of the depth 1-sigma (m).", _gt(0.0)),
@@ -198,10 +271,16 @@ PARAM_NAMES: tuple[str, ...] = tuple(p.name for p in PARAMS)
 _BY_NAME: dict[str, ParamSpec] = {p.name: p for p in PARAMS}
 _EKF_KEYS = ("velocity_noise_density", "vertical_velocity_noise_density", "heading_bias_rw",
              "velocity_scale_rw", "initial_heading_bias_sigma", "initial_velocity_scale_sigma",
-             "fix_gate_sigmas", "depth_gate_sigmas", "gate_mode", "min_fix_variance",
+             "heave_sigma", "heave_time_constant", "initial_vertical_offset_sigma",
+             "vertical_offset_rw", "fix_gate_sigmas", "confirm_gate_sigmas",
+             "horizontal_gate", "decouple_fix_vertical", "fix_vertical_share",
+             "depth_gate_sigmas", "gate_mode", "min_fix_variance",
              "max_fix_variance", "min_depth_sigma", "psd_tolerance", "history_duration",
              "max_extrapolation", "max_dt", "time_jump_tolerance", "input_timeout",
              "max_speed")
+_RUNNER_KEYS = ("depth_period", "reinit_min_fixes", "reinit_max_span", "health_window",
+                "lost_after_rejections", "degraded_rejected_fraction", "degraded_nis_per_dim",
+                "lost_position_sigma", "clock_step_min_distance")
 
 
 # ----------------------------------------------------------------------------- value object
@@ -214,11 +293,22 @@ class _ParamsBase(ParamsBase):
 
         return EkfConfig(**{k: getattr(self, k) for k in _EKF_KEYS})
 
+    def depth_inputs(self) -> tuple[bool, bool]:
+        """``(ins_pose, depth_topic)``: which depth sources ``depth_source`` selects."""
+        src = self.depth_source
+        if src == "auto":
+            src = "depth_topic" if self.depth_topic else "ins_pose"
+        return src == "ins_pose", src == "depth_topic"
+
     def runner_config(self):
         """The runner settings: :class:`bathy_fix.core.ekf_runner.RunnerConfig`."""
         from .core.ekf_runner import RunnerConfig
 
+        ins_depth, depth_messages = self.depth_inputs()
         return RunnerConfig(
+            ins_depth=ins_depth,
+            depth_messages=depth_messages,
+            **{k: getattr(self, k) for k in _RUNNER_KEYS},
             ekf=self.ekf_config(),
             rate=self.frequency,
             max_output_lag=self.max_output_lag,
@@ -290,6 +380,9 @@ def _cross_check(p: EkfNodeParams, where: str) -> None:
     if p.max_fix_variance <= p.min_fix_variance:
         raise bad("max_fix_variance", f"({p.max_fix_variance:g}) must exceed "
                                       f"min_fix_variance ({p.min_fix_variance:g})")
+    if p.depth_source == "depth_topic" and not p.depth_topic:
+        raise bad("depth_source", "is 'depth_topic' but depth_topic is '' (set the topic, or "
+                                  "use 'auto' / 'ins_pose')")
     topics = [("ins_topic", p.ins_topic), ("fix_topic", p.fix_topic),
               ("depth_topic", p.depth_topic), ("set_pose_topic", p.set_pose_topic),
               ("odom_topic", p.odom_topic), ("map_to_odom_topic", p.map_to_odom_topic)]
@@ -347,3 +440,66 @@ def _own_keys(path, node_name: str, missing_ok: bool = False) -> dict[str, Any]:
     keys = {k: v for k, v in wild.items() if k in _BY_NAME or _is_builtin(k)}
     keys.update(own)
     return keys
+
+
+# ----------------------------------------------------------------------------- YAML template
+_YAML_HEAD = """\
+# ekf_node parameters (bathy_fix.ekf_params: the one table; defaults shown).
+# Fuses terrain fixes (/bathy_fix/fix) with INS dead reckoning (/ins/odom) and depth, and
+# publishes /odometry/filtered (map -> base_link), /bathy_fix/map_to_odom and /diagnostics.
+# Used by `ros2 run bathy_fix ekf_node --ros-args --params-file config/ekf_node.yaml`
+# and by `bathy_fix replay` (same EkfRunner offline). Units: m, s, rad unless named.
+# Floats need a '.' (YAML 1.1): write 2.0e-5, not 2e-5.
+# Regenerate with: python -m bathy_fix.ekf_params > config/ekf_node.yaml"""
+
+_YAML_GROUPS = {"ins_topic": "Topics", "map_frame": "Frames (REP-103 / REP-105)",
+                "frequency": "Output and diagnostics",
+                "depth_source": "Depth (the vertical position)",
+                "reinit_min_fixes": "Integrity: re-initialisation, health, clock steps",
+                "init_from_ins_covariance": "Initialisation and fallback covariances",
+                "velocity_noise_density":
+                    "The filter (bathy_fix.core.ekf.EkfConfig: same names and units)"}
+
+
+def _yaml_value(v: Any) -> str:
+    """A YAML 1.1 scalar: floats always with a '.' (``2.0e-5``), strings quoted."""
+    import json
+
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_yaml_value(float(a)) for a in v) + "]"
+    if math.isinf(v):
+        return ".inf" if v > 0 else "-.inf"
+    if v != 0 and not 1e-3 <= abs(v) < 1e6:
+        mant, exp = f"{v:.12e}".split("e")
+        mant = mant.rstrip("0")
+        return f"{mant}0e{int(exp):+d}" if mant.endswith(".") else f"{mant}e{int(exp):+d}"
+    return repr(float(v))
+
+
+def render_yaml(params: EkfNodeParams | None = None, node_name: str = NODE_NAME) -> str:
+    """The ROS parameter file listing every key of :data:`PARAMS` with its description as a
+    comment (``config/ekf_node.yaml``)."""
+    import textwrap
+
+    values = (params or EkfNodeParams()).to_dict()
+    lines = [_YAML_HEAD, f"{node_name}:", "  ros__parameters:"]
+    for spec in PARAMS:
+        if spec.name in _YAML_GROUPS:
+            lines += ["", f"    # ---- {_YAML_GROUPS[spec.name]}"]
+        desc = spec.description + (f" One of: {', '.join(spec.choices)}." if spec.choices
+                                   else "")
+        lines += ["    # " + ln for ln in textwrap.wrap(desc, 91)]
+        lines.append(f"    {spec.name}: {_yaml_value(values[spec.name])}")
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":  # pragma: no cover
+    import sys
+
+    sys.stdout.write(render_yaml())

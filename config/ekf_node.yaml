@@ -1,9 +1,10 @@
 # ekf_node parameters (bathy_fix.ekf_params: the one table; defaults shown).
-# Fuses terrain fixes (/bathy_fix/fix) with INS dead reckoning (/ins/odom) and publishes
-# /odometry/filtered (map -> base_link), /bathy_fix/map_to_odom and /diagnostics.
+# Fuses terrain fixes (/bathy_fix/fix) with INS dead reckoning (/ins/odom) and depth, and
+# publishes /odometry/filtered (map -> base_link), /bathy_fix/map_to_odom and /diagnostics.
 # Used by `ros2 run bathy_fix ekf_node --ros-args --params-file config/ekf_node.yaml`
 # and by `bathy_fix replay` (same EkfRunner offline). Units: m, s, rad unless named.
 # Floats need a '.' (YAML 1.1): write 2.0e-5, not 2e-5.
+# Regenerate with: python -m bathy_fix.ekf_params > config/ekf_node.yaml
 ekf_node:
   ros__parameters:
 
@@ -14,9 +15,9 @@ ekf_node:
     # geometry_msgs/PoseWithCovarianceStamped fixes in map_frame (position and its 3x3 covariance
     # are used; orientation ignored).
     fix_topic: "/bathy_fix/fix"
-    # geometry_msgs/PoseWithCovarianceStamped depth input in map_frame: pose.position.z is the
-    # map-frame z of base_link (m, up; lever arm applied), covariance[14] its variance; '' =
-    # unused.
+    # geometry_msgs/PoseWithCovarianceStamped depth input in map_frame: pose.position.z is the z
+    # of base_link in the depth sensor's datum (m, up; lever arm applied; the filter estimates
+    # that datum's offset from the map's), covariance[14] its variance; '' = unused.
     depth_topic: ""
     # geometry_msgs/PoseWithCovarianceStamped re-initialisation (as robot_localization's set_pose
     # topic): position, its covariance, and the yaw of the orientation (sets the heading bias; an
@@ -25,14 +26,14 @@ ekf_node:
     # nav_msgs/Odometry output: pose of base_frame_id in map_frame with 6x6 covariance, twist in
     # base_frame_id.
     odom_topic: "/odometry/filtered"
-    # geometry_msgs/PoseWithCovarianceStamped output: the pose of the INS frame odom in map_frame,
-    # i.e. the transform mapping the INS dead-reckoned pose onto the filtered pose; '' = not
-    # published.
+    # geometry_msgs/PoseWithCovarianceStamped output: the pose of the INS frame odom in
+    # map_frame, i.e. the transform mapping the INS dead-reckoned pose onto the filtered pose; ''
+    # = not published.
     map_to_odom_topic: "/bathy_fix/map_to_odom"
 
     # ---- Frames (REP-103 / REP-105)
-    # Frame id of the map (ENU, the map's projected CRS). INS, fix, depth and set_pose messages in
-    # another frame are rejected and counted.
+    # Frame id of the map (ENU, the map's projected CRS). INS, fix, depth and set_pose messages
+    # in another frame are rejected and counted.
     map_frame: "map"
     # child_frame_id of the output; the INS odometry's child_frame_id is checked against it (warn
     # and count, still used).
@@ -51,14 +52,52 @@ ekf_node:
     fix_timeout_sec: 60.0
     # Diagnostics ERROR when no INS message arrived for this long (s, node clock).
     ins_timeout_sec: 2.0
-    # Diagnostics WARN when this many fixes in a row were rejected (a filter locked out by its own
-    # gate looks like this).
+    # Diagnostics WARN when this many fixes in a row were rejected (a filter locked out by its
+    # own gate looks like this).
     max_consecutive_rejections: 5
     # Repeated warnings of one kind are logged at most once per this many seconds.
     log_throttle_sec: 5.0
     # History depth of the subscriptions (best effort, volatile: matches reliable and best-effort
     # publishers).
     qos_depth: 50
+
+    # ---- Depth (the vertical position)
+    # Where the vertical position comes from: 'ins_pose' = the INS pose z when its variance (pose
+    # covariance[14]) is finite and > 0 (an all-zero covariance means not measured);
+    # 'depth_topic' = depth_topic (must be set); 'auto' = depth_topic when set, else the INS pose
+    # z; 'none' = no depth (z from the twist and the fixes). One of: auto, ins_pose, depth_topic,
+    # none.
+    depth_source: "auto"
+    # At most one depth update per this many seconds of data time (0 = every sample). An INS
+    # reports a smoothed depth at 10-50 Hz whose consecutive errors are shared; one value per
+    # correlation time (about 1 s) is the information there is.
+    depth_period: 1.0
+
+    # ---- Integrity: re-initialisation, health, clock steps
+    # This many consecutive fixes outside the gate that agree with each other (after the INS-
+    # relative motion between their stamps) re-initialise the filter to them; >= 2, so a single
+    # outlier never does.
+    reinit_min_fixes: 5
+    # Those fixes lie within this many seconds; also the longest a fix in the confirmation band
+    # waits for the next one (s).
+    reinit_max_span: 60.0
+    # Fixes in the health monitor's window (the last ones that reached the gate).
+    health_window: 20
+    # Health 'lost' after this many consecutive fixes outside the gate.
+    lost_after_rejections: 5
+    # Health 'degraded' when more than this fraction of the window's fixes failed the 3-D gate
+    # (outside it, or fused in x, y only).
+    degraded_rejected_fraction: 0.25
+    # Health 'degraded' when the window's median NIS per dimension exceeds this (1 is consistent;
+    # 3 means a covariance about 2x too small in sigma).
+    degraded_nis_per_dim: 3.0
+    # While health is 'lost' the published horizontal 1-sigma is at least this (m): the prior a
+    # closed-loop fix_node searches over, widened so that it reaches the vehicle.
+    lost_position_sigma: 20.0
+    # An INS gap longer than input_timeout is a clock step (not propagated) when the held
+    # velocity predicts at least this displacement across it (m) and the INS position moved less
+    # than half of it.
+    clock_step_min_distance: 2.0
 
     # ---- Initialisation and fallback covariances
     # Initialise the position covariance from the first INS pose covariance (its diagonal floored
@@ -78,8 +117,8 @@ ekf_node:
     depth_sigma_default: 0.1
 
     # ---- The filter (bathy_fix.core.ekf.EkfConfig: same names and units)
-    # Horizontal velocity white-noise density (m/sqrt(s)); per-sample velocity sigma times sqrt(INS
-    # period).
+    # Horizontal velocity white-noise density (m/sqrt(s)); per-sample velocity sigma times
+    # sqrt(INS period).
     velocity_noise_density: 0.02
     # Vertical velocity white-noise density (m/sqrt(s)).
     vertical_velocity_noise_density: 0.02
@@ -87,22 +126,48 @@ ekf_node:
     heading_bias_rw: 2.0e-5
     # Velocity scale-error random walk (1/sqrt(s)).
     velocity_scale_rw: 1.0e-5
-    # 1-sigma of the INS heading bias at initialisation (rad). With a true-north INS the bias also
-    # absorbs the grid convergence of the map CRS.
+    # 1-sigma of the INS heading bias at initialisation (rad). With a true-north INS the bias
+    # also absorbs the grid convergence of the map CRS.
     initial_heading_bias_sigma: 0.02
     # 1-sigma of the velocity scale error at initialisation.
     initial_velocity_scale_sigma: 0.02
-    # Mahalanobis gate of fixes in sigmas (robot_localization's *_rejection_threshold); .inf
-    # disables it.
+    # Steady-state 1-sigma of the vertical velocity missing from the INS twist (m/s; first-order
+    # Gauss-Markov, estimated from depth and fixes). A twist computed with a level attitude while
+    # the vehicle follows the relief has none; 0 trusts the twist.
+    heave_sigma: 0.2
+    # Correlation time of that missing heave (s).
+    heave_time_constant: 10.0
+    # Initial 1-sigma of the offset between the depth datum (INS z, depth_topic) and the map's
+    # vertical datum (m): chart datum vs mean sea level, tide, sound speed.
+    initial_vertical_offset_sigma: 3.0
+    # Random walk of that offset (m/sqrt(s)): covers a 0.5 m semi-diurnal tide.
+    vertical_offset_rw: 0.005
+    # Gate of fixes in sigmas (robot_localization's *_rejection_threshold); .inf disables it.
     fix_gate_sigmas: 5.0
+    # Fixes between this gate and fix_gate_sigmas are fused only once the next fix agrees with
+    # them (a single fix far in the prior's tail must not decide the state); .inf or >=
+    # fix_gate_sigmas disables the band.
+    confirm_gate_sigmas: 3.0
+    # Fuse a fix's x-y and z as two measurements with the block-diagonal bound diag(C_xy / (1 -
+    # w), C_zz / w), which covers the fix covariance C whatever its x-z cross-covariance (the
+    # CRLB's is a linearisation the relief does not honour); false = the full 3x3.
+    decouple_fix_vertical: true
+    # w of that bound: the share of a fix's information given to z (fixes are needed vertically
+    # only for the depth datum's offset).
+    fix_vertical_share: 0.1
+    # When a fix fails the 3-D gate but its x, y pass the 2-D gate, fuse x, y alone (a vertical
+    # disagreement - datum, tide, sound speed - says nothing against them).
+    horizontal_gate: true
     # The same for depth; .inf disables it.
     depth_gate_sigmas: 5.0
     # 'chi2': NIS against the chi-square quantile with the tail of an n-sigma 1-D test;
     # 'mahalanobis': sqrt(NIS) > n as robot_localization (stricter in 3-D). One of: chi2,
     # mahalanobis.
     gate_mode: "chi2"
-    # Floor of the fix covariance eigenvalues (m^2).
-    min_fix_variance: 1.0e-4
+    # Floor of the fix covariance eigenvalues (m^2), applied before the gate: no single-ping fix
+    # of the paper's configuration can beat 3.2 cm (its bound is about 3.4 cm vertically at 5 m
+    # altitude, 14 cm horizontally).
+    min_fix_variance: 0.001
     # Ceiling of the fix covariance eigenvalues (m^2).
     max_fix_variance: 1.0e+8
     # Floor of the depth 1-sigma (m).

@@ -12,7 +12,7 @@ import yaml
 from bathy_fix.core.ekf import EkfConfig
 from bathy_fix.core.ekf_runner import RunnerConfig
 from bathy_fix.ekf_params import (PARAM_NAMES, PARAMS, EkfNodeParams, defaults, load_params,
-                                  load_params_yaml, validate)
+                                  load_params_yaml, render_yaml, validate)
 from bathy_fix.errors import ConfigError
 
 REPO = Path(__file__).resolve().parents[1]
@@ -20,6 +20,8 @@ YAML = REPO / "config" / "ekf_node.yaml"
 
 
 def test_yaml_documents_every_parameter_with_its_default():
+    # stale when this fails: python -m bathy_fix.ekf_params > config/ekf_node.yaml
+    assert YAML.read_text() == render_yaml()
     doc = yaml.safe_load(YAML.read_text())
     keys = doc["ekf_node"]["ros__parameters"]
     assert tuple(keys) == PARAM_NAMES
@@ -42,6 +44,25 @@ def test_table_is_complete():
     rc = EkfNodeParams().runner_config()
     assert isinstance(rc, RunnerConfig) and rc.rate == 10.0
     assert rc.default_attitude_sigma[2] == pytest.approx(math.radians(0.5))
+    # every RunnerConfig field but the derived ones is a parameter with the same default
+    derived = {"ekf", "rate", "default_attitude_sigma", "default_velocity_sigma",
+               "default_angular_velocity_sigma", "ins_depth", "depth_messages"}
+    for f in RunnerConfig.__dataclass_fields__:
+        if f not in derived:
+            assert getattr(rc, f) == getattr(RunnerConfig(), f), f
+            assert f in PARAM_NAMES, f
+
+
+@pytest.mark.parametrize("source,topic,expected", [
+    ("auto", "", (True, False)), ("auto", "/depth", (False, True)),
+    ("ins_pose", "/depth", (True, False)), ("depth_topic", "/depth", (False, True)),
+    ("none", "/depth", (False, False)), ("none", "", (False, False)),
+])
+def test_depth_source_selects_the_inputs(source, topic, expected):
+    p = validate({"depth_source": source, "depth_topic": topic})
+    assert p.depth_inputs() == expected
+    rc = p.runner_config()
+    assert (rc.ins_depth, rc.depth_messages) == expected
 
 
 @pytest.mark.parametrize("key,value", [
@@ -52,6 +73,11 @@ def test_table_is_complete():
     ("odom_topic", ""), ("odom_topic", "/a b"), ("map_frame", ""), ("fix_gate_sigmas", -1.0),
     ("fix_gate_sigmas", float("-inf")), ("max_fix_variance", 1e-5),
     ("fix_topic", "/ins/odom"), ("odom_topic", "ins/odom"),
+    ("depth_source", "pressure"), ("depth_source", "depth_topic"), ("depth_period", -1.0),
+    ("reinit_min_fixes", 1), ("health_window", 0), ("degraded_rejected_fraction", 0.0),
+    ("degraded_rejected_fraction", 1.5), ("lost_position_sigma", 0.0), ("heave_sigma", -0.1),
+    ("heave_time_constant", 0.0), ("confirm_gate_sigmas", 0.0), ("horizontal_gate", "yes"),
+    ("vertical_offset_rw", float("nan")), ("clock_step_min_distance", -2.0),
 ])
 def test_bad_values_raise_naming_the_key(key, value):
     with pytest.raises(ConfigError, match=key):

@@ -8,7 +8,10 @@ interpolated linearly to each stamp; without truth only counts and timings are r
   fraction outside the 99.9 % chi-square gate (16.27 for 3 dof, 13.82 for 2): about 0.1 % for
   a consistent estimator, more when the covariance is too small or a fix is false;
 * ekf: the /odometry/filtered outputs, same statistics with the filter's position
-  covariance;
+  covariance (as published: widened while the filter is ``lost``); its health
+  (``ekf.health``: the share of outputs in each state ``ok`` / ``degraded`` / ``lost``,
+  re-initialisations, clock steps and their stated reasons), fixes fused in x, y only and the
+  estimated depth-datum offset;
 * ins: the dead-reckoned pose; its drift as a percentage of the distance travelled (truth);
 * timing: wall time of the pipeline per ping that reached the estimator (p50, p99), the
   stages of the replay and the real-time factor (bag duration / wall time).
@@ -100,6 +103,19 @@ def _nees_stats(n: np.ndarray, dim: int) -> dict[str, Any]:
             "fraction_outside_99_9": _f(np.mean(n > GATE_999[dim]))}
 
 
+def _health(d: dict) -> dict[str, Any]:
+    """The EKF health part of the summary from :meth:`EkfRunner.diagnostics`."""
+    outs = {k: int(v) for k, v in (d.get("outputs_by_health") or {}).items()}
+    total = sum(outs.values())
+    return {"final": d.get("health"), "final_reason": d.get("health_reason"),
+            "outputs": outs,
+            "time_share": {k: _f(v / total) if total else None for k, v in outs.items()},
+            "reinitializations": int(d.get("reinitializations", 0)),
+            "clock_steps": int(d.get("clock_steps", 0)),
+            "last_reinitialization": d.get("last_reinitialization"),
+            "last_clock_step": d.get("last_clock_step")}
+
+
 def fix_table(data) -> dict[str, np.ndarray]:
     """Arrays of the ok fixes: t (N,), position (N, 3), covariance (N, 3, 3), truth (N, 3)."""
     oks = [o for o in data.outcomes if o.ok]
@@ -160,9 +176,13 @@ def summarize(data, bmap=None) -> dict[str, Any]:
             "rejected_by_reason": dict(d.get("fix_rejected_by_reason", {})),
             "depth_accepted": int(d.get("depth_accepted", 0)),
             "depth_rejected": int(d.get("depth_rejected", 0)),
+            "fixes_horizontal_only": int(d.get("fixes_horizontal_only", 0)),
             "heading_bias_deg": _f(d.get("heading_bias_deg")),
             "velocity_scale": _f(d.get("velocity_scale")),
+            "vertical_offset_m": _f(d.get("vertical_offset")),
+            "vertical_offset_sigma_m": _f(d.get("vertical_offset_sigma")),
             "final_sigma_h_m": _f(d.get("position_sigma_horizontal")),
+            "health": _health(d),
         }
         if has_truth and data.ekf.shape[0]:
             tru = interp_truth(data.truth, data.ekf[:, 0])
@@ -260,10 +280,20 @@ def format_table(s: dict[str, Any]) -> str:
             lines.append("  " + "  ".join(c.ljust(widths[0]) if i == 0 else c.rjust(widths[i])
                                           for i, c in enumerate(r)).rstrip())
     if ek:
-        lines.append(f"EKF: {ek['fixes_accepted']} fixes accepted, {ek['fixes_rejected']} "
-                     f"rejected {ek['rejected_by_reason'] or ''}; heading bias "
-                     f"{_m(ek['heading_bias_deg'])} deg, velocity scale "
-                     f"{_m(ek['velocity_scale'], '{:+.4f}')}")
+        xy = ek.get("fixes_horizontal_only", 0)
+        lines.append(f"EKF: {ek['fixes_accepted']} fixes accepted"
+                     + (f", {xy} in x, y only" if xy else "")
+                     + f", {ek['fixes_rejected']} rejected {ek['rejected_by_reason'] or ''}; "
+                     f"heading bias {_m(ek['heading_bias_deg'])} deg, velocity scale "
+                     f"{_m(ek['velocity_scale'], '{:+.4f}')}, depth datum offset "
+                     f"{_m(ek.get('vertical_offset_m'), '{:+.2f}')} m")
+        h = ek.get("health") or {}
+        share = h.get("time_share") or {}
+        if share:
+            lines.append("EKF health: " + ", ".join(
+                f"{k} {_m(v, '{:.1%}')}" for k, v in share.items())
+                + f" of the outputs; {h['reinitializations']} re-initialisation(s), "
+                f"{h['clock_steps']} clock step(s); now {h['final']} ({h['final_reason']})")
     if ins and ins.get("drift_percent_of_distance") is not None:
         lines.append(f"INS: {_m(ins['distance_m'], '{:.0f}')} m travelled, drift "
                      f"{ins['drift_percent_of_distance']:.2f} % of distance")

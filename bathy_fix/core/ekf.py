@@ -64,18 +64,26 @@ Gating a fix (in order; thresholds from :func:`gate_threshold` of the measuremen
 1. The fix covariance's eigenvalues are floored at ``min_fix_variance`` *before* the test, so
    a fix claiming an impossible precision is tested (and, if fused, weighted) as a fix at the
    floor, never as one that would pin the filter.
-2. 3-D NIS within ``confirm_gate_sigmas``: fused.
-3. 3-D NIS between ``confirm_gate_sigmas`` and ``fix_gate_sigmas``: fused only when the fix
+2. With ``decouple_fix_vertical``, x-y and z become two measurements with the block-diagonal
+   bound ``R = diag(C_xy / (1 - w), C_zz / w)`` (w = ``fix_vertical_share``): for any w in
+   (0, 1), ``R - C`` is PSD whatever C's x-z block is (covariance intersection), so the
+   fusion stays conservative without trusting that block.  The CRLB's x-z cross-covariance is
+   a linearisation the relief does not honour (the whitened errors of simulated fixes on the
+   demo map correlate at -0.16 to -0.33 where 0 is right), and once depth knows z to
+   centimetres a fused cross-covariance turns every fix's vertical residual into a
+   horizontal shift.
+3. 3-D NIS within ``confirm_gate_sigmas``: fused.
+4. 3-D NIS between ``confirm_gate_sigmas`` and ``fix_gate_sigmas``: fused only when the fix
    is *confirmed* (``update_fix(..., confirmed=True)``: another fix agreed with it, see
    :mod:`bathy_fix.core.ekf_runner`), else ``"unconfirmed"``.  While the filter is uncertain
    (P >> R) a single fix decides the state, so one fix far out in the prior's tail, however
    small its covariance, must be seconded before it may do so.
-4. 3-D NIS beyond ``fix_gate_sigmas`` but the horizontal (x, y marginal, 2-D) NIS within the
+5. 3-D NIS beyond ``fix_gate_sigmas`` but the horizontal (x, y marginal, 2-D) NIS within the
    same gates (``horizontal_gate``): only x, y are fused (``"horizontal_only"``).  The
    vertical channel has error sources the horizontal does not (datum, tide, sound speed,
    depth sensor); a disagreement there says nothing against the fix's x, y, which are a
    consistent measurement on their own (their marginal covariance is the fix's x-y block).
-5. Otherwise ``"gate"``.
+6. Otherwise ``"gate"``.
 
 Bad input (never raises for data problems, only for programming errors such as wrong shapes)
 --------------------------------------------------------------------------------------------
@@ -199,6 +207,14 @@ class EkfConfig:
     horizontal_gate : bool
         When the 3-D test fails, test and fuse the horizontal part alone
         (``"horizontal_only"``).  Default True.
+    decouple_fix_vertical : bool
+        Fuse a fix's x-y and z as two measurements with the block-diagonal bound of its
+        covariance (module docstring, "Gating a fix", step 2) instead of the full 3x3.
+        Default True.
+    fix_vertical_share : float
+        w in (0, 1) of that bound: the share of the fix's information given to z.  Default
+        0.1: fixes are needed vertically only for the depth datum's offset (the depth carries
+        the rest), and the horizontal keeps 90 % of its information.
     depth_gate_sigmas : float
         The same for depth updates.  Default 5.
     gate_mode : str
@@ -255,6 +271,8 @@ class EkfConfig:
     fix_gate_sigmas: float = 5.0
     confirm_gate_sigmas: float = 3.0
     horizontal_gate: bool = True
+    decouple_fix_vertical: bool = True
+    fix_vertical_share: float = 0.1
     depth_gate_sigmas: float = 5.0
     gate_mode: str = "chi2"
     min_fix_variance: float = 1e-3
@@ -282,9 +300,9 @@ class EkfConfig:
             v = getattr(self, f.name)
             if f.name == "gate_mode":
                 continue
-            if f.name == "horizontal_gate":
+            if f.name in ("horizontal_gate", "decouple_fix_vertical"):
                 if not isinstance(v, bool):
-                    raise ConfigError(f"EkfConfig.horizontal_gate must be a bool, got {v!r}")
+                    raise ConfigError(f"EkfConfig.{f.name} must be a bool, got {v!r}")
                 continue
             if isinstance(v, bool) or not isinstance(v, (int, float)):
                 raise ConfigError(f"EkfConfig.{f.name} must be a number, got {v!r}")
@@ -301,6 +319,9 @@ class EkfConfig:
                 raise ConfigError(f"EkfConfig.{f.name} must be > 0, got {v!r}")
         if self.max_fix_variance <= self.min_fix_variance:
             raise ConfigError("EkfConfig.max_fix_variance must exceed min_fix_variance")
+        if not 0.0 < self.fix_vertical_share < 1.0:
+            raise ConfigError(f"EkfConfig.fix_vertical_share must be in (0, 1), got "
+                              f"{self.fix_vertical_share!r}")
         if self.gate_mode not in ("chi2", "mahalanobis"):
             raise ConfigError(f"EkfConfig.gate_mode must be 'chi2' or 'mahalanobis', "
                               f"got {self.gate_mode!r}")
@@ -922,6 +943,12 @@ class TrnEkf:
             return "non_psd"
         R = (V * np.clip(w, cfg.min_fix_variance, cfg.max_fix_variance)) @ V.T
         R = 0.5 * (R + R.T)
+        if cfg.decouple_fix_vertical and len(idx) == 3:
+            # x-y and z as two measurements with the block-diagonal bound of the 3x3
+            w_z = cfg.fix_vertical_share
+            R[:2, :2] /= 1.0 - w_z
+            R[2, 2] /= w_z
+            R[:2, 2] = R[2, :2] = 0.0
         H = np.zeros((len(idx), DIM_X))
         H[np.arange(len(idx)), idx] = 1.0
         return z[idx], H, R, cfg.fix_gate_sigmas

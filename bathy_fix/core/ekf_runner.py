@@ -83,6 +83,10 @@ Integrity (:mod:`bathy_fix.core.ekf_integrity`)
   heading bias, scale and heave kept with their variances; the depth datum's z kept, so the
   vertical offset becomes the old ``Z + offset`` minus the new Z.  A single fix never
   re-initialises (``reinit_min_fixes >= 2``), nor do disagreeing ones.
+- *Depth datum*: ``reinit_min_fixes`` depths in a row outside the depth gate whose residuals
+  ``z - Z`` agree (pairwise within the gate) mean the depth datum moved (a sensor reset, a
+  new reference): the offset is re-learnt from the last of them, Z kept
+  (``depth_datum_resets``).  Rejected depths use their ``depth_period`` slot too.
 - *Health*: :class:`~bathy_fix.core.ekf_integrity.HealthMonitor` (``ok`` / ``degraded`` /
   ``lost``); every output carries it.  A ``lost`` filter publishes its horizontal
   covariance widened to at least ``lost_position_sigma ** 2`` per axis (the prior a
@@ -524,6 +528,7 @@ class EkfRunner:
         self._last_depth_t: float | None = None
         self._odometer = Odometer(2.0 * config.reinit_max_span + config.ekf.history_duration)
         self._run: list[FixRecord] = []          # consecutive fixes that failed the 3-D test
+        self._depth_run: list[tuple] = []        # consecutive gated depths: (z - Z, var, R)
         self._held: _Held | None = None
         self._monitor = HealthMonitor(config.health_window, config.lost_after_rejections,
                                       config.degraded_rejected_fraction,
@@ -604,10 +609,8 @@ class EkfRunner:
                            zvar if s.position is not None else math.nan)
         if self.config.ins_depth and s.position is not None and math.isfinite(zvar) \
                 and math.isfinite(s.position[2]) and self._depth_due(t):
-            res = self.ekf.update_depth(t, float(s.position[2]), math.sqrt(zvar))
+            self._fuse_depth(t, float(s.position[2]), math.sqrt(zvar))
             self._counts["depth_from_ins"] += 1
-            if res.accepted:
-                self._last_depth_t = t
         if self._k_next is None:
             self._k_next = math.ceil(t * self.config.rate - 1e-9)
         out += self._emit(t, inclusive=True)
@@ -655,10 +658,7 @@ class EkfRunner:
         if not self._depth_due(t):
             self._counts["depth_decimated"] += 1
             return UpdateResult(False, "decimated")
-        res = self.ekf.update_depth(t, float(depth.z), float(depth.sigma))
-        if res.accepted:
-            self._last_depth_t = t
-        return res
+        return self._fuse_depth(t, float(depth.z), float(depth.sigma))
 
     def set_pose(self, request: SetPose) -> bool:
         """Re-initialise the filter (robot_localization ``set_pose``).
@@ -743,6 +743,56 @@ class EkfRunner:
                 self.ekf.predict(t, ins.velocity_body, ins.attitude_q)
             self.ekf.predict(ins.t, ins.velocity_body, ins.attitude_q)
 
+    def _fuse_depth(self, t: float, z: float, sigma: float) -> UpdateResult:
+        """One depth update; a run of gated depths that agree with each other re-learns the
+        depth datum's offset (module docstring, "Integrity")."""
+        res = self.ekf.update_depth(t, z, sigma)
+        if res.accepted:
+            self._last_depth_t = t
+            self._depth_run.clear()
+            return res
+        if res.reason != "gate":
+            return res
+        self._last_depth_t = t               # a rejected depth still used its slot
+        x, P = self.ekf.x, self.ekf.P
+        s2 = max(sigma, self.config.ekf.min_depth_sigma) ** 2
+        self._depth_run.append((z - float(x[State.Z]), s2 + float(P[State.Z, State.Z]), s2))
+        run = self._depth_run[-self.config.reinit_min_fixes:]
+        thr = gate_threshold(self.config.ekf.depth_gate_sigmas, 1, self.config.ekf.gate_mode)
+        if len(run) == self.config.reinit_min_fixes and all(
+                (a[0] - b[0]) ** 2 <= thr * (a[1] + b[1]) for i, a in enumerate(run)
+                for b in run[i + 1:]):
+            self._reset_depth_datum(t, z, s2)
+        return res
+
+    def _reset_depth_datum(self, t: float, z: float, var: float) -> None:
+        """offset = z - Z: the depth datum re-learnt from the last depth, Z kept."""
+        x_old, P_old = self.ekf.x, self.ekf.P
+        A = np.eye(DIM_X)
+        A[State.VERTICAL_OFFSET, :] = 0.0
+        A[State.VERTICAL_OFFSET, State.Z] = -1.0
+        x = A @ x_old
+        x[State.VERTICAL_OFFSET] += z
+        P = A @ P_old @ A.T
+        P[State.VERTICAL_OFFSET, State.VERTICAL_OFFSET] += var
+        t_f = self.ekf.time
+        try:
+            self.ekf.initialize(t_f, x[_POS], 0.5 * (P + P.T),
+                                heading_bias=float(x[State.HEADING_BIAS]),
+                                velocity_scale=float(x[State.VEL_SCALE]),
+                                heave=float(x[State.HEAVE]),
+                                vertical_offset=float(x[State.VERTICAL_OFFSET]))
+        except ValueError:
+            self._counts["reinitialization_failed"] += 1
+            return
+        self._rehold(t_f)
+        self._depth_run.clear()
+        self._counts["depth_datum_resets"] += 1
+        self._notes["last_depth_datum_reset"] = (
+            f"depth datum re-learnt at t={t:.3f} from {self.config.reinit_min_fixes} "
+            f"agreeing depths outside the gate: offset {x_old[State.VERTICAL_OFFSET]:+.2f} -> "
+            f"{x[State.VERTICAL_OFFSET]:+.2f} m")
+
     def _depth_due(self, t: float) -> bool:
         last = self._last_depth_t
         return last is None or t < last or t - last >= self.config.depth_period - 1e-9
@@ -792,8 +842,8 @@ class EkfRunner:
         self.ekf.rebase_time(s.t - nominal)
         self._counts["clock_steps"] += 1
         self._discontinuity()
-        note = (f"clock step: INS stamps jumped {gap:+.1f} s at t={s.t:.3f} while the INS "
-                f"moved {moved:.2f} m where the held velocity needs {due:.0f} m: not "
+        note = (f"clock step: INS stamps jumped {gap - nominal:+.1f} s at t={s.t:.3f} while "
+                f"the INS moved {moved:.2f} m where the held velocity needs {due:.0f} m: not "
                 f"propagated")
         self._notes["last_clock_step"] = note
         self._monitor.note = note
@@ -804,6 +854,7 @@ class EkfRunner:
         """Stamps before a clock discontinuity cannot be compared with those after it."""
         self._odometer.clear()
         self._run.clear()
+        self._depth_run.clear()
         if self._held is not None:
             HealthMonitor.resolve(self._held.entry, False)
             self._held = None
@@ -1010,7 +1061,8 @@ class EkfRunner:
         ``init_default_covariance``, ``init_z_unmeasured``, ``set_pose``,
         ``set_pose_invalid``, ``*_invalid_stamp``, ``depth_from_ins``, ``depth_decimated``,
         ``depth_ignored``, ``confirmed_fixes``, ``unconfirmed_dropped``,
-        ``reinitializations``, ``clock_steps``) merged with the filter's
+        ``reinitializations``, ``depth_datum_resets``, ``clock_steps``) merged with the
+        filter's
         (:attr:`TrnEkf.counts`)."""
         out = dict(self.ekf.counts)
         out.update({k: v for k, v in self._counts.items() if v})
@@ -1035,8 +1087,9 @@ class EkfRunner:
             horizontal eigenvalue), ``health``, ``health_reason``, ``health_window_n``,
             ``health_window_rejected_fraction``, ``health_window_nis_per_dim_median``,
             ``outputs_by_health`` (dict health -> outputs emitted in it),
-            ``reinitializations``, ``clock_steps``, ``last_reinitialization``,
-            ``last_clock_step`` (str or None), ``counts`` (all counters).
+            ``reinitializations``, ``depth_datum_resets``, ``clock_steps``,
+            ``last_reinitialization``, ``last_depth_datum_reset``, ``last_clock_step`` (str
+            or None), ``counts`` (all counters).
         """
         counts = self.counts
         init = self.ekf.is_initialized
@@ -1084,7 +1137,9 @@ class EkfRunner:
             outputs_by_health={h: counts.get(f"outputs_{h}", 0) for h in HEALTH_STATES},
             reinitializations=counts.get("reinitializations", 0),
             clock_steps=counts.get("clock_steps", 0),
+            depth_datum_resets=counts.get("depth_datum_resets", 0),
             last_reinitialization=self._notes.get("last_reinitialization"),
+            last_depth_datum_reset=self._notes.get("last_depth_datum_reset"),
             last_clock_step=self._notes.get("last_clock_step"),
             counts=counts,
         )

@@ -14,6 +14,8 @@ Subscribed (best effort, depth ``qos_depth``: matches reliable and best-effort p
 - ``/bathy_fix/fix`` (geometry_msgs/PoseWithCovarianceStamped, ``map``): fixes, applied at
   their stamp (late fixes are replayed into the history).
 - ``depth_topic`` (PoseWithCovarianceStamped, ``map``; off by default): z and its variance.
+  By default (``depth_source: auto``) the vertical position comes from the INS pose z when
+  its covariance says it is measured, or from ``depth_topic`` when that is set.
 - ``set_pose`` (PoseWithCovarianceStamped, ``map``): re-initialise (robot_localization).
 
 Published:
@@ -26,7 +28,12 @@ Published:
 - ``/bathy_fix/map_to_odom`` (PoseWithCovarianceStamped, ``map``): the pose of the INS
   frame ``odom`` in ``map`` (REP-105), i.e. the transform mapping the INS dead-reckoned pose
   onto the filtered one; same stamps.
-- ``/diagnostics`` (diagnostic_msgs/DiagnosticArray) every ``diagnostics_period_sec``.
+- ``/diagnostics`` (diagnostic_msgs/DiagnosticArray) every ``diagnostics_period_sec``: the
+  filter's health (:mod:`bathy_fix.core.ekf_integrity`) sets the level -- ``ok`` OK,
+  ``degraded`` WARN, ``lost`` ERROR (a lost filter publishes a widened horizontal
+  covariance) -- with its reason in the message and key-values ``health``,
+  ``health_reason``, ``reinitializations``, ``clock_steps``, ...; a stale INS or a long
+  dead reckoning also raise the level as before.
 
 Run: ``ekf_node --ros-args --params-file config/ekf_node.yaml`` (or ``ros2 run bathy_fix
 ekf_node ...``).
@@ -61,6 +68,8 @@ from bathy_fix.ros.lifecycle import run_node
 __all__ = ["EkfNode", "main"]
 
 _OK, _WARN, _ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
+#: Diagnostic level of each filter health state.
+_HEALTH_LEVEL = {"ok": _OK, "degraded": _WARN, "lost": _ERROR}
 
 
 def _stamp(t: float) -> Time:
@@ -186,6 +195,8 @@ class EkfNode(Node):
                     "outputs_skipped"):
             if after.get(key, 0) > before.get(key, 0):
                 self._warn(key, f"INS: {key.replace('_', ' ')} (total {after[key]})")
+        if after.get("clock_steps", 0) > before.get("clock_steps", 0):
+            self.get_logger().warning(f"INS: {self.runner.diagnostics()['last_clock_step']}")
         if not before.get("init_from_ins") and after.get("init_from_ins"):
             self.get_logger().info(
                 f"initialised from INS at t={s.t:.3f}: position {np.round(s.position, 2)}, "
@@ -200,7 +211,10 @@ class EkfNode(Node):
             self._warn(f"fix_{f}", f"fix rejected ({f}): frame_id {msg.header.frame_id!r} "
                        f"(expected {self.params.map_frame!r})")
             return
+        n_reinit = self.runner.counts.get("reinitializations", 0)
         res = self.runner.add_fix(f)
+        if self.runner.counts.get("reinitializations", 0) > n_reinit:
+            self.get_logger().warning(self.runner.diagnostics()["last_reinitialization"])
         if not res.accepted:
             extra = (f", Mahalanobis {res.mahalanobis:.1f} (NIS {res.nis:.1f} > "
                      f"{res.threshold:.1f})" if res.reason == "gate" else "")
@@ -285,6 +299,9 @@ class EkfNode(Node):
             level = _ERROR
             msgs.append(f"no INS for {now - self._last_ins_wall:.1f} s")
         if d["initialized"]:
+            if d["health"] != "ok":
+                level = max(level, _HEALTH_LEVEL[d["health"]])
+                msgs.append(f"filter {d['health']}: {d['health_reason']}")
             since = d["time_since_last_accepted_fix"]
             if since is None:
                 msgs.append("no fix accepted yet")
@@ -299,7 +316,18 @@ class EkfNode(Node):
             msgs.append("not initialised (INS without a usable pose)")
         values = {
             "initialized": d["initialized"],
+            "health": d["health"],
+            "health_reason": d["health_reason"],
+            "health_window_fixes": d["health_window_n"],
+            "health_window_rejected_fraction": d["health_window_rejected_fraction"],
+            "health_window_nis_per_dim_median": d["health_window_nis_per_dim_median"],
+            "reinitializations": d["reinitializations"],
+            "last_reinitialization": d["last_reinitialization"],
+            "clock_steps": d["clock_steps"],
+            "last_clock_step": d["last_clock_step"],
+            **{f"outputs_{h}": n for h, n in d["outputs_by_health"].items()},
             "fixes_accepted": d["fixes_accepted"],
+            "fixes_horizontal_only": d["fixes_horizontal_only"],
             "fixes_rejected": d["fixes_rejected"],
             **{f"fixes_rejected_{k}": v for k, v in sorted(d["fix_rejected_by_reason"].items())},
             "last_fix_reason": d["last_fix_reason"],
@@ -309,6 +337,9 @@ class EkfNode(Node):
             "time_since_last_accepted_fix_sec": d["time_since_last_accepted_fix"],
             "heading_bias_deg": d["heading_bias_deg"],
             "velocity_scale": d["velocity_scale"],
+            "heave_mps": d["heave"],
+            "vertical_offset_m": d["vertical_offset"],
+            "vertical_offset_sigma_m": d["vertical_offset_sigma"],
             "position_sigma_horizontal_m": d["position_sigma_horizontal"],
             "depth_accepted": d["depth_accepted"],
             "depth_rejected": d["depth_rejected"],

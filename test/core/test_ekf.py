@@ -25,10 +25,12 @@ N_MODELLED = State.HEAVE - State.X
 
 
 def cfg_kinematic(**kw) -> EkfConfig:
-    """A filter whose model is the simulator's: the twist's heave is right (heave_sigma 0)
-    and every fix is fused on its own merits (no confirmation band: nothing here holds a
-    fix back for a second one, the runner does)."""
-    return EkfConfig(**{"heave_sigma": 0.0, "confirm_gate_sigmas": math.inf, **kw})
+    """A filter whose model is the simulator's: the twist's heave is right (heave_sigma 0),
+    the fixes are drawn from their full covariance (so it is fused as is, not bounded), and
+    every fix is fused on its own merits (no confirmation band: nothing here holds a fix
+    back for a second one, the runner does)."""
+    return EkfConfig(**{"heave_sigma": 0.0, "confirm_gate_sigmas": math.inf,
+                        "decouple_fix_vertical": False, **kw})
 
 # --------------------------------------------------------------------------------------------
 # a small kinematic simulator consistent with the filter's error model
@@ -287,7 +289,7 @@ def test_propagation_corrects_bias_and_scale():
 
 def test_update_matches_filterpy_and_scipy_mahalanobis():
     rng = np.random.default_rng(3)
-    ekf = TrnEkf()
+    ekf = TrnEkf(EkfConfig(decouple_fix_vertical=False))
     ekf.initialize(0.0, [0, 0, -50], np.diag([4.0, 9.0, 1.0]))
     ekf.predict(0.0, [1.5, 0, 0], yaw_quat(0.3))
     ekf.predict(5.0, [1.5, 0, 0], yaw_quat(0.3))
@@ -327,6 +329,26 @@ def test_depth_update():
     assert ekf.update_depth(0.0, -50.0, -1.0).reason == "non_psd"
     c = ekf.counts
     assert c["depth_accepted"] == 1 and c["depth_gate"] == 1 and c["depth_nonfinite"] == 1
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.floats(0.01, 0.99), st.floats(-0.95, 0.95), st.floats(-0.95, 0.95),
+       st.floats(-0.95, 0.95), st.floats(0.05, 3.0), st.floats(0.05, 3.0), st.floats(0.02, 1.0))
+def test_decoupled_fix_covariance_bounds_the_full_one(w, r_xy, r_xz, r_yz, sx, sy, sz):
+    """diag(C_xy / (1 - w), C_zz / w) - C is PSD for any correlation (covariance
+    intersection); the filter builds exactly that R."""
+    Rho = np.array([[1.0, r_xy, r_xz], [r_xy, 1.0, r_yz], [r_xz, r_yz, 1.0]])
+    if np.linalg.eigvalsh(Rho).min() <= 1e-6:
+        return
+    s = np.array([sx, sy, sz])
+    C = Rho * np.outer(s, s)
+    ekf = TrnEkf(EkfConfig(fix_vertical_share=w, min_fix_variance=1e-6))
+    _, H, R, _ = ekf._build("fix", (np.zeros(3), C, False))
+    B = np.zeros((3, 3))
+    B[:2, :2] = C[:2, :2] / (1 - w)
+    B[2, 2] = C[2, 2] / w
+    np.testing.assert_allclose(R, B, rtol=1e-9, atol=1e-12)
+    assert np.linalg.eigvalsh(R - C).min() >= -1e-9 * np.abs(C).max()
 
 
 # --------------------------------------------------------------------------------------------

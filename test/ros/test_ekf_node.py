@@ -377,3 +377,68 @@ def test_main_invalid_parameter_exits_2():
 
 def test_main_is_the_console_entry_point():
     assert callable(main)
+
+
+def test_health_on_diagnostics_lost_widens_the_prior_then_reinitialises(ros_context,
+                                                                       ros_executor):
+    """INS 50 m off claiming 1 m (floored at 5 m): the fixes are rejected, the filter is
+    'lost' (ERROR on /diagnostics with its reason; the published horizontal sigma widened to
+    20 m), then 8 agreeing fixes re-initialise it ('ok', counted)."""
+    rig = Rig(ros_context, ros_executor, lost_after_rejections=3, reinit_min_fixes=8)
+    off = np.array([50.0, 0.0, 0.0])
+
+    def ins_at(t):
+        return ins_msg(t, position=truth(t) + off, cov_xy=1.0)
+
+    def status():
+        n = len(rig.ours())
+        rig.node.publish_diagnostics()
+        assert spin_until(rig.executor, lambda: len(rig.ours()) > n, timeout_sec=3.0)
+        return rig.ours()[-1], rig.diag_values()
+
+    t = T0
+    for k in range(10):
+        t = T0 + 0.1 * k
+        rig.send(rig.ins_pub, ins_at(t))
+    st, v = status()
+    assert st.level == DiagnosticStatus.OK and v["health"] == "ok"
+    rng = np.random.default_rng(3)
+    k = 10
+    levels = []
+    for n_fix in range(12):
+        for _ in range(5):
+            t = T0 + 0.1 * k
+            rig.send(rig.ins_pub, ins_at(t))
+            k += 1
+        tf = t - 0.2
+        z = truth(tf) + rng.normal(0, 0.3, 3) * [1, 1, 0.2]
+        rig.send(rig.fix_pub, pose_msg(tf, z, np.diag([0.1, 0.1, 0.01])))
+        assert spin_until(rig.executor, lambda: sum(
+            n for key, n in rig.node.runner.counts.items() if key.startswith("fix_"))
+            == n_fix + 1, timeout_sec=3.0)
+        st, v = status()
+        levels.append((v["health"], st.level))
+        if n_fix == 3:
+            assert v["health"] == "lost" and st.level == DiagnosticStatus.ERROR
+            assert "filter lost" in st.message and "in a row outside the gate" in st.message
+            assert v["health_reason"].startswith("4 fixes in a row")
+            # the next published pose carries the widened covariance: the prior fix_node gets
+            rig.send(rig.ins_pub, ins_at(T0 + 0.1 * k))
+            k += 1
+            assert spin_until(rig.executor, lambda: rig.odom and
+                              rig.odom[-1].pose.covariance[0] >= 400.0 - 1e-6,
+                              timeout_sec=3.0)
+            assert rig.node.runner.ekf.P[0, 0] < 30.0
+    assert levels[0] == ("ok", DiagnosticStatus.OK)          # one rejection: too few to judge
+    assert levels[2] == ("lost", DiagnosticStatus.ERROR)     # three in a row
+    assert levels[7] == ("ok", DiagnosticStatus.OK)          # the 8th re-initialised
+    st, v = status()
+    assert v["reinitializations"] == "1" and "re-initialised" in v["last_reinitialization"]
+    assert int(v["outputs_lost"]) > 0 and v["clock_steps"] == "0"
+    rig.send(rig.ins_pub, ins_at(T0 + 0.1 * k))
+    last = rig.odom[-1]
+    tl = last.header.stamp.sec + last.header.stamp.nanosec * 1e-9
+    p = np.array([last.pose.pose.position.x, last.pose.pose.position.y])
+    assert np.linalg.norm(p - truth(tl)[:2]) < 1.5 and last.pose.covariance[0] < 1.0
+    for m in rig.odom:
+        _check_odom(m)
