@@ -73,7 +73,11 @@ def ins_from_odom(msg: Any, map_frame: str = "map") -> InsSample | str:
 
 def ins_from_arrays(o: Any, header: Any, map_frame: str = "map") -> InsSample | str:
     """:func:`ins_from_odom` of an Odometry already converted by
-    :func:`bathy_fix.msgconv.odom_to_arrays` (``o``; ``header`` the message's header)."""
+    :func:`bathy_fix.msgconv.odom_to_arrays` (``o``; ``header`` the message's header).
+
+    The pose covariance's position block becomes ``position_covariance`` as it is: its z
+    variance (``covariance[14]``) finite and > 0 says the INS z is measured (depth aided) and
+    the runner fuses it as a depth; all zeros says it is not."""
     if o.frame_id != map_frame:
         return "frame"
     if _zero_stamp(header):
@@ -96,8 +100,9 @@ def fix_from_pose(msg: Any, map_frame: str = "map") -> FixSample | str:
 
 def depth_from_pose(msg: Any, map_frame: str = "map",
                     default_sigma: float = 0.1) -> DepthSample | str:
-    """Depth of a ``PoseWithCovarianceStamped``: ``position.z`` (map z, m, up) with variance
-    ``covariance[14]`` (``default_sigma`` when that is not finite and > 0)."""
+    """Depth of a ``PoseWithCovarianceStamped``: ``position.z`` (z of base_link in the depth
+    sensor's datum, m, up: the filter estimates that datum's offset from the map's) with
+    variance ``covariance[14]`` (``default_sigma`` when that is not finite and > 0)."""
     t, frame, p, _q, cov = pose_cov_to_arrays(msg)
     if frame != map_frame:
         return "frame"

@@ -63,3 +63,21 @@ def test_fix_depth_set_pose():
     assert set_pose_from_pose(z).attitude_q is None
     with pytest.raises(MessageError, match="36"):
         fix_from_pose(pwcs(np.zeros(35)))
+
+
+def test_ins_pose_z_measured_or_not_reaches_the_runner_as_a_depth():
+    """covariance[14] > 0: the INS z is fused as a depth; an all-zero pose covariance: not."""
+    from bathy_fix.core.ekf_runner import EkfRunner
+
+    measured = EkfRunner()
+    for k in range(3):
+        measured.add_ins(ins_from_odom(odom(sec=100 + k)))
+    assert measured.counts["depth_from_ins"] == 3 and measured.counts["depth_accepted"] == 3
+    o = odom()
+    o.pose.covariance = np.zeros(36)
+    s = ins_from_odom(o)
+    np.testing.assert_array_equal(s.position_covariance, np.zeros((3, 3)))
+    unmeasured = EkfRunner()
+    unmeasured.add_ins(s)
+    assert "depth_from_ins" not in unmeasured.counts
+    assert unmeasured.counts["init_z_unmeasured"] == 1
