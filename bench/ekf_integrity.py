@@ -27,11 +27,17 @@ variant                   what the EKF gets
 ========================  =======================================================================
 
 Prints, per variant: ok fixes given, accepted (fully / x-y only), horizontal RMSE of the fixes
-and of the EKF (all outputs, and after the first 60 s), their ratio, vertical RMSE, mean 3-D
-NEES of the EKF outputs, re-initialisations, clock steps, output share per health state.
+and of the EKF (all outputs, and after the first 60 s), their ratio, the EKF's median
+horizontal error, vertical RMSE, mean 3-D NEES of the EKF outputs (all, after 60 s; with the
+covariance as published), re-initialisations, clock steps, output share per health state.
 
-Run (from the repository):  .venv/bin/python bench/ekf_integrity.py [--seed 0]
-    [--duration 600] [--variants baseline,no_heave,...]
+``--region demo`` flies the demo mission instead (:func:`bathy_fix.core.sim.demo_config`,
+the track of bags/demo, 20 m altitude); ``--seeds N`` repeats over seeds ``seed .. seed+N-1``
+and prints the mean of each column; ``--ekf key=value`` sets an
+:class:`~bathy_fix.core.ekf.EkfConfig` field (e.g. ``decouple_fix_vertical=false``).
+
+Run (from the repository):  PYTHONPATH=. .venv/bin/python bench/ekf_integrity.py [--seed 0]
+    [--duration 600] [--variants baseline,no_heave,...] [--region demo --seeds 8]
 """
 
 from __future__ import annotations
@@ -54,6 +60,8 @@ VARIANTS = ("baseline", "no_heave", "no_heave_datum2", "no_heave_datum2_tide", "
 
 def mission(args):
     bmap = BathymetryMap.from_file(args.map)
+    if args.region == "demo":
+        return bmap, S.simulate(bmap, S.demo_config(args.duration), seed=args.seed)
     from bathy_fix.core.terrain import DEMO_REGIONS
 
     r = DEMO_REGIONS[args.region]
@@ -140,7 +148,7 @@ def run_variant(sim, fixes, variant: str, args) -> dict:
             truth = sim.truth(np.array([tf])).position[0]
             fx.append((tf + args.latency, FixSample(tf, truth + [50.0, 0, 0], np.eye(3) * 1e-12)))
     fx.sort(key=lambda e: e[0])
-    runner = EkfRunner(RunnerConfig(rate=10.0))
+    runner = EkfRunner(RunnerConfig(ekf=args.ekf_config, rate=10.0))
     outs, j = [], 0
     results = []
     for s in ins:
@@ -164,6 +172,7 @@ def run_variant(sim, fixes, variant: str, args) -> dict:
         horizontal_only=d.get("fixes_horizontal_only", 0), rejected=d["fixes_rejected"],
         fix_rmse=rms(np.hypot(fe[:, 0], fe[:, 1])), ekf_rmse=rms(eh),
         ekf_rmse_steady=rms(eh[steady]), ekf_z_rmse=rms(e[:, 2]),
+        ekf_median=float(np.median(eh)),
         nees=float(np.mean(nees)), nees_steady=float(np.mean(nees[steady])),
         reinit=d.get("reinitializations", 0), clock_steps=d.get("clock_steps", 0),
         health={h: health.count(h) / len(health) for h in ("ok", "degraded", "lost")},
@@ -183,7 +192,43 @@ def main(argv=None) -> list[dict]:
     ap.add_argument("--variants", default=",".join(VARIANTS))
     ap.add_argument("--cache", default="/tmp/bathy_fix_ekf_integrity",
                     help="folder for the cached fixes")
+    ap.add_argument("--seeds", type=int, default=1)
+    ap.add_argument("--ekf", action="append", default=[], metavar="KEY=VALUE",
+                    help="an EkfConfig field for the EKF (repeatable)")
     args = ap.parse_args(argv)
+    args.ekf_config = ekf_config(args.ekf)
+    rows = []
+    seed0 = args.seed
+    for seed in range(seed0, seed0 + args.seeds):
+        args.seed = seed
+        rows += one_mission(args)
+    if args.seeds > 1:
+        print(f"# mean over seeds {seed0}..{seed0 + args.seeds - 1}")
+        for v in args.variants.split(","):
+            rs = [r for r in rows if r["variant"] == v]
+            print(f"{v:22s} " + " ".join(f"{k} {np.mean([r[k] for r in rs]):.3f}" for k in (
+                "accepted", "fix_rmse", "ekf_median", "ekf_rmse_steady", "ekf_z_rmse",
+                "nees_steady")))
+    return rows
+
+
+def ekf_config(items):
+    from dataclasses import fields
+
+    from bathy_fix.core.ekf import EkfConfig
+
+    kinds = {f.name: f.type for f in fields(EkfConfig)}
+    kw = {}
+    for item in items:
+        key, _, value = item.partition("=")
+        if key not in kinds:
+            raise SystemExit(f"--ekf {item}: no EkfConfig field {key!r}")
+        kw[key] = (value.lower() in ("1", "true", "yes")) if kinds[key] in ("bool", bool) \
+            else (value if kinds[key] in ("str", str) else float(value))
+    return EkfConfig(**kw)
+
+
+def one_mission(args) -> list[dict]:
     bmap, sim = mission(args)
     cache = Path(args.cache)
     cache.mkdir(parents=True, exist_ok=True)
@@ -192,8 +237,8 @@ def main(argv=None) -> list[dict]:
     print(f"# {args.region}, {args.duration:g} s at {args.speed} m/s, altitude "
           f"{args.altitude:g} m, seed {args.seed}: {len(fixes[0])} ok fixes of {fixes[3]} pings")
     print(f"{'variant':22s} {'acc':>5s} {'xy':>4s} {'rej':>4s} {'fix':>6s} {'EKF':>6s} "
-          f"{'EKF60':>6s} {'ratio':>5s} {'z':>6s} {'NEES':>7s} {'NEES60':>7s} {'re':>3s} "
-          f"{'clk':>3s}  health ok/deg/lost   offset")
+          f"{'EKF60':>6s} {'ratio':>5s} {'med':>5s} {'z':>6s} {'NEES':>7s} {'NEES60':>7s} "
+          f"{'re':>3s} {'clk':>3s}  health ok/deg/lost   offset")
     rows = []
     for v in args.variants.split(","):
         r = run_variant(sim, fixes, v, args)
@@ -202,8 +247,9 @@ def main(argv=None) -> list[dict]:
         off = "-" if r["offset"] is None else f"{r['offset']:+.2f}"
         print(f"{v:22s} {r['accepted']:5d} {r['horizontal_only']:4d} {r['rejected']:4d} "
               f"{r['fix_rmse']:6.2f} {r['ekf_rmse']:6.2f} {r['ekf_rmse_steady']:6.2f} "
-              f"{r['ekf_rmse_steady'] / r['fix_rmse']:5.2f} {r['ekf_z_rmse']:6.2f} "
-              f"{r['nees']:7.1f} {r['nees_steady']:7.2f} {r['reinit']:3d} {r['clock_steps']:3d}"
+              f"{r['ekf_rmse_steady'] / r['fix_rmse']:5.2f} {r['ekf_median']:5.2f} "
+              f"{r['ekf_z_rmse']:6.2f} {r['nees']:7.1f} {r['nees_steady']:7.2f} "
+              f"{r['reinit']:3d} {r['clock_steps']:3d}"
               f"  {h['ok']:.2f}/{h['degraded']:.2f}/{h['lost']:.2f}   {off}"
               + ("" if r["finite"] else "  NON-FINITE"))
     return rows
