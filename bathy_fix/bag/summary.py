@@ -179,6 +179,7 @@ def summarize(data, bmap=None) -> dict[str, Any]:
             "fixes_horizontal_only": int(d.get("fixes_horizontal_only", 0)),
             "heading_bias_deg": _f(d.get("heading_bias_deg")),
             "velocity_scale": _f(d.get("velocity_scale")),
+            "depth_status": d.get("depth_status"),
             "vertical_offset_m": _f(d.get("vertical_offset")),
             "vertical_offset_sigma_m": _f(d.get("vertical_offset_sigma")),
             "final_sigma_h_m": _f(d.get("position_sigma_horizontal")),

@@ -655,6 +655,7 @@ class EkfRunner:
         if not self.config.depth_messages:
             self._counts["depth_ignored"] += 1
             return UpdateResult(False, "ignored")
+        self._counts["depth_messages"] += 1
         if not self._depth_due(t):
             self._counts["depth_decimated"] += 1
             return UpdateResult(False, "decimated")
@@ -1048,6 +1049,27 @@ class EkfRunner:
 
     # ---------------------------------------------------------------- diagnostics
 
+    def depth_status(self) -> str:
+        """Which source gives the vertical position now, or why none does."""
+        cfg = self.config
+        parts = []
+        if cfg.ins_depth:
+            ins = self._ins
+            if ins is None:
+                parts.append("INS pose z (no INS yet)")
+            elif ins.position is not None and math.isfinite(
+                    _measured_z_variance(ins.position_covariance)):
+                parts.append(f"INS pose z (at most one per {cfg.depth_period:g} s)")
+            else:
+                parts.append("none: the INS pose z is not measured (its variance, pose "
+                             "covariance[14], is 0 or not finite)")
+        if cfg.depth_messages:
+            got = self._counts.get("depth_messages", 0)
+            parts.append("depth messages" + ("" if got else " (none received yet)"))
+        if not parts:
+            return "none (no depth source configured): z from the twist and the fixes"
+        return "; ".join(parts)
+
     @property
     def health(self) -> tuple[str, str]:
         """``(health, reason)`` now: ``"ok"``, ``"degraded"`` or ``"lost"`` (module
@@ -1059,7 +1081,8 @@ class EkfRunner:
         """Runner counters (``outputs``, ``outputs_<health>``, ``outputs_skipped``,
         ``outputs_nonfinite``, ``ins_before_init``, ``init_from_ins``,
         ``init_default_covariance``, ``init_z_unmeasured``, ``set_pose``,
-        ``set_pose_invalid``, ``*_invalid_stamp``, ``depth_from_ins``, ``depth_decimated``,
+        ``set_pose_invalid``, ``*_invalid_stamp``, ``depth_from_ins``, ``depth_messages``,
+        ``depth_decimated``,
         ``depth_ignored``, ``confirmed_fixes``, ``unconfirmed_dropped``,
         ``reinitializations``, ``depth_datum_resets``, ``clock_steps``) merged with the
         filter's
@@ -1081,7 +1104,8 @@ class EkfRunner:
             ``depth_rejected``, ``last_fix_reason`` (outcome of the last fix, str or None),
             ``last_fix_nis``, ``last_fix_mahalanobis`` (of the last fix that reached the
             gate, accepted or not; NaN if none), ``consecutive_fix_rejections`` (int),
-            ``heading_bias_deg``, ``velocity_scale``, ``heave`` (m/s), ``vertical_offset``
+            ``heading_bias_deg``, ``velocity_scale``, ``depth_status`` (str: the vertical's
+            source, or why there is none), ``heave`` (m/s), ``vertical_offset``
             (m), ``vertical_offset_sigma`` (m), ``time_since_last_accepted_fix`` (s of data
             time, None if none yet), ``position_sigma_horizontal`` (m, sqrt of the largest
             horizontal eigenvalue), ``health``, ``health_reason``, ``health_window_n``,
@@ -1097,8 +1121,8 @@ class EkfRunner:
                    if k.startswith("fix_") and k not in ("fix_accepted", "fix_horizontal_only")}
         dep_rej = sum(v for k, v in counts.items()
                       if k.startswith("depth_") and k not in (
-                          "depth_accepted", "depth_from_ins", "depth_decimated",
-                          "depth_ignored"))
+                          "depth_accepted", "depth_from_ins", "depth_messages",
+                          "depth_decimated", "depth_ignored", "depth_datum_resets"))
         now = max(self.ekf.time, self.ekf.ins_time) if init else None
         since = None
         if init and self._last_accepted_fix_t is not None:
@@ -1129,6 +1153,7 @@ class EkfRunner:
             vertical_offset_sigma=math.sqrt(max(0.0, d_var)) if init else None,
             time_since_last_accepted_fix=since,
             position_sigma_horizontal=sig_h,
+            depth_status=self.depth_status(),
             health=self._health[0],
             health_reason=self._health[1],
             health_window_n=stats["window_n"],

@@ -200,7 +200,8 @@ class EkfNode(Node):
         if not before.get("init_from_ins") and after.get("init_from_ins"):
             self.get_logger().info(
                 f"initialised from INS at t={s.t:.3f}: position {np.round(s.position, 2)}, "
-                f"sigma {np.round(np.sqrt(np.diag(self.runner.ekf.position_covariance)), 2)}")
+                f"sigma {np.round(np.sqrt(np.diag(self.runner.ekf.position_covariance)), 2)}; "
+                f"vertical: {self.runner.depth_status()}")
         for st in states:
             self.publish_state(st)
 
@@ -337,6 +338,7 @@ class EkfNode(Node):
             "time_since_last_accepted_fix_sec": d["time_since_last_accepted_fix"],
             "heading_bias_deg": d["heading_bias_deg"],
             "velocity_scale": d["velocity_scale"],
+            "depth_status": d["depth_status"],
             "heave_mps": d["heave"],
             "vertical_offset_m": d["vertical_offset"],
             "vertical_offset_sigma_m": d["vertical_offset_sigma"],

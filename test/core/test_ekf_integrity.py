@@ -148,6 +148,8 @@ def test_unmeasured_ins_z_is_not_fused_and_fixes_set_z():
     runner = EkfRunner()
     outs, res = drive(runner, samples, fixes)
     assert "depth_from_ins" not in runner.counts and runner.counts["init_z_unmeasured"] == 1
+    assert "not measured" in runner.diagnostics()["depth_status"]
+    assert runner.diagnostics()["depth_status"].endswith("depth messages (none received yet)")
     assert runner.diagnostics()["fixes_accepted"] == len(res)   # some after confirmation
     e, t = errors(outs)
     assert np.all(np.isfinite(e))
@@ -165,6 +167,7 @@ def test_a_2m_datum_offset_is_estimated_and_every_fix_used():
     runner = EkfRunner()
     outs, res = drive(runner, samples, fixes)
     d = runner.diagnostics()
+    assert d["depth_status"].startswith("INS pose z (at most one per 1 s)")
     print(f"offset {d['vertical_offset']:.3f} +/- {d['vertical_offset_sigma']:.3f} m; "
           f"{d['fixes_accepted']} of {len(res)} fixes accepted")
     assert d["vertical_offset"] == pytest.approx(2.0, abs=0.05)
