@@ -118,6 +118,14 @@ def test_bag_play_with_clock(ros_context, ros_executor, small_bag):
     assert spin_until(ros_executor, lambda: node.done, 15.0)
     wall = time.monotonic() - t0
     spin_until(ros_executor, lambda: len(got["/ins/odom"]) >= counts["/ins/odom"], 3.0)
+
+    def clock_caught_up() -> bool:  # the last /clock may arrive after the last INS message
+        if not (got["/clock"] and got["/ins/odom"]):
+            return False
+        c, s = got["/clock"][-1].clock, got["/ins/odom"][-1].header.stamp
+        return abs((c.sec - s.sec) + 1e-9 * (c.nanosec - s.nanosec)) < 0.5
+
+    spin_until(ros_executor, clock_caught_up, 3.0)
     assert node.error is None
     assert node.published["/sonar/scan"] == counts["/sonar/scan"]
     assert "/ground_truth/odom" not in node.published
