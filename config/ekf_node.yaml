@@ -1,10 +1,10 @@
-# ekf_node parameters (bathy_fix.ekf_params: the one table; defaults shown).
+# ekf_node parameters (bathy_fix: the one table; defaults shown).
 # Fuses terrain fixes (/bathy_fix/fix) with INS dead reckoning (/ins/odom) and depth, and
 # publishes /odometry/filtered (map -> base_link), /bathy_fix/map_to_odom and /diagnostics.
 # Used by `ros2 run bathy_fix ekf_node --ros-args --params-file config/ekf_node.yaml`
 # and by `bathy_fix replay` (same EkfRunner offline). Units: m, s, rad unless named.
 # Floats need a '.' (YAML 1.1): write 2.0e-5, not 2e-5.
-# Regenerate with: python -m bathy_fix.ekf_params > config/ekf_node.yaml
+# Regenerate with: python -m bathy_fix.interfaces.params
 ekf_node:
   ros__parameters:
 

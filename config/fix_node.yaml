@@ -11,8 +11,7 @@
 # through AMENT_PREFIX_PATH), then in the source checkout. So `maps/demo_bay.tif` works from
 # the repository root and from an installed package alike.
 #
-# Regenerate with: python -m bathy_fix.params > config/fix_node.yaml
-
+# Regenerate with: python -m bathy_fix.interfaces.params
 fix_node:
   ros__parameters:
 
@@ -20,7 +19,7 @@ fix_node:
     # Bathymetry map (GeoTIFF, BAG, netCDF/GMT grd, ESRI ASCII, XYZ or .npz), loaded once at
     # start-up. A relative path is looked up in the current directory, then in the package share
     # directory (share/bathy_fix), then in the source checkout.
-    map_path: maps/demo_bay.tif
+    map_path: "maps/demo_bay.tif"
     # CRS of the map when the file has none (e.g. 'EPSG:32619'); '' = take it from the file (a
     # map without CRS is a local frame: grid convergence 0).
     map_crs: ""
@@ -28,14 +27,14 @@ fix_node:
     map_depth_positive: false
     # Frame id of the map (the map's projected CRS, ENU). /ins/odom must be in this frame (INS
     # messages in another frame are rejected); fixes are published in it.
-    map_frame: map
+    map_frame: "map"
     # Expected child_frame_id of the INS odometry (warn-level check; '' = no check).
-    base_frame_id: base_link
+    base_frame_id: "base_link"
     # Expected header.frame_id of sonar messages (warn-level check; '' = no check). The sonar
     # pose in base_link comes from sonar_mount_xyz / sonar_mount_rpy_deg, not tf.
-    sonar_frame_id: sonar_link
+    sonar_frame_id: "sonar_link"
     # Expected header.frame_id of the DVL Range messages (warn-level check; '' = no check).
-    dvl_frame_id: dvl_link
+    dvl_frame_id: "dvl_link"
     # Drop sonar / DVL / IMU messages whose frame id differs from the expected one (default:
     # warn, count and use them).
     strict_frames: false
@@ -44,12 +43,12 @@ fix_node:
     # Sonar input: 'scan' (sensor_msgs/LaserScan on scan_topic) or 'points'
     # (sensor_msgs/PointCloud2 x, y, z detections in the sonar frame on points_topic). One of:
     # scan, points.
-    sonar_input: scan
+    sonar_input: "scan"
     # Beam geometry of a LaserScan: 'cone' (every beam at sonar_depression_deg, LaserScan angle =
     # azimuth, CCW; the paper's sonar) or 'plane' (beams in the sonar_link x-y plane, tilted only
     # by sonar_mount_rpy_deg; sonar_depression_deg unused). Ignored for points. One of: cone,
     # plane.
-    sonar_geometry: cone
+    sonar_geometry: "cone"
     # Depression of the cone beams below the sonar x-y plane (deg, downward positive).
     sonar_depression_deg: 15.0
     # Sonar phase centre in base_link (FLU, m).
@@ -69,7 +68,7 @@ fix_node:
     # the source declares its intensities so, which a bag from bathy_fix simulate does in its
     # metadata, else ignore (a live topic declares nothing). A driver's raw backscatter is not a
     # relative amplitude. Point clouds: not used. One of: auto, relative_amplitude, ignore.
-    scan_intensities: auto
+    scan_intensities: "auto"
     # Lowest relative intensity scan_intensities 'relative_amplitude' uses (a beam's sigma grows
     # at most 1 / intensity_min times).
     intensity_min: 0.2
@@ -96,7 +95,7 @@ fix_node:
     # INS heading reference: 'true_north' (apply the grid convergence of the map CRS at the
     # vehicle) or 'grid' (heading already grid-referenced: no convergence). One of: true_north,
     # grid.
-    heading_reference: true_north
+    heading_reference: "true_north"
     # A ping may lie at most this far (s) beyond the INS buffer (newest or oldest sample); the
     # pose is then extrapolated linearly. Further: skipped ('ins_extrapolation').
     ins_max_extrapolation: 0.1
@@ -138,18 +137,18 @@ fix_node:
     skip_if_predicted_sigma_above: 0.0
     # Refinement: 'lm' (Levenberg-Marquardt) or 'cg' (the paper's Polak-Ribiere conjugate
     # gradient). One of: lm, cg.
-    estimator_method: lm
+    estimator_method: "lm"
     # Range likelihood: 'gaussian' (L2) or 'laplace' (the paper's L1, robust). One of: gaussian,
     # laplace.
-    noise_model: gaussian
+    noise_model: "gaussian"
     # Refinement iterations per start.
     max_iterations: 40
     # The search lattice is coarsened to stay below this many candidates (bounds the cost of a
     # ping), down to search_max_step.
     search_max_candidates: 6000
     # Coarsest search lattice spacing (m): a wider prior region gets more candidates instead, so
-    # a search's cost grows with its area (a 300 m-off prior: ~26,000), up to 16 x
-    # search_max_candidates; wider regions coarsen again.
+    # a search's cost grows with its area, up to 16 x search_max_candidates; wider regions
+    # coarsen again.
     search_max_step: 3.5
     # At most this many sonar beams (evenly chosen) score the search lattice.
     search_beams: 24
@@ -211,8 +210,7 @@ fix_node:
     # queue, oldest first; pings still within their hold are not a backlog; the sonar
     # subscription's DDS history holds at least 10). When it is full the oldest waiting ping is
     # replaced by the next one ('stale_ping', counted) instead of building up latency. 2 absorbs
-    # one slow ping (a search) without a drop: 0 drops in 1200 at 20 Hz where 1 dropped 1-2
-    # (bench/node_latency.py); 1 = always match the newest.
+    # one slow ping (a search) without a drop; 1 = always match the newest.
     sonar_qos_depth: 2
     # Period (s) of /diagnostics.
     diagnostics_period_sec: 1.0

@@ -1,66 +1,40 @@
-"""The one table of ``ekf_node`` parameters, their validation, and conversion to core configs.
+"""The ``ekf_node`` parameter table, its value object and conversions to the core's configs.
 
 ROS-free: used by the node (:mod:`bathy_fix.ros.ekf_node` declares exactly these parameters)
 and by ``bathy_fix replay`` (which runs the same :class:`~bathy_fix.core.ekf_runner.EkfRunner`
-offline), so that one ROS-style YAML file (``config/ekf_node.yaml``) configures both.
-Same layout and rules as :mod:`bathy_fix.params` (the ``fix_node`` table).
+offline), so that one ROS-style YAML file (``config/ekf_node.yaml``) configures both.  The
+table type, the file layout and the rules for unknown keys are
+:mod:`bathy_fix.interfaces.params.table`'s, the same for every node.
 
-Usage::
-
-    from bathy_fix.ekf_params import load_params, load_params_yaml, validate, PARAMS
-
-    p = load_params("config/ekf_node.yaml")          # -> EkfNodeParams (validated)
-    raw = load_params_yaml("config/ekf_node.yaml")   # -> dict of the overrides in the file
-    p = validate({"frequency": 20})                  # defaults for every other key
-    p.ekf_config()                                   # -> bathy_fix.core.ekf.EkfConfig
-    p.runner_config()                                # -> bathy_fix.core.ekf_runner.RunnerConfig
-
-Every entry of :data:`PARAMS` has a name, a default, a kind (``str``, ``float``, ``int``,
-``bool``, ``float3`` = list of three numbers), a description (used for the ROS
-``ParameterDescriptor``) and a check.  :func:`validate` raises
-:class:`bathy_fix.errors.ConfigError` naming the key for an unknown key, a wrong type or a bad
-value.  Integers are accepted where a float is expected.  ``float`` parameters must be finite
-except the gates (``fix_gate_sigmas``, ``confirm_gate_sigmas``, ``depth_gate_sigmas``: ``.inf``
-disables a gate).  ``config/ekf_node.yaml`` is :func:`render_yaml`'s output (regenerate with
-``python -m bathy_fix.ekf_params > config/ekf_node.yaml``; a test fails when it is stale).
-
-YAML layout (as ``--ros-args --params-file`` reads it)::
-
-    ekf_node:                 # or /ekf_node, /<namespace>/ekf_node, or /** (every node)
-      ros__parameters:
-        frequency: 10.0
-        ...
-
-Keys under ``/**`` apply first, the node's own section overrides them.  ``use_sim_time`` and
-``qos_overrides.*`` are ROS's own parameters: accepted and ignored here.
+Beyond the module API every table has (:mod:`bathy_fix.interfaces.params`): the value
+object's conversions (``ekf_config()``, ``runner_config()``, ``depth_inputs()``).
+``float`` parameters must be finite except the gates (``fix_gate_sigmas``,
+``confirm_gate_sigmas``, ``depth_gate_sigmas``: ``.inf`` disables a gate).
+``config/ekf_node.yaml`` is :func:`render_yaml`'s output and ``docs/parameters.md`` lists the
+table (regenerate both with ``python -m bathy_fix.interfaces.params``; tests fail when
+either is stale).
 """
 
 from __future__ import annotations
 
 import math
-import os
-from dataclasses import fields, make_dataclass
-from typing import Any, Mapping, Sequence
+from typing import Any
 
-from .errors import ConfigError
-from .paramtable import ROS_BUILTIN_PARAMS, ParamsBase, ParamSpec, defaults_of, field_default
-from .paramtable import all_gt as _all_gt
-from .paramtable import frame_id as _frame_id
-from .paramtable import ge as _ge
-from .paramtable import gt as _gt
-from .paramtable import is_builtin as _is_builtin
-from .paramtable import load_params_sections as _load_params_sections
-from .paramtable import load_params_yaml as _load_params_yaml
-from .paramtable import paths_of as _paths_of
-from .paramtable import topic as _topic
-from .paramtable import validate_values as _validate_values
-from .paramtable import within as _within
+from ...errors import ConfigError
+from .table import NODES, ROS_BUILTIN_PARAMS, ParamsBase, ParamSpec, ParamTable
+from .table import all_gt as _all_gt
+from .table import frame_id as _frame_id
+from .table import ge as _ge
+from .table import gt as _gt
+from .table import topic as _topic
+from .table import within as _within
 
 __all__ = [
     "NODE_NAME",
     "PARAMS",
     "PARAM_NAMES",
     "ROS_BUILTIN_PARAMS",
+    "TABLE",
     "EkfNodeParams",
     "ParamSpec",
     "defaults",
@@ -268,7 +242,6 @@ PARAMS: tuple[ParamSpec, ...] = (
 del _S
 
 PARAM_NAMES: tuple[str, ...] = tuple(p.name for p in PARAMS)
-_BY_NAME: dict[str, ParamSpec] = {p.name: p for p in PARAMS}
 _EKF_KEYS = ("velocity_noise_density", "vertical_velocity_noise_density", "heading_bias_rw",
              "velocity_scale_rw", "initial_heading_bias_sigma", "initial_velocity_scale_sigma",
              "heave_sigma", "heave_time_constant", "initial_vertical_offset_sigma",
@@ -284,12 +257,12 @@ _RUNNER_KEYS = ("depth_period", "reinit_min_fixes", "reinit_max_span", "health_w
 
 
 # ----------------------------------------------------------------------------- value object
-class _ParamsBase(ParamsBase):
-    """Methods of :class:`EkfNodeParams` (its fields are generated from :data:`PARAMS`)."""
+class _Methods(ParamsBase):
+    """The conversions of :class:`EkfNodeParams` (its fields come from :data:`PARAMS`)."""
 
     def ekf_config(self):
         """The filter settings: :class:`bathy_fix.core.ekf.EkfConfig`."""
-        from .core.ekf import EkfConfig
+        from ...core.ekf import EkfConfig
 
         return EkfConfig(**{k: getattr(self, k) for k in _EKF_KEYS})
 
@@ -302,7 +275,7 @@ class _ParamsBase(ParamsBase):
 
     def runner_config(self):
         """The runner settings: :class:`bathy_fix.core.ekf_runner.RunnerConfig`."""
-        from .core.ekf_runner import RunnerConfig
+        from ...core.ekf_runner import RunnerConfig
 
         ins_depth, depth_messages = self.depth_inputs()
         return RunnerConfig(
@@ -321,59 +294,7 @@ class _ParamsBase(ParamsBase):
         )
 
 
-EkfNodeParams = make_dataclass(
-    "EkfNodeParams",
-    [(p.name, {"str": str, "float": float, "int": int, "bool": bool,
-               "float3": tuple}[p.kind], field_default(p)) for p in PARAMS],
-    bases=(_ParamsBase,), frozen=True)
-EkfNodeParams.__module__ = __name__
-EkfNodeParams.__doc__ = (
-    "Validated ``ekf_node`` parameters: one attribute per entry of :data:`PARAMS` "
-    "(``float3`` as tuples).  Build with :func:`validate`, :func:`load_params` or "
-    "``EkfNodeParams()`` (defaults).")
-
-assert tuple(f.name for f in fields(EkfNodeParams)) == PARAM_NAMES
-
-
-def defaults() -> dict[str, Any]:
-    """Default value of every parameter, keyed by name (lists for float3)."""
-    return defaults_of(PARAMS)
-
-
-# ----------------------------------------------------------------------------- validation
-def validate(values: Mapping[str, Any] | None = None, *, ignore_unknown: bool = False,
-             source: str = "") -> EkfNodeParams:
-    """Check parameter values and return an :class:`EkfNodeParams` (defaults for the rest).
-
-    Parameters
-    ----------
-    values : mapping name -> value
-        YAML / ROS parameter values (str, bool, int, float, lists); keys not given take
-        their defaults.  ROS's own parameters (``use_sim_time``, ``qos_overrides.*``) are
-        ignored.
-    ignore_unknown : bool
-        Accept (and drop) keys that are not ekf_node parameters.
-    source : str
-        Where the values came from (a file), added to error messages.
-
-    Raises
-    ------
-    ConfigError
-        Naming the key: unknown key, wrong type, value out of range, inconsistent
-        combination (e.g. ``min_fix_variance >= max_fix_variance``, two topics the same).
-    """
-    where = f" (in {source})" if source else ""
-    out = _validate_values(values, _BY_NAME, NODE_NAME, ignore_unknown=ignore_unknown,
-                           where=where)
-    p = EkfNodeParams(**out)
-    _cross_check(p, where)
-    return p
-
-
-EkfNodeParams._validate = staticmethod(validate)  # for EkfNodeParams.replace
-
-
-def _cross_check(p: EkfNodeParams, where: str) -> None:
+def _cross_check(p: Any, where: str) -> None:
     def bad(key: str, text: str) -> ConfigError:
         return ConfigError(f"{NODE_NAME} parameter {key!r} {text}{where}")
 
@@ -396,110 +317,40 @@ def _cross_check(p: EkfNodeParams, where: str) -> None:
         seen[norm] = key
 
 
-# ----------------------------------------------------------------------------- YAML
-def load_params_yaml(path: str | os.PathLike, node_name: str = NODE_NAME) -> dict[str, Any]:
-    """The parameter overrides a ROS-style YAML file gives node ``node_name``.
-
-    Reads ``<node>: ros__parameters: {...}`` (also ``/<node>``, ``/<ns>/<node>``) and
-    ``/**: ros__parameters: {...}``; node-specific keys override wildcard keys; nested
-    mappings are flattened with '.' as ROS does.  Values are returned unvalidated: pass the
-    result to :func:`validate` (or use :func:`load_params`).
-
-    Raises
-    ------
-    ConfigError
-        Naming the file: missing / unreadable, not YAML, not the ROS layout, or no section
-        for ``node_name`` and no ``/**`` section.
-    """
-    return _load_params_yaml(path, node_name)
-
-
-def load_params(path: str | os.PathLike | Sequence[str | os.PathLike] | None = None,
-                node_name: str = NODE_NAME, overrides: Mapping[str, Any] | None = None,
-                missing_ok: bool = False) -> EkfNodeParams:
-    """Validated parameters from a YAML file, or from several layered in order (later files
-    override earlier keys); None: defaults.  ``overrides`` go on top.  ``missing_ok``: a file
-    without a section for the node adds nothing.
-
-    A file shared with other nodes (a ``/**`` section, or the replay's single file with a
-    ``fix_node:`` section too) is fine: only this node's keys are read; under ``/**`` keys
-    that are not ekf_node parameters are ignored.
-    """
-    paths = _paths_of(path)
-    values: dict[str, Any] = {}
-    for p in paths:
-        values.update(_own_keys(p, node_name, missing_ok))
-    if overrides:
-        values.update(overrides)
-    return validate(values, source=", ".join(str(p) for p in paths))
-
-
-def _own_keys(path, node_name: str, missing_ok: bool = False) -> dict[str, Any]:
-    """Wildcard keys filtered to ours (they target every node), then the node's section."""
-    wild, own = _load_params_sections(path, node_name, missing_ok)
-    keys = {k: v for k, v in wild.items() if k in _BY_NAME or _is_builtin(k)}
-    keys.update(own)
-    return keys
-
-
-# ----------------------------------------------------------------------------- YAML template
+# ----------------------------------------------------------------------------- the table
 _YAML_HEAD = """\
-# ekf_node parameters (bathy_fix.ekf_params: the one table; defaults shown).
+# ekf_node parameters (bathy_fix: the one table; defaults shown).
 # Fuses terrain fixes (/bathy_fix/fix) with INS dead reckoning (/ins/odom) and depth, and
 # publishes /odometry/filtered (map -> base_link), /bathy_fix/map_to_odom and /diagnostics.
 # Used by `ros2 run bathy_fix ekf_node --ros-args --params-file config/ekf_node.yaml`
 # and by `bathy_fix replay` (same EkfRunner offline). Units: m, s, rad unless named.
 # Floats need a '.' (YAML 1.1): write 2.0e-5, not 2e-5.
-# Regenerate with: python -m bathy_fix.ekf_params > config/ekf_node.yaml"""
+# Regenerate with: python -m bathy_fix.interfaces.params"""
 
-_YAML_GROUPS = {"ins_topic": "Topics", "map_frame": "Frames (REP-103 / REP-105)",
-                "frequency": "Output and diagnostics",
-                "depth_source": "Depth (the vertical position)",
-                "reinit_min_fixes": "Integrity: re-initialisation, health, clock steps",
-                "init_from_ins_covariance": "Initialisation and fallback covariances",
-                "velocity_noise_density":
-                    "The filter (bathy_fix.core.ekf.EkfConfig: same names and units)"}
+TABLE = ParamTable(
+    NODE_NAME, PARAMS, cross_check=_cross_check, yaml_head=_YAML_HEAD, family=NODES,
+    groups={"ins_topic": "Topics", "map_frame": "Frames (REP-103 / REP-105)",
+            "frequency": "Output and diagnostics",
+            "depth_source": "Depth (the vertical position)",
+            "reinit_min_fixes": "Integrity: re-initialisation, health, clock steps",
+            "init_from_ins_covariance": "Initialisation and fallback covariances",
+            "velocity_noise_density":
+                "The filter (bathy_fix.core.ekf.EkfConfig: same names and units)"})
 
-
-def _yaml_value(v: Any) -> str:
-    """A YAML 1.1 scalar: floats always with a '.' (``2.0e-5``), strings quoted."""
-    import json
-
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, str):
-        return json.dumps(v)
-    if isinstance(v, int):
-        return str(v)
-    if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(_yaml_value(float(a)) for a in v) + "]"
-    if math.isinf(v):
-        return ".inf" if v > 0 else "-.inf"
-    if v != 0 and not 1e-3 <= abs(v) < 1e6:
-        mant, exp = f"{v:.12e}".split("e")
-        mant = mant.rstrip("0")
-        return f"{mant}0e{int(exp):+d}" if mant.endswith(".") else f"{mant}e{int(exp):+d}"
-    return repr(float(v))
+EkfNodeParams = TABLE.value_class(
+    "EkfNodeParams", __name__, _Methods,
+    "Validated ``ekf_node`` parameters: one attribute per entry of :data:`PARAMS` "
+    "(``float3`` as tuples).  Build with :func:`validate`, :func:`load_params` or "
+    "``EkfNodeParams()`` (defaults).")
 
 
-def render_yaml(params: EkfNodeParams | None = None, node_name: str = NODE_NAME) -> str:
-    """The ROS parameter file listing every key of :data:`PARAMS` with its description as a
-    comment (``config/ekf_node.yaml``)."""
-    import textwrap
-
-    values = (params or EkfNodeParams()).to_dict()
-    lines = [_YAML_HEAD, f"{node_name}:", "  ros__parameters:"]
-    for spec in PARAMS:
-        if spec.name in _YAML_GROUPS:
-            lines += ["", f"    # ---- {_YAML_GROUPS[spec.name]}"]
-        desc = spec.description + (f" One of: {', '.join(spec.choices)}." if spec.choices
-                                   else "")
-        lines += ["    # " + ln for ln in textwrap.wrap(desc, 91)]
-        lines.append(f"    {spec.name}: {_yaml_value(values[spec.name])}")
-    return "\n".join(lines) + "\n"
-
-
-if __name__ == "__main__":  # pragma: no cover
-    import sys
-
-    sys.stdout.write(render_yaml())
+# ----------------------------------------------------------------------------- module API
+#: The table's methods under the names every node's table module has (module docstring):
+#: ``defaults()``, ``validate(values, *, ignore_unknown, source)``, ``load_params(path,
+#: node_name, overrides, missing_ok)``, ``load_params_yaml(path, node_name)``,
+#: ``render_yaml(params, node_name)``.
+defaults = TABLE.defaults
+validate = TABLE.validate
+load_params = TABLE.load
+load_params_yaml = TABLE.load_yaml
+render_yaml = TABLE.render_yaml

@@ -1,4 +1,5 @@
-"""bathy_fix.params: the fix_node parameter table, YAML loading, validation, conversion."""
+"""The fix_node parameter table (bathy_fix.interfaces.params.fix_node): YAML loading,
+validation, conversion, config/fix_node.yaml."""
 
 from __future__ import annotations
 
@@ -8,10 +9,10 @@ import re
 import numpy as np
 import pytest
 
-from bathy_fix import params as P
+from bathy_fix.interfaces.params import fix_node as P
 from bathy_fix.errors import ConfigError, MapError
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[3]
 CONFIG = REPO / "config" / "fix_node.yaml"
 
 DESIGN_NAMES = ("map_path", "sonar_geometry", "sonar_depression_deg", "sonar_mount_xyz",
@@ -50,7 +51,8 @@ def test_config_yaml_documents_every_key_with_its_default():
     assert P.validate(P.load_params_yaml(CONFIG)) == P.FixNodeParams()
     assert set(P.load_params_yaml(CONFIG)) == set(P.PARAM_NAMES)
     assert "relative path" in text and "share" in text  # the map_path rule is documented
-    assert text == P.render_yaml(), "config/fix_node.yaml is stale: python -m bathy_fix.params"
+    assert text == P.render_yaml(), \
+        "config/fix_node.yaml is stale: python -m bathy_fix.interfaces.params"
 
 
 def test_sim_sonar_config_sets_only_the_intensity_key():
@@ -265,3 +267,33 @@ def test_sync_timeout():
     assert P.validate({"sync_timeout": 0}).sync_timeout == 0.0
     with pytest.raises(ConfigError, match="sync_timeout"):
         P.validate({"sync_timeout": -0.1})
+
+
+def test_sensor_from_params_builds_the_beams_as_the_node():
+    """The core sensor model of the fix node's parameters: the paper's cone by default, the
+    mounts and noise of the parameters, and the same model the infomap command builds."""
+    import dataclasses
+    import math
+
+    from bathy_fix.cli.infomap import sensor_from_params as cli_sensor
+    from bathy_fix.core.frames import cone_beams, rotation_rpy_deg
+    from bathy_fix.core.sensors import PAPER_DEPRESSION_DEG, paper_scan_angles
+
+    d = P.sensor_from_params(P.FixNodeParams())
+    assert np.allclose(d.beams, cone_beams(-math.radians(PAPER_DEPRESSION_DEG),
+                                           -paper_scan_angles()))
+    p = P.validate({"sonar_geometry": "plane", "sonar_mount_rpy_deg": [0, 15, 0],
+                    "range_cv": 0.03, "dvl_mount_xyz": [0.2, 0, -0.1], "min_beams": 9})
+    s = P.sensor_from_params(p, scan_angles=np.radians([-10.0, 0.0, 10.0]))
+    assert s.beams.shape == (3, 3) and np.allclose(s.beams[:, 2], 0.0)  # the sonar's plane
+    assert np.allclose(s.sonar_mount_rotation, rotation_rpy_deg((0, 15, 0)))
+    assert (s.range_cv, s.min_rays, tuple(s.dvl_mount_xyz)) == (0.03, 9, (0.2, 0.0, -0.1))
+    for params in (P.FixNodeParams(), p, {"sonar_depression_deg": 20.0}):
+        a, b = P.sensor_from_params(params), cli_sensor(params)
+        for f in dataclasses.fields(a):
+            x, y = getattr(a, f.name), getattr(b, f.name)
+            assert (np.array_equal(x, y) if isinstance(x, np.ndarray) else x == y), f.name
+    with pytest.raises(ValueError, match="sonar_geometry"):
+        P.sensor_from_params({"sonar_geometry": "fan"})
+    with pytest.raises(ValueError, match="scan_angles"):
+        P.sensor_from_params(p, scan_angles=[np.nan])

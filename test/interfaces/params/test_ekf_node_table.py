@@ -1,4 +1,5 @@
-"""Tests of bathy_fix.ekf_params (the ekf_node parameter table) and config/ekf_node.yaml."""
+"""The ekf_node parameter table (bathy_fix.interfaces.params.ekf_node) and
+config/ekf_node.yaml."""
 
 from __future__ import annotations
 
@@ -11,17 +12,18 @@ import yaml
 
 from bathy_fix.core.ekf import EkfConfig
 from bathy_fix.core.ekf_runner import RunnerConfig
-from bathy_fix.ekf_params import (PARAM_NAMES, PARAMS, EkfNodeParams, defaults, load_params,
-                                  load_params_yaml, render_yaml, validate)
+from bathy_fix.interfaces.params.ekf_node import (PARAM_NAMES, PARAMS, EkfNodeParams, defaults,
+                                                  load_params, load_params_yaml, render_yaml,
+                                                  validate)
 from bathy_fix.errors import ConfigError
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[3]
 YAML = REPO / "config" / "ekf_node.yaml"
 
 
 def test_yaml_documents_every_parameter_with_its_default():
-    # stale when this fails: python -m bathy_fix.ekf_params > config/ekf_node.yaml
-    assert YAML.read_text() == render_yaml()
+    assert YAML.read_text() == render_yaml(), \
+        "config/ekf_node.yaml is stale: python -m bathy_fix.interfaces.params"
     doc = yaml.safe_load(YAML.read_text())
     keys = doc["ekf_node"]["ros__parameters"]
     assert tuple(keys) == PARAM_NAMES
@@ -132,7 +134,7 @@ def test_ekf_params_imports_no_ros():
     import subprocess
     import sys
 
-    code = ("import sys, bathy_fix.ekf_params, bathy_fix.ekf_msgconv; "
+    code = ("import sys, bathy_fix.interfaces.params.ekf_node, bathy_fix.interfaces.messages; "
             "sys.exit(any(m.split('.')[0] in ('rclpy', 'rosbags') or m.endswith('_msgs') "
             "for m in sys.modules))")
     assert subprocess.run([sys.executable, "-c", code], cwd=REPO).returncode == 0
