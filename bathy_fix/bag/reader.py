@@ -34,7 +34,7 @@ from typing import Any, Iterable, Iterator, NamedTuple
 from rosbags.rosbag2 import Reader, ReaderError
 
 from ..errors import BagError
-from . import messages as m
+from .types import typestore
 
 __all__ = ["BagReader", "RawMessage", "Topic"]
 
@@ -196,7 +196,7 @@ class BagReader:
     @staticmethod
     def deserialize(data: bytes, msgtype: str) -> Any:
         """A rosbags message object from CDR bytes (Jazzy typestore)."""
-        return m.typestore().deserialize_cdr(data, msgtype)
+        return typestore().deserialize_cdr(data, msgtype)
 
     def describe_topics(self) -> str:
         """'name (type, n msgs), ...' for messages."""

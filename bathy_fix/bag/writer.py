@@ -3,21 +3,24 @@
 :class:`BagWriter` wraps :class:`rosbags.rosbag2.Writer` (format version 9, the ROS 2 Jazzy
 typestore, MCAP with zstd chunk compression or sqlite3) with per-topic connections; each
 message is written at the log time the caller gives, which need not be its header stamp (a
-recorder logs a message when it arrives).  :func:`write_simulation` turns the event stream of
-:mod:`bathy_fix.core.sim` into the topics of the package's topic table (:data:`SIM_TOPICS`):
+recorder logs a message when it arrives).  :meth:`BagWriter.write_message` writes an
+outgoing description (:mod:`bathy_fix.interfaces.messages.outgoing`), :meth:`BagWriter.write`
+a rosbags message, :meth:`BagWriter.write_raw` serialised bytes (a copy of another bag's).
+
+:func:`write_simulation` turns the event stream of :mod:`bathy_fix.core.sim` into the
+package's simulated topics (:data:`bathy_fix.interfaces.messages.simulation.SIM_TOPICS`):
 each message stamped with its event's time and logged at its arrival time
 (:meth:`bathy_fix.core.sim.Simulation.arrivals`: the stamp itself unless the simulation has
-perturbations such as a transport delay), in arrival order; :func:`event_messages` builds
-one event's messages.
+perturbations such as a transport delay), in arrival order, with the metadata keys of
+:mod:`bathy_fix.bag.metadata`.
 """
 
 from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Any, Callable, Iterable, Iterator, Mapping
+from typing import Any, Callable, Iterable, Mapping
 
-import numpy as np
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, \
     QosTime
 from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
@@ -25,42 +28,23 @@ from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
 
 from ..core import sim
 from ..errors import BagError
-from . import messages as m
+from ..interfaces.messages.outgoing import Outgoing
+from ..interfaces.messages.simulation import (SIM_FRAMES, SIM_RELIABLE, SIM_TOPICS, SIM_TYPES,
+                                              event_messages)
+from .metadata import SCAN_INTENSITIES_KEY, SIMULATOR_KEY
+from .types import to_rosbags, typestore
 
 __all__ = [
-    "FRAMES",
     "SCAN_INTENSITIES_KEY",
     "SIMULATOR_KEY",
-    "SIM_TOPICS",
     "STORAGES",
     "BagWriter",
-    "event_messages",
     "sensor_qos",
     "write_simulation",
 ]
 
-#: custom_data key naming the simulator that wrote a bag.
-SIMULATOR_KEY = "bathy_fix.simulator"
-#: custom_data key declaring what the bag's LaserScan intensities are (fix_node's
-#: ``scan_intensities``); bags of every bathy_fix version write the simulator key, only later
-#: ones this one: a simulator bag without it has relative amplitudes too.
-SCAN_INTENSITIES_KEY = "bathy_fix.scan_intensities"
-
 #: Storage plugins by name.
 STORAGES = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}
-
-#: Topic of each simulated stream (DESIGN.md section 5); None = not written.
-SIM_TOPICS: dict[str, str | None] = {
-    "scan": "/sonar/scan",
-    "dvl": "/dvl/altitude",
-    "ins": "/ins/odom",
-    "imu": "/ins/imu",
-    "truth": "/ground_truth/odom",
-    "depth": None,
-}
-
-#: Frame ids (REP-103/105 and DESIGN.md section 5).
-FRAMES = {"map": "map", "base": "base_link", "sonar": "sonar_link", "dvl": "dvl_link"}
 
 _ZERO = QosTime(sec=0, nsec=0)
 _INF = QosTime(sec=9223372036, nsec=854775807)
@@ -136,7 +120,7 @@ class BagWriter:
         if msgdef and rihs01:
             kw.update(msgdef=msgdef, rihs01=rihs01)
         else:
-            kw["typestore"] = m.typestore()
+            kw["typestore"] = typestore()
         if qos is not None:
             kw["offered_qos_profiles"] = [qos]
         self._conns[topic] = self._w.add_connection(topic, msgtype, **kw)
@@ -151,8 +135,15 @@ class BagWriter:
         """Serialise and write ``msg`` (a rosbags message of the topic's type) at log time
         ``log_ns`` (int, ns since the epoch: when the recorder received it; the message's
         header stamp is its own and may differ)."""
-        data = m.typestore().serialize_cdr(msg, self._types[topic])
+        data = typestore().serialize_cdr(msg, self._types[topic])
         self.write_raw(topic, log_ns, data)
+
+    def write_message(self, topic: str, log_ns: int, message: Outgoing) -> None:
+        """Write an outgoing description (:func:`bathy_fix.bag.types.to_rosbags`) at log
+        time ``log_ns``; its type must be the topic's."""
+        if message.msgtype != self._types[topic]:
+            raise BagError(f"topic {topic} is {self._types[topic]}, not {message.msgtype}")
+        self.write(topic, log_ns, to_rosbags(message))
 
     def write_raw(self, topic: str, log_ns: int, data: bytes | memoryview) -> None:
         """Write already serialised CDR bytes at log time ``log_ns`` (int, ns).  Readers
@@ -163,59 +154,6 @@ class BagWriter:
 
 def _to_ns(epoch_ns: int, t: float) -> int:
     return int(epoch_ns) + int(round(t * 1e9))
-
-
-def event_messages(e: sim.Event, ns: int, topics: Mapping[str, str | None],
-                   frames: Mapping[str, str]) -> Iterator[tuple[str, Any]]:
-    """(topic, rosbags message) pairs of one simulation event, stamped ``ns``.
-
-    Parameters
-    ----------
-    e : a :data:`bathy_fix.core.sim.Event`
-    ns : header stamp (int, ns since the epoch): ``epoch_ns + e.t`` in a bag
-    topics : stream -> topic (:data:`SIM_TOPICS`' keys); a stream whose topic is None or
-        missing yields nothing
-    frames : frame ids (:data:`FRAMES`' keys)
-    """
-    if isinstance(e, sim.InsOdom):
-        if topics.get("ins"):
-            yield topics["ins"], m.odometry_msg(ns, frames["map"], frames["base"], e.position,
-                                                e.orientation, e.pose_covariance, e.velocity,
-                                                e.angular_velocity, e.twist_covariance)
-    elif isinstance(e, sim.ImuSample):
-        if topics.get("imu"):
-            yield topics["imu"], m.imu_msg(ns, frames["base"], e.orientation,
-                                           e.angular_velocity, e.linear_acceleration,
-                                           e.orientation_covariance,
-                                           e.angular_velocity_covariance,
-                                           e.linear_acceleration_covariance)
-    elif isinstance(e, sim.DvlAltitude):
-        if topics.get("dvl"):
-            yield topics["dvl"], m.range_msg(ns, frames["dvl"], e.altitude, e.min_range,
-                                             e.max_range, e.field_of_view, e.sigma ** 2)
-    elif isinstance(e, sim.SonarScan):
-        if topics.get("scan"):
-            yield topics["scan"], m.laser_scan_msg(ns, frames["sonar"], e.ranges, e.angle_min,
-                                                   e.angle_increment, e.range_min,
-                                                   e.range_max, e.scan_time, e.intensities)
-    elif isinstance(e, sim.GroundTruth):
-        if topics.get("truth"):
-            yield topics["truth"], m.odometry_msg(ns, frames["map"], frames["base"],
-                                                  e.position, e.orientation, None, e.velocity,
-                                                  e.angular_velocity, None)
-    elif isinstance(e, sim.DepthSample):
-        if topics.get("depth"):
-            cov = np.zeros((6, 6))
-            cov[2, 2] = e.sigma ** 2
-            for i in (0, 1, 3, 4, 5):
-                cov[i, i] = -1.0  # not measured (robot_localization convention: ignored)
-            yield topics["depth"], m.pose_cov_stamped_msg(ns, frames["map"], (0.0, 0.0, e.z),
-                                                          (0.0, 0.0, 0.0, 1.0), cov)
-
-
-_TYPES = {"scan": m.LASER_SCAN, "dvl": m.RANGE, "ins": m.ODOMETRY, "imu": m.IMU,
-          "truth": m.ODOMETRY, "depth": m.POSE_COV_STAMPED}
-_RELIABLE = {"ins", "truth", "depth"}
 
 
 def write_simulation(simulation: sim.Simulation, out: str | Path, storage: str = "mcap",
@@ -230,8 +168,10 @@ def write_simulation(simulation: sim.Simulation, out: str | Path, storage: str =
     simulation : :class:`bathy_fix.core.sim.Simulation`
     out : bag directory to create (must not exist)
     storage : "mcap" (zstd chunks) or "sqlite3"
-    topics : stream -> topic overrides of :data:`SIM_TOPICS` (None drops a stream)
-    frames : frame-id overrides of :data:`FRAMES`
+    topics : stream -> topic overrides of
+        :data:`~bathy_fix.interfaces.messages.simulation.SIM_TOPICS` (None drops a stream)
+    frames : frame-id overrides of
+        :data:`~bathy_fix.interfaces.messages.simulation.SIM_FRAMES`
     progress : True for a tqdm bar on stderr, or a wrapper ``f(iterable) -> iterable``
     metadata : extra custom_data for metadata.yaml (str -> str)
 
@@ -245,7 +185,7 @@ def write_simulation(simulation: sim.Simulation, out: str | Path, storage: str =
     sea surface when the simulation has them.
     """
     tp = dict(SIM_TOPICS, **(topics or {}))
-    fr = dict(FRAMES, **(frames or {}))
+    fr = dict(SIM_FRAMES, **(frames or {}))
     epoch = simulation.config.epoch_ns
     arrivals: Iterable[sim.Arrival] = simulation.arrivals()
     if progress is True:
@@ -258,7 +198,7 @@ def write_simulation(simulation: sim.Simulation, out: str | Path, storage: str =
     with BagWriter(out, storage) as w:
         for key, topic in tp.items():
             if topic:
-                w.add_topic(topic, _TYPES[key], qos=sensor_qos(reliable=key in _RELIABLE))
+                w.add_topic(topic, SIM_TYPES[key], qos=sensor_qos(reliable=key in SIM_RELIABLE))
         cfg = simulation.config
         custom = {
             SIMULATOR_KEY: "bathy_fix.core.sim",
@@ -281,8 +221,8 @@ def write_simulation(simulation: sim.Simulation, out: str | Path, storage: str =
         for a in arrivals:
             e = a.event
             log_ns = _to_ns(epoch, a.log_t)
-            for topic, msg in event_messages(e, _to_ns(epoch, e.t), tp, fr):
-                w.write(topic, log_ns, msg)
+            for topic, message in event_messages(e, _to_ns(epoch, e.t), tp, fr):
+                w.write_message(topic, log_ns, message)
     return dict(w.counts)
 
 

@@ -1,16 +1,19 @@
-"""Generic conversion between rosbags messages and rclpy messages, by copying fields.
+"""rclpy messages: from outgoing descriptions, and copied from and to rosbags messages.
 
 rosbags deserializes into its own dataclasses (``msg.__msgtype__ == "sensor_msgs/msg/Imu"``,
 numpy arrays for numeric sequences); rclpy publishes its generated classes.  Field names
-are the same, so one recursive copy serves every type::
+are the same, so one recursive fill serves every type::
 
-    from bathy_fix.ros.convert import to_rclpy, from_rclpy, rclpy_class
+    from bathy_fix.ros.convert import to_message, to_rclpy, from_rclpy, rclpy_class
 
+    ros_msg = to_message(outgoing.fix(out, ns, "map"))   # a described outgoing message
     ros_msg = to_rclpy(bag_msg)                          # type from bag_msg.__msgtype__
     ros_msg = to_rclpy(bag_msg, "sensor_msgs/msg/Imu")   # or given explicitly
     bag_msg = from_rclpy(ros_msg, typestore)             # rosbags typestore (Jazzy)
 
-Type names may be given as ``pkg/msg/Name`` or ``pkg/Name``.
+Type names may be given as ``pkg/msg/Name`` or ``pkg/Name``.  What bathy_fix sends is
+described once (:mod:`bathy_fix.interfaces.messages.outgoing`) and filled here for rclpy, as
+:func:`bathy_fix.bag.types.to_rosbags` fills it for rosbags.
 """
 
 from __future__ import annotations
@@ -18,11 +21,14 @@ from __future__ import annotations
 import array
 import importlib
 from functools import lru_cache
-from typing import Any
+from typing import Any, Mapping
 
 import numpy as np
 
-__all__ = ["ConversionError", "from_rclpy", "msgtype_of", "rclpy_class", "to_rclpy"]
+from ..interfaces.messages.outgoing import Outgoing
+
+__all__ = ["ConversionError", "from_rclpy", "msgtype_of", "rclpy_class", "to_message",
+           "to_rclpy"]
 
 
 class ConversionError(ValueError):
@@ -86,34 +92,57 @@ def _primitive(value: Any, type_str: str) -> Any:
     return value
 
 
+#: array.array type code of the numeric sequence element types an ndarray may fill
+_TYPECODES = {"float": "f", "double": "d"}
+
+
+def to_message(message: Outgoing) -> Any:
+    """The rclpy message of an outgoing description, ready to publish.
+
+    Raises ConversionError naming the type and field when the description has a field the
+    type does not, or a value that does not fit.
+    """
+    return _fill(rclpy_class(message.msgtype), message.fields)
+
+
+def _fill(cls: type, src: Any) -> Any:
+    """An instance of the rclpy class ``cls`` with the fields of ``src``: a mapping (an
+    outgoing description, whose every key must be a field of ``cls``) or a message object
+    (rosbags: those of its attributes that are fields)."""
+    out = cls()
+    types = cls.get_fields_and_field_types()
+    if isinstance(src, Mapping):
+        unknown = sorted(set(src) - set(types))
+        if unknown:
+            raise ConversionError(f"{cls.__module__}.{cls.__name__} has no field(s) {unknown}")
+        items: Any = src.items()
+    else:
+        items = ((name, getattr(src, name)) for name in types if hasattr(src, name))
+    for name, value in items:
+        type_str = types[name]
+        elem = _element_type(type_str)
+        try:
+            if elem is None:
+                code = _TYPECODES.get(type_str[len("sequence<"):-1])
+                if code and type_str.startswith("sequence<") and isinstance(value, np.ndarray):
+                    value = array.array(code, value.astype(code, copy=False).tobytes())
+                setattr(out, name, _primitive(value, type_str))
+            elif type_str.startswith("sequence<") or "[" in type_str:
+                setattr(out, name, [_fill(rclpy_class(elem), v) for v in value])
+            else:
+                setattr(out, name, _fill(rclpy_class(elem), value))
+        except (TypeError, ValueError, AssertionError) as exc:
+            raise ConversionError(f"{cls.__module__}.{cls.__name__}.{name} ({type_str}): "
+                                  f"cannot set {type(value).__name__}: {exc}") from exc
+    return out
+
+
 def to_rclpy(msg: Any, msgtype: str | None = None) -> Any:
     """Copy a rosbags (or any attribute-compatible) message into the rclpy class.
 
     Raises ConversionError naming the type and field when a value does not fit.
     """
-    cls = rclpy_class(msgtype or msgtype_of(msg))
-    return _copy_into(cls, msg)
-
-
-def _copy_into(cls: type, src: Any) -> Any:
-    out = cls()
-    for name, type_str in cls.get_fields_and_field_types().items():
-        if not hasattr(src, name):
-            continue
-        value = getattr(src, name)
-        elem = _element_type(type_str)
-        try:
-            if elem is None:
-                setattr(out, name, _primitive(value, type_str))
-            elif type_str.startswith("sequence<") or "[" in type_str:
-                sub = rclpy_class(elem)
-                setattr(out, name, [_copy_into(sub, v) for v in value])
-            else:
-                setattr(out, name, _copy_into(rclpy_class(elem), value))
-        except (TypeError, ValueError, AssertionError) as exc:
-            raise ConversionError(f"{cls.__module__}.{cls.__name__}.{name} ({type_str}): "
-                                  f"cannot copy {type(value).__name__}: {exc}") from exc
-    return out
+    return _fill(rclpy_class(msgtype or msgtype_of(msg)), msg)
 
 
 def from_rclpy(msg: Any, typestore: Any, msgtype: str | None = None) -> Any:

@@ -1,9 +1,10 @@
 """``ekf_node``: fuse terrain fixes with INS dead reckoning; publish ``/odometry/filtered``.
 
 A thin rclpy shell around :class:`bathy_fix.core.ekf_runner.EkfRunner` (the same driver the
-offline replay uses): parameters (:mod:`bathy_fix.ekf_params`, documented in
-``config/ekf_node.yaml``), topics, message conversion (:mod:`bathy_fix.ekf_msgconv`),
-throttled logging and diagnostics.
+offline replay uses): parameters (:mod:`bathy_fix.interfaces.params.ekf_node`, documented in
+``config/ekf_node.yaml`` and ``docs/parameters.md``), topics, message conversion
+(:mod:`bathy_fix.interfaces.messages`: the inputs read and the outputs described as the
+replay's are), throttled logging and diagnostics.
 
 Topics (defaults; names are parameters)
 ---------------------------------------
@@ -49,32 +50,27 @@ from collections import Counter
 from typing import Any, Callable
 
 import numpy as np
-from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from bathy_fix.core.ekf_runner import EkfRunner, FilteredState
-from bathy_fix.ekf_msgconv import (MessageError, depth_from_pose, fix_from_pose,
-                                   ins_from_odom, set_pose_from_pose)
-from bathy_fix.ekf_params import NODE_NAME, PARAMS, EkfNodeParams, validate
-from bathy_fix.errors import ConfigError
-from bathy_fix.msgconv import sec_to_stamp
-from bathy_fix.ros.lifecycle import run_node
+from ..core.ekf_runner import EkfRunner, FilteredState
+from ..errors import ConfigError
+from ..interfaces.messages import (MessageError, depth_from_pose, fix_from_pose, ins_from_odom,
+                                   outgoing, set_pose_from_pose)
+from ..interfaces.params import ekf_node as ep
+from ..interfaces.params.ekf_node import NODE_NAME, EkfNodeParams
+from .convert import to_message
+from .parameters import declare_table
+from .run import run_node
 
 __all__ = ["EkfNode", "main"]
 
 _OK, _WARN, _ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
 #: Diagnostic level of each filter health state.
 _HEALTH_LEVEL = {"ok": _OK, "degraded": _WARN, "lost": _ERROR}
-
-
-def _stamp(t: float) -> Time:
-    sec, nanosec = sec_to_stamp(t)
-    return Time(sec=sec, nanosec=nanosec)
 
 
 def _fmt(v: Any) -> str:
@@ -99,7 +95,7 @@ class EkfNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
-        self.params: EkfNodeParams = self._declare_and_read()
+        self.params: EkfNodeParams = declare_table(self, ep.TABLE)
         p = self.params
         self.runner = EkfRunner(p.runner_config())
         self.node_counts: Counter[str] = Counter()
@@ -129,20 +125,6 @@ class EkfNode(Node):
         self.get_logger().info(
             f"ekf_node: {p.ins_topic} + {p.fix_topic} -> {p.odom_topic} at {p.frequency:g} Hz "
             f"({p.map_frame} -> {p.base_frame_id}), gate {p.fix_gate_sigmas:g} sigma")
-
-    # ---------------------------------------------------------------- parameters
-
-    def _declare_and_read(self) -> EkfNodeParams:
-        values = {}
-        for spec in PARAMS:
-            desc = ParameterDescriptor(description=spec.description, dynamic_typing=True)
-            if spec.choices:
-                desc.additional_constraints = f"one of {list(spec.choices)}"
-            value = self.declare_parameter(spec.name, spec.default, desc).value
-            if spec.kind == "float3" and value is not None and not isinstance(value, str):
-                value = list(value)
-            values[spec.name] = value
-        return validate(values)
 
     # ---------------------------------------------------------------- helpers
 
@@ -258,34 +240,13 @@ class EkfNode(Node):
         if not all(np.all(np.isfinite(a)) for a in arrays):   # the runner guarantees it
             self.node_counts["output_nonfinite"] += 1
             return
-        stamp = _stamp(st.t)
-        m = Odometry()
-        m.header.stamp = stamp
-        m.header.frame_id = p.map_frame
-        m.child_frame_id = p.base_frame_id
-        pose = m.pose.pose
-        pose.position.x, pose.position.y, pose.position.z = (float(v) for v in st.position)
-        (pose.orientation.x, pose.orientation.y, pose.orientation.z,
-         pose.orientation.w) = (float(v) for v in st.orientation)
-        m.pose.covariance = [float(v) for v in st.pose_covariance.reshape(-1)]
-        tw = m.twist.twist
-        tw.linear.x, tw.linear.y, tw.linear.z = (float(v) for v in st.velocity_body)
-        tw.angular.x, tw.angular.y, tw.angular.z = (float(v) for v in st.angular_velocity_body)
-        m.twist.covariance = [float(v) for v in st.twist_covariance.reshape(-1)]
-        self.odom_pub.publish(m)
+        self.odom_pub.publish(to_message(outgoing.filtered_odometry(st, p.map_frame,
+                                                                    p.base_frame_id)))
         self._last_state = st
-        if self.map_to_odom_pub is not None and st.map_to_odom is not None:
-            c = st.map_to_odom
-            if np.all(np.isfinite(c.translation)) and np.all(np.isfinite(c.covariance)):
-                o = PoseWithCovarianceStamped()
-                o.header.stamp = stamp
-                o.header.frame_id = p.map_frame
-                op = o.pose.pose
-                op.position.x, op.position.y, op.position.z = (float(v) for v in c.translation)
-                (op.orientation.x, op.orientation.y, op.orientation.z,
-                 op.orientation.w) = (float(v) for v in c.rotation)
-                o.pose.covariance = [float(v) for v in c.covariance.reshape(-1)]
-                self.map_to_odom_pub.publish(o)
+        if self.map_to_odom_pub is not None:
+            m2o = outgoing.map_to_odom(st, p.map_frame)
+            if m2o is not None:
+                self.map_to_odom_pub.publish(to_message(m2o))
 
     def diagnostic_status(self) -> DiagnosticStatus:
         """The node's DiagnosticStatus now (level, message, key/values)."""

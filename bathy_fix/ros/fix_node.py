@@ -1,8 +1,10 @@
 """``fix_node``: bathymetric position fixes from sonar pings, DVL altitude and the INS prior.
 
 Thin ROS shell around :class:`bathy_fix.core.pipeline.FixPipeline` (the code replay runs):
-parameters (:mod:`bathy_fix.params`, declared here with their descriptions), message
-dispatch (:class:`bathy_fix.feed.SensorFeed`, shared with replay), publishing and logging.
+parameters (:mod:`bathy_fix.interfaces.params.fix_node`, declared by
+:func:`bathy_fix.ros.parameters.declare_table`), message dispatch
+(:class:`bathy_fix.interfaces.feed.SensorFeed`, shared with replay), the messages it sends
+(:mod:`bathy_fix.interfaces.messages.outgoing`, shared with replay), publishing and logging.
 
 Topics (defaults; every name is a parameter)
 --------------------------------------------
@@ -25,9 +27,8 @@ thread (``fix_node_worker``, started by the constructor, joined by ``destroy_nod
 them oldest first, holds each until the samples after its stamp are there, converts,
 matches and publishes (``publish`` is thread-safe).  INS / DVL / IMU / prior callbacks and
 the diagnostics timer therefore never wait for a ping to be matched, and ``main()`` spins a
-``SingleThreadedExecutor``.  They wait for the GIL only while the worker
-runs Python (stamp to sonar callback p99 4 ms during 10 m searches, 18 ms before the kernels
-were ``nogil``; bench/node_latency.py).
+``SingleThreadedExecutor``.  They wait for the GIL only while the worker runs Python
+(docs/performance.md has the measured latencies).
 ``pending()`` and ``wait_idle()`` tell tests and tools whether the worker has caught up.
 
 Hold: a ping is matched with the sensor state at its own stamp
@@ -72,7 +73,6 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy)
 from sensor_msgs.msg import Imu, LaserScan, PointCloud2, Range
@@ -80,9 +80,13 @@ from sensor_msgs.msg import Imu, LaserScan, PointCloud2, Range
 from ..core.estimator import error_ellipse
 from ..core.pipeline import FixPipeline, PingOutcome
 from ..errors import BathyFixError, ConfigError, MapError
-from ..feed import SensorFeed, fix_pose, stamp_or_nan
-from ..params import NODE_NAME, PARAM_NAMES, PARAMS, ROS_BUILTIN_PARAMS, FixNodeParams, validate
-from .lifecycle import run_node
+from ..interfaces.feed import SensorFeed
+from ..interfaces.messages import outgoing, stamp_ns, stamp_or_nan
+from ..interfaces.params import fix_node as fp
+from ..interfaces.params.fix_node import NODE_NAME, FixNodeParams
+from .convert import to_message
+from .parameters import declare_table
+from .run import run_node
 
 __all__ = ["MIN_SONAR_DDS_DEPTH", "FixNode", "main", "sensor_qos"]
 
@@ -106,7 +110,8 @@ def _fmt(v: float, digits: int = 3) -> str:
 
 class _NodeFeed(SensorFeed):
     """fix_node's counters, throttled warnings, clock and ping-age gate around the shared
-    dispatch of :class:`bathy_fix.feed.SensorFeed` (the node's pipeline and parameters)."""
+    dispatch of :class:`bathy_fix.interfaces.feed.SensorFeed` (the node's pipeline and
+    parameters)."""
 
     def __init__(self, node: "FixNode") -> None:  # no super().__init__: properties below
         self._node = node
@@ -186,7 +191,7 @@ class FixNode(Node):
 
     def __init__(self, node_name: str = NODE_NAME, *, bmap=None, **kwargs: Any) -> None:
         super().__init__(node_name, **kwargs)
-        self.params: FixNodeParams = self._declare_parameters()
+        self.params: FixNodeParams = declare_table(self, fp.TABLE)
         p = self.params
         self.bmap = bmap if bmap is not None else p.load_map()
         self.pipeline = FixPipeline(self.bmap, p)
@@ -258,25 +263,6 @@ class FixNode(Node):
         self._worker.start()
 
     # ------------------------------------------------------------------ parameters
-    def _declare_parameters(self) -> FixNodeParams:
-        for spec in PARAMS:
-            extra = f" One of: {', '.join(spec.choices)}." if spec.choices else ""
-            desc = ParameterDescriptor(
-                description=f"{spec.description}{extra} [{spec.kind}, default "
-                            f"{spec.default!r}]",
-                additional_constraints=(f"one of {list(spec.choices)}" if spec.choices
-                                        else ""),
-                dynamic_typing=True, read_only=True)
-            self.declare_parameter(spec.name, spec.default, desc)
-        overrides = getattr(self, "_parameter_overrides", {}) or {}
-        unknown = sorted(n for n in overrides
-                         if n not in PARAM_NAMES and n not in ROS_BUILTIN_PARAMS
-                         and not n.startswith("qos_overrides."))
-        values = {name: self.get_parameter(name).value for name in PARAM_NAMES}
-        for name in unknown:
-            values[name] = overrides[name].value  # validate() names it (with a hint)
-        return validate(values, source=f"node {self.get_fully_qualified_name()}")
-
     def _warm_up(self) -> None:
         """Compile (or load from numba's cache) every kernel a ping uses now, not on the first
         ping: ray casts, then one synthetic ping through a throwaway pipeline (search and
@@ -518,13 +504,13 @@ class FixNode(Node):
             with self._stats_lock:
                 self._processing.append(out.latency)
         if out.ok:
-            fix = self._fix_message(out, msg.header.stamp)
+            fix = outgoing.fix(out, stamp_ns(msg.header.stamp), self.params.map_frame)
             if fix is None:
                 self._count("fix_non_finite")
                 self._warn("fix_non_finite", f"fix at {out.stamp:.3f} s is not finite: not "
                            "published")
             else:
-                self.fix_pub.publish(fix)
+                self.fix_pub.publish(to_message(fix))
                 now = self._now()
                 with self._stats_lock:
                     self._fixes_published += 1
@@ -533,36 +519,8 @@ class FixNode(Node):
                         self._latencies.append(self._last_latency)
         if (self.predicted_pub is not None and out.fix is not None
                 and out.predicted_ranges is not None and isinstance(msg, LaserScan)):
-            self.predicted_pub.publish(self._predicted_message(out, msg))
-
-    def _fix_message(self, out: PingOutcome, stamp: Any) -> PoseWithCovarianceStamped | None:
-        pose = fix_pose(out)
-        if pose is None:
-            return None
-        pos, q, cov = pose
-        m = PoseWithCovarianceStamped()
-        m.header.stamp = stamp
-        m.header.frame_id = self.params.map_frame
-        m.pose.pose.position.x, m.pose.pose.position.y, m.pose.pose.position.z = (
-            float(v) for v in pos)
-        o = m.pose.pose.orientation
-        o.x, o.y, o.z, o.w = (float(v) for v in q)
-        m.pose.covariance = [float(v) for v in cov.reshape(-1)]
-        return m
-
-    def _predicted_message(self, out: PingOutcome, scan: LaserScan) -> LaserScan:
-        m = LaserScan()
-        m.header = scan.header
-        m.angle_min, m.angle_max = scan.angle_min, scan.angle_max
-        m.angle_increment = scan.angle_increment
-        m.time_increment, m.scan_time = scan.time_increment, scan.scan_time
-        rmax = float(scan.range_max)
-        if not math.isfinite(rmax):
-            rmax = self.params.max_range
-        m.range_min, m.range_max = float(scan.range_min), rmax
-        pred = np.asarray(out.predicted_ranges, dtype=float)
-        m.ranges = np.where(np.isfinite(pred), pred, rmax + 1.0).astype(np.float32)
-        return m
+            self.predicted_pub.publish(to_message(
+                outgoing.predicted_scan(out, msg, self.params.max_range)))
 
     # ------------------------------------------------------------------ diagnostics
     def diagnostics_status(self) -> DiagnosticStatus:

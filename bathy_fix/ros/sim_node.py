@@ -9,9 +9,10 @@ Two modes:
   ``restamp`` is true (every stamp shifted by one offset so that the bag starts now).
 * **live** (``bag_path`` empty): simulates a mission with :mod:`bathy_fix.core.sim` (the
   simulator the bags are made with) over ``map_path`` and publishes it as it happens: stamps
-  are ``start + t`` with ``start`` the wall clock when playback begins.  The mission is
-  simulated once, at start-up (about 1.3 s for 60 s of 20 Hz pings); playback does no ray
-  casting.
+  are ``start + t`` with ``start`` the wall clock when playback begins.  The messages are
+  those a simulated bag carries (:mod:`bathy_fix.interfaces.messages.simulation`, filled for
+  rclpy by :func:`bathy_fix.ros.convert.to_message`).  The mission is simulated once, at
+  start-up; playback does no ray casting.
 
 Timing: a player thread paces messages on the wall clock (``time.monotonic``); it only calls
 ``publish`` (thread-safe in rclpy), so the node is spun by an executor like any other.  With
@@ -23,6 +24,7 @@ and stamps are not restamped to the wall clock).
 Publishers are reliable (compatible with best-effort and reliable subscribers), depth 100.
 Playback starts after ``start_delay_sec``, or once ``wait_for_topic`` has a subscriber
 (bounded by ``wait_timeout_sec``) so that the first messages are not lost to discovery.
+Parameters: :mod:`bathy_fix.interfaces.params.sim_node` (``docs/parameters.md``).
 
 ``python -m bathy_fix.ros.sim_node --ros-args -p bag_path:=bags/demo -p rate:=2.0``
 ``python -m bathy_fix.ros.sim_node --ros-args -p mission:=rough -p ping_rate_hz:=20.0``
@@ -30,62 +32,24 @@ Playback starts after ``start_delay_sec``, or once ``wait_for_topic`` has a subs
 
 from __future__ import annotations
 
-import math
 import sys
 import threading
 import time
 from collections import Counter
-from dataclasses import dataclass
 from typing import Any, Callable, Iterator
 
 import rclpy
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 
 from ..errors import BagError, BathyFixError, ConfigError, MapError
-from .convert import ConversionError, rclpy_class, to_rclpy
-from .lifecycle import run_node
+from ..interfaces.params import sim_node as sp
+from .convert import ConversionError, rclpy_class, to_message, to_rclpy
+from .parameters import declare_table
+from .run import run_node
 
-__all__ = ["SIM_PARAMS", "SimNode", "main"]
-
-
-@dataclass(frozen=True)
-class _P:
-    name: str
-    default: Any
-    description: str
-
-
-#: sim_node parameters: name, default, description.
-SIM_PARAMS: tuple[_P, ...] = (
-    _P("bag_path", "", "rosbag2 directory (or .mcap / .db3 file) to play; '' = live simulation"),
-    _P("rate", 1.0, "playback speed as a multiple of real time (> 0)"),
-    _P("loop", False, "bag mode: start again at the end"),
-    _P("topics", "", "comma-separated topics to publish; '' = all (bag) / every simulated one"),
-    _P("restamp", False, "bag mode: shift every header stamp (and /clock) so the bag starts now"),
-    _P("publish_clock", False, "publish /clock (rosgraph_msgs/Clock) with the stream's time"),
-    _P("clock_hz", 50.0, "/clock rate (Hz) while publish_clock is true"),
-    _P("start_delay_sec", 0.5, "wait this long (s) before the first message"),
-    _P("wait_for_topic", "", "start once this topic has a subscriber ('' = do not wait)"),
-    _P("wait_timeout_sec", 30.0, "longest wait (s) for wait_for_topic"),
-    _P("exit_when_done", True, "main(): exit when playback ends (no loop)"),
-    # live simulation
-    _P("map_path", "maps/demo_bay.tif", "live mode: bathymetry map (resolved like fix_node's)"),
-    _P("mission", "rough", "live mode: 'rough' (straight run across the demo map's rough "
-       "region), 'demo' (the demo bag's track) or 'lawnmower' (over the whole map)"),
-    _P("duration_sec", 60.0, "live mode: mission length (s)"),
-    _P("seed", 0, "live mode: random seed"),
-    _P("ping_rate_hz", 2.0, "live mode: sonar ping rate (Hz)"),
-    _P("altitude", 20.0, "live mode: altitude above the seafloor (m)"),
-    _P("ins_initial_offset", 15.0, "live mode: initial INS horizontal error (m)"),
-    _P("ins_initial_sigma", 10.0, "live mode: initial INS horizontal 1-sigma reported (m)"),
-    _P("fix_params_file", "", "live mode: fix_node YAML whose sonar / DVL geometry and noise "
-       "(sonar_geometry, sonar_depression_deg, mounts, range_cv) the simulated sensors use"),
-)
-_SIM_NAMES = tuple(p.name for p in SIM_PARAMS)
-_MISSIONS = ("rough", "demo", "lawnmower")
+__all__ = ["SimNode", "main"]
 
 
 class _Item:
@@ -115,12 +79,9 @@ class SimNode(Node):
 
     def __init__(self, node_name: str = "sim_node", *, simulation=None, **kwargs: Any) -> None:
         super().__init__(node_name, **kwargs)
-        for p in SIM_PARAMS:
-            self.declare_parameter(p.name, p.default, ParameterDescriptor(
-                description=f"{p.description} [default {p.default!r}]", dynamic_typing=True,
-                read_only=True))
-        self.cfg = {p.name: self.get_parameter(p.name).value for p in SIM_PARAMS}
-        self._validate(getattr(self, "_parameter_overrides", {}) or {})
+        self.params: sp.SimNodeParams = declare_table(self, sp.TABLE)
+        #: the parameters by name (what the player reads)
+        self.cfg: dict[str, Any] = self.params.to_dict()
         self.published: Counter[str] = Counter()
         self.done = False
         self.error: str | None = None
@@ -138,41 +99,6 @@ class SimNode(Node):
             self._open_live(simulation)
 
     # ------------------------------------------------------------------ set-up
-    def _validate(self, overrides: dict) -> None:
-        for name in overrides:
-            if name not in _SIM_NAMES and name not in ("use_sim_time",
-                                                       "start_type_description_service") \
-                    and not name.startswith("qos_overrides."):
-                raise ConfigError(f"unknown sim_node parameter {name!r} (known: "
-                                  f"{', '.join(_SIM_NAMES)})")
-        c = self.cfg
-        for p in SIM_PARAMS:
-            v = c[p.name]
-            d = p.default
-            if isinstance(d, bool):
-                ok = isinstance(v, bool)
-            elif isinstance(d, float):
-                ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-                if ok:
-                    c[p.name] = float(v)
-            elif isinstance(d, int):
-                ok = isinstance(v, int) and not isinstance(v, bool)
-            else:
-                ok = isinstance(v, str)
-            if not ok:
-                raise ConfigError(f"sim_node parameter {p.name!r} must be a "
-                                  f"{type(d).__name__}, got {v!r}")
-        for name in ("rate", "clock_hz", "duration_sec", "ping_rate_hz", "altitude",
-                     "ins_initial_sigma"):
-            if not c[name] > 0:
-                raise ConfigError(f"sim_node parameter {name!r} must be > 0, got {c[name]!r}")
-        for name in ("start_delay_sec", "wait_timeout_sec", "ins_initial_offset"):
-            if not c[name] >= 0:
-                raise ConfigError(f"sim_node parameter {name!r} must be >= 0, got {c[name]!r}")
-        if c["mission"] not in _MISSIONS:
-            raise ConfigError(f"sim_node parameter 'mission' must be one of {list(_MISSIONS)}, "
-                              f"got {c['mission']!r}")
-
     def _publisher(self, topic: str, msgtype: str):
         pub = self._pubs.get(topic)
         if pub is None:
@@ -224,26 +150,21 @@ class SimNode(Node):
             _close(reader)
 
     def _open_live(self, simulation) -> None:
-        from ..bag import writer
-        from ..core import sim
+        from ..interfaces.messages import simulation as simmsgs
 
         if simulation is None:
             simulation = self._build_simulation()
         self.simulation = simulation
-        self._messages = writer.event_messages
-        topics = {k: v for k, v in writer.SIM_TOPICS.items()
+        topics = {k: v for k, v in simmsgs.SIM_TOPICS.items()
                   if v and (self._want is None or v in self._want)}
         if not topics:
             raise ConfigError(f"sim_node parameter 'topics' selects none of the simulated "
-                              f"topics {sorted(v for v in writer.SIM_TOPICS.values() if v)}")
+                              f"topics {sorted(v for v in simmsgs.SIM_TOPICS.values() if v)}")
         self._live_topics = topics
-        self._frames = dict(writer.FRAMES)
-        types = dict(writer._TYPES) if hasattr(writer, "_TYPES") else {}
+        self._event_messages = simmsgs.event_messages
         for key, topic in topics.items():
-            if key in types:
-                self._publisher(topic, types[key])
+            self._publisher(topic, simmsgs.SIM_TYPES[key])
         self._source = self._live_items
-        self._sim_mod = sim
         # The whole mission (ray casts included) is simulated here, at start-up: playback
         # only converts each event to its message (~0.06 ms) ahead of its due time.
         self.get_logger().info(f"live simulation: {simulation!r}, "
@@ -253,7 +174,8 @@ class SimNode(Node):
         from ..core import sim
         from ..core.bathymetry import BathymetryMap
         from ..core.terrain import DEMO_REGIONS
-        from ..params import load_params, resolve_map_path
+        from ..interfaces.params.fix_node import load_params
+        from ..interfaces.params.map_path import resolve_map_path
 
         c = self.cfg
         path = resolve_map_path(c["map_path"])
@@ -292,18 +214,20 @@ class SimNode(Node):
         return sim.simulate(bmap, cfg, seed=int(c["seed"]))
 
     def _live_items(self) -> Iterator[_Item]:
-        topics, frames = self._live_topics, self._frames
+        from ..interfaces.messages.simulation import SIM_FRAMES
+
+        topics = self._live_topics
         # published at each message's arrival time, stamped with its event's (they differ
         # only when the simulation has perturbations such as a transport delay)
         for a in self.simulation.arrivals():
             ns = int(round(a.event.t * 1e9))
-            for topic, msg in self._messages(a.event, ns, topics, frames):
-                def build(offset: int, msg=msg):
-                    out = to_rclpy(msg)
+            for topic, message in self._event_messages(a.event, ns, topics, SIM_FRAMES):
+                def build(offset: int, message=message):
+                    out = to_message(message)
                     if offset:
                         _shift_stamps(out, offset)
                     return out
-                yield _Item(int(round(a.log_t * 1e9)), topic, "", build)
+                yield _Item(int(round(a.log_t * 1e9)), topic, message.msgtype, build)
 
     # ------------------------------------------------------------------ playback
     def start(self) -> None:
@@ -385,7 +309,7 @@ class SimNode(Node):
             if self._stop.is_set():
                 return
             self._publish_clock(item.ns + offset)
-            self._publisher(item.topic, item.msgtype or _type_name(msg)).publish(msg)
+            self._publisher(item.topic, item.msgtype).publish(msg)
             self.published[item.topic] += 1
 
 
@@ -393,11 +317,6 @@ def _close(reader: Any) -> None:
     close = getattr(reader, "close", None)
     if close is not None:
         close()
-
-
-def _type_name(msg: Any) -> str:
-    mod = type(msg).__module__.split(".")[0]
-    return f"{mod}/msg/{type(msg).__name__}"
 
 
 def _play(node: SimNode, executor) -> int:

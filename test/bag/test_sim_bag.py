@@ -8,7 +8,7 @@ import yaml
 
 from bathy_fix.bag.reader import BagReader
 from bathy_fix.bag.writer import BagWriter, write_simulation
-from bathy_fix.bag import messages as m
+from bathy_fix.interfaces.messages import outgoing, stamp_ns
 from bathy_fix.core import sim
 
 TOPIC = {sim.SonarScan: "/sonar/scan", sim.DvlAltitude: "/dvl/altitude",
@@ -32,7 +32,7 @@ def test_delayed_streams_are_logged_at_arrival_stamped_at_measurement(demo_map, 
     with BagReader(tmp_path / "bag") as r:
         for raw in r.messages():
             msg = BagReader.deserialize(raw.data, raw.msgtype)
-            got.append((raw.topic, raw.log_ns, m.stamp_ns(msg.header.stamp)))
+            got.append((raw.topic, raw.log_ns, stamp_ns(msg.header.stamp)))
     assert got == want
     delay = {t: {ln - st for tp, ln, st in got if tp == t} for t in TOPIC.values()}
     assert delay["/sonar/scan"] == {100_000_000} and delay["/dvl/altitude"] == {150_000_000}
@@ -57,10 +57,11 @@ def test_default_bag_has_no_variation_keys(short_sim, sim_bags):
 
 def test_bag_writer_log_time_is_independent_of_the_stamp(tmp_path):
     with BagWriter(tmp_path / "b") as w:
-        w.add_topic("/r", m.RANGE)
+        w.add_topic("/r", outgoing.RANGE)
         for log_ns, stamp in ((3_000, 1_000), (2_000, 2_500), (5_000, 500)):
-            w.write("/r", log_ns, m.range_msg(stamp, "dvl_link", 10.0, 0.3, 100.0, 0.07))
+            w.write_message("/r", log_ns, outgoing.dvl_range(stamp, "dvl_link", 10.0, 0.3, 100.0,
+                                                             0.07))
     with BagReader(tmp_path / "b") as r:
-        rows = [(raw.log_ns, m.stamp_ns(BagReader.deserialize(raw.data, raw.msgtype)
-                                        .header.stamp)) for raw in r.messages()]
+        rows = [(raw.log_ns, stamp_ns(BagReader.deserialize(raw.data, raw.msgtype)
+                                      .header.stamp)) for raw in r.messages()]
     assert rows == [(2_000, 2_500), (3_000, 1_000), (5_000, 500)]   # log-time order

@@ -26,7 +26,7 @@ from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 
 from bathy_fix.errors import ConfigError  # noqa: E402
-from bathy_fix.msgconv import sec_to_stamp  # noqa: E402
+from bathy_fix.interfaces.messages import sec_to_stamp  # noqa: E402
 from bathy_fix.ros.ekf_node import EkfNode, main  # noqa: E402
 from ros_helpers import spin_until, wait_for_match  # noqa: E402
 
@@ -335,6 +335,26 @@ def test_invalid_parameters_raise_config_error_naming_the_key(ros_context):
         assert math.isinf(node.runner.config.ekf.fix_gate_sigmas)
         desc = node.describe_parameter("frequency")
         assert "Hz" in desc.description
+    finally:
+        node.destroy_node()
+
+
+def test_unknown_parameters_stop_startup_as_for_fix_node(ros_context):
+    """A misspelt parameter stops ekf_node naming the closest name, as fix_node does; a key of
+    another bathy_fix node (from a shared /** section) is not this node's business."""
+    with pytest.raises(ConfigError, match="unknown ekf_node parameter 'frequncy'.*did you "
+                                          "mean 'frequency'"):
+        EkfNode(context=ros_context, parameter_overrides=[Parameter("frequncy", value=5.0)])
+    with pytest.raises(ConfigError, match="no_such_parameter"):
+        EkfNode(context=ros_context, parameter_overrides=[Parameter("no_such_parameter",
+                                                                    value=1)])
+    node = EkfNode(context=ros_context, parameter_overrides=[
+        Parameter("range_cv", value=0.03), Parameter("use_sim_time", value=False)])
+    try:
+        from bathy_fix.interfaces.params.ekf_node import EkfNodeParams
+
+        assert node.params == EkfNodeParams()
+        assert node.describe_parameter("frequency").read_only
     finally:
         node.destroy_node()
 

@@ -13,7 +13,7 @@ import pytest
 from rclpy.parameter import Parameter
 
 from bathy_fix.errors import ConfigError, MapError
-from bathy_fix.msgconv import stamp_to_sec
+from bathy_fix.interfaces.messages import stamp_to_sec
 
 import pingstream as ps
 from fixnode_harness import Harness, now_minus
@@ -220,7 +220,7 @@ def test_bad_parameter_stops_startup(ros_context, demo_map, key, value, match):
 
 
 def test_parameters_declared_with_descriptions(ros_context, demo_map):
-    from bathy_fix.params import PARAM_NAMES
+    from bathy_fix.interfaces.params.fix_node import PARAM_NAMES
     from bathy_fix.ros.fix_node import FixNode
 
     node = FixNode(context=ros_context, bmap=demo_map, parameter_overrides=[

@@ -214,7 +214,7 @@ def test_closed_loop_over_ros_without_an_imu(ros_context, ros_executor, demo_map
     from rclpy.parameter import Parameter
     from rclpy.qos import QoSProfile, ReliabilityPolicy
 
-    from bathy_fix import params as fp
+    from bathy_fix.interfaces.params import fix_node as fp
     from bathy_fix.core import sim
     from bathy_fix.core.terrain import DEMO_REGIONS
     from bathy_fix.ros.ekf_node import EkfNode

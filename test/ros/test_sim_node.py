@@ -43,11 +43,13 @@ def small_bag(tmp_path_factory, demo_map):
 
 # ----------------------------------------------------------------------------- convert
 def test_convert_round_trip_common_types():
-    from bathy_fix.bag import messages as bm
+    from bathy_fix.bag.types import to_rosbags, typestore
+    from bathy_fix.interfaces.messages import outgoing
 
-    ts = bm.typestore()
-    scan = bm.laser_scan_msg(1_500_000_000, "sonar_link", np.array([1.0, np.nan, 3.0]),
-                             -0.1, 0.1, 0.5, 100.0, 0.5, np.ones(3))
+    ts = typestore()
+    scan = to_rosbags(outgoing.laser_scan(1_500_000_000, "sonar_link",
+                                          np.array([1.0, np.nan, 3.0]), -0.1, 0.1, 0.5, 100.0,
+                                          0.5, np.ones(3)))
     r = to_rclpy(scan)
     assert type(r).__name__ == "LaserScan" and r.header.frame_id == "sonar_link"
     assert (r.header.stamp.sec, r.header.stamp.nanosec) == (1, 500_000_000)
@@ -56,8 +58,8 @@ def test_convert_round_trip_common_types():
     assert np.allclose(back.ranges, scan.ranges, equal_nan=True)
     assert ts.serialize_cdr(back, "sensor_msgs/msg/LaserScan")  # writable again
     cov = np.arange(36.0)
-    odo = bm.odometry_msg(2_000_000_000, "map", "base_link", [1, 2, 3], [0, 0, 0, 1],
-                          cov.reshape(6, 6))
+    odo = to_rosbags(outgoing.odometry(2_000_000_000, "map", "base_link", [1, 2, 3],
+                                       [0, 0, 0, 1], cov.reshape(6, 6)))
     ro = to_rclpy(odo, "nav_msgs/msg/Odometry")
     assert np.allclose(ro.pose.covariance, cov) and ro.child_frame_id == "base_link"
     # nested sequences of messages and byte data

@@ -1,4 +1,5 @@
-"""bathy_fix.msgconv on rclpy messages, rosbags messages and plain namespaces."""
+"""bathy_fix.interfaces.messages (sensor messages -> arrays) on rclpy messages, rosbags
+messages and plain namespaces."""
 
 from __future__ import annotations
 
@@ -8,8 +9,8 @@ from types import SimpleNamespace as NS
 import numpy as np
 import pytest
 
-from bathy_fix import msgconv
-from bathy_fix.msgconv import MessageError
+from bathy_fix.interfaces import messages as msgconv
+from bathy_fix.interfaces.messages import MessageError
 
 
 def _header(t: float, frame: str = "sonar_link"):
@@ -121,10 +122,12 @@ def test_scan_rclpy_message():
 
 
 def test_scan_rosbags_message():
-    from bathy_fix.bag import messages as bm
+    from bathy_fix.bag.types import to_rosbags
+    from bathy_fix.interfaces.messages import outgoing
 
-    msg = bm.laser_scan_msg(2_500_000_000, "sonar_link", np.array([3.0, np.nan, 4.0]),
-                            -0.1, 0.1, 0.5, 100.0, 0.5, np.ones(3))
+    msg = to_rosbags(outgoing.laser_scan(2_500_000_000, "sonar_link",
+                                         np.array([3.0, np.nan, 4.0]), -0.1, 0.1, 0.5, 100.0,
+                                         0.5, np.ones(3)))
     s = msgconv.scan_to_arrays(msg)
     assert s.t == 2.5 and s.frame_id == "sonar_link" and s.n_valid == 2
     assert s.intensities.tolist() == [1.0, 1.0, 1.0]
@@ -226,7 +229,8 @@ def test_pointcloud_rclpy_and_empty():
 def test_odometry_rclpy_and_rosbags():
     from nav_msgs.msg import Odometry
 
-    from bathy_fix.bag import messages as bm
+    from bathy_fix.bag.types import to_rosbags
+    from bathy_fix.interfaces.messages import outgoing
 
     cov = np.arange(36, dtype=float).reshape(6, 6)
     m = Odometry()
@@ -243,8 +247,8 @@ def test_odometry_rclpy_and_rosbags():
     assert np.allclose(o.position, [1, 2, -3]) and np.allclose(o.orientation, [0, 0, 0.6, 0.8])
     assert np.array_equal(o.pose_covariance, cov)  # row-major
     assert o.linear[0] == 1.5 and o.angular[2] == 0.1
-    rb = bm.odometry_msg(5_000_000_000, "map", "base_link", [1, 2, -3], [0, 0, 0.6, 0.8], cov,
-                         [1.5, 0, 0], [0, 0, 0.1], None)
+    rb = to_rosbags(outgoing.odometry(5_000_000_000, "map", "base_link", [1, 2, -3],
+                                      [0, 0, 0.6, 0.8], cov, [1.5, 0, 0], [0, 0, 0.1], None))
     o2 = msgconv.odom_to_arrays(rb)
     assert np.allclose(o2.position, o.position) and np.allclose(o2.pose_covariance, cov)
 

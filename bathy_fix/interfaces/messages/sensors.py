@@ -1,21 +1,20 @@
-"""ROS message <-> numpy conversions, duck-typed on field names (no ROS imports).
+"""Sensor messages -> arrays: LaserScan, PointCloud2, Odometry, Range, Imu (ROS-free).
 
-Works on rclpy messages and on rosbags-deserialized messages alike (same field names; arrays
-are ``array.array`` in rclpy, ``numpy.ndarray`` in rosbags, lists in hand-made namespaces).
-Used by the fix node and by offline replay, so that both read a message the same way.
+Used by the fix node and by offline replay, so that both read a message the same way
+(duck-typed on field names, :mod:`bathy_fix.interfaces.messages.fields`).
 
 Functions
 ---------
-``stamp_to_sec(stamp_or_header) -> float`` and ``sec_to_stamp(t) -> (sec, nanosec)``;
 ``scan_to_arrays(LaserScan) -> ScanArrays``; ``pointcloud_to_points(PointCloud2) ->
 CloudArrays``; ``odom_to_arrays(Odometry) -> OdomArrays``; ``range_to_altitude(Range) ->
 RangeArrays``; ``imu_to_quat(Imu) -> ImuArrays``.  The first three fields of ScanArrays are
 ``(t, ranges, angles)``: ``t, ranges, angles = scan_to_arrays(msg)[:3]``.
 
 A malformed message (fields inconsistent with each other, wrong array sizes, unsupported
-point fields) raises :class:`MessageError` naming the message type and field.  Missing
-detections are data, not errors: REP-117 values (+inf no return, -inf too close, NaN
-error) and ranges outside ``[range_min, range_max]`` become NaN and are counted.
+point fields) raises :class:`~bathy_fix.interfaces.messages.fields.MessageError` naming the
+message type and field.  Missing detections are data, not errors: REP-117 values (+inf no
+return, -inf too close, NaN error) and ranges outside ``[range_min, range_max]`` become NaN
+and are counted.
 """
 
 from __future__ import annotations
@@ -25,12 +24,11 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from .errors import BathyFixError
+from .fields import MessageError, array, frame_of, get, matrix, number, stamp_to_sec, vector
 
 __all__ = [
     "CloudArrays",
     "ImuArrays",
-    "MessageError",
     "OdomArrays",
     "RangeArrays",
     "ScanArrays",
@@ -39,79 +37,7 @@ __all__ = [
     "pointcloud_to_points",
     "range_to_altitude",
     "scan_to_arrays",
-    "sec_to_stamp",
-    "stamp_to_sec",
 ]
-
-
-class MessageError(BathyFixError, ValueError):
-    """A ROS message is malformed (names the message type and the field)."""
-
-
-# ----------------------------------------------------------------------------- helpers
-def _get(msg: Any, name: str, what: str) -> Any:
-    try:
-        return getattr(msg, name)
-    except AttributeError:
-        raise MessageError(f"{what}: message has no field {name!r} "
-                           f"(got {type(msg).__name__})") from None
-
-
-def _float(msg: Any, name: str, what: str) -> float:
-    v = _get(msg, name, what)
-    try:
-        return float(v)
-    except (TypeError, ValueError):
-        raise MessageError(f"{what}.{name} must be a number, got {v!r}") from None
-
-
-def _array(value: Any, what: str, dtype=float) -> np.ndarray:
-    try:
-        return np.asarray(value, dtype=dtype).reshape(-1)
-    except (TypeError, ValueError):
-        raise MessageError(f"{what} must be an array of numbers") from None
-
-
-def _frame(msg: Any) -> str:
-    header = getattr(msg, "header", None)
-    return str(getattr(header, "frame_id", "")) if header is not None else ""
-
-
-def stamp_to_sec(stamp: Any) -> float:
-    """Float seconds of a ``builtin_interfaces/Time`` (``sec``, ``nanosec``), of a message
-    header (``.stamp``) or of a message with a header; floats pass through.
-
-    Raises MessageError when the fields are missing or ``nanosec`` is outside [0, 1e9).
-    """
-    if isinstance(stamp, (int, float)) and not isinstance(stamp, bool):
-        return float(stamp)
-    if not hasattr(stamp, "sec") and hasattr(stamp, "stamp"):
-        stamp = stamp.stamp
-    if not hasattr(stamp, "sec") and hasattr(stamp, "header"):
-        stamp = stamp.header.stamp
-    try:
-        sec = int(stamp.sec)
-        nsec = int(stamp.nanosec)
-    except (AttributeError, TypeError, ValueError):
-        raise MessageError(f"stamp must have integer fields sec and nanosec, got "
-                           f"{stamp!r}") from None
-    if not 0 <= nsec < 1_000_000_000:
-        raise MessageError(f"stamp.nanosec must be in [0, 1e9), got {nsec}")
-    return sec + nsec * 1e-9
-
-
-def sec_to_stamp(t: float) -> tuple[int, int]:
-    """``(sec, nanosec)`` of float seconds (nanosec in [0, 1e9), rounded to the nanosecond)."""
-    t = float(t)
-    if not math.isfinite(t):
-        raise ValueError(f"t must be finite, got {t!r}")
-    # Split first: t * 1e9 at epoch times (~1.7e18) is past 2^53 and would round by up to
-    # 128 ns; t - floor(t) is exact, so this is the nanosecond nearest to t itself.
-    sec = math.floor(t)
-    nsec = round((t - sec) * 1e9)
-    if nsec >= 1_000_000_000:
-        sec, nsec = sec + 1, nsec - 1_000_000_000
-    return int(sec), int(nsec)
 
 
 # ----------------------------------------------------------------------------- LaserScan
@@ -162,13 +88,13 @@ def scan_to_arrays(msg: Any) -> ScanArrays:
     one beam, a range count the angle fields do not describe, bad range limits.
     """
     what = "LaserScan"
-    t = stamp_to_sec(_get(msg, "header", what))
-    r = _array(_get(msg, "ranges", what), f"{what}.ranges")
-    amin = _float(msg, "angle_min", what)
-    amax = _float(msg, "angle_max", what)
-    inc = _float(msg, "angle_increment", what)
-    rmin = _float(msg, "range_min", what)
-    rmax = _float(msg, "range_max", what)
+    t = stamp_to_sec(get(msg, "header", what))
+    r = array(get(msg, "ranges", what), f"{what}.ranges")
+    amin = number(msg, "angle_min", what)
+    amax = number(msg, "angle_max", what)
+    inc = number(msg, "angle_increment", what)
+    rmin = number(msg, "range_min", what)
+    rmax = number(msg, "range_max", what)
     for name, v in (("angle_min", amin), ("angle_max", amax), ("angle_increment", inc)):
         if not math.isfinite(v):
             raise MessageError(f"{what}.{name} must be finite, got {v}")
@@ -203,7 +129,7 @@ def scan_to_arrays(msg: Any) -> ScanArrays:
         inten = None
     if inten is not None and inten.size != n:
         inten = None  # none (empty), or not one per beam: unusable either way
-    return ScanArrays(t, ranges, angles, _frame(msg), n_pinf, n_ninf, n_nan, n_out, inten)
+    return ScanArrays(t, ranges, angles, frame_of(msg), n_pinf, n_ninf, n_nan, n_out, inten)
 
 
 # ----------------------------------------------------------------------------- PointCloud2
@@ -255,13 +181,13 @@ def pointcloud_to_points(msg: Any) -> CloudArrays:
     ``point_step``, ``row_step`` shorter than a row, ``data`` shorter than the cloud.
     """
     what = "PointCloud2"
-    t = stamp_to_sec(_get(msg, "header", what))
-    height = int(_get(msg, "height", what))
-    width = int(_get(msg, "width", what))
-    step = int(_get(msg, "point_step", what))
-    row_step = int(_get(msg, "row_step", what))
-    big = bool(_get(msg, "is_bigendian", what))
-    fields = {str(f.name): f for f in _get(msg, "fields", what)}
+    t = stamp_to_sec(get(msg, "header", what))
+    height = int(get(msg, "height", what))
+    width = int(get(msg, "width", what))
+    step = int(get(msg, "point_step", what))
+    row_step = int(get(msg, "row_step", what))
+    big = bool(get(msg, "is_bigendian", what))
+    fields = {str(f.name): f for f in get(msg, "fields", what)}
     n = height * width
     if height < 0 or width < 0:
         raise MessageError(f"{what}.height / width must be >= 0, got {height} x {width}")
@@ -284,11 +210,11 @@ def pointcloud_to_points(msg: Any) -> CloudArrays:
                                f"outside point_step {step}")
         layout.append((off, np.dtype((">" if big else "<") + code)))
     if n == 0:
-        return CloudArrays(t, np.zeros((0, 3)), _frame(msg), 0, 0)
+        return CloudArrays(t, np.zeros((0, 3)), frame_of(msg), 0, 0)
     if row_step < width * step:
         raise MessageError(f"{what}.row_step {row_step} is shorter than width * point_step "
                            f"= {width} * {step}")
-    buf = _bytes(_get(msg, "data", what), what)
+    buf = _bytes(get(msg, "data", what), what)
     need = (height - 1) * row_step + width * step
     if buf.size < need:
         raise MessageError(f"{what}.data has {buf.size} bytes, the cloud needs {need} "
@@ -302,7 +228,7 @@ def pointcloud_to_points(msg: Any) -> CloudArrays:
         cols.append(a.reshape(-1).astype(float))
     pts = np.stack(cols, axis=1)
     keep = np.all(np.isfinite(pts), axis=1)
-    return CloudArrays(t, pts[keep], _frame(msg), n, int(n - np.count_nonzero(keep)))
+    return CloudArrays(t, pts[keep], frame_of(msg), n, int(n - np.count_nonzero(keep)))
 
 
 # ----------------------------------------------------------------------------- Odometry
@@ -329,34 +255,23 @@ class OdomArrays(NamedTuple):
     twist_covariance: np.ndarray
 
 
-def _vec(obj: Any, names: str, what: str) -> np.ndarray:
-    return np.array([_float(obj, n, what) for n in names], dtype=float)
-
-
-def _cov(value: Any, n: int, what: str) -> np.ndarray:
-    a = _array(value, what)
-    if a.size != n * n:
-        raise MessageError(f"{what} must have {n * n} values, got {a.size}")
-    return a.reshape(n, n)
-
-
 def odom_to_arrays(msg: Any) -> OdomArrays:
     """Pose, attitude, covariances and twist of a ``nav_msgs/Odometry``."""
     what = "Odometry"
-    t = stamp_to_sec(_get(msg, "header", what))
-    pose_wc = _get(msg, "pose", what)
-    pose = _get(pose_wc, "pose", f"{what}.pose")
-    pos = _vec(_get(pose, "position", f"{what}.pose.pose"), "xyz", f"{what}.pose.pose.position")
-    q = _vec(_get(pose, "orientation", f"{what}.pose.pose"), "xyzw",
+    t = stamp_to_sec(get(msg, "header", what))
+    pose_wc = get(msg, "pose", what)
+    pose = get(pose_wc, "pose", f"{what}.pose")
+    pos = vector(get(pose, "position", f"{what}.pose.pose"), "xyz", f"{what}.pose.pose.position")
+    q = vector(get(pose, "orientation", f"{what}.pose.pose"), "xyzw",
              f"{what}.pose.pose.orientation")
-    pcov = _cov(_get(pose_wc, "covariance", f"{what}.pose"), 6, f"{what}.pose.covariance")
-    tw_wc = _get(msg, "twist", what)
-    tw = _get(tw_wc, "twist", f"{what}.twist")
-    lin = _vec(_get(tw, "linear", f"{what}.twist.twist"), "xyz", f"{what}.twist.twist.linear")
-    ang = _vec(_get(tw, "angular", f"{what}.twist.twist"), "xyz",
+    pcov = matrix(get(pose_wc, "covariance", f"{what}.pose"), 6, f"{what}.pose.covariance")
+    tw_wc = get(msg, "twist", what)
+    tw = get(tw_wc, "twist", f"{what}.twist")
+    lin = vector(get(tw, "linear", f"{what}.twist.twist"), "xyz", f"{what}.twist.twist.linear")
+    ang = vector(get(tw, "angular", f"{what}.twist.twist"), "xyz",
                f"{what}.twist.twist.angular")
-    tcov = _cov(_get(tw_wc, "covariance", f"{what}.twist"), 6, f"{what}.twist.covariance")
-    return OdomArrays(t, _frame(msg), str(getattr(msg, "child_frame_id", "")), pos, q, pcov,
+    tcov = matrix(get(tw_wc, "covariance", f"{what}.twist"), 6, f"{what}.twist.covariance")
+    return OdomArrays(t, frame_of(msg), str(getattr(msg, "child_frame_id", "")), pos, q, pcov,
                       lin, ang, tcov)
 
 
@@ -384,23 +299,23 @@ def range_to_altitude(msg: Any) -> RangeArrays:
     Raises MessageError when ``min_range`` / ``max_range`` are unusable.
     """
     what = "Range"
-    t = stamp_to_sec(_get(msg, "header", what))
-    r = _float(msg, "range", what)
-    rmin = _float(msg, "min_range", what)
-    rmax = _float(msg, "max_range", what)
+    t = stamp_to_sec(get(msg, "header", what))
+    r = number(msg, "range", what)
+    rmin = number(msg, "min_range", what)
+    rmax = number(msg, "max_range", what)
     if not (math.isfinite(rmin) and rmin >= 0):
         raise MessageError(f"{what}.min_range must be finite and >= 0, got {rmin}")
     if math.isnan(rmax) or rmax < rmin:
         raise MessageError(f"{what}.max_range must be >= min_range ({rmin}), got {rmax}")
     if math.isnan(r):
-        return RangeArrays(t, _frame(msg), math.nan, "error")
+        return RangeArrays(t, frame_of(msg), math.nan, "error")
     if r == math.inf:
-        return RangeArrays(t, _frame(msg), math.nan, "no_return")
+        return RangeArrays(t, frame_of(msg), math.nan, "no_return")
     if r == -math.inf:
-        return RangeArrays(t, _frame(msg), math.nan, "too_close")
+        return RangeArrays(t, frame_of(msg), math.nan, "too_close")
     if not rmin <= r <= rmax or r <= 0:
-        return RangeArrays(t, _frame(msg), math.nan, "out_of_range")
-    return RangeArrays(t, _frame(msg), r, "ok")
+        return RangeArrays(t, frame_of(msg), math.nan, "out_of_range")
+    return RangeArrays(t, frame_of(msg), r, "ok")
 
 
 # ----------------------------------------------------------------------------- Imu
@@ -426,7 +341,7 @@ class ImuArrays(NamedTuple):
 def imu_to_quat(msg: Any) -> ImuArrays:
     """Orientation and its covariance of a ``sensor_msgs/Imu``."""
     what = "Imu"
-    t = stamp_to_sec(_get(msg, "header", what))
-    q = _vec(_get(msg, "orientation", what), "xyzw", f"{what}.orientation")
-    cov = _cov(_get(msg, "orientation_covariance", what), 3, f"{what}.orientation_covariance")
-    return ImuArrays(t, _frame(msg), q, cov, bool(cov[0, 0] != -1.0))
+    t = stamp_to_sec(get(msg, "header", what))
+    q = vector(get(msg, "orientation", what), "xyzw", f"{what}.orientation")
+    cov = matrix(get(msg, "orientation_covariance", what), 3, f"{what}.orientation_covariance")
+    return ImuArrays(t, frame_of(msg), q, cov, bool(cov[0, 0] != -1.0))

@@ -1,4 +1,4 @@
-"""bathy_fix.ros.lifecycle.run_node: the exit codes every node's main() shares.
+"""bathy_fix.ros.run.run_node: the exit codes every node's main() shares.
 
 In process, on rclpy's default context (run_node initialises and shuts it down itself); the
 nodes' own main()s are run as processes in test_fix_node_process, test_ekf_node and
@@ -13,7 +13,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
 from bathy_fix.errors import ConfigError
-from bathy_fix.ros.lifecycle import run_node
+from bathy_fix.ros.run import run_node
 
 
 class _Recorder:

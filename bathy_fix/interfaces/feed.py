@@ -2,9 +2,9 @@
 
 The one place that says how ``fix_node``'s inputs are read and fed to the pipeline, used by
 the node (:mod:`bathy_fix.ros.fix_node`, live messages) and by offline replay
-(:mod:`bathy_fix.bag.replay`, rosbags-deserialized messages): each message is converted with
-:mod:`bathy_fix.msgconv`, checked against the frames of :class:`~bathy_fix.params.FixNodeParams`
-and handed to the pipeline.
+(:mod:`bathy_fix.replay`, rosbags-deserialized messages): each message is converted with
+:mod:`bathy_fix.interfaces.messages`, checked against the frames of the fix node's parameters
+(:class:`~bathy_fix.interfaces.params.fix_node.FixNodeParams`) and handed to the pipeline.
 
 =====================  ================================================================
 message                what :class:`SensorFeed` does
@@ -24,50 +24,18 @@ LaserScan/PointCloud2  malformed: ``reject('bad_message')``; frame checked again
 A frame-id mismatch is a warning (the message is used) unless ``strict_frames`` (dropped).
 What a caller counts or logs it supplies by overriding the hook methods (``on_*``,
 ``ping_gate``, ``now``); the defaults do nothing.  Conversion errors of INS / DVL / IMU
-messages (:class:`bathy_fix.msgconv.MessageError`, a ValueError) propagate to the caller.
+messages (:class:`~bathy_fix.interfaces.messages.MessageError`, a ValueError) propagate to
+the caller.
 """
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
-import numpy as np
+from . import messages as msgs
+from .messages import stamp_or_nan
 
-from . import msgconv
-from .errors import BathyFixError
-
-__all__ = ["SensorFeed", "fix_pose", "stamp_or_nan"]
-
-
-def stamp_or_nan(msg: Any) -> float:
-    """``msg.header.stamp`` in seconds, NaN when the header is missing or malformed."""
-    try:
-        return msgconv.stamp_to_sec(msg.header)
-    except (BathyFixError, ValueError, AttributeError):
-        return math.nan
-
-
-def fix_pose(out: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-    """Position, unit quaternion and covariance to publish for a fix, None when not finite.
-
-    Parameters
-    ----------
-    out : PingOutcome with a fix
-
-    Returns
-    -------
-    (position (3,) m in map_frame, quaternion (4,) x, y, z, w normalised, covariance (6, 6)
-    of x, y, z, roll, pitch, yaw), or None when any of them is non-finite or the quaternion
-    is not (4,) or zero.
-    """
-    pos = np.asarray(out.fix.position, dtype=float)
-    cov = out.covariance6()
-    q = np.asarray(out.attitude, dtype=float)
-    if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(cov)) and q.shape == (4,)
-            and np.all(np.isfinite(q)) and np.linalg.norm(q) > 0):
-        return None
-    return pos, q / np.linalg.norm(q), cov
+__all__ = ["SensorFeed"]
 
 
 class SensorFeed:
@@ -76,7 +44,7 @@ class SensorFeed:
     Parameters
     ----------
     pipeline : bathy_fix.core.pipeline.FixPipeline
-    params : bathy_fix.params.FixNodeParams
+    params : bathy_fix.interfaces.params.fix_node.FixNodeParams
         Frames (``map_frame``, ``base_frame_id``, ``dvl_frame_id``, ``sonar_frame_id``) and
         ``strict_frames``.
 
@@ -131,10 +99,10 @@ class SensorFeed:
         self.on_frame_mismatch(kind, got, expected)
         return not self.params.strict_frames
 
-    def ins(self, msg: Any) -> msgconv.OdomArrays | None:
+    def ins(self, msg: Any) -> msgs.OdomArrays | None:
         """Feed one nav_msgs/Odometry; its arrays, or None when dropped (wrong frame)."""
         p = self.params
-        od = msgconv.odom_to_arrays(msg)
+        od = msgs.odom_to_arrays(msg)
         if od.frame_id != p.map_frame:
             self.on_dropped("ins_wrong_frame", f"INS odometry in frame {od.frame_id!r}, "
                             f"expected map_frame {p.map_frame!r}: dropped")
@@ -146,11 +114,11 @@ class SensorFeed:
             self.on_refused(why, f"INS sample at {od.t:.3f} s refused: {why}")
         return od
 
-    def prior(self, msg: Any) -> msgconv.OdomArrays | None:
+    def prior(self, msg: Any) -> msgs.OdomArrays | None:
         """Feed one nav_msgs/Odometry of ``prior_topic`` (its pose and covariance are the
         prior; its attitude is not used); its arrays, or None when dropped (wrong frame)."""
         p = self.params
-        od = msgconv.odom_to_arrays(msg)
+        od = msgs.odom_to_arrays(msg)
         if od.frame_id != p.map_frame:
             self.on_dropped("prior_wrong_frame", f"prior odometry in frame {od.frame_id!r}, "
                             f"expected map_frame {p.map_frame!r}: dropped")
@@ -162,7 +130,7 @@ class SensorFeed:
 
     def dvl(self, msg: Any) -> None:
         """Feed one sensor_msgs/Range (DVL altitude)."""
-        rg = msgconv.range_to_altitude(msg)
+        rg = msgs.range_to_altitude(msg)
         if not self.check_frame("dvl", rg.frame_id, self.params.dvl_frame_id):
             return
         if rg.status != "ok":
@@ -174,7 +142,7 @@ class SensorFeed:
 
     def imu(self, msg: Any) -> None:
         """Feed one sensor_msgs/Imu (attitude)."""
-        im = msgconv.imu_to_quat(msg)
+        im = msgs.imu_to_quat(msg)
         if not self.check_frame("imu", im.frame_id, self.params.base_frame_id):
             return
         if not im.has_orientation:
@@ -187,11 +155,11 @@ class SensorFeed:
             self.on_refused(why, f"IMU sample at {im.t:.3f} s refused: {why}")
 
     @staticmethod
-    def convert_sonar(msg: Any, kind: str) -> msgconv.ScanArrays | msgconv.CloudArrays:
+    def convert_sonar(msg: Any, kind: str) -> msgs.ScanArrays | msgs.CloudArrays:
         """A sonar message's arrays (``kind`` 'scan' or 'points'); raises MessageError."""
         if kind == "scan":
-            return msgconv.scan_to_arrays(msg)
-        return msgconv.pointcloud_to_points(msg)
+            return msgs.scan_to_arrays(msg)
+        return msgs.pointcloud_to_points(msg)
 
     def sonar(self, msg: Any, kind: str, converted: Any = None) -> Any:
         """PingOutcome of one sonar message (``kind`` 'scan' or 'points').
@@ -201,7 +169,7 @@ class SensorFeed:
         if converted is None:
             try:
                 converted = self.convert_sonar(msg, kind)
-            except msgconv.MessageError as exc:
+            except msgs.MessageError as exc:
                 self.on_ping(None)
                 return self.pipeline.reject(stamp_or_nan(msg), "bad_message", str(exc))
         self.on_ping(converted)

@@ -1,14 +1,11 @@
-"""ROS messages -> :mod:`bathy_fix.core.ekf_runner` inputs, duck-typed (no ROS imports).
+"""Messages -> the EKF runner's inputs (:mod:`bathy_fix.core.ekf_runner`), ROS-free.
 
 Shared by ``ekf_node`` (rclpy messages) and the offline replay (rosbags messages), so that
-both read a message the same way (built on :mod:`bathy_fix.msgconv`).  Each converter
-returns the runner's value object, or a string naming why the message is unusable (the
-caller counts and logs it); malformed messages raise :class:`bathy_fix.msgconv.MessageError`.
+both read a message the same way.  Each converter returns the runner's value object, or a
+string naming why the message is unusable (the caller counts and logs it); malformed messages
+raise :class:`~bathy_fix.interfaces.messages.fields.MessageError`.
 
 ::
-
-    from bathy_fix.ekf_msgconv import ins_from_odom, fix_from_pose, depth_from_pose, \
-        set_pose_from_pose
 
     s = ins_from_odom(odometry_msg, map_frame="map")        # InsSample or reason
     f = fix_from_pose(pose_cov_stamped, map_frame="map")    # FixSample or reason
@@ -16,8 +13,8 @@ caller counts and logs it); malformed messages raise :class:`bathy_fix.msgconv.M
     r = set_pose_from_pose(pose_cov_stamped, "map")         # SetPose or reason
 
 Reasons: ``"frame"`` (header.frame_id is not ``map_frame``), ``"stamp"`` (zero stamp; not for
-set_pose, where zero means "now").  The fields of a :class:`FilteredState` map onto
-``nav_msgs/Odometry`` as :func:`odometry_fields` lists them.
+set_pose, where zero means "now").  The filter's outputs are written by
+:mod:`bathy_fix.interfaces.messages.outgoing`.
 """
 
 from __future__ import annotations
@@ -27,16 +24,15 @@ from typing import Any
 
 import numpy as np
 
-from .core.ekf_runner import DepthSample, FilteredState, FixSample, InsSample, SetPose
-from .msgconv import MessageError, odom_to_arrays, sec_to_stamp, stamp_to_sec
+from ...core.ekf_runner import DepthSample, FixSample, InsSample, SetPose
+from .fields import MessageError, stamp_to_sec
+from .sensors import odom_to_arrays
 
 __all__ = [
-    "MessageError",
     "depth_from_pose",
     "fix_from_pose",
     "ins_from_arrays",
     "ins_from_odom",
-    "odometry_fields",
     "pose_cov_to_arrays",
     "set_pose_from_pose",
 ]
@@ -73,7 +69,8 @@ def ins_from_odom(msg: Any, map_frame: str = "map") -> InsSample | str:
 
 def ins_from_arrays(o: Any, header: Any, map_frame: str = "map") -> InsSample | str:
     """:func:`ins_from_odom` of an Odometry already converted by
-    :func:`bathy_fix.msgconv.odom_to_arrays` (``o``; ``header`` the message's header).
+    :func:`~bathy_fix.interfaces.messages.sensors.odom_to_arrays` (``o``; ``header`` the
+    message's header).
 
     The pose covariance's position block becomes ``position_covariance`` as it is: its z
     variance (``covariance[14]``) finite and > 0 says the INS z is measured (depth aided) and
@@ -125,24 +122,3 @@ def set_pose_from_pose(msg: Any, map_frame: str = "map") -> SetPose | str:
     yv = float(cov[5, 5])
     return SetPose(stamp, p, cov[:3, :3].copy(), att,
                    yv if math.isfinite(yv) and yv > 0 else None)
-
-
-def odometry_fields(state: FilteredState) -> dict[str, Any]:
-    """The values of a ``nav_msgs/Odometry`` for a state (frames are the caller's).
-
-    Returns
-    -------
-    dict
-        ``stamp`` (sec, nanosec), ``position`` (3,), ``orientation`` (4,) (x, y, z, w),
-        ``pose_covariance`` (36,) row-major, ``linear`` (3,), ``angular`` (3,),
-        ``twist_covariance`` (36,); all plain floats, all finite.
-    """
-    return dict(
-        stamp=sec_to_stamp(state.t),
-        position=[float(v) for v in state.position],
-        orientation=[float(v) for v in state.orientation],
-        pose_covariance=[float(v) for v in state.pose_covariance.reshape(-1)],
-        linear=[float(v) for v in state.velocity_body],
-        angular=[float(v) for v in state.angular_velocity_body],
-        twist_covariance=[float(v) for v in state.twist_covariance.reshape(-1)],
-    )

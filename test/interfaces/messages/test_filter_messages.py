@@ -1,4 +1,5 @@
-"""Tests of bathy_fix.ekf_msgconv on duck-typed (rosbags-like) messages: no ROS needed."""
+"""bathy_fix.interfaces.messages (messages -> the EKF runner's inputs) on duck-typed
+(rosbags-like) messages: no ROS needed."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ import numpy as np
 import pytest
 
 from bathy_fix.core.ekf_runner import DepthSample, FixSample, InsSample, SetPose
-from bathy_fix.ekf_msgconv import (MessageError, depth_from_pose, fix_from_pose,
+from bathy_fix.interfaces.messages import (MessageError, depth_from_pose, fix_from_pose,
                                    ins_from_odom, set_pose_from_pose)
 
 
