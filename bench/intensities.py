@@ -30,9 +30,9 @@ sys.path.insert(0, str(ROOT / "bench"))
 
 from replay_speed import CLOSED_LOOP_YAML, make_bag  # noqa: E402
 
-from bathy_fix import params as fp  # noqa: E402
-from bathy_fix.bag.replay import ReplayOptions, replay  # noqa: E402
-from bathy_fix.bag.summary import summarize  # noqa: E402
+from bathy_fix.interfaces.params import fix_node as fp  # noqa: E402
+from bathy_fix.replay import ReplayOptions, replay  # noqa: E402
+from bathy_fix.replay.summary import summarize  # noqa: E402
 from bathy_fix.core import sim  # noqa: E402
 from bathy_fix.core.bathymetry import BathymetryMap  # noqa: E402
 

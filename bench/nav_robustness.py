@@ -1,7 +1,7 @@
 """Navigation on missions that look foreign: sensor timing, heave-free twist, tide, drop-outs.
 
 Every variant is one simulated mission (:mod:`bathy_fix.core.sim`) written as a rosbag2 and
-replayed in process by :func:`bathy_fix.bag.replay.replay` with the shipped parameters, open
+replayed in process by :func:`bathy_fix.replay.replay` with the shipped parameters, open
 loop (the fixes' prior is the INS) and closed loop (config/closed_loop.yaml: the prior is the
 EKF's output).
 
@@ -34,7 +34,7 @@ variants change one thing each (the last all of them at once):
   sonar;
 * ``field``: 2 Hz, DVL with the ping after the scan, no heave, the tide and the drop-outs.
 
-Figures per variant and loop (from the replay's summary.json, :mod:`bathy_fix.bag.summary`,
+Figures per variant and loop (from the replay's summary.json, :mod:`bathy_fix.replay.summary`,
 where it has them):
 
 * **used %**: ok fixes among the *informative* pings, those whose Cramér-Rao bound at the
@@ -88,10 +88,10 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from bathy_fix import ekf_params as ep  # noqa: E402
-from bathy_fix import params as fp  # noqa: E402
-from bathy_fix.bag.replay import ReplayOptions, replay  # noqa: E402
-from bathy_fix.bag.summary import GATE_999, fix_table, interp_truth  # noqa: E402
+from bathy_fix.interfaces.params import ekf_node as ep  # noqa: E402
+from bathy_fix.interfaces.params import fix_node as fp  # noqa: E402
+from bathy_fix.replay import ReplayOptions, replay  # noqa: E402
+from bathy_fix.replay.summary import GATE_999, fix_table, interp_truth  # noqa: E402
 from bathy_fix.bag.writer import write_simulation  # noqa: E402
 from bathy_fix.core import frames, sim, terrain  # noqa: E402
 from bathy_fix.core.bathymetry import BathymetryMap  # noqa: E402

@@ -15,8 +15,8 @@ Cases (``--case``, repeatable; default ``ins``):
 * ``loop``: closed loop.  ``ekf_node`` fuses /ins/odom and /bathy_fix/fix into
   /odometry/filtered, and fix_node's prior comes from it (``--params-file
   config/closed_loop.yaml``: ``ins_topic`` /odometry/filtered, attitude from ``imu_topic``
-  /ins/imu, as ``bathy_fix.params.check_closed_loop`` requires, ``ins_max_extrapolation``
-  0.25 s, since the filtered pose lags the ping by up to 0.2 s):
+  /ins/imu, as ``bathy_fix.interfaces.params.fix_node.check_closed_loop`` requires,
+  ``ins_max_extrapolation`` 0.25 s, since the filtered pose lags the ping by up to 0.2 s):
   once the EKF has converged its sigma is well under a metre, so fixes are local refinements.
 
 Figures, per case:

@@ -1,7 +1,7 @@
 """Replay speed as a multiple of real time at a 10 Hz ping rate, and where the time goes.
 
 Simulates a mission over maps/demo_bay.tif with the sonar at ``--ping-rate`` (10 Hz), writes
-it as a bag, and replays it with ``bathy_fix.bag.replay.replay`` (the fix node's pipeline plus
+it as a bag, and replays it with ``bathy_fix.replay.replay`` (the fix node's pipeline plus
 the EKF, output bag written, no report) in several settings:
 
 * ``default``: the simulator's INS (15 m initial error, reported sigma 10 m growing by 1 % of
@@ -42,8 +42,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from bathy_fix.bag.replay import ReplayOptions, replay  # noqa: E402
-from bathy_fix.bag.summary import summarize  # noqa: E402
+from bathy_fix.replay import ReplayOptions, replay  # noqa: E402
+from bathy_fix.replay.summary import summarize  # noqa: E402
 from bathy_fix.bag.writer import write_simulation  # noqa: E402
 from bathy_fix.core import sim  # noqa: E402
 from bathy_fix.core.bathymetry import BathymetryMap  # noqa: E402
@@ -64,13 +64,14 @@ def make_bag(bmap, out: Path, duration: float, rate: float, region: str, ins: si
     write_simulation(sim.simulate(bmap, cfg, seed=seed), out)
 
 
-#: fix_node's closed-loop overrides, as shipped (bathy_fix.params.check_closed_loop)
+#: fix_node's closed-loop overrides, as shipped
+#: (bathy_fix.interfaces.params.fix_node.check_closed_loop)
 CLOSED_LOOP_YAML = ROOT / "config" / "closed_loop.yaml"
 
 
 def run_case(name: str, bag: Path, out: Path, bmap, jobs: int = 1,
              params_file: Path | None = None) -> dict:
-    from bathy_fix import params as fp
+    from bathy_fix.interfaces.params import fix_node as fp
 
     shutil.rmtree(out, ignore_errors=True)
     t0 = time.perf_counter()
@@ -106,8 +107,8 @@ def run_case(name: str, bag: Path, out: Path, bmap, jobs: int = 1,
 
 def profile_estimator(bag: Path, bmap, n: int = 60) -> None:
     """cProfile of the pipeline on the first n pings: time by estimator stage."""
-    from bathy_fix import msgconv
-    from bathy_fix import params as fp
+    from bathy_fix.interfaces import messages as msgconv
+    from bathy_fix.interfaces.params import fix_node as fp
     from bathy_fix.bag.reader import BagReader
     from bathy_fix.core.pipeline import FixPipeline
 

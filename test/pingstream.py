@@ -69,7 +69,7 @@ def load_map() -> BathymetryMap:
 
 # ----------------------------------------------------------------------------- messages
 def stamp(msg_header, t: float) -> None:
-    from bathy_fix.msgconv import sec_to_stamp
+    from bathy_fix.interfaces.messages import sec_to_stamp
 
     msg_header.stamp.sec, msg_header.stamp.nanosec = sec_to_stamp(t)
 

@@ -47,12 +47,12 @@ def run(args: argparse.Namespace) -> int:
     """The ``replay`` command; returns the exit code."""
     import shutil
 
-    from .. import ekf_params as ep
-    from .. import params as fp
-    from ..bag.replay import ReplayOptions, is_replay_output, replay
-    from ..bag.summary import format_table, summarize
     from ..errors import BagError, ConfigError
-    from ..paramtable import has_section
+    from ..interfaces.params import ekf_node as ep
+    from ..interfaces.params import fix_node as fp
+    from ..interfaces.params.table import has_section
+    from ..replay import ReplayOptions, is_replay_output, replay
+    from ..replay.summary import format_table, summarize
 
     out = Path(args.out)
     if (out / "bag").exists():

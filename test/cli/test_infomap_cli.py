@@ -18,7 +18,7 @@ from bathy_fix.core import infomap as I
 from bathy_fix.core import terrain as T
 from bathy_fix.core.bathymetry import BathymetryMap
 from bathy_fix.core.mapio import write_geotiff
-from bathy_fix.params import validate
+from bathy_fix.interfaces.params.fix_node import validate
 
 
 @pytest.fixture(scope="module")

@@ -644,7 +644,7 @@ def test_covariance6_layout(demo_map, samples):
 
 
 def test_config_forms(demo_map):
-    from bathy_fix.params import FixNodeParams
+    from bathy_fix.interfaces.params.fix_node import FixNodeParams
 
     assert FixPipeline(demo_map, FixConfig(noise="laplace")).config.fix.noise == "laplace"
     p = FixPipeline(demo_map, FixNodeParams(imu_topic="/ins/imu", range_cv=0.03))

@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from bathy_fix.bag.replay import ReplayData
-from bathy_fix.bag.summary import format_table, summarize
+from bathy_fix.replay import ReplayData
+from bathy_fix.replay.summary import format_table, summarize
 from bathy_fix.core.ekf_runner import EkfRunner, FixSample, InsSample, RunnerConfig
 
 T0 = 1_700_000_000.0

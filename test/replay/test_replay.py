@@ -11,7 +11,7 @@ from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_typestore
 
 from bathy_fix.bag.reader import BagReader
-from bathy_fix.bag.replay import ReplayOptions, replay
+from bathy_fix.replay import ReplayOptions, replay
 from bathy_fix.bag.writer import BagWriter, write_simulation
 from bathy_fix.cli import main
 from bathy_fix.core import terrain
@@ -247,8 +247,8 @@ def test_scan_intensities_auto_follows_the_bags_declaration(sim_bags, short_sim,
     ones by their simulator key); 'auto' then weights the beams by them, 'ignore' does not,
     and a bag that declares nothing (a bare storage file) is ignored; a replay's output bag
     keeps its input's declaration."""
-    from bathy_fix import params as fp
-    from bathy_fix.bag.replay import declared_scan_intensities
+    from bathy_fix.interfaces.params import fix_node as fp
+    from bathy_fix.bag.metadata import declared_scan_intensities
 
     assert declared_scan_intensities(sim_bags["mcap"]) == "relative_amplitude"
     old = tmp_path / "old"  # a simulator bag of before the explicit key

@@ -127,15 +127,29 @@ def fix_table(data) -> dict[str, np.ndarray]:
 
 
 def summarize(data, bmap=None) -> dict[str, Any]:
-    """The summary.json content of a :class:`bathy_fix.bag.replay.ReplayData`."""
-    outcomes = data.outcomes
-    status = {}
-    reason = {}
-    for o in outcomes:
+    """The summary.json content of a :class:`bathy_fix.replay.data.ReplayData` (module
+    docstring): the bag and the pings, then one section each for the fixes, the EKF, the
+    INS, the map's coverage and the timing."""
+    has_truth = data.truth.shape[0] >= 2
+    s = _overview(data, has_truth)
+    s["fixes"] = _fixes(data, has_truth)
+    if data.ekf_diagnostics is not None:
+        s["ekf"] = _ekf(data, has_truth)
+    if data.ins.shape[0]:
+        s["ins"] = _ins(data, has_truth)
+    s["map_coverage"] = _coverage(data, bmap, s["pings"]["by_status"].get("off_map", 0))
+    s["timing"] = _timing(data, s["bag_duration_s"])
+    return s
+
+
+def _overview(data, has_truth: bool) -> dict[str, Any]:
+    """The bag, its messages and warnings, the pings by status and reason, the inputs."""
+    status: dict[str, int] = {}
+    reason: dict[str, int] = {}
+    for o in data.outcomes:
         status[o.status] = status.get(o.status, 0) + 1
         reason[o.reason] = reason.get(o.reason, 0) + 1
-    has_truth = data.truth.shape[0] >= 2
-    s: dict[str, Any] = {
+    return {
         "bag": data.bag_path,
         "map": data.map_source,
         "bag_start_s": _f(data.bag_span[0]),
@@ -143,7 +157,7 @@ def summarize(data, bmap=None) -> dict[str, Any]:
         "messages": dict(sorted(data.messages.items())),
         "truncated": data.truncated,
         "warnings": list(data.warnings),
-        "pings": {"total": len(outcomes), "ok": status.get("ok", 0),
+        "pings": {"total": len(data.outcomes), "ok": status.get("ok", 0),
                   "by_status": dict(sorted(status.items(), key=lambda kv: -kv[1])),
                   "by_reason": dict(sorted(reason.items(), key=lambda kv: -kv[1]))},
         "inputs": dict(data.pipeline_counters.get("inputs", {})),
@@ -153,65 +167,74 @@ def summarize(data, bmap=None) -> dict[str, Any]:
         "stamps_out_of_order": dict(data.stamp_backwards),
         "has_ground_truth": bool(has_truth),
     }
-    # ---------------------------------------------------------------- fixes
+
+
+def _fixes(data, has_truth: bool) -> dict[str, Any]:
+    """The ok fixes: their bounds, and their errors and NEES against the truth."""
     ft = fix_table(data)
+    C = ft["covariance"]
     fixes: dict[str, Any] = {"n": int(ft["t"].size)}
-    sig_h = np.sqrt(np.maximum(0.5 * (ft["covariance"][:, 0, 0] + ft["covariance"][:, 1, 1]), 0))
-    fixes["crlb_sigma_h_m"] = _stats(sig_h)
-    fixes["crlb_sigma_z_m"] = _stats(np.sqrt(np.maximum(ft["covariance"][:, 2, 2], 0)))
+    fixes["crlb_sigma_h_m"] = _stats(np.sqrt(np.maximum(0.5 * (C[:, 0, 0] + C[:, 1, 1]), 0)))
+    fixes["crlb_sigma_z_m"] = _stats(np.sqrt(np.maximum(C[:, 2, 2], 0)))
     if has_truth and ft["t"].size:
         e = ft["position"] - ft["truth"]
         fixes["horizontal_error_m"] = _stats(np.hypot(e[:, 0], e[:, 1]))
         fixes["vertical_error_m"] = _stats(np.abs(e[:, 2]))
-        fixes["nees"] = _nees_stats(_nees(e, ft["covariance"]), 3)
-        fixes["nees_horizontal"] = _nees_stats(_nees(e[:, :2], ft["covariance"][:, :2, :2]), 2)
-    s["fixes"] = fixes
-    # ---------------------------------------------------------------- EKF
-    if data.ekf_diagnostics is not None:
-        d = data.ekf_diagnostics
-        ek: dict[str, Any] = {
-            "n_outputs": int(data.ekf.shape[0]),
-            "fixes_accepted": int(d.get("fixes_accepted", 0)),
-            "fixes_rejected": int(d.get("fixes_rejected", 0)),
-            "rejected_by_reason": dict(d.get("fix_rejected_by_reason", {})),
-            "depth_accepted": int(d.get("depth_accepted", 0)),
-            "depth_rejected": int(d.get("depth_rejected", 0)),
-            "fixes_horizontal_only": int(d.get("fixes_horizontal_only", 0)),
-            "heading_bias_deg": _f(d.get("heading_bias_deg")),
-            "velocity_scale": _f(d.get("velocity_scale")),
-            "depth_status": d.get("depth_status"),
-            "vertical_offset_m": _f(d.get("vertical_offset")),
-            "vertical_offset_sigma_m": _f(d.get("vertical_offset_sigma")),
-            "final_sigma_h_m": _f(d.get("position_sigma_horizontal")),
-            "health": _health(d),
-        }
-        if has_truth and data.ekf.shape[0]:
-            tru = interp_truth(data.truth, data.ekf[:, 0])
-            e = data.ekf[:, 1:4] - tru
-            ek["horizontal_error_m"] = _stats(np.hypot(e[:, 0], e[:, 1]), final=True)
-            ek["vertical_error_m"] = _stats(np.abs(e[:, 2]), final=True)
-            ek["nees"] = _nees_stats(_nees(e, data.ekf[:, 4:].reshape(-1, 3, 3)), 3)
-        s["ekf"] = ek
-    # ---------------------------------------------------------------- INS
-    if data.ins.shape[0]:
-        ins: dict[str, Any] = {"n": int(data.ins.shape[0])}
-        if has_truth:
-            tru = interp_truth(data.truth, data.ins[:, 0])
-            e = data.ins[:, 1:4] - tru
-            eh = np.hypot(e[:, 0], e[:, 1])
-            ins["horizontal_error_m"] = _stats(eh, final=True)
-            good = np.all(np.isfinite(tru), axis=1)
-            if np.count_nonzero(good) >= 2:
-                tg = tru[good]
-                dist = float(np.sum(np.hypot(*np.diff(tg[:, :2], axis=0).T)))
-                eg = e[good, :2]
-                ins["distance_m"] = _f(dist)
-                growth = float(np.hypot(*(eg[-1] - eg[0])))
-                ins["drift_percent_of_distance"] = _f(100 * growth / dist) if dist > 0 else None
-        s["ins"] = ins
-    # ---------------------------------------------------------------- map coverage
-    off = status.get("off_map", 0)
-    cov: dict[str, Any] = {"pings_off_map": off}
+        fixes["nees"] = _nees_stats(_nees(e, C), 3)
+        fixes["nees_horizontal"] = _nees_stats(_nees(e[:, :2], C[:, :2, :2]), 2)
+    return fixes
+
+
+def _ekf(data, has_truth: bool) -> dict[str, Any]:
+    """The filter: its fixes and depths, estimates, health, and errors against the truth."""
+    d = data.ekf_diagnostics
+    ek: dict[str, Any] = {
+        "n_outputs": int(data.ekf.shape[0]),
+        "fixes_accepted": int(d.get("fixes_accepted", 0)),
+        "fixes_rejected": int(d.get("fixes_rejected", 0)),
+        "rejected_by_reason": dict(d.get("fix_rejected_by_reason", {})),
+        "depth_accepted": int(d.get("depth_accepted", 0)),
+        "depth_rejected": int(d.get("depth_rejected", 0)),
+        "fixes_horizontal_only": int(d.get("fixes_horizontal_only", 0)),
+        "heading_bias_deg": _f(d.get("heading_bias_deg")),
+        "velocity_scale": _f(d.get("velocity_scale")),
+        "depth_status": d.get("depth_status"),
+        "vertical_offset_m": _f(d.get("vertical_offset")),
+        "vertical_offset_sigma_m": _f(d.get("vertical_offset_sigma")),
+        "final_sigma_h_m": _f(d.get("position_sigma_horizontal")),
+        "health": _health(d),
+    }
+    if has_truth and data.ekf.shape[0]:
+        tru = interp_truth(data.truth, data.ekf[:, 0])
+        e = data.ekf[:, 1:4] - tru
+        ek["horizontal_error_m"] = _stats(np.hypot(e[:, 0], e[:, 1]), final=True)
+        ek["vertical_error_m"] = _stats(np.abs(e[:, 2]), final=True)
+        ek["nees"] = _nees_stats(_nees(e, data.ekf[:, 4:].reshape(-1, 3, 3)), 3)
+    return ek
+
+
+def _ins(data, has_truth: bool) -> dict[str, Any]:
+    """The dead reckoning: its error and drift against the truth."""
+    ins: dict[str, Any] = {"n": int(data.ins.shape[0])}
+    if not has_truth:
+        return ins
+    tru = interp_truth(data.truth, data.ins[:, 0])
+    e = data.ins[:, 1:4] - tru
+    ins["horizontal_error_m"] = _stats(np.hypot(e[:, 0], e[:, 1]), final=True)
+    good = np.all(np.isfinite(tru), axis=1)
+    if np.count_nonzero(good) >= 2:
+        tg = tru[good]
+        dist = float(np.sum(np.hypot(*np.diff(tg[:, :2], axis=0).T)))
+        eg = e[good, :2]
+        ins["distance_m"] = _f(dist)
+        growth = float(np.hypot(*(eg[-1] - eg[0])))
+        ins["drift_percent_of_distance"] = _f(100 * growth / dist) if dist > 0 else None
+    return ins
+
+
+def _coverage(data, bmap, off_map: int) -> dict[str, Any]:
+    """How much of the INS track the map covers."""
+    cov: dict[str, Any] = {"pings_off_map": off_map}
     if bmap is not None and data.ins.shape[0]:
         on = bmap.contains(data.ins[:, 1], data.ins[:, 2])
         cov["ins_on_map_fraction"] = _f(np.mean(on))
@@ -220,22 +243,22 @@ def summarize(data, bmap=None) -> dict[str, Any]:
                                    _f(data.ins[:, 1].max()), _f(data.ins[:, 2].max())]
     if data.map_bounds:
         cov["map_bounds"] = [_f(v) for v in data.map_bounds]
-    s["map_coverage"] = cov
-    # ---------------------------------------------------------------- timing
-    lat = np.array([o.latency for o in outcomes if o.fix is not None], dtype=float)
-    wall = {k: _f(v) for k, v in data.wall.items()}
-    dur = s["bag_duration_s"]
+    return cov
+
+
+def _timing(data, duration: float | None) -> dict[str, Any]:
+    """Wall time per ping that reached the estimator, per stage, and the real-time factor."""
+    lat = np.array([o.latency for o in data.outcomes if o.fix is not None], dtype=float)
     total = data.wall.get("total")
-    s["timing"] = {
+    return {
         "per_fix_ms": {"n": int(lat.size),
                        "p50": _f(np.median(lat) * 1e3) if lat.size else None,
                        "p99": _f(np.percentile(lat, 99) * 1e3) if lat.size else None,
                        "mean": _f(lat.mean() * 1e3) if lat.size else None},
-        "wall_s": wall,
+        "wall_s": {k: _f(v) for k, v in data.wall.items()},
         "jobs": int(data.jobs),
-        "real_time_factor": _f(dur / total) if dur and total else None,
+        "real_time_factor": _f(duration / total) if duration and total else None,
     }
-    return s
 
 
 def _m(v: Any, fmt: str = "{:.2f}") -> str:

@@ -8,13 +8,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bathy_fix import params as fp
+from bathy_fix.interfaces.params import fix_node as fp
 from bathy_fix.bag.reader import BagReader
-from bathy_fix.bag.replay import ReplayOptions, replay, replay_roles
-from bathy_fix.bag.summary import interp_truth
-from bathy_fix.bag.writer import SCAN_INTENSITIES_KEY, BagWriter, write_simulation
+from bathy_fix.replay import ReplayOptions, replay, replay_roles
+from bathy_fix.replay.summary import interp_truth
+from bathy_fix.bag.metadata import SCAN_INTENSITIES_KEY
+from bathy_fix.bag.writer import BagWriter, write_simulation
 from bathy_fix.core import sim
-from bathy_fix.ekf_params import validate as ekf_validate
+from bathy_fix.interfaces.params.ekf_node import validate as ekf_validate
 from bathy_fix.errors import BagError
 
 CLOSED = fp.load_params_yaml(Path(__file__).resolve().parents[2] / "config" / "closed_loop.yaml")

@@ -38,7 +38,7 @@ _C = {"truth": "#111111", "ins": "#d62728", "ekf": "#1f77b4", "fix": "#ff7f0e"}
 class _Tracks(NamedTuple):
     """What the panels draw: the tracks of a replay and its ok fixes, times from ``t0``."""
 
-    ft: dict  # :func:`bathy_fix.bag.summary.fix_table`: the ok fixes' t, position, covariance
+    ft: dict  # :func:`bathy_fix.replay.summary.fix_table`: the ok fixes' t, position, covariance
     truth: np.ndarray  # (N, 4) t, x, y, z, sorted by time (or as recorded: fewer than 2)
     has_truth: bool  # at least two truth samples
     ins: np.ndarray  # (M, 6) t, x, y, z, horizontal variances of the INS dead reckoning
@@ -94,10 +94,11 @@ def write_report(data, bmap, path: str | Path, params=None, dpi: int = 100) -> P
 
     Parameters
     ----------
-    data : :class:`bathy_fix.bag.replay.ReplayData`
+    data : :class:`bathy_fix.replay.data.ReplayData`
     bmap : BathymetryMap the replay used
     path : PNG file to write (its folder is created)
-    params : the fix node's parameters of the replay (``bathy_fix.params``), for the ranges
+    params : the fix node's parameters of the replay
+        (:mod:`bathy_fix.interfaces.params.fix_node`), for the ranges
         predicted in the Fig. 3 panel; None = the defaults
     dpi : resolution (the figure is 17 x 11.5 in)
     """
@@ -108,7 +109,7 @@ def write_report(data, bmap, path: str | Path, params=None, dpi: int = 100) -> P
     from matplotlib.gridspec import GridSpec
 
     if params is None:
-        from ..params import validate
+        from ..interfaces.params.fix_node import validate
 
         params = validate({})
     path = Path(path)

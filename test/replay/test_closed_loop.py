@@ -8,10 +8,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bathy_fix import params as fp
+from bathy_fix.interfaces.params import fix_node as fp
 from bathy_fix.bag.reader import BagReader
-from bathy_fix.bag.replay import ReplayOptions, is_closed_loop, replay
-from bathy_fix.ekf_params import validate as ekf_validate
+from bathy_fix.replay import ReplayOptions, is_closed_loop, replay
+from bathy_fix.interfaces.params.ekf_node import validate as ekf_validate
 from bathy_fix.errors import ConfigError
 
 CLOSED_YAML = Path(__file__).resolve().parents[2] / "config" / "closed_loop.yaml"
@@ -155,7 +155,7 @@ def test_closed_loop_recovers_from_a_confident_wrong_start(demo_map, tmp_path):
     fixes (polish lattice +-4.5 m, then the climb) still find the seafloor's answer, the
     gate lets them in as the filter's covariance grows, and the loop pulls in instead of
     locking onto the wrong prior."""
-    from bathy_fix.bag.summary import summarize
+    from bathy_fix.replay.summary import summarize
     from bathy_fix.bag.writer import write_simulation
     from bathy_fix.core import sim
 
@@ -179,7 +179,7 @@ def test_closed_loop_recovers_from_a_confident_wrong_start(demo_map, tmp_path):
 def test_auto_jobs_small_bags_and_busy_machines_in_process(monkeypatch):
     import os
 
-    from bathy_fix.bag import replay as rp
+    from bathy_fix import replay as rp
 
     assert rp.auto_jobs(rp.AUTO_JOBS_MIN_PINGS - 1) == 1
     monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1})
@@ -214,7 +214,7 @@ def test_ekf_consistent_when_fusing_every_ping_at_10_hz(demo_map, tmp_path):
     (the fixes ~0.06 m low) this mission gave 6.9, and seeds 2 and 3 gave 12.7 and 13.1; with
     the estimator's reweighting it gives 1.3 (seeds 2, 3: 2.2, 1.8).
     """
-    from bathy_fix.bag.summary import interp_truth
+    from bathy_fix.replay.summary import interp_truth
     from bathy_fix.bag.writer import write_simulation
     from bathy_fix.core import sim
 

@@ -1,0 +1,68 @@
+"""Offline replay: run the fix node's per-ping code (and the EKF node's filter) over a rosbag2.
+
+``bathy_fix replay BAG --out OUT`` (:func:`replay`) reads any rosbag2 with the topics of
+design §5 -- from ``bathy_fix simulate`` or recorded with ``ros2 bag record`` -- and feeds its
+messages in log-time order to exactly what the nodes run:
+
+* :class:`bathy_fix.core.pipeline.FixPipeline` (configured by the ``fix_node`` parameters,
+  :mod:`bathy_fix.interfaces.params.fix_node`), each message read and dispatched by
+  :class:`bathy_fix.interfaces.feed.SensorFeed` as in ``fix_node`` (frame checks, DVL
+  status, malformed scans rejected and counted);
+* :class:`bathy_fix.core.ekf_runner.EkfRunner` (the ``ekf_node`` parameters,
+  :mod:`bathy_fix.interfaces.params.ekf_node`), fed the INS odometry, every ok fix at its
+  ping stamp, and the depth topic when ``depth_topic`` is set.
+
+Outputs in OUT: ``bag/`` (every input topic copied, plus ``/bathy_fix/fix``
+PoseWithCovarianceStamped and ``/odometry/filtered`` Odometry, the messages the nodes send:
+:mod:`bathy_fix.interfaces.messages.outgoing`; same storage as the input), ``summary.json``
+(:func:`~bathy_fix.replay.summary.summarize`) and ``report.png``
+(:mod:`bathy_fix.replay.report`).  Whatever could be processed is written even when reading
+stops early (a truncated bag) or is interrupted.
+
+Look-ahead (:mod:`bathy_fix.replay.passes`): replay holds each ping, in bag order, until
+:meth:`FixPipeline.ping_waits_for` names no stream, with the bag's log time as the clock:
+every stream the ping uses has a sample at or after its stamp (a DVL altitude written after
+its scan, the next INS sample, the EKF state after it in closed loop), or the bag's log time
+has passed the last moment a later sample could be used -- ``dvl_max_age`` after the stamp
+for the DVL, ``ins_max_gap`` after the newest sample (and at least ``ins_max_extrapolation``
+after the stamp) for the INS / IMU / prior.  The rule depends on the stamps, the log times
+and the samples only, not on the arrival order between topics.  (Stamps far behind the log
+times, from another clock, make every ping due at once: it is then matched on arrival, with
+the samples logged before it.)
+
+Closed loop (:func:`~bathy_fix.replay.topics.is_closed_loop`: fix_node's ``prior_topic``, or
+in the older form its ``ins_topic``, is the EKF's ``odom_topic``): every state the inline EKF
+publishes is fed to the pipeline as the Odometry fix_node would receive on that topic, so
+each fix's prior is the filter's posterior; the look-ahead then holds a ping until a state at
+or after its stamp exists, and its fix is fused at its stamp.  With ``prior_topic`` the
+attitude and motion come from the bag's INS (``ins_topic``).  Pings depend on the fixes
+before them: one job.
+
+Parallel replay (``jobs > 1``, :mod:`bathy_fix.replay.workers`): worker processes match the
+pings, the main process makes the sequential pass with their outcomes; the outcomes equal a
+single pipeline's.
+
+==================================  ===========================================================
+module                              what
+==================================  ===========================================================
+:mod:`~bathy_fix.replay.run`        :func:`replay`, the sequential pass (:class:`ReplayRun`)
+:mod:`~bathy_fix.replay.passes`     the loop, the look-ahead and the one dispatch table
+                                    (role -> handler) every pass uses
+:mod:`~bathy_fix.replay.workers`    the parallel pings
+:mod:`~bathy_fix.replay.topics`     which topic plays which role; closed loop
+:mod:`~bathy_fix.replay.data`       :class:`ReplayOptions`, :class:`ReplayData`
+:mod:`~bathy_fix.replay.summary`    ``summary.json`` and the printed table
+:mod:`~bathy_fix.replay.report`     ``report.png``
+==================================  ===========================================================
+"""
+
+from __future__ import annotations
+
+from .data import ReplayData, ReplayOptions
+from .run import REPLAY_MARKER, ReplayRun, is_replay_output, replay
+from .topics import is_closed_loop, replay_roles, required_topics, topic_roles
+from .workers import AUTO_JOBS_MIN_PINGS, auto_jobs
+
+__all__ = ["AUTO_JOBS_MIN_PINGS", "REPLAY_MARKER", "ReplayData", "ReplayOptions", "ReplayRun",
+           "auto_jobs", "is_closed_loop", "is_replay_output", "replay", "replay_roles",
+           "required_topics", "topic_roles"]
