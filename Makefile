@@ -27,7 +27,7 @@ PKG_FILES  := setup.py setup.cfg package.xml resource/bathy_fix \
 
 PYTEST_ARGS ?=
 
-.PHONY: venv test demo bench clean distclean
+.PHONY: venv lint test demo bench clean distclean
 
 venv: $(PKG_STAMP)
 
@@ -44,8 +44,13 @@ $(PKG_STAMP): $(REQS_STAMP) $(PKG_FILES)
 	$(PIP) install --quiet --no-deps --force-reinstall .
 	touch $@
 
-# ROS isolation: a random domain per run, discovery on this host only, ament index = venv.
-test: venv
+# The linter (ruff, pinned in requirements.txt; settings in ruff.toml): every finding fails.
+lint: venv
+	$(PY) -m ruff check .
+
+# Lint first, then the suite.  ROS isolation: a random domain per run, discovery on this host
+# only, ament index = venv.
+test: venv lint
 	@export ROS_DOMAIN_ID=$$(( RANDOM % 101 + 1 )) ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST \
 	        AMENT_PREFIX_PATH=$(VENV); \
 	echo "make test: ROS_DOMAIN_ID=$$ROS_DOMAIN_ID ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST"; \

@@ -166,7 +166,10 @@ def run_variant(sim, fixes, variant: str, args) -> dict:
     fe = p_fix - sim.truth(t_fix).position
     d = runner.diagnostics()
     health = [getattr(o, "health", "ok") for o in outs]
-    rms = lambda a: float(np.sqrt(np.mean(np.square(a)))) if len(a) else math.nan
+
+    def rms(a):
+        return float(np.sqrt(np.mean(np.square(a)))) if len(a) else math.nan
+
     return dict(
         variant=variant, fixes=len(t_fix), accepted=d["fixes_accepted"],
         horizontal_only=d.get("fixes_horizontal_only", 0), rejected=d["fixes_rejected"],

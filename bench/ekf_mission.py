@@ -96,7 +96,10 @@ def main(argv=None) -> dict:
     t = np.arange(0.0, args.duration + 1e-9, dt)
     k = len(t)
     yaw = lawnmower_yaw(t, args.speed, args.leg, args.spacing)
-    rw = lambda q: np.concatenate([[0.0], np.cumsum(rng.normal(0, q * math.sqrt(dt), k - 1))])
+
+    def rw(q):
+        return np.concatenate([[0.0], np.cumsum(rng.normal(0, q * math.sqrt(dt), k - 1))])
+
     b = math.radians(args.bias_deg) + rw(cfg.heading_bias_rw)
     s = args.scale + rw(cfg.velocity_scale_rw)
     v_body = np.array([args.speed, 0.0, 0.0])
@@ -164,7 +167,10 @@ def main(argv=None) -> dict:
     run_s = time.perf_counter() - t0
 
     ekf_err, ins_err = np.array(ekf_err), np.array(ins_err)
-    rmse = lambda e: float(np.sqrt(np.mean(np.sum(e ** 2, axis=1))))
+
+    def rmse(e):
+        return float(np.sqrt(np.mean(np.sum(e ** 2, axis=1))))
+
     dist = args.speed * args.duration
     ins_final = float(np.linalg.norm(ins_err[-1]))
     steady = ekf_err[len(ekf_err) // 10:]
@@ -270,7 +276,10 @@ def real_fix_mission(args) -> dict:
     e_ins = p_ins - truth
     eh, eh_ins = np.linalg.norm(e[:, :2], axis=1), np.linalg.norm(e_ins[:, :2], axis=1)
     nees3 = np.array([v @ np.linalg.solve(o.P[:3, :3], v) for v, o in zip(e, outs)])
-    rms = lambda v: float(np.sqrt(np.mean(v ** 2)))
+
+    def rms(v):
+        return float(np.sqrt(np.mean(v ** 2)))
+
     fe = np.array(fix_err) if fix_err else np.zeros((0, 3))
     d = runner.diagnostics()
     out = dict(

@@ -4,16 +4,18 @@ Every module belongs to one layer (:data:`LAYERS`), and the layers are ranked
 (:data:`RANKS`), lowest first:
 
 0. ``base``: the package's version and its domain errors;
-1. ``core``: the numerical core (numpy, scipy, ...; no ROS), which the core-purity test of
+1. ``core``: the numerical core (numpy, scipy, ...; no ROS), which the purity test of
    ``test_package.py`` also checks;
 2. ``interfaces`` and ``plots``: ROS-shaped but ROS-free parameter tables, message <-> array
-   conversions and the sensor feed; figures of maps and fixes;
-3. ``bag``: rosbag2 reading and writing, and the offline replay;
-4. ``ros`` and ``cli``: the nodes and the command line, the applications.
+   conversions and the sensor feed (purity checked as the core's); figures of maps and fixes;
+3. ``bag``: rosbag2 reading and writing (rosbags), nothing else;
+4. ``replay`` and ``ros``: the applications over a bag (the offline replay, its summary and
+   report, which draw with ``plots``) and over ROS (the nodes, which read bags to play them);
+5. ``cli``: the command line, which runs the replay, the simulator and the fix-ability maps.
 
 A module may import modules of its own layer and of lower-ranked layers, never those of a
 higher rank or of another layer of its own rank: ``plots`` and ``interfaces`` do not know
-each other, nor do the nodes and the command line.  The imports are read from the source
+each other, nor do the replay and the nodes.  The imports are read from the source
 (every ``import`` statement, inside functions and ``TYPE_CHECKING`` blocks too: a deferred
 import is still a dependency), so a cycle that is only ever taken lazily fails as well.
 
@@ -35,14 +37,11 @@ PACKAGE = 'bathy_fix'
 LAYERS: dict[str, str] = {
     'bathy_fix.errors': 'base',
     'bathy_fix.core': 'core',
-    'bathy_fix.paramtable': 'interfaces',
-    'bathy_fix.params': 'interfaces',
-    'bathy_fix.ekf_params': 'interfaces',
-    'bathy_fix.msgconv': 'interfaces',
-    'bathy_fix.ekf_msgconv': 'interfaces',
-    'bathy_fix.feed': 'interfaces',
+    'bathy_fix.interfaces': 'interfaces',
+    'bathy_fix.params': 'interfaces',  # the fix_node table's former path (cli/infomap.py)
     'bathy_fix.plots': 'plots',
     'bathy_fix.bag': 'bag',
+    'bathy_fix.replay': 'replay',
     'bathy_fix.ros': 'ros',
     'bathy_fix.cli': 'cli',
     'bathy_fix.__main__': 'cli',
@@ -57,8 +56,9 @@ RANKS: dict[str, int] = {
     'interfaces': 2,
     'plots': 2,
     'bag': 3,
+    'replay': 4,
     'ros': 4,
-    'cli': 4,
+    'cli': 5,
 }
 
 
@@ -223,7 +223,8 @@ def test_graph_sees_the_known_imports():
     g = import_graph(REPO)
     assert 'bathy_fix.core.bathymetry' in g['bathy_fix.core.estimator.fix']
     assert 'bathy_fix.core.likelihood' in g['bathy_fix.core.estimator.problem']  # from .. import
-    assert 'bathy_fix.bag.replay' in g['bathy_fix.cli.replay']  # inside run()
+    assert 'bathy_fix.replay' in g['bathy_fix.cli.replay']  # inside run()
+    assert 'bathy_fix.interfaces.params.table' in g['bathy_fix.ros.parameters']
     assert 'bathy_fix.cli' in g['bathy_fix.__main__']
 
 
@@ -261,6 +262,17 @@ def test_checker_finds_cycles_and_upward_imports(tmp_path):
     assert bad == {('bathy_fix.core.c', 'bathy_fix.cli.run'),
                    ('bathy_fix.plots', 'bathy_fix.ros.node')}
     # peers of one rank may not import each other either
-    peers = upward_imports({'bathy_fix.ros.x': {'bathy_fix.cli'}}, layer_of)
-    assert [(a, b) for a, b, _ in peers] == [('bathy_fix.ros.x', 'bathy_fix.cli')]
+    peers = upward_imports({'bathy_fix.replay.x': {'bathy_fix.ros.node'},
+                            'bathy_fix.plots.y': {'bathy_fix.interfaces.params'}}, layer_of)
+    assert [(a, b) for a, b, _ in peers] == [('bathy_fix.plots.y', 'bathy_fix.interfaces.params'),
+                                            ('bathy_fix.replay.x', 'bathy_fix.ros.node')]
+    # each step of the ladder: core < interfaces < bag < replay, ros < cli
+    ladder = {'bathy_fix.core.a': {'bathy_fix.interfaces.feed'},
+              'bathy_fix.interfaces.feed': {'bathy_fix.bag.reader'},
+              'bathy_fix.bag.reader': {'bathy_fix.replay.run'},
+              'bathy_fix.replay.run': {'bathy_fix.cli.replay'},
+              'bathy_fix.ros.node': {'bathy_fix.cli'},
+              'bathy_fix.cli': {'bathy_fix.replay', 'bathy_fix.ros.node', 'bathy_fix.bag',
+                                'bathy_fix.interfaces', 'bathy_fix.plots', 'bathy_fix.core'}}
+    assert {a for a, _, _ in upward_imports(ladder, layer_of)} == set(ladder) - {'bathy_fix.cli'}
     assert layer_of('bathy_fix') == 'base' and layer_of('bathy_fix.new_module') is None

@@ -1,4 +1,5 @@
-"""Packaging checks: package.xml, core purity, install layout (ament index, console scripts)."""
+"""Packaging checks: package.xml, core and interfaces purity, install layout (ament index,
+console scripts)."""
 
 from __future__ import annotations
 
@@ -14,6 +15,7 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 CORE_DIR = REPO / 'bathy_fix' / 'core'
+INTERFACES_DIR = REPO / 'bathy_fix' / 'interfaces'
 
 ROS_EXEC_DEPENDS = {
     'rclpy', 'builtin_interfaces', 'std_msgs', 'geometry_msgs', 'sensor_msgs', 'nav_msgs',
@@ -34,10 +36,10 @@ FORBIDDEN_PREFIXES = ('rclpy', 'rosbags', 'builtin_interfaces', 'rosidl', 'rpyut
 FORBIDDEN_SUFFIXES = ('_msgs', '_srvs', '_interfaces')
 
 
-def _core_modules() -> list[str]:
-    """bathy_fix.core and every module and package below it."""
+def _core_modules(root: Path = CORE_DIR) -> list[str]:
+    """bathy_fix.core (or another package ``root``) and every module and package below it."""
     mods = []
-    for p in sorted(CORE_DIR.rglob('*.py')):
+    for p in sorted(root.rglob('*.py')):
         parts = p.relative_to(REPO).with_suffix('').parts
         mods.append('.'.join(parts[:-1] if parts[-1] == '__init__' else parts))
     return sorted(mods)
@@ -73,17 +75,37 @@ def test_core_module_imports_no_ros(module):
         f'importlib.import_module({module!r})\n'
         'print(json.dumps(sorted(sys.modules)))\n'
     )
+    bad = _ros_modules_loaded(code, module)
+    assert not bad, f'{module} imports ROS modules: {bad[:10]}'
+
+
+def _ros_modules_loaded(code: str, what: str) -> list[str]:
+    """The ROS modules in ``sys.modules`` after ``code`` ran in a fresh interpreter."""
     proc = subprocess.run(
         [sys.executable, '-c', code], cwd=REPO, capture_output=True, text=True, timeout=120,
     )
-    assert proc.returncode == 0, f'importing {module} failed:\n{proc.stderr}'
+    assert proc.returncode == 0, f'importing {what} failed:\n{proc.stderr}'
     loaded = json.loads(proc.stdout.strip().splitlines()[-1])
-    bad = sorted(
+    return sorted(
         name for name in loaded
         if name.split('.')[0].startswith(FORBIDDEN_PREFIXES)
         or name.split('.')[0].endswith(FORBIDDEN_SUFFIXES)
     )
-    assert not bad, f'{module} imports ROS modules: {bad[:10]}'
+
+
+def test_interfaces_import_no_ros():
+    """The parameter tables, message conversions and the feed are ROS-shaped but ROS-free:
+    importing every module of bathy_fix.interfaces at once loads no rclpy, *_msgs, rosbags."""
+    modules = _core_modules(INTERFACES_DIR)
+    assert 'bathy_fix.interfaces.messages.outgoing' in modules
+    code = (
+        'import importlib, json, sys\n'
+        f'for m in {modules!r}:\n'
+        '    importlib.import_module(m)\n'
+        'print(json.dumps(sorted(sys.modules)))\n'
+    )
+    bad = _ros_modules_loaded(code, 'bathy_fix.interfaces')
+    assert not bad, f'bathy_fix.interfaces imports ROS modules: {bad[:10]}'
 
 
 def test_ament_index_finds_installed_package(monkeypatch):

@@ -1,6 +1,6 @@
 """Rotations, sonar beams, quaternions and grid convergence.
 
-Conventions (DESIGN.md section 2):
+Conventions (design §2):
 
 * angles are radians everywhere in this module's API, except :func:`rotation_rpy_deg`;
 * the map / world frame ``map`` is the map's projected CRS: x = grid easting, y = grid
@@ -464,13 +464,13 @@ def matrix_to_quat(R: Any) -> np.ndarray:
                                         (r[:, 0, 2] - r[:, 2, 0]) / s,
                                         (r[:, 1, 0] - r[:, 0, 1]) / s, 0.25 * s])
         else:
-            i, j, l = k, (k + 1) % 3, (k + 2) % 3
-            s = 2.0 * np.sqrt(1.0 + r[:, i, i] - r[:, j, j] - r[:, l, l])
+            i, j, h = k, (k + 1) % 3, (k + 2) % 3
+            s = 2.0 * np.sqrt(1.0 + r[:, i, i] - r[:, j, j] - r[:, h, h])
             q = np.empty((r.shape[0], 4))
             q[:, i] = 0.25 * s
             q[:, j] = (r[:, j, i] + r[:, i, j]) / s
-            q[:, l] = (r[:, l, i] + r[:, i, l]) / s
-            q[:, 3] = (r[:, l, j] - r[:, j, l]) / s
+            q[:, h] = (r[:, h, i] + r[:, i, h]) / s
+            q[:, 3] = (r[:, h, j] - r[:, j, h]) / s
             out[sel] = q
     out[out[:, 3] < 0.0] *= -1.0
     out /= np.linalg.norm(out, axis=1, keepdims=True)

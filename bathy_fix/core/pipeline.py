@@ -13,7 +13,7 @@ API
     pipe = FixPipeline(bmap, config)
     #   bmap   : BathymetryMap
     #   config : PipelineConfig, or a FixConfig (pipeline defaults around it), or any object
-    #            with a .pipeline_config() method (bathy_fix.params.FixNodeParams), or None
+    #            with a .pipeline_config() method (the fix node's FixNodeParams), or None
 
     pipe.add_ins(t, position, q, cov6=None, now=None) -> None | reason str
     #   t float s; position (3,) map frame (m); q (4,) (x, y, z, w) base_link -> ENU
@@ -159,7 +159,7 @@ REASONS.update({
 @dataclass(frozen=True)
 class PipelineConfig:
     """Settings of :class:`FixPipeline` (the parameters of the same names in
-    :mod:`bathy_fix.params`; times in s, lengths in m, angles in deg).
+    :mod:`bathy_fix.interfaces.params.fix_node`; times in s, lengths in m, angles in deg).
 
     Attributes
     ----------
@@ -469,7 +469,7 @@ class FixPipeline:
     ----------
     bmap : BathymetryMap
     config : PipelineConfig, FixConfig, an object with ``pipeline_config()`` (such as
-        :class:`bathy_fix.params.FixNodeParams`), or None (defaults)
+        :class:`bathy_fix.interfaces.params.fix_node.FixNodeParams`), or None (defaults)
     """
 
     def __init__(self, bmap: BathymetryMap, config: Any = None) -> None:

@@ -441,20 +441,8 @@ def demo_bay(seed: int = 0) -> Terrain:
     x = x0 + h * np.arange(nx)
     y = y0 + h * np.arange(ny)
     u, v = np.meshgrid(h * np.arange(nx), h * np.arange(ny))
-    rng = np.random.default_rng(seed)
-
-    # Plain and channel cross-section, relative to the meandering axis.
-    axis = _CHANNEL_U + _MEANDER * np.sin(2.0 * np.pi * v / 2000.0 + 0.4)
-    a = u - axis
-    plain = -11.0 - 0.001 * u  # 1 mm/m: 0.06 deg
-    floor = -32.0
-    shelf = -18.0
-    z = plain + (floor - plain) * _cos_ramp((a + 350.0) / 200.0)  # west wall
-    z = z + (shelf - floor) * _cos_ramp((a - 150.0) / 250.0)  # east wall
-
-    # Scour hole, elongated along the channel.
-    du, dv = u - _HOLE_UV[0], v - _HOLE_UV[1]
-    z = z - 13.0 * np.exp(-0.5 * ((du / 55.0) ** 2 + (dv / 85.0) ** 2))
+    rng = np.random.default_rng(seed)  # drawn in this order: micro, sediment, rocks, sand
+    z = _demo_cross_section(u, v)
 
     # Textures: weights by part.
     w_east = _smoothstep((u - 1800.0) / 100.0)  # rough shelf from u = 1900 fully
@@ -463,13 +451,41 @@ def demo_bay(seed: int = 0) -> Terrain:
 
     micro = _spectral_noise(rng, u.shape, h, 20.0, 0.9)
     z = z + 0.03 * micro * (1.0 - w_channel - w_east)
-
     sediment = _spectral_noise(rng, u.shape, h, 50.0, 0.8)
     z = z + 0.15 * sediment * w_channel
+    rocks = _demo_rocks(rng, u, v, h)
+    sand = _demo_sand_waves(rng, u, v, h)
+    z = z + w_east * (w_north * rocks + (1.0 - w_north) * sand)
 
-    # Rocky outcrops: skewed fractal relief (sharp crests, flatter hollows) plus boulders.
+    # Plane off the highest outcrop tops smoothly: nothing shallower than about -10.5 m.
+    top, soft = -13.0, 2.5
+    high = z > top
+    z[high] = top + soft * np.tanh((z[high] - top) / soft)
+    return Terrain(x, y, z)
+
+
+def _demo_cross_section(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """:func:`demo_bay`'s smooth relief at (u, v) (m from its origin): the plain, the channel
+    walls about the meandering axis, the floor and the east shelf, and the scour hole."""
+    axis = _CHANNEL_U + _MEANDER * np.sin(2.0 * np.pi * v / 2000.0 + 0.4)
+    a = u - axis
+    plain = -11.0 - 0.001 * u  # 1 mm/m: 0.06 deg
+    floor = -32.0
+    shelf = -18.0
+    z = plain + (floor - plain) * _cos_ramp((a + 350.0) / 200.0)  # west wall
+    z = z + (shelf - floor) * _cos_ramp((a - 150.0) / 250.0)  # east wall
+    # Scour hole, elongated along the channel.
+    du, dv = u - _HOLE_UV[0], v - _HOLE_UV[1]
+    return z - 13.0 * np.exp(-0.5 * ((du / 55.0) ** 2 + (dv / 85.0) ** 2))
+
+
+def _demo_rocks(rng: np.random.Generator, u: np.ndarray, v: np.ndarray,
+                h: float) -> np.ndarray:
+    """Rocky outcrops (skewed fractal relief: sharp crests, flatter hollows) plus 350
+    Gaussian boulders 0.8-2.5 m high over the north-east shelf (m)."""
     rock = _spectral_noise(rng, u.shape, h, 70.0, 0.75)
     rock = 1.8 * (rock + 0.25 * np.maximum(rock, 0.0) ** 2)
+    ny, nx = u.shape
     boulders = np.zeros(u.shape)
     n_b = 350
     bu = rng.uniform(1850.0, 2495.0, n_b)
@@ -483,9 +499,13 @@ def demo_bay(seed: int = 0) -> Terrain:
             continue
         r2 = (u[j0:j1, i0:i1] - cu) ** 2 + (v[j0:j1, i0:i1] - cv) ** 2
         boulders[j0:j1, i0:i1] += hh * np.exp(-0.5 * r2 / ss**2)
+    return rock + boulders
 
-    # Sand waves: asymmetric crests trending NNW (crest line 100 deg CCW from east),
-    # amplitude modulated along the crests, on a gentle 0.3 m background.
+
+def _demo_sand_waves(rng: np.random.Generator, u: np.ndarray, v: np.ndarray,
+                     h: float) -> np.ndarray:
+    """Sand waves: asymmetric crests trending NNW (crest line 100 deg CCW from east),
+    amplitude modulated along the crests, on a gentle 0.3 m background (m)."""
     th = math.radians(100.0)
     s = -u * math.sin(th) + v * math.cos(th)  # across-crest distance
     along = u * math.cos(th) + v * math.sin(th)
@@ -493,12 +513,4 @@ def demo_bay(seed: int = 0) -> Terrain:
     profile = np.sin(phase) + 0.25 * np.sin(2.0 * phase)  # steeper lee face
     modulation = 0.8 + 0.2 * _spectral_noise(rng, u.shape, h, 300.0, 1.0)
     background = _spectral_noise(rng, u.shape, h, 80.0, 0.8)
-    sand = 0.8 * modulation * profile + 0.3 * background
-
-    z = z + w_east * (w_north * (rock + boulders) + (1.0 - w_north) * sand)
-
-    # Plane off the highest outcrop tops smoothly: nothing shallower than about -10.5 m.
-    top, soft = -13.0, 2.5
-    high = z > top
-    z[high] = top + soft * np.tanh((z[high] - top) / soft)
-    return Terrain(x, y, z)
+    return 0.8 * modulation * profile + 0.3 * background

@@ -16,7 +16,6 @@ from scipy.spatial.distance import mahalanobis as scipy_mahalanobis
 from scipy.stats import chi2
 
 from bathy_fix.core.ekf import DIM_X, EkfConfig, State, TrnEkf, UpdateResult, gate_threshold
-from bathy_fix.core.ekf import _gauss_markov
 from bathy_fix.core.frames import quat_to_matrix
 
 #: The states the kinematic simulator below models (it has neither heave nor a depth datum).

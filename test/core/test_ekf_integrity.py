@@ -508,7 +508,10 @@ def test_agree_and_combine():
     C = np.diag([0.25, 0.25, 0.01])
     recs = [FixRecord(float(k), np.array([k * 1.5, 0.0, -40.0]), C, np.array([k * 1.5, 0, 0]),
                       math.nan) for k in range(5)]
-    motion = lambda a, b: np.zeros((3, 3))
+
+    def motion(a, b):
+        return np.zeros((3, 3))
+
     thr = gate_threshold(5.0, 3)
     assert agree(recs, thr, motion)
     t, p, P = combine(recs, motion)
