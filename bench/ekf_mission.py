@@ -24,8 +24,10 @@ replay drive it (1 Hz output).  Slow (about 0.1 s per fix): use ``--fix-period 2
 Also prints the statuses of the pings, the mean error of the ok fixes (a bias the filter
 cannot remove) and the EKF error per 10 % of the mission.
 
-Run:  cd /work/main && .venv/bin/python bench/ekf_mission.py [--seed 0] [--duration 3600]
-      .venv/bin/python bench/ekf_mission.py --real-fixes --duration 900 --fix-period 2
+Run from the repository root::
+
+    .venv/bin/python bench/ekf_mission.py [--seed 0] [--duration 3600]
+    .venv/bin/python bench/ekf_mission.py --real-fixes --duration 900 --fix-period 2
 """
 
 from __future__ import annotations
