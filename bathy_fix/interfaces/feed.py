@@ -99,33 +99,38 @@ class SensorFeed:
         self.on_frame_mismatch(kind, got, expected)
         return not self.params.strict_frames
 
+    def _in_map_frame(self, msg: Any, role: str, label: str) -> msgs.OdomArrays | None:
+        """An Odometry's arrays, or None (dropped, counted as ``<role>_wrong_frame``) when its
+        pose is not in ``map_frame``."""
+        od = msgs.odom_to_arrays(msg)
+        if od.frame_id != self.params.map_frame:
+            self.on_dropped(f"{role}_wrong_frame", f"{label} odometry in frame "
+                            f"{od.frame_id!r}, expected map_frame "
+                            f"{self.params.map_frame!r}: dropped")
+            return None
+        return od
+
+    def _refused(self, why: str | None, label: str, t: float) -> None:
+        if why is not None:
+            self.on_refused(why, f"{label} sample at {t:.3f} s refused: {why}")
+
     def ins(self, msg: Any) -> msgs.OdomArrays | None:
         """Feed one nav_msgs/Odometry; its arrays, or None when dropped (wrong frame)."""
-        p = self.params
-        od = msgs.odom_to_arrays(msg)
-        if od.frame_id != p.map_frame:
-            self.on_dropped("ins_wrong_frame", f"INS odometry in frame {od.frame_id!r}, "
-                            f"expected map_frame {p.map_frame!r}: dropped")
+        od = self._in_map_frame(msg, "ins", "INS")
+        if od is None:
             return None
-        self.check_frame("ins_child", od.child_frame_id, p.base_frame_id)
-        why = self.pipeline.add_ins(od.t, od.position, od.orientation, od.pose_covariance,
-                                    now=self.now())
-        if why is not None:
-            self.on_refused(why, f"INS sample at {od.t:.3f} s refused: {why}")
+        self.check_frame("ins_child", od.child_frame_id, self.params.base_frame_id)
+        self._refused(self.pipeline.add_ins(od.t, od.position, od.orientation,
+                                            od.pose_covariance, now=self.now()), "INS", od.t)
         return od
 
     def prior(self, msg: Any) -> msgs.OdomArrays | None:
         """Feed one nav_msgs/Odometry of ``prior_topic`` (its pose and covariance are the
         prior; its attitude is not used); its arrays, or None when dropped (wrong frame)."""
-        p = self.params
-        od = msgs.odom_to_arrays(msg)
-        if od.frame_id != p.map_frame:
-            self.on_dropped("prior_wrong_frame", f"prior odometry in frame {od.frame_id!r}, "
-                            f"expected map_frame {p.map_frame!r}: dropped")
-            return None
-        why = self.pipeline.add_prior(od.t, od.position, od.pose_covariance, now=self.now())
-        if why is not None:
-            self.on_refused(why, f"prior sample at {od.t:.3f} s refused: {why}")
+        od = self._in_map_frame(msg, "prior", "prior")
+        if od is not None:
+            self._refused(self.pipeline.add_prior(od.t, od.position, od.pose_covariance,
+                                                  now=self.now()), "prior", od.t)
         return od
 
     def dvl(self, msg: Any) -> None:
@@ -136,9 +141,7 @@ class SensorFeed:
         if rg.status != "ok":
             self.on_dropped(f"dvl_{rg.status}", None)
             return
-        why = self.pipeline.add_dvl(rg.t, rg.altitude, now=self.now())
-        if why is not None:
-            self.on_refused(why, f"DVL sample at {rg.t:.3f} s refused: {why}")
+        self._refused(self.pipeline.add_dvl(rg.t, rg.altitude, now=self.now()), "DVL", rg.t)
 
     def imu(self, msg: Any) -> None:
         """Feed one sensor_msgs/Imu (attitude)."""
@@ -149,10 +152,8 @@ class SensorFeed:
             self.on_dropped("imu_no_orientation", "IMU message has no orientation "
                             "(orientation_covariance[0] == -1)")
             return
-        why = self.pipeline.add_imu(im.t, im.orientation, im.orientation_covariance,
-                                    now=self.now())
-        if why is not None:
-            self.on_refused(why, f"IMU sample at {im.t:.3f} s refused: {why}")
+        self._refused(self.pipeline.add_imu(im.t, im.orientation, im.orientation_covariance,
+                                            now=self.now()), "IMU", im.t)
 
     @staticmethod
     def convert_sonar(msg: Any, kind: str) -> msgs.ScanArrays | msgs.CloudArrays:

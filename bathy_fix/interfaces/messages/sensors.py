@@ -255,22 +255,25 @@ class OdomArrays(NamedTuple):
     twist_covariance: np.ndarray
 
 
+def _with_covariance(msg: Any, part: str, names: tuple[tuple[str, str], ...],
+                     what: str) -> tuple[list[np.ndarray], np.ndarray]:
+    """The vectors ``names`` (field, axes) of ``msg.<part>.<part>`` and the 6x6 covariance of
+    ``msg.<part>``: Odometry's pose (position, orientation) or twist (linear, angular)."""
+    wc = get(msg, part, what)
+    inner = get(wc, part, f"{what}.{part}")
+    vectors = [vector(get(inner, name, f"{what}.{part}.{part}"), axes,
+                      f"{what}.{part}.{part}.{name}") for name, axes in names]
+    return vectors, matrix(get(wc, "covariance", f"{what}.{part}"), 6, f"{what}.{part}.covariance")
+
+
 def odom_to_arrays(msg: Any) -> OdomArrays:
     """Pose, attitude, covariances and twist of a ``nav_msgs/Odometry``."""
     what = "Odometry"
     t = stamp_to_sec(get(msg, "header", what))
-    pose_wc = get(msg, "pose", what)
-    pose = get(pose_wc, "pose", f"{what}.pose")
-    pos = vector(get(pose, "position", f"{what}.pose.pose"), "xyz", f"{what}.pose.pose.position")
-    q = vector(get(pose, "orientation", f"{what}.pose.pose"), "xyzw",
-             f"{what}.pose.pose.orientation")
-    pcov = matrix(get(pose_wc, "covariance", f"{what}.pose"), 6, f"{what}.pose.covariance")
-    tw_wc = get(msg, "twist", what)
-    tw = get(tw_wc, "twist", f"{what}.twist")
-    lin = vector(get(tw, "linear", f"{what}.twist.twist"), "xyz", f"{what}.twist.twist.linear")
-    ang = vector(get(tw, "angular", f"{what}.twist.twist"), "xyz",
-               f"{what}.twist.twist.angular")
-    tcov = matrix(get(tw_wc, "covariance", f"{what}.twist"), 6, f"{what}.twist.covariance")
+    (pos, q), pcov = _with_covariance(msg, "pose", (("position", "xyz"),
+                                                    ("orientation", "xyzw")), what)
+    (lin, ang), tcov = _with_covariance(msg, "twist", (("linear", "xyz"), ("angular", "xyz")),
+                                        what)
     return OdomArrays(t, frame_of(msg), str(getattr(msg, "child_frame_id", "")), pos, q, pcov,
                       lin, ang, tcov)
 
