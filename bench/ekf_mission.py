@@ -24,8 +24,10 @@ replay drive it (1 Hz output).  Slow (about 0.1 s per fix): use ``--fix-period 2
 Also prints the statuses of the pings, the mean error of the ok fixes (a bias the filter
 cannot remove) and the EKF error per 10 % of the mission.
 
-Run:  cd /work/main && .venv/bin/python bench/ekf_mission.py [--seed 0] [--duration 3600]
-      .venv/bin/python bench/ekf_mission.py --real-fixes --duration 900 --fix-period 2
+Run from the repository root::
+
+    .venv/bin/python bench/ekf_mission.py [--seed 0] [--duration 3600]
+    .venv/bin/python bench/ekf_mission.py --real-fixes --duration 900 --fix-period 2
 """
 
 from __future__ import annotations
@@ -96,7 +98,10 @@ def main(argv=None) -> dict:
     t = np.arange(0.0, args.duration + 1e-9, dt)
     k = len(t)
     yaw = lawnmower_yaw(t, args.speed, args.leg, args.spacing)
-    rw = lambda q: np.concatenate([[0.0], np.cumsum(rng.normal(0, q * math.sqrt(dt), k - 1))])
+
+    def rw(q):
+        return np.concatenate([[0.0], np.cumsum(rng.normal(0, q * math.sqrt(dt), k - 1))])
+
     b = math.radians(args.bias_deg) + rw(cfg.heading_bias_rw)
     s = args.scale + rw(cfg.velocity_scale_rw)
     v_body = np.array([args.speed, 0.0, 0.0])
@@ -164,7 +169,10 @@ def main(argv=None) -> dict:
     run_s = time.perf_counter() - t0
 
     ekf_err, ins_err = np.array(ekf_err), np.array(ins_err)
-    rmse = lambda e: float(np.sqrt(np.mean(np.sum(e ** 2, axis=1))))
+
+    def rmse(e):
+        return float(np.sqrt(np.mean(np.sum(e ** 2, axis=1))))
+
     dist = args.speed * args.duration
     ins_final = float(np.linalg.norm(ins_err[-1]))
     steady = ekf_err[len(ekf_err) // 10:]
@@ -270,7 +278,10 @@ def real_fix_mission(args) -> dict:
     e_ins = p_ins - truth
     eh, eh_ins = np.linalg.norm(e[:, :2], axis=1), np.linalg.norm(e_ins[:, :2], axis=1)
     nees3 = np.array([v @ np.linalg.solve(o.P[:3, :3], v) for v, o in zip(e, outs)])
-    rms = lambda v: float(np.sqrt(np.mean(v ** 2)))
+
+    def rms(v):
+        return float(np.sqrt(np.mean(v ** 2)))
+
     fe = np.array(fix_err) if fix_err else np.zeros((0, 3))
     d = runner.diagnostics()
     out = dict(
