@@ -44,6 +44,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import tempfile
 import time
 from pathlib import Path
 
@@ -193,7 +194,8 @@ def main(argv=None) -> list[dict]:
     ap.add_argument("--map", default="maps/demo_bay.tif")
     ap.add_argument("--region", default="rough")
     ap.add_argument("--variants", default=",".join(VARIANTS))
-    ap.add_argument("--cache", default="/tmp/bathy_fix_ekf_integrity",
+    ap.add_argument("--cache",
+                    default=str(Path(tempfile.gettempdir()) / "bathy_fix_ekf_integrity"),
                     help="folder for the cached fixes")
     ap.add_argument("--seeds", type=int, default=1)
     ap.add_argument("--ekf", action="append", default=[], metavar="KEY=VALUE",

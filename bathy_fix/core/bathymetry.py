@@ -1,7 +1,7 @@
 """Bathymetry maps: a gridded seafloor, its quadratic spline, and exact ray casting.
 
 Frame: the map's projected CRS, x = easting, y = northing, z = up (m, REP-103 ENU);
-seafloor elevations are negative below the vertical datum.  See DESIGN.md sections 2-3.
+seafloor elevations are negative below the vertical datum.  See docs/design.md §2-§3.
 
 Holes (no-data nodes) stay holes: a knot cell is usable only if the 3 x 3 nodes around it
 are all valid (those are the nodes its B-spline coefficients chiefly rest on).  Missing nodes

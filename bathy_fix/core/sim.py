@@ -5,8 +5,8 @@ Pure (numpy, no ROS, no rosbags): :func:`simulate` returns a :class:`Simulation`
 it arrives, that the bag writer (:mod:`bathy_fix.bag.writer`) and the live ``sim_node`` both
 consume.
 
-Frames and conventions (DESIGN.md section 2)
---------------------------------------------
+Frames and conventions (design §2)
+----------------------------------
 * Positions are in the map frame (the map's projected CRS: x grid east, y grid north, z up).
 * Attitudes (INS, IMU and ground truth alike) are ROS quaternions ``(x, y, z, w)``,
   ``base_link`` (FLU) -> **true-north** ENU, as a real INS reports them: the map frame differs
@@ -29,7 +29,7 @@ coordinated turn; all three carry smooth attitude noise (sums of random sinusoid
 
 Sensors
 -------
-* **Multibeam** (:class:`SonarModel`; DESIGN.md section 4): the paper's forward-looking cone,
+* **Multibeam** (:class:`SonarModel`; the paper's configuration): the paper's forward-looking cone,
   48 beams at 15 deg depression over a 120 deg fan at 2.5 deg spacing (or a plane of beams
   tilted by the mount).  Ranges are the exact ray-cast distances (BathymetryMap.raycast) from
   the true pose with noise: Gaussian or Laplace with ``sigma = range_cv * range``; a fraction
@@ -396,7 +396,7 @@ def map_lawnmower(bmap: BathymetryMap, duration: float, speed: float = 1.5,
 # =========================================================================== sensor models
 @dataclass(frozen=True)
 class SonarModel:
-    """Forward-looking multibeam (defaults: the paper's Reson 7012 setting, DESIGN.md 4).
+    """Forward-looking multibeam (defaults: the paper's Reson 7012 setting).
 
     Attributes
     ----------

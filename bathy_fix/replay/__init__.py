@@ -1,7 +1,7 @@
 """Offline replay: run the fix node's per-ping code (and the EKF node's filter) over a rosbag2.
 
 ``bathy_fix replay BAG --out OUT`` (:func:`replay`) reads any rosbag2 with the topics of
-design §5 -- from ``bathy_fix simulate`` or recorded with ``ros2 bag record`` -- and feeds its
+design §7 -- from ``bathy_fix simulate`` or recorded with ``ros2 bag record`` -- and feeds its
 messages in log-time order to exactly what the nodes run:
 
 * :class:`bathy_fix.core.pipeline.FixPipeline` (configured by the ``fix_node`` parameters,

@@ -1,7 +1,7 @@
 """The messages of the simulated sensors: topics, frames, types, and one event's messages.
 
 :func:`event_messages` turns one event of :mod:`bathy_fix.core.sim` into the messages of
-the package's simulated topics (:data:`SIM_TOPICS`, design §5), described by
+the package's simulated topics (:data:`SIM_TOPICS`, design §7), described by
 :mod:`~bathy_fix.interfaces.messages.outgoing`; the bag writer (``bathy_fix simulate``) and
 ``sim_node``'s live mode both send them, so a simulated bag and a live simulation carry the
 same messages.
@@ -29,7 +29,7 @@ SIM_TOPICS: dict[str, str | None] = {
     "depth": None,
 }
 
-#: Frame ids of the simulated messages (REP-103 / REP-105, design §5).
+#: Frame ids of the simulated messages (REP-103 / REP-105, design §7).
 SIM_FRAMES = {"map": "map", "base": "base_link", "sonar": "sonar_link", "dvl": "dvl_link"}
 
 #: Message type of each simulated stream.
