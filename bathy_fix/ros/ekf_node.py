@@ -1,9 +1,10 @@
 """``ekf_node``: fuse terrain fixes with INS dead reckoning; publish ``/odometry/filtered``.
 
 A thin rclpy shell around :class:`bathy_fix.core.ekf_runner.EkfRunner` (the same driver the
-offline replay uses): parameters (:mod:`bathy_fix.ekf_params`, documented in
-``config/ekf_node.yaml``), topics, message conversion (:mod:`bathy_fix.ekf_msgconv`),
-throttled logging and diagnostics.
+offline replay uses): parameters (:mod:`bathy_fix.interfaces.params.ekf_node`, documented in
+``config/ekf_node.yaml`` and ``docs/parameters.md``), topics, message conversion
+(:mod:`bathy_fix.interfaces.messages`: the inputs read and the outputs described as the
+replay's are), throttled logging and diagnostics.
 
 Topics (defaults; names are parameters)
 ---------------------------------------
@@ -14,6 +15,8 @@ Subscribed (best effort, depth ``qos_depth``: matches reliable and best-effort p
 - ``/bathy_fix/fix`` (geometry_msgs/PoseWithCovarianceStamped, ``map``): fixes, applied at
   their stamp (late fixes are replayed into the history).
 - ``depth_topic`` (PoseWithCovarianceStamped, ``map``; off by default): z and its variance.
+  By default (``depth_source: auto``) the vertical position comes from the INS pose z when
+  its covariance says it is measured, or from ``depth_topic`` when that is set.
 - ``set_pose`` (PoseWithCovarianceStamped, ``map``): re-initialise (robot_localization).
 
 Published:
@@ -26,7 +29,12 @@ Published:
 - ``/bathy_fix/map_to_odom`` (PoseWithCovarianceStamped, ``map``): the pose of the INS
   frame ``odom`` in ``map`` (REP-105), i.e. the transform mapping the INS dead-reckoned pose
   onto the filtered one; same stamps.
-- ``/diagnostics`` (diagnostic_msgs/DiagnosticArray) every ``diagnostics_period_sec``.
+- ``/diagnostics`` (diagnostic_msgs/DiagnosticArray) every ``diagnostics_period_sec``: the
+  filter's health (:mod:`bathy_fix.core.ekf_integrity`) sets the level -- ``ok`` OK,
+  ``degraded`` WARN, ``lost`` ERROR (a lost filter publishes a widened horizontal
+  covariance) -- with its reason in the message and key-values ``health``,
+  ``health_reason``, ``reinitializations``, ``clock_steps``, ...; a stale INS or a long
+  dead reckoning also raise the level as before.
 
 Run: ``ekf_node --ros-args --params-file config/ekf_node.yaml`` (or ``ros2 run bathy_fix
 ekf_node ...``).
@@ -42,30 +50,27 @@ from collections import Counter
 from typing import Any, Callable
 
 import numpy as np
-from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from bathy_fix.core.ekf_runner import EkfRunner, FilteredState
-from bathy_fix.ekf_msgconv import (MessageError, depth_from_pose, fix_from_pose,
-                                   ins_from_odom, set_pose_from_pose)
-from bathy_fix.ekf_params import NODE_NAME, PARAMS, EkfNodeParams, validate
-from bathy_fix.errors import ConfigError
-from bathy_fix.msgconv import sec_to_stamp
-from bathy_fix.ros.lifecycle import run_node
+from ..core.ekf_runner import EkfRunner, FilteredState
+from ..errors import ConfigError
+from ..interfaces.messages import (MessageError, depth_from_pose, fix_from_pose, ins_from_odom,
+                                   outgoing, set_pose_from_pose)
+from ..interfaces.params import ekf_node as ep
+from ..interfaces.params.ekf_node import NODE_NAME, EkfNodeParams
+from .convert import to_message
+from .parameters import declare_table
+from .run import run_node
 
 __all__ = ["EkfNode", "main"]
 
 _OK, _WARN, _ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
-
-
-def _stamp(t: float) -> Time:
-    sec, nanosec = sec_to_stamp(t)
-    return Time(sec=sec, nanosec=nanosec)
+#: Diagnostic level of each filter health state.
+_HEALTH_LEVEL = {"ok": _OK, "degraded": _WARN, "lost": _ERROR}
 
 
 def _fmt(v: Any) -> str:
@@ -90,7 +95,7 @@ class EkfNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
-        self.params: EkfNodeParams = self._declare_and_read()
+        self.params: EkfNodeParams = declare_table(self, ep.TABLE)
         p = self.params
         self.runner = EkfRunner(p.runner_config())
         self.node_counts: Counter[str] = Counter()
@@ -120,20 +125,6 @@ class EkfNode(Node):
         self.get_logger().info(
             f"ekf_node: {p.ins_topic} + {p.fix_topic} -> {p.odom_topic} at {p.frequency:g} Hz "
             f"({p.map_frame} -> {p.base_frame_id}), gate {p.fix_gate_sigmas:g} sigma")
-
-    # ---------------------------------------------------------------- parameters
-
-    def _declare_and_read(self) -> EkfNodeParams:
-        values = {}
-        for spec in PARAMS:
-            desc = ParameterDescriptor(description=spec.description, dynamic_typing=True)
-            if spec.choices:
-                desc.additional_constraints = f"one of {list(spec.choices)}"
-            value = self.declare_parameter(spec.name, spec.default, desc).value
-            if spec.kind == "float3" and value is not None and not isinstance(value, str):
-                value = list(value)
-            values[spec.name] = value
-        return validate(values)
 
     # ---------------------------------------------------------------- helpers
 
@@ -186,10 +177,13 @@ class EkfNode(Node):
                     "outputs_skipped"):
             if after.get(key, 0) > before.get(key, 0):
                 self._warn(key, f"INS: {key.replace('_', ' ')} (total {after[key]})")
+        if after.get("clock_steps", 0) > before.get("clock_steps", 0):
+            self.get_logger().warning(f"INS: {self.runner.diagnostics()['last_clock_step']}")
         if not before.get("init_from_ins") and after.get("init_from_ins"):
             self.get_logger().info(
                 f"initialised from INS at t={s.t:.3f}: position {np.round(s.position, 2)}, "
-                f"sigma {np.round(np.sqrt(np.diag(self.runner.ekf.position_covariance)), 2)}")
+                f"sigma {np.round(np.sqrt(np.diag(self.runner.ekf.position_covariance)), 2)}; "
+                f"vertical: {self.runner.depth_status()}")
         for st in states:
             self.publish_state(st)
 
@@ -200,7 +194,10 @@ class EkfNode(Node):
             self._warn(f"fix_{f}", f"fix rejected ({f}): frame_id {msg.header.frame_id!r} "
                        f"(expected {self.params.map_frame!r})")
             return
+        n_reinit = self.runner.counts.get("reinitializations", 0)
         res = self.runner.add_fix(f)
+        if self.runner.counts.get("reinitializations", 0) > n_reinit:
+            self.get_logger().warning(self.runner.diagnostics()["last_reinitialization"])
         if not res.accepted:
             extra = (f", Mahalanobis {res.mahalanobis:.1f} (NIS {res.nis:.1f} > "
                      f"{res.threshold:.1f})" if res.reason == "gate" else "")
@@ -243,34 +240,13 @@ class EkfNode(Node):
         if not all(np.all(np.isfinite(a)) for a in arrays):   # the runner guarantees it
             self.node_counts["output_nonfinite"] += 1
             return
-        stamp = _stamp(st.t)
-        m = Odometry()
-        m.header.stamp = stamp
-        m.header.frame_id = p.map_frame
-        m.child_frame_id = p.base_frame_id
-        pose = m.pose.pose
-        pose.position.x, pose.position.y, pose.position.z = (float(v) for v in st.position)
-        (pose.orientation.x, pose.orientation.y, pose.orientation.z,
-         pose.orientation.w) = (float(v) for v in st.orientation)
-        m.pose.covariance = [float(v) for v in st.pose_covariance.reshape(-1)]
-        tw = m.twist.twist
-        tw.linear.x, tw.linear.y, tw.linear.z = (float(v) for v in st.velocity_body)
-        tw.angular.x, tw.angular.y, tw.angular.z = (float(v) for v in st.angular_velocity_body)
-        m.twist.covariance = [float(v) for v in st.twist_covariance.reshape(-1)]
-        self.odom_pub.publish(m)
+        self.odom_pub.publish(to_message(outgoing.filtered_odometry(st, p.map_frame,
+                                                                    p.base_frame_id)))
         self._last_state = st
-        if self.map_to_odom_pub is not None and st.map_to_odom is not None:
-            c = st.map_to_odom
-            if np.all(np.isfinite(c.translation)) and np.all(np.isfinite(c.covariance)):
-                o = PoseWithCovarianceStamped()
-                o.header.stamp = stamp
-                o.header.frame_id = p.map_frame
-                op = o.pose.pose
-                op.position.x, op.position.y, op.position.z = (float(v) for v in c.translation)
-                (op.orientation.x, op.orientation.y, op.orientation.z,
-                 op.orientation.w) = (float(v) for v in c.rotation)
-                o.pose.covariance = [float(v) for v in c.covariance.reshape(-1)]
-                self.map_to_odom_pub.publish(o)
+        if self.map_to_odom_pub is not None:
+            m2o = outgoing.map_to_odom(st, p.map_frame)
+            if m2o is not None:
+                self.map_to_odom_pub.publish(to_message(m2o))
 
     def diagnostic_status(self) -> DiagnosticStatus:
         """The node's DiagnosticStatus now (level, message, key/values)."""
@@ -285,6 +261,9 @@ class EkfNode(Node):
             level = _ERROR
             msgs.append(f"no INS for {now - self._last_ins_wall:.1f} s")
         if d["initialized"]:
+            if d["health"] != "ok":
+                level = max(level, _HEALTH_LEVEL[d["health"]])
+                msgs.append(f"filter {d['health']}: {d['health_reason']}")
             since = d["time_since_last_accepted_fix"]
             if since is None:
                 msgs.append("no fix accepted yet")
@@ -299,7 +278,18 @@ class EkfNode(Node):
             msgs.append("not initialised (INS without a usable pose)")
         values = {
             "initialized": d["initialized"],
+            "health": d["health"],
+            "health_reason": d["health_reason"],
+            "health_window_fixes": d["health_window_n"],
+            "health_window_rejected_fraction": d["health_window_rejected_fraction"],
+            "health_window_nis_per_dim_median": d["health_window_nis_per_dim_median"],
+            "reinitializations": d["reinitializations"],
+            "last_reinitialization": d["last_reinitialization"],
+            "clock_steps": d["clock_steps"],
+            "last_clock_step": d["last_clock_step"],
+            **{f"outputs_{h}": n for h, n in d["outputs_by_health"].items()},
             "fixes_accepted": d["fixes_accepted"],
+            "fixes_horizontal_only": d["fixes_horizontal_only"],
             "fixes_rejected": d["fixes_rejected"],
             **{f"fixes_rejected_{k}": v for k, v in sorted(d["fix_rejected_by_reason"].items())},
             "last_fix_reason": d["last_fix_reason"],
@@ -309,6 +299,10 @@ class EkfNode(Node):
             "time_since_last_accepted_fix_sec": d["time_since_last_accepted_fix"],
             "heading_bias_deg": d["heading_bias_deg"],
             "velocity_scale": d["velocity_scale"],
+            "depth_status": d["depth_status"],
+            "heave_mps": d["heave"],
+            "vertical_offset_m": d["vertical_offset"],
+            "vertical_offset_sigma_m": d["vertical_offset_sigma"],
             "position_sigma_horizontal_m": d["position_sigma_horizontal"],
             "depth_accepted": d["depth_accepted"],
             "depth_rejected": d["depth_rejected"],

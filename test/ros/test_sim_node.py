@@ -43,11 +43,13 @@ def small_bag(tmp_path_factory, demo_map):
 
 # ----------------------------------------------------------------------------- convert
 def test_convert_round_trip_common_types():
-    from bathy_fix.bag import messages as bm
+    from bathy_fix.bag.types import to_rosbags, typestore
+    from bathy_fix.interfaces.messages import outgoing
 
-    ts = bm.typestore()
-    scan = bm.laser_scan_msg(1_500_000_000, "sonar_link", np.array([1.0, np.nan, 3.0]),
-                             -0.1, 0.1, 0.5, 100.0, 0.5, np.ones(3))
+    ts = typestore()
+    scan = to_rosbags(outgoing.laser_scan(1_500_000_000, "sonar_link",
+                                          np.array([1.0, np.nan, 3.0]), -0.1, 0.1, 0.5, 100.0,
+                                          0.5, np.ones(3)))
     r = to_rclpy(scan)
     assert type(r).__name__ == "LaserScan" and r.header.frame_id == "sonar_link"
     assert (r.header.stamp.sec, r.header.stamp.nanosec) == (1, 500_000_000)
@@ -56,8 +58,8 @@ def test_convert_round_trip_common_types():
     assert np.allclose(back.ranges, scan.ranges, equal_nan=True)
     assert ts.serialize_cdr(back, "sensor_msgs/msg/LaserScan")  # writable again
     cov = np.arange(36.0)
-    odo = bm.odometry_msg(2_000_000_000, "map", "base_link", [1, 2, 3], [0, 0, 0, 1],
-                          cov.reshape(6, 6))
+    odo = to_rosbags(outgoing.odometry(2_000_000_000, "map", "base_link", [1, 2, 3],
+                                       [0, 0, 0, 1], cov.reshape(6, 6)))
     ro = to_rclpy(odo, "nav_msgs/msg/Odometry")
     assert np.allclose(ro.pose.covariance, cov) and ro.child_frame_id == "base_link"
     # nested sequences of messages and byte data
@@ -118,6 +120,14 @@ def test_bag_play_with_clock(ros_context, ros_executor, small_bag):
     assert spin_until(ros_executor, lambda: node.done, 15.0)
     wall = time.monotonic() - t0
     spin_until(ros_executor, lambda: len(got["/ins/odom"]) >= counts["/ins/odom"], 3.0)
+
+    def clock_caught_up() -> bool:  # the last /clock may arrive after the last INS message
+        if not (got["/clock"] and got["/ins/odom"]):
+            return False
+        c, s = got["/clock"][-1].clock, got["/ins/odom"][-1].header.stamp
+        return abs((c.sec - s.sec) + 1e-9 * (c.nanosec - s.nanosec)) < 0.5
+
+    spin_until(ros_executor, clock_caught_up, 3.0)
     assert node.error is None
     assert node.published["/sonar/scan"] == counts["/sonar/scan"]
     assert "/ground_truth/odom" not in node.published
