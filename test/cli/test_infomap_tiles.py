@@ -91,23 +91,38 @@ def cluster():
 
 
 @pytest.mark.slow
-def test_local_cluster_and_scheduler_give_the_same_bits(site, in_process, cluster, tmp_path,
-                                                         capsys):
-    path, _ = site
-    ref = _bands(in_process)
+def test_local_cluster_and_scheduler_give_the_same_bits(site, cluster, tmp_path, capsys):
+    path, whole = site
+    argv = (path, "--altitude", ALT, "--step", 4, "--tile", 16)  # 9 tiles
+    assert _run(*argv, "--out", tmp_path / "here") == 0
+    ref = _bands(tmp_path / "here")
+    np.testing.assert_array_equal(ref, whole[1][:, ::4, ::4])
     out = tmp_path / "local"
-    assert _run(path, "--altitude", ALT, "--step", 2, "--tile", 16, "--workers", 99,
-                "--out", out) == 0
-    captured = capsys.readouterr()
-    assert "--workers 99 capped to" in captured.err
-    assert "on LocalCluster of" in captured.out
+    assert _run(*argv, "--workers", 1, "--out", out) == 0
+    assert "on LocalCluster of 1 worker processes" in capsys.readouterr().out
     np.testing.assert_array_equal(_bands(out), ref)
     out = tmp_path / "remote"
     address = cluster.client.scheduler.address
-    assert _run(path, "--altitude", ALT, "--step", 2, "--tile", 16, "--scheduler", address,
-                "--out", out) == 0
+    assert _run(*argv, "--scheduler", address, "--out", out) == 0
     assert f"Dask scheduler {address}" in capsys.readouterr().out
     np.testing.assert_array_equal(_bands(out), ref)
+
+
+def test_workers_beyond_the_cpus_are_capped(capsys):
+    from argparse import Namespace
+
+    from bathy_fix.batch import usable_cpus
+    from bathy_fix.cli.infomap import _scheduler
+
+    s = _scheduler(Namespace(scheduler=None, workers=99, scheduler_timeout=5.0))
+    n = usable_cpus()
+    assert s.workers == n and s.worker_env["NUMBA_NUM_THREADS"] == "1"
+    assert f"--workers 99 capped to {n}: this machine gives this process {n} CPU" in \
+        capsys.readouterr().err
+    s = _scheduler(Namespace(scheduler=None, workers=1, scheduler_timeout=5.0))
+    assert s.workers == 1 and s.worker_env["NUMBA_NUM_THREADS"] == str(n)
+    assert _scheduler(Namespace(scheduler=None, workers=None, scheduler_timeout=5.0)).workers \
+        is None
 
 
 @pytest.mark.slow
