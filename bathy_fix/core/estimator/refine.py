@@ -192,6 +192,28 @@ def _refine(prob: _Problem, p0: np.ndarray, active: np.ndarray, cfg: FixConfig):
             best = res
     return best[0], best[1], total, best[3]
 
+def _inliers_at(prob: _Problem, p: np.ndarray, base: np.ndarray) -> np.ndarray:
+    """The rays of ``base`` (bool (B,)) whose residual at ``p`` (3,) is within
+    ``outlier_sigma`` (all of ``base`` when that is 0, or when fewer than ``min_beams``
+    would remain).
+
+    Every climb from a start begins on these (:func:`_fit_outliers`, the search's short
+    climbs): one gross outlier drags a plain-L climb off its basin.  The README's example
+    mission, 116.5 s: a ray 22 sigma out at the truth's lattice point pulled its short climb
+    0.8 m down in z onto a ledge (L -240, robust -52.5, against -25.3 at the truth's maximum)
+    and its full refinement 16 m away, so the truth's maximum was never refined and an ok fix
+    16.8 m off took its place.
+    """
+    cfg = prob.cfg
+    if cfg.outlier_sigma <= 0:
+        return base
+    ev = prob.evaluate(p, base)
+    r = np.abs(prob.ping.ranges - ev.t) / prob.sigmas
+    keep = base & ~(np.isfinite(ev.t) & (r > cfg.outlier_sigma))
+    return keep if np.count_nonzero(keep) >= cfg.min_beams else base
+
+
+
 def _fit_score(ev: _Eval, active: np.ndarray, base: np.ndarray, cfg: FixConfig) -> float:
     """L of a fit over its active rays, each ray of ``base`` it dropped as an outlier counting
     ``beam_loglik_floor``: comparable across active sets."""
@@ -201,16 +223,23 @@ def _fit_score(ev: _Eval, active: np.ndarray, base: np.ndarray, cfg: FixConfig) 
 def _fit_outliers(prob: _Problem, p: np.ndarray, base: np.ndarray,
                   cfg: FixConfig) -> _Candidate:
     """Refine from p over the rays ``base``, drop rays beyond outlier_sigma, refine again
-    (at most 3 rounds)."""
-    active = base.copy()
+    (at most 3 rounds).  The climb starts without the rays already beyond outlier_sigma at p
+    (:func:`_inliers_at`); each round takes back those of them that the new point explains."""
+    active = _inliers_at(prob, p, base)
+    held = base & ~active  # out at the start: back in once the climb explains them
     p, ev, iters, conv = _refine(prob, p, active, cfg)
     if cfg.outlier_sigma > 0:
         for _ in range(3):
-            r = (prob.ping.ranges - ev.t) / prob.sigmas
-            out = active & np.isfinite(ev.t) & (np.abs(r) > cfg.outlier_sigma)
-            if not out.any():
+            r = np.abs(prob.ping.ranges - ev.t) / prob.sigmas
+            out = active & np.isfinite(ev.t) & (r > cfg.outlier_sigma)
+            back = np.zeros_like(held)
+            if held.any():
+                r_held = np.abs(prob.ping.ranges - prob.evaluate(p, held).t) / prob.sigmas
+                back = held & (r_held <= cfg.outlier_sigma)
+                held &= ~back
+            if not (out.any() or back.any()):
                 break
-            active = active & ~out
+            active = (active & ~out) | back
             p, ev, more, conv = _refine(prob, p, active, cfg)
             iters += more
     return _Candidate(_fit_score(ev, active, base, cfg), p, ev, iters, conv, active)

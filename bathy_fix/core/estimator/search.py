@@ -17,7 +17,7 @@ import numpy as np
 from .config import FixConfig
 from .ping import DVL, SONAR
 from .problem import _Problem
-from .refine import _refine
+from .refine import _inliers_at, _refine
 
 __all__: list[str] = []
 
@@ -74,7 +74,7 @@ def _climb_starts(prob: _Problem, starts: list[np.ndarray], base: np.ndarray):
     """
     cfg = prob.cfg
     quick = replace(cfg, max_iterations=cfg.search_iterations)
-    peaks = np.array([_refine(prob, s, base, quick)[0] for s in starts])
+    peaks = np.array([_refine(prob, s, _inliers_at(prob, s, base), quick)[0] for s in starts])
     robust = prob.loglik_many(peaks, np.flatnonzero(base), cap=True)
     climbed = sorted(zip(robust.tolist(), peaks), key=lambda r: -r[0])
     kept: list[tuple[float, np.ndarray]] = []
