@@ -8,7 +8,12 @@ heading.
 
 from __future__ import annotations
 
+import importlib
+import io
+import subprocess
 import sys
+import tarfile
+import tempfile
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
@@ -20,7 +25,8 @@ import numpy as np  # noqa: E402
 from bathy_fix.core.bathymetry import BathymetryMap  # noqa: E402
 from bathy_fix.core.montecarlo import model_ping as make_ping  # noqa: E402
 
-__all__ = ["ALTITUDE", "REPO", "demo_map", "make_ping", "true_positions"]
+__all__ = ["ALTITUDE", "REPO", "demo_map", "make_ping", "reference_estimator",
+           "true_positions"]
 
 ALTITUDE = 20.0
 
@@ -39,3 +45,34 @@ def true_positions(bmap: BathymetryMap, rng: np.random.Generator, n: int, bounds
     y = rng.uniform(ymin + margin, ymax - margin, n)
     z = bmap.elevation(x, y) + altitude
     return np.column_stack([x, y, z])
+
+
+def reference_estimator(rev: str):
+    """The estimator package (``bathy_fix.core.estimator``) as it was at git revision ``rev``,
+    imported beside the working tree's: for before/after timings and results in one run on
+    one (shared, noisy) machine.
+
+    ``bathy_fix/core`` and ``bathy_fix/errors.py`` of ``rev`` are unpacked into a temporary
+    folder as the package ``bathy_fix_<rev>`` (core's imports are relative); its numba
+    kernels compile there on first use.
+    Returns the module; ``module.REVISION`` is the full commit hash.
+    """
+    commit = subprocess.run(["git", "-C", str(REPO), "rev-parse", rev], capture_output=True,
+                            text=True, check=True).stdout.strip()
+    name = f"bathy_fix_{commit[:10]}"
+    if name + ".core.estimator" in sys.modules:
+        return sys.modules[name + ".core.estimator"]
+    blob = subprocess.run(["git", "-C", str(REPO), "archive", commit, "bathy_fix/core",
+                           "bathy_fix/errors.py"], capture_output=True, check=True).stdout
+    root = Path(tempfile.mkdtemp(prefix="bathy_fix_ref_"))
+    with tarfile.open(fileobj=io.BytesIO(blob)) as tar:
+        tar.extractall(root, filter="data")
+    (root / "bathy_fix").rename(root / name)
+    (root / name / "__init__.py").write_text("")
+    sys.path.insert(0, str(root))
+    try:
+        module = importlib.import_module(name + ".core.estimator")
+    finally:
+        sys.path.remove(str(root))
+    module.REVISION = commit
+    return module

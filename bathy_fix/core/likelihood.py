@@ -22,7 +22,7 @@ import numpy as np
 
 from .raycast import PARALLEL_MIN_RAYS, _cast_one, scratch
 
-__all__ = ["damped_step", "eval_ping", "lattice_loglik"]
+__all__ = ["PARALLEL_MIN_RAYS", "damped_step", "eval_ping", "lattice_loglik"]
 
 _D_MIN = 1e-9  # below this |D| a hit is grazing (as bathymetry.GRAZING_D_MIN)
 
@@ -107,11 +107,30 @@ def eval_ping(p, offsets, dirs, ranges, scale, active, laplace, floor, min_cos, 
     out_sums[0] = ll
 
 
+@numba.njit(cache=True, inline="always")
+def _median_shift(es, ds, n, ws):
+    """Median of ``es[k] / ds[k]`` over k < n (the z shifts that would zero each ray's
+    residual), as ``np.median`` gives it (the mean of the two middle values for even n);
+    ``ws`` (>= n,) is scratch.  Insertion sort: n is a ping's few dozen rays, and unlike
+    ``np.median`` it allocates nothing."""
+    for k in range(n):
+        v = es[k] / ds[k]
+        j = k
+        while j > 0 and ws[j - 1] > v:
+            ws[j] = ws[j - 1]
+            j -= 1
+        ws[j] = v
+    h = n >> 1
+    if n & 1:
+        return ws[h]
+    return (ws[h - 1] + ws[h]) / 2
+
+
 @numba.njit(cache=True)
 def _candidate_loglik(c, cands, rows, offsets, dirs, ranges, scale, laplace, floor, cap, blur,
                       profile_z, cutoff, min_cos, tmax, bx, by, mx, my, coef, cellmax, blockmax,
-                      zmax, buf, a, tmp, brk, crit, es, ds, ss):
-    """(log-likelihood, dz) of candidate c; es, ds, ss: scratch (rows.size,).
+                      zmax, buf, a, tmp, brk, crit, es, ds, ss, ws):
+    """(log-likelihood, dz) of candidate c; es, ds, ss, ws: scratch (rows.size,).
 
     With ``profile_z`` the likelihood is profiled over z to first order: every ray's range
     moves by dz / D_i (dt/dz0 = 1 / D), and dz = median(e_i D_i) aligns the typical ray, so a
@@ -153,10 +172,7 @@ def _candidate_loglik(c, cands, rows, offsets, dirs, ranges, scale, laplace, flo
         n += 1
     dz = 0.0
     if profile_z and n > 0:
-        shifts = np.empty(n)
-        for k in range(n):
-            shifts[k] = es[k] / ds[k]  # the z shift that would zero ray k's residual
-        dz = np.median(shifts)
+        dz = _median_shift(es, ds, n, ws)
     for k in range(n):
         e = es[k] - dz * ds[k]
         if laplace:
@@ -177,11 +193,12 @@ def _lattice_serial(cands, rows, offsets, dirs, ranges, scale, laplace, floor, c
     es = np.empty(rows.size)
     ds = np.empty(rows.size)
     ss = np.empty(rows.size)
+    ws = np.empty(rows.size)
     for c in range(cands.shape[0]):
         out[c], out_dz[c] = _candidate_loglik(
             c, cands, rows, offsets, dirs, ranges, scale, laplace, floor, cap, blur, profile_z,
-            cutoff, min_cos, tmax, bx, by, mx, my, coef, cellmax, blockmax, zmax, buf, a, tmp,
-            brk, crit, es, ds, ss)
+            cutoff[c], min_cos, tmax, bx, by, mx, my, coef, cellmax, blockmax, zmax, buf, a,
+            tmp, brk, crit, es, ds, ss, ws)
 
 
 @numba.njit(cache=True, parallel=True, nogil=True)
@@ -195,31 +212,41 @@ def _lattice_parallel(cands, rows, offsets, dirs, ranges, scale, laplace, floor,
         es = np.empty(rows.size)
         ds = np.empty(rows.size)
         ss = np.empty(rows.size)
+        ws = np.empty(rows.size)
         for c in range(ch * size, min(n, (ch + 1) * size)):
             out[c], out_dz[c] = _candidate_loglik(
                 c, cands, rows, offsets, dirs, ranges, scale, laplace, floor, cap, blur,
-                profile_z, cutoff, min_cos, tmax, bx, by, mx, my, coef, cellmax, blockmax, zmax,
-                buf, a, tmp, brk, crit, es, ds, ss)
+                profile_z, cutoff[c], min_cos, tmax, bx, by, mx, my, coef, cellmax, blockmax,
+                zmax, buf, a, tmp, brk, crit, es, ds, ss, ws)
 
 
 def lattice_loglik(cands, rows, offsets, dirs, ranges, scale, laplace, floor, cap, blur,
                    min_cos, tmax, bx, by, mx, my, coef, cellmax, blockmax, zmax, out,
-                   profile_z=False, out_dz=None, cutoff=-np.inf):
+                   profile_z=False, out_dz=None, cutoff=-np.inf,
+                   min_parallel=PARALLEL_MIN_RAYS):
     """Log-likelihood of each candidate position (C, 3) over rays ``rows``; writes out (C,).
 
     With ``cap`` each ray's contribution is floored at ``floor``; ``blur`` (m) is added in
     quadrature to every ray's sigma (tempering); ``profile_z`` profiles each candidate's
-    likelihood over z to first order and writes the z shift to ``out_dz`` (C,).  Large
-    batches run on all threads.  ``cutoff`` (without ``profile_z``): a candidate whose sum
-    falls below it stops early and reports a value below it (for "does any beat this?").
+    likelihood over z to first order and writes the z shift to ``out_dz`` (C,).
+    ``cutoff`` (a scalar, or (C,) one per candidate; ignored with ``profile_z``): a candidate
+    whose sum falls below it stops early and reports a value below it (for "does any beat
+    this?").  Batches of at least ``min_parallel`` rays (candidates x rows) run on the
+    calling thread's numba threads (``numba.get_num_threads()``; one: serially); each
+    candidate's value is the same either way, bit for bit.
     """
     if out_dz is None:
         out_dz = np.empty(cands.shape[0])
+    if profile_z or np.ndim(cutoff) == 0:
+        cut = np.full(cands.shape[0], -np.inf if profile_z else float(cutoff))
+    else:
+        cut = np.ascontiguousarray(cutoff, dtype=float)
     args = (cands, rows, offsets, dirs, ranges, scale, laplace, floor, cap, blur,
-            bool(profile_z), float(cutoff), min_cos, tmax, bx, by, mx, my, coef, cellmax,
+            bool(profile_z), cut, min_cos, tmax, bx, by, mx, my, coef, cellmax,
             blockmax, zmax, out, out_dz)
-    if cands.shape[0] * rows.size >= PARALLEL_MIN_RAYS:
-        _lattice_parallel(*args, 8 * numba.get_num_threads())
+    threads = numba.get_num_threads()
+    if threads > 1 and cands.shape[0] > 1 and cands.shape[0] * rows.size >= min_parallel:
+        _lattice_parallel(*args, min(cands.shape[0], 8 * threads))
     else:
         _lattice_serial(*args)
 

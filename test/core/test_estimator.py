@@ -439,37 +439,15 @@ def test_polish_looks_for_rivals_beyond_a_broad_gate(demo_map):
 
 def test_a_maximum_the_polish_moved_away_from_is_a_rival(demo_map):
     """A rough-relief ping refined from 3 m off (bench/efficiency.py rough/gaussian/local, seed
-    2007): the plain-L climb over every ray stops on a maximum the polish then leaves for one
-    2.2 m away, outside that one's 99.9 % gate and only exp(1.6) likelier.  At 7b5f402 the
-    maximum it left was forgotten and the fix was ok; a rival at such odds makes the polished
-    fix ambiguous, as it would if the polish lattice had climbed it.
-
-    Since the climbs start without the rays beyond outlier_sigma at their start (one here),
-    the fix's own climb passes both and reaches a better maximum between them (L 1.6 and 0.4
-    above them), ok and 0.7 m from the truth; the polish is exercised from the plain climb."""
-    from bathy_fix.core.estimator.polish import _polish
-    from bathy_fix.core.estimator.problem import _Problem, _widened
-    from bathy_fix.core.estimator.refine import _Candidate, _fit_score, _refine
-    from bathy_fix.core.estimator.search import _candidate_z
-
+    2007): the polish left the maximum it started on for one 2.2 m away, outside that one's
+    99.9 % gate and only exp(1.6) likelier.  At 7b5f402 the maximum it left was forgotten and
+    the fix was ok; a rival at such odds makes it ambiguous, as it would if the polish lattice
+    had climbed it."""
     ping, d = _recorded_ping("rough_ping_left_maximum.npz")
     fix = estimate_fix(demo_map, ping, d["prior"])
-    assert fix.ok, fix.message
-    assert maha2(fix.position - d["truth"], fix.covariance) < GATE_3D
-    assert fix.loglik > -38.0  # above both of the plain climb's maxima (-39.9, -38.3)
-
-    cfg = FixConfig()
-    prob = _Problem(demo_map, ping, cfg, sigmas=_widened(ping.sigmas, cfg.map_sigma))
-    base = ping.valid.copy()
-    start = np.array(d["prior"], dtype=float)
-    start[2] = _candidate_z(prob, start[None, :2], start[2])[0]
-    p, ev, iters, conv = _refine(prob, start, base, cfg)
-    polished = _polish(prob, _Candidate(_fit_score(ev, base, base, cfg), p, ev, iters, conv,
-                                        base), None, base)
-    assert polished.near_rival is not None
-    rival_ll, rival = polished.near_rival
-    assert 1.5 < np.hypot(*(rival - polished.position)[:2]) < 3
-    assert 0.0 <= polished.score - rival_ll < cfg.ambiguity_loglik
+    assert fix.status == "ambiguous", fix.message
+    assert fix.runner_up is not None and 1.5 < np.hypot(*(fix.runner_up - fix.position)[:2]) < 3
+    assert 0.0 <= fix.runner_up_delta < FixConfig().ambiguity_loglik
 
 
 def test_a_rejected_outlier_refit_still_moves_over_the_same_rays(demo_map):
@@ -1063,8 +1041,9 @@ def test_a_gross_outlier_does_not_drag_the_truths_climb_away(demo_map):
     short climb from it fell 0.8 m in z onto a ledge (robust score -52.5, below the best
     three's ~-40) and the full refinement from it 16 m away, so the truth's maximum was never
     refined; the fix was ok 16.8 m off (NEES 756) although the two maxima's log posteriors
-    differ by ~0.1.  Climbs now start without the rays already beyond outlier_sigma: the
-    truth's maximum is refined, and the fix is not ok (or inside its gate)."""
+    differ by ~0.1.  Where rays lie beyond outlier_sigma at a start, the climbs are now also
+    made without them: the truth's maximum is refined, and the fix is not ok (or inside its
+    gate)."""
     ping, d = _recorded_ping("wall_ping_search_missed_truth_basin.npz")
     fix = estimate_fix(demo_map, ping, d["prior"], d["prior_covariance"])
     if fix.ok:

@@ -44,6 +44,14 @@ class FixConfig:
         the truth's basin ranked 31st to past 200th among the first stage's distinct picks in
         3 of 4 gross search misses from 141 m (bench/efficiency.py), 1st-4th with 24; 24
         also removed the one gross false fix of 500 such searches on seed 11 (196 m off)
+    search_coarse_beams : the lattice is first scored on this many of those beams (evenly
+        chosen) and the other rays, and only its best candidates (``search_coarse_keep``) on
+        all ``search_beams``; 0 scores every candidate on all.  On 8 beams the truth's best
+        lattice point ranked within the best 5.3 % in 160 rough-relief searches (prior sigma
+        18 m, and from 141 m and 300 m off), which halves the lattice's rays
+    search_coarse_keep : share of the lattice (of its first ``search_max_candidates``
+        candidates; a third of this share beyond) that the coarse stage keeps, at least
+        ``20 refine_top``
     refine_top : number of best, well-separated lattice candidates refined (times the
         lattice's size over ``search_max_candidates`` when ``search_max_step`` makes it larger)
     search_iterations : iterations of the short climb from each lattice start (the best
@@ -100,6 +108,10 @@ class FixConfig:
     beam_loglik_floor : during the search, a ray contributes at least this to L (caps the
         penalty of one occluded or missing beam); also the penalty of a ray that does not hit
     max_range : rays are cast at most this far (m)
+    threads : numba threads the estimator's batches (the search lattice, the polish probes)
+        may use: 0 = the calling thread's numba setting (``numba.get_num_threads()``: all
+        cores unless the caller set fewer), 1 = serial.  Results are the same for every
+        value, bit for bit: each candidate is scored by one thread
     map_sigma : vertical uncertainty of the map itself (m), added in quadrature to every
         ray's sigma in the likelihood and in the bound.  The map is not the seafloor: on rough
         relief a 5 m grid misrepresents it by decimetres, and the DVL ray (sigma 0.1 m), which
@@ -116,6 +128,8 @@ class FixConfig:
     search_max_candidates: int = 6000
     search_max_step: float = 3.5
     search_beams: int = 24
+    search_coarse_beams: int = 12
+    search_coarse_keep: float = 0.25
     refine_top: int = 12
     search_iterations: int = 8
     polish_radius: float = 4.5
@@ -135,6 +149,7 @@ class FixConfig:
     map_sigma: float = 0.2
     max_whitened_gradient: float = 4.0
     laplace_covariance_scale: float = 1.6
+    threads: int = 0
 
     def __post_init__(self) -> None:
         check_noise(self.noise, "FixConfig.noise")
@@ -179,6 +194,13 @@ class FixConfig:
         if not (self.polish_min_gain >= 0 and math.isfinite(self.polish_min_gain)):
             raise ValueError("FixConfig.polish_min_gain must be finite and >= 0, "
                              f"got {self.polish_min_gain!r}")
+        for name in ("search_coarse_beams", "threads"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
+                raise ValueError(f"FixConfig.{name} must be an integer >= 0, got {v!r}")
+        if not 0 < self.search_coarse_keep <= 1:
+            raise ValueError("FixConfig.search_coarse_keep must be in (0, 1], "
+                             f"got {self.search_coarse_keep!r}")
         if self.outlier_sigma < 0 or self.ambiguity_loglik < 0:
             raise ValueError("FixConfig.outlier_sigma and ambiguity_loglik must be >= 0")
         if self.beam_loglik_floor >= 0:

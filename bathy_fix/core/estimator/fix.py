@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import math
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
+import numba
 import numpy as np
 
 from ..bathymetry import BathymetryMap
@@ -134,7 +136,33 @@ def estimate_fix(bmap: BathymetryMap, ping: Ping, prior_position, prior_covarian
     the refinement of each into a candidate (2), the polish of the best two (3), the
     reweighting of the answer and its bound (4), and the judgement (5, at the measured-sigma
     maximum, with the reported covariance).
+
+    The batches (search lattice, polish probes) run on ``config.threads`` numba threads (0:
+    the calling thread's setting), set for this call only and restored after it; the result
+    is the same for every thread count.  Numba's thread count is per calling thread, so
+    callers in different threads may choose differently.
     """
+    with _numba_threads(config.threads):
+        return _estimate(bmap, ping, prior_position, prior_covariance, config)
+
+
+@contextmanager
+def _numba_threads(n: int):
+    """Run the block with ``n`` numba threads (at most numba's pool; 0: unchanged)."""
+    if n <= 0:
+        yield
+        return
+    before = numba.get_num_threads()
+    numba.set_num_threads(min(n, numba.config.NUMBA_NUM_THREADS))
+    try:
+        yield
+    finally:
+        numba.set_num_threads(before)
+
+
+def _estimate(bmap: BathymetryMap, ping: Ping, prior_position, prior_covariance,
+              config: FixConfig) -> Fix:
+    """:func:`estimate_fix` on the threads already chosen."""
     t_start = time.perf_counter()
     p0, cov0 = _validate_prior(prior_position, prior_covariance)
     cfg = config

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
+from functools import lru_cache
 from typing import NamedTuple
 
 import numpy as np
@@ -33,6 +34,8 @@ _RIVAL_MARGIN = 5.0  # a micro-lattice point this far below a rival's maximum ma
 _RIVAL_POLISH_MARGIN = 25.0
 _HESSIAN_H = 0.5  # sigmas: the curvature check's step
 _PAIRS = ((0, 1), (0, 2), (1, 2))
+#: the polish probes of one round (~1,500-3,500 rays) are worth spreading over threads
+_PROBE_PARALLEL = 1024
 
 
 def _polish_best(prob: _Problem, cands: list[_Candidate], prior_sigma: float | None,
@@ -150,7 +153,13 @@ def _with_dropped(prob: _Problem, dropped: np.ndarray, pts: np.ndarray,
 
 def _probe(prob: _Problem, p: np.ndarray, ev: _Eval, active: np.ndarray, base: np.ndarray,
            prior_sigma: float | None, min_gain: float) -> _Probes:
-    """Score the probes of one polish round around p (:func:`_polish`)."""
+    """Score the probes of one polish round around p (:func:`_polish`).
+
+    Every probe of the round (the Hessian's, the 1-sigma ones, the micro-lattice) is scored
+    in one batch, each with its own early-exit cutoff, and the dropped rays' terms of all of
+    them in a second: a handful of kernel calls fewer per round than one batch per kind, with
+    the same values, and one batch large enough for the caller's threads.
+    """
     cfg = prob.cfg
     rows = np.flatnonzero(active)
     # Gaussian only: there the floor (-8) is the term at outlier_sigma (4), so the
@@ -172,28 +181,37 @@ def _probe(prob: _Problem, p: np.ndarray, ev: _Eval, active: np.ndarray, base: n
     scales = (0.25, -0.25, 1.0, -1.0) if prob.laplace else (1.0, -1.0)
     near = p[None, :] + _hessian_offsets(axes, _HESSIAN_H)
     probes = p[None, :] + np.concatenate([k * dirs for k in scales])
-    f_near = prob.loglik_many(near, rows, cap=False)
-    # the dropped rays' terms are <= 0: an active sum below cur + min_gain cannot win
-    lls = prob.loglik_many(probes, rows, cap=False, cutoff=cur + min_gain)
-    ring = _polish_ring(cfg, _ring_radius(cfg, prior_sigma, w, widen=not prob.laplace))
     # the gate is the reported covariance's (for Laplace the bound times its scale): a
     # maximum inside it is covered by the fix's own uncertainty, not a rival
     J_gate = J / cfg.laplace_covariance_scale if prob.laplace else J
-    lattice_pts = _score_ring(prob, p, ev, J_gate, ring, rows, cfg, cur + min_gain)
-    cand_sets = ((near, f_near), (probes, lls),
-                 (lattice_pts.inside, lattice_pts.inside_ll),
-                 (lattice_pts.outside, lattice_pts.outside_ll))
+    ring = _polish_ring(cfg, _ring_radius(cfg, prior_sigma, w, widen=not prob.laplace))
+    inside, outside = _ring_points(prob, p, J_gate, ring)
+    # cutoffs: the Hessian's probes in full; the others need only show whether they beat p
+    # (the dropped rays' terms are <= 0: an active sum below cur + min_gain cannot win);
+    # points outside the gate may be rivals, scored down to L(p) - ambiguity_loglik -
+    # _RIVAL_MARGIN
+    floor = ev.loglik - cfg.ambiguity_loglik - _RIVAL_MARGIN
+    sets = (near, probes, inside, outside)
+    pts = np.concatenate(sets)
+    cut = np.concatenate([np.full(len(near), -np.inf),
+                          np.full(len(probes) + len(inside), cur + min_gain),
+                          np.full(len(outside), floor)])
+    vals = prob.loglik_many(pts, rows, cap=False, cutoff=cut, min_parallel=_PROBE_PARALLEL)
+    vals_r = _with_dropped(prob, dropped, pts, vals)
+    edges = np.cumsum([0] + [len(x) for x in sets])
+    part = [slice(edges[k], edges[k + 1]) for k in range(4)]
     best, best_ll = None, -np.inf
     best_r, best_r_ll = None, -np.inf
-    for pts, vals in cand_sets:
-        if vals.size and vals.max() > best_ll:
-            k = int(np.argmax(vals))
-            best, best_ll = pts[k], vals[k]
-        vals_r = _with_dropped(prob, dropped, pts, vals)
-        if vals_r.size and vals_r.max() > best_r_ll:
-            k = int(np.argmax(vals_r))
-            best_r, best_r_ll = pts[k], vals_r[k]
-    return _Probes(cur, f_near, J_gate, lattice_pts, best, best_ll, best_r, best_r_ll,
+    for sl in part:
+        v_k, vr_k = vals[sl], vals_r[sl]
+        if v_k.size and v_k.max() > best_ll:
+            k = int(np.argmax(v_k))
+            best, best_ll = pts[sl][k], v_k[k]
+        if vr_k.size and vr_k.max() > best_r_ll:
+            k = int(np.argmax(vr_k))
+            best_r, best_r_ll = pts[sl][k], vr_k[k]
+    lattice_pts = _RingScores(inside, vals[part[2]], outside, vals[part[3]], floor)
+    return _Probes(cur, vals[part[0]], J_gate, lattice_pts, best, best_ll, best_r, best_r_ll,
                    dropped.size > 0)
 
 
@@ -211,28 +229,19 @@ def _nearby_rival(rival, left: list[tuple[float, np.ndarray]], p: np.ndarray,
     return near_rival
 
 
-def _score_ring(prob: _Problem, p: np.ndarray, ev: _Eval, J: np.ndarray, ring: np.ndarray,
-                rows: np.ndarray, cfg: FixConfig, beat: float) -> _RingScores:
-    """Score the micro-lattice ``ring`` (K, 2) around p (z from the DVL).
-
-    Points inside p's 99.9 % gate (information ``J``) only matter if they beat p (early stop
-    below ``beat``: L(p) plus the polish's gain); those outside may be rivals (see
-    :func:`_climb_rivals`), so they are scored down to L(p) - ``ambiguity_loglik`` -
-    ``_RIVAL_MARGIN``.
-    """
-    floor = ev.loglik - cfg.ambiguity_loglik - _RIVAL_MARGIN
+def _ring_points(prob: _Problem, p: np.ndarray, J: np.ndarray,
+                 ring: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The micro-lattice ``ring`` (K, 2) around p (z from the DVL), as (points inside p's
+    99.9 % gate of information ``J``, points outside), each (K_i, 3).  Points inside the gate
+    only matter if they beat p; those outside may be rivals (see :func:`_climb_rivals`)."""
     if ring.shape[0] < 2:
         e3 = np.empty((0, 3))
-        return _RingScores(e3, np.empty(0), e3, np.empty(0), floor)
+        return e3, e3
     xy = p[None, :2] + ring
     cands = np.column_stack([xy, _candidate_z(prob, xy, p[2])])
     d = cands - p[None, :]
     far = np.einsum("ni,ij,nj->n", d, J, d) > _GATE_3D
-    inside, outside = cands[~far], cands[far]
-    inside_ll = prob.loglik_many(inside, rows, cap=False, cutoff=beat)
-    outside_ll = (prob.loglik_many(outside, rows, cap=False, cutoff=floor) if outside.size
-                  else np.empty(0))
-    return _RingScores(inside, inside_ll, outside, outside_ll, floor)
+    return cands[~far], cands[far]
 
 
 def _ring_radius(cfg: FixConfig, prior_sigma: float | None, bound_eigs: np.ndarray,
@@ -261,14 +270,21 @@ def _polish_ring(cfg: FixConfig, r: float) -> np.ndarray:
     """(K, 2) horizontal offsets (m) of the polish micro-lattice within radius ``r`` (just the
     centre when it is below one step).  The step is ``polish_step``, widened in proportion
     where ``r`` exceeds ``polish_radius`` (a broad bound: its maxima are as broad), so that
-    the lattice keeps its ~29 points."""
-    step = cfg.polish_step * max(1.0, r / cfg.polish_radius) if cfg.polish_radius > 0 \
-        else cfg.polish_step
+    the lattice keeps its ~29 points.  Read-only (shared between calls)."""
+    return _ring_offsets(float(cfg.polish_step), float(cfg.polish_radius), float(r))
+
+
+@lru_cache(maxsize=64)
+def _ring_offsets(polish_step: float, polish_radius: float, r: float) -> np.ndarray:
+    """:func:`_polish_ring` of these settings, computed once (the array is read-only)."""
+    step = polish_step * max(1.0, r / polish_radius) if polish_radius > 0 else polish_step
     n = int(math.floor(r / step + 1e-9)) if r > 0 else 0
     g = np.arange(-n, n + 1) * step
     gx, gy = np.meshgrid(g, g)
     ring = np.column_stack([gx.ravel(), gy.ravel()])
-    return ring[np.hypot(ring[:, 0], ring[:, 1]) <= r + 1e-9]
+    ring = ring[np.hypot(ring[:, 0], ring[:, 1]) <= r + 1e-9]
+    ring.flags.writeable = False
+    return ring
 
 
 def _climb_rivals(prob: _Problem, p: np.ndarray, ev: _Eval, active: np.ndarray,

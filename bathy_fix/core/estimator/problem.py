@@ -89,8 +89,8 @@ class _Problem:
         return _Eval(ll, grad, info, t, jac, hit, grad_all)
 
     def loglik_many(self, cands: np.ndarray, rows: np.ndarray, cap: bool,
-                    blur: float = 0.0, profile_z: bool = False, cutoff: float = -np.inf,
-                    depth: bool = True):
+                    blur: float = 0.0, profile_z: bool = False, cutoff=-np.inf,
+                    depth: bool = True, min_parallel: int = _lk.PARALLEL_MIN_RAYS):
         """Log-likelihood of each candidate position (C, 3) over rays ``rows``, one batch.
 
         Rays that do not hit usably count ``beam_loglik_floor``; with ``cap`` every ray's
@@ -100,9 +100,11 @@ class _Problem:
         ``blur`` this equals ``evaluate(p, active).loglik`` for each candidate.
         With ``profile_z`` the likelihood is profiled over z (first order, see
         :func:`bathy_fix.core.likelihood.lattice_loglik`) and ``(scores, dz)`` is returned.
-        ``cutoff``: candidates that cannot reach it stop early and score below it (their
-        value is then only a bound).  ``depth=False`` leaves out the depth measurement's term
-        (for a second batch over other rays of the same candidates).
+        ``cutoff`` (scalar or (C,)): candidates that cannot reach it stop early and score
+        below it (their value is then only a bound).  ``depth=False`` leaves out the depth
+        measurement's term (for a second batch over other rays of the same candidates).
+        Batches of ``min_parallel`` rays or more run on the calling thread's numba threads
+        (``FixConfig.threads``), with the same values.
         """
         cands = np.ascontiguousarray(cands, dtype=float)
         out = np.empty(cands.shape[0])
@@ -112,7 +114,7 @@ class _Problem:
                            self.scale, self.laplace, self.cfg.beam_loglik_floor, bool(cap),
                            float(blur), self.cfg.min_cos_incidence, self.cfg.max_range,
                            *self.map.kernel_arrays, out, profile_z, dz,
-                           -np.inf if profile_z else cutoff)
+                           -np.inf if profile_z else cutoff, min_parallel)
         self.ray_casts += cands.shape[0] * rows.size
         if depth and self.ping.z is not None:
             ez = float(self.ping.z) - cands[:, 2]

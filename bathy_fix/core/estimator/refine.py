@@ -194,11 +194,11 @@ def _refine(prob: _Problem, p0: np.ndarray, active: np.ndarray, cfg: FixConfig):
 
 def _inliers_at(prob: _Problem, p: np.ndarray, base: np.ndarray) -> np.ndarray:
     """The rays of ``base`` (bool (B,)) whose residual at ``p`` (3,) is within
-    ``outlier_sigma`` (all of ``base`` when that is 0, or when fewer than ``min_beams``
-    would remain).
+    ``outlier_sigma``: ``base`` itself (the same object) when that is all of them, when
+    outlier_sigma is 0, or when fewer than ``min_beams`` would remain.
 
-    Every climb from a start begins on these (:func:`_fit_outliers`, the search's short
-    climbs): one gross outlier drags a plain-L climb off its basin.  The README's example
+    The climbs from a start are also made on these (:func:`_fit_outliers`, the search's
+    short climbs): one gross outlier drags a plain-L climb off its basin.  The README's example
     mission, 116.5 s: a ray 22 sigma out at the truth's lattice point pulled its short climb
     0.8 m down in z onto a ledge (L -240, robust -52.5, against -25.3 at the truth's maximum)
     and its full refinement 16 m away, so the truth's maximum was never refined and an ok fix
@@ -209,8 +209,10 @@ def _inliers_at(prob: _Problem, p: np.ndarray, base: np.ndarray) -> np.ndarray:
         return base
     ev = prob.evaluate(p, base)
     r = np.abs(prob.ping.ranges - ev.t) / prob.sigmas
-    keep = base & ~(np.isfinite(ev.t) & (r > cfg.outlier_sigma))
-    return keep if np.count_nonzero(keep) >= cfg.min_beams else base
+    out = base & np.isfinite(ev.t) & (r > cfg.outlier_sigma)
+    if not out.any() or np.count_nonzero(base & ~out) < cfg.min_beams:
+        return base
+    return base & ~out
 
 
 
@@ -223,10 +225,29 @@ def _fit_score(ev: _Eval, active: np.ndarray, base: np.ndarray, cfg: FixConfig) 
 def _fit_outliers(prob: _Problem, p: np.ndarray, base: np.ndarray,
                   cfg: FixConfig) -> _Candidate:
     """Refine from p over the rays ``base``, drop rays beyond outlier_sigma, refine again
-    (at most 3 rounds).  The climb starts without the rays already beyond outlier_sigma at p
-    (:func:`_inliers_at`); each round takes back those of them that the new point explains."""
-    active = _inliers_at(prob, p, base)
-    held = base & ~active  # out at the start: back in once the climb explains them
+    (at most 3 rounds).
+
+    When rays of ``base`` are beyond outlier_sigma at p already, the same is also done
+    starting without them (:func:`_inliers_at`; each round then takes back those that the new
+    point explains), and the better of the two fits by :func:`_fit_score` is kept: one gross
+    outlier can drag the plain climb off its basin, while at a start metres off an occlusion
+    jump puts good rays beyond outlier_sigma too, and dropping them alone lost the truth's
+    maximum (an ok fix 4.3 m off, L 5 below the truth's, INS-like prior sigma 18 m, rough
+    relief).
+    """
+    cand = _fit_from(prob, p, base, base, cfg)
+    inliers = _inliers_at(prob, p, base)
+    if inliers is base:
+        return cand
+    other = _fit_from(prob, p, base, inliers, cfg)
+    return other if other.score > cand.score else cand
+
+
+def _fit_from(prob: _Problem, p: np.ndarray, base: np.ndarray, active: np.ndarray,
+              cfg: FixConfig) -> _Candidate:
+    """:func:`_fit_outliers` from p starting on the rays ``active`` (within ``base``); the
+    rays of ``base`` left out at the start come back once a round's point explains them."""
+    held = base & ~active
     p, ev, iters, conv = _refine(prob, p, active, cfg)
     if cfg.outlier_sigma > 0:
         for _ in range(3):
@@ -243,6 +264,7 @@ def _fit_outliers(prob: _Problem, p: np.ndarray, base: np.ndarray,
             p, ev, more, conv = _refine(prob, p, active, cfg)
             iters += more
     return _Candidate(_fit_score(ev, active, base, cfg), p, ev, iters, conv, active)
+
 
 def _reweighted(prob: _Problem, p: np.ndarray, ev: _Eval, active: np.ndarray):
     """Step 4 of :mod:`bathy_fix.core.estimator`: the answer with the sonar sigmas taken at

@@ -61,8 +61,9 @@ def _starts(prob: _Problem, p0: np.ndarray, cov0: np.ndarray | None, base: np.nd
 
 
 def _climb_starts(prob: _Problem, starts: list[np.ndarray], base: np.ndarray):
-    """A short climb (``search_iterations``) from every start; the three best distinct maxima
-    and the rest, as ``(robust score, point)``, best first.
+    """A short climb (``search_iterations``) from every start (and where rays lie beyond
+    ``outlier_sigma`` at the start, a second one without them, :func:`_inliers_at`); the three
+    best distinct maxima and the rest, as ``(robust score, point)``, best first.
 
     Ranked by the robust score (each ray's term floored at ``beam_loglik_floor``), which is
     what the full treatment's score comes to once outliers are dropped: by the plain L a gross
@@ -74,7 +75,13 @@ def _climb_starts(prob: _Problem, starts: list[np.ndarray], base: np.ndarray):
     """
     cfg = prob.cfg
     quick = replace(cfg, max_iterations=cfg.search_iterations)
-    peaks = np.array([_refine(prob, s, _inliers_at(prob, s, base), quick)[0] for s in starts])
+    peaks = []
+    for s in starts:  # the plain climb, and one without the rays beyond outlier_sigma at s
+        peaks.append(_refine(prob, s, base, quick)[0])
+        inliers = _inliers_at(prob, s, base)
+        if inliers is not base:
+            peaks.append(_refine(prob, s, inliers, quick)[0])
+    peaks = np.array(peaks)
     robust = prob.loglik_many(peaks, np.flatnonzero(base), cap=True)
     climbed = sorted(zip(robust.tolist(), peaks), key=lambda r: -r[0])
     kept: list[tuple[float, np.ndarray]] = []
@@ -135,8 +142,9 @@ def _search(prob: _Problem, p0: np.ndarray, cov0: np.ndarray, base: np.ndarray):
 
     Stage 1 scores a lattice of step s (see :func:`_lattice`) with up to ``search_beams`` sonar
     beams plus the other rays, tempered by ``blur = s / 2``, capped per ray and profiled over
-    z.  When s is coarser than ``1.25 search_min_step``, stage 2 re-scores a 5 x 5 lattice of
-    step s / 2.5 around each of the best ``refine_top`` distinct stage-1 points with every ray.
+    z, coarse to fine over the beams (:func:`_score_lattice`).  When s is coarser than
+    ``1.25 search_min_step``, stage 2 re-scores a 5 x 5 lattice of step s / 2.5 around each of
+    the best ``refine_top`` distinct stage-1 points with every ray.
     Returns (the best ``refine_top`` distinct points -- more, in proportion, when the lattice
     exceeds ``search_max_candidates`` -- and the number of candidates scored).
     """
@@ -147,9 +155,9 @@ def _search(prob: _Problem, p0: np.ndarray, cov0: np.ndarray, base: np.ndarray):
     sonar = np.flatnonzero(base & (ping.kinds == SONAR))
     if sonar.size > cfg.search_beams:
         sonar = sonar[np.linspace(0, sonar.size - 1, cfg.search_beams).round().astype(int)]
-    rows = np.union1d(sonar, np.flatnonzero(base & (ping.kinds != SONAR)))
+    others = np.flatnonzero(base & (ping.kinds != SONAR))
     prof = ping.z is None  # a depth measurement pins z; otherwise profile over it
-    scores, dz = prob.loglik_many(cands, rows, cap=True, blur=0.5 * step, profile_z=prof)
+    scores, dz = _score_lattice(prob, cands, sonar, others, 0.5 * step, prof)
     if prof:
         cands[:, 2] += dz
     # A lattice held at search_max_step beyond search_max_candidates covers a wider region
@@ -168,12 +176,62 @@ def _search(prob: _Problem, p0: np.ndarray, cov0: np.ndarray, base: np.ndarray):
     ring = np.column_stack([gx.ravel(), gy.ravel()])
     xy2 = (cands[pick, None, :2] + ring[None, :, :]).reshape(-1, 2)
     cands2 = np.column_stack([xy2, _candidate_z(prob, xy2, p0[2])])
-    scores2, dz2 = prob.loglik_many(cands2, np.flatnonzero(base), cap=True, blur=0.5 * fine,
-                                    profile_z=prof)
+    # every ray, no coarse stage: these few candidates decide each pick's peak
+    all_sonar = np.flatnonzero(base & (ping.kinds == SONAR))
+    scores2, dz2 = _score_lattice(prob, cands2, all_sonar, others, 0.5 * fine, prof,
+                                  coarse=False)
     if prof:
         cands2[:, 2] += dz2
     pick2 = _pick_distinct(cands2, scores2, top, max(step, 5.0))
     return [cands2[i] for i in pick2], cands.shape[0] + cands2.shape[0]
+
+
+def _coarse_keep(cfg: FixConfig, n: int) -> int:
+    """How many of ``n`` lattice candidates the coarse stage of :func:`_score_lattice` keeps.
+
+    ``search_coarse_keep`` of the first ``search_max_candidates``, a third of that share of
+    the rest (a wider region has more look-alike places, but not in proportion: the truth's
+    best lattice point ranked at worst 59th of 2,289 (INS prior sigma 18 m), 318th of 6,000
+    (141 m off) and 99th of 25,900 (300 m off) on 8 beams, rough relief, 160 pings), and at
+    least ``20 refine_top``."""
+    c_max = cfg.search_max_candidates
+    k = cfg.search_coarse_keep * (min(n, c_max) + max(n - c_max, 0) / 3.0)
+    return min(n, max(math.ceil(k), 20 * cfg.refine_top))
+
+
+def _score_lattice(prob: _Problem, cands: np.ndarray, sonar: np.ndarray, others: np.ndarray,
+                   blur: float, prof: bool,
+                   coarse: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """Robust (capped, tempered by ``blur``) scores (C,) of the lattice ``cands`` (C, 3) over
+    the sonar beams ``sonar`` and the other rays ``others`` (indices), and their z shifts
+    (C,) (zeros unless ``prof``, the z profile).
+
+    Coarse to fine over the beams (``coarse``): with ``search_coarse_beams`` set and fewer
+    than the ``sonar`` beams, every candidate is first scored on that many of them (evenly chosen)
+    and the other rays, and only the best (:func:`_coarse_keep`) are scored on all; the
+    rest score -inf.  The lattice then costs about (coarse beams + 1) + keep x (beams + 1)
+    rays per candidate instead of (beams + 1).
+    """
+    cfg = prob.cfg
+    rows = np.union1d(sonar, others)
+    n = cands.shape[0]
+
+    def score(c: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if prof:
+            return prob.loglik_many(c, r, cap=True, blur=blur, profile_z=True)
+        return prob.loglik_many(c, r, cap=True, blur=blur), np.zeros(c.shape[0])
+
+    n_coarse = cfg.search_coarse_beams if coarse else 0
+    keep = _coarse_keep(cfg, n)
+    if not (0 < n_coarse < sonar.size and keep < n):
+        return score(cands, rows)
+    coarse = sonar[np.linspace(0, sonar.size - 1, n_coarse).round().astype(int)]
+    first, _ = score(cands, np.union1d(coarse, others))
+    best = np.argpartition(-first, keep - 1)[:keep]
+    scores = np.full(n, -np.inf)
+    dz = np.zeros(n)
+    scores[best], dz[best] = score(cands[best], rows)
+    return scores, dz
 
 
 def _pick_distinct(cands: np.ndarray, scores: np.ndarray, k: int, radius: float) -> np.ndarray:
