@@ -20,13 +20,23 @@ on rough relief (its 'rough' region), for Gaussian and Laplace data drawn from t
   likelihood itself prefers a wrong place.  The far cases are also re-judged at lower
   ``ambiguity_loglik`` (the answers as they are; only the verdict of the last test changes).
 
+* the top of the demo map's east channel wall and its edge onto the rough shelf with an
+  INS-like prior (sigma 10 m, the start drawn from it: a search every ping) and gross outliers
+  (1 % of beams, as the simulator draws them): the README's example mission had an ok fix
+  16.8 m off there (issue 22, item 14).  Its figure is the false fixes (ok outside the gate).
+
+``--baseline REV`` runs the estimator of a past revision on the same pings and starts too
+(``_pings.reference_estimator``) and prints before -> after per case: the machine is shared,
+so a before measured in another run is not comparable.
+
 Targets (issue 3): trace ratio <= 1.15 on ok fixes; false fixes <= 0.5 % (shipped map),
 <= 2 % (rough relief); success >= 99 % from 141 m and >= 95 % from 300 m on informative terrain.
 
 Run: ``.venv/bin/python bench/efficiency.py [--pings 500] [--shipped-pings 6000]
-[--far-pings 500] [--quick]``.  The shipped map gets more pings: ~88 % of them are over flat
-or weakly sloping floor (``unobservable``): 6000 pings give ~750 ok fixes.
-Writes bench/results/efficiency.json (~20 min here).  Not part of the test run.
+[--far-pings 500] [--wall-pings 500] [--quick] [--baseline REV] [--only CASE]``.  The
+shipped map gets more pings: ~88 % of them are over flat or weakly sloping floor
+(``unobservable``): 6000 pings give ~750 ok fixes.  Writes bench/results/efficiency.json
+(~20 min here; twice that with ``--baseline``).  Not part of the test run.
 """
 
 from __future__ import annotations
@@ -44,9 +54,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import numpy as np  # noqa: E402
 from scipy import stats  # noqa: E402
 
-from _pings import REPO, demo_map, make_ping, true_positions  # noqa: E402
+from _pings import REPO, demo_map, make_ping, reference_estimator, true_positions  # noqa: E402
 from bathy_fix.core.estimator import STATUSES, FixConfig, estimate_fix  # noqa: E402
-from bathy_fix.core.terrain import DEMO_REGIONS  # noqa: E402
+from bathy_fix.core.estimator import range_sigmas  # noqa: E402
+from bathy_fix.core.terrain import DEMO_ORIGIN, DEMO_REGIONS  # noqa: E402
 
 GATE = float(stats.chi2.ppf(0.999, 3))
 AMBIGUITY_SWEEP = (5.0, 3.0, 1.0, 0.0)  # ambiguity_loglik values the far cases are re-judged at
@@ -55,6 +66,14 @@ TARGETS = {"trace_ratio": 1.15, "false_shipped": 0.005, "false_rough": 0.02,
 
 
 RELIEF_KEY = "relief4m"
+# The top of the demo map's east channel wall and its edge onto the rough shelf (site
+# u = x - x0 from 1700 to 2000 m; the wall proper, 1590-1760 m at 2-6 deg, gives 87 % of
+# pings "unobservable" at 20 m altitude), where the README's example mission had an ok fix
+# 16.8 m off (u = 1895 m): an INS-like prior (sigma 10 m, the start drawn from it, a search
+# every ping) and gross outliers as the simulator makes them
+WALL_BANDS = ((1700.0, 2000.0),)
+WALL_PRIOR_SIGMA = 10.0
+WALL_OUTLIER_FRACTION = 0.01  # per beam, range x U(0.3, 1.3) (core/sim.py's default model)
 
 
 def relief_map():
@@ -70,22 +89,63 @@ def relief_map():
             (400.0, 1000.0, 400.0, 1000.0))
 
 
+def wall_positions(m, rng, n):
+    """(n, 3) positions in the bands :data:`WALL_BANDS` (site u; the middle 1200 m of the
+    channel's length), ``ALTITUDE`` m above the seafloor."""
+    x0, y0 = DEMO_ORIGIN
+    bands = np.array(WALL_BANDS)
+    width = bands[:, 1] - bands[:, 0]
+    k = rng.choice(len(bands), n, p=width / width.sum())
+    x = x0 + rng.uniform(bands[k, 0], bands[k, 1])
+    y = y0 + rng.uniform(400.0, 1600.0, n)
+    from _pings import ALTITUDE
+
+    return np.column_stack([x, y, m.elevation(x, y) + ALTITUDE])
+
+
 def inset(bounds, d):
     xmin, xmax, ymin, ymax = bounds
     return (xmin + d, xmax - d, ymin + d, ymax - d)
 
 
+def with_outliers(ping, rng, fraction):
+    """The ping with each sonar range a gross outlier (x U(0.3, 1.3), as core/sim.py draws
+    them) with probability ``fraction``, its sigma taken at the new range."""
+    if fraction <= 0:
+        return ping
+    from dataclasses import replace
+
+    d = ping.ranges.copy()
+    sonar = np.flatnonzero((ping.kinds == 0) & np.isfinite(d))
+    out = sonar[rng.random(sonar.size) < fraction]
+    d[out] *= rng.uniform(0.3, 1.3, out.size)
+    sig = ping.sigmas.copy()
+    sig[out] = range_sigmas(d[out], float(ping.range_cv[out[0]])) if out.size else sig[out]
+    return replace(ping, ranges=d, sigmas=sig)
+
+
 def run(m, truths, noise, rng, *, local_offset=None, far=None, prior_sigma=None,
-        overrides=None):
-    """One fix per truth.  Returns per-ping records (errors, covariances, statuses, times).
-    ``overrides``: FixConfig fields to change from the defaults (``--set``)."""
-    cfg = FixConfig(noise=noise, **(overrides or {}))
-    errs, covs, status, times, info, ceiling, ml_wrong = [], [], [], [], [], [], []
+        overrides=None, drawn=False, outliers=0.0, estimators=None):
+    """One fix per truth.  Returns per-ping records (errors, covariances, statuses, times),
+    one per estimator of ``estimators`` (name -> (estimate_fix, FixConfig class); default the
+    working tree's), all on the same pings and starts.  ``overrides``: FixConfig fields to
+    change from the defaults (``--set``).  ``drawn``: the start is drawn from the prior
+    (truth + N(0, prior_sigma^2) horizontally) instead of ``local_offset`` / ``far`` off;
+    ``outliers``: per-beam share of gross outliers (:func:`with_outliers`)."""
+    estimators = estimators or {"new": (estimate_fix, FixConfig)}
+    # the overrides are the working tree's (a past revision may lack the fields)
+    cfgs = {k: fc(noise=noise, **((overrides or {}) if k == "new" else {}))
+            for k, (_, fc) in estimators.items()}
+    recs = {k: dict(errs=[], covs=[], status=[], times=[], info=[], ceiling=[], ml_wrong=[])
+            for k in estimators}
     for truth in truths:
         ping, _ = make_ping(m, truth, rng, noise=noise)
+        ping = with_outliers(ping, rng, outliers)
         a = rng.uniform(0.0, 2.0 * np.pi)
         dist = local_offset if far is None else far
         dz = rng.normal(0.0, 0.5) if far is None else rng.normal(0.0, 1.0)
+        if drawn:
+            dist = prior_sigma * math.sqrt(-2.0 * math.log(1.0 - rng.uniform()))  # Rayleigh
         # keep the start on the map (a prior off the map is bad input, status "off_map"):
         # the opposite bearing, then up to 8 bearings a quarter turn apart
         for b in a + np.array([0.0, np.pi, 0.5 * np.pi, 1.5 * np.pi, 0.25 * np.pi,
@@ -95,28 +155,35 @@ def run(m, truths, noise, rng, *, local_offset=None, far=None, prior_sigma=None,
                 break
         cov = None if prior_sigma is None else np.diag([prior_sigma**2, prior_sigma**2,
                                                         max(1.0, dz * dz * 4)])
-        f = estimate_fix(m, ping, start, cov, config=cfg)
-        if far is not None:
-            # the same ping refined from the truth itself, without a prior: what the terrain
-            # allows this ping, whatever the search does (a ceiling of the far case's success)
-            g = estimate_fix(m, ping, truth, None, config=cfg)
-            eg = g.position - truth
-            ceiling.append(g.ok and float(eg @ np.linalg.solve(g.covariance, eg)) <= GATE)
-            # the likelier of the two maxima (the search's answer, the truth's): outside its
-            # gate, the likelihood itself points elsewhere, whatever finds or judges it
-            h = f if f.loglik >= g.loglik else g
-            eh = h.position - truth
-            ml_wrong.append(float(eh @ np.linalg.solve(h.covariance, eh)) > GATE)
-        errs.append(f.position - truth)
-        covs.append(f.covariance)
-        status.append(f.status)
-        times.append(f.elapsed)
-        info.append(dict(truth=truth.tolist(), start=start.tolist(), message=f.message,
-                         runner_up_delta=f.runner_up_delta, fit_pvalue=f.fit_pvalue,
-                         n_outliers=f.n_outliers, n_used=f.n_used))
-    return dict(err=np.array(errs), cov=np.array(covs), status=np.array(status),
-                time=np.array(times), info=info, ceiling=np.array(ceiling, dtype=bool),
-                ml_wrong=np.array(ml_wrong, dtype=bool))
+        for key, (fix_fn, _) in estimators.items():
+            _one(recs[key], m, ping, truth, start, cov, cfgs[key], fix_fn, far is not None)
+    return {k: dict(err=np.array(r["errs"]), cov=np.array(r["covs"]),
+                    status=np.array(r["status"]), time=np.array(r["times"]), info=r["info"],
+                    ceiling=np.array(r["ceiling"], dtype=bool),
+                    ml_wrong=np.array(r["ml_wrong"], dtype=bool)) for k, r in recs.items()}
+
+
+def _one(rec, m, ping, truth, start, cov, cfg, fix_fn, far):
+    """One fix of ``ping`` from ``start`` (prior covariance ``cov``) into the record ``rec``."""
+    f = fix_fn(m, ping, start, cov, config=cfg)
+    if far:
+        # the same ping refined from the truth itself, without a prior: what the terrain
+        # allows this ping, whatever the search does (a ceiling of the far case's success)
+        g = fix_fn(m, ping, truth, None, config=cfg)
+        eg = g.position - truth
+        rec["ceiling"].append(g.ok and float(eg @ np.linalg.solve(g.covariance, eg)) <= GATE)
+        # the likelier of the two maxima (the search's answer, the truth's): outside its
+        # gate, the likelihood itself points elsewhere, whatever finds or judges it
+        h = f if f.loglik >= g.loglik else g
+        eh = h.position - truth
+        rec["ml_wrong"].append(float(eh @ np.linalg.solve(h.covariance, eh)) > GATE)
+    rec["errs"].append(f.position - truth)
+    rec["covs"].append(f.covariance)
+    rec["status"].append(f.status)
+    rec["times"].append(f.elapsed)
+    rec["info"].append(dict(truth=truth.tolist(), start=start.tolist(), message=f.message,
+                            runner_up_delta=f.runner_up_delta, fit_pvalue=f.fit_pvalue,
+                            n_outliers=f.n_outliers, n_used=f.n_used))
 
 
 def summarise(rec):
@@ -230,17 +297,32 @@ def main(argv=None) -> int:
     ap.add_argument("--far-pings", type=int, default=500,
                     help="pings per 141 m / 300 m search case (500, as issue 3 asks of every "
                          "case, on the demo region and the synthetic relief)")
-    ap.add_argument("--quick", action="store_true", help="60 local / 30 far pings per case")
+    ap.add_argument("--wall-pings", type=int, default=500,
+                    help="pings of the channel-wall case (INS-like prior, outliers; 500)")
+    ap.add_argument("--quick", action="store_true",
+                    help="60 local / 30 far / 60 wall pings per case")
     ap.add_argument("--seed", type=int, default=2007)
     ap.add_argument("--only", default="", help="run only the cases whose name contains this")
     ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                     help="override a FixConfig default for an A/B run (repeatable), e.g. "
                          "--set search_beams=24")
+    ap.add_argument("--baseline", default="", metavar="REV",
+                    help="also run the estimator of git revision REV on the same pings and "
+                         "starts (before/after in one run), e.g. --baseline main")
     ap.add_argument("--out", type=Path, default=REPO / "bench" / "results" / "efficiency.json")
     args = ap.parse_args(argv)
     overrides = parse_overrides(args.set)
     n_local, n_far = (60, 30) if args.quick else (args.pings, args.far_pings)
+    n_walls = 60 if args.quick else args.wall_pings
     n_shipped = 240 if args.quick else args.shipped_pings
+    estimators = {"new": (estimate_fix, FixConfig)}
+    baseline_rev = ""
+    if args.baseline:
+        ref = reference_estimator(args.baseline)
+        estimators["before"] = (ref.estimate_fix, ref.FixConfig)
+        baseline_rev = ref.REVISION
+        print(f"baseline: the estimator at {ref.REVISION[:10]} ({args.baseline}), same pings",
+              flush=True)
 
     m = demo_map()
     xmin, ymin, xmax, ymax = m.bounds
@@ -255,6 +337,19 @@ def main(argv=None) -> int:
     results = {}
     rows = []
     case_id = 0
+    t_case = [time.perf_counter()]
+
+    def record(key, recs):
+        s = summarise(recs["new"])
+        s["wall_s"] = time.perf_counter() - t_case[0]
+        if "before" in recs:
+            s["before"] = summarise(recs["before"])
+        results[key] = s
+        rows.append((key, s))
+        if "before" in recs:
+            rows.append((key + " [before]", s["before"]))
+        print(f"done {key:34s} {s['wall_s']:.0f} s", flush=True)
+        t_case[0] = time.perf_counter()
     for tname, bounds in terrains.items():
         for noise in ("gaussian", "laplace"):
             for mode, kw in (("local", dict(local_offset=3.0)),
@@ -266,12 +361,8 @@ def main(argv=None) -> int:
                 rng = np.random.default_rng([args.seed, case_id])
                 truths = true_positions(m, rng, n_shipped if tname == "shipped" else n_local,
                                         bounds)
-                t0 = time.perf_counter()
-                s = summarise(run(m, truths, noise, rng, overrides=overrides, **kw))
-                s["wall_s"] = time.perf_counter() - t0
-                results[key] = s
-                rows.append((key, s))
-                print(f"done {key:34s} {s['wall_s']:.0f} s", flush=True)
+                record(key, run(m, truths, noise, rng, overrides=overrides,
+                                estimators=estimators, **kw))
     far_maps = {"rough": (m, terrains["rough"])}
     if any(args.only in f"{RELIEF_KEY}/{n}/search{d}m" for n in ("gaussian", "laplace")
            for d in (141, 300)):
@@ -286,13 +377,17 @@ def main(argv=None) -> int:
         fm, fb = far_maps[tname]
         rng = np.random.default_rng([args.seed, case_id])
         truths = true_positions(fm, rng, n_far, fb)
-        t0 = time.perf_counter()
-        s = summarise(run(fm, truths, noise, rng, far=dist, prior_sigma=dist / 2.83,
-                          overrides=overrides))
-        s["wall_s"] = time.perf_counter() - t0
-        results[key] = s
-        rows.append((key, s))
-        print(f"done {key:34s} {s['wall_s']:.0f} s", flush=True)
+        record(key, run(fm, truths, noise, rng, far=dist, prior_sigma=dist / 2.83,
+                        overrides=overrides, estimators=estimators))
+    # the channel walls with an INS-like prior and gross outliers (the README mission's case)
+    case_id += 1
+    key = f"walls/gaussian/ins{WALL_PRIOR_SIGMA:g}m+outliers"
+    if args.only in key:
+        rng = np.random.default_rng([args.seed, case_id])
+        truths = wall_positions(m, rng, n_walls)
+        record(key, run(m, truths, "gaussian", rng, far=0.0, prior_sigma=WALL_PRIOR_SIGMA,
+                        drawn=True, outliers=WALL_OUTLIER_FRACTION, overrides=overrides,
+                        estimators=estimators))
 
     # ---- table
     print()
@@ -328,17 +423,18 @@ def main(argv=None) -> int:
         print(f"  {'MET ' if good else 'MISS'} {name:52s} {value:8.4f} "
               f"{'<=' if le else '>='} {target}")
 
-    for key, s in rows:
-        if "search" in key:
+    new_rows = [(k, v) for k, v in rows if not k.endswith("[before]")]
+    for key, s in new_rows:
+        if "search" in key or key.startswith("walls"):
             continue
         if "trace_ratio" in s:
             check(f"trace ratio {key}", s["trace_ratio"], TARGETS["trace_ratio"])
-    for key, s in rows:
+    for key, s in new_rows:
         if "search" in key:
             continue
         t = TARGETS["false_shipped"] if key.startswith("shipped") else TARGETS["false_rough"]
         check(f"false fixes (share of ok) {key}", s["false_share_of_ok"], t)
-    for key, s in rows:
+    for key, s in new_rows:
         if "search141" in key:
             check(f"success {key}", s["success"], TARGETS["success_141"], le=False)
         if "search300" in key:
@@ -355,6 +451,15 @@ def main(argv=None) -> int:
                                                for v in sweep.values()) + " % of ok")
     # No target, but a systematic error the bound cannot show and an EKF fusing many fixes
     # amplifies (the measured-range sigmas once put every Gaussian case 6-11 standard errors low)
+    if any("before" in s for _, s in new_rows):
+        print(f"\nbefore ({args.baseline}) -> after, same pings: ok / false (ok outside the "
+              "99.9 % gate) / success % / p50 ms")
+        for key, s in new_rows:
+            b = s["before"]
+            print(f"  {key:34s} ok {b['n_ok']:4d} -> {s['n_ok']:4d}   false {b['false']:3d} -> "
+                  f"{s['false']:3d}   success {100 * b['success']:5.1f} -> "
+                  f"{100 * s['success']:5.1f}   p50 {b['time_ms_p50']:7.1f} -> "
+                  f"{s['time_ms_p50']:7.1f} ms")
     print("\nbias of the ok fixes in standard errors of the mean, x / y / z (beyond 3 marked *):")
     for key, s in rows:
         if "bias" in s:
@@ -379,7 +484,9 @@ def main(argv=None) -> int:
         commit, dirty = "", None
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(dict(
-        config=dict(pings=n_local, shipped_pings=n_shipped, far_pings=n_far, seed=args.seed,
+        config=dict(pings=n_local, shipped_pings=n_shipped, far_pings=n_far,
+                    wall_pings=n_walls, seed=args.seed,
+                    baseline=baseline_rev,
                     quick=args.quick, overrides=overrides,
                     gate_chi2_3_999=GATE, local_start="3 m horizontal, z N(0, 0.5) m",
                     far_prior_sigma="distance / 2.83 (3 sigma covers the start)",

@@ -17,7 +17,7 @@ from .judge import _evidence, judge
 from .ping import Ping
 from .polish import _polish_best
 from .problem import _Problem, _widened
-from .refine import _fit_outliers, _reweighted
+from .refine import _climbs, _fit_outliers, _reweighted
 from .search import _starts
 
 __all__ = ["Fix", "estimate_fix"]
@@ -181,8 +181,8 @@ def _estimate(bmap: BathymetryMap, ping: Ping, prior_position, prior_covariance,
     starts, others, n_candidates = _starts(prob, p0, cov0, base, prior_sigma)
 
     # 2. refinement: every start (at most three) into a candidate, outliers dropped
-    cands = sorted((_fit_outliers(prob, s, base, cfg) for s in starts[:3]),
-                   key=lambda c: -c.score)
+    fits = _climbs(prob, lambda pr, s: _fit_outliers(pr, s, base, cfg), starts[:3])
+    cands = sorted(fits, key=lambda c: -c.score)
 
     # 3. polish: the answer and its strongest rival
     cands = _polish_best(prob, cands, prior_sigma, base)

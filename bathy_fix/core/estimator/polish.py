@@ -20,7 +20,7 @@ import numpy as np
 from .bound import _GATE_3D, _information_at, _invert_information
 from .config import FixConfig
 from .problem import _Eval, _Problem
-from .refine import _Candidate, _fit_outliers, _fit_score, _refine
+from .refine import _Candidate, _climbs, _fit_outliers, _fit_score, _refine
 from .search import _candidate_z
 
 __all__: list[str] = []
@@ -300,10 +300,9 @@ def _climb_rivals(prob: _Problem, p: np.ndarray, ev: _Eval, active: np.ndarray,
     best = None
     iters = 0
     quick = replace(cfg, max_iterations=cfg.search_iterations)
-    for k in np.argsort(-ring.outside_ll)[:2]:
-        if not ring.outside_ll[k] > ring.floor:
-            break
-        q, evq, it, _ = _refine(prob, ring.outside[k], active, quick)
+    picks = [k for k in np.argsort(-ring.outside_ll)[:2] if ring.outside_ll[k] > ring.floor]
+    climbed = _climbs(prob, lambda pr, k: _refine(pr, ring.outside[k], active, quick), picks)
+    for q, evq, it, _ in climbed:
         iters += it
         dq = q - p
         if float(dq @ J @ dq) > _GATE_3D and (best is None or evq.loglik > best[1].loglik):

@@ -9,8 +9,13 @@ taking the sonar sigmas at the predicted ranges (step 4 of :mod:`bathy_fix.core.
 from __future__ import annotations
 
 import math
+import os
+import threading
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from typing import Callable, TypeVar
 
+import numba
 import numpy as np
 
 from .. import likelihood as _lk
@@ -19,6 +24,12 @@ from .config import FixConfig
 from .problem import _Eval, _Problem, _widened
 
 __all__: list[str] = []
+
+_T = TypeVar("_T")
+_R = TypeVar("_R")
+_POOL: ThreadPoolExecutor | None = None
+_POOL_PID = -1
+_POOL_LOCK = threading.Lock()
 
 _MAX_STEP = 5.0  # m, longest refinement step: the quadratic model is only locally valid
 # A rejected step whose predicted gain in L is below this ends the refinement: at an occlusion
@@ -172,6 +183,52 @@ def _cg(prob: _Problem, p0: np.ndarray, active: np.ndarray, free: np.ndarray,
             converged = True
             break
     return p, ev, it, converged
+
+
+def _climbs(prob: _Problem, work: Callable[[_Problem, _T], _R], items: list[_T]) -> list[_R]:
+    """``[work(prob, item) for item in items]``: independent climbs, spread over the calling
+    thread's numba threads (:attr:`FixConfig.threads`) when there are several.
+
+    Each climb's own problem counts its rays, added to ``prob``'s after: the results and the
+    count are those of the serial loop, bit for bit (a climb is deterministic and shares
+    nothing).  The climbs are Python loops around compiled kernels that release the GIL
+    (the ray casts, the damped steps): two threads overlap the casts of one with the other's
+    Python, not the Python parts.
+    """
+    n = min(numba.get_num_threads(), len(items))
+    if n <= 1:
+        return [work(prob, item) for item in items]
+    subs = [prob.with_sigmas(prob.sigmas) for _ in items]
+    for sub in subs:
+        sub.ray_casts = 0
+    groups = [list(range(g, len(items), n)) for g in range(n)]
+
+    def run(group: list[int]) -> list[_R]:
+        return [work(subs[i], items[i]) for i in group]
+
+    pool = _pool()
+    futures = [pool.submit(run, g) for g in groups[1:]]
+    done = {0: run(groups[0])}
+    for k, f in enumerate(futures, start=1):
+        done[k] = f.result()
+    out: list = [None] * len(items)
+    for k, group in enumerate(groups):
+        for i, r in zip(group, done[k]):
+            out[i] = r
+    prob.ray_casts += sum(sub.ray_casts for sub in subs)
+    return out
+
+
+def _pool() -> ThreadPoolExecutor:
+    """The climbs' worker threads (numba's pool size less the caller), made on first use and
+    again in a forked child (a fork keeps the executor but not its threads)."""
+    global _POOL, _POOL_PID
+    with _POOL_LOCK:
+        if _POOL is None or _POOL_PID != os.getpid():
+            _POOL = ThreadPoolExecutor(max_workers=max(1, numba.config.NUMBA_NUM_THREADS - 1),
+                                       thread_name_prefix="bathy_fix_climb")
+            _POOL_PID = os.getpid()
+        return _POOL
 
 
 def _refine(prob: _Problem, p0: np.ndarray, active: np.ndarray, cfg: FixConfig):

@@ -17,7 +17,7 @@ import numpy as np
 from .config import FixConfig
 from .ping import DVL, SONAR
 from .problem import _Problem
-from .refine import _inliers_at, _refine
+from .refine import _climbs, _inliers_at, _refine
 
 __all__: list[str] = []
 
@@ -75,13 +75,16 @@ def _climb_starts(prob: _Problem, starts: list[np.ndarray], base: np.ndarray):
     """
     cfg = prob.cfg
     quick = replace(cfg, max_iterations=cfg.search_iterations)
-    peaks = []
-    for s in starts:  # the plain climb, and one without the rays beyond outlier_sigma at s
-        peaks.append(_refine(prob, s, base, quick)[0])
-        inliers = _inliers_at(prob, s, base)
+
+    def climb(pr: _Problem, s: np.ndarray) -> list[np.ndarray]:
+        # the plain climb, and one without the rays beyond outlier_sigma at s
+        out = [_refine(pr, s, base, quick)[0]]
+        inliers = _inliers_at(pr, s, base)
         if inliers is not base:
-            peaks.append(_refine(prob, s, inliers, quick)[0])
-    peaks = np.array(peaks)
+            out.append(_refine(pr, s, inliers, quick)[0])
+        return out
+
+    peaks = np.array([q for qs in _climbs(prob, climb, starts) for q in qs])
     robust = prob.loglik_many(peaks, np.flatnonzero(base), cap=True)
     climbed = sorted(zip(robust.tolist(), peaks), key=lambda r: -r[0])
     kept: list[tuple[float, np.ndarray]] = []
