@@ -2,7 +2,7 @@
 
 Issue 3, "Shown by": on the shipped map (maps/demo_bay.tif, positions over the whole map) and
 on rough relief (its 'rough' region), for Gaussian and Laplace data drawn from the model
-(DESIGN.md 4: 48-beam 15 deg cone, sigma = 0.05 range, DVL sigma 0.1 m, 20 m altitude):
+(48-beam 15 deg cone, sigma = 0.05 range, DVL sigma 0.1 m, 20 m altitude):
 
 * local fixes, started 3 m off horizontally (z off by N(0, 0.5) m), without a prior covariance
   (pure local refinement) and with a small one (sigma 3 m, so the search runs):

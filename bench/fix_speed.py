@@ -1,26 +1,44 @@
-"""Per-fix time of the ML fix, against the paper-style reference on the same pings, same run.
+"""Per-fix time of the ML fix: before/after in one run, 1 and 2 threads, and the paper's route.
 
-Issue 3 targets: local refinement p50 <= 5 ms, search from 141 m p50 <= 100 ms, local >= 100x
-faster than the reference.
+Issue 17 targets: closed loop (an EKF-like prior) p50 <= 2 ms; an INS-like open-loop prior
+(sigma 18 m, a search every ping) p50 <= 20 ms; search from 141 m (prior sigma 75 m) p50 <=
+50 ms.  Issue 3's: local refinement p50 <= 5 ms, >= 100x faster than the paper's route.
 
-* local: ``estimate_fix`` without a prior covariance, started 3 m off (horizontal, random
-  bearing; z off by N(0, 0.5) m);
-* search: with a prior covariance of sigma 50 m (3 sigma = 150 m) started 141 m off;
-* reference (the paper's route, implemented here): ranges by marching + Brent on scipy's
-  ``RectBivariateSpline`` (``BathymetryMap.raycast_reference``), derivatives of each range by
-  implicit differentiation at the Brent hit (slopes from the spline, DESIGN.md 3.4), and
-  Polak-Ribière conjugate gradient on the Gaussian log-likelihood with a Brent line search,
-  stopping when L changes by < 0.01 % (the paper's rule).  It starts from the same 3 m-off
-  point as the local fix; it is slow, so it runs on the first ``--ref-pings`` pings only.
+Cases, on the same pings for every estimator (each ping run by every variant in turn, so that
+the load of a shared machine falls on all alike):
 
-Pings: the paper's configuration (DESIGN.md 4) in the 'rough' region of maps/demo_bay.tif,
-20 m above the seafloor, Gaussian range noise.  Times are wall-clock per call
-(``time.perf_counter``) after a warm-up that compiles the numba kernels; the process CPU
-time per call (``time.process_time``, all threads) is reported beside it, and the load average,
-because wall times on a shared machine include other processes' time slices.
+* closed: prior sigma 0.7 m horizontally (0.3 m in z), the start drawn from it (no search:
+  its 3-sigma region lies within the polish's reach);
+* local: no prior covariance, started 3 m off (horizontal, random bearing; z off by
+  N(0, 0.5) m);
+* ins: prior sigma 18 m, the start drawn from it (an open-loop replay's INS prior);
+* search141: prior sigma 75 m, started 141 m off.
 
-Run: ``.venv/bin/python bench/fix_speed.py [--pings 200] [--search-pings 60] [--ref-pings 8]``.
-Writes bench/results/fix_speed.json.  Not part of the test run.
+Variants: the working tree's estimator with ``FixConfig(threads=1)`` and ``threads=2``, and
+the estimator of ``--baseline`` (default: the merge base with main;
+``_pings.reference_estimator``) with numba's threads set to 1 and 2 -- its only parallel
+batches were lattices of 4,096 rays or more.  A second pass repeats the closed and ins cases
+with the other core kept busy by a spinning process this bench starts (a shared vehicle
+computer).  Results are bit-identical across thread counts; the bench counts the fixes
+that differ.
+
+Reference (the paper's route, implemented here): ranges by marching + Brent on scipy's
+``RectBivariateSpline`` (``BathymetryMap.raycast_reference``), derivatives of each range by
+implicit differentiation at the Brent hit (slopes from the spline, docs/design.md 3.4), and
+Polak-Ribière conjugate gradient on the Gaussian log-likelihood with a Brent line search,
+stopping when L changes by < 0.01 % (the paper's rule).  It starts from the same 3 m-off point
+as the local fix; it is slow, so it runs on the first ``--ref-pings`` pings only.
+
+Pings: the paper's configuration (48-beam 15 deg cone, sigma = 0.05 range, DVL sigma 0.1 m)
+in the 'rough' region of maps/demo_bay.tif, 20 m above the seafloor, Gaussian range noise.
+Times are wall-clock per call (``Fix.elapsed``) after a warm-up that compiles the numba
+kernels; ratios are paired (the same ping's times) medians; the process CPU time per call (all
+threads) is reported beside it, and the load average, because wall times on a shared machine
+include other processes' time slices.
+
+Run: ``.venv/bin/python bench/fix_speed.py [--pings 200] [--search-pings 40] [--ref-pings 8]
+[--baseline REV] [--no-busy]``.  Writes bench/results/fix_speed.json.  Not part of the test
+run.
 """
 
 from __future__ import annotations
@@ -29,6 +47,7 @@ import argparse
 import json
 import math
 import os
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -39,11 +58,13 @@ import numba  # noqa: E402
 import numpy as np  # noqa: E402
 from scipy.optimize import minimize_scalar  # noqa: E402
 
-from _pings import REPO, demo_map, make_ping, true_positions  # noqa: E402
+from _pings import REPO, demo_map, make_ping, reference_estimator, true_positions  # noqa: E402
 from bathy_fix.core.estimator import FixConfig, estimate_fix  # noqa: E402
 from bathy_fix.core.terrain import DEMO_REGIONS  # noqa: E402
 
-TARGETS = {"local_p50_ms": 5.0, "search_p50_ms": 100.0, "speedup": 100.0}
+#: issue 17 (closed, ins, search141) and issue 3 (local, speed-up) targets
+TARGETS = {"closed_p50_ms": 2.0, "ins_p50_ms": 20.0, "search141_p50_ms": 50.0,
+           "local_p50_ms": 5.0, "speedup": 100.0}
 REF_MAX_RANGE = 200.0  # the cone's ranges here are 40-120 m
 
 
@@ -114,128 +135,217 @@ def pct(a, q):
     return float(np.percentile(np.asarray(a) * 1e3, q))
 
 
+CASES = ("closed", "local", "ins", "search141")
+PRIORS = {"closed": 0.7, "local": None, "ins": 18.0, "search141": 75.0}
+
+
+def make_cases(m, rng, truths):
+    """Per case: the start of every ping and the prior covariance (or None)."""
+    starts = {k: [] for k in CASES}
+    for truth in truths:
+        a = rng.uniform(0, 2 * np.pi)
+        starts["local"].append(truth + np.array([3 * math.cos(a), 3 * math.sin(a),
+                                                 rng.normal(0, 0.5)]))
+        starts["closed"].append(truth + np.r_[rng.normal(0, 0.7, 2), rng.normal(0, 0.3)])
+        starts["ins"].append(on_map(m, truth, truth + np.r_[rng.normal(0, 18.0, 2),
+                                                            rng.normal(0, 1.0)]))
+        b = rng.uniform(0, 2 * np.pi)
+        starts["search141"].append(on_map(m, truth, truth + np.array(
+            [141 * math.cos(b), 141 * math.sin(b), rng.normal(0, 1.0)])))
+    covs = {"closed": np.diag([0.49, 0.49, 0.09]), "local": None,
+            "ins": np.diag([18.0**2, 18.0**2, 4.0]), "search141": np.diag([75.0**2, 75.0**2,
+                                                                            4.0])}
+    return starts, covs
+
+
+def on_map(m, truth, start):
+    """``start``, or its mirror through the truth when it is off the map."""
+    return start if m.contains(start[0], start[1]) else 2 * truth - start
+
+
+def variants(ref, busy: bool):
+    """name -> fix function (bmap, ping, start, cov) of every variant timed."""
+    def new(n):
+        cfg = FixConfig(threads=n)
+        return lambda m, p, s, c: estimate_fix(m, p, s, c, config=cfg)
+
+    def before(n):
+        def fix(m, p, s, c):
+            numba.set_num_threads(n)
+            try:
+                return ref.estimate_fix(m, p, s, c)
+            finally:
+                numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
+        return fix
+
+    out = {"before@1": before(1), "new@1": new(1), "before@2": before(2), "new@2": new(2)}
+    return {f"{k} busy": v for k, v in out.items()} if busy else out
+
+
+def time_cases(m, pings, truths, starts, covs, fixers, counts):
+    """{case: {variant: dict(times, good, fixes)}}, every ping of a case run by every
+    variant in turn."""
+    out = {}
+    for case, n in counts.items():
+        res = {v: dict(times=[], cpu=[], good=0, fixes=[]) for v in fixers}
+        for k in range(n):
+            for v, fix in fixers.items():
+                c0 = time.process_time()
+                f = fix(m, pings[k], starts[case][k], covs[case])
+                res[v]["cpu"].append(time.process_time() - c0)
+                e = f.position - truths[k]
+                res[v]["times"].append(f.elapsed)
+                res[v]["good"] += int(f.ok and e @ np.linalg.solve(f.covariance, e) <= 16.27)
+                res[v]["fixes"].append(f)
+        out[case] = res
+    return out
+
+
+def summary(res, n):
+    base = np.array(res[[k for k in res if k.startswith("before@1")][0]]["times"])
+    rows = {}
+    for v, r in res.items():
+        t = np.array(r["times"])
+        rows[v] = dict(n=n, p50_ms=pct(t, 50), p99_ms=pct(t, 99),
+                       cpu_p50_ms=pct(r["cpu"], 50),
+                       ratio_to_before1=float(np.median(t / base)),
+                       success_share=r["good"] / max(n, 1))
+    # fixes that differ between 1 and 2 threads (they must not)
+    for tag in ("new", "before"):
+        one = [k for k in res if k.startswith(f"{tag}@1")]
+        two = [k for k in res if k.startswith(f"{tag}@2")]
+        if one and two:
+            a, b = res[one[0]]["fixes"], res[two[0]]["fixes"]
+            rows[f"{tag}_differ_1_vs_2"] = sum(
+                not (np.array_equal(x.position, y.position) and x.status == y.status)
+                for x, y in zip(a, b))
+    return rows
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--pings", type=int, default=200, help="pings for the local fix (200)")
-    ap.add_argument("--search-pings", type=int, default=60, help="pings for the search (60)")
+    ap.add_argument("--pings", type=int, default=200,
+                    help="pings of the closed-loop and local cases (200)")
+    ap.add_argument("--search-pings", type=int, default=40,
+                    help="pings of the ins and 141 m search cases (40)")
     ap.add_argument("--ref-pings", type=int, default=8, help="pings for the reference (8)")
+    ap.add_argument("--baseline", default="", metavar="REV",
+                    help="revision timed as 'before' (default: git merge-base HEAD main)")
+    ap.add_argument("--no-busy", action="store_true", help="skip the busy-core pass")
     ap.add_argument("--seed", type=int, default=5)
     ap.add_argument("--out", type=Path, default=REPO / "bench" / "results" / "fix_speed.json")
     args = ap.parse_args(argv)
 
+    rev = args.baseline or subprocess.run(
+        ["git", "-C", str(REPO), "merge-base", "HEAD", "main"], capture_output=True,
+        text=True, check=True).stdout.strip()
+    ref = reference_estimator(rev)
     m = demo_map()
     rng = np.random.default_rng(args.seed)
     xmin, xmax, ymin, ymax = DEMO_REGIONS["rough"].bounds
     n = max(args.pings, args.search_pings, args.ref_pings)
     truths = true_positions(m, rng, n, (xmin + 40, xmax - 40, ymin + 40, ymax - 40))
-    pings, starts, far_starts = [], [], []
-    for truth in truths:
-        ping, _ = make_ping(m, truth, rng)
-        a = rng.uniform(0, 2 * np.pi)
-        pings.append(ping)
-        starts.append(truth + np.array([3 * math.cos(a), 3 * math.sin(a), rng.normal(0, 0.5)]))
-        b = rng.uniform(0, 2 * np.pi)
-        fs = truth + np.array([141 * math.cos(b), 141 * math.sin(b), rng.normal(0, 1.0)])
-        if not m.contains(fs[0], fs[1]):
-            fs = truth - np.array([141 * math.cos(b), 141 * math.sin(b), 0.0])
-        far_starts.append(fs)
-    cfg = FixConfig()
-    prior = np.diag([50.0**2, 50.0**2, 4.0])
+    pings = [make_ping(m, t, rng)[0] for t in truths]
+    starts, covs = make_cases(m, rng, truths)
+    counts = {"closed": args.pings, "local": args.pings, "ins": args.search_pings,
+              "search141": args.search_pings}
 
-    # warm-up: compile every kernel the fix and the search use
-    for k in range(3):
-        estimate_fix(m, pings[k], starts[k], config=cfg)
-        estimate_fix(m, pings[k], far_starts[k], prior, config=cfg)
-        m.raycast_reference(starts[k][None, :] + pings[k].offsets[:2],
+    # warm-up: compile every kernel the fixes and the search use, both revisions
+    for k in range(2):
+        for fix in variants(ref, False).values():
+            for case in CASES:
+                fix(m, pings[k], starts[case][k], covs[case])
+        m.raycast_reference(starts["local"][k][None, :] + pings[k].offsets[:2],
                             pings[k].directions[:2], max_range=REF_MAX_RANGE)
 
     load0 = os.getloadavg()
-    local_t, local_c, local_fix = [], [], []
-    for k in range(args.pings):
-        c0, t0 = time.process_time(), time.perf_counter()
-        f = estimate_fix(m, pings[k], starts[k], config=cfg)
-        local_t.append(time.perf_counter() - t0)
-        local_c.append(time.process_time() - c0)
-        local_fix.append(f)
-    search_t, search_c, search_ok = [], [], 0
-    for k in range(args.search_pings):
-        c0, t0 = time.process_time(), time.perf_counter()
-        f = estimate_fix(m, pings[k], far_starts[k], prior, config=cfg)
-        search_t.append(time.perf_counter() - t0)
-        search_c.append(time.process_time() - c0)
-        e = f.position - truths[k]
-        search_ok += int(f.ok and e @ np.linalg.solve(f.covariance, e) <= 16.27)
-    ref_t, ref_c, ref_rows = [], [], []
+    timed = time_cases(m, pings, truths, starts, covs, variants(ref, False), counts)
+    busy_timed = {}
+    if not args.no_busy:
+        spin = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+        try:
+            busy_counts = {"closed": args.pings // 2, "ins": args.search_pings // 2}
+            busy_timed = time_cases(m, pings, truths, starts, covs, variants(ref, True),
+                                    busy_counts)
+        finally:
+            spin.kill()
+            spin.wait()
+    load1 = os.getloadavg()
+
+    ref_t, ref_rows = [], []
+    local_new = timed["local"]["new@1"]
     for k in range(args.ref_pings):
-        ref = Reference(m, pings[k])
-        c0, t0 = time.process_time(), time.perf_counter()
-        p, ll, it = ref.solve(starts[k])
+        paper = Reference(m, pings[k])
+        t0 = time.perf_counter()
+        p, ll, it = paper.solve(starts["local"][k])
         ref_t.append(time.perf_counter() - t0)
-        ref_c.append(time.process_time() - c0)
-        f = local_fix[k]
+        f = local_new["fixes"][k]
         d = p - f.position
-        ref_rows.append(dict(ping=k, time_s=ref_t[-1], iterations=it, range_evals=ref.evals,
+        ref_rows.append(dict(ping=k, time_s=ref_t[-1], iterations=it, range_evals=paper.evals,
                              loglik_ref=ll, loglik_fast=f.loglik, status_fast=f.status,
                              diff_m=d.tolist(),
                              diff_sigma=float(math.sqrt(d @ np.linalg.solve(f.covariance, d)))))
-        print(f"reference ping {k}: {ref_t[-1]:.1f} s, {it} CG iterations, {ref.evals} range "
-              f"sweeps; vs fast fix {np.linalg.norm(d):.3f} m "
+        print(f"paper's route, ping {k}: {ref_t[-1]:.1f} s, {it} CG iterations, {paper.evals} "
+              f"range sweeps; vs fast fix {np.linalg.norm(d):.3f} m "
               f"({ref_rows[-1]['diff_sigma']:.2f} sigma), L {ll:.2f} vs {f.loglik:.2f}",
               flush=True)
 
-    same = np.array(local_t[: args.ref_pings])
-    same_c = np.array(local_c[: args.ref_pings])
-    res = dict(
-        numba_threads=numba.get_num_threads(), cpus=os.cpu_count(),
-        loadavg_start=load0, loadavg_end=os.getloadavg(),
-        local=dict(n=args.pings, p50_ms=pct(local_t, 50), p99_ms=pct(local_t, 99),
-                   mean_ms=float(np.mean(local_t) * 1e3), cpu_p50_ms=pct(local_c, 50),
-                   cpu_p99_ms=pct(local_c, 99),
-                   ok_share=float(np.mean([f.ok for f in local_fix]))),
-        search141=dict(n=args.search_pings, p50_ms=pct(search_t, 50), p99_ms=pct(search_t, 99),
-                       mean_ms=float(np.mean(search_t) * 1e3), cpu_p50_ms=pct(search_c, 50),
-                       cpu_p99_ms=pct(search_c, 99),
-                       success_share=search_ok / max(args.search_pings, 1)),
-        reference=dict(n=args.ref_pings, p50_ms=pct(ref_t, 50), p99_ms=pct(ref_t, 99),
-                       cpu_p50_ms=pct(ref_c, 50), cpu_p99_ms=pct(ref_c, 99),
-                       max_range=REF_MAX_RANGE, rows=ref_rows),
-        local_same_pings_p50_ms=pct(same, 50),
-        local_same_pings_cpu_p50_ms=pct(same_c, 50),
-    )
-    res["speedup_p50_same_pings"] = res["reference"]["p50_ms"] / res["local_same_pings_p50_ms"]
-    res["speedup_cpu_p50_same_pings"] = (res["reference"]["cpu_p50_ms"]
-                                         / res["local_same_pings_cpu_p50_ms"])
-    res["speedup_p50_all_local"] = res["reference"]["p50_ms"] / res["local"]["p50_ms"]
+    res = dict(baseline=ref.REVISION, numba_threads=numba.config.NUMBA_NUM_THREADS,
+               cpus=os.cpu_count(), loadavg_start=load0, loadavg_end=load1,
+               cases={c: summary(timed[c], counts[c]) for c in timed},
+               busy={c: summary(busy_timed[c], len(busy_timed[c]["new@1 busy"]["times"]))
+                     for c in busy_timed})
+    same = np.array(local_new["times"][: args.ref_pings])
+    res["paper_route"] = dict(n=args.ref_pings, p50_ms=pct(ref_t, 50), max_range=REF_MAX_RANGE,
+                              rows=ref_rows, local_same_pings_p50_ms=pct(same, 50))
+    res["speedup_p50_same_pings"] = res["paper_route"]["p50_ms"] / pct(same, 50)
 
     print()
-    print(f"paper configuration, demo_bay 'rough' region, numba threads {res['numba_threads']}, "
-          f"{res['cpus']} CPUs, load average {load0[0]:.2f} at start, "
-          f"{res['loadavg_end'][0]:.2f} at end")
-    print(f"{'estimator':34s} {'n':>5s} {'p50 ms':>10s} {'p99 ms':>10s} {'cpu p50':>10s} "
-          f"{'cpu p99':>10s}")
-    for name, r in (("local refinement (3 m off)", res["local"]),
-                    ("search from 141 m (sigma 50 m)", res["search141"]),
-                    ("reference: Brent ranges + PR-CG", res["reference"])):
-        print(f"{name:34s} {r['n']:5d} {r['p50_ms']:10.2f} {r['p99_ms']:10.2f} "
-              f"{r['cpu_p50_ms']:10.2f} {r['cpu_p99_ms']:10.2f}")
-    print(f"local on the reference's pings: p50 {res['local_same_pings_p50_ms']:.2f} ms "
-          f"(cpu {res['local_same_pings_cpu_p50_ms']:.2f}); speed-up (p50/p50) "
-          f"{res['speedup_p50_same_pings']:.0f}x wall, {res['speedup_cpu_p50_same_pings']:.0f}x cpu")
-    print(f"search success (ok and inside the 99.9 % gate): {100 * res['search141']['success_share']:.1f} %")
+    print(f"paper configuration, demo_bay 'rough' region; before = {ref.REVISION[:10]}; "
+          f"{res['cpus']} CPUs, numba pool {res['numba_threads']}; load average "
+          f"{load0[0]:.2f} at start, {load1[0]:.2f} at end")
+    hdr = (f"{'case':11s} {'variant':16s} {'n':>4s} {'p50 ms':>8s} {'p99 ms':>8s} "
+           f"{'cpu p50':>8s} {'/before@1':>9s} {'success':>8s}")
+    print(hdr)
+    print("-" * len(hdr))
+    for group in (res["cases"], res["busy"]):
+        for case, rows in group.items():
+            for v, r in rows.items():
+                if isinstance(r, dict):
+                    succ = f"{100 * r['success_share']:7.1f}%" if case != "local" else "       -"
+                    print(f"{case:11s} {v:16s} {r['n']:4d} {r['p50_ms']:8.2f} "
+                          f"{r['p99_ms']:8.2f} {r['cpu_p50_ms']:8.2f} "
+                          f"{r['ratio_to_before1']:9.3f} {succ}")
+            diffs = {k: v for k, v in rows.items() if k.endswith("_differ_1_vs_2")}
+            print(f"{'':11s} fixes differing between 1 and 2 threads: {diffs}")
+    print(f"paper's route p50 {res['paper_route']['p50_ms']:.0f} ms; local fix on its pings "
+          f"{res['paper_route']['local_same_pings_p50_ms']:.2f} ms: speed-up "
+          f"{res['speedup_p50_same_pings']:.0f}x")
     print()
     verdicts = []
+    best = {c: min(r["p50_ms"] for k, r in res["cases"][c].items()
+                   if isinstance(r, dict) and k.startswith("new"))
+            for c in res["cases"]}
     for name, value, target, le in (
-            ("local p50 (ms)", res["local"]["p50_ms"], TARGETS["local_p50_ms"], True),
-            ("search p50 (ms)", res["search141"]["p50_ms"], TARGETS["search_p50_ms"], True),
-            ("speed-up vs reference", res["speedup_p50_same_pings"], TARGETS["speedup"], False)):
+            ("closed loop p50 (ms), best of 1/2 threads", best["closed"],
+             TARGETS["closed_p50_ms"], True),
+            ("ins prior p50 (ms), best of 1/2 threads", best["ins"], TARGETS["ins_p50_ms"],
+             True),
+            ("search 141 m p50 (ms), best of 1/2 threads", best["search141"],
+             TARGETS["search141_p50_ms"], True),
+            ("local p50 (ms), best of 1/2 threads", best["local"], TARGETS["local_p50_ms"],
+             True),
+            ("speed-up vs the paper's route", res["speedup_p50_same_pings"], TARGETS["speedup"],
+             False)):
         good = value <= target if le else value >= target
         verdicts.append(dict(check=name, value=value, target=target, met=bool(good)))
-        print(f"  {'MET ' if good else 'MISS'} {name:26s} {value:10.2f} {'<=' if le else '>='} "
+        print(f"  {'MET ' if good else 'MISS'} {name:44s} {value:10.2f} {'<=' if le else '>='} "
               f"{target}")
     res["targets"] = verdicts
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(res, indent=1))
-    print(f"wrote {args.out}")
+    out = args.out.resolve()
+    print(f"wrote {out.relative_to(REPO) if out.is_relative_to(REPO) else out.name}")
     return 0
 
 
