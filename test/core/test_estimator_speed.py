@@ -172,3 +172,32 @@ def test_search_with_a_depth_measurement(demo_map):
 def test_fix_config_rejects_bad_speed_settings(kwargs, match):
     with pytest.raises(ValueError, match=match):
         FixConfig(**kwargs)
+
+
+@pytest.mark.skipif(numba.config.NUMBA_NUM_THREADS < 2, reason="needs 2 numba threads")
+def test_climbs_on_threads_equal_the_serial_loop(demo_map):
+    """refine._climbs: independent climbs on 2 threads give the serial loop's results and
+    ray count, in order; a climb that climbs again inside runs serially (no wait on itself)."""
+    from bathy_fix.core.estimator.fix import _numba_threads
+    from bathy_fix.core.estimator.refine import _climbs, _refine
+
+    truths, pings, rng = _rough_pings(demo_map, 1, seed=21)
+    cfg = FixConfig()
+    starts = [truths[0] + np.r_[rng.normal(0, 2.0, 2), 0.0] for _ in range(5)]
+    active = pings[0].valid.copy()
+
+    def work(pr, s):
+        return _refine(pr, s, active, cfg)
+
+    serial = _Problem(demo_map, pings[0], cfg)
+    expected = [work(serial, s) for s in starts]
+    threaded = _Problem(demo_map, pings[0], cfg)
+    with _numba_threads(2):
+        got = _climbs(threaded, work, starts)
+        casts = threaded.ray_casts
+        nested = _climbs(threaded, lambda pr, s: _climbs(pr, work, [s, s])[1], starts[:2])
+    assert len(got) == len(starts) and casts == serial.ray_casts > 0
+    for (p, ev, it, conv), (q, evq, itq, convq) in zip(expected, got):
+        assert np.array_equal(p, q) and ev.loglik == evq.loglik and (it, conv) == (itq, convq)
+    assert np.array_equal(nested[0][0], expected[0][0])
+    assert np.array_equal(nested[1][0], expected[1][0])

@@ -30,6 +30,7 @@ _R = TypeVar("_R")
 _POOL: ThreadPoolExecutor | None = None
 _POOL_PID = -1
 _POOL_LOCK = threading.Lock()
+_POOL_PREFIX = "bathy_fix_climb"
 
 _MAX_STEP = 5.0  # m, longest refinement step: the quadratic model is only locally valid
 # A rejected step whose predicted gain in L is below this ends the refinement: at an occlusion
@@ -196,7 +197,9 @@ def _climbs(prob: _Problem, work: Callable[[_Problem, _T], _R], items: list[_T])
     Python, not the Python parts.
     """
     n = min(numba.get_num_threads(), len(items))
-    if n <= 1:
+    if n <= 1 or threading.current_thread().name.startswith(_POOL_PREFIX):
+        # (a climb inside a climb runs serially: a worker waiting on the pool could wait on
+        # itself)
         return [work(prob, item) for item in items]
     subs = [prob.with_sigmas(prob.sigmas) for _ in items]
     for sub in subs:
@@ -226,7 +229,7 @@ def _pool() -> ThreadPoolExecutor:
     with _POOL_LOCK:
         if _POOL is None or _POOL_PID != os.getpid():
             _POOL = ThreadPoolExecutor(max_workers=max(1, numba.config.NUMBA_NUM_THREADS - 1),
-                                       thread_name_prefix="bathy_fix_climb")
+                                       thread_name_prefix=_POOL_PREFIX)
             _POOL_PID = os.getpid()
         return _POOL
 
