@@ -17,9 +17,12 @@ The estimator
 -------------
 1. **Search** (when a prior covariance is given): a lattice over the prior's uncertainty
    ellipse (default 3 sigma) in x, y; each candidate's z comes from the DVL altitude (or the
-   depth measurement, or the prior); the likelihood of every candidate is evaluated with one
-   batched ray cast, with each beam's contribution capped so that occlusion jumps do not
-   veto the right place.  The best few well-separated candidates are refined.
+   depth measurement, or the prior); the likelihood of every candidate is evaluated in
+   batched ray casts, coarse to fine over the beams (every candidate on a few beams, the best
+   quarter on all), with each beam's contribution capped so that occlusion jumps do not
+   veto the right place.  The best few well-separated candidates are climbed briefly (also
+   without the rays already beyond ``outlier_sigma`` at the start, where there are such:
+   one gross outlier can drag a climb off its basin) and the best three refined.
 2. **Refinement**: Levenberg-Marquardt on the analytic Jacobian (Gauss-Newton steps; for
    Laplace, iteratively reweighted), or the paper's Polak-Ribière conjugate gradient
    (``method="cg"``), or the paper's z-grid variant (x, y refined at each of a set of fixed z).
@@ -46,6 +49,9 @@ The estimator
    along every principal axis); no competing maximum with comparable posterior odds, neither
    among the search's other maxima nor next to the fix outside its own 99.9 % gate.
    ``Fix.ok`` only when all hold.
+
+The batches (the lattice, each polish round's probes) and the independent climbs run on
+``FixConfig.threads`` threads; the fix is the same, bit for bit, for every thread count.
 
 The covariance reported is the CRLB at the estimate; when the information is singular it is
 regularised to stay finite (``UNOBSERVABLE_SIGMA``) and the fix is not ok.
