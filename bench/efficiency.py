@@ -495,7 +495,8 @@ def main(argv=None) -> int:
                                     "in x, y 400-1000 m"),
                     git_commit=commit, core_dirty=dirty),
         cases=results, targets=verdicts, wall_s=total), indent=1))
-    print(f"wrote {args.out}")
+    out = args.out.resolve()
+    print(f"wrote {out.relative_to(REPO) if out.is_relative_to(REPO) else out.name}")
     return 0
 
 

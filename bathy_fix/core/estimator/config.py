@@ -108,10 +108,13 @@ class FixConfig:
     beam_loglik_floor : during the search, a ray contributes at least this to L (caps the
         penalty of one occluded or missing beam); also the penalty of a ray that does not hit
     max_range : rays are cast at most this far (m)
-    threads : numba threads the estimator's batches (the search lattice, the polish probes)
-        may use: 0 = the calling thread's numba setting (``numba.get_num_threads()``: all
-        cores unless the caller set fewer), 1 = serial.  Results are the same for every
-        value, bit for bit: each candidate is scored by one thread
+    threads : threads the estimator may use for its batches (the search lattice, each
+        polish round's probes) and its independent climbs (the search's short climbs, the
+        three refinements, the rival climbs): 0 = the calling thread's numba setting
+        (``numba.get_num_threads()``: all cores unless the caller set fewer), 1 = serial;
+        at most numba's pool (``NUMBA_NUM_THREADS``).  Results are the same for every value,
+        bit for bit: each candidate and each climb is one thread's.  Two threads pay where a
+        core is free; with the other core busy they cost more than one (bench/fix_speed.py)
     map_sigma : vertical uncertainty of the map itself (m), added in quadrature to every
         ray's sigma in the likelihood and in the bound.  The map is not the seafloor: on rough
         relief a 5 m grid misrepresents it by decimetres, and the DVL ray (sigma 0.1 m), which
