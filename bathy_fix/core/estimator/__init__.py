@@ -21,8 +21,8 @@ The estimator
    batched ray casts, coarse to fine over the beams (every candidate on a few beams, the best
    quarter on all), with each beam's contribution capped so that occlusion jumps do not
    veto the right place.  The best few well-separated candidates are climbed briefly (also
-   without the rays already beyond ``outlier_sigma`` at the start, where there are such:
-   one gross outlier can drag a climb off its basin) and the best three refined.
+   without the rays grossly out at the start, where there are such: one gross outlier can
+   drag a climb off its basin) and the best three refined.
 2. **Refinement**: Levenberg-Marquardt on the analytic Jacobian (Gauss-Newton steps; for
    Laplace, iteratively reweighted), or the paper's Polak-Ribière conjugate gradient
    (``method="cg"``), or the paper's z-grid variant (x, y refined at each of a set of fixed z).

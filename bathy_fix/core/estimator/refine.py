@@ -38,6 +38,8 @@ _MAX_STEP = 5.0  # m, longest refinement step: the quadratic model is only local
 # further only buys statistically meaningless gains at the price of one ray cast each.
 _NEGLIGIBLE_GAIN = 1e-3
 _MIN_REJECT_DAMPING = 1.0  # lambda after a rejected step: (H + diag H) halves a GN step
+#: a residual beyond this many outlier_sigma at a climb's start is gross (:func:`_inliers_at`)
+_GROSS = 2.0
 #: reweighting (step 4): a ray's sigma is taken at most this many sigmas from its measurement
 _REWEIGHT_CLIP = 2.0
 #: ... and its correction is not taken beyond this (m): measured rms 0.2 m sideways, 0.08 m in
@@ -253,27 +255,29 @@ def _refine(prob: _Problem, p0: np.ndarray, active: np.ndarray, cfg: FixConfig):
     return best[0], best[1], total, best[3]
 
 def _inliers_at(prob: _Problem, p: np.ndarray, base: np.ndarray) -> np.ndarray:
-    """The rays of ``base`` (bool (B,)) whose residual at ``p`` (3,) is within
-    ``outlier_sigma``: ``base`` itself (the same object) when that is all of them, when
-    outlier_sigma is 0, or when fewer than ``min_beams`` would remain.
+    """The rays of ``base`` (bool (B,)) less those beyond ``_GROSS`` x ``outlier_sigma`` at
+    ``p`` (3,): ``base`` itself (the same object) when there are none, when outlier_sigma is
+    0, or when fewer than ``min_beams`` would remain.
 
     The climbs from a start are also made on these (:func:`_fit_outliers`, the search's
     short climbs): one gross outlier drags a plain-L climb off its basin.  The README's example
     mission, 116.5 s: a ray 22 sigma out at the truth's lattice point pulled its short climb
     0.8 m down in z onto a ledge (L -240, robust -52.5, against -25.3 at the truth's maximum)
     and its full refinement 16 m away, so the truth's maximum was never refined and an ok fix
-    16.8 m off took its place.
+    16.8 m off took its place.  Only gross residuals count: at a lattice point metres off,
+    occlusion jumps put a ray beyond outlier_sigma at 87 % of the starts (beyond twice it at
+    32 %; INS-like prior sigma 18 m, rough relief), and a false detection short of the
+    seafloor, the kind that drags hardest, is beyond twice it below 0.71 of the range.
     """
     cfg = prob.cfg
     if cfg.outlier_sigma <= 0:
         return base
     ev = prob.evaluate(p, base)
     r = np.abs(prob.ping.ranges - ev.t) / prob.sigmas
-    out = base & np.isfinite(ev.t) & (r > cfg.outlier_sigma)
+    out = base & np.isfinite(ev.t) & (r > _GROSS * cfg.outlier_sigma)
     if not out.any() or np.count_nonzero(base & ~out) < cfg.min_beams:
         return base
     return base & ~out
-
 
 
 def _fit_score(ev: _Eval, active: np.ndarray, base: np.ndarray, cfg: FixConfig) -> float:
@@ -287,13 +291,12 @@ def _fit_outliers(prob: _Problem, p: np.ndarray, base: np.ndarray,
     """Refine from p over the rays ``base``, drop rays beyond outlier_sigma, refine again
     (at most 3 rounds).
 
-    When rays of ``base`` are beyond outlier_sigma at p already, the same is also done
-    starting without them (:func:`_inliers_at`; each round then takes back those that the new
-    point explains), and the better of the two fits by :func:`_fit_score` is kept: one gross
+    When rays of ``base`` are grossly out at p already (:func:`_inliers_at`), the same is
+    also done starting without them (each round then takes back those that the new point
+    explains), and the better of the two fits by :func:`_fit_score` is kept: one gross
     outlier can drag the plain climb off its basin, while at a start metres off an occlusion
-    jump puts good rays beyond outlier_sigma too, and dropping them alone lost the truth's
-    maximum (an ok fix 4.3 m off, L 5 below the truth's, INS-like prior sigma 18 m, rough
-    relief).
+    jump puts good rays far out too, and dropping them alone lost the truth's maximum (an ok
+    fix 4.3 m off, L 5 below the truth's, INS-like prior sigma 18 m, rough relief).
     """
     cand = _fit_from(prob, p, base, base, cfg)
     inliers = _inliers_at(prob, p, base)

@@ -61,9 +61,9 @@ def _starts(prob: _Problem, p0: np.ndarray, cov0: np.ndarray | None, base: np.nd
 
 
 def _climb_starts(prob: _Problem, starts: list[np.ndarray], base: np.ndarray):
-    """A short climb (``search_iterations``) from every start (and where rays lie beyond
-    ``outlier_sigma`` at the start, a second one without them, :func:`_inliers_at`); the three
-    best distinct maxima and the rest, as ``(robust score, point)``, best first.
+    """A short climb (``search_iterations``) from every start (and where rays are grossly out
+    at the start, a second one without them, :func:`_inliers_at`); the three best distinct
+    maxima and the rest, as ``(robust score, point)``, best first.
 
     Ranked by the robust score (each ray's term floored at ``beam_loglik_floor``), which is
     what the full treatment's score comes to once outliers are dropped: by the plain L a gross
@@ -77,7 +77,7 @@ def _climb_starts(prob: _Problem, starts: list[np.ndarray], base: np.ndarray):
     quick = replace(cfg, max_iterations=cfg.search_iterations)
 
     def climb(pr: _Problem, s: np.ndarray) -> list[np.ndarray]:
-        # the plain climb, and one without the rays beyond outlier_sigma at s
+        # the plain climb, and one without the rays grossly out at s
         out = [_refine(pr, s, base, quick)[0]]
         inliers = _inliers_at(pr, s, base)
         if inliers is not base:
