@@ -14,7 +14,8 @@ the load of a shared machine falls on all alike):
 * ins: prior sigma 18 m, the start drawn from it (an open-loop replay's INS prior);
 * search141: prior sigma 75 m, started 141 m off.
 
-Variants: the working tree's estimator with ``FixConfig(threads=1)`` and ``threads=2``, and
+Variants (their order rotating from ping to ping: the first on a ping pays for the caches):
+the working tree's estimator with ``FixConfig(threads=1)`` and ``threads=2``, and
 the estimator of ``--baseline`` (default: the merge base with main;
 ``_pings.reference_estimator``) with numba's threads set to 1 and 2 -- its only parallel
 batches were lattices of 4,096 rays or more.  A second pass repeats the closed and ins cases
@@ -188,8 +189,12 @@ def time_cases(m, pings, truths, starts, covs, fixers, counts):
     out = {}
     for case, n in counts.items():
         res = {v: dict(times=[], cpu=[], good=0, fixes=[]) for v in fixers}
+        names = list(fixers)
         for k in range(n):
-            for v, fix in fixers.items():
+            # the order rotates from ping to ping: the first variant on a ping pays for
+            # bringing its map cells into the caches
+            for v in names[k % len(names):] + names[: k % len(names)]:
+                fix = fixers[v]
                 c0 = time.process_time()
                 f = fix(m, pings[k], starts[case][k], covs[case])
                 res[v]["cpu"].append(time.process_time() - c0)
