@@ -110,11 +110,13 @@ class FixConfig:
     max_range : rays are cast at most this far (m)
     threads : threads the estimator may use for its batches (the search lattice, each
         polish round's probes) and its independent climbs (the search's short climbs, the
-        three refinements, the rival climbs): 0 = the calling thread's numba setting
-        (``numba.get_num_threads()``: all cores unless the caller set fewer), 1 = serial;
+        three refinements, the rival climbs): 1 (default) = serial, 0 = the calling thread's
+        numba setting (``numba.get_num_threads()``: all cores unless the caller set fewer);
         at most numba's pool (``NUMBA_NUM_THREADS``).  Results are the same for every value,
-        bit for bit: each candidate and each climb is one thread's.  Two threads pay where a
-        core is free; with the other core busy they cost more than one (bench/fix_speed.py)
+        bit for bit: each candidate and each climb is one thread's.  Serial by default
+        because two threads pay only where a core is free: on a loaded machine (load
+        average 4-5 on 2 cores) they made a closed-loop fix 1.3-1.5 times slower than one
+        thread and a search no faster (bench/fix_speed.py)
     map_sigma : vertical uncertainty of the map itself (m), added in quadrature to every
         ray's sigma in the likelihood and in the bound.  The map is not the seafloor: on rough
         relief a 5 m grid misrepresents it by decimetres, and the DVL ray (sigma 0.1 m), which
@@ -152,7 +154,7 @@ class FixConfig:
     map_sigma: float = 0.2
     max_whitened_gradient: float = 4.0
     laplace_covariance_scale: float = 1.6
-    threads: int = 0
+    threads: int = 1
 
     def __post_init__(self) -> None:
         check_noise(self.noise, "FixConfig.noise")

@@ -137,10 +137,11 @@ def estimate_fix(bmap: BathymetryMap, ping: Ping, prior_position, prior_covarian
     reweighting of the answer and its bound (4), and the judgement (5, at the measured-sigma
     maximum, with the reported covariance).
 
-    The batches (search lattice, polish probes) run on ``config.threads`` numba threads (0:
-    the calling thread's setting), set for this call only and restored after it; the result
-    is the same for every thread count.  Numba's thread count is per calling thread, so
-    callers in different threads may choose differently.
+    The batches (search lattice, polish probes) and the independent climbs run on
+    ``config.threads`` threads (0: the calling thread's numba setting), numba's count set for
+    this call only and restored after it; the result is the same for every thread count.
+    Numba's thread count is per calling thread, so callers in different threads may choose
+    differently.
     """
     with _numba_threads(config.threads):
         return _estimate(bmap, ping, prior_position, prior_covariance, config)
