@@ -1032,3 +1032,22 @@ def test_judge_tests_in_order():
     # not judged: Laplace fits and the z grid carry no gradient test; a weak rival is no rival
     assert judge(replace(good, whitened_gradient=None), cfg)[0] == "ok"
     assert judge(replace(good, runner_up=np.zeros(3), runner_up_delta=6.0), cfg)[0] == "ok"
+
+
+def test_a_gross_outlier_does_not_drag_the_truths_climb_away(demo_map):
+    """The README's example mission (simulate --seed 1, 300 s; replay), the fix at 116.5 s on
+    the east channel wall's shelf edge, INS prior sigma 10.2 m.  The truth's lattice point
+    ranked 2nd of the search's distinct picks, but one ray lay 22 sigma out there: the plain-L
+    short climb from it fell 0.8 m in z onto a ledge (robust score -52.5, below the best
+    three's ~-40) and the full refinement from it 16 m away, so the truth's maximum was never
+    refined; the fix was ok 16.8 m off (NEES 756) although the two maxima's log posteriors
+    differ by ~0.1.  Where rays lie beyond outlier_sigma at a start, the climbs are now also
+    made without them: the truth's maximum is refined, and the fix is not ok (or inside its
+    gate)."""
+    ping, d = _recorded_ping("wall_ping_search_missed_truth_basin.npz")
+    fix = estimate_fix(demo_map, ping, d["prior"], d["prior_covariance"])
+    if fix.ok:
+        assert maha2(fix.position - d["truth"], fix.covariance) < GATE_3D, fix.message
+    else:
+        assert fix.status == "ambiguous", fix.message
+        assert np.hypot(*(fix.runner_up - d["truth"])[:2]) < 2.0  # the truth's maximum
