@@ -273,10 +273,12 @@ def test_scan_intensities_auto_follows_the_bags_declaration(sim_bags, short_sim,
     off, s_off = run("off", sim_bags["mcap"], scan_intensities="ignore")
     assert s_off["scan_intensities"]["used"] == "ignore"
     # the weak beams (36-47: noise up to 1.6x) get their larger sigmas: their whitened
-    # residuals shrink to ~1, the nominal beams' stay
+    # residuals shrink to ~1, the nominal beams' stay.  The median over fixes of each fix's
+    # RMS: one fix that reaches another maximum in one run must not decide the comparison
     def rms(data, beams):
-        r = np.concatenate([o.fix.residuals[beams] for o in data.outcomes if o.ok])
-        return float(np.sqrt(np.nanmean(r ** 2)))
+        per_fix = [np.sqrt(np.nanmean(o.fix.residuals[beams] ** 2)) for o in data.outcomes
+                   if o.ok and np.any(np.isfinite(o.fix.residuals[beams]))]
+        return float(np.median(per_fix))
 
     weak, nominal = np.arange(40, 48), np.arange(0, 30)
     assert rms(auto, weak) < 0.85 * rms(off, weak), (rms(auto, weak), rms(off, weak))
