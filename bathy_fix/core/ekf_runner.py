@@ -735,6 +735,22 @@ class EkfRunner:
         self.ekf.initialize(s.t, s.position, P)
         self._counts["init_from_ins"] += 1
 
+    def _restart(self, t: float, x: np.ndarray, P: np.ndarray) -> bool:
+        """Initialise the filter at ``t`` to the full state ``x`` (DIM_X,) and covariance ``P``
+        (symmetrised), then hold the last INS input again; False (counted) when the filter
+        refuses them."""
+        try:
+            self.ekf.initialize(t, x[_POS], 0.5 * (P + P.T),
+                                heading_bias=float(x[State.HEADING_BIAS]),
+                                velocity_scale=float(x[State.VEL_SCALE]),
+                                heave=float(x[State.HEAVE]),
+                                vertical_offset=float(x[State.VERTICAL_OFFSET]))
+        except ValueError:
+            self._counts["reinitialization_failed"] += 1
+            return False
+        self._rehold(t)
+        return True
+
     def _rehold(self, t: float) -> None:
         """After a re-initialisation at ``t``: hold the last INS input again (zero-order
         hold) up to the last INS stamp."""
@@ -776,17 +792,8 @@ class EkfRunner:
         x[State.VERTICAL_OFFSET] += z
         P = A @ P_old @ A.T
         P[State.VERTICAL_OFFSET, State.VERTICAL_OFFSET] += var
-        t_f = self.ekf.time
-        try:
-            self.ekf.initialize(t_f, x[_POS], 0.5 * (P + P.T),
-                                heading_bias=float(x[State.HEADING_BIAS]),
-                                velocity_scale=float(x[State.VEL_SCALE]),
-                                heave=float(x[State.HEAVE]),
-                                vertical_offset=float(x[State.VERTICAL_OFFSET]))
-        except ValueError:
-            self._counts["reinitialization_failed"] += 1
+        if not self._restart(self.ekf.time, x, P):
             return
-        self._rehold(t_f)
         self._depth_run.clear()
         self._counts["depth_datum_resets"] += 1
         self._notes["last_depth_datum_reset"] = (
@@ -951,16 +958,8 @@ class EkfRunner:
         x = A @ x_old + B @ p
         P = A @ P_old @ A.T + B @ C @ B.T
         jump = float(np.linalg.norm(p[:2] - x_old[:2]))
-        try:
-            self.ekf.initialize(t, x[_POS], 0.5 * (P + P.T),
-                                heading_bias=float(x[State.HEADING_BIAS]),
-                                velocity_scale=float(x[State.VEL_SCALE]),
-                                heave=float(x[State.HEAVE]),
-                                vertical_offset=float(x[State.VERTICAL_OFFSET]))
-        except ValueError:
-            self._counts["reinitialization_failed"] += 1
+        if not self._restart(t, x, P):
             return
-        self._rehold(t)
         self._counts["reinitializations"] += 1
         self._notes["last_reinitialization"] = (
             f"re-initialised at t={t:.3f} from {len(records)} agreeing fixes outside the gate: "

@@ -432,6 +432,15 @@ def _stamp_reason(t: Any, now: float | None, max_future: float) -> tuple[float, 
     return tf, None
 
 
+def _position(position: Any) -> np.ndarray | None:
+    """(3,) finite float position, or None when ``position`` is not one."""
+    try:
+        p = np.asarray(position, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        return None
+    return p if p.shape == (3,) and np.all(np.isfinite(p)) else None
+
+
 def _quaternion(q: Any) -> np.ndarray | None:
     try:
         a = np.asarray(q, dtype=float).reshape(-1)
@@ -527,11 +536,8 @@ class FixPipeline:
         now : receiver clock (s) for the future check, or None
         """
         def value():
-            try:
-                p = np.asarray(position, dtype=float).reshape(-1)
-            except (TypeError, ValueError):
-                return None, "bad_position"
-            if p.shape != (3,) or not np.all(np.isfinite(p)):
+            p = _position(position)
+            if p is None:
                 return None, "bad_position"
             qq = _quaternion(q)
             if qq is None:
@@ -560,11 +566,8 @@ class FixPipeline:
         map frame (m) and its (6, 6) / (36,) pose covariance or None (zeros / -1 / non-finite:
         not reported).  Returns None or a ``prior_*`` reason."""
         def value():
-            try:
-                p = np.asarray(position, dtype=float).reshape(-1)
-            except (TypeError, ValueError):
-                return None, "bad_position"
-            if p.shape != (3,) or not np.all(np.isfinite(p)):
+            p = _position(position)
+            if p is None:
                 return None, "bad_position"
             return (p, _known_cov(cov6, (6, 6))), None
 
