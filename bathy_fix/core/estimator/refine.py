@@ -9,8 +9,13 @@ taking the sonar sigmas at the predicted ranges (step 4 of :mod:`bathy_fix.core.
 from __future__ import annotations
 
 import math
+import os
+import threading
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from typing import Callable, TypeVar
 
+import numba
 import numpy as np
 
 from .. import likelihood as _lk
@@ -20,12 +25,21 @@ from .problem import _Eval, _Problem, _widened
 
 __all__: list[str] = []
 
+_T = TypeVar("_T")
+_R = TypeVar("_R")
+_POOL: ThreadPoolExecutor | None = None
+_POOL_PID = -1
+_POOL_LOCK = threading.Lock()
+_POOL_PREFIX = "bathy_fix_climb"
+
 _MAX_STEP = 5.0  # m, longest refinement step: the quadratic model is only locally valid
 # A rejected step whose predicted gain in L is below this ends the refinement: at an occlusion
 # kink the model keeps predicting gains the jagged likelihood does not give, and damping
 # further only buys statistically meaningless gains at the price of one ray cast each.
 _NEGLIGIBLE_GAIN = 1e-3
 _MIN_REJECT_DAMPING = 1.0  # lambda after a rejected step: (H + diag H) halves a GN step
+#: a residual beyond this many outlier_sigma at a climb's start is gross (:func:`_inliers_at`)
+_GROSS = 2.0
 #: reweighting (step 4): a ray's sigma is taken at most this many sigmas from its measurement
 _REWEIGHT_CLIP = 2.0
 #: ... and its correction is not taken beyond this (m): measured rms 0.2 m sideways, 0.08 m in
@@ -174,6 +188,54 @@ def _cg(prob: _Problem, p0: np.ndarray, active: np.ndarray, free: np.ndarray,
     return p, ev, it, converged
 
 
+def _climbs(prob: _Problem, work: Callable[[_Problem, _T], _R], items: list[_T]) -> list[_R]:
+    """``[work(prob, item) for item in items]``: independent climbs, spread over the calling
+    thread's numba threads (:attr:`FixConfig.threads`) when there are several.
+
+    Each climb's own problem counts its rays, added to ``prob``'s after: the results and the
+    count are those of the serial loop, bit for bit (a climb is deterministic and shares
+    nothing).  The climbs are Python loops around compiled kernels that release the GIL
+    (the ray casts, the damped steps): two threads overlap the casts of one with the other's
+    Python, not the Python parts.
+    """
+    n = min(numba.get_num_threads(), len(items))
+    if n <= 1 or threading.current_thread().name.startswith(_POOL_PREFIX):
+        # (a climb inside a climb runs serially: a worker waiting on the pool could wait on
+        # itself)
+        return [work(prob, item) for item in items]
+    subs = [prob.with_sigmas(prob.sigmas) for _ in items]
+    for sub in subs:
+        sub.ray_casts = 0
+    groups = [list(range(g, len(items), n)) for g in range(n)]
+
+    def run(group: list[int]) -> list[_R]:
+        return [work(subs[i], items[i]) for i in group]
+
+    pool = _pool()
+    futures = [pool.submit(run, g) for g in groups[1:]]
+    done = {0: run(groups[0])}
+    for k, f in enumerate(futures, start=1):
+        done[k] = f.result()
+    out: list = [None] * len(items)
+    for k, group in enumerate(groups):
+        for i, r in zip(group, done[k]):
+            out[i] = r
+    prob.ray_casts += sum(sub.ray_casts for sub in subs)
+    return out
+
+
+def _pool() -> ThreadPoolExecutor:
+    """The climbs' worker threads (numba's pool size less the caller), made on first use and
+    again in a forked child (a fork keeps the executor but not its threads)."""
+    global _POOL, _POOL_PID
+    with _POOL_LOCK:
+        if _POOL is None or _POOL_PID != os.getpid():
+            _POOL = ThreadPoolExecutor(max_workers=max(1, numba.config.NUMBA_NUM_THREADS - 1),
+                                       thread_name_prefix=_POOL_PREFIX)
+            _POOL_PID = os.getpid()
+        return _POOL
+
+
 def _refine(prob: _Problem, p0: np.ndarray, active: np.ndarray, cfg: FixConfig):
     """Refine from p0 with the configured method (and z-grid variant). -> p, ev, iters, conv."""
     method = _lm if cfg.method == "lm" else _cg
@@ -192,6 +254,32 @@ def _refine(prob: _Problem, p0: np.ndarray, active: np.ndarray, cfg: FixConfig):
             best = res
     return best[0], best[1], total, best[3]
 
+def _inliers_at(prob: _Problem, p: np.ndarray, base: np.ndarray) -> np.ndarray:
+    """The rays of ``base`` (bool (B,)) less those beyond ``_GROSS`` x ``outlier_sigma`` at
+    ``p`` (3,): ``base`` itself (the same object) when there are none, when outlier_sigma is
+    0, or when fewer than ``min_beams`` would remain.
+
+    The climbs from a start are also made on these (:func:`_fit_outliers`, the search's
+    short climbs): one gross outlier drags a plain-L climb off its basin.  The README's example
+    mission, 116.5 s: a ray 22 sigma out at the truth's lattice point pulled its short climb
+    0.8 m down in z onto a ledge (L -240, robust -52.5, against -25.3 at the truth's maximum)
+    and its full refinement 16 m away, so the truth's maximum was never refined and an ok fix
+    16.8 m off took its place.  Only gross residuals count: at a lattice point metres off,
+    occlusion jumps put a ray beyond outlier_sigma at 87 % of the starts (beyond twice it at
+    32 %; INS-like prior sigma 18 m, rough relief), and a false detection short of the
+    seafloor, the kind that drags hardest, is beyond twice it below 0.71 of the range.
+    """
+    cfg = prob.cfg
+    if cfg.outlier_sigma <= 0:
+        return base
+    ev = prob.evaluate(p, base)
+    r = np.abs(prob.ping.ranges - ev.t) / prob.sigmas
+    out = base & np.isfinite(ev.t) & (r > _GROSS * cfg.outlier_sigma)
+    if not out.any() or np.count_nonzero(base & ~out) < cfg.min_beams:
+        return base
+    return base & ~out
+
+
 def _fit_score(ev: _Eval, active: np.ndarray, base: np.ndarray, cfg: FixConfig) -> float:
     """L of a fit over its active rays, each ray of ``base`` it dropped as an outlier counting
     ``beam_loglik_floor``: comparable across active sets."""
@@ -201,19 +289,45 @@ def _fit_score(ev: _Eval, active: np.ndarray, base: np.ndarray, cfg: FixConfig) 
 def _fit_outliers(prob: _Problem, p: np.ndarray, base: np.ndarray,
                   cfg: FixConfig) -> _Candidate:
     """Refine from p over the rays ``base``, drop rays beyond outlier_sigma, refine again
-    (at most 3 rounds)."""
-    active = base.copy()
+    (at most 3 rounds).
+
+    When rays of ``base`` are grossly out at p already (:func:`_inliers_at`), the same is
+    also done starting without them (each round then takes back those that the new point
+    explains), and the better of the two fits by :func:`_fit_score` is kept: one gross
+    outlier can drag the plain climb off its basin, while at a start metres off an occlusion
+    jump puts good rays far out too, and dropping them alone lost the truth's maximum (an ok
+    fix 4.3 m off, L 5 below the truth's, INS-like prior sigma 18 m, rough relief).
+    """
+    cand = _fit_from(prob, p, base, base, cfg)
+    inliers = _inliers_at(prob, p, base)
+    if inliers is base:
+        return cand
+    other = _fit_from(prob, p, base, inliers, cfg)
+    return other if other.score > cand.score else cand
+
+
+def _fit_from(prob: _Problem, p: np.ndarray, base: np.ndarray, active: np.ndarray,
+              cfg: FixConfig) -> _Candidate:
+    """:func:`_fit_outliers` from p starting on the rays ``active`` (within ``base``); the
+    rays of ``base`` left out at the start come back once a round's point explains them."""
+    held = base & ~active
     p, ev, iters, conv = _refine(prob, p, active, cfg)
     if cfg.outlier_sigma > 0:
         for _ in range(3):
-            r = (prob.ping.ranges - ev.t) / prob.sigmas
-            out = active & np.isfinite(ev.t) & (np.abs(r) > cfg.outlier_sigma)
-            if not out.any():
+            r = np.abs(prob.ping.ranges - ev.t) / prob.sigmas
+            out = active & np.isfinite(ev.t) & (r > cfg.outlier_sigma)
+            back = np.zeros_like(held)
+            if held.any():
+                r_held = np.abs(prob.ping.ranges - prob.evaluate(p, held).t) / prob.sigmas
+                back = held & (r_held <= cfg.outlier_sigma)
+                held &= ~back
+            if not (out.any() or back.any()):
                 break
-            active = active & ~out
+            active = (active & ~out) | back
             p, ev, more, conv = _refine(prob, p, active, cfg)
             iters += more
     return _Candidate(_fit_score(ev, active, base, cfg), p, ev, iters, conv, active)
+
 
 def _reweighted(prob: _Problem, p: np.ndarray, ev: _Eval, active: np.ndarray):
     """Step 4 of :mod:`bathy_fix.core.estimator`: the answer with the sonar sigmas taken at
