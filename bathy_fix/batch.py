@@ -93,7 +93,8 @@ class BatchReport:
 
     Attributes
     ----------
-    where : str, the engine (e.g. "in process", "LocalCluster of 2 worker processes")
+    where : str, the engine ("in process", "on a LocalCluster of 2 worker processes", "on the
+        Dask scheduler tcp://host:8786 (4 workers, 8 threads)")
     completed, skipped : lists of task keys, in the order they finished / were skipped
     failed : list of TaskFailure
     elapsed : float, s (wall clock)
@@ -260,7 +261,8 @@ class Scheduler:
         self.client = client
         info = client.scheduler_info()["workers"]
         threads = sum(int(w.get("nthreads", 1)) for w in info.values())
-        self.where = (f"Dask scheduler {a} ({len(info)} worker{'s' * (len(info) != 1)}, "
+        self.where = (f"on the Dask scheduler {a} ({len(info)} worker"
+                      f"{'s' * (len(info) != 1)}, "
                       f"{threads} thread{'s' * (threads != 1)})")
 
     def _start_local(self) -> None:
@@ -287,8 +289,9 @@ class Scheduler:
         except BaseException:
             self.close()
             raise
-        kind = "worker processes" if self.processes else "worker threads"
-        self.where = f"LocalCluster of {self.workers} {kind}"
+        kind = "process" if self.processes else "thread"
+        plural = ("es" if self.processes else "s") if self.workers != 1 else ""
+        self.where = f"on a LocalCluster of {self.workers} worker {kind}{plural}"
 
     @property
     def slots(self) -> int:

@@ -63,7 +63,7 @@ def cluster():
 
 
 def test_local_cluster_runs_the_same_batch(cluster):
-    assert cluster.where == "LocalCluster of 2 worker processes" and cluster.slots == 2
+    assert cluster.where == "on a LocalCluster of 2 worker processes" and cluster.slots == 2
     report, got, ticks = _run(cluster, _tasks(), skip=lambda t: t.key == "t5")
     assert got == {"t0": 0, "t1": 1, "t2": 4, "t4": 16}
     assert sorted(report.completed) == ["t0", "t1", "t2", "t4"] and report.skipped == ["t5"]

@@ -424,7 +424,7 @@ def _run_lattice(args, grid, sensor, headings, out: Path) -> int:
             t = next(t for t in tiles if t.key == f.key)
             print(f"infomap: tile {f.key} (lattice rows {t.j0}:{t.j1}, columns {t.i0}:{t.i1}) "
                   f"failed: {f.error}: {f.message}", file=sys.stderr)
-        print(f"infomap: {len(report.failed)} of {len(tiles)} tiles failed on "
+        print(f"infomap: {len(report.failed)} of {len(tiles)} tiles failed "
               f"{report.where}; the {kept} finished tiles are kept in {store.root}: rerun the "
               "same command to compute only the missing ones", file=sys.stderr)
         return 1
@@ -454,7 +454,7 @@ def _run_lattice(args, grid, sensor, headings, out: Path) -> int:
           f"{100 * stats['observable_fraction']:.1f} % of the map, median sigma_h {med:.2f} m, "
           f"worth fixing (<= {args.worth_sigma:g} m) {100 * stats['worth_fraction']:.1f} %")
     print(f"tiles: {len(tiles)} of {args.tile} x {args.tile} positions, "
-          f"{len(report.completed)} computed on {report.where}, {len(report.skipped)} kept from "
+          f"{len(report.completed)} computed {report.where}, {len(report.skipped)} kept from "
           f"an earlier run")
     print(f"wrote {tif}, {png}, {out / 'infomap.json'}")
     return 0

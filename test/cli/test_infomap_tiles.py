@@ -99,12 +99,12 @@ def test_local_cluster_and_scheduler_give_the_same_bits(site, cluster, tmp_path,
     np.testing.assert_array_equal(ref, whole[1][:, ::4, ::4])
     out = tmp_path / "local"
     assert _run(*argv, "--workers", 1, "--out", out) == 0
-    assert "on LocalCluster of 1 worker processes" in capsys.readouterr().out
+    assert "computed on a LocalCluster of 1 worker process," in capsys.readouterr().out
     np.testing.assert_array_equal(_bands(out), ref)
     out = tmp_path / "remote"
     address = cluster.client.scheduler.address
     assert _run(*argv, "--scheduler", address, "--out", out) == 0
-    assert f"Dask scheduler {address}" in capsys.readouterr().out
+    assert f"computed on the Dask scheduler {address} (2 workers" in capsys.readouterr().out
     np.testing.assert_array_equal(_bands(out), ref)
 
 
@@ -206,7 +206,7 @@ def test_failed_tiles_are_kept_apart_and_a_rerun_computes_only_them(site, in_pro
         f.write(good)
     os.utime(path, ns=(stamp, stamp))
     assert _run(*argv) == 0
-    assert f"{failed} computed on in process, {25 - failed} kept from an earlier run" in \
+    assert f"{failed} computed in process, {25 - failed} kept from an earlier run" in \
         capsys.readouterr().out
     np.testing.assert_array_equal(_bands(out), _bands(in_process))
     assert not store.exists()
