@@ -19,7 +19,6 @@ MAX_LINES = 80
 #: function -> its length today: longer than the limit, to be split.
 NOT_YET_SPLIT = {
     "bathy_fix.core.mapio.write_geotiff": 92,
-    "bathy_fix.core.mapio.read_grid": 86,
 }
 
 

@@ -5,7 +5,8 @@ Every module belongs to one layer (:data:`LAYERS`), and the layers are ranked
 
 0. ``base``: the package's version and its domain errors;
 1. ``core``: the numerical core (numpy, scipy, ...; no ROS), which the purity test of
-   ``test_package.py`` also checks;
+   ``test_package.py`` also checks; and, beside it, ``batch``: running many independent tasks
+   in process or on Dask (knows nothing of maps or bags; the core knows nothing of Dask);
 2. ``interfaces`` and ``plots``: ROS-shaped but ROS-free parameter tables, message <-> array
    conversions and the sensor feed (purity checked as the core's); figures of maps and fixes;
 3. ``bag``: rosbag2 reading and writing (rosbags), nothing else;
@@ -37,6 +38,7 @@ PACKAGE = 'bathy_fix'
 LAYERS: dict[str, str] = {
     'bathy_fix.errors': 'base',
     'bathy_fix.core': 'core',
+    'bathy_fix.batch': 'batch',
     'bathy_fix.interfaces': 'interfaces',
     'bathy_fix.params': 'interfaces',  # the fix_node table's former path (cli/infomap.py)
     'bathy_fix.plots': 'plots',
@@ -53,6 +55,7 @@ ROOT_LAYER = 'base'
 RANKS: dict[str, int] = {
     'base': 0,
     'core': 1,
+    'batch': 1,
     'interfaces': 2,
     'plots': 2,
     'bag': 3,
