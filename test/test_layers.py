@@ -40,7 +40,6 @@ LAYERS: dict[str, str] = {
     'bathy_fix.core': 'core',
     'bathy_fix.batch': 'batch',
     'bathy_fix.interfaces': 'interfaces',
-    'bathy_fix.params': 'interfaces',  # the fix_node table's former path (cli/infomap.py)
     'bathy_fix.plots': 'plots',
     'bathy_fix.bag': 'bag',
     'bathy_fix.replay': 'replay',

@@ -38,11 +38,10 @@ import math
 import os
 import sys
 import time
-from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from ..core.sensors import PAPER_BEAM_SPACING_DEG, PAPER_DEPRESSION_DEG, PAPER_N_BEAMS
+from ..core.sensors import PAPER_BEAM_SPACING_DEG, PAPER_N_BEAMS
 
 __all__ = ["ARGUMENTS", "HELP", "ROUTE_COLUMNS", "load_params", "read_waypoints", "run",
            "sensor_for", "sensor_from_params", "write_route_csv"]
@@ -130,77 +129,18 @@ ARGUMENTS = [
 # ----------------------------------------------------------------------------- inputs
 def load_params(path: str | os.PathLike | None):
     """Validated fix_node parameters from ``path`` (None: the defaults)."""
-    from ..params import load_params as _load
+    from ..interfaces.params.fix_node import load_params as _load
 
     return _load(path)
 
 
-def _get(params: Any, key: str, default: Any) -> Any:
-    if isinstance(params, Mapping):
-        return params.get(key, default)
-    return getattr(params, key, default)
-
-
 def sensor_from_params(params: Any, scan_angles=None):
-    """The core :class:`~bathy_fix.core.infomap.SensorModel` of the fix node's parameters.
+    """The core SensorModel of the fix node's parameters
+    (:func:`bathy_fix.interfaces.params.fix_node.sensor_from_params`; imported on call so
+    that ``bathy_fix --help`` loads no numpy)."""
+    from ..interfaces.params.fix_node import sensor_from_params as _sensor
 
-    Parameters
-    ----------
-    params : :class:`bathy_fix.params.FixNodeParams`, or any mapping / object with its
-        attribute names; missing keys take the paper's defaults (``default_sensor``).  Used:
-        ``sonar_geometry`` (cone | plane), ``sonar_depression_deg`` (downward positive),
-        ``sonar_mount_xyz``, ``sonar_mount_rpy_deg``, ``dvl_mount_xyz``, ``range_cv``,
-        ``range_sigma_min``, ``dvl_sigma``, ``map_sigma``, ``noise_model``,
-        ``heading_reference``, ``max_range``, ``min_beams``, ``max_horizontal_sigma``.
-    scan_angles : (B,) array, rad, the sonar's LaserScan angles (counter-clockwise, to port
-        positive).  The node takes them from each message; before the mission they must be
-        given.  Default: the paper's fan (48 beams over 117.5 deg).
-
-    Returns
-    -------
-    SensorModel, with the beams built as the fix node builds them
-    (:mod:`bathy_fix.core.pipeline`): cone -> ``cone_beams(-depression, -angles)``, plane ->
-    ``plane_beams(angles)`` tilted only by the mount rotation.
-    """
-    import numpy as np
-
-    from ..core.estimator import FixConfig
-    from ..core.frames import cone_beams, plane_beams, rotation_rpy_deg
-    from ..core.infomap import SensorModel, default_sensor
-    from ..core.sensors import paper_scan_angles
-
-    d = default_sensor()
-    angles = paper_scan_angles() if scan_angles is None else scan_angles
-    angles = np.atleast_1d(np.asarray(angles, dtype=float))
-    if angles.ndim != 1 or angles.size < 1 or not np.all(np.isfinite(angles)):
-        raise ValueError(f"scan_angles must be a finite 1-D array (rad), got {scan_angles!r}")
-    geometry = str(_get(params, "sonar_geometry", "cone"))
-    dep = float(_get(params, "sonar_depression_deg", PAPER_DEPRESSION_DEG))
-    if geometry == "cone":
-        beams = cone_beams(-math.radians(dep), -angles)
-    elif geometry == "plane":
-        beams = plane_beams(angles)
-    else:
-        raise ValueError(f"sonar_geometry must be 'cone' or 'plane', got {geometry!r}")
-    return SensorModel(
-        beams=beams,
-        sonar_mount_xyz=np.asarray(_get(params, "sonar_mount_xyz", (0.0, 0.0, 0.0)), float),
-        sonar_mount_rotation=rotation_rpy_deg(_get(params, "sonar_mount_rpy_deg",
-                                                   (0.0, 0.0, 0.0))),
-        dvl=True,
-        dvl_mount_xyz=np.asarray(_get(params, "dvl_mount_xyz", (0.0, 0.0, 0.0)), float),
-        range_cv=float(_get(params, "range_cv", d.range_cv)),
-        range_sigma_min=float(_get(params, "range_sigma_min", d.range_sigma_min)),
-        dvl_sigma=float(_get(params, "dvl_sigma", d.dvl_sigma)),
-        map_sigma=float(_get(params, "map_sigma", d.map_sigma)),
-        noise=str(_get(params, "noise_model", d.noise)),
-        heading_reference=str(_get(params, "heading_reference", d.heading_reference)),
-        min_cos_incidence=float(FixConfig().min_cos_incidence),
-        max_range=float(_get(params, "max_range", d.max_range)),
-        min_rays=int(_get(params, "min_beams", d.min_rays)),
-        max_horizontal_sigma=float(_get(params, "max_horizontal_sigma",
-                                        d.max_horizontal_sigma)),
-    )
+    return _sensor(params, scan_angles)
 
 
 def sensor_for(params, *, beams: int = PAPER_N_BEAMS,
@@ -325,7 +265,7 @@ def run(args: argparse.Namespace) -> int:
     if args.map is None:
         if args.params is None:
             raise ValueError("give a MAP, or --params whose map_path names one")
-        from ..params import resolve_map_path
+        from ..interfaces.params.map_path import resolve_map_path
 
         args.map = str(resolve_map_path(params.map_path))
     crs = args.map_crs or params.map_crs or None

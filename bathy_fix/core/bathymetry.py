@@ -87,7 +87,8 @@ def _as_rays(name: str, v, n: int | None = None) -> np.ndarray:
     if n is not None and a.shape[0] != n:
         raise ValueError(f"{name} has {a.shape[0]} rows but origins has {n}")
     if not np.all(np.isfinite(a)):
-        raise ValueError(f"{name} contains NaN or inf (rows {np.flatnonzero(~np.isfinite(a).all(1))[:5].tolist()})")
+        bad = np.flatnonzero(~np.isfinite(a).all(1))[:5].tolist()
+        raise ValueError(f"{name} contains NaN or inf (rows {bad})")
     return np.ascontiguousarray(a)
 
 
