@@ -16,10 +16,8 @@ REPO = Path(__file__).resolve().parents[1]
 #: The house limit (lines per function).
 MAX_LINES = 80
 
-#: function -> its length today: longer than the limit, to be split.
-NOT_YET_SPLIT = {
-    "bathy_fix.core.mapio.write_geotiff": 92,
-}
+#: function -> its length today: longer than the limit, to be split (none left).
+NOT_YET_SPLIT: dict[str, int] = {}
 
 
 def _is_kernel(node: ast.FunctionDef) -> bool:

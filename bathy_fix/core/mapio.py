@@ -646,34 +646,19 @@ def write_geotiff(
     """
     xs, dx = _uniform_axis(x, "x")
     ys, dy = _uniform_axis(y, "y")
-    arr = np.asarray(z, dtype=np.float64)
-    if arr.ndim == 2:
-        arr = arr[np.newaxis]
-    if arr.ndim != 3 or arr.shape[1:] != (ys.size, xs.size):
-        raise ValueError(
-            f"z must have shape (ny, nx) or (bands, ny, nx) = (..., {ys.size}, {xs.size}), "
-            f"got {np.shape(z)}"
-        )
+    arr = _band_stack(z, ys.size, xs.size)
     nb = arr.shape[0]
     if descriptions is not None and len(descriptions) != nb:
         raise ValueError(f"descriptions has {len(descriptions)} entries for {nb} band(s)")
-    np_dtype = np.dtype(dtype)
-    is_float = np.issubdtype(np_dtype, np.floating)
-    if not is_float and not np.isfinite(nodata):
-        raise ValueError(f"nodata must be finite for integer dtype {dtype!r}, got {nodata!r}")
+    data, is_float = _encode_samples(arr, dtype, nodata)
     pcrs = _to_pyproj(crs, "crs") if not isinstance(crs, pyproj.CRS) else crs
-    data = arr[:, ::-1, :].copy()
-    bad = ~np.isfinite(data)
-    if np.isfinite(nodata):
-        data[bad] = nodata
-    data = data.astype(np_dtype) if is_float else np.rint(data).astype(np_dtype)
     transform = Affine(dx, 0.0, xs[0] - 0.5 * dx, 0.0, -dy, ys[-1] + 0.5 * dy)
     profile: dict[str, Any] = dict(
         driver="GTiff",
         width=xs.size,
         height=ys.size,
         count=nb,
-        dtype=np_dtype.name,
+        dtype=data.dtype.name,
         crs=pcrs.to_wkt(),
         transform=transform,
         nodata=nodata,
@@ -691,3 +676,33 @@ def write_geotiff(
         if descriptions is not None:
             for i, desc in enumerate(descriptions, start=1):
                 ds.set_band_description(i, str(desc))
+
+
+def _band_stack(z: Any, ny: int, nx: int) -> np.ndarray:
+    """``z`` as a float64 ``(bands, ny, nx)`` stack; ValueError naming the expected shape."""
+    arr = np.asarray(z, dtype=np.float64)
+    if arr.ndim == 2:
+        arr = arr[np.newaxis]
+    if arr.ndim != 3 or arr.shape[1:] != (ny, nx):
+        raise ValueError(
+            f"z must have shape (ny, nx) or (bands, ny, nx) = (..., {ny}, {nx}), "
+            f"got {np.shape(z)}"
+        )
+    return arr
+
+
+def _encode_samples(arr: np.ndarray, dtype: str, nodata: float) -> tuple[np.ndarray, bool]:
+    """Rows flipped north-first, non-finite cells set to ``nodata``, cast to ``dtype``.
+
+    Returns the ``(bands, ny, nx)`` samples to write and whether ``dtype`` is a float type
+    (integer types are rounded to nearest; their ``nodata`` must be finite).
+    """
+    np_dtype = np.dtype(dtype)
+    is_float = bool(np.issubdtype(np_dtype, np.floating))
+    if not is_float and not np.isfinite(nodata):
+        raise ValueError(f"nodata must be finite for integer dtype {dtype!r}, got {nodata!r}")
+    data = arr[:, ::-1, :].copy()
+    if np.isfinite(nodata):
+        data[~np.isfinite(data)] = nodata
+    data = data.astype(np_dtype) if is_float else np.rint(data).astype(np_dtype)
+    return data, is_float
