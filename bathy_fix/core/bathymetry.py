@@ -106,7 +106,11 @@ class BathymetryMap:
     spline : QuadraticSpline
     valid_cells : (ny - 2, nx - 2) bool ndarray, knot cells free of missing data
     source : str, where the map came from (file path or "grid")
+    uncertainty : (ny, nx) ndarray or None, per-node vertical 1-sigma of the map (m), from
+        :meth:`with_uncertainty`; None: the uniform ``FixConfig.map_sigma`` alone
     """
+
+    uncertainty: np.ndarray | None = None
 
     def __init__(self, x, y, z, crs=None, source: str = "grid") -> None:
         self.x = _axis("x", x)
@@ -162,6 +166,54 @@ class BathymetryMap:
 
         g = read_grid(path, crs=crs, depth_positive=depth_positive, band=band)
         return cls(g.x, g.y, g.z, crs=g.crs, source=str(path))
+
+    def with_uncertainty(self, sigma, source: str = "") -> "BathymetryMap":
+        """This map with a per-node vertical uncertainty (design §3.7).
+
+        Parameters
+        ----------
+        sigma : (ny, nx) array, 1-sigma of each node's elevation (m), on this map's nodes.
+            A node whose sigma is NaN or negative is not trusted: it becomes a hole (its
+            cells give no hit, as missing elevations do).  Zero (and anything below
+            ``FixConfig.map_sigma``) is floored at ``map_sigma`` where it is used.
+        source : str, where ``sigma`` came from (for messages)
+
+        Returns
+        -------
+        BathymetryMap, a new map; this one is unchanged.
+        """
+        u = np.asarray(sigma, dtype=float)
+        if u.shape != self.z.shape:
+            raise MapError(f"map uncertainty must have the map's shape {self.z.shape}, got "
+                           f"{u.shape} ({source or 'array'})")
+        bad = ~(np.isfinite(u) & (u >= 0))
+        z = np.where(bad, np.nan, self.z)
+        out = BathymetryMap(self.x, self.y, z, crs=self.crs, source=self.source)
+        out.uncertainty = np.ascontiguousarray(np.where(bad, np.nan, u))
+        return out
+
+    @property
+    def uncertainty_arrays(self) -> tuple:
+        """(usig (ny, nx), x (nx,), y (ny,)) for the compiled kernels; empty arrays without a
+        per-cell uncertainty."""
+        from .likelihood import NO_UNCERTAINTY
+
+        if self.uncertainty is None:
+            return NO_UNCERTAINTY
+        return self.uncertainty, self.x, self.y
+
+    def map_variance(self, x, y, floor: float) -> np.ndarray:
+        """Map variance (m^2) at points (x, y) (same shapes): the per-node uncertainty
+        interpolated bilinearly and floored at ``floor`` (m), or ``floor^2`` everywhere
+        without one (and where the grid has no value)."""
+        from .likelihood import map_variances
+
+        x, y = np.broadcast_arrays(np.asarray(x, dtype=float), np.asarray(y, dtype=float))
+        if self.uncertainty is None:
+            return np.full(x.shape, float(floor) ** 2)
+        out = map_variances(self.uncertainty, self.x, self.y, float(floor),
+                            np.ascontiguousarray(x.ravel()), np.ascontiguousarray(y.ravel()))
+        return out.reshape(x.shape)
 
     # ------------------------------------------------------------------ geometry
     @property

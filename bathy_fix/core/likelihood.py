@@ -11,6 +11,14 @@ with a hit contributes its residual term; one with no predicted hit contributes 
 A grazing hit (cosine of incidence below ``min_cos``) keeps its residual term but gives no
 gradient or information: its range derivative grows as 1 / cos(incidence) and is
 unstable, and dropping the whole term would make L jump where a ray crosses the threshold.
+
+Per-cell map uncertainty (design §3.7): with an uncertainty grid ``usig`` (ny, nx) on the
+map's nodes (``ux`` (nx,), ``uy`` (ny,)), each hit's map sigma ``m`` is the bilinear value
+at the hit's (x, y), floored at ``ufloor`` (``FixConfig.map_sigma``; also where the value is
+missing), and the ray's scale becomes ``sqrt(s^2 + k m^2)`` (k = 1 Gaussian, 1/2 Laplace:
+``b = sigma / sqrt 2``).  ``m^2`` is held constant in the derivatives (the weights' own
+dependence on the position is left out, as for the sonar's ``cv * d``).  An empty ``usig``
+(shape (0, 0)) leaves every scale as given: the uniform ``map_sigma`` path, unchanged.
 """
 
 from __future__ import annotations
@@ -22,7 +30,11 @@ import numpy as np
 
 from .raycast import PARALLEL_MIN_RAYS, _cast_one, scratch
 
-__all__ = ["PARALLEL_MIN_RAYS", "damped_step", "eval_ping", "lattice_loglik"]
+__all__ = ["NO_UNCERTAINTY", "PARALLEL_MIN_RAYS", "damped_step", "eval_ping", "lattice_loglik",
+           "map_variances"]
+
+#: The uncertainty arrays (usig, ux, uy) of a map without per-cell uncertainty.
+NO_UNCERTAINTY = (np.zeros((0, 0)), np.zeros(0), np.zeros(0))
 
 _D_MIN = 1e-9  # below this |D| a hit is grazing (as bathymetry.GRAZING_D_MIN)
 
@@ -46,10 +58,49 @@ def _hit_geometry(buf, vx, vy, vz, min_cos):
     return cos_inc >= min_cos, t, -px / D, -py / D, 1.0 / D
 
 
+@numba.njit(cache=True, inline="always")
+def _axis_cell(u, v):
+    """(index i, fraction f) of v on ascending nodes u: u[i] + f (u[i+1] - u[i]), f in [0, 1]."""
+    n = u.size
+    i = np.searchsorted(u, v) - 1
+    i = min(max(i, 0), n - 2)
+    f = (v - u[i]) / (u[i + 1] - u[i])
+    return i, min(max(f, 0.0), 1.0)
+
+
+@numba.njit(cache=True)
+def _map_var(usig, ux, uy, ufloor, hx, hy):
+    """Map variance (m^2) at the hit (hx, hy): max(bilinear usig, ufloor)^2; the floor also
+    where the grid gives no finite value (NaN corner, hit off the grid)."""
+    if not (hx >= ux[0] and hx <= ux[ux.size - 1] and hy >= uy[0] and hy <= uy[uy.size - 1]):
+        return ufloor * ufloor
+    i, fx = _axis_cell(ux, hx)
+    j, fy = _axis_cell(uy, hy)
+    v = ((1.0 - fx) * (1.0 - fy) * usig[j, i] + fx * (1.0 - fy) * usig[j, i + 1]
+         + (1.0 - fx) * fy * usig[j + 1, i] + fx * fy * usig[j + 1, i + 1])
+    if not (v > ufloor):  # below the floor, or NaN
+        v = ufloor
+    return v * v
+
+
+@numba.njit(cache=True)
+def map_variances(usig, ux, uy, ufloor, hx, hy):
+    """(N,) map variances (m^2) at points hx, hy (N,): :func:`_map_var` of each."""
+    out = np.empty(hx.size)
+    for k in range(hx.size):
+        out[k] = _map_var(usig, ux, uy, ufloor, hx[k], hy[k])
+    return out
+
+
 @numba.njit(cache=True, nogil=True)
 def eval_ping(p, offsets, dirs, ranges, scale, active, laplace, floor, min_cos, tmax,
-              bx, by, mx, my, coef, cellmax, blockmax, zmax, out_t, out_jac, out_hit, out_sums):
+              bx, by, mx, my, coef, cellmax, blockmax, zmax, usig, ux, uy, ufloor,
+              out_t, out_jac, out_hit, out_sums, out_m2):
     """Log-likelihood, gradient and curvature of one ping at position p (3,).
+
+    With a per-cell uncertainty grid (``usig`` not empty) each hit's scale is widened by the
+    map sigma at the hit, whose variance (m^2) goes to ``out_m2`` (B,) (NaN without a hit);
+    without one ``out_m2`` is left untouched.
 
     Writes predicted ranges ``out_t`` (B,), Jacobians ``out_jac`` (B, 3) and usability
     ``out_hit`` (B,) for the active rays (others NaN / False), and ``out_sums`` (16,):
@@ -62,6 +113,8 @@ def eval_ping(p, offsets, dirs, ranges, scale, active, laplace, floor, min_cos, 
     for k in range(16):
         out_sums[k] = 0.0
     ll = 0.0
+    percell = usig.shape[0] > 0
+    kf = 0.5 if laplace else 1.0
     for i in range(ranges.size):
         out_t[i] = np.nan
         out_jac[i, 0] = np.nan
@@ -77,11 +130,18 @@ def eval_ping(p, offsets, dirs, ranges, scale, active, laplace, floor, min_cos, 
                   tmax, bx, by, mx, my, coef, cellmax, blockmax, zmax, buf, a, tmp, brk, crit)
         ok, t, j0, j1, j2 = _hit_geometry(buf, vx, vy, vz, min_cos)
         out_t[i] = t
+        if percell:
+            out_m2[i] = np.nan
         if not (t == t):
             ll += floor  # the map predicts no hit for a ray that measured one
             continue
         e = ranges[i] - t
         s = scale[i]
+        if percell:
+            m2 = _map_var(usig, ux, uy, ufloor, p[0] + offsets[i, 0] + t * vx,
+                          p[1] + offsets[i, 1] + t * vy)
+            out_m2[i] = m2
+            s = math.sqrt(s * s + kf * m2)
         if laplace:
             ll -= abs(e) / s
             w = 1.0 / (s * max(abs(e), 1e-3 * s))
@@ -129,7 +189,7 @@ def _median_shift(es, ds, n, ws):
 @numba.njit(cache=True)
 def _candidate_loglik(c, cands, rows, offsets, dirs, ranges, scale, laplace, floor, cap, blur,
                       profile_z, cutoff, min_cos, tmax, bx, by, mx, my, coef, cellmax, blockmax,
-                      zmax, buf, a, tmp, brk, crit, es, ds, ss, ws):
+                      zmax, usig, ux, uy, ufloor, buf, a, tmp, brk, crit, es, ds, ss, ws):
     """(log-likelihood, dz) of candidate c; es, ds, ss, ws: scratch (rows.size,).
 
     With ``profile_z`` the likelihood is profiled over z to first order: every ray's range
@@ -158,6 +218,10 @@ def _candidate_loglik(c, cands, rows, offsets, dirs, ranges, scale, laplace, flo
             # grazing: the range counts; for the z profile use the flat-seafloor slope
             j2 = 1.0 / max(-vz, 1e-3)
         s = scale[i]
+        if usig.shape[0] > 0:
+            m2 = _map_var(usig, ux, uy, ufloor, cands[c, 0] + offsets[i, 0] + t * vx,
+                          cands[c, 1] + offsets[i, 1] + t * vy)
+            s = math.sqrt(s * s + (0.5 if laplace else 1.0) * m2)
         if blur > 0.0:
             # sigma_eff = sqrt(sigma^2 + blur^2); the scale s is sigma (or sigma / sqrt 2)
             s = s * math.sqrt(1.0 + (blur * blur) / (s * s * (2.0 if laplace else 1.0)))
@@ -188,7 +252,7 @@ def _candidate_loglik(c, cands, rows, offsets, dirs, ranges, scale, laplace, flo
 @numba.njit(cache=True, nogil=True)
 def _lattice_serial(cands, rows, offsets, dirs, ranges, scale, laplace, floor, cap, blur,
                     profile_z, cutoff, min_cos, tmax, bx, by, mx, my, coef, cellmax, blockmax,
-                    zmax, out, out_dz):
+                    zmax, usig, ux, uy, ufloor, out, out_dz):
     buf, a, tmp, brk, crit = scratch()
     es = np.empty(rows.size)
     ds = np.empty(rows.size)
@@ -197,14 +261,14 @@ def _lattice_serial(cands, rows, offsets, dirs, ranges, scale, laplace, floor, c
     for c in range(cands.shape[0]):
         out[c], out_dz[c] = _candidate_loglik(
             c, cands, rows, offsets, dirs, ranges, scale, laplace, floor, cap, blur, profile_z,
-            cutoff[c], min_cos, tmax, bx, by, mx, my, coef, cellmax, blockmax, zmax, buf, a,
-            tmp, brk, crit, es, ds, ss, ws)
+            cutoff[c], min_cos, tmax, bx, by, mx, my, coef, cellmax, blockmax, zmax, usig, ux,
+            uy, ufloor, buf, a, tmp, brk, crit, es, ds, ss, ws)
 
 
 @numba.njit(cache=True, parallel=True, nogil=True)
 def _lattice_parallel(cands, rows, offsets, dirs, ranges, scale, laplace, floor, cap, blur,
                       profile_z, cutoff, min_cos, tmax, bx, by, mx, my, coef, cellmax, blockmax,
-                      zmax, out, out_dz, nchunk):
+                      zmax, usig, ux, uy, ufloor, out, out_dz, nchunk):
     n = cands.shape[0]
     size = (n + nchunk - 1) // nchunk
     for ch in numba.prange(nchunk):
@@ -217,14 +281,16 @@ def _lattice_parallel(cands, rows, offsets, dirs, ranges, scale, laplace, floor,
             out[c], out_dz[c] = _candidate_loglik(
                 c, cands, rows, offsets, dirs, ranges, scale, laplace, floor, cap, blur,
                 profile_z, cutoff[c], min_cos, tmax, bx, by, mx, my, coef, cellmax, blockmax,
-                zmax, buf, a, tmp, brk, crit, es, ds, ss, ws)
+                zmax, usig, ux, uy, ufloor, buf, a, tmp, brk, crit, es, ds, ss, ws)
 
 
 def lattice_loglik(cands, rows, offsets, dirs, ranges, scale, laplace, floor, cap, blur,
                    min_cos, tmax, bx, by, mx, my, coef, cellmax, blockmax, zmax, out,
                    profile_z=False, out_dz=None, cutoff=-np.inf,
-                   min_parallel=PARALLEL_MIN_RAYS):
+                   min_parallel=PARALLEL_MIN_RAYS, uncertainty=NO_UNCERTAINTY, ufloor=0.0):
     """Log-likelihood of each candidate position (C, 3) over rays ``rows``; writes out (C,).
+
+    ``uncertainty`` (usig, ux, uy) and ``ufloor``: the per-cell map sigma (module notes).
 
     With ``cap`` each ray's contribution is floored at ``floor``; ``blur`` (m) is added in
     quadrature to every ray's sigma (tempering); ``profile_z`` profiles each candidate's
@@ -243,7 +309,8 @@ def lattice_loglik(cands, rows, offsets, dirs, ranges, scale, laplace, floor, ca
         cut = np.ascontiguousarray(cutoff, dtype=float)
     args = (cands, rows, offsets, dirs, ranges, scale, laplace, floor, cap, blur,
             bool(profile_z), cut, min_cos, tmax, bx, by, mx, my, coef, cellmax,
-            blockmax, zmax, out, out_dz)
+            blockmax, zmax, uncertainty[0], uncertainty[1], uncertainty[2], float(ufloor), out,
+            out_dz)
     threads = numba.get_num_threads()
     if threads > 1 and cands.shape[0] > 1 and cands.shape[0] * rows.size >= min_parallel:
         _lattice_parallel(*args, min(cands.shape[0], 8 * threads))

@@ -38,13 +38,20 @@ _GATE_3D = float(stats.chi2.ppf(0.999, 3))
 def fisher_information(bmap: BathymetryMap, ping: Ping, position, noise: str = "gaussian",
                        min_cos_incidence: float = FixConfig.min_cos_incidence,
                        max_range: float = 500.0,
-                       rays: np.ndarray | None = None, map_sigma: float = 0.0) -> np.ndarray:
+                       rays: np.ndarray | None = None, map_sigma: float = 0.0,
+                       range_scale: float | None = None) -> np.ndarray:
     """Fisher information J (3, 3) of the position at ``position`` (eqs 20-25).
+
+    With ``range_scale`` (k, the sonar ranges' scale from a sound-speed error, design §3.8)
+    J is (4, 4) over (x, y, z, k) at that scale: each sonar ray's gradient is
+    ``(k dt/dp, t)``, its sigma taken at the range ``k t``.
 
     Uses the rays with a measured range that hit the seafloor (not grazing) at ``position``;
     ``rays`` (bool (B,)) restricts them further.  Weights: 1/sigma^2 (Gaussian) or
     2/sigma^2 (Laplace), with every ray's sigma first widened by ``map_sigma`` in quadrature
-    (as :func:`estimate_fix` does with ``FixConfig.map_sigma``).  A ping with a noise model
+    (as :func:`estimate_fix` does with ``FixConfig.map_sigma``); on a map with a per-cell
+    uncertainty (:meth:`BathymetryMap.with_uncertainty`) by the map sigma interpolated at
+    each hit instead, floored at ``map_sigma`` (design §3.7).  A ping with a noise model
     (``Ping.range_cv``) takes its sigmas at the ranges predicted at ``position``.  A depth
     measurement adds 1/z_sigma^2 (x 2 for Laplace) on z.
     """
@@ -52,6 +59,14 @@ def fisher_information(bmap: BathymetryMap, ping: Ping, position, noise: str = "
     p = np.asarray(position, dtype=float).reshape(-1)
     if p.shape != (3,) or not np.all(np.isfinite(p)):
         raise ValueError(f"position must be a finite (3,) vector, got {position!r}")
+    if range_scale is not None:
+        from .scale import fisher_information_scaled
+
+        k = float(range_scale)
+        if not (math.isfinite(k) and k > 0):
+            raise ValueError(f"range_scale must be finite and > 0, got {range_scale!r}")
+        return fisher_information_scaled(bmap, ping, p, k, noise, min_cos_incidence,
+                                         max_range, rays, map_sigma)
     sel = ping.valid if rays is None else (ping.valid & np.asarray(rays, bool))
     rows = np.flatnonzero(sel)
     h = bmap.raycast(p[None, :] + ping.offsets[rows], ping.directions[rows], max_range=max_range)
@@ -61,7 +76,11 @@ def fisher_information(bmap: BathymetryMap, ping: Ping, position, noise: str = "
     t_all = np.full(ping.n_rays, np.nan)
     t_all[rows] = h.t
     sig = ping.sigmas_at(t_all)[rows]
-    w = factor / (sig[ok] ** 2 + map_sigma**2)
+    if bmap.uncertainty is None:
+        w = factor / (sig[ok] ** 2 + map_sigma**2)
+    else:  # per-cell: the map's variance at each hit, floored at map_sigma (design §3.7)
+        hit = h.points[ok]
+        w = factor / (sig[ok] ** 2 + bmap.map_variance(hit[:, 0], hit[:, 1], map_sigma))
     J = (h.jacobian[ok] * w[:, None]).T @ h.jacobian[ok]
     if ping.z is not None:
         J[2, 2] += factor / ping.z_sigma**2
@@ -87,7 +106,7 @@ def _information_at(prob: _Problem, ev: _Eval, rays: np.ndarray) -> np.ndarray:
     ok = rays & ev.hit
     factor = 2.0 if prob.laplace else 1.0
     jac = ev.jac[ok]
-    J = (jac * (factor / prob.sigmas[ok] ** 2)[:, None]).T @ jac
+    J = (jac * (factor / prob.effective(ev)[ok] ** 2)[:, None]).T @ jac
     if ping.z is not None:
         J[2, 2] += factor / ping.z_sigma**2
     return J
@@ -96,6 +115,10 @@ def _information_at(prob: _Problem, ev: _Eval, rays: np.ndarray) -> np.ndarray:
 def crlb(bmap: BathymetryMap, ping: Ping, position, noise: str = "gaussian", **kwargs):
     """Cramér-Rao lower bound (3, 3) (m^2) of the position at ``position``: ``J^-1``.
 
+    With ``range_scale=k`` it is (4, 4) over (x, y, z, k) (m^2, m, -): the position's bound
+    with the scale unknown is its (3, 3) block, which ``Fix.covariance`` equals for a fix
+    made with ``FixConfig.estimate_range_scale`` (at ``fix.range_scale``).
+
     Where J is singular (flat seafloor: x, y unobservable) the result is regularised to stay
     finite with sigmas up to UNOBSERVABLE_SIGMA on the unobservable axes.  Keyword arguments
     (``min_cos_incidence``, ``max_range``, ``rays``, ``map_sigma``) go to
@@ -103,7 +126,12 @@ def crlb(bmap: BathymetryMap, ping: Ping, position, noise: str = "gaussian", **k
     map_sigma=config.map_sigma)`` at ``fix.position`` (Gaussian noise; Laplace fixes scale it
     by ``FixConfig.laplace_covariance_scale``).
     """
-    return _invert_information(fisher_information(bmap, ping, position, noise, **kwargs))
+    J = fisher_information(bmap, ping, position, noise, **kwargs)
+    if J.shape == (4, 4):
+        from .scale import invert_scaled
+
+        return invert_scaled(J)
+    return _invert_information(J)
 
 
 def error_ellipse(cov2, k: float = 1.0) -> tuple[float, float, float]:

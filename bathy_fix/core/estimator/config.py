@@ -120,7 +120,14 @@ class FixConfig:
     map_sigma : vertical uncertainty of the map itself (m), added in quadrature to every
         ray's sigma in the likelihood and in the bound.  The map is not the seafloor: on rough
         relief a 5 m grid misrepresents it by decimetres, and the DVL ray (sigma 0.1 m), which
-        alone pins the tightest axis of the bound, is the most affected
+        alone pins the tightest axis of the bound, is the most affected.  On a map with a
+        per-cell uncertainty (``BathymetryMap.with_uncertainty``) it is the floor of the
+        map sigma at each hit and the fallback where the map gives none (design §3.7)
+    estimate_range_scale : estimate a fourth unknown, the scale ``k`` of every sonar range
+        that a sound-speed error makes (``k = c_assumed / c_water``; design §3.8).  The fix
+        and its bound are then over (x, y, z, k): ``Fix.range_scale`` and its sigma, and a
+        covariance that includes what not knowing ``k`` costs.  The search, the polish and
+        the judgement run at ``k = 1`` first
     """
 
     noise: str = "gaussian"
@@ -152,6 +159,7 @@ class FixConfig:
     beam_loglik_floor: float = -8.0
     max_range: float = 500.0
     map_sigma: float = 0.2
+    estimate_range_scale: bool = False
     max_whitened_gradient: float = 4.0
     laplace_covariance_scale: float = 1.6
     threads: int = 1
@@ -199,6 +207,9 @@ class FixConfig:
         if not (self.polish_min_gain >= 0 and math.isfinite(self.polish_min_gain)):
             raise ValueError("FixConfig.polish_min_gain must be finite and >= 0, "
                              f"got {self.polish_min_gain!r}")
+        if not isinstance(self.estimate_range_scale, (bool, np.bool_)):
+            raise ValueError("FixConfig.estimate_range_scale must be a bool, "
+                             f"got {self.estimate_range_scale!r}")
         for name in ("search_coarse_beams", "threads"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:

@@ -16,8 +16,9 @@ from .config import FixConfig
 from .judge import _evidence, judge
 from .ping import Ping
 from .polish import _polish_best
-from .problem import _Problem, _widened
+from .problem import _Problem
 from .refine import _climbs, _fit_outliers, _reweighted
+from .scale import _predicted, _scaled_fit, _scaled_rays, invert_scaled
 from .search import _starts
 
 __all__ = ["Fix", "estimate_fix"]
@@ -54,6 +55,9 @@ class Fix:
     candidates : int, lattice candidates scored;  ray_casts : int, rays cast in total
     elapsed : float, wall time (s)
     message : str, a sentence on why the status is what it is
+    range_scale : float, the sonar ranges' estimated scale ``k`` (``FixConfig.
+        estimate_range_scale``; 1 when not estimated), and range_scale_sigma its bound's
+        1-sigma (NaN when not estimated)
     """
 
     position: np.ndarray
@@ -77,6 +81,8 @@ class Fix:
     ray_casts: int = 0
     elapsed: float = 0.0
     message: str = ""
+    range_scale: float = 1.0
+    range_scale_sigma: float = float("nan")
 
     @property
     def sigmas(self) -> np.ndarray:
@@ -125,7 +131,9 @@ def estimate_fix(bmap: BathymetryMap, ping: Ping, prior_position, prior_covarian
     Returns
     -------
     Fix.  Its covariance is ``crlb`` of the ping at ``Fix.position`` with every sigma widened
-    by ``config.map_sigma`` (times ``config.laplace_covariance_scale`` for Laplace noise).
+    by ``config.map_sigma`` (times ``config.laplace_covariance_scale`` for Laplace noise); with
+    ``config.estimate_range_scale`` the (x, y, z) block of the 4-D bound at
+    ``Fix.range_scale``.
     Bad data never raises: it gives a status.  Programming errors (wrong shapes, non-finite
     or non-positive-definite prior) raise ValueError.
 
@@ -167,7 +175,8 @@ def _estimate(bmap: BathymetryMap, ping: Ping, prior_position, prior_covariance,
     t_start = time.perf_counter()
     p0, cov0 = _validate_prior(prior_position, prior_covariance)
     cfg = config
-    prob = _Problem(bmap, ping, cfg, sigmas=_widened(ping.sigmas, cfg.map_sigma))
+    prob = _Problem(bmap, ping, cfg)
+    prob = prob.with_sigmas(prob.widen(ping.sigmas))
     base = ping.valid.copy()
     n_dropped = int(ping.n_rays - np.count_nonzero(base))
 
@@ -192,14 +201,24 @@ def _estimate(bmap: BathymetryMap, ping: Ping, prior_position, prior_covariance,
     # 4. reweighting: with a noise model the answer moves, and the bound is taken there with
     # the sigmas at its predicted ranges
     final, p, ev, used = prob, best.position, best.ev, best.used
-    if ping.range_cv is not None:
-        final, p, ev = _reweighted(prob, best.position, best.ev, best.active)
-        used = best.active & np.isfinite(ev.t)
-    bound = _invert_information(_information_at(final, ev, used))
+    scaled = {}
+    if cfg.estimate_range_scale:  # (x, y, z, k): the scale's fit replaces the reweighting
+        sf = _scaled_fit(prob, best.position, best.active)
+        p, ev, used = sf.position, sf.ev, best.active & np.isfinite(sf.ev.t)
+        c4 = invert_scaled(sf.info)
+        bound = c4[:3, :3].copy()
+        scaled = dict(range_scale=sf.scale, range_scale_sigma=math.sqrt(c4[3, 3]))
+        pred = _predicted(ev.t, sf.scale, _scaled_rays(ping))
+    else:
+        if ping.range_cv is not None:
+            final, p, ev = _reweighted(prob, best.position, best.ev, best.active)
+            used = best.active & np.isfinite(ev.t)
+        bound = _invert_information(_information_at(final, ev, used))
+        pred = ev.t
     cov = bound * cfg.laplace_covariance_scale if final.laplace else bound
     n_used = int(np.count_nonzero(used))
     resid = np.full(ping.n_rays, np.nan)
-    resid[used] = (ping.ranges[used] - ev.t[used]) / prob.sigmas[used]
+    resid[used] = (ping.ranges[used] - pred[used]) / prob.effective(ev)[used]
 
     # 5. judgement, at the measured-sigma maximum it was made for (the reweighting's move is
     # ~0.2 m rms sideways, and on rough relief that alone can carry a ray across an occlusion
@@ -212,7 +231,7 @@ def _estimate(bmap: BathymetryMap, ping: Ping, prior_position, prior_covariance,
                 ray_casts=final.ray_casts, loglik=best.score, iterations=best.iterations,
                 residuals=resid, predicted=ev.t, used=used, n_used=n_used,
                 n_outliers=evidence.n_outliers, candidates=n_candidates,
-                **evidence.fix_fields())
+                **evidence.fix_fields(), **scaled)
 
 
 def _refusal(bmap: BathymetryMap, p0: np.ndarray, base: np.ndarray,

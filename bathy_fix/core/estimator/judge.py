@@ -199,6 +199,11 @@ def _fit_test(prob: _Problem, ev: _Eval, used: np.ndarray) -> tuple[float, float
     rows = np.flatnonzero(used)
     e = prob.ping.ranges[rows] - ev.t[rows]
     n = rows.size
+    if prob.percell:
+        sig = prob.effective(ev)[rows]
+        s = float(np.sum(np.abs(e) / (sig / np.sqrt(2.0)) if prob.laplace else (e / sig) ** 2))
+        dof = max(n - 1.5, 1.0) if prob.laplace else max(n - 3, 1)
+        return s, float(special.gammaincc(dof, s) if prob.laplace else special.chdtrc(dof, s))
     if prob.laplace:
         # |e|/b ~ Exp(1) per ray; the sum ~ Gamma(n); 3 fitted parameters lower it a little.
         s = float(np.sum(np.abs(e) / prob.scale[rows]))

@@ -4,6 +4,11 @@
 of a position over a chosen set of rays (the compiled kernels of
 :mod:`bathy_fix.core.likelihood`), scores many candidate positions in one batch, and counts
 the rays it casts.
+
+With a per-cell map uncertainty (``BathymetryMap.uncertainty``) the problem's ``sigmas``
+are the sensors' alone and the kernels widen each ray by the map sigma at its hit
+(:meth:`_Problem.effective`); without one they are widened by the uniform
+``FixConfig.map_sigma`` up front (:meth:`_Problem.widen`), as before.
 """
 
 from __future__ import annotations
@@ -26,6 +31,9 @@ def _widened(sigmas: np.ndarray, map_sigma: float) -> np.ndarray:
     return np.sqrt(sigmas**2 + map_sigma**2) if map_sigma > 0 else sigmas
 
 
+_NO_M2 = np.zeros(0)  # eval_ping's map-variance output where there is none (left untouched)
+
+
 class _Eval(NamedTuple):
     loglik: float  # model log-likelihood over active rays (+ depth), missing = floor
     grad: np.ndarray  # (3,) dL/dp over the usable rays (hit, not grazing): what LM climbs
@@ -35,6 +43,7 @@ class _Eval(NamedTuple):
     hit: np.ndarray  # (B,) usable for the gradient (hit, not grazing); t finite = predicted
     grad_all: np.ndarray  # (3,) dL/dp of the whole L, grazing rays' residuals included: CG's
     #   line searches climb that L, so its directions must come from this gradient
+    m2: np.ndarray | None = None  # (B,) map variance at each hit (m^2), per-cell maps only
 
 
 class _Problem:
@@ -50,6 +59,24 @@ class _Problem:
         self.sigmas = ping.sigmas if sigmas is None else sigmas
         self.scale = self.sigmas / math.sqrt(2.0) if self.laplace else self.sigmas
         self.ray_casts = 0
+        #: the map carries a per-cell uncertainty: the kernels widen each ray at its hit
+        self.percell = bmap.uncertainty is not None
+        self._unc = bmap.uncertainty_arrays
+
+    def widen(self, sigmas: np.ndarray) -> np.ndarray:
+        """(B,) sensor sigmas as this problem takes them: widened by the uniform map_sigma
+        in quadrature, or as they are on a per-cell map (widened at each hit instead)."""
+        return sigmas if self.percell else _widened(sigmas, self.cfg.map_sigma)
+
+    def effective(self, ev: _Eval, sigmas: np.ndarray | None = None) -> np.ndarray:
+        """(B,) each ray's total sigma (m) at the point of ``ev``: ``sigmas`` (default this
+        problem's) with the map's variance at each hit added on a per-cell map; the
+        ``sigmas`` themselves otherwise (the uniform map_sigma is in them already)."""
+        sig = self.sigmas if sigmas is None else sigmas
+        if not self.percell:
+            return sig
+        m2 = np.where(np.isfinite(ev.m2), ev.m2, self.cfg.map_sigma**2)
+        return np.sqrt(sig**2 + m2)
 
     def with_sigmas(self, sigmas: np.ndarray) -> _Problem:
         """The same ping, map and settings with other sigmas; the ray count carries on."""
@@ -64,11 +91,12 @@ class _Problem:
         jac = np.empty((B, 3))
         hit = np.empty(B, dtype=np.bool_)
         sums = np.empty(16)
+        m2 = np.full(B, np.nan) if self.percell else _NO_M2
         _lk.eval_ping(np.ascontiguousarray(p, dtype=float), self.ping.offsets,
                       self.ping.directions, self.ping.ranges, self.scale,
                       np.ascontiguousarray(active), self.laplace, self.cfg.beam_loglik_floor,
                       self.cfg.min_cos_incidence, self.cfg.max_range, *self.map.kernel_arrays,
-                      t, jac, hit, sums)
+                      *self._unc, self.cfg.map_sigma, t, jac, hit, sums, m2)
         self.ray_casts += int(np.count_nonzero(active))
         ll = float(sums[0])
         grad = sums[1:4].copy()
@@ -86,7 +114,7 @@ class _Problem:
             grad[2] += wz * ez
             grad_all[2] += wz * ez
             info[2, 2] += wz
-        return _Eval(ll, grad, info, t, jac, hit, grad_all)
+        return _Eval(ll, grad, info, t, jac, hit, grad_all, m2 if self.percell else None)
 
     def loglik_many(self, cands: np.ndarray, rows: np.ndarray, cap: bool,
                     blur: float = 0.0, profile_z: bool = False, cutoff=-np.inf,
@@ -114,7 +142,8 @@ class _Problem:
                            self.scale, self.laplace, self.cfg.beam_loglik_floor, bool(cap),
                            float(blur), self.cfg.min_cos_incidence, self.cfg.max_range,
                            *self.map.kernel_arrays, out, profile_z, dz,
-                           -np.inf if profile_z else cutoff, min_parallel)
+                           -np.inf if profile_z else cutoff, min_parallel, self._unc,
+                           self.cfg.map_sigma)
         self.ray_casts += cands.shape[0] * rows.size
         if depth and self.ping.z is not None:
             ez = float(self.ping.z) - cands[:, 2]

@@ -21,7 +21,7 @@ import numpy as np
 from .. import likelihood as _lk
 from .bound import _information_at, _invert_information
 from .config import FixConfig
-from .problem import _Eval, _Problem, _widened
+from .problem import _Eval, _Problem
 
 __all__: list[str] = []
 
@@ -273,7 +273,7 @@ def _inliers_at(prob: _Problem, p: np.ndarray, base: np.ndarray) -> np.ndarray:
     if cfg.outlier_sigma <= 0:
         return base
     ev = prob.evaluate(p, base)
-    r = np.abs(prob.ping.ranges - ev.t) / prob.sigmas
+    r = np.abs(prob.ping.ranges - ev.t) / prob.effective(ev)
     out = base & np.isfinite(ev.t) & (r > _GROSS * cfg.outlier_sigma)
     if not out.any() or np.count_nonzero(base & ~out) < cfg.min_beams:
         return base
@@ -314,11 +314,12 @@ def _fit_from(prob: _Problem, p: np.ndarray, base: np.ndarray, active: np.ndarra
     p, ev, iters, conv = _refine(prob, p, active, cfg)
     if cfg.outlier_sigma > 0:
         for _ in range(3):
-            r = np.abs(prob.ping.ranges - ev.t) / prob.sigmas
+            r = np.abs(prob.ping.ranges - ev.t) / prob.effective(ev)
             out = active & np.isfinite(ev.t) & (r > cfg.outlier_sigma)
             back = np.zeros_like(held)
             if held.any():
-                r_held = np.abs(prob.ping.ranges - prob.evaluate(p, held).t) / prob.sigmas
+                ev_h = prob.evaluate(p, held)
+                r_held = np.abs(prob.ping.ranges - ev_h.t) / prob.effective(ev_h)
                 back = held & (r_held <= cfg.outlier_sigma)
                 held &= ~back
             if not (out.any() or back.any()):
@@ -342,18 +343,17 @@ def _reweighted(prob: _Problem, p: np.ndarray, ev: _Eval, active: np.ndarray):
     not re-climbed.  A step longer than one sigma of the new bound is not such a correction and
     is not taken.  It moves z in the z-grid variant too: the grid is how that variant
     searches z, the weights' effect is the same for every method.  Every sigma is widened by
-    the map's (``FixConfig.map_sigma``) in quadrature.
+    the map's (``FixConfig.map_sigma``, or the per-cell one at each hit) in quadrature.
     """
     ping = prob.ping
-    sig_old = prob.sigmas
+    sig_old = prob.effective(ev)
     # the model's sigma at the predicted range, but no further than _REWEIGHT_CLIP measured
     # sigmas from the measured range: where the prediction jumped to another ridge its sigma
     # says nothing about this ray, and the change of weight would grow with the residual cubed
     reach = _REWEIGHT_CLIP * ping.sigmas
     t_c = np.clip(ev.t, ping.ranges - reach, ping.ranges + reach)
-    map_sigma = prob.cfg.map_sigma
-    sig_new = _widened(ping.sigmas_at(np.where(np.isfinite(ev.t), t_c, np.nan)), map_sigma)
-    new = prob.with_sigmas(sig_new)
+    new = prob.with_sigmas(prob.widen(ping.sigmas_at(np.where(np.isfinite(ev.t), t_c, np.nan))))
+    sig_new = new.effective(ev)
     rows = active & ev.hit
     r = ping.ranges[rows] - ev.t[rows]
     if new.laplace:  # L1's gradient: sign(r) / b per ray, b = sigma / sqrt(2)
@@ -370,5 +370,5 @@ def _reweighted(prob: _Problem, p: np.ndarray, ev: _Eval, active: np.ndarray):
     ev_q = new.evaluate(q, active)
     # the bound at q: the model's sigmas at q's predicted ranges, unclipped, as crlb() takes
     # them, so that Fix.covariance is crlb(...) at Fix.position
-    return new.with_sigmas(_widened(ping.sigmas_at(ev_q.t), map_sigma)), q, ev_q
+    return new.with_sigmas(prob.widen(ping.sigmas_at(ev_q.t))), q, ev_q
 
