@@ -25,6 +25,12 @@ fix_node:
     map_crs: ""
     # The map stores depth (positive down) rather than elevation (positive up).
     map_depth_positive: false
+    # Per-cell vertical uncertainty of the map: 'band:N' for band N of the map file (a BAG's is
+    # band:2, its metadata's kind converted to a 1-sigma), or a raster on the map's grid or in
+    # its CRS (resampled onto the nodes; another CRS is refused); sigma in metres unless its
+    # metadata says otherwise. Each ray's sigma takes it at its hit, floored at map_sigma; NaN or
+    # negative cells are holes. '' = map_sigma everywhere.
+    map_uncertainty_path: ""
     # Frame id of the map (the map's projected CRS, ENU). /ins/odom must be in this frame (INS
     # messages in another frame are rejected); fixes are published in it.
     map_frame: "map"
@@ -161,8 +167,13 @@ fix_node:
     # when the bound is broader than radius / 5; 0 = off.
     polish_radius: 4.5
     # Vertical uncertainty of the map itself (m), added in quadrature to every ray's sigma (sonar
-    # and DVL) in the likelihood and the bound.
+    # and DVL) in the likelihood and the bound; with map_uncertainty_path the floor of the per-
+    # cell sigma and its fallback.
     map_sigma: 0.2
+    # Estimate a fourth unknown, the scale of every sonar range that a sound-speed error makes
+    # (assumed / true sound speed); the fix's covariance then includes what not knowing it costs.
+    # The DVL altitude is not scaled.
+    estimate_range_scale: false
     # CRLB horizontal 1-sigma above this (m) makes a fix 'unobservable' (not published).
     max_horizontal_sigma: 2.0
     # Rays with |residual| above this many sigmas are dropped and the fit repeated (0 = off).

@@ -330,7 +330,12 @@ def _information(bmap: BathymetryMap, pos: np.ndarray, R: np.ndarray,
     if sensor.dvl:
         sig[:, -1] = sensor.dvl_sigma
     factor = 2.0 if sensor.noise == "laplace" else 1.0
-    w = np.where(ok, factor / (sig**2 + sensor.map_sigma**2), 0.0)
+    if bmap.uncertainty is None:
+        w = np.where(ok, factor / (sig**2 + sensor.map_sigma**2), 0.0)
+    else:  # per-cell map sigma at each hit, floored at map_sigma (design §3.7)
+        hit = np.nan_to_num(h.points).reshape(n, k, 3)
+        m2 = bmap.map_variance(hit[..., 0], hit[..., 1], sensor.map_sigma)
+        w = np.where(ok, factor / (sig**2 + m2), 0.0)
     g = np.where(ok[:, :, None], jac, 0.0)
     J = np.einsum("nk,nki,nkj->nij", w, g, g, optimize=True)
     if sensor.depth_sigma is not None:

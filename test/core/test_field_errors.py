@@ -215,3 +215,19 @@ def test_scaled_maximum_against_finite_differences(hills_map, noise):
             assert abs(g) < 1e-3, (j, g)
         else:  # a kink: L falls both ways
             assert L(theta + h) <= L(theta) + 1e-9 and L(theta - h) <= L(theta) + 1e-9, j
+
+
+def test_infomap_takes_the_per_cell_sigma(rough_map):
+    """The fix-ability map's bound: a uniform grid equals the uniform map_sigma; a varying
+    one moves it (both ways: below the floor it is the floor)."""
+    from bathy_fix.core import infomap as I
+
+    sensor = I.default_sensor()
+    sensor_35 = replace(sensor, map_sigma=0.35)
+    uniform = rough_map.with_uncertainty(np.full(rough_map.shape, 0.35))
+    a = I.infomap(uniform, 20.0, 0.3, sensor, step=20).band("sigma_h")
+    b = I.infomap(rough_map, 20.0, 0.3, sensor_35, step=20).band("sigma_h")
+    np.testing.assert_allclose(a, b, rtol=1e-12, equal_nan=True)
+    varying = rough_map.with_uncertainty(_uncertainty(rough_map))
+    c = I.infomap(varying, 20.0, 0.3, sensor, step=20).band("sigma_h")
+    assert np.nanmax(np.abs(c / b - 1.0)) > 0.05

@@ -75,6 +75,13 @@ PARAMS: tuple[ParamSpec, ...] = (
        "(a map without CRS is a local frame: grid convergence 0).", None),
     _S("map_depth_positive", False, "bool",
        "The map stores depth (positive down) rather than elevation (positive up).", None),
+    _S("map_uncertainty_path", "", "str",
+       "Per-cell vertical uncertainty of the map: 'band:N' for band N of the map file (a "
+       "BAG's is band:2, its metadata's kind converted to a 1-sigma), or a raster on the "
+       "map's grid or in its CRS (resampled onto the nodes; another CRS is refused); sigma in "
+       "metres unless its metadata says otherwise. Each ray's sigma takes it at its hit, "
+       "floored at map_sigma; NaN or negative cells are holes. '' = map_sigma everywhere.",
+       None),
     _S("map_frame", "map", "str",
        "Frame id of the map (the map's projected CRS, ENU). /ins/odom must be in this frame "
        "(INS messages in another frame are rejected); fixes are published in it.", _nonempty),
@@ -222,7 +229,12 @@ PARAMS: tuple[ParamSpec, ...] = (
        _ge(0.0)),
     _S("map_sigma", _FC.map_sigma, "float",
        "Vertical uncertainty of the map itself (m), added in quadrature to every ray's sigma "
-       "(sonar and DVL) in the likelihood and the bound.", _ge(0.0)),
+       "(sonar and DVL) in the likelihood and the bound; with map_uncertainty_path the floor "
+       "of the per-cell sigma and its fallback.", _ge(0.0)),
+    _S("estimate_range_scale", _FC.estimate_range_scale, "bool",
+       "Estimate a fourth unknown, the scale of every sonar range that a sound-speed error "
+       "makes (assumed / true sound speed); the fix's covariance then includes what not "
+       "knowing it costs. The DVL altitude is not scaled.", None),
     _S("max_horizontal_sigma", _FC.max_horizontal_sigma, "float",
        "CRLB horizontal 1-sigma above this (m) makes a fix 'unobservable' (not published).",
        _gt(0.0)),
@@ -314,6 +326,7 @@ class _Methods(ParamsBase):
             refine_top=self.refine_top,
             polish_radius=self.polish_radius,
             map_sigma=self.map_sigma,
+            estimate_range_scale=self.estimate_range_scale,
             outlier_sigma=self.outlier_sigma,
             min_beams=self.min_beams,
             fit_alpha=self.fit_alpha,
@@ -366,13 +379,30 @@ class _Methods(ParamsBase):
 
         path = resolve_map_path(self.map_path, search_dirs)
         try:
-            return BathymetryMap.from_file(path, crs=self.map_crs or None,
+            bmap = BathymetryMap.from_file(path, crs=self.map_crs or None,
                                            depth_positive=self.map_depth_positive)
         except MapError as exc:
             raise MapError(f"map_path {self.map_path!r} ({path}) does not load: {exc}") from exc
         except (OSError, ValueError) as exc:
             raise MapError(f"map_path {self.map_path!r} ({path}) does not load: "
                            f"{type(exc).__name__}: {exc}") from exc
+        if not self.map_uncertainty_path:
+            return bmap
+        return self._with_uncertainty(bmap, path, search_dirs)
+
+    def _with_uncertainty(self, bmap, path, search_dirs):
+        """``bmap`` with the per-cell uncertainty :attr:`map_uncertainty_path` names."""
+        from ...core.uncertainty import read_uncertainty
+
+        spec = self.map_uncertainty_path
+        try:
+            if not spec.startswith("band:"):
+                spec = str(resolve_map_path(spec, search_dirs))
+            u = read_uncertainty(spec, str(path), bmap.x, bmap.y, bmap.crs)
+            return bmap.with_uncertainty(u.sigma, u.source)
+        except (MapError, OSError, ValueError) as exc:
+            raise MapError(f"map_uncertainty_path {self.map_uncertainty_path!r} does not load "
+                           f"for map {str(path)!r}: {exc}") from exc
 
 
 # ----------------------------------------------------------------------------- cross checks
