@@ -19,7 +19,7 @@ from scipy import stats
 from ..bathymetry import BathymetryMap
 from ..sensors import check_noise
 from .config import FixConfig
-from .ping import Ping
+from .ping import SONAR, Ping
 
 if TYPE_CHECKING:
     from .problem import _Eval, _Problem
@@ -29,6 +29,8 @@ __all__ = ["UNOBSERVABLE_SIGMA", "cep", "cep_from_axes", "crlb", "error_ellipse"
 
 #: A singular information matrix is regularised so that no axis exceeds this 1-sigma (m).
 UNOBSERVABLE_SIGMA = 1.0e4
+#: ... and the range scale (design §3.8) not this 1-sigma where nothing observes it
+_UNOBSERVABLE_SCALE = 1.0
 
 #: 99.9 % gate of a 3-D Gaussian (16.27): a point beyond it, in the fix's information
 #: metric, is distinct from the fix.
@@ -60,8 +62,6 @@ def fisher_information(bmap: BathymetryMap, ping: Ping, position, noise: str = "
     if p.shape != (3,) or not np.all(np.isfinite(p)):
         raise ValueError(f"position must be a finite (3,) vector, got {position!r}")
     if range_scale is not None:
-        from .scale import fisher_information_scaled
-
         k = float(range_scale)
         if not (math.isfinite(k) and k > 0):
             raise ValueError(f"range_scale must be finite and > 0, got {range_scale!r}")
@@ -128,10 +128,69 @@ def crlb(bmap: BathymetryMap, ping: Ping, position, noise: str = "gaussian", **k
     """
     J = fisher_information(bmap, ping, position, noise, **kwargs)
     if J.shape == (4, 4):
-        from .scale import invert_scaled
-
         return invert_scaled(J)
     return _invert_information(J)
+
+
+# ----------------------------------------------------------------------- range scale
+def _scaled_rays(ping: Ping) -> np.ndarray:
+    """(B,) float: 1 where the ray's range scales with the sound speed (sonar), else 0."""
+    return (ping.kinds == SONAR).astype(float)
+
+
+def _predicted(t: np.ndarray, k: float, sonar: np.ndarray) -> np.ndarray:
+    """(B,) predicted ranges ``k_i t_i`` (m)."""
+    return t * (1.0 + (k - 1.0) * sonar)
+
+
+def scaled_information(jac: np.ndarray, t: np.ndarray, sigmas: np.ndarray, k: float,
+                       sonar: np.ndarray, factor: float, z_sigma: float | None) -> np.ndarray:
+    """Fisher information (4, 4) over (x, y, z, k) of usable rays.
+
+    Parameters
+    ----------
+    jac : (n, 3) dt_i/dp of the geometric ranges; t : (n,) geometric ranges (m)
+    sigmas : (n,) total sigmas (m); k : range scale; sonar : (n,) 1 for scaled rays, else 0
+    factor : 1 (Gaussian) or 2 (Laplace); z_sigma : a depth measurement's sigma (m) or None
+    """
+    ki = 1.0 + (k - 1.0) * sonar
+    G = np.column_stack([jac * ki[:, None], t * sonar])
+    J = (G * (factor / sigmas**2)[:, None]).T @ G
+    if z_sigma is not None:
+        J[2, 2] += factor / z_sigma**2
+    return J
+
+
+def invert_scaled(J: np.ndarray) -> np.ndarray:
+    """J^-1 of a (4, 4) information, regularised so no position axis exceeds
+    UNOBSERVABLE_SIGMA (m) and the scale not _UNOBSERVABLE_SCALE; symmetric and finite."""
+    reg = J + np.diag([UNOBSERVABLE_SIGMA**-2] * 3 + [_UNOBSERVABLE_SCALE**-2])
+    C = np.linalg.inv(reg)
+    return 0.5 * (C + C.T)
+
+
+def fisher_information_scaled(bmap: BathymetryMap, ping: Ping, position, range_scale: float,
+                              noise: str, min_cos_incidence: float, max_range: float,
+                              rays: np.ndarray | None, map_sigma: float) -> np.ndarray:
+    """(4, 4) information over (x, y, z, k) at ``position`` and scale ``range_scale``:
+    :func:`bathy_fix.core.estimator.fisher_information` with ``range_scale`` given."""
+    p = np.asarray(position, dtype=float).reshape(-1)
+    sel = ping.valid if rays is None else (ping.valid & np.asarray(rays, bool))
+    rows = np.flatnonzero(sel)
+    h = bmap.raycast(p[None, :] + ping.offsets[rows], ping.directions[rows], max_range=max_range)
+    ok = np.isfinite(h.t) & (h.cos_incidence >= min_cos_incidence)
+    ok &= np.isfinite(h.jacobian).all(axis=1)
+    sonar = _scaled_rays(ping)
+    t_all = np.full(ping.n_rays, np.nan)
+    t_all[rows] = _predicted(h.t, range_scale, sonar[rows])
+    sig2 = ping.sigmas_at(t_all)[rows][ok] ** 2
+    hit = h.points[ok]
+    sig2 = sig2 + (bmap.map_variance(hit[:, 0], hit[:, 1], map_sigma)
+                   if bmap.uncertainty is not None else map_sigma**2)
+    factor = 2.0 if noise == "laplace" else 1.0
+    return scaled_information(h.jacobian[ok], h.t[ok], np.sqrt(sig2), range_scale,
+                              sonar[rows][ok], factor,
+                              ping.z_sigma if ping.z is not None else None)
 
 
 def error_ellipse(cov2, k: float = 1.0) -> tuple[float, float, float]:

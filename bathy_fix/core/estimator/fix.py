@@ -11,14 +11,15 @@ import numba
 import numpy as np
 
 from ..bathymetry import BathymetryMap
-from .bound import UNOBSERVABLE_SIGMA, _information_at, _invert_information
+from .bound import (UNOBSERVABLE_SIGMA, _information_at, _invert_information, _predicted,
+                    _scaled_rays, invert_scaled)
 from .config import FixConfig
 from .judge import _evidence, judge
 from .ping import Ping
 from .polish import _polish_best
 from .problem import _Problem
 from .refine import _climbs, _fit_outliers, _reweighted
-from .scale import _predicted, _scaled_fit, _scaled_rays, invert_scaled
+from .scale import _scaled_fit
 from .search import _starts
 
 __all__ = ["Fix", "estimate_fix"]

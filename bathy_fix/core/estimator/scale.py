@@ -29,9 +29,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ..bathymetry import BathymetryMap
-from .bound import UNOBSERVABLE_SIGMA
-from .ping import SONAR, Ping
+from .bound import _predicted, _scaled_rays, invert_scaled, scaled_information
 from .problem import _Eval, _Problem
 
 __all__: list[str] = []
@@ -39,8 +37,6 @@ __all__: list[str] = []
 #: longest step of the scale's climb: position (m) and scale (-)
 _MAX_STEP_P = 5.0
 _MAX_STEP_K = 0.05
-#: the range scale is regularised to at most this 1-sigma where nothing observes it
-_UNOBSERVABLE_SCALE = 1.0
 _ITERATIONS = 20
 
 
@@ -54,46 +50,10 @@ class _ScaledFit(NamedTuple):
     iterations: int
 
 
-def _scaled_rays(ping: Ping) -> np.ndarray:
-    """(B,) float: 1 where the ray's range scales with the sound speed (sonar), else 0."""
-    return (ping.kinds == SONAR).astype(float)
-
-
-def _predicted(t: np.ndarray, k: float, sonar: np.ndarray) -> np.ndarray:
-    """(B,) predicted ranges ``k_i t_i`` (m)."""
-    return t * (1.0 + (k - 1.0) * sonar)
-
-
 def _gradients(ev: _Eval, k: float, sonar: np.ndarray, rows: np.ndarray) -> np.ndarray:
     """(n, 4) d(k_i t_i)/d(x, y, z, k) of the rows."""
     ki = 1.0 + (k - 1.0) * sonar[rows]
     return np.column_stack([ev.jac[rows] * ki[:, None], ev.t[rows] * sonar[rows]])
-
-
-def scaled_information(jac: np.ndarray, t: np.ndarray, sigmas: np.ndarray, k: float,
-                       sonar: np.ndarray, factor: float, z_sigma: float | None) -> np.ndarray:
-    """Fisher information (4, 4) over (x, y, z, k) of usable rays.
-
-    Parameters
-    ----------
-    jac : (n, 3) dt_i/dp of the geometric ranges; t : (n,) geometric ranges (m)
-    sigmas : (n,) total sigmas (m); k : range scale; sonar : (n,) 1 for scaled rays, else 0
-    factor : 1 (Gaussian) or 2 (Laplace); z_sigma : a depth measurement's sigma (m) or None
-    """
-    ki = 1.0 + (k - 1.0) * sonar
-    G = np.column_stack([jac * ki[:, None], t * sonar])
-    J = (G * (factor / sigmas**2)[:, None]).T @ G
-    if z_sigma is not None:
-        J[2, 2] += factor / z_sigma**2
-    return J
-
-
-def invert_scaled(J: np.ndarray) -> np.ndarray:
-    """J^-1 of a (4, 4) information, regularised so no position axis exceeds
-    UNOBSERVABLE_SIGMA (m) and the scale not _UNOBSERVABLE_SCALE; symmetric and finite."""
-    reg = J + np.diag([UNOBSERVABLE_SIGMA**-2] * 3 + [_UNOBSERVABLE_SCALE**-2])
-    C = np.linalg.inv(reg)
-    return 0.5 * (C + C.T)
 
 
 def _sigmas(prob: _Problem, ev: _Eval, k: float, sonar: np.ndarray,
@@ -198,27 +158,3 @@ def _scaled_fit(prob: _Problem, p: np.ndarray, active: np.ndarray,
                            factor, prob.ping.z_sigma if prob.ping.z is not None else None)
     ll = _objective(prob, ev, p, k, sonar, sig, np.flatnonzero(active))
     return _ScaledFit(p, k, ev, sig, J, ll, it)
-
-
-def fisher_information_scaled(bmap: BathymetryMap, ping: Ping, position, range_scale: float,
-                              noise: str, min_cos_incidence: float, max_range: float,
-                              rays: np.ndarray | None, map_sigma: float) -> np.ndarray:
-    """(4, 4) information over (x, y, z, k) at ``position`` and scale ``range_scale``:
-    :func:`bathy_fix.core.estimator.fisher_information` with ``range_scale`` given."""
-    p = np.asarray(position, dtype=float).reshape(-1)
-    sel = ping.valid if rays is None else (ping.valid & np.asarray(rays, bool))
-    rows = np.flatnonzero(sel)
-    h = bmap.raycast(p[None, :] + ping.offsets[rows], ping.directions[rows], max_range=max_range)
-    ok = np.isfinite(h.t) & (h.cos_incidence >= min_cos_incidence)
-    ok &= np.isfinite(h.jacobian).all(axis=1)
-    sonar = _scaled_rays(ping)
-    t_all = np.full(ping.n_rays, np.nan)
-    t_all[rows] = _predicted(h.t, range_scale, sonar[rows])
-    sig2 = ping.sigmas_at(t_all)[rows][ok] ** 2
-    hit = h.points[ok]
-    sig2 = sig2 + (bmap.map_variance(hit[:, 0], hit[:, 1], map_sigma)
-                   if bmap.uncertainty is not None else map_sigma**2)
-    factor = 2.0 if noise == "laplace" else 1.0
-    return scaled_information(h.jacobian[ok], h.t[ok], np.sqrt(sig2), range_scale,
-                              sonar[rows][ok], factor,
-                              ping.z_sigma if ping.z is not None else None)
