@@ -31,6 +31,8 @@ setup(
     name=package_name,
     version='0.1.0',
     packages=find_packages(exclude=['test', 'test.*', 'test*']),
+    # message definitions that rosbags registers (bathy_fix.bag.types.MSG_DIR)
+    package_data={package_name: ['bag/msg/*/msg/*.msg']},
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),

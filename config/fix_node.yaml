@@ -46,9 +46,12 @@ fix_node:
     strict_frames: false
 
     # ---- sonar
-    # Sonar input: 'scan' (sensor_msgs/LaserScan on scan_topic) or 'points'
-    # (sensor_msgs/PointCloud2 x, y, z detections in the sonar frame on points_topic). One of:
-    # scan, points.
+    # Sonar input: 'scan' (sensor_msgs/LaserScan on scan_topic), 'points'
+    # (sensor_msgs/PointCloud2 x, y, z detections in the sonar frame on points_topic) or
+    # 'detections' (marine_acoustic_msgs/SonarDetections on detections_topic: range = two-way
+    # travel time x ping_info.sound_speed / 2, beams from tx/rx angles of a down-looking
+    # multibeam, zero angles along the sonar frame's -z; fix_node needs the marine_acoustic_msgs
+    # package, replay reads it without). One of: scan, points, detections.
     sonar_input: "scan"
     # Beam geometry of a LaserScan: 'cone' (every beam at sonar_depression_deg, LaserScan angle =
     # azimuth, CCW; the paper's sonar) or 'plane' (beams in the sonar_link x-y plane, tilted only
@@ -190,6 +193,8 @@ fix_node:
     scan_topic: "/sonar/scan"
     # sensor_msgs/PointCloud2 input (sonar_input points).
     points_topic: "/sonar/points"
+    # marine_acoustic_msgs/SonarDetections input (sonar_input detections).
+    detections_topic: "/sonar/detections"
     # sensor_msgs/Range DVL altitude input.
     dvl_topic: "/dvl/altitude"
     # nav_msgs/Odometry INS input: dead-reckoned pose in map_frame, attitude, pose covariance. It

@@ -10,15 +10,20 @@ class: the message itself is described once, in :mod:`bathy_fix.interfaces.messa
 from __future__ import annotations
 
 from functools import lru_cache
+from pathlib import Path
 from typing import Any, Mapping
 
 import numpy as np
 from rosbags.interfaces import Nodetype
-from rosbags.typesys import Stores, get_typestore
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from ..interfaces.messages.outgoing import Outgoing
 
-__all__ = ["to_rosbags", "typestore"]
+__all__ = ["MSG_DIR", "shipped_types", "to_rosbags", "typestore"]
+
+#: Message definitions the package ships for types that the Jazzy store lacks
+#: (``<package>/msg/<Name>.msg``): marine_acoustic_msgs' SonarDetections and its parts.
+MSG_DIR = Path(__file__).with_name("msg")
 
 #: NumPy dtype of each numeric ROS base type (arrays and sequences of them are ndarrays).
 _DTYPES = {"bool": np.bool_, "byte": np.uint8, "char": np.uint8, "int8": np.int8,
@@ -27,10 +32,24 @@ _DTYPES = {"bool": np.bool_, "byte": np.uint8, "char": np.uint8, "int8": np.int8
            "float32": np.float32, "float64": np.float64}
 
 
+def shipped_types() -> dict:
+    """rosbags type definitions of the shipped ``.msg`` files (:data:`MSG_DIR`), keyed
+    ``<package>/msg/<Name>``."""
+    types: dict = {}
+    for path in sorted(MSG_DIR.glob("*/msg/*.msg")):
+        name = f"{path.parent.parent.name}/msg/{path.stem}"
+        types.update(get_types_from_msg(path.read_text(), name))
+    return types
+
+
 @lru_cache(maxsize=1)
 def typestore():
-    """The ROS 2 Jazzy typestore (explicitly: rosbags' LATEST is a later distribution)."""
-    return get_typestore(Stores.ROS2_JAZZY)
+    """The ROS 2 Jazzy typestore (explicitly: rosbags' LATEST is a later distribution), with
+    the shipped message definitions (:func:`shipped_types`) registered, so that bags of
+    ``marine_acoustic_msgs/msg/SonarDetections`` read and write without that package."""
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    ts.register(shipped_types())
+    return ts
 
 
 def to_rosbags(message: Outgoing) -> Any:

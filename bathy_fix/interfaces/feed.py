@@ -157,13 +157,16 @@ class SensorFeed:
 
     @staticmethod
     def convert_sonar(msg: Any, kind: str) -> msgs.ScanArrays | msgs.CloudArrays:
-        """A sonar message's arrays (``kind`` 'scan' or 'points'); raises MessageError."""
+        """A sonar message's arrays (``kind`` 'scan', 'points' or 'detections': a
+        SonarDetections, as points); raises MessageError."""
         if kind == "scan":
             return msgs.scan_to_arrays(msg)
+        if kind == "detections":
+            return msgs.detections_to_points(msg)
         return msgs.pointcloud_to_points(msg)
 
     def sonar(self, msg: Any, kind: str, converted: Any = None) -> Any:
-        """PingOutcome of one sonar message (``kind`` 'scan' or 'points').
+        """PingOutcome of one sonar message (``kind`` 'scan', 'points' or 'detections').
 
         ``converted``: :meth:`convert_sonar`'s result when the caller has it already.
         """

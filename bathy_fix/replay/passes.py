@@ -39,8 +39,9 @@ def make_pipeline(bmap: Any, params: Any):
 
 
 def sonar_kind(params: Any) -> str:
-    """'scan' or 'points': the sonar messages the fix node's parameters select."""
-    return "points" if params.sonar_input == "points" else "scan"
+    """'scan', 'points' or 'detections': the sonar messages the fix node's parameters
+    select."""
+    return params.sonar_input if params.sonar_input in ("points", "detections") else "scan"
 
 
 class Feeder(SensorFeed):

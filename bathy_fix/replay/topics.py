@@ -13,7 +13,7 @@ from typing import Any
 
 from ..errors import BagError, ConfigError
 from ..interfaces.messages.outgoing import IMU, LASER_SCAN, ODOMETRY, POINT_CLOUD2, \
-    POSE_COV_STAMPED, RANGE
+    POSE_COV_STAMPED, RANGE, SONAR_DETECTIONS
 from ..interfaces.params.fix_node import check_closed_loop
 
 __all__ = ["check_topics", "is_closed_loop", "loop_role", "replay_roles", "required_topics",
@@ -27,6 +27,8 @@ def required_topics(params, truth_topic: str = "") -> Roles:
     roles: Roles = {}
     if params.sonar_input == "points":
         roles["sonar"] = (params.points_topic, POINT_CLOUD2, True)
+    elif params.sonar_input == "detections":
+        roles["sonar"] = (params.detections_topic, SONAR_DETECTIONS, True)
     else:
         roles["sonar"] = (params.scan_topic, LASER_SCAN, True)
     roles["ins"] = (params.ins_topic, ODOMETRY, True)

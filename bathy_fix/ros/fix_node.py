@@ -173,6 +173,18 @@ class _NodeFeed(SensorFeed):
         return None
 
 
+def sonar_detections_type():
+    """marine_acoustic_msgs' SonarDetections class; ConfigError when the package is missing
+    (``sonar_input: detections`` needs it in the node; replay reads such bags without it)."""
+    try:
+        from marine_acoustic_msgs.msg import SonarDetections
+    except ImportError as exc:
+        raise ConfigError(f"{NODE_NAME} parameter 'sonar_input' is 'detections' but the "
+                          f"marine_acoustic_msgs package is not importable ({exc}): install "
+                          "it, or use sonar_input 'scan' or 'points'") from None
+    return SonarDetections
+
+
 class FixNode(Node):
     """The fix node.  ``**kwargs`` go to ``rclpy.node.Node`` (``context=``,
     ``parameter_overrides=``, ``cli_args=``, ...).
@@ -233,6 +245,10 @@ class FixNode(Node):
         if p.sonar_input == "scan":
             self._sonar_sub = self.create_subscription(LaserScan, p.scan_topic, self._on_scan,
                                                        sonar_qos)
+        elif p.sonar_input == "detections":
+            self._sonar_sub = self.create_subscription(
+                sonar_detections_type(), p.detections_topic,
+                lambda msg: self._on_sonar(msg, "detections"), sonar_qos)
         else:
             self._sonar_sub = self.create_subscription(PointCloud2, p.points_topic,
                                                        self._on_points, sonar_qos)
@@ -257,7 +273,7 @@ class FixNode(Node):
             f"x {b[0]:.0f}..{b[2]:.0f}, y {b[1]:.0f}..{b[3]:.0f}, crs "
             f"{self.bmap.crs.to_string() if self.bmap.crs is not None else 'none'}); sonar "
             f"{p.sonar_input} {p.sonar_geometry} on "
-            f"{p.scan_topic if p.sonar_input == 'scan' else p.points_topic}; fixes on "
+            f"{getattr(p, fp.SONAR_TOPIC_KEYS[p.sonar_input])}; fixes on "
             f"{p.fix_topic}")
         self._worker = threading.Thread(target=self._work, name="fix_node_worker", daemon=True)
         self._worker.start()

@@ -10,7 +10,8 @@ module                                                      what
 :mod:`~bathy_fix.interfaces.messages.fields`                times (stamps <-> seconds <->
                                                             ns), field access,
                                                             :class:`MessageError`
-:mod:`~bathy_fix.interfaces.messages.sensors`               LaserScan, PointCloud2, Odometry,
+:mod:`~bathy_fix.interfaces.messages.sensors`               LaserScan, PointCloud2,
+                                                            SonarDetections, Odometry,
                                                             Range, Imu -> arrays
 :mod:`~bathy_fix.interfaces.messages.filter`                Odometry, PoseWithCovariance
                                                             -> the EKF runner's inputs
@@ -34,8 +35,9 @@ from .fields import (MessageError, ns_of_sec, sec_to_stamp, split_ns, stamp_ns, 
 from .filter import (depth_from_pose, fix_from_pose, ins_from_arrays, ins_from_odom,
                      pose_cov_to_arrays, set_pose_from_pose)
 from .outgoing import Outgoing
-from .sensors import (CloudArrays, ImuArrays, OdomArrays, RangeArrays, ScanArrays, imu_to_quat,
-                      odom_to_arrays, pointcloud_to_points, range_to_altitude, scan_to_arrays)
+from .sensors import (CloudArrays, ImuArrays, OdomArrays, RangeArrays, ScanArrays,
+                      detection_directions, detections_to_points, imu_to_quat, odom_to_arrays,
+                      pointcloud_to_points, range_to_altitude, scan_to_arrays)
 
 __all__ = [
     "CloudArrays",
@@ -46,6 +48,8 @@ __all__ = [
     "RangeArrays",
     "ScanArrays",
     "depth_from_pose",
+    "detection_directions",
+    "detections_to_points",
     "fix_from_pose",
     "imu_to_quat",
     "ins_from_arrays",

@@ -42,6 +42,7 @@ __all__ = [
     "POINT_CLOUD2",
     "POSE_COV_STAMPED",
     "RANGE",
+    "SONAR_DETECTIONS",
     "Outgoing",
     "dvl_range",
     "filtered_odometry",
@@ -58,6 +59,7 @@ __all__ = [
 
 LASER_SCAN = "sensor_msgs/msg/LaserScan"
 POINT_CLOUD2 = "sensor_msgs/msg/PointCloud2"
+SONAR_DETECTIONS = "marine_acoustic_msgs/msg/SonarDetections"
 RANGE = "sensor_msgs/msg/Range"
 ODOMETRY = "nav_msgs/msg/Odometry"
 IMU = "sensor_msgs/msg/Imu"

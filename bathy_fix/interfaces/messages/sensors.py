@@ -1,4 +1,5 @@
-"""Sensor messages -> arrays: LaserScan, PointCloud2, Odometry, Range, Imu (ROS-free).
+"""Sensor messages -> arrays: LaserScan, PointCloud2, SonarDetections, Odometry, Range, Imu
+(ROS-free).
 
 Used by the fix node and by offline replay, so that both read a message the same way
 (duck-typed on field names, :mod:`bathy_fix.interfaces.messages.fields`).
@@ -6,6 +7,7 @@ Used by the fix node and by offline replay, so that both read a message the same
 Functions
 ---------
 ``scan_to_arrays(LaserScan) -> ScanArrays``; ``pointcloud_to_points(PointCloud2) ->
+CloudArrays``; ``detections_to_points(marine_acoustic_msgs/SonarDetections) ->
 CloudArrays``; ``odom_to_arrays(Odometry) -> OdomArrays``; ``range_to_altitude(Range) ->
 RangeArrays``; ``imu_to_quat(Imu) -> ImuArrays``.  The first three fields of ScanArrays are
 ``(t, ranges, angles)``: ``t, ranges, angles = scan_to_arrays(msg)[:3]``.
@@ -32,6 +34,8 @@ __all__ = [
     "OdomArrays",
     "RangeArrays",
     "ScanArrays",
+    "detection_directions",
+    "detections_to_points",
     "imu_to_quat",
     "odom_to_arrays",
     "pointcloud_to_points",
@@ -228,6 +232,65 @@ def pointcloud_to_points(msg: Any) -> CloudArrays:
         cols.append(a.reshape(-1).astype(float))
     pts = np.stack(cols, axis=1)
     keep = np.all(np.isfinite(pts), axis=1)
+    return CloudArrays(t, pts[keep], frame_of(msg), n, int(n - np.count_nonzero(keep)))
+
+
+# ----------------------------------------------------------------------------- SonarDetections
+def detection_directions(tx_angles, rx_angles) -> np.ndarray:
+    """(B, 3) unit beam directions in the sonar frame (FLU: x forward, y left, z up) of a
+    down-looking multibeam's steering angles (rad): the intersection of the transmit cone
+    (``sin tx`` along x, + forward) and the receive cone (``sin rx`` to starboard, -y),
+    pointing down; NaN rows where the two cones do not meet (``sin^2 tx + sin^2 rx > 1``)."""
+    st = np.sin(np.asarray(tx_angles, dtype=float))
+    sr = np.sin(np.asarray(rx_angles, dtype=float))
+    down2 = 1.0 - st**2 - sr**2
+    with np.errstate(invalid="ignore"):
+        d = np.column_stack([st, -sr, -np.sqrt(down2)])
+    d[~(down2 >= 0.0)] = np.nan
+    return d
+
+
+def detections_to_points(msg: Any) -> CloudArrays:
+    """The detections of a ``marine_acoustic_msgs/SonarDetections`` as points in its frame.
+
+    Range ``= two_way_travel_time * ping_info.sound_speed / 2`` (m) along the beam that the
+    steering angles give (:func:`detection_directions`); beams with a non-zero flag, a
+    non-finite or non-positive travel time, or angles whose cones do not meet are dropped
+    and counted (``n_invalid``), as a PointCloud2's non-finite points are.  The points then
+    take the PointCloud2 route (``sonar_input: points``'s pipeline).  ``tx_delays`` are not
+    applied: every beam is taken at the header stamp.
+
+    Raises
+    ------
+    MessageError naming the field: travel times, tx_angles and rx_angles of different
+    lengths (or flags that are neither empty nor one per beam); a sound speed that is 0
+    (unknown), negative or not finite.
+    """
+    what = "SonarDetections"
+    t = stamp_to_sec(get(msg, "header", what))
+    info = get(msg, "ping_info", what)
+    c = number(info, "sound_speed", f"{what}.ping_info")
+    if not (math.isfinite(c) and c > 0.0):
+        raise MessageError(f"{what}.ping_info.sound_speed must be > 0 m/s (0 = unknown), "
+                           f"got {c!r}: no range from travel times")
+    twtt = array(get(msg, "two_way_travel_times", what), f"{what}.two_way_travel_times")
+    tx = array(get(msg, "tx_angles", what), f"{what}.tx_angles")
+    rx = array(get(msg, "rx_angles", what), f"{what}.rx_angles")
+    if not (twtt.size == tx.size == rx.size):
+        raise MessageError(f"{what}: two_way_travel_times ({twtt.size}), tx_angles "
+                           f"({tx.size}) and rx_angles ({rx.size}) must have one value per "
+                           "beam")
+    flags = get(msg, "flags", what)
+    flag = np.array([int(getattr(f, "flag", f)) for f in flags], dtype=np.int64)
+    if flag.size not in (0, twtt.size):
+        raise MessageError(f"{what}.flags has {flag.size} values for {twtt.size} beams "
+                           "(empty or one per beam)")
+    r = twtt * (0.5 * c)
+    pts = detection_directions(tx, rx) * r[:, None]
+    keep = np.all(np.isfinite(pts), axis=1) & (r > 0)
+    if flag.size:
+        keep &= flag == 0
+    n = int(twtt.size)
     return CloudArrays(t, pts[keep], frame_of(msg), n, int(n - np.count_nonzero(keep)))
 
 

@@ -40,6 +40,7 @@ __all__ = [
     "PARAMS",
     "PARAM_NAMES",
     "ROS_BUILTIN_PARAMS",
+    "SONAR_TOPIC_KEYS",
     "TABLE",
     "FixNodeParams",
     "ParamSpec",
@@ -99,9 +100,13 @@ PARAMS: tuple[ParamSpec, ...] = (
        "warn, count and use them).", None),
     # --- sonar
     _S("sonar_input", "scan", "str",
-       "Sonar input: 'scan' (sensor_msgs/LaserScan on scan_topic) or 'points' "
-       "(sensor_msgs/PointCloud2 x, y, z detections in the sonar frame on points_topic).",
-       None, ("scan", "points")),
+       "Sonar input: 'scan' (sensor_msgs/LaserScan on scan_topic), 'points' "
+       "(sensor_msgs/PointCloud2 x, y, z detections in the sonar frame on points_topic) or "
+       "'detections' (marine_acoustic_msgs/SonarDetections on detections_topic: range = "
+       "two-way travel time x ping_info.sound_speed / 2, beams from tx/rx angles of a "
+       "down-looking multibeam, zero angles along the sonar frame's -z; fix_node needs the "
+       "marine_acoustic_msgs package, replay reads it without).",
+       None, ("scan", "points", "detections")),
     _S("sonar_geometry", "cone", "str",
        "Beam geometry of a LaserScan: 'cone' (every beam at sonar_depression_deg, LaserScan "
        "angle = azimuth, CCW; the paper's sonar) or 'plane' (beams in the sonar_link x-y plane, "
@@ -253,6 +258,8 @@ PARAMS: tuple[ParamSpec, ...] = (
        _topic()),
     _S("points_topic", "/sonar/points", "str",
        "sensor_msgs/PointCloud2 input (sonar_input points).", _topic()),
+    _S("detections_topic", "/sonar/detections", "str",
+       "marine_acoustic_msgs/SonarDetections input (sonar_input detections).", _topic()),
     _S("dvl_topic", "/dvl/altitude", "str", "sensor_msgs/Range DVL altitude input.", _topic()),
     _S("ins_topic", "/ins/odom", "str",
        "nav_msgs/Odometry INS input: dead-reckoned pose in map_frame, attitude, pose "
@@ -440,9 +447,14 @@ def check_closed_loop(p: Any, where: str = "") -> None:
             f"INS and set prior_topic to the EKF's output instead{where}")
 
 
+#: sonar_input -> the parameter naming its topic
+SONAR_TOPIC_KEYS = {"scan": "scan_topic", "points": "points_topic",
+                    "detections": "detections_topic"}
+
+
 def _input_topics(p: Any) -> dict[str, str]:
     """The topics fix_node subscribes to, keyed by their parameter's name."""
-    sonar = "scan_topic" if p.sonar_input == "scan" else "points_topic"
+    sonar = SONAR_TOPIC_KEYS[p.sonar_input]
     inputs = {sonar: getattr(p, sonar), "dvl_topic": p.dvl_topic, "ins_topic": p.ins_topic}
     for key in ("imu_topic", "prior_topic"):
         if getattr(p, key):
