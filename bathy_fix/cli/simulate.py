@@ -56,6 +56,18 @@ ARGUMENTS = [
     (("--depth-topic",), {"default": "",
                           "help": "also write the depth sensor (map z as "
                                   "PoseWithCovarianceStamped) on this topic"}),
+    (("--truth-resolution",), {"type": float, "metavar": "M",
+                               "help": "draw the ranges from a seafloor finer than the map: "
+                                       "nodes every M m, the map plus sub-grid relief "
+                                       "(PSD ~ f^-(2H+2) below the map's Nyquist "
+                                       "wavelength); default: the map itself"}),
+    (("--truth-relief-rms",), {"type": float, "default": 0.2, "metavar": "M",
+                               "help": "RMS of that sub-grid relief (m, default 0.2)"}),
+    (("--truth-relief-hurst",), {"type": float, "default": 0.8, "metavar": "H",
+                                 "help": "its Hurst exponent (default 0.8)"}),
+    (("--range-scale",), {"type": float, "default": 1.0,
+                          "help": "scale every sonar range (a sound-speed error: assumed / "
+                                  "true sound speed; default 1)"}),
     (("--quiet",), {"action": "store_true", "help": "no progress bar"}),
 ]
 
@@ -95,9 +107,12 @@ def run(args: argparse.Namespace) -> int:
         path = sim.straight_run(args.start, end)
     sonar = sim.SonarModel(geometry=args.geometry, noise=args.noise, ping_rate=args.ping_rate,
                            mount_rpy_deg=(0.0, 15.0, 0.0) if args.geometry == "plane"
-                           else (0.0, 0.0, 0.0))
+                           else (0.0, 0.0, 0.0), range_scale=args.range_scale)
     cfg = sim.SimConfig(path=path, duration=args.duration, speed=args.speed,
-                        altitude=args.altitude, depth=args.depth, sonar=sonar)
+                        altitude=args.altitude, depth=args.depth, sonar=sonar,
+                        truth_resolution=args.truth_resolution,
+                        truth_relief_rms=args.truth_relief_rms,
+                        truth_relief_hurst=args.truth_relief_hurst)
     simulation = sim.simulate(bmap, cfg, seed=args.seed)
     topics = {"depth": args.depth_topic} if args.depth_topic else None
     counts = write_simulation(simulation, out, storage=args.storage, progress=not args.quiet,

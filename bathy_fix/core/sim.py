@@ -37,6 +37,11 @@ Sensors
   in the seed paper's Fig. 3 (beams numbered above 35 have a lower SNR: more noise and more
   dropouts); more dropouts beyond half the maximum range.  NaN = no return (no hit, beyond
   ``max_range``, or a dropout).  Ping times are offset from the INS clock.
+  A sound-speed error scales every sonar range by ``SonarModel.range_scale`` (the sonar's
+  assumed over the water's sound speed; design §3.8).
+* **A seafloor finer than the map** (``SimConfig.truth_resolution``, :func:`finer_truth`):
+  the ranges (sonar and DVL) come from a truth surface on a finer grid, the map's spline
+  plus sub-grid relief, while the estimator matches the map; the map error is that relief.
 * **DVL altitude** (:class:`DvlModel`): a ray straight down (world -z) from the DVL lever
   arm, sigma 0.1 m; NaN beyond its range.  On its own clock, or sampled at the pings'
   stamps.
@@ -116,10 +121,12 @@ __all__ = [
     "TruthState",
     "demo_config",
     "demo_path",
+    "finer_truth",
     "lawnmower",
     "map_lawnmower",
     "simulate",
     "straight_run",
+    "subgrid_relief",
     "waypoint_path",
 ]
 
@@ -422,6 +429,8 @@ class SonarModel:
     weak_dropout : dropout probability reached at the last beam (linear ramp from dropout)
     far_dropout : extra dropout probability at max_range (linear from half of max_range)
     min_range, max_range : detection limits (m); beyond max_range: NaN
+    range_scale : every measured range is this times the true one (a sound-speed error:
+        assumed / true sound speed; 1.01 = the sonar assumes 1 % too fast)
     """
 
     geometry: str = "cone"
@@ -442,8 +451,12 @@ class SonarModel:
     far_dropout: float = 0.1
     min_range: float = 0.5
     max_range: float = 200.0
+    range_scale: float = 1.0
 
     def __post_init__(self) -> None:
+        if not (math.isfinite(self.range_scale) and 0.5 < self.range_scale < 2.0):
+            raise ValueError(f"SonarModel.range_scale must be in (0.5, 2), got "
+                             f"{self.range_scale!r}")
         if self.geometry not in ("cone", "plane"):
             raise ValueError(f"SonarModel.geometry must be 'cone' or 'plane', got "
                              f"{self.geometry!r}")
@@ -869,6 +882,12 @@ class SimConfig:
     perturbations : sequence of :class:`Delay`, :class:`Dropout`, :class:`StampShift`,
         :class:`OutOfOrder`, applied in order to the streams each names (see
         :meth:`Simulation.arrivals`); default none: every message arrives at its stamp
+    truth_resolution : None, or the node spacing (m, finer than the map's) of the seafloor
+        the ranges come from (:func:`finer_truth`): the map plus sub-grid relief
+    truth_relief_rms : RMS of that sub-grid relief (m)
+    truth_relief_hurst : its Hurst exponent H: power spectral density ``~ f^-(2H + 2)``
+        between the map's Nyquist wavelength (twice its spacing) and the truth grid's, none
+        at longer wavelengths (the map holds those; :func:`subgrid_relief`)
     """
 
     path: Path
@@ -888,8 +907,17 @@ class SimConfig:
     epoch_ns: int = 1_700_000_000 * 10**9
     sea_surface: SeaSurface = field(default_factory=SeaSurface)
     perturbations: tuple[Perturbation, ...] = ()
+    truth_resolution: float | None = None
+    truth_relief_rms: float = 0.2
+    truth_relief_hurst: float = 0.8
 
     def __post_init__(self) -> None:
+        if self.truth_resolution is not None:
+            _pos("SimConfig.truth_resolution", self.truth_resolution)
+        _pos("SimConfig.truth_relief_rms", self.truth_relief_rms, allow_zero=True)
+        if not 0.0 < self.truth_relief_hurst <= 1.0:
+            raise ValueError(f"SimConfig.truth_relief_hurst must be in (0, 1], got "
+                             f"{self.truth_relief_hurst!r}")
         if not isinstance(self.sea_surface, SeaSurface):
             raise ValueError(f"SimConfig.sea_surface must be a SeaSurface, got "
                              f"{type(self.sea_surface).__name__}")
@@ -1150,6 +1178,23 @@ class Simulation:
         self.initial_offset = off
         self._events: list[Arrival] | None = None
         self._seed_streams = rng.integers(0, 2**63 - 1, 4)
+        #: the seafloor the ranges come from: the map, or a finer one (SimConfig)
+        self.truth_map = bmap
+        if config.truth_resolution is not None:
+            self.truth_map = finer_truth(
+                bmap, config.truth_resolution, config.truth_relief_rms,
+                config.truth_relief_hurst, self._truth_bounds(),
+                np.random.default_rng([self.seed, _TRUTH_SEED]))
+
+    def _truth_bounds(self) -> tuple[float, float, float, float]:
+        """(xmin, ymin, xmax, ymax) (m) the beams can reach: the track's box grown by the
+        sonar's maximum range (and a margin), within the map."""
+        cfg = self.config
+        ps = cfg.path.sample(np.linspace(0.0, self.duration * cfg.speed, 512))
+        reach = cfg.sonar.max_range + 10.0 + float(np.linalg.norm(cfg.sonar.mount_xyz))
+        b = self.map.bounds
+        return (max(b[0], float(ps.x.min()) - reach), max(b[1], float(ps.y.min()) - reach),
+                min(b[2], float(ps.x.max()) + reach), min(b[3], float(ps.y.max()) + reach))
 
     # ------------------------------------------------------------------ vertical profile
     def _profile(self, T: float) -> None:
@@ -1319,7 +1364,7 @@ class Simulation:
         son = self.config.sonar
         t = np.atleast_1d(np.asarray(t, dtype=float))
         o, d, B, _ = self._rays(t, son.beams_sensor(), son.mount_xyz, son.mount_rotation())
-        r = self.map.raycast(o, d, max_range=son.max_range).t
+        r = self.truth_map.raycast(o, d, max_range=son.max_range).t
         return r.reshape(len(t), B)
 
     def exact_altitudes(self, t: Any) -> np.ndarray:
@@ -1329,7 +1374,7 @@ class Simulation:
         o, d, _, _ = self._rays(t, np.array([[0.0, 0.0, -1.0]]), dvl.mount_xyz, np.eye(3))
         # a DVL's ray is straight down in the world, whatever the attitude
         d = np.tile([0.0, 0.0, -1.0], (len(t), 1))
-        return self.map.raycast(o, d, max_range=dvl.max_range).t
+        return self.truth_map.raycast(o, d, max_range=dvl.max_range).t
 
     def _sonar_stream(self, rng: np.random.Generator) -> list[SonarScan]:
         son = self.config.sonar
@@ -1352,6 +1397,8 @@ class Simulation:
         p_drop = np.clip(drop[None, :] + son.far_dropout * np.nan_to_num(far), 0, 1)
         dropped = rng.random((n, B)) < p_drop
         r = np.where(dropped, np.nan, r)
+        if son.range_scale != 1.0:
+            r = r * son.range_scale
         r = np.maximum(r, son.min_range)
         r = np.where(np.isfinite(exact) & (r <= son.max_range), r, np.nan)
         intens = (1.0 / gain).astype(np.float32)
@@ -1453,6 +1500,66 @@ class Simulation:
     def __repr__(self) -> str:
         return (f"Simulation({self.duration:.1f} s, {self.config.path!r}, seed={self.seed}, "
                 f"map={self.map.source})")
+
+
+#: the finer truth's relief draws from default_rng([seed, _TRUTH_SEED]): the other streams
+#: are those of the same seed without it
+_TRUTH_SEED = 20
+
+
+def subgrid_relief(rng: np.random.Generator, shape: tuple[int, int], spacing: float,
+                   map_spacing: float, rms: float, hurst: float) -> np.ndarray:
+    """(ny, nx) zero-mean relief (m) of RMS ``rms`` on a grid of ``spacing`` (m) that a map
+    of ``map_spacing`` (m) cannot hold.
+
+    Gaussian, isotropic, power spectral density ``~ f^-(2 hurst + 2)`` (f the radial
+    frequency, cycles/m: a fractal surface of dimension 3 - hurst, as
+    :func:`bathy_fix.core.terrain.rough` below its corner) above the map's Nyquist
+    frequency ``1 / (2 map_spacing)``, tapered in from zero there over half an octave
+    (cosine); none at longer wavelengths, which the map's nodes resolve.
+    Synthesised by FFT on a grid padded by 16 map cells, then cropped (no wrap-around).
+    """
+    ny, nx = shape
+    pad = int(math.ceil(16.0 * map_spacing / spacing))
+    my, mx = ny + pad, nx + pad
+    fy = np.fft.fftfreq(my, d=spacing)[:, None]
+    fx = np.fft.rfftfreq(mx, d=spacing)[None, :]
+    f = np.hypot(fx, fy)
+    f_lo = 0.5 / map_spacing
+    with np.errstate(divide="ignore"):
+        psd = np.where(f > 0, f, np.inf) ** (-(2.0 * hurst + 2.0))
+    taper = np.clip(2.0 * np.log2(f / f_lo, where=f > 0, out=np.full_like(f, -1.0)), 0, 1)
+    amp = np.sqrt(psd) * np.sin(0.5 * np.pi * taper) ** 2
+    field = np.fft.irfft2(np.fft.rfft2(rng.standard_normal((my, mx))) * amp,
+                          s=(my, mx))[:ny, :nx]
+    field -= field.mean()
+    sd = field.std()
+    return field * (rms / sd) if sd > 0 else field
+
+
+def finer_truth(bmap: BathymetryMap, resolution: float, relief_rms: float, hurst: float,
+                bounds: tuple[float, float, float, float],
+                rng: np.random.Generator) -> BathymetryMap:
+    """A seafloor finer than ``bmap`` over ``bounds`` (xmin, ymin, xmax, ymax, m): nodes
+    every ``resolution`` m (at most the map's spacing), the map's own surface there plus
+    :func:`subgrid_relief`; NaN where the map has none.
+
+    The map is then this truth seen at its own resolution: its error is the relief, which
+    ``FixConfig.map_sigma`` (or a per-cell uncertainty) is meant to describe.
+    """
+    dx = max(bmap.spacing)
+    if not 0 < resolution <= dx:
+        raise ValueError(f"truth resolution must be in (0, {dx:g}] m (the map's spacing), "
+                         f"got {resolution!r}")
+    x = np.arange(bounds[0], bounds[2] + 1e-9, resolution)
+    y = np.arange(bounds[1], bounds[3] + 1e-9, resolution)
+    if x.size < 3 or y.size < 3:
+        raise ValueError(f"truth bounds {bounds} hold fewer than 3 x 3 nodes at {resolution} m")
+    X, Y = np.meshgrid(x, y)
+    z = bmap.elevation(X, Y) + subgrid_relief(rng, X.shape, resolution, dx, relief_rms, hurst)
+    return BathymetryMap(x, y, z, crs=bmap.crs,
+                         source=f"{bmap.source} + {relief_rms:g} m sub-grid relief at "
+                                f"{resolution:g} m")
 
 
 def simulate(bmap: BathymetryMap, config: SimConfig, seed: int = 0) -> Simulation:
