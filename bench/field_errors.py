@@ -1,0 +1,196 @@
+"""The field is not the simulator: fixes over a seafloor finer than the map, with a sound-speed
+error, and what per-cell map uncertainty and the range-scale unknown do about them.
+
+Pings of the paper's sonar (48-beam cone at 15 deg, cv 0.05, DVL 0.1 m) 20 m above two
+5 m maps: the rocky outcrops of the shipped demo map (``rough``, slopes 5-24 deg) and gentle
+synthetic relief (``gentle``: :func:`bathy_fix.core.terrain.rough` with 0.8 m RMS and a
+100 m corner wavelength; the demo map's own gentle parts, its sand waves and channel walls,
+leave one horizontal axis unobservable).  Gentle relief gives bounds of 2-4 m, beyond the
+default ``max_horizontal_sigma`` (2 m): the bench raises it to 5 m so that the consistency
+of those bounds is measured too.  The ranges come from a *truth* seafloor on a 1 m grid: the map's
+spline plus sub-grid relief (:func:`bathy_fix.core.sim.subgrid_relief`, PSD ``f^-(2H+2)``,
+H = 0.8, above the map's Nyquist frequency) whose RMS varies over the map as the map's own
+finest roughness does, extrapolated one octave down: ``s = 2^-H x`` the local RMS (5 x 5
+nodes) of the map minus its 3 x 3 mean, at least 2 cm.  The estimator matches the 5 m map.
+A sound-speed error scales every sonar range by ``--scale`` (1.01: 1 %).
+
+Each configuration fixes the same pings (same truth positions, headings and noise) from a
+local start 2-3 m off (no search: this is about the likelihood's model, not the search):
+
+* ``exact``: truth = the map, no scale error, the default map_sigma (the reference);
+* ``field``: finer truth and scale error, features off (uniform map_sigma, k = 1);
+* ``+cell``: the per-cell uncertainty ``s`` given as the map's (map_uncertainty_path), its
+  floor ``--floor``;  ``+scale``: estimate_range_scale;  ``+both``.
+* a sweep of the uniform map_sigma over the finer truth without scale error: which value
+  keeps the ok fixes consistent (mean NEES within 2-4.5, 3 expected) on both regions.
+
+Figures per configuration: ok share, horizontal error (median), mean NEES of the ok fixes
+and their share outside the 99.9 % gate (NEES > 16.27), and the bias in the vehicle's frame
+(forward, left, up) in bound sigmas (mean of e_i / sigma_i, with its standard error); the
+range scale's estimate (mean, its spread, and the bound's sigma) where it is estimated.
+
+Run: ``.venv/bin/python bench/field_errors.py [--pings 300] [--seed 1]``.
+Not part of the test run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+from scipy import ndimage
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from bathy_fix.core import sim, terrain  # noqa: E402
+from bathy_fix.core.bathymetry import BathymetryMap  # noqa: E402
+from bathy_fix.core.estimator import SONAR, FixConfig, estimate_fix  # noqa: E402
+from bathy_fix.core.montecarlo import model_ping  # noqa: E402
+
+GATE = 16.27  # 99.9 % of chi-square(3)
+HURST = 0.8
+ALTITUDE = 20.0
+MARGIN = 110.0  # m: the beams reach ~80 m ahead at 20 m altitude
+
+
+def relief_sigma(bmap: BathymetryMap) -> np.ndarray:
+    """(ny, nx) sub-grid relief RMS (m) on the map's nodes: the map's finest roughness
+    (local 5 x 5 RMS of the map minus its 3 x 3 mean), one octave down (x 2^-H)."""
+    z = np.nan_to_num(bmap.z, nan=float(np.nanmean(bmap.z)))
+    hp = z - ndimage.uniform_filter(z, 3, mode="nearest")
+    rms = np.sqrt(ndimage.uniform_filter(hp**2, 5, mode="nearest"))
+    return np.maximum(2.0 ** -HURST * rms, 0.02)
+
+
+def truth_surface(bmap: BathymetryMap, sigma: np.ndarray, box, seed: int) -> BathymetryMap:
+    """The 1 m truth over ``box`` (xmin, ymin, xmax, ymax): the map plus unit sub-grid
+    relief scaled by ``sigma`` (interpolated from the map's nodes)."""
+    x = np.arange(box[0], box[2] + 1e-9, 1.0)
+    y = np.arange(box[1], box[3] + 1e-9, 1.0)
+    X, Y = np.meshgrid(x, y)
+    unit = sim.subgrid_relief(np.random.default_rng([seed, 7]), X.shape, 1.0,
+                              max(bmap.spacing), 1.0, HURST)
+    s = ndimage.map_coordinates(sigma, [(Y - bmap.y[0]) / bmap.spacing[1],
+                                        (X - bmap.x[0]) / bmap.spacing[0]], order=1)
+    return BathymetryMap(x, y, bmap.elevation(X, Y) + s * unit, crs=bmap.crs)
+
+
+def draw(truth: BathymetryMap, bmap: BathymetryMap, box, n: int, seed: int, scale: float):
+    """n pings in ``box`` (xmin, ymin, xmax, ymax): (truth position, heading, ping over the
+    truth with its sonar ranges scaled, the same ping over the map unscaled, start)."""
+    rng = np.random.default_rng(seed)
+    out = []
+    while len(out) < n:
+        x = rng.uniform(box[0], box[2])
+        y = rng.uniform(box[1], box[3])
+        z = float(bmap.elevation(x, y)) + ALTITUDE
+        h = rng.uniform(0.0, 2 * np.pi)
+        p = np.array([x, y, z])
+        ping, _ = model_ping(truth, p, np.random.default_rng([seed, len(out)]), heading=h)
+        exact, _ = model_ping(bmap, p, np.random.default_rng([seed, len(out)]), heading=h)
+        r = ping.ranges.copy()
+        r[ping.kinds == SONAR] *= scale
+        a = rng.uniform(0, 2 * np.pi)
+        start = p + np.array([2.5 * math.cos(a), 2.5 * math.sin(a), 0.3])
+        out.append((p, h, replace(ping, ranges=r), exact, start))
+    return out
+
+
+def run(bmap, pings, cfg: FixConfig, use_exact: bool = False) -> dict:
+    """Fix every ping; the figures of the module docstring."""
+    white, nees, herr, ks, ksig = [], [], [], [], []
+    t0 = time.perf_counter()
+    for p, h, ping, exact, start in pings:
+        fix = estimate_fix(bmap, exact if use_exact else ping, start, config=cfg)
+        if not fix.ok:
+            continue
+        e = fix.position - p
+        nees.append(float(e @ np.linalg.solve(fix.covariance, e)))
+        herr.append(math.hypot(e[0], e[1]))
+        fwd = np.array([math.sin(h), math.cos(h), 0.0])
+        left = np.array([-math.cos(h), math.sin(h), 0.0])
+        R = np.stack([fwd, left, [0.0, 0.0, 1.0]])
+        eb, Cb = R @ e, R @ fix.covariance @ R.T
+        white.append(eb / np.sqrt(np.diag(Cb)))
+        ks.append(fix.range_scale)
+        ksig.append(fix.range_scale_sigma)
+    w = np.array(white).reshape(-1, 3)
+    nees = np.array(nees)
+    if not nees.size:
+        return dict(n=len(pings), ok=0, err=np.nan, nees=np.nan, outside=np.nan,
+                    bias=np.full(3, np.nan), se=np.full(3, np.nan), k=np.nan, k_sd=np.nan,
+                    k_sig=np.nan, ms=1e3 * (time.perf_counter() - t0) / len(pings))
+    return dict(n=len(pings), ok=len(nees), err=float(np.median(herr)) if herr else np.nan,
+                nees=float(nees.mean()) if nees.size else np.nan,
+                outside=float((nees > GATE).mean()) if nees.size else np.nan,
+                bias=w.mean(axis=0), se=w.std(axis=0) / math.sqrt(max(len(w), 1)),
+                k=float(np.mean(ks)) if ks else np.nan, k_sd=float(np.std(ks)) if ks else np.nan,
+                k_sig=float(np.nanmean(ksig)) if ks else np.nan,
+                ms=1e3 * (time.perf_counter() - t0) / len(pings))
+
+
+def line(name: str, r: dict) -> str:
+    b, se = r["bias"], r["se"]
+    k = (f"  k {r['k']:.4f} sd {r['k_sd']:.4f} bound {r['k_sig']:.4f}"
+         if math.isfinite(r["k_sig"]) else "")
+    return (f"  {name:<16} ok {r['ok']:>4}/{r['n']:<4} err {r['err']:5.2f} m  NEES "
+            f"{r['nees']:6.2f}  out {100 * r['outside']:4.1f} %  bias f/l/u "
+            f"{b[0]:+.2f} {b[1]:+.2f} {b[2]:+.2f} (se {se.max():.2f})  "
+            f"{r['ms']:5.1f} ms/fix{k}")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--pings", type=int, default=300, help="pings per region (300)")
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--scale", type=float, default=1.01, help="sonar range scale (1.01)")
+    ap.add_argument("--floor", type=float, default=0.1,
+                    help="map_sigma with the per-cell uncertainty: its floor (0.1 m)")
+    ap.add_argument("--sweep", type=float, nargs="+", default=[0.1, 0.2, 0.3, 0.5, 0.8],
+                    help="uniform map_sigma values to sweep (m)")
+    args = ap.parse_args(argv)
+    demo = BathymetryMap.from_file(ROOT / "maps" / "demo_bay.tif")
+    reg = terrain.DEMO_REGIONS["rough"]
+    g = terrain.rough(seed=2, relief_m=0.8, corner_wavelength_m=100.0, extent=(800.0, 800.0))
+    maps = {"rough": (demo, (reg.xmin + 10, reg.ymin + 10, reg.xmax - 10, reg.ymax - 10)),
+            "gentle": (BathymetryMap.from_grid(g.x, g.y, g.z), (150.0, 150.0, 650.0, 650.0))}
+    base = FixConfig(max_horizontal_sigma=5.0)
+    print(f"# {args.pings} pings per map, scale error {args.scale:g}, per-cell floor "
+          f"{args.floor:g} m, default map_sigma {base.map_sigma:g} m, seed {args.seed}")
+    for name, (bmap, pbox) in maps.items():
+        sigma = relief_sigma(bmap)
+        b = bmap.bounds
+        box = (max(b[0], pbox[0] - MARGIN), max(b[1], pbox[1] - MARGIN),
+               min(b[2], pbox[2] + MARGIN), min(b[3], pbox[3] + MARGIN))
+        truth = truth_surface(bmap, sigma, box, args.seed)
+        X, Y = np.meshgrid(truth.x[::3], truth.y[::3])
+        d = truth.elevation(X, Y) - bmap.elevation(X, Y)
+        cols = (bmap.x >= pbox[0]) & (bmap.x <= pbox[2])
+        rows = (bmap.y >= pbox[1]) & (bmap.y <= pbox[3])
+        s_reg = sigma[np.ix_(rows, cols)]
+        print(f"\n{name}: sub-grid relief RMS {np.nanstd(d):.3f} m (per-cell sigma "
+              f"{np.percentile(s_reg, 5):.2f}-{np.percentile(s_reg, 95):.2f} m, 5-95 %)")
+        pings = draw(truth, bmap, pbox, args.pings, args.seed, args.scale)
+        noscale = draw(truth, bmap, pbox, args.pings, args.seed, 1.0)
+        cell = bmap.with_uncertainty(sigma)
+        fl = replace(base, map_sigma=args.floor)
+        print(line("exact", run(bmap, pings, base, use_exact=True)))
+        print(line("field", run(bmap, pings, base)))
+        print(line("+cell", run(cell, pings, fl)))
+        print(line("+scale", run(bmap, pings, replace(base, estimate_range_scale=True))))
+        print(line("+both", run(cell, pings, replace(fl, estimate_range_scale=True))))
+        print(line("field, no scale", run(bmap, noscale, base)))
+        print(line("+cell, no scale", run(cell, noscale, fl)))
+        for ms in args.sweep:
+            print(line(f"map_sigma {ms:g}", run(bmap, noscale, replace(base, map_sigma=ms))))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
