@@ -57,6 +57,7 @@ GATE = 16.27  # 99.9 % of chi-square(3)
 HURST = 0.8
 ALTITUDE = 20.0
 MARGIN = 110.0  # m: the beams reach ~80 m ahead at 20 m altitude
+RANGE_DIFF: list = []  # (truth - map) / map true sonar ranges of the pings drawn
 
 
 def relief_sigma(bmap: BathymetryMap) -> np.ndarray:
@@ -92,8 +93,10 @@ def draw(truth: BathymetryMap, bmap: BathymetryMap, box, n: int, seed: int, scal
         z = float(bmap.elevation(x, y)) + ALTITUDE
         h = rng.uniform(0.0, 2 * np.pi)
         p = np.array([x, y, z])
-        ping, _ = model_ping(truth, p, np.random.default_rng([seed, len(out)]), heading=h)
-        exact, _ = model_ping(bmap, p, np.random.default_rng([seed, len(out)]), heading=h)
+        ping, t_true = model_ping(truth, p, np.random.default_rng([seed, len(out)]), heading=h)
+        exact, t_map = model_ping(bmap, p, np.random.default_rng([seed, len(out)]), heading=h)
+        son = ping.kinds == SONAR
+        RANGE_DIFF.append((t_true[son] - t_map[son]) / t_map[son])
         r = ping.ranges.copy()
         r[ping.kinds == SONAR] *= scale
         a = rng.uniform(0, 2 * np.pi)
@@ -131,7 +134,7 @@ def run(bmap, pings, cfg: FixConfig, use_exact: bool = False) -> dict:
                 outside=float((nees > GATE).mean()) if nees.size else np.nan,
                 bias=w.mean(axis=0), se=w.std(axis=0) / math.sqrt(max(len(w), 1)),
                 k=float(np.mean(ks)) if ks else np.nan, k_sd=float(np.std(ks)) if ks else np.nan,
-                k_sig=float(np.nanmean(ksig)) if ks else np.nan,
+                k_sig=float(np.nanmean(ksig)) if np.isfinite(ksig).any() else np.nan,
                 ms=1e3 * (time.perf_counter() - t0) / len(pings))
 
 
@@ -150,8 +153,9 @@ def main(argv=None) -> int:
     ap.add_argument("--pings", type=int, default=300, help="pings per region (300)")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--scale", type=float, default=1.01, help="sonar range scale (1.01)")
-    ap.add_argument("--floor", type=float, default=0.1,
-                    help="map_sigma with the per-cell uncertainty: its floor (0.1 m)")
+    ap.add_argument("--floor", type=float, default=FixConfig.map_sigma,
+                    help="map_sigma with the per-cell uncertainty: its floor (default: "
+                         "FixConfig's map_sigma)")
     ap.add_argument("--sweep", type=float, nargs="+", default=[0.1, 0.2, 0.3, 0.5, 0.8],
                     help="uniform map_sigma values to sweep (m)")
     args = ap.parse_args(argv)
@@ -176,7 +180,14 @@ def main(argv=None) -> int:
         s_reg = sigma[np.ix_(rows, cols)]
         print(f"\n{name}: sub-grid relief RMS {np.nanstd(d):.3f} m (per-cell sigma "
               f"{np.percentile(s_reg, 5):.2f}-{np.percentile(s_reg, 95):.2f} m, 5-95 %)")
+        RANGE_DIFF.clear()
         pings = draw(truth, bmap, pbox, args.pings, args.seed, args.scale)
+        rd = np.concatenate(RANGE_DIFF)
+        rd = rd[np.isfinite(rd)]
+        near = rd[np.abs(rd) < 0.05]
+        print(f"  true sonar ranges over the truth vs the map: median "
+              f"{100 * np.median(rd):+.2f} %, mean within 5 % {100 * near.mean():+.2f} %, "
+              f"{100 * (1 - near.size / rd.size):.1f} % differ by more (occlusion changes)")
         noscale = draw(truth, bmap, pbox, args.pings, args.seed, 1.0)
         cell = bmap.with_uncertainty(sigma)
         fl = replace(base, map_sigma=args.floor)
