@@ -24,7 +24,9 @@ local start 2-3 m off (no search: this is about the likelihood's model, not the 
 * a sweep of the uniform map_sigma over the finer truth without scale error: which value
   keeps the ok fixes consistent (mean NEES within 2-4.5, 3 expected) on both regions.
 
-Figures per configuration: ok share, horizontal error (median), mean NEES of the ok fixes
+Figures per configuration: ok share, horizontal error (median), the bound's median
+horizontal sigma ``sqrt(Cxx + Cyy)`` and z sigma (what a feature costs in precision), mean
+NEES of the ok fixes
 and their share outside the 99.9 % gate (NEES > 16.27), and the bias in the vehicle's frame
 (forward, left, up) in bound sigmas (mean of e_i / sigma_i, with its standard error); the
 range scale's estimate (mean, its spread, and the bound's sigma) where it is estimated.
@@ -107,7 +109,7 @@ def draw(truth: BathymetryMap, bmap: BathymetryMap, box, n: int, seed: int, scal
 
 def run(bmap, pings, cfg: FixConfig, use_exact: bool = False) -> dict:
     """Fix every ping; the figures of the module docstring."""
-    white, nees, herr, ks, ksig = [], [], [], [], []
+    white, nees, herr, ks, ksig, sh, sz = [], [], [], [], [], [], []
     t0 = time.perf_counter()
     for p, h, ping, exact, start in pings:
         fix = estimate_fix(bmap, exact if use_exact else ping, start, config=cfg)
@@ -116,6 +118,8 @@ def run(bmap, pings, cfg: FixConfig, use_exact: bool = False) -> dict:
         e = fix.position - p
         nees.append(float(e @ np.linalg.solve(fix.covariance, e)))
         herr.append(math.hypot(e[0], e[1]))
+        sh.append(math.sqrt(fix.covariance[0, 0] + fix.covariance[1, 1]))
+        sz.append(math.sqrt(fix.covariance[2, 2]))
         fwd = np.array([math.sin(h), math.cos(h), 0.0])
         left = np.array([-math.cos(h), math.sin(h), 0.0])
         R = np.stack([fwd, left, [0.0, 0.0, 1.0]])
@@ -126,10 +130,12 @@ def run(bmap, pings, cfg: FixConfig, use_exact: bool = False) -> dict:
     w = np.array(white).reshape(-1, 3)
     nees = np.array(nees)
     if not nees.size:
-        return dict(n=len(pings), ok=0, err=np.nan, nees=np.nan, outside=np.nan,
+        return dict(n=len(pings), ok=0, err=np.nan, sig_h=np.nan, sig_z=np.nan, nees=np.nan,
+                    outside=np.nan,
                     bias=np.full(3, np.nan), se=np.full(3, np.nan), k=np.nan, k_sd=np.nan,
                     k_sig=np.nan, ms=1e3 * (time.perf_counter() - t0) / len(pings))
-    return dict(n=len(pings), ok=len(nees), err=float(np.median(herr)) if herr else np.nan,
+    return dict(n=len(pings), ok=len(nees), err=float(np.median(herr)),
+                sig_h=float(np.median(sh)), sig_z=float(np.median(sz)),
                 nees=float(nees.mean()) if nees.size else np.nan,
                 outside=float((nees > GATE).mean()) if nees.size else np.nan,
                 bias=w.mean(axis=0), se=w.std(axis=0) / math.sqrt(max(len(w), 1)),
@@ -142,7 +148,8 @@ def line(name: str, r: dict) -> str:
     b, se = r["bias"], r["se"]
     k = (f"  k {r['k']:.4f} sd {r['k_sd']:.4f} bound {r['k_sig']:.4f}"
          if math.isfinite(r["k_sig"]) else "")
-    return (f"  {name:<16} ok {r['ok']:>4}/{r['n']:<4} err {r['err']:5.2f} m  NEES "
+    return (f"  {name:<16} ok {r['ok']:>4}/{r['n']:<4} err {r['err']:5.2f} m  bound h "
+            f"{r['sig_h']:4.2f} z {r['sig_z']:4.2f} m  NEES "
             f"{r['nees']:6.2f}  out {100 * r['outside']:4.1f} %  bias f/l/u "
             f"{b[0]:+.2f} {b[1]:+.2f} {b[2]:+.2f} (se {se.max():.2f})  "
             f"{r['ms']:5.1f} ms/fix{k}")
