@@ -8,7 +8,8 @@ parameters (:mod:`bathy_fix.interfaces.params.fix_node`, declared by
 
 Topics (defaults; every name is a parameter)
 --------------------------------------------
-in   /sonar/scan (LaserScan) or /sonar/points (PointCloud2), /dvl/altitude (Range),
+in   /sonar/scan (LaserScan), /sonar/points (PointCloud2) or /sonar/detections
+     (marine_acoustic_msgs/SonarDetections, when that package imports), /dvl/altitude (Range),
      /ins/odom (Odometry, pose in ``map_frame``), optional IMU (Imu), optional prior
      (Odometry on ``prior_topic``, e.g. ekf_node's /odometry/filtered): sensor-data QoS
 out  /bathy_fix/fix (PoseWithCovarianceStamped, frame ``map_frame``, stamp = ping stamp,

@@ -231,3 +231,12 @@ def test_infomap_takes_the_per_cell_sigma(rough_map):
     varying = rough_map.with_uncertainty(_uncertainty(rough_map))
     c = I.infomap(varying, 20.0, 0.3, sensor, step=20).band("sigma_h")
     assert np.nanmax(np.abs(c / b - 1.0)) > 0.05
+
+
+def test_parameters_reach_the_estimator():
+    from bathy_fix.interfaces.params.fix_node import FixNodeParams
+
+    assert FixNodeParams().fix_config().estimate_range_scale is False
+    assert FixNodeParams(estimate_range_scale=True).fix_config().estimate_range_scale is True
+    with pytest.raises(ValueError, match="estimate_range_scale must be a bool"):
+        FixConfig(estimate_range_scale=1)
