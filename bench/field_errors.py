@@ -31,7 +31,12 @@ and their share outside the 99.9 % gate (NEES > 16.27), and the bias in the vehi
 (forward, left, up) in bound sigmas (mean of e_i / sigma_i, with its standard error); the
 range scale's estimate (mean, its spread, and the bound's sigma) where it is estimated.
 
-Run: ``.venv/bin/python bench/field_errors.py [--pings 300] [--seed 1]``.
+Then ``--missions`` simulated missions (``--duration`` s, 2 Hz, the simulator's INS and
+noise) over the rough region with the finer truth (its relief RMS the per-cell sigma) and the
+scale error, replayed as fix_node would (search over the INS prior) with the features off
+and on: ok pings, the ok fixes' mean NEES and share outside the gate, median error.
+
+Run: ``.venv/bin/python bench/field_errors.py [--pings 300] [--seed 1] [--missions 2]``.
 Not part of the test run.
 """
 
@@ -74,14 +79,7 @@ def relief_sigma(bmap: BathymetryMap) -> np.ndarray:
 def truth_surface(bmap: BathymetryMap, sigma: np.ndarray, box, seed: int) -> BathymetryMap:
     """The 1 m truth over ``box`` (xmin, ymin, xmax, ymax): the map plus unit sub-grid
     relief scaled by ``sigma`` (interpolated from the map's nodes)."""
-    x = np.arange(box[0], box[2] + 1e-9, 1.0)
-    y = np.arange(box[1], box[3] + 1e-9, 1.0)
-    X, Y = np.meshgrid(x, y)
-    unit = sim.subgrid_relief(np.random.default_rng([seed, 7]), X.shape, 1.0,
-                              max(bmap.spacing), 1.0, HURST)
-    s = ndimage.map_coordinates(sigma, [(Y - bmap.y[0]) / bmap.spacing[1],
-                                        (X - bmap.x[0]) / bmap.spacing[0]], order=1)
-    return BathymetryMap(x, y, bmap.elevation(X, Y) + s * unit, crs=bmap.crs)
+    return sim.finer_truth(bmap, 1.0, sigma, HURST, box, np.random.default_rng([seed, 7]))
 
 
 def draw(truth: BathymetryMap, bmap: BathymetryMap, box, n: int, seed: int, scale: float):
@@ -155,6 +153,49 @@ def line(name: str, r: dict) -> str:
             f"{r['ms']:5.1f} ms/fix{k}")
 
 
+def missions(bmap: BathymetryMap, sigma: np.ndarray, args) -> None:
+    """Simulated missions over the rough region, replayed with the features off and on."""
+    import json
+    import shutil
+    import tempfile
+
+    from bathy_fix.bag.writer import write_simulation
+    from bathy_fix.interfaces.params.fix_node import FixNodeParams
+    from bathy_fix.replay import ReplayOptions, replay
+
+    reg = terrain.DEMO_REGIONS["rough"]
+    y0 = 0.5 * (reg.ymin + reg.ymax)
+    length = args.duration * 1.5 + 1.0
+    path = sim.straight_run((reg.xmin + 20.0, y0), (reg.xmin + 20.0 + length, y0))
+    son = replace(sim.SonarModel(), range_scale=args.scale)
+    cfg = sim.SimConfig(path=path, duration=args.duration, sonar=son, truth_resolution=1.0,
+                        truth_relief_rms=sigma, truth_relief_hurst=HURST)
+    tmp = Path(tempfile.mkdtemp())
+    runs = {"off": (bmap, FixNodeParams()),
+            "cell": (bmap.with_uncertainty(sigma), FixNodeParams()),
+            "scale": (bmap, FixNodeParams(estimate_range_scale=True)),
+            "both": (bmap.with_uncertainty(sigma), FixNodeParams(estimate_range_scale=True))}
+    print(f"\nmissions: {args.missions} x {args.duration:g} s over the rough region, finer "
+          f"truth, range scale {args.scale:g}; replayed open loop")
+    try:
+        for seed in range(args.seed, args.seed + args.missions):
+            bag = tmp / f"m{seed}"
+            write_simulation(sim.simulate(bmap, cfg, seed=seed), bag)
+            for name, (m, params) in runs.items():
+                out = tmp / f"o{seed}{name}"
+                replay(bag, out, ReplayOptions(params=params, bmap=m, progress=False,
+                                               write_report=False, write_bag=False))
+                sm = json.loads((out / "summary.json").read_text())
+                nees = sm["fixes"].get("nees") or {}
+                err = (sm["fixes"].get("horizontal_error_m") or {}).get("median", np.nan)
+                print(f"  seed {seed} {name:<6} ok {sm['pings']['ok']:>4}/"
+                      f"{sm['pings']['total']:<4} NEES {nees.get('mean', np.nan):6.2f}  out "
+                      f"{100 * (nees.get('fraction_outside_99_9') or 0):4.1f} %  err "
+                      f"{err:5.2f} m", flush=True)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--pings", type=int, default=300, help="pings per region (300)")
@@ -165,6 +206,8 @@ def main(argv=None) -> int:
                          "FixConfig's map_sigma)")
     ap.add_argument("--sweep", type=float, nargs="+", default=[0.1, 0.2, 0.3, 0.5, 0.8],
                     help="uniform map_sigma values to sweep (m)")
+    ap.add_argument("--missions", type=int, default=2, help="simulated missions (2; 0: none)")
+    ap.add_argument("--duration", type=float, default=60.0, help="mission seconds (60)")
     args = ap.parse_args(argv)
     demo = BathymetryMap.from_file(ROOT / "maps" / "demo_bay.tif")
     reg = terrain.DEMO_REGIONS["rough"]
@@ -206,7 +249,10 @@ def main(argv=None) -> int:
         print(line("field, no scale", run(bmap, noscale, base)))
         print(line("+cell, no scale", run(cell, noscale, fl)))
         for ms in args.sweep:
-            print(line(f"map_sigma {ms:g}", run(bmap, noscale, replace(base, map_sigma=ms))))
+            print(line(f"map_sigma {ms:g}", run(bmap, noscale, replace(base, map_sigma=ms))),
+                  flush=True)
+    if args.missions > 0:
+        missions(maps["rough"][0], relief_sigma(maps["rough"][0]), args)
     return 0
 
 

@@ -884,7 +884,8 @@ class SimConfig:
         :meth:`Simulation.arrivals`); default none: every message arrives at its stamp
     truth_resolution : None, or the node spacing (m, finer than the map's) of the seafloor
         the ranges come from (:func:`finer_truth`): the map plus sub-grid relief
-    truth_relief_rms : RMS of that sub-grid relief (m)
+    truth_relief_rms : RMS of that sub-grid relief (m): a float, or (ny, nx) on the map's
+        nodes (interpolated bilinearly), e.g. a per-cell uncertainty of the map
     truth_relief_hurst : its Hurst exponent H: power spectral density ``~ f^-(2H + 2)``
         between the map's Nyquist wavelength (twice its spacing) and the truth grid's, none
         at longer wavelengths (the map holds those; :func:`subgrid_relief`)
@@ -908,13 +909,16 @@ class SimConfig:
     sea_surface: SeaSurface = field(default_factory=SeaSurface)
     perturbations: tuple[Perturbation, ...] = ()
     truth_resolution: float | None = None
-    truth_relief_rms: float = 0.2
+    truth_relief_rms: Any = 0.2
     truth_relief_hurst: float = 0.8
 
     def __post_init__(self) -> None:
         if self.truth_resolution is not None:
             _pos("SimConfig.truth_resolution", self.truth_resolution)
-        _pos("SimConfig.truth_relief_rms", self.truth_relief_rms, allow_zero=True)
+        rms = np.asarray(self.truth_relief_rms, dtype=float)
+        if rms.ndim not in (0, 2) or not np.all(np.isfinite(rms) & (rms >= 0)):
+            raise ValueError("SimConfig.truth_relief_rms must be a finite float >= 0 or a "
+                             "(ny, nx) array of them on the map's nodes")
         if not 0.0 < self.truth_relief_hurst <= 1.0:
             raise ValueError(f"SimConfig.truth_relief_hurst must be in (0, 1], got "
                              f"{self.truth_relief_hurst!r}")
@@ -1537,12 +1541,13 @@ def subgrid_relief(rng: np.random.Generator, shape: tuple[int, int], spacing: fl
     return field * (rms / sd) if sd > 0 else field
 
 
-def finer_truth(bmap: BathymetryMap, resolution: float, relief_rms: float, hurst: float,
+def finer_truth(bmap: BathymetryMap, resolution: float, relief_rms: Any, hurst: float,
                 bounds: tuple[float, float, float, float],
                 rng: np.random.Generator) -> BathymetryMap:
     """A seafloor finer than ``bmap`` over ``bounds`` (xmin, ymin, xmax, ymax, m): nodes
     every ``resolution`` m (at most the map's spacing), the map's own surface there plus
-    :func:`subgrid_relief`; NaN where the map has none.
+    :func:`subgrid_relief`; NaN where the map has none.  ``relief_rms`` (m): a float, or
+    (ny, nx) on the map's nodes, interpolated bilinearly (unit relief times it).
 
     The map is then this truth seen at its own resolution: its error is the relief, which
     ``FixConfig.map_sigma`` (or a per-cell uncertainty) is meant to describe.
@@ -1556,9 +1561,23 @@ def finer_truth(bmap: BathymetryMap, resolution: float, relief_rms: float, hurst
     if x.size < 3 or y.size < 3:
         raise ValueError(f"truth bounds {bounds} hold fewer than 3 x 3 nodes at {resolution} m")
     X, Y = np.meshgrid(x, y)
-    z = bmap.elevation(X, Y) + subgrid_relief(rng, X.shape, resolution, dx, relief_rms, hurst)
-    return BathymetryMap(x, y, z, crs=bmap.crs,
-                         source=f"{bmap.source} + {relief_rms:g} m sub-grid relief at "
+    rms = np.asarray(relief_rms, dtype=float)
+    if rms.ndim == 0:
+        relief = subgrid_relief(rng, X.shape, resolution, dx, float(rms), hurst)
+        what = f"{float(rms):g} m"
+    else:
+        if rms.shape != bmap.shape:
+            raise ValueError(f"relief_rms must be a float or have the map's shape "
+                             f"{bmap.shape}, got {rms.shape}")
+        from scipy.ndimage import map_coordinates
+
+        s = map_coordinates(rms, [(Y - bmap.y[0]) / (bmap.y[1] - bmap.y[0]),
+                                  (X - bmap.x[0]) / (bmap.x[1] - bmap.x[0])], order=1,
+                            mode="nearest")
+        relief = s * subgrid_relief(rng, X.shape, resolution, dx, 1.0, hurst)
+        what = f"{float(np.median(rms)):g} m (median per cell)"
+    return BathymetryMap(x, y, bmap.elevation(X, Y) + relief, crs=bmap.crs,
+                         source=f"{bmap.source} + {what} sub-grid relief at "
                                 f"{resolution:g} m")
 
 
