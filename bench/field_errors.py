@@ -36,7 +36,12 @@ noise) over the rough region with the finer truth (its relief RMS the per-cell s
 scale error, replayed as fix_node would (search over the INS prior) with the features off
 and on: ok pings, the ok fixes' mean NEES and share outside the gate, median error.
 
-Run: ``.venv/bin/python bench/field_errors.py [--pings 300] [--seed 1] [--missions 2]``.
+``--cost`` instead times the features alone (CPU per fix, p50, each ping fixed with every
+configuration in turn so that they share the machine's load): 80 local fixes and 15
+searches over a 10 m prior on the demo map's rough region, per-cell sigma 0.3 m.
+
+Run: ``.venv/bin/python bench/field_errors.py [--pings 300] [--seed 1] [--missions 2]``,
+``.venv/bin/python bench/field_errors.py --cost``.
 Not part of the test run.
 """
 
@@ -196,6 +201,36 @@ def missions(bmap: BathymetryMap, sigma: np.ndarray, args) -> None:
         shutil.rmtree(tmp, ignore_errors=True)
 
 
+def cost(seed: int) -> None:
+    """CPU per fix (p50) with each feature on, against off, interleaved."""
+    demo = BathymetryMap.from_file(ROOT / "maps" / "demo_bay.tif")
+    reg = terrain.DEMO_REGIONS["rough"]
+    cell = demo.with_uncertainty(np.full(demo.shape, 0.3))
+    cfgs = {"off": (demo, FixConfig()), "cell": (cell, FixConfig()),
+            "scale": (demo, FixConfig(estimate_range_scale=True)),
+            "both": (cell, FixConfig(estimate_range_scale=True))}
+    rng = np.random.default_rng(seed)
+    pings = []
+    for _ in range(80):
+        x = rng.uniform(reg.xmin + 60, reg.xmax - 60)
+        y = rng.uniform(reg.ymin + 60, reg.ymax - 60)
+        p = np.array([x, y, float(demo.elevation(x, y)) + ALTITUDE])
+        pings.append((model_ping(demo, p, rng)[0], p + np.array([2.0, -1.5, 0.3])))
+    for bm, c in cfgs.values():  # compile
+        estimate_fix(bm, pings[0][0], pings[0][1], config=c)
+    for case, n, prior in (("local", 80, None), ("search 10 m", 15, np.diag([100.0, 100.0, 1.0]))):
+        t = {k: [] for k in cfgs}
+        for ping, start in pings[:n]:
+            for k, (bm, c) in cfgs.items():
+                t0 = time.process_time()
+                estimate_fix(bm, ping, start, prior, config=c)
+                t[k].append(time.process_time() - t0)
+        off = np.median(t["off"])
+        cols = [f"{k} {1e3 * np.median(v):6.2f} ms ({np.median(v) / off:.2f})"
+                for k, v in t.items()]
+        print(f"{case:<12} " + "  ".join(cols), flush=True)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--pings", type=int, default=300, help="pings per region (300)")
@@ -208,7 +243,11 @@ def main(argv=None) -> int:
                     help="uniform map_sigma values to sweep (m)")
     ap.add_argument("--missions", type=int, default=2, help="simulated missions (2; 0: none)")
     ap.add_argument("--duration", type=float, default=60.0, help="mission seconds (60)")
+    ap.add_argument("--cost", action="store_true", help="only time the features (CPU)")
     args = ap.parse_args(argv)
+    if args.cost:
+        cost(args.seed)
+        return 0
     demo = BathymetryMap.from_file(ROOT / "maps" / "demo_bay.tif")
     reg = terrain.DEMO_REGIONS["rough"]
     g = terrain.rough(seed=2, relief_m=0.8, corner_wavelength_m=100.0, extent=(800.0, 800.0))

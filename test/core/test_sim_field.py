@@ -102,3 +102,17 @@ def test_cli_simulate_with_field_errors(tmp_path, capsys):
     rc = main(["simulate", "--map", str(ROOT / "maps" / "demo_bay.tif"), "--duration", "4",
                "--out", str(tmp_path / "b2"), "--quiet", "--truth-resolution", "9"])
     assert rc == 2 and "truth resolution must be in" in capsys.readouterr().err
+
+
+def test_finer_truth_takes_a_per_node_rms(demo):
+    b = (300400.0, 4597500.0, 300600.0, 4597700.0)
+    rms = np.where(demo.x[None, :] < 300500.0, 0.1, 0.4) * np.ones(demo.shape)
+    t = sim.finer_truth(demo, 1.0, rms, 0.8, b, np.random.default_rng(3))
+    X, Y = np.meshgrid(t.x, t.y)
+    d = t.z - demo.elevation(X, Y)
+    west, east = d[:, t.x < 300490.0], d[:, t.x > 300510.0]
+    assert np.nanstd(east) > 2.5 * np.nanstd(west)
+    with pytest.raises(ValueError, match="map's shape"):
+        sim.finer_truth(demo, 1.0, np.ones((3, 3)), 0.8, b, np.random.default_rng(3))
+    with pytest.raises(ValueError, match="truth_relief_rms"):
+        _cfg(truth_relief_rms=-1.0)
