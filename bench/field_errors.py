@@ -40,8 +40,13 @@ and on: ok pings, the ok fixes' mean NEES and share outside the gate, median err
 configuration in turn so that they share the machine's load): 80 local fixes and 15
 searches over a 10 m prior on the demo map's rough region, per-cell sigma 0.3 m.
 
+``--identity REV`` checks that with the features off the fixes are those of revision REV
+(e.g. main) bit for bit: 40 pings on the rough region, Gaussian and Laplace, local and
+searched (prior sigma 5 m): position, covariance, status, log-likelihood, residuals and
+ray count (REV's estimator beside this tree's, as bench/fix_speed.py's baseline).
+
 Run: ``.venv/bin/python bench/field_errors.py [--pings 300] [--seed 1] [--missions 2]``,
-``.venv/bin/python bench/field_errors.py --cost``.
+``.venv/bin/python bench/field_errors.py --cost``, ``... --identity main``.
 Not part of the test run.
 """
 
@@ -231,6 +236,35 @@ def cost(seed: int) -> None:
         print(f"{case:<12} " + "  ".join(cols), flush=True)
 
 
+def identity(rev: str, seed: int) -> None:
+    """Count the fixes equal bit for bit to revision ``rev``'s (features off)."""
+    sys.path.insert(0, str(ROOT / "bench"))
+    from _pings import reference_estimator
+
+    ref = reference_estimator(rev)
+    demo = BathymetryMap.from_file(ROOT / "maps" / "demo_bay.tif")
+    reg = terrain.DEMO_REGIONS["rough"]
+    rng = np.random.default_rng(seed)
+    same = total = 0
+    for _ in range(40):
+        x = rng.uniform(reg.xmin + 60, reg.xmax - 60)
+        y = rng.uniform(reg.ymin + 60, reg.ymax - 60)
+        p = np.array([x, y, float(demo.elevation(x, y)) + ALTITUDE])
+        for noise in ("gaussian", "laplace"):
+            ping = model_ping(demo, p, rng, noise=noise)[0]
+            start = p + np.r_[rng.normal(0.0, 2.0, 2), 0.2]
+            for prior in (None, np.diag([25.0, 25.0, 1.0])):
+                a = estimate_fix(demo, ping, start, prior, FixConfig(noise=noise))
+                b = ref.estimate_fix(demo, ping, start, prior, ref.FixConfig(noise=noise))
+                total += 1
+                same += int(np.array_equal(a.position, b.position)
+                            and np.array_equal(a.covariance, b.covariance)
+                            and a.status == b.status and a.loglik == b.loglik
+                            and np.array_equal(a.residuals, b.residuals, equal_nan=True)
+                            and a.ray_casts == b.ray_casts)
+    print(f"{same} of {total} fixes bit-identical to {rev} ({ref.REVISION[:10]})")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--pings", type=int, default=300, help="pings per region (300)")
@@ -244,9 +278,14 @@ def main(argv=None) -> int:
     ap.add_argument("--missions", type=int, default=2, help="simulated missions (2; 0: none)")
     ap.add_argument("--duration", type=float, default=60.0, help="mission seconds (60)")
     ap.add_argument("--cost", action="store_true", help="only time the features (CPU)")
+    ap.add_argument("--identity", metavar="REV", default="",
+                    help="only check the fixes against revision REV's, features off")
     args = ap.parse_args(argv)
     if args.cost:
         cost(args.seed)
+        return 0
+    if args.identity:
+        identity(args.identity, args.seed)
         return 0
     demo = BathymetryMap.from_file(ROOT / "maps" / "demo_bay.tif")
     reg = terrain.DEMO_REGIONS["rough"]
