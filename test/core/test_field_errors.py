@@ -72,6 +72,9 @@ def test_uniform_uncertainty_is_the_uniform_map_sigma(rough_map):
     np.testing.assert_allclose(fa.position, fb.position, atol=1e-8)
     np.testing.assert_allclose(fa.covariance, fb.covariance, rtol=1e-9)
     np.testing.assert_allclose(fa.residuals, fb.residuals, rtol=1e-9)
+    # the judgement's fit test takes the per-cell sigmas too
+    assert fa.fit_statistic == pytest.approx(fb.fit_statistic, rel=1e-9)
+    assert fa.fit_pvalue == pytest.approx(fb.fit_pvalue, rel=1e-6)
 
 
 def test_per_cell_sigma_enters_the_bound_at_each_hit(rough_map):
@@ -240,3 +243,21 @@ def test_parameters_reach_the_estimator():
     assert FixNodeParams(estimate_range_scale=True).fix_config().estimate_range_scale is True
     with pytest.raises(ValueError, match="estimate_range_scale must be a bool"):
         FixConfig(estimate_range_scale=1)
+
+
+def test_an_implausible_scale_leaves_the_3d_answer(rough_map, monkeypatch):
+    """A 4-D answer outside the plausible scales (within 10 % of 1; here narrowed to 0.5 %
+    so that a 1 % error is outside) is not taken: the fix is the 3-D one, with a finite
+    covariance and no scale estimate."""
+    from bathy_fix.core.estimator import fix as _fix
+
+    truth = _truth(rough_map)
+    ping = _scaled_ping(rough_map, truth, 1.01)
+    cfg = FixConfig(map_sigma=0.0)
+    plain = estimate_fix(rough_map, ping, truth + [1.0, -1.0, 0.2], config=cfg)
+    monkeypatch.setattr(_fix, "_MAX_SCALE_ERROR", 0.005)
+    fix = estimate_fix(rough_map, ping, truth + [1.0, -1.0, 0.2],
+                       config=replace(cfg, estimate_range_scale=True))
+    assert fix.range_scale == 1.0 and np.isnan(fix.range_scale_sigma)
+    np.testing.assert_array_equal(fix.position, plain.position)
+    np.testing.assert_array_equal(fix.covariance, plain.covariance)

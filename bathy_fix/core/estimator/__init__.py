@@ -61,7 +61,8 @@ Layout
 The names above are this package's; its modules hold one part each and are not an API of
 their own: ``ping`` (:class:`Ping`, :func:`ping_from_beams`), ``config``
 (:class:`FixConfig`), ``problem`` (one ping's likelihood on one map), ``refine`` (the climbs,
-outliers, the reweighting), ``search`` (step 1), ``polish`` (step 3), ``bound``
+outliers, the reweighting), ``search`` (step 1), ``polish`` (step 3), ``scale`` (the range
+scale's 4-D fit, ``FixConfig.estimate_range_scale``, design §3.8), ``bound``
 (:func:`crlb` and the figures drawn from it), ``judge`` (step 5, :data:`STATUSES`) and
 ``fix`` (:func:`estimate_fix`, :class:`Fix`).
 """

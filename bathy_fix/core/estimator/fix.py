@@ -24,6 +24,9 @@ from .search import _starts
 
 __all__ = ["Fix", "estimate_fix"]
 
+#: a range scale further than this from 1 is not a sound-speed error (1400-1600 m/s)
+_MAX_SCALE_ERROR = 0.1
+
 
 @dataclass
 class Fix:
@@ -57,8 +60,9 @@ class Fix:
     elapsed : float, wall time (s)
     message : str, a sentence on why the status is what it is
     range_scale : float, the sonar ranges' estimated scale ``k`` (``FixConfig.
-        estimate_range_scale``; 1 when not estimated), and range_scale_sigma its bound's
-        1-sigma (NaN when not estimated)
+        estimate_range_scale``; 1 when not estimated, or when the 4-D fit left the
+        plausible scales, 0.9-1.1), and range_scale_sigma its bound's 1-sigma (times
+        ``laplace_covariance_scale``'s root for Laplace; NaN when not estimated)
     """
 
     position: np.ndarray
@@ -201,21 +205,7 @@ def _estimate(bmap: BathymetryMap, ping: Ping, prior_position, prior_covariance,
 
     # 4. reweighting: with a noise model the answer moves, and the bound is taken there with
     # the sigmas at its predicted ranges
-    final, p, ev, used = prob, best.position, best.ev, best.used
-    scaled = {}
-    if cfg.estimate_range_scale:  # (x, y, z, k): the scale's fit replaces the reweighting
-        sf = _scaled_fit(prob, best.position, best.active)
-        p, ev, used = sf.position, sf.ev, best.active & np.isfinite(sf.ev.t)
-        c4 = invert_scaled(sf.info)
-        bound = c4[:3, :3].copy()
-        scaled = dict(range_scale=sf.scale, range_scale_sigma=math.sqrt(c4[3, 3]))
-        pred = _predicted(ev.t, sf.scale, _scaled_rays(ping))
-    else:
-        if ping.range_cv is not None:
-            final, p, ev = _reweighted(prob, best.position, best.ev, best.active)
-            used = best.active & np.isfinite(ev.t)
-        bound = _invert_information(_information_at(final, ev, used))
-        pred = ev.t
+    final, p, ev, used, bound, pred, scaled = _answer(prob, best)
     cov = bound * cfg.laplace_covariance_scale if final.laplace else bound
     n_used = int(np.count_nonzero(used))
     resid = np.full(ping.n_rays, np.nan)
@@ -233,6 +223,35 @@ def _estimate(bmap: BathymetryMap, ping: Ping, prior_position, prior_covariance,
                 residuals=resid, predicted=ev.t, used=used, n_used=n_used,
                 n_outliers=evidence.n_outliers, candidates=n_candidates,
                 **evidence.fix_fields(), **scaled)
+
+
+def _answer(prob: _Problem, best):
+    """Step 4: the answer and its bound from the polished maximum ``best``.
+
+    Returns (the problem the bound's sigmas belong to, position (3,), its eval, the rays
+    used (B,), the bound (3, 3) before the Laplace scale, the predicted ranges (B,), and the
+    range-scale fields of the Fix).  With ``estimate_range_scale`` the (x, y, z, k) fit
+    (:func:`bathy_fix.core.estimator.scale._scaled_fit`) replaces the reweighting, unless it
+    leaves the plausible scales (within 10 % of 1: sound speed is 1400-1600 m/s) or gives a
+    non-finite result, when the 3-D answer stands and the scale's fields say so (NaN sigma).
+    """
+    ping, cfg = prob.ping, prob.cfg
+    if cfg.estimate_range_scale:  # (x, y, z, k): the scale's fit replaces the reweighting
+        sf = _scaled_fit(prob, best.position, best.active)
+        c4 = invert_scaled(sf.info)
+        if (abs(sf.scale - 1.0) <= _MAX_SCALE_ERROR and np.all(np.isfinite(sf.position))
+                and np.all(np.isfinite(c4))):
+            used = best.active & np.isfinite(sf.ev.t)
+            factor = cfg.laplace_covariance_scale if prob.laplace else 1.0
+            scaled = dict(range_scale=sf.scale, range_scale_sigma=math.sqrt(factor * c4[3, 3]))
+            return (prob, sf.position, sf.ev, used, c4[:3, :3].copy(),
+                    _predicted(sf.ev.t, sf.scale, _scaled_rays(ping)), scaled)
+    final, p, ev, used = prob, best.position, best.ev, best.used
+    if ping.range_cv is not None:
+        final, p, ev = _reweighted(prob, best.position, best.ev, best.active)
+        used = best.active & np.isfinite(ev.t)
+    bound = _invert_information(_information_at(final, ev, used))
+    return final, p, ev, used, bound, ev.t, {}
 
 
 def _refusal(bmap: BathymetryMap, p0: np.ndarray, base: np.ndarray,
