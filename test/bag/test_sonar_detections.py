@@ -158,16 +158,21 @@ def test_replay_of_detections_matches_its_laserscan(sim_bags, demo_map, tmp_path
     assert np.median(d) < 1e-4 and max(d) < 0.1, d
 
 
-def test_fix_node_without_the_message_package_says_so():
-    pytest.importorskip("rclpy")
+def test_fix_node_without_the_message_package_says_so(ros_context, demo_map):
+    """sonar_input 'detections' needs marine_acoustic_msgs in the node: without it, start-up
+    stops with a ConfigError that names the parameter and the package."""
+    from rclpy.parameter import Parameter
+
     from bathy_fix.errors import ConfigError
-    from bathy_fix.ros.fix_node import sonar_detections_type
+    from bathy_fix.ros.fix_node import FixNode, sonar_detections_type
 
     try:
         import marine_acoustic_msgs  # noqa: F401
     except ImportError:
-        with pytest.raises(ConfigError, match="marine_acoustic_msgs package is not importable"):
-            sonar_detections_type()
+        with pytest.raises(ConfigError, match="'sonar_input' is 'detections' but the "
+                                              "marine_acoustic_msgs package"):
+            FixNode(context=ros_context, bmap=demo_map,
+                    parameter_overrides=[Parameter("sonar_input", value="detections")])
     else:
         assert sonar_detections_type().__name__ == "SonarDetections"
 
