@@ -176,6 +176,9 @@ def test_noise_free_scaled_ping_recovers_truth_and_scale(rough_map):
     assert fix.ok, fix.message
     np.testing.assert_allclose(fix.position, truth, atol=1e-6)
     assert fix.range_scale == pytest.approx(1.01, abs=1e-9)
+    # predicted as the sonar measures them (k t on sonar rays): the noise-free ranges
+    np.testing.assert_allclose(fix.predicted[fix.used], ping.ranges[fix.used], rtol=1e-9)
+    np.testing.assert_allclose(fix.residuals[fix.used], 0.0, atol=1e-6)
     assert 0 < fix.range_scale_sigma < 0.05
     assert np.linalg.norm(plain.position - truth) > 0.1  # the bias the scale removes
     assert plain.range_scale == 1.0 and np.isnan(plain.range_scale_sigma)

@@ -46,7 +46,9 @@ class Fix:
     iterations : int, refinement iterations of the chosen start
     residuals : (B,) ndarray, (d - t) / sigma per ray at the estimate, with the ping's
         (measured) sigmas, NaN where unused
-    predicted : (B,) ndarray, predicted ranges at the estimate (m), NaN where no hit
+    predicted : (B,) ndarray, predicted ranges at the estimate (m), NaN where no hit; with
+        a range scale estimated, as the sonar would measure them (``range_scale`` times the
+        geometric range on sonar rays)
     used : (B,) bool ndarray, rays that entered the final fit
     n_used, n_dropped, n_outliers : int; dropped = no measured range
     fit_statistic : float, chi-square (Gaussian) or sum |r|/b (Laplace) over used rays
@@ -220,7 +222,7 @@ def _estimate(bmap: BathymetryMap, ping: Ping, prior_position, prior_covariance,
     status, message = judge(evidence, cfg)
     return _fix(status, message, p, cov, t_start, n_dropped=n_dropped,
                 ray_casts=final.ray_casts, loglik=best.score, iterations=best.iterations,
-                residuals=resid, predicted=ev.t, used=used, n_used=n_used,
+                residuals=resid, predicted=pred, used=used, n_used=n_used,
                 n_outliers=evidence.n_outliers, candidates=n_candidates,
                 **evidence.fix_fields(), **scaled)
 
