@@ -121,7 +121,8 @@ def _as_detections(scan, depression: float):
 
 
 def test_replay_of_detections_matches_its_laserscan(sim_bags, demo_map, tmp_path):
-    """The short mission with its scans re-recorded as detections replays to the same fixes
+    """The short mission with its scans re-recorded as detections replays to the same fixes,
+    but for one ping whose message has a sound speed of 0 (refused: bad_message),
     (ranges and beams through float32 travel times and angles: micrometres typically, up to
     3 cm where a beam sits on an occlusion edge of the jagged likelihood) as the scans
     with their intensities ignored (a SonarDetections' intensities are not relative
@@ -135,10 +136,17 @@ def test_replay_of_detections_matches_its_laserscan(sim_bags, demo_map, tmp_path
                 w.add_topic("/sonar/detections", SONAR_DETECTIONS)
             else:
                 w.add_topic(t.name, t.msgtype)
+        k = 0
         for m in r.messages():
             if m.topic == "/sonar/scan":
                 scan = BagReader.deserialize(m.data, m.msgtype)
-                w.write("/sonar/detections", m.log_ns, _as_detections(scan, dep))
+                det = _as_detections(scan, dep)
+                k += 1
+                if k == 10:  # a driver that lost its sound speed: this ping is refused
+                    det.ping_info.sound_speed = 0.0
+                    bad_stamp = round(float(scan.header.stamp.sec)
+                                      + 1e-9 * scan.header.stamp.nanosec, 6)
+                w.write("/sonar/detections", m.log_ns, det)
             else:
                 w.write_raw(m.topic, m.log_ns, m.data)
     opts = dict(bmap=demo_map, progress=False, write_report=False)
@@ -149,11 +157,12 @@ def test_replay_of_detections_matches_its_laserscan(sim_bags, demo_map, tmp_path
     sa = json.loads((tmp_path / "scan" / "summary.json").read_text())
     sb = json.loads((tmp_path / "det" / "summary.json").read_text())
     assert sb["pings"]["total"] == sa["pings"]["total"] == 50
-    assert sb["pings"]["ok"] == sa["pings"]["ok"]
+    assert sb["pings"]["by_reason"]["bad_message"] == 1
     pa = {round(o.stamp, 6): o for o in a.outcomes if o.status == "ok"}
     pb = {round(o.stamp, 6): o for o in b.outcomes if o.status == "ok"}
-    common = sorted(set(pa) & set(pb))
-    assert len(common) == len(pa)
+    pa.pop(bad_stamp, None)
+    assert set(pb) == set(pa)
+    common = sorted(pa)
     d = [np.linalg.norm(pa[t].fix.position - pb[t].fix.position) for t in common]
     assert np.median(d) < 1e-4 and max(d) < 0.1, d
 
