@@ -3,8 +3,10 @@
 The Fisher information of the position is ``J = sum_i w_i grad t_i grad t_i^T`` over the
 rays that hit the seafloor usably, with ``w_i = 1 / sigma_i^2`` (Gaussian) or
 ``2 / sigma_i^2`` (Laplace); the bound is ``J^-1``, regularised where ``J`` is singular so
-that it stays finite (:data:`UNOBSERVABLE_SIGMA`).  :func:`error_ellipse`, :func:`cep` and
-the vectorised :func:`cep_from_axes` summarise a horizontal covariance.
+that it stays finite (:data:`UNOBSERVABLE_SIGMA`).  With the range scale (design §3.8) the
+information is 4 x 4 over (x, y, z, k) (:func:`scaled_information`, :func:`invert_scaled`;
+``fisher_information(..., range_scale=k)``).  :func:`error_ellipse`, :func:`cep` and the
+vectorised :func:`cep_from_axes` summarise a horizontal covariance.
 """
 
 from __future__ import annotations
