@@ -40,6 +40,7 @@ __all__ = [
     "PARAMS",
     "PARAM_NAMES",
     "ROS_BUILTIN_PARAMS",
+    "SONAR_TOPIC_KEYS",
     "TABLE",
     "FixNodeParams",
     "ParamSpec",
@@ -75,6 +76,13 @@ PARAMS: tuple[ParamSpec, ...] = (
        "(a map without CRS is a local frame: grid convergence 0).", None),
     _S("map_depth_positive", False, "bool",
        "The map stores depth (positive down) rather than elevation (positive up).", None),
+    _S("map_uncertainty_path", "", "str",
+       "Per-cell vertical uncertainty of the map: 'band:N' for band N of the map file (a "
+       "BAG's is band:2, its metadata's kind converted to a 1-sigma), or a raster on the "
+       "map's grid or in its CRS (resampled onto the nodes; another CRS is refused); sigma in "
+       "metres unless its metadata says otherwise. Each ray's sigma takes it at its hit, "
+       "floored at map_sigma; NaN or negative cells are holes. '' = map_sigma everywhere.",
+       None),
     _S("map_frame", "map", "str",
        "Frame id of the map (the map's projected CRS, ENU). /ins/odom must be in this frame "
        "(INS messages in another frame are rejected); fixes are published in it.", _nonempty),
@@ -92,9 +100,13 @@ PARAMS: tuple[ParamSpec, ...] = (
        "warn, count and use them).", None),
     # --- sonar
     _S("sonar_input", "scan", "str",
-       "Sonar input: 'scan' (sensor_msgs/LaserScan on scan_topic) or 'points' "
-       "(sensor_msgs/PointCloud2 x, y, z detections in the sonar frame on points_topic).",
-       None, ("scan", "points")),
+       "Sonar input: 'scan' (sensor_msgs/LaserScan on scan_topic), 'points' "
+       "(sensor_msgs/PointCloud2 x, y, z detections in the sonar frame on points_topic) or "
+       "'detections' (marine_acoustic_msgs/SonarDetections on detections_topic: range = "
+       "two-way travel time x ping_info.sound_speed / 2, beams from tx/rx angles of a "
+       "down-looking multibeam, zero angles along the sonar frame's -z; fix_node needs the "
+       "marine_acoustic_msgs package, replay reads it without).",
+       None, ("scan", "points", "detections")),
     _S("sonar_geometry", "cone", "str",
        "Beam geometry of a LaserScan: 'cone' (every beam at sonar_depression_deg, LaserScan "
        "angle = azimuth, CCW; the paper's sonar) or 'plane' (beams in the sonar_link x-y plane, "
@@ -222,7 +234,12 @@ PARAMS: tuple[ParamSpec, ...] = (
        _ge(0.0)),
     _S("map_sigma", _FC.map_sigma, "float",
        "Vertical uncertainty of the map itself (m), added in quadrature to every ray's sigma "
-       "(sonar and DVL) in the likelihood and the bound.", _ge(0.0)),
+       "(sonar and DVL) in the likelihood and the bound; with map_uncertainty_path the floor "
+       "of the per-cell sigma and its fallback.", _ge(0.0)),
+    _S("estimate_range_scale", _FC.estimate_range_scale, "bool",
+       "Estimate a fourth unknown, the scale of every sonar range that a sound-speed error "
+       "makes (assumed / true sound speed); the fix's covariance then includes what not "
+       "knowing it costs. The DVL altitude is not scaled.", None),
     _S("max_horizontal_sigma", _FC.max_horizontal_sigma, "float",
        "CRLB horizontal 1-sigma above this (m) makes a fix 'unobservable' (not published).",
        _gt(0.0)),
@@ -241,6 +258,8 @@ PARAMS: tuple[ParamSpec, ...] = (
        _topic()),
     _S("points_topic", "/sonar/points", "str",
        "sensor_msgs/PointCloud2 input (sonar_input points).", _topic()),
+    _S("detections_topic", "/sonar/detections", "str",
+       "marine_acoustic_msgs/SonarDetections input (sonar_input detections).", _topic()),
     _S("dvl_topic", "/dvl/altitude", "str", "sensor_msgs/Range DVL altitude input.", _topic()),
     _S("ins_topic", "/ins/odom", "str",
        "nav_msgs/Odometry INS input: dead-reckoned pose in map_frame, attitude, pose "
@@ -314,6 +333,7 @@ class _Methods(ParamsBase):
             refine_top=self.refine_top,
             polish_radius=self.polish_radius,
             map_sigma=self.map_sigma,
+            estimate_range_scale=self.estimate_range_scale,
             outlier_sigma=self.outlier_sigma,
             min_beams=self.min_beams,
             fit_alpha=self.fit_alpha,
@@ -366,13 +386,30 @@ class _Methods(ParamsBase):
 
         path = resolve_map_path(self.map_path, search_dirs)
         try:
-            return BathymetryMap.from_file(path, crs=self.map_crs or None,
+            bmap = BathymetryMap.from_file(path, crs=self.map_crs or None,
                                            depth_positive=self.map_depth_positive)
         except MapError as exc:
             raise MapError(f"map_path {self.map_path!r} ({path}) does not load: {exc}") from exc
         except (OSError, ValueError) as exc:
             raise MapError(f"map_path {self.map_path!r} ({path}) does not load: "
                            f"{type(exc).__name__}: {exc}") from exc
+        if not self.map_uncertainty_path:
+            return bmap
+        return self._with_uncertainty(bmap, path, search_dirs)
+
+    def _with_uncertainty(self, bmap, path, search_dirs):
+        """``bmap`` with the per-cell uncertainty :attr:`map_uncertainty_path` names."""
+        from ...core.uncertainty import read_uncertainty
+
+        spec = self.map_uncertainty_path
+        try:
+            if not spec.startswith("band:"):
+                spec = str(resolve_map_path(spec, search_dirs))
+            u = read_uncertainty(spec, str(path), bmap.x, bmap.y, bmap.crs)
+            return bmap.with_uncertainty(u.sigma, u.source)
+        except (MapError, OSError, ValueError) as exc:
+            raise MapError(f"map_uncertainty_path {self.map_uncertainty_path!r} does not load "
+                           f"for map {str(path)!r}: {exc}") from exc
 
 
 # ----------------------------------------------------------------------------- cross checks
@@ -410,9 +447,14 @@ def check_closed_loop(p: Any, where: str = "") -> None:
             f"INS and set prior_topic to the EKF's output instead{where}")
 
 
+#: sonar_input -> the parameter naming its topic
+SONAR_TOPIC_KEYS = {"scan": "scan_topic", "points": "points_topic",
+                    "detections": "detections_topic"}
+
+
 def _input_topics(p: Any) -> dict[str, str]:
     """The topics fix_node subscribes to, keyed by their parameter's name."""
-    sonar = "scan_topic" if p.sonar_input == "scan" else "points_topic"
+    sonar = SONAR_TOPIC_KEYS[p.sonar_input]
     inputs = {sonar: getattr(p, sonar), "dvl_topic": p.dvl_topic, "ins_topic": p.ins_topic}
     for key in ("imu_topic", "prior_topic"):
         if getattr(p, key):
