@@ -63,7 +63,7 @@ from ..interfaces.messages import (MessageError, depth_from_pose, fix_from_pose,
 from ..interfaces.params import ekf_node as ep
 from ..interfaces.params.ekf_node import NODE_NAME, EkfNodeParams
 from .convert import to_message
-from .parameters import declare_table
+from .parameters import declare_table, help_text
 from .run import run_node
 
 __all__ = ["EkfNode", "main"]
@@ -326,12 +326,17 @@ class EkfNode(Node):
         self.diag_pub.publish(arr)
 
 
+#: The first line of ``--help``.
+_SUMMARY = "fuses the bathymetric fixes with INS dead reckoning; publishes /odometry/filtered."
+
+
 def main(args: list[str] | None = None) -> int:
     """Console script ``ekf_node``: build the node and an executor, spin until Ctrl-C.
 
     Returns 0 on Ctrl-C / external shutdown, 2 when a parameter is invalid.
     """
-    return run_node("ekf_node", EkfNode, (ConfigError,), args, shutdown_timeout=None)
+    return run_node("ekf_node", EkfNode, (ConfigError,), args, shutdown_timeout=None,
+                    help_text=lambda: help_text(ep.TABLE, _SUMMARY))
 
 
 if __name__ == "__main__":

@@ -85,7 +85,7 @@ from ..interfaces.messages import outgoing, stamp_ns, stamp_or_nan
 from ..interfaces.params import fix_node as fp
 from ..interfaces.params.fix_node import NODE_NAME, FixNodeParams
 from .convert import to_message
-from .parameters import declare_table
+from .parameters import declare_table, help_text
 from .run import run_node
 
 __all__ = ["MIN_SONAR_DDS_DEPTH", "FixNode", "main", "sensor_qos"]
@@ -605,13 +605,19 @@ class FixNode(Node):
             self._warn("diagnostics_error", f"diagnostics failed: {type(exc).__name__}: {exc}")
 
 
+#: The first line of ``--help``.
+_SUMMARY = ("bathymetric position fixes from sonar pings, DVL altitude and the INS prior; "
+            "publishes /bathy_fix/fix.")
+
+
 def main(args: list[str] | None = None) -> int:
     """Console script ``fix_node``: build the node, spin an executor, exit cleanly.
 
     Returns 0 on Ctrl-C / external shutdown (also while the map loads), 2 when a parameter
     is invalid or the map does not load.
     """
-    return run_node("fix_node", FixNode, (ConfigError, MapError), args)
+    return run_node("fix_node", FixNode, (ConfigError, MapError), args,
+                    help_text=lambda: help_text(fp.TABLE, _SUMMARY))
 
 
 if __name__ == "__main__":

@@ -14,18 +14,53 @@ declared, described and checked alike:
   error, as a parameter file's unknown key does;
 * the values are validated by the table (:class:`bathy_fix.errors.ConfigError` naming the
   key) into the node's value object.
+
+:func:`help_text` is what a node prints for ``--help`` (:func:`bathy_fix.ros.run.run_node`):
+its usage and the same table, without starting the node.
 """
 
 from __future__ import annotations
 
+import textwrap
 from typing import Any
 
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 
-from ..interfaces.params.table import ParamTable, is_builtin
+from ..interfaces.params.table import ParamTable, is_builtin, yaml_value
 
-__all__ = ["declare_table"]
+__all__ = ["declare_table", "help_text"]
+
+_HELP_WIDTH = 99
+
+
+def help_text(table: ParamTable, summary: str = "") -> str:
+    """A node's ``--help``: what it is, how to set its parameters, and its parameter table
+    (name, kind, default; the description below each, grouped as in the YAML file).
+
+    Parameters
+    ----------
+    table : the node's parameter table
+    summary : one line saying what the node does
+    """
+    name = table.node_name
+    usage = (f"usage: {name} [-h] [--ros-args [-p NAME:=VALUE ...] [--params-file FILE ...] "
+             "[-r __ns:=/NAMESPACE] [-p use_sim_time:=true]]")
+    rules = ("Parameters (" + ("read once at start-up; " if table.read_only else "")
+             + "an unknown or misspelt one stops start-up). A parameter file has a "
+             f"'{name}:' or '/**:' section with 'ros__parameters:'; docs/parameters.md "
+             "lists every node's.")
+    out = [*textwrap.wrap(f"{name}: {summary}" if summary else name, _HELP_WIDTH), "",
+           *textwrap.wrap(usage, _HELP_WIDTH, subsequent_indent=" " * (8 + len(name))), "",
+           *textwrap.wrap(rules, _HELP_WIDTH), ""]
+    width = max(len(s.name) for s in table.specs) + 2
+    for spec in table.specs:
+        if spec.name in table.groups:
+            out += [f"  {table.groups[spec.name]}:"]
+        out.append(f"  {spec.name:<{width}}{spec.kind:<7} {yaml_value(spec.plain_default)}")
+        out += textwrap.wrap(spec.full_description(), _HELP_WIDTH, initial_indent=" " * 6,
+                             subsequent_indent=" " * 6)
+    return "\n".join(out)
 
 
 def declare_table(node: Node, table: ParamTable) -> Any:

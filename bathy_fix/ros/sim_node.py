@@ -46,7 +46,7 @@ from rosgraph_msgs.msg import Clock
 from ..errors import BagError, BathyFixError, ConfigError, MapError
 from ..interfaces.params import sim_node as sp
 from .convert import ConversionError, rclpy_class, to_message, to_rclpy
-from .parameters import declare_table
+from .parameters import declare_table, help_text
 from .run import run_node
 
 __all__ = ["SimNode", "main"]
@@ -337,6 +337,11 @@ def _play(node: SimNode, executor) -> int:
     return 0
 
 
+#: The first line of ``--help``.
+_SUMMARY = ("plays a rosbag2 (as ros2 bag play, optionally with /clock) or simulates a "
+            "mission live.")
+
+
 def main(args: list[str] | None = None) -> int:
     """Console script ``sim_node``: play, spin, exit at the end (or on Ctrl-C).
 
@@ -344,7 +349,7 @@ def main(args: list[str] | None = None) -> int:
     parameter, bag or map.
     """
     return run_node("sim_node", SimNode, (ConfigError, BagError, MapError, ConversionError),
-                    args, spin=_play)
+                    args, spin=_play, help_text=lambda: help_text(sp.TABLE, _SUMMARY))
 
 
 if __name__ == "__main__":

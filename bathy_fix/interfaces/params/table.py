@@ -62,6 +62,7 @@ __all__ = [
     "load_params_yaml",
     "node_matches",
     "nonempty",
+    "params_loader",
     "paths_of",
     "topic",
     "within",
@@ -601,6 +602,34 @@ def has_section(path: str | os.PathLike, node_name: str) -> bool:
     return _sections(path, node_name) is not None
 
 
+#: YAML 1.2 / rcl's float forms that YAML 1.1 (PyYAML) reads as strings: an exponent
+#: without a '.' (``2e-5``, ``1E+3``) or a '.' without digits before it (``.5e-3``).
+_FLOAT_12 = (r"^[-+]?(?:[0-9][0-9_]*(?:\.[0-9_]*)?|\.[0-9_]+)[eE][-+]?[0-9]+$"
+             r"|^[-+]?(?:[0-9][0-9_]*\.[0-9_]*|\.[0-9_]+)$"
+             r"|^[-+]?\.(?:inf|Inf|INF)$|^\.(?:nan|NaN|NAN)$")
+
+
+def params_loader() -> type:
+    """A PyYAML SafeLoader that reads numbers as ROS does (rcl's parameter-file parser and
+    ``-p name:=value``): ``2e-5`` is the float 2e-05, not the string YAML 1.1 makes of it."""
+    import re
+
+    import yaml
+
+    global _LOADER
+    if _LOADER is None:
+        class ParamsLoader(yaml.SafeLoader):
+            """SafeLoader with the YAML 1.2 float forms (:data:`_FLOAT_12`)."""
+
+        ParamsLoader.add_implicit_resolver("tag:yaml.org,2002:float", re.compile(_FLOAT_12),
+                                           list("-+0123456789."))
+        _LOADER = ParamsLoader
+    return _LOADER
+
+
+_LOADER: type | None = None
+
+
 def _read_doc(path: str | os.PathLike) -> Mapping:
     import yaml
 
@@ -610,7 +639,7 @@ def _read_doc(path: str | os.PathLike) -> Mapping:
     except OSError as exc:
         raise ConfigError(f"parameter file {str(p)!r} cannot be read: {exc}") from exc
     try:
-        doc = yaml.safe_load(text)
+        doc = yaml.load(text, Loader=params_loader())  # noqa: S506 - a SafeLoader
     except yaml.YAMLError as exc:
         raise ConfigError(f"parameter file {str(p)!r} is not valid YAML: {exc}") from exc
     if doc is None:
