@@ -115,6 +115,8 @@ class _NodeFeed(SensorFeed):
 
     def __init__(self, node: "FixNode") -> None:  # no super().__init__: properties below
         self._node = node
+        self._fresh_seen = False  # a ping younger than max_ping_age_sec has come
+        self._stale_run = 0       # stale pings since start-up while none was fresh
 
     @property
     def pipeline(self) -> FixPipeline:
@@ -158,19 +160,56 @@ class _NodeFeed(SensorFeed):
         held = self._node._held
         if (age_max > 0 and now is not None and math.isfinite(t)
                 and now - t - held > age_max):
+            self._stale_alarm(now - t, age_max)
             return self.pipeline.reject(t, "stale_ping", f"ping is {now - t:.3f} s old when "
                                         f"its turn came, {held:.3f} s of it held for the "
                                         f"samples after its stamp (max_ping_age_sec "
                                         f"{age_max}, not counting the hold)")
+        self._fresh_seen = True
         if kind == "scan":
+            # REP-117: NaN / +inf = no detection, -inf = too close: data, counted, not
+            # warned about; a finite range outside [range_min, range_max] is the driver's
+            # error (or the message's limits'), warned about
             scan = converted
-            bad = scan.n_error + scan.n_too_close + scan.n_out_of_range
-            if bad:
+            if scan.n_error + scan.n_no_return:
+                self._node._count("beams_no_detection")
+            if scan.n_too_close:
+                self._node._count("beams_too_close")
+            if scan.n_out_of_range:
                 self._node._count("beams_invalid")
-                self._node._warn("beams_invalid", f"scan at {scan.t:.3f} s: {scan.n_error} NaN, "
-                                 f"{scan.n_too_close} -inf, {scan.n_out_of_range} out of "
-                                 f"[range_min, range_max] of {scan.ranges.size} ranges")
+                self._node._warn("beams_invalid", f"scan at {scan.t:.3f} s: "
+                                 f"{scan.n_out_of_range} of {scan.ranges.size} ranges are "
+                                 "finite but outside [range_min, range_max] (not used)")
         return None
+
+    #: Stale pings in a row from start-up, none fresh, after which the node says why once.
+    STALE_ALARM_PINGS = 5
+
+    def _stale_alarm(self, age: float, age_max: float) -> None:
+        """Log once, as an error, when every ping since start-up has been stale, with the
+        likely cause: the node's clock and the stamps' are not the same clock."""
+        if self._fresh_seen:
+            return
+        self._stale_run += 1
+        if self._stale_run != self.STALE_ALARM_PINGS:
+            return
+        sim = bool(self._node.get_parameter("use_sim_time").value)
+        clock = "sim time (/clock)" if sim else "the wall clock"
+        if age > 3600.0 and sim:
+            cause = ("/clock is not the clock the pings were stamped with: play the bag with "
+                     "its recorded stamps and /clock (sim_node -p publish_clock:=true without "
+                     "restamp, or ros2 bag play --clock)")
+        elif age > 3600.0:
+            cause = ("a recorded bag played with its recorded stamps: start the nodes with "
+                     "-p use_sim_time:=true and play it with /clock (sim_node -p "
+                     "publish_clock:=true, or ros2 bag play --clock), or restamp it to the "
+                     "wall clock (sim_node -p restamp:=true)")
+        else:
+            cause = ("the pings arrive late or the node falls behind: check the sensor's "
+                     "clock and the transport, or raise max_ping_age_sec (0 = no limit)")
+        self._node.get_logger().error(
+            f"every ping so far ({self._stale_run}) is stale, {age:.3f} s old on {clock} "
+            f"(max_ping_age_sec {age_max:g}): no fix will be published. Likely cause: {cause}")
 
 
 class FixNode(Node):
