@@ -42,6 +42,7 @@ $(PKG_STAMP): $(REQS_STAMP) $(PKG_FILES)
 	@# build/lib is setuptools' staging area: clear it so deleted modules are not re-shipped.
 	rm -rf build/lib build/bdist.*
 	$(PIP) install --quiet --no-deps --force-reinstall .
+	$(PY) -m bathy_fix.cli.warmup
 	touch $@
 
 # The linter (ruff, pinned in requirements.txt; settings in ruff.toml): every finding fails.

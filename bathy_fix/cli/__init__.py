@@ -50,7 +50,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     parser = argparse.ArgumentParser(
         prog='bathy_fix',
-        description='Bathymetric position fixes for AUVs: simulate, replay, demo.',
+        description='Bathymetric position fixes for AUVs: '
+                    + ', '.join(cmd.name for cmd in COMMANDS) + '.',
     )
     parser.add_argument('--version', action='version', version=f'bathy_fix {__version__}')
     sub = parser.add_subparsers(dest='command', metavar='COMMAND')
@@ -70,6 +71,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     if handler is None:
         parser.print_help(sys.stderr)
         return 2
+    from ..core.kernels import compile_notice  # every command runs the kernels
+
+    notice = compile_notice(f'bathy_fix {args.command}')
+    if notice:
+        print(notice, file=sys.stderr, flush=True)
     try:
         return int(handler(args) or 0)
     except ValueError as exc:  # domain errors (MapError, BagError, ...) and bad arguments

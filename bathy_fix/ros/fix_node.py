@@ -656,7 +656,7 @@ def main(args: list[str] | None = None) -> int:
     is invalid or the map does not load.
     """
     return run_node("fix_node", FixNode, (ConfigError, MapError), args,
-                    help_text=lambda: help_text(fp.TABLE, _SUMMARY))
+                    help_text=lambda: help_text(fp.TABLE, _SUMMARY), kernels=True)
 
 
 if __name__ == "__main__":

@@ -86,8 +86,8 @@ def _spin(node, executor) -> int:
 
 def run_node(name: str, make_node: Callable[[], object], user_errors: tuple[type, ...],
              args: list[str] | None = None, spin: Callable[[object, object], int] = _spin,
-             shutdown_timeout: float | None = 1.0, help_text: Callable[[], str] | None = None
-             ) -> int:
+             shutdown_timeout: float | None = 1.0, help_text: Callable[[], str] | None = None,
+             kernels: bool = False) -> int:
     """rclpy.init, build the node, spin a SingleThreadedExecutor, tear down; the exit code.
 
     Parameters
@@ -101,6 +101,8 @@ def run_node(name: str, make_node: Callable[[], object], user_errors: tuple[type
     shutdown_timeout : for the executor's shutdown (s; None = wait for its callbacks)
     help_text : gives what ``-h`` / ``--help`` prints (the parameter table); None: the help
         flags go to rclpy as any other argument
+    kernels : the node runs the numba kernels: say so in one line on stderr when they will
+        compile first (:func:`bathy_fix.core.kernels.compile_notice`)
     """
     argv = list(sys.argv if args is None else args)
     if help_text is not None and any(a in HELP_FLAGS for a in argv):
@@ -110,6 +112,12 @@ def run_node(name: str, make_node: Callable[[], object], user_errors: tuple[type
     if problem is not None:
         print(problem, file=sys.stderr)
         return 2
+    if kernels:
+        from ..core.kernels import compile_notice
+
+        notice = compile_notice(name)
+        if notice:
+            print(notice, file=sys.stderr, flush=True)
     from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 
     try:

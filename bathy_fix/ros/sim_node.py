@@ -211,6 +211,11 @@ class SimNode(Node):
                               f"{speed} m/s)")
         cfg = sim.SimConfig(path=track, duration=duration, speed=speed, altitude=c["altitude"],
                             sonar=sonar, dvl=dvl, ins=ins)
+        from ..core.kernels import compile_notice
+
+        notice = compile_notice("sim_node")  # the simulator's ray casts
+        if notice:
+            self.get_logger().info(notice)
         return sim.simulate(bmap, cfg, seed=int(c["seed"]))
 
     def _live_items(self) -> Iterator[_Item]:
