@@ -43,10 +43,15 @@ from typing import Any
 
 from ..core.sensors import PAPER_BEAM_SPACING_DEG, PAPER_N_BEAMS
 
-__all__ = ["ARGUMENTS", "HELP", "ROUTE_COLUMNS", "load_params", "read_waypoints", "run",
-           "sensor_for", "sensor_from_params", "write_route_csv"]
+__all__ = ["ARGUMENTS", "DEFAULT_MAX_SIGMA", "HELP", "ROUTE_COLUMNS", "above_datum_warning",
+           "load_params", "read_waypoints", "run", "sensor_for", "sensor_from_params",
+           "write_route_csv"]
 
 HELP = "predicted fix quality (CRLB) over a map or along a route"
+
+#: fix_node's default ``max_horizontal_sigma`` (m), what ``--max-sigma`` defaults to without
+#: ``--params`` (written here so that ``--help`` imports no numpy; a test checks it).
+DEFAULT_MAX_SIGMA = 2.0
 
 ROUTE_COLUMNS = ("distance_m", "x", "y", "z", "altitude_m", "heading_deg", "sigma_h_m",
                  "cep90_m", "semi_major_m", "semi_minor_m", "orientation_deg", "sigma_z_m",
@@ -78,17 +83,18 @@ ARGUMENTS = [
                               "--headings headings.  Lattice default 0; route default: along "
                               "each leg"}),
     (("--headings",), {"type": int, "default": 8, "metavar": "N",
-                       "help": "number of evenly spaced headings for --heading all (8)"}),
+                       "help": "number of evenly spaced headings for --heading all "
+                               "(%(default)s)"}),
     (("--step",), {"type": int, "default": 1, "metavar": "CELLS",
-                   "help": "lattice step in map nodes (1 = every node)"}),
+                   "help": "lattice step in map nodes, %(default)s (1 = every node)"}),
     (("--params",), {"default": None, "metavar": "YAML",
                      "help": "fix_node parameter file (config/fix_node.yaml): sonar geometry, "
                              "mounts, noise, thresholds; default: the built-in defaults"}),
     (("--beams",), {"type": int, "default": PAPER_N_BEAMS, "metavar": "N",
-                    "help": f"sonar beams (LaserScan ranges per ping), {PAPER_N_BEAMS}"}),
+                    "help": "sonar beams (LaserScan ranges per ping), %(default)s"}),
     (("--beam-spacing",), {"type": float, "default": PAPER_BEAM_SPACING_DEG, "metavar": "DEG",
-                           "help": f"angle between beams (deg), {PAPER_BEAM_SPACING_DEG:g}: the "
-                                   "fan is symmetric about the sonar x axis"}),
+                           "help": "angle between beams (deg), %(default)s: the fan is "
+                                   "symmetric about the sonar x axis"}),
     (("--route",), {"default": None, "metavar": "CSV",
                     "help": "evaluate a route instead of the lattice: waypoints CSV with "
                             "columns x, y[, altitude][, heading]"}),
@@ -96,19 +102,21 @@ ARGUMENTS = [
                          "help": "route sample spacing (m); default the map node spacing"}),
     (("--worth-sigma",), {"type": float, "default": 3.0, "metavar": "M",
                           "help": "fixes are worth computing where the predicted horizontal "
-                                  "1-sigma is at most this (m), 3"}),
+                                  "1-sigma is at most this (m), %(default)s"}),
     (("--max-sigma",), {"type": float, "default": None, "metavar": "M",
                         "help": "unobservable above this 1-sigma semi-major axis (m); default "
-                                "max_horizontal_sigma of the parameters"}),
+                                "the max_horizontal_sigma of --params "
+                                f"({DEFAULT_MAX_SIGMA:g} m with the built-in parameters)"}),
     (("--map-crs",), {"default": None, "metavar": "CRS",
                       "help": "CRS of a map file that has none (e.g. EPSG:32619)"}),
     (("--depth-positive",), {"action": "store_true",
                              "help": "the map stores depth (positive down)"}),
     (("--chunk-rays",), {"type": int, "default": 1_000_000, "metavar": "N",
-                         "help": "rays per batched ray cast (memory bound), 1000000"}),
+                         "help": "rays per batched ray cast (memory bound), %(default)s"}),
     (("--tile",), {"type": int, "default": 256, "metavar": "N",
-                   "help": "lattice positions a side per tile, a multiple of 16 (256): the "
-                           "unit of work, of memory and of the GeoTIFF's blocks"}),
+                   "help": "lattice positions a side per tile, a multiple of 16 "
+                           "(%(default)s): the unit of work, of memory and of the GeoTIFF's "
+                           "blocks"}),
     (("--workers",), {"type": int, "default": None, "metavar": "N",
                       "help": "compute the tiles on a Dask LocalCluster of N worker processes "
                               "(at most one per CPU); default: in this process"}),
@@ -117,7 +125,8 @@ ARGUMENTS = [
                                 "(tcp://host:8786); its workers must read MAP at the same "
                                 "path"}),
     (("--scheduler-timeout",), {"type": float, "default": 10.0, "metavar": "S",
-                                "help": "seconds to wait for the scheduler and a worker (10)"}),
+                                "help": "seconds to wait for the scheduler and a worker "
+                                        "(%(default)s)"}),
     (("--force",), {"action": "store_true",
                     "help": "overwrite a finished output in --out, or discard an unfinished "
                             "run made there with other settings"}),
@@ -486,6 +495,9 @@ def _run_route(args, bmap, sensor, out: Path) -> int:
     rb = evaluate_route(bmap, xy, alt, spacing=spacing, headings=hd, sensor=sensor,
                         worth_sigma=args.worth_sigma, chunk_rays=args.chunk_rays)
     elapsed = time.perf_counter() - t0
+    warning = above_datum_warning(rb)
+    if warning:
+        print(f"bathy_fix infomap: warning: {warning}", file=sys.stderr)
     csv_path = out / "route.csv"
     write_route_csv(rb, csv_path)
     png = out / "route.png"
@@ -506,6 +518,7 @@ def _run_route(args, bmap, sensor, out: Path) -> int:
         "worth_fraction": round(worth_len / length, 4) if length > 0 else 0.0,
         "observable_samples": int(np.count_nonzero(obs)),
         "median_sigma_h_m": round(float(np.median(rb.sigma_h[obs])), 4) if obs.any() else None,
+        "samples_above_datum": int(np.count_nonzero(rb.z > 0.0)), "warning": warning,
         "elapsed_s": round(elapsed, 3), "files": [str(csv_path), str(png)],
     }
     (out / "route.json").write_text(json.dumps(stats, indent=2) + "\n")
@@ -515,6 +528,27 @@ def _run_route(args, bmap, sensor, out: Path) -> int:
           f" samples")
     print(f"wrote {csv_path}, {png}, {out / 'route.json'}")
     return 0
+
+
+def above_datum_warning(rb) -> str | None:
+    """What is wrong with a route whose vehicle would leave the water: the samples where its
+    depth z (seafloor + altitude) is above the vertical datum (z > 0), or where the seafloor
+    itself is (land); None when there are none.  NaN samples (off the map) do not count."""
+    import numpy as np
+
+    z = np.asarray(rb.z, dtype=float)
+    up = z > 0.0
+    if not up.any():
+        return None
+    land = (z - np.asarray(rb.altitude, dtype=float)) > 0.0
+    first = float(np.asarray(rb.distance)[np.argmax(up)])
+    return (f"the route puts the vehicle above the vertical datum (z > 0 m, out of the "
+            f"water) at {int(up.sum())} of {z.size} samples, first {first:.0f} m along track, "
+            f"up to z = {float(np.nanmax(z)):.1f} m"
+            + (f"; the seafloor itself is above the datum at {int(land.sum())} of them"
+               if land.any() else "")
+            + ": the altitude there exceeds the water depth; lower --altitude or the CSV's "
+            "altitude, or move the route to deeper water")
 
 
 # ----------------------------------------------------------------------------- outputs

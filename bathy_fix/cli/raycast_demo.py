@@ -15,7 +15,7 @@ HELP = 'cast a 48-beam 15-degree sonar cone at a synthetic seafloor'
 
 ARGUMENTS = [
     (('--altitude',), {'type': float, 'default': 20.0,
-                       'help': 'vehicle height above the seafloor (m)'}),
+                       'help': 'vehicle height above the seafloor (m), %(default)s'}),
 ]
 
 

@@ -28,7 +28,7 @@ ARGUMENTS = [
                                  "sections of --params, else defaults)"}),
     (("--map",), {"help": "map to use instead of the parameter map_path"}),
     (("--truth-topic",), {"default": "/ground_truth/odom",
-                          "help": "ground-truth Odometry topic ('' = none)"}),
+                          "help": "ground-truth Odometry topic, %(default)s ('' = none)"}),
     (("--no-ekf",), {"action": "store_true", "help": "do not run the EKF"}),
     (("--no-report",), {"action": "store_true", "help": "do not draw report.png"}),
     (("--jobs", "-j"), {"type": int, "default": 0,
