@@ -77,6 +77,8 @@ def run(args: argparse.Namespace) -> int:
     if args.jobs < 0:
         raise ValueError(f"--jobs must be >= 0, got {args.jobs}")
     opts = ReplayOptions(params=params, ekf_params=ekf, ekf=not args.no_ekf,
+                         params_files=tuple(paths),
+                         ekf_params_files=(args.ekf_params,) if args.ekf_params else tuple(paths),
                          truth_topic=args.truth_topic, bmap=bmap, jobs=args.jobs,
                          progress=not args.quiet, write_report=not args.no_report)
     data = replay(args.bag, out, opts)

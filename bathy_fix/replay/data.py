@@ -32,6 +32,8 @@ class ReplayOptions:
     progress : tqdm progress bar on stderr
     write_bag, write_report : produce OUT/bag and OUT/report.png
     storage : output bag storage ("mcap" / "sqlite3"); None = as the input
+    params_files, ekf_params_files : the parameter files ``params`` / ``ekf_params`` were
+        read from, in layering order (recorded in summary.json and report.png)
     """
 
     params: Any = None
@@ -44,6 +46,8 @@ class ReplayOptions:
     write_bag: bool = True
     write_report: bool = True
     storage: str | None = None
+    params_files: tuple = ()
+    ekf_params_files: tuple = ()
 
 
 @dataclass
@@ -66,6 +70,7 @@ class ReplayData:
         (:func:`bathy_fix.replay.topics.is_closed_loop`)
     scan_intensities : the fix node's ``scan_intensities`` as used ('auto' resolved)
     scan_intensities_declared : what the bag's metadata declares them to be, or None
+    ekf_params : the EKF's parameters; params_files, ekf_params_files : the files of both
     truncated : str or None
     wall : dict stage -> seconds
     bag_span : (start, end) s of the log times read
@@ -88,6 +93,9 @@ class ReplayData:
     map_source: str = ""
     map_bounds: tuple = ()
     params: Any = None
+    ekf_params: Any = None
+    params_files: tuple = ()
+    ekf_params_files: tuple = ()
     jobs: int = 1
     closed_loop: bool = False
     scan_intensities: str = "ignore"

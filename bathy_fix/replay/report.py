@@ -372,6 +372,20 @@ def _title(fig, data, bmap) -> None:
         bits.append(f"INS final {ins_s['horizontal_error_m']['final']:.1f} m")
     fig.suptitle(f"bathy_fix replay of {Path(data.bag_path).name}: " + "; ".join(bits),
                  fontsize=12)
+    fig.text(0.5, 0.955, _parameters_line(s["parameters"]), ha="center", va="top",
+             fontsize=8, color="0.3")
+
+
+def _parameters_line(p: dict, width: int = 230) -> str:
+    """The report's parameter line: the files (names; summary.json has the paths), and the
+    values changed from the defaults."""
+    files = list(dict.fromkeys(Path(f).name for f in
+                               p["files"]["fix_node"] + p["files"]["ekf_node"]))
+    changed = [f"{k}={v}" for node in ("fix_node", "ekf_node")
+               for k, v in (p["changed"].get(node) or {}).items()]
+    text = ("parameters: " + (", ".join(files) if files else "defaults") + "; changed from "
+            "the defaults: " + (", ".join(changed) if changed else "none"))
+    return text if len(text) <= width else text[:width - 3] + "..."
 
 
 def choose_example_ping(outcomes, truth_at=None):

@@ -71,7 +71,10 @@ def replay(bag: str | os.PathLike, out: str | os.PathLike,
     bag, out = Path(bag), Path(out)
     declared = declared_scan_intensities(bag)
     params = resolve_scan_intensities(params, declared)
-    data = ReplayData(bag_path=str(bag), params=params, jobs=int(opts.jobs),
+    data = ReplayData(bag_path=str(bag), params=params, ekf_params=ekf_params,
+                      params_files=tuple(map(str, opts.params_files)),
+                      ekf_params_files=tuple(map(str, opts.ekf_params_files)),
+                      jobs=int(opts.jobs),
                       scan_intensities=params.scan_intensities,
                       scan_intensities_declared=declared)
     t_all = time.perf_counter()

@@ -14,7 +14,10 @@ interpolated linearly to each stamp; without truth only counts and timings are r
   estimated depth-datum offset;
 * ins: the dead-reckoned pose; its drift as a percentage of the distance travelled (truth);
 * timing: wall time of the pipeline per ping that reached the estimator (p50, p99), the
-  stages of the replay and the real-time factor (bag duration / wall time).
+  stages of the replay and the real-time factor (bag duration / wall time);
+* parameters: the files the fix node's and the EKF's parameters were read from (in layering
+  order), every value used, and the values that differ from the defaults, so that two runs
+  can be told apart (:func:`parameters`).
 """
 
 from __future__ import annotations
@@ -25,7 +28,7 @@ from typing import Any
 import numpy as np
 from scipy.stats import chi2
 
-__all__ = ["GATE_999", "format_table", "interp_truth", "summarize"]
+__all__ = ["GATE_999", "format_table", "interp_truth", "parameters", "summarize"]
 
 #: 99.9 % chi-square gates by dimension.
 GATE_999 = {2: float(chi2.ppf(0.999, 2)), 3: float(chi2.ppf(0.999, 3))}
@@ -139,7 +142,36 @@ def summarize(data, bmap=None) -> dict[str, Any]:
         s["ins"] = _ins(data, has_truth)
     s["map_coverage"] = _coverage(data, bmap, s["pings"]["by_status"].get("off_map", 0))
     s["timing"] = _timing(data, s["bag_duration_s"])
+    s["parameters"] = parameters(data)
     return s
+
+
+def parameters(data) -> dict[str, Any]:
+    """The parameters a replay ran with: ``files`` per node (layering order), ``changed``
+    (the values that differ from the node's defaults) and ``values`` (every value), for
+    ``fix_node`` and ``ekf_node`` (None when the data carries no parameters)."""
+    files = {"fix_node": list(getattr(data, "params_files", ())),
+             "ekf_node": list(getattr(data, "ekf_params_files", ()))}
+    values: dict[str, Any] = {}
+    changed: dict[str, Any] = {}
+    for node, p in (("fix_node", data.params), ("ekf_node", getattr(data, "ekf_params", None))):
+        if p is None:
+            values[node] = changed[node] = None
+            continue
+        v = {k: _json_value(x) for k, x in p.to_dict().items()}
+        d = type(p)._table.defaults()
+        values[node] = v
+        changed[node] = {k: x for k, x in v.items() if x != _json_value(d.get(k))}
+    return {"files": files, "changed": changed, "values": values}
+
+
+def _json_value(v: Any) -> Any:
+    """A parameter value JSON can hold (inf as the string 'inf')."""
+    if isinstance(v, float) and not math.isfinite(v):
+        return str(v)
+    if isinstance(v, (list, tuple)):
+        return [_json_value(x) for x in v]
+    return v
 
 
 def _overview(data, has_truth: bool) -> dict[str, Any]:
