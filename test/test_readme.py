@@ -166,6 +166,7 @@ class _Listener:
         from geometry_msgs.msg import PoseWithCovarianceStamped
         from nav_msgs.msg import Odometry
         from rclpy.executors import SingleThreadedExecutor
+        from rclpy.qos import qos_profile_sensor_data  # best effort: matches any publisher
 
         self.ctx = rclpy.Context()
         rclpy.init(context=self.ctx)
@@ -175,7 +176,8 @@ class _Listener:
         self.count = {"/bathy_fix/fix": 0, "/odometry/filtered": 0}
         for topic, kind in (("/bathy_fix/fix", PoseWithCovarianceStamped),
                             ("/odometry/filtered", Odometry)):
-            self.node.create_subscription(kind, topic, lambda m, t=topic: self._got(t), 50)
+            self.node.create_subscription(kind, topic, lambda m, t=topic: self._got(t),
+                                          qos_profile_sensor_data)
 
     def _got(self, topic: str) -> None:
         self.count[topic] += 1
@@ -256,15 +258,17 @@ def test_live_pipeline_on_a_recorded_bag(workdir, short_bag):
     listener = _Listener()
     procs = [_start(ln, workdir) for ln in nodes]
     try:
-        play = subprocess.run(_argv(player), cwd=workdir, env=_env(), capture_output=True,
-                              text=True, timeout=180)
-        listener.spin_until(lambda: listener.count["/bathy_fix/fix"] >= 1, 10.0)
+        play = _start(player, workdir)
+        listener.spin_until(lambda: play.poll() is not None, 180.0)  # listening meanwhile
+        listener.spin_until(lambda: False, 2.0)  # the last pings' fixes
+        played = _stop([play])[0]
     finally:
         results = _stop(procs)
         listener.close()
-    assert play.returncode == 0, play.stderr[-2000:]
-    assert listener.count["/bathy_fix/fix"] >= 5, (listener.count, results)
+    assert played[0] == 0, played[1][-2000:]
+    # 40 pings; on a loaded machine a few miss max_ping_age_sec (0.5 s of bag time)
+    assert listener.count["/bathy_fix/fix"] >= 10, (listener.count, results)
     assert listener.count["/odometry/filtered"] >= 20, listener.count
     for line, (rc, text) in zip(nodes, results):
         assert rc == 0, (line, text[-2000:])
-        assert "stale" not in text, text[-2000:]
+        assert "every ping so far" not in text, text[-2000:]
