@@ -106,7 +106,10 @@ def run_node(name: str, make_node: Callable[[], object], user_errors: tuple[type
     """
     argv = list(sys.argv if args is None else args)
     if help_text is not None and any(a in HELP_FLAGS for a in argv):
-        print(help_text())
+        try:
+            print(help_text(), flush=True)
+        except BrokenPipeError:  # `fix_node --help | head`: the reader has all it wanted
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
     problem = check_command_line(name, argv)
     if problem is not None:

@@ -90,3 +90,11 @@ def test_sim_node_help_process_publishes_nothing():
     assert r.returncode == 0, r.stderr
     assert "bag_path" in r.stdout and "restamp" in r.stdout
     assert "playing" not in r.stderr and "live simulation" not in r.stderr
+
+
+def test_help_into_a_closed_pipe_is_no_traceback():
+    r = subprocess.run(["bash", "-c", f"set -o pipefail; '{sys.executable}' -m "
+                        "bathy_fix.ros.ekf_node --help | head -1"],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.startswith("ekf_node: ") and "Traceback" not in r.stderr
