@@ -272,3 +272,30 @@ def test_live_pipeline_on_a_recorded_bag(workdir, short_bag):
     for line, (rc, text) in zip(nodes, results):
         assert rc == 0, (line, text[-2000:])
         assert "every ping so far" not in text, text[-2000:]
+
+
+# ----------------------------------------------------------------------------- the prose
+def test_links_resolve_and_no_design_notes_outside_the_repository():
+    """Every relative link of the README exists; nothing in the repository cites design notes
+    it does not carry (item 6: the project's own are docs/design.md)."""
+    text = README.read_text()
+    for target in re.findall(r"\]\(([^)#]+)\)", text):
+        if "://" not in target:
+            assert (REPO / target).exists(), target
+    assert (REPO / "docs" / "design.md").is_file()
+    files = subprocess.run(["git", "ls-files"], cwd=REPO, capture_output=True, text=True,
+                           check=True).stdout.split()
+    citing = []
+    for f in files:
+        p = REPO / f
+        if p.suffix in (".py", ".md", ".yaml", ".cfg", ".toml", ".txt") and p.is_file():
+            if "DESIGN" + ".md" in p.read_text(errors="replace"):
+                citing.append(f)
+    assert citing == []
+
+
+def test_the_route_csv_format_is_in_the_readme():
+    text = " ".join(README.read_text().split())
+    assert "The route CSV has a header row naming its columns: `x`, `y`" in text
+    assert "`altitude`" in text and "`heading`" in text
+    assert "above the vertical datum" in text

@@ -166,7 +166,9 @@ PARAMS: tuple[ParamSpec, ...] = (
     _S("max_ping_age_sec", 0.5, "float",
        "A ping older than this (s, node clock minus stamp, not counting its sync_timeout "
        "hold) when its turn comes is dropped ('stale_ping') so that a backlog never builds "
-       "up; 0 = never drop. Node only.", _ge(0.0)),
+       "up; 0 = never drop. The node clock is the wall clock, or /clock under use_sim_time "
+       "(a bag played at rate r ages r s per second of processing); a node whose every ping "
+       "is stale says why once. Node only.", _ge(0.0)),
     _S("sync_timeout", 0.25, "float",
        "fix_node holds a ping until every stream it uses (INS, IMU, prior, DVL) has a sample "
        "at or after its stamp, or until this long (s, node clock) after the ping arrived, "
