@@ -371,8 +371,8 @@ def _title(fig, data, bmap) -> None:
     if ins_s.get("horizontal_error_m", {}).get("final") is not None:
         bits.append(f"INS final {ins_s['horizontal_error_m']['final']:.1f} m")
     fig.suptitle(f"bathy_fix replay of {Path(data.bag_path).name}: " + "; ".join(bits),
-                 fontsize=12)
-    fig.text(0.5, 0.955, _parameters_line(s["parameters"]), ha="center", va="top",
+                 fontsize=12, y=0.995)
+    fig.text(0.5, 0.968, _parameters_line(s["parameters"]), ha="center", va="top",
              fontsize=8, color="0.3")
 
 
