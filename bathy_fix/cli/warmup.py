@@ -23,16 +23,18 @@ __all__ = ["installed_copy", "main"]
 
 
 def installed_copy() -> Path | None:
-    """The folder of the installed bathy_fix distribution's package (site-packages), or None
-    when no distribution is installed."""
+    """The folder of the bathy_fix package installed in this environment's site-packages, or
+    None when there is none.  Only site-packages is searched: a checkout's own
+    ``bathy_fix.egg-info`` (left by ``pip install .``) names the source tree."""
+    import site
     from importlib import metadata
 
-    try:
-        dist = metadata.distribution("bathy_fix")
-    except metadata.PackageNotFoundError:
-        return None
-    init = Path(str(dist.locate_file("bathy_fix/__init__.py")))
-    return init.parent if init.is_file() else None
+    where = [*site.getsitepackages(), site.getusersitepackages()]
+    for dist in metadata.distributions(name="bathy_fix", path=where):
+        init = Path(str(dist.locate_file("bathy_fix/__init__.py")))
+        if init.is_file():
+            return init.parent
+    return None
 
 
 def _warm(label: str) -> int:

@@ -83,3 +83,29 @@ def test_the_command_line_prints_the_notice_first(monkeypatch, capsys, tmp_path)
     assert cli.main(["replay", str(tmp_path / "none"), "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err.splitlines()
     assert err[0] == "bathy_fix replay: compiling 3 ..."
+
+
+def test_installed_copy_is_looked_for_in_site_packages_only(tmp_path, monkeypatch):
+    """``make venv`` runs the warm-up from the checkout, whose ``bathy_fix.egg-info`` (left
+    by ``pip install .``) must not pass for the installed copy."""
+    import site
+
+    from bathy_fix.cli.warmup import installed_copy
+
+    sp = tmp_path / "site-packages"
+    (sp / "bathy_fix").mkdir(parents=True)
+    (sp / "bathy_fix" / "__init__.py").write_text("")
+    (sp / "bathy_fix-0.1.0.dist-info").mkdir()
+    (sp / "bathy_fix-0.1.0.dist-info" / "METADATA").write_text(
+        "Metadata-Version: 2.1\nName: bathy_fix\nVersion: 0.1.0\n")
+    checkout = tmp_path / "checkout"
+    (checkout / "bathy_fix.egg-info").mkdir(parents=True)
+    (checkout / "bathy_fix.egg-info" / "PKG-INFO").write_text(
+        "Metadata-Version: 2.1\nName: bathy_fix\nVersion: 0.1.0\n")
+    monkeypatch.chdir(checkout)
+    monkeypatch.syspath_prepend(str(checkout))
+    monkeypatch.setattr(site, "getusersitepackages", lambda: str(tmp_path / "none"))
+    monkeypatch.setattr(site, "getsitepackages", lambda: [str(sp)])
+    assert installed_copy() == sp / "bathy_fix"
+    monkeypatch.setattr(site, "getsitepackages", lambda: [str(tmp_path / "empty")])
+    assert installed_copy() is None
