@@ -87,7 +87,8 @@ def _map():
 def warm_up() -> float:
     """Compile every kernel (or load it from the cache) on a synthetic map and ping: heights,
     serial and parallel ray casts, a fix with a search (serial and threaded lattice), a local
-    refinement and the bound.  Returns the seconds it took."""
+    refinement, the bound, and a fix on a map with a per-cell uncertainty.  Returns the
+    seconds it took."""
     from . import sensors
     from .estimator import FixConfig, crlb, estimate_fix, ping_from_beams
     from .raycast import PARALLEL_MIN_RAYS
@@ -114,4 +115,8 @@ def warm_up() -> float:
         estimate_fix(m, ping, prior, np.diag([5.0, 5.0]) ** 2, FixConfig(threads=threads))
     estimate_fix(m, ping, prior)
     crlb(m, ping, truth)
+    # a per-cell map uncertainty (design §3.7): the same kernels, and the variances at points
+    mu = m.with_uncertainty(np.full(m.z.shape, 0.3))
+    mu.map_variance(np.array([150.0]), np.array([150.0]), 0.2)
+    estimate_fix(mu, ping, prior)
     return time.perf_counter() - t0
