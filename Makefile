@@ -20,6 +20,7 @@ PY     := $(VENV)/bin/python
 PIP    := $(PY) -m pip
 
 REQS_STAMP := $(VENV)/.stamp-requirements
+TF2_STAMP  := $(VENV)/.stamp-tf2_msgs
 PKG_STAMP  := $(VENV)/.stamp-package
 PKG_FILES  := setup.py setup.cfg package.xml resource/bathy_fix \
               $(shell find bathy_fix config maps -type f ! -name '*.pyc' \
@@ -38,7 +39,14 @@ $(REQS_STAMP): requirements.txt | $(PY)
 	$(PIP) install -r requirements.txt
 	touch $@
 
-$(PKG_STAMP): $(REQS_STAMP) $(PKG_FILES)
+# tf2_msgs (for /tf) is not a wheel: generate its message package from TFMessage.msg with
+# the rosidl generators the wheels ship, compile it and install it into the venv (needs a C
+# and a C++ compiler; the script skips the work when it is installed already).
+$(TF2_STAMP): $(REQS_STAMP) tools/gen_tf2_msgs.py
+	$(PY) tools/gen_tf2_msgs.py --prefix $(VENV)
+	touch $@
+
+$(PKG_STAMP): $(REQS_STAMP) $(TF2_STAMP) $(PKG_FILES)
 	@# build/lib is setuptools' staging area: clear it so deleted modules are not re-shipped.
 	rm -rf build/lib build/bdist.*
 	$(PIP) install --quiet --no-deps --force-reinstall .
