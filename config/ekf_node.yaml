@@ -11,10 +11,10 @@ ekf_node:
     # ---- Topics
     # nav_msgs/Odometry INS input: dead-reckoned pose in map_frame (initialisation, map -> odom),
     # attitude, twist (velocity) in base_frame_id: the propagation input.
-    ins_topic: "/ins/odom"
+    ins_topic: "ins/odom"
     # geometry_msgs/PoseWithCovarianceStamped fixes in map_frame (position and its 3x3 covariance
     # are used; orientation ignored).
-    fix_topic: "/bathy_fix/fix"
+    fix_topic: "bathy_fix/fix"
     # geometry_msgs/PoseWithCovarianceStamped depth input in map_frame: pose.position.z is the z
     # of base_link in the depth sensor's datum (m, up; lever arm applied; the filter estimates
     # that datum's offset from the map's), covariance[14] its variance; '' = unused.
@@ -25,11 +25,21 @@ ekf_node:
     set_pose_topic: "set_pose"
     # nav_msgs/Odometry output: pose of base_frame_id in map_frame with 6x6 covariance, twist in
     # base_frame_id.
-    odom_topic: "/odometry/filtered"
+    odom_topic: "odometry/filtered"
     # geometry_msgs/PoseWithCovarianceStamped output: the pose of the INS frame odom in
     # map_frame, i.e. the transform mapping the INS dead-reckoned pose onto the filtered pose; ''
     # = not published.
-    map_to_odom_topic: "/bathy_fix/map_to_odom"
+    map_to_odom_topic: "bathy_fix/map_to_odom"
+    # diagnostic_msgs/DiagnosticStatus output, latched (reliable, transient-local, depth 1): the
+    # filter's health as in /diagnostics, published every diagnostics_period_sec and when the
+    # health changes; '' = not published.
+    health_topic: "~/health"
+    # visualization_msgs/MarkerArray output for RViz: the filtered track (the last track_length
+    # states) and the current 2-sigma horizontal ellipse, coloured by health (ok green, degraded
+    # yellow, lost red); '' = not published.
+    markers_topic: "~/markers"
+    # States of the track in markers_topic (one every 1 / frequency s; 600 = 1 min at 10 Hz).
+    track_length: 600
 
     # ---- Frames (REP-103 / REP-105)
     # Frame id of the map (ENU, the map's projected CRS). INS, fix, depth and set_pose messages
@@ -38,6 +48,23 @@ ekf_node:
     # child_frame_id of the output; the INS odometry's child_frame_id is checked against it (warn
     # and count, still used).
     base_frame_id: "base_link"
+    # The INS frame (REP-105 odom: the dead-reckoned pose is base_link in it). /tf carries
+    # map_frame -> odom_frame_id (the correction of the dead reckoning); '' = the vehicle has no
+    # odom frame: /tf then carries map_frame -> base_frame_id (the filtered pose).
+    odom_frame_id: "odom"
+    # Prefix of every frame id above (map_frame, odom_frame_id, base_frame_id), as
+    # robot_state_publisher's frame_prefix: with 'auv1/' the node expects and publishes auv1/map,
+    # auv1/odom, auv1/base_link, so several vehicles share one /tf. Node only (replay uses the
+    # frames recorded in the bag).
+    frame_prefix: ""
+    # Publish map_frame -> odom_frame_id (or -> base_frame_id) on /tf with every output state
+    # (robot_localization's publish_tf). Needs the tf2_msgs message package (make venv generates
+    # it); without it the node says so and publishes the pose topics only. Settable at run time.
+    publish_tf: true
+    # The /tf transform is stamped this long (s) after its state, so that lookups at the current
+    # time succeed until the next one arrives (AMCL's and Nav2's transform_tolerance). Settable
+    # at run time.
+    transform_tolerance: 0.1
 
     # ---- Output and diagnostics
     # Output rate of odom_topic and map_to_odom_topic, Hz (robot_localization's name). Stamps lie
@@ -48,15 +75,25 @@ ekf_node:
     max_output_lag: 1.0
     # Period (s, node clock) of /diagnostics.
     diagnostics_period_sec: 1.0
-    # Diagnostics WARN when no fix was accepted for this long (s of data time).
+    # Diagnostics WARN when no fix was accepted for this long (s of data time). Settable at run
+    # time.
     fix_timeout_sec: 60.0
-    # Diagnostics ERROR when no INS message arrived for this long (s, node clock).
+    # Diagnostics ERROR when no INS message arrived for this long (s, node clock). Settable at
+    # run time.
     ins_timeout_sec: 2.0
     # Diagnostics WARN when this many fixes in a row were rejected (a filter locked out by its
-    # own gate looks like this).
+    # own gate looks like this). Settable at run time.
     max_consecutive_rejections: 5
-    # Repeated warnings of one kind are logged at most once per this many seconds.
+    # Repeated warnings of one kind are logged at most once per this many seconds. Settable at
+    # run time.
     log_throttle_sec: 5.0
+    # Start as a managed (lifecycle) node: unconfigured until a lifecycle manager configures it
+    # (parameters checked, publishers made), then activates it (subscriptions live). false:
+    # configure and activate at start-up.
+    managed: false
+    # Fuse fixes and depth (false: dead reckoning on the INS only; the ~/enable service sets it
+    # too). Reported in diagnostics. Settable at run time.
+    enabled: true
     # History depth of the subscriptions (best effort, volatile: matches reliable and best-effort
     # publishers).
     qos_depth: 50
@@ -118,13 +155,13 @@ ekf_node:
 
     # ---- The filter (bathy_fix.core.ekf.EkfConfig: same names and units)
     # Horizontal velocity white-noise density (m/sqrt(s)); per-sample velocity sigma times
-    # sqrt(INS period).
+    # sqrt(INS period). Settable at run time.
     velocity_noise_density: 0.02
-    # Vertical velocity white-noise density (m/sqrt(s)).
+    # Vertical velocity white-noise density (m/sqrt(s)). Settable at run time.
     vertical_velocity_noise_density: 0.02
-    # Heading-bias random walk (rad/sqrt(s)).
+    # Heading-bias random walk (rad/sqrt(s)). Settable at run time.
     heading_bias_rw: 2.0e-5
-    # Velocity scale-error random walk (1/sqrt(s)).
+    # Velocity scale-error random walk (1/sqrt(s)). Settable at run time.
     velocity_scale_rw: 1.0e-5
     # 1-sigma of the INS heading bias at initialisation (rad). With a true-north INS the bias
     # also absorbs the grid convergence of the map CRS.
@@ -143,10 +180,11 @@ ekf_node:
     # Random walk of that offset (m/sqrt(s)): covers a 0.5 m semi-diurnal tide.
     vertical_offset_rw: 0.005
     # Gate of fixes in sigmas (robot_localization's *_rejection_threshold); .inf disables it.
+    # Settable at run time.
     fix_gate_sigmas: 5.0
     # Fixes between this gate and fix_gate_sigmas are fused only once the next fix agrees with
     # them (a single fix far in the prior's tail must not decide the state); .inf or >=
-    # fix_gate_sigmas disables the band.
+    # fix_gate_sigmas disables the band. Settable at run time.
     confirm_gate_sigmas: 3.0
     # Fuse a fix's x-y and z as two measurements with the block-diagonal bound diag(C_xy / (1 -
     # w), C_zz / w), which covers the fix covariance C whatever its x-z cross-covariance (the
@@ -158,7 +196,7 @@ ekf_node:
     # When a fix fails the 3-D gate but its x, y pass the 2-D gate, fuse x, y alone (a vertical
     # disagreement - datum, tide, sound speed - says nothing against them).
     horizontal_gate: true
-    # The same for depth; .inf disables it.
+    # The same for depth; .inf disables it. Settable at run time.
     depth_gate_sigmas: 5.0
     # 'chi2': NIS against the chi-square quantile with the tail of an n-sigma 1-D test;
     # 'mahalanobis': sqrt(NIS) > n as robot_localization (stricter in 3-D). One of: chi2,
@@ -166,9 +204,9 @@ ekf_node:
     gate_mode: "chi2"
     # Floor of the fix covariance eigenvalues (m^2), applied before the gate: no single-ping fix
     # of the paper's configuration can beat 3.2 cm (its bound is about 3.4 cm vertically at 5 m
-    # altitude, 14 cm horizontally).
+    # altitude, 14 cm horizontally). Settable at run time.
     min_fix_variance: 0.001
-    # Ceiling of the fix covariance eigenvalues (m^2).
+    # Ceiling of the fix covariance eigenvalues (m^2). Settable at run time.
     max_fix_variance: 1.0e+8
     # Floor of the depth 1-sigma (m).
     min_depth_sigma: 0.01

@@ -35,6 +35,11 @@ fix_node:
     sonar_frame_id: "sonar_link"
     # Expected header.frame_id of the DVL Range messages (warn-level check; '' = no check).
     dvl_frame_id: "dvl_link"
+    # Prefix of the frame ids above (map_frame, base_frame_id, sonar_frame_id, dvl_frame_id; ''
+    # ones stay unchecked), as robot_state_publisher's frame_prefix: with 'auv1/' the node
+    # expects and publishes auv1/map and so on, so that several vehicles share one /tf. Node only
+    # (replay uses the frames recorded in the bag).
+    frame_prefix: ""
     # Drop sonar / DVL / IMU messages whose frame id differs from the expected one (default:
     # warn, count and use them).
     strict_frames: false
@@ -57,8 +62,9 @@ fix_node:
     # Positive pitch tilts the sonar x axis down.
     sonar_mount_rpy_deg: [0.0, 0.0, 0.0]
     # Sonar range noise coefficient of variation: sigma = max(range_cv * range, range_sigma_min).
+    # Settable at run time.
     range_cv: 0.05
-    # Floor of the sonar range sigma (m).
+    # Floor of the sonar range sigma (m). Settable at run time.
     range_sigma_min: 0.1
     # What the LaserScan intensities are. 'relative_amplitude': each beam's amplitude relative to
     # a nominal beam (1 = the beam range_cv describes; lower = weaker, noisier), and each beam's
@@ -70,25 +76,26 @@ fix_node:
     # relative amplitude. Point clouds: not used. One of: auto, relative_amplitude, ignore.
     scan_intensities: "auto"
     # Lowest relative intensity scan_intensities 'relative_amplitude' uses (a beam's sigma grows
-    # at most 1 / intensity_min times).
+    # at most 1 / intensity_min times). Settable at run time.
     intensity_min: 0.2
     # Longest usable sonar range and ray-cast distance (m); longer ranges count as no detection.
     max_range: 500.0
-    # Fewer usable rays than this gives status 'too_few_beams'.
+    # Fewer usable rays than this gives status 'too_few_beams'. Settable at run time.
     min_beams: 8
 
     # ---- DVL
     # DVL position in base_link (FLU, m); its altitude is a ray straight down from there.
     dvl_mount_xyz: [0.0, 0.0, 0.0]
-    # DVL altitude standard deviation (m).
+    # DVL altitude standard deviation (m). Settable at run time.
     dvl_sigma: 0.1
     # No DVL altitude within dvl_max_age of the ping: true = skip the ping (reason 'no_dvl' /
-    # 'dvl_stale'); false = fix from the sonar alone (reason 'ok_no_dvl').
+    # 'dvl_stale'); false = fix from the sonar alone (reason 'ok_no_dvl'). Settable at run time.
     require_dvl: true
     # Largest |DVL stamp - ping stamp| (s) of a DVL altitude used: samples on both sides of the
     # ping within it are interpolated; a single one is cast from where the DVL was at its own
     # stamp (the INS's motion between the stamps), so a DVL at any rate and phase is used. It
-    # bounds the time between the stamps, not the order the messages arrive in.
+    # bounds the time between the stamps, not the order the messages arrive in. Settable at run
+    # time.
     dvl_max_age: 0.5
 
     # ---- INS, attitude and time
@@ -108,7 +115,7 @@ fix_node:
     max_future_sec: 0.5
     # A ping older than this (s, node clock minus stamp, not counting its sync_timeout hold) when
     # its turn comes is dropped ('stale_ping') so that a backlog never builds up; 0 = never drop.
-    # Node only.
+    # Node only. Settable at run time.
     max_ping_age_sec: 0.5
     # fix_node holds a ping until every stream it uses (INS, IMU, prior, DVL) has a sample at or
     # after its stamp, or until this long (s, node clock) after the ping arrived, then matches it
@@ -123,23 +130,27 @@ fix_node:
     attitude_sigma_default_deg: 1.0
 
     # ---- prior, search and estimator
-    # The search covers the prior's uncertainty ellipse out to this many sigmas.
+    # The search covers the prior's uncertainty ellipse out to this many sigmas. Settable at run
+    # time.
     search_sigmas: 3.0
     # Floor (m) of the prior's horizontal 1-sigma (INS pose covariance x, y, by eigenvalue).
+    # Settable at run time.
     min_prior_sigma: 0.5
-    # Cap (m) of the prior's horizontal 1-sigma: bounds the search region and its cost.
+    # Cap (m) of the prior's horizontal 1-sigma: bounds the search region and its cost. Settable
+    # at run time.
     max_prior_sigma: 50.0
     # Prior horizontal 1-sigma (m) used when the INS reports no pose covariance (all zeros, -1 or
-    # non-finite).
+    # non-finite). Settable at run time.
     default_prior_sigma: 5.0
     # Before matching, evaluate the CRLB at the INS prior; if its horizontal 1-sigma sqrt(Cxx +
-    # Cyy) exceeds this (m) skip the ping ('predicted_bound'). 0 = never skip.
+    # Cyy) exceeds this (m) skip the ping ('predicted_bound'). 0 = never skip. Settable at run
+    # time.
     skip_if_predicted_sigma_above: 0.0
     # Refinement: 'lm' (Levenberg-Marquardt) or 'cg' (the paper's Polak-Ribiere conjugate
     # gradient). One of: lm, cg.
     estimator_method: "lm"
     # Range likelihood: 'gaussian' (L2) or 'laplace' (the paper's L1, robust). One of: gaussian,
-    # laplace.
+    # laplace. Settable at run time.
     noise_model: "gaussian"
     # Refinement iterations per start.
     max_iterations: 40
@@ -161,31 +172,34 @@ fix_node:
     # when the bound is broader than radius / 5; 0 = off.
     polish_radius: 4.5
     # Vertical uncertainty of the map itself (m), added in quadrature to every ray's sigma (sonar
-    # and DVL) in the likelihood and the bound.
+    # and DVL) in the likelihood and the bound. Settable at run time.
     map_sigma: 0.2
-    # CRLB horizontal 1-sigma above this (m) makes a fix 'unobservable' (not published).
+    # CRLB horizontal 1-sigma above this (m) makes a fix 'unobservable' (not published). Settable
+    # at run time.
     max_horizontal_sigma: 2.0
     # Rays with |residual| above this many sigmas are dropped and the fit repeated (0 = off).
+    # Settable at run time.
     outlier_sigma: 4.0
     # A distinct maximum (another of the search's, or a nearby one outside the fix's 99.9 % gate)
     # whose log posterior (log-likelihood plus the prior's log density) is within this of the
-    # fix's makes it 'ambiguous' (not published).
+    # fix's makes it 'ambiguous' (not published). Settable at run time.
     ambiguity_loglik: 5.0
-    # Significance of the residual goodness-of-fit test ('bad_fit' below it).
+    # Significance of the residual goodness-of-fit test ('bad_fit' below it). Settable at run
+    # time.
     fit_alpha: 0.001
 
     # ---- topics and output
     # sensor_msgs/LaserScan input (sonar_input scan).
-    scan_topic: "/sonar/scan"
+    scan_topic: "sonar/scan"
     # sensor_msgs/PointCloud2 input (sonar_input points).
-    points_topic: "/sonar/points"
+    points_topic: "sonar/points"
     # sensor_msgs/Range DVL altitude input.
-    dvl_topic: "/dvl/altitude"
+    dvl_topic: "dvl/altitude"
     # nav_msgs/Odometry INS input: dead-reckoned pose in map_frame, attitude, pose covariance. It
     # gives the attitude (unless imu_topic), the vehicle's motion between stamps, and the prior
     # (unless prior_topic). The older closed-loop form, '/odometry/filtered' here, needs
     # imu_topic for the attitude.
-    ins_topic: "/ins/odom"
+    ins_topic: "ins/odom"
     # sensor_msgs/Imu attitude input; '' = unused (attitude from ins_topic). When set, the
     # attitude comes from the IMU (slerp to the ping stamp).
     imu_topic: ""
@@ -198,11 +212,25 @@ fix_node:
     # lags a ping).
     prior_topic: ""
     # geometry_msgs/PoseWithCovarianceStamped output (ok fixes only).
-    fix_topic: "/bathy_fix/fix"
+    fix_topic: "bathy_fix/fix"
     # sensor_msgs/LaserScan of the ranges predicted at the fix (visualisation).
-    predicted_topic: "/bathy_fix/predicted_scan"
+    predicted_topic: "bathy_fix/predicted_scan"
     # Publish predicted_topic for every ping the estimator ran on (LaserScan input only).
     publish_predicted_scan: true
+    # visualization_msgs/MarkerArray output for RViz: the last markers_history pings that had an
+    # estimate, each a sphere at the fix and its 2-sigma CRLB ellipse (horizontal), coloured by
+    # status (ok green, ambiguous orange, bad_fit red, unobservable yellow, others grey); '' =
+    # not published.
+    markers_topic: "~/markers"
+    # Pings shown in markers_topic.
+    markers_history: 50
+    # Start as a managed (lifecycle) node: unconfigured until a lifecycle manager configures it
+    # (parameters checked, map loaded, publishers made), then activates it (subscriptions live,
+    # pings matched). false: configure and activate at start-up.
+    managed: false
+    # Match pings (false: pings are counted as 'disabled' and dropped, the INS / DVL buffers stay
+    # filled; the ~/enable service sets it too). Reported in diagnostics. Settable at run time.
+    enabled: true
     # History depth of the sensor-data QoS (best effort, volatile) of the INS, DVL and IMU
     # subscriptions.
     sensor_qos_depth: 10
@@ -214,5 +242,6 @@ fix_node:
     sonar_qos_depth: 2
     # Period (s) of /diagnostics.
     diagnostics_period_sec: 1.0
-    # Repeated warnings of one kind are logged at most once per this many seconds.
+    # Repeated warnings of one kind are logged at most once per this many seconds. Settable at
+    # run time.
     log_throttle_sec: 5.0

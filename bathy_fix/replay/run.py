@@ -105,7 +105,8 @@ def _load_params(options: ReplayOptions) -> tuple[Any, Any]:
 
     p = options.params if options.params is not None else fp.validate({})
     e = options.ekf_params if options.ekf_params is not None else ep.validate({})
-    return p, e
+    # a bag's topic names are absolute: relative defaults (sonar/scan) resolve as in '/'
+    return p.with_absolute_topics("/"), e.with_absolute_topics("/")
 
 
 def _coverage_warning(data: ReplayData) -> None:

@@ -73,9 +73,10 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry
-from rclpy.node import Node
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy)
 from sensor_msgs.msg import Imu, LaserScan, PointCloud2, Range
+from std_srvs.srv import Trigger
+from visualization_msgs.msg import MarkerArray
 
 from ..core.estimator import error_ellipse
 from ..core.pipeline import FixPipeline, PingOutcome
@@ -85,7 +86,8 @@ from ..interfaces.messages import outgoing, stamp_ns, stamp_or_nan
 from ..interfaces.params import fix_node as fp
 from ..interfaces.params.fix_node import NODE_NAME, FixNodeParams
 from .convert import to_message
-from .parameters import declare_table
+from .managed import ACTIVE, INACTIVE, ManagedNode, latched_qos, qos_options
+from .markers import FixMarkers
 from .run import run_node
 
 __all__ = ["MIN_SONAR_DDS_DEPTH", "FixNode", "main", "sensor_qos"]
@@ -173,15 +175,16 @@ class _NodeFeed(SensorFeed):
         return None
 
 
-class FixNode(Node):
-    """The fix node.  ``**kwargs`` go to ``rclpy.node.Node`` (``context=``,
-    ``parameter_overrides=``, ``cli_args=``, ...).
+class FixNode(ManagedNode):
+    """The fix node, a lifecycle node (:mod:`bathy_fix.ros.managed`: unmanaged by default,
+    configured and activated by the constructor).  ``**kwargs`` go to ``rclpy.node.Node``
+    (``context=``, ``parameter_overrides=``, ``cli_args=``, ...).
 
     Parameters
     ----------
     node_name : str, default "fix_node"
     bmap : BathymetryMap, optional; given, it is used instead of loading ``map_path``
-        (tests, benchmarks)
+        (tests, benchmarks; ``~/reload_map`` loads ``map_path`` all the same)
 
     Raises
     ------
@@ -189,15 +192,18 @@ class FixNode(Node):
     MapError : the map does not load (the message names the path)
     """
 
-    def __init__(self, node_name: str = NODE_NAME, *, bmap=None, **kwargs: Any) -> None:
-        super().__init__(node_name, **kwargs)
-        self.params: FixNodeParams = declare_table(self, fp.TABLE)
-        p = self.params
-        self.bmap = bmap if bmap is not None else p.load_map()
-        self.pipeline = FixPipeline(self.bmap, p)
-        self._feed = _NodeFeed(self)
-        self._warm_up()
+    user_errors = (ConfigError, MapError)
 
+    def __init__(self, node_name: str = NODE_NAME, *, bmap=None, **kwargs: Any) -> None:
+        self._given_map = bmap
+        self.bmap = None
+        self.pipeline: FixPipeline | None = None
+        self._worker: threading.Thread | None = None
+        self._subs: list[Any] = []
+        self._pubs_made: list[Any] = []
+        self._diag_timer = None
+        self.fix_pub = self.predicted_pub = self.diag_pub = self.markers_pub = None
+        self.markers: FixMarkers | None = None
         self._log_last: dict[str, float] = {}
         self._events: Counter[str] = Counter()
         #: messages received per input ("sonar", "ins", "dvl", "imu", "prior"), bad ones
@@ -216,7 +222,6 @@ class FixNode(Node):
         self._fixes_published = 0
         self._last_ping_wall: float | None = None
         self._last_latency = math.nan
-
         # pings waiting for the worker: (message, kind, monotonic time and node clock time of
         # the callback), and pings replaced in the full queue, whose stale_ping outcome the
         # worker records (the callback never waits for the pipeline's lock)
@@ -227,40 +232,139 @@ class FixNode(Node):
         self._busy = False
         self._holding = False  # the worker holds a ping: sensor samples wake it
         self._held = 0.0       # the hold of the ping being matched (s)
+        super().__init__(node_name, fp.TABLE, **kwargs)
+        self.create_service(Trigger, "~/reload_map", self._srv_reload_map)
+        self.start()
 
-        qos = sensor_qos(p.sensor_qos_depth)
-        sonar_qos = sensor_qos(max(p.sonar_qos_depth, MIN_SONAR_DDS_DEPTH))
-        if p.sonar_input == "scan":
-            self._sonar_sub = self.create_subscription(LaserScan, p.scan_topic, self._on_scan,
-                                                       sonar_qos)
-        else:
-            self._sonar_sub = self.create_subscription(PointCloud2, p.points_topic,
-                                                       self._on_points, sonar_qos)
-        self._ins_sub = self.create_subscription(Odometry, p.ins_topic, self._on_ins, qos)
-        self._dvl_sub = self.create_subscription(Range, p.dvl_topic, self._on_dvl, qos)
-        self._imu_sub = None
-        if p.imu_topic:
-            self._imu_sub = self.create_subscription(Imu, p.imu_topic, self._on_imu, qos)
-        self._prior_sub = None
-        if p.prior_topic:
-            self._prior_sub = self.create_subscription(Odometry, p.prior_topic, self._on_prior,
-                                                       qos)
-        self.fix_pub = self.create_publisher(PoseWithCovarianceStamped, p.fix_topic, 10)
+    # ------------------------------------------------------------------ lifecycle
+    def _configure(self) -> None:
+        """Load the map, make the pipeline, the publishers, the diagnostics timer and the
+        worker (module docstring of :mod:`bathy_fix.ros.managed`)."""
+        p = self.params
+        self.bmap = self._given_map if self._given_map is not None else p.load_map()
+        self.pipeline = FixPipeline(self.bmap, p)
+        self._feed = _NodeFeed(self)
+        self._warm_up()
+        opts = qos_options()
+        pub = self._make_publisher
+        self.fix_pub = pub(PoseWithCovarianceStamped, p.fix_topic, latched_qos(), opts)
         self.predicted_pub = None
         if p.publish_predicted_scan and p.sonar_input == "scan":
-            self.predicted_pub = self.create_publisher(LaserScan, p.predicted_topic, 10)
-        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+            self.predicted_pub = pub(LaserScan, p.predicted_topic, 10, opts)
+        self.diag_pub = pub(DiagnosticArray, "/diagnostics", 10, opts)
+        self.markers_pub = None
+        self.markers = FixMarkers(p.map_frame, p.markers_history)
+        if p.markers_topic:
+            self.markers_pub = pub(MarkerArray, p.markers_topic, 1, opts)
         self._diag_timer = self.create_timer(p.diagnostics_period_sec, self.publish_diagnostics)
         b = self.bmap.bounds
+        sonar = p.scan_topic if p.sonar_input == "scan" else p.points_topic
         self.get_logger().info(
             f"map {self.bmap.source} ({self.bmap.shape[1]} x {self.bmap.shape[0]} nodes, "
             f"x {b[0]:.0f}..{b[2]:.0f}, y {b[1]:.0f}..{b[3]:.0f}, crs "
             f"{self.bmap.crs.to_string() if self.bmap.crs is not None else 'none'}); sonar "
             f"{p.sonar_input} {p.sonar_geometry} on "
-            f"{p.scan_topic if p.sonar_input == 'scan' else p.points_topic}; fixes on "
-            f"{p.fix_topic}")
+            f"{self.resolve_topic_name(sonar)}; fixes on {self.resolve_topic_name(p.fix_topic)}")
+        self._stopping = False
         self._worker = threading.Thread(target=self._work, name="fix_node_worker", daemon=True)
         self._worker.start()
+
+    def _make_publisher(self, msg_type: Any, topic: str, qos: Any, opts: Any) -> Any:
+        pub = self.create_publisher(msg_type, topic, qos, qos_overriding_options=opts)
+        self._pubs_made.append(pub)
+        return pub
+
+    def _activate(self) -> None:
+        """Subscribe to the sonar, INS, DVL (and IMU, prior): pings flow."""
+        p = self.params
+        opts = qos_options()
+        qos = sensor_qos(p.sensor_qos_depth)
+        sonar_qos = sensor_qos(max(p.sonar_qos_depth, MIN_SONAR_DDS_DEPTH))
+
+        def sub(msg_type: Any, topic: str, cb: Any, profile: Any) -> Any:
+            s = self.create_subscription(msg_type, topic, cb, profile,
+                                         qos_overriding_options=opts)
+            self._subs.append(s)
+            return s
+
+        if p.sonar_input == "scan":
+            self._sonar_sub = sub(LaserScan, p.scan_topic, self._on_scan, sonar_qos)
+        else:
+            self._sonar_sub = sub(PointCloud2, p.points_topic, self._on_points, sonar_qos)
+        self._ins_sub = sub(Odometry, p.ins_topic, self._on_ins, qos)
+        self._dvl_sub = sub(Range, p.dvl_topic, self._on_dvl, qos)
+        self._imu_sub = sub(Imu, p.imu_topic, self._on_imu, qos) if p.imu_topic else None
+        self._prior_sub = (sub(Odometry, p.prior_topic, self._on_prior, qos)
+                           if p.prior_topic else None)
+
+    def _deactivate(self) -> None:
+        """Unsubscribe; pings still queued are dropped unmatched."""
+        for s in self._subs:
+            self.destroy_subscription(s)
+        self._subs.clear()
+        with self._pending_cv:
+            self._pending.clear()
+            self._replaced.clear()
+            self._pending_cv.notify_all()
+
+    def _cleanup(self) -> None:
+        """Stop the worker, destroy the publishers and the timer, drop the map."""
+        self._stop_worker()
+        if self._diag_timer is not None:
+            self.destroy_timer(self._diag_timer)
+            self._diag_timer = None
+        for pub in self._pubs_made:
+            self.destroy_publisher(pub)
+        self._pubs_made.clear()
+        self.fix_pub = self.predicted_pub = self.diag_pub = self.markers_pub = None
+        self.pipeline = None
+        self.bmap = None
+
+    def _apply(self, params: FixNodeParams) -> None:
+        """A validated run-time change: the pipeline's settings now, its buffers kept."""
+        self.pipeline.config = params.pipeline_config()
+
+    def _idle_swap(self, pipeline: FixPipeline, bmap: Any = None) -> None:
+        """Drop the queued pings, wait for the ping in progress, then put ``pipeline`` (and
+        ``bmap``) in place: no ping is matched half with the old one."""
+        with self._pending_cv:
+            self._pending.clear()
+            self._replaced.clear()
+            self._pending_cv.wait_for(lambda: not self._busy, timeout=10.0)
+            if bmap is not None:
+                self.bmap = bmap
+            self.pipeline = pipeline
+        if self.markers is not None:
+            self.markers.clear()
+
+    def _reset(self) -> str:
+        """``~/reset``: empty the INS / IMU / DVL / prior buffers and the ping queue."""
+        self._idle_swap(FixPipeline(self.bmap, self.params))
+        return "buffers and ping queue cleared"
+
+    def _srv_reload_map(self, request: Trigger.Request, response: Trigger.Response):
+        """``~/reload_map``: load ``map_path`` again; a map that does not load is refused and
+        the old one kept.  Configured nodes only."""
+        why = self.refusal("reload_map", (INACTIVE, ACTIVE))
+        if why is not None:
+            response.success, response.message = False, why
+            return response
+        try:
+            bmap = self.params.load_map()
+            pipeline = FixPipeline(bmap, self.params)
+        except (MapError, ConfigError, ValueError) as exc:
+            response.success = False
+            response.message = f"map not reloaded, the old one is kept: {exc}"
+            self.get_logger().error(response.message)
+            return response
+        self._idle_swap(pipeline, bmap)
+        b = bmap.bounds
+        response.success = True
+        response.message = (f"map {bmap.source} loaded ({bmap.shape[1]} x {bmap.shape[0]} "
+                            f"nodes, x {b[0]:.0f}..{b[2]:.0f}, y {b[1]:.0f}..{b[3]:.0f}); "
+                            "buffers cleared")
+        self.get_logger().info(response.message)
+        return response
 
     # ------------------------------------------------------------------ parameters
     def _warm_up(self) -> None:
@@ -314,7 +418,8 @@ class FixNode(Node):
         """Log a warning, at most once per ``log_throttle_sec`` per kind ``key``."""
         now = time.monotonic()
         last = self._log_last.get(key)
-        if last is None or now - last >= self.params.log_throttle_sec:
+        throttle = self.params.log_throttle_sec if self.params is not None else 5.0
+        if last is None or now - last >= throttle:
             self._log_last[key] = now
             self.get_logger().warning(text)
 
@@ -360,8 +465,12 @@ class FixNode(Node):
         self._on_sonar(msg, "points")
 
     def _on_sonar(self, msg: Any, kind: str) -> None:
-        """Queue the ping for the worker; never blocks on the estimator."""
+        """Queue the ping for the worker; never blocks on the estimator.  Disabled
+        (``enabled`` false, ``~/enable``): counted as 'ping_disabled' and dropped."""
         self.received["sonar"] += 1
+        if not self.params.enabled:
+            self._count("ping_disabled")
+            return
         try:
             now = self._now()
             t = stamp_or_nan(msg)
@@ -480,17 +589,16 @@ class FixNode(Node):
                 self._pending_cv.wait(left)
             return True
 
-    def destroy_node(self) -> None:
-        """Stop the worker (after the ping in progress, unmatched pings are abandoned), then
-        destroy the node."""
-        worker = getattr(self, "_worker", None)
+    def _stop_worker(self) -> None:
+        """Stop the worker (after the ping in progress, unmatched pings are abandoned)."""
+        worker = self._worker
         if worker is not None:
             with self._pending_cv:
                 self._stopping = True
                 self._pending_cv.notify_all()
             if worker is not threading.current_thread():
                 worker.join(timeout=5.0)
-        super().destroy_node()
+        self._worker = None
 
     # ------------------------------------------------------------------ output
     def _report(self, out: PingOutcome) -> None:
@@ -500,6 +608,8 @@ class FixNode(Node):
 
     def _publish(self, out: PingOutcome, msg: Any) -> None:
         self._report(out)
+        if self.lifecycle_state != ACTIVE:  # deactivated while the ping was matched
+            return
         if out.fix is not None:
             with self._stats_lock:
                 self._processing.append(out.latency)
@@ -521,6 +631,16 @@ class FixNode(Node):
                 and out.predicted_ranges is not None and isinstance(msg, LaserScan)):
             self.predicted_pub.publish(to_message(
                 outgoing.predicted_scan(out, msg, self.params.max_range)))
+        if out.fix is not None:
+            self._publish_markers(out, msg)
+
+    def _publish_markers(self, out: PingOutcome, msg: Any) -> None:
+        """Add the ping's estimate to the RViz markers and publish them (markers_topic)."""
+        if self.markers_pub is None or self.markers is None:
+            return
+        f = out.fix
+        if self.markers.add(stamp_ns(msg.header.stamp), f.position, f.covariance, out.status):
+            self.markers_pub.publish(self.markers.message())
 
     # ------------------------------------------------------------------ diagnostics
     def diagnostics_status(self) -> DiagnosticStatus:
@@ -540,7 +660,13 @@ class FixNode(Node):
             last_latency = self._last_latency
         stale = last_wall is None or (time.monotonic() - last_wall
                                       > 5.0 * self.params.diagnostics_period_sec + 1.0)
-        if last is None:
+        if self.lifecycle_state != ACTIVE:
+            st.level = DiagnosticStatus.STALE
+            st.message = f"{self.lifecycle_state} (lifecycle): not subscribed"
+        elif not self.params.enabled:
+            st.level = DiagnosticStatus.WARN
+            st.message = "disabled (enabled false, ~/enable): pings are not matched"
+        elif last is None:
             st.level, st.message = DiagnosticStatus.STALE, "no sonar ping yet"
         elif stale:
             st.level = DiagnosticStatus.STALE
@@ -553,6 +679,8 @@ class FixNode(Node):
         kv: list[tuple[str, str]] = [
             ("pings_received", str(received)), ("pings_pending", str(self.pending())),
             ("fixes_published", str(published)),
+            ("enabled", str(self.params.enabled).lower()),
+            ("lifecycle_state", self.lifecycle_state),
         ]
         if last is not None:
             kv += [("last_status", last.status), ("last_reason", last.reason),

@@ -220,7 +220,7 @@ def test_bad_parameter_stops_startup(ros_context, demo_map, key, value, match):
 
 
 def test_parameters_declared_with_descriptions(ros_context, demo_map):
-    from bathy_fix.interfaces.params.fix_node import PARAM_NAMES
+    from bathy_fix.interfaces.params.fix_node import PARAM_NAMES, RUNTIME
     from bathy_fix.ros.fix_node import FixNode
 
     node = FixNode(context=ros_context, bmap=demo_map, parameter_overrides=[
@@ -233,7 +233,8 @@ def test_parameters_declared_with_descriptions(ros_context, demo_map):
         for name in PARAM_NAMES:
             assert node.has_parameter(name)
             d = node.describe_parameter(name)
-            assert d.description and d.read_only
+            # read-only unless a run-time parameter (test_ros_interface.py sets them)
+            assert d.description and d.read_only == (name not in RUNTIME)
     finally:
         node.destroy_node()
 

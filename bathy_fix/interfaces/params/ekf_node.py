@@ -18,6 +18,7 @@ either is stale).
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from typing import Any
 
 from ...errors import ConfigError
@@ -32,6 +33,7 @@ from .table import within as _within
 __all__ = [
     "NODE_NAME",
     "PARAMS",
+    "RUNTIME",
     "PARAM_NAMES",
     "ROS_BUILTIN_PARAMS",
     "TABLE",
@@ -53,11 +55,11 @@ _frame = _frame_id(allow_empty=False)
 _S = ParamSpec
 PARAMS: tuple[ParamSpec, ...] = (
     # --- topics
-    _S("ins_topic", "/ins/odom", "str",
+    _S("ins_topic", "ins/odom", "str",
        "nav_msgs/Odometry INS input: dead-reckoned pose in map_frame (initialisation, "
        "map -> odom), attitude, twist (velocity) in base_frame_id: the propagation input.",
        _topic()),
-    _S("fix_topic", "/bathy_fix/fix", "str",
+    _S("fix_topic", "bathy_fix/fix", "str",
        "geometry_msgs/PoseWithCovarianceStamped fixes in map_frame (position and its 3x3 "
        "covariance are used; orientation ignored).", _topic()),
     _S("depth_topic", "", "str",
@@ -70,13 +72,24 @@ PARAMS: tuple[ParamSpec, ...] = (
        "set_pose topic): position, its covariance, and the yaw of the orientation (sets the "
        "heading bias; an all-zero quaternion keeps bias 0). A zero stamp means 'now'.",
        _topic()),
-    _S("odom_topic", "/odometry/filtered", "str",
+    _S("odom_topic", "odometry/filtered", "str",
        "nav_msgs/Odometry output: pose of base_frame_id in map_frame with 6x6 covariance, "
        "twist in base_frame_id.", _topic()),
-    _S("map_to_odom_topic", "/bathy_fix/map_to_odom", "str",
+    _S("map_to_odom_topic", "bathy_fix/map_to_odom", "str",
        "geometry_msgs/PoseWithCovarianceStamped output: the pose of the INS frame odom in "
        "map_frame, i.e. the transform mapping the INS dead-reckoned pose onto the filtered "
        "pose; '' = not published.", _topic(allow_empty=True)),
+    _S("health_topic", "~/health", "str",
+       "diagnostic_msgs/DiagnosticStatus output, latched (reliable, transient-local, depth "
+       "1): the filter's health as in /diagnostics, published every diagnostics_period_sec "
+       "and when the health changes; '' = not published.", _topic(allow_empty=True)),
+    _S("markers_topic", "~/markers", "str",
+       "visualization_msgs/MarkerArray output for RViz: the filtered track (the last "
+       "track_length states) and the current 2-sigma horizontal ellipse, coloured by health "
+       "(ok green, degraded yellow, lost red); '' = not published.", _topic(allow_empty=True)),
+    _S("track_length", 600, "int",
+       "States of the track in markers_topic (one every 1 / frequency s; 600 = 1 min at "
+       "10 Hz).", _ge(2)),
     # --- frames
     _S("map_frame", "map", "str",
        "Frame id of the map (ENU, the map's projected CRS). INS, fix, depth and set_pose "
@@ -84,6 +97,25 @@ PARAMS: tuple[ParamSpec, ...] = (
     _S("base_frame_id", "base_link", "str",
        "child_frame_id of the output; the INS odometry's child_frame_id is checked against "
        "it (warn and count, still used).", _frame),
+    _S("odom_frame_id", "odom", "str",
+       "The INS frame (REP-105 odom: the dead-reckoned pose is base_link in it). /tf carries "
+       "map_frame -> odom_frame_id (the correction of the dead reckoning); '' = the vehicle "
+       "has no odom frame: /tf then carries map_frame -> base_frame_id (the filtered pose).",
+       _frame_id(allow_empty=True)),
+    _S("frame_prefix", "", "str",
+       "Prefix of every frame id above (map_frame, odom_frame_id, base_frame_id), as "
+       "robot_state_publisher's frame_prefix: with 'auv1/' the node expects and publishes "
+       "auv1/map, auv1/odom, auv1/base_link, so several vehicles share one /tf. Node only "
+       "(replay uses the frames recorded in the bag).", _frame_id(allow_empty=True)),
+    _S("publish_tf", True, "bool",
+       "Publish map_frame -> odom_frame_id (or -> base_frame_id) on /tf with every output "
+       "state (robot_localization's publish_tf). Needs the tf2_msgs message package "
+       "(make venv generates it); without it the node says so and publishes the pose topics "
+       "only.", None),
+    _S("transform_tolerance", 0.1, "float",
+       "The /tf transform is stamped this long (s) after its state, so that lookups at the "
+       "current time succeed until the next one arrives (AMCL's and Nav2's "
+       "transform_tolerance).", _ge(0.0)),
     # --- output
     _S("frequency", 10.0, "float",
        "Output rate of odom_topic and map_to_odom_topic, Hz (robot_localization's name). "
@@ -104,6 +136,13 @@ PARAMS: tuple[ParamSpec, ...] = (
     _S("log_throttle_sec", 5.0, "float",
        "Repeated warnings of one kind are logged at most once per this many seconds.",
        _ge(0.0)),
+    _S("managed", False, "bool",
+       "Start as a managed (lifecycle) node: unconfigured until a lifecycle manager "
+       "configures it (parameters checked, publishers made), then activates it "
+       "(subscriptions live). false: configure and activate at start-up.", None),
+    _S("enabled", True, "bool",
+       "Fuse fixes and depth (false: dead reckoning on the INS only; the ~/enable service "
+       "sets it too). Reported in diagnostics.", None),
     _S("qos_depth", 50, "int",
        "History depth of the subscriptions (best effort, volatile: matches reliable and "
        "best-effort publishers).", _ge(1)),
@@ -240,6 +279,16 @@ PARAMS: tuple[ParamSpec, ...] = (
        _gt(0.0)),
 )
 del _S
+
+#: The parameters ekf_node applies while it runs (``ros2 param set``): fusion on / off, the
+#: gates, the process and measurement noise, the diagnostics thresholds and the /tf settings.
+RUNTIME = frozenset({
+    "enabled", "publish_tf", "transform_tolerance", "fix_timeout_sec", "ins_timeout_sec",
+    "max_consecutive_rejections", "log_throttle_sec", "velocity_noise_density",
+    "vertical_velocity_noise_density", "heading_bias_rw", "velocity_scale_rw",
+    "fix_gate_sigmas", "confirm_gate_sigmas", "depth_gate_sigmas", "min_fix_variance",
+    "max_fix_variance"})
+PARAMS = tuple(replace(s, runtime=s.name in RUNTIME) for s in PARAMS)
 
 PARAM_NAMES: tuple[str, ...] = tuple(p.name for p in PARAMS)
 _EKF_KEYS = ("velocity_noise_density", "vertical_velocity_noise_density", "heading_bias_rw",

@@ -39,6 +39,7 @@ __all__ = [
     "NODE_NAME",
     "PARAMS",
     "PARAM_NAMES",
+    "RUNTIME",
     "ROS_BUILTIN_PARAMS",
     "TABLE",
     "FixNodeParams",
@@ -86,6 +87,12 @@ PARAMS: tuple[ParamSpec, ...] = (
        _frame),
     _S("dvl_frame_id", "dvl_link", "str",
        "Expected header.frame_id of the DVL Range messages (warn-level check; '' = no check).",
+       _frame),
+    _S("frame_prefix", "", "str",
+       "Prefix of the frame ids above (map_frame, base_frame_id, sonar_frame_id, "
+       "dvl_frame_id; '' ones stay unchecked), as robot_state_publisher's frame_prefix: with "
+       "'auv1/' the node expects and publishes auv1/map and so on, so that several vehicles "
+       "share one /tf. Node only (replay uses the frames recorded in the bag).",
        _frame),
     _S("strict_frames", False, "bool",
        "Drop sonar / DVL / IMU messages whose frame id differs from the expected one (default: "
@@ -237,12 +244,12 @@ PARAMS: tuple[ParamSpec, ...] = (
        "Significance of the residual goodness-of-fit test ('bad_fit' below it).",
        _within(0.0, 1.0, True, True)),
     # --- topics and publishing
-    _S("scan_topic", "/sonar/scan", "str", "sensor_msgs/LaserScan input (sonar_input scan).",
+    _S("scan_topic", "sonar/scan", "str", "sensor_msgs/LaserScan input (sonar_input scan).",
        _topic()),
-    _S("points_topic", "/sonar/points", "str",
+    _S("points_topic", "sonar/points", "str",
        "sensor_msgs/PointCloud2 input (sonar_input points).", _topic()),
-    _S("dvl_topic", "/dvl/altitude", "str", "sensor_msgs/Range DVL altitude input.", _topic()),
-    _S("ins_topic", "/ins/odom", "str",
+    _S("dvl_topic", "dvl/altitude", "str", "sensor_msgs/Range DVL altitude input.", _topic()),
+    _S("ins_topic", "ins/odom", "str",
        "nav_msgs/Odometry INS input: dead-reckoned pose in map_frame, attitude, pose "
        "covariance. It gives the attitude (unless imu_topic), the vehicle's motion between "
        "stamps, and the prior (unless prior_topic). The older closed-loop form, "
@@ -258,12 +265,27 @@ PARAMS: tuple[ParamSpec, ...] = (
        "and the motion between stamps stay the INS's: never the filtered attitude, whose "
        "heading-bias estimate absorbs the convergence. ins_max_extrapolation must then be >= "
        "0.2 s (the filtered pose lags a ping).", _topic(allow_empty=True)),
-    _S("fix_topic", "/bathy_fix/fix", "str",
+    _S("fix_topic", "bathy_fix/fix", "str",
        "geometry_msgs/PoseWithCovarianceStamped output (ok fixes only).", _topic()),
-    _S("predicted_topic", "/bathy_fix/predicted_scan", "str",
+    _S("predicted_topic", "bathy_fix/predicted_scan", "str",
        "sensor_msgs/LaserScan of the ranges predicted at the fix (visualisation).", _topic()),
     _S("publish_predicted_scan", True, "bool",
        "Publish predicted_topic for every ping the estimator ran on (LaserScan input only).",
+       None),
+    _S("markers_topic", "~/markers", "str",
+       "visualization_msgs/MarkerArray output for RViz: the last markers_history pings that "
+       "had an estimate, each a sphere at the fix and its 2-sigma CRLB ellipse (horizontal), "
+       "coloured by status (ok green, ambiguous orange, bad_fit red, unobservable yellow, "
+       "others grey); '' = not published.", _topic(allow_empty=True)),
+    _S("markers_history", 50, "int", "Pings shown in markers_topic.", _ge(1)),
+    _S("managed", False, "bool",
+       "Start as a managed (lifecycle) node: unconfigured until a lifecycle manager "
+       "configures it (parameters checked, map loaded, publishers made), then activates it "
+       "(subscriptions live, pings matched). false: configure and activate at start-up.",
+       None),
+    _S("enabled", True, "bool",
+       "Match pings (false: pings are counted as 'disabled' and dropped, the INS / DVL "
+       "buffers stay filled; the ~/enable service sets it too). Reported in diagnostics.",
        None),
     _S("sensor_qos_depth", 10, "int",
        "History depth of the sensor-data QoS (best effort, volatile) of the INS, DVL and IMU "
@@ -283,12 +305,24 @@ PARAMS: tuple[ParamSpec, ...] = (
 )
 del _S
 
+#: The parameters fix_node applies while it runs (``ros2 param set``, validated as at
+#: start-up): matching on / off, the noise model, the gates and thresholds of the estimator
+#: and the pipeline, the ping age limit and the log throttle.  The rest (map, frames, mounts,
+#: topics, QoS, search and refinement sizes) are read-only.
+RUNTIME = frozenset({
+    "enabled", "range_cv", "range_sigma_min", "intensity_min", "dvl_sigma", "require_dvl",
+    "dvl_max_age", "min_beams", "noise_model", "map_sigma", "search_sigmas",
+    "min_prior_sigma", "max_prior_sigma", "default_prior_sigma",
+    "skip_if_predicted_sigma_above", "max_horizontal_sigma", "outlier_sigma",
+    "ambiguity_loglik", "fit_alpha", "max_ping_age_sec", "log_throttle_sec"})
+PARAMS = tuple(replace(s, runtime=s.name in RUNTIME) for s in PARAMS)
+
 PARAM_NAMES: tuple[str, ...] = tuple(p.name for p in PARAMS)
 
 #: ekf_node's output topic by default (ekf_node's ``odom_topic``): fix_node's ``prior_topic``
 #: (or, in the older form, ``ins_topic``) pointed at it closes the loop (the filter's
 #: posterior is the fixes' prior).
-EKF_ODOM_TOPIC = "/odometry/filtered"
+EKF_ODOM_TOPIC = "odometry/filtered"
 
 #: smallest ins_max_extrapolation (s) of a closed loop (two ekf_node periods at 10 Hz)
 CLOSED_LOOP_MIN_EXTRAPOLATION = 0.2
@@ -410,14 +444,21 @@ def check_closed_loop(p: Any, where: str = "") -> None:
             f"INS and set prior_topic to the EKF's output instead{where}")
 
 
+def _n(topic: str) -> str:
+    """A topic name as the root namespace resolves it, without its leading '/' (so that
+    'odometry/filtered' and '/odometry/filtered' compare equal)."""
+    return topic.lstrip("/")
+
+
 def _input_topics(p: Any) -> dict[str, str]:
-    """The topics fix_node subscribes to, keyed by their parameter's name."""
+    """The topics fix_node subscribes to (as :func:`_n` writes them), keyed by their
+    parameter's name."""
     sonar = "scan_topic" if p.sonar_input == "scan" else "points_topic"
     inputs = {sonar: getattr(p, sonar), "dvl_topic": p.dvl_topic, "ins_topic": p.ins_topic}
     for key in ("imu_topic", "prior_topic"):
         if getattr(p, key):
             inputs[key] = getattr(p, key)
-    return inputs
+    return {k: _n(v) for k, v in inputs.items()}
 
 
 def _cross_check(p: Any, where: str) -> None:
@@ -431,20 +472,21 @@ def _cross_check(p: Any, where: str) -> None:
         raise bad("default_prior_sigma", f"({p.default_prior_sigma}) must lie in "
                   f"[min_prior_sigma, max_prior_sigma] = [{p.min_prior_sigma}, "
                   f"{p.max_prior_sigma}]")
-    if p.publish_predicted_scan and p.predicted_topic in (p.fix_topic, p.scan_topic):
+    if p.publish_predicted_scan and _n(p.predicted_topic) in (_n(p.fix_topic),
+                                                              _n(p.scan_topic)):
         raise bad("predicted_topic", f"({p.predicted_topic!r}) must differ from fix_topic and "
                   "scan_topic")
-    if p.prior_topic and p.ins_topic == EKF_ODOM_TOPIC:
+    if p.prior_topic and _n(p.ins_topic) == EKF_ODOM_TOPIC:
         raise bad("ins_topic", f"({p.ins_topic!r}) is the EKF's output while prior_topic "
                   f"({p.prior_topic!r}) gives the prior: ins_topic must then be the INS, "
                   "whose attitude and motion the pings use")
-    if EKF_ODOM_TOPIC in (p.ins_topic, p.prior_topic):  # closed loop via ekf_node's default
+    if EKF_ODOM_TOPIC in (_n(p.ins_topic), _n(p.prior_topic)):  # closed loop, ekf's default
         check_closed_loop(p, where)
     seen: dict[str, str] = {}
     for key, topic in _input_topics(p).items():
         if topic in seen:
             raise bad(key, f"({topic!r}) is the same topic as {seen[topic]}")
-        if topic == p.fix_topic:
+        if _n(topic) == _n(p.fix_topic):
             raise bad(key, f"({topic!r}) is the same topic as fix_topic")
         seen[topic] = key
 

@@ -63,6 +63,7 @@ __all__ = [
     "node_matches",
     "nonempty",
     "paths_of",
+    "resolve_name",
     "topic",
     "within",
 ]
@@ -97,6 +98,7 @@ class ParamSpec:
     check: Callable[[Any], str | None] | None = None
     choices: tuple[str, ...] | None = None
     allow_inf: bool = False
+    runtime: bool = False
 
     @property
     def field_default(self) -> Any:
@@ -135,6 +137,29 @@ class ParamsBase:
         d = self.to_dict()
         d.update(changes)
         return type(self)._table.validate(d)
+
+    def with_frame_prefix(self):
+        """A copy whose frame ids (parameters named ``*_frame`` or ``*_frame_id``; '' stays
+        '' = no check) carry the ``frame_prefix`` parameter in front (a copy as it is when
+        the table has none or it is '')."""
+        from dataclasses import replace
+
+        prefix = getattr(self, "frame_prefix", "")
+        if not prefix:
+            return self
+        return replace(self, **{n: prefix + getattr(self, n)
+                                for n in type(self)._table.frame_names if getattr(self, n)})
+
+    def with_absolute_topics(self, namespace: str = "/"):
+        """A copy whose topic parameters (names ending in ``_topic``) are resolved as a node in
+        ``namespace`` would resolve them (:func:`resolve_name`; ``~/`` names are private to
+        the node and stay as they are).  Replay uses it with '/' so that the relative
+        defaults (``sonar/scan``) name a bag's recorded topics (``/sonar/scan``)."""
+        from dataclasses import replace
+
+        changes = {n: resolve_name(getattr(self, n), namespace)
+                   for n in type(self)._table.topic_names}
+        return replace(self, **changes)
 
 
 class ParamFamily:
@@ -205,6 +230,12 @@ class ParamTable:
             if s.kind not in KINDS:
                 raise ValueError(f"{node_name} parameter {s.name!r}: kind {s.kind!r} is not "
                                  f"one of {list(KINDS)}")
+        #: the parameters that name a topic (by convention their names end in ``_topic``)
+        self.topic_names = tuple(n for n in self.names if n.endswith("_topic"))
+        #: the frame-id parameters (names ending in ``_frame`` or ``_frame_id``)
+        self.frame_names = tuple(n for n in self.names if n.endswith(("_frame", "_frame_id")))
+        #: the parameters the node applies while it runs (ParamSpec.runtime)
+        self.runtime_names = tuple(s.name for s in self.specs if s.runtime)
         self.groups = dict(groups or {})
         self.cross_check = cross_check
         self.yaml_head = yaml_head
@@ -326,7 +357,9 @@ class ParamTable:
     def ros_description(self, spec: ParamSpec) -> str:
         """The ``ParameterDescriptor.description`` of a parameter: its description, its
         choices, kind and default."""
-        return f"{spec.full_description()} [{spec.kind}, default {spec.plain_default!r}]"
+        when = "settable at run time" if spec.runtime else "read-only: restart to change"
+        return (f"{spec.full_description()} [{spec.kind}, default {spec.plain_default!r}; "
+                f"{when}]")
 
     def render_yaml(self, params: Any = None, node_name: str | None = None) -> str:
         """A ROS parameter file listing every key with its description as a comment and its
@@ -337,8 +370,8 @@ class ParamTable:
         for spec in self.specs:
             if spec.name in self.groups:
                 lines += ["", f"    # ---- {self.groups[spec.name]}"]
-            lines += ["    # " + ln for ln in textwrap.wrap(spec.full_description(),
-                                                            _YAML_WRAP)]
+            text = spec.full_description() + (" Settable at run time." if spec.runtime else "")
+            lines += ["    # " + ln for ln in textwrap.wrap(text, _YAML_WRAP)]
             lines.append(f"    {spec.name}: {yaml_value(values[spec.name])}")
         return "\n".join(lines) + "\n"
 
@@ -348,9 +381,15 @@ class ParamTable:
         out = [f"## {title or self.node_name}", ""]
         if intro:
             out += [intro.strip(), ""]
-        out += [("Read once at start-up: every parameter is declared read-only; a change "
-                 "needs a restart." if self.read_only else
-                 "Parameters may be changed while the node runs."), ""]
+        if self.runtime_names:
+            out += ["Parameters marked **run time** may be changed while the node runs "
+                    "(`ros2 param set`): a new value is validated as at start-up and refused "
+                    "with the same message (the old value is kept). The others are declared "
+                    "read-only: a change needs a restart.", ""]
+        else:
+            out += [("Read once at start-up: every parameter is declared read-only; a change "
+                     "needs a restart." if self.read_only else
+                     "Parameters may be changed while the node runs."), ""]
         header = ["| name | type | default | description |", "| --- | --- | --- | --- |"]
         if self.specs and self.specs[0].name not in self.groups:
             out += header
@@ -360,6 +399,8 @@ class ParamTable:
                     out.append("")
                 out += [f"### {self.groups[spec.name]}", ""] + header
             desc = spec.full_description().replace("|", "\\|")
+            if spec.runtime:
+                desc = "**run time.** " + desc
             out.append(f"| `{spec.name}` | {spec.kind} | `{yaml_value(spec.plain_default)}` "
                        f"| {desc} |")
         return "\n".join(out) + "\n"
@@ -413,6 +454,16 @@ def frame_id(allow_empty: bool = True) -> Check:
             return "must be a frame id without spaces"
         return None
     return check
+
+
+def resolve_name(name: str, namespace: str = "/") -> str:
+    """A topic name resolved as a node in ``namespace`` resolves it: '' and absolute names
+    ('/...') and private names ('~...') as they are, a relative name under the namespace
+    (``resolve_name("sonar/scan", "/auv1")`` is '/auv1/sonar/scan'; in '/' it is
+    '/sonar/scan')."""
+    if not name or name.startswith(("/", "~")):
+        return name
+    return namespace.rstrip("/") + "/" + name
 
 
 def nonempty(v: str) -> str | None:
