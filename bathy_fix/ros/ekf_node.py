@@ -46,25 +46,28 @@ import math
 import sys
 import time
 import traceback
-from collections import Counter
+from collections import Counter, deque
 from typing import Any, Callable
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry
-from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from visualization_msgs.msg import MarkerArray
 
 from ..core.ekf_runner import EkfRunner, FilteredState
 from ..errors import ConfigError
 from ..interfaces.messages import (MessageError, depth_from_pose, fix_from_pose, ins_from_odom,
                                    outgoing, set_pose_from_pose)
+from ..interfaces.messages.fields import ns_of_sec
 from ..interfaces.params import ekf_node as ep
 from ..interfaces.params.ekf_node import NODE_NAME, EkfNodeParams
 from .convert import to_message
-from .parameters import declare_table
+from .managed import ACTIVE, ManagedNode, latched_qos, qos_options
+from .markers import track_markers
 from .run import run_node
+from .transforms import TF2_MSGS, TF_TOPIC, TFMessage, tf_message, transform_stamped
 
 __all__ = ["EkfNode", "main"]
 
@@ -83,9 +86,10 @@ def _fmt(v: Any) -> str:
     return str(v)
 
 
-class EkfNode(Node):
-    """The EKF node (see the module docstring).  ``**kwargs`` go to :class:`rclpy.node.Node`
-    (tests pass ``context=`` and ``parameter_overrides=``).
+class EkfNode(ManagedNode):
+    """The EKF node, a lifecycle node (:mod:`bathy_fix.ros.managed`: unmanaged by default,
+    configured and activated by the constructor; see the module docstring).  ``**kwargs``
+    go to :class:`rclpy.node.Node` (tests pass ``context=`` and ``parameter_overrides=``).
 
     Raises
     ------
@@ -94,37 +98,103 @@ class EkfNode(Node):
     """
 
     def __init__(self, **kwargs: Any) -> None:
-        super().__init__(NODE_NAME, **kwargs)
-        self.params: EkfNodeParams = declare_table(self, ep.TABLE)
-        p = self.params
-        self.runner = EkfRunner(p.runner_config())
+        self.runner: EkfRunner | None = None
         self.node_counts: Counter[str] = Counter()
         self._last_log: dict[str, float] = {}
         self._last_ins_wall: float | None = None   # node clock (s) of the last INS message
         self._last_state: FilteredState | None = None
+        self._last_health: str | None = None
+        self._track: deque[np.ndarray] = deque(maxlen=2)
+        self._subs: list[Any] = []
+        self._pubs: list[Any] = []
+        self._timer = None
+        self.odom_pub = self.map_to_odom_pub = self.diag_pub = None
+        self.health_pub = self.markers_pub = self.tf_pub = None
+        super().__init__(NODE_NAME, ep.TABLE, **kwargs)
+        self.start()
 
+    # ---------------------------------------------------------------- lifecycle
+
+    def _configure(self) -> None:
+        """The runner, the publishers and the diagnostics timer."""
+        p = self.params
+        self.runner = EkfRunner(p.runner_config())
+        self._track = deque(maxlen=p.track_length)
+        opts = qos_options()
+
+        def pub(msg_type: Any, topic: str, qos: Any) -> Any:
+            made = self.create_publisher(msg_type, topic, qos, qos_overriding_options=opts)
+            self._pubs.append(made)
+            return made
+
+        self.odom_pub = pub(Odometry, p.odom_topic, 10)
+        self.map_to_odom_pub = (pub(PoseWithCovarianceStamped, p.map_to_odom_topic, 10)
+                                if p.map_to_odom_topic else None)
+        self.diag_pub = pub(DiagnosticArray, "/diagnostics", 10)
+        self.health_pub = pub(DiagnosticStatus, p.health_topic, latched_qos()) \
+            if p.health_topic else None
+        self.markers_pub = pub(MarkerArray, p.markers_topic, 1) if p.markers_topic else None
+        self.tf_pub = pub(TFMessage, TF_TOPIC, 100) if TF2_MSGS else None
+        if p.publish_tf and not TF2_MSGS:
+            self.get_logger().warning(
+                "publish_tf is true but tf2_msgs is not installed: no /tf (make venv generates "
+                f"it); the pose topics {p.odom_topic} and {p.map_to_odom_topic} still carry "
+                "the transform")
+        self._timer = self.create_timer(p.diagnostics_period_sec,
+                                        self._guard("diagnostics", self.publish_diagnostics))
+        tf = (f"{p.map_frame} -> {p.odom_frame_id or p.base_frame_id} on {TF_TOPIC}"
+              if p.publish_tf and TF2_MSGS else "no /tf")
+        self.get_logger().info(
+            f"ekf_node: {self.resolve_topic_name(p.ins_topic)} + "
+            f"{self.resolve_topic_name(p.fix_topic)} -> {self.resolve_topic_name(p.odom_topic)}"
+            f" at {p.frequency:g} Hz ({p.map_frame} -> {p.base_frame_id}; {tf}), gate "
+            f"{p.fix_gate_sigmas:g} sigma")
+
+    def _activate(self) -> None:
+        """Subscribe to the INS, the fixes, depth and set_pose."""
+        p = self.params
+        opts = qos_options()
         sub_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=p.qos_depth,
                              reliability=ReliabilityPolicy.BEST_EFFORT,
                              durability=DurabilityPolicy.VOLATILE)
-        self.odom_pub = self.create_publisher(Odometry, p.odom_topic, 10)
-        self.map_to_odom_pub = (self.create_publisher(PoseWithCovarianceStamped,
-                                                      p.map_to_odom_topic, 10)
-                                if p.map_to_odom_topic else None)
-        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self.create_subscription(Odometry, p.ins_topic, self._guard("ins", self._on_ins),
-                                 sub_qos)
-        self.create_subscription(PoseWithCovarianceStamped, p.fix_topic,
-                                 self._guard("fix", self._on_fix), sub_qos)
+        inputs = [(Odometry, p.ins_topic, "ins", self._on_ins),
+                  (PoseWithCovarianceStamped, p.fix_topic, "fix", self._on_fix),
+                  (PoseWithCovarianceStamped, p.set_pose_topic, "set_pose", self._on_set_pose)]
         if p.depth_topic:
-            self.create_subscription(PoseWithCovarianceStamped, p.depth_topic,
-                                     self._guard("depth", self._on_depth), sub_qos)
-        self.create_subscription(PoseWithCovarianceStamped, p.set_pose_topic,
-                                 self._guard("set_pose", self._on_set_pose), sub_qos)
-        self.create_timer(p.diagnostics_period_sec, self._guard("diagnostics",
-                                                                self.publish_diagnostics))
-        self.get_logger().info(
-            f"ekf_node: {p.ins_topic} + {p.fix_topic} -> {p.odom_topic} at {p.frequency:g} Hz "
-            f"({p.map_frame} -> {p.base_frame_id}), gate {p.fix_gate_sigmas:g} sigma")
+            inputs.append((PoseWithCovarianceStamped, p.depth_topic, "depth", self._on_depth))
+        for msg_type, topic, kind, cb in inputs:
+            self._subs.append(self.create_subscription(msg_type, topic, self._guard(kind, cb),
+                                                       sub_qos, qos_overriding_options=opts))
+
+    def _deactivate(self) -> None:
+        for s in self._subs:
+            self.destroy_subscription(s)
+        self._subs.clear()
+
+    def _cleanup(self) -> None:
+        if self._timer is not None:
+            self.destroy_timer(self._timer)
+            self._timer = None
+        for made in self._pubs:
+            self.destroy_publisher(made)
+        self._pubs.clear()
+        self.odom_pub = self.map_to_odom_pub = self.diag_pub = None
+        self.health_pub = self.markers_pub = self.tf_pub = None
+        self.runner = None
+
+    def _apply(self, params: EkfNodeParams) -> None:
+        """A validated run-time change: the gates and noise now, the filter state kept."""
+        self.runner.config = params.runner_config()
+        self.runner.ekf.config = self.runner.config.ekf
+
+    def _reset(self) -> str:
+        """``~/reset``: the filter back to its initial state (the next INS initialises it)."""
+        self.runner = EkfRunner(self.params.runner_config())
+        self._last_state = None
+        self._last_ins_wall = None
+        self._last_health = None
+        self._track.clear()
+        return "filter reset: it initialises again from the next INS message"
 
     # ---------------------------------------------------------------- helpers
 
@@ -132,7 +202,8 @@ class EkfNode(Node):
         """Log at most once per ``log_throttle_sec`` per kind (the counters keep the tally)."""
         now = time.monotonic()
         last = self._last_log.get(kind)
-        if last is not None and now - last < self.params.log_throttle_sec:
+        throttle = self.params.log_throttle_sec if self.params is not None else 5.0
+        if last is not None and now - last < throttle:
             return
         self._last_log[kind] = now
         getattr(self.get_logger(), level)(msg)
@@ -188,6 +259,9 @@ class EkfNode(Node):
             self.publish_state(st)
 
     def _on_fix(self, msg: PoseWithCovarianceStamped) -> None:
+        if not self.params.enabled:  # ~/enable false: dead reckoning only
+            self.node_counts["fix_disabled"] += 1
+            return
         f = fix_from_pose(msg, self.params.map_frame)
         if isinstance(f, str):
             self.node_counts[f"fix_rejected_{f}"] += 1
@@ -206,6 +280,9 @@ class EkfNode(Node):
                        "info" if res.reason == "not_initialized" else "warning")
 
     def _on_depth(self, msg: PoseWithCovarianceStamped) -> None:
+        if not self.params.enabled:
+            self.node_counts["depth_disabled"] += 1
+            return
         d = depth_from_pose(msg, self.params.map_frame, self.params.depth_sigma_default)
         if isinstance(d, str):
             self.node_counts[f"depth_rejected_{d}"] += 1
@@ -233,8 +310,11 @@ class EkfNode(Node):
     # ---------------------------------------------------------------- outputs
 
     def publish_state(self, st: FilteredState) -> None:
-        """Publish one state on odom_topic (and map_to_odom_topic)."""
+        """Publish one state on odom_topic (and map_to_odom_topic, /tf, the health topic when
+        the health changed); nothing unless active."""
         p = self.params
+        if self.lifecycle_state != ACTIVE:
+            return
         arrays = (st.position, st.orientation, st.pose_covariance, st.velocity_body,
                   st.angular_velocity_body, st.twist_covariance)
         if not all(np.all(np.isfinite(a)) for a in arrays):   # the runner guarantees it
@@ -247,6 +327,36 @@ class EkfNode(Node):
             m2o = outgoing.map_to_odom(st, p.map_frame)
             if m2o is not None:
                 self.map_to_odom_pub.publish(to_message(m2o))
+        self._track.append(np.asarray(st.position, dtype=float))
+        if p.publish_tf and self.tf_pub is not None:
+            self.publish_tf(st)
+        if st.health != self._last_health:
+            self._last_health = st.health
+            self.publish_health()
+
+    def publish_tf(self, st: FilteredState) -> None:
+        """map -> odom (the state's map_to_odom) or, without an odom frame, map -> base_link
+        (the filtered pose) on /tf, stamped transform_tolerance after the state."""
+        p = self.params
+        ns = ns_of_sec(st.t + p.transform_tolerance)
+        if p.odom_frame_id:
+            c = st.map_to_odom
+            if c is None:
+                self.node_counts["tf_no_map_to_odom"] += 1
+                return
+            tf = transform_stamped(ns, p.map_frame, p.odom_frame_id, c.translation, c.rotation)
+        else:
+            tf = transform_stamped(ns, p.map_frame, p.base_frame_id, st.position,
+                                   st.orientation)
+        if tf is None:
+            self.node_counts["tf_nonfinite"] += 1
+            return
+        self.tf_pub.publish(tf_message([tf]))
+
+    def publish_health(self) -> None:
+        """The filter's health (the diagnostics status) on the latched health topic."""
+        if self.health_pub is not None:
+            self.health_pub.publish(self.diagnostic_status())
 
     def diagnostic_status(self) -> DiagnosticStatus:
         """The node's DiagnosticStatus now (level, message, key/values)."""
@@ -254,6 +364,12 @@ class EkfNode(Node):
         d = self.runner.diagnostics()
         now = self._now()
         level, msgs = _OK, []
+        if self.lifecycle_state != ACTIVE:
+            level = _WARN
+            msgs.append(f"{self.lifecycle_state} (lifecycle): not subscribed")
+        if not p.enabled:
+            level = _WARN
+            msgs.append("fusion disabled (enabled false, ~/enable): dead reckoning only")
         if self._last_ins_wall is None:
             level = _WARN
             msgs.append("waiting for INS odometry")
@@ -277,6 +393,11 @@ class EkfNode(Node):
             level = max(level, _WARN)
             msgs.append("not initialised (INS without a usable pose)")
         values = {
+            "enabled": p.enabled,
+            "lifecycle_state": self.lifecycle_state,
+            "tf": (f"{p.map_frame} -> {p.odom_frame_id or p.base_frame_id}"
+                   if p.publish_tf and self.tf_pub is not None
+                   else "off" if not p.publish_tf else "tf2_msgs not installed"),
             "initialized": d["initialized"],
             "health": d["health"],
             "health_reason": d["health_reason"],
@@ -319,11 +440,20 @@ class EkfNode(Node):
         return st
 
     def publish_diagnostics(self) -> None:
-        """Publish /diagnostics once."""
+        """Publish /diagnostics once (and the health topic, and the track markers when
+        active)."""
         arr = DiagnosticArray()
         arr.header.stamp = self.get_clock().now().to_msg()
-        arr.status = [self.diagnostic_status()]
+        st = self.diagnostic_status()
+        arr.status = [st]
         self.diag_pub.publish(arr)
+        if self.health_pub is not None:
+            self.health_pub.publish(st)
+        last = self._last_state
+        if self.markers_pub is not None and last is not None and self.lifecycle_state == ACTIVE:
+            self.markers_pub.publish(track_markers(
+                self.params.map_frame, ns_of_sec(last.t), list(self._track), last.position,
+                last.pose_covariance, last.health))
 
 
 def main(args: list[str] | None = None) -> int:
