@@ -11,6 +11,6 @@ fix_node:
     # ekf_node's output (its odom_topic) is the prior. ins_topic stays the INS: the beams
     # need its attitude (the filter's has its heading-bias estimate removed, which also
     # absorbs grid convergence and the DVL misalignment), and its motion between stamps.
-    prior_topic: "/odometry/filtered"
+    prior_topic: "odometry/filtered"
     # The filtered pose lags a ping by up to two ekf_node output periods (0.1 s at 10 Hz).
     ins_max_extrapolation: 0.25

@@ -4,7 +4,10 @@ A *role* is what a topic's messages are for: the fix pipeline's inputs (``sonar`
 ``dvl``, ``imu``, ``prior``), the EKF's (``ekf_ins``, ``depth``) and the ground truth
 (``truth``).  One topic may play several roles (``/ins/odom`` is both the pipeline's and the
 EKF's INS).  The topic names are the nodes' parameters, so a replay reads the topics the
-nodes would subscribe to.
+nodes would subscribe to.  A bag records absolute names, and the nodes' defaults are
+relative (``sonar/scan``, so that ``__ns`` moves a vehicle's stack): replay resolves them as
+a node in the root namespace '/' does (``/sonar/scan``; ``bathy_fix.replay.run`` applies
+``with_absolute_topics('/')`` to both nodes' parameters), and names compare resolved.
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ from ..errors import BagError, ConfigError
 from ..interfaces.messages.outgoing import IMU, LASER_SCAN, ODOMETRY, POINT_CLOUD2, \
     POSE_COV_STAMPED, RANGE
 from ..interfaces.params.fix_node import check_closed_loop
+from ..interfaces.params.table import resolve_name
 
 __all__ = ["check_topics", "is_closed_loop", "loop_role", "replay_roles", "required_topics",
            "topic_roles"]
@@ -23,18 +27,19 @@ __all__ = ["check_topics", "is_closed_loop", "loop_role", "replay_roles", "requi
 Roles = dict[str, tuple[str, str, bool]]
 
 def required_topics(params, truth_topic: str = "") -> Roles:
-    """role -> (topic, message type, required) for a replay with ``params``."""
+    """role -> (topic, message type, required) for a replay with ``params`` (topic names
+    resolved in '/', as a bag records them)."""
     roles: Roles = {}
     if params.sonar_input == "points":
-        roles["sonar"] = (params.points_topic, POINT_CLOUD2, True)
+        roles["sonar"] = (resolve_name(params.points_topic), POINT_CLOUD2, True)
     else:
-        roles["sonar"] = (params.scan_topic, LASER_SCAN, True)
-    roles["ins"] = (params.ins_topic, ODOMETRY, True)
-    roles["dvl"] = (params.dvl_topic, RANGE, bool(params.require_dvl))
+        roles["sonar"] = (resolve_name(params.scan_topic), LASER_SCAN, True)
+    roles["ins"] = (resolve_name(params.ins_topic), ODOMETRY, True)
+    roles["dvl"] = (resolve_name(params.dvl_topic), RANGE, bool(params.require_dvl))
     if params.imu_topic:
-        roles["imu"] = (params.imu_topic, IMU, True)
+        roles["imu"] = (resolve_name(params.imu_topic), IMU, True)
     if params.prior_topic:
-        roles["prior"] = (params.prior_topic, ODOMETRY, True)
+        roles["prior"] = (resolve_name(params.prior_topic), ODOMETRY, True)
     if truth_topic:
         roles["truth"] = (truth_topic, ODOMETRY, False)
     return roles
@@ -54,12 +59,14 @@ def is_closed_loop(params, ekf_params) -> bool:
     form ``ins_topic``, equal to its ``odom_topic``): the prior of every fix is then the
     filter's posterior, as on a vehicle where fix_node subscribes to ekf_node's
     ``/odometry/filtered``."""
-    return ekf_params.odom_topic in (params.prior_topic, params.ins_topic)
+    odom = resolve_name(ekf_params.odom_topic)
+    return odom in (resolve_name(params.prior_topic), resolve_name(params.ins_topic))
 
 
 def loop_role(params, ekf_params) -> str:
     """The pipeline role the EKF's output feeds in closed loop: 'prior' or (older) 'ins'."""
-    return "prior" if params.prior_topic == ekf_params.odom_topic else "ins"
+    return ("prior" if resolve_name(params.prior_topic) == resolve_name(ekf_params.odom_topic)
+            else "ins")
 
 
 def replay_roles(params, ekf_params, ekf: bool, truth_topic: str = ""
@@ -91,9 +98,9 @@ def replay_roles(params, ekf_params, ekf: bool, truth_topic: str = ""
         check_closed_loop(params)
         del roles[role]
     if ekf:
-        roles["ekf_ins"] = (ekf_params.ins_topic, ODOMETRY, True)
+        roles["ekf_ins"] = (resolve_name(ekf_params.ins_topic), ODOMETRY, True)
         if ekf_params.depth_topic:
-            roles["depth"] = (ekf_params.depth_topic, POSE_COV_STAMPED, False)
+            roles["depth"] = (resolve_name(ekf_params.depth_topic), POSE_COV_STAMPED, False)
     return roles
 
 

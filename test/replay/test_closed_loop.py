@@ -196,7 +196,9 @@ def test_shipped_closed_loop_config():
     """The prior from the EKF, the attitude and motion from /ins/odom: no Imu topic."""
     p = fp.load_params(CLOSED_YAML)
     assert is_closed_loop(p, ekf_validate({}))
-    assert p.prior_topic == "/odometry/filtered" and p.ins_topic == "/ins/odom"
+    assert p.prior_topic == "odometry/filtered" and p.ins_topic == "ins/odom"
+    # names compare as resolved in '/': an absolute prior_topic closes the loop as well
+    assert is_closed_loop(p.replace(prior_topic="/odometry/filtered"), ekf_validate({}))
     assert p.imu_topic == "" and p.ins_max_extrapolation >= 0.2
     # every other key keeps fix_node.yaml's value
     base = fp.validate({}).to_dict()

@@ -36,8 +36,8 @@ def test_table_is_complete_and_consistent():
             d.noise_model, d.heading_reference) == (15.0, 0.05, 0.1, "cone", "gaussian",
                                                    "true_north")
     assert (d.scan_topic, d.points_topic, d.dvl_topic, d.ins_topic, d.imu_topic,
-            d.fix_topic, d.map_frame) == ("/sonar/scan", "/sonar/points", "/dvl/altitude",
-                                          "/ins/odom", "", "/bathy_fix/fix", "map")
+            d.fix_topic, d.map_frame) == ("sonar/scan", "sonar/points", "dvl/altitude",
+                                          "ins/odom", "", "bathy_fix/fix", "map")
     assert d.skip_if_predicted_sigma_above == 0.0
 
 
@@ -66,7 +66,7 @@ def test_sim_sonar_config_sets_only_the_intensity_key():
     assert p.pipeline_config().range_sigma_from_intensity
     both = P.load_params([CONFIG.parent / "closed_loop.yaml", sim_sonar])
     assert both.scan_intensities == "relative_amplitude"
-    assert both.prior_topic == "/odometry/filtered" and both.ins_topic == "/ins/odom"
+    assert both.prior_topic == "odometry/filtered" and both.ins_topic == "ins/odom"
 
 
 def test_scan_intensities_auto_follows_what_the_source_declares():
@@ -239,7 +239,7 @@ def test_prior_topic_and_closed_loop_forms():
     new = P.validate({"prior_topic": "/odometry/filtered", "ins_max_extrapolation": 0.25})
     pc = new.pipeline_config()
     assert (pc.prior_source, pc.attitude_source) == ("prior", "ins")
-    assert new.ins_topic == "/ins/odom" and new.imu_topic == ""
+    assert new.ins_topic == "ins/odom" and new.imu_topic == ""
     old = P.validate({"ins_topic": "/odometry/filtered", "imu_topic": "/ins/imu",
                       "ins_max_extrapolation": 0.25})
     assert (old.pipeline_config().prior_source, old.pipeline_config().attitude_source) == (
@@ -259,7 +259,7 @@ def test_prior_topic_and_closed_loop_forms():
     assert P.validate({"prior_topic": "/nav/prior"}).pipeline_config().prior_source == "prior"
     # the shipped closed loop, layered on the defaults: the new form
     p = P.load_params([CONFIG, CONFIG.parent / "closed_loop.yaml"])
-    assert (p.prior_topic, p.ins_topic, p.imu_topic) == ("/odometry/filtered", "/ins/odom", "")
+    assert (p.prior_topic, p.ins_topic, p.imu_topic) == ("odometry/filtered", "ins/odom", "")
 
 
 def test_sync_timeout():

@@ -95,10 +95,38 @@ def test_descriptions_say_choices_kind_and_default():
     spec = fix_node.TABLE.by_name["sonar_geometry"]
     text = fix_node.TABLE.ros_description(spec)
     assert text.startswith(spec.description) and "One of: cone, plane." in text
-    assert text.endswith("[str, default 'cone']")
+    assert text.endswith("[str, default 'cone'; read-only: restart to change]")
     assert ekf_node.TABLE.ros_description(ekf_node.TABLE.by_name["initial_position_sigma"]) \
-        .endswith("[float3, default [5.0, 5.0, 1.0]]")
+        .endswith("[float3, default [5.0, 5.0, 1.0]; read-only: restart to change]")
+    assert fix_node.TABLE.ros_description(fix_node.TABLE.by_name["ambiguity_loglik"]) \
+        .endswith("; settable at run time]")
     assert all(t.read_only for t in NODES.tables)
+
+
+def test_runtime_parameters_and_name_resolution():
+    """The run-time entries are flagged in the table and its documents; relative topic
+    defaults resolve in '/' to the absolute names a bag records; frame_prefix prefixes the
+    frame ids."""
+    from bathy_fix.interfaces.params.table import resolve_name
+
+    assert "ambiguity_loglik" in fix_node.TABLE.runtime_names
+    assert "map_path" not in fix_node.TABLE.runtime_names
+    assert "fix_gate_sigmas" in ekf_node.TABLE.runtime_names
+    assert "Settable at run time." in fix_node.render_yaml()
+    assert "**run time.**" in fix_node.TABLE.render_markdown()
+    assert resolve_name("sonar/scan") == "/sonar/scan"
+    assert resolve_name("sonar/scan", "/auv1") == "/auv1/sonar/scan"
+    assert resolve_name("/abs", "/auv1") == "/abs" and resolve_name("~/markers") == "~/markers"
+    assert resolve_name("") == ""
+    a = fix_node.validate({}).with_absolute_topics()
+    assert (a.scan_topic, a.fix_topic, a.imu_topic) == ("/sonar/scan", "/bathy_fix/fix", "")
+    e = ekf_node.validate({"frame_prefix": "auv1/"}).with_frame_prefix()
+    assert (e.map_frame, e.odom_frame_id, e.base_frame_id) == ("auv1/map", "auv1/odom",
+                                                               "auv1/base_link")
+    f = fix_node.validate({"frame_prefix": "auv2/", "dvl_frame_id": ""}).with_frame_prefix()
+    assert (f.map_frame, f.sonar_frame_id, f.dvl_frame_id) == ("auv2/map", "auv2/sonar_link",
+                                                               "")
+    assert fix_node.validate({}).with_frame_prefix().map_frame == "map"
 
 
 def test_yaml_values_read_back_as_written():
