@@ -23,7 +23,7 @@ REQS_STAMP := $(VENV)/.stamp-requirements
 TF2_STAMP  := $(VENV)/.stamp-tf2_msgs
 PKG_STAMP  := $(VENV)/.stamp-package
 PKG_FILES  := setup.py setup.cfg package.xml resource/bathy_fix \
-              $(shell find bathy_fix config maps -type f ! -name '*.pyc' \
+              $(shell find bathy_fix config maps launch -type f ! -name '*.pyc' \
                       ! -path '*/__pycache__/*' 2>/dev/null)
 
 PYTEST_ARGS ?=

@@ -20,6 +20,14 @@
   <exec_depend>nav_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
+  <!-- The ROS interface (issue 18): services, lifecycle, RViz markers, /tf (tf2_msgs is not
+       a PyPI wheel: make venv generates it, tools/gen_tf2_msgs.py), the launch file. -->
+  <exec_depend>std_srvs</exec_depend>
+  <exec_depend>lifecycle_msgs</exec_depend>
+  <exec_depend>visualization_msgs</exec_depend>
+  <exec_depend>tf2_msgs</exec_depend>
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
 
   <!-- Numerical core (bathy_fix/core). -->
   <exec_depend>python3-numpy</exec_depend>

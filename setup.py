@@ -36,6 +36,7 @@ setup(
         ('share/' + package_name, ['package.xml']),
         ('share/' + package_name + '/config', _files('config/*.yaml')),
         ('share/' + package_name + '/maps', _files('maps/*')),
+        ('share/' + package_name + '/launch', _files('launch/*.launch.py')),
     ],
     install_requires=['setuptools'],
     zip_safe=True,

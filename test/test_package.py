@@ -19,7 +19,8 @@ INTERFACES_DIR = REPO / 'bathy_fix' / 'interfaces'
 
 ROS_EXEC_DEPENDS = {
     'rclpy', 'builtin_interfaces', 'std_msgs', 'geometry_msgs', 'sensor_msgs', 'nav_msgs',
-    'diagnostic_msgs',
+    'diagnostic_msgs', 'std_srvs', 'lifecycle_msgs', 'visualization_msgs', 'tf2_msgs', 'launch',
+    'launch_ros',
 }
 PY_EXEC_DEPENDS = {
     'python3-numpy', 'python3-scipy', 'python3-pyproj', 'python3-rasterio',
@@ -123,9 +124,10 @@ def test_ament_index_finds_installed_package(monkeypatch):
 
 
 def test_installed_data_files_match_source():
-    """Every shipped config/*.yaml and maps/* is installed under share/bathy_fix."""
+    """Every shipped config/*.yaml, maps/* and launch/*.launch.py is installed under
+    share/bathy_fix."""
     share = Path(sys.prefix) / 'share' / 'bathy_fix'
-    for sub, pattern in (('config', '*.yaml'), ('maps', '*')):
+    for sub, pattern in (('config', '*.yaml'), ('maps', '*'), ('launch', '*.launch.py')):
         for src in (REPO / sub).glob(pattern):
             if src.is_file():
                 assert (share / sub / src.name).is_file(), f'{src.name} not installed: make venv'

@@ -102,7 +102,9 @@ class SimNode(Node):
     def _publisher(self, topic: str, msgtype: str):
         pub = self._pubs.get(topic)
         if pub is None:
-            pub = self.create_publisher(rclpy_class(msgtype), topic, self._qos)
+            # a bag's (and the simulation's) names are absolute: published relative, so that
+            # ``-r __ns:=/auv1`` moves them with the rest of the vehicle's stack
+            pub = self.create_publisher(rclpy_class(msgtype), topic.lstrip("/"), self._qos)
             self._pubs[topic] = pub
         return pub
 
