@@ -6,13 +6,13 @@ offline replay uses): parameters (:mod:`bathy_fix.interfaces.params.ekf_node`, d
 (:mod:`bathy_fix.interfaces.messages`: the inputs read and the outputs described as the
 replay's are), throttled logging and diagnostics.
 
-Topics (defaults; names are parameters)
----------------------------------------
+Topics (defaults, relative: ``-r __ns:=/auv1`` moves them; names are parameters)
+---------------------------------------------------------------------------------
 Subscribed (best effort, depth ``qos_depth``: matches reliable and best-effort publishers):
 
-- ``/ins/odom`` (nav_msgs/Odometry): INS pose in ``map``, twist in ``base_link``.  The first
+- ``ins/odom`` (nav_msgs/Odometry): INS pose in ``map``, twist in ``base_link``.  The first
   message initialises the filter (its pose covariance, floored).  Every message propagates.
-- ``/bathy_fix/fix`` (geometry_msgs/PoseWithCovarianceStamped, ``map``): fixes, applied at
+- ``bathy_fix/fix`` (geometry_msgs/PoseWithCovarianceStamped, ``map``): fixes, applied at
   their stamp (late fixes are replayed into the history).
 - ``depth_topic`` (PoseWithCovarianceStamped, ``map``; off by default): z and its variance.
   By default (``depth_source: auto``) the vertical position comes from the INS pose z when
@@ -21,12 +21,12 @@ Subscribed (best effort, depth ``qos_depth``: matches reliable and best-effort p
 
 Published:
 
-- ``/odometry/filtered`` (nav_msgs/Odometry, reliable): header.frame_id ``map``,
+- ``odometry/filtered`` (nav_msgs/Odometry, reliable): header.frame_id ``map``,
   child_frame_id ``base_link``; pose covariance 6x6 row-major (x, y, z, rot x, rot y, rot z)
   with the INS attitude covariance and yaw inflated by the heading-bias variance; twist =
   scale-corrected velocity in ``base_link`` with covariance.  At ``frequency`` Hz of INS
   data time (stamps k / frequency), never non-finite.
-- ``/bathy_fix/map_to_odom`` (PoseWithCovarianceStamped, ``map``): the pose of the INS
+- ``bathy_fix/map_to_odom`` (PoseWithCovarianceStamped, ``map``): the pose of the INS
   frame ``odom`` in ``map`` (REP-105), i.e. the transform mapping the INS dead-reckoned pose
   onto the filtered one; same stamps.
 - ``/diagnostics`` (diagnostic_msgs/DiagnosticArray) every ``diagnostics_period_sec``: the
@@ -35,6 +35,21 @@ Published:
   covariance) -- with its reason in the message and key-values ``health``,
   ``health_reason``, ``reinitializations``, ``clock_steps``, ...; a stale INS or a long
   dead reckoning also raise the level as before.
+
+- ``/tf`` (tf2_msgs/TFMessage, :mod:`bathy_fix.ros.transforms`; ``publish_tf``):
+  ``map_frame`` -> ``odom_frame_id`` (the same transform as map_to_odom), or ->
+  ``base_frame_id`` (the filtered pose) when ``odom_frame_id`` is '', with every output
+  state, stamped ``transform_tolerance`` after it.  Frames carry ``frame_prefix``.
+- ``~/health`` (DiagnosticStatus, latched: reliable, transient-local, depth 1): the status
+  of /diagnostics, every period and when the health changes.
+- ``~/markers`` (MarkerArray, :mod:`bathy_fix.ros.markers`): the track and the current
+  2-sigma ellipse, every diagnostics period.
+
+QoS overrides (``qos_overrides.<topic>.*``) apply to every publisher and subscription.
+Services ``~/enable`` (SetBool: fuse fixes and depth or not; the INS still propagates) and
+``~/reset`` (Trigger: the filter back to its initial state), the opt-in managed lifecycle and
+the run-time parameters (the gates and noise applied at once, the state kept) are
+:mod:`bathy_fix.ros.managed`'s.
 
 Run: ``ekf_node --ros-args --params-file config/ekf_node.yaml`` (or ``ros2 run bathy_fix
 ekf_node ...``).

@@ -6,17 +6,29 @@ parameters (:mod:`bathy_fix.interfaces.params.fix_node`, declared by
 (:class:`bathy_fix.interfaces.feed.SensorFeed`, shared with replay), the messages it sends
 (:mod:`bathy_fix.interfaces.messages.outgoing`, shared with replay), publishing and logging.
 
-Topics (defaults; every name is a parameter)
---------------------------------------------
-in   /sonar/scan (LaserScan) or /sonar/points (PointCloud2), /dvl/altitude (Range),
-     /ins/odom (Odometry, pose in ``map_frame``), optional IMU (Imu), optional prior
-     (Odometry on ``prior_topic``, e.g. ekf_node's /odometry/filtered): sensor-data QoS
-out  /bathy_fix/fix (PoseWithCovarianceStamped, frame ``map_frame``, stamp = ping stamp,
+Topics (defaults, relative: ``-r __ns:=/auv1`` moves them; every name is a parameter)
+------------------------------------------------------------------------------------
+in   sonar/scan (LaserScan) or sonar/points (PointCloud2), dvl/altitude (Range),
+     ins/odom (Odometry, pose in ``map_frame``), optional IMU (Imu), optional prior
+     (Odometry on ``prior_topic``, e.g. ekf_node's odometry/filtered): sensor-data QoS
+out  bathy_fix/fix (PoseWithCovarianceStamped, frame ``map_frame``, stamp = ping stamp,
      position = ML fix, orientation = INS attitude at the ping, covariance = CRLB in x, y, z
-     and the INS attitude covariance in rotation): ok fixes only, never NaN / inf;
-     /bathy_fix/predicted_scan (LaserScan, ranges predicted at the fix, the input scan's frame
+     and the INS attitude covariance in rotation): ok fixes only, never NaN / inf; latched
+     (reliable, transient-local, depth 1);
+     bathy_fix/predicted_scan (LaserScan, ranges predicted at the fix, the input scan's frame
      and angles; no prediction -> ``range_max + 1`` so that the message stays finite);
-     /diagnostics (DiagnosticArray) every ``diagnostics_period_sec``.
+     ~/markers (MarkerArray, :mod:`bathy_fix.ros.markers`: the recent estimates and their
+     2-sigma CRLB ellipses, coloured by status);
+     /diagnostics (DiagnosticArray, global) every ``diagnostics_period_sec``.
+QoS overrides (``qos_overrides.<topic>.*``) apply to all of them.
+
+Services, lifecycle, run-time parameters
+----------------------------------------
+:mod:`bathy_fix.ros.managed`: ``~/enable`` (SetBool), ``~/reset`` (Trigger: empty the
+buffers and the ping queue) and ``~/reload_map`` (Trigger: load ``map_path`` again; a map
+that does not load is refused and the old one kept; the buffers are cleared), an opt-in
+managed lifecycle (``managed: true``), and the table's run-time parameters (applied to the
+pipeline's settings at once, its buffers kept).
 
 Threading
 ---------
