@@ -59,9 +59,10 @@ def _call(executor, node, srv_type, name: str, request, timeout: float = 10.0):
 
 
 def _topics(node, kind: str) -> set[str]:
-    get = (node.get_publisher_names_and_types_by_node if kind == "pub"
-           else node.get_subscriber_names_and_types_by_node)
-    return {name for name, _ in get(node.get_name(), node.get_namespace())}
+    """The resolved topic names of the node's publishers or subscriptions (its own
+    entities: no wait for graph discovery)."""
+    ents = node.publishers if kind == "pub" else node.subscriptions
+    return {e.topic_name for e in ents}
 
 
 # ----------------------------------------------------------------------------- namespaces, /tf
@@ -153,13 +154,13 @@ def test_tf_to_base_link_without_odom_frame_and_publish_tf_at_run_time(ros_conte
     same = [od for od in odom if abs(sec(od.header) + 0.1 - sec(tf.header)) < 1e-6]
     assert same and abs(tf.transform.translation.x - same[0].pose.pose.position.x) < 1e-9
     assert node.set_parameters([Parameter("publish_tf", value=False)])[0].successful
-    n_tf, n_odom = len(tfs), len(odom)
+    t_off = node._last_state.t  # the last state published with a transform
     for k in range(10, 20):
         ins.publish(ins_msg(T0 + 0.1 * k))
         ex.spin_once(timeout_sec=0.01)
-    assert spin_until(ex, lambda: len(odom) >= n_odom + 5, 10.0)
+    assert spin_until(ex, lambda: sec(odom[-1].header) > t_off + 0.45, 10.0)
     spin_until(ex, lambda: False, 0.3)
-    assert len(tfs) == n_tf
+    assert max(sec(m.transforms[0].header) for m in tfs) < t_off + 0.1 + 1e-6
     assert o.header.frame_id == "map"
 
 
