@@ -120,7 +120,7 @@ class FixMarkers:
         """The MarkerArray of every estimate held (DELETEALL first)."""
         out = MarkerArray()
         out.markers.append(_delete_all(self.frame_id))
-        for i, (ns, p, c, status) in enumerate(self._items):
+        for i, (ns, p, c, status) in enumerate(list(self._items)):  # a copy: clear() races
             rgb = STATUS_COLOURS.get(status, _GREY)
             sphere = _marker(Marker.SPHERE, "fixes", i, self.frame_id, ns, rgb, self.sphere_m)
             sphere.pose.position = Point(x=float(p[0]), y=float(p[1]), z=float(p[2]))
