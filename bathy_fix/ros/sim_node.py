@@ -41,6 +41,7 @@ from typing import Any, Callable, Iterator
 import rclpy
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.qos_overriding_options import QoSOverridingOptions
 from rosgraph_msgs.msg import Clock
 
 from ..errors import BagError, BathyFixError, ConfigError, MapError
@@ -48,6 +49,9 @@ from ..interfaces.params import sim_node as sp
 from .convert import ConversionError, rclpy_class, to_message, to_rclpy
 from .parameters import declare_table
 from .run import run_node
+
+#: qos_overrides./<topic>.publisher.* parameters are honoured on every publisher
+_QOS_OPTIONS = QoSOverridingOptions.with_default_policies()
 
 __all__ = ["SimNode", "main"]
 
@@ -104,7 +108,8 @@ class SimNode(Node):
         if pub is None:
             # a bag's (and the simulation's) names are absolute: published relative, so that
             # ``-r __ns:=/auv1`` moves them with the rest of the vehicle's stack
-            pub = self.create_publisher(rclpy_class(msgtype), topic.lstrip("/"), self._qos)
+            pub = self.create_publisher(rclpy_class(msgtype), topic.lstrip("/"), self._qos,
+                                        qos_overriding_options=_QOS_OPTIONS)
             self._pubs[topic] = pub
         return pub
 

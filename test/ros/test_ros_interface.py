@@ -126,6 +126,44 @@ def test_two_namespaced_stacks_side_by_side(ros_context, ros_executor, demo_map)
     assert str(peer.get_publishers_info_by_topic("/tf")[0].topic_type_hash) == TF_MESSAGE_HASH
 
 
+def test_fix_node_in_a_namespace_matches_and_publishes_there(ros_context, ros_executor,
+                                                            demo_map):
+    """fix_node under /auv1 with frame_prefix 'auv1/': the sensors on /auv1/... give a fix
+    on /auv1/bathy_fix/fix in auv1/map, nothing on the root namespace's /bathy_fix/fix."""
+    from sensor_msgs.msg import LaserScan, Range
+
+    ex = ros_executor
+    node = FixNode(context=ros_context, bmap=demo_map, cli_args=_ns("/auv1"),
+                   parameter_overrides=[Parameter("frame_prefix", value="auv1/"),
+                                        Parameter("max_ping_age_sec", value=0.0)])
+    peer = rclpy.create_node("ns_fix_peer", context=ros_context)
+    for n in (node, peer):
+        ex.add_node(n)
+    got = {"/auv1/bathy_fix/fix": [], "/bathy_fix/fix": []}
+    for topic, box in got.items():
+        peer.create_subscription(PoseWithCovarianceStamped, topic, box.append, 10)
+    ins = peer.create_publisher(Odometry, "/auv1/ins/odom", 50)
+    dvl = peer.create_publisher(Range, "/auv1/dvl/altitude", 50)
+    scan = peer.create_publisher(LaserScan, "/auv1/sonar/scan", 50)
+    for pub in (ins, dvl, scan):
+        assert wait_for_match(ex, pub, 1)
+    assert wait_for_match(ex, node.fix_pub, 1)
+    s = ps.stream(demo_map, 1, t0=now_minus(30.0), dt=0.1, seed=3)[0]
+    for dt in (-0.05, 0.0, 0.05):
+        m = ps.odom_msg(s.t + dt, s.ins, s.q, frame="auv1/map")
+        m.child_frame_id = "auv1/base_link"
+        ins.publish(m)
+    dvl.publish(ps.range_msg(s.t, s.altitude, frame="auv1/dvl_link"))
+    assert spin_until(ex, lambda: node.received["ins"] == 3 and node.received["dvl"] == 1, 5.0)
+    scan.publish(ps.scan_msg(s.t, s.ranges, frame="auv1/sonar_link"))
+    assert spin_until(ex, lambda: got["/auv1/bathy_fix/fix"], 20.0), \
+        node.pipeline.last_outcome
+    assert got["/auv1/bathy_fix/fix"][0].header.frame_id == "auv1/map"
+    spin_until(ex, lambda: False, 0.2)
+    assert not got["/bathy_fix/fix"]
+    assert not any(k.endswith("frame_mismatch") for k in node._events)
+
+
 def test_tf_to_base_link_without_odom_frame_and_publish_tf_at_run_time(ros_context,
                                                                         ros_executor):
     """odom_frame_id '': /tf carries map -> base_link (the filtered pose); publish_tf false
