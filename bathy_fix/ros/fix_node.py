@@ -267,7 +267,7 @@ class FixNode(ManagedNode):
         self.markers_pub = None
         self.markers = FixMarkers(p.map_frame, p.markers_history)
         if p.markers_topic:
-            self.markers_pub = pub(MarkerArray, p.markers_topic, 1, opts)
+            self.markers_pub = pub(MarkerArray, p.markers_topic, 10, opts)
         self._diag_timer = self.create_timer(p.diagnostics_period_sec, self.publish_diagnostics)
         b = self.bmap.bounds
         sonar = p.scan_topic if p.sonar_input == "scan" else p.points_topic
@@ -347,7 +347,9 @@ class FixNode(ManagedNode):
                 self.bmap = bmap
             self.pipeline = pipeline
         if self.markers is not None:
-            self.markers.clear()
+            cleared = self.markers.clear()
+            if self.markers_pub is not None:
+                self.markers_pub.publish(cleared)
 
     def _reset(self) -> str:
         """``~/reset``: empty the INS / IMU / DVL / prior buffers and the ping queue."""
@@ -651,8 +653,10 @@ class FixNode(ManagedNode):
         if self.markers_pub is None or self.markers is None:
             return
         f = out.fix
-        if self.markers.add(stamp_ns(msg.header.stamp), f.position, f.covariance, out.status):
-            self.markers_pub.publish(self.markers.message())
+        new = self.markers.add(stamp_ns(msg.header.stamp), f.position, f.covariance,
+                               out.status)
+        if new is not None:
+            self.markers_pub.publish(new)
 
     # ------------------------------------------------------------------ diagnostics
     def diagnostics_status(self) -> DiagnosticStatus:

@@ -5,8 +5,13 @@ estimate (namespace ``fixes``) and its 2-sigma CRLB ellipse, horizontal, at the 
 depth (``crlb_2sigma``), coloured by the ping's status (:data:`STATUS_COLOURS`).
 ekf_node: the filtered track (``ekf_track``, a line strip of the last ``track_length``
 states) and the current 2-sigma horizontal ellipse (``ekf_2sigma``), coloured by the
-filter's health (:data:`HEALTH_COLOURS`).  Every array starts with a DELETEALL marker, so
-each message replaces the last one whole.
+filter's health (:data:`HEALTH_COLOURS`).
+
+fix_node sends each ping's two markers alone (:meth:`FixMarkers.add`), with ids that cycle
+through ``markers_history`` slots, so that RViz replaces the oldest: the cost per ping stays
+that of two markers whatever the history (the whole array, :meth:`FixMarkers.message`, is
+for a display that joins late or a reset, which sends a DELETEALL first).  ekf_node's arrays
+start with a DELETEALL marker, so each one replaces the last whole.
 """
 
 from __future__ import annotations
@@ -98,38 +103,55 @@ class FixMarkers:
     def __init__(self, frame_id: str, history: int, sphere_m: float = 1.0) -> None:
         self.frame_id = frame_id
         self.sphere_m = sphere_m
-        self._items: deque[tuple[int, np.ndarray, np.ndarray, str]] = deque(maxlen=history)
+        self.history = int(history)
+        self._items: deque[list[Marker]] = deque(maxlen=self.history)
+        self._count = 0
 
     def __len__(self) -> int:
         return len(self._items)
 
-    def add(self, stamp_ns: int, position: Any, covariance: Any, status: str) -> bool:
-        """Add one estimate (position (3,), m; covariance (3, 3), m^2, map frame); False
-        (not added) when either is not finite."""
+    def add(self, stamp_ns: int, position: Any, covariance: Any, status: str
+            ) -> MarkerArray | None:
+        """Add one estimate (position (3,), m; covariance (3, 3), m^2, map frame); its
+        markers (a sphere, and the ellipse where the covariance allows) in the next slot, or
+        None (not added) when either is not finite."""
         p = np.asarray(position, dtype=float).reshape(3)
         c = np.asarray(covariance, dtype=float)
-        if not (np.all(np.isfinite(p)) and c.shape[0] >= 2 and np.all(np.isfinite(c))):
-            return False
-        self._items.append((int(stamp_ns), p, c, str(status)))
-        return True
+        if not (np.all(np.isfinite(p)) and c.ndim == 2 and c.shape[0] >= 2
+                and np.all(np.isfinite(c))):
+            return None
+        slot = self._count % self.history
+        self._count += 1
+        rgb = STATUS_COLOURS.get(str(status), _GREY)
+        sphere = _marker(Marker.SPHERE, "fixes", slot, self.frame_id, stamp_ns, rgb,
+                         self.sphere_m)
+        sphere.pose.position = Point(x=float(p[0]), y=float(p[1]), z=float(p[2]))
+        ring = _marker(Marker.LINE_STRIP, "crlb_2sigma", slot, self.frame_id, stamp_ns, rgb,
+                       0.15)
+        outline = ellipse_points(p, c)
+        if outline is None:
+            ring.action = Marker.DELETE  # the slot's older ellipse must not stay
+        else:
+            ring.points = _points(outline)
+        markers = [sphere, ring]
+        self._items.append(markers)
+        out = MarkerArray()
+        out.markers = markers
+        return out
 
-    def clear(self) -> None:
+    def clear(self) -> MarkerArray:
+        """Forget every estimate; the DELETEALL array that clears a display."""
         self._items.clear()
+        self._count = 0
+        out = MarkerArray()
+        out.markers = [_delete_all(self.frame_id)]
+        return out
 
     def message(self) -> MarkerArray:
-        """The MarkerArray of every estimate held (DELETEALL first)."""
+        """The MarkerArray of every estimate held (DELETEALL first), oldest first."""
         out = MarkerArray()
-        out.markers.append(_delete_all(self.frame_id))
-        for i, (ns, p, c, status) in enumerate(list(self._items)):  # a copy: clear() races
-            rgb = STATUS_COLOURS.get(status, _GREY)
-            sphere = _marker(Marker.SPHERE, "fixes", i, self.frame_id, ns, rgb, self.sphere_m)
-            sphere.pose.position = Point(x=float(p[0]), y=float(p[1]), z=float(p[2]))
-            out.markers.append(sphere)
-            outline = ellipse_points(p, c)
-            if outline is not None:
-                m = _marker(Marker.LINE_STRIP, "crlb_2sigma", i, self.frame_id, ns, rgb, 0.15)
-                m.points = _points(outline)
-                out.markers.append(m)
+        out.markers = [_delete_all(self.frame_id)] + [
+            m for pair in list(self._items) for m in pair]  # a copy: clear() may race
         return out
 
 

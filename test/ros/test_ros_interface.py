@@ -429,10 +429,11 @@ def test_fix_markers_show_the_estimate_and_its_two_sigma_crlb_ellipse(ros_contex
         h.send_context(s)
         outs.append(h.send_scan(ps.scan_msg(s.t, s.ranges)))
     with_fix = [o for o in outs if o.fix is not None]
-    assert spin_until(ros_executor, lambda: arrays and sum(
-        m.ns == "fixes" for m in arrays[-1].markers) == len(with_fix), 5.0)
+    assert spin_until(ros_executor, lambda: len(arrays) == len(with_fix), 5.0)
+    # each ping sends its own two markers, in the next of markers_history slots
+    assert [[(m.ns, m.id) for m in a.markers] for a in arrays] == [
+        [("fixes", k), ("crlb_2sigma", k)] for k in range(len(with_fix))]
     markers = arrays[-1].markers
-    assert markers[0].action == Marker.DELETEALL
     spheres = [m for m in markers if m.ns == "fixes"]
     rings = [m for m in markers if m.ns == "crlb_2sigma"]
     last, ring = with_fix[-1], rings[-1]
@@ -445,6 +446,23 @@ def test_fix_markers_show_the_estimate_and_its_two_sigma_crlb_ellipse(ros_contex
     w = np.linalg.eigvalsh(last.fix.covariance[:2, :2])
     assert np.isclose(radius.max(), 2 * math.sqrt(w[1]), rtol=1e-3)
     assert np.isclose(radius.min(), 2 * math.sqrt(w[0]), rtol=2e-2)
+
+
+def test_fix_markers_cycle_through_their_slots():
+    from bathy_fix.ros.markers import FixMarkers
+
+    fm = FixMarkers("auv1/map", history=2)
+    ids = [[(m.ns, m.id, m.action) for m in fm.add(k, [k, 0.0, -20.0], np.eye(3), "ok").markers]
+           for k in range(3)]
+    assert ids == [[("fixes", k % 2, Marker.ADD), ("crlb_2sigma", k % 2, Marker.ADD)]
+                   for k in range(3)]
+    assert fm.add(9, [0.0, np.nan, 0.0], np.eye(3), "ok") is None
+    flat = fm.add(4, [0.0, 0.0, 0.0], -np.eye(3), "unobservable").markers  # no ellipse
+    assert flat[1].action == Marker.DELETE and len(fm) == 2
+    whole = fm.message().markers
+    assert whole[0].action == Marker.DELETEALL and len(whole) == 5
+    assert {m.header.frame_id for m in whole} == {"auv1/map"}
+    assert [m.action for m in fm.clear().markers] == [Marker.DELETEALL] and len(fm) == 0
 
 
 def test_ellipse_points():
