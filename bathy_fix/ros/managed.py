@@ -113,6 +113,8 @@ class ManagedNode(LifecycleNode):
         self.trigger_configure()
         if self._configure_error is not None:
             raise self._configure_error
+        if self.lifecycle_state != INACTIVE:  # a bug in configure: rclpy logged it
+            raise RuntimeError(f"{self.get_name()}: configure failed ({self.lifecycle_state})")
         self.trigger_activate()
 
     # ------------------------------------------------------------------ lifecycle
