@@ -340,6 +340,32 @@ def test_ekf_node_services(ros_context, ros_executor):
         "enabled"] == "false"
     r = _call(ex, peer, Trigger, "/ekf_node/reset", Trigger.Request())
     assert r.success and not node.runner.diagnostics()["initialized"]
+    # a run-time gate: applied to the filter at once; a bad one refused, the old one kept
+    assert node.set_parameters([Parameter("fix_gate_sigmas", value=7.0)])[0].successful
+    assert node.runner.ekf.config.fix_gate_sigmas == 7.0 == node.params.fix_gate_sigmas
+    res = node.set_parameters([Parameter("fix_gate_sigmas", value=-1.0)])[0]
+    assert not res.successful and "fix_gate_sigmas" in res.reason
+    assert node.runner.ekf.config.fix_gate_sigmas == 7.0
+
+
+def test_ekf_node_lifecycle(ros_context):
+    node = EkfNode(context=ros_context, parameter_overrides=[Parameter("managed", value=True)])
+    try:
+        assert node.lifecycle_state == "unconfigured" and node.runner is None
+        node.trigger_configure()
+        assert node.lifecycle_state == "inactive" and node.odom_pub is not None
+        assert "/ins/odom" not in _topics(node, "sub")
+        node.trigger_activate()
+        assert {"/ins/odom", "/bathy_fix/fix", "/set_pose"} <= _topics(node, "sub")
+        assert node.diagnostic_status().message.startswith("waiting for INS")
+        node.trigger_deactivate()
+        assert "/ins/odom" not in _topics(node, "sub")
+        assert "inactive (lifecycle)" in node.diagnostic_status().message
+        node.trigger_cleanup()
+        assert node.lifecycle_state == "unconfigured" and node.odom_pub is None
+        assert "/odometry/filtered" not in _topics(node, "pub")
+    finally:
+        node.destroy_node()
 
 
 # ----------------------------------------------------------------------------- parameters, QoS

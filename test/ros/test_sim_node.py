@@ -335,3 +335,22 @@ def test_live_items_are_due_at_arrival_stamped_at_measurement(ros_context, demo_
                            for it in dvl)
     finally:
         node.destroy_node()
+
+
+def test_bag_topics_play_in_the_node_namespace(ros_context, small_bag):
+    """A bag's absolute names are published relative: under `-r __ns:=/auv1` they land in
+    /auv1 with the rest of the vehicle's stack (/clock stays global)."""
+    from bathy_fix.ros.sim_node import SimNode
+
+    path, _ = small_bag
+    node = SimNode(context=ros_context, cli_args=["--ros-args", "-r", "__ns:=/auv1"],
+                   parameter_overrides=[Parameter("bag_path", value=str(path)),
+                                        Parameter("publish_clock", value=True)])
+    try:
+        names = {p.topic_name for p in node.publishers}
+        assert node._pubs["/sonar/scan"].topic_name == "/auv1/sonar/scan"
+        assert "/clock" in names
+        assert {n for n in names if not n.startswith("/auv1/")} <= {
+            "/clock", "/rosout", "/parameter_events"}
+    finally:
+        node.destroy_node()
