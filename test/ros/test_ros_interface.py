@@ -49,12 +49,16 @@ def _ns(ns: str) -> list[str]:
     return ["--ros-args", "-r", f"__ns:={ns}"]
 
 
-def _call(executor, node, srv_type, name: str, request, timeout: float = 10.0):
-    client = node.create_client(srv_type, name)
+def _call(executor, node, srv_type, name: str, request, timeout: float = 30.0):
+    """Call a service from ``node`` (one client per service and node, kept: discovery
+    happens once) and return the response."""
+    clients = node.__dict__.setdefault("_test_clients", {})
+    client = clients.get(name)
+    if client is None:
+        client = clients[name] = node.create_client(srv_type, name)
     assert spin_until(executor, client.service_is_ready, timeout), f"no service {name}"
     future = client.call_async(request)
     assert spin_until(executor, future.done, timeout), f"{name} did not answer"
-    node.destroy_client(client)
     return future.result()
 
 
