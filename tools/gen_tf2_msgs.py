@@ -26,7 +26,8 @@ libraries also carry an rpath to it.  Idempotent: when ``tf2_msgs`` of this defi
 installed already by this version of the script against the same wheels (its stamp in
 ``share/tf2_msgs``) nothing is done, unless ``--force``.
 
-Usage (``make venv`` runs it; run it with the venv's Python)::
+Usage (``make venv`` runs it; run it with the venv's Python, whose wheels it builds against;
+``--prefix`` is where it installs, by default that venv)::
 
     .venv/bin/python tools/gen_tf2_msgs.py [--prefix .venv] [--force] [--keep-build DIR]
 
@@ -112,8 +113,16 @@ def _configure_visibility(template: Path, out: Path) -> None:
     out.write_text(text)
 
 
-def _generate(prefix: Path, work: Path) -> Path:
-    """Steps 1 and 2: the generated sources under ``work/gen``; returns that directory."""
+def _site(prefix: Path) -> Path:
+    """The site-packages directory of ``prefix`` (this Python's layout)."""
+    return Path(sysconfig.get_path("purelib", vars={"base": str(prefix),
+                                                    "platbase": str(prefix)}))
+
+
+def _generate(env: Path, work: Path) -> Path:
+    """Steps 1 and 2 with the generators, templates and dependencies of the environment
+    ``env`` (this Python's prefix): the sources under ``work/gen``; returns that
+    directory."""
     from rosidl_adapter.msg import convert_msg_to_idl
     from rosidl_generator_c import generate_c
     from rosidl_generator_py.generate_py_impl import generate_py
@@ -122,7 +131,7 @@ def _generate(prefix: Path, work: Path) -> Path:
     from rosidl_typesupport_fastrtps_c import generate_typesupport_fastrtps_c
     from rosidl_typesupport_introspection_c import generate_c as generate_introspection_c
 
-    share = prefix / "share"
+    share = env / "share"
     src = work / "src"
     (src / "msg").mkdir(parents=True)
     msg_file = src / "msg" / f"{MSG_NAME}.msg"
@@ -165,35 +174,35 @@ def _generate(prefix: Path, work: Path) -> Path:
     return gen
 
 
-def _includes(prefix: Path, gen: Path) -> list[str]:
+def _includes(env: Path, gen: Path) -> list[str]:
     import numpy
 
     inc = [f"-I{gen / sub}" for sub in HEADER_TREES.values()]
     inc += [f"-I{sysconfig.get_paths()['include']}",
            f"-I{numpy.get_include()}"]
-    inc += [f"-I{prefix / 'include'}"]
-    inc += [f"-I{d}" for d in sorted((prefix / "include").iterdir()) if d.is_dir()]
+    inc += [f"-I{env / 'include'}"]
+    inc += [f"-I{d}" for d in sorted((env / "include").iterdir()) if d.is_dir()]
     return inc
 
 
-def _lib_dirs(prefix: Path) -> list[Path]:
-    site = Path(sysconfig.get_paths()["purelib"])
-    return [prefix / "lib"] + sorted(p for p in site.glob("ros_*.libs") if p.is_dir())
+def _lib_dirs(env: Path) -> list[Path]:
+    site = _site(env)
+    return [env / "lib"] + sorted(p for p in site.glob("ros_*.libs") if p.is_dir())
 
 
-def _link(compiler: str, out: Path, sources: list[Path], libs: list[str], prefix: Path,
+def _link(compiler: str, out: Path, sources: list[Path], libs: list[str], env: Path,
           gen: Path, cxx: bool = False) -> None:
     """Compile ``sources`` into the shared object ``out``, linked to ``libs`` (the ones built
     before it are in ``gen``'s sibling ``lib``)."""
     flags = ["-shared", "-fPIC", "-O2", "-w"] + (["-std=c++17"] if cxx else ["-std=c11"])
-    ldirs = [f"-L{d}" for d in _lib_dirs(prefix)] + [f"-L{gen.parent / 'lib'}"]
-    rpath = ["-Wl,-rpath,$ORIGIN", f"-Wl,-rpath,{prefix / 'lib'}"]
-    cmd = ([compiler] + flags + _includes(prefix, gen) + [str(s) for s in sources] + ldirs
+    ldirs = [f"-L{d}" for d in _lib_dirs(env)] + [f"-L{gen.parent / 'lib'}"]
+    rpath = ["-Wl,-rpath,$ORIGIN", f"-Wl,-rpath,{env / 'lib'}"]
+    cmd = ([compiler] + flags + _includes(env, gen) + [str(s) for s in sources] + ldirs
            + rpath + ["-Wl,--no-as-needed"] + [f"-l{lb}" for lb in libs] + ["-o", str(out)])
     _run(cmd, f"compiling {out.name}")
 
 
-def _compile(prefix: Path, gen: Path, lib_out: Path, py_out: Path) -> None:
+def _compile(env: Path, gen: Path, lib_out: Path, py_out: Path) -> None:
     """Step 3: the five libraries into ``lib_out``, the extensions into ``py_out``."""
     cc = os.environ.get("CC", "cc")
     cxx = os.environ.get("CXX", "c++")
@@ -207,41 +216,41 @@ def _compile(prefix: Path, gen: Path, lib_out: Path, py_out: Path) -> None:
     _link(cc, lib_out / f"lib{lib}_generator_c.so",
           [detail / f"{name}__functions.c", detail / f"{name}__description.c",
            detail / f"{name}__type_support.c"],
-          [f"{d}__rosidl_generator_c" for d in dep] + rt, prefix, gen)
+          [f"{d}__rosidl_generator_c" for d in dep] + rt, env, gen)
     _link(cc, lib_out / f"lib{lib}_typesupport_introspection_c.so",
           [introspection / f"{name}__type_support.c"],
           [f"{lib}_generator_c"] + [f"{d}__rosidl_typesupport_introspection_c" for d in dep]
-          + ["rosidl_typesupport_introspection_c"] + rt, prefix, gen)
+          + ["rosidl_typesupport_introspection_c"] + rt, env, gen)
     _link(cxx, lib_out / f"lib{lib}_typesupport_fastrtps_c.so",
           [fastrtps / f"{name}__type_support_c.cpp"],
           [f"{lib}_generator_c"] + [f"{d}__rosidl_typesupport_fastrtps_c" for d in dep]
           + ["rosidl_typesupport_fastrtps_cpp", "rosidl_typesupport_fastrtps_c", "rmw",
-             "rosidl_dynamic_typesupport", "fastcdr"] + rt, prefix, gen, cxx=True)
+             "rosidl_dynamic_typesupport", "fastcdr"] + rt, env, gen, cxx=True)
     _link(cxx, lib_out / f"lib{lib}_typesupport_c.so",
           [gen / "ts_c" / PACKAGE / "msg" / f"{name}__type_support.cpp"],
           [f"{lib}_generator_c"] + [f"{d}__rosidl_typesupport_c" for d in dep]
-          + ["rosidl_typesupport_c"] + rt, prefix, gen, cxx=True)
+          + ["rosidl_typesupport_c"] + rt, env, gen, cxx=True)
     pyd = gen / "py" / PACKAGE
     _link(cc, lib_out / f"lib{lib}_generator_py.so", [pyd / "msg" / f"_{name}_s.c"],
           [f"{lib}_typesupport_c", f"{lib}_generator_c"]
           + [f"{d}__rosidl_generator_py" for d in dep]
           + [f"{d}__rosidl_typesupport_c" for d in dep]
-          + [f"{d}__rosidl_generator_c" for d in dep] + rt, prefix, gen)
+          + [f"{d}__rosidl_generator_c" for d in dep] + rt, env, gen)
     ext = sysconfig.get_config_var("EXT_SUFFIX")
     for ts in TYPESUPPORTS:
         _link(cc, py_out / f"{PACKAGE}_s__{ts}{ext}", [pyd / f"_{PACKAGE}_s.ep.{ts}.c"],
               [f"{lib}_generator_py", f"{lib}_{ts.replace('rosidl_', '')}",
-               f"{lib}_generator_c", "rmw", "rosidl_dynamic_typesupport"] + rt, prefix, gen)
+               f"{lib}_generator_c", "rmw", "rosidl_dynamic_typesupport"] + rt, env, gen)
 
 
 def _install(prefix: Path, work: Path, gen: Path, lib_out: Path, py_out: Path) -> None:
     """Step 4: copy into the prefix (module docstring)."""
-    site = Path(sysconfig.get_paths()["purelib"])
-    dest_py = site / PACKAGE
+    dest_py = _site(prefix) / PACKAGE
     if dest_py.exists():
         shutil.rmtree(dest_py)
     shutil.copytree(gen / "py" / PACKAGE, dest_py,
                     ignore=shutil.ignore_patterns("*.c", "*.h"))
+    (dest_py / "__init__.py").touch()  # a regular package, as the message wheels ship it
     for so in py_out.iterdir():
         shutil.copy2(so, dest_py / so.name)
     (prefix / "lib").mkdir(exist_ok=True)
@@ -281,22 +290,36 @@ def build(prefix: Path, work: Path) -> None:
     BuildError
         A step failed; the message names it (and the compiler's output).
     """
-    gen = _generate(prefix, work)
+    env = Path(sys.prefix)
+    gen = _generate(env, work)
     lib_out = work / "lib"
     py_out = work / "py_ext"
     lib_out.mkdir()
     py_out.mkdir()
-    _compile(prefix, gen, lib_out, py_out)
+    _compile(env, gen, lib_out, py_out)
     _install(prefix, work, gen, lib_out, py_out)
 
 
 def _check(prefix: Path) -> None:
-    """Import the installed package in a fresh interpreter and load its type support."""
-    code = ("from tf2_msgs.msg import TFMessage\n"
+    """Import the installed package in a fresh interpreter and load its type support (the
+    prefix's site-packages and lib/ first on the paths, for a prefix other than this
+    Python's)."""
+    code = ("import tf2_msgs, sys\n"
+            "from tf2_msgs.msg import TFMessage\n"
             "from rclpy.type_support import check_for_type_support\n"
             "check_for_type_support(TFMessage)\n"
-            "m = TFMessage(); print(type(m).__name__, len(m.transforms))\n")
-    _run([sys.executable, "-c", code], "importing the installed tf2_msgs")
+            "m = TFMessage(); print(tf2_msgs.__file__, len(m.transforms))\n")
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(_site(prefix))] + [
+        p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p])
+    env["LD_LIBRARY_PATH"] = os.pathsep.join([str(prefix / "lib")] + [
+        p for p in env.get("LD_LIBRARY_PATH", "").split(os.pathsep) if p])
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          env=env)
+    where = proc.stdout.strip().splitlines()[-1].split()[0] if proc.stdout.strip() else ""
+    if proc.returncode != 0 or not Path(where).is_relative_to(_site(prefix)):
+        raise BuildError(f"importing the installed tf2_msgs failed (exit {proc.returncode}, "
+                         f"imported from {where or 'nowhere'}):\n{proc.stderr[-4000:]}")
 
 
 def main(argv: list[str] | None = None) -> int:

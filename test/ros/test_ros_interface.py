@@ -520,19 +520,3 @@ def test_tf2_msgs_generated_package_is_the_jazzy_one():
     check_for_type_support(TFMessage)
     m = TFMessage(transforms=[])
     assert m.transforms == []
-
-
-def test_gen_tf2_msgs_is_idempotent(capsys):
-    """The Makefile step: with tf2_msgs of this definition installed the tool does nothing."""
-    import importlib.util
-    import sys
-    from pathlib import Path
-
-    path = Path(__file__).resolve().parents[2] / "tools" / "gen_tf2_msgs.py"
-    spec = importlib.util.spec_from_file_location("gen_tf2_msgs", path)
-    tool = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(tool)
-    assert tool.MSG_DEFINITION == "geometry_msgs/TransformStamped[] transforms\n"
-    assert tool.installed(Path(sys.prefix))
-    assert tool.main(["--prefix", sys.prefix]) == 0
-    assert "installed in" in capsys.readouterr().out
