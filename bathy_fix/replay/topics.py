@@ -16,7 +16,7 @@ from typing import Any
 
 from ..errors import BagError, ConfigError
 from ..interfaces.messages.outgoing import IMU, LASER_SCAN, ODOMETRY, POINT_CLOUD2, \
-    POSE_COV_STAMPED, RANGE
+    POSE_COV_STAMPED, RANGE, SONAR_DETECTIONS
 from ..interfaces.params.fix_node import check_closed_loop
 from ..interfaces.params.table import resolve_name
 
@@ -32,6 +32,8 @@ def required_topics(params, truth_topic: str = "") -> Roles:
     roles: Roles = {}
     if params.sonar_input == "points":
         roles["sonar"] = (resolve_name(params.points_topic), POINT_CLOUD2, True)
+    elif params.sonar_input == "detections":
+        roles["sonar"] = (resolve_name(params.detections_topic), SONAR_DETECTIONS, True)
     else:
         roles["sonar"] = (resolve_name(params.scan_topic), LASER_SCAN, True)
     roles["ins"] = (resolve_name(params.ins_topic), ODOMETRY, True)

@@ -8,7 +8,8 @@ parameters (:mod:`bathy_fix.interfaces.params.fix_node`, declared by
 
 Topics (defaults, relative: ``-r __ns:=/auv1`` moves them; every name is a parameter)
 ------------------------------------------------------------------------------------
-in   sonar/scan (LaserScan) or sonar/points (PointCloud2), dvl/altitude (Range),
+in   sonar/scan (LaserScan), sonar/points (PointCloud2) or sonar/detections
+     (marine_acoustic_msgs/SonarDetections, when that package imports), dvl/altitude (Range),
      ins/odom (Odometry, pose in ``map_frame``), optional IMU (Imu), optional prior
      (Odometry on ``prior_topic``, e.g. ekf_node's odometry/filtered): sensor-data QoS
 out  bathy_fix/fix (PoseWithCovarianceStamped, frame ``map_frame``, stamp = ping stamp,
@@ -187,6 +188,18 @@ class _NodeFeed(SensorFeed):
         return None
 
 
+def sonar_detections_type():
+    """marine_acoustic_msgs' SonarDetections class; ConfigError when the package is missing
+    (``sonar_input: detections`` needs it in the node; replay reads such bags without it)."""
+    try:
+        from marine_acoustic_msgs.msg import SonarDetections
+    except ImportError as exc:
+        raise ConfigError(f"{NODE_NAME} parameter 'sonar_input' is 'detections' but the "
+                          f"marine_acoustic_msgs package is not importable ({exc}): install "
+                          "it, or use sonar_input 'scan' or 'points'") from None
+    return SonarDetections
+
+
 class FixNode(ManagedNode):
     """The fix node, a lifecycle node (:mod:`bathy_fix.ros.managed`: unmanaged by default,
     configured and activated by the constructor).  ``**kwargs`` go to ``rclpy.node.Node``
@@ -253,6 +266,9 @@ class FixNode(ManagedNode):
         """Load the map, make the pipeline, the publishers, the diagnostics timer and the
         worker (module docstring of :mod:`bathy_fix.ros.managed`)."""
         p = self.params
+        # the message type of a SonarDetections input (ConfigError without its package)
+        self._detections_type = (sonar_detections_type() if p.sonar_input == "detections"
+                                 else None)
         self.bmap = self._given_map if self._given_map is not None else p.load_map()
         self.pipeline = FixPipeline(self.bmap, p)
         self._feed = _NodeFeed(self)
@@ -270,7 +286,7 @@ class FixNode(ManagedNode):
             self.markers_pub = pub(MarkerArray, p.markers_topic, 10, opts)
         self._diag_timer = self.create_timer(p.diagnostics_period_sec, self.publish_diagnostics)
         b = self.bmap.bounds
-        sonar = p.scan_topic if p.sonar_input == "scan" else p.points_topic
+        sonar = getattr(p, fp.SONAR_TOPIC_KEYS[p.sonar_input])
         self.get_logger().info(
             f"map {self.bmap.source} ({self.bmap.shape[1]} x {self.bmap.shape[0]} nodes, "
             f"x {b[0]:.0f}..{b[2]:.0f}, y {b[1]:.0f}..{b[3]:.0f}, crs "
@@ -301,6 +317,9 @@ class FixNode(ManagedNode):
 
         if p.sonar_input == "scan":
             self._sonar_sub = sub(LaserScan, p.scan_topic, self._on_scan, sonar_qos)
+        elif p.sonar_input == "detections":
+            self._sonar_sub = sub(self._detections_type, p.detections_topic,
+                                  lambda msg: self._on_sonar(msg, "detections"), sonar_qos)
         else:
             self._sonar_sub = sub(PointCloud2, p.points_topic, self._on_points, sonar_qos)
         self._ins_sub = sub(Odometry, p.ins_topic, self._on_ins, qos)
