@@ -5,9 +5,9 @@ used by every node (``fix_node``, ``ekf_node``, ``sim_node``), so that their par
 declared, described and checked alike:
 
 * every table entry is declared with its default and a ``ParameterDescriptor`` (the
-  description with its choices, kind and default; read-only when the table says the node
-  reads it once; dynamic typing, so that an integer may set a float and the table does the
-  converting);
+  description with its choices, kind and default; read-only unless the entry is a run-time
+  one (``ParamSpec.runtime``, applied by :mod:`bathy_fix.ros.managed`); dynamic typing, so
+  that an integer may set a float and the table does the converting);
 * every override rclpy was given (``-p``, ``--params-file`` with its ``/**`` and node
   sections merged) that is not a declared parameter, not ROS's own and not another bathy_fix
   node's (a shared ``/**`` section) stops start-up with the table's "unknown parameter"
@@ -29,7 +29,7 @@ from rclpy.node import Node
 
 from ..interfaces.params.table import ParamTable, is_builtin, yaml_value
 
-__all__ = ["declare_table", "help_text"]
+__all__ = ["declare_table", "help_text", "read_table"]
 
 _HELP_WIDTH = 99
 
@@ -46,10 +46,11 @@ def help_text(table: ParamTable, summary: str = "") -> str:
     name = table.node_name
     usage = (f"usage: {name} [-h] [--ros-args [-p NAME:=VALUE ...] [--params-file FILE ...] "
              "[-r __ns:=/NAMESPACE] [-p use_sim_time:=true]]")
-    rules = ("Parameters (" + ("read once at start-up; " if table.read_only else "")
-             + "an unknown or misspelt one stops start-up). A parameter file has a "
-             f"'{name}:' or '/**:' section with 'ros__parameters:'; docs/parameters.md "
-             "lists every node's.")
+    when = ("those marked [runtime] can be changed with `ros2 param set`, the rest are read "
+            "at start-up; " if table.runtime_names else "read once at start-up; ")
+    rules = ("Parameters (" + when + "an unknown or misspelt one stops start-up). A "
+             f"parameter file has a '{name}:' or '/**:' section with 'ros__parameters:'; "
+             "docs/parameters.md lists every node's.")
     out = [*textwrap.wrap(f"{name}: {summary}" if summary else name, _HELP_WIDTH), "",
            *textwrap.wrap(usage, _HELP_WIDTH, subsequent_indent=" " * (8 + len(name))), "",
            *textwrap.wrap(rules, _HELP_WIDTH), ""]
@@ -57,14 +58,33 @@ def help_text(table: ParamTable, summary: str = "") -> str:
     for spec in table.specs:
         if spec.name in table.groups:
             out += [f"  {table.groups[spec.name]}:"]
-        out.append(f"  {spec.name:<{width}}{spec.kind:<7} {yaml_value(spec.plain_default)}")
+        mark = "  [runtime]" if spec.runtime else ""
+        out.append(f"  {spec.name:<{width}}{spec.kind:<7} {yaml_value(spec.plain_default)}{mark}")
         out += textwrap.wrap(spec.full_description(), _HELP_WIDTH, initial_indent=" " * 6,
                              subsequent_indent=" " * 6)
     return "\n".join(out)
 
 
-def declare_table(node: Node, table: ParamTable) -> Any:
-    """Declare ``table`` on ``node``; its validated value object.
+def declare_table(node: Node, table: ParamTable, validate: bool = True) -> Any:
+    """Declare ``table`` on ``node``; its validated value object (:func:`read_table`), or
+    None with ``validate=False`` (a managed node validates when it is configured).
+
+    Raises
+    ------
+    ConfigError
+        As :func:`read_table`.
+    """
+    for spec in table.specs:
+        desc = ParameterDescriptor(
+            description=table.ros_description(spec),
+            additional_constraints=f"one of {list(spec.choices)}" if spec.choices else "",
+            dynamic_typing=True, read_only=table.read_only and not spec.runtime)
+        node.declare_parameter(spec.name, spec.default, desc)
+    return read_table(node, table) if validate else None
+
+
+def read_table(node: Node, table: ParamTable) -> Any:
+    """The node's current values of ``table`` (declared), validated.
 
     Raises
     ------
@@ -72,12 +92,6 @@ def declare_table(node: Node, table: ParamTable) -> Any:
         An invalid value, or an override that is not one of the node's parameters (the
         message names the key and the closest known name).
     """
-    for spec in table.specs:
-        desc = ParameterDescriptor(
-            description=table.ros_description(spec),
-            additional_constraints=f"one of {list(spec.choices)}" if spec.choices else "",
-            dynamic_typing=True, read_only=table.read_only)
-        node.declare_parameter(spec.name, spec.default, desc)
     values = {name: node.get_parameter(name).value for name in table.names}
     overrides = getattr(node, "_parameter_overrides", {}) or {}
     for name in sorted(overrides):
