@@ -28,6 +28,8 @@ from typing import Any
 import numpy as np
 from scipy.stats import chi2
 
+from ..interfaces.params.table import resolve_name
+
 __all__ = ["GATE_999", "format_table", "interp_truth", "parameters", "summarize"]
 
 #: 99.9 % chi-square gates by dimension.
@@ -159,7 +161,10 @@ def parameters(data) -> dict[str, Any]:
             values[node] = changed[node] = None
             continue
         v = {k: _json_value(x) for k, x in p.to_dict().items()}
-        d = type(p)._table.defaults()
+        table = type(p)._table
+        d = table.defaults()
+        # replay resolves the topic names in '/' (run.py): compare the defaults resolved so
+        d.update({k: resolve_name(d[k], "/") for k in table.topic_names if k in d})
         values[node] = v
         changed[node] = {k: x for k, x in v.items() if x != _json_value(d.get(k))}
     return {"files": files, "changed": changed, "values": values}
