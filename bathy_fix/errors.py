@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-__all__ = ["BathyFixError", "MapError", "BagError", "ConfigError"]
+__all__ = ["BathyFixError", "MapError", "BagError", "ConfigError", "OutputError"]
 
 
 class BathyFixError(Exception):
@@ -19,3 +19,7 @@ class BagError(BathyFixError, ValueError):
 
 class ConfigError(BathyFixError, ValueError):
     """A configuration / parameter value is invalid (names the key)."""
+
+
+class OutputError(BathyFixError, ValueError):
+    """An output path cannot be written (names the option, the path and the reason)."""

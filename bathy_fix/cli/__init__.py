@@ -7,7 +7,8 @@ arguments) and ``run(args) -> exit code``; :data:`COMMANDS` lists them, in the o
 ``bathy_fix --help`` stays fast; nothing in the library imports this package.
 
 Domain errors (``ValueError`` subclasses from ``bathy_fix.errors``) are reported on stderr
-with exit code 2, never as tracebacks.
+with exit code 2, errors of the system (``OSError``: a full disk, a permission) with exit
+code 1, never as tracebacks.
 """
 
 from __future__ import annotations
@@ -75,3 +76,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValueError as exc:  # domain errors (MapError, BagError, ...) and bad arguments
         print(f'bathy_fix {args.command}: error: {exc}', file=sys.stderr)
         return 2
+    except OSError as exc:  # the system refused: a full disk, a lost mount, a permission
+        print(f'bathy_fix {args.command}: error: {exc}', file=sys.stderr)
+        return 1

@@ -8,6 +8,7 @@
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 from pathlib import Path
 
@@ -34,33 +35,35 @@ ARGUMENTS = [
     (("--jobs", "-j"), {"type": int, "default": 0,
                         "help": "worker processes for the pings (default 0 = auto: "
                                 "the idle CPUs, at most 4, for bags of 200 pings or "
-                                "more; 1 = in process; a closed loop always runs in "
-                                "process)"}),
+                                "more; 1 = in process; at most the usable CPUs; a "
+                                "closed loop always runs in process)"}),
     (("--force",), {"action": "store_true",
                     "help": "replace OUT/bag even if it is not an earlier replay's "
-                            "output (an earlier replay's is always replaced)"}),
+                            "output (an earlier replay's is always replaced, once the "
+                            "new one is complete; an input under OUT/bag is refused)"}),
     (("--quiet",), {"action": "store_true", "help": "no progress bar"}),
 ]
 
 
 def run(args: argparse.Namespace) -> int:
-    """The ``replay`` command; returns the exit code."""
-    import shutil
-
-    from ..errors import BagError, ConfigError
+    """The ``replay`` command; returns the exit code (1 when an output could not be
+    written, 2 for bad input or a map that does not cover the track, 128 + the signal's
+    number when a signal interrupted it: 130 SIGINT, 143 SIGTERM)."""
+    from ..errors import ConfigError
     from ..interfaces.params import ekf_node as ep
     from ..interfaces.params import fix_node as fp
     from ..interfaces.params.table import has_section
-    from ..replay import ReplayOptions, is_replay_output, replay
+    from ..replay import ReplayOptions, replay
+    from ..replay.outputs import ReplayOutputs
     from ..replay.summary import format_table, summarize
 
     out = Path(args.out)
-    if (out / "bag").exists():
-        # an earlier replay's output is replaced (make demo twice); anything else needs --force
-        if not (args.force or is_replay_output(out / "bag")):
-            raise BagError(f"{out / 'bag'} exists and is not a replay output: remove it, "
-                           "choose another --out or pass --force")
-        shutil.rmtree(out / "bag")
+    if args.jobs < 0:
+        raise ValueError(f"--jobs must be >= 0, got {args.jobs}")
+    # before any work: an input under what the replay replaces, an unwritable --out
+    outputs = ReplayOutputs(out, replace_bag=args.force)
+    outputs.check_input([args.bag])
+    outputs.prepare(True, _is_replay_output)
     paths = args.params or []
     for p in paths:
         if not (has_section(p, fp.NODE_NAME) or has_section(p, ep.NODE_NAME)):
@@ -74,22 +77,28 @@ def run(args: argparse.Namespace) -> int:
         from ..core.bathymetry import BathymetryMap
 
         bmap = BathymetryMap.from_file(args.map)
-    if args.jobs < 0:
-        raise ValueError(f"--jobs must be >= 0, got {args.jobs}")
     opts = ReplayOptions(params=params, ekf_params=ekf, ekf=not args.no_ekf,
                          truth_topic=args.truth_topic, bmap=bmap, jobs=args.jobs,
-                         progress=not args.quiet, write_report=not args.no_report)
+                         progress=not args.quiet, write_report=not args.no_report,
+                         replace_bag=args.force)
     data = replay(args.bag, out, opts)
     s = summarize(data)
     print(format_table(s))
-    outs = [str(out / "summary.json")]
-    if (out / "report.png").exists() and not args.no_report:
-        outs.append(str(out / "report.png"))
-    if (out / "bag").exists():
-        outs.append(str(out / "bag"))
-    print("wrote " + ", ".join(outs))
+    print("wrote " + ", ".join(data.written))
+    if data.output_errors:
+        for why in data.output_errors:
+            print(f"bathy_fix replay: error: {why}", file=sys.stderr)
+        return 1
+    if data.interrupted:  # the shell's convention: 128 + the signal's number
+        return 128 + int(getattr(signal, data.interrupted, signal.SIGINT))
     if s["pings"]["total"] and s["map_coverage"]["pings_off_map"] == s["pings"]["total"]:
         print(f"bathy_fix replay: error: the map {data.map_source} does not cover the track "
               "(every ping's INS position is off the map)", file=sys.stderr)
         return 2
     return 0
+
+
+def _is_replay_output(path) -> bool:
+    from ..replay import is_replay_output
+
+    return is_replay_output(path)

@@ -77,7 +77,7 @@ What a ping goes through
 1. Stamp checks: finite; not more than ``max_future`` ahead of ``now``; strictly after the
    previous ping (``stamp_backwards`` / ``duplicate_stamp`` otherwise).
 2. Input checks: ranges and angles 1-D of one length (``bad_scan``), not empty
-   (``empty_scan``); ranges that are not finite, <= 0 or > max_range become NaN (counted in
+   (``empty_scan``), at most :data:`MAX_BEAMS_PER_PING` beams (``too_many_beams``); ranges that are not finite, <= 0 or > max_range become NaN (counted in
    ``n_valid``).
 3. INS pose at the ping stamp: position linear, attitude slerp between the bracketing
    samples (``no_ins``, ``ins_gap``); beyond the buffer by up to ``ins_max_extrapolation``
@@ -127,12 +127,28 @@ from .estimator import STATUSES, Fix, FixConfig, crlb, estimate_fix, ping_from_b
 from .frames import cone_beams, down_ray, grid_convergence, plane_beams, rotation_rpy_deg, slerp
 
 __all__ = [
+    "MAX_BEAMS_PER_PING",
     "OUTCOME_STATUSES",
+    "POSITION_LIMITS_M",
     "REASONS",
     "FixPipeline",
     "PingOutcome",
     "PipelineConfig",
+    "plausible_position",
 ]
+
+#: Beams (LaserScan ranges or PointCloud2 points) a ping may have; more is refused at once
+#: (``too_many_beams``).  Survey multibeams give at most about 1,600 soundings a ping (the
+#: paper's sonar 48), while the estimator's cost is linear in the beams -- about 0.25 ms a
+#: beam on this package's benchmark machine: one 96,000-beam scan stalled fix_node for 24 s.
+#: At 4,096 a ping costs about a second at worst; anything larger is malformed or hostile
+#: input, refused before any work, so that it cannot hold up the pings behind it.
+MAX_BEAMS_PER_PING = 4096
+
+#: Largest |x|, |y|, |z| (m) of a plausible map-frame position: projected coordinates on the
+#: Earth stay within 4e7 m, depths and heights within 1.1e4 m.  A corrupted message decodes
+#: to any float (1e91 m): such a position is refused as ``bad_position``, never buffered.
+POSITION_LIMITS_M = (1e8, 1e8, 1e5)
 
 OUTCOME_STATUSES: tuple[str, ...] = STATUSES + ("skipped", "rejected")
 
@@ -143,6 +159,7 @@ REASONS.update({
     # bad input
     "bad_stamp": "rejected", "stamp_future": "rejected", "stamp_backwards": "rejected",
     "duplicate_stamp": "rejected", "bad_scan": "rejected", "empty_scan": "rejected",
+    "too_many_beams": "rejected",
     "bad_message": "rejected", "wrong_frame": "rejected", "non_finite": "rejected",
     "estimator_error": "rejected",
     # missing context / policy
@@ -433,12 +450,20 @@ def _stamp_reason(t: Any, now: float | None, max_future: float) -> tuple[float, 
 
 
 def _position(position: Any) -> np.ndarray | None:
-    """(3,) finite float position, or None when ``position`` is not one."""
+    """(3,) finite, plausible float position (:data:`POSITION_LIMITS_M`), or None when
+    ``position`` is not one."""
     try:
         p = np.asarray(position, dtype=float).reshape(-1)
     except (TypeError, ValueError):
         return None
-    return p if p.shape == (3,) and np.all(np.isfinite(p)) else None
+    ok = p.shape == (3,) and np.all(np.isfinite(p)) and np.all(np.abs(p) <= POSITION_LIMITS_M)
+    return p if ok else None
+
+
+def plausible_position(position: Any) -> bool:
+    """True for a (3,) map-frame position (m) that is finite and within
+    :data:`POSITION_LIMITS_M` (what the pipeline buffers)."""
+    return _position(position) is not None
 
 
 def _quaternion(q: Any) -> np.ndarray | None:
@@ -712,6 +737,8 @@ class FixPipeline:
         if r.size == 0:
             return self._finish(PingOutcome(tf, "rejected", "empty_scan", "scan has no beams"),
                                 t_start)
+        if r.size > MAX_BEAMS_PER_PING:
+            return self._too_many(tf, r.size, t_start)
         if not np.all(np.isfinite(a)):
             return self._finish(PingOutcome(tf, "rejected", "bad_scan",
                                             "scan angles are not all finite"), t_start)
@@ -759,6 +786,8 @@ class FixPipeline:
                                                 f"points must have shape (N, 3), got "
                                                 f"{pts.shape}"), t_start)
         n_in = pts.shape[0]
+        if n_in > MAX_BEAMS_PER_PING:
+            return self._too_many(tf, n_in, t_start)
         rng = np.linalg.norm(pts, axis=1) if n_in else np.zeros(0)
         keep = np.all(np.isfinite(pts), axis=1) & (rng > 1e-9)
         if not np.any(keep):
@@ -767,6 +796,12 @@ class FixPipeline:
                                             "points)", n_beams=n_in), t_start)
         pts, rng = pts[keep], rng[keep]
         return self._process(tf, now, pts / rng[:, None], rng, None, t_start)
+
+    def _too_many(self, t: float, n: int, t_start: float) -> PingOutcome:
+        return self._finish(PingOutcome(
+            t, "rejected", "too_many_beams", f"ping has {n} beams, more than "
+            f"MAX_BEAMS_PER_PING {MAX_BEAMS_PER_PING} (no multibeam gives that many; the fix "
+            "would cost about 0.25 ms a beam)", n_beams=n), t_start)
 
     def _check_stamp(self, t: Any, now: float | None,
                      t_start: float) -> tuple[float, PingOutcome | None]:

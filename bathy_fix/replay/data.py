@@ -32,6 +32,7 @@ class ReplayOptions:
     progress : tqdm progress bar on stderr
     write_bag, write_report : produce OUT/bag and OUT/report.png
     storage : output bag storage ("mcap" / "sqlite3"); None = as the input
+    replace_bag : replace an OUT/bag that is not an earlier replay's output (``--force``)
     """
 
     params: Any = None
@@ -44,6 +45,7 @@ class ReplayOptions:
     write_bag: bool = True
     write_report: bool = True
     storage: str | None = None
+    replace_bag: bool = False
 
 
 @dataclass
@@ -67,6 +69,9 @@ class ReplayData:
     scan_intensities : the fix node's ``scan_intensities`` as used ('auto' resolved)
     scan_intensities_declared : what the bag's metadata declares them to be, or None
     truncated : str or None
+    interrupted : the signal that stopped the replay ("SIGINT", "SIGTERM"), or None
+    written : the output paths written, in order
+    output_errors : why an output could not be written (a failed report, a full disk)
     wall : dict stage -> seconds
     bag_span : (start, end) s of the log times read
     """
@@ -82,6 +87,9 @@ class ReplayData:
     bad_messages: Counter = field(default_factory=Counter)
     warnings: list = field(default_factory=list)
     truncated: str | None = None
+    interrupted: str | None = None
+    written: list = field(default_factory=list)
+    output_errors: list = field(default_factory=list)
     wall: dict = field(default_factory=dict)
     bag_span: tuple = (math.nan, math.nan)
     bag_path: str = ""

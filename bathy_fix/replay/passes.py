@@ -45,18 +45,23 @@ def sonar_kind(params: Any) -> str:
 
 class Feeder(SensorFeed):
     """Message dispatch as fix_node's callbacks do it (:class:`bathy_fix.interfaces.feed.
-    SensorFeed`), counting dropped messages into ``bad_messages`` and frame mismatches."""
+    SensorFeed`), counting dropped messages into ``bad_messages`` (with the first reason of
+    each kind in ``dropped_why``) and frame mismatches."""
 
     def __init__(self, pipe: Any, params: Any, bad_messages: Counter) -> None:
         super().__init__(pipe, params)
         self.bad_messages = bad_messages
         self.frame_mismatch: Counter = Counter()
+        #: drop key -> the first sentence saying why (the replay's warnings repeat it)
+        self.dropped_why: dict[str, str] = {}
 
     def on_frame_mismatch(self, kind: str, got: str, expected: str) -> None:
         self.frame_mismatch[kind] += 1
 
     def on_dropped(self, key: str, text: str | None) -> None:
         self.bad_messages[key] += 1
+        if text is not None:
+            self.dropped_why.setdefault(key, text)
 
     def reaches_pipeline(self, frame: str) -> bool:
         """False when strict_frames drops a ping of this frame before the pipeline."""
@@ -142,10 +147,17 @@ class Pass:
 
     # ------------------------------------------------------------------ the loop
     def run(self, messages: Iterable[RawMessage]) -> None:
-        """Dispatch every message, then release the pings still held."""
+        """Dispatch every message (until :meth:`stopped`), then release the pings still
+        held."""
         for raw in messages:
+            if self.stopped(raw):
+                break
             self.step(raw)
         self.release(math.inf)
+
+    def stopped(self, raw: RawMessage) -> bool:
+        """True to end the pass before ``raw`` (an interrupted replay); never here."""
+        return False
 
     def step(self, raw: RawMessage) -> None:
         """Release the pings the bag has passed, decode and dispatch one message by each

@@ -9,6 +9,7 @@ run the EKF, write the fixes and the filtered odometry, record the tracks and th
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -18,23 +19,29 @@ from typing import Any
 
 import numpy as np
 
-from ..bag.metadata import SCAN_INTENSITIES_KEY, declared_scan_intensities
+from ..bag.metadata import SCAN_INTENSITIES_KEY, custom_data, declared_scan_intensities
 from ..bag.reader import BagReader, RawMessage
 from ..bag.types import to_rosbags, typestore
 from ..bag.writer import BagWriter, sensor_qos
-from ..errors import BagError, BathyFixError
+from ..core.pipeline import plausible_position
+from ..errors import BathyFixError, OutputError
 from ..interfaces import messages as msgs
 from ..interfaces.messages import outgoing
 from ..interfaces.params.fix_node import resolve_scan_intensities
 from .data import ReplayData, ReplayOptions
+from .outputs import ReplayOutputs, atomic_path, atomic_write_text
 from .passes import Feeder, HeldPing, Message, Pass, make_pipeline, sonar_kind
 from .topics import Roles, check_topics, is_closed_loop, loop_role, replay_roles
-from .workers import auto_jobs, parallel_outcomes, progress_bar
+from .stop import StopSignals
+from .workers import auto_jobs, cap_jobs, parallel_outcomes, progress_bar
 
 __all__ = ["REPLAY_MARKER", "ReplayRun", "is_replay_output", "replay"]
 
 #: custom_data key of a replay's output bag (its value: the input bag).
 REPLAY_MARKER = "bathy_fix.replay_of"
+
+#: custom_data key set to "interrupted" in the output bag of an interrupted replay
+REPLAY_STATUS = "bathy_fix.replay_status"
 
 #: at most this many per-message warnings are kept in a replay's summary
 _MAX_MESSAGE_WARNINGS = 50
@@ -49,31 +56,55 @@ def is_replay_output(bag_dir: str | os.PathLike) -> bool:
         return False
 
 
+def replay_of(bag: str | os.PathLike) -> str | None:
+    """The input of the replay whose output bag ``bag`` is, or None (not a replay output)."""
+    return custom_data(bag).get(REPLAY_MARKER)
+
+
 # ----------------------------------------------------------------------------- replay
 def replay(bag: str | os.PathLike, out: str | os.PathLike,
            options: ReplayOptions | None = None) -> ReplayData:
     """Replay ``bag`` into ``out`` (see the package docstring).
 
+    The output bag is staged in ``out/bag.partial/bag`` and moved to ``out/bag`` once closed;
+    ``summary.json`` and ``report.png`` are written atomically
+    (:mod:`bathy_fix.replay.outputs`).  SIGINT / SIGTERM stop the replay between two
+    messages (:mod:`bathy_fix.replay.stop`): what was processed is kept and the summary says
+    ``interrupted``.
+
     Returns
     -------
-    ReplayData (also summarised in ``out/summary.json``).
+    ReplayData (also summarised in ``out/summary.json``); ``output_errors`` lists the outputs
+    that could not be written (a report that failed to draw, a full disk).
 
     Raises
     ------
     BagError
         ``bag`` is not a rosbag2, lacks a required topic or has a wrong message type on one
-        (the message names what is missing and what the bag has); ``out/bag`` exists.
-    MapError, ConfigError
-        The map does not load; a parameter is invalid.
+        (the message names what is missing and what the bag has); ``out/bag`` exists and is
+        neither an earlier replay's output nor to be replaced (``options.replace_bag``);
+        ``bag`` lies under a path the replay writes.
+    MapError, ConfigError, OutputError
+        The map does not load; a parameter is invalid; ``out`` is not a writable folder.
     """
     opts = options or ReplayOptions()
     params, ekf_params = _load_params(opts)
-    bag, out = Path(bag), Path(out)
+    bag = Path(bag)
+    outputs = ReplayOutputs(out, replace_bag=opts.replace_bag)
+    outputs.check_input([bag])
     declared = declared_scan_intensities(bag)
     params = resolve_scan_intensities(params, declared)
     data = ReplayData(bag_path=str(bag), params=params, jobs=int(opts.jobs),
                       scan_intensities=params.scan_intensities,
                       scan_intensities_declared=declared)
+    with StopSignals() as stop:  # from here on a signal ends the replay, keeping its outputs
+        _run(bag, outputs, opts, params, ekf_params, data, stop)
+    return data
+
+
+def _run(bag: Path, outputs: ReplayOutputs, opts: ReplayOptions, params: Any, ekf_params: Any,
+         data: ReplayData, stop: StopSignals) -> None:
+    """:func:`replay` once its inputs are checked: the pass, then the outputs."""
     t_all = time.perf_counter()
     bmap = None
     reader = BagReader(bag)
@@ -82,21 +113,21 @@ def replay(bag: str | os.PathLike, out: str | os.PathLike,
         data.warnings += check_topics(reader, roles)
         if reader.truncated:
             data.warnings.append(reader.truncated)
-        out.mkdir(parents=True, exist_ok=True)
-        if opts.write_bag and (out / "bag").exists():
-            raise BagError(f"{out / 'bag'} exists already: remove it or choose another --out")
+        outputs.prepare(opts.write_bag, is_replay_output)
         t0 = time.perf_counter()
         bmap = opts.bmap if opts.bmap is not None else params.load_map()
         data.map_source, data.map_bounds = str(bmap.source), tuple(bmap.bounds)
         data.wall["map_load"] = time.perf_counter() - t0
-        ReplayRun(reader, bag, out, opts, params, ekf_params, roles, bmap, data).execute()
+        ReplayRun(reader, bag, outputs, opts, params, ekf_params, roles, bmap, data,
+                  stop).execute()
+        if opts.write_bag:
+            outputs.commit_bag()
     finally:
         data.truncated = reader.truncated
         reader.close()
         data.wall["total"] = time.perf_counter() - t_all
     _coverage_warning(data)
-    _write_outputs(data, bmap, out, opts, params)
-    return data
+    _write_outputs(data, bmap, outputs, opts, params)
 
 
 def _load_params(options: ReplayOptions) -> tuple[Any, Any]:
@@ -121,23 +152,50 @@ def _coverage_warning(data: ReplayData) -> None:
                          f" y {b[1]:.0f}..{b[3]:.0f}{track})")
 
 
-def _write_outputs(data: ReplayData, bmap: Any, out: Path, opts: ReplayOptions,
+def _write_outputs(data: ReplayData, bmap: Any, outputs: ReplayOutputs, opts: ReplayOptions,
                    params: Any) -> None:
-    """``summary.json``, and ``report.png`` unless the options say no (a report that fails
-    to draw is a warning: it must not lose the replay)."""
+    """``summary.json``, then ``report.png`` unless the options say no, each written
+    atomically.  A report that fails to draw or to be written is a warning and an entry of
+    ``data.output_errors`` (it must not lose the replay; a stale report.png of an earlier
+    run is removed); a summary that cannot be written raises OutputError."""
     from .summary import summarize
 
-    s = summarize(data, bmap)
-    (out / "summary.json").write_text(json.dumps(s, indent=2, allow_nan=False) + "\n")
+    if opts.write_bag:
+        data.written.append(str(outputs.bag))
+    report = None
     if opts.write_report:
         t0 = time.perf_counter()
         from .report import write_report
 
         try:
-            write_report(data, bmap, out / "report.png", params)
+            with atomic_path(outputs.report) as tmp:
+                write_report(data, bmap, tmp, params)
+            report = str(outputs.report)
         except Exception as exc:  # noqa: BLE001 - the report must not lose the replay
-            data.warnings.append(f"report.png could not be drawn: {type(exc).__name__}: {exc}")
+            why = f"report.png not written: {type(exc).__name__}: {exc}"
+            data.warnings.append(why)
+            data.output_errors.append(why)
+            with contextlib.suppress(OSError):  # not a previous run's figure beside it
+                outputs.report.unlink()
         data.wall["report"] = time.perf_counter() - t0
+    text = json.dumps(summarize(data, bmap), indent=2, allow_nan=False) + "\n"
+    try:
+        atomic_write_text(outputs.summary, text)
+    except OSError as exc:
+        raise OutputError(f"{outputs.summary} could not be written: "
+                          f"{exc.strerror or exc}") from None
+    data.written.insert(0, str(outputs.summary))
+    if report is not None:
+        data.written.insert(1, report)
+
+
+def _counted(outcomes: list) -> dict:
+    """Outcome and status counts of ``outcomes`` (the workers' counters when they were
+    interrupted before they could send theirs)."""
+    from collections import Counter
+
+    return {"outcomes": dict(Counter(o.reason for o in outcomes)),
+            "statuses": dict(Counter(o.status for o in outcomes)), "pings": {}}
 
 
 # ----------------------------------------------------------------------------- the pass
@@ -153,22 +211,22 @@ class ReplayRun(Pass):
     its stamp.  What it produced goes into ``data`` (:class:`ReplayData`).
     """
 
-    def __init__(self, reader: BagReader, bag: Path, out: Path, opts: ReplayOptions,
-                 params: Any, ekf_params: Any, roles: Roles, bmap: Any,
-                 data: ReplayData) -> None:
+    def __init__(self, reader: BagReader, bag: Path, outputs: ReplayOutputs,
+                 opts: ReplayOptions, params: Any, ekf_params: Any, roles: Roles, bmap: Any,
+                 data: ReplayData, stop: Any = None) -> None:
         from ..core.ekf_runner import EkfRunner
 
         self.reader, self.opts, self.data = reader, opts, data
         self.params, self.ekf_params = params, ekf_params
+        self.stop = stop if stop is not None else (lambda: None)
         n_pings = reader.topics[roles["sonar"][0]].count
         self.jobs = self._choose_jobs(n_pings)
         self.precomputed: dict[int, Any] | None = None
         self.worker_counters: dict | None = None
+        #: pings from this index on are not replayed (the workers were interrupted first)
+        self.limit: int | None = None
         if self.jobs > 1:
-            t0 = time.perf_counter()
-            self.precomputed, self.worker_counters = parallel_outcomes(
-                bag, params, roles, self.jobs, bmap, opts.progress, n_pings)
-            data.wall["pings_parallel"] = time.perf_counter() - t0
+            self._parallel(bag, roles, bmap, n_pings)
         pipe = make_pipeline(bmap, params)
         super().__init__(pipe, Feeder(pipe, params, data.bad_messages), roles)
         #: the pipeline reads the INS (else, older closed-loop form: only the EKF does)
@@ -176,19 +234,39 @@ class ReplayRun(Pass):
         self.runner = EkfRunner(ekf_params.runner_config()) if opts.ekf else None
         self.kind = sonar_kind(params)
         self.loop_role = loop_role(params, ekf_params) if data.closed_loop else None
-        self.writer = self._open_writer(out / "bag", bag) if opts.write_bag else None
-        self.copied = set(self.writer.counts) if self.writer is not None else set()
+        self.copied: set[str] = set()
+        self.writer = (self._open_writer(outputs.staged_bag, bag) if opts.write_bag
+                       else None)
         self.rows: dict[str, list] = {"ins": [], "truth": [], "ekf": []}
         self.last_stamp: dict[str, int] = {}
         self.span: list[int | None] = [None, None]
         self.bar = progress_bar(opts.progress and self.jobs == 1, n_pings, "ping")
         self.clock = {"pipeline": 0.0, "ekf": 0.0}
+        self.n_pings = n_pings
+
+    def _parallel(self, bag: Path, roles: Roles, bmap: Any, n_pings: int | None) -> None:
+        """The workers' outcomes; interrupted, the pass replays the pings before the first
+        one without an outcome (so that the bag, the EKF and the summary agree)."""
+        t0 = time.perf_counter()
+        res = parallel_outcomes(bag, self.params, roles, self.jobs, bmap, self.opts.progress,
+                                n_pings, self.stop)
+        self.precomputed, self.worker_counters = res.outcomes, res.counters
+        if res.interrupted:
+            self.data.interrupted = res.interrupted
+            k = 0
+            while k in res.outcomes:
+                k += 1
+            self.limit = k
+        self.data.wall["pings_parallel"] = time.perf_counter() - t0
 
     def _choose_jobs(self, n_pings: int | None) -> int:
         """The worker processes (ReplayOptions.jobs, 0 = auto); 1 in closed loop, where
         every prior depends on the previous fixes.  Sets ``data.jobs``, ``closed_loop``."""
         data, opts = self.data, self.opts
         jobs = data.jobs if data.jobs > 0 else auto_jobs(n_pings)
+        jobs, capped = cap_jobs(jobs, n_pings)
+        if capped:
+            data.warnings.append(capped)
         closed = opts.ekf and is_closed_loop(self.params, self.ekf_params)
         if closed and jobs > 1:
             if data.jobs > 1:  # asked for explicitly (0 = auto says nothing)
@@ -210,9 +288,14 @@ class ReplayRun(Pass):
         writer.set_custom_data(REPLAY_MARKER, str(bag))
         if data.scan_intensities_declared:  # the copied scans keep what they are
             writer.set_custom_data(SCAN_INTENSITIES_KEY, data.scan_intensities_declared)
+        earlier = replay_of(bag)
+        outputs = (fix_topic, odom_topic)
         for t in reader.topics.values():
-            if t.name in (fix_topic, odom_topic):
-                data.warnings.append(f"input topic {t.name} is replaced by the replay's output")
+            if t.name in outputs:  # never copied: the output would interleave old and new
+                what = (f"the output of an earlier replay (of {earlier})" if earlier
+                        else "an input")
+                data.warnings.append(f"{t.name} of {what}: its {t.count} message(s) are "
+                                     "dropped and replaced by this replay's output")
             elif t.msgtype in typestore().types:
                 writer.add_topic(t.name, t.msgtype)
             elif t.msgdef and t.rihs01:
@@ -220,6 +303,7 @@ class ReplayRun(Pass):
             else:
                 data.warnings.append(f"input topic {t.name} ({t.msgtype}) not copied: type "
                                      "unknown to the Jazzy typestore")
+        self.copied = set(writer.counts)
         writer.add_topic(fix_topic, outgoing.POSE_COV_STAMPED, qos=sensor_qos(reliable=True))
         if self.runner is not None:
             writer.add_topic(odom_topic, outgoing.ODOMETRY, qos=sensor_qos(reliable=True))
@@ -228,19 +312,36 @@ class ReplayRun(Pass):
     # ------------------------------------------------------------------ the loop
     def execute(self) -> None:
         """The pass over the whole bag; whatever was processed is kept when it stops early
-        (Ctrl-C, a truncated bag)."""
+        (a signal, a truncated bag).  The bag is closed whatever happens; its metadata
+        records an interrupted replay (``bathy_fix.replay_status``)."""
         t0 = time.perf_counter()
         try:
             self.run(self.reader.messages())
-        except KeyboardInterrupt:
-            self.data.warnings.append("interrupted: outputs hold what was processed")
+        except KeyboardInterrupt:  # a second signal (bathy_fix.replay.stop)
+            self.data.interrupted = self.data.interrupted or "SIGINT"
         finally:
             if self.bar is not None:
                 self.bar.close()
-            if self.writer is not None:
-                self.writer.close()
+            self._close_writer()
             self.data.wall["loop"] = time.perf_counter() - t0
             self._finish()
+
+    def stopped(self, raw: RawMessage) -> bool:
+        """End the pass at a stop signal, or at the first ping the interrupted workers left
+        without an outcome."""
+        if self.limit is not None:
+            return raw.topic == self.sonar_topic and self.k + 1 >= self.limit
+        sig = self.stop()
+        if sig:
+            self.data.interrupted = str(sig)
+        return bool(sig)
+
+    def _close_writer(self) -> None:
+        if self.writer is None:
+            return
+        if self.data.interrupted:
+            self.writer.set_custom_data(REPLAY_STATUS, "interrupted")
+        self.writer.close()
 
     def seen(self, raw: RawMessage) -> None:
         self.data.messages[raw.topic] += 1
@@ -278,11 +379,20 @@ class ReplayRun(Pass):
             self._ins_row(m.odom)
 
     def _ins_row(self, od: msgs.OdomArrays) -> None:
+        """Record an INS sample for the statistics: only a finite stamp and a plausible
+        position (:func:`bathy_fix.core.pipeline.plausible_position`; a corrupted message
+        must not become a 1e91 m error in the summary)."""
+        if not (math.isfinite(od.t) and plausible_position(od.position)):
+            self.data.bad_messages["ins_implausible"] += 1
+            return
         pc = od.pose_covariance
         self.rows["ins"].append((od.t, *od.position, pc[0, 0], pc[1, 1]))
 
     def on_truth(self, m: Message) -> None:
         o = msgs.odom_to_arrays(m.msg)
+        if not (math.isfinite(o.t) and plausible_position(o.position)):
+            self.data.bad_messages["truth_implausible"] += 1
+            return
         self.rows["truth"].append((o.t, *o.position))
 
     def on_depth(self, m: Message) -> None:
@@ -376,10 +486,17 @@ class ReplayRun(Pass):
         data.ekf = np.array(self.rows["ekf"], dtype=float).reshape(-1, 13)
         data.ekf_diagnostics = self.runner.diagnostics() if self.runner is not None else None
         data.pipeline_counters = self.pipe.counters()
-        if self.worker_counters is not None:  # ping outcomes come from the workers
-            c = self.worker_counters
+        if self.precomputed is not None:  # ping outcomes come from the workers
+            c = self.worker_counters or _counted(data.outcomes)
             data.pipeline_counters.update(outcomes=c["outcomes"], statuses=c["statuses"])
             data.pipeline_counters["inputs"].update(c["pings"])
+        if data.interrupted:
+            total = "" if self.n_pings is None else f" of {self.n_pings}"
+            data.warnings.append(f"interrupted ({data.interrupted}) after {len(data.outcomes)}"
+                                 f"{total} pings: the outputs hold what was processed")
+        for key, why in self.feed.dropped_why.items():
+            data.warnings.append(f"{data.bad_messages[key]} message(s) dropped ({key}): "
+                                 + why.removesuffix(": dropped"))
         if self.feed.frame_mismatch:
             data.warnings.append("frame ids differ from the parameters (used anyway unless "
                                  "strict_frames): " + ", ".join(

@@ -150,6 +150,8 @@ def _overview(data, has_truth: bool) -> dict[str, Any]:
         status[o.status] = status.get(o.status, 0) + 1
         reason[o.reason] = reason.get(o.reason, 0) + 1
     return {
+        "status": "interrupted" if data.interrupted else "complete",
+        "interrupted": data.interrupted,
         "bag": data.bag_path,
         "map": data.map_source,
         "bag_start_s": _f(data.bag_span[0]),
@@ -327,6 +329,9 @@ def format_table(s: dict[str, Any]) -> str:
                  f"{_m(pf['p99'], '{:.1f}')} ms; replay {_m(t['wall_s'].get('total'), '{:.1f}')}"
                  f" s wall ({_m(t['real_time_factor'], '{:.2f}')}x real time, "
                  f"{t['jobs']} job{'s' if t['jobs'] > 1 else ''})")
+    if s.get("interrupted"):
+        lines.append(f"INTERRUPTED ({s['interrupted']}): the outputs hold the pings replayed "
+                     "before the signal")
     if s["truncated"]:
         lines.append(f"TRUNCATED: {s['truncated']}")
     for w in s["warnings"]:

@@ -16,18 +16,22 @@ from __future__ import annotations
 import math
 import multiprocessing as mp
 import os
+import queue as queue_mod
+import signal
+import threading
+import time
 from collections import Counter
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any, Callable, NamedTuple
 
 from ..bag.reader import BagReader
-from ..errors import BathyFixError
+from ..errors import BagError, BathyFixError
 from ..interfaces import messages as msgs
 from .passes import Feeder, HeldPing, Message, Pass, make_pipeline, sonar_kind
 from .topics import Roles
 
-__all__ = ["AUTO_JOBS_MIN_PINGS", "PIPELINE_ROLES", "WorkerPass", "auto_jobs",
-           "parallel_outcomes", "progress_bar"]
+__all__ = ["AUTO_JOBS_MIN_PINGS", "PIPELINE_ROLES", "Outcomes", "WorkerPass", "auto_jobs",
+           "cap_jobs", "parallel_outcomes", "progress_bar", "usable_cpus"]
 
 #: with ``jobs=0`` (auto), bags with fewer pings than this are replayed in process (starting
 #: workers costs a few seconds).
@@ -35,6 +39,33 @@ AUTO_JOBS_MIN_PINGS = 200
 
 #: The roles a worker reads: the fix pipeline's inputs.
 PIPELINE_ROLES = ("sonar", "ins", "dvl", "imu", "prior")
+
+
+def usable_cpus() -> int:
+    """The CPUs this process may run on (its affinity mask; the CPU count elsewhere)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # pragma: no cover - not Linux
+        return os.cpu_count() or 1
+
+
+def cap_jobs(jobs: int, n_pings: int | None) -> tuple[int, str | None]:
+    """``jobs`` worker processes capped at the usable CPUs and at the pings; (jobs, why it
+    was capped or None).
+
+    Each worker is a whole pass over the bag (it reads every INS / DVL sample and matches
+    its share of the pings), so workers beyond the CPUs only compete for them while each
+    still pays its start-up and its read of the bag: 1,000 workers on 2 CPUs made no
+    progress at all.
+    """
+    cpus = usable_cpus()
+    cap = min(cpus, n_pings) if n_pings else cpus
+    if jobs <= max(1, cap):
+        return jobs, None
+    cap = max(1, cap)
+    why = f"{cpus} usable CPU{'s' if cpus > 1 else ''}" if cap == cpus else f"{n_pings} pings"
+    return cap, (f"--jobs {jobs} capped to {cap} ({why}): each worker is a pass over the "
+                 "whole bag, so more workers than CPUs only compete for them")
 
 
 def auto_jobs(n_pings: int | None) -> int:
@@ -48,10 +79,7 @@ def auto_jobs(n_pings: int | None) -> int:
     """
     if n_pings is not None and n_pings < AUTO_JOBS_MIN_PINGS:
         return 1
-    try:
-        cpus = len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):  # pragma: no cover - not Linux
-        cpus = os.cpu_count() or 1
+    cpus = usable_cpus()
     try:
         idle = cpus - os.getloadavg()[0]
     except OSError:  # pragma: no cover - no load average
@@ -81,18 +109,18 @@ class _Notes(NamedTuple):
 
 class WorkerPass(Pass):
     """Worker ``w`` of ``jobs``: feeds every pipeline input, matches the pings
-    ``k % jobs == w``; errors are the main pass's to count."""
+    ``k % jobs == w`` and puts ``("ping", k, outcome)`` on ``queue`` for each; errors are
+    the main pass's to count."""
 
     def __init__(self, w: int, jobs: int, bmap: Any, params: Any, roles: Roles,
-                 counter: Any) -> None:
+                 queue: Any) -> None:
         pipe = make_pipeline(bmap, params)
         mine = {r: v for r, v in roles.items() if r in PIPELINE_ROLES}
         super().__init__(pipe, Feeder(pipe, params, Counter()), mine)
-        self.w, self.jobs, self.counter = w, jobs, counter
+        self.w, self.jobs, self.queue = w, jobs, queue
         self.kind = sonar_kind(params)
         self.topics = {topic for topic, _, _ in mine.values()}
         self.running = -math.inf  # newest ping stamp the single pipeline would remember
-        self.outcomes: list[tuple[int, Any]] = []
 
     def on_sonar(self, m: Message) -> None:
         try:
@@ -123,67 +151,147 @@ class WorkerPass(Pass):
                 o = self.feed.sonar(ping.msg, self.kind, arrays)
         except (BathyFixError, ValueError):
             return  # counted by the main pass
-        self.outcomes.append((ping.k, o))
-        with self.counter.get_lock():
-            self.counter.value += 1
+        self.queue.put(("ping", ping.k, o))
 
 
 # ----------------------------------------------------------------------------- processes
-_WORK: dict[str, Any] = {}
+def _worker_main(w: int, jobs: int, bag: str, params: Any, roles: Roles, bmap: Any,
+                 queue: Any) -> None:
+    """Worker ``w``'s process: its pass, each outcome sent as soon as it is known
+    (``("ping", k, outcome)``), then ``("done", w, counters)``, or ``("error", w, text)``.
+
+    SIGINT is blocked (:func:`_start_workers`) and ignored: the terminal sends Ctrl-C to
+    the whole process group, and the main process decides (:func:`parallel_outcomes`)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        try:  # share the cores among the workers instead of oversubscribing them
+            import numba
+
+            numba.set_num_threads(max(1, numba.config.NUMBA_NUM_THREADS // jobs))
+        except (ImportError, ValueError):  # pragma: no cover
+            pass
+        wp = WorkerPass(w, jobs, bmap, params, roles, queue)
+        with BagReader(bag) as reader:
+            wp.run(reader.messages(wp.topics))
+        queue.put(("done", w, wp.pipe.counters()))
+    except Exception as exc:  # noqa: BLE001 - reported by the main process
+        queue.put(("error", w, f"{type(exc).__name__}: {exc}"))
 
 
-def _init_worker(bag, params, roles, jobs, bmap, counter) -> None:
-    """Pool initializer (spawned processes: nothing is inherited but these arguments)."""
-    try:  # share the cores among the workers instead of oversubscribing them
-        import numba
+def _start_workers(ctx: Any, jobs: int, args: tuple) -> list:
+    """Start the worker processes with SIGINT blocked: the mask is inherited through
+    spawn's exec, so a Ctrl-C (sent to the whole process group) never reaches a worker, and
+    one that arrives here while a worker starts is delivered to this process afterwards."""
+    main = threading.current_thread() is threading.main_thread()
+    if main:
+        signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        procs = [ctx.Process(target=_worker_main, args=(w, jobs, *args), daemon=True,
+                             name=f"bathy_fix replay worker {w}") for w in range(jobs)]
+        for p in procs:
+            p.start()
+    finally:
+        if main:
+            signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+    return procs
 
-        numba.set_num_threads(max(1, numba.config.NUMBA_NUM_THREADS // jobs))
-    except (ImportError, ValueError):  # pragma: no cover
-        pass
-    _WORK.update(bag=bag, params=params, roles=roles, jobs=jobs, bmap=bmap, counter=counter)
 
+class Outcomes(NamedTuple):
+    """What the workers produced: ``{k: outcome}``, the merged counters (None when the run
+    was interrupted before every worker finished) and the signal that interrupted it."""
 
-def _worker(w: int) -> tuple[list, dict]:
-    """Worker ``w``'s pass; ([(k, outcome)], its pipeline's counters)."""
-    wp = WorkerPass(w, _WORK["jobs"], _WORK["bmap"], _WORK["params"], _WORK["roles"],
-                    _WORK["counter"])
-    with BagReader(_WORK["bag"]) as reader:
-        wp.run(reader.messages(wp.topics))
-    return wp.outcomes, wp.pipe.counters()
+    outcomes: dict
+    counters: dict | None
+    interrupted: str | None
 
 
 def parallel_outcomes(bag: Path, params: Any, roles: Roles, jobs: int, bmap: Any,
-                      progress: bool, n_pings: int | None) -> tuple[dict, dict]:
-    """``({k: outcome}, counters)`` of every ping of ``bag`` from ``jobs`` workers; the
-    counters are the workers' ping outcomes, statuses and per-ping input counts."""
+                      progress: bool, n_pings: int | None,
+                      stop: Callable[[], Any] | None = None) -> Outcomes:
+    """The outcomes of every ping of ``bag`` from ``jobs`` worker processes.
+
+    ``stop()`` is polled every 0.25 s: when it returns a true value (a signal's name) the
+    workers are terminated and the outcomes received so far are returned.
+
+    Raises
+    ------
+    BagError
+        A worker failed or died (its error or exit code).
+    """
     # spawn, not fork: a forked child of a process that has run numba / threads can deadlock
     ctx = mp.get_context("spawn")
-    counter = ctx.Value("i", 0)
+    q = ctx.Queue()
     bar = progress_bar(progress, n_pings, "ping")
+    procs = _start_workers(ctx, jobs, (str(bag), params, roles, bmap, q))
+    outcomes: dict[int, Any] = {}
+    finished: list[dict] = []
+    interrupted = None
     try:
-        with ctx.Pool(jobs, initializer=_init_worker,
-                      initargs=(str(bag), params, roles, jobs, bmap, counter)) as pool:
-            res = pool.map_async(_worker, range(jobs))
-            last = 0
-            while not res.ready():
-                res.wait(0.25)
-                if bar is not None:
-                    v = counter.value
-                    bar.update(v - last)
-                    last = v
-            results = res.get()
-        if bar is not None:
-            bar.update(counter.value - last)
+        while len(finished) < jobs:
+            interrupted = stop() if stop is not None else None
+            if interrupted:
+                _drain(q, outcomes, finished)
+                break
+            try:
+                item = q.get(timeout=0.25)
+            except queue_mod.Empty:
+                _check_alive(procs, finished)
+                continue
+            _receive(item, outcomes, finished, bar)
     finally:
+        for p in procs:
+            if p.is_alive():
+                p.terminate()
+        for p in procs:
+            p.join(5.0)
+            if p.is_alive():  # pragma: no cover - a worker that ignores SIGTERM
+                p.kill()
+                p.join()
         if bar is not None:
             bar.close()
-    outcomes: dict[int, Any] = {}
+    counters = _merge_counters(finished) if len(finished) == jobs else None
+    return Outcomes(outcomes, counters, str(interrupted) if interrupted else None)
+
+
+def _receive(item: tuple, outcomes: dict, finished: list, bar: Any) -> None:
+    kind = item[0]
+    if kind == "ping":
+        outcomes[item[1]] = item[2]
+        if bar is not None:
+            bar.update(1)
+    elif kind == "done":
+        finished.append(item[2])
+    else:
+        raise BagError(f"replay worker {item[1]} failed: {item[2]}")
+
+
+def _drain(q: Any, outcomes: dict, finished: list, seconds: float = 0.5) -> None:
+    """Take the outcomes already sent (for at most ``seconds``) before the workers stop."""
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        try:
+            item = q.get(timeout=0.05)
+        except queue_mod.Empty:
+            return
+        if item[0] != "error":
+            _receive(item, outcomes, finished, None)
+
+
+def _check_alive(procs: list, finished: list) -> None:
+    dead = [p for p in procs if not p.is_alive() and p.exitcode not in (0, None)]
+    if dead and len(finished) < len(procs):
+        p = dead[0]
+        raise BagError(f"{p.name} died (exit code {p.exitcode}: a negative code is the "
+                       "signal that killed it)")
+
+
+def _merge_counters(finished: list[dict]) -> dict:
+    """The workers' ping outcomes, statuses and per-ping input counts, summed."""
     counters = {"outcomes": Counter(), "statuses": Counter(), "pings": Counter()}
-    for out, c in results:
-        outcomes.update(dict(out))
+    for c in finished:
         counters["outcomes"].update(c["outcomes"])
         counters["statuses"].update(c["statuses"])
         # per-ping input counts (how the DVL was aligned): only the workers see the pings
         counters["pings"].update({key: n for key, n in c["inputs"].items()
                                   if key.startswith("ping_")})
-    return outcomes, {key: dict(v) for key, v in counters.items()}
+    return {key: dict(v) for key, v in counters.items()}
