@@ -41,7 +41,8 @@ ekf_node:
 
     # ---- Output and diagnostics
     # Output rate of odom_topic and map_to_odom_topic, Hz (robot_localization's name). Stamps lie
-    # on the grid k / frequency of INS data time.
+    # on the grid k / frequency of INS data time. At most 200 Hz, above any INS rate: each output
+    # is a propagation and a message (100,000 Hz saturated a core).
     frequency: 10.0
     # After an INS gap, output grid times older than this (s) before the new sample are skipped
     # rather than published in a burst.

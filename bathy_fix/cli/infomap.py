@@ -270,7 +270,9 @@ def run(args: argparse.Namespace) -> int:
         args.map = str(resolve_map_path(params.map_path))
     crs = args.map_crs or params.map_crs or None
     depth = args.depth_positive or params.map_depth_positive
-    out = Path(args.out)
+    from ..replay.outputs import check_output_dir
+
+    out = check_output_dir(args.out)  # before the work: a file, /proc, a read-only folder
     if args.route is not None:
         if args.workers is not None or args.scheduler is not None:
             raise ValueError("--workers and --scheduler are for the lattice; a route is "
@@ -279,7 +281,6 @@ def run(args: argparse.Namespace) -> int:
         if (out / "route.json").exists() and not args.force:
             raise ValueError(f"{out / 'route.json'} is a finished route evaluation; pass "
                              "--force to overwrite it")
-        out.mkdir(parents=True, exist_ok=True)
         return _run_route(args, bmap, sensor, out)
     if args.altitude is None:
         raise ValueError("--altitude is required (m above the seafloor)")
@@ -291,7 +292,11 @@ def run(args: argparse.Namespace) -> int:
 
     path = os.path.abspath(args.map) if os.path.exists(args.map) else args.map
     grid = GridWindows(path, crs=crs, depth_positive=depth)
-    out.mkdir(parents=True, exist_ok=True)
+    if min(grid.shape) < 3:
+        from ..errors import MapError
+
+        raise MapError(f"map file {args.map!r}: {grid.shape[1]} x {grid.shape[0]} nodes; the "
+                       "map's spline needs at least 3 x 3")
     return _run_lattice(args, grid, sensor, headings, out)
 
 

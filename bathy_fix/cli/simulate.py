@@ -17,6 +17,9 @@ __all__ = ["ARGUMENTS", "HELP", "run"]
 
 HELP = "simulate a mission over a map and write it as a rosbag2"
 
+#: Longest mission (s): a week, beyond any AUV's endurance (and some 2e7 messages).
+MAX_DURATION = 7 * 86400.0
+
 _ROUTES = ("auto", "demo", "lawnmower", "straight")
 
 
@@ -70,11 +73,17 @@ def run(args: argparse.Namespace) -> int:
     from ..core.terrain import DEMO_ORIGIN
     from ..errors import BagError
 
-    if not args.duration > 0:
-        raise ValueError(f"--duration must be positive, got {args.duration}")
+    if not (math.isfinite(args.duration) and 0 < args.duration <= MAX_DURATION):
+        raise ValueError(f"--duration must be in (0, {MAX_DURATION:.0f}] s (a week), got "
+                         f"{args.duration:.6g}")
+    if args.seed < 0:
+        raise ValueError(f"--seed must be >= 0 (numpy seeds are non-negative), got {args.seed}")
     out = Path(args.out)
     if out.exists():
         raise BagError(f"--out {out} exists already: remove it or choose another path")
+    from ..replay.outputs import check_output_dir
+
+    check_output_dir(out.parent if str(out.parent) else ".", "--out's folder")
     bmap = BathymetryMap.from_file(args.map)
     is_demo = (bmap.crs is not None and bmap.crs.to_epsg() == 32619
                and abs(bmap.x[0] - DEMO_ORIGIN[0]) < 1 and abs(bmap.y[0] - DEMO_ORIGIN[1]) < 1)
@@ -100,10 +109,9 @@ def run(args: argparse.Namespace) -> int:
                         altitude=args.altitude, depth=args.depth, sonar=sonar)
     simulation = sim.simulate(bmap, cfg, seed=args.seed)
     topics = {"depth": args.depth_topic} if args.depth_topic else None
-    counts = write_simulation(simulation, out, storage=args.storage, progress=not args.quiet,
-                              topics=topics,
-                              metadata={"bathy_fix.route": route,
-                                        "bathy_fix.command": " ".join(sys.argv[1:])})
+    counts = _write_staged(out, lambda path: write_simulation(
+        simulation, path, storage=args.storage, progress=not args.quiet, topics=topics,
+        metadata={"bathy_fix.route": route, "bathy_fix.command": " ".join(sys.argv[1:])}))
     size = sum(f.stat().st_size for f in out.iterdir())
     print(f"wrote {out} ({args.storage}, {size / 1e6:.2f} MB): "
           + ", ".join(f"{t} {n}" for t, n in counts.items()))
@@ -114,3 +122,20 @@ def run(args: argparse.Namespace) -> int:
           f"{simulation.velocity_scale:+.4f}, initial offset "
           f"{math.hypot(*simulation.initial_offset[:2]):.1f} m")
     return 0
+
+
+def _write_staged(out: Path, write) -> dict:
+    """``write(path)`` a bag into ``.OUT.partial/OUT`` beside ``out`` and move it to ``out``
+    when it is complete: a full disk, a signal or an error leaves no half bag at ``out``
+    (the staging folder is removed; a killed run leaves only the hidden one)."""
+    import os
+    import shutil
+
+    stage = out.parent / f".{out.name}.partial"
+    shutil.rmtree(stage, ignore_errors=True)
+    try:
+        counts = write(stage / out.name)
+        os.replace(stage / out.name, out)
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
+    return counts

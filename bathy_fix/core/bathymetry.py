@@ -50,15 +50,17 @@ class RayHits(NamedTuple):
     cos_incidence: np.ndarray
 
 
-def _axis(name: str, v) -> np.ndarray:
+def _axis(name: str, v, source: str = "grid") -> np.ndarray:
+    """Node axis ``name`` of the map from ``source`` (named in every error)."""
     a = np.asarray(v, dtype=float)
     if a.ndim != 1 or a.size < 3:
-        raise MapError(f"{name} must be a 1-D array of at least 3 node coordinates, "
-                       f"got shape {a.shape}")
+        raise MapError(f"map {source}: {name} must be a 1-D array of at least 3 node "
+                       f"coordinates (the quadratic spline needs 3 x 3 nodes), got shape "
+                       f"{a.shape}")
     if not np.all(np.isfinite(a)):
-        raise MapError(f"{name} contains NaN or inf")
+        raise MapError(f"map {source}: {name} contains NaN or inf")
     if not np.all(np.diff(a) > 0):
-        raise MapError(f"{name} must be strictly ascending")
+        raise MapError(f"map {source}: {name} must be strictly ascending")
     return a
 
 
@@ -109,8 +111,8 @@ class BathymetryMap:
     """
 
     def __init__(self, x, y, z, crs=None, source: str = "grid") -> None:
-        self.x = _axis("x", x)
-        self.y = _axis("y", y)
+        self.x = _axis("x", x, source)
+        self.y = _axis("y", y, source)
         z = np.asarray(z, dtype=float)
         if z.shape != (self.y.size, self.x.size):
             raise MapError(f"z must have shape (ny, nx) = ({self.y.size}, {self.x.size}), "

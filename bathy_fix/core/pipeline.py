@@ -77,8 +77,8 @@ What a ping goes through
 1. Stamp checks: finite; not more than ``max_future`` ahead of ``now``; strictly after the
    previous ping (``stamp_backwards`` / ``duplicate_stamp`` otherwise).
 2. Input checks: ranges and angles 1-D of one length (``bad_scan``), not empty
-   (``empty_scan``), at most :data:`MAX_BEAMS_PER_PING` beams (``too_many_beams``); ranges that are not finite, <= 0 or > max_range become NaN (counted in
-   ``n_valid``).
+   (``empty_scan``), at most :data:`MAX_BEAMS_PER_PING` beams (``too_many_beams``); ranges
+   that are not finite, <= 0 or > max_range become NaN (counted in ``n_valid``).
 3. INS pose at the ping stamp: position linear, attitude slerp between the bracketing
    samples (``no_ins``, ``ins_gap``); beyond the buffer by up to ``ins_max_extrapolation``
    the last (first) two samples are extrapolated, further is ``ins_extrapolation``.  With

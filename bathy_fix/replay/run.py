@@ -410,6 +410,8 @@ class ReplayRun(Pass):
             self._ins_row(od)
         t0 = time.perf_counter()
         s = msgs.ins_from_arrays(od, m.msg.header, self.ekf_params.map_frame)
+        if isinstance(s, str):
+            self.data.bad_messages[f"ekf_ins_{s}"] += 1
         states = [] if isinstance(s, str) else self.runner.add_ins(s)
         self.clock["ekf"] += time.perf_counter() - t0
         for st in states:

@@ -83,6 +83,19 @@ def _fmt(v: Any) -> str:
     return str(v)
 
 
+def _why(reason: str, msg: Any, map_frame: str) -> str:
+    """The sentence of a message refused by :mod:`bathy_fix.interfaces.messages.filter`
+    (``reason`` 'frame', 'stamp' or 'implausible'): only what is wrong in it."""
+    if reason == "frame":
+        return f"frame_id {msg.header.frame_id!r} is not map_frame {map_frame!r}"
+    if reason == "stamp":
+        return "header.stamp is zero (not set by the sender)"
+    if reason == "implausible":
+        return ("position or speed beyond any vehicle's (a corrupted message?), stamp "
+                f"{msg.header.stamp.sec}.{msg.header.stamp.nanosec:09d}")
+    return reason
+
+
 class EkfNode(Node):
     """The EKF node (see the module docstring).  ``**kwargs`` go to :class:`rclpy.node.Node`
     (tests pass ``context=`` and ``parameter_overrides=``).
@@ -161,9 +174,7 @@ class EkfNode(Node):
         s = ins_from_odom(msg, p.map_frame)
         if isinstance(s, str):
             self.node_counts[f"ins_rejected_{s}"] += 1
-            self._warn(f"ins_{s}", f"INS odometry rejected ({s}): frame_id "
-                       f"{msg.header.frame_id!r} (expected {p.map_frame!r}), stamp "
-                       f"{msg.header.stamp.sec}.{msg.header.stamp.nanosec:09d}")
+            self._warn(f"ins_{s}", f"INS odometry rejected: {_why(s, msg, p.map_frame)}")
             return
         if msg.child_frame_id != p.base_frame_id:
             self.node_counts["ins_child_frame"] += 1
@@ -191,8 +202,7 @@ class EkfNode(Node):
         f = fix_from_pose(msg, self.params.map_frame)
         if isinstance(f, str):
             self.node_counts[f"fix_rejected_{f}"] += 1
-            self._warn(f"fix_{f}", f"fix rejected ({f}): frame_id {msg.header.frame_id!r} "
-                       f"(expected {self.params.map_frame!r})")
+            self._warn(f"fix_{f}", f"fix rejected: {_why(f, msg, self.params.map_frame)}")
             return
         n_reinit = self.runner.counts.get("reinitializations", 0)
         res = self.runner.add_fix(f)

@@ -13,7 +13,9 @@ raise :class:`~bathy_fix.interfaces.messages.fields.MessageError`.
     r = set_pose_from_pose(pose_cov_stamped, "map")         # SetPose or reason
 
 Reasons: ``"frame"`` (header.frame_id is not ``map_frame``), ``"stamp"`` (zero stamp; not for
-set_pose, where zero means "now").  The filter's outputs are written by
+set_pose, where zero means "now"), ``"implausible"`` (an INS position beyond
+:data:`~bathy_fix.core.pipeline.POSITION_LIMITS_M` or a speed above
+:data:`MAX_INS_SPEED`: what a corrupted message decodes to).  The filter's outputs are written by
 :mod:`bathy_fix.interfaces.messages.outgoing`.
 """
 
@@ -25,10 +27,12 @@ from typing import Any
 import numpy as np
 
 from ...core.ekf_runner import DepthSample, FixSample, InsSample, SetPose
+from ...core.pipeline import plausible_position
 from .fields import MessageError, stamp_to_sec
 from .sensors import odom_to_arrays
 
 __all__ = [
+    "MAX_INS_SPEED",
     "depth_from_pose",
     "fix_from_pose",
     "ins_from_arrays",
@@ -57,6 +61,11 @@ def pose_cov_to_arrays(msg: Any) -> tuple[float, str, np.ndarray, np.ndarray, np
     return stamp_to_sec(header), str(header.frame_id), p, q, cov.reshape(6, 6)
 
 
+#: Largest plausible INS speed (m/s): an AUV makes a few; a corrupted twist decodes to any
+#: float and would carry the filter away.
+MAX_INS_SPEED = 100.0
+
+
 def _zero_stamp(header: Any) -> bool:
     s = header.stamp
     return int(s.sec) == 0 and int(s.nanosec) == 0
@@ -79,6 +88,10 @@ def ins_from_arrays(o: Any, header: Any, map_frame: str = "map") -> InsSample | 
         return "frame"
     if _zero_stamp(header):
         return "stamp"
+    p, v = np.asarray(o.position, float), np.asarray(o.linear, float)
+    if ((np.all(np.isfinite(p)) and not plausible_position(p))
+            or np.linalg.norm(v[np.isfinite(v)]) > MAX_INS_SPEED):
+        return "implausible"
     return InsSample(o.t, o.linear, o.orientation, position=o.position,
                      position_covariance=o.pose_covariance[:3, :3],
                      attitude_covariance=o.pose_covariance[3:, 3:],

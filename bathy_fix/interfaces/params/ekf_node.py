@@ -87,7 +87,9 @@ PARAMS: tuple[ParamSpec, ...] = (
     # --- output
     _S("frequency", 10.0, "float",
        "Output rate of odom_topic and map_to_odom_topic, Hz (robot_localization's name). "
-       "Stamps lie on the grid k / frequency of INS data time.", _gt(0.0)),
+       "Stamps lie on the grid k / frequency of INS data time. At most 200 Hz, above any "
+       "INS rate: each output is a propagation and a message (100,000 Hz saturated a core).",
+       _within(0.0, 200.0, lo_open=True)),
     _S("max_output_lag", 1.0, "float",
        "After an INS gap, output grid times older than this (s) before the new sample are "
        "skipped rather than published in a burst.", _ge(0.0)),

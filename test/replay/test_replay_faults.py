@@ -1,0 +1,264 @@
+"""Replay under faults and hostile use (issue 23): its input under its output, a replay of
+a replay, signals half way, unwritable and full outputs, too many jobs, a huge scan, an INS
+in the wrong frame and a corrupted bag.  The subprocess tests run the real command."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import resource
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from rosbags.rosbag2 import Reader
+from rosbags.typesys import Stores, get_typestore
+
+from bathy_fix.bag.metadata import custom_data
+from bathy_fix.bag.reader import BagReader
+from bathy_fix.bag.writer import BagWriter, write_simulation
+from bathy_fix.cli import main
+from bathy_fix.core.pipeline import MAX_BEAMS_PER_PING
+from bathy_fix.replay import ReplayOptions, replay
+from bathy_fix.replay.run import REPLAY_STATUS
+from bathy_fix.replay.workers import cap_jobs, usable_cpus
+
+TS = get_typestore(Stores.ROS2_JAZZY)
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _counts(bag: Path) -> dict[str, int]:
+    with Reader(bag) as r:
+        return {c.topic: c.msgcount for c in r.connections}
+
+
+def _opts(demo_map, **kw) -> ReplayOptions:
+    return ReplayOptions(bmap=demo_map, progress=False, write_report=False, jobs=1, **kw)
+
+
+@pytest.fixture(scope="module")
+def first(sim_bags, demo_map, tmp_path_factory):
+    """The short mission replayed once (OUT/bag is a replay output)."""
+    out = tmp_path_factory.mktemp("first")
+    data = replay(sim_bags["mcap"], out, _opts(demo_map))
+    return out, data
+
+
+# ----------------------------------------------------------------------------- items 1, 2
+def test_a_replay_never_replaces_its_own_input(first, tmp_path, capsys):
+    """Item 1: `replay X/bag --out X --force` used to delete X/bag before reading it."""
+    out, _ = first
+    before = _counts(out / "bag")
+    for argv in (["--force"], []):
+        rc = main(["replay", str(out / "bag"), "--out", str(out), "--quiet", *argv])
+        err = capsys.readouterr().err
+        assert rc == 2 and "which this replay writes" in err and "Traceback" not in err
+    # a storage file under OUT/bag, and a symlink to it, are inputs under OUT/bag as well
+    mcap = next((out / "bag").glob("*.mcap"))
+    (tmp_path / "link").symlink_to(out / "bag")
+    for src in (mcap, tmp_path / "link"):
+        rc = main(["replay", str(src), "--out", str(out), "--quiet", "--force"])
+        assert rc == 2 and "which this replay writes" in capsys.readouterr().err
+    assert _counts(out / "bag") == before
+
+
+def test_a_replay_of_a_replay_drops_the_old_outputs(first, demo_map, tmp_path):
+    """Item 2: the fix and filter topics of the input are dropped, not interleaved."""
+    out, data = first
+    again = replay(out / "bag", tmp_path / "again", _opts(demo_map))
+    a, b = _counts(out / "bag"), _counts(tmp_path / "again" / "bag")
+    assert a == b
+    assert b["/bathy_fix/fix"] == sum(o.ok for o in data.outcomes)
+    notes = [w for w in again.warnings if "earlier replay" in w]
+    assert len(notes) == 2 and all("dropped and replaced" in w for w in notes)
+    assert [o.status for o in again.outcomes] == [o.status for o in data.outcomes]
+
+
+# ----------------------------------------------------------------------------- item 3
+def _replay_process(bag: Path, out: Path, *args: str) -> subprocess.Popen:
+    cmd = [sys.executable, "-m", "bathy_fix", "replay", str(bag), "--out", str(out),
+           "--no-report", *args]
+    return subprocess.Popen(cmd, cwd=ROOT, env=dict(os.environ), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE)
+
+
+def _wait_for_pings(proc: subprocess.Popen, n: int, timeout: float = 60.0) -> int:
+    """Read the progress bar on stderr until it shows at least ``n`` pings done."""
+    buf, end = b"", time.monotonic() + timeout
+    fd = proc.stderr.fileno()
+    while time.monotonic() < end:
+        chunk = os.read(fd, 4096)
+        if not chunk:
+            break
+        buf += chunk
+        done = [int(m) for m in re.findall(rb"\| *(\d+)/\d+ \[", buf)]
+        if done and done[-1] >= n:
+            return done[-1]
+    raise AssertionError(f"no progress to {n} pings: {buf[-2000:]!r}")
+
+
+@pytest.mark.parametrize("jobs, sig", [(1, signal.SIGINT), (1, signal.SIGTERM),
+                                       (2, signal.SIGINT), (2, signal.SIGTERM)])
+def test_a_signal_half_way_keeps_a_readable_bag_and_says_interrupted(sim_bags, tmp_path,
+                                                                       jobs, sig):
+    out = tmp_path / "out"
+    proc = _replay_process(sim_bags["mcap"], out, "--jobs", str(jobs))
+    try:
+        _wait_for_pings(proc, 5)
+        proc.send_signal(sig)
+        stdout, stderr = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    stderr = stderr.decode(errors="replace")
+    assert proc.returncode == 128 + sig, stderr
+    assert "Traceback" not in stderr
+    s = json.loads((out / "summary.json").read_text())
+    assert s["status"] == "interrupted" and s["interrupted"] == sig.name
+    assert 5 <= s["pings"]["total"] < 50
+    counts = _counts(out / "bag")          # rosbags opens it: metadata and MCAP footer
+    assert counts["/sonar/scan"] == s["pings"]["total"]
+    assert counts["/bathy_fix/fix"] == s["pings"]["ok"]
+    assert custom_data(out / "bag")[REPLAY_STATUS] == "interrupted"
+    assert not (out / "bag.partial").exists()
+    assert "INTERRUPTED" in stdout.decode()
+
+
+def test_a_killed_replay_leaves_the_previous_bag_and_a_partial_one(first, sim_bags, tmp_path):
+    """SIGKILL cannot be handled: the new bag stays in OUT/bag.partial, the previous OUT/bag
+    is untouched, and the next replay clears the partial one."""
+    out = tmp_path / "out"
+    shutil.copytree(first[0], out)
+    before = _counts(out / "bag")
+    proc = _replay_process(sim_bags["mcap"], out, "--jobs", "1")
+    try:
+        _wait_for_pings(proc, 3)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=30)
+    finally:
+        proc.kill()
+    assert (out / "bag.partial").is_dir()
+    assert _counts(out / "bag") == before
+    assert main(["replay", str(sim_bags["mcap"]), "--out", str(out), "--quiet",
+                 "--no-report", "-j", "1"]) == 0
+    assert not (out / "bag.partial").exists() and _counts(out / "bag") == before
+
+
+# ----------------------------------------------------------------------------- item 6
+def test_unwritable_out_is_one_clear_line(sim_bags, tmp_path, capsys):
+    (tmp_path / "file").write_text("x")
+    cases = {str(tmp_path / "file"): "is a file", "/proc/bathy_fix_out": "cannot be created",
+             "/proc": "is not writable"}
+    for out, why in cases.items():
+        rc = main(["replay", str(sim_bags["mcap"]), "--out", out, "--quiet"])
+        err = capsys.readouterr().err
+        assert rc == 2 and why in err and "--out" in err and "Traceback" not in err, err
+
+
+def _limit_file_size(limit: int):
+    def set_limit():  # a full disk for files over `limit` bytes (EFBIG on the write)
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+    return set_limit
+
+
+def test_a_full_disk_is_an_error_and_leaves_no_truncated_file(sim_bags, tmp_path):
+    """The bag (about 0.1 MB) fits, report.png (about 0.7 MB) does not: exit 1, no
+    report.png, not announced as written; the summary says why."""
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "bathy_fix", "replay", str(sim_bags["mcap"]), "--out",
+           str(out), "--quiet", "-j", "1"]
+    p = subprocess.run(cmd, cwd=ROOT, env=dict(os.environ), capture_output=True, text=True,
+                       preexec_fn=_limit_file_size(300_000), timeout=120)
+    assert p.returncode == 1, p.stderr
+    assert "report.png not written" in p.stderr and "Traceback" not in p.stderr
+    assert "report.png" not in p.stdout.splitlines()[-1]          # the "wrote ..." line
+    assert sorted(f.name for f in out.iterdir()) == ["bag", "summary.json"]
+    s = json.loads((out / "summary.json").read_text())
+    assert any("report.png not written" in w for w in s["warnings"])
+    assert _counts(out / "bag")["/sonar/scan"] == 50
+
+
+# ----------------------------------------------------------------------------- item 7
+def test_jobs_are_capped_at_the_usable_cpus():
+    cpus = usable_cpus()
+    jobs, why = cap_jobs(1000, 5000)
+    assert jobs == cpus and f"--jobs 1000 capped to {cpus}" in why
+    jobs, why = cap_jobs(1000, 1)
+    assert jobs == 1 and "(1 pings)" in why
+    assert cap_jobs(1, 50) == (1, None) and cap_jobs(cpus, 50) == (min(cpus, 50), None)
+
+
+# ----------------------------------------------------------------------------- item 5
+def _rewrite(src: Path, dst: Path, edit) -> None:
+    """Copy bag ``src`` to ``dst``, passing each decoded message through ``edit(topic, k,
+    msg) -> msg`` (k: its index on the topic)."""
+    with BagReader(src) as r, BagWriter(dst, "mcap") as w:
+        for t in r.topics.values():
+            w.add_topic(t.name, t.msgtype)
+        k: dict[str, int] = {}
+        for m in r.messages():
+            k[m.topic] = k.get(m.topic, -1) + 1
+            msg = edit(m.topic, k[m.topic], BagReader.deserialize(m.data, m.msgtype))
+            w.write_raw(m.topic, m.log_ns, TS.serialize_cdr(msg, m.msgtype))
+
+
+def huge_scan(msg, n: int = 96_000):
+    """``msg`` (a LaserScan) made an ``n``-beam scan over the same fan, well formed."""
+    msg.ranges = np.full(n, 30.0, dtype=np.float32)
+    msg.intensities = np.ones(n, dtype=np.float32)
+    msg.angle_increment = float((msg.angle_max - msg.angle_min) / (n - 1))
+    return msg
+
+
+def test_a_96000_beam_scan_is_refused_at_once_in_replay(sim_bags, demo_map, tmp_path):
+    def huge(topic, k, msg):
+        return huge_scan(msg) if topic == "/sonar/scan" and k == 20 else msg
+
+    bag = tmp_path / "huge"
+    _rewrite(sim_bags["mcap"], bag, huge)
+    data = replay(bag, tmp_path / "out", _opts(demo_map))
+    o = data.outcomes[20]
+    assert o.reason == "too_many_beams" and o.n_beams == 96_000
+    assert str(MAX_BEAMS_PER_PING) in o.message
+    assert o.latency < 0.05
+    assert sum(x.ok for x in data.outcomes) >= 35
+
+
+# ----------------------------------------------------------------------------- item 9
+def test_an_ins_in_the_wrong_frame_says_why_on_the_console(short_sim, tmp_path, capsys):
+    bag = tmp_path / "odom"
+    write_simulation(short_sim, bag, frames={"map": "odom"})
+    rc = main(["replay", str(bag), "--out", str(tmp_path / "out"), "--quiet", "--no-report",
+               "--map", str(ROOT / "maps" / "demo_bay.tif"), "-j", "1"])
+    text = capsys.readouterr().out
+    assert rc == 0
+    line = next(ln for ln in text.splitlines() if "ins_wrong_frame" in ln)
+    assert "frame 'odom', expected map_frame 'map'" in line
+
+
+def test_corrupted_ins_samples_stay_out_of_the_statistics(sim_bags, demo_map, tmp_path):
+    def garbage(topic, k, msg):
+        if topic in ("/ins/odom", "/ground_truth/odom") and k % 17 == 5:
+            msg.pose.pose.position.x = 6.8e91
+            msg.pose.pose.position.y = -3.1e200 if k % 2 else float("nan")
+        return msg
+
+    bag = tmp_path / "garbage"
+    _rewrite(sim_bags["mcap"], bag, garbage)
+    with BagReader(bag) as r:
+        n_bad = len(range(5, r.topics["/ins/odom"].count, 17))
+    replay(bag, tmp_path / "out", _opts(demo_map))
+    s = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert s["ins"]["n"] == s["messages"]["/ins/odom"] - n_bad
+    assert s["ins"]["horizontal_error_m"]["max"] < 20.0     # was an RMSE of 6.8e91 m
+    assert s["bad_messages"]["ins_implausible"] == n_bad
+    assert s["bad_messages"]["truth_implausible"] == n_bad
+    assert s["inputs"]["ins_bad_position"] == n_bad          # the pipeline refused them too
+    assert s["bad_messages"]["ekf_ins_implausible"] == n_bad  # and so did the filter's input
+    assert s["ekf"]["horizontal_error_m"]["max"] < 20.0
+    assert s["pings"]["ok"] >= 35
