@@ -391,7 +391,9 @@ def _run_lattice(args, grid, sensor, headings, out: Path) -> int:
                                              if headings.size == 1 else
                                              f"{headings.size} headings"))
     stats["files"] = [str(tif), str(png)]
-    (out / "infomap.json").write_text(json.dumps(stats, indent=2) + "\n")
+    from ..replay.outputs import atomic_write_text
+
+    atomic_write_text(out / "infomap.json", json.dumps(stats, indent=2) + "\n")
     store.remove()
     med = stats["sigma_h_percentiles_m"]["50"] if stats["sigma_h_percentiles_m"] else math.nan
     print(f"infomap: {x.size} x {y.size} positions x {headings.size} heading(s) in "
@@ -491,11 +493,16 @@ def _run_route(args, bmap, sensor, out: Path) -> int:
     rb = evaluate_route(bmap, xy, alt, spacing=spacing, headings=hd, sensor=sensor,
                         worth_sigma=args.worth_sigma, chunk_rays=args.chunk_rays)
     elapsed = time.perf_counter() - t0
+    _check_route_on_map(args, bmap, rb)
+    from ..replay.outputs import atomic_path
+
     csv_path = out / "route.csv"
-    write_route_csv(rb, csv_path)
+    with atomic_path(csv_path) as tmp:
+        write_route_csv(rb, tmp)
     png = out / "route.png"
-    plot_route(bmap, rb, xy, png, vmax=sensor.max_horizontal_sigma,
-               title=f"{Path(args.route).name} on {Path(args.map).name}")
+    with atomic_path(png) as tmp:
+        plot_route(bmap, rb, xy, tmp, vmax=sensor.max_horizontal_sigma,
+                   title=f"{Path(args.route).name} on {Path(args.map).name}")
     length = float(rb.distance[-1])
     n = rb.distance.size
     worth = rb.worth_fixing
@@ -513,13 +520,35 @@ def _run_route(args, bmap, sensor, out: Path) -> int:
         "median_sigma_h_m": round(float(np.median(rb.sigma_h[obs])), 4) if obs.any() else None,
         "elapsed_s": round(elapsed, 3), "files": [str(csv_path), str(png)],
     }
-    (out / "route.json").write_text(json.dumps(stats, indent=2) + "\n")
+    from ..replay.outputs import atomic_write_text
+
+    atomic_write_text(out / "route.json", json.dumps(stats, indent=2) + "\n")
     print(f"route: {length:.0f} m, {n} samples every {spacing:g} m; worth fixing "
           f"(sigma_h <= {args.worth_sigma:g} m) along {worth_len:.0f} m "
           f"({100 * stats['worth_fraction']:.1f} %); observable at {stats['observable_samples']}"
           f" samples")
     print(f"wrote {csv_path}, {png}, {out / 'route.json'}")
     return 0
+
+
+def _check_route_on_map(args, bmap, rb) -> None:
+    """A route entirely off the map is an error (exit 2: there is nothing to evaluate); one
+    partly off it, a warning on stderr with the share off the map."""
+    import numpy as np
+
+    on = bmap.contains(rb.x, rb.y)
+    b = bmap.bounds
+    where = (f"the map {args.map} spans x {b[0]:.0f}..{b[2]:.0f}, y {b[1]:.0f}..{b[3]:.0f}; "
+             f"the route x {rb.x.min():.0f}..{rb.x.max():.0f}, y {rb.y.min():.0f}.."
+             f"{rb.y.max():.0f}")
+    if not on.any():
+        from ..errors import MapError
+
+        raise MapError(f"route {args.route}: every sample is off the map ({where}; are the "
+                       "waypoints in the map's CRS?)")
+    if not on.all():
+        print(f"bathy_fix infomap: warning: {np.mean(~on):.0%} of the route's samples are off "
+              f"the map ({where})", file=sys.stderr)
 
 
 # ----------------------------------------------------------------------------- outputs

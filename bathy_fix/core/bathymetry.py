@@ -108,6 +108,10 @@ class BathymetryMap:
     spline : QuadraticSpline
     valid_cells : (ny - 2, nx - 2) bool ndarray, knot cells free of missing data
     source : str, where the map came from (file path or "grid")
+    provenance : str, the file's driver and band and any reprojection applied
+        (:attr:`bathy_fix.core.mapio.GridData.source`; ``source`` for a grid)
+    resampling_sigma : float, vertical RMS error (m) the reprojection of a geographic file
+        added (:func:`bathy_fix.core.mapio.resampling_rms`; 0 otherwise)
     """
 
     def __init__(self, x, y, z, crs=None, source: str = "grid") -> None:
@@ -122,6 +126,8 @@ class BathymetryMap:
             raise MapError(f"map has no valid elevation (all NaN): {source}")
         self.crs = _projected_crs(crs)
         self.source = source
+        self.provenance = source
+        self.resampling_sigma = 0.0
         filled = _fill_nearest(z, finite)
         self.spline = QuadraticSpline(self.x, self.y, filled)
         del filled
@@ -163,7 +169,10 @@ class BathymetryMap:
         from .mapio import read_grid
 
         g = read_grid(path, crs=crs, depth_positive=depth_positive, band=band)
-        return cls(g.x, g.y, g.z, crs=g.crs, source=str(path))
+        m = cls(g.x, g.y, g.z, crs=g.crs, source=str(path))
+        m.provenance = g.source
+        m.resampling_sigma = float(g.resampling_sigma)
+        return m
 
     # ------------------------------------------------------------------ geometry
     @property

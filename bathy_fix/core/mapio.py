@@ -30,7 +30,9 @@ preserved strictly: a cell is NaN unless all four source nodes of its bilinear s
 valid (so holes grow by up to one source cell and the edge of the source footprint, which is
 rotated by the grid convergence, leaves NaN slivers); rows and columns that are entirely
 NaN after reprojection are trimmed. Resampling smooths the
-surface: for terrain-relative navigation, supply projected maps where possible.
+surface: its error, measured at the file's nodes (:func:`resampling_rms`), is
+``GridData.resampling_sigma`` and adds to the fixes' ``map_sigma``; for terrain-relative
+navigation, supply projected maps where possible.
 """
 
 from __future__ import annotations
@@ -50,10 +52,24 @@ import rasterio.errors
 import rasterio.warp
 import rasterio.windows
 from affine import Affine
+from scipy import ndimage
 
 from bathy_fix.errors import MapError
 
-__all__ = ["GridData", "GridWindows", "read_grid", "write_geotiff", "utm_crs_for"]
+__all__ = ["MAP_BYTES_FIXED", "MAP_BYTES_PER_NODE", "MAP_MEMORY_SHARE", "GridData",
+           "GridWindows", "available_memory", "check_map_memory", "map_memory_estimate",
+           "read_grid", "resampling_rms", "write_geotiff", "utm_crs_for"]
+
+#: Peak memory of loading a map (:func:`read_grid` and the BathymetryMap built on it: the
+#: float64 grid, the nearest-valid fill of holes, the spline's coefficients, the ray
+#: caster's cell and block bounds), per node and fixed.  Measured with ``ru_maxrss`` on
+#: GeoTIFFs with holes of 3,000^2 and 6,000^2 nodes: 420 and 1,252 MB, i.e. 30.8 bytes a
+#: node over about 140 MB (docs/performance.md, "Map memory").
+MAP_BYTES_PER_NODE = 32
+MAP_BYTES_FIXED = 150_000_000
+#: A map may take at most this share of the memory available when it is loaded (the rest
+#: is the process's and the system's).
+MAP_MEMORY_SHARE = 0.8
 
 # Relative tolerance on the uniformity of node spacing (npz input).
 _SPACING_RTOL = 1e-6
@@ -75,6 +91,10 @@ class GridData(NamedTuple):
         Projected CRS, metres.
     source : str
         Human-readable provenance: path, driver, band, and any reprojection applied.
+    resampling_sigma : float
+        RMS (m) of the reprojected surface minus the file's nodes, at those nodes (0 when
+        the file was not reprojected): the vertical error the resampling added, which the
+        fix pipeline adds to ``map_sigma`` (:func:`resampling_rms`).
     """
 
     x: np.ndarray
@@ -82,6 +102,7 @@ class GridData(NamedTuple):
     z: np.ndarray
     crs: pyproj.CRS
     source: str
+    resampling_sigma: float = 0.0
 
 
 # --------------------------------------------------------------------------------------
@@ -143,6 +164,59 @@ def _check_metric(crs: pyproj.CRS, what: str) -> None:
 # --------------------------------------------------------------------------------------
 
 
+def map_memory_estimate(nx: int, ny: int) -> int:
+    """Bytes that loading an ``nx`` x ``ny``-node map needs at its peak
+    (:data:`MAP_BYTES_PER_NODE`, :data:`MAP_BYTES_FIXED`)."""
+    return int(MAP_BYTES_FIXED + MAP_BYTES_PER_NODE * int(nx) * int(ny))
+
+
+def available_memory() -> int | None:
+    """Bytes of memory available to a new allocation now (Linux ``MemAvailable``: free
+    memory plus the caches it can reclaim), or None when the system does not say."""
+    try:
+        with open("/proc/meminfo", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return int(os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+    except (ValueError, OSError, AttributeError):  # pragma: no cover - not POSIX
+        return None
+
+
+def check_map_memory(path: str, nx: int, ny: int, max_bytes: int | None = None) -> None:
+    """Refuse, before reading any node, a map whose load would not fit.
+
+    Parameters
+    ----------
+    path : the map file (named in the error)
+    nx, ny : its node counts
+    max_bytes : the limit; None = :data:`MAP_MEMORY_SHARE` of :func:`available_memory`
+        (no check when the system does not say)
+
+    Raises
+    ------
+    MapError
+        Naming the nodes, the estimate and the limit.
+    """
+    need = map_memory_estimate(nx, ny)
+    if max_bytes is None:
+        avail = available_memory()
+        if avail is None:
+            return
+        limit, why = int(MAP_MEMORY_SHARE * avail), (f"{MAP_MEMORY_SHARE:.0%} of the "
+                                                     f"{avail / 1e9:.1f} GB available")
+    else:
+        limit, why = int(max_bytes), "max_bytes"
+    if need > limit:
+        raise MapError(f"map file {path!r}: {nx} x {ny} nodes need about {need / 1e9:.1f} GB "
+                       f"to load ({MAP_BYTES_PER_NODE} bytes a node), more than the "
+                       f"{limit / 1e9:.1f} GB limit ({why}): crop or coarsen the map first "
+                       "(e.g. gdal_translate -srcwin or -tr)")
+
+
 def _is_gdal_name(path: str) -> bool:
     """True for GDAL connection strings (NETCDF:"f.nc":z, /vsizip/..., HDF5:...)."""
     return path.startswith("/vsi") or re.match(r"^[A-Za-z0-9_]{2,}:", path) is not None
@@ -154,6 +228,7 @@ def read_grid(
     crs: Any = None,
     depth_positive: bool = False,
     band: int = 1,
+    max_bytes: int | None = None,
 ) -> GridData:
     """Read a gridded bathymetry file into node coordinates.
 
@@ -174,6 +249,9 @@ def read_grid(
         A ``.npz`` ``depth_positive`` key of True has the same effect.
     band : int
         1-based raster band (BAG: 1 = elevation, 2 = uncertainty).
+    max_bytes : int, optional
+        Memory limit of the load (:func:`check_map_memory`, checked from the file's header
+        before any node is read); None = 80 % of the memory available.
 
     Returns
     -------
@@ -187,8 +265,8 @@ def read_grid(
     ------
     MapError
         Missing or unreadable file, not a raster, no CRS, rotated or sheared geotransform,
-        CRS neither projected-metric nor geographic, bad band, or no valid data. The
-        message names the file.
+        CRS neither projected-metric nor geographic, bad band, no valid data, or more nodes
+        than the memory limit allows. The message names the file.
     """
     spath = os.fspath(path)
     if not os.path.exists(spath) and not _is_gdal_name(spath):
@@ -196,17 +274,20 @@ def read_grid(
     if os.path.isdir(spath):
         raise MapError(f"map file {spath!r}: is a directory, not a raster file")
     if spath.lower().endswith(".npz"):
-        z, transform, file_crs, file_depth, source = _read_npz(spath)
+        z, transform, file_crs, file_depth, source = _read_npz(spath, max_bytes)
     else:
-        z, transform, file_crs, source = _read_raster(spath, band)
+        z, transform, file_crs, source = _read_raster(spath, band, max_bytes)
         file_depth = False
 
     out_crs = _resolve_crs(spath, crs, file_crs)
     _check_transform(spath, transform)
 
     if out_crs.is_geographic:
-        z, transform, out_crs, note = _reproject_to_utm(spath, z, transform, out_crs)
+        z, transform, out_crs, note, resampling = _reproject_to_utm(spath, z, transform,
+                                                                    out_crs, max_bytes)
         source += note
+    else:
+        resampling = 0.0
     _check_metric(out_crs, f"map file {spath!r}")
 
     ny, nx = z.shape
@@ -221,7 +302,8 @@ def read_grid(
     z = np.ascontiguousarray(z, dtype=np.float64)
     if not np.isfinite(z).any():
         raise MapError(f"map file {spath!r}: no valid data (every cell is nodata/NaN)")
-    return GridData(np.ascontiguousarray(x), np.ascontiguousarray(y), z, out_crs, source)
+    return GridData(np.ascontiguousarray(x), np.ascontiguousarray(y), z, out_crs, source,
+                    resampling)
 
 
 def _resolve_crs(spath: str, crs: Any, file_crs: Any) -> pyproj.CRS:
@@ -423,7 +505,8 @@ def _to_float(data: np.ma.MaskedArray, scale: Any, offset: Any) -> np.ndarray:
     return z
 
 
-def _read_raster(path: str, band: int) -> tuple[np.ndarray, Affine, Any, str]:
+def _read_raster(path: str, band: int,
+                 max_bytes: int | None = None) -> tuple[np.ndarray, Affine, Any, str]:
     """Open with rasterio; return (z with NaN, transform, CRS or None, source)."""
     _check_band(path, band)
     try:
@@ -431,6 +514,7 @@ def _read_raster(path: str, band: int) -> tuple[np.ndarray, Affine, Any, str]:
             warnings.simplefilter("ignore", rasterio.errors.NotGeoreferencedWarning)
             with rasterio.open(path) as ds:
                 scale, offset = _band_meta(ds, path, band)
+                check_map_memory(path, ds.width, ds.height, max_bytes)
                 data = ds.read(band, masked=True)
                 transform = ds.transform
                 file_crs = ds.crs
@@ -444,10 +528,27 @@ def _read_raster(path: str, band: int) -> tuple[np.ndarray, Affine, Any, str]:
     return _to_float(data, scale, offset), transform, file_crs, f"{path} [{driver} band {band}]"
 
 
-def _read_npz(path: str) -> tuple[np.ndarray, Affine, Any, bool, str]:
+def _npz_shape(f: Any, key: str) -> tuple[int, ...] | None:
+    """The shape of array ``key`` of an open NpzFile, from its header only (None: absent or
+    unreadable; the full read then says why)."""
+    try:
+        with f.zip.open(f"{key}.npy") as fp:
+            fmt = np.lib.format
+            read = (fmt.read_array_header_1_0 if fmt.read_magic(fp) == (1, 0)
+                    else fmt.read_array_header_2_0)
+            return read(fp)[0]
+    except (KeyError, OSError, ValueError):
+        return None
+
+
+def _read_npz(path: str, max_bytes: int | None = None
+              ) -> tuple[np.ndarray, Affine, Any, bool, str]:
     """Read the documented npz layout; return north-up (z, transform, crs, depth, source)."""
     try:
         with np.load(path, allow_pickle=False) as f:
+            shape = _npz_shape(f, "z")
+            if shape is not None and len(shape) == 2:
+                check_map_memory(path, shape[1], shape[0], max_bytes)
             arrays = {k: f[k] for k in f.files}
     except (OSError, ValueError, EOFError) as exc:
         raise MapError(f"map file {path!r}: not a readable .npz archive ({exc})") from exc
@@ -508,9 +609,11 @@ def _round_sig(v: float, sig: int = 2) -> float:
 
 
 def _reproject_to_utm(
-    path: str, z: np.ndarray, transform: Affine, src_crs: pyproj.CRS
-) -> tuple[np.ndarray, Affine, pyproj.CRS, str]:
-    """Bilinear-reproject a geographic grid to its centre's UTM zone (module docstring)."""
+    path: str, z: np.ndarray, transform: Affine, src_crs: pyproj.CRS,
+    max_bytes: int | None = None,
+) -> tuple[np.ndarray, Affine, pyproj.CRS, str, float]:
+    """Bilinear-reproject a geographic grid to its centre's UTM zone (module docstring);
+    (z, transform, crs, provenance note, :func:`resampling_rms`)."""
     ny, nx = z.shape
     lon_c, lat_c = transform @ (nx / 2.0, ny / 2.0)
     if not (-90.0 <= lat_c <= 90.0):
@@ -530,6 +633,8 @@ def _reproject_to_utm(
     x0, y1 = (i0 - 0.5) * res, (j1 + 0.5) * res
     if width * height > 400_000_000:
         raise MapError(f"map file {path!r}: reprojected grid {width}x{height} too large")
+    check_map_memory(f"{path} (reprojected to {width} x {height})", width, height,
+                     None if max_bytes is None else max_bytes - z.nbytes)
     dst_transform = Affine(res, 0.0, x0, 0.0, -res, y1)
     common = dict(
         src_crs=src_wkt,
@@ -567,11 +672,47 @@ def _reproject_to_utm(
         dst = dst[rows[0] : rows[-1] + 1, cols[0] : cols[-1] + 1]
         dst_transform = dst_transform @ Affine.translation(cols[0], rows[0])
     src_name = src_crs.to_epsg() or src_crs.name
+    rms = resampling_rms(z, transform, src_crs, dst, dst_transform, dst_crs)
     note = (
         f"; reprojected from {'EPSG:' if isinstance(src_name, int) else ''}{src_name} to "
-        f"EPSG:{dst_crs.to_epsg()} at {res:g} m (bilinear)"
+        f"EPSG:{dst_crs.to_epsg()} at {res:g} m (bilinear; resampling error RMS {rms:.2f} m "
+        "at the file's nodes)"
     )
-    return dst, dst_transform, dst_crs, note
+    return dst, dst_transform, dst_crs, note, rms
+
+
+def resampling_rms(z: np.ndarray, transform: Affine, src_crs: Any, dst: np.ndarray,
+                   dst_transform: Affine, dst_crs: Any, max_nodes: int = 200_000) -> float:
+    """RMS (m) of a reprojected grid minus the source grid, at the source's nodes.
+
+    Parameters
+    ----------
+    z : (ny, nx) source elevations (NaN = no data), pixel centres of ``transform`` in
+        ``src_crs``
+    dst : (my, mx) reprojected elevations, pixel centres of ``dst_transform`` in
+        ``dst_crs``
+    max_nodes : at most this many valid source nodes (a fixed random subset) are compared
+
+    The reprojected surface is evaluated bilinearly at every compared source node: what the
+    resampling lost (the source's curvature between the new nodes, its relief finer than
+    their spacing).  0.0 when no node can be compared.
+    """
+    jj, ii = np.nonzero(np.isfinite(z))
+    if jj.size > max_nodes:
+        pick = np.random.default_rng(0).choice(jj.size, max_nodes, replace=False)
+        jj, ii = jj[pick], ii[pick]
+    if jj.size == 0:
+        return 0.0
+    lon, lat = transform * (ii + 0.5, jj + 0.5)
+    tr = pyproj.Transformer.from_crs(pyproj.CRS.from_user_input(src_crs),
+                                     pyproj.CRS.from_user_input(dst_crs), always_xy=True)
+    e, n = tr.transform(lon, lat)
+    col, row = ~dst_transform * (np.asarray(e), np.asarray(n))
+    vals = ndimage.map_coordinates(dst, [np.asarray(row) - 0.5, np.asarray(col) - 0.5],
+                                   order=1, mode="constant", cval=np.nan)
+    d = vals - z[jj, ii]
+    d = d[np.isfinite(d)]
+    return float(np.sqrt(np.mean(d * d))) if d.size else 0.0
 
 
 def _bounds(t: Affine, nx: int, ny: int) -> tuple[float, float, float, float]:

@@ -504,6 +504,10 @@ class FixPipeline:
     bmap : BathymetryMap
     config : PipelineConfig, FixConfig, an object with ``pipeline_config()`` (such as
         :class:`bathy_fix.interfaces.params.fix_node.FixNodeParams`), or None (defaults)
+
+    A map reprojected from a geographic file (``bmap.resampling_sigma`` > 0,
+    :func:`bathy_fix.core.mapio.resampling_rms`) has its resampling error added to
+    ``config.fix.map_sigma`` in quadrature: the fixes' bound then covers it.
     """
 
     def __init__(self, bmap: BathymetryMap, config: Any = None) -> None:
@@ -519,6 +523,10 @@ class FixPipeline:
                 raise ValueError("config must be a PipelineConfig, a FixConfig or have a "
                                  f"pipeline_config() method, got {type(config).__name__}")
             config = make()
+        resampling = float(getattr(bmap, "resampling_sigma", 0.0) or 0.0)
+        if resampling > 0:  # a reprojected map: its resampling error is map error
+            config = replace(config, fix=replace(
+                config.fix, map_sigma=math.hypot(config.fix.map_sigma, resampling)))
         self.map = bmap
         self.config: PipelineConfig = config
         self._mount = rotation_rpy_deg(config.sonar_mount_rpy_deg)

@@ -118,6 +118,7 @@ def _run(bag: Path, outputs: ReplayOutputs, opts: ReplayOptions, params: Any, ek
         bmap = opts.bmap if opts.bmap is not None else params.load_map()
         data.map_source, data.map_bounds = str(bmap.source), tuple(bmap.bounds)
         data.wall["map_load"] = time.perf_counter() - t0
+        _reprojection_note(bmap, params, data)
         ReplayRun(reader, bag, outputs, opts, params, ekf_params, roles, bmap, data,
                   stop).execute()
         if opts.write_bag:
@@ -137,6 +138,22 @@ def _load_params(options: ReplayOptions) -> tuple[Any, Any]:
     p = options.params if options.params is not None else fp.validate({})
     e = options.ekf_params if options.ekf_params is not None else ep.validate({})
     return p, e
+
+
+def _reprojection_note(bmap: Any, params: Any, data: ReplayData) -> None:
+    """Say so when the map was reprojected (a geographic file), and what that costs the
+    fixes (:class:`bathy_fix.core.pipeline.FixPipeline` adds the resampling error to
+    map_sigma)."""
+    extra = float(getattr(bmap, "resampling_sigma", 0.0) or 0.0)
+    provenance = str(getattr(bmap, "provenance", ""))
+    if "reprojected" not in provenance:
+        return
+    ms = float(params.map_sigma)
+    data.warnings.append(f"map {provenance.split(' [')[0]} is geographic: "
+                         + provenance.split("; ", 1)[-1]
+                         + f"; map_sigma {ms:.2f} m -> {math.hypot(ms, extra):.2f} m with it. "
+                         "The bound does not cover the smoothing's correlated error: fixes on "
+                         "a resampled map are less consistent (supply the projected map)")
 
 
 def _coverage_warning(data: ReplayData) -> None:

@@ -144,12 +144,6 @@ class _NodeFeed(SensorFeed):
     def on_refused(self, key: str, text: str) -> None:
         self._node._warn(key, text)
 
-    def on_ping(self, converted: Any) -> None:
-        n = self._node
-        if converted is not None:
-            with n._stats_lock:
-                n._last_ping_wall = time.monotonic()
-
     def ping_gate(self, kind: str, converted: Any) -> PingOutcome | None:
         """Drop a ping older than max_ping_age_sec; warn on invalid beams of a scan."""
         t = converted.t
@@ -367,6 +361,8 @@ class FixNode(Node):
             t = stamp_or_nan(msg)
             with self._stats_lock:
                 self._pings_received += 1
+                # a ping arrived (whatever the worker is doing): the diagnostics' staleness
+                self._last_ping_wall = time.monotonic()
                 if now is not None and math.isfinite(t):
                     self._receive_delay.append(now - t)
             full = False

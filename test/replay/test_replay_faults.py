@@ -262,3 +262,42 @@ def test_corrupted_ins_samples_stay_out_of_the_statistics(sim_bags, demo_map, tm
     assert s["bad_messages"]["ekf_ins_implausible"] == n_bad  # and so did the filter's input
     assert s["ekf"]["horizontal_error_m"]["max"] < 20.0
     assert s["pings"]["ok"] >= 35
+
+
+def test_a_geographic_map_is_stated_and_its_resampling_error_counted(sim_bags, demo_map,
+                                                                     tmp_path):
+    import rasterio
+    import rasterio.warp
+    from affine import Affine
+
+    from bathy_fix.core.bathymetry import BathymetryMap
+    from bathy_fix.core.pipeline import FixPipeline
+
+    with rasterio.open(ROOT / "maps" / "demo_bay.tif") as ds:
+        z, t, crs = ds.read(1).astype(float), ds.transform, ds.crs
+        bounds = rasterio.warp.transform_bounds(crs, "EPSG:4326", *ds.bounds)
+    d = 5e-5                                                  # degrees: about 5.6 x 4.2 m
+    w, h = int((bounds[2] - bounds[0]) / d), int((bounds[3] - bounds[1]) / d)
+    geo = np.full((h, w), np.nan)
+    gt = Affine(d, 0.0, bounds[0], 0.0, -d, bounds[3])
+    rasterio.warp.reproject(z, geo, src_transform=t, src_crs=crs, dst_transform=gt,
+                            dst_crs="EPSG:4326", resampling=rasterio.warp.Resampling.cubic,
+                            src_nodata=np.nan, dst_nodata=np.nan)
+    path = tmp_path / "geo.tif"
+    with rasterio.open(path, "w", driver="GTiff", width=w, height=h, count=1, dtype="float32",
+                       crs="EPSG:4326", transform=gt, nodata=np.nan) as out:
+        out.write(geo.astype(np.float32), 1)
+    m = BathymetryMap.from_file(path)
+    assert "reprojected from EPSG:4326 to EPSG:32619" in m.provenance
+    # the measured resampling error agrees with the error against the true surface
+    rng = np.random.default_rng(1)
+    px = rng.uniform(m.x[5], m.x[-5], 5000)
+    py = rng.uniform(m.y[5], m.y[-5], 5000)
+    err = m.elevation(px, py) - demo_map.elevation(px, py)
+    true_rms = float(np.sqrt(np.nanmean(err ** 2)))
+    assert 0.5 * true_rms < m.resampling_sigma < 2.0 * true_rms, (m.resampling_sigma, true_rms)
+    pipe = FixPipeline(m)
+    assert pipe.config.fix.map_sigma == pytest.approx(np.hypot(0.2, m.resampling_sigma))
+    data = replay(sim_bags["mcap"], tmp_path / "out", _opts(m))
+    note = next(w for w in data.warnings if "is geographic" in w)
+    assert "resampling error RMS" in note and "supply the projected map" in note

@@ -1,0 +1,107 @@
+"""The commands' outputs and messages under hostile arguments (issue 23 items 6, 9, 11):
+an --out that is a file, cannot be created or is not writable; a route entirely off the
+map; a map too small for the spline; --seed and --duration out of range.  One clear line
+naming the option or the file, exit 2, no traceback."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rasterio
+from affine import Affine
+
+from bathy_fix import cli
+from bathy_fix.core import terrain as T
+from bathy_fix.core.mapio import write_geotiff
+
+ROOT = Path(__file__).resolve().parents[2]
+DEMO = ROOT / "maps" / "demo_bay.tif"
+
+
+@pytest.fixture(scope="module")
+def small_map(tmp_path_factory):
+    t = T.rough(seed=11, spacing=5.0, extent=(300.0, 200.0), relief_m=2.0,
+                origin=(T.DEMO_ORIGIN[0] + 1000.0, T.DEMO_ORIGIN[1] + 500.0))
+    path = tmp_path_factory.mktemp("maps") / "small.tif"
+    write_geotiff(path, t.x, t.y, t.z, T.DEMO_CRS)
+    return path
+
+
+def _err(capsys, argv) -> tuple[int, str]:
+    rc = cli.main([str(a) for a in argv])
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    return rc, err
+
+
+def _bad_outs(tmp_path) -> dict[str, str]:
+    (tmp_path / "file").write_text("x")
+    return {str(tmp_path / "file"): "is a file", "/proc/bathy_fix_out": "cannot be created",
+            "/proc": "is not writable"}
+
+
+def test_infomap_refuses_an_unwritable_out_before_the_work(small_map, tmp_path, capsys):
+    for out, why in _bad_outs(tmp_path).items():
+        rc, err = _err(capsys, ["infomap", small_map, "--altitude", 10, "--out", out,
+                                "--quiet"])
+        assert rc == 2 and f"--out {out} {why}" in err, err
+
+
+def test_simulate_refuses_an_unwritable_out_and_bad_numbers(tmp_path, capsys):
+    rc, err = _err(capsys, ["simulate", "--map", DEMO, "--duration", 5, "--out",
+                            "/proc/bathy_fix_bag", "--quiet"])
+    assert rc == 2 and "--out's folder /proc is not writable" in err
+    (tmp_path / "file").write_text("x")
+    rc, err = _err(capsys, ["simulate", "--map", DEMO, "--duration", 5, "--out",
+                            tmp_path / "file" / "bag", "--quiet"])
+    assert rc == 2 and "is a file" in err
+    rc, err = _err(capsys, ["simulate", "--map", DEMO, "--duration", 5, "--seed", -1,
+                            "--out", tmp_path / "s"])
+    assert rc == 2 and "--seed must be >= 0" in err
+    rc, err = _err(capsys, ["simulate", "--map", DEMO, "--duration", "1e300", "--out",
+                            tmp_path / "s"])
+    assert rc == 2 and "--duration must be in (0, 604800] s" in err and len(err) < 200
+    assert not (tmp_path / "s").exists()
+
+
+def test_a_simulated_bag_appears_only_when_complete(tmp_path, capsys):
+    out = tmp_path / "bag"
+    assert cli.main(["simulate", "--map", str(DEMO), "--duration", "3", "--out", str(out),
+                     "--quiet"]) == 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bag"]     # no staging left
+    assert sorted(p.name for p in out.iterdir()) == ["bag.mcap", "metadata.yaml"]
+
+
+def test_a_route_entirely_off_the_map_is_an_error(small_map, tmp_path, capsys):
+    route = tmp_path / "far.csv"
+    route.write_text("x,y\n0,0\n500,0\n")            # metres in UTM 19N: nowhere near the map
+    rc, err = _err(capsys, ["infomap", small_map, "--route", route, "--altitude", 10,
+                            "--out", tmp_path / "r", "--quiet"])
+    assert rc == 2 and "every sample is off the map" in err and "map's CRS" in err
+    assert not (tmp_path / "r" / "route.json").exists()
+
+
+def test_a_route_partly_off_the_map_warns(small_map, tmp_path, capsys):
+    with rasterio.open(small_map) as ds:
+        left, bottom, right, top = ds.bounds
+    y = 0.5 * (bottom + top)
+    route = tmp_path / "half.csv"
+    route.write_text(f"x,y\n{left + 20},{y}\n{right + (right - left)},{y}\n")
+    rc, err = _err(capsys, ["infomap", small_map, "--route", route, "--altitude", 10,
+                            "--out", tmp_path / "r", "--quiet"])
+    assert rc == 0 and "of the route's samples are off the map" in err
+
+
+@pytest.mark.parametrize("n", [1, 2])
+def test_a_map_too_small_for_the_spline_names_the_file(tmp_path, capsys, n):
+    path = tmp_path / f"m{n}.tif"
+    with rasterio.open(path, "w", driver="GTiff", width=n, height=n, count=1,
+                       dtype="float32", crs="EPSG:32619",
+                       transform=Affine(5.0, 0.0, 300000.0, 0.0, -5.0, 4590000.0)) as ds:
+        ds.write(np.full((1, n, n), -50.0, np.float32))
+    for argv in (["infomap", path, "--altitude", 10, "--out", tmp_path / "o", "--quiet"],
+                 ["simulate", "--map", path, "--duration", 5, "--out", tmp_path / "s"]):
+        rc, err = _err(capsys, argv)
+        assert rc == 2 and str(path) in err and "3 x 3" in err, err
