@@ -290,6 +290,15 @@ def read_grid(
         resampling = 0.0
     _check_metric(out_crs, f"map file {spath!r}")
 
+    x, y, z = _node_axes(z, transform, depth_positive or file_depth)
+    if not np.isfinite(z).any():
+        raise MapError(f"map file {spath!r}: no valid data (every cell is nodata/NaN)")
+    return GridData(x, y, z, out_crs, source, resampling)
+
+
+def _node_axes(z: np.ndarray, transform: Affine,
+               depth: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Ascending node axes (pixel centres) and the grid flipped to match; elevation up."""
     ny, nx = z.shape
     x = transform.c + (np.arange(nx) + 0.5) * transform.a
     y = transform.f + (np.arange(ny) + 0.5) * transform.e
@@ -297,13 +306,10 @@ def read_grid(
         x, z = x[::-1], z[:, ::-1]
     if transform.e < 0.0:  # north-up: first row is the northernmost
         y, z = y[::-1], z[::-1, :]
-    if depth_positive or file_depth:
+    if depth:
         z = -z
-    z = np.ascontiguousarray(z, dtype=np.float64)
-    if not np.isfinite(z).any():
-        raise MapError(f"map file {spath!r}: no valid data (every cell is nodata/NaN)")
-    return GridData(np.ascontiguousarray(x), np.ascontiguousarray(y), z, out_crs, source,
-                    resampling)
+    return (np.ascontiguousarray(x), np.ascontiguousarray(y),
+            np.ascontiguousarray(z, dtype=np.float64))
 
 
 def _resolve_crs(spath: str, crs: Any, file_crs: Any) -> pyproj.CRS:

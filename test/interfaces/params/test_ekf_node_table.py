@@ -68,7 +68,7 @@ def test_depth_source_selects_the_inputs(source, topic, expected):
 
 
 @pytest.mark.parametrize("key,value", [
-    ("frequency", 0.0), ("frequency", "10"), ("frequency", float("nan")),
+    ("frequency", 0.0), ("frequency", "10"), ("frequency", float("nan")), ("frequency", 1e5),
     ("frequency", float("inf")), ("qos_depth", 1.5), ("qos_depth", True),
     ("gate_mode", "median"), ("initial_position_sigma", [1.0, 1.0]),
     ("initial_position_sigma", [1.0, -1.0, 1.0]), ("init_from_ins_covariance", "yes"),
