@@ -169,15 +169,24 @@ def fault_4(w: Path, bag: Path) -> None:
 
     stepped = w / "f4_bag"
     rewrite(bag, stepped, step)
-    rc, _, _, _ = cli("replay", stepped, "--out", w / "f4", "--quiet", "--no-report", "-j", "1")
-    s = summary(w / "f4")
-    h, e = s["ekf"]["health"], s["ekf"]["horizontal_error_m"]
-    report("4", "every stamp +100 s from 10 s on (clock step)",
-           f"exit {rc}; EKF clock steps {h['clock_steps']}, re-initialisations "
-           f"{h['reinitializations']}, final health {h['final']}",
-           f"fixes accepted {s['ekf']['fixes_accepted']} of {s['pings']['ok']} ok, "
-           f"rejected {s['ekf']['rejected_by_reason']}; EKF error max {e['max']:.2f} m, "
-           f"final {e['final']:.2f} m at sigma_h {s['ekf']['final_sigma_h_m']:.2f} m")
+    from bathy_fix.core.bathymetry import BathymetryMap
+    from bathy_fix.replay import ReplayOptions, replay
+    from bathy_fix.replay.summary import interp_truth, summarize
+
+    d = replay(stepped, w / "f4", ReplayOptions(bmap=BathymetryMap.from_file(DEMO), jobs=1,
+                                                progress=False, write_report=False))
+    s = summarize(d)
+    h = s["ekf"]["health"]
+    after = d.ekf[:, 0] >= t_cut * 1e-9 + 100.0   # the outputs after the step
+    e = d.ekf[after, 1:3] - interp_truth(d.truth, d.ekf[after, 0])[:, :2]
+    eh = np.hypot(e[:, 0], e[:, 1])
+    report("4", "every stamp +100 s from 10 s on (a time-sync correction)",
+           f"EKF clock steps {h['clock_steps']} ({h['last_clock_step']}), "
+           f"re-initialisations {h['reinitializations']}, final health {h['final']}",
+           f"fixes accepted {s['ekf']['fixes_accepted']} of {s['pings']['ok']} ok, rejected "
+           f"{s['ekf']['rejected_by_reason']}; EKF error after the step: max "
+           f"{np.nanmax(eh):.2f} m, final {eh[-1]:.2f} m at sigma_h "
+           f"{s['ekf']['final_sigma_h_m']:.2f} m")
 
 
 def fault_5(w: Path, bag: Path) -> None:
@@ -203,6 +212,37 @@ def fault_5(w: Path, bag: Path) -> None:
            f"{o.reason} in {1e3 * o.latency:.2f} ms ({o.message})",
            f"{sum(x.ok for x in d.outcomes)} of {len(d.outcomes)} pings ok, replay "
            f"{took:.1f} s (live: test/ros/test_fix_node_huge_scan.py)")
+    per = {n: _fix_seconds(n) for n in (48, 480, 2048)}
+    report("5", "cost of a fix by beams (the cap's reason; search over a 5 m prior, refinement)",
+           ", ".join(f"{n} beams {1e3 * t:.0f} ms" for n, t in per.items()),
+           f"{per[480] / per[48]:.1f}x and {per[2048] / per[48]:.1f}x the 48-beam fix; "
+           f"{1e3 * (per[2048] - per[480]) / (2048 - 480):.2f} ms a beam above 480")
+
+
+def _fix_seconds(n: int, repeat: int = 3) -> float:
+    """Median wall time of estimate_fix on an n-beam ping of the paper's 15 deg cone (120 deg
+    fan) over the demo map, started 3 m off with a 5 m prior (the search included)."""
+    from bathy_fix.core import frames
+    from bathy_fix.core.bathymetry import BathymetryMap
+    from bathy_fix.core.estimator import estimate_fix, ping_from_beams
+
+    m = BathymetryMap.from_file(DEMO)
+    x, y = 300540.0, 4597600.0
+    truth = np.array([x, y, float(m.elevation(x, y)) + 20.0])
+    beams = frames.cone_beams(-np.radians(15.0), np.radians(np.linspace(-60, 60, n)))
+    mount = dict(mount_xyz=[0.0, 0.0, 0.0], mount_rotation=np.eye(3),
+                 attitude_q=frames.quat_from_hpr(np.radians(270.0), 0.0, 0.0),
+                 eta=float(frames.grid_convergence(m.crs, x, y)))
+    rays = ping_from_beams(beams, np.ones(n), **mount)
+    r = m.raycast(truth + rays.offsets, rays.directions).t
+    r = r * (1.0 + 0.05 * np.random.default_rng(1).standard_normal(n))
+    ping = ping_from_beams(beams, r, altitude=20.0, **mount)
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        estimate_fix(m, ping, truth + [3.0, -2.0, 0.0], np.diag([5.0, 5.0]) ** 2)
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times))
 
 
 def fault_6(w: Path, bag: Path) -> None:
@@ -236,31 +276,39 @@ def fault_7(w: Path, bag: Path) -> None:
            f"jobs used {summary(w / 'f7')['timing']['jobs']}")
 
 
-def fault_8(w: Path) -> None:
+def _sparse_tif(path: Path, n: int) -> None:
+    """An n x n GeoTIFF with no block written: tiny on disk, n^2 nodes to a reader."""
     import rasterio
     from affine import Affine
 
-    big = w / "huge.tif"
-    with rasterio.open(big, "w", driver="GTiff", width=20_000, height=20_000, count=1,
+    with rasterio.open(path, "w", driver="GTiff", width=n, height=n, count=1,
                        dtype="float32", crs="EPSG:32619", nodata=np.nan, tiled=True,
                        blockxsize=512, blockysize=512, sparse_ok=True, bigtiff="yes",
                        compress="deflate",
                        transform=Affine(5.0, 0, 300000.0, 0, -5.0, 4600000.0)):
         pass
+
+
+def fault_8(w: Path) -> None:
     from bathy_fix.core import mapio
 
-    t0 = time.perf_counter()
-    try:
-        mapio.read_grid(big, max_bytes=8_000_000_000)
-        why = "loaded"
-    except ValueError as exc:
-        why = str(exc)
-    took = time.perf_counter() - t0
-    need = mapio.map_memory_estimate(20_000, 20_000)
-    report("8", "a 20,000^2 map (limit 8 GB)", f"refused in {took:.2f} s: {why}",
-           f"estimate {need / 1e9:.1f} GB; with the default limit (80 % of the "
-           f"{(mapio.available_memory() or 0) / 1e9:.1f} GB available) a replay or fix_node "
-           "refuses it the same way when it does not fit")
+    for n, limit in ((20_000, 8_000_000_000), (40_000, None)):
+        big = w / f"huge{n}.tif"
+        _sparse_tif(big, n)
+        t0 = time.perf_counter()
+        try:
+            mapio.read_grid(big, max_bytes=limit)
+            why = "loaded"
+        except ValueError as exc:
+            why = str(exc)
+        took = time.perf_counter() - t0
+        what = "limit 8 GB" if limit else "the default limit: 80 % of the memory available"
+        report("8", f"a {n:,}^2 map ({what})", f"refused in {took:.2f} s: {why}",
+               f"nothing read; estimate {mapio.map_memory_estimate(n, n) / 1e9:.1f} GB")
+    rc, _, err, took = cli("replay", w / "mission", "--map", w / "huge40000.tif", "--out",
+                           w / "f8", "--quiet")
+    report("8", "replay --map of the 40,000^2 map", f"exit {rc} in {took:.1f} s: "
+           f"{error_line(err)}", f"traceback: {'Traceback' in err}")
 
 
 def fault_9(w: Path, bag: Path) -> None:
@@ -364,8 +412,9 @@ def fault_10() -> None:
     bare.predict(t0, [0.0, 0, 0], [0, 0, 0, 1])
     r = bare.update_fix(t0, p0 + [50.0, 0, 0], np.eye(3) * 1e-12)
     report("10", "a fix 50 m off claiming 1e-12 m^2, filter at 10 m",
-           f"{results[0].reason} (floored at {EkfConfig().min_fix_variance:g} m^2, held, "
-           f"dropped when the next fix disagreed)",
+           f"{results[0].reason} (floored at {EkfConfig().min_fix_variance:g} m^2 and held: "
+           f"dropped unconfirmed {runner.counts.get('unconfirmed_dropped', 0)}, the true "
+           f"fixes accepted {sum(r.accepted for r in results[1:])} of {len(results) - 1})",
            f"final error {err:+.2f} m, sigma {np.sqrt(runner.ekf.P[0, 0]):.2f} m; without "
            f"the confirmation band: accepted {r.accepted}, sigma "
            f"{np.sqrt(bare.P[0, 0]):.3f} m")

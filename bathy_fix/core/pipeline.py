@@ -139,11 +139,12 @@ __all__ = [
 
 #: Beams (LaserScan ranges or PointCloud2 points) a ping may have; more is refused at once
 #: (``too_many_beams``).  Survey multibeams give at most about 1,600 soundings a ping (the
-#: paper's sonar 48), while the estimator's cost is linear in the beams -- about 0.25 ms a
-#: beam on this package's benchmark machine: one 96,000-beam scan stalled fix_node for 24 s.
-#: At 4,096 a ping costs about a second at worst; anything larger is malformed or hostile
-#: input, refused before any work, so that it cannot hold up the pings behind it.
-MAX_BEAMS_PER_PING = 4096
+#: paper's sonar 48), while the fix's cost grows with the beams: one 96,000-beam scan
+#: stalled fix_node for 24 s, and bench/faults.py measures a fix of 480 beams at about 4x,
+#: of 2,048 at about 20x the cost of the paper's 48 (docs/performance.md, "Faults and
+#: hostile input").  Anything above 2,048 is malformed or hostile input, refused before any
+#: work, so that it cannot hold up the pings behind it.
+MAX_BEAMS_PER_PING = 2048
 
 #: Largest |x|, |y|, |z| (m) of a plausible map-frame position: projected coordinates on the
 #: Earth stay within 4e7 m, depths and heights within 1.1e4 m.  A corrupted message decodes
@@ -169,6 +170,7 @@ REASONS.update({
     "no_dvl": "skipped", "dvl_stale": "skipped", "dvl_ins_gap": "skipped",
     "predicted_bound": "skipped",
     "stale_ping": "skipped",
+    "interrupted": "skipped",  # replay: a signal stopped it before the ping was matched
 })
 
 
@@ -808,8 +810,8 @@ class FixPipeline:
     def _too_many(self, t: float, n: int, t_start: float) -> PingOutcome:
         return self._finish(PingOutcome(
             t, "rejected", "too_many_beams", f"ping has {n} beams, more than "
-            f"MAX_BEAMS_PER_PING {MAX_BEAMS_PER_PING} (no multibeam gives that many; the fix "
-            "would cost about 0.25 ms a beam)", n_beams=n), t_start)
+            f"MAX_BEAMS_PER_PING {MAX_BEAMS_PER_PING} (no multibeam gives that many, and the "
+            "fix's cost grows with the beams)", n_beams=n), t_start)
 
     def _check_stamp(self, t: Any, now: float | None,
                      t_start: float) -> tuple[float, PingOutcome | None]:

@@ -17,7 +17,15 @@ PoseWithCovarianceStamped and ``/odometry/filtered`` Odometry, the messages the 
 :mod:`bathy_fix.interfaces.messages.outgoing`; same storage as the input), ``summary.json``
 (:func:`~bathy_fix.replay.summary.summarize`) and ``report.png``
 (:mod:`bathy_fix.replay.report`).  Whatever could be processed is written even when reading
-stops early (a truncated bag) or is interrupted.
+stops early (a truncated bag) or is interrupted: SIGINT or SIGTERM, with any number of jobs,
+stop the replay between two messages, the bag is closed and the summary says
+``"status": "interrupted"`` (:mod:`~bathy_fix.replay.stop`).  Nothing is half written under
+its final name (:mod:`~bathy_fix.replay.outputs`): the bag is staged in
+``OUT/bag.partial/bag`` and moved to ``OUT/bag`` when closed (a killed replay leaves the
+previous ``OUT/bag``), the summary and the report are renamed into place once written, and
+an input under ``OUT/bag`` is refused.  A replay's output bag is recognised as such
+(:data:`REPLAY_MARKER`): its fix and filter topics, like any input on those topics, are
+dropped, never copied beside the new ones.
 
 Look-ahead (:mod:`bathy_fix.replay.passes`): replay holds each ping, in bag order, until
 :meth:`FixPipeline.ping_waits_for` names no stream, with the bag's log time as the clock:
@@ -39,8 +47,10 @@ attitude and motion come from the bag's INS (``ins_topic``).  Pings depend on th
 before them: one job.
 
 Parallel replay (``jobs > 1``, :mod:`bathy_fix.replay.workers`): worker processes match the
-pings, the main process makes the sequential pass with their outcomes; the outcomes equal a
-single pipeline's.
+pings and send each outcome as it is known, the main process makes the sequential pass with
+their outcomes (interrupted: up to the first ping without one); the outcomes equal a single
+pipeline's.  ``jobs`` is capped at the usable CPUs (:func:`~bathy_fix.replay.workers.
+cap_jobs`).
 
 ==================================  ===========================================================
 module                              what
@@ -53,6 +63,8 @@ module                              what
 :mod:`~bathy_fix.replay.data`       :class:`ReplayOptions`, :class:`ReplayData`
 :mod:`~bathy_fix.replay.summary`    ``summary.json`` and the printed table
 :mod:`~bathy_fix.replay.report`     ``report.png``
+:mod:`~bathy_fix.replay.outputs`    output checks, atomic writes, the staged bag
+:mod:`~bathy_fix.replay.stop`       SIGINT / SIGTERM: stop between two messages
 ==================================  ===========================================================
 """
 

@@ -262,18 +262,16 @@ class ReplayRun(Pass):
         self.n_pings = n_pings
 
     def _parallel(self, bag: Path, roles: Roles, bmap: Any, n_pings: int | None) -> None:
-        """The workers' outcomes; interrupted, the pass replays the pings before the first
-        one without an outcome (so that the bag, the EKF and the summary agree)."""
+        """The workers' outcomes; interrupted, the pass replays the bag up to the last ping
+        a worker matched, the pings no worker reached before it ``skipped`` (reason
+        ``interrupted``), so that the bag, the EKF and the summary agree."""
         t0 = time.perf_counter()
         res = parallel_outcomes(bag, self.params, roles, self.jobs, bmap, self.opts.progress,
                                 n_pings, self.stop)
         self.precomputed, self.worker_counters = res.outcomes, res.counters
-        if res.interrupted:
+        if res.interrupted:  # replay up to the last ping a worker matched
             self.data.interrupted = res.interrupted
-            k = 0
-            while k in res.outcomes:
-                k += 1
-            self.limit = k
+            self.limit = max(res.outcomes, default=-1) + 1
         self.data.wall["pings_parallel"] = time.perf_counter() - t0
 
     def _choose_jobs(self, n_pings: int | None) -> int:
@@ -470,7 +468,10 @@ class ReplayRun(Pass):
                                     f"{ping.error}")
         if self.precomputed is not None:
             o = self.precomputed.get(ping.k)
-            if o is None:
+            if o is None and self.data.interrupted:
+                o = self.pipe.reject(ping.ns * 1e-9, "interrupted", "not matched: the replay "
+                                     "was interrupted before a worker reached this ping")
+            elif o is None:
                 o = self.pipe.reject(ping.ns * 1e-9, "bad_message", "ping lost by a worker")
             return o
         t0 = time.perf_counter()
