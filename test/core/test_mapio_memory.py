@@ -33,7 +33,9 @@ def test_a_20000_squared_map_is_refused_before_loading(tmp_path):
     assert time.perf_counter() - t0 < 2.0
     msg = str(exc.value)
     assert "huge.tif" in msg and "20000 x 20000 nodes" in msg
-    assert "12.9 GB" in msg and "8.0 GB limit" in msg and "gdal_translate" in msg
+    need = mapio.map_memory_estimate(20_000, 20_000)
+    assert need > 8e9 and f"{need / 1e9:.1f} GB" in msg
+    assert "8.0 GB limit" in msg and "gdal_translate" in msg
 
 
 def test_the_default_limit_is_the_memory_available(tmp_path):

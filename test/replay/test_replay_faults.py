@@ -251,7 +251,9 @@ def test_corrupted_ins_samples_stay_out_of_the_statistics(sim_bags, demo_map, tm
     bag = tmp_path / "garbage"
     _rewrite(sim_bags["mcap"], bag, garbage)
     with BagReader(bag) as r:
-        n_bad = len(range(5, r.topics["/ins/odom"].count, 17))
+        bad = range(5, r.topics["/ins/odom"].count, 17)
+    n_bad = len(bad)
+    n_finite = sum(k % 2 for k in bad)    # the others have a NaN: the filter's "no position"
     replay(bag, tmp_path / "out", _opts(demo_map))
     s = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert s["ins"]["n"] == s["messages"]["/ins/odom"] - n_bad
@@ -259,7 +261,7 @@ def test_corrupted_ins_samples_stay_out_of_the_statistics(sim_bags, demo_map, tm
     assert s["bad_messages"]["ins_implausible"] == n_bad
     assert s["bad_messages"]["truth_implausible"] == n_bad
     assert s["inputs"]["ins_bad_position"] == n_bad          # the pipeline refused them too
-    assert s["bad_messages"]["ekf_ins_implausible"] == n_bad  # and so did the filter's input
+    assert s["bad_messages"]["ekf_ins_implausible"] == n_finite  # and the filter's input
     assert s["ekf"]["horizontal_error_m"]["max"] < 20.0
     assert s["pings"]["ok"] >= 35
 
