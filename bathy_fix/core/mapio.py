@@ -64,8 +64,8 @@ __all__ = ["MAP_BYTES_FIXED", "MAP_BYTES_PER_NODE", "MAP_MEMORY_SHARE", "GridDat
 #: float64 grid, the nearest-valid fill of holes, the spline's coefficients, the ray
 #: caster's cell and block bounds), per node and fixed, rounded up from what
 #: ``bench/map_memory.py`` measures (``ru_maxrss`` of GeoTIFFs with holes of 3,000^2 and
-#: 6,000^2 nodes: 31-36 bytes a node over about 100-140 MB; docs/performance.md, "Map
-#: memory"), so that the estimate is not below the peak.
+#: 6,000^2 nodes: 35.7 bytes a node over about 104 MB; docs/performance.md, "Map memory"),
+#: so that the estimate is not below the peak.
 MAP_BYTES_PER_NODE = 40
 MAP_BYTES_FIXED = 150_000_000
 #: A map may take at most this share of the memory available when it is loaded (the rest
