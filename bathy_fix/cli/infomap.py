@@ -273,6 +273,7 @@ def run(args: argparse.Namespace) -> int:
     from ..replay.outputs import check_output_dir
 
     out = check_output_dir(args.out)  # before the work: a file, /proc, a read-only folder
+    _check_inputs_outside_outputs(args, out)
     if args.route is not None:
         if args.workers is not None or args.scheduler is not None:
             raise ValueError("--workers and --scheduler are for the lattice; a route is "
@@ -529,6 +530,21 @@ def _run_route(args, bmap, sensor, out: Path) -> int:
           f" samples")
     print(f"wrote {csv_path}, {png}, {out / 'route.json'}")
     return 0
+
+
+#: the files infomap writes into --out
+OUTPUT_FILES = ("infomap.tif", "infomap.png", "infomap.json", "route.csv", "route.png",
+                "route.json")
+
+
+def _check_inputs_outside_outputs(args, out: Path) -> None:
+    """Refuse a map, route or parameter file that is one of the files written into --out
+    (waypoints kept as OUT/route.csv would be overwritten by the evaluation)."""
+    written = {(out / f).resolve(): f for f in OUTPUT_FILES}
+    for option, path in (("MAP", args.map), ("--route", args.route), ("--params", args.params)):
+        if path and Path(path).resolve() in written:
+            raise ValueError(f"{option} {path} is the {written[Path(path).resolve()]} this "
+                             "command writes into --out: rename it or choose another --out")
 
 
 def _check_route_on_map(args, bmap, rb) -> None:

@@ -62,7 +62,8 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--jobs must be >= 0, got {args.jobs}")
     # before any work: an input under what the replay replaces, an unwritable --out
     outputs = ReplayOutputs(out, replace_bag=args.force)
-    outputs.check_input([args.bag])
+    outputs.check_input([args.bag, *(p for p in (args.map, args.ekf_params) if p),
+                         *(args.params or [])])
     outputs.prepare(True, _is_replay_output)
     paths = args.params or []
     for p in paths:

@@ -105,3 +105,22 @@ def test_a_map_too_small_for_the_spline_names_the_file(tmp_path, capsys, n):
                  ["simulate", "--map", path, "--duration", 5, "--out", tmp_path / "s"]):
         rc, err = _err(capsys, argv)
         assert rc == 2 and str(path) in err and "3 x 3" in err, err
+
+
+def test_an_input_is_never_one_of_the_outputs(small_map, tmp_path, capsys):
+    """Waypoints kept as OUT/route.csv, a map as OUT/infomap.tif, a map under OUT/bag."""
+    out = tmp_path / "out"
+    out.mkdir()
+    route = out / "route.csv"
+    route.write_text("x,y\n0,0\n1,1\n")
+    before = route.read_text()
+    rc, err = _err(capsys, ["infomap", small_map, "--route", route, "--altitude", 10,
+                            "--out", out, "--quiet"])
+    assert rc == 2 and "--route" in err and "is the route.csv this command writes" in err
+    assert route.read_text() == before
+    (out / "bag").mkdir()
+    moved = out / "bag" / "map.tif"
+    moved.write_bytes(Path(small_map).read_bytes())
+    rc, err = _err(capsys, ["replay", tmp_path / "nobag", "--map", moved, "--out", out,
+                            "--force", "--quiet"])
+    assert rc == 2 and "which this replay writes" in err and moved.exists()

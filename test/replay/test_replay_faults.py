@@ -120,7 +120,7 @@ def test_a_signal_half_way_keeps_a_readable_bag_and_says_interrupted(sim_bags, t
     assert "Traceback" not in stderr
     s = json.loads((out / "summary.json").read_text())
     assert s["status"] == "interrupted" and s["interrupted"] == sig.name
-    assert 5 <= s["pings"]["total"] < 50
+    assert 5 <= s["pings"]["total"] <= 50    # with 2 jobs: up to the last ping a worker did
     counts = _counts(out / "bag")          # rosbags opens it: metadata and MCAP footer
     assert counts["/sonar/scan"] == s["pings"]["total"]
     assert counts["/bathy_fix/fix"] == s["pings"]["ok"]
