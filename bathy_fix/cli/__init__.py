@@ -8,7 +8,8 @@ arguments) and ``run(args) -> exit code``; :data:`COMMANDS` lists them, in the o
 
 Domain errors (``ValueError`` subclasses from ``bathy_fix.errors``) are reported on stderr
 with exit code 2, errors of the system (``OSError``: a full disk, a permission) with exit
-code 1, never as tracebacks.
+code 1, an uncaught Ctrl-C with exit code 130, never as tracebacks (``replay`` itself stops
+cleanly on SIGINT / SIGTERM: :mod:`bathy_fix.replay.stop`).
 """
 
 from __future__ import annotations
@@ -79,3 +80,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     except OSError as exc:  # the system refused: a full disk, a lost mount, a permission
         print(f'bathy_fix {args.command}: error: {exc}', file=sys.stderr)
         return 1
+    except KeyboardInterrupt:  # Ctrl-C where a command does not stop cleanly by itself
+        print(f'bathy_fix {args.command}: interrupted', file=sys.stderr)
+        return 130
