@@ -303,3 +303,30 @@ def test_a_geographic_map_is_stated_and_its_resampling_error_counted(sim_bags, d
     data = replay(sim_bags["mcap"], tmp_path / "out", _opts(m))
     note = next(w for w in data.warnings if "is geographic" in w)
     assert "resampling error RMS" in note and "supply the projected map" in note
+
+
+# ----------------------------------------------------------------------------- item 4
+def test_a_clock_stepped_mission_is_carried_across(sim_bags, demo_map, tmp_path):
+    """Every stamp 100 s later from 10 s on (a time-sync correction), truth included so that
+    errors compare like with like: one clock step, not propagated, every fix used."""
+    from bathy_fix.replay.summary import interp_truth
+
+    cut: list[int] = []
+
+    def step(topic, k, msg):
+        ns = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+        cut.append(cut[0] if cut else ns + 10 * 10**9)
+        if ns >= cut[0]:
+            msg.header.stamp.sec += 100
+        return msg
+
+    bag = tmp_path / "stepped"
+    _rewrite(sim_bags["mcap"], bag, step)
+    data = replay(bag, tmp_path / "out", _opts(demo_map))
+    d = data.ekf_diagnostics
+    assert d["clock_steps"] == 1 and "+100.0 s" in d["last_clock_step"]
+    assert d["reinitializations"] == 0
+    assert d["fixes_accepted"] >= sum(o.ok for o in data.outcomes) - 2
+    after = data.ekf[:, 0] >= cut[0] * 1e-9 + 100.0
+    e = data.ekf[after, 1:3] - interp_truth(data.truth, data.ekf[after, 0])[:, :2]
+    assert after.sum() > 100 and np.nanmax(np.hypot(e[:, 0], e[:, 1])) < 3.0
