@@ -124,3 +124,22 @@ def test_an_input_is_never_one_of_the_outputs(small_map, tmp_path, capsys):
     rc, err = _err(capsys, ["replay", tmp_path / "nobag", "--map", moved, "--out", out,
                             "--force", "--quiet"])
     assert rc == 2 and "which this replay writes" in err and moved.exists()
+
+
+def test_simulate_on_a_full_disk_leaves_no_half_bag(tmp_path):
+    import os
+    import resource
+    import subprocess
+    import sys
+
+    def full():  # files over 10 kB fail (EFBIG), as on a full disk
+        resource.setrlimit(resource.RLIMIT_FSIZE, (10_000, 10_000))
+
+    out = tmp_path / "bag"
+    p = subprocess.run([sys.executable, "-m", "bathy_fix", "simulate", "--map", str(DEMO),
+                        "--duration", "10", "--out", str(out), "--quiet"], cwd=ROOT,
+                       env=dict(os.environ), capture_output=True, text=True, timeout=120,
+                       preexec_fn=full)
+    assert p.returncode == 1, p.stderr
+    assert "bathy_fix simulate: error:" in p.stderr and "Traceback" not in p.stderr
+    assert list(tmp_path.iterdir()) == []
