@@ -342,8 +342,8 @@ class ReplayRun(Pass):
             self._finish()
 
     def stopped(self, raw: RawMessage) -> bool:
-        """End the pass at a stop signal, or at the first ping the interrupted workers left
-        without an outcome."""
+        """End the pass at a stop signal, or (the workers were interrupted) after the last
+        ping a worker matched."""
         if self.limit is not None:
             return raw.topic == self.sonar_topic and self.k + 1 >= self.limit
         sig = self.stop()
