@@ -63,6 +63,40 @@ ARGUMENTS = [
 ]
 
 
+#: Largest --speed (m/s) and --ping-rate (Hz): beyond any AUV and any multibeam (a ping
+#: rate of 1e9 Hz had the simulator allocate 37 GB before it failed).
+MAX_SPEED = 50.0
+MAX_PING_RATE = 50.0
+
+
+def _check_numbers(args: argparse.Namespace) -> None:
+    """Every numeric option finite and in range, named as on the command line."""
+    import math
+
+    def need(ok: bool, option: str, rule: str, value) -> None:
+        if not ok:
+            raise ValueError(f"{option} must be {rule}, got {value:.6g}"
+                             if isinstance(value, float) else f"{option} must be {rule}, got "
+                             f"{value}")
+
+    d = args.duration
+    need(math.isfinite(d) and 0 < d <= MAX_DURATION, "--duration",
+         f"in (0, {MAX_DURATION:.0f}] s (a week)", d)
+    need(args.seed >= 0, "--seed", ">= 0 (numpy seeds are non-negative)", args.seed)
+    need(math.isfinite(args.speed) and 0 < args.speed <= MAX_SPEED, "--speed",
+         f"in (0, {MAX_SPEED:g}] m/s", args.speed)
+    need(math.isfinite(args.ping_rate) and 0 < args.ping_rate <= MAX_PING_RATE, "--ping-rate",
+         f"in (0, {MAX_PING_RATE:g}] Hz (no multibeam pings faster)", args.ping_rate)
+    need(math.isfinite(args.altitude) and args.altitude > 0, "--altitude", "> 0 m",
+         args.altitude)
+    if args.depth is not None:
+        need(math.isfinite(args.depth) and args.depth >= 0, "--depth", ">= 0 m", args.depth)
+    need(math.isfinite(args.heading), "--heading", "finite (deg)", args.heading)
+    if args.start is not None:
+        need(all(math.isfinite(v) for v in args.start), "--start", "two finite numbers X,Y",
+             f"{args.start[0]:.6g},{args.start[1]:.6g}")
+
+
 def run(args: argparse.Namespace) -> int:
     """The ``simulate`` command; returns the exit code."""
     import math
@@ -73,11 +107,7 @@ def run(args: argparse.Namespace) -> int:
     from ..core.terrain import DEMO_ORIGIN
     from ..errors import BagError
 
-    if not (math.isfinite(args.duration) and 0 < args.duration <= MAX_DURATION):
-        raise ValueError(f"--duration must be in (0, {MAX_DURATION:.0f}] s (a week), got "
-                         f"{args.duration:.6g}")
-    if args.seed < 0:
-        raise ValueError(f"--seed must be >= 0 (numpy seeds are non-negative), got {args.seed}")
+    _check_numbers(args)
     out = Path(args.out)
     if out.exists():
         raise BagError(f"--out {out} exists already: remove it or choose another path")

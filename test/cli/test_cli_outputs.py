@@ -143,3 +143,19 @@ def test_simulate_on_a_full_disk_leaves_no_half_bag(tmp_path):
     assert p.returncode == 1, p.stderr
     assert "bathy_fix simulate: error:" in p.stderr and "Traceback" not in p.stderr
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--speed", "0"], "--speed must be in (0, 50] m/s, got 0"),
+    (["--speed", "nan"], "--speed must be in (0, 50] m/s, got nan"),
+    (["--ping-rate", "1e9"], "--ping-rate must be in (0, 50] Hz"),
+    (["--altitude", "-1"], "--altitude must be > 0 m, got -1"),
+    (["--depth", "nan"], "--depth must be >= 0 m"),
+    (["--heading", "inf"], "--heading must be finite"),
+    (["--route", "straight", "--start", "nan,1"], "--start must be two finite numbers"),
+])
+def test_simulate_numbers_are_checked_by_option_name(tmp_path, capsys, argv, message):
+    rc, err = _err(capsys, ["simulate", "--map", DEMO, "--duration", 5, "--out",
+                            tmp_path / "s", "--quiet", *argv])
+    assert rc == 2 and message in err, err
+    assert not (tmp_path / "s").exists()
