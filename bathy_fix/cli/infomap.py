@@ -490,6 +490,11 @@ def _run_route(args, bmap, sensor, out: Path) -> int:
     spacing = args.route_step if args.route_step is not None else min(bmap.spacing)
     if not (math.isfinite(spacing) and spacing > 0):
         raise ValueError(f"--route-step must be > 0 (m), got {spacing}")
+    length = float(np.sum(np.hypot(*np.diff(xy, axis=0).T)))
+    if length / spacing > MAX_ROUTE_SAMPLES:
+        raise ValueError(f"--route-step {spacing:g} m gives {length / spacing:.3g} samples along "
+                         f"the {length:.0f} m route, more than {MAX_ROUTE_SAMPLES:,}: choose a "
+                         "larger step")
     t0 = time.perf_counter()
     rb = evaluate_route(bmap, xy, alt, spacing=spacing, headings=hd, sensor=sensor,
                         worth_sigma=args.worth_sigma, chunk_rays=args.chunk_rays)
@@ -531,6 +536,9 @@ def _run_route(args, bmap, sensor, out: Path) -> int:
     print(f"wrote {csv_path}, {png}, {out / 'route.json'}")
     return 0
 
+
+#: Samples a route evaluation may have (a --route-step of 1e-9 m asked for 3.6 TB).
+MAX_ROUTE_SAMPLES = 1_000_000
 
 #: the files infomap writes into --out
 OUTPUT_FILES = ("infomap.tif", "infomap.png", "infomap.json", "route.csv", "route.png",

@@ -159,3 +159,11 @@ def test_simulate_numbers_are_checked_by_option_name(tmp_path, capsys, argv, mes
                             tmp_path / "s", "--quiet", *argv])
     assert rc == 2 and message in err, err
     assert not (tmp_path / "s").exists()
+
+
+def test_a_route_step_too_fine_is_refused_before_allocating(small_map, tmp_path, capsys):
+    route = tmp_path / "wp.csv"
+    route.write_text("x,y\n301500,4597000\n301700,4597000\n")
+    rc, err = _err(capsys, ["infomap", small_map, "--route", route, "--altitude", 10,
+                            "--route-step", "1e-9", "--out", tmp_path / "r", "--quiet"])
+    assert rc == 2 and "--route-step 1e-09 m gives 2e+11 samples" in err, err
