@@ -25,6 +25,12 @@ fix_node:
     map_crs: ""
     # The map stores depth (positive down) rather than elevation (positive up).
     map_depth_positive: false
+    # Per-cell vertical uncertainty of the map: 'band:N' for band N of the map file (a BAG's is
+    # band:2, its metadata's kind converted to a 1-sigma), or a raster on the map's grid or in
+    # its CRS (resampled onto the nodes; another CRS is refused); sigma in metres unless its
+    # metadata says otherwise. Each ray's sigma takes it at its hit, floored at map_sigma; NaN or
+    # negative cells are holes. '' = map_sigma everywhere.
+    map_uncertainty_path: ""
     # Frame id of the map (the map's projected CRS, ENU). /ins/odom must be in this frame (INS
     # messages in another frame are rejected); fixes are published in it.
     map_frame: "map"
@@ -40,9 +46,12 @@ fix_node:
     strict_frames: false
 
     # ---- sonar
-    # Sonar input: 'scan' (sensor_msgs/LaserScan on scan_topic) or 'points'
-    # (sensor_msgs/PointCloud2 x, y, z detections in the sonar frame on points_topic). One of:
-    # scan, points.
+    # Sonar input: 'scan' (sensor_msgs/LaserScan on scan_topic), 'points'
+    # (sensor_msgs/PointCloud2 x, y, z detections in the sonar frame on points_topic) or
+    # 'detections' (marine_acoustic_msgs/SonarDetections on detections_topic: range = two-way
+    # travel time x ping_info.sound_speed / 2, beams from tx/rx angles of a down-looking
+    # multibeam, zero angles along the sonar frame's -z; fix_node needs the marine_acoustic_msgs
+    # package, replay reads it without). One of: scan, points, detections.
     sonar_input: "scan"
     # Beam geometry of a LaserScan: 'cone' (every beam at sonar_depression_deg, LaserScan angle =
     # azimuth, CCW; the paper's sonar) or 'plane' (beams in the sonar_link x-y plane, tilted only
@@ -108,7 +117,8 @@ fix_node:
     max_future_sec: 0.5
     # A ping older than this (s, node clock minus stamp, not counting its sync_timeout hold) when
     # its turn comes is dropped ('stale_ping') so that a backlog never builds up; 0 = never drop.
-    # Node only.
+    # The node clock is the wall clock, or /clock under use_sim_time (a bag played at rate r ages
+    # r s per second of processing); a node whose every ping is stale says why once. Node only.
     max_ping_age_sec: 0.5
     # fix_node holds a ping until every stream it uses (INS, IMU, prior, DVL) has a sample at or
     # after its stamp, or until this long (s, node clock) after the ping arrived, then matches it
@@ -161,8 +171,13 @@ fix_node:
     # when the bound is broader than radius / 5; 0 = off.
     polish_radius: 4.5
     # Vertical uncertainty of the map itself (m), added in quadrature to every ray's sigma (sonar
-    # and DVL) in the likelihood and the bound.
+    # and DVL) in the likelihood and the bound; with map_uncertainty_path the floor of the per-
+    # cell sigma and its fallback.
     map_sigma: 0.2
+    # Estimate a fourth unknown, the scale of every sonar range that a sound-speed error makes
+    # (assumed / true sound speed); the fix's covariance then includes what not knowing it costs.
+    # The DVL altitude is not scaled.
+    estimate_range_scale: false
     # CRLB horizontal 1-sigma above this (m) makes a fix 'unobservable' (not published).
     max_horizontal_sigma: 2.0
     # Rays with |residual| above this many sigmas are dropped and the fit repeated (0 = off).
@@ -179,6 +194,8 @@ fix_node:
     scan_topic: "/sonar/scan"
     # sensor_msgs/PointCloud2 input (sonar_input points).
     points_topic: "/sonar/points"
+    # marine_acoustic_msgs/SonarDetections input (sonar_input detections).
+    detections_topic: "/sonar/detections"
     # sensor_msgs/Range DVL altitude input.
     dvl_topic: "/dvl/altitude"
     # nav_msgs/Odometry INS input: dead-reckoned pose in map_frame, attitude, pose covariance. It

@@ -33,6 +33,8 @@ class ReplayOptions:
     write_bag, write_report : produce OUT/bag and OUT/report.png
     storage : output bag storage ("mcap" / "sqlite3"); None = as the input
     replace_bag : replace an OUT/bag that is not an earlier replay's output (``--force``)
+    params_files, ekf_params_files : the parameter files ``params`` / ``ekf_params`` were
+        read from, in layering order (recorded in summary.json and report.png)
     """
 
     params: Any = None
@@ -46,6 +48,8 @@ class ReplayOptions:
     write_report: bool = True
     storage: str | None = None
     replace_bag: bool = False
+    params_files: tuple = ()
+    ekf_params_files: tuple = ()
 
 
 @dataclass
@@ -68,6 +72,7 @@ class ReplayData:
         (:func:`bathy_fix.replay.topics.is_closed_loop`)
     scan_intensities : the fix node's ``scan_intensities`` as used ('auto' resolved)
     scan_intensities_declared : what the bag's metadata declares them to be, or None
+    ekf_params : the EKF's parameters; params_files, ekf_params_files : the files of both
     truncated : str or None
     interrupted : the signal that stopped the replay ("SIGINT", "SIGTERM"), or None
     written : the output paths written, in order
@@ -96,6 +101,9 @@ class ReplayData:
     map_source: str = ""
     map_bounds: tuple = ()
     params: Any = None
+    ekf_params: Any = None
+    params_files: tuple = ()
+    ekf_params_files: tuple = ()
     jobs: int = 1
     closed_loop: bool = False
     scan_intensities: str = "ignore"

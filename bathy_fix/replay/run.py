@@ -94,7 +94,10 @@ def replay(bag: str | os.PathLike, out: str | os.PathLike,
     outputs.check_input([bag])
     declared = declared_scan_intensities(bag)
     params = resolve_scan_intensities(params, declared)
-    data = ReplayData(bag_path=str(bag), params=params, jobs=int(opts.jobs),
+    data = ReplayData(bag_path=str(bag), params=params, ekf_params=ekf_params,
+                      params_files=tuple(map(str, opts.params_files)),
+                      ekf_params_files=tuple(map(str, opts.ekf_params_files)),
+                      jobs=int(opts.jobs),
                       scan_intensities=params.scan_intensities,
                       scan_intensities_declared=declared)
     with StopSignals() as stop:  # from here on a signal ends the replay, keeping its outputs

@@ -8,7 +8,8 @@ parameters (:mod:`bathy_fix.interfaces.params.fix_node`, declared by
 
 Topics (defaults; every name is a parameter)
 --------------------------------------------
-in   /sonar/scan (LaserScan) or /sonar/points (PointCloud2), /dvl/altitude (Range),
+in   /sonar/scan (LaserScan), /sonar/points (PointCloud2) or /sonar/detections
+     (marine_acoustic_msgs/SonarDetections, when that package imports), /dvl/altitude (Range),
      /ins/odom (Odometry, pose in ``map_frame``), optional IMU (Imu), optional prior
      (Odometry on ``prior_topic``, e.g. ekf_node's /odometry/filtered): sensor-data QoS
 out  /bathy_fix/fix (PoseWithCovarianceStamped, frame ``map_frame``, stamp = ping stamp,
@@ -85,7 +86,7 @@ from ..interfaces.messages import outgoing, stamp_ns, stamp_or_nan
 from ..interfaces.params import fix_node as fp
 from ..interfaces.params.fix_node import NODE_NAME, FixNodeParams
 from .convert import to_message
-from .parameters import declare_table
+from .parameters import declare_table, help_text
 from .run import run_node
 
 __all__ = ["MIN_SONAR_DDS_DEPTH", "FixNode", "main", "sensor_qos"]
@@ -115,6 +116,8 @@ class _NodeFeed(SensorFeed):
 
     def __init__(self, node: "FixNode") -> None:  # no super().__init__: properties below
         self._node = node
+        self._fresh_seen = False  # a ping younger than max_ping_age_sec has come
+        self._stale_run = 0       # stale pings since start-up while none was fresh
 
     @property
     def pipeline(self) -> FixPipeline:
@@ -152,19 +155,68 @@ class _NodeFeed(SensorFeed):
         held = self._node._held
         if (age_max > 0 and now is not None and math.isfinite(t)
                 and now - t - held > age_max):
+            self._stale_alarm(now - t, age_max)
             return self.pipeline.reject(t, "stale_ping", f"ping is {now - t:.3f} s old when "
                                         f"its turn came, {held:.3f} s of it held for the "
                                         f"samples after its stamp (max_ping_age_sec "
                                         f"{age_max}, not counting the hold)")
+        self._fresh_seen = True
         if kind == "scan":
+            # REP-117: NaN / +inf = no detection, -inf = too close: data, counted, not
+            # warned about; a finite range outside [range_min, range_max] is the driver's
+            # error (or the message's limits'), warned about
             scan = converted
-            bad = scan.n_error + scan.n_too_close + scan.n_out_of_range
-            if bad:
+            if scan.n_error + scan.n_no_return:
+                self._node._count("beams_no_detection")
+            if scan.n_too_close:
+                self._node._count("beams_too_close")
+            if scan.n_out_of_range:
                 self._node._count("beams_invalid")
-                self._node._warn("beams_invalid", f"scan at {scan.t:.3f} s: {scan.n_error} NaN, "
-                                 f"{scan.n_too_close} -inf, {scan.n_out_of_range} out of "
-                                 f"[range_min, range_max] of {scan.ranges.size} ranges")
+                self._node._warn("beams_invalid", f"scan at {scan.t:.3f} s: "
+                                 f"{scan.n_out_of_range} of {scan.ranges.size} ranges are "
+                                 "finite but outside [range_min, range_max] (not used)")
         return None
+
+    #: Stale pings in a row from start-up, none fresh, after which the node says why once.
+    STALE_ALARM_PINGS = 5
+
+    def _stale_alarm(self, age: float, age_max: float) -> None:
+        """Log once, as an error, when every ping since start-up has been stale, with the
+        likely cause: the node's clock and the stamps' are not the same clock."""
+        if self._fresh_seen:
+            return
+        self._stale_run += 1
+        if self._stale_run != self.STALE_ALARM_PINGS:
+            return
+        sim = bool(self._node.get_parameter("use_sim_time").value)
+        clock = "sim time (/clock)" if sim else "the wall clock"
+        if age > 3600.0 and sim:
+            cause = ("/clock is not the clock the pings were stamped with: play the bag with "
+                     "its recorded stamps and /clock (sim_node -p publish_clock:=true without "
+                     "restamp, or ros2 bag play --clock)")
+        elif age > 3600.0:
+            cause = ("a recorded bag played with its recorded stamps: start the nodes with "
+                     "-p use_sim_time:=true and play it with /clock (sim_node -p "
+                     "publish_clock:=true, or ros2 bag play --clock), or restamp it to the "
+                     "wall clock (sim_node -p restamp:=true)")
+        else:
+            cause = ("the pings arrive late or the node falls behind: check the sensor's "
+                     "clock and the transport, or raise max_ping_age_sec (0 = no limit)")
+        self._node.get_logger().error(
+            f"every ping so far ({self._stale_run}) is stale, {age:.3f} s old on {clock} "
+            f"(max_ping_age_sec {age_max:g}): no fix will be published. Likely cause: {cause}")
+
+
+def sonar_detections_type():
+    """marine_acoustic_msgs' SonarDetections class; ConfigError when the package is missing
+    (``sonar_input: detections`` needs it in the node; replay reads such bags without it)."""
+    try:
+        from marine_acoustic_msgs.msg import SonarDetections
+    except ImportError as exc:
+        raise ConfigError(f"{NODE_NAME} parameter 'sonar_input' is 'detections' but the "
+                          f"marine_acoustic_msgs package is not importable ({exc}): install "
+                          "it, or use sonar_input 'scan' or 'points'") from None
+    return SonarDetections
 
 
 class FixNode(Node):
@@ -227,6 +279,10 @@ class FixNode(Node):
         if p.sonar_input == "scan":
             self._sonar_sub = self.create_subscription(LaserScan, p.scan_topic, self._on_scan,
                                                        sonar_qos)
+        elif p.sonar_input == "detections":
+            self._sonar_sub = self.create_subscription(
+                sonar_detections_type(), p.detections_topic,
+                lambda msg: self._on_sonar(msg, "detections"), sonar_qos)
         else:
             self._sonar_sub = self.create_subscription(PointCloud2, p.points_topic,
                                                        self._on_points, sonar_qos)
@@ -251,7 +307,7 @@ class FixNode(Node):
             f"x {b[0]:.0f}..{b[2]:.0f}, y {b[1]:.0f}..{b[3]:.0f}, crs "
             f"{self.bmap.crs.to_string() if self.bmap.crs is not None else 'none'}); sonar "
             f"{p.sonar_input} {p.sonar_geometry} on "
-            f"{p.scan_topic if p.sonar_input == 'scan' else p.points_topic}; fixes on "
+            f"{getattr(p, fp.SONAR_TOPIC_KEYS[p.sonar_input])}; fixes on "
             f"{p.fix_topic}")
         self._worker = threading.Thread(target=self._work, name="fix_node_worker", daemon=True)
         self._worker.start()
@@ -601,13 +657,19 @@ class FixNode(Node):
             self._warn("diagnostics_error", f"diagnostics failed: {type(exc).__name__}: {exc}")
 
 
+#: The first line of ``--help``.
+_SUMMARY = ("bathymetric position fixes from sonar pings, DVL altitude and the INS prior; "
+            "publishes /bathy_fix/fix.")
+
+
 def main(args: list[str] | None = None) -> int:
     """Console script ``fix_node``: build the node, spin an executor, exit cleanly.
 
     Returns 0 on Ctrl-C / external shutdown (also while the map loads), 2 when a parameter
     is invalid or the map does not load.
     """
-    return run_node("fix_node", FixNode, (ConfigError, MapError), args)
+    return run_node("fix_node", FixNode, (ConfigError, MapError), args,
+                    help_text=lambda: help_text(fp.TABLE, _SUMMARY), kernels=True)
 
 
 if __name__ == "__main__":

@@ -3,8 +3,10 @@
 The Fisher information of the position is ``J = sum_i w_i grad t_i grad t_i^T`` over the
 rays that hit the seafloor usably, with ``w_i = 1 / sigma_i^2`` (Gaussian) or
 ``2 / sigma_i^2`` (Laplace); the bound is ``J^-1``, regularised where ``J`` is singular so
-that it stays finite (:data:`UNOBSERVABLE_SIGMA`).  :func:`error_ellipse`, :func:`cep` and
-the vectorised :func:`cep_from_axes` summarise a horizontal covariance.
+that it stays finite (:data:`UNOBSERVABLE_SIGMA`).  With the range scale (design §3.8) the
+information is 4 x 4 over (x, y, z, k) (:func:`scaled_information`, :func:`invert_scaled`;
+``fisher_information(..., range_scale=k)``).  :func:`error_ellipse`, :func:`cep` and the
+vectorised :func:`cep_from_axes` summarise a horizontal covariance.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from scipy import stats
 from ..bathymetry import BathymetryMap
 from ..sensors import check_noise
 from .config import FixConfig
-from .ping import Ping
+from .ping import SONAR, Ping
 
 if TYPE_CHECKING:
     from .problem import _Eval, _Problem
@@ -29,6 +31,8 @@ __all__ = ["UNOBSERVABLE_SIGMA", "cep", "cep_from_axes", "crlb", "error_ellipse"
 
 #: A singular information matrix is regularised so that no axis exceeds this 1-sigma (m).
 UNOBSERVABLE_SIGMA = 1.0e4
+#: ... and the range scale (design §3.8) not this 1-sigma where nothing observes it
+_UNOBSERVABLE_SCALE = 1.0
 
 #: 99.9 % gate of a 3-D Gaussian (16.27): a point beyond it, in the fix's information
 #: metric, is distinct from the fix.
@@ -38,13 +42,20 @@ _GATE_3D = float(stats.chi2.ppf(0.999, 3))
 def fisher_information(bmap: BathymetryMap, ping: Ping, position, noise: str = "gaussian",
                        min_cos_incidence: float = FixConfig.min_cos_incidence,
                        max_range: float = 500.0,
-                       rays: np.ndarray | None = None, map_sigma: float = 0.0) -> np.ndarray:
+                       rays: np.ndarray | None = None, map_sigma: float = 0.0,
+                       range_scale: float | None = None) -> np.ndarray:
     """Fisher information J (3, 3) of the position at ``position`` (eqs 20-25).
+
+    With ``range_scale`` (k, the sonar ranges' scale from a sound-speed error, design §3.8)
+    J is (4, 4) over (x, y, z, k) at that scale: each sonar ray's gradient is
+    ``(k dt/dp, t)``, its sigma taken at the range ``k t``.
 
     Uses the rays with a measured range that hit the seafloor (not grazing) at ``position``;
     ``rays`` (bool (B,)) restricts them further.  Weights: 1/sigma^2 (Gaussian) or
     2/sigma^2 (Laplace), with every ray's sigma first widened by ``map_sigma`` in quadrature
-    (as :func:`estimate_fix` does with ``FixConfig.map_sigma``).  A ping with a noise model
+    (as :func:`estimate_fix` does with ``FixConfig.map_sigma``); on a map with a per-cell
+    uncertainty (:meth:`BathymetryMap.with_uncertainty`) by the map sigma interpolated at
+    each hit instead, floored at ``map_sigma`` (design §3.7).  A ping with a noise model
     (``Ping.range_cv``) takes its sigmas at the ranges predicted at ``position``.  A depth
     measurement adds 1/z_sigma^2 (x 2 for Laplace) on z.
     """
@@ -52,6 +63,12 @@ def fisher_information(bmap: BathymetryMap, ping: Ping, position, noise: str = "
     p = np.asarray(position, dtype=float).reshape(-1)
     if p.shape != (3,) or not np.all(np.isfinite(p)):
         raise ValueError(f"position must be a finite (3,) vector, got {position!r}")
+    if range_scale is not None:
+        k = float(range_scale)
+        if not (math.isfinite(k) and k > 0):
+            raise ValueError(f"range_scale must be finite and > 0, got {range_scale!r}")
+        return fisher_information_scaled(bmap, ping, p, k, noise, min_cos_incidence,
+                                         max_range, rays, map_sigma)
     sel = ping.valid if rays is None else (ping.valid & np.asarray(rays, bool))
     rows = np.flatnonzero(sel)
     h = bmap.raycast(p[None, :] + ping.offsets[rows], ping.directions[rows], max_range=max_range)
@@ -61,7 +78,11 @@ def fisher_information(bmap: BathymetryMap, ping: Ping, position, noise: str = "
     t_all = np.full(ping.n_rays, np.nan)
     t_all[rows] = h.t
     sig = ping.sigmas_at(t_all)[rows]
-    w = factor / (sig[ok] ** 2 + map_sigma**2)
+    if bmap.uncertainty is None:
+        w = factor / (sig[ok] ** 2 + map_sigma**2)
+    else:  # per-cell: the map's variance at each hit, floored at map_sigma (design §3.7)
+        hit = h.points[ok]
+        w = factor / (sig[ok] ** 2 + bmap.map_variance(hit[:, 0], hit[:, 1], map_sigma))
     J = (h.jacobian[ok] * w[:, None]).T @ h.jacobian[ok]
     if ping.z is not None:
         J[2, 2] += factor / ping.z_sigma**2
@@ -87,7 +108,7 @@ def _information_at(prob: _Problem, ev: _Eval, rays: np.ndarray) -> np.ndarray:
     ok = rays & ev.hit
     factor = 2.0 if prob.laplace else 1.0
     jac = ev.jac[ok]
-    J = (jac * (factor / prob.sigmas[ok] ** 2)[:, None]).T @ jac
+    J = (jac * (factor / prob.effective(ev)[ok] ** 2)[:, None]).T @ jac
     if ping.z is not None:
         J[2, 2] += factor / ping.z_sigma**2
     return J
@@ -96,6 +117,10 @@ def _information_at(prob: _Problem, ev: _Eval, rays: np.ndarray) -> np.ndarray:
 def crlb(bmap: BathymetryMap, ping: Ping, position, noise: str = "gaussian", **kwargs):
     """Cramér-Rao lower bound (3, 3) (m^2) of the position at ``position``: ``J^-1``.
 
+    With ``range_scale=k`` it is (4, 4) over (x, y, z, k) (m^2, m, -): the position's bound
+    with the scale unknown is its (3, 3) block, which ``Fix.covariance`` equals for a fix
+    made with ``FixConfig.estimate_range_scale`` (at ``fix.range_scale``).
+
     Where J is singular (flat seafloor: x, y unobservable) the result is regularised to stay
     finite with sigmas up to UNOBSERVABLE_SIGMA on the unobservable axes.  Keyword arguments
     (``min_cos_incidence``, ``max_range``, ``rays``, ``map_sigma``) go to
@@ -103,7 +128,71 @@ def crlb(bmap: BathymetryMap, ping: Ping, position, noise: str = "gaussian", **k
     map_sigma=config.map_sigma)`` at ``fix.position`` (Gaussian noise; Laplace fixes scale it
     by ``FixConfig.laplace_covariance_scale``).
     """
-    return _invert_information(fisher_information(bmap, ping, position, noise, **kwargs))
+    J = fisher_information(bmap, ping, position, noise, **kwargs)
+    if J.shape == (4, 4):
+        return invert_scaled(J)
+    return _invert_information(J)
+
+
+# ----------------------------------------------------------------------- range scale
+def _scaled_rays(ping: Ping) -> np.ndarray:
+    """(B,) float: 1 where the ray's range scales with the sound speed (sonar), else 0."""
+    return (ping.kinds == SONAR).astype(float)
+
+
+def _predicted(t: np.ndarray, k: float, sonar: np.ndarray) -> np.ndarray:
+    """(B,) predicted ranges ``k_i t_i`` (m)."""
+    return t * (1.0 + (k - 1.0) * sonar)
+
+
+def scaled_information(jac: np.ndarray, t: np.ndarray, sigmas: np.ndarray, k: float,
+                       sonar: np.ndarray, factor: float, z_sigma: float | None) -> np.ndarray:
+    """Fisher information (4, 4) over (x, y, z, k) of usable rays.
+
+    Parameters
+    ----------
+    jac : (n, 3) dt_i/dp of the geometric ranges; t : (n,) geometric ranges (m)
+    sigmas : (n,) total sigmas (m); k : range scale; sonar : (n,) 1 for scaled rays, else 0
+    factor : 1 (Gaussian) or 2 (Laplace); z_sigma : a depth measurement's sigma (m) or None
+    """
+    ki = 1.0 + (k - 1.0) * sonar
+    G = np.column_stack([jac * ki[:, None], t * sonar])
+    J = (G * (factor / sigmas**2)[:, None]).T @ G
+    if z_sigma is not None:
+        J[2, 2] += factor / z_sigma**2
+    return J
+
+
+def invert_scaled(J: np.ndarray) -> np.ndarray:
+    """J^-1 of a (4, 4) information, regularised so no position axis exceeds
+    UNOBSERVABLE_SIGMA (m) and the scale not _UNOBSERVABLE_SCALE; symmetric and finite."""
+    reg = J + np.diag([UNOBSERVABLE_SIGMA**-2] * 3 + [_UNOBSERVABLE_SCALE**-2])
+    C = np.linalg.inv(reg)
+    return 0.5 * (C + C.T)
+
+
+def fisher_information_scaled(bmap: BathymetryMap, ping: Ping, position, range_scale: float,
+                              noise: str, min_cos_incidence: float, max_range: float,
+                              rays: np.ndarray | None, map_sigma: float) -> np.ndarray:
+    """(4, 4) information over (x, y, z, k) at ``position`` and scale ``range_scale``:
+    :func:`bathy_fix.core.estimator.fisher_information` with ``range_scale`` given."""
+    p = np.asarray(position, dtype=float).reshape(-1)
+    sel = ping.valid if rays is None else (ping.valid & np.asarray(rays, bool))
+    rows = np.flatnonzero(sel)
+    h = bmap.raycast(p[None, :] + ping.offsets[rows], ping.directions[rows], max_range=max_range)
+    ok = np.isfinite(h.t) & (h.cos_incidence >= min_cos_incidence)
+    ok &= np.isfinite(h.jacobian).all(axis=1)
+    sonar = _scaled_rays(ping)
+    t_all = np.full(ping.n_rays, np.nan)
+    t_all[rows] = _predicted(h.t, range_scale, sonar[rows])
+    sig2 = ping.sigmas_at(t_all)[rows][ok] ** 2
+    hit = h.points[ok]
+    sig2 = sig2 + (bmap.map_variance(hit[:, 0], hit[:, 1], map_sigma)
+                   if bmap.uncertainty is not None else map_sigma**2)
+    factor = 2.0 if noise == "laplace" else 1.0
+    return scaled_information(h.jacobian[ok], h.t[ok], np.sqrt(sig2), range_scale,
+                              sonar[rows][ok], factor,
+                              ping.z_sigma if ping.z is not None else None)
 
 
 def error_ellipse(cov2, k: float = 1.0) -> tuple[float, float, float]:

@@ -11,16 +11,21 @@ import numba
 import numpy as np
 
 from ..bathymetry import BathymetryMap
-from .bound import UNOBSERVABLE_SIGMA, _information_at, _invert_information
+from .bound import (UNOBSERVABLE_SIGMA, _information_at, _invert_information, _predicted,
+                    _scaled_rays, invert_scaled)
 from .config import FixConfig
 from .judge import _evidence, judge
 from .ping import Ping
 from .polish import _polish_best
-from .problem import _Problem, _widened
+from .problem import _Problem
 from .refine import _climbs, _fit_outliers, _reweighted
+from .scale import _scaled_fit
 from .search import _starts
 
 __all__ = ["Fix", "estimate_fix"]
+
+#: a range scale further than this from 1 is not a sound-speed error (1400-1600 m/s)
+_MAX_SCALE_ERROR = 0.1
 
 
 @dataclass
@@ -41,7 +46,9 @@ class Fix:
     iterations : int, refinement iterations of the chosen start
     residuals : (B,) ndarray, (d - t) / sigma per ray at the estimate, with the ping's
         (measured) sigmas, NaN where unused
-    predicted : (B,) ndarray, predicted ranges at the estimate (m), NaN where no hit
+    predicted : (B,) ndarray, predicted ranges at the estimate (m), NaN where no hit; with
+        a range scale estimated, as the sonar would measure them (``range_scale`` times the
+        geometric range on sonar rays)
     used : (B,) bool ndarray, rays that entered the final fit
     n_used, n_dropped, n_outliers : int; dropped = no measured range
     fit_statistic : float, chi-square (Gaussian) or sum |r|/b (Laplace) over used rays
@@ -54,6 +61,10 @@ class Fix:
     candidates : int, lattice candidates scored;  ray_casts : int, rays cast in total
     elapsed : float, wall time (s)
     message : str, a sentence on why the status is what it is
+    range_scale : float, the sonar ranges' estimated scale ``k`` (``FixConfig.
+        estimate_range_scale``; 1 when not estimated, or when the 4-D fit left the
+        plausible scales, 0.9-1.1), and range_scale_sigma its bound's 1-sigma (times
+        ``laplace_covariance_scale``'s root for Laplace; NaN when not estimated)
     """
 
     position: np.ndarray
@@ -77,6 +88,8 @@ class Fix:
     ray_casts: int = 0
     elapsed: float = 0.0
     message: str = ""
+    range_scale: float = 1.0
+    range_scale_sigma: float = float("nan")
 
     @property
     def sigmas(self) -> np.ndarray:
@@ -125,7 +138,9 @@ def estimate_fix(bmap: BathymetryMap, ping: Ping, prior_position, prior_covarian
     Returns
     -------
     Fix.  Its covariance is ``crlb`` of the ping at ``Fix.position`` with every sigma widened
-    by ``config.map_sigma`` (times ``config.laplace_covariance_scale`` for Laplace noise).
+    by ``config.map_sigma`` (times ``config.laplace_covariance_scale`` for Laplace noise); with
+    ``config.estimate_range_scale`` the (x, y, z) block of the 4-D bound at
+    ``Fix.range_scale``.
     Bad data never raises: it gives a status.  Programming errors (wrong shapes, non-finite
     or non-positive-definite prior) raise ValueError.
 
@@ -167,7 +182,8 @@ def _estimate(bmap: BathymetryMap, ping: Ping, prior_position, prior_covariance,
     t_start = time.perf_counter()
     p0, cov0 = _validate_prior(prior_position, prior_covariance)
     cfg = config
-    prob = _Problem(bmap, ping, cfg, sigmas=_widened(ping.sigmas, cfg.map_sigma))
+    prob = _Problem(bmap, ping, cfg)
+    prob = prob.with_sigmas(prob.widen(ping.sigmas))
     base = ping.valid.copy()
     n_dropped = int(ping.n_rays - np.count_nonzero(base))
 
@@ -191,15 +207,11 @@ def _estimate(bmap: BathymetryMap, ping: Ping, prior_position, prior_covariance,
 
     # 4. reweighting: with a noise model the answer moves, and the bound is taken there with
     # the sigmas at its predicted ranges
-    final, p, ev, used = prob, best.position, best.ev, best.used
-    if ping.range_cv is not None:
-        final, p, ev = _reweighted(prob, best.position, best.ev, best.active)
-        used = best.active & np.isfinite(ev.t)
-    bound = _invert_information(_information_at(final, ev, used))
+    final, p, ev, used, bound, pred, scaled = _answer(prob, best)
     cov = bound * cfg.laplace_covariance_scale if final.laplace else bound
     n_used = int(np.count_nonzero(used))
     resid = np.full(ping.n_rays, np.nan)
-    resid[used] = (ping.ranges[used] - ev.t[used]) / prob.sigmas[used]
+    resid[used] = (ping.ranges[used] - pred[used]) / prob.effective(ev)[used]
 
     # 5. judgement, at the measured-sigma maximum it was made for (the reweighting's move is
     # ~0.2 m rms sideways, and on rough relief that alone can carry a ray across an occlusion
@@ -210,9 +222,38 @@ def _estimate(bmap: BathymetryMap, ping: Ping, prior_position, prior_covariance,
     status, message = judge(evidence, cfg)
     return _fix(status, message, p, cov, t_start, n_dropped=n_dropped,
                 ray_casts=final.ray_casts, loglik=best.score, iterations=best.iterations,
-                residuals=resid, predicted=ev.t, used=used, n_used=n_used,
+                residuals=resid, predicted=pred, used=used, n_used=n_used,
                 n_outliers=evidence.n_outliers, candidates=n_candidates,
-                **evidence.fix_fields())
+                **evidence.fix_fields(), **scaled)
+
+
+def _answer(prob: _Problem, best):
+    """Step 4: the answer and its bound from the polished maximum ``best``.
+
+    Returns (the problem the bound's sigmas belong to, position (3,), its eval, the rays
+    used (B,), the bound (3, 3) before the Laplace scale, the predicted ranges (B,), and the
+    range-scale fields of the Fix).  With ``estimate_range_scale`` the (x, y, z, k) fit
+    (:func:`bathy_fix.core.estimator.scale._scaled_fit`) replaces the reweighting, unless it
+    leaves the plausible scales (within 10 % of 1: sound speed is 1400-1600 m/s) or gives a
+    non-finite result, when the 3-D answer stands and the scale's fields say so (NaN sigma).
+    """
+    ping, cfg = prob.ping, prob.cfg
+    if cfg.estimate_range_scale:  # (x, y, z, k): the scale's fit replaces the reweighting
+        sf = _scaled_fit(prob, best.position, best.active)
+        c4 = invert_scaled(sf.info)
+        if (abs(sf.scale - 1.0) <= _MAX_SCALE_ERROR and np.all(np.isfinite(sf.position))
+                and np.all(np.isfinite(c4))):
+            used = best.active & np.isfinite(sf.ev.t)
+            factor = cfg.laplace_covariance_scale if prob.laplace else 1.0
+            scaled = dict(range_scale=sf.scale, range_scale_sigma=math.sqrt(factor * c4[3, 3]))
+            return (prob, sf.position, sf.ev, used, c4[:3, :3].copy(),
+                    _predicted(sf.ev.t, sf.scale, _scaled_rays(ping)), scaled)
+    final, p, ev, used = prob, best.position, best.ev, best.used
+    if ping.range_cv is not None:
+        final, p, ev = _reweighted(prob, best.position, best.ev, best.active)
+        used = best.active & np.isfinite(ev.t)
+    bound = _invert_information(_information_at(final, ev, used))
+    return final, p, ev, used, bound, ev.t, {}
 
 
 def _refusal(bmap: BathymetryMap, p0: np.ndarray, base: np.ndarray,
