@@ -710,11 +710,11 @@ def resampling_rms(z: np.ndarray, transform: Affine, src_crs: Any, dst: np.ndarr
         jj, ii = jj[pick], ii[pick]
     if jj.size == 0:
         return 0.0
-    lon, lat = transform * (ii + 0.5, jj + 0.5)
+    lon, lat = transform @ (ii + 0.5, jj + 0.5)
     tr = pyproj.Transformer.from_crs(pyproj.CRS.from_user_input(src_crs),
                                      pyproj.CRS.from_user_input(dst_crs), always_xy=True)
     e, n = tr.transform(lon, lat)
-    col, row = ~dst_transform * (np.asarray(e), np.asarray(n))
+    col, row = (~dst_transform) @ (np.asarray(e), np.asarray(n))
     vals = ndimage.map_coordinates(dst, [np.asarray(row) - 0.5, np.asarray(col) - 0.5],
                                    order=1, mode="constant", cval=np.nan)
     d = vals - z[jj, ii]
