@@ -140,8 +140,8 @@ __all__ = [
 #: Beams (LaserScan ranges or PointCloud2 points) a ping may have; more is refused at once
 #: (``too_many_beams``).  Survey multibeams give at most about 1,600 soundings a ping (the
 #: paper's sonar 48), while the fix's cost grows with the beams: one 96,000-beam scan
-#: stalled fix_node for 24 s, and bench/faults.py measures a fix of 480 beams at 10x, of
-#: 2,048 at 46x the cost of the paper's 48 (1.0 s on a loaded 2-core machine;
+#: stalled fix_node for 24 s, and bench/faults.py measures a fix of 480 beams at 8x, of
+#: 2,048 at 37x the cost of the paper's 48 (0.9 s on a loaded 2-core machine;
 #: docs/performance.md, "Faults and hostile input").  Anything above 2,048 is malformed or
 #: hostile input, refused before any work, so that it cannot hold up the pings behind it.
 MAX_BEAMS_PER_PING = 2048
