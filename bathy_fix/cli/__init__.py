@@ -7,7 +7,9 @@ arguments) and ``run(args) -> exit code``; :data:`COMMANDS` lists them, in the o
 ``bathy_fix --help`` stays fast; nothing in the library imports this package.
 
 Domain errors (``ValueError`` subclasses from ``bathy_fix.errors``) are reported on stderr
-with exit code 2, never as tracebacks.
+with exit code 2, errors of the system (``OSError``: a full disk, a permission) with exit
+code 1, an uncaught Ctrl-C with exit code 130, never as tracebacks (``replay`` itself stops
+cleanly on SIGINT / SIGTERM: :mod:`bathy_fix.replay.stop`).
 """
 
 from __future__ import annotations
@@ -81,3 +83,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValueError as exc:  # domain errors (MapError, BagError, ...) and bad arguments
         print(f'bathy_fix {args.command}: error: {exc}', file=sys.stderr)
         return 2
+    except OSError as exc:  # the system refused: a full disk, a lost mount, a permission
+        print(f'bathy_fix {args.command}: error: {exc}', file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:  # Ctrl-C where a command does not stop cleanly by itself
+        print(f'bathy_fix {args.command}: interrupted', file=sys.stderr)
+        return 130

@@ -279,7 +279,10 @@ def run(args: argparse.Namespace) -> int:
         args.map = str(resolve_map_path(params.map_path))
     crs = args.map_crs or params.map_crs or None
     depth = args.depth_positive or params.map_depth_positive
-    out = Path(args.out)
+    from ..replay.outputs import check_output_dir
+
+    out = check_output_dir(args.out)  # before the work: a file, /proc, a read-only folder
+    _check_inputs_outside_outputs(args, out)
     if args.route is not None:
         if args.workers is not None or args.scheduler is not None:
             raise ValueError("--workers and --scheduler are for the lattice; a route is "
@@ -288,7 +291,6 @@ def run(args: argparse.Namespace) -> int:
         if (out / "route.json").exists() and not args.force:
             raise ValueError(f"{out / 'route.json'} is a finished route evaluation; pass "
                              "--force to overwrite it")
-        out.mkdir(parents=True, exist_ok=True)
         return _run_route(args, bmap, sensor, out)
     if args.altitude is None:
         raise ValueError("--altitude is required (m above the seafloor)")
@@ -300,7 +302,11 @@ def run(args: argparse.Namespace) -> int:
 
     path = os.path.abspath(args.map) if os.path.exists(args.map) else args.map
     grid = GridWindows(path, crs=crs, depth_positive=depth)
-    out.mkdir(parents=True, exist_ok=True)
+    if min(grid.shape) < 3:
+        from ..errors import MapError
+
+        raise MapError(f"map file {args.map!r}: {grid.shape[1]} x {grid.shape[0]} nodes; the "
+                       "map's spline needs at least 3 x 3")
     return _run_lattice(args, grid, sensor, headings, out)
 
 
@@ -395,7 +401,9 @@ def _run_lattice(args, grid, sensor, headings, out: Path) -> int:
                                              if headings.size == 1 else
                                              f"{headings.size} headings"))
     stats["files"] = [str(tif), str(png)]
-    (out / "infomap.json").write_text(json.dumps(stats, indent=2) + "\n")
+    from ..replay.outputs import atomic_write_text
+
+    atomic_write_text(out / "infomap.json", json.dumps(stats, indent=2) + "\n")
     store.remove()
     med = stats["sigma_h_percentiles_m"]["50"] if stats["sigma_h_percentiles_m"] else math.nan
     print(f"infomap: {x.size} x {y.size} positions x {headings.size} heading(s) in "
@@ -491,18 +499,28 @@ def _run_route(args, bmap, sensor, out: Path) -> int:
     spacing = args.route_step if args.route_step is not None else min(bmap.spacing)
     if not (math.isfinite(spacing) and spacing > 0):
         raise ValueError(f"--route-step must be > 0 (m), got {spacing}")
+    length = float(np.sum(np.hypot(*np.diff(xy, axis=0).T)))
+    if length / spacing > MAX_ROUTE_SAMPLES:
+        raise ValueError(f"--route-step {spacing:g} m gives {length / spacing:.3g} samples along "
+                         f"the {length:.0f} m route, more than {MAX_ROUTE_SAMPLES:,}: choose a "
+                         "larger step")
     t0 = time.perf_counter()
     rb = evaluate_route(bmap, xy, alt, spacing=spacing, headings=hd, sensor=sensor,
                         worth_sigma=args.worth_sigma, chunk_rays=args.chunk_rays)
     elapsed = time.perf_counter() - t0
+    _check_route_on_map(args, bmap, rb)
+    from ..replay.outputs import atomic_path
+
     warning = above_datum_warning(rb)
     if warning:
         print(f"bathy_fix infomap: warning: {warning}", file=sys.stderr)
     csv_path = out / "route.csv"
-    write_route_csv(rb, csv_path)
+    with atomic_path(csv_path) as tmp:
+        write_route_csv(rb, tmp)
     png = out / "route.png"
-    plot_route(bmap, rb, xy, png, vmax=sensor.max_horizontal_sigma,
-               title=f"{Path(args.route).name} on {Path(args.map).name}")
+    with atomic_path(png) as tmp:
+        plot_route(bmap, rb, xy, tmp, vmax=sensor.max_horizontal_sigma,
+                   title=f"{Path(args.route).name} on {Path(args.map).name}")
     length = float(rb.distance[-1])
     n = rb.distance.size
     worth = rb.worth_fixing
@@ -521,7 +539,9 @@ def _run_route(args, bmap, sensor, out: Path) -> int:
         "samples_above_datum": int(np.count_nonzero(rb.z > 0.0)), "warning": warning,
         "elapsed_s": round(elapsed, 3), "files": [str(csv_path), str(png)],
     }
-    (out / "route.json").write_text(json.dumps(stats, indent=2) + "\n")
+    from ..replay.outputs import atomic_write_text
+
+    atomic_write_text(out / "route.json", json.dumps(stats, indent=2) + "\n")
     print(f"route: {length:.0f} m, {n} samples every {spacing:g} m; worth fixing "
           f"(sigma_h <= {args.worth_sigma:g} m) along {worth_len:.0f} m "
           f"({100 * stats['worth_fraction']:.1f} %); observable at {stats['observable_samples']}"
@@ -530,6 +550,42 @@ def _run_route(args, bmap, sensor, out: Path) -> int:
     return 0
 
 
+#: Samples a route evaluation may have (a --route-step of 1e-9 m asked for 3.6 TB).
+MAX_ROUTE_SAMPLES = 1_000_000
+
+#: the files infomap writes into --out
+OUTPUT_FILES = ("infomap.tif", "infomap.png", "infomap.json", "route.csv", "route.png",
+                "route.json")
+
+
+def _check_inputs_outside_outputs(args, out: Path) -> None:
+    """Refuse a map, route or parameter file that is one of the files written into --out
+    (waypoints kept as OUT/route.csv would be overwritten by the evaluation)."""
+    written = {(out / f).resolve(): f for f in OUTPUT_FILES}
+    for option, path in (("MAP", args.map), ("--route", args.route), ("--params", args.params)):
+        if path and Path(path).resolve() in written:
+            raise ValueError(f"{option} {path} is the {written[Path(path).resolve()]} this "
+                             "command writes into --out: rename it or choose another --out")
+
+
+def _check_route_on_map(args, bmap, rb) -> None:
+    """A route entirely off the map is an error (exit 2: there is nothing to evaluate); one
+    partly off it, a warning on stderr with the share off the map."""
+    import numpy as np
+
+    on = bmap.contains(rb.x, rb.y)
+    b = bmap.bounds
+    where = (f"the map {args.map} spans x {b[0]:.0f}..{b[2]:.0f}, y {b[1]:.0f}..{b[3]:.0f}; "
+             f"the route x {rb.x.min():.0f}..{rb.x.max():.0f}, y {rb.y.min():.0f}.."
+             f"{rb.y.max():.0f}")
+    if not on.any():
+        from ..errors import MapError
+
+        raise MapError(f"route {args.route}: every sample is off the map ({where}; are the "
+                       "waypoints in the map's CRS?)")
+    if not on.all():
+        print(f"bathy_fix infomap: warning: {np.mean(~on):.0%} of the route's samples are off "
+              f"the map ({where})", file=sys.stderr)
 def above_datum_warning(rb) -> str | None:
     """What is wrong with a route whose vehicle would leave the water: the samples where its
     depth z (seafloor + altitude) is above the vertical datum (z > 0), or where the seafloor

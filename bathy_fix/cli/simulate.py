@@ -17,6 +17,9 @@ __all__ = ["ARGUMENTS", "HELP", "run"]
 
 HELP = "simulate a mission over a map and write it as a rosbag2"
 
+#: Longest mission (s): a week, beyond any AUV's endurance (and some 2e7 messages).
+MAX_DURATION = 7 * 86400.0
+
 _ROUTES = ("auto", "demo", "lawnmower", "straight")
 
 
@@ -72,6 +75,40 @@ ARGUMENTS = [
 ]
 
 
+#: Largest --speed (m/s) and --ping-rate (Hz): beyond any AUV and any multibeam (a ping
+#: rate of 1e9 Hz had the simulator allocate 37 GB before it failed).
+MAX_SPEED = 50.0
+MAX_PING_RATE = 50.0
+
+
+def _check_numbers(args: argparse.Namespace) -> None:
+    """Every numeric option finite and in range, named as on the command line."""
+    import math
+
+    def need(ok: bool, option: str, rule: str, value) -> None:
+        if not ok:
+            raise ValueError(f"{option} must be {rule}, got {value:.6g}"
+                             if isinstance(value, float) else f"{option} must be {rule}, got "
+                             f"{value}")
+
+    d = args.duration
+    need(math.isfinite(d) and 0 < d <= MAX_DURATION, "--duration",
+         f"in (0, {MAX_DURATION:.0f}] s (a week)", d)
+    need(args.seed >= 0, "--seed", ">= 0 (numpy seeds are non-negative)", args.seed)
+    need(math.isfinite(args.speed) and 0 < args.speed <= MAX_SPEED, "--speed",
+         f"in (0, {MAX_SPEED:g}] m/s", args.speed)
+    need(math.isfinite(args.ping_rate) and 0 < args.ping_rate <= MAX_PING_RATE, "--ping-rate",
+         f"in (0, {MAX_PING_RATE:g}] Hz (no multibeam pings faster)", args.ping_rate)
+    need(math.isfinite(args.altitude) and args.altitude > 0, "--altitude", "> 0 m",
+         args.altitude)
+    if args.depth is not None:
+        need(math.isfinite(args.depth) and args.depth >= 0, "--depth", ">= 0 m", args.depth)
+    need(math.isfinite(args.heading), "--heading", "finite (deg)", args.heading)
+    if args.start is not None:
+        need(all(math.isfinite(v) for v in args.start), "--start", "two finite numbers X,Y",
+             f"{args.start[0]:.6g},{args.start[1]:.6g}")
+
+
 def run(args: argparse.Namespace) -> int:
     """The ``simulate`` command; returns the exit code."""
     import math
@@ -82,11 +119,13 @@ def run(args: argparse.Namespace) -> int:
     from ..core.terrain import DEMO_ORIGIN
     from ..errors import BagError
 
-    if not args.duration > 0:
-        raise ValueError(f"--duration must be positive, got {args.duration}")
+    _check_numbers(args)
     out = Path(args.out)
     if out.exists():
         raise BagError(f"--out {out} exists already: remove it or choose another path")
+    from ..replay.outputs import check_output_dir
+
+    check_output_dir(out.parent if str(out.parent) else ".", "--out's folder")
     bmap = BathymetryMap.from_file(args.map)
     is_demo = (bmap.crs is not None and bmap.crs.to_epsg() == 32619
                and abs(bmap.x[0] - DEMO_ORIGIN[0]) < 1 and abs(bmap.y[0] - DEMO_ORIGIN[1]) < 1)
@@ -115,10 +154,9 @@ def run(args: argparse.Namespace) -> int:
                         truth_relief_hurst=args.truth_relief_hurst)
     simulation = sim.simulate(bmap, cfg, seed=args.seed)
     topics = {"depth": args.depth_topic} if args.depth_topic else None
-    counts = write_simulation(simulation, out, storage=args.storage, progress=not args.quiet,
-                              topics=topics,
-                              metadata={"bathy_fix.route": route,
-                                        "bathy_fix.command": " ".join(sys.argv[1:])})
+    counts = _write_staged(out, lambda path: write_simulation(
+        simulation, path, storage=args.storage, progress=not args.quiet, topics=topics,
+        metadata={"bathy_fix.route": route, "bathy_fix.command": " ".join(sys.argv[1:])}))
     size = sum(f.stat().st_size for f in out.iterdir())
     print(f"wrote {out} ({args.storage}, {size / 1e6:.2f} MB): "
           + ", ".join(f"{t} {n}" for t, n in counts.items()))
@@ -129,3 +167,20 @@ def run(args: argparse.Namespace) -> int:
           f"{simulation.velocity_scale:+.4f}, initial offset "
           f"{math.hypot(*simulation.initial_offset[:2]):.1f} m")
     return 0
+
+
+def _write_staged(out: Path, write) -> dict:
+    """``write(path)`` a bag into ``.OUT.partial/OUT`` beside ``out`` and move it to ``out``
+    when it is complete: a full disk, a signal or an error leaves no half bag at ``out``
+    (the staging folder is removed; a killed run leaves only the hidden one)."""
+    import os
+    import shutil
+
+    stage = out.parent / f".{out.name}.partial"
+    shutil.rmtree(stage, ignore_errors=True)
+    try:
+        counts = write(stage / out.name)
+        os.replace(stage / out.name, out)
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
+    return counts

@@ -50,15 +50,17 @@ class RayHits(NamedTuple):
     cos_incidence: np.ndarray
 
 
-def _axis(name: str, v) -> np.ndarray:
+def _axis(name: str, v, source: str = "grid") -> np.ndarray:
+    """Node axis ``name`` of the map from ``source`` (named in every error)."""
     a = np.asarray(v, dtype=float)
     if a.ndim != 1 or a.size < 3:
-        raise MapError(f"{name} must be a 1-D array of at least 3 node coordinates, "
-                       f"got shape {a.shape}")
+        raise MapError(f"map {source}: {name} must be a 1-D array of at least 3 node "
+                       f"coordinates (the quadratic spline needs 3 x 3 nodes), got shape "
+                       f"{a.shape}")
     if not np.all(np.isfinite(a)):
-        raise MapError(f"{name} contains NaN or inf")
+        raise MapError(f"map {source}: {name} contains NaN or inf")
     if not np.all(np.diff(a) > 0):
-        raise MapError(f"{name} must be strictly ascending")
+        raise MapError(f"map {source}: {name} must be strictly ascending")
     return a
 
 
@@ -106,6 +108,10 @@ class BathymetryMap:
     spline : QuadraticSpline
     valid_cells : (ny - 2, nx - 2) bool ndarray, knot cells free of missing data
     source : str, where the map came from (file path or "grid")
+    provenance : str, the file's driver and band and any reprojection applied
+        (:attr:`bathy_fix.core.mapio.GridData.source`; ``source`` for a grid)
+    resampling_sigma : float, vertical RMS error (m) the reprojection of a geographic file
+        added (:func:`bathy_fix.core.mapio.resampling_rms`; 0 otherwise)
     uncertainty : (ny, nx) ndarray or None, per-node vertical 1-sigma of the map (m), from
         :meth:`with_uncertainty`; None: the uniform ``FixConfig.map_sigma`` alone
     """
@@ -113,8 +119,8 @@ class BathymetryMap:
     uncertainty: np.ndarray | None = None
 
     def __init__(self, x, y, z, crs=None, source: str = "grid") -> None:
-        self.x = _axis("x", x)
-        self.y = _axis("y", y)
+        self.x = _axis("x", x, source)
+        self.y = _axis("y", y, source)
         z = np.asarray(z, dtype=float)
         if z.shape != (self.y.size, self.x.size):
             raise MapError(f"z must have shape (ny, nx) = ({self.y.size}, {self.x.size}), "
@@ -124,6 +130,8 @@ class BathymetryMap:
             raise MapError(f"map has no valid elevation (all NaN): {source}")
         self.crs = _projected_crs(crs)
         self.source = source
+        self.provenance = source
+        self.resampling_sigma = 0.0
         filled = _fill_nearest(z, finite)
         self.spline = QuadraticSpline(self.x, self.y, filled)
         del filled
@@ -165,7 +173,10 @@ class BathymetryMap:
         from .mapio import read_grid
 
         g = read_grid(path, crs=crs, depth_positive=depth_positive, band=band)
-        return cls(g.x, g.y, g.z, crs=g.crs, source=str(path))
+        m = cls(g.x, g.y, g.z, crs=g.crs, source=str(path))
+        m.provenance = g.source
+        m.resampling_sigma = float(g.resampling_sigma)
+        return m
 
     def with_uncertainty(self, sigma, source: str = "") -> "BathymetryMap":
         """This map with a per-node vertical uncertainty (design §3.7).
@@ -189,6 +200,7 @@ class BathymetryMap:
         bad = ~(np.isfinite(u) & (u >= 0))
         z = np.where(bad, np.nan, self.z)
         out = BathymetryMap(self.x, self.y, z, crs=self.crs, source=self.source)
+        out.provenance, out.resampling_sigma = self.provenance, self.resampling_sigma
         out.uncertainty = np.ascontiguousarray(np.where(bad, np.nan, u))
         return out
 
