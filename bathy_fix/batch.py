@@ -35,6 +35,7 @@ This module knows nothing of maps or bags, and the library below it nothing of D
 from __future__ import annotations
 
 import logging
+import math
 import os
 import time
 import traceback
@@ -46,7 +47,8 @@ from typing import Any
 from .errors import BathyFixError
 
 __all__ = ["DEFAULT_ALLOWED_FAILURES", "DEFAULT_CONNECT_TIMEOUT", "BatchReport", "Scheduler",
-           "SchedulerError", "Task", "TaskFailure", "cap_workers", "usable_cpus"]
+           "SchedulerError", "Task", "TaskFailure", "cap_workers", "choose_scheduler",
+           "local_worker_env", "usable_cpus"]
 
 #: Seconds to wait for a scheduler (and for its first worker) before giving up.
 DEFAULT_CONNECT_TIMEOUT = 10.0
@@ -136,6 +138,49 @@ def cap_workers(requested: int, cpus: int | None = None) -> tuple[int, str | Non
     return n, (f"--workers {requested} capped to {n}: this machine gives this process {n} "
                f"CPU{'s' if n > 1 else ''}, and more worker processes than CPUs would only "
                "share them while each holds its own memory")
+
+
+def local_worker_env(workers: int, cpus: int | None = None) -> dict[str, str]:
+    """Environment of a LocalCluster's ``workers`` processes: the CPUs shared out.
+
+    Each worker's numba kernels get ``cpus // workers`` threads (at least 1), the BLAS
+    libraries one (their calls are small; threads of their own would only oversubscribe).
+    """
+    n = usable_cpus() if cpus is None else int(cpus)
+    return {"NUMBA_NUM_THREADS": str(max(1, n // max(1, int(workers)))),
+            "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
+def choose_scheduler(*, address: str | None = None, workers: int | None = None,
+                     connect_timeout: float = DEFAULT_CONNECT_TIMEOUT,
+                     what: str = "the tasks") -> tuple[Scheduler, str | None]:
+    """The :class:`Scheduler` of a command line's ``--scheduler`` / ``--workers`` choice.
+
+    Neither: in process.  ``workers``: a LocalCluster of at most one worker process per CPU
+    (:func:`cap_workers`) with :func:`local_worker_env`.  ``address``: that scheduler.
+
+    Returns
+    -------
+    (scheduler, note) : not entered yet; note is None, or why ``workers`` was capped.
+
+    Raises
+    ------
+    ValueError
+        Both given (``what`` names what would run, for the message), or a bad value.
+    """
+    if address is not None and workers is not None:
+        raise ValueError(f"--scheduler and --workers exclude each other: {what} run on the "
+                         "scheduler's cluster or on a LocalCluster started here")
+    if not (isinstance(connect_timeout, (int, float)) and math.isfinite(connect_timeout)
+            and connect_timeout > 0):
+        raise ValueError(f"--scheduler-timeout must be > 0 (s), got {connect_timeout}")
+    if address is not None:
+        return Scheduler(address=address, connect_timeout=connect_timeout), None
+    if workers is None:
+        return Scheduler(connect_timeout=connect_timeout), None
+    n, why = cap_workers(workers)
+    return Scheduler(workers=n, worker_env=local_worker_env(n),
+                     connect_timeout=connect_timeout), why
 
 
 def _probe(address: str, timeout: float) -> None:

@@ -297,21 +297,13 @@ def run(args: argparse.Namespace) -> int:
 
 def _scheduler(args):
     """The :class:`bathy_fix.batch.Scheduler` of ``--workers`` / ``--scheduler``."""
-    from ..batch import Scheduler, cap_workers, usable_cpus
+    from ..batch import choose_scheduler
 
-    t = args.scheduler_timeout
-    if args.scheduler is not None:
-        return Scheduler(address=args.scheduler, connect_timeout=t)
-    if args.workers is None:
-        return Scheduler()
-    n, why = cap_workers(args.workers)
+    sched, why = choose_scheduler(address=args.scheduler, workers=args.workers,
+                                  connect_timeout=args.scheduler_timeout, what="the tiles")
     if why:
         print(f"infomap: {why}", file=sys.stderr)
-    # the CPUs shared out: each worker's ray caster gets its part, BLAS none of its own
-    threads = str(max(1, usable_cpus() // n))
-    env = {"NUMBA_NUM_THREADS": threads, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1",
-           "MKL_NUM_THREADS": "1"}
-    return Scheduler(workers=n, worker_env=env, connect_timeout=t)
+    return sched
 
 
 def _compute(args, grid, sensor, headings, tiles, store, sched):

@@ -3,6 +3,9 @@
 ::
 
     bathy_fix replay bags/demo --out demo_out [--params config/fix_node.yaml ...]
+
+Several bags, a folder of bags, or ``--workers`` / ``--scheduler``: a batch
+(:mod:`bathy_fix.cli.replay_fleet`).
 """
 
 from __future__ import annotations
@@ -11,13 +14,19 @@ import argparse
 import sys
 from pathlib import Path
 
+from .replay_fleet import BATCH_ARGUMENTS
+
 __all__ = ["ARGUMENTS", "HELP", "run"]
 
 HELP = ("run the fix node's pipeline and the EKF over a rosbag2; write OUT/bag, "
         "OUT/summary.json, OUT/report.png")
 
 ARGUMENTS = [
-    (("bag",), {"help": "rosbag2 directory (or .mcap / .db3 file)"}),
+    (("bag",), {"nargs": "+", "metavar": "BAG",
+                "help": "rosbag2 directory (or .mcap / .db3 file); several, or a folder of "
+                        "bags: a batch, each bag into OUT/<bag name>/, with OUT/fleet.csv, "
+                        "OUT/fleet.json and OUT/fleet.png; a rerun skips the bags "
+                        "already complete (--force: replays them again)"}),
     (("--out",), {"required": True, "help": "output directory"}),
     (("--params",), {"action": "append", "metavar": "YAML",
                      "help": "parameter YAML with a fix_node and / or an ekf_node "
@@ -40,11 +49,18 @@ ARGUMENTS = [
                     "help": "replace OUT/bag even if it is not an earlier replay's "
                             "output (an earlier replay's is always replaced)"}),
     (("--quiet",), {"action": "store_true", "help": "no progress bar"}),
+    *BATCH_ARGUMENTS,
 ]
 
 
 def run(args: argparse.Namespace) -> int:
     """The ``replay`` command; returns the exit code."""
+    from .replay_fleet import fleet_mode, run_fleet
+
+    if fleet_mode(args):
+        return run_fleet(args)
+    args.bag = args.bag[0]  # one bag, replayed as it always was
+
     import shutil
 
     from ..errors import BagError, ConfigError
