@@ -14,12 +14,11 @@ import argparse
 import sys
 from pathlib import Path
 
-from .replay_fleet import BATCH_ARGUMENTS
-
 __all__ = ["ARGUMENTS", "HELP", "run"]
 
 HELP = ("run the fix node's pipeline and the EKF over a rosbag2; write OUT/bag, "
-        "OUT/summary.json, OUT/report.png")
+        "OUT/summary.json, OUT/report.png (several bags: OUT/<bag name>/ each, and "
+        "OUT/fleet.csv)")
 
 ARGUMENTS = [
     (("bag",), {"nargs": "+", "metavar": "BAG",
@@ -49,7 +48,17 @@ ARGUMENTS = [
                     "help": "replace OUT/bag even if it is not an earlier replay's "
                             "output (an earlier replay's is always replaced)"}),
     (("--quiet",), {"action": "store_true", "help": "no progress bar"}),
-    *BATCH_ARGUMENTS,
+    # a batch of bags (bathy_fix.cli.replay_fleet)
+    (("--workers",), {"type": int, "default": None, "metavar": "N",
+                      "help": "replay the bags on a Dask LocalCluster of N worker processes "
+                              "(at most one per CPU), one bag per worker at a time; "
+                              "default: one after the other in this process"}),
+    (("--scheduler",), {"default": None, "metavar": "ADDRESS",
+                        "help": "replay the bags on the Dask cluster of this scheduler "
+                                "(tcp://host:8786); its workers must read the bags and the "
+                                "map and write --out at the same paths"}),
+    (("--scheduler-timeout",), {"type": float, "default": 10.0, "metavar": "S",
+                                "help": "seconds to wait for the scheduler and a worker (10)"}),
 ]
 
 

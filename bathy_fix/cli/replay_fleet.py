@@ -25,32 +25,18 @@ import argparse
 import sys
 from pathlib import Path
 
-__all__ = ["BATCH_ARGUMENTS", "fleet_mode", "run_fleet"]
-
-#: The batch flags of ``bathy_fix replay`` (appended to its ARGUMENTS).
-BATCH_ARGUMENTS = [
-    (("--workers",), {"type": int, "default": None, "metavar": "N",
-                      "help": "replay the bags on a Dask LocalCluster of N worker processes "
-                              "(at most one per CPU), one bag per worker at a time; "
-                              "default: one after the other in this process"}),
-    (("--scheduler",), {"default": None, "metavar": "ADDRESS",
-                        "help": "replay the bags on the Dask cluster of this scheduler "
-                                "(tcp://host:8786); its workers must read the bags and the "
-                                "map and write --out at the same paths"}),
-    (("--scheduler-timeout",), {"type": float, "default": 10.0, "metavar": "S",
-                                "help": "seconds to wait for the scheduler and a worker (10)"}),
-]
-
+__all__ = ["fleet_mode", "run_fleet"]
 
 def fleet_mode(args: argparse.Namespace) -> bool:
-    """True when the command is a batch: several bags, a folder of bags, or a cluster."""
-    from ..replay.fleet import is_bag_like
+    """True when the command is a batch: several bags, a folder of bags (a folder that is not
+    a bag and holds sub-folders or storage files), or a cluster."""
+    from ..replay.fleet import folder_bags, is_bag_like
 
     bags = args.bag
     if len(bags) > 1 or args.workers is not None or args.scheduler is not None:
         return True
     p = Path(bags[0])
-    return p.is_dir() and not is_bag_like(p)
+    return p.is_dir() and not is_bag_like(p) and bool(folder_bags(p, exclude=[args.out]))
 
 
 def _settings(args: argparse.Namespace):

@@ -56,7 +56,7 @@ from .data import ReplayOptions
 from .run import is_replay_output
 
 __all__ = ["FLEET_COLUMNS", "FLEET_FILES", "INPUTS_NAME", "OUTPUTS", "BagJob", "Fleet",
-           "FleetSettings", "bag_name", "find_bags", "fingerprint", "fleet_row",
+           "FleetSettings", "bag_name", "find_bags", "folder_bags", "fingerprint", "fleet_row",
            "format_fleet", "is_bag_like", "load_map", "read_inputs", "replay_bag"]
 
 #: A bag output's record of what it was replayed from (the fingerprint) and whether it is
@@ -103,34 +103,28 @@ def is_bag_like(path: str | os.PathLike) -> bool:
                                for s in stems)
 
 
+def folder_bags(folder: str | os.PathLike,
+                exclude: Iterable[str | os.PathLike] = ()) -> list[Path]:
+    """What a folder of bags holds: its storage files and its sub-folders (not hidden), by
+    name; folders in ``exclude`` (the output folder) left out."""
+    skip = {Path(e).resolve() for e in exclude}
+    return [c for c in sorted(Path(folder).iterdir()) if not c.name.startswith(".")
+            and (c.is_dir() or c.suffix in _STORAGE_SUFFIXES) and c.resolve() not in skip]
+
+
 def find_bags(paths: Sequence[str | os.PathLike],
               exclude: Iterable[str | os.PathLike] = ()) -> list[Path]:
-    """The bags of a batch, as absolute paths in the order given.
+    """The bags of a batch, as absolute paths (symbolic links kept) in the order given.
 
-    A path that :func:`is_bag_like` (or that does not exist: its row will say so) is one
-    bag; any other folder is a folder of bags: its storage files and its sub-folders (not
-    hidden; each one a bag, or a failed row saying why not), by name.  Folders in
-    ``exclude`` (the output folder) are left out.
-
-    Raises
-    ------
-    BagError
-        A folder of bags that holds none.
+    A path that :func:`is_bag_like`, or that does not exist, is one bag; so is a folder
+    that holds nothing :func:`folder_bags` would take (its row will say why it is not a
+    bag); any other folder is a folder of bags (each entry a bag, or a failed row).
     """
-    skip = {Path(e).resolve() for e in exclude}
     out: list[Path] = []
     for raw in paths:
-        p = Path(raw).resolve()
-        if not p.exists() or is_bag_like(p):
-            out.append(p)
-            continue
-        kids = [c for c in sorted(p.iterdir()) if not c.name.startswith(".")
-                and c.resolve() not in skip
-                and (c.is_dir() or c.suffix in _STORAGE_SUFFIXES)]
-        if not kids:
-            raise BagError(f"{raw} is neither a rosbag2 (no metadata.yaml, no .mcap / .db3 "
-                           "file) nor a folder of bags (no sub-folder or storage file)")
-        out.extend(kids)
+        p = Path(os.path.abspath(raw))
+        kids = [] if not p.exists() or is_bag_like(p) else folder_bags(p, exclude)
+        out.extend(kids or [p])
     return out
 
 
@@ -426,17 +420,18 @@ class Fleet:
             raise BagError("no bag to replay")
         by_name: dict[str, list[Path]] = {}
         for b in bags:
-            by_name.setdefault(bag_name(b), []).append(Path(b).resolve())
+            by_name.setdefault(bag_name(b), []).append(Path(os.path.abspath(b)))
         twins = {n: ps for n, ps in by_name.items() if len(ps) > 1}
         if twins:
             raise BagError("bags of the same name would share an output folder: " + "; ".join(
                 f"{n}: {', '.join(map(str, ps))}" for n, ps in twins.items()))
         jobs = [BagJob(n, ps[0], out / n, fingerprint(ps[0], settings))
                 for n, ps in by_name.items()]
-        inputs = [j.bag for j in jobs]
+        inputs = [j.bag.resolve() for j in jobs]
         for j in jobs:
+            f = j.folder.resolve()
             for b in inputs:
-                if j.folder == b or j.folder in b.parents or b in j.folder.parents:
+                if f == b or f in b.parents or b in f.parents:
                     raise BagError(f"the output folder {j.folder} and the input bag {b} "
                                    "overlap: choose another --out")
         refused: dict[str, list[str]] = {}
