@@ -120,7 +120,7 @@ def plot_fleet(rows: Sequence[dict], path: str | os.PathLike, *, title: str = ""
         _bars(a, rows)
         _errors(b, rows)
         a.set_yticks(range(len(rows)), [_short(r["name"], 32) for r in rows], fontsize=8)
-        a.set_ylim(len(rows) - 0.5, -0.5)
+        a.set_ylim(max(len(rows), 1) - 0.5, -0.5)
         a.set_title("pings by status", fontsize=10)
         b.set_title("fixes and EKF against the ground truth", fontsize=10)
         if title:

@@ -53,6 +53,8 @@ module                              what
 :mod:`~bathy_fix.replay.data`       :class:`ReplayOptions`, :class:`ReplayData`
 :mod:`~bathy_fix.replay.summary`    ``summary.json`` and the printed table
 :mod:`~bathy_fix.replay.report`     ``report.png``
+:mod:`~bathy_fix.replay.fleet`      many bags as one batch (in process or on Dask): each
+                                    bag's outputs, ``fleet.csv`` / ``.json``, ``fleet.png``
 ==================================  ===========================================================
 """
 

@@ -288,6 +288,8 @@ def replay_bag(bag: str, folder: str, settings: FleetSettings, fp: dict,
                              bmap=load_map(settings), jobs=settings.jobs, progress=False,
                              write_report=settings.write_report)
         data = replay(bag, out, opts)
+        if any(w.startswith("interrupted") for w in data.warnings):
+            raise KeyboardInterrupt  # outputs of part of the bag: not complete, rerun it
     except BaseException:
         if [p.name for p in out.iterdir()] == [INPUTS_NAME]:
             shutil.rmtree(out, ignore_errors=True)
