@@ -267,7 +267,6 @@ def replay_bag(bag: str, folder: str, settings: FleetSettings, fp: dict,
         left nothing in it but its record).
     """
     from . import replay
-    from .summary import summarize
 
     t0 = time.perf_counter()
     out = Path(folder)
@@ -297,7 +296,8 @@ def replay_bag(bag: str, folder: str, settings: FleetSettings, fp: dict,
     wall = time.perf_counter() - t0
     _write_json(out / INPUTS_NAME, {"fingerprint": fp, "complete": True, "worker": worker,
                                     "wall_s": wall})
-    return fleet_row(bag_name(bag), bag, summarize(data), wall_s=wall, worker=worker)
+    summary = json.loads((out / "summary.json").read_text())  # the row says what it says
+    return fleet_row(bag_name(bag), bag, summary, wall_s=wall, worker=worker)
 
 
 # ----------------------------------------------------------------------------- rows

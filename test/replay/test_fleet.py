@@ -256,6 +256,17 @@ def cluster():
 
 
 @pytest.mark.slow
+def test_one_bag_on_a_scheduler_is_a_batch(archive, cluster, tmp_path):
+    out = tmp_path / "out"
+    address = cluster.client.scheduler.address
+    assert _replay(archive / "south", "--out", out, "--scheduler", address) == 0
+    fleet = json.loads((out / "fleet.json").read_text())
+    assert fleet["where"].startswith(f"on the Dask scheduler {address} (1 worker, 1 thread")
+    assert fleet["outcomes"] == {"ok": 1}
+    assert (out / "south" / "report.png").exists() and not (out / "summary.json").exists()
+
+
+@pytest.mark.slow
 def test_a_killed_workers_bag_is_replayed_again(archive, demo_map, cluster, tmp_path):
     """SIGKILL the worker while it replays a bag: the bag is replayed on the worker that
     replaces it, which first clears what the dead one left."""
