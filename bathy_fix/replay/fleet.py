@@ -27,7 +27,8 @@ How a batch goes, in :class:`Fleet`:
    its error, and the batch goes on; a bag whose worker dies under it is run again on
    another worker by the Dask scheduler, and the new attempt clears what the dead one left;
 4. the table is rewritten (atomically) after every bag, so that an interrupted batch keeps
-   the rows of its finished bags; the figure is drawn at the end.
+   the rows of its finished bags; the figure is drawn at the end.  The table holds the bags
+   of this batch (complete ones included), not every folder ``DIR`` may hold.
 
 The bags, the map and ``DIR`` must be at the same paths for the workers (a LocalCluster's
 are; a remote cluster's need a shared file system): the workers read the bags and the map
