@@ -233,6 +233,20 @@ def test_a_scheduler_that_does_not_answer(archive, tmp_path, capsys):
     assert "--scheduler and --workers exclude each other" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("argv, message", [
+    (["--workers", "0"], "--workers must be an integer >= 1"),
+    (["--scheduler-timeout", "0", "--scheduler", "h:1"], "--scheduler-timeout must be > 0"),
+    (["--scheduler", "no port"], "not one Dask understands"),
+    (["--jobs", "-1"], "--jobs must be >= 0"),
+    (["--map", "nowhere.tif"], "--map 'nowhere.tif' does not exist"),
+])
+def test_bad_arguments_exit_2(archive, tmp_path, capsys, argv, message):
+    out = tmp_path / "o"
+    assert main(["replay", str(archive), "--out", str(out), "--quiet", *argv]) == 2
+    assert message in capsys.readouterr().err
+    assert not out.exists()
+
+
 @pytest.mark.slow
 def test_a_local_cluster_batch(archive, batch, tmp_path, capsys):
     """Two bags on a LocalCluster of one worker: the same rows as in process."""
