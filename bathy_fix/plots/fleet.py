@@ -2,9 +2,10 @@
 
 One row a bag, top to bottom in the fleet table's order.  Left: the bag's pings as a
 stacked bar by status (``ok`` green; the refusals in other colours); a bag that failed
-shows its error instead, in red.  Right: the horizontal error of the ok fixes and of the
-EKF outputs against the bag's ground truth, median (marker) to 90th percentile (line), on
-a log scale; bags without ground truth are left blank there.
+shows its error instead, in red (the bag's path shortened to its name).  Right: the
+horizontal error of the ok fixes and of the EKF outputs against the bag's ground truth,
+median (marker) to 90th percentile (line), on a log scale; bags without ground truth are
+left blank there.
 """
 
 from __future__ import annotations
@@ -49,8 +50,9 @@ def _bars(ax, rows: Sequence[dict]) -> None:
                 color=STATUS_COLOURS.get(st, "0.6"))
         left = [a + b for a, b in zip(left, counts)]
     for i, r in enumerate(rows):
-        if r.get("outcome") not in ("ok",) and r.get("error"):
-            ax.text(0.01, i, _short(f"{r['outcome']}: {r['error']}"), color="#b00000",
+        if r.get("outcome") != "ok" and r.get("error"):
+            error = str(r["error"]).replace(str(r.get("bag") or "\0"), str(r["name"]))
+            ax.text(0.01, i, _short(f"{r['outcome']}: {error}"), color="#b00000",
                     va="center", ha="left", fontsize=7, transform=ax.get_yaxis_transform())
     ax.set_xlabel("pings")
     if statuses:
