@@ -94,6 +94,10 @@ def run_fleet(args: argparse.Namespace) -> int:
     if done:
         print(f"replay: {done} of {len(fleet.jobs)} bags are complete in {fleet.out} with "
               "the same inputs: skipped (--force replays them again)", file=sys.stderr)
+    if done == len(fleet.jobs):
+        from ..batch import Scheduler
+
+        sched = Scheduler()  # nothing to replay: no cluster to start
     report = None
     with sched, tqdm(total=len(fleet.jobs), initial=done, unit=" bag", desc="replay",
                      disable=args.quiet, file=sys.stderr, mininterval=0.5,

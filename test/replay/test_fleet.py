@@ -278,6 +278,10 @@ def test_one_bag_on_a_scheduler_is_a_batch(archive, cluster, tmp_path):
     assert fleet["where"].startswith(f"on the Dask scheduler {address} (1 worker, 1 thread")
     assert fleet["outcomes"] == {"ok": 1}
     assert (out / "south" / "report.png").exists() and not (out / "summary.json").exists()
+    # a rerun with nothing to do starts no cluster
+    assert _replay(archive / "south", "--out", out, "--workers", 1) == 0
+    assert json.loads((out / "fleet.json").read_text())["where"] == "in process"
+    assert _rows(out)["south"]["skipped"] == "True"
 
 
 @pytest.mark.slow
