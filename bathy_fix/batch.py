@@ -29,6 +29,8 @@ Whatever the engine, :meth:`Scheduler.run` does the same:
 
 A scheduler that does not answer within ``connect_timeout`` seconds, or has no workers, is
 a :class:`SchedulerError` (a ``ValueError``, so the command line reports it in one line).
+:func:`choose_scheduler` turns a command line's ``--workers`` / ``--scheduler`` choice into a
+Scheduler (the workers capped at the CPUs, which they share out: :func:`local_worker_env`).
 This module knows nothing of maps or bags, and the library below it nothing of Dask.
 """
 

@@ -12,7 +12,8 @@ from pathlib import Path
 
 import pytest
 
-from bathy_fix.batch import Scheduler, SchedulerError, Task, cap_workers, usable_cpus
+from bathy_fix.batch import (Scheduler, SchedulerError, Task, cap_workers, choose_scheduler,
+                             local_worker_env, usable_cpus)
 
 
 def square_or_fail(i: int) -> int:
@@ -165,3 +166,21 @@ def test_cap_workers():
     for bad in (0, -1, 1.5, True):
         with pytest.raises(ValueError, match="--workers"):
             cap_workers(bad)
+
+
+def test_choose_scheduler_from_the_command_line():
+    assert local_worker_env(2, cpus=4)["NUMBA_NUM_THREADS"] == "2"
+    assert local_worker_env(4, cpus=2)["NUMBA_NUM_THREADS"] == "1"
+    assert local_worker_env(1, cpus=2)["OMP_NUM_THREADS"] == "1"
+    s, why = choose_scheduler()
+    assert s.address is None and s.workers is None and why is None
+    s, why = choose_scheduler(workers=usable_cpus() + 1)
+    assert s.workers == usable_cpus() and "capped" in why
+    assert s.worker_env == local_worker_env(s.workers)
+    s, _ = choose_scheduler(address="tcp://h:1", connect_timeout=2.5)
+    assert s.address == "tcp://h:1" and s.connect_timeout == 2.5 and s.client is None
+    with pytest.raises(ValueError, match="exclude each other: the bags run"):
+        choose_scheduler(address="h:1", workers=1, what="the bags")
+    for t in (0, -1.0, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="--scheduler-timeout must be > 0"):
+            choose_scheduler(connect_timeout=t)
