@@ -2,7 +2,7 @@
 
 One row a bag, top to bottom in the fleet table's order.  Left: the bag's pings as a
 stacked bar by status (``ok`` green; the refusals in other colours); a bag that failed
-shows its error instead, in red (the bag's path shortened to its name).  Right: the
+is marked with a red cross and its error (the bag's path shortened to its name).  Right: the
 horizontal error of the ok fixes and of the EKF outputs against the bag's ground truth,
 median (marker) to 90th percentile (line), on a log scale; bags without ground truth are
 left blank there.
@@ -15,7 +15,11 @@ import os
 from collections.abc import Sequence
 from pathlib import Path
 
-__all__ = ["STATUS_COLOURS", "plot_fleet"]
+__all__ = ["MAX_LABELLED", "STATUS_COLOURS", "plot_fleet"]
+
+#: Bags a figure names one by one (each with its row's height, and a failed one's error);
+#: a larger batch keeps the figure's height and names every k-th bag (the table has all).
+MAX_LABELLED = 120
 
 #: Colour of a ping status in the stacked bars (others: grey).
 STATUS_COLOURS = {"ok": "#2ca02c", "ambiguous": "#ff7f0e", "unobservable": "#9467bd",
@@ -40,8 +44,9 @@ def _short(text: str, n: int = 70) -> str:
     return text if len(text) <= n else text[:n - 1] + "…"
 
 
-def _bars(ax, rows: Sequence[dict]) -> None:
-    """The stacked bars of pings by status, or the error of a bag that has none."""
+def _bars(ax, rows: Sequence[dict], texts: bool) -> None:
+    """The stacked bars of pings by status; a red cross (and, with ``texts``, the error) for
+    a bag that failed."""
     statuses = _statuses(rows)
     left = [0.0] * len(rows)
     for st in statuses:
@@ -49,11 +54,15 @@ def _bars(ax, rows: Sequence[dict]) -> None:
         ax.barh(range(len(rows)), counts, left=left, height=0.7, label=st,
                 color=STATUS_COLOURS.get(st, "0.6"))
         left = [a + b for a, b in zip(left, counts)]
-    for i, r in enumerate(rows):
-        if r.get("outcome") != "ok" and r.get("error"):
-            error = str(r["error"]).replace(str(r.get("bag") or "\0"), str(r["name"]))
-            ax.text(0.01, i, _short(f"{r['outcome']}: {error}"), color="#b00000",
-                    va="center", ha="left", fontsize=7, transform=ax.get_yaxis_transform())
+    bad = [i for i, r in enumerate(rows) if r.get("outcome") != "ok"]
+    if bad:
+        ax.plot([0.0] * len(bad), bad, "x", color="#b00000", ms=6, mew=1.5,
+                transform=ax.get_yaxis_transform(), clip_on=False)
+    for i in bad if texts else ():
+        r = rows[i]
+        error = str(r.get("error") or "").replace(str(r.get("bag") or "\0"), str(r["name"]))
+        ax.text(0.02, i, _short(f"{r['outcome']}: {error}"), color="#b00000",
+                va="center", ha="left", fontsize=7, transform=ax.get_yaxis_transform())
     ax.set_xlabel("pings")
     if statuses:
         ax.legend(loc="lower right", fontsize=7, ncol=min(3, len(statuses)), framealpha=0.8)
@@ -64,7 +73,7 @@ def _errors(ax, rows: Sequence[dict]) -> bool:
     drawn = False
     for key, colour, marker, dy, label in (("fix", "#1f77b4", "o", -0.15, "fix"),
                                           ("ekf", "#d62728", "s", 0.15, "EKF")):
-        ys, med = [], []
+        ys, med, seg = [], [], ([], [], [])
         for i, r in enumerate(rows):
             m, p90 = r.get(f"{key}_h_median_m"), r.get(f"{key}_h_p90_m")
             if m is None or not math.isfinite(m) or m <= 0:
@@ -72,8 +81,10 @@ def _errors(ax, rows: Sequence[dict]) -> bool:
             ys.append(i + dy)
             med.append(m)
             if p90 is not None and math.isfinite(p90) and p90 > m:
-                ax.plot([m, p90], [i + dy, i + dy], color=colour, lw=1.5)
+                for part, v in zip(seg, (i + dy, m, p90)):
+                    part.append(v)
         if ys:
+            ax.hlines(*seg, color=colour, lw=1.5)
             ax.plot(med, ys, marker, color=colour, ms=5, ls="none",
                     label=f"{label} horizontal error (median to p90)")
             drawn = True
@@ -116,12 +127,15 @@ def plot_fleet(rows: Sequence[dict], path: str | os.PathLike, *, title: str = ""
     import matplotlib.pyplot as plt
 
     n = max(1, len(rows))
-    fig, (a, b) = plt.subplots(1, 2, sharey=True, figsize=(12.0, 1.6 + 0.32 * n),
+    every = math.ceil(n / MAX_LABELLED)  # beyond MAX_LABELLED bags, every k-th is named
+    fig, (a, b) = plt.subplots(1, 2, sharey=True,
+                               figsize=(12.0, 1.6 + 0.32 * min(n, MAX_LABELLED)),
                                constrained_layout=True)
     try:
-        _bars(a, rows)
+        _bars(a, rows, texts=every == 1)
         _errors(b, rows)
-        a.set_yticks(range(len(rows)), [_short(r["name"], 32) for r in rows], fontsize=8)
+        a.set_yticks(range(0, len(rows), every),
+                     [_short(r["name"], 32) for r in rows[::every]], fontsize=8)
         a.set_ylim(max(len(rows), 1) - 0.5, -0.5)
         a.set_title("pings by status", fontsize=10)
         b.set_title("fixes and EKF against the ground truth", fontsize=10)

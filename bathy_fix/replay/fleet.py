@@ -26,9 +26,10 @@ How a batch goes, in :class:`Fleet`:
    (not a bag, a missing topic, a map that does not load) becomes a ``failed`` row naming
    its error, and the batch goes on; a bag whose worker dies under it is run again on
    another worker by the Dask scheduler, and the new attempt clears what the dead one left;
-4. the table is rewritten (atomically) after every bag, so that an interrupted batch keeps
-   the rows of its finished bags; the figure is drawn at the end.  The table holds the bags
-   of this batch (complete ones included), not every folder ``DIR`` may hold.
+4. the table is rewritten (atomically) as bags finish (at most once a second) and at the
+   end, so that an interrupted batch keeps the rows of its finished bags; the figure is
+   drawn at the end.  The table holds the bags of this batch (complete ones included), not
+   every folder ``DIR`` may hold.
 
 The bags, the map and ``DIR`` must be at the same paths for the workers (a LocalCluster's
 are; a remote cluster's need a shared file system): the workers read the bags and the map
@@ -71,6 +72,10 @@ OUTPUTS = ("bag", "summary.json", "report.png")
 FLEET_FILES = ("fleet.csv", "fleet.json", "fleet.png")
 
 _STORAGE_SUFFIXES = (".mcap", ".db3")
+
+#: During a batch the table is rewritten after a bag when this many seconds have passed
+#: since it last was (a 1,000-row table takes about 60 ms to write), and at the end.
+_TABLE_EVERY_S = 1.0
 
 #: The columns of ``fleet.csv`` (``fleet.json`` rows have the same keys); ``status_<s>``
 #: for every status of :data:`bathy_fix.core.pipeline.OUTCOME_STATUSES`.  Errors in m
@@ -396,7 +401,7 @@ class Fleet:
     """A batch of bags replayed into ``out`` (module docstring).
 
     Build it with :meth:`plan`; :meth:`run` replays the bags on a scheduler, keeping
-    :attr:`rows` (name -> fleet row) and rewriting the table after every bag.
+    :attr:`rows` (name -> fleet row) and rewriting the table as bags finish.
     """
 
     out: Path
@@ -430,13 +435,7 @@ class Fleet:
                 f"{n}: {', '.join(map(str, ps))}" for n, ps in twins.items()))
         jobs = [BagJob(n, ps[0], out / n, fingerprint(ps[0], settings))
                 for n, ps in by_name.items()]
-        inputs = [j.bag.resolve() for j in jobs]
-        for j in jobs:
-            f = j.folder.resolve()
-            for b in inputs:
-                if f == b or f in b.parents or b in f.parents:
-                    raise BagError(f"the output folder {j.folder} and the input bag {b} "
-                                   "overlap: choose another --out")
+        cls._no_overlap(jobs)
         refused: dict[str, list[str]] = {}
         for j in jobs:
             if why := cls._check(j, force):
@@ -446,6 +445,22 @@ class Fleet:
                            "these bags again): " + "; ".join(
                                f"{_names(ns)}: {why}" for why, ns in refused.items()))
         return cls(out, settings, jobs, force)
+
+    @staticmethod
+    def _no_overlap(jobs: Sequence[BagJob]) -> None:
+        """Refuse an output folder that is an input bag, lies inside one or holds one."""
+        inputs = {j.bag.resolve(): j.bag for j in jobs}
+        folders = {j.folder.resolve(): j.folder for j in jobs}
+        for f, shown in folders.items():
+            for p in (f, *f.parents):
+                if p in inputs:
+                    raise BagError(f"the output folder {shown} and the input bag "
+                                   f"{inputs[p]} overlap: choose another --out")
+        for b, shown in inputs.items():
+            for p in b.parents:
+                if p in folders:
+                    raise BagError(f"the output folder {folders[p]} and the input bag "
+                                   f"{shown} overlap: choose another --out")
 
     @staticmethod
     def _check(job: BagJob, force: bool) -> str:
@@ -470,7 +485,7 @@ class Fleet:
     def run(self, scheduler: Any, progress: Callable[[int], Any] | None = None) -> Any:
         """Replay the bags not complete yet on ``scheduler`` (entered); returns its
         :class:`bathy_fix.batch.BatchReport`.  Rows: :attr:`rows`; the table is written
-        after every bag and at the end (also when interrupted)."""
+        as bags finish (at most once a second) and at the end (also when interrupted)."""
         from ..batch import Task
 
         settings = self.settings
@@ -484,9 +499,13 @@ class Fleet:
                                            j.fingerprint, self.force)) for j in self.jobs]
         complete = {j.name for j in self.jobs if j.complete}
 
+        last = [0.0]
+
         def keep(task: Any, row: dict) -> None:
             self.rows[task.key] = row
-            self.write_table()
+            if time.monotonic() - last[0] >= _TABLE_EVERY_S:  # big fleets: not every bag
+                self.write_table()
+                last[0] = time.monotonic()
 
         report = None
         t0 = time.perf_counter()

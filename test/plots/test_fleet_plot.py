@@ -6,7 +6,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 
-from bathy_fix.plots.fleet import _statuses, plot_fleet  # noqa: E402
+from bathy_fix.plots.fleet import MAX_LABELLED, _statuses, plot_fleet  # noqa: E402
 
 PNG = b"\x89PNG\r\n\x1a\n"
 
@@ -31,8 +31,21 @@ def test_rows_of_every_kind_draw(tmp_path):
     assert [p.name for p in tmp_path.iterdir()] == ["fleet.png"]  # no temporary left
 
 
-def test_no_ground_truth_and_no_rows(tmp_path):
+def test_no_ground_truth_no_p90_and_no_rows(tmp_path):
     plot_fleet([_row("x", status_ok=3)], tmp_path / "a.png")
-    plot_fleet([], tmp_path / "b.png")
-    assert (tmp_path / "a.png").read_bytes()[:8] == PNG
-    assert (tmp_path / "b.png").read_bytes()[:8] == PNG
+    plot_fleet([_row("y", status_ok=3, fix_h_median_m=0.5)], tmp_path / "b.png")
+    plot_fleet([], tmp_path / "c.png")
+    for name in "abc":
+        assert (tmp_path / f"{name}.png").read_bytes()[:8] == PNG
+
+
+def test_a_large_batch_keeps_the_figure_height(tmp_path):
+    from PIL import Image
+
+    few = [_row(f"b{i}", status_ok=9, fix_h_median_m=0.5, fix_h_p90_m=0.9)
+           for i in range(MAX_LABELLED)]
+    many = few * 2 + [_row("bad", "failed", "BagError: no")]
+    plot_fleet(few, tmp_path / "few.png", dpi=30)
+    plot_fleet(many, tmp_path / "many.png", dpi=30)
+    with Image.open(tmp_path / "few.png") as a, Image.open(tmp_path / "many.png") as b:
+        assert a.size == b.size
