@@ -10,8 +10,9 @@ ground truth, the timings) and ``DIR/fleet.png`` (:func:`bathy_fix.plots.fleet.p
 
 How a batch goes, in :class:`Fleet`:
 
-1. the bags are named (a folder's ``<name>``, a storage file's stem); two bags of one name,
-   or an output folder that is or holds an input bag (or lies inside one), are refused;
+1. the bags are named (a folder's ``<name>``, a storage file's stem; two bags of one name by
+   their parent folder too: ``a_demo``, ``b_demo``); an output folder that is or holds an
+   input bag (or lies inside one) is refused;
 2. each bag's *fingerprint* (:func:`fingerprint`: the bag's files with their sizes and
    modification times, the map file likewise, both nodes' parameters, the options, the
    package version) is compared with ``DIR/<name>/replay_inputs.json`` (:data:`INPUTS_NAME`),
@@ -138,6 +139,27 @@ def bag_name(path: str | os.PathLike) -> str:
     """The output folder's name of a bag: a folder's name, a storage file's stem."""
     p = Path(path)
     return p.stem if p.suffix in _STORAGE_SUFFIXES else p.name
+
+
+def _names_of(bags: Sequence[str | os.PathLike]) -> dict[str, Path]:
+    """Output folder name -> bag (absolute), in the order given; a bag given twice counts
+    once.  Bags of one name (``a/demo``, ``b/demo``) are told apart by their parent folder's
+    name (``a_demo``, ``b_demo``), then by a number (``demo-2``)."""
+    paths = list(dict.fromkeys(Path(os.path.abspath(b)) for b in bags))
+    count: dict[str, int] = {}
+    for p in paths:
+        count[bag_name(p)] = count.get(bag_name(p), 0) + 1
+    out: dict[str, Path] = {}
+    for p in paths:
+        name = bag_name(p)
+        if count[name] > 1:
+            name = f"{p.parent.name}_{name}"
+        base, k = name, 1
+        while name in out:
+            k += 1
+            name = f"{base}-{k}"
+        out[name] = p
+    return out
 
 
 def _files_stamp(path: Path) -> list | None:
@@ -420,21 +442,14 @@ class Fleet:
         Raises
         ------
         BagError
-            No bag; two bags of one name; an output folder that is, holds or lies inside an
-            input bag; outputs that would be overwritten (all named), without ``force``.
+            No bag; an output folder that is, holds or lies inside an input bag; outputs that
+            would be overwritten (all named), without ``force``.
         """
         out = Path(out).resolve()
         if not bags:
             raise BagError("no bag to replay")
-        by_name: dict[str, list[Path]] = {}
-        for b in bags:
-            by_name.setdefault(bag_name(b), []).append(Path(os.path.abspath(b)))
-        twins = {n: ps for n, ps in by_name.items() if len(ps) > 1}
-        if twins:
-            raise BagError("bags of the same name would share an output folder: " + "; ".join(
-                f"{n}: {', '.join(map(str, ps))}" for n, ps in twins.items()))
-        jobs = [BagJob(n, ps[0], out / n, fingerprint(ps[0], settings))
-                for n, ps in by_name.items()]
+        jobs = [BagJob(n, b, out / n, fingerprint(b, settings))
+                for n, b in _names_of(bags).items()]
         cls._no_overlap(jobs)
         refused: dict[str, list[str]] = {}
         for j in jobs:

@@ -176,11 +176,16 @@ def test_outputs_no_fleet_made_are_refused_without_force(archive, tmp_path):
     assert not any(j.complete for j in fleet.jobs)
 
 
-def test_bags_that_would_collide_or_overlap_their_outputs(archive, tmp_path):
+def test_bags_of_one_name_and_outputs_that_overlap_inputs(archive, tmp_path):
     (tmp_path / "b" / "north").mkdir(parents=True)
-    with pytest.raises(BagError, match="bags of the same name would share an output "
-                       "folder: north: "):
-        Fleet.plan([archive / "north", tmp_path / "b" / "north"], tmp_path / "o", _settings())
+    (tmp_path / "c" / "archive" / "north").mkdir(parents=True)
+    fleet = Fleet.plan([archive / "north", tmp_path / "b" / "north", archive / "north",
+                        tmp_path / "c" / "archive" / "north", archive / "south"],
+                       tmp_path / "o", _settings())
+    assert [(j.name, j.bag) for j in fleet.jobs] == [
+        (f"{archive.name}_north", archive / "north"), ("b_north", tmp_path / "b" / "north"),
+        ("archive_north", tmp_path / "c" / "archive" / "north"), ("south", archive / "south")]
+    assert fleet.jobs[0].folder == (tmp_path / "o" / f"{archive.name}_north").resolve()
     with pytest.raises(BagError, match="overlap: choose another --out"):
         Fleet.plan([archive / "north"], archive, _settings())  # DIR/north is the input
     with pytest.raises(BagError, match="overlap"):
