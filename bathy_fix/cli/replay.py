@@ -36,7 +36,7 @@ ARGUMENTS = [
                                  "sections of --params, else defaults)"}),
     (("--map",), {"help": "map to use instead of the parameter map_path"}),
     (("--truth-topic",), {"default": "/ground_truth/odom",
-                          "help": "ground-truth Odometry topic ('' = none)"}),
+                          "help": "ground-truth Odometry topic, %(default)s ('' = none)"}),
     (("--no-ekf",), {"action": "store_true", "help": "do not run the EKF"}),
     (("--no-report",), {"action": "store_true", "help": "do not draw report.png"}),
     (("--jobs", "-j"), {"type": int, "default": 0,
@@ -102,6 +102,8 @@ def run(args: argparse.Namespace) -> int:
     if args.jobs < 0:
         raise ValueError(f"--jobs must be >= 0, got {args.jobs}")
     opts = ReplayOptions(params=params, ekf_params=ekf, ekf=not args.no_ekf,
+                         params_files=tuple(paths),
+                         ekf_params_files=(args.ekf_params,) if args.ekf_params else tuple(paths),
                          truth_topic=args.truth_topic, bmap=bmap, jobs=args.jobs,
                          progress=not args.quiet, write_report=not args.no_report)
     data = replay(args.bag, out, opts)

@@ -67,7 +67,10 @@ def _settings(args: argparse.Namespace):
         raise ValueError(f"--jobs must be >= 0, got {args.jobs}")
     return FleetSettings(params=params, ekf_params=ekf, map_file=map_file,
                          ekf=not args.no_ekf, truth_topic=args.truth_topic,
-                         write_report=not args.no_report, jobs=args.jobs)
+                         write_report=not args.no_report, jobs=args.jobs,
+                         params_files=tuple(paths),
+                         ekf_params_files=((args.ekf_params,) if args.ekf_params
+                                           else tuple(paths)))
 
 
 def run_fleet(args: argparse.Namespace) -> int:

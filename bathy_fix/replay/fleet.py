@@ -185,6 +185,8 @@ class FleetSettings:
     ekf, truth_topic, write_report : as :class:`bathy_fix.replay.ReplayOptions`
     jobs : worker processes for a bag's pings when the bags run in this process (0 = auto);
         on a cluster always 1
+    params_files, ekf_params_files : the files the parameters were read from (recorded in
+        each bag's summary.json; their values are in ``params`` / ``ekf_params``)
     """
 
     params: Any
@@ -194,6 +196,8 @@ class FleetSettings:
     truth_topic: str = "/ground_truth/odom"
     write_report: bool = True
     jobs: int = 1
+    params_files: tuple = ()
+    ekf_params_files: tuple = ()
 
     @property
     def map_path(self) -> str:
@@ -313,7 +317,9 @@ def replay_bag(bag: str, folder: str, settings: FleetSettings, fp: dict,
         opts = ReplayOptions(params=settings.params, ekf_params=settings.ekf_params,
                              ekf=settings.ekf, truth_topic=settings.truth_topic,
                              bmap=load_map(settings), jobs=settings.jobs, progress=False,
-                             write_report=settings.write_report)
+                             write_report=settings.write_report,
+                             params_files=settings.params_files,
+                             ekf_params_files=settings.ekf_params_files)
         data = replay(bag, out, opts)
         if any(w.startswith("interrupted") for w in data.warnings):
             raise KeyboardInterrupt  # outputs of part of the bag: not complete, rerun it
