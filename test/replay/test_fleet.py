@@ -140,6 +140,9 @@ def test_other_parameters_are_refused_and_force_replays(batch, tmp_path, capsys)
     assert row["skipped"] == "False" and summary.stat().st_mtime_ns != before
     assert (out / "north" / "keep.txt").read_text() == "mine"  # --force replaces outputs only
     assert read_inputs(out / "north")["fingerprint"]["params"]["range_cv"] == 0.06
+    recorded = json.loads(summary.read_text())["parameters"]
+    assert recorded["files"]["fix_node"] == [str(yaml)]
+    assert recorded["changed"]["fix_node"]["range_cv"] == 0.06
 
 
 def test_an_unfinished_attempt_is_cleared_and_replayed(batch, tmp_path):
