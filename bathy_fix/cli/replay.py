@@ -3,6 +3,9 @@
 ::
 
     bathy_fix replay bags/demo --out demo_out [--params config/fix_node.yaml ...]
+
+Several bags, a folder of bags, or ``--workers`` / ``--scheduler``: a batch
+(:mod:`bathy_fix.cli.replay_fleet`).
 """
 
 from __future__ import annotations
@@ -15,10 +18,15 @@ from pathlib import Path
 __all__ = ["ARGUMENTS", "HELP", "run"]
 
 HELP = ("run the fix node's pipeline and the EKF over a rosbag2; write OUT/bag, "
-        "OUT/summary.json, OUT/report.png")
+        "OUT/summary.json, OUT/report.png (several bags: OUT/<bag name>/ each, and "
+        "OUT/fleet.csv)")
 
 ARGUMENTS = [
-    (("bag",), {"help": "rosbag2 directory (or .mcap / .db3 file)"}),
+    (("bag",), {"nargs": "+", "metavar": "BAG",
+                "help": "rosbag2 directory (or .mcap / .db3 file); several, or a folder of "
+                        "bags: a batch, each bag into OUT/<bag name>/, with OUT/fleet.csv, "
+                        "OUT/fleet.json and OUT/fleet.png; a rerun skips the bags "
+                        "already complete (--force: replays them again)"}),
     (("--out",), {"required": True, "help": "output directory"}),
     (("--params",), {"action": "append", "metavar": "YAML",
                      "help": "parameter YAML with a fix_node and / or an ekf_node "
@@ -42,6 +50,17 @@ ARGUMENTS = [
                             "output (an earlier replay's is always replaced, once the "
                             "new one is complete; an input under OUT/bag is refused)"}),
     (("--quiet",), {"action": "store_true", "help": "no progress bar"}),
+    # a batch of bags (bathy_fix.cli.replay_fleet)
+    (("--workers",), {"type": int, "default": None, "metavar": "N",
+                      "help": "replay the bags on a Dask LocalCluster of N worker processes "
+                              "(at most one per CPU), one bag per worker at a time; "
+                              "default: one after the other in this process"}),
+    (("--scheduler",), {"default": None, "metavar": "ADDRESS",
+                        "help": "replay the bags on the Dask cluster of this scheduler "
+                                "(tcp://host:8786); its workers must read the bags and the "
+                                "map and write --out at the same paths"}),
+    (("--scheduler-timeout",), {"type": float, "default": 10.0, "metavar": "S",
+                                "help": "seconds to wait for the scheduler and a worker (10)"}),
 ]
 
 
@@ -49,6 +68,12 @@ def run(args: argparse.Namespace) -> int:
     """The ``replay`` command; returns the exit code (1 when an output could not be
     written, 2 for bad input or a map that does not cover the track, 128 + the signal's
     number when a signal interrupted it: 130 SIGINT, 143 SIGTERM)."""
+    from .replay_fleet import fleet_mode, run_fleet
+
+    if fleet_mode(args):
+        return run_fleet(args)
+    args.bag = args.bag[0]  # one bag, replayed as it always was
+
     from ..errors import ConfigError
     from ..interfaces.params import ekf_node as ep
     from ..interfaces.params import fix_node as fp

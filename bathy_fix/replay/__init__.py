@@ -65,6 +65,8 @@ module                              what
 :mod:`~bathy_fix.replay.report`     ``report.png``
 :mod:`~bathy_fix.replay.outputs`    output checks, atomic writes, the staged bag
 :mod:`~bathy_fix.replay.stop`       SIGINT / SIGTERM: stop between two messages
+:mod:`~bathy_fix.replay.fleet`      many bags as one batch (in process or on Dask): each
+                                    bag's outputs, ``fleet.csv`` / ``.json``, ``fleet.png``
 ==================================  ===========================================================
 """
 
