@@ -287,7 +287,8 @@ def run(args: argparse.Namespace) -> int:
         if args.workers is not None or args.scheduler is not None:
             raise ValueError("--workers and --scheduler are for the lattice; a route is "
                              "evaluated in this process")
-        bmap = BathymetryMap.from_file(args.map, crs=crs, depth_positive=depth)
+        bmap = params.with_map_uncertainty(
+            BathymetryMap.from_file(args.map, crs=crs, depth_positive=depth), args.map)
         if (out / "route.json").exists() and not args.force:
             raise ValueError(f"{out / 'route.json'} is a finished route evaluation; pass "
                              "--force to overwrite it")
@@ -298,6 +299,10 @@ def run(args: argparse.Namespace) -> int:
         headings = np.arange(args.headings) * (2 * np.pi / args.headings)
     else:
         headings = np.array([math.radians(args.heading if args.heading is not None else 0.0)])
+    if params.map_uncertainty_path:
+        raise ValueError(f"map_uncertainty_path {params.map_uncertainty_path!r}: the tiled "
+                         "fix-ability map takes the uniform map_sigma only; a --route takes "
+                         "the per-cell uncertainty (or clear map_uncertainty_path)")
     from ..core.mapio import GridWindows
 
     path = os.path.abspath(args.map) if os.path.exists(args.map) else args.map
@@ -517,7 +522,12 @@ def _run_route(args, bmap, sensor, out: Path) -> int:
     n = rb.distance.size
     worth = rb.worth_fixing
     # along-track length worth fixing: each sample stands for half its neighbour gaps
-    w = np.gradient(rb.distance) if n > 1 else np.ones(1)
+    # (the first and the last stand for half a gap: the weights sum to the route's length)
+    w = np.zeros(n) if n > 1 else np.ones(1)
+    if n > 1:
+        gaps = np.diff(rb.distance)
+        w[:-1] += 0.5 * gaps
+        w[1:] += 0.5 * gaps
     worth_len = float(np.sum(w[worth]))
     obs = np.isfinite(rb.sigma_h)
     stats = {

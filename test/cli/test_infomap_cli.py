@@ -211,3 +211,46 @@ def test_sensor_from_params():
     np.testing.assert_allclose(plane.beams, F.plane_beams([0.0, 0.5]))
     with pytest.raises(ValueError, match="sonar_geometry"):
         sensor_from_params({"sonar_geometry": "fan"})
+
+
+def test_map_uncertainty_widens_a_route_and_is_refused_by_the_lattice(small_map, tmp_path,
+                                                                       capsys):
+    """A per-cell uncertainty named by --params (map_uncertainty_path) enters a route's
+    bound; the tiled lattice, which takes the uniform map_sigma only, refuses it by name."""
+    m = BathymetryMap.from_file(small_map)
+    sig = tmp_path / "sigma.tif"
+    write_geotiff(sig, m.x, m.y, np.full(m.z.shape, 1.5), T.DEMO_CRS)
+    params = tmp_path / "p.yaml"
+    params.write_text(f"fix_node:\n  ros__parameters:\n    map_uncertainty_path: '{sig}'\n")
+    x0, y0 = m.x[0], m.y[0]
+    route = _write_route(tmp_path / "wp.csv", [(x0 + 40, y0 + 40, 10, ""),
+                                               (x0 + 260, y0 + 40, "", "")])
+    sigmas = {}
+    for name, extra in (("plain", []), ("uncertain", ["--params", params])):
+        out = tmp_path / name
+        assert _run(small_map, "--route", route, "--altitude", 12, "--route-step", 20,
+                    "--out", out, *extra) == 0
+        with open(out / "route.csv") as f:
+            sigmas[name] = np.array([float(r["sigma_h_m"]) for r in csv.DictReader(f)])
+    ok = np.isfinite(sigmas["plain"]) & np.isfinite(sigmas["uncertain"])
+    assert ok.sum() >= 5
+    assert np.all(sigmas["uncertain"][ok] > 1.1 * sigmas["plain"][ok])
+    capsys.readouterr()
+    assert _run(small_map, "--altitude", 10, "--params", params, "--out", tmp_path / "lat") == 2
+    err = capsys.readouterr().err
+    assert "map_uncertainty_path" in err and "--route" in err
+
+
+def test_route_length_worth_fixing_is_at_most_the_route(small_map, tmp_path, capsys):
+    """Each sample stands for half its neighbour gaps: a route fixable everywhere is worth
+    fixing along exactly its length (100 %, never more)."""
+    m = BathymetryMap.from_file(small_map)
+    x0, y0 = m.x[0], m.y[0]
+    route = _write_route(tmp_path / "wp.csv", [(x0 + 40, y0 + 40, 10, ""),
+                                               (x0 + 260, y0 + 40, "", "")])
+    out = tmp_path / "out"
+    assert _run(small_map, "--route", route, "--altitude", 12, "--route-step", 20,
+                "--worth-sigma", 1e3, "--out", out) == 0
+    stats = json.loads((out / "route.json").read_text())
+    assert stats["worth_length_m"] == pytest.approx(stats["length_m"])
+    assert stats["worth_fraction"] == pytest.approx(1.0)

@@ -431,10 +431,16 @@ class _Methods(ParamsBase):
                            f"{type(exc).__name__}: {exc}") from exc
         if not self.map_uncertainty_path:
             return bmap
-        return self._with_uncertainty(bmap, path, search_dirs)
+        return self.with_map_uncertainty(bmap, path, search_dirs)
 
-    def _with_uncertainty(self, bmap, path, search_dirs):
-        """``bmap`` with the per-cell uncertainty :attr:`map_uncertainty_path` names."""
+    def with_map_uncertainty(self, bmap, path, search_dirs=None):
+        """``bmap`` (loaded from the file ``path``) with the per-cell uncertainty
+        :attr:`map_uncertainty_path` names; ``bmap`` itself when that is empty.
+
+        Raises MapError naming both files when the uncertainty does not load.
+        """
+        if not self.map_uncertainty_path:
+            return bmap
         from ...core.uncertainty import read_uncertainty
 
         spec = self.map_uncertainty_path
