@@ -184,7 +184,9 @@ fix_node:
     polish_radius: 4.5
     # Vertical uncertainty of the map itself (m), added in quadrature to every ray's sigma (sonar
     # and DVL) in the likelihood and the bound; with map_uncertainty_path the floor of the per-
-    # cell sigma and its fallback. Settable at run time.
+    # cell sigma and its fallback. Raise it where the seafloor is rougher than the map resolves
+    # (a 5 m map of rough relief wants about 0.3 m; docs/performance.md, 'Field errors').
+    # Settable at run time.
     map_sigma: 0.2
     # Estimate a fourth unknown, the scale of every sonar range that a sound-speed error makes
     # (assumed / true sound speed); the fix's covariance then includes what not knowing it costs.

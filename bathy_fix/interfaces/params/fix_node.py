@@ -244,7 +244,9 @@ PARAMS: tuple[ParamSpec, ...] = (
     _S("map_sigma", _FC.map_sigma, "float",
        "Vertical uncertainty of the map itself (m), added in quadrature to every ray's sigma "
        "(sonar and DVL) in the likelihood and the bound; with map_uncertainty_path the floor "
-       "of the per-cell sigma and its fallback.", _ge(0.0)),
+       "of the per-cell sigma and its fallback. Raise it where the seafloor is rougher than the "
+       "map resolves (a 5 m map of rough relief wants about 0.3 m; docs/performance.md, "
+       "'Field errors').", _ge(0.0)),
     _S("estimate_range_scale", _FC.estimate_range_scale, "bool",
        "Estimate a fourth unknown, the scale of every sonar range that a sound-speed error "
        "makes (assumed / true sound speed); the fix's covariance then includes what not "
