@@ -33,6 +33,7 @@ if TYPE_CHECKING:
     import numpy as np
 
 __all__ = [
+    "JANUS_BEAM_ANGLE_DEG",
     "NOISE_MODELS",
     "PAPER_BEAM_SPACING_DEG",
     "PAPER_DEPRESSION_DEG",
@@ -42,6 +43,7 @@ __all__ = [
     "PAPER_RANGE_SIGMA_MIN",
     "check_noise",
     "fan_angles",
+    "janus_beams",
     "paper_beams",
     "paper_scan_angles",
 ]
@@ -101,3 +103,24 @@ def paper_beams() -> np.ndarray:
     beams = cone_beams(-math.radians(PAPER_DEPRESSION_DEG), -paper_scan_angles())
     beams.setflags(write=False)
     return beams
+
+
+#: Beam angle from vertical of a Janus DVL (deg): the common 30 deg four-beam head.
+JANUS_BEAM_ANGLE_DEG = 30.0
+
+
+def janus_beams(angle_deg: float = JANUS_BEAM_ANGLE_DEG) -> np.ndarray:
+    """(4, 3) unit beam vectors of a 4-beam Janus DVL in its sensor frame (FLU, z up):
+    ``angle_deg`` from straight down towards fore, aft, port and starboard, in that order.
+
+    A DVL reporting its four bottom ranges as a 4-point PointCloud2 (points ``range * beam``)
+    or on these explicit vectors (``sonar_geometry: vectors``) is a fix sensor like a
+    multibeam; one ping of four rays fixes nothing, a window of them does (design §3.8).
+    """
+    import numpy as np
+
+    a = float(angle_deg)
+    if not (math.isfinite(a) and 0.0 < a < 90.0):
+        raise ValueError(f"angle_deg must be in (0, 90), got {angle_deg!r}")
+    s, c = math.sin(math.radians(a)), math.cos(math.radians(a))
+    return np.array([[s, 0.0, -c], [-s, 0.0, -c], [0.0, s, -c], [0.0, -s, -c]])

@@ -68,7 +68,8 @@ outliers, the reweighting), ``search`` (step 1), ``polish`` (step 3), ``bound``
 
 from __future__ import annotations
 
-from .bound import UNOBSERVABLE_SIGMA, cep, cep_from_axes, crlb, error_ellipse, fisher_information
+from .bound import (UNOBSERVABLE_SIGMA, cep, cep_from_axes, correlated_information, crlb,
+                    crlb_correlated, error_ellipse, fisher_information)
 from .config import FixConfig
 from .fix import Fix, estimate_fix
 from .judge import STATUSES
@@ -89,7 +90,9 @@ __all__ = [
     "Ping",
     "cep",
     "cep_from_axes",
+    "correlated_information",
     "crlb",
+    "crlb_correlated",
     "error_ellipse",
     "estimate_fix",
     "fisher_information",

@@ -24,8 +24,8 @@ from .ping import Ping
 if TYPE_CHECKING:
     from .problem import _Eval, _Problem
 
-__all__ = ["UNOBSERVABLE_SIGMA", "cep", "cep_from_axes", "crlb", "error_ellipse",
-           "fisher_information"]
+__all__ = ["UNOBSERVABLE_SIGMA", "cep", "cep_from_axes", "correlated_information", "crlb",
+           "crlb_correlated", "error_ellipse", "fisher_information"]
 
 #: A singular information matrix is regularised so that no axis exceeds this 1-sigma (m).
 UNOBSERVABLE_SIGMA = 1.0e4
@@ -104,6 +104,77 @@ def crlb(bmap: BathymetryMap, ping: Ping, position, noise: str = "gaussian", **k
     by ``FixConfig.laplace_covariance_scale``).
     """
     return _invert_information(fisher_information(bmap, ping, position, noise, **kwargs))
+
+
+def correlated_information(bmap: BathymetryMap, ping: Ping, position, mixing, group,
+                           noise: str = "gaussian",
+                           min_cos_incidence: float = FixConfig.min_cos_incidence,
+                           max_range: float = 500.0, rays: np.ndarray | None = None,
+                           map_sigma: float = 0.0) -> np.ndarray:
+    """Fisher information J (3, 3) of the position when groups of rays share offset errors.
+
+    The rays of group k (a window's ping k, design §3.8) leave from ``position +
+    ping.offsets + e_k``, and the offset errors of all groups are jointly Gaussian,
+    ``e_k = mixing[k] u`` with ``u ~ N(0, I_r)`` (so ``Cov(e_j, e_k) = mixing[j]
+    mixing[k]^T``).  To first order the ranges are ``t(position) + H e + noise``, with ``H``
+    placing each ray's range gradient ``g_i`` in its group's columns, so their covariance is
+    ``C = D + H S H^T`` and ``J = G^T C^-1 G``.  With ``M = H mixing`` (rays x r) Woodbury
+    gives it without forming C: ``J = A - B (I + M^T W M)^-1 B^T``, ``A = G^T W G``,
+    ``B = G^T W M``, ``W = D^-1``; all-zero ``mixing`` gives :func:`fisher_information`.
+
+    Parameters
+    ----------
+    bmap, ping, position, noise, min_cos_incidence, max_range, rays, map_sigma
+        as :func:`fisher_information` (the ping's sigmas are the measurement's alone)
+    mixing : (K, 3, r) ndarray, offset error of each group per unit of the r independent
+        standard normal error sources, map frame (m)
+    group : (B,) int ndarray, the group (0 .. K-1) of every ray of ``ping``
+
+    Notes
+    -----
+    With Laplace noise ``W`` is ``2 / sigma^2`` (the Laplace information) while the offset
+    errors stay Gaussian: an approximation of the Laplace-Gaussian convolution that is exact
+    in both limits (no motion error; motion error dominating).
+    """
+    check_noise(noise)
+    p = np.asarray(position, dtype=float).reshape(-1)
+    if p.shape != (3,) or not np.all(np.isfinite(p)):
+        raise ValueError(f"position must be a finite (3,) vector, got {position!r}")
+    L = np.asarray(mixing, dtype=float)
+    g = np.asarray(group).reshape(-1)
+    if L.ndim != 3 or L.shape[1] != 3 or not np.all(np.isfinite(L)):
+        raise ValueError(f"mixing must be a finite (K, 3, r) array, got shape {L.shape}")
+    if g.shape != (ping.n_rays,) or (g.size and (g.min() < 0 or g.max() >= L.shape[0])):
+        raise ValueError(f"group must hold {ping.n_rays} indices in [0, {L.shape[0]}), got "
+                         f"shape {g.shape}")
+    sel = ping.valid if rays is None else (ping.valid & np.asarray(rays, bool))
+    rows = np.flatnonzero(sel)
+    h = bmap.raycast(p[None, :] + ping.offsets[rows], ping.directions[rows], max_range=max_range)
+    ok = np.isfinite(h.t) & (h.cos_incidence >= min_cos_incidence)
+    ok &= np.isfinite(h.jacobian).all(axis=1)
+    t_all = np.full(ping.n_rays, np.nan)
+    t_all[rows] = h.t
+    sig = ping.sigmas_at(t_all)[rows][ok]
+    w = (2.0 if noise == "laplace" else 1.0) / (sig**2 + map_sigma**2)
+    G = h.jacobian[ok]
+    J = (G * w[:, None]).T @ G
+    if L.shape[2] and G.shape[0]:
+        M = np.einsum("mi,mir->mr", G, L[g[rows[ok]]])
+        B = (G * w[:, None]).T @ M
+        inner = np.eye(L.shape[2]) + (M * w[:, None]).T @ M
+        J = J - B @ np.linalg.solve(inner, B.T)
+        J = 0.5 * (J + J.T)
+    if ping.z is not None:
+        J[2, 2] += (2.0 if noise == "laplace" else 1.0) / ping.z_sigma**2
+    return J
+
+
+def crlb_correlated(bmap: BathymetryMap, ping: Ping, position, mixing, group,
+                    noise: str = "gaussian", **kwargs) -> np.ndarray:
+    """Cramér-Rao lower bound (3, 3) (m^2): the inverse of :func:`correlated_information`
+    (same arguments), regularised as :func:`crlb` where it is singular."""
+    return _invert_information(correlated_information(bmap, ping, position, mixing, group,
+                                                      noise, **kwargs))
 
 
 def error_ellipse(cov2, k: float = 1.0) -> tuple[float, float, float]:

@@ -1,0 +1,288 @@
+"""Window fixes: the position at a window's last ping from the rays of all its pings.
+
+One ping sees a 30-60 m patch; over gentle relief, or with the four beams of a DVL, that
+is not enough.  The rays of N pings, placed along the track by the INS's short-term
+relative motion, are one larger measurement of the same (x, y, z) (design §3.8):
+
+* every earlier ping's rays leave from the vehicle position at the *last* ping plus that
+  ping's lever arms plus the INS displacement ``p_ins(t_k) - p_ins(t_N)``, so the window is
+  one stacked :class:`~bathy_fix.core.estimator.Ping` at the last ping and
+  :func:`~bathy_fix.core.estimator.estimate_fix` (search, refinement, judgement and
+  statuses) runs on it unchanged;
+* the displacement is uncertain (:class:`MotionModel`): in the likelihood each earlier ray's
+  variance grows by ``g_i^T S_k g_i`` (``g_i`` its range gradient, ``S_k`` the covariance of
+  ping k's displacement error), and the fix's covariance is the bound with the errors'
+  full correlation (:func:`~bathy_fix.core.estimator.crlb_correlated`): the rays of one ping
+  share one displacement error, and the errors of different pings are correlated because
+  they accumulate along the track.
+
+::
+
+    w = stack_window(bmap, [WindowPing(ping, ins_position), ...], MotionModel(), prior)
+    fix = estimate_window_fix(bmap, w, prior, prior_cov, FixConfig())
+
+A window of one ping is that ping: :func:`estimate_window_fix` returns exactly
+``estimate_fix`` of it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from typing import Sequence
+
+import numpy as np
+
+from .bathymetry import BathymetryMap
+from .estimator import Fix, FixConfig, Ping, crlb_correlated, estimate_fix
+
+__all__ = ["MotionModel", "Window", "WindowPing", "estimate_window_fix", "motion_mixing",
+           "stack_window"]
+
+
+@dataclass(frozen=True)
+class MotionModel:
+    """The error of the INS's relative motion from a window ping to the window's last one.
+
+    Three independent parts, each with its own cause (``d_k = p_ins(t_k) - p_ins(t_N)``
+    horizontal, ``tau_k = t_N - t_k``):
+
+    * **systematic**: a velocity scale error s and a yaw misalignment a of the dead-reckoned
+      velocity, constant over a window, each ~ N(0, ``drift_fraction^2``):
+      ``e_k = s d_k + a J d_k`` (J the 90 deg rotation), so its 1-sigma per axis is
+      ``drift_fraction * |d_k|`` (the "% of distance travelled" of an INS specification) and
+      it is fully correlated along the window;
+    * **random walk**: white velocity noise integrated, variance ``random_walk^2 tau`` per
+      horizontal axis, the pings' errors sharing the segments they have in common;
+    * **vertical**: each ping's INS z (a pressure depth) has its own noise ``z_sigma``, so
+      the vertical displacement error is ``n_k - n_N``.
+
+    Attributes
+    ----------
+    drift_fraction : 1-sigma of the scale and of the misalignment (fraction, rad)
+    random_walk : horizontal position random walk (m / sqrt(s))
+    z_sigma : 1-sigma of one INS z sample (m)
+    """
+
+    drift_fraction: float = 0.01
+    random_walk: float = 0.01
+    z_sigma: float = 0.05
+
+    def __post_init__(self) -> None:
+        for name in ("drift_fraction", "random_walk", "z_sigma"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"MotionModel.{name} must be finite and >= 0, got {v!r}")
+
+
+@dataclass(frozen=True)
+class WindowPing:
+    """One ping of a window.
+
+    Attributes
+    ----------
+    ping : Ping, its rays relative to the vehicle position at its own stamp (map frame)
+    ins_position : (3,) ndarray, the INS position at its stamp, map frame (m): only
+        differences between the window's pings are used
+    """
+
+    ping: Ping
+    ins_position: np.ndarray
+
+    def __post_init__(self) -> None:
+        p = np.asarray(self.ins_position, dtype=float).reshape(-1)
+        if p.shape != (3,) or not np.all(np.isfinite(p)):
+            raise ValueError(f"WindowPing.ins_position must be a finite (3,) vector, got "
+                             f"{self.ins_position!r}")
+        if not isinstance(self.ping, Ping):
+            raise ValueError(f"WindowPing.ping must be a Ping, got {type(self.ping).__name__}")
+        object.__setattr__(self, "ins_position", p)
+
+
+@dataclass(frozen=True)
+class Window:
+    """A window stacked into one ping at its last ping (:func:`stack_window`).
+
+    Attributes
+    ----------
+    ping : Ping, every ray of the window relative to the vehicle at the last ping, with the
+        motion's variance added to the earlier pings' sigmas (what the estimator fits)
+    measured : Ping, the same rays with the measurement's sigmas alone (the bound's D)
+    group : (B,) int ndarray, the window ping (0 .. K-1, oldest first) of every ray
+    mixing : (K, 3, r) ndarray, displacement error of each ping per unit error source (m;
+        :func:`motion_mixing`)
+    stamps : (K,) ndarray, the pings' stamps (s)
+    displacements : (K, 3) ndarray, ``p_ins(t_k) - p_ins(t_N)``, map frame (m)
+    """
+
+    ping: Ping
+    measured: Ping
+    group: np.ndarray
+    mixing: np.ndarray
+    stamps: np.ndarray
+    displacements: np.ndarray
+
+    @property
+    def n_pings(self) -> int:
+        return int(self.stamps.size)
+
+    @property
+    def span(self) -> float:
+        """Time from the first ping to the last (s)."""
+        return float(self.stamps[-1] - self.stamps[0])
+
+    def motion_sigma(self) -> np.ndarray:
+        """(K,) horizontal 1-sigma (largest eigenvalue, m) of each ping's displacement error."""
+        S = np.einsum("kir,kjr->kij", self.mixing[:, :2], self.mixing[:, :2])
+        return np.sqrt(np.maximum(np.linalg.eigvalsh(S)[:, -1], 0.0))
+
+
+def motion_mixing(stamps, displacements, model: MotionModel) -> np.ndarray:
+    """(K, 3, r) displacement errors per unit error source (design §3.8, :class:`MotionModel`).
+
+    Parameters
+    ----------
+    stamps : (K,) ping stamps (s), ascending; the last is the window's reference
+    displacements : (K, 3) INS displacements ``p_ins(t_k) - p_ins(t_N)``, map frame (m)
+    model : MotionModel
+
+    Returns
+    -------
+    (K, 3, r) with ``r = 2 + 2 (K - 1) + K``: two systematic columns, two random-walk
+    columns per segment between consecutive pings, one vertical column per ping.  The last
+    ping's rows are zero: its displacement is zero by definition.
+    """
+    t = np.asarray(stamps, dtype=float).reshape(-1)
+    d = np.asarray(displacements, dtype=float)
+    K = t.size
+    if d.shape != (K, 3):
+        raise ValueError(f"displacements must have shape ({K}, 3), got {d.shape}")
+    if K and np.any(np.diff(t) <= 0):
+        raise ValueError("stamps must be strictly ascending")
+    L = np.zeros((K, 3, 2 + 2 * max(K - 1, 0) + K))
+    f = model.drift_fraction
+    L[:, 0, 0], L[:, 1, 0] = f * d[:, 0], f * d[:, 1]        # scale: e = s d
+    L[:, 0, 1], L[:, 1, 1] = -f * d[:, 1], f * d[:, 0]       # misalignment: e = a J d
+    for s in range(K - 1):                                   # segment s: pings s -> s + 1
+        sd = model.random_walk * math.sqrt(t[s + 1] - t[s])
+        c = 2 + 2 * s
+        L[: s + 1, 0, c] = sd                                # shared by every ping before it
+        L[: s + 1, 1, c + 1] = sd
+    zc = 2 + 2 * max(K - 1, 0)
+    if K > 1:
+        L[:-1, 2, zc + K - 1] = -model.z_sigma                # the last ping's z noise
+        for k in range(K - 1):
+            L[k, 2, zc + k] = model.z_sigma
+    L[-1] = 0.0
+    return L
+
+
+def _gradients(bmap: BathymetryMap, ping: Ping, position: np.ndarray,
+               cfg: FixConfig) -> np.ndarray:
+    """(B, 3) range gradients at ``position`` (map frame; NaN rows: no usable hit)."""
+    h = bmap.raycast(position[None, :] + ping.offsets, ping.directions, max_range=cfg.max_range)
+    g = np.array(h.jacobian, dtype=float)
+    bad = ~(np.isfinite(h.t) & (h.cos_incidence >= cfg.min_cos_incidence))
+    g[bad] = np.nan
+    return g
+
+
+def stack_window(bmap: BathymetryMap, pings: Sequence[WindowPing], model: MotionModel,
+                 position, config: FixConfig = FixConfig()) -> Window:
+    """Stack a window's pings (oldest first) into one ping at the last one.
+
+    Parameters
+    ----------
+    bmap : BathymetryMap
+    pings : sequence of WindowPing, stamps strictly ascending (``Ping.stamp``)
+    model : MotionModel of the displacement errors
+    position : (3,) map-frame position (m) at the last ping where the range gradients of the
+        likelihood's variance inflation are taken (the prior)
+    config : FixConfig (``max_range``, ``min_cos_incidence``)
+
+    Returns
+    -------
+    Window.  Rays of earlier pings get the sigma ``sqrt(sigma_i^2 + g_i^T S_k g_i)`` at their
+    measured range (a fixed sigma: ``range_cv`` 0), with ``g_i`` from a cast at ``position``;
+    a ray without a usable hit there takes ``lambda_max(S_k)`` times the mean ``|g|^2`` of
+    the window's hits (1 when none).  The depth measurement is the last ping's.
+    """
+    if not pings:
+        raise ValueError("a window needs at least one ping")
+    p0 = np.asarray(position, dtype=float).reshape(-1)
+    if p0.shape != (3,) or not np.all(np.isfinite(p0)):
+        raise ValueError(f"position must be a finite (3,) vector, got {position!r}")
+    last = pings[-1]
+    if len(pings) == 1:
+        g0 = np.zeros(last.ping.n_rays, dtype=int)
+        return Window(last.ping, last.ping, g0, np.zeros((1, 3, 0)),
+                      np.array([last.ping.stamp]), np.zeros((1, 3)))
+    stamps = np.array([w.ping.stamp for w in pings], dtype=float)
+    disp = np.array([w.ins_position - last.ins_position for w in pings])
+    L = motion_mixing(stamps, disp, model)
+    group = np.concatenate([np.full(w.ping.n_rays, k) for k, w in enumerate(pings)])
+    measured = _stacked(pings, disp)
+    grads = _gradients(bmap, measured, p0, config)
+    S = np.einsum("kir,kjr->kij", L, L)[group]                     # (B, 3, 3)
+    hit = np.all(np.isfinite(grads), axis=1)
+    var = np.zeros(group.size)
+    var[hit] = np.einsum("bi,bij,bj->b", grads[hit], S[hit], grads[hit])
+    g2 = float(np.mean(np.sum(grads[hit] ** 2, axis=1))) if hit.any() else 1.0
+    var[~hit] = np.linalg.eigvalsh(S[~hit])[:, -1] * g2 if (~hit).any() else 0.0
+    widened = var > 0
+    cv = measured.range_cv.copy()
+    smin = measured.range_sigma_min.copy()
+    sig = np.sqrt(measured.sigmas**2 + var)
+    cv[widened], smin[widened] = 0.0, sig[widened]
+    ping = replace(measured, sigmas=sig, range_cv=cv, range_sigma_min=smin)
+    return Window(ping, measured, group, L, stamps, disp)
+
+
+def _stacked(pings: Sequence[WindowPing], disp: np.ndarray) -> Ping:
+    """The window's rays in one Ping relative to the vehicle at the last ping (measurement
+    sigmas; every ping's noise model, a fixed sigma where a ping has none)."""
+    parts = [w.ping for w in pings]
+    cv = [p.range_cv if p.range_cv is not None else np.zeros(p.n_rays) for p in parts]
+    smin = [p.range_sigma_min if p.range_sigma_min is not None else p.sigmas for p in parts]
+    last = parts[-1]
+    return Ping(offsets=np.vstack([p.offsets + d for p, d in zip(parts, disp)]),
+                directions=np.vstack([p.directions for p in parts]),
+                ranges=np.concatenate([p.ranges for p in parts]),
+                sigmas=np.concatenate([p.sigmas for p in parts]),
+                kinds=np.concatenate([p.kinds for p in parts]), z=last.z,
+                z_sigma=last.z_sigma, stamp=last.stamp, range_cv=np.concatenate(cv),
+                range_sigma_min=np.concatenate(smin))
+
+
+def estimate_window_fix(bmap: BathymetryMap, window: Window, prior_position,
+                        prior_covariance=None, config: FixConfig = FixConfig()) -> Fix:
+    """Maximum-likelihood position at a window's last ping, with the correlated bound.
+
+    :func:`~bathy_fix.core.estimator.estimate_fix` of ``window.ping`` (its search, judgement
+    and statuses), then, for a window of more than one ping, the covariance replaced by the
+    bound of the rays it used with the displacement errors' full correlation
+    (:func:`~bathy_fix.core.estimator.crlb_correlated`; times
+    ``laplace_covariance_scale`` for Laplace noise).  An ok fix whose correlated horizontal
+    1-sigma exceeds ``config.max_horizontal_sigma`` becomes ``unobservable``, as a ping's
+    would.  A window of one ping returns ``estimate_fix`` of that ping unchanged.
+    """
+    fix = estimate_fix(bmap, window.ping, prior_position, prior_covariance, config)
+    if window.n_pings == 1 or fix.used.size != window.ping.n_rays or not fix.used.any():
+        return fix
+    if not np.all(np.isfinite(fix.position)):
+        return fix
+    cov = crlb_correlated(bmap, window.measured, fix.position, window.mixing, window.group,
+                          config.noise, min_cos_incidence=config.min_cos_incidence,
+                          max_range=config.max_range, rays=fix.used, map_sigma=config.map_sigma)
+    if config.noise == "laplace":
+        cov = cov * config.laplace_covariance_scale
+    fix.covariance = cov
+    sig_h = math.sqrt(max(float(np.linalg.eigvalsh(cov[:2, :2])[-1]), 0.0))
+    if fix.ok and sig_h > config.max_horizontal_sigma:
+        fix.ok, fix.status = False, "unobservable"
+        fix.message = (f"window bound (INS motion correlated) horizontal 1-sigma {sig_h:.1f} m "
+                       f"exceeds max_horizontal_sigma {config.max_horizontal_sigma} m")
+    elif fix.ok:
+        fix.message = (f"{fix.message}; window bound with the INS motion correlated: "
+                       f"{sig_h:.2f} m")
+    return fix
