@@ -46,9 +46,14 @@ fix_node:
     sonar_input: "scan"
     # Beam geometry of a LaserScan: 'cone' (every beam at sonar_depression_deg, LaserScan angle =
     # azimuth, CCW; the paper's sonar) or 'plane' (beams in the sonar_link x-y plane, tilted only
-    # by sonar_mount_rpy_deg; sonar_depression_deg unused). Ignored for points. One of: cone,
-    # plane.
+    # by sonar_mount_rpy_deg; sonar_depression_deg unused) or 'vectors' (the beams are
+    # beam_vectors, one per range in scan order; angles unused). Ignored for points. One of:
+    # cone, plane, vectors.
     sonar_geometry: "cone"
+    # Beam directions for sonar_geometry 'vectors': 3 numbers (x, y, z) per beam in sonar_link
+    # (FLU), normalised, in the order of the scan's ranges. Default: a Janus DVL, 4 beams 30 deg
+    # from straight down towards fore, aft, port and starboard.
+    beam_vectors: [0.5, 0.0, -0.866025, -0.5, 0.0, -0.866025, 0.0, 0.5, -0.866025, 0.0, -0.5, -0.866025]
     # Depression of the cone beams below the sonar x-y plane (deg, downward positive).
     sonar_depression_deg: 15.0
     # Sonar phase centre in base_link (FLU, m).
@@ -132,6 +137,30 @@ fix_node:
     # Prior horizontal 1-sigma (m) used when the INS reports no pose covariance (all zeros, -1 or
     # non-finite).
     default_prior_sigma: 5.0
+    # What a fix is made from: 'ping' (each ping alone), 'window' (every fix from the rays of the
+    # pings of the last window_sec, placed along the track by the INS motion; a measurement at
+    # the last ping) or 'auto' (the ping's fix, and a window fix where the ping's is
+    # unobservable, ambiguous, has too few beams, or is weaker than window_auto_sigma). One of:
+    # ping, window, auto.
+    fix_mode: "ping"
+    # Longest window (s); clamped to buffer_sec (the fix message says so). The window is cut at
+    # an INS gap (ins_max_gap) or a time jump; pings without a valid beam are left out.
+    window_sec: 10.0
+    # A window reaches back only to pings whose INS displacement to the last ping has a
+    # horizontal 1-sigma (window_drift_fraction, window_random_walk) within this (m).
+    window_max_drift: 2.0
+    # Pings the window buffer holds at most.
+    window_max_pings: 240
+    # INS relative-motion error over a window: 1-sigma of its velocity scale error and of its yaw
+    # misalignment (fraction, rad), i.e. drift per distance travelled, constant over a window.
+    window_drift_fraction: 0.01
+    # INS relative-motion error over a window: horizontal position random walk (m/sqrt(s)).
+    window_random_walk: 0.01
+    # INS relative-motion error over a window: 1-sigma of one INS z sample (m).
+    window_z_sigma: 0.05
+    # fix_mode 'auto': also a window fix where the ping's ok fix has a horizontal 1-sigma above
+    # this (m); 0 = only where the ping's fix is not ok.
+    window_auto_sigma: 0.0
     # Before matching, evaluate the CRLB at the INS prior; if its horizontal 1-sigma sqrt(Cxx +
     # Cyy) exceeds this (m) skip the ping ('predicted_bound'). 0 = never skip.
     skip_if_predicted_sigma_above: 0.0

@@ -125,8 +125,10 @@ import numpy as np
 from .bathymetry import BathymetryMap
 from .estimator import STATUSES, Fix, FixConfig, crlb, estimate_fix, ping_from_beams
 from .frames import cone_beams, down_ray, grid_convergence, plane_beams, rotation_rpy_deg, slerp
+from .window import MotionModel, WindowPing, estimate_window_fix, stack_window
 
 __all__ = [
+    "FIX_MODES",
     "OUTCOME_STATUSES",
     "REASONS",
     "FixPipeline",
@@ -135,6 +137,13 @@ __all__ = [
 ]
 
 OUTCOME_STATUSES: tuple[str, ...] = STATUSES + ("skipped", "rejected")
+
+#: What a fix is made from: one ping, the window of pings ending at it, or a window where
+#: the ping alone is not enough.
+FIX_MODES = ("ping", "window", "auto")
+
+#: Ping-fix statuses after which fix_mode "auto" tries a window.
+_AUTO_WINDOW_STATUSES = ("unobservable", "ambiguous", "too_few_beams")
 
 #: reason -> status.  Estimator statuses are their own reasons (plus "ok_no_dvl").
 REASONS: dict[str, str] = {s: s for s in STATUSES}
@@ -185,6 +194,22 @@ class PipelineConfig:
     default_prior_sigma : prior sigma when the INS reports no covariance
     attitude_sigma_default_deg : attitude sigma reported when the INS / IMU reports none
     skip_if_predicted_sigma_above : CRLB-at-prior skip threshold (0 = never skip)
+    beam_vectors : with ``sonar_geometry == "vectors"``: the beams as unit vectors in the
+        sonar frame (FLU), 3 numbers per beam (normalised here), in the order of a scan's
+        ranges (a 4-beam DVL: :func:`bathy_fix.core.sensors.janus_beams`)
+    fix_mode : "ping" (a fix from each ping alone), "window" (every fix from the window of
+        pings ending at the ping) or "auto" (the ping's fix, and a window fix where that is
+        unobservable, ambiguous, has too few beams, or is weaker than ``window_auto_sigma``)
+    window_sec : longest window (s), clamped to ``buffer_sec`` (stated in the fix message)
+    window_max_drift : a window stops at the oldest ping whose INS displacement to the last
+        ping has a horizontal 1-sigma (:class:`bathy_fix.core.window.MotionModel`) within this
+        (m)
+    window_max_pings : the window buffer's length (pings); older pings are dropped
+    window_drift_fraction, window_random_walk, window_z_sigma : the INS relative-motion error
+        model (:class:`~bathy_fix.core.window.MotionModel`: fraction of distance, m/sqrt(s),
+        m)
+    window_auto_sigma : in "auto", also a window where the ping's ok fix has a horizontal
+        1-sigma above this (m; 0 = only where the ping's fix is not ok)
     fix : FixConfig of the estimator (noise, method, min_beams, max_range, ...)
     """
 
@@ -212,10 +237,20 @@ class PipelineConfig:
     default_prior_sigma: float = 5.0
     attitude_sigma_default_deg: float = 1.0
     skip_if_predicted_sigma_above: float = 0.0
+    beam_vectors: tuple[float, ...] = ()
+    fix_mode: str = "ping"
+    window_sec: float = 10.0
+    window_max_drift: float = 2.0
+    window_max_pings: int = 240
+    window_drift_fraction: float = 0.01
+    window_random_walk: float = 0.01
+    window_z_sigma: float = 0.05
+    window_auto_sigma: float = 0.0
     fix: FixConfig = field(default_factory=FixConfig)
 
     def __post_init__(self) -> None:
-        choices = {"sonar_geometry": ("cone", "plane"),
+        choices = {"sonar_geometry": ("cone", "plane", "vectors"),
+                   "fix_mode": FIX_MODES,
                    "heading_reference": ("true_north", "grid"),
                    "attitude_source": ("ins", "imu"),
                    "prior_source": ("ins", "prior")}
@@ -252,6 +287,45 @@ class PipelineConfig:
                              "max_prior_sigma")
         if not isinstance(self.fix, FixConfig):
             raise ValueError(f"PipelineConfig.fix must be a FixConfig, got {type(self.fix)}")
+        self._check_window()
+
+    def _check_window(self) -> None:
+        """Validate (and normalise) the beam vectors and the window settings."""
+        v = np.asarray(self.beam_vectors, dtype=float).reshape(-1)
+        if v.size % 3 or not np.all(np.isfinite(v)):
+            raise ValueError("PipelineConfig.beam_vectors must be finite numbers, 3 per beam, "
+                             f"got {len(self.beam_vectors)} values")
+        n = np.linalg.norm(v.reshape(-1, 3), axis=1)
+        if np.any(n < 1e-9):
+            raise ValueError("PipelineConfig.beam_vectors has a zero vector (beam "
+                             f"{int(np.argmin(n))})")
+        if self.sonar_geometry == "vectors" and v.size == 0:
+            raise ValueError("PipelineConfig.sonar_geometry 'vectors' needs beam_vectors")
+        object.__setattr__(self, "beam_vectors",
+                           tuple(float(a) for a in (v.reshape(-1, 3) / n[:, None]).ravel()))
+        for name in ("window_sec", "window_max_drift"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"PipelineConfig.{name} must be > 0, got "
+                                 f"{getattr(self, name)!r}")
+        if isinstance(self.window_max_pings, bool) or int(self.window_max_pings) < 1:
+            raise ValueError("PipelineConfig.window_max_pings must be an integer >= 1, got "
+                             f"{self.window_max_pings!r}")
+        MotionModel(float(self.window_drift_fraction), float(self.window_random_walk),
+                    float(self.window_z_sigma))
+        if not self.window_auto_sigma >= 0:
+            raise ValueError("PipelineConfig.window_auto_sigma must be >= 0, got "
+                             f"{self.window_auto_sigma!r}")
+
+    @property
+    def motion_model(self) -> MotionModel:
+        """The window's INS relative-motion error model."""
+        return MotionModel(float(self.window_drift_fraction), float(self.window_random_walk),
+                           float(self.window_z_sigma))
+
+    @property
+    def window_span(self) -> float:
+        """The window length used (s): ``window_sec`` clamped to ``buffer_sec``."""
+        return min(float(self.window_sec), float(self.buffer_sec))
 
 
 # ----------------------------------------------------------------------------- outcome
@@ -287,6 +361,12 @@ class PingOutcome:
         sonar beam (m, NaN = no hit)
     predicted_sigma : float, CRLB sqrt(Cxx + Cyy) at the prior when the skip test ran (m)
     latency : float, wall time spent in the pipeline on this ping (s)
+    fix_kind : "ping" (the fix is this ping's alone), "window" (from the window of pings
+        ending at this ping: a measurement at this ping's stamp) or "" (no fix)
+    window_pings : int, pings whose rays the fix used (1 for a ping fix, 0 without a fix)
+    window_stamps : tuple of the window's ping stamps (s), oldest first; () for a ping fix
+    window_track : (K, 3) ndarray or None, the window's pings placed by the fix: the fix
+        position plus the INS displacement from the last ping to each, map frame (m)
     """
 
     stamp: float
@@ -311,6 +391,10 @@ class PingOutcome:
     predicted_ranges: np.ndarray | None = None
     predicted_sigma: float = float("nan")
     latency: float = 0.0
+    fix_kind: str = ""
+    window_pings: int = 0
+    window_stamps: tuple[float, ...] = ()
+    window_track: np.ndarray | None = None
 
     @property
     def ok(self) -> bool:
@@ -502,6 +586,8 @@ class FixPipeline:
         self._imu = _Buffer(config.buffer_sec)
         self._prior = _Buffer(config.buffer_sec)
         self._dvl = _Buffer(config.buffer_sec)
+        self._window: list[WindowPing] = []
+        self._beam_vectors = np.asarray(config.beam_vectors, dtype=float).reshape(-1, 3)
         self._last_ping: float | None = None
         self._outcomes: Counter[str] = Counter()
         self._statuses: Counter[str] = Counter()
@@ -593,6 +679,7 @@ class FixPipeline:
             self._imu.clear()
             self._prior.clear()
             self._dvl.clear()
+            self._window.clear()
             self._last_ping = None
 
     # ------------------------------------------------------------------ readiness
@@ -718,8 +805,15 @@ class FixPipeline:
         cfg = self.config
         if cfg.sonar_geometry == "cone":
             beams = cone_beams(-math.radians(cfg.sonar_depression_deg), -a)
-        else:
+        elif cfg.sonar_geometry == "plane":
             beams = plane_beams(a)
+        elif r.size != self._beam_vectors.shape[0]:
+            return self._finish(PingOutcome(tf, "rejected", "bad_scan",
+                                            f"scan has {r.size} ranges for "
+                                            f"{self._beam_vectors.shape[0]} beam_vectors"),
+                                t_start)
+        else:
+            beams = self._beam_vectors
         gain = None
         if cfg.range_sigma_from_intensity:
             gain = self._intensity_gain(intensities, r.size)
@@ -908,7 +1002,7 @@ class FixPipeline:
                 self._inputs[f"ping_dvl_{dvl.rule}"] += 1
         if att_cov is None:
             att_cov = np.eye(3) * math.radians(cfg.attitude_sigma_default_deg) ** 2
-        return dict(pos=prior_pos, q=q, cov6=prior_cov6, att_cov=att_cov, dvl=dvl)
+        return dict(pos=prior_pos, q=q, cov6=prior_cov6, att_cov=att_cov, dvl=dvl, ins_pos=pos)
 
     @staticmethod
     def _context_reason(kind: str, buf: _Buffer, why: str, t: float) -> tuple[str, str]:
@@ -984,38 +1078,155 @@ class FixPipeline:
                                             f"ping could not be built: {exc}", **base), t_start)
         if altitude is not None:
             base["dvl_offset"] = ping.offsets[-1].copy()
-        if cfg.skip_if_predicted_sigma_above > 0 and bool(self.map.contains(pos[0], pos[1])):
-            try:
-                c = crlb(self.map, ping, pos, cfg.fix.noise,
-                         min_cos_incidence=cfg.fix.min_cos_incidence,
-                         max_range=cfg.fix.max_range)
-                sig = math.sqrt(max(float(c[0, 0] + c[1, 1]), 0.0))
-            except ValueError:
-                sig = float("inf")
-            base["predicted_sigma"] = sig
-            if not sig <= cfg.skip_if_predicted_sigma_above:
-                return self._finish(PingOutcome(
-                    t, "skipped", "predicted_bound", f"CRLB at the prior sqrt(Cxx+Cyy) = "
-                    f"{sig:.2f} m exceeds skip_if_predicted_sigma_above "
-                    f"{cfg.skip_if_predicted_sigma_above} m", **base), t_start)
+        if cfg.fix_mode != "ping":
+            self._window_add(t, ping, ctx["ins_pos"])
+        skip = self._predicted_skip(t, ping, pos, base)
+        if skip is not None and cfg.fix_mode != "auto":
+            return self._finish(skip, t_start)
         try:
-            fix = estimate_fix(self.map, ping, pos, prior_cov, cfg.fix)
+            fix, win = self._fixes(t, ping, pos, prior_cov, skipped=skip is not None)
         except ValueError as exc:
             return self._finish(PingOutcome(t, "rejected", "estimator_error",
                                             f"estimator refused the ping: {exc}", **base),
                                 t_start)
+        return self._finish(self._outcome(t, ping, fix, win, dvl, base), t_start)
+
+    def _predicted_skip(self, t: float, ping, pos: np.ndarray, base: dict) -> PingOutcome | None:
+        """Step 8: the ``predicted_bound`` outcome when the CRLB at the prior is too wide."""
+        cfg = self.config
+        if not (cfg.skip_if_predicted_sigma_above > 0 and bool(self.map.contains(pos[0],
+                                                                                 pos[1]))):
+            return None
+        try:
+            c = crlb(self.map, ping, pos, cfg.fix.noise,
+                     min_cos_incidence=cfg.fix.min_cos_incidence, max_range=cfg.fix.max_range)
+            sig = math.sqrt(max(float(c[0, 0] + c[1, 1]), 0.0))
+        except ValueError:
+            sig = float("inf")
+        base["predicted_sigma"] = sig
+        if sig <= cfg.skip_if_predicted_sigma_above:
+            return None
+        return PingOutcome(t, "skipped", "predicted_bound", f"CRLB at the prior sqrt(Cxx+Cyy) "
+                           f"= {sig:.2f} m exceeds skip_if_predicted_sigma_above "
+                           f"{cfg.skip_if_predicted_sigma_above} m", **base)
+
+    def _outcome(self, t: float, ping, fix: Fix, win, dvl: _Dvl, base: dict) -> PingOutcome:
+        """Step 9's outcome of the fix (``win``: the Window it came from, or None)."""
+        cfg = self.config
         base["fix"] = fix
         status, reason, msg = fix.status, fix.status, fix.message
         finite = bool(np.all(np.isfinite(fix.position)) and np.all(np.isfinite(fix.covariance)))
         if status == "ok" and not finite:
             status, reason = "rejected", "non_finite"
             msg = "estimator returned a non-finite position or covariance"
-        elif status == "ok" and altitude is None:
+        elif status == "ok" and dvl.altitude is None:
             reason = "ok_no_dvl"
             msg = f"{msg} (no DVL altitude: {dvl.message})"
+        if win is None or win.n_pings == 1:
+            base.update(fix_kind="ping", window_pings=1)
+        else:
+            base.update(fix_kind="window", window_pings=win.n_pings,
+                        window_stamps=tuple(float(a) for a in win.stamps))
+            if np.all(np.isfinite(fix.position)):
+                base["window_track"] = fix.position[None, :] + win.displacements
+            msg = f"window of {win.n_pings} pings over {win.span:.1f} s: {msg}"
+            if cfg.window_sec > cfg.buffer_sec:
+                msg += (f" (window_sec {cfg.window_sec:g} s clamped to buffer_sec "
+                        f"{cfg.buffer_sec:g} s)")
         if np.all(np.isfinite(fix.position)):
-            nb = r.size
+            nb = base["n_beams"]
             hits = self.map.raycast(fix.position[None, :] + ping.offsets[:nb],
                                     ping.directions[:nb], max_range=cfg.fix.max_range)
             base["predicted_ranges"] = hits.t
-        return self._finish(PingOutcome(t, status, reason, msg, **base), t_start)
+        return PingOutcome(t, status, reason, msg, **base)
+
+    # ------------------------------------------------------------------ windows
+    def _fixes(self, t: float, ping, pos: np.ndarray, prior_cov: np.ndarray, skipped: bool):
+        """``(fix, window or None)`` of the ping by ``fix_mode`` (step 9).
+
+        "ping": the ping's fix.  "window": the window's.  "auto": the ping's, and the
+        window's where the ping's is not ok for a reason more rays can cure
+        (:data:`_AUTO_WINDOW_STATUSES`, or weaker than ``window_auto_sigma``, or skipped by
+        ``predicted_bound``); a window that is not ok either leaves the ping's fix, its message
+        saying what the window gave.  Raises ValueError (from the estimator)."""
+        cfg = self.config
+        fix = None
+        if cfg.fix_mode != "window" and not skipped:
+            fix = estimate_fix(self.map, ping, pos, prior_cov, cfg.fix)
+            if cfg.fix_mode == "ping" or not self._wants_window(fix):
+                return fix, None
+        pings = self._window_pings(t)
+        if fix is not None and len(pings) <= 1:
+            return fix, None
+        if not pings:                     # a ping without a valid ray is not in the window
+            return estimate_fix(self.map, ping, pos, prior_cov, cfg.fix), None
+        win = stack_window(self.map, pings, cfg.motion_model, pos, cfg.fix)
+        wfix = estimate_window_fix(self.map, win, pos, prior_cov, cfg.fix)
+        if fix is None or wfix.ok:
+            return wfix, win
+        fix.message = (f"{fix.message} (the window of {win.n_pings} pings: {wfix.status}, "
+                       f"{wfix.message})")
+        return fix, None
+
+    def _wants_window(self, fix: Fix) -> bool:
+        """fix_mode "auto": whether the ping's fix calls for a window."""
+        if fix.status in _AUTO_WINDOW_STATUSES:
+            return True
+        lim = self.config.window_auto_sigma
+        return (fix.ok and lim > 0
+                and math.sqrt(max(float(np.linalg.eigvalsh(fix.covariance[:2, :2])[-1]), 0.0))
+                > lim)
+
+    def _window_add(self, t: float, ping, ins_pos: np.ndarray) -> None:
+        """Put the ping into the window buffer, first cutting the window where the INS
+        cannot carry it from the previous ping (a gap in its samples, or a pause longer than
+        the window); a ping without a valid ray is skipped (counted)."""
+        cfg = self.config
+        with self._lock:
+            if not ping.valid.any():
+                self._inputs["window_ping_without_beams"] += 1
+                return
+            if self._window:
+                cut = self._window_cut(self._window[-1].ping.stamp, t)
+                if cut is not None:
+                    self._inputs[f"window_cut_{cut}"] += 1
+                    self._window.clear()
+            self._window.append(WindowPing(ping, ins_pos))
+            old = t - cfg.window_span
+            while self._window and (self._window[0].ping.stamp < old
+                                    or len(self._window) > cfg.window_max_pings):
+                self._window.pop(0)
+
+    def _window_cut(self, t0: float, t1: float) -> str | None:
+        """Why the window cannot span the pings at t0 < t1 (``time_jump``, ``ins_gap``), or
+        None; under the lock."""
+        cfg = self.config
+        if t1 - t0 > cfg.window_span:
+            return "time_jump"
+        times = self._ins.times
+        lo = bisect.bisect_right(times, t0) - 1
+        hi = bisect.bisect_left(times, t1) + 1
+        if lo < 0 or hi > len(times) or hi - lo < 2:
+            return "ins_gap"
+        if max(b - a for a, b in zip(times[lo:hi - 1], times[lo + 1:hi])) > cfg.ins_max_gap:
+            return "ins_gap"
+        return None
+
+    def _window_pings(self, t: float) -> list[WindowPing]:
+        """The window ending at the ping at ``t``: the buffered pings within ``window_span``
+        whose INS displacement to it has a horizontal 1-sigma within ``window_max_drift``
+        (``sqrt(f^2 |d|^2 + q^2 tau)``, :class:`~bathy_fix.core.window.MotionModel`)."""
+        cfg = self.config
+        with self._lock:
+            pings = list(self._window)
+        if not pings or pings[-1].ping.stamp != t:
+            return []
+        last = pings[-1]
+        keep = 0
+        for k, w in enumerate(pings):
+            d = np.hypot(*(w.ins_position[:2] - last.ins_position[:2]))
+            var = (cfg.window_drift_fraction * d) ** 2 + cfg.window_random_walk ** 2 * (
+                t - w.ping.stamp)
+            if math.sqrt(var) > cfg.window_max_drift:
+                keep = k + 1
+        return pings[keep:]

@@ -49,11 +49,12 @@ Every parameter of the three nodes, generated from their tables
 root. A test fails when any of them is stale.
 
 Types: `str`, `float` (an integer is accepted), `int`, `bool`, `float3` (a list of three
-numbers). A bad value, or a key that is not the node's, stops the node at start-up with a
-message naming the key (and the closest known name). ROS's own parameters (`use_sim_time`,
-`qos_overrides.*`) are accepted. A `/**:` section of a parameter file applies to every node:
-there the keys of the other bathy_fix nodes are skipped, any other key is checked as the
-node's own section's are. Several files layer in order, later keys overriding earlier ones.
+numbers), `floats` (a non-empty list of numbers). A bad value, or a key that is not the
+node's, stops the node at start-up with a message naming the key (and the closest known
+name). ROS's own parameters (`use_sim_time`, `qos_overrides.*`) are accepted. A `/**:`
+section of a parameter file applies to every node: there the keys of the other bathy_fix
+nodes are skipped, any other key is checked as the node's own section's are. Several files
+layer in order, later keys overriding earlier ones.
 """
 
 _INTROS = {

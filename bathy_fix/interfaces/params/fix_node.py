@@ -22,6 +22,8 @@ from dataclasses import replace
 from typing import Any, Mapping
 
 from ...core.estimator import FixConfig
+from ...core.pipeline import FIX_MODES
+from ...core.sensors import janus_beams
 from ...errors import ConfigError, MapError
 from .map_path import map_search_dirs, resolve_map_path
 from .table import NODES, ROS_BUILTIN_PARAMS, ParamsBase, ParamSpec, ParamTable
@@ -63,6 +65,18 @@ _frame = _frame_id(allow_empty=True)  # '' = no check
 # ----------------------------------------------------------------------------- the table
 #: Estimator knobs default to FixConfig's own defaults (one source of truth).
 _FC = FixConfig()
+#: beam_vectors' default: a 4-beam Janus DVL at 30 deg (fore, aft, port, starboard)
+_JANUS = [round(float(a), 6) for a in janus_beams().ravel()]
+
+
+def _triples(v: tuple[float, ...]) -> str | None:
+    """beam_vectors: whole (x, y, z) triples, none of them zero."""
+    if len(v) % 3:
+        return f"must hold 3 numbers per beam ({len(v)} given)"
+    if any(math.hypot(*v[i:i + 3]) < 1e-9 for i in range(0, len(v), 3)):
+        return "must not hold a zero vector"
+    return None
+
 _S = ParamSpec
 PARAMS: tuple[ParamSpec, ...] = (
     # --- map and frames
@@ -98,8 +112,15 @@ PARAMS: tuple[ParamSpec, ...] = (
     _S("sonar_geometry", "cone", "str",
        "Beam geometry of a LaserScan: 'cone' (every beam at sonar_depression_deg, LaserScan "
        "angle = azimuth, CCW; the paper's sonar) or 'plane' (beams in the sonar_link x-y plane, "
-       "tilted only by sonar_mount_rpy_deg; sonar_depression_deg unused). Ignored for points.",
-       None, ("cone", "plane")),
+       "tilted only by sonar_mount_rpy_deg; sonar_depression_deg unused) or 'vectors' (the "
+       "beams are beam_vectors, one per range in scan order; angles unused). Ignored for "
+       "points.",
+       None, ("cone", "plane", "vectors")),
+    _S("beam_vectors", _JANUS, "floats",
+       "Beam directions for sonar_geometry 'vectors': 3 numbers (x, y, z) per beam in "
+       "sonar_link (FLU), normalised, in the order of the scan's ranges. Default: a Janus DVL, "
+       "4 beams 30 deg from straight down towards fore, aft, port and starboard.",
+       _triples),
     _S("sonar_depression_deg", 15.0, "float",
        "Depression of the cone beams below the sonar x-y plane (deg, downward positive).",
        _within(-90.0, 90.0, True, True)),
@@ -190,6 +211,34 @@ PARAMS: tuple[ParamSpec, ...] = (
     _S("default_prior_sigma", 5.0, "float",
        "Prior horizontal 1-sigma (m) used when the INS reports no pose covariance (all "
        "zeros, -1 or non-finite).", _gt(0.0)),
+    # --- window fixes
+    _S("fix_mode", "ping", "str",
+       "What a fix is made from: 'ping' (each ping alone), 'window' (every fix from the rays "
+       "of the pings of the last window_sec, placed along the track by the INS motion; a "
+       "measurement at the last ping) or 'auto' (the ping's fix, and a window fix where the "
+       "ping's is unobservable, ambiguous, has too few beams, or is weaker than "
+       "window_auto_sigma).", None, FIX_MODES),
+    _S("window_sec", 10.0, "float",
+       "Longest window (s); clamped to buffer_sec (the fix message says so). The window is "
+       "cut at an INS gap (ins_max_gap) or a time jump; pings without a valid beam are left "
+       "out.", _gt(0.0)),
+    _S("window_max_drift", 2.0, "float",
+       "A window reaches back only to pings whose INS displacement to the last ping has a "
+       "horizontal 1-sigma (window_drift_fraction, window_random_walk) within this (m).",
+       _gt(0.0)),
+    _S("window_max_pings", 240, "int", "Pings the window buffer holds at most.", _ge(1)),
+    _S("window_drift_fraction", 0.01, "float",
+       "INS relative-motion error over a window: 1-sigma of its velocity scale error and of "
+       "its yaw misalignment (fraction, rad), i.e. drift per distance travelled, constant "
+       "over a window.", _ge(0.0)),
+    _S("window_random_walk", 0.01, "float",
+       "INS relative-motion error over a window: horizontal position random walk "
+       "(m/sqrt(s)).", _ge(0.0)),
+    _S("window_z_sigma", 0.05, "float",
+       "INS relative-motion error over a window: 1-sigma of one INS z sample (m).", _ge(0.0)),
+    _S("window_auto_sigma", 0.0, "float",
+       "fix_mode 'auto': also a window fix where the ping's ok fix has a horizontal 1-sigma "
+       "above this (m); 0 = only where the ping's fix is not ok.", _ge(0.0)),
     _S("skip_if_predicted_sigma_above", 0.0, "float",
        "Before matching, evaluate the CRLB at the INS prior; if its horizontal 1-sigma "
        "sqrt(Cxx + Cyy) exceeds this (m) skip the ping ('predicted_bound'). 0 = never skip.",
@@ -354,6 +403,15 @@ class _Methods(ParamsBase):
             default_prior_sigma=self.default_prior_sigma,
             attitude_sigma_default_deg=self.attitude_sigma_default_deg,
             skip_if_predicted_sigma_above=self.skip_if_predicted_sigma_above,
+            beam_vectors=self.beam_vectors,
+            fix_mode=self.fix_mode,
+            window_sec=self.window_sec,
+            window_max_drift=self.window_max_drift,
+            window_max_pings=self.window_max_pings,
+            window_drift_fraction=self.window_drift_fraction,
+            window_random_walk=self.window_random_walk,
+            window_z_sigma=self.window_z_sigma,
+            window_auto_sigma=self.window_auto_sigma,
             fix=self.fix_config(),
         )
 
@@ -517,7 +575,8 @@ def sensor_from_params(params: Any, scan_angles=None):
     ----------
     params : :class:`FixNodeParams`, or any mapping / object with its attribute names;
         missing keys take the paper's defaults (``default_sensor``).  Used:
-        ``sonar_geometry`` (cone | plane), ``sonar_depression_deg`` (downward positive),
+        ``sonar_geometry`` (cone | plane | vectors: ``beam_vectors``), ``sonar_depression_deg``
+        (downward positive),
         ``sonar_mount_xyz``, ``sonar_mount_rpy_deg``, ``dvl_mount_xyz``, ``range_cv``,
         ``range_sigma_min``, ``dvl_sigma``, ``map_sigma``, ``noise_model``,
         ``heading_reference``, ``max_range``, ``min_beams``, ``max_horizontal_sigma``.
@@ -548,8 +607,12 @@ def sensor_from_params(params: Any, scan_angles=None):
         beams = cone_beams(-math.radians(dep), -angles)
     elif geometry == "plane":
         beams = plane_beams(angles)
+    elif geometry == "vectors":
+        v = np.asarray(_get(params, "beam_vectors", _JANUS), dtype=float).reshape(-1, 3)
+        beams = v / np.linalg.norm(v, axis=1, keepdims=True)
     else:
-        raise ValueError(f"sonar_geometry must be 'cone' or 'plane', got {geometry!r}")
+        raise ValueError(f"sonar_geometry must be 'cone', 'plane' or 'vectors', got "
+                         f"{geometry!r}")
     return SensorModel(
         beams=beams,
         sonar_mount_xyz=np.asarray(_get(params, "sonar_mount_xyz", (0.0, 0.0, 0.0)), float),

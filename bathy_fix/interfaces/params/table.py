@@ -13,7 +13,8 @@ From the table come everything the node and the tools need:
   YAML file (:meth:`ParamTable.render_yaml`, ``config/<node>.yaml``) and the Markdown
   reference (:meth:`ParamTable.render_markdown`, ``docs/parameters.md``).
 
-Kinds: ``str``, ``float``, ``int``, ``bool``, ``float3`` (list of three numbers).  Integers
+Kinds: ``str``, ``float``, ``int``, ``bool``, ``float3`` (list of three numbers), ``floats``
+(a non-empty list of numbers).  Integers
 are accepted where a float is expected (``-p sonar_depression_deg:=20`` arrives as an integer).
 Every error is a :class:`bathy_fix.errors.ConfigError` whose message names the node and the
 key.
@@ -73,7 +74,8 @@ ROS_BUILTIN_PARAMS = ("use_sim_time", "start_type_description_service")
 ROS_BUILTIN_PREFIXES = ("qos_overrides.",)
 
 #: The value kinds a :class:`ParamSpec` may have, and the Python type a value object holds.
-KINDS = {"str": str, "float": float, "int": int, "bool": bool, "float3": tuple}
+KINDS = {"str": str, "float": float, "int": int, "bool": bool, "float3": tuple,
+         "floats": tuple}
 
 #: Width of the description comments in a rendered YAML file.
 _YAML_WRAP = 91
@@ -478,7 +480,23 @@ def _as_kind(spec: ParamSpec, value: Any, key: str) -> Any:
             raise ConfigError(f"{key} must be finite{' or .inf' if spec.allow_inf else ''}, "
                               f"got {value!r}")
         return out
+    if kind == "floats":
+        return _as_floats(value, key)
     return _as_float3(spec, value, key)
+
+
+def _as_floats(value: Any, key: str) -> tuple[float, ...]:
+    """A non-empty list of finite numbers as a tuple, or ConfigError."""
+    try:
+        seq = list(value)
+    except TypeError:
+        seq = None
+    if isinstance(value, (str, bytes)) or not seq or not all(is_number(v) for v in seq):
+        raise ConfigError(f"{key} must be a non-empty list of numbers, got {value!r}")
+    out = tuple(float(v) for v in seq)
+    if not all(math.isfinite(v) for v in out):
+        raise ConfigError(f"{key} must be finite, got {value!r}")
+    return out
 
 
 def convert(spec: ParamSpec, value: Any, node_name: str) -> Any:

@@ -27,7 +27,7 @@ def test_table_is_complete_and_consistent():
         assert n in names
     for p in P.PARAMS:
         assert p.description.strip(), p.name
-        assert p.kind in ("str", "float", "int", "bool", "float3")
+        assert p.kind in ("str", "float", "int", "bool", "float3", "floats")
         if p.choices:
             assert p.default in p.choices
     d = P.FixNodeParams()
@@ -39,6 +39,26 @@ def test_table_is_complete_and_consistent():
             d.fix_topic, d.map_frame) == ("/sonar/scan", "/sonar/points", "/dvl/altitude",
                                           "/ins/odom", "", "/bathy_fix/fix", "map")
     assert d.skip_if_predicted_sigma_above == 0.0
+    assert d.fix_mode == "ping" and len(d.beam_vectors) == 12
+
+
+def test_window_and_beam_vector_parameters_are_checked():
+    p = P.validate({"fix_mode": "window", "sonar_geometry": "vectors",
+                    "beam_vectors": [0, 0, -1, 1, 0, -1], "window_sec": 20})
+    pc = p.pipeline_config()
+    assert (pc.fix_mode, pc.window_sec, pc.sonar_geometry) == ("window", 20.0, "vectors")
+    np.testing.assert_allclose(np.reshape(pc.beam_vectors, (-1, 3)),
+                               [[0, 0, -1], [2**-0.5, 0, -2**-0.5]])
+    with pytest.raises(ConfigError, match="beam_vectors.*3 numbers per beam"):
+        P.validate({"beam_vectors": [0, 0, -1, 1]})
+    with pytest.raises(ConfigError, match="beam_vectors.*zero vector"):
+        P.validate({"beam_vectors": [0, 0, 0]})
+    with pytest.raises(ConfigError, match="beam_vectors.*non-empty list"):
+        P.validate({"beam_vectors": []})
+    with pytest.raises(ConfigError, match="fix_mode"):
+        P.validate({"fix_mode": "windows"})
+    with pytest.raises(ConfigError, match="window_sec"):
+        P.validate({"window_sec": 0.0})
 
 
 def test_config_yaml_documents_every_key_with_its_default():
@@ -157,7 +177,7 @@ def test_unknown_key_in_file_names_key_and_file(tmp_path):
     ("sonar_mount_xyz", "1 2 3", "list of 3 numbers"),
     ("sonar_mount_xyz", [1.0, "a", 2.0], "list of 3 numbers"),
     ("sonar_mount_rpy_deg", [0.0, float("inf"), 0.0], "finite"),
-    ("sonar_geometry", "fan", r"one of \['cone', 'plane'\]"),
+    ("sonar_geometry", "fan", r"one of \['cone', 'plane', 'vectors'\]"),
     ("sonar_input", "sonar", "one of"),
     ("estimator_method", "bfgs", "one of"),
     ("sonar_depression_deg", 90.0, r"\(-90, 90\)"),

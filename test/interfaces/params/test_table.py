@@ -94,7 +94,7 @@ def test_a_table_outside_the_family_knows_no_other_node():
 def test_descriptions_say_choices_kind_and_default():
     spec = fix_node.TABLE.by_name["sonar_geometry"]
     text = fix_node.TABLE.ros_description(spec)
-    assert text.startswith(spec.description) and "One of: cone, plane." in text
+    assert text.startswith(spec.description) and "One of: cone, plane, vectors." in text
     assert text.endswith("[str, default 'cone']")
     assert ekf_node.TABLE.ros_description(ekf_node.TABLE.by_name["initial_position_sigma"]) \
         .endswith("[float3, default [5.0, 5.0, 1.0]]")
