@@ -143,14 +143,19 @@ fix_node:
     # unobservable, ambiguous, has too few beams, or is weaker than window_auto_sigma). One of:
     # ping, window, auto.
     fix_mode: "ping"
-    # Longest window (s); clamped to buffer_sec (the fix message says so). The window is cut at
-    # an INS gap (ins_max_gap) or a time jump; pings without a valid beam are left out.
-    window_sec: 10.0
+    # Longest window (s); where window_max_pings holds less, clamped to what it holds (the fix
+    # message says so). The window is cut at an INS gap (ins_max_gap) or a time jump; pings
+    # without a valid beam are left out.
+    window_sec: 30.0
     # A window reaches back only to pings whose INS displacement to the last ping has a
     # horizontal 1-sigma (window_drift_fraction, window_random_walk) within this (m).
     window_max_drift: 2.0
     # Pings the window buffer holds at most.
     window_max_pings: 240
+    # A window whose pings hold more rays with a range than this uses every k-th ping (counted
+    # back from the last; k the smallest that brings it within): a fix's cost grows with its
+    # rays, and successive multibeam pings see nearly the same patch.
+    window_max_rays: 400
     # INS relative-motion error over a window: 1-sigma of its velocity scale error and of its yaw
     # misalignment (fraction, rad), i.e. drift per distance travelled, constant over a window.
     window_drift_fraction: 0.01

@@ -200,11 +200,16 @@ class PipelineConfig:
     fix_mode : "ping" (a fix from each ping alone), "window" (every fix from the window of
         pings ending at the ping) or "auto" (the ping's fix, and a window fix where that is
         unobservable, ambiguous, has too few beams, or is weaker than ``window_auto_sigma``)
-    window_sec : longest window (s), clamped to ``buffer_sec`` (stated in the fix message)
+    window_sec : longest window (s); where the window buffer (``window_max_pings``) holds
+        less than that, the window is clamped to what it holds (stated in the fix message)
     window_max_drift : a window stops at the oldest ping whose INS displacement to the last
         ping has a horizontal 1-sigma (:class:`bathy_fix.core.window.MotionModel`) within this
         (m)
     window_max_pings : the window buffer's length (pings); older pings are dropped
+    window_max_rays : a window whose pings hold more rays with a range than this uses every
+        k-th ping (counted back from the last, k the smallest that brings it within): the
+        cost of a fix grows with its rays, and successive pings of a multibeam see nearly the
+        same patch
     window_drift_fraction, window_random_walk, window_z_sigma : the INS relative-motion error
         model (:class:`~bathy_fix.core.window.MotionModel`: fraction of distance, m/sqrt(s),
         m)
@@ -239,9 +244,10 @@ class PipelineConfig:
     skip_if_predicted_sigma_above: float = 0.0
     beam_vectors: tuple[float, ...] = ()
     fix_mode: str = "ping"
-    window_sec: float = 10.0
+    window_sec: float = 30.0
     window_max_drift: float = 2.0
     window_max_pings: int = 240
+    window_max_rays: int = 400
     window_drift_fraction: float = 0.01
     window_random_walk: float = 0.01
     window_z_sigma: float = 0.05
@@ -307,9 +313,10 @@ class PipelineConfig:
             if not getattr(self, name) > 0:
                 raise ValueError(f"PipelineConfig.{name} must be > 0, got "
                                  f"{getattr(self, name)!r}")
-        if isinstance(self.window_max_pings, bool) or int(self.window_max_pings) < 1:
-            raise ValueError("PipelineConfig.window_max_pings must be an integer >= 1, got "
-                             f"{self.window_max_pings!r}")
+        for name in ("window_max_pings", "window_max_rays"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or int(v) != v or v < 1:
+                raise ValueError(f"PipelineConfig.{name} must be an integer >= 1, got {v!r}")
         MotionModel(float(self.window_drift_fraction), float(self.window_random_walk),
                     float(self.window_z_sigma))
         if not self.window_auto_sigma >= 0:
@@ -322,10 +329,6 @@ class PipelineConfig:
         return MotionModel(float(self.window_drift_fraction), float(self.window_random_walk),
                            float(self.window_z_sigma))
 
-    @property
-    def window_span(self) -> float:
-        """The window length used (s): ``window_sec`` clamped to ``buffer_sec``."""
-        return min(float(self.window_sec), float(self.buffer_sec))
 
 
 # ----------------------------------------------------------------------------- outcome
@@ -587,6 +590,7 @@ class FixPipeline:
         self._prior = _Buffer(config.buffer_sec)
         self._dvl = _Buffer(config.buffer_sec)
         self._window: list[WindowPing] = []
+        self._window_clamped = False
         self._beam_vectors = np.asarray(config.beam_vectors, dtype=float).reshape(-1, 3)
         self._last_ping: float | None = None
         self._outcomes: Counter[str] = Counter()
@@ -1130,9 +1134,9 @@ class FixPipeline:
             if np.all(np.isfinite(fix.position)):
                 base["window_track"] = fix.position[None, :] + win.displacements
             msg = f"window of {win.n_pings} pings over {win.span:.1f} s: {msg}"
-            if cfg.window_sec > cfg.buffer_sec:
-                msg += (f" (window_sec {cfg.window_sec:g} s clamped to buffer_sec "
-                        f"{cfg.buffer_sec:g} s)")
+            if self._window_clamped:
+                msg += (f" (window_sec {cfg.window_sec:g} s clamped to the "
+                        f"{cfg.window_max_pings} pings of window_max_pings)")
         if np.all(np.isfinite(fix.position)):
             nb = base["n_beams"]
             hits = self.map.raycast(fix.position[None, :] + ping.offsets[:nb],
@@ -1192,16 +1196,19 @@ class FixPipeline:
                     self._inputs[f"window_cut_{cut}"] += 1
                     self._window.clear()
             self._window.append(WindowPing(ping, ins_pos))
-            old = t - cfg.window_span
-            while self._window and (self._window[0].ping.stamp < old
-                                    or len(self._window) > cfg.window_max_pings):
+            old = t - cfg.window_sec
+            while self._window and self._window[0].ping.stamp < old:
                 self._window.pop(0)
+            self._window_clamped = len(self._window) > cfg.window_max_pings
+            if self._window_clamped:
+                self._inputs["window_clamped"] += 1
+                del self._window[:-cfg.window_max_pings]
 
     def _window_cut(self, t0: float, t1: float) -> str | None:
         """Why the window cannot span the pings at t0 < t1 (``time_jump``, ``ins_gap``), or
         None; under the lock."""
         cfg = self.config
-        if t1 - t0 > cfg.window_span:
+        if t1 - t0 > cfg.window_sec:
             return "time_jump"
         times = self._ins.times
         lo = bisect.bisect_right(times, t0) - 1
@@ -1213,9 +1220,11 @@ class FixPipeline:
         return None
 
     def _window_pings(self, t: float) -> list[WindowPing]:
-        """The window ending at the ping at ``t``: the buffered pings within ``window_span``
+        """The window ending at the ping at ``t``: the buffered pings within ``window_sec``
         whose INS displacement to it has a horizontal 1-sigma within ``window_max_drift``
-        (``sqrt(f^2 |d|^2 + q^2 tau)``, :class:`~bathy_fix.core.window.MotionModel`)."""
+        (``sqrt(f^2 |d|^2 + q^2 tau)``, :class:`~bathy_fix.core.window.MotionModel`), every
+        k-th of them counted back from it when their rays with a range exceed
+        ``window_max_rays`` (so that a window fix costs about as much as that many rays)."""
         cfg = self.config
         with self._lock:
             pings = list(self._window)
@@ -1229,4 +1238,7 @@ class FixPipeline:
                 t - w.ping.stamp)
             if math.sqrt(var) > cfg.window_max_drift:
                 keep = k + 1
-        return pings[keep:]
+        pings = pings[keep:]
+        n_rays = sum(int(np.count_nonzero(w.ping.valid)) for w in pings)
+        stride = max(1, math.ceil(n_rays / cfg.window_max_rays))
+        return pings[::-1][::stride][::-1]

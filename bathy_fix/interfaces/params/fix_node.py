@@ -218,15 +218,20 @@ PARAMS: tuple[ParamSpec, ...] = (
        "measurement at the last ping) or 'auto' (the ping's fix, and a window fix where the "
        "ping's is unobservable, ambiguous, has too few beams, or is weaker than "
        "window_auto_sigma).", None, FIX_MODES),
-    _S("window_sec", 10.0, "float",
-       "Longest window (s); clamped to buffer_sec (the fix message says so). The window is "
-       "cut at an INS gap (ins_max_gap) or a time jump; pings without a valid beam are left "
-       "out.", _gt(0.0)),
+    _S("window_sec", 30.0, "float",
+       "Longest window (s); where window_max_pings holds less, clamped to what it holds (the "
+       "fix message says so). The window is cut at an INS gap (ins_max_gap) or a time jump; "
+       "pings without a valid beam are left out.", _gt(0.0)),
     _S("window_max_drift", 2.0, "float",
        "A window reaches back only to pings whose INS displacement to the last ping has a "
        "horizontal 1-sigma (window_drift_fraction, window_random_walk) within this (m).",
        _gt(0.0)),
     _S("window_max_pings", 240, "int", "Pings the window buffer holds at most.", _ge(1)),
+    _S("window_max_rays", 400, "int",
+       "A window whose pings hold more rays with a range than this uses every k-th ping "
+       "(counted back from the last; k the smallest that brings it within): a fix's cost "
+       "grows with its rays, and successive multibeam pings see nearly the same patch.",
+       _ge(1)),
     _S("window_drift_fraction", 0.01, "float",
        "INS relative-motion error over a window: 1-sigma of its velocity scale error and of "
        "its yaw misalignment (fraction, rad), i.e. drift per distance travelled, constant "
@@ -408,6 +413,7 @@ class _Methods(ParamsBase):
             window_sec=self.window_sec,
             window_max_drift=self.window_max_drift,
             window_max_pings=self.window_max_pings,
+            window_max_rays=self.window_max_rays,
             window_drift_fraction=self.window_drift_fraction,
             window_random_walk=self.window_random_walk,
             window_z_sigma=self.window_z_sigma,
