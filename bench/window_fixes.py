@@ -175,7 +175,8 @@ def part_b(quick: bool) -> list[str]:
                                                      weak_first_beam=4, weak_noise_gain=1.0,
                                                      weak_dropout=0.005))
             s = sim.simulate(bmap, cfg, seed=31)
-            pc = PipelineConfig(sonar_geometry="vectors", beam_vectors=tuple(janus_beams().ravel()),
+            pc = PipelineConfig(sonar_geometry="vectors",
+                                beam_vectors=tuple(janus_beams().ravel()),
                                 range_cv=0.01, require_dvl=False, fix_mode="window",
                                 window_sec=wsec, buffer_sec=max(wsec, 10.0),
                                 window_max_drift=5.0,

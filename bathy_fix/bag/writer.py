@@ -185,6 +185,7 @@ def write_simulation(simulation: sim.Simulation, out: str | Path, storage: str =
     sea surface when the simulation has them.
     """
     tp = dict(SIM_TOPICS, **(topics or {}))
+    tp["scan" if simulation.config.sonar.points else "points"] = None  # one sonar topic
     fr = dict(SIM_FRAMES, **(frames or {}))
     epoch = simulation.config.epoch_ns
     arrivals: Iterable[sim.Arrival] = simulation.arrivals()

@@ -49,8 +49,14 @@ ARGUMENTS = [
     (("--depth",), {"type": float, "help": "fly at this depth (m) instead"}),
     (("--ping-rate",), {"type": float, "default": 2.0,
                         "help": "sonar pings per second (default 2)"}),
-    (("--geometry",), {"choices": ("cone", "plane"), "default": "cone",
-                       "help": "multibeam geometry (default cone)"}),
+    (("--geometry",), {"choices": ("cone", "plane", "janus"), "default": "cone",
+                       "help": "multibeam geometry (default cone); janus: the four beams of a "
+                               "Janus DVL (30 deg from vertical, fore, aft, port, starboard) "
+                               "as a 4-point PointCloud2 on /sonar/points, for "
+                               "config/dvl_only.yaml"}),
+    (("--range-cv",), {"type": float,
+                       "help": "range noise coefficient of variation (default 0.05; janus "
+                               "0.01)"}),
     (("--noise",), {"choices": NOISE_MODELS, "default": "gaussian",
                     "help": "range noise distribution (default gaussian)"}),
     (("--depth-topic",), {"default": "",
@@ -58,6 +64,24 @@ ARGUMENTS = [
                                   "PoseWithCovarianceStamped) on this topic"}),
     (("--quiet",), {"action": "store_true", "help": "no progress bar"}),
 ]
+
+
+def _sonar(args: argparse.Namespace):
+    """The SonarModel of the arguments: a multibeam, or a Janus DVL's four beams."""
+    from ..core import sim
+    from ..core.sensors import janus_beams
+
+    if args.range_cv is not None and not 0 <= args.range_cv < 1:
+        raise ValueError(f"--range-cv must be in [0, 1), got {args.range_cv}")
+    if args.geometry == "janus":
+        return sim.SonarModel(geometry="vectors", beam_vectors=tuple(janus_beams().ravel()),
+                              points=True, noise=args.noise, ping_rate=args.ping_rate,
+                              range_cv=0.01 if args.range_cv is None else args.range_cv,
+                              outlier_fraction=0.0, max_range=120.0)
+    return sim.SonarModel(geometry=args.geometry, noise=args.noise, ping_rate=args.ping_rate,
+                          range_cv=0.05 if args.range_cv is None else args.range_cv,
+                          mount_rpy_deg=(0.0, 15.0, 0.0) if args.geometry == "plane"
+                          else (0.0, 0.0, 0.0))
 
 
 def run(args: argparse.Namespace) -> int:
@@ -93,9 +117,7 @@ def run(args: argparse.Namespace) -> int:
         length = args.duration * args.speed + 1.0
         end = (args.start[0] + length * math.sin(b), args.start[1] + length * math.cos(b))
         path = sim.straight_run(args.start, end)
-    sonar = sim.SonarModel(geometry=args.geometry, noise=args.noise, ping_rate=args.ping_rate,
-                           mount_rpy_deg=(0.0, 15.0, 0.0) if args.geometry == "plane"
-                           else (0.0, 0.0, 0.0))
+    sonar = _sonar(args)
     cfg = sim.SimConfig(path=path, duration=args.duration, speed=args.speed,
                         altitude=args.altitude, depth=args.depth, sonar=sonar)
     simulation = sim.simulate(bmap, cfg, seed=args.seed)

@@ -400,9 +400,14 @@ class SonarModel:
 
     Attributes
     ----------
-    geometry : "cone" (beams at one depression, the paper's beam model) or "plane" (beams in
-        the sonar's x-y plane, tilted by ``mount_rpy_deg``)
-    n_beams : number of beams
+    geometry : "cone" (beams at one depression, the paper's beam model), "plane" (beams in
+        the sonar's x-y plane, tilted by ``mount_rpy_deg``) or "vectors" (``beam_vectors``)
+    n_beams : number of beams (with "vectors": the number of ``beam_vectors``)
+    beam_vectors : with "vectors": the beams, 3 numbers (x, y, z) per beam in sonar_link
+        (FLU), normalised here; e.g. a 4-beam Janus DVL,
+        :func:`bathy_fix.core.sensors.janus_beams`
+    points : True: each ping is sent as the detections (``range * beam``, sonar_link) of a
+        PointCloud2, as a DVL reporting its beams' bottom ranges does, instead of a LaserScan
     depression_deg : cone depression below the sonar's x-y plane (deg, positive down)
     spacing_deg : azimuth spacing (deg); the fan spans ``n_beams * spacing_deg`` centred
         ahead (48 x 2.5 = 120 deg)
@@ -442,11 +447,25 @@ class SonarModel:
     far_dropout: float = 0.1
     min_range: float = 0.5
     max_range: float = 200.0
+    beam_vectors: tuple[float, ...] = ()
+    points: bool = False
 
     def __post_init__(self) -> None:
-        if self.geometry not in ("cone", "plane"):
-            raise ValueError(f"SonarModel.geometry must be 'cone' or 'plane', got "
+        if self.geometry not in ("cone", "plane", "vectors"):
+            raise ValueError(f"SonarModel.geometry must be 'cone', 'plane' or 'vectors', got "
                              f"{self.geometry!r}")
+        if self.geometry == "vectors":
+            v = np.asarray(self.beam_vectors, dtype=float).reshape(-1)
+            if v.size == 0 or v.size % 3 or not np.all(np.isfinite(v)):
+                raise ValueError("SonarModel.beam_vectors must be finite numbers, 3 per beam, "
+                                 f"got {len(self.beam_vectors)} values")
+            b = v.reshape(-1, 3)
+            n = np.linalg.norm(b, axis=1)
+            if np.any(n < 1e-9):
+                raise ValueError("SonarModel.beam_vectors has a zero vector")
+            object.__setattr__(self, "beam_vectors",
+                               tuple(float(a) for a in (b / n[:, None]).ravel()))
+            object.__setattr__(self, "n_beams", b.shape[0])
         if self.noise not in ("gaussian", "laplace"):
             raise ValueError(f"SonarModel.noise must be 'gaussian' or 'laplace', got "
                              f"{self.noise!r}")
@@ -485,6 +504,8 @@ class SonarModel:
 
     def beams_sensor(self) -> np.ndarray:
         """(B, 3) unit beam vectors in sonar_link (FLU), scan order."""
+        if self.geometry == "vectors":
+            return np.asarray(self.beam_vectors, dtype=float).reshape(-1, 3)
         th = self.scan_angles
         if self.geometry == "cone":
             return frames.cone_beams(-math.radians(self.depression_deg), -th)
@@ -1018,6 +1039,8 @@ class SonarScan(NamedTuple):
     range_min, range_max : m
     scan_time : s between pings
     intensities : (B,) relative SNR of each beam (1 = nominal, lower on weak beams)
+    beams : None, or (B, 3) unit beam vectors in sonar_link when the ping is sent as a
+        PointCloud2 of detections (:attr:`SonarModel.points`; :attr:`points`)
     """
 
     t: float
@@ -1028,6 +1051,15 @@ class SonarScan(NamedTuple):
     range_max: float
     scan_time: float
     intensities: np.ndarray
+    beams: np.ndarray | None = None
+
+    @property
+    def points(self) -> np.ndarray:
+        """(N, 3) detections ``range * beam`` in sonar_link (m), beams with a return only."""
+        if self.beams is None:
+            raise ValueError("this ping is a LaserScan (SonarModel.points is False)")
+        ok = np.isfinite(self.ranges)
+        return self.ranges[ok, None] * self.beams[ok]
 
 
 class GroundTruth(NamedTuple):
@@ -1355,8 +1387,9 @@ class Simulation:
         r = np.maximum(r, son.min_range)
         r = np.where(np.isfinite(exact) & (r <= son.max_range), r, np.nan)
         intens = (1.0 / gain).astype(np.float32)
+        beams = son.beams_sensor() if son.points else None
         return [SonarScan(float(t[k]), r[k], son.angle_min, son.angle_increment,
-                          son.min_range, son.max_range, 1.0 / son.ping_rate, intens)
+                          son.min_range, son.max_range, 1.0 / son.ping_rate, intens, beams)
                 for k in range(n)]
 
     def _dvl_stream(self, rng: np.random.Generator) -> list[DvlAltitude]:

@@ -157,6 +157,7 @@ class SimNode(Node):
         self.simulation = simulation
         topics = {k: v for k, v in simmsgs.SIM_TOPICS.items()
                   if v and (self._want is None or v in self._want)}
+        topics.pop("scan" if simulation.config.sonar.points else "points", None)  # one sonar
         if not topics:
             raise ConfigError(f"sim_node parameter 'topics' selects none of the simulated "
                               f"topics {sorted(v for v in simmsgs.SIM_TOPICS.values() if v)}")

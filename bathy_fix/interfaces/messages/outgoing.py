@@ -22,6 +22,7 @@ function                       message                                  sent by
 :func:`odometry`,              the simulated sensors                    sim_node, simulate
 :func:`imu`, :func:`dvl_range`,  (:mod:`~bathy_fix.interfaces.messages.
 :func:`laser_scan`,            simulation`)
+:func:`point_cloud`,
 :func:`pose_with_covariance`
 =============================  =======================================  ====================
 """
@@ -52,6 +53,7 @@ __all__ = [
     "laser_scan",
     "map_to_odom",
     "odometry",
+    "point_cloud",
     "pose_with_covariance",
     "predicted_scan",
 ]
@@ -65,6 +67,8 @@ POSE_COV_STAMPED = "geometry_msgs/msg/PoseWithCovarianceStamped"
 
 #: sensor_msgs/Range radiation_type of a DVL beam
 _ULTRASOUND = 0
+#: sensor_msgs/PointField datatype FLOAT32
+_FLOAT32 = 7
 
 
 class Outgoing(NamedTuple):
@@ -173,6 +177,19 @@ def laser_scan(ns: int, frame_id: str, ranges, angle_min: float, angle_increment
         "angle_increment": float(angle_increment), "time_increment": 0.0,
         "scan_time": float(scan_time), "range_min": float(range_min),
         "range_max": float(range_max), "ranges": r, "intensities": inten})
+
+
+def point_cloud(ns: int, frame_id: str, points) -> Outgoing:
+    """sensor_msgs/PointCloud2 of detections (N, 3) m in ``frame_id``: one row, fields x, y,
+    z FLOAT32 at offsets 0, 4, 8 (little-endian, point_step 12), dense."""
+    p = np.ascontiguousarray(np.asarray(points, dtype="<f4").reshape(-1, 3))
+    n = p.shape[0]
+    fields = [{"name": a, "offset": 4 * i, "datatype": _FLOAT32, "count": 1}
+              for i, a in enumerate("xyz")]
+    return Outgoing(POINT_CLOUD2, {
+        "header": header(ns, frame_id), "height": 1, "width": n, "fields": fields,
+        "is_bigendian": False, "point_step": 12, "row_step": 12 * n,
+        "data": np.frombuffer(p.tobytes(), dtype=np.uint8).copy(), "is_dense": True})
 
 
 # ----------------------------------------------------------------------------- fixes

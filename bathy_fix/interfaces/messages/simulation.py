@@ -22,6 +22,7 @@ __all__ = ["SIM_FRAMES", "SIM_RELIABLE", "SIM_TOPICS", "SIM_TYPES", "event_messa
 #: Topic of each simulated stream; None = not sent.
 SIM_TOPICS: dict[str, str | None] = {
     "scan": "/sonar/scan",
+    "points": "/sonar/points",
     "dvl": "/dvl/altitude",
     "ins": "/ins/odom",
     "imu": "/ins/imu",
@@ -33,8 +34,9 @@ SIM_TOPICS: dict[str, str | None] = {
 SIM_FRAMES = {"map": "map", "base": "base_link", "sonar": "sonar_link", "dvl": "dvl_link"}
 
 #: Message type of each simulated stream.
-SIM_TYPES = {"scan": out.LASER_SCAN, "dvl": out.RANGE, "ins": out.ODOMETRY, "imu": out.IMU,
-             "truth": out.ODOMETRY, "depth": out.POSE_COV_STAMPED}
+SIM_TYPES = {"scan": out.LASER_SCAN, "points": out.POINT_CLOUD2, "dvl": out.RANGE,
+             "ins": out.ODOMETRY, "imu": out.IMU, "truth": out.ODOMETRY,
+             "depth": out.POSE_COV_STAMPED}
 
 #: Streams recorded and published reliably (the rest as sensor data: best effort).
 SIM_RELIABLE = frozenset({"ins", "truth", "depth"})
@@ -77,6 +79,9 @@ def event_messages(e: sim.Event, ns: int, topics: Mapping[str, str | None],
         if topics.get("dvl"):
             yield topics["dvl"], out.dvl_range(ns, frames["dvl"], e.altitude, e.min_range,
                                                e.max_range, e.field_of_view, e.sigma ** 2)
+    elif isinstance(e, sim.SonarScan) and e.beams is not None:
+        if topics.get("points"):
+            yield topics["points"], out.point_cloud(ns, frames["sonar"], e.points)
     elif isinstance(e, sim.SonarScan):
         if topics.get("scan"):
             yield topics["scan"], out.laser_scan(ns, frames["sonar"], e.ranges, e.angle_min,
