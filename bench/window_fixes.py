@@ -45,10 +45,10 @@ GATE = float(stats.chi2.ppf(0.999, 3))
 
 
 def run(bmap: BathymetryMap, s: sim.Simulation, cfg: PipelineConfig,
-        points: bool = False) -> list[tuple]:
-    """Feed the simulation's INS, DVL and sonar to a pipeline in arrival order; each ping is
-    processed once the streams have passed its stamp by ``dvl_max_age``.  Returns
-    ``(outcome, truth (3,))`` per ping."""
+        points: bool = False, altitude: bool = True) -> list[tuple]:
+    """Feed the simulation's INS, DVL altitude (``altitude``) and sonar (``points``: as
+    detections) to a pipeline in arrival order; each ping is processed once the streams have
+    passed its stamp by ``dvl_max_age``.  Returns ``(outcome, truth (3,))`` per ping."""
     pipe = FixPipeline(bmap, cfg)
     held: list = []
     out: list[tuple] = []
@@ -70,9 +70,9 @@ def run(bmap: BathymetryMap, s: sim.Simulation, cfg: PipelineConfig,
         flush(a.log_t)
         if isinstance(ev, sim.InsOdom):
             pipe.add_ins(ev.t, ev.position, ev.orientation, ev.pose_covariance)
-        elif isinstance(ev, sim.DvlAltitude):
+        elif isinstance(ev, sim.DvlAltitude) and altitude:
             pipe.add_dvl(ev.t, ev.altitude)
-        elif isinstance(ev, sim.SonarScan) or type(ev).__name__ == "DvlBeams":
+        elif isinstance(ev, sim.SonarScan):
             held.append(ev)
     flush(math.inf)
     return out
@@ -140,8 +140,7 @@ def part_a(bmap: BathymetryMap, quick: bool, window_sec: float) -> list[str]:
     for name, cfg, seed in gentle_missions(quick):
         s = sim.simulate(bmap, cfg, seed=seed)
         for mode in ("ping", "auto"):
-            pc = replace(base, fix_mode=mode, window_sec=window_sec, buffer_sec=max(
-                window_sec, base.buffer_sec))
+            pc = replace(base, fix_mode=mode, window_sec=window_sec)
             t0 = time.perf_counter()
             res = run(bmap, s, pc)
             wall = time.perf_counter() - t0
@@ -161,27 +160,25 @@ def part_b(quick: bool) -> list[str]:
 
     t = terrain.rough(seed=5, relief_m=3.0, extent=(1500.0, 1500.0))
     bmap = BathymetryMap.from_grid(t.x, t.y, t.z)
-    lines = ["(b) DVL-only on rough relief (terrain.rough seed 5, 3 m RMS, 5 m grid): Janus 4 "
-             "beams at 30 deg, 1 % range noise, fix_mode window", _HEAD]
+    lines = ["(b) DVL-only on rough relief (terrain.rough seed 5, 3 m RMS, 5 m grid): a Janus "
+             "DVL's 4 beams at 30 deg as PointCloud2 detections, 1 % range noise, no separate "
+             "altitude, config/dvl_only.yaml's settings with window_sec as shown; windows from "
+             "window_sec on (full ones)", _HEAD]
     path = sim.straight_run((200.0, 300.0), (1300.0, 1200.0))
-    duration = 150.0 if quick else 400.0
+    duration = 100.0 if quick else 200.0
     for rate in (1.0, 5.0):
         for wsec in (10.0, 30.0, 60.0):
             cfg = sim.SimConfig(path=path, duration=duration,
                                 sonar=sim.SonarModel(geometry="vectors",
                                                      beam_vectors=tuple(janus_beams().ravel()),
-                                                     ping_rate=rate, range_cv=0.01,
-                                                     outlier_fraction=0.0, max_range=120.0,
-                                                     weak_first_beam=4, weak_noise_gain=1.0,
-                                                     weak_dropout=0.005))
+                                                     points=True, ping_rate=rate,
+                                                     range_cv=0.01, outlier_fraction=0.0,
+                                                     max_range=120.0))
             s = sim.simulate(bmap, cfg, seed=31)
-            pc = PipelineConfig(sonar_geometry="vectors",
-                                beam_vectors=tuple(janus_beams().ravel()),
-                                range_cv=0.01, require_dvl=False, fix_mode="window",
-                                window_sec=wsec, buffer_sec=max(wsec, 10.0),
-                                window_max_drift=5.0,
+            pc = PipelineConfig(range_cv=0.01, require_dvl=False, fix_mode="window",
+                                window_sec=wsec, window_max_drift=2.0,
                                 fix=replace(PipelineConfig().fix, min_beams=4))
-            res = run(bmap, s, pc)
+            res = run(bmap, s, pc, points=True, altitude=False)
             res = [r for r in res if r[0].stamp >= wsec]       # full windows only
             lines.append(_row(f"{rate:g} Hz, window {wsec:g} s", figures(res), _ms(res)))
             print(lines[-1], flush=True)
@@ -192,7 +189,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--part", choices=("a", "b", "all"), default="all")
     ap.add_argument("--quick", action="store_true", help="short missions (a smoke run)")
-    ap.add_argument("--window-sec", type=float, default=10.0, help="(a)'s window_sec")
+    ap.add_argument("--window-sec", type=float, default=30.0, help="(a)'s window_sec")
     args = ap.parse_args(argv)
     rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO,
                          capture_output=True, text=True).stdout.strip()

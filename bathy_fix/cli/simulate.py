@@ -121,7 +121,9 @@ def run(args: argparse.Namespace) -> int:
     cfg = sim.SimConfig(path=path, duration=args.duration, speed=args.speed,
                         altitude=args.altitude, depth=args.depth, sonar=sonar)
     simulation = sim.simulate(bmap, cfg, seed=args.seed)
-    topics = {"depth": args.depth_topic} if args.depth_topic else None
+    topics = {"depth": args.depth_topic} if args.depth_topic else {}
+    if args.geometry == "janus":
+        topics["dvl"] = None   # a DVL's altitude is its beams': not a second measurement
     counts = write_simulation(simulation, out, storage=args.storage, progress=not args.quiet,
                               topics=topics,
                               metadata={"bathy_fix.route": route,

@@ -36,8 +36,12 @@ import numpy as np
 from .bathymetry import BathymetryMap
 from .estimator import Fix, FixConfig, Ping, crlb_correlated, estimate_fix
 
-__all__ = ["MotionModel", "Window", "WindowPing", "estimate_window_fix", "motion_mixing",
-           "stack_window"]
+__all__ = ["RANDOM_WALK_GROUPS", "MotionModel", "Window", "WindowPing", "estimate_window_fix",
+           "independent_sigmas", "motion_mixing", "stack_window"]
+
+#: The random walk's segments between a window's pings are merged into at most this many
+#: groups (:func:`motion_mixing`).
+RANDOM_WALK_GROUPS = 8
 
 
 @dataclass(frozen=True)
@@ -53,9 +57,12 @@ class MotionModel:
       ``drift_fraction * |d_k|`` (the "% of distance travelled" of an INS specification) and
       it is fully correlated along the window;
     * **random walk**: white velocity noise integrated, variance ``random_walk^2 tau`` per
-      horizontal axis, the pings' errors sharing the segments they have in common;
+      horizontal axis, the pings' errors sharing the segments they have in common (at most
+      :data:`RANDOM_WALK_GROUPS` groups of consecutive segments, each counted in full for
+      the pings within it: a little conservative, and the bound's cost stays flat);
     * **vertical**: each ping's INS z (a pressure depth) has its own noise ``z_sigma``, so
-      the vertical displacement error is ``n_k - n_N``.
+      the vertical displacement error is ``n_k - n_N``: ``n_N`` shared by the window,
+      ``n_k`` ping k's own (:func:`independent_sigmas`).
 
     Attributes
     ----------
@@ -111,6 +118,8 @@ class Window:
     group : (B,) int ndarray, the window ping (0 .. K-1, oldest first) of every ray
     mixing : (K, 3, r) ndarray, displacement error of each ping per unit error source (m;
         :func:`motion_mixing`)
+    independent : (K, 3) ndarray, 1-sigma per axis of each ping's own error (m;
+        :func:`independent_sigmas`)
     stamps : (K,) ndarray, the pings' stamps (s)
     displacements : (K, 3) ndarray, ``p_ins(t_k) - p_ins(t_N)``, map frame (m)
     """
@@ -119,6 +128,7 @@ class Window:
     measured: Ping
     group: np.ndarray
     mixing: np.ndarray
+    independent: np.ndarray
     stamps: np.ndarray
     displacements: np.ndarray
 
@@ -131,14 +141,20 @@ class Window:
         """Time from the first ping to the last (s)."""
         return float(self.stamps[-1] - self.stamps[0])
 
+    def motion_covariance(self) -> np.ndarray:
+        """(K, 3, 3) covariance of each ping's displacement error (m^2)."""
+        S = np.einsum("kir,kjr->kij", self.mixing, self.mixing)
+        return S + np.einsum("ki,ij->kij", self.independent**2, np.eye(3))
+
     def motion_sigma(self) -> np.ndarray:
         """(K,) horizontal 1-sigma (largest eigenvalue, m) of each ping's displacement error."""
-        S = np.einsum("kir,kjr->kij", self.mixing[:, :2], self.mixing[:, :2])
+        S = self.motion_covariance()[:, :2, :2]
         return np.sqrt(np.maximum(np.linalg.eigvalsh(S)[:, -1], 0.0))
 
 
 def motion_mixing(stamps, displacements, model: MotionModel) -> np.ndarray:
-    """(K, 3, r) displacement errors per unit error source (design §3.8, :class:`MotionModel`).
+    """(K, 3, r) displacement errors per unit error source (design §3.8, :class:`MotionModel`):
+    the errors the window's pings share.
 
     Parameters
     ----------
@@ -148,9 +164,10 @@ def motion_mixing(stamps, displacements, model: MotionModel) -> np.ndarray:
 
     Returns
     -------
-    (K, 3, r) with ``r = 2 + 2 (K - 1) + K``: two systematic columns, two random-walk
-    columns per segment between consecutive pings, one vertical column per ping.  The last
-    ping's rows are zero: its displacement is zero by definition.
+    (K, 3, r) with ``r = 2 + 2 G + 1``: two systematic columns, two random-walk columns per
+    group of segments (``G = min(K - 1, RANDOM_WALK_GROUPS)``), one for the last ping's z
+    noise.  The last ping's rows are zero: its displacement is zero by definition.  Each
+    ping's own z noise is :func:`independent_sigmas`.
     """
     t = np.asarray(stamps, dtype=float).reshape(-1)
     d = np.asarray(displacements, dtype=float)
@@ -159,22 +176,31 @@ def motion_mixing(stamps, displacements, model: MotionModel) -> np.ndarray:
         raise ValueError(f"displacements must have shape ({K}, 3), got {d.shape}")
     if K and np.any(np.diff(t) <= 0):
         raise ValueError("stamps must be strictly ascending")
-    L = np.zeros((K, 3, 2 + 2 * max(K - 1, 0) + K))
+    G = min(max(K - 1, 0), RANDOM_WALK_GROUPS)
+    L = np.zeros((K, 3, 3 + 2 * G))
     f = model.drift_fraction
     L[:, 0, 0], L[:, 1, 0] = f * d[:, 0], f * d[:, 1]        # scale: e = s d
     L[:, 0, 1], L[:, 1, 1] = -f * d[:, 1], f * d[:, 0]       # misalignment: e = a J d
-    for s in range(K - 1):                                   # segment s: pings s -> s + 1
-        sd = model.random_walk * math.sqrt(t[s + 1] - t[s])
-        c = 2 + 2 * s
-        L[: s + 1, 0, c] = sd                                # shared by every ping before it
-        L[: s + 1, 1, c + 1] = sd
-    zc = 2 + 2 * max(K - 1, 0)
+    # group j: segments a .. b-1 (segment s joins pings s and s + 1; ping k's error holds
+    # the segments s >= k), counted in full for every ping before its end
+    bounds = np.linspace(0, K - 1, G + 1).round().astype(int)
+    for j in range(G):
+        a, b = bounds[j], bounds[j + 1]
+        sd = model.random_walk * math.sqrt(t[b] - t[a])
+        L[:b, 0, 2 + 2 * j] = sd
+        L[:b, 1, 3 + 2 * j] = sd
     if K > 1:
-        L[:-1, 2, zc + K - 1] = -model.z_sigma                # the last ping's z noise
-        for k in range(K - 1):
-            L[k, 2, zc + k] = model.z_sigma
+        L[:-1, 2, -1] = -model.z_sigma                        # the last ping's z noise
     L[-1] = 0.0
     return L
+
+
+def independent_sigmas(n_pings: int, model: MotionModel) -> np.ndarray:
+    """(K, 3) 1-sigma per axis (m) of each ping's own displacement error: the z noise of its
+    INS sample (``z_sigma``; 0 for the last ping, the window's reference)."""
+    out = np.zeros((n_pings, 3))
+    out[:-1, 2] = model.z_sigma
+    return out
 
 
 def _gradients(bmap: BathymetryMap, ping: Ping, position: np.ndarray,
@@ -215,15 +241,17 @@ def stack_window(bmap: BathymetryMap, pings: Sequence[WindowPing], model: Motion
     last = pings[-1]
     if len(pings) == 1:
         g0 = np.zeros(last.ping.n_rays, dtype=int)
-        return Window(last.ping, last.ping, g0, np.zeros((1, 3, 0)),
+        return Window(last.ping, last.ping, g0, np.zeros((1, 3, 0)), np.zeros((1, 3)),
                       np.array([last.ping.stamp]), np.zeros((1, 3)))
     stamps = np.array([w.ping.stamp for w in pings], dtype=float)
     disp = np.array([w.ins_position - last.ins_position for w in pings])
     L = motion_mixing(stamps, disp, model)
+    ind = independent_sigmas(len(pings), model)
     group = np.concatenate([np.full(w.ping.n_rays, k) for k, w in enumerate(pings)])
     measured = _stacked(pings, disp)
     grads = _gradients(bmap, measured, p0, config)
-    S = np.einsum("kir,kjr->kij", L, L)[group]                     # (B, 3, 3)
+    S = (np.einsum("kir,kjr->kij", L, L)
+         + np.einsum("ki,ij->kij", ind**2, np.eye(3)))[group]         # (B, 3, 3)
     hit = np.all(np.isfinite(grads), axis=1)
     var = np.zeros(group.size)
     var[hit] = np.einsum("bi,bij,bj->b", grads[hit], S[hit], grads[hit])
@@ -235,7 +263,7 @@ def stack_window(bmap: BathymetryMap, pings: Sequence[WindowPing], model: Motion
     sig = np.sqrt(measured.sigmas**2 + var)
     cv[widened], smin[widened] = 0.0, sig[widened]
     ping = replace(measured, sigmas=sig, range_cv=cv, range_sigma_min=smin)
-    return Window(ping, measured, group, L, stamps, disp)
+    return Window(ping, measured, group, L, ind, stamps, disp)
 
 
 def _stacked(pings: Sequence[WindowPing], disp: np.ndarray) -> Ping:
@@ -273,7 +301,8 @@ def estimate_window_fix(bmap: BathymetryMap, window: Window, prior_position,
         return fix
     cov = crlb_correlated(bmap, window.measured, fix.position, window.mixing, window.group,
                           config.noise, min_cos_incidence=config.min_cos_incidence,
-                          max_range=config.max_range, rays=fix.used, map_sigma=config.map_sigma)
+                          max_range=config.max_range, rays=fix.used, map_sigma=config.map_sigma,
+                          independent=window.independent)
     if config.noise == "laplace":
         cov = cov * config.laplace_covariance_scale
     fix.covariance = cov

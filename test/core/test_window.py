@@ -17,7 +17,8 @@ from bathy_fix.core.estimator import (FixConfig, correlated_information, crlb, c
                                       estimate_fix, fisher_information, ping_from_beams)
 from bathy_fix.core.montecarlo import model_ping
 from bathy_fix.core.sensors import janus_beams
-from bathy_fix.core.window import (MotionModel, WindowPing, estimate_window_fix, motion_mixing,
+from bathy_fix.core.window import (RANDOM_WALK_GROUPS, MotionModel, WindowPing,
+                                   estimate_window_fix, independent_sigmas, motion_mixing,
                                    stack_window)
 
 ALTITUDE = 20.0
@@ -97,13 +98,21 @@ def test_correlated_information_equals_dense_covariance(rough_map):
     pings, truth = _track(rough_map, 12, rng)
     model = MotionModel(drift_fraction=0.02, random_walk=0.05, z_sigma=0.1)
     w = stack_window(rough_map, pings, model, truth)
-    J = correlated_information(rough_map, w.measured, truth, w.mixing, w.group)
+    J = correlated_information(rough_map, w.measured, truth, w.mixing, w.group,
+                               independent=w.independent)
     h = rough_map.raycast(truth + w.measured.offsets, w.measured.directions)
     ok = np.isfinite(h.t) & (h.cos_incidence >= FixConfig.min_cos_incidence) & w.measured.valid
     G = h.jacobian[ok]
     sig = w.measured.sigmas_at(np.where(ok, h.t, np.nan))[ok]
-    Hm = np.einsum("mi,mir->mr", G, w.mixing[w.group[ok]])
-    C = np.diag(sig**2) + Hm @ Hm.T
+    # the shared errors' full 3K x 3K covariance, H placing each ray's gradient; each ping's
+    # own z noise ray by ray in D
+    K = w.n_pings
+    S = np.einsum("jir,klr->jikl", w.mixing, w.mixing).reshape(3 * K, 3 * K)
+    H = np.zeros((G.shape[0], 3 * K))
+    for i, k in enumerate(w.group[ok]):
+        H[i, 3 * k:3 * k + 3] = G[i]
+    own = np.sum((G * w.independent[w.group[ok]]) ** 2, axis=1)
+    C = np.diag(sig**2 + own) + H @ S @ H.T
     J_dense = G.T @ np.linalg.solve(C, G)
     np.testing.assert_allclose(J, J_dense, rtol=1e-8, atol=1e-10 * np.abs(J_dense).max())
     J0 = fisher_information(rough_map, w.measured, truth)
@@ -137,6 +146,8 @@ def test_motion_mixing_covariance_is_the_stated_model():
     m = MotionModel(drift_fraction=0.01, random_walk=0.1, z_sigma=0.05)
     L = motion_mixing(t, d, m)
     S = np.einsum("jir,klr->jkil", L, L)               # (K, K, 3, 3) Cov(e_j, e_k)
+    S[np.arange(4), np.arange(4)] += np.einsum("ki,ij->kij", independent_sigmas(4, m)**2,
+                                               np.eye(3))
     for j in range(3):
         for k in range(3):
             dj, dk = d[j, :2], d[k, :2]
@@ -149,6 +160,18 @@ def test_motion_mixing_covariance_is_the_stated_model():
     # straight track: systematic sigma per axis = drift_fraction * distance
     assert math.sqrt(S[0, 0, 0, 0] - m.random_walk**2 * 4.0) == pytest.approx(0.06)
 
+
+def test_random_walk_groups_are_exact_at_the_group_ends_and_conservative_within():
+    K = 3 * RANDOM_WALK_GROUPS + 1
+    t = np.cumsum(np.full(K, 0.5)) - 0.5
+    m = MotionModel(drift_fraction=0.0, random_walk=0.2, z_sigma=0.0)
+    L = motion_mixing(t, np.zeros((K, 3)), m)
+    assert L.shape[2] == 3 + 2 * RANDOM_WALK_GROUPS
+    var = np.einsum("kr,kr->k", L[:, 0], L[:, 0])
+    exact = m.random_walk**2 * (t[-1] - t)
+    assert np.all(var >= exact - 1e-12)
+    np.testing.assert_allclose(var[::3], exact[::3], atol=1e-12)   # group ends
+    assert np.all(var <= exact + m.random_walk**2 * 1.5 + 1e-12)   # within one group
 
 def _rot(v):
     return np.array([-v[1], v[0]])

@@ -110,7 +110,7 @@ def correlated_information(bmap: BathymetryMap, ping: Ping, position, mixing, gr
                            noise: str = "gaussian",
                            min_cos_incidence: float = FixConfig.min_cos_incidence,
                            max_range: float = 500.0, rays: np.ndarray | None = None,
-                           map_sigma: float = 0.0) -> np.ndarray:
+                           map_sigma: float = 0.0, independent=None) -> np.ndarray:
     """Fisher information J (3, 3) of the position when groups of rays share offset errors.
 
     The rays of group k (a window's ping k, design §3.8) leave from ``position +
@@ -129,6 +129,10 @@ def correlated_information(bmap: BathymetryMap, ping: Ping, position, mixing, gr
     mixing : (K, 3, r) ndarray, offset error of each group per unit of the r independent
         standard normal error sources, map frame (m)
     group : (B,) int ndarray, the group (0 .. K-1) of every ray of ``ping``
+    independent : None, or (K, 3) ndarray: 1-sigma per axis (m) of an offset error of each
+        group that its rays do not share, ray by ray: ``(g_i * independent[k])^2`` summed
+        over the axes joins ray i's variance in D (for an error that is small against the
+        range noise, the sharing hardly matters and D stays diagonal)
 
     Notes
     -----
@@ -155,8 +159,15 @@ def correlated_information(bmap: BathymetryMap, ping: Ping, position, mixing, gr
     t_all = np.full(ping.n_rays, np.nan)
     t_all[rows] = h.t
     sig = ping.sigmas_at(t_all)[rows][ok]
-    w = (2.0 if noise == "laplace" else 1.0) / (sig**2 + map_sigma**2)
     G = h.jacobian[ok]
+    var = sig**2 + map_sigma**2
+    if independent is not None:
+        ind = np.asarray(independent, dtype=float)
+        if ind.shape != (L.shape[0], 3) or not np.all(np.isfinite(ind)):
+            raise ValueError(f"independent must be a finite ({L.shape[0]}, 3) array, got "
+                             f"shape {ind.shape}")
+        var = var + np.sum((G * ind[g[rows[ok]]]) ** 2, axis=1)
+    w = (2.0 if noise == "laplace" else 1.0) / var
     J = (G * w[:, None]).T @ G
     if L.shape[2] and G.shape[0]:
         M = np.einsum("mi,mir->mr", G, L[g[rows[ok]]])
