@@ -233,6 +233,10 @@ fix_node:
     prior_topic: ""
     # geometry_msgs/PoseWithCovarianceStamped output (ok fixes only).
     fix_topic: "/bathy_fix/fix"
+    # diagnostic_msgs/DiagnosticArray sent with every fix, with its stamp: what the fix is made
+    # of (values kind = ping | window, pings, first_stamp, span_sec, sigma_h, status; README
+    # 'Window fixes').
+    fix_info_topic: "/bathy_fix/fix_info"
     # sensor_msgs/LaserScan of the ranges predicted at the fix (visualisation).
     predicted_topic: "/bathy_fix/predicted_scan"
     # Publish predicted_topic for every ping the estimator ran on (LaserScan input only).

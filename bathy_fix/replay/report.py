@@ -4,7 +4,9 @@ Panels:
 
 1. the track on the shaded relief of the map: ground truth, INS dead reckoning, the EKF
    (/odometry/filtered), the ok fixes with their 2-sigma CRLB ellipses (drawn at the fix), and
-   the pings whose estimate was not ok (small grey crosses, at the estimate);
+   the pings whose estimate was not ok (small grey crosses, at the estimate); for window
+   fixes (``fix_mode``) the pings of some of their windows, placed by the fix and the INS
+   motion (purple dots joined to the fix);
 2. horizontal error against time (log scale): INS, EKF, ok fixes, and the fixes' CRLB 2-sigma
    (sqrt of the larger eigenvalue times two); a strip of ping statuses underneath;
 3. east and north errors against time with +-2-sigma bands (EKF: shaded; fixes: bars);
@@ -176,6 +178,7 @@ def _map_panel(fig, ax, bmap, data, tr: _Tracks, example) -> None:
         for k in range(0, tr.n_fix, every):
             draw_ellipse(ax, ft["position"][k, :2], ft["covariance"][k, :2, :2], 2.0,
                          color=_C["fix"], lw=0.5, alpha=0.8)
+    _window_marks(ax, data)
     ax.set_xlim(bounds[0], bounds[2])
     ax.set_ylim(bounds[1], bounds[3])
     ax.set_aspect("equal")
@@ -188,6 +191,22 @@ def _map_panel(fig, ax, bmap, data, tr: _Tracks, example) -> None:
     ax.legend(loc="upper left", fontsize=8, framealpha=0.85)
     if example is not None and tr.n_fix:
         _inset(ax, bmap, tr, example)
+
+
+def _window_marks(ax, data, most: int = 12) -> None:
+    """Window fixes: the pings of up to ``most`` of their windows (evenly chosen), placed by
+    each fix (the fix plus the INS motion to every ping), joined to their fix."""
+    wins = [o for o in data.outcomes if o.ok and getattr(o, "fix_kind", "") == "window"
+            and o.window_track is not None]
+    if not wins:
+        return
+    pick = wins[::max(1, len(wins) // most)]
+    for i, o in enumerate(pick):
+        w = o.window_track
+        ax.plot(w[:, 0], w[:, 1], "-", color="#7a3db8", lw=0.8, alpha=0.8)
+        ax.plot(w[:, 0], w[:, 1], "o", color="#7a3db8", ms=2.0, alpha=0.8,
+                label=(f"window pings ({len(pick)} of {len(wins)} window fixes)" if i == 0
+                       else None))
 
 
 def _inset(ax_map, bmap, tr: _Tracks, o, half: float = 22.0) -> None:

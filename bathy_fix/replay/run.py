@@ -197,6 +197,12 @@ class ReplayRun(Pass):
                                      f"fixes, so the pings are matched in sequence: {jobs} "
                                      f"jobs -> 1")
             jobs = 1
+        if self.params.fix_mode != "ping" and jobs > 1:
+            if data.jobs > 1:
+                data.warnings.append(f"fix_mode {self.params.fix_mode}: a window holds the "
+                                     f"pings before it, so the pings are matched in sequence: "
+                                     f"{jobs} jobs -> 1")
+            jobs = 1
         data.jobs, data.closed_loop = jobs, closed
         return jobs
 
@@ -211,7 +217,7 @@ class ReplayRun(Pass):
         if data.scan_intensities_declared:  # the copied scans keep what they are
             writer.set_custom_data(SCAN_INTENSITIES_KEY, data.scan_intensities_declared)
         for t in reader.topics.values():
-            if t.name in (fix_topic, odom_topic):
+            if t.name in (fix_topic, odom_topic, self.params.fix_info_topic):
                 data.warnings.append(f"input topic {t.name} is replaced by the replay's output")
             elif t.msgtype in typestore().types:
                 writer.add_topic(t.name, t.msgtype)
@@ -221,6 +227,8 @@ class ReplayRun(Pass):
                 data.warnings.append(f"input topic {t.name} ({t.msgtype}) not copied: type "
                                      "unknown to the Jazzy typestore")
         writer.add_topic(fix_topic, outgoing.POSE_COV_STAMPED, qos=sensor_qos(reliable=True))
+        writer.add_topic(self.params.fix_info_topic, outgoing.DIAGNOSTIC_ARRAY,
+                         qos=sensor_qos(reliable=True))
         if self.runner is not None:
             writer.add_topic(odom_topic, outgoing.ODOMETRY, qos=sensor_qos(reliable=True))
         return writer
@@ -360,6 +368,8 @@ class ReplayRun(Pass):
             return
         if self.writer is not None:
             self.writer.write_message(self.params.fix_topic, ping.raw.log_ns, message)
+            self.writer.write_message(self.params.fix_info_topic, ping.raw.log_ns,
+                                      outgoing.fix_info(o, ping.ns, self.params.map_frame))
         if self.runner is not None:
             t0 = time.perf_counter()
             self.runner.add_fix(FixSample(o.stamp, o.fix.position, o.fix.covariance))

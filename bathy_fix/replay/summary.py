@@ -7,6 +7,8 @@ interpolated linearly to each stamp; without truth only counts and timings are r
   ``|dz|``; NEES ``e^T C^-1 e`` with the fix's CRLB C, in 3-D and horizontally (2-D), and the
   fraction outside the 99.9 % chi-square gate (16.27 for 3 dof, 13.82 for 2): about 0.1 % for
   a consistent estimator, more when the covariance is too small or a fix is false;
+  ``fixes.by_kind``: how many are ping fixes and window fixes (``fix_mode``), and for
+  window fixes ``window_pings`` and ``window_span_s`` (pings and seconds of track);
 * ekf: the /odometry/filtered outputs, same statistics with the filter's position
   covariance (as published: widened while the filter is ``lost``); its health
   (``ekf.health``: the share of outputs in each state ``ok`` / ``degraded`` / ``lost``,
@@ -174,6 +176,13 @@ def _fixes(data, has_truth: bool) -> dict[str, Any]:
     ft = fix_table(data)
     C = ft["covariance"]
     fixes: dict[str, Any] = {"n": int(ft["t"].size)}
+    oks = [o for o in data.outcomes if o.ok]
+    windows = [o for o in oks if getattr(o, "fix_kind", "") == "window"]
+    fixes["by_kind"] = {"ping": len(oks) - len(windows), "window": len(windows)}
+    if windows:   # the window fixes' sizes: pings and seconds of track
+        fixes["window_pings"] = _stats(np.array([o.window_pings for o in windows], float))
+        fixes["window_span_s"] = _stats(np.array([o.window_stamps[-1] - o.window_stamps[0]
+                                                  for o in windows], float))
     fixes["crlb_sigma_h_m"] = _stats(np.sqrt(np.maximum(0.5 * (C[:, 0, 0] + C[:, 1, 1]), 0)))
     fixes["crlb_sigma_z_m"] = _stats(np.sqrt(np.maximum(C[:, 2, 2], 0)))
     if has_truth and ft["t"].size:
@@ -273,6 +282,10 @@ def format_table(s: dict[str, Any]) -> str:
                  f"{sum(s['messages'].values())} messages; map {s['map']}")
     lines.append(f"pings {p['total']}: " + ", ".join(f"{k} {v}" for k, v in
                                                     p["by_status"].items()))
+    kinds = s["fixes"].get("by_kind") or {}
+    if kinds.get("window"):
+        lines.append(f"ok fixes: {kinds['ping']} from one ping, {kinds['window']} from a "
+                     "window of pings (fix_mode)")
     si = s.get("scan_intensities") or {}
     if si.get("used") == "relative_amplitude":
         src = "declared by the bag" if si.get("declared_by_bag") else "scan_intensities"
@@ -292,6 +305,8 @@ def format_table(s: dict[str, Any]) -> str:
         row("fix vertical (m)", f["vertical_error_m"])
     if "crlb_sigma_h_m" in f and f["n"]:
         row("fix CRLB sigma_h (m)", f["crlb_sigma_h_m"])
+    if f.get("window_pings"):
+        row("window fix: pings", f["window_pings"])
     ek = s.get("ekf")
     if ek and "horizontal_error_m" in ek:
         row("EKF horizontal (m)", ek["horizontal_error_m"], nees=ek.get("nees"))

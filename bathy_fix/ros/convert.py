@@ -88,7 +88,9 @@ def _primitive(value: Any, type_str: str) -> Any:
                 if type_str.startswith("sequence") else value.astype(np.uint8)
         return value
     if isinstance(value, np.generic):
-        return value.item()
+        value = value.item()
+    if type_str == "octet" and isinstance(value, int):   # a ROS byte: rclpy takes bytes
+        return bytes([value])
     return value
 
 

@@ -246,6 +246,7 @@ class FixNode(Node):
             self._prior_sub = self.create_subscription(Odometry, p.prior_topic, self._on_prior,
                                                        qos)
         self.fix_pub = self.create_publisher(PoseWithCovarianceStamped, p.fix_topic, 10)
+        self.fix_info_pub = self.create_publisher(DiagnosticArray, p.fix_info_topic, 10)
         self.predicted_pub = None
         if p.publish_predicted_scan and p.sonar_input == "scan":
             self.predicted_pub = self.create_publisher(LaserScan, p.predicted_topic, 10)
@@ -511,6 +512,8 @@ class FixNode(Node):
                            "published")
             else:
                 self.fix_pub.publish(to_message(fix))
+                self.fix_info_pub.publish(to_message(outgoing.fix_info(
+                    out, stamp_ns(msg.header.stamp), self.params.map_frame)))
                 now = self._now()
                 with self._stats_lock:
                     self._fixes_published += 1

@@ -16,6 +16,8 @@ rot y, rot z) (3x3 for Imu), stamps integer nanoseconds since the epoch.
 function                       message                                  sent by
 =============================  =======================================  ====================
 :func:`fix`                    PoseWithCovarianceStamped: the fix       fix_node, replay
+:func:`fix_info`               DiagnosticArray: what the fix is made    fix_node, replay
+                               of (ping / window, how many pings)
 :func:`predicted_scan`         LaserScan: ranges predicted at the fix   fix_node
 :func:`filtered_odometry`      Odometry: the EKF's state                ekf_node, replay
 :func:`map_to_odom`            PoseWithCovarianceStamped: map -> odom   ekf_node
@@ -40,6 +42,8 @@ __all__ = [
     "IMU",
     "LASER_SCAN",
     "ODOMETRY",
+    "DIAGNOSTIC_ARRAY",
+    "FIX_INFO_KEYS",
     "POINT_CLOUD2",
     "POSE_COV_STAMPED",
     "RANGE",
@@ -47,6 +51,7 @@ __all__ = [
     "dvl_range",
     "filtered_odometry",
     "fix",
+    "fix_info",
     "fix_pose",
     "header",
     "imu",
@@ -64,6 +69,10 @@ RANGE = "sensor_msgs/msg/Range"
 ODOMETRY = "nav_msgs/msg/Odometry"
 IMU = "sensor_msgs/msg/Imu"
 POSE_COV_STAMPED = "geometry_msgs/msg/PoseWithCovarianceStamped"
+DIAGNOSTIC_ARRAY = "diagnostic_msgs/msg/DiagnosticArray"
+
+#: The keys of a fix_info message's values, in order (:func:`fix_info`).
+FIX_INFO_KEYS = ("kind", "pings", "first_stamp", "span_sec", "sigma_h", "status")
 
 #: sensor_msgs/Range radiation_type of a DVL beam
 _ULTRASOUND = 0
@@ -225,6 +234,36 @@ def fix(out: Any, ns: int, frame_id: str) -> Outgoing | None:
         return None
     pos, q, cov = pose
     return pose_with_covariance(ns, frame_id, pos, q, cov)
+
+
+def fix_info(out: Any, ns: int, frame_id: str) -> Outgoing:
+    """What a fix is made of (fix_node's ``fix_info_topic``, sent with each fix): a
+    DiagnosticArray with the fix's header (stamp ``ns``, the ping's, and ``frame_id``) and
+    one status, name ``bathy_fix/fix``, level OK, message the outcome's sentence, values
+    :data:`FIX_INFO_KEYS`:
+
+    * ``kind``: ``ping`` (from this ping alone) or ``window`` (from the window of pings
+      ending at it, placed by the INS motion; a measurement at this stamp, not an average
+      over the window);
+    * ``pings``: pings whose rays the fix used (1 for a ping fix);
+    * ``first_stamp``: the window's first ping, ns since the epoch (this stamp for a ping);
+    * ``span_sec``: from the first ping to this one (s);
+    * ``sigma_h``: the fix's horizontal 1-sigma (m), ``sqrt(Cxx + Cyy)``;
+    * ``status``: the outcome's status (``ok`` for every published fix).
+
+    A consumer matches it with the fix by the stamp.
+    """
+    stamps = tuple(getattr(out, "window_stamps", ()) or ())
+    kind = getattr(out, "fix_kind", "") or "ping"
+    first = ns - int(round((stamps[-1] - stamps[0]) * 1e9)) if len(stamps) > 1 else ns
+    span = (stamps[-1] - stamps[0]) if len(stamps) > 1 else 0.0
+    c = np.asarray(out.fix.covariance, dtype=float)
+    values = (kind, str(max(int(getattr(out, "window_pings", 1) or 1), 1)), str(first),
+              f"{span:.3f}", f"{math.sqrt(max(c[0, 0] + c[1, 1], 0.0)):.4f}", str(out.status))
+    status = {"level": 0, "name": "bathy_fix/fix", "message": str(out.message),
+              "hardware_id": "", "values": [{"key": k, "value": v}
+                                            for k, v in zip(FIX_INFO_KEYS, values)]}
+    return Outgoing(DIAGNOSTIC_ARRAY, {"header": header(ns, frame_id), "status": [status]})
 
 
 def predicted_scan(out: Any, scan: Any, max_range: float) -> Outgoing:

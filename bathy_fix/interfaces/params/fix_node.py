@@ -314,6 +314,10 @@ PARAMS: tuple[ParamSpec, ...] = (
        "0.2 s (the filtered pose lags a ping).", _topic(allow_empty=True)),
     _S("fix_topic", "/bathy_fix/fix", "str",
        "geometry_msgs/PoseWithCovarianceStamped output (ok fixes only).", _topic()),
+    _S("fix_info_topic", "/bathy_fix/fix_info", "str",
+       "diagnostic_msgs/DiagnosticArray sent with every fix, with its stamp: what the fix is "
+       "made of (values kind = ping | window, pings, first_stamp, span_sec, sigma_h, status; "
+       "README 'Window fixes').", _topic()),
     _S("predicted_topic", "/bathy_fix/predicted_scan", "str",
        "sensor_msgs/LaserScan of the ranges predicted at the fix (visualisation).", _topic()),
     _S("publish_predicted_scan", True, "bool",
