@@ -2,7 +2,7 @@
 # DVL (30 deg from vertical: fore, aft, port, starboard), their bottom ranges published as a
 # 4-point sensor_msgs/PointCloud2 (x, y, z of each detection in the DVL's frame) on
 # points_topic. One ping of four rays fixes nothing; a window of them does (README "Window
-# fixes", design §3.8). Layer it on config/fix_node.yaml:
+# fixes", design §3.7). Layer it on config/fix_node.yaml:
 #   fix_node --ros-args --params-file config/fix_node.yaml --params-file config/dvl_only.yaml
 #   bathy_fix replay BAG --out OUT --params config/dvl_only.yaml
 #   bathy_fix simulate --map MAP --duration 300 --geometry janus --ping-rate 2 --out BAG

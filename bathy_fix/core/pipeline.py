@@ -92,10 +92,12 @@ What a ping goes through
 5. Grid convergence eta: ``heading_reference == "true_north"`` and the map has a CRS:
    :func:`bathy_fix.core.frames.grid_convergence` at the prior; else 0.
 6. Beams: cone -> ``cone_beams(-depression, -angles)`` (LaserScan angles are CCW, the
-   paper's azimuth is positive to starboard); plane -> ``plane_beams(angles)``; points ->
-   unit vectors to the detections.  The sonar mount (xyz, rpy) and the attitude take them to
-   the map frame (:func:`bathy_fix.core.estimator.ping_from_beams`); a single DVL sample's
-   row gets its own-stamp offset (step 4).
+   paper's azimuth is positive to starboard); plane -> ``plane_beams(angles)``; vectors ->
+   ``beam_vectors``, one per range (``bad_scan`` when the counts differ); points -> unit
+   vectors to the detections (any count: a 4-beam DVL's 4 points).  The sonar mount (xyz,
+   rpy) and the attitude take them to the map frame
+   (:func:`bathy_fix.core.estimator.ping_from_beams`); a single DVL sample's row gets its
+   own-stamp offset (step 4).
 7. Prior covariance: the INS (or prior) pose covariance x-y block, eigenvalues clamped to
    ``[min_prior_sigma^2, max_prior_sigma^2]``; unknown (all zero, negative diagonal,
    non-finite) -> ``default_prior_sigma``.
@@ -103,6 +105,23 @@ What a ping goes through
    horizontal ``sqrt(Cxx + Cyy)`` above it -> ``predicted_bound``.
 9. :func:`bathy_fix.core.estimator.estimate_fix`; its status is the outcome status.  An ok
    fix with a non-finite position or covariance becomes ``rejected`` / ``non_finite``.
+   With ``fix_mode`` "window" the fix is the window's instead, and with "auto" the window's
+   where the ping's own is unobservable, ambiguous or has too few beams (below).
+
+Window fixes
+------------
+With ``fix_mode`` "window" or "auto" every ping with a valid ray joins a window buffer with
+the INS position at its stamp (``window_ping_without_beams`` counts the others, which are
+left out).  The buffer is cut (``inputs['window_cut_ins_gap']`` / ``'window_cut_time_jump'``)
+where the INS cannot carry the window from one ping to the next: a gap of more than
+``ins_max_gap`` between its samples, or a pause longer than ``window_sec``; :meth:`reset`
+empties it; beyond ``window_max_pings`` it is clamped (``window_clamped``; the fix message
+says so).  The window at a ping is :func:`bathy_fix.core.window.stack_window` of the pings
+of the last ``window_sec`` whose INS displacement stays within ``window_max_drift`` (every
+k-th of them beyond ``window_max_rays`` rays), and its fix
+:func:`bathy_fix.core.window.estimate_window_fix` (design §3.7): a measurement of the
+position at this ping.  The outcome says what the fix is made of: ``fix_kind``,
+``window_pings``, ``window_stamps``, ``window_track``.
 
 Statuses are :data:`OUTCOME_STATUSES`: the estimator's ``STATUSES`` plus ``skipped``
 (context missing or policy) and ``rejected`` (bad input).  :data:`REASONS` maps every reason

@@ -115,7 +115,7 @@ def janus_beams(angle_deg: float = JANUS_BEAM_ANGLE_DEG) -> np.ndarray:
 
     A DVL reporting its four bottom ranges as a 4-point PointCloud2 (points ``range * beam``)
     or on these explicit vectors (``sonar_geometry: vectors``) is a fix sensor like a
-    multibeam; one ping of four rays fixes nothing, a window of them does (design §3.8).
+    multibeam; one ping of four rays fixes nothing, a window of them does (design §3.7).
     """
     import numpy as np
 

@@ -2,7 +2,7 @@
 
 One ping sees a 30-60 m patch; over gentle relief, or with the four beams of a DVL, that
 is not enough.  The rays of N pings, placed along the track by the INS's short-term
-relative motion, are one larger measurement of the same (x, y, z) (design §3.8):
+relative motion, are one larger measurement of the same (x, y, z) (design §3.7):
 
 * every earlier ping's rays leave from the vehicle position at the *last* ping plus that
   ping's lever arms plus the INS displacement ``p_ins(t_k) - p_ins(t_N)``, so the window is
@@ -153,7 +153,7 @@ class Window:
 
 
 def motion_mixing(stamps, displacements, model: MotionModel) -> np.ndarray:
-    """(K, 3, r) displacement errors per unit error source (design §3.8, :class:`MotionModel`):
+    """(K, 3, r) displacement errors per unit error source (design §3.7, :class:`MotionModel`):
     the errors the window's pings share.
 
     Parameters

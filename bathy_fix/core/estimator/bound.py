@@ -113,7 +113,7 @@ def correlated_information(bmap: BathymetryMap, ping: Ping, position, mixing, gr
                            map_sigma: float = 0.0, independent=None) -> np.ndarray:
     """Fisher information J (3, 3) of the position when groups of rays share offset errors.
 
-    The rays of group k (a window's ping k, design §3.8) leave from ``position +
+    The rays of group k (a window's ping k, design §3.7) leave from ``position +
     ping.offsets + e_k``, and the offset errors of all groups are jointly Gaussian,
     ``e_k = mixing[k] u`` with ``u ~ N(0, I_r)`` (so ``Cov(e_j, e_k) = mixing[j]
     mixing[k]^T``).  To first order the ranges are ``t(position) + H e + noise``, with ``H``
