@@ -94,6 +94,16 @@ ARGUMENTS = [
                             "columns x, y[, altitude][, heading]"}),
     (("--route-step",), {"type": float, "default": None, "metavar": "M",
                          "help": "route sample spacing (m); default the map node spacing"}),
+    (("--window",), {"type": float, "default": None, "metavar": "SEC",
+                     "help": "with --route: the bound of a window fix over the last SEC "
+                             "seconds of track at each sample (fix_mode window: its pings "
+                             "placed by the INS, the motion model from --params' window_* "
+                             "keys), instead of one ping's; --speed and --ping-rate set the "
+                             "pings"}),
+    (("--speed",), {"type": float, "default": 1.5, "metavar": "M/S",
+                    "help": "with --window: speed along the route (m/s, default 1.5)"}),
+    (("--ping-rate",), {"type": float, "default": 2.0, "metavar": "HZ",
+                        "help": "with --window: pings per second (default 2)"}),
     (("--worth-sigma",), {"type": float, "default": 3.0, "metavar": "M",
                           "help": "fixes are worth computing where the predicted horizontal "
                                   "1-sigma is at most this (m), 3"}),
@@ -259,6 +269,9 @@ def run(args: argparse.Namespace) -> int:
                          "scheduler's cluster or on a LocalCluster started here")
     if not (math.isfinite(args.scheduler_timeout) and args.scheduler_timeout > 0):
         raise ValueError(f"--scheduler-timeout must be > 0 (s), got {args.scheduler_timeout}")
+    if args.window is not None and args.route is None:
+        raise ValueError("--window is for --route (a window follows the track: give the "
+                         "route, with the heading along each leg or the CSV's)")
     params = load_params(args.params)
     sensor = sensor_for(params, beams=args.beams, beam_spacing_deg=args.beam_spacing,
                         max_sigma=args.max_sigma)
@@ -485,6 +498,8 @@ def _run_route(args, bmap, sensor, out: Path) -> int:
     t0 = time.perf_counter()
     rb = evaluate_route(bmap, xy, alt, spacing=spacing, headings=hd, sensor=sensor,
                         worth_sigma=args.worth_sigma, chunk_rays=args.chunk_rays)
+    if args.window is not None:
+        rb = _window_route(args, bmap, sensor, rb)
     elapsed = time.perf_counter() - t0
     csv_path = out / "route.csv"
     write_route_csv(rb, csv_path)
@@ -515,6 +530,40 @@ def _run_route(args, bmap, sensor, out: Path) -> int:
           f" samples")
     print(f"wrote {csv_path}, {png}, {out / 'route.json'}")
     return 0
+
+
+def _window_route(args, bmap, sensor, rb):
+    """The route's bounds as window fixes (``--window``): at each sample, the pings of the
+    last ``--window`` seconds at ``--speed`` and ``--ping-rate`` back along the route."""
+    import numpy as np
+
+    from ..core.infomap import Bounds, positions_at_altitude, summarize
+    from ..core.window import predicted_window_bound
+
+    for name in ("window", "speed", "ping_rate"):
+        v = getattr(args, name)
+        if not (math.isfinite(v) and v > 0):
+            raise ValueError(f"--{name.replace('_', '-')} must be > 0, got {v}")
+    params = load_params(args.params)
+    model = params.pipeline_config().motion_model
+    k = int(args.window * args.ping_rate) + 1
+    lag = np.arange(k - 1, -1, -1) / args.ping_rate                 # s before the sample
+    cov = np.full((rb.distance.size, 3, 3), np.nan)
+    n = np.zeros(rb.distance.size, dtype=np.int64)
+    for i, d in enumerate(rb.distance):
+        back = d - args.speed * lag
+        back = back[back >= 0.0]
+        x, y = np.interp(back, rb.distance, rb.x), np.interp(back, rb.distance, rb.y)
+        pos = positions_at_altitude(bmap, x, y, np.interp(back, rb.distance, rb.altitude))
+        hd = np.interp(back, rb.distance, np.unwrap(rb.heading))
+        if not np.all(np.isfinite(pos[-1])):
+            continue
+        cov[i], n[i] = predicted_window_bound(bmap, pos, hd, -lag[-back.size:], sensor, model)
+    s = summarize(Bounds(cov, n), sensor)
+    worth = s["observable"] & (s["sigma_h"] <= args.worth_sigma)
+    return rb._replace(sigma_h=s["sigma_h"], cep90=s["cep90"], semi_major=s["semi_major"],
+                       semi_minor=s["semi_minor"], orientation=s["orientation"],
+                       sigma_z=s["sigma_z"], n_rays=n, worth_fixing=worth)
 
 
 # ----------------------------------------------------------------------------- outputs

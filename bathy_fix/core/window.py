@@ -34,10 +34,10 @@ from typing import Sequence
 import numpy as np
 
 from .bathymetry import BathymetryMap
-from .estimator import Fix, FixConfig, Ping, crlb_correlated, estimate_fix
+from .estimator import UNOBSERVABLE_SIGMA, Fix, FixConfig, Ping, crlb_correlated, estimate_fix
 
 __all__ = ["RANDOM_WALK_GROUPS", "MotionModel", "Window", "WindowPing", "estimate_window_fix",
-           "independent_sigmas", "motion_mixing", "stack_window"]
+           "independent_sigmas", "motion_mixing", "predicted_window_bound", "stack_window"]
 
 #: The random walk's segments between a window's pings are merged into at most this many
 #: groups (:func:`motion_mixing`).
@@ -315,3 +315,46 @@ def estimate_window_fix(bmap: BathymetryMap, window: Window, prior_position,
         fix.message = (f"{fix.message}; window bound with the INS motion correlated: "
                        f"{sig_h:.2f} m")
     return fix
+
+
+def predicted_window_bound(bmap: BathymetryMap, positions, headings, stamps, sensor,
+                           model: MotionModel = MotionModel()) -> tuple[np.ndarray, int]:
+    """The bound (3, 3) (m^2) a window fix would have, before the mission (planning).
+
+    Parameters
+    ----------
+    bmap : BathymetryMap
+    positions : (K, 3) map-frame positions (m) of the window's pings, oldest first; the last
+        is where the fix is; rows with NaN (off the map) are left out
+    headings : (K,) paper headings (rad, true north unless the sensor's are grid)
+    stamps : (K,) ping times (s), strictly ascending
+    sensor : :class:`bathy_fix.core.infomap.SensorModel` (beams, noise, DVL, limits)
+    model : MotionModel of the INS's relative motion
+
+    Returns
+    -------
+    (covariance (3, 3), usable rays): :func:`~bathy_fix.core.estimator.crlb_correlated` of
+    the noise-free pings the sensor would record there
+    (:func:`bathy_fix.core.infomap.predicted_ping`), the INS displacements taken as the true
+    ones (their errors are the model's).  The covariance is regularised as ``crlb``'s where
+    the window sees too little.
+    """
+    from .infomap import predicted_ping
+
+    p = np.asarray(positions, dtype=float).reshape(-1, 3)
+    h = np.broadcast_to(np.asarray(headings, dtype=float), (p.shape[0],))
+    t = np.asarray(stamps, dtype=float).reshape(-1)
+    if t.shape != (p.shape[0],) or np.any(np.diff(t) <= 0):
+        raise ValueError("stamps must be strictly ascending, one per position")
+    good = np.flatnonzero(np.isfinite(p).all(axis=1))
+    if good.size == 0 or good[-1] != p.shape[0] - 1:
+        return np.eye(3) * UNOBSERVABLE_SIGMA**2, 0
+    pings = [WindowPing(replace(predicted_ping(bmap, p[k], float(h[k]), sensor),
+                                stamp=float(t[k])), p[k]) for k in good]
+    cfg = FixConfig(min_cos_incidence=sensor.min_cos_incidence, max_range=sensor.max_range)
+    w = stack_window(bmap, pings, model, p[-1], cfg)
+    cov = crlb_correlated(bmap, w.measured, p[-1], w.mixing, w.group, sensor.noise,
+                          min_cos_incidence=sensor.min_cos_incidence,
+                          max_range=sensor.max_range, map_sigma=sensor.map_sigma,
+                          independent=w.independent)
+    return cov, int(np.count_nonzero(w.measured.valid))
