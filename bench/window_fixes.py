@@ -189,7 +189,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--part", choices=("a", "b", "all"), default="all")
     ap.add_argument("--quick", action="store_true", help="short missions (a smoke run)")
-    ap.add_argument("--window-sec", type=float, default=30.0, help="(a)'s window_sec")
+    ap.add_argument("--window-sec", type=float, default=60.0, help="(a)'s window_sec")
     args = ap.parse_args(argv)
     rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO,
                          capture_output=True, text=True).stdout.strip()

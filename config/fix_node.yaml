@@ -146,7 +146,7 @@ fix_node:
     # Longest window (s); where window_max_pings holds less, clamped to what it holds (the fix
     # message says so). The window is cut at an INS gap (ins_max_gap) or a time jump; pings
     # without a valid beam are left out.
-    window_sec: 30.0
+    window_sec: 60.0
     # A window reaches back only to pings whose INS displacement to the last ping has a
     # horizontal 1-sigma (window_drift_fraction, window_random_walk) within this (m).
     window_max_drift: 2.0

@@ -263,7 +263,7 @@ class PipelineConfig:
     skip_if_predicted_sigma_above: float = 0.0
     beam_vectors: tuple[float, ...] = ()
     fix_mode: str = "ping"
-    window_sec: float = 30.0
+    window_sec: float = 60.0
     window_max_drift: float = 2.0
     window_max_pings: int = 240
     window_max_rays: int = 400

@@ -218,7 +218,7 @@ PARAMS: tuple[ParamSpec, ...] = (
        "measurement at the last ping) or 'auto' (the ping's fix, and a window fix where the "
        "ping's is unobservable, ambiguous, has too few beams, or is weaker than "
        "window_auto_sigma).", None, FIX_MODES),
-    _S("window_sec", 30.0, "float",
+    _S("window_sec", 60.0, "float",
        "Longest window (s); where window_max_pings holds less, clamped to what it holds (the "
        "fix message says so). The window is cut at an INS gap (ins_max_gap) or a time jump; "
        "pings without a valid beam are left out.", _gt(0.0)),
