@@ -11,8 +11,9 @@ relative motion, are one larger measurement of the same (x, y, z) (design §3.7)
   statuses) runs on it unchanged;
 * the displacement is uncertain (:class:`MotionModel`): in the likelihood each earlier ray's
   variance grows by ``g_i^T S_k g_i`` (``g_i`` its range gradient, ``S_k`` the covariance of
-  ping k's displacement error), and the fix's covariance is the bound with the errors'
-  full correlation (:func:`~bathy_fix.core.estimator.crlb_correlated`): the rays of one ping
+  ping k's displacement error), and the fix's covariance is that of this fit with the
+  errors' full correlation (:func:`~bathy_fix.core.estimator.window_covariance`, above the
+  correlated bound :func:`~bathy_fix.core.estimator.crlb_correlated`): the rays of one ping
   share one displacement error, and the errors of different pings are correlated because
   they accumulate along the track.
 
@@ -34,7 +35,7 @@ from typing import Sequence
 import numpy as np
 
 from .bathymetry import BathymetryMap
-from .estimator import UNOBSERVABLE_SIGMA, Fix, FixConfig, Ping, crlb_correlated, estimate_fix
+from .estimator import UNOBSERVABLE_SIGMA, Fix, FixConfig, Ping, estimate_fix, window_covariance
 
 __all__ = ["RANDOM_WALK_GROUPS", "MotionModel", "Window", "WindowPing", "estimate_window_fix",
            "independent_sigmas", "motion_mixing", "predicted_window_bound", "stack_window"]
@@ -287,10 +288,11 @@ def estimate_window_fix(bmap: BathymetryMap, window: Window, prior_position,
     """Maximum-likelihood position at a window's last ping, with the correlated bound.
 
     :func:`~bathy_fix.core.estimator.estimate_fix` of ``window.ping`` (its search, judgement
-    and statuses), then, for a window of more than one ping, the covariance replaced by the
-    bound of the rays it used with the displacement errors' full correlation
-    (:func:`~bathy_fix.core.estimator.crlb_correlated`; times
-    ``laplace_covariance_scale`` for Laplace noise).  An ok fix whose correlated horizontal
+    and statuses), then, for a window of more than one ping, the covariance replaced by that
+    of this fit over the rays it used with the displacement errors' full correlation
+    (:func:`~bathy_fix.core.estimator.window_covariance`, at least the correlated bound
+    :func:`~bathy_fix.core.estimator.crlb_correlated`; times ``laplace_covariance_scale``
+    for Laplace noise).  An ok fix whose correlated horizontal
     1-sigma exceeds ``config.max_horizontal_sigma`` becomes ``unobservable``, as a ping's
     would.  A window of one ping returns ``estimate_fix`` of that ping unchanged.
     """
@@ -299,20 +301,22 @@ def estimate_window_fix(bmap: BathymetryMap, window: Window, prior_position,
         return fix
     if not np.all(np.isfinite(fix.position)):
         return fix
-    cov = crlb_correlated(bmap, window.measured, fix.position, window.mixing, window.group,
-                          config.noise, min_cos_incidence=config.min_cos_incidence,
-                          max_range=config.max_range, rays=fix.used, map_sigma=config.map_sigma,
-                          independent=window.independent)
+    cov = window_covariance(bmap, window.ping, window.measured, fix.position, window.mixing,
+                            window.group, config.noise,
+                            min_cos_incidence=config.min_cos_incidence,
+                            max_range=config.max_range, rays=fix.used,
+                            map_sigma=config.map_sigma, independent=window.independent)
     if config.noise == "laplace":
         cov = cov * config.laplace_covariance_scale
     fix.covariance = cov
     sig_h = math.sqrt(max(float(np.linalg.eigvalsh(cov[:2, :2])[-1]), 0.0))
     if fix.ok and sig_h > config.max_horizontal_sigma:
         fix.ok, fix.status = False, "unobservable"
-        fix.message = (f"window bound (INS motion correlated) horizontal 1-sigma {sig_h:.1f} m "
+        fix.message = (f"window covariance (INS motion correlated) horizontal 1-sigma "
+                       f"{sig_h:.1f} m "
                        f"exceeds max_horizontal_sigma {config.max_horizontal_sigma} m")
     elif fix.ok:
-        fix.message = (f"{fix.message}; window bound with the INS motion correlated: "
+        fix.message = (f"{fix.message}; window covariance with the INS motion correlated: "
                        f"{sig_h:.2f} m")
     return fix
 
@@ -333,10 +337,10 @@ def predicted_window_bound(bmap: BathymetryMap, positions, headings, stamps, sen
 
     Returns
     -------
-    (covariance (3, 3), usable rays): :func:`~bathy_fix.core.estimator.crlb_correlated` of
-    the noise-free pings the sensor would record there
+    (covariance (3, 3), usable rays) of the noise-free pings the sensor would record there
     (:func:`bathy_fix.core.infomap.predicted_ping`), the INS displacements taken as the true
-    ones (their errors are the model's).  The covariance is regularised as ``crlb``'s where
+    ones (their errors are the model's): :func:`~bathy_fix.core.estimator.window_covariance`
+    of the window fit there.  The covariance is regularised as ``crlb``'s where
     the window sees too little.
     """
     from .infomap import predicted_ping
@@ -353,8 +357,8 @@ def predicted_window_bound(bmap: BathymetryMap, positions, headings, stamps, sen
                                 stamp=float(t[k])), p[k]) for k in good]
     cfg = FixConfig(min_cos_incidence=sensor.min_cos_incidence, max_range=sensor.max_range)
     w = stack_window(bmap, pings, model, p[-1], cfg)
-    cov = crlb_correlated(bmap, w.measured, p[-1], w.mixing, w.group, sensor.noise,
-                          min_cos_incidence=sensor.min_cos_incidence,
-                          max_range=sensor.max_range, map_sigma=sensor.map_sigma,
-                          independent=w.independent)
+    cov = window_covariance(bmap, w.ping, w.measured, p[-1], w.mixing, w.group, sensor.noise,
+                            min_cos_incidence=sensor.min_cos_incidence,
+                            max_range=sensor.max_range, map_sigma=sensor.map_sigma,
+                            independent=w.independent)
     return cov, int(np.count_nonzero(w.measured.valid))

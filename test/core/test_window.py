@@ -14,7 +14,8 @@ import pytest
 from bathy_fix.core import frames, terrain
 from bathy_fix.core.bathymetry import BathymetryMap
 from bathy_fix.core.estimator import (FixConfig, correlated_information, crlb, crlb_correlated,
-                                      estimate_fix, fisher_information, ping_from_beams)
+                                      estimate_fix, fisher_information, ping_from_beams,
+                                      window_covariance)
 from bathy_fix.core.montecarlo import model_ping
 from bathy_fix.core.sensors import janus_beams
 from bathy_fix.core.window import (RANDOM_WALK_GROUPS, MotionModel, WindowPing,
@@ -119,6 +120,35 @@ def test_correlated_information_equals_dense_covariance(rough_map):
     assert np.all(np.linalg.eigvalsh(J0 - J) > -1e-9 * np.abs(J0).max())  # motion costs info
 
 
+def test_window_covariance_is_the_fit_s_sandwich_and_above_the_bound(rough_map):
+    """A^-1 G^T W C W G A^-1 with the fit's weights W and the ranges' covariance C, built
+    densely; >= the correlated CRLB; = crlb / N for identical pings with exact motion."""
+    rng = np.random.default_rng(8)
+    pings, truth = _track(rough_map, 12, rng)
+    w = stack_window(rough_map, pings, MotionModel(0.02, 0.05, 0.1), truth)
+    cov = window_covariance(rough_map, w.ping, w.measured, truth, w.mixing, w.group,
+                            independent=w.independent)
+    h = rough_map.raycast(truth + w.measured.offsets, w.measured.directions)
+    ok = np.isfinite(h.t) & (h.cos_incidence >= FixConfig.min_cos_incidence) & w.measured.valid
+    G = h.jacobian[ok]
+    t = np.where(ok, h.t, np.nan)
+    W = np.diag(1.0 / w.ping.sigmas_at(t)[ok] ** 2)
+    own = np.sum((G * w.independent[w.group[ok]]) ** 2, axis=1)
+    Hm = np.einsum("mi,mir->mr", G, w.mixing[w.group[ok]])
+    C = np.diag(w.measured.sigmas_at(t)[ok] ** 2 + own) + Hm @ Hm.T
+    Ai = np.linalg.inv(G.T @ W @ G)
+    np.testing.assert_allclose(cov, Ai @ G.T @ W @ C @ W @ G @ Ai, rtol=1e-6)
+    bound = crlb_correlated(rough_map, w.measured, truth, w.mixing, w.group,
+                            independent=w.independent)
+    assert np.linalg.eigvalsh(cov - bound).min() > -1e-9 * np.abs(cov).max()
+    ping = model_ping(rough_map, truth, rng, heading=0.3)[0]
+    same = stack_window(rough_map, [WindowPing(_restamp(ping, k), truth) for k in range(4)],
+                        MotionModel(0.0, 0.0, 0.0), truth)
+    np.testing.assert_allclose(
+        window_covariance(rough_map, same.ping, same.measured, truth, same.mixing, same.group),
+        crlb(rough_map, ping, truth) / 4, rtol=1e-6)
+
+
 def test_independent_ping_errors_widen_the_bound_as_derived(rough_map):
     """Each earlier ping offset by its own N(0, s^2 I): J = A_N + sum_k (A_k^-1 + s^2 I)^-1."""
     rng = np.random.default_rng(3)
@@ -191,7 +221,7 @@ def test_dvl_window_fixes_where_one_ping_cannot(rough_map):
     err = fix.position - truth
     assert float(err[:2] @ np.linalg.solve(fix.covariance[:2, :2], err[:2])) < 13.8  # 99.9 %
     assert np.hypot(*err[:2]) < 1.0
-    assert "window bound" in fix.message
+    assert "window covariance" in fix.message
 
 
 def test_motion_uncertainty_inflates_earlier_rays_only(rough_map):

@@ -69,7 +69,7 @@ outliers, the reweighting), ``search`` (step 1), ``polish`` (step 3), ``bound``
 from __future__ import annotations
 
 from .bound import (UNOBSERVABLE_SIGMA, cep, cep_from_axes, correlated_information, crlb,
-                    crlb_correlated, error_ellipse, fisher_information)
+                    crlb_correlated, error_ellipse, fisher_information, window_covariance)
 from .config import FixConfig
 from .fix import Fix, estimate_fix
 from .judge import STATUSES
@@ -98,4 +98,5 @@ __all__ = [
     "fisher_information",
     "ping_from_beams",
     "range_sigmas",
+    "window_covariance",
 ]

@@ -25,7 +25,7 @@ if TYPE_CHECKING:
     from .problem import _Eval, _Problem
 
 __all__ = ["UNOBSERVABLE_SIGMA", "cep", "cep_from_axes", "correlated_information", "crlb",
-           "crlb_correlated", "error_ellipse", "fisher_information"]
+           "crlb_correlated", "error_ellipse", "fisher_information", "window_covariance"]
 
 #: A singular information matrix is regularised so that no axis exceeds this 1-sigma (m).
 UNOBSERVABLE_SIGMA = 1.0e4
@@ -186,6 +186,71 @@ def crlb_correlated(bmap: BathymetryMap, ping: Ping, position, mixing, group,
     (same arguments), regularised as :func:`crlb` where it is singular."""
     return _invert_information(correlated_information(bmap, ping, position, mixing, group,
                                                       noise, **kwargs))
+
+def window_covariance(bmap: BathymetryMap, fit: Ping, measured: Ping, position, mixing, group,
+                      noise: str = "gaussian",
+                      min_cos_incidence: float = FixConfig.min_cos_incidence,
+                      max_range: float = 500.0, rays: np.ndarray | None = None,
+                      map_sigma: float = 0.0, independent=None) -> np.ndarray:
+    """Covariance (3, 3) (m^2) of a weighted fit whose rays share offset errors.
+
+    A window fix (design §3.7) fits its rays with the weights ``W = 1 / sigma_fit^2`` of
+    ``fit`` (each ray's sigma widened by its own share of the offset error), while the
+    ranges' covariance is ``C = D + H S H^T`` (:func:`correlated_information`, D from
+    ``measured``).  To first order such a fit errs by ``A^-1 G^T W (d - t)``, ``A = G^T W G``,
+    so its covariance is the sandwich ``A^-1 G^T W C W G A^-1``: with ``M = H mixing``,
+    ``A^-1 (G^T W D W G + (G^T W M)(G^T W M)^T) A^-1``.  It is never below the bound
+    :func:`crlb_correlated` (which an estimator of the shared errors could reach), and equals
+    it when nothing is shared (``mixing`` zero and ``fit`` = ``measured``).
+
+    Parameters
+    ----------
+    fit, measured : Ping, the same rays: with the fit's sigmas, and with the measurement's
+    bmap, position, mixing, group, noise, min_cos_incidence, max_range, rays, map_sigma,
+    independent : as :func:`correlated_information`
+    """
+    check_noise(noise)
+    p = np.asarray(position, dtype=float).reshape(-1)
+    if p.shape != (3,) or not np.all(np.isfinite(p)):
+        raise ValueError(f"position must be a finite (3,) vector, got {position!r}")
+    if fit.n_rays != measured.n_rays:
+        raise ValueError(f"fit and measured must hold the same rays, got {fit.n_rays} and "
+                         f"{measured.n_rays}")
+    L = np.asarray(mixing, dtype=float)
+    g = np.asarray(group).reshape(-1)
+    if L.ndim != 3 or L.shape[1] != 3 or g.shape != (measured.n_rays,):
+        raise ValueError(f"mixing must be (K, 3, r) and group ({measured.n_rays},), got "
+                         f"{L.shape} and {g.shape}")
+    sel = measured.valid if rays is None else (measured.valid & np.asarray(rays, bool))
+    rows = np.flatnonzero(sel)
+    h = bmap.raycast(p[None, :] + measured.offsets[rows], measured.directions[rows],
+                     max_range=max_range)
+    ok = np.isfinite(h.t) & (h.cos_incidence >= min_cos_incidence)
+    ok &= np.isfinite(h.jacobian).all(axis=1)
+    t_all = np.full(measured.n_rays, np.nan)
+    t_all[rows] = h.t
+    G = h.jacobian[ok]
+    idx = rows[ok]
+    w = 1.0 / (fit.sigmas_at(t_all)[idx] ** 2 + map_sigma**2)
+    var = measured.sigmas_at(t_all)[idx] ** 2 + map_sigma**2
+    if independent is not None:
+        var = var + np.sum((G * np.asarray(independent, dtype=float)[g[idx]]) ** 2, axis=1)
+    GW = G * w[:, None]
+    A = GW.T @ G
+    mid = (GW * var[:, None]).T @ GW
+    if L.shape[2] and G.shape[0]:
+        B = GW.T @ np.einsum("mi,mir->mr", G, L[g[idx]])
+        mid = mid + B @ B.T
+    if measured.z is not None:
+        A[2, 2] += 1.0 / measured.z_sigma**2
+        mid[2, 2] += 1.0 / measured.z_sigma**2
+    # A^-1 mid A^-1 with the regularised inverse, written A^-1 + A^-1 (mid - A) A^-1 so that
+    # where A is singular the regularised (UNOBSERVABLE_SIGMA) variance stays, and with
+    # mid = A it is crlb's exactly
+    Ai = _invert_information(A)
+    C = Ai + Ai @ (mid - A) @ Ai
+    return 0.5 * (C + C.T)
+
 
 
 def error_ellipse(cov2, k: float = 1.0) -> tuple[float, float, float]:
