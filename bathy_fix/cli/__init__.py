@@ -7,7 +7,9 @@ arguments) and ``run(args) -> exit code``; :data:`COMMANDS` lists them, in the o
 ``bathy_fix --help`` stays fast; nothing in the library imports this package.
 
 Domain errors (``ValueError`` subclasses from ``bathy_fix.errors``) are reported on stderr
-with exit code 2, never as tracebacks.
+with exit code 2, errors of the system (``OSError``: a full disk, a permission) with exit
+code 1, an uncaught Ctrl-C with exit code 130, never as tracebacks (``replay`` itself stops
+cleanly on SIGINT / SIGTERM: :mod:`bathy_fix.replay.stop`).
 """
 
 from __future__ import annotations
@@ -50,7 +52,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     parser = argparse.ArgumentParser(
         prog='bathy_fix',
-        description='Bathymetric position fixes for AUVs: simulate, replay, demo.',
+        description='Bathymetric position fixes for AUVs: '
+                    + ', '.join(cmd.name for cmd in COMMANDS) + '.',
     )
     parser.add_argument('--version', action='version', version=f'bathy_fix {__version__}')
     sub = parser.add_subparsers(dest='command', metavar='COMMAND')
@@ -70,8 +73,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     if handler is None:
         parser.print_help(sys.stderr)
         return 2
+    from ..core.kernels import compile_notice  # every command runs the kernels
+
+    notice = compile_notice(f'bathy_fix {args.command}')
+    if notice:
+        print(notice, file=sys.stderr, flush=True)
     try:
         return int(handler(args) or 0)
     except ValueError as exc:  # domain errors (MapError, BagError, ...) and bad arguments
         print(f'bathy_fix {args.command}: error: {exc}', file=sys.stderr)
         return 2
+    except OSError as exc:  # the system refused: a full disk, a lost mount, a permission
+        print(f'bathy_fix {args.command}: error: {exc}', file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:  # Ctrl-C where a command does not stop cleanly by itself
+        print(f'bathy_fix {args.command}: interrupted', file=sys.stderr)
+        return 130

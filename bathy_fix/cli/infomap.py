@@ -43,10 +43,15 @@ from typing import Any
 
 from ..core.sensors import PAPER_BEAM_SPACING_DEG, PAPER_N_BEAMS
 
-__all__ = ["ARGUMENTS", "HELP", "ROUTE_COLUMNS", "load_params", "read_waypoints", "run",
-           "sensor_for", "sensor_from_params", "write_route_csv"]
+__all__ = ["ARGUMENTS", "DEFAULT_MAX_SIGMA", "HELP", "ROUTE_COLUMNS", "above_datum_warning",
+           "load_params", "read_waypoints", "run", "sensor_for", "sensor_from_params",
+           "write_route_csv"]
 
 HELP = "predicted fix quality (CRLB) over a map or along a route"
+
+#: fix_node's default ``max_horizontal_sigma`` (m), what ``--max-sigma`` defaults to without
+#: ``--params`` (written here so that ``--help`` imports no numpy; a test checks it).
+DEFAULT_MAX_SIGMA = 2.0
 
 ROUTE_COLUMNS = ("distance_m", "x", "y", "z", "altitude_m", "heading_deg", "sigma_h_m",
                  "cep90_m", "semi_major_m", "semi_minor_m", "orientation_deg", "sigma_z_m",
@@ -78,17 +83,18 @@ ARGUMENTS = [
                               "--headings headings.  Lattice default 0; route default: along "
                               "each leg"}),
     (("--headings",), {"type": int, "default": 8, "metavar": "N",
-                       "help": "number of evenly spaced headings for --heading all (8)"}),
+                       "help": "number of evenly spaced headings for --heading all "
+                               "(%(default)s)"}),
     (("--step",), {"type": int, "default": 1, "metavar": "CELLS",
-                   "help": "lattice step in map nodes (1 = every node)"}),
+                   "help": "lattice step in map nodes, %(default)s (1 = every node)"}),
     (("--params",), {"default": None, "metavar": "YAML",
                      "help": "fix_node parameter file (config/fix_node.yaml): sonar geometry, "
                              "mounts, noise, thresholds; default: the built-in defaults"}),
     (("--beams",), {"type": int, "default": PAPER_N_BEAMS, "metavar": "N",
-                    "help": f"sonar beams (LaserScan ranges per ping), {PAPER_N_BEAMS}"}),
+                    "help": "sonar beams (LaserScan ranges per ping), %(default)s"}),
     (("--beam-spacing",), {"type": float, "default": PAPER_BEAM_SPACING_DEG, "metavar": "DEG",
-                           "help": f"angle between beams (deg), {PAPER_BEAM_SPACING_DEG:g}: the "
-                                   "fan is symmetric about the sonar x axis"}),
+                           "help": "angle between beams (deg), %(default)s: the fan is "
+                                   "symmetric about the sonar x axis"}),
     (("--route",), {"default": None, "metavar": "CSV",
                     "help": "evaluate a route instead of the lattice: waypoints CSV with "
                             "columns x, y[, altitude][, heading]"}),
@@ -106,19 +112,21 @@ ARGUMENTS = [
                         "help": "with --window: pings per second (default 2)"}),
     (("--worth-sigma",), {"type": float, "default": 3.0, "metavar": "M",
                           "help": "fixes are worth computing where the predicted horizontal "
-                                  "1-sigma is at most this (m), 3"}),
+                                  "1-sigma is at most this (m), %(default)s"}),
     (("--max-sigma",), {"type": float, "default": None, "metavar": "M",
                         "help": "unobservable above this 1-sigma semi-major axis (m); default "
-                                "max_horizontal_sigma of the parameters"}),
+                                "the max_horizontal_sigma of --params "
+                                f"({DEFAULT_MAX_SIGMA:g} m with the built-in parameters)"}),
     (("--map-crs",), {"default": None, "metavar": "CRS",
                       "help": "CRS of a map file that has none (e.g. EPSG:32619)"}),
     (("--depth-positive",), {"action": "store_true",
                              "help": "the map stores depth (positive down)"}),
     (("--chunk-rays",), {"type": int, "default": 1_000_000, "metavar": "N",
-                         "help": "rays per batched ray cast (memory bound), 1000000"}),
+                         "help": "rays per batched ray cast (memory bound), %(default)s"}),
     (("--tile",), {"type": int, "default": 256, "metavar": "N",
-                   "help": "lattice positions a side per tile, a multiple of 16 (256): the "
-                           "unit of work, of memory and of the GeoTIFF's blocks"}),
+                   "help": "lattice positions a side per tile, a multiple of 16 "
+                           "(%(default)s): the unit of work, of memory and of the GeoTIFF's "
+                           "blocks"}),
     (("--workers",), {"type": int, "default": None, "metavar": "N",
                       "help": "compute the tiles on a Dask LocalCluster of N worker processes "
                               "(at most one per CPU); default: in this process"}),
@@ -127,7 +135,8 @@ ARGUMENTS = [
                                 "(tcp://host:8786); its workers must read MAP at the same "
                                 "path"}),
     (("--scheduler-timeout",), {"type": float, "default": 10.0, "metavar": "S",
-                                "help": "seconds to wait for the scheduler and a worker (10)"}),
+                                "help": "seconds to wait for the scheduler and a worker "
+                                        "(%(default)s)"}),
     (("--force",), {"action": "store_true",
                     "help": "overwrite a finished output in --out, or discard an unfinished "
                             "run made there with other settings"}),
@@ -283,16 +292,19 @@ def run(args: argparse.Namespace) -> int:
         args.map = str(resolve_map_path(params.map_path))
     crs = args.map_crs or params.map_crs or None
     depth = args.depth_positive or params.map_depth_positive
-    out = Path(args.out)
+    from ..replay.outputs import check_output_dir
+
+    out = check_output_dir(args.out)  # before the work: a file, /proc, a read-only folder
+    _check_inputs_outside_outputs(args, out)
     if args.route is not None:
         if args.workers is not None or args.scheduler is not None:
             raise ValueError("--workers and --scheduler are for the lattice; a route is "
                              "evaluated in this process")
-        bmap = BathymetryMap.from_file(args.map, crs=crs, depth_positive=depth)
+        bmap = params.with_map_uncertainty(
+            BathymetryMap.from_file(args.map, crs=crs, depth_positive=depth), args.map)
         if (out / "route.json").exists() and not args.force:
             raise ValueError(f"{out / 'route.json'} is a finished route evaluation; pass "
                              "--force to overwrite it")
-        out.mkdir(parents=True, exist_ok=True)
         return _run_route(args, bmap, sensor, out)
     if args.altitude is None:
         raise ValueError("--altitude is required (m above the seafloor)")
@@ -300,31 +312,31 @@ def run(args: argparse.Namespace) -> int:
         headings = np.arange(args.headings) * (2 * np.pi / args.headings)
     else:
         headings = np.array([math.radians(args.heading if args.heading is not None else 0.0)])
+    if params.map_uncertainty_path:
+        raise ValueError(f"map_uncertainty_path {params.map_uncertainty_path!r}: the tiled "
+                         "fix-ability map takes the uniform map_sigma only; a --route takes "
+                         "the per-cell uncertainty (or clear map_uncertainty_path)")
     from ..core.mapio import GridWindows
 
     path = os.path.abspath(args.map) if os.path.exists(args.map) else args.map
     grid = GridWindows(path, crs=crs, depth_positive=depth)
-    out.mkdir(parents=True, exist_ok=True)
+    if min(grid.shape) < 3:
+        from ..errors import MapError
+
+        raise MapError(f"map file {args.map!r}: {grid.shape[1]} x {grid.shape[0]} nodes; the "
+                       "map's spline needs at least 3 x 3")
     return _run_lattice(args, grid, sensor, headings, out)
 
 
 def _scheduler(args):
     """The :class:`bathy_fix.batch.Scheduler` of ``--workers`` / ``--scheduler``."""
-    from ..batch import Scheduler, cap_workers, usable_cpus
+    from ..batch import choose_scheduler
 
-    t = args.scheduler_timeout
-    if args.scheduler is not None:
-        return Scheduler(address=args.scheduler, connect_timeout=t)
-    if args.workers is None:
-        return Scheduler()
-    n, why = cap_workers(args.workers)
+    sched, why = choose_scheduler(address=args.scheduler, workers=args.workers,
+                                  connect_timeout=args.scheduler_timeout, what="the tiles")
     if why:
         print(f"infomap: {why}", file=sys.stderr)
-    # the CPUs shared out: each worker's ray caster gets its part, BLAS none of its own
-    threads = str(max(1, usable_cpus() // n))
-    env = {"NUMBA_NUM_THREADS": threads, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1",
-           "MKL_NUM_THREADS": "1"}
-    return Scheduler(workers=n, worker_env=env, connect_timeout=t)
+    return sched
 
 
 def _compute(args, grid, sensor, headings, tiles, store, sched):
@@ -399,7 +411,9 @@ def _run_lattice(args, grid, sensor, headings, out: Path) -> int:
                                              if headings.size == 1 else
                                              f"{headings.size} headings"))
     stats["files"] = [str(tif), str(png)]
-    (out / "infomap.json").write_text(json.dumps(stats, indent=2) + "\n")
+    from ..replay.outputs import atomic_write_text
+
+    atomic_write_text(out / "infomap.json", json.dumps(stats, indent=2) + "\n")
     store.remove()
     med = stats["sigma_h_percentiles_m"]["50"] if stats["sigma_h_percentiles_m"] else math.nan
     print(f"infomap: {x.size} x {y.size} positions x {headings.size} heading(s) in "
@@ -495,22 +509,40 @@ def _run_route(args, bmap, sensor, out: Path) -> int:
     spacing = args.route_step if args.route_step is not None else min(bmap.spacing)
     if not (math.isfinite(spacing) and spacing > 0):
         raise ValueError(f"--route-step must be > 0 (m), got {spacing}")
+    length = float(np.sum(np.hypot(*np.diff(xy, axis=0).T)))
+    if length / spacing > MAX_ROUTE_SAMPLES:
+        raise ValueError(f"--route-step {spacing:g} m gives {length / spacing:.3g} samples along "
+                         f"the {length:.0f} m route, more than {MAX_ROUTE_SAMPLES:,}: choose a "
+                         "larger step")
     t0 = time.perf_counter()
     rb = evaluate_route(bmap, xy, alt, spacing=spacing, headings=hd, sensor=sensor,
                         worth_sigma=args.worth_sigma, chunk_rays=args.chunk_rays)
     if args.window is not None:
         rb = _window_route(args, bmap, sensor, rb)
     elapsed = time.perf_counter() - t0
+    _check_route_on_map(args, bmap, rb)
+    from ..replay.outputs import atomic_path
+
+    warning = above_datum_warning(rb)
+    if warning:
+        print(f"bathy_fix infomap: warning: {warning}", file=sys.stderr)
     csv_path = out / "route.csv"
-    write_route_csv(rb, csv_path)
+    with atomic_path(csv_path) as tmp:
+        write_route_csv(rb, tmp)
     png = out / "route.png"
-    plot_route(bmap, rb, xy, png, vmax=sensor.max_horizontal_sigma,
-               title=f"{Path(args.route).name} on {Path(args.map).name}")
+    with atomic_path(png) as tmp:
+        plot_route(bmap, rb, xy, tmp, vmax=sensor.max_horizontal_sigma,
+                   title=f"{Path(args.route).name} on {Path(args.map).name}")
     length = float(rb.distance[-1])
     n = rb.distance.size
     worth = rb.worth_fixing
     # along-track length worth fixing: each sample stands for half its neighbour gaps
-    w = np.gradient(rb.distance) if n > 1 else np.ones(1)
+    # (the first and the last stand for half a gap: the weights sum to the route's length)
+    w = np.zeros(n) if n > 1 else np.ones(1)
+    if n > 1:
+        gaps = np.diff(rb.distance)
+        w[:-1] += 0.5 * gaps
+        w[1:] += 0.5 * gaps
     worth_len = float(np.sum(w[worth]))
     obs = np.isfinite(rb.sigma_h)
     stats = {
@@ -521,9 +553,12 @@ def _run_route(args, bmap, sensor, out: Path) -> int:
         "worth_fraction": round(worth_len / length, 4) if length > 0 else 0.0,
         "observable_samples": int(np.count_nonzero(obs)),
         "median_sigma_h_m": round(float(np.median(rb.sigma_h[obs])), 4) if obs.any() else None,
+        "samples_above_datum": int(np.count_nonzero(rb.z > 0.0)), "warning": warning,
         "elapsed_s": round(elapsed, 3), "files": [str(csv_path), str(png)],
     }
-    (out / "route.json").write_text(json.dumps(stats, indent=2) + "\n")
+    from ..replay.outputs import atomic_write_text
+
+    atomic_write_text(out / "route.json", json.dumps(stats, indent=2) + "\n")
     print(f"route: {length:.0f} m, {n} samples every {spacing:g} m; worth fixing "
           f"(sigma_h <= {args.worth_sigma:g} m) along {worth_len:.0f} m "
           f"({100 * stats['worth_fraction']:.1f} %); observable at {stats['observable_samples']}"
@@ -564,6 +599,63 @@ def _window_route(args, bmap, sensor, rb):
     return rb._replace(sigma_h=s["sigma_h"], cep90=s["cep90"], semi_major=s["semi_major"],
                        semi_minor=s["semi_minor"], orientation=s["orientation"],
                        sigma_z=s["sigma_z"], n_rays=n, worth_fixing=worth)
+
+
+#: Samples a route evaluation may have (a --route-step of 1e-9 m asked for 3.6 TB).
+MAX_ROUTE_SAMPLES = 1_000_000
+
+#: the files infomap writes into --out
+OUTPUT_FILES = ("infomap.tif", "infomap.png", "infomap.json", "route.csv", "route.png",
+                "route.json")
+
+
+def _check_inputs_outside_outputs(args, out: Path) -> None:
+    """Refuse a map, route or parameter file that is one of the files written into --out
+    (waypoints kept as OUT/route.csv would be overwritten by the evaluation)."""
+    written = {(out / f).resolve(): f for f in OUTPUT_FILES}
+    for option, path in (("MAP", args.map), ("--route", args.route), ("--params", args.params)):
+        if path and Path(path).resolve() in written:
+            raise ValueError(f"{option} {path} is the {written[Path(path).resolve()]} this "
+                             "command writes into --out: rename it or choose another --out")
+
+
+def _check_route_on_map(args, bmap, rb) -> None:
+    """A route entirely off the map is an error (exit 2: there is nothing to evaluate); one
+    partly off it, a warning on stderr with the share off the map."""
+    import numpy as np
+
+    on = bmap.contains(rb.x, rb.y)
+    b = bmap.bounds
+    where = (f"the map {args.map} spans x {b[0]:.0f}..{b[2]:.0f}, y {b[1]:.0f}..{b[3]:.0f}; "
+             f"the route x {rb.x.min():.0f}..{rb.x.max():.0f}, y {rb.y.min():.0f}.."
+             f"{rb.y.max():.0f}")
+    if not on.any():
+        from ..errors import MapError
+
+        raise MapError(f"route {args.route}: every sample is off the map ({where}; are the "
+                       "waypoints in the map's CRS?)")
+    if not on.all():
+        print(f"bathy_fix infomap: warning: {np.mean(~on):.0%} of the route's samples are off "
+              f"the map ({where})", file=sys.stderr)
+def above_datum_warning(rb) -> str | None:
+    """What is wrong with a route whose vehicle would leave the water: the samples where its
+    depth z (seafloor + altitude) is above the vertical datum (z > 0), or where the seafloor
+    itself is (land); None when there are none.  NaN samples (off the map) do not count."""
+    import numpy as np
+
+    z = np.asarray(rb.z, dtype=float)
+    up = z > 0.0
+    if not up.any():
+        return None
+    land = (z - np.asarray(rb.altitude, dtype=float)) > 0.0
+    first = float(np.asarray(rb.distance)[np.argmax(up)])
+    return (f"the route puts the vehicle above the vertical datum (z > 0 m, out of the "
+            f"water) at {int(up.sum())} of {z.size} samples, first {first:.0f} m along track, "
+            f"up to z = {float(np.nanmax(z)):.1f} m"
+            + (f"; the seafloor itself is above the datum at {int(land.sum())} of them"
+               if land.any() else "")
+            + ": the altitude there exceeds the water depth; lower --altitude or the CSV's "
+            "altitude, or move the route to deeper water")
 
 
 # ----------------------------------------------------------------------------- outputs

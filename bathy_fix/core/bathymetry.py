@@ -50,15 +50,17 @@ class RayHits(NamedTuple):
     cos_incidence: np.ndarray
 
 
-def _axis(name: str, v) -> np.ndarray:
+def _axis(name: str, v, source: str = "grid") -> np.ndarray:
+    """Node axis ``name`` of the map from ``source`` (named in every error)."""
     a = np.asarray(v, dtype=float)
     if a.ndim != 1 or a.size < 3:
-        raise MapError(f"{name} must be a 1-D array of at least 3 node coordinates, "
-                       f"got shape {a.shape}")
+        raise MapError(f"map {source}: {name} must be a 1-D array of at least 3 node "
+                       f"coordinates (the quadratic spline needs 3 x 3 nodes), got shape "
+                       f"{a.shape}")
     if not np.all(np.isfinite(a)):
-        raise MapError(f"{name} contains NaN or inf")
+        raise MapError(f"map {source}: {name} contains NaN or inf")
     if not np.all(np.diff(a) > 0):
-        raise MapError(f"{name} must be strictly ascending")
+        raise MapError(f"map {source}: {name} must be strictly ascending")
     return a
 
 
@@ -106,11 +108,19 @@ class BathymetryMap:
     spline : QuadraticSpline
     valid_cells : (ny - 2, nx - 2) bool ndarray, knot cells free of missing data
     source : str, where the map came from (file path or "grid")
+    provenance : str, the file's driver and band and any reprojection applied
+        (:attr:`bathy_fix.core.mapio.GridData.source`; ``source`` for a grid)
+    resampling_sigma : float, vertical RMS error (m) the reprojection of a geographic file
+        added (:func:`bathy_fix.core.mapio.resampling_rms`; 0 otherwise)
+    uncertainty : (ny, nx) ndarray or None, per-node vertical 1-sigma of the map (m), from
+        :meth:`with_uncertainty`; None: the uniform ``FixConfig.map_sigma`` alone
     """
 
+    uncertainty: np.ndarray | None = None
+
     def __init__(self, x, y, z, crs=None, source: str = "grid") -> None:
-        self.x = _axis("x", x)
-        self.y = _axis("y", y)
+        self.x = _axis("x", x, source)
+        self.y = _axis("y", y, source)
         z = np.asarray(z, dtype=float)
         if z.shape != (self.y.size, self.x.size):
             raise MapError(f"z must have shape (ny, nx) = ({self.y.size}, {self.x.size}), "
@@ -120,6 +130,8 @@ class BathymetryMap:
             raise MapError(f"map has no valid elevation (all NaN): {source}")
         self.crs = _projected_crs(crs)
         self.source = source
+        self.provenance = source
+        self.resampling_sigma = 0.0
         filled = _fill_nearest(z, finite)
         self.spline = QuadraticSpline(self.x, self.y, filled)
         del filled
@@ -161,7 +173,59 @@ class BathymetryMap:
         from .mapio import read_grid
 
         g = read_grid(path, crs=crs, depth_positive=depth_positive, band=band)
-        return cls(g.x, g.y, g.z, crs=g.crs, source=str(path))
+        m = cls(g.x, g.y, g.z, crs=g.crs, source=str(path))
+        m.provenance = g.source
+        m.resampling_sigma = float(g.resampling_sigma)
+        return m
+
+    def with_uncertainty(self, sigma, source: str = "") -> "BathymetryMap":
+        """This map with a per-node vertical uncertainty (design §3.7).
+
+        Parameters
+        ----------
+        sigma : (ny, nx) array, 1-sigma of each node's elevation (m), on this map's nodes.
+            A node whose sigma is NaN or negative is not trusted: it becomes a hole (its
+            cells give no hit, as missing elevations do).  Zero (and anything below
+            ``FixConfig.map_sigma``) is floored at ``map_sigma`` where it is used.
+        source : str, where ``sigma`` came from (for messages)
+
+        Returns
+        -------
+        BathymetryMap, a new map; this one is unchanged.
+        """
+        u = np.asarray(sigma, dtype=float)
+        if u.shape != self.z.shape:
+            raise MapError(f"map uncertainty must have the map's shape {self.z.shape}, got "
+                           f"{u.shape} ({source or 'array'})")
+        bad = ~(np.isfinite(u) & (u >= 0))
+        z = np.where(bad, np.nan, self.z)
+        out = BathymetryMap(self.x, self.y, z, crs=self.crs, source=self.source)
+        out.provenance, out.resampling_sigma = self.provenance, self.resampling_sigma
+        out.uncertainty = np.ascontiguousarray(np.where(bad, np.nan, u))
+        return out
+
+    @property
+    def uncertainty_arrays(self) -> tuple:
+        """(usig (ny, nx), x (nx,), y (ny,)) for the compiled kernels; empty arrays without a
+        per-cell uncertainty."""
+        from .likelihood import NO_UNCERTAINTY
+
+        if self.uncertainty is None:
+            return NO_UNCERTAINTY
+        return self.uncertainty, self.x, self.y
+
+    def map_variance(self, x, y, floor: float) -> np.ndarray:
+        """Map variance (m^2) at points (x, y) (same shapes): the per-node uncertainty
+        interpolated bilinearly and floored at ``floor`` (m), or ``floor^2`` everywhere
+        without one (and where the grid has no value)."""
+        from .likelihood import map_variances
+
+        x, y = np.broadcast_arrays(np.asarray(x, dtype=float), np.asarray(y, dtype=float))
+        if self.uncertainty is None:
+            return np.full(x.shape, float(floor) ** 2)
+        out = map_variances(self.uncertainty, self.x, self.y, float(floor),
+                            np.ascontiguousarray(x.ravel()), np.ascontiguousarray(y.ravel()))
+        return out.reshape(x.shape)
 
     # ------------------------------------------------------------------ geometry
     @property

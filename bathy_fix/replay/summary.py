@@ -16,7 +16,10 @@ interpolated linearly to each stamp; without truth only counts and timings are r
   estimated depth-datum offset;
 * ins: the dead-reckoned pose; its drift as a percentage of the distance travelled (truth);
 * timing: wall time of the pipeline per ping that reached the estimator (p50, p99), the
-  stages of the replay and the real-time factor (bag duration / wall time).
+  stages of the replay and the real-time factor (bag duration / wall time);
+* parameters: the files the fix node's and the EKF's parameters were read from (in layering
+  order), every value used, and the values that differ from the defaults, so that two runs
+  can be told apart (:func:`parameters`).
 """
 
 from __future__ import annotations
@@ -27,7 +30,9 @@ from typing import Any
 import numpy as np
 from scipy.stats import chi2
 
-__all__ = ["GATE_999", "format_table", "interp_truth", "summarize"]
+from ..interfaces.params.table import resolve_name
+
+__all__ = ["GATE_999", "format_table", "interp_truth", "parameters", "summarize"]
 
 #: 99.9 % chi-square gates by dimension.
 GATE_999 = {2: float(chi2.ppf(0.999, 2)), 3: float(chi2.ppf(0.999, 3))}
@@ -141,7 +146,39 @@ def summarize(data, bmap=None) -> dict[str, Any]:
         s["ins"] = _ins(data, has_truth)
     s["map_coverage"] = _coverage(data, bmap, s["pings"]["by_status"].get("off_map", 0))
     s["timing"] = _timing(data, s["bag_duration_s"])
+    s["parameters"] = parameters(data)
     return s
+
+
+def parameters(data) -> dict[str, Any]:
+    """The parameters a replay ran with: ``files`` per node (layering order), ``changed``
+    (the values that differ from the node's defaults) and ``values`` (every value), for
+    ``fix_node`` and ``ekf_node`` (None when the data carries no parameters)."""
+    files = {"fix_node": list(getattr(data, "params_files", ())),
+             "ekf_node": list(getattr(data, "ekf_params_files", ()))}
+    values: dict[str, Any] = {}
+    changed: dict[str, Any] = {}
+    for node, p in (("fix_node", data.params), ("ekf_node", getattr(data, "ekf_params", None))):
+        if p is None:
+            values[node] = changed[node] = None
+            continue
+        v = {k: _json_value(x) for k, x in p.to_dict().items()}
+        table = type(p)._table
+        d = table.defaults()
+        # replay resolves the topic names in '/' (run.py): compare the defaults resolved so
+        d.update({k: resolve_name(d[k], "/") for k in table.topic_names if k in d})
+        values[node] = v
+        changed[node] = {k: x for k, x in v.items() if x != _json_value(d.get(k))}
+    return {"files": files, "changed": changed, "values": values}
+
+
+def _json_value(v: Any) -> Any:
+    """A parameter value JSON can hold (inf as the string 'inf')."""
+    if isinstance(v, float) and not math.isfinite(v):
+        return str(v)
+    if isinstance(v, (list, tuple)):
+        return [_json_value(x) for x in v]
+    return v
 
 
 def _overview(data, has_truth: bool) -> dict[str, Any]:
@@ -152,6 +189,8 @@ def _overview(data, has_truth: bool) -> dict[str, Any]:
         status[o.status] = status.get(o.status, 0) + 1
         reason[o.reason] = reason.get(o.reason, 0) + 1
     return {
+        "status": "interrupted" if data.interrupted else "complete",
+        "interrupted": data.interrupted,
         "bag": data.bag_path,
         "map": data.map_source,
         "bag_start_s": _f(data.bag_span[0]),
@@ -342,6 +381,9 @@ def format_table(s: dict[str, Any]) -> str:
                  f"{_m(pf['p99'], '{:.1f}')} ms; replay {_m(t['wall_s'].get('total'), '{:.1f}')}"
                  f" s wall ({_m(t['real_time_factor'], '{:.2f}')}x real time, "
                  f"{t['jobs']} job{'s' if t['jobs'] > 1 else ''})")
+    if s.get("interrupted"):
+        lines.append(f"INTERRUPTED ({s['interrupted']}): the outputs hold the pings replayed "
+                     "before the signal")
     if s["truncated"]:
         lines.append(f"TRUNCATED: {s['truncated']}")
     for w in s["warnings"]:

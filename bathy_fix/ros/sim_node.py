@@ -41,13 +41,17 @@ from typing import Any, Callable, Iterator
 import rclpy
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.qos_overriding_options import QoSOverridingOptions
 from rosgraph_msgs.msg import Clock
 
 from ..errors import BagError, BathyFixError, ConfigError, MapError
 from ..interfaces.params import sim_node as sp
 from .convert import ConversionError, rclpy_class, to_message, to_rclpy
-from .parameters import declare_table
+from .parameters import declare_table, help_text
 from .run import run_node
+
+#: qos_overrides./<topic>.publisher.* parameters are honoured on every publisher
+_QOS_OPTIONS = QoSOverridingOptions.with_default_policies()
 
 __all__ = ["SimNode", "main"]
 
@@ -102,7 +106,10 @@ class SimNode(Node):
     def _publisher(self, topic: str, msgtype: str):
         pub = self._pubs.get(topic)
         if pub is None:
-            pub = self.create_publisher(rclpy_class(msgtype), topic, self._qos)
+            # a bag's (and the simulation's) names are absolute: published relative, so that
+            # ``-r __ns:=/auv1`` moves them with the rest of the vehicle's stack
+            pub = self.create_publisher(rclpy_class(msgtype), topic.lstrip("/"), self._qos,
+                                        qos_overriding_options=_QOS_OPTIONS)
             self._pubs[topic] = pub
         return pub
 
@@ -212,6 +219,11 @@ class SimNode(Node):
                               f"{speed} m/s)")
         cfg = sim.SimConfig(path=track, duration=duration, speed=speed, altitude=c["altitude"],
                             sonar=sonar, dvl=dvl, ins=ins)
+        from ..core.kernels import compile_notice
+
+        notice = compile_notice("sim_node")  # the simulator's ray casts
+        if notice:
+            self.get_logger().info(notice)
         return sim.simulate(bmap, cfg, seed=int(c["seed"]))
 
     def _live_items(self) -> Iterator[_Item]:
@@ -338,6 +350,11 @@ def _play(node: SimNode, executor) -> int:
     return 0
 
 
+#: The first line of ``--help``.
+_SUMMARY = ("plays a rosbag2 (as ros2 bag play, optionally with /clock) or simulates a "
+            "mission live.")
+
+
 def main(args: list[str] | None = None) -> int:
     """Console script ``sim_node``: play, spin, exit at the end (or on Ctrl-C).
 
@@ -345,7 +362,7 @@ def main(args: list[str] | None = None) -> int:
     parameter, bag or map.
     """
     return run_node("sim_node", SimNode, (ConfigError, BagError, MapError, ConversionError),
-                    args, spin=_play)
+                    args, spin=_play, help_text=lambda: help_text(sp.TABLE, _SUMMARY))
 
 
 if __name__ == "__main__":

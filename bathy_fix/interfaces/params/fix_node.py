@@ -41,7 +41,9 @@ __all__ = [
     "NODE_NAME",
     "PARAMS",
     "PARAM_NAMES",
+    "RUNTIME",
     "ROS_BUILTIN_PARAMS",
+    "SONAR_TOPIC_KEYS",
     "TABLE",
     "FixNodeParams",
     "ParamSpec",
@@ -89,6 +91,13 @@ PARAMS: tuple[ParamSpec, ...] = (
        "(a map without CRS is a local frame: grid convergence 0).", None),
     _S("map_depth_positive", False, "bool",
        "The map stores depth (positive down) rather than elevation (positive up).", None),
+    _S("map_uncertainty_path", "", "str",
+       "Per-cell vertical uncertainty of the map: 'band:N' for band N of the map file (a "
+       "BAG's is band:2, its metadata's kind converted to a 1-sigma), or a raster on the "
+       "map's grid or in its CRS (resampled onto the nodes; another CRS is refused); sigma in "
+       "metres unless its metadata says otherwise. Each ray's sigma takes it at its hit, "
+       "floored at map_sigma; NaN or negative cells are holes. '' = map_sigma everywhere.",
+       None),
     _S("map_frame", "map", "str",
        "Frame id of the map (the map's projected CRS, ENU). /ins/odom must be in this frame "
        "(INS messages in another frame are rejected); fixes are published in it.", _nonempty),
@@ -101,14 +110,24 @@ PARAMS: tuple[ParamSpec, ...] = (
     _S("dvl_frame_id", "dvl_link", "str",
        "Expected header.frame_id of the DVL Range messages (warn-level check; '' = no check).",
        _frame),
+    _S("frame_prefix", "", "str",
+       "Prefix of the frame ids above (map_frame, base_frame_id, sonar_frame_id, "
+       "dvl_frame_id; '' ones stay unchecked), as robot_state_publisher's frame_prefix: with "
+       "'auv1/' the node expects and publishes auv1/map and so on, so that several vehicles "
+       "share one /tf. Node only (replay uses the frames recorded in the bag).",
+       _frame),
     _S("strict_frames", False, "bool",
        "Drop sonar / DVL / IMU messages whose frame id differs from the expected one (default: "
        "warn, count and use them).", None),
     # --- sonar
     _S("sonar_input", "scan", "str",
-       "Sonar input: 'scan' (sensor_msgs/LaserScan on scan_topic) or 'points' "
-       "(sensor_msgs/PointCloud2 x, y, z detections in the sonar frame on points_topic).",
-       None, ("scan", "points")),
+       "Sonar input: 'scan' (sensor_msgs/LaserScan on scan_topic), 'points' "
+       "(sensor_msgs/PointCloud2 x, y, z detections in the sonar frame on points_topic) or "
+       "'detections' (marine_acoustic_msgs/SonarDetections on detections_topic: range = "
+       "two-way travel time x ping_info.sound_speed / 2, beams from tx/rx angles of a "
+       "down-looking multibeam, zero angles along the sonar frame's -z; fix_node needs the "
+       "marine_acoustic_msgs package, replay reads it without).",
+       None, ("scan", "points", "detections")),
     _S("sonar_geometry", "cone", "str",
        "Beam geometry of a LaserScan: 'cone' (every beam at sonar_depression_deg, LaserScan "
        "angle = azimuth, CCW; the paper's sonar) or 'plane' (beams in the sonar_link x-y plane, "
@@ -187,7 +206,9 @@ PARAMS: tuple[ParamSpec, ...] = (
     _S("max_ping_age_sec", 0.5, "float",
        "A ping older than this (s, node clock minus stamp, not counting its sync_timeout "
        "hold) when its turn comes is dropped ('stale_ping') so that a backlog never builds "
-       "up; 0 = never drop. Node only.", _ge(0.0)),
+       "up; 0 = never drop. The node clock is the wall clock, or /clock under use_sim_time "
+       "(a bag played at rate r ages r s per second of processing); a node whose every ping "
+       "is stale says why once. Node only.", _ge(0.0)),
     _S("sync_timeout", 0.25, "float",
        "fix_node holds a ping until every stream it uses (INS, IMU, prior, DVL) has a sample "
        "at or after its stamp, or until this long (s, node clock) after the ping arrived, "
@@ -276,7 +297,12 @@ PARAMS: tuple[ParamSpec, ...] = (
        _ge(0.0)),
     _S("map_sigma", _FC.map_sigma, "float",
        "Vertical uncertainty of the map itself (m), added in quadrature to every ray's sigma "
-       "(sonar and DVL) in the likelihood and the bound.", _ge(0.0)),
+       "(sonar and DVL) in the likelihood and the bound; with map_uncertainty_path the floor "
+       "of the per-cell sigma and its fallback.", _ge(0.0)),
+    _S("estimate_range_scale", _FC.estimate_range_scale, "bool",
+       "Estimate a fourth unknown, the scale of every sonar range that a sound-speed error "
+       "makes (assumed / true sound speed); the fix's covariance then includes what not "
+       "knowing it costs. The DVL altitude is not scaled.", None),
     _S("max_horizontal_sigma", _FC.max_horizontal_sigma, "float",
        "CRLB horizontal 1-sigma above this (m) makes a fix 'unobservable' (not published).",
        _gt(0.0)),
@@ -291,12 +317,14 @@ PARAMS: tuple[ParamSpec, ...] = (
        "Significance of the residual goodness-of-fit test ('bad_fit' below it).",
        _within(0.0, 1.0, True, True)),
     # --- topics and publishing
-    _S("scan_topic", "/sonar/scan", "str", "sensor_msgs/LaserScan input (sonar_input scan).",
+    _S("scan_topic", "sonar/scan", "str", "sensor_msgs/LaserScan input (sonar_input scan).",
        _topic()),
-    _S("points_topic", "/sonar/points", "str",
+    _S("points_topic", "sonar/points", "str",
        "sensor_msgs/PointCloud2 input (sonar_input points).", _topic()),
-    _S("dvl_topic", "/dvl/altitude", "str", "sensor_msgs/Range DVL altitude input.", _topic()),
-    _S("ins_topic", "/ins/odom", "str",
+    _S("detections_topic", "sonar/detections", "str",
+       "marine_acoustic_msgs/SonarDetections input (sonar_input detections).", _topic()),
+    _S("dvl_topic", "dvl/altitude", "str", "sensor_msgs/Range DVL altitude input.", _topic()),
+    _S("ins_topic", "ins/odom", "str",
        "nav_msgs/Odometry INS input: dead-reckoned pose in map_frame, attitude, pose "
        "covariance. It gives the attitude (unless imu_topic), the vehicle's motion between "
        "stamps, and the prior (unless prior_topic). The older closed-loop form, "
@@ -312,16 +340,31 @@ PARAMS: tuple[ParamSpec, ...] = (
        "and the motion between stamps stay the INS's: never the filtered attitude, whose "
        "heading-bias estimate absorbs the convergence. ins_max_extrapolation must then be >= "
        "0.2 s (the filtered pose lags a ping).", _topic(allow_empty=True)),
-    _S("fix_topic", "/bathy_fix/fix", "str",
+    _S("fix_topic", "bathy_fix/fix", "str",
        "geometry_msgs/PoseWithCovarianceStamped output (ok fixes only).", _topic()),
-    _S("fix_info_topic", "/bathy_fix/fix_info", "str",
+    _S("fix_info_topic", "bathy_fix/fix_info", "str",
        "diagnostic_msgs/DiagnosticArray sent with every fix, with its stamp: what the fix is "
        "made of (values kind = ping | window, pings, first_stamp, span_sec, sigma_h, status; "
        "README 'Window fixes').", _topic()),
-    _S("predicted_topic", "/bathy_fix/predicted_scan", "str",
+    _S("predicted_topic", "bathy_fix/predicted_scan", "str",
        "sensor_msgs/LaserScan of the ranges predicted at the fix (visualisation).", _topic()),
     _S("publish_predicted_scan", True, "bool",
        "Publish predicted_topic for every ping the estimator ran on (LaserScan input only).",
+       None),
+    _S("markers_topic", "~/markers", "str",
+       "visualization_msgs/MarkerArray output for RViz: the last markers_history pings that "
+       "had an estimate, each a sphere at the fix and its 2-sigma CRLB ellipse (horizontal), "
+       "coloured by status (ok green, ambiguous orange, bad_fit red, unobservable yellow, "
+       "others grey); '' = not published.", _topic(allow_empty=True)),
+    _S("markers_history", 50, "int", "Pings shown in markers_topic.", _ge(1)),
+    _S("managed", False, "bool",
+       "Start as a managed (lifecycle) node: unconfigured until a lifecycle manager "
+       "configures it (parameters checked, map loaded, publishers made), then activates it "
+       "(subscriptions live, pings matched). false: configure and activate at start-up.",
+       None),
+    _S("enabled", True, "bool",
+       "Match pings (false: pings are counted as 'disabled' and dropped, the INS / DVL "
+       "buffers stay filled; the ~/enable service sets it too). Reported in diagnostics.",
        None),
     _S("sensor_qos_depth", 10, "int",
        "History depth of the sensor-data QoS (best effort, volatile) of the INS, DVL and IMU "
@@ -341,12 +384,24 @@ PARAMS: tuple[ParamSpec, ...] = (
 )
 del _S
 
+#: The parameters fix_node applies while it runs (``ros2 param set``, validated as at
+#: start-up): matching on / off, the noise model, the gates and thresholds of the estimator
+#: and the pipeline, the ping age limit and the log throttle.  The rest (map, frames, mounts,
+#: topics, QoS, search and refinement sizes) are read-only.
+RUNTIME = frozenset({
+    "enabled", "range_cv", "range_sigma_min", "intensity_min", "dvl_sigma", "require_dvl",
+    "dvl_max_age", "min_beams", "noise_model", "map_sigma", "search_sigmas",
+    "min_prior_sigma", "max_prior_sigma", "default_prior_sigma",
+    "skip_if_predicted_sigma_above", "max_horizontal_sigma", "outlier_sigma",
+    "ambiguity_loglik", "fit_alpha", "max_ping_age_sec", "log_throttle_sec"})
+PARAMS = tuple(replace(s, runtime=s.name in RUNTIME) for s in PARAMS)
+
 PARAM_NAMES: tuple[str, ...] = tuple(p.name for p in PARAMS)
 
 #: ekf_node's output topic by default (ekf_node's ``odom_topic``): fix_node's ``prior_topic``
 #: (or, in the older form, ``ins_topic``) pointed at it closes the loop (the filter's
 #: posterior is the fixes' prior).
-EKF_ODOM_TOPIC = "/odometry/filtered"
+EKF_ODOM_TOPIC = "odometry/filtered"
 
 #: smallest ins_max_extrapolation (s) of a closed loop (two ekf_node periods at 10 Hz)
 CLOSED_LOOP_MIN_EXTRAPOLATION = 0.2
@@ -372,6 +427,7 @@ class _Methods(ParamsBase):
             refine_top=self.refine_top,
             polish_radius=self.polish_radius,
             map_sigma=self.map_sigma,
+            estimate_range_scale=self.estimate_range_scale,
             outlier_sigma=self.outlier_sigma,
             min_beams=self.min_beams,
             fit_alpha=self.fit_alpha,
@@ -434,13 +490,36 @@ class _Methods(ParamsBase):
 
         path = resolve_map_path(self.map_path, search_dirs)
         try:
-            return BathymetryMap.from_file(path, crs=self.map_crs or None,
+            bmap = BathymetryMap.from_file(path, crs=self.map_crs or None,
                                            depth_positive=self.map_depth_positive)
         except MapError as exc:
             raise MapError(f"map_path {self.map_path!r} ({path}) does not load: {exc}") from exc
         except (OSError, ValueError) as exc:
             raise MapError(f"map_path {self.map_path!r} ({path}) does not load: "
                            f"{type(exc).__name__}: {exc}") from exc
+        if not self.map_uncertainty_path:
+            return bmap
+        return self.with_map_uncertainty(bmap, path, search_dirs)
+
+    def with_map_uncertainty(self, bmap, path, search_dirs=None):
+        """``bmap`` (loaded from the file ``path``) with the per-cell uncertainty
+        :attr:`map_uncertainty_path` names; ``bmap`` itself when that is empty.
+
+        Raises MapError naming both files when the uncertainty does not load.
+        """
+        if not self.map_uncertainty_path:
+            return bmap
+        from ...core.uncertainty import read_uncertainty
+
+        spec = self.map_uncertainty_path
+        try:
+            if not spec.startswith("band:"):
+                spec = str(resolve_map_path(spec, search_dirs))
+            u = read_uncertainty(spec, str(path), bmap.x, bmap.y, bmap.crs)
+            return bmap.with_uncertainty(u.sigma, u.source)
+        except (MapError, OSError, ValueError) as exc:
+            raise MapError(f"map_uncertainty_path {self.map_uncertainty_path!r} does not load "
+                           f"for map {str(path)!r}: {exc}") from exc
 
 
 # ----------------------------------------------------------------------------- cross checks
@@ -478,14 +557,26 @@ def check_closed_loop(p: Any, where: str = "") -> None:
             f"INS and set prior_topic to the EKF's output instead{where}")
 
 
+#: sonar_input -> the parameter naming its topic
+SONAR_TOPIC_KEYS = {"scan": "scan_topic", "points": "points_topic",
+                    "detections": "detections_topic"}
+
+
+def _n(topic: str) -> str:
+    """A topic name as the root namespace resolves it, without its leading '/' (so that
+    'odometry/filtered' and '/odometry/filtered' compare equal)."""
+    return topic.lstrip("/")
+
+
 def _input_topics(p: Any) -> dict[str, str]:
-    """The topics fix_node subscribes to, keyed by their parameter's name."""
-    sonar = "scan_topic" if p.sonar_input == "scan" else "points_topic"
+    """The topics fix_node subscribes to (as :func:`_n` writes them), keyed by their
+    parameter's name."""
+    sonar = SONAR_TOPIC_KEYS[p.sonar_input]
     inputs = {sonar: getattr(p, sonar), "dvl_topic": p.dvl_topic, "ins_topic": p.ins_topic}
     for key in ("imu_topic", "prior_topic"):
         if getattr(p, key):
             inputs[key] = getattr(p, key)
-    return inputs
+    return {k: _n(v) for k, v in inputs.items()}
 
 
 def _cross_check(p: Any, where: str) -> None:
@@ -499,20 +590,21 @@ def _cross_check(p: Any, where: str) -> None:
         raise bad("default_prior_sigma", f"({p.default_prior_sigma}) must lie in "
                   f"[min_prior_sigma, max_prior_sigma] = [{p.min_prior_sigma}, "
                   f"{p.max_prior_sigma}]")
-    if p.publish_predicted_scan and p.predicted_topic in (p.fix_topic, p.scan_topic):
+    if p.publish_predicted_scan and _n(p.predicted_topic) in (_n(p.fix_topic),
+                                                              _n(p.scan_topic)):
         raise bad("predicted_topic", f"({p.predicted_topic!r}) must differ from fix_topic and "
                   "scan_topic")
-    if p.prior_topic and p.ins_topic == EKF_ODOM_TOPIC:
+    if p.prior_topic and _n(p.ins_topic) == EKF_ODOM_TOPIC:
         raise bad("ins_topic", f"({p.ins_topic!r}) is the EKF's output while prior_topic "
                   f"({p.prior_topic!r}) gives the prior: ins_topic must then be the INS, "
                   "whose attitude and motion the pings use")
-    if EKF_ODOM_TOPIC in (p.ins_topic, p.prior_topic):  # closed loop via ekf_node's default
+    if EKF_ODOM_TOPIC in (_n(p.ins_topic), _n(p.prior_topic)):  # closed loop, ekf's default
         check_closed_loop(p, where)
     seen: dict[str, str] = {}
     for key, topic in _input_topics(p).items():
         if topic in seen:
             raise bad(key, f"({topic!r}) is the same topic as {seen[topic]}")
-        if topic == p.fix_topic:
+        if _n(topic) == _n(p.fix_topic):
             raise bad(key, f"({topic!r}) is the same topic as fix_topic")
         seen[topic] = key
 
