@@ -69,14 +69,16 @@ def test_a_replay_never_replaces_its_own_input(first, tmp_path, capsys):
 
 
 def test_a_replay_of_a_replay_drops_the_old_outputs(first, demo_map, tmp_path):
-    """Item 2: the fix and filter topics of the input are dropped, not interleaved."""
+    """Item 2: the fix, fix_info and filter topics of the input are dropped, not
+    interleaved."""
     out, data = first
     again = replay(out / "bag", tmp_path / "again", _opts(demo_map))
     a, b = _counts(out / "bag"), _counts(tmp_path / "again" / "bag")
     assert a == b
     assert b["/bathy_fix/fix"] == sum(o.ok for o in data.outcomes)
     notes = [w for w in again.warnings if "earlier replay" in w]
-    assert len(notes) == 2 and all("dropped and replaced" in w for w in notes)
+    assert len(notes) == 3 and all("dropped and replaced" in w for w in notes)
+    assert b["/bathy_fix/fix_info"] == b["/bathy_fix/fix"]
     assert [o.status for o in again.outcomes] == [o.status for o in data.outcomes]
 
 
