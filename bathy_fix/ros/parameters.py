@@ -59,7 +59,11 @@ def help_text(table: ParamTable, summary: str = "") -> str:
         if spec.name in table.groups:
             out += [f"  {table.groups[spec.name]}:"]
         mark = "  [runtime]" if spec.runtime else ""
-        out.append(f"  {spec.name:<{width}}{spec.kind:<7} {yaml_value(spec.plain_default)}{mark}")
+        line = f"  {spec.name:<{width}}{spec.kind:<7} {yaml_value(spec.plain_default)}{mark}"
+        if len(line) > _HELP_WIDTH:  # a long list default (beam_vectors) goes on
+            indent = " " * (width + 10)
+            line = "\n".join(textwrap.wrap(line, _HELP_WIDTH, subsequent_indent=indent))
+        out.append(line)
         out += textwrap.wrap(spec.full_description(), _HELP_WIDTH, initial_indent=" " * 6,
                              subsequent_indent=" " * 6)
     return "\n".join(out)

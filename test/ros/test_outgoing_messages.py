@@ -8,6 +8,8 @@ which walks rclpy's own field types: an independent route from
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 from pathlib import Path
 from types import SimpleNamespace as NS
 
@@ -89,16 +91,18 @@ def test_simulated_sensor_messages_fill_alike(tmp_path):
     bmap = BathymetryMap.from_file(REPO / "maps" / "demo_bay.tif")
     cfg = sim.SimConfig(path=sim.straight_run((300480.0, 4597600.0), (300600.0, 4597600.0)),
                         duration=2.0)
-    simulation = sim.simulate(bmap, cfg, seed=1)
+    dvl_beams = sim.SonarModel(geometry="vectors", points=True,
+                               beam_vectors=(0.5, 0.0, -0.866, -0.5, 0.0, -0.866))
     topics = dict(SIM_TOPICS, depth="/depth")
     seen = set()
-    for a in simulation.arrivals():
-        for topic, message in event_messages(a.event, NS0, topics, SIM_FRAMES):
-            key = next(k for k, v in topics.items() if v == topic)
-            assert message.msgtype == SIM_TYPES[key]
-            if key not in seen:
-                _same_bytes(message)
-                seen.add(key)
+    for c in (cfg, replace(cfg, sonar=dvl_beams)):   # a multibeam's scans, a DVL's points
+        for a in sim.simulate(bmap, c, seed=1).arrivals():
+            for topic, message in event_messages(a.event, NS0, topics, SIM_FRAMES):
+                key = next(k for k, v in topics.items() if v == topic)
+                assert message.msgtype == SIM_TYPES[key]
+                if key not in seen:
+                    _same_bytes(message)
+                    seen.add(key)
     assert seen == set(SIM_TYPES)
 
 
