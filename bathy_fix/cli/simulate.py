@@ -52,8 +52,14 @@ ARGUMENTS = [
     (("--depth",), {"type": float, "help": "fly at this depth (m) instead"}),
     (("--ping-rate",), {"type": float, "default": 2.0,
                         "help": "sonar pings per second (default 2)"}),
-    (("--geometry",), {"choices": ("cone", "plane"), "default": "cone",
-                       "help": "multibeam geometry (default cone)"}),
+    (("--geometry",), {"choices": ("cone", "plane", "janus"), "default": "cone",
+                       "help": "multibeam geometry (default cone); janus: the four beams of a "
+                               "Janus DVL (30 deg from vertical, fore, aft, port, starboard) "
+                               "as a 4-point PointCloud2 on /sonar/points, for "
+                               "config/dvl_only.yaml"}),
+    (("--range-cv",), {"type": float,
+                       "help": "range noise coefficient of variation (default 0.05; janus "
+                               "0.01)"}),
     (("--noise",), {"choices": NOISE_MODELS, "default": "gaussian",
                     "help": "range noise distribution (default gaussian)"}),
     (("--depth-topic",), {"default": "",
@@ -109,6 +115,25 @@ def _check_numbers(args: argparse.Namespace) -> None:
              f"{args.start[0]:.6g},{args.start[1]:.6g}")
 
 
+def _sonar(args: argparse.Namespace):
+    """The SonarModel of the arguments: a multibeam, or a Janus DVL's four beams."""
+    from ..core import sim
+    from ..core.sensors import janus_beams
+
+    if args.range_cv is not None and not 0 <= args.range_cv < 1:
+        raise ValueError(f"--range-cv must be in [0, 1), got {args.range_cv}")
+    if args.geometry == "janus":
+        return sim.SonarModel(geometry="vectors", beam_vectors=tuple(janus_beams().ravel()),
+                              points=True, noise=args.noise, ping_rate=args.ping_rate,
+                              range_scale=args.range_scale,
+                              range_cv=0.01 if args.range_cv is None else args.range_cv,
+                              outlier_fraction=0.0, max_range=120.0)
+    return sim.SonarModel(geometry=args.geometry, noise=args.noise, ping_rate=args.ping_rate,
+                          range_cv=0.05 if args.range_cv is None else args.range_cv,
+                          mount_rpy_deg=(0.0, 15.0, 0.0) if args.geometry == "plane"
+                          else (0.0, 0.0, 0.0), range_scale=args.range_scale)
+
+
 def run(args: argparse.Namespace) -> int:
     """The ``simulate`` command; returns the exit code."""
     import math
@@ -144,16 +169,16 @@ def run(args: argparse.Namespace) -> int:
         length = args.duration * args.speed + 1.0
         end = (args.start[0] + length * math.sin(b), args.start[1] + length * math.cos(b))
         path = sim.straight_run(args.start, end)
-    sonar = sim.SonarModel(geometry=args.geometry, noise=args.noise, ping_rate=args.ping_rate,
-                           mount_rpy_deg=(0.0, 15.0, 0.0) if args.geometry == "plane"
-                           else (0.0, 0.0, 0.0), range_scale=args.range_scale)
+    sonar = _sonar(args)
     cfg = sim.SimConfig(path=path, duration=args.duration, speed=args.speed,
                         altitude=args.altitude, depth=args.depth, sonar=sonar,
                         truth_resolution=args.truth_resolution,
                         truth_relief_rms=args.truth_relief_rms,
                         truth_relief_hurst=args.truth_relief_hurst)
     simulation = sim.simulate(bmap, cfg, seed=args.seed)
-    topics = {"depth": args.depth_topic} if args.depth_topic else None
+    topics = {"depth": args.depth_topic} if args.depth_topic else {}
+    if args.geometry == "janus":
+        topics["dvl"] = None   # a DVL's altitude is its beams': not a second measurement
     counts = _write_staged(out, lambda path: write_simulation(
         simulation, path, storage=args.storage, progress=not args.quiet, topics=topics,
         metadata={"bathy_fix.route": route, "bathy_fix.command": " ".join(sys.argv[1:])}))

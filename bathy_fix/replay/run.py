@@ -294,6 +294,12 @@ class ReplayRun(Pass):
                                      f"fixes, so the pings are matched in sequence: {jobs} "
                                      f"jobs -> 1")
             jobs = 1
+        if self.params.fix_mode != "ping" and jobs > 1:
+            if data.jobs > 1:
+                data.warnings.append(f"fix_mode {self.params.fix_mode}: a window holds the "
+                                     f"pings before it, so the pings are matched in sequence: "
+                                     f"{jobs} jobs -> 1")
+            jobs = 1
         data.jobs, data.closed_loop = jobs, closed
         return jobs
 
@@ -308,7 +314,7 @@ class ReplayRun(Pass):
         if data.scan_intensities_declared:  # the copied scans keep what they are
             writer.set_custom_data(SCAN_INTENSITIES_KEY, data.scan_intensities_declared)
         earlier = replay_of(bag)
-        outputs = (fix_topic, odom_topic)
+        outputs = (fix_topic, odom_topic, self.params.fix_info_topic)
         for t in reader.topics.values():
             if t.name in outputs:  # never copied: the output would interleave old and new
                 what = (f"the output of an earlier replay (of {earlier})" if earlier
@@ -324,6 +330,8 @@ class ReplayRun(Pass):
                                      "unknown to the Jazzy typestore")
         self.copied = set(writer.counts)
         writer.add_topic(fix_topic, outgoing.POSE_COV_STAMPED, qos=sensor_qos(reliable=True))
+        writer.add_topic(self.params.fix_info_topic, outgoing.DIAGNOSTIC_ARRAY,
+                         qos=sensor_qos(reliable=True))
         if self.runner is not None:
             writer.add_topic(odom_topic, outgoing.ODOMETRY, qos=sensor_qos(reliable=True))
         return writer
@@ -494,6 +502,8 @@ class ReplayRun(Pass):
             return
         if self.writer is not None:
             self.writer.write_message(self.params.fix_topic, ping.raw.log_ns, message)
+            self.writer.write_message(self.params.fix_info_topic, ping.raw.log_ns,
+                                      outgoing.fix_info(o, ping.ns, self.params.map_frame))
         if self.runner is not None:
             t0 = time.perf_counter()
             self.runner.add_fix(FixSample(o.stamp, o.fix.position, o.fix.covariance))

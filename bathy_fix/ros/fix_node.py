@@ -310,6 +310,7 @@ class FixNode(ManagedNode):
         opts = qos_options()
         pub = self._make_publisher
         self.fix_pub = pub(PoseWithCovarianceStamped, p.fix_topic, latched_qos(), opts)
+        self.fix_info_pub = pub(DiagnosticArray, p.fix_info_topic, latched_qos(), opts)
         self.predicted_pub = None
         if p.publish_predicted_scan and p.sonar_input == "scan":
             self.predicted_pub = pub(LaserScan, p.predicted_topic, 10, opts)
@@ -690,6 +691,8 @@ class FixNode(ManagedNode):
                            "published")
             else:
                 self.fix_pub.publish(to_message(fix))
+                self.fix_info_pub.publish(to_message(outgoing.fix_info(
+                    out, stamp_ns(msg.header.stamp), self.params.map_frame)))
                 now = self._now()
                 with self._stats_lock:
                     self._fixes_published += 1

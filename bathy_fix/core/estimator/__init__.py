@@ -69,7 +69,8 @@ scale's 4-D fit, ``FixConfig.estimate_range_scale``, design §3.8), ``bound``
 
 from __future__ import annotations
 
-from .bound import UNOBSERVABLE_SIGMA, cep, cep_from_axes, crlb, error_ellipse, fisher_information
+from .bound import (UNOBSERVABLE_SIGMA, cep, cep_from_axes, correlated_information, crlb,
+                    crlb_correlated, error_ellipse, fisher_information, window_covariance)
 from .config import FixConfig
 from .fix import Fix, estimate_fix
 from .judge import STATUSES
@@ -90,10 +91,13 @@ __all__ = [
     "Ping",
     "cep",
     "cep_from_axes",
+    "correlated_information",
     "crlb",
+    "crlb_correlated",
     "error_ellipse",
     "estimate_fix",
     "fisher_information",
     "ping_from_beams",
     "range_sigmas",
+    "window_covariance",
 ]
