@@ -408,6 +408,12 @@ class PingOutcome:
     window_stamps : tuple of the window's ping stamps (s), oldest first; () for a ping fix
     window_track : (K, 3) ndarray or None, the window's pings placed by the fix: the fix
         position plus the INS displacement from the last ping to each, map frame (m)
+    fusion_scale : float, the factor (>= 1) on the fix covariance in what is published and
+        fused (:meth:`covariance6`, :meth:`fusion_covariance`): a window fix shares most of
+        its pings with the window fix before it, and a filter fusing both as independent
+        would count the shared pings twice; with ``n`` pings of which ``n_new`` were in no
+        earlier ok window fix, the factor is ``n / n_new`` (1 for a ping fix), so that a run
+        of overlapping windows carries about one window's information per window length
     """
 
     stamp: float
@@ -436,6 +442,7 @@ class PingOutcome:
     window_pings: int = 0
     window_stamps: tuple[float, ...] = ()
     window_track: np.ndarray | None = None
+    fusion_scale: float = 1.0
 
     @property
     def ok(self) -> bool:
@@ -447,15 +454,24 @@ class PingOutcome:
         """(3,) fix position (map frame, m) or None."""
         return None if self.fix is None else self.fix.position
 
+    def fusion_covariance(self) -> np.ndarray:
+        """(3, 3) covariance to publish and fuse: the fix's times ``fusion_scale`` (m^2).
+
+        Raises ValueError when there is no fix."""
+        if self.fix is None:
+            raise ValueError(f"ping at {self.stamp} has no fix ({self.status}: {self.reason})")
+        return np.asarray(self.fix.covariance, dtype=float) * float(self.fusion_scale)
+
     def covariance6(self) -> np.ndarray:
-        """(6, 6) ROS pose covariance: CRLB in x, y, z; attitude covariance in rotation.
+        """(6, 6) ROS pose covariance: the fix's (times ``fusion_scale``) in x, y, z;
+        attitude covariance in rotation.
 
         Raises ValueError when there is no fix (check ``ok`` first).
         """
         if self.fix is None:
             raise ValueError(f"ping at {self.stamp} has no fix ({self.status}: {self.reason})")
         c = np.zeros((6, 6))
-        c[:3, :3] = self.fix.covariance
+        c[:3, :3] = self.fusion_covariance()
         if self.attitude_covariance is not None:
             c[3:, 3:] = self.attitude_covariance
         return c
@@ -645,6 +661,8 @@ class FixPipeline:
         self._dvl = _Buffer(config.buffer_sec)
         self._window: list[WindowPing] = []
         self._window_clamped = False
+        #: ping stamps of the last ok window fix (what the next one's overlap is counted on)
+        self._fused_stamps: frozenset[float] = frozenset()
         self._beam_vectors = np.asarray(config.beam_vectors, dtype=float).reshape(-1, 3)
         self._last_ping: float | None = None
         self._outcomes: Counter[str] = Counter()
@@ -738,6 +756,7 @@ class FixPipeline:
             self._prior.clear()
             self._dvl.clear()
             self._window.clear()
+            self._fused_stamps = frozenset()
             self._last_ping = None
 
     # ------------------------------------------------------------------ readiness
@@ -1193,8 +1212,12 @@ class FixPipeline:
         if win is None or win.n_pings == 1:
             base.update(fix_kind="ping", window_pings=1)
         else:
-            base.update(fix_kind="window", window_pings=win.n_pings,
-                        window_stamps=tuple(float(a) for a in win.stamps))
+            stamps = tuple(float(a) for a in win.stamps)
+            base.update(fix_kind="window", window_pings=win.n_pings, window_stamps=stamps)
+            if status == "ok":
+                fresh = len(set(stamps) - self._fused_stamps)
+                base["fusion_scale"] = len(stamps) / max(fresh, 1)
+                self._fused_stamps = frozenset(stamps)
             if np.all(np.isfinite(fix.position)):
                 base["window_track"] = fix.position[None, :] + win.displacements
             msg = f"window of {win.n_pings} pings over {win.span:.1f} s: {msg}"

@@ -506,7 +506,7 @@ class ReplayRun(Pass):
                                       outgoing.fix_info(o, ping.ns, self.params.map_frame))
         if self.runner is not None:
             t0 = time.perf_counter()
-            self.runner.add_fix(FixSample(o.stamp, o.fix.position, o.fix.covariance))
+            self.runner.add_fix(FixSample(o.stamp, o.fix.position, o.fusion_covariance()))
             self.clock["ekf"] += time.perf_counter() - t0
 
     # ------------------------------------------------------------------ the end

@@ -163,3 +163,29 @@ def test_beam_vectors_must_match_the_scan(demo_map):
         PipelineConfig(sonar_geometry="vectors")
     with pytest.raises(ValueError, match="fix_mode"):
         PipelineConfig(fix_mode="windowed")
+
+
+def test_overlapping_window_fixes_are_published_with_their_overlap_counted_once(demo_map):
+    """A window fix that shares pings with the ok window fix before it is published (and
+    fused) with its covariance times n / n_new (``fusion_scale``); the fix's own covariance
+    is untouched, a ping fix's factor is 1, and a reset forgets the last window."""
+    from bathy_fix.interfaces.messages import outgoing
+
+    rng = np.random.default_rng(3)
+    pipe = _pipe(demo_map)
+    res = [o for o, _ in _run(demo_map, pipe, range(30), rng)]
+    ok = [o for o in res if o.ok]
+    assert len(ok) >= 15
+    for prev, o in zip(ok, ok[1:]):
+        fresh = len(set(o.window_stamps) - set(prev.window_stamps))
+        assert o.fusion_scale == pytest.approx(o.window_pings / max(fresh, 1))
+        np.testing.assert_allclose(o.covariance6()[:3, :3], o.fix.covariance * o.fusion_scale)
+        np.testing.assert_allclose(o.fusion_covariance(), o.fix.covariance * o.fusion_scale)
+    assert ok[-1].fusion_scale > 10                   # sliding by one ping: ~n
+    info = outgoing.fix_info(ok[-1], 1, "map").fields["status"][0]["values"]
+    values = {v["key"]: v["value"] for v in info}
+    assert float(values["fusion_scale"]) == pytest.approx(ok[-1].fusion_scale, rel=1e-3)
+    assert all(o.fusion_scale == 1.0 for o in res if o.fix_kind == "ping")
+    pipe.reset()
+    after = [o for o, _ in _run(demo_map, pipe, range(30, 45), rng) if o.ok]
+    assert after and after[0].fusion_scale == 1.0      # every ping of the first is new

@@ -74,7 +74,8 @@ POSE_COV_STAMPED = "geometry_msgs/msg/PoseWithCovarianceStamped"
 DIAGNOSTIC_ARRAY = "diagnostic_msgs/msg/DiagnosticArray"
 
 #: The keys of a fix_info message's values, in order (:func:`fix_info`).
-FIX_INFO_KEYS = ("kind", "pings", "first_stamp", "span_sec", "sigma_h", "status")
+FIX_INFO_KEYS = ("kind", "pings", "first_stamp", "span_sec", "sigma_h", "status",
+                 "fusion_scale")
 
 #: sensor_msgs/Range radiation_type of a DVL beam
 _ULTRASOUND = 0
@@ -251,7 +252,10 @@ def fix_info(out: Any, ns: int, frame_id: str) -> Outgoing:
     * ``first_stamp``: the window's first ping, ns since the epoch (this stamp for a ping);
     * ``span_sec``: from the first ping to this one (s);
     * ``sigma_h``: the fix's horizontal 1-sigma (m), ``sqrt(Cxx + Cyy)``;
-    * ``status``: the outcome's status (``ok`` for every published fix).
+    * ``status``: the outcome's status (``ok`` for every published fix);
+    * ``fusion_scale``: the factor on the fix's covariance in the published pose (1 for a
+      ping fix; ``n / n_new`` for a window fix sharing pings with the one before it), so
+      that ``sigma_h`` is the fix's own and the pose's is what a filter may fuse.
 
     A consumer matches it with the fix by the stamp.
     """
@@ -261,7 +265,8 @@ def fix_info(out: Any, ns: int, frame_id: str) -> Outgoing:
     span = (stamps[-1] - stamps[0]) if len(stamps) > 1 else 0.0
     c = np.asarray(out.fix.covariance, dtype=float)
     values = (kind, str(max(int(getattr(out, "window_pings", 1) or 1), 1)), str(first),
-              f"{span:.3f}", f"{math.sqrt(max(c[0, 0] + c[1, 1], 0.0)):.4f}", str(out.status))
+              f"{span:.3f}", f"{math.sqrt(max(c[0, 0] + c[1, 1], 0.0)):.4f}", str(out.status),
+              f"{float(getattr(out, 'fusion_scale', 1.0)):.4g}")
     status = {"level": 0, "name": "bathy_fix/fix", "message": str(out.message),
               "hardware_id": "", "values": [{"key": k, "value": v}
                                             for k, v in zip(FIX_INFO_KEYS, values)]}
