@@ -53,6 +53,9 @@ HELP = "predicted fix quality (CRLB) over a map or along a route"
 #: ``--params`` (written here so that ``--help`` imports no numpy; a test checks it).
 DEFAULT_MAX_SIGMA = 2.0
 
+#: --headings at most: one heading per degree.
+MAX_HEADINGS = 360
+
 ROUTE_COLUMNS = ("distance_m", "x", "y", "z", "altitude_m", "heading_deg", "sigma_h_m",
                  "cep90_m", "semi_major_m", "semi_minor_m", "orientation_deg", "sigma_z_m",
                  "n_rays", "worth_fixing")
@@ -263,8 +266,10 @@ def run(args: argparse.Namespace) -> int:
 
     if args.step < 1:
         raise ValueError(f"--step must be >= 1, got {args.step}")
-    if args.headings < 1:
-        raise ValueError(f"--headings must be >= 1, got {args.headings}")
+    if not 1 <= args.headings <= MAX_HEADINGS:
+        raise ValueError(f"--headings must be in 1..{MAX_HEADINGS} (one per degree: the "
+                         f"bound changes little between closer headings, and each heading "
+                         f"costs a whole lattice), got {args.headings}")
     if not (math.isfinite(args.worth_sigma) and args.worth_sigma > 0):
         raise ValueError(f"--worth-sigma must be > 0 (m), got {args.worth_sigma}")
     if args.altitude is not None and not (math.isfinite(args.altitude) and args.altitude > 0):

@@ -178,7 +178,8 @@ def _write_outputs(data: ReplayData, bmap: Any, outputs: ReplayOutputs, opts: Re
     """``summary.json``, then ``report.png`` unless the options say no, each written
     atomically.  A report that fails to draw or to be written is a warning and an entry of
     ``data.output_errors`` (it must not lose the replay; a stale report.png of an earlier
-    run is removed); a summary that cannot be written raises OutputError."""
+    run is removed, as it is when no report is asked for); a summary that cannot be written
+    raises OutputError."""
     from .summary import summarize
 
     if opts.write_bag:
@@ -199,6 +200,11 @@ def _write_outputs(data: ReplayData, bmap: Any, outputs: ReplayOutputs, opts: Re
             with contextlib.suppress(OSError):  # not a previous run's figure beside it
                 outputs.report.unlink()
         data.wall["report"] = time.perf_counter() - t0
+    elif outputs.report.exists():  # --no-report: an earlier figure must not pass as this one
+        with contextlib.suppress(OSError):
+            outputs.report.unlink()
+            data.warnings.append(f"removed {outputs.report}: an earlier replay's figure "
+                                 "(this run writes no report)")
     text = json.dumps(summarize(data, bmap), indent=2, allow_nan=False) + "\n"
     try:
         atomic_write_text(outputs.summary, text)

@@ -8,7 +8,9 @@ interpolated linearly to each stamp; without truth only counts and timings are r
   fraction outside the 99.9 % chi-square gate (16.27 for 3 dof, 13.82 for 2): about 0.1 % for
   a consistent estimator, more when the covariance is too small or a fix is false;
   ``fixes.by_kind``: how many are ping fixes and window fixes (``fix_mode``), and for
-  window fixes ``window_pings`` and ``window_span_s`` (pings and seconds of track);
+  window fixes ``window_pings`` and ``window_span_s`` (pings and seconds of track); with
+  ``estimate_range_scale``, ``range_scale`` and ``range_scale_sigma`` (the sonar ranges'
+  estimated scale, assumed over true sound speed, and its 1-sigma);
 * ekf: the /odometry/filtered outputs, same statistics with the filter's position
   covariance (as published: widened while the filter is ``lost``); its health
   (``ekf.health``: the share of outputs in each state ``ok`` / ``degraded`` / ``lost``,
@@ -222,6 +224,11 @@ def _fixes(data, has_truth: bool) -> dict[str, Any]:
         fixes["window_pings"] = _stats(np.array([o.window_pings for o in windows], float))
         fixes["window_span_s"] = _stats(np.array([o.window_stamps[-1] - o.window_stamps[0]
                                                   for o in windows], float))
+    scaled = [o for o in oks if math.isfinite(getattr(o.fix, "range_scale_sigma", math.nan))]
+    if scaled:    # estimate_range_scale: the ranges' scale k and its bound's sigma
+        fixes["range_scale"] = _stats(np.array([o.fix.range_scale for o in scaled], float))
+        fixes["range_scale_sigma"] = _stats(np.array([o.fix.range_scale_sigma
+                                                      for o in scaled], float))
     fixes["crlb_sigma_h_m"] = _stats(np.sqrt(np.maximum(0.5 * (C[:, 0, 0] + C[:, 1, 1]), 0)))
     fixes["crlb_sigma_z_m"] = _stats(np.sqrt(np.maximum(C[:, 2, 2], 0)))
     if has_truth and ft["t"].size:

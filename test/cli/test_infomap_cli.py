@@ -159,6 +159,8 @@ def test_route(small_map, tmp_path, capsys):
     (["--altitude", "10", "--heading", "all", "--route", "{tmp}/noalt.csv", "--out", "{out}"],
      "heading all"),
     (["--altitude", "10", "--beams", "0", "--out", "{out}"], "--beams"),
+    (["--altitude", "10", "--heading", "all", "--headings", "100000", "--out", "{out}"],
+     "--headings must be in 1..360"),
 ])
 def test_errors_exit_2(small_map, tmp_path, capsys, argv, message):
     (tmp_path / "bad.yaml").write_text("fix_node:\n  ros__parameters:\n    range_cvv: 0.1\n")

@@ -332,3 +332,16 @@ def test_a_clock_stepped_mission_is_carried_across(sim_bags, demo_map, tmp_path)
     after = data.ekf[:, 0] >= cut[0] * 1e-9 + 100.0
     e = data.ekf[after, 1:3] - interp_truth(data.truth, data.ekf[after, 0])[:, :2]
     assert after.sum() > 100 and np.nanmax(np.hypot(e[:, 0], e[:, 1])) < 3.0
+
+
+def test_no_report_removes_an_earlier_runs_figure(sim_bags, tmp_path, capsys):
+    """--no-report leaves no report.png of an earlier replay beside this run's summary (it
+    would pass for this run's), and says that it removed it."""
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "report.png").write_bytes(b"an earlier run's figure")
+    assert main(["replay", str(sim_bags["mcap"]), "--out", str(out), "--quiet",
+                 "--no-report", "-j", "1"]) == 0
+    assert not (out / "report.png").exists() and (out / "summary.json").exists()
+    assert "removed" in capsys.readouterr().out + "".join(
+        json.loads((out / "summary.json").read_text()).get("warnings", []))

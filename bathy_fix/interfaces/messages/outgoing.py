@@ -75,7 +75,7 @@ DIAGNOSTIC_ARRAY = "diagnostic_msgs/msg/DiagnosticArray"
 
 #: The keys of a fix_info message's values, in order (:func:`fix_info`).
 FIX_INFO_KEYS = ("kind", "pings", "first_stamp", "span_sec", "sigma_h", "status",
-                 "fusion_scale")
+                 "fusion_scale", "range_scale", "range_scale_sigma")
 
 #: sensor_msgs/Range radiation_type of a DVL beam
 _ULTRASOUND = 0
@@ -255,7 +255,10 @@ def fix_info(out: Any, ns: int, frame_id: str) -> Outgoing:
     * ``status``: the outcome's status (``ok`` for every published fix);
     * ``fusion_scale``: the factor on the fix's covariance in the published pose (1 for a
       ping fix; ``n / n_new`` for a window fix sharing pings with the one before it), so
-      that ``sigma_h`` is the fix's own and the pose's is what a filter may fuse.
+      that ``sigma_h`` is the fix's own and the pose's is what a filter may fuse;
+    * ``range_scale``, ``range_scale_sigma``: the sonar ranges' estimated scale (assumed /
+      true sound speed) and its 1-sigma with ``estimate_range_scale`` (1 and ``nan``
+      without).
 
     A consumer matches it with the fix by the stamp.
     """
@@ -266,7 +269,9 @@ def fix_info(out: Any, ns: int, frame_id: str) -> Outgoing:
     c = np.asarray(out.fix.covariance, dtype=float)
     values = (kind, str(max(int(getattr(out, "window_pings", 1) or 1), 1)), str(first),
               f"{span:.3f}", f"{math.sqrt(max(c[0, 0] + c[1, 1], 0.0)):.4f}", str(out.status),
-              f"{float(getattr(out, 'fusion_scale', 1.0)):.4g}")
+              f"{float(getattr(out, 'fusion_scale', 1.0)):.4g}",
+              f"{float(getattr(out.fix, 'range_scale', 1.0)):.6f}",
+              f"{float(getattr(out.fix, 'range_scale_sigma', math.nan)):.6f}")
     status = {"level": 0, "name": "bathy_fix/fix", "message": str(out.message),
               "hardware_id": "", "values": [{"key": k, "value": v}
                                             for k, v in zip(FIX_INFO_KEYS, values)]}
