@@ -1,6 +1,6 @@
 """What weighting the beams by their scan intensities does, over several simulated missions.
 
-The simulator's sonar has weak far beams (the seed's beams above 35: noise up to 1.6x, and
+The simulator's sonar has weak far beams (the paper's beams above 35: noise up to 1.6x, and
 their outlier rate with it) and writes each beam's LaserScan intensity as 1 / that gain.
 fix_node's ``scan_intensities`` 'auto' (the default) divides each beam's sigma by it for such
 bags; 'ignore' models every beam at range_cv.  For ``--seeds`` missions of ``--duration`` s

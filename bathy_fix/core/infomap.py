@@ -3,7 +3,7 @@
 The CRLB of a terrain fix depends only on the map, the sensor geometry and the noise model
 (the paper's eqs 20-25), so it can be computed anywhere on the map in advance: to plan
 routes through terrain that gives fixes, and to skip map-matching where it cannot help (the
-seed paper's closing point).  The sensors come as a :class:`SensorModel`; the command line
+paper's closing point).  The sensors come as a :class:`SensorModel`; the command line
 builds one from the fix node's parameters.  This module evaluates the bound for many vehicle
 positions at once: one batched ray cast of all positions x rays per chunk, and
 ``J = sum_i w_i grad t_i grad t_i^T`` per position with :func:`numpy.einsum`.  It is the

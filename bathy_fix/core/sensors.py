@@ -1,4 +1,4 @@
-"""The sensors of the seed paper's experiment, and the range noise models: one definition.
+"""The sensors of Sarma 2007's experiment, and the range noise models: one definition.
 
 The paper (Sarma, Oceans 2007) flies a forward-looking multibeam sonar of 48 beams on a cone
 at 15 deg depression, fanned over 120 deg at 2.5 deg spacing, with range noise of

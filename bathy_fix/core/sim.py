@@ -34,7 +34,7 @@ Sensors
   tilted by the mount).  Ranges are the exact ray-cast distances (BathymetryMap.raycast) from
   the true pose with noise: Gaussian or Laplace with ``sigma = range_cv * range``; a fraction
   of gross outliers (early or late false detections); weaker beams at the end of the scan as
-  in the seed paper's Fig. 3 (beams numbered above 35 have a lower SNR: more noise and more
+  in Sarma 2007's Fig. 3 (beams numbered above 35 have a lower SNR: more noise and more
   dropouts); more dropouts beyond half the maximum range.  NaN = no return (no hit, beyond
   ``max_range``, or a dropout).  Ping times are offset from the INS clock.
   A sound-speed error scales every sonar range by ``SonarModel.range_scale`` (the sonar's
@@ -428,7 +428,7 @@ class SonarModel:
     outlier_fraction : probability that a beam's range is a gross outlier (uniform between
         0.3 and 1.3 times the true range); multiplied by the weak-beam noise gain
     dropout : base probability of no detection on a beam
-    weak_first_beam : index (0-based, scan order) of the first weak beam; the seed paper's
+    weak_first_beam : index (0-based, scan order) of the first weak beam; Sarma 2007's
         beams numbered above 35 have a lower SNR
     weak_noise_gain : noise multiplier reached at the last beam (linear ramp from 1)
     weak_dropout : dropout probability reached at the last beam (linear ramp from dropout)

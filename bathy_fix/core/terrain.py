@@ -408,7 +408,7 @@ def _cos_ramp(t: np.ndarray) -> np.ndarray:
 def demo_bay(seed: int = 0) -> Terrain:
     """The shipped test site: a deep channel with a scour hole in a bay.
 
-    Modelled on the seed paper's Narragansett Bay site: 500 x 400 nodes at 5 m
+    Modelled on Sarma 2007's Narragansett Bay site: 500 x 400 nodes at 5 m
     (2495 m east-west by 1995 m north-south), south-west node at (298500, 4596000) in
     EPSG:32619 (UTM 19N), about 41.49 N, 71.41 W, west of the zone's central meridian, so
     grid convergence is about +1.6 deg. Elevations span about -10 to -45 m. From west to

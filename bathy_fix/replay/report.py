@@ -10,7 +10,7 @@ Panels:
 2. horizontal error against time (log scale): INS, EKF, ok fixes, and the fixes' CRLB 2-sigma
    (sqrt of the larger eigenvalue times two); a strip of ping statuses underneath;
 3. east and north errors against time with +-2-sigma bands (EKF: shaded; fixes: bars);
-4. one ping as in the seed paper's Fig. 3: the measured range of every beam, the ranges
+4. one ping as in Sarma 2007's Fig. 3: the measured range of every beam, the ranges
    predicted at the INS position (dashed) and at the fix (solid), and at the truth (dotted).
 
 Without ground truth, errors are taken relative to the EKF (or not drawn).
@@ -340,7 +340,7 @@ def _status_strip(ax_h, data, tr: _Tracks) -> None:
 
 # ----------------------------------------------------------------------------- panel 4
 def _ping_panel(ax, bmap, o, params, tr: _Tracks) -> None:
-    """Panel 4: the ping ``o`` as the seed paper's Fig. 3 (measured ranges per beam and the
+    """Panel 4: the ping ``o`` as Sarma 2007's Fig. 3 (measured ranges per beam and the
     ranges predicted at the INS prior, the fix and the truth)."""
     if o is None:
         ax.text(0.5, 0.5, "no ping reached the estimator", ha="center", va="center",
@@ -363,7 +363,7 @@ def _ping_panel(ax, bmap, o, params, tr: _Tracks) -> None:
     d_prior = (np.hypot(*(o.prior_position[:2] - o.fix.position[:2]))
                if o.prior_position is not None else float("nan"))
     err = f", fix error {np.hypot(*(o.fix.position[:2] - truth[:2])):.2f} m" if known else ""
-    ax.set_title(f"one ping as the seed's Fig. 3: t = {o.stamp - tr.t0:.1f} s, {o.status}, "
+    ax.set_title(f"one ping as Sarma 2007's Fig. 3: t = {o.stamp - tr.t0:.1f} s, {o.status}, "
                  f"INS {d_prior:.1f} m from the fix{err}", fontsize=10)
     ax.set_xlabel("beam number (scan order)")
     ax.set_ylabel("range (m)")
