@@ -41,21 +41,12 @@ def fleet_mode(args: argparse.Namespace) -> bool:
 
 def _settings(args: argparse.Namespace):
     """The FleetSettings of the arguments: parameters loaded and the map resolved here."""
-    from ..errors import ConfigError, MapError
-    from ..interfaces.params import ekf_node as ep
-    from ..interfaces.params import fix_node as fp
+    from ..errors import MapError
     from ..interfaces.params.map_path import resolve_map_path
-    from ..interfaces.params.table import has_section
     from ..replay.fleet import FleetSettings
+    from .replay import load_node_params
 
-    paths = args.params or []
-    for p in paths:
-        if not (has_section(p, fp.NODE_NAME) or has_section(p, ep.NODE_NAME)):
-            raise ConfigError(f"parameter file {p!r} has no '{fp.NODE_NAME}:', "
-                              f"'{ep.NODE_NAME}:' or '/**:' section")
-    params = fp.load_params(paths, missing_ok=True)
-    ekf = (ep.load_params(args.ekf_params) if args.ekf_params
-           else ep.load_params(paths, missing_ok=True))
+    paths, params, ekf = load_node_params(args)
     map_file = None
     if args.map:
         if not Path(args.map).is_file():
