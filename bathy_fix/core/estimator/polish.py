@@ -161,7 +161,7 @@ def _probe(prob: _Problem, p: np.ndarray, ev: _Eval, active: np.ndarray, base: n
     the same values, and one batch large enough for the caller's threads.
     """
     cfg = prob.cfg
-    rows = np.flatnonzero(active)
+    rows = _exit_order(prob, ev, np.flatnonzero(active))
     # Gaussian only: there the floor (-8) is the term at outlier_sigma (4), so the
     # score is estimate_fix's; for Laplace (floor at 5.7 sigma) see _ring_radius
     dropped = np.flatnonzero(base & ~active) if not prob.laplace else rows[:0]
@@ -213,6 +213,19 @@ def _probe(prob: _Problem, p: np.ndarray, ev: _Eval, active: np.ndarray, base: n
     lattice_pts = _RingScores(inside, vals[part[2]], outside, vals[part[3]], floor)
     return _Probes(cur, vals[part[0]], J_gate, lattice_pts, best, best_ll, best_r, best_r_ll,
                    dropped.size > 0)
+
+
+def _exit_order(prob: _Problem, ev: _Eval, rows: np.ndarray) -> np.ndarray:
+    """``rows`` (indices) reordered for the probes' early exits: the rays worst fitted at p
+    (no hit first, then by |residual| / sigma, descending) first.
+
+    A probe stops once its running sum falls below its cutoff (about L(p)); every term is
+    <= 0, and the probes near p misfit the same rays as p does, so summing those first brings
+    the running sum down to the cutoff after fewer rays.  Only the order of the sum changes
+    (the values agree to rounding)."""
+    e = np.abs(prob.ping.ranges[rows] - ev.t[rows]) / prob.effective(ev)[rows]
+    key = np.where(np.isfinite(e), e, np.inf)
+    return rows[np.argsort(-key, kind="stable")]
 
 
 def _nearby_rival(rival, left: list[tuple[float, np.ndarray]], p: np.ndarray,
@@ -270,21 +283,27 @@ def _polish_ring(cfg: FixConfig, r: float) -> np.ndarray:
     """(K, 2) horizontal offsets (m) of the polish micro-lattice within radius ``r`` (just the
     centre when it is below one step).  The step is ``polish_step``, widened in proportion
     where ``r`` exceeds ``polish_radius`` (a broad bound: its maxima are as broad), so that
-    the lattice keeps its ~29 points.  Read-only (shared between calls)."""
+    the lattice keeps its ~29 points."""
     return _ring_offsets(float(cfg.polish_step), float(cfg.polish_radius), float(r))
 
 
-@lru_cache(maxsize=64)
 def _ring_offsets(polish_step: float, polish_radius: float, r: float) -> np.ndarray:
-    """:func:`_polish_ring` of these settings, computed once (the array is read-only)."""
+    """:func:`_polish_ring` of these settings.  The radius varies from call to call, so
+    only its square grid of steps (:func:`_ring_grid`) is cached."""
     step = polish_step * max(1.0, r / polish_radius) if polish_radius > 0 else polish_step
     n = int(math.floor(r / step + 1e-9)) if r > 0 else 0
-    g = np.arange(-n, n + 1) * step
+    ring = _ring_grid(n) * step
+    return ring[np.hypot(ring[:, 0], ring[:, 1]) <= r + 1e-9]
+
+
+@lru_cache(maxsize=64)
+def _ring_grid(n: int) -> np.ndarray:
+    """((2n+1)^2, 2) integer offsets -n..n of a square grid, x fastest (read-only)."""
+    g = np.arange(-n, n + 1, dtype=float)
     gx, gy = np.meshgrid(g, g)
-    ring = np.column_stack([gx.ravel(), gy.ravel()])
-    ring = ring[np.hypot(ring[:, 0], ring[:, 1]) <= r + 1e-9]
-    ring.flags.writeable = False
-    return ring
+    grid = np.column_stack([gx.ravel(), gy.ravel()])
+    grid.flags.writeable = False
+    return grid
 
 
 def _climb_rivals(prob: _Problem, p: np.ndarray, ev: _Eval, active: np.ndarray,
