@@ -201,3 +201,66 @@ def test_climbs_on_threads_equal_the_serial_loop(demo_map):
         assert np.array_equal(p, q) and ev.loglik == evq.loglik and (it, conv) == (itq, convq)
     assert np.array_equal(nested[0][0], expected[0][0])
     assert np.array_equal(nested[1][0], expected[1][0])
+
+
+def test_polish_probes_in_exit_order_equal_the_pings_order(demo_map, monkeypatch):
+    """polish._exit_order (the rays worst fitted at p first) changes only the order of each
+    probe's sum: a round's best probe, its Hessian probes and the rival lattice's values above
+    their floor are those of the ping's own ray order (to rounding), and the probes that stop
+    early stop after fewer rays than in the ping's order."""
+    from bathy_fix.core.estimator import polish
+    from bathy_fix.core.estimator.refine import _fit_outliers
+
+    truths, pings, rng = _rough_pings(demo_map, 4, seed=29)
+    cfg = FixConfig()
+    fewer = moved = 0
+    for truth, ping in zip(truths, pings):
+        prob = _Problem(demo_map, ping, cfg)
+        prob = prob.with_sigmas(prob.widen(ping.sigmas))
+        base = ping.valid.copy()
+        fit = _fit_outliers(prob, truth + np.r_[rng.normal(0, 0.7, 2), 0.2], base, cfg)
+        rows = np.flatnonzero(fit.active)
+        order = polish._exit_order(prob, fit.ev, rows)
+        assert sorted(order.tolist()) == rows.tolist()
+        sig = prob.effective(fit.ev)[order]
+        bad = np.abs(ping.ranges[order] - fit.ev.t[order]) / sig
+        bad = np.where(np.isfinite(bad), bad, np.inf)
+        assert np.all(np.diff(bad) <= 0)  # no-hit rays first, then by |residual| / sigma
+
+        args = (prob, fit.position, fit.ev, fit.active, base, 0.7, cfg.polish_min_gain)
+        ours = polish._probe(*args)
+        with monkeypatch.context() as mp:
+            mp.setattr(polish, "_exit_order", lambda pr, ev, r: r)
+            theirs = polish._probe(*args)
+        # the best probe counts only when it beats p (below, a stopped probe's partial sum)
+        beats = theirs.best_ll > fit.ev.loglik + cfg.polish_min_gain
+        assert (ours.best_ll > fit.ev.loglik + cfg.polish_min_gain) == beats
+        if beats:
+            assert np.array_equal(ours.best, theirs.best)
+            assert ours.best_ll == pytest.approx(theirs.best_ll, abs=1e-9)
+        moved = moved + int(beats)
+        np.testing.assert_allclose(ours.f_near, theirs.f_near, atol=1e-9)
+        live = theirs.ring.outside_ll > theirs.ring.floor
+        np.testing.assert_allclose(ours.ring.outside_ll[live], theirs.ring.outside_ll[live],
+                                   atol=1e-9)
+        assert np.all(ours.ring.outside_ll[~live] < ours.ring.floor)
+
+        # rays each probe of the micro-lattice casts before its running sum falls below
+        # the cutoff (L(p) + gain inside the gate, the floor outside), in either order
+        pts = np.concatenate([ours.ring.inside, ours.ring.outside])
+        cut = np.r_[np.full(len(ours.ring.inside), fit.ev.loglik + cfg.polish_min_gain),
+                    np.full(len(ours.ring.outside), ours.ring.floor)]
+        if len(pts) == 0:
+            continue
+        terms = np.column_stack([prob.loglik_many(pts, rows[k:k + 1], cap=False, depth=False)
+                                 for k in range(rows.size)])
+
+        def cast(idx):
+            before = np.cumsum(np.c_[np.zeros(len(pts)), terms[:, idx][:, :-1]], axis=1)
+            stop = before < cut[:, None]
+            return np.where(stop.any(axis=1), stop.argmax(axis=1), rows.size).sum()
+
+        where = {r: k for k, r in enumerate(rows.tolist())}
+        fewer += cast(np.array([where[r] for r in order.tolist()])) < cast(np.arange(rows.size))
+    assert fewer >= 3
+    assert moved >= 1  # a probe beat its p: the best probe compared too
