@@ -17,8 +17,9 @@ the load of a shared machine falls on all alike):
 Variants (their order rotating from ping to ping: the first on a ping pays for the caches):
 the working tree's estimator with ``FixConfig(threads=1)`` and ``threads=2``, and
 the estimator of ``--baseline`` (default: the merge base with main;
-``_pings.reference_estimator``) with numba's threads set to 1 and 2 -- its only parallel
-batches were lattices of 4,096 rays or more.  A second pass repeats the closed and ins cases
+``_pings.reference_estimator``) the same way when it has ``FixConfig.threads``, else with
+numba's threads set to 1 and 2 (its only parallel batches were lattices of 4,096 rays or
+more).  A second pass repeats the closed and ins cases
 with the other core kept busy by a spinning process this bench starts (a shared vehicle
 computer).  Results are bit-identical across thread counts; the bench counts the fixes
 that differ.
@@ -171,10 +172,15 @@ def variants(ref, busy: bool):
         return lambda m, p, s, c: estimate_fix(m, p, s, c, config=cfg)
 
     def before(n):
+        # a baseline with FixConfig.threads sets its own numba threads from it (its default,
+        # 1, would undo set_num_threads); an older one runs on the caller's
+        threaded = "threads" in getattr(ref.FixConfig, "__dataclass_fields__", {})
+        kw = {"config": ref.FixConfig(threads=n)} if threaded else {}
+
         def fix(m, p, s, c):
             numba.set_num_threads(n)
             try:
-                return ref.estimate_fix(m, p, s, c)
+                return ref.estimate_fix(m, p, s, c, **kw)
             finally:
                 numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
         return fix
