@@ -112,9 +112,10 @@ class FixConfig:
         polish round's probes) and its independent climbs (the search's short climbs, the
         three refinements, the rival climbs): 1 (default) = serial, 0 = the calling thread's
         numba setting (``numba.get_num_threads()``: all cores unless the caller set fewer);
-        at most numba's pool (``NUMBA_NUM_THREADS``).  Results are the same for every value,
-        bit for bit: each candidate and each climb is one thread's.  Serial by default
-        because two threads pay only where a core is free: on a loaded machine (load
+        at most the caller's numba setting (numba's pool, ``NUMBA_NUM_THREADS``, unless the
+        caller set fewer, as a replay's worker process does).  Results are the same for
+        every value, bit for bit: each candidate and each climb is one thread's.  Serial by
+        default because two threads pay only where a core is free: on a loaded machine (load
         average 4-5 on 2 cores) they made a closed-loop fix 1.3-1.5 times slower than one
         thread and a search no faster (bench/fix_speed.py)
     map_sigma : vertical uncertainty of the map itself (m), added in quadrature to every

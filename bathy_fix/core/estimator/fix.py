@@ -164,12 +164,14 @@ def estimate_fix(bmap: BathymetryMap, ping: Ping, prior_position, prior_covarian
 
 @contextmanager
 def _numba_threads(n: int):
-    """Run the block with ``n`` numba threads (at most numba's pool; 0: unchanged)."""
+    """Run the block with ``n`` numba threads (0: unchanged), at most the caller's own
+    setting (numba's pool unless the caller set fewer: a replay's worker process keeps to
+    its share of the cores)."""
     if n <= 0:
         yield
         return
     before = numba.get_num_threads()
-    numba.set_num_threads(min(n, numba.config.NUMBA_NUM_THREADS))
+    numba.set_num_threads(max(1, min(n, before)))
     try:
         yield
     finally:

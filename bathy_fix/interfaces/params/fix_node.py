@@ -295,6 +295,14 @@ PARAMS: tuple[ParamSpec, ...] = (
        "99.9 % gate to find nearby rivals; Gaussian fits widen radius and step in proportion "
        "to reach 5 bound sigmas when the bound is broader than radius / 5; 0 = off.",
        _ge(0.0)),
+    _S("threads", _FC.threads, "int",
+       "Threads the estimator uses for its batches (the search lattice, the polish's probes) "
+       "and its independent climbs; fixes are bit-identical for every value. 1 = serial, "
+       "0 = every core of numba's pool. Serial by default: two threads pay only where a core "
+       "is free (on a vehicle computer with its second core idle, 2 made a closed-loop fix "
+       "and a search 1.2-1.5x faster; on a loaded machine up to 3x slower: "
+       "docs/performance.md). A replay with --jobs N shares the cores among its workers.",
+       _ge(0)),
     _S("map_sigma", _FC.map_sigma, "float",
        "Vertical uncertainty of the map itself (m), added in quadrature to every ray's sigma "
        "(sonar and DVL) in the likelihood and the bound; with map_uncertainty_path the floor "
@@ -436,6 +444,7 @@ class _Methods(ParamsBase):
             max_horizontal_sigma=self.max_horizontal_sigma,
             ambiguity_loglik=self.ambiguity_loglik,
             max_range=self.max_range,
+            threads=self.threads,
         )
 
     def pipeline_config(self):

@@ -317,3 +317,16 @@ def test_sensor_from_params_builds_the_beams_as_the_node():
         P.sensor_from_params({"sonar_geometry": "fan"})
     with pytest.raises(ValueError, match="scan_angles"):
         P.sensor_from_params(p, scan_angles=[np.nan])
+
+
+def test_threads_parameter_reaches_the_estimator():
+    """fix_node's ``threads`` is the estimator's (FixConfig.threads); negative is refused."""
+    import pytest
+
+    from bathy_fix.errors import ConfigError
+    from bathy_fix.interfaces.params import fix_node as fp
+
+    assert fp.validate(fp.defaults()).fix_config().threads == 1
+    assert fp.validate({**fp.defaults(), "threads": 2}).fix_config().threads == 2
+    with pytest.raises((ConfigError, ValueError), match="threads"):
+        fp.validate({**fp.defaults(), "threads": -1})

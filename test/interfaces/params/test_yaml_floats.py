@@ -47,3 +47,4 @@ def test_a_quoted_number_is_still_refused_by_name(tmp_path):
     f.write_text("ekf_node:\n  ros__parameters:\n    heading_bias_rw: '2e-5'\n")
     with pytest.raises(ConfigError, match="heading_bias_rw' must be a number, got str"):
         ep.load_params(f)
+
