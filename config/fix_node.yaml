@@ -138,8 +138,10 @@ fix_node:
     # with what there is. 0.25 s covers the INS's next sample at 5 Hz or more, a DVL altitude
     # written just after its scan, and in closed loop the filtered pose, which lags a ping by up
     # to two ekf_node periods (0.2 s at 10 Hz); a slow DVL's next sample is not waited for beyond
-    # it: its last one is cast from its own stamp. 0 = no hold. Node only (replay looks ahead in
-    # the bag).
+    # it: its last one is cast from its own stamp. 0 = no hold. The hold is most of a fix's
+    # latency (at 20 Hz with a 10 Hz INS, ~140 ms of a 190 ms p50): where the INS and DVL are
+    # published before the scan, or latency matters more than the last sample, 0 gives the same
+    # fixes within ~40 ms (docs/performance.md). Node only (replay looks ahead in the bag).
     sync_timeout: 0.25
     # Attitude 1-sigma (deg) put in the fix's rotation covariance when the INS / IMU reports none
     # (all zeros, -1 or non-finite).
