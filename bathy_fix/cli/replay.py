@@ -65,25 +65,6 @@ ARGUMENTS = [
 
 
 
-def load_node_params(args: argparse.Namespace):
-    """``(paths, fix_node params, ekf_node params)`` of ``--params`` (layered in order) and
-    ``--ekf-params`` (else the same files); ConfigError for a file with neither node's
-    section, as for a misspelt parameter."""
-    from ..errors import ConfigError
-    from ..interfaces.params import ekf_node as ep
-    from ..interfaces.params import fix_node as fp
-    from ..interfaces.params.table import has_section
-
-    paths = list(args.params or [])
-    for p in paths:
-        if not (has_section(p, fp.NODE_NAME) or has_section(p, ep.NODE_NAME)):
-            raise ConfigError(f"parameter file {p!r} has no '{fp.NODE_NAME}:', "
-                              f"'{ep.NODE_NAME}:' or '/**:' section")
-    params = fp.load_params(paths, missing_ok=True)
-    ekf = (ep.load_params(args.ekf_params) if args.ekf_params
-           else ep.load_params(paths, missing_ok=True))
-    return paths, params, ekf
-
 
 def run(args: argparse.Namespace) -> int:
     """The ``replay`` command; returns the exit code (1 when an output could not be
@@ -107,6 +88,8 @@ def run(args: argparse.Namespace) -> int:
     outputs.check_input([args.bag, *(p for p in (args.map, args.ekf_params) if p),
                          *(args.params or [])])
     outputs.prepare(True, _is_replay_output)
+    from .node_params import load_node_params
+
     paths, params, ekf = load_node_params(args)
     bmap = None
     if args.map:

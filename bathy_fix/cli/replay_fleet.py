@@ -44,7 +44,7 @@ def _settings(args: argparse.Namespace):
     from ..errors import MapError
     from ..interfaces.params.map_path import resolve_map_path
     from ..replay.fleet import FleetSettings
-    from .replay import load_node_params
+    from .node_params import load_node_params
 
     paths, params, ekf = load_node_params(args)
     map_file = None
