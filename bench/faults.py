@@ -59,24 +59,6 @@ def summary(out: Path) -> dict:
     return json.loads((out / "summary.json").read_text())
 
 
-def rewrite(src: Path, dst: Path, edit) -> None:
-    """Copy a bag, each decoded message through ``edit(topic, k, msg) -> msg``."""
-    from rosbags.typesys import Stores, get_typestore
-
-    from bathy_fix.bag.reader import BagReader
-    from bathy_fix.bag.writer import BagWriter
-
-    ts = get_typestore(Stores.ROS2_JAZZY)
-    with BagReader(src) as r, BagWriter(dst, "mcap") as w:
-        for t in r.topics.values():
-            w.add_topic(t.name, t.msgtype)
-        k: dict[str, int] = {}
-        for m in r.messages():
-            k[m.topic] = k.get(m.topic, -1) + 1
-            msg = edit(m.topic, k[m.topic], BagReader.deserialize(m.data, m.msgtype))
-            w.write_raw(m.topic, m.log_ns, ts.serialize_cdr(msg, m.msgtype))
-
-
 #: the work folder, shown as WORK (the log names no machine path)
 WORK: list[str] = []
 
@@ -168,7 +150,9 @@ def fault_4(w: Path, bag: Path) -> None:
         return msg
 
     stepped = w / "f4_bag"
-    rewrite(bag, stepped, step)
+    from bathy_fix.bag.writer import rewrite_bag
+
+    rewrite_bag(bag, stepped, step)
     from bathy_fix.core.bathymetry import BathymetryMap
     from bathy_fix.replay import ReplayOptions, replay
     from bathy_fix.replay.summary import interp_truth, summarize
@@ -199,7 +183,9 @@ def fault_5(w: Path, bag: Path) -> None:
         return msg
 
     hb = w / "f5_bag"
-    rewrite(bag, hb, huge)
+    from bathy_fix.bag.writer import rewrite_bag
+
+    rewrite_bag(bag, hb, huge)
     from bathy_fix.core.bathymetry import BathymetryMap
     from bathy_fix.replay import ReplayOptions, replay
 
@@ -339,7 +325,9 @@ def fault_9(w: Path, bag: Path) -> None:
         return msg
 
     cb = w / "f9c_bag"
-    rewrite(bag, cb, garbage)
+    from bathy_fix.bag.writer import rewrite_bag
+
+    rewrite_bag(bag, cb, garbage)
     rc, _, _, _ = cli("replay", cb, "--out", w / "f9c", "--quiet", "--no-report", "-j", 1)
     s = summary(w / "f9c")
     report("9", "corrupted INS positions (6.8e91 m)",

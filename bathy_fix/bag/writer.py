@@ -39,6 +39,7 @@ __all__ = [
     "SIMULATOR_KEY",
     "STORAGES",
     "BagWriter",
+    "rewrite_bag",
     "sensor_qos",
     "write_simulation",
 ]
@@ -150,6 +151,24 @@ class BagWriter:
         return messages in log-time order whatever the order of writing."""
         self._w.write(self._conns[topic], int(log_ns), data)
         self.counts[topic] += 1
+
+
+def rewrite_bag(src: str | Path, dst: str | Path, edit: Callable[[str, int, Any], Any],
+                storage: str = "mcap") -> None:
+    """Copy the bag ``src`` to a new bag ``dst``, every message decoded and passed through
+    ``edit(topic, k, msg) -> msg`` (``k``: its index on its topic, from 0) and written at its
+    recorded log time; the topics and their types are kept.  For making faulty variants of
+    a mission (stamps stepped, a scan enlarged, fields corrupted)."""
+    from .reader import BagReader
+
+    with BagReader(src) as r, BagWriter(dst, storage) as w:
+        for t in r.topics.values():
+            w.add_topic(t.name, t.msgtype)
+        k: dict[str, int] = {}
+        for m in r.messages():
+            k[m.topic] = k.get(m.topic, -1) + 1
+            w.write(m.topic, m.log_ns,
+                    edit(m.topic, k[m.topic], BagReader.deserialize(m.data, m.msgtype)))
 
 
 def _to_ns(epoch_ns: int, t: float) -> int:

@@ -13,20 +13,9 @@ import rasterio
 from affine import Affine
 
 from bathy_fix import cli
-from bathy_fix.core import terrain as T
-from bathy_fix.core.mapio import write_geotiff
 
 ROOT = Path(__file__).resolve().parents[2]
 DEMO = ROOT / "maps" / "demo_bay.tif"
-
-
-@pytest.fixture(scope="module")
-def small_map(tmp_path_factory):
-    t = T.rough(seed=11, spacing=5.0, extent=(300.0, 200.0), relief_m=2.0,
-                origin=(T.DEMO_ORIGIN[0] + 1000.0, T.DEMO_ORIGIN[1] + 500.0))
-    path = tmp_path_factory.mktemp("maps") / "small.tif"
-    write_geotiff(path, t.x, t.y, t.z, T.DEMO_CRS)
-    return path
 
 
 def _err(capsys, argv) -> tuple[int, str]:

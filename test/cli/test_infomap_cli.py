@@ -21,16 +21,6 @@ from bathy_fix.core.mapio import write_geotiff
 from bathy_fix.interfaces.params.fix_node import validate
 
 
-@pytest.fixture(scope="module")
-def small_map(tmp_path_factory):
-    """A 61 x 41-node rough map (5 m) in UTM 19N near the demo site, as a GeoTIFF."""
-    t = T.rough(seed=11, spacing=5.0, extent=(300.0, 200.0), relief_m=2.0,
-                origin=(T.DEMO_ORIGIN[0] + 1000.0, T.DEMO_ORIGIN[1] + 500.0))
-    path = tmp_path_factory.mktemp("maps") / "small.tif"
-    write_geotiff(path, t.x, t.y, t.z, T.DEMO_CRS)
-    return path
-
-
 def _run(*argv) -> int:
     return cli.main(["infomap", *map(str, argv), "--quiet"])
 

@@ -33,17 +33,6 @@ def rough_map():
     return BathymetryMap.from_grid(t.x, t.y, t.z)
 
 
-@pytest.fixture(scope="module")
-def hills_map():
-    """Smooth hills (test_estimator's): no occlusion."""
-    x, y = terrain.grid_axes((500.0, 500.0), 5.0)
-    X, Y = np.meshgrid(x, y)
-    z = (-20.0 + 4.0 * np.sin(2 * np.pi * X / 170 + 0.3) * np.sin(2 * np.pi * Y / 130 + 1.1)
-         + 3.0 * np.sin(2 * np.pi * (X + 0.6 * Y) / 110)
-         + 2.0 * np.cos(2 * np.pi * (0.7 * X - Y) / 90 + 0.5))
-    return BathymetryMap.from_grid(x, y, z)
-
-
 def _truth(m: BathymetryMap, x: float = 250.0, y: float = 240.0) -> np.ndarray:
     return np.array([x, y, float(m.elevation(x, y)) + ALTITUDE])
 

@@ -18,18 +18,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 from rosbags.rosbag2 import Reader
-from rosbags.typesys import Stores, get_typestore
 
 from bathy_fix.bag.metadata import custom_data
 from bathy_fix.bag.reader import BagReader
-from bathy_fix.bag.writer import BagWriter, write_simulation
+from bathy_fix.bag.writer import rewrite_bag, write_simulation
 from bathy_fix.cli import main
 from bathy_fix.core.pipeline import MAX_BEAMS_PER_PING
 from bathy_fix.replay import ReplayOptions, replay
 from bathy_fix.replay.run import REPLAY_STATUS
 from bathy_fix.replay.workers import cap_jobs, usable_cpus
 
-TS = get_typestore(Stores.ROS2_JAZZY)
 ROOT = Path(__file__).resolve().parents[2]
 
 
@@ -196,19 +194,6 @@ def test_jobs_are_capped_at_the_usable_cpus():
 
 
 # ----------------------------------------------------------------------------- item 5
-def _rewrite(src: Path, dst: Path, edit) -> None:
-    """Copy bag ``src`` to ``dst``, passing each decoded message through ``edit(topic, k,
-    msg) -> msg`` (k: its index on the topic)."""
-    with BagReader(src) as r, BagWriter(dst, "mcap") as w:
-        for t in r.topics.values():
-            w.add_topic(t.name, t.msgtype)
-        k: dict[str, int] = {}
-        for m in r.messages():
-            k[m.topic] = k.get(m.topic, -1) + 1
-            msg = edit(m.topic, k[m.topic], BagReader.deserialize(m.data, m.msgtype))
-            w.write_raw(m.topic, m.log_ns, TS.serialize_cdr(msg, m.msgtype))
-
-
 def huge_scan(msg, n: int = 96_000):
     """``msg`` (a LaserScan) made an ``n``-beam scan over the same fan, well formed."""
     msg.ranges = np.full(n, 30.0, dtype=np.float32)
@@ -222,7 +207,7 @@ def test_a_96000_beam_scan_is_refused_at_once_in_replay(sim_bags, demo_map, tmp_
         return huge_scan(msg) if topic == "/sonar/scan" and k == 20 else msg
 
     bag = tmp_path / "huge"
-    _rewrite(sim_bags["mcap"], bag, huge)
+    rewrite_bag(sim_bags["mcap"], bag, huge)
     data = replay(bag, tmp_path / "out", _opts(demo_map))
     o = data.outcomes[20]
     assert o.reason == "too_many_beams" and o.n_beams == 96_000
@@ -251,7 +236,7 @@ def test_corrupted_ins_samples_stay_out_of_the_statistics(sim_bags, demo_map, tm
         return msg
 
     bag = tmp_path / "garbage"
-    _rewrite(sim_bags["mcap"], bag, garbage)
+    rewrite_bag(sim_bags["mcap"], bag, garbage)
     with BagReader(bag) as r:
         bad = range(5, r.topics["/ins/odom"].count, 17)
     n_bad = len(bad)
@@ -323,7 +308,7 @@ def test_a_clock_stepped_mission_is_carried_across(sim_bags, demo_map, tmp_path)
         return msg
 
     bag = tmp_path / "stepped"
-    _rewrite(sim_bags["mcap"], bag, step)
+    rewrite_bag(sim_bags["mcap"], bag, step)
     data = replay(bag, tmp_path / "out", _opts(demo_map))
     d = data.ekf_diagnostics
     assert d["clock_steps"] == 1 and "+100.0 s" in d["last_clock_step"]
