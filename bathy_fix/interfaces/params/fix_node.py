@@ -22,7 +22,7 @@ from dataclasses import replace
 from typing import Any, Mapping
 
 from ...core.estimator import FixConfig
-from ...core.pipeline import FIX_MODES
+from ...core.pipeline import FIX_MODES, PipelineConfig
 from ...core.sensors import janus_beams
 from ...errors import ConfigError, MapError
 from .map_path import map_search_dirs, resolve_map_path
@@ -67,6 +67,8 @@ _frame = _frame_id(allow_empty=True)  # '' = no check
 # ----------------------------------------------------------------------------- the table
 #: Estimator knobs default to FixConfig's own defaults (one source of truth).
 _FC = FixConfig()
+#: The window settings default to PipelineConfig's (its dataclass fields' defaults).
+_PC = PipelineConfig
 #: beam_vectors' default: a 4-beam Janus DVL at 30 deg (fore, aft, port, starboard)
 _JANUS = [round(float(a), 6) for a in janus_beams().ravel()]
 
@@ -236,36 +238,37 @@ PARAMS: tuple[ParamSpec, ...] = (
        "Prior horizontal 1-sigma (m) used when the INS reports no pose covariance (all "
        "zeros, -1 or non-finite).", _gt(0.0)),
     # --- window fixes
-    _S("fix_mode", "ping", "str",
+    _S("fix_mode", _PC.fix_mode, "str",
        "What a fix is made from: 'ping' (each ping alone), 'window' (every fix from the rays "
        "of the pings of the last window_sec, placed along the track by the INS motion; a "
        "measurement at the last ping) or 'auto' (the ping's fix, and a window fix where the "
        "ping's is unobservable, ambiguous, has too few beams, or is weaker than "
        "window_auto_sigma).", None, FIX_MODES),
-    _S("window_sec", 60.0, "float",
+    _S("window_sec", _PC.window_sec, "float",
        "Longest window (s); where window_max_pings holds less, clamped to what it holds (the "
        "fix message says so). The window is cut at an INS gap (ins_max_gap) or a time jump; "
        "pings without a valid beam are left out.", _gt(0.0)),
-    _S("window_max_drift", 2.0, "float",
+    _S("window_max_drift", _PC.window_max_drift, "float",
        "A window reaches back only to pings whose INS displacement to the last ping has a "
        "horizontal 1-sigma (window_drift_fraction, window_random_walk) within this (m).",
        _gt(0.0)),
-    _S("window_max_pings", 240, "int", "Pings the window buffer holds at most.", _ge(1)),
-    _S("window_max_rays", 400, "int",
+    _S("window_max_pings", _PC.window_max_pings, "int",
+       "Pings the window buffer holds at most.", _ge(1)),
+    _S("window_max_rays", _PC.window_max_rays, "int",
        "A window whose pings hold more rays with a range than this uses every k-th ping "
        "(counted back from the last; k the smallest that brings it within): a fix's cost "
        "grows with its rays, and successive multibeam pings see nearly the same patch.",
        _ge(1)),
-    _S("window_drift_fraction", 0.01, "float",
+    _S("window_drift_fraction", _PC.window_drift_fraction, "float",
        "INS relative-motion error over a window: 1-sigma of its velocity scale error and of "
        "its yaw misalignment (fraction, rad), i.e. drift per distance travelled, constant "
        "over a window.", _ge(0.0)),
-    _S("window_random_walk", 0.01, "float",
+    _S("window_random_walk", _PC.window_random_walk, "float",
        "INS relative-motion error over a window: horizontal position random walk "
        "(m/sqrt(s)).", _ge(0.0)),
-    _S("window_z_sigma", 0.05, "float",
+    _S("window_z_sigma", _PC.window_z_sigma, "float",
        "INS relative-motion error over a window: 1-sigma of one INS z sample (m).", _ge(0.0)),
-    _S("window_auto_sigma", 0.0, "float",
+    _S("window_auto_sigma", _PC.window_auto_sigma, "float",
        "fix_mode 'auto': also a window fix where the ping's ok fix has a horizontal 1-sigma "
        "above this (m); 0 = only where the ping's fix is not ok.", _ge(0.0)),
     _S("skip_if_predicted_sigma_above", 0.0, "float",
