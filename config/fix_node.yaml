@@ -118,7 +118,8 @@ fix_node:
     # grid.
     heading_reference: "true_north"
     # A ping may lie at most this far (s) beyond the INS buffer (newest or oldest sample); the
-    # pose is then extrapolated linearly. Further: skipped ('ins_extrapolation').
+    # pose is then extrapolated linearly. Further: skipped ('ins_extrapolation'). With sync_rule
+    # 'expected' a ping within it after the newest sample is not held for the next one.
     ins_max_extrapolation: 0.1
     # Two INS samples further apart than this (s) are not interpolated between ('ins_gap').
     ins_max_gap: 1.0
@@ -133,15 +134,23 @@ fix_node:
     # r s per second of processing); a node whose every ping is stale says why once. Node only.
     # Settable at run time.
     max_ping_age_sec: 0.5
-    # fix_node holds a ping until every stream it uses (INS, IMU, prior, DVL) has a sample at or
-    # after its stamp, or until this long (s, node clock) after the ping arrived, then matches it
-    # with what there is. 0.25 s covers the INS's next sample at 5 Hz or more, a DVL altitude
-    # written just after its scan, and in closed loop the filtered pose, which lags a ping by up
-    # to two ekf_node periods (0.2 s at 10 Hz); a slow DVL's next sample is not waited for beyond
-    # it: its last one is cast from its own stamp. 0 = no hold. The hold is most of a fix's
-    # latency (at 20 Hz with a 10 Hz INS, ~140 ms of a 190 ms p50): where the INS and DVL are
-    # published before the scan, or latency matters more than the last sample, 0 gives the same
-    # fixes within ~40 ms (docs/performance.md). Node only (replay looks ahead in the bag).
+    # How long a ping is held for the samples after its stamp (fix_node and replay alike; every
+    # hold ends sync_timeout after the ping arrived). 'expected': only while waiting can still
+    # change its match. The INS / IMU is not waited for when the ping lies within
+    # ins_max_extrapolation after its newest sample (extrapolated, millimetres for a vehicle's
+    # motion over 0.1 s), the prior (a filter's posterior) until a state at or after the stamp.
+    # The DVL's period and arrival lag are learnt from its arrivals: its next sample is waited
+    # for when it is expected within dvl_max_age of the stamp and before the hold ends, and was
+    # already taken when the ping arrived (a DVL sampled with the ping and written after the
+    # scan) or the newest sample is older than dvl_max_age; otherwise the newest is used from its
+    # own stamp, as accurate. 'stamp': the earlier rule, every stream until a sample at or after
+    # the stamp (a 10 Hz INS then holds a ping up to 0.1 s, most of the latency at 20 Hz:
+    # docs/performance.md). One of: expected, stamp.
+    sync_rule: "expected"
+    # Longest hold (s, after the ping arrived: node clock, or the ping's log time in replay) of a
+    # ping for the samples after its stamp (sync_rule); then it is matched with what there is.
+    # 0.25 s covers a DVL altitude written just after its scan and in closed loop the filtered
+    # pose, which lags a ping by up to two ekf_node periods (0.2 s at 10 Hz). 0 = no hold.
     sync_timeout: 0.25
     # Attitude 1-sigma (deg) put in the fix's rotation covariance when the INS / IMU reports none
     # (all zeros, -1 or non-finite).

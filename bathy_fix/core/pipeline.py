@@ -23,9 +23,12 @@ API
     pipe.add_imu(t, q, cov3=None, now=None) -> None | reason str   # attitude_source "imu"
     pipe.add_prior(t, position, cov6=None, now=None) -> None | reason str  # prior_source
     #   "prior": the prior's position and covariance (a filter's posterior), map frame
-    pipe.add_dvl(t, altitude, now=None) -> None | reason str       # altitude m, NaN = none
-    pipe.ping_waits_for(t, now=None) -> tuple of stream names      # () = ready (see below)
-    pipe.ping_ready(t, now=None) -> bool
+    pipe.add_dvl(t, altitude, now=None, received=None) -> None | reason str  # altitude m
+    #   received = when the sample arrived (s, the clock of ping_waits_for's now; default
+    #   now): the DVL's period and arrival lag are learnt from it
+    pipe.ping_waits_for(t, now=None, since=None) -> tuple of stream names  # () = ready
+    pipe.ping_ready(t, now=None, since=None) -> bool
+    #   since = when the ping arrived, on the clock of now (see "Time alignment")
     out = pipe.process_scan(t, ranges, angles, now=None, intensities=None) -> PingOutcome
     #   ranges (B,) m (NaN / inf / <= 0 / > max_range = no detection); angles (B,) rad,
     #   LaserScan convention (CCW from the sonar x axis); intensities (B,) relative beam
@@ -62,15 +65,43 @@ and counted (``ins_stamp_backwards``, ``dvl_duplicate_stamp``, ...).
   is used ("own_stamp").  Further than
   ``dvl_max_age``: ``dvl_stale``, the message says how far.  ``dvl_max_age`` bounds the time
   between the two stamps, not the arrival order.
-* Readiness: :meth:`FixPipeline.ping_waits_for` names the streams a ping still waits for:
-  those whose newest sample is older than the stamp, while a later sample could still be
-  used -- INS / IMU / prior until ``ins_max_gap`` after their newest sample (a later one no
-  longer brackets the ping), and at least ``ins_max_extrapolation`` after the stamp; the
-  DVL until ``dvl_max_age`` after the stamp (waited for when ``require_dvl`` or once a DVL
-  sample has arrived).  ``now`` is the clock the samples arrive on (the node
-  clock, a bag's log time); past these horizons waiting cannot help.  fix_node holds a ping
-  until it is ready or ``sync_timeout`` passes; replay holds it until it is ready or the
-  bag's log time has passed the horizons.  Then the ping is processed with what there is.
+* Readiness: :meth:`FixPipeline.ping_waits_for` names the streams a ping still waits for,
+  ``now`` being the clock the samples arrive on (the node clock, a bag's log time) and
+  ``since`` the moment the ping arrived on it.  With ``sync_rule`` "expected" (the default)
+  a stream is waited for only while waiting can still change the ping's match:
+
+  - INS / IMU: not at all when the ping lies within ``ins_max_extrapolation`` after the
+    newest sample: the pose is then extrapolated from the last two samples (position
+    linearly, attitude by slerp; with one sample, or the last two more than ``ins_max_gap``
+    apart, the newest as it is), which for a vehicle's smooth motion over a tenth of a
+    second costs millimetres, while the next sample of a 10 Hz INS is up to 0.1 s away.
+    Beyond that span, as the prior: until a sample at or after the stamp arrives, as long as
+    it could still bracket the ping (``ins_max_gap`` after the newest sample, at least
+    ``ins_max_extrapolation`` after the stamp).
+  - Prior (a filter's posterior jumps at its updates: never extrapolated beyond need): as
+    just said.
+  - DVL: its period and arrival lag are learnt from its last
+    :data:`DVL_TIMING_SAMPLES` arrivals (median stamp spacing, largest arrival minus
+    stamp; ``received`` of :meth:`~FixPipeline.add_dvl`).  The ping waits for the first
+    sample expected at or after its stamp only when that sample lies within
+    ``dvl_max_age`` of the stamp, is expected to arrive by ``since + sync_timeout``
+    (:data:`SYNC_JITTER` of slack on the lag), and either was already taken when the ping
+    arrived (stamped at most :data:`SYNC_JITTER` after ``since``: a DVL sampled with the
+    ping and written after the scan, still in transit) or the newest sample is too old to
+    be used alone (more than ``dvl_max_age`` before the stamp).  Otherwise the newest
+    sample is used from its own stamp (step 4), as accurate as a bracket: a 5 Hz DVL on its
+    own clock does not make every ping wait for its next sample, and a 1 Hz DVL whose next
+    sample comes after the hold does not make a ping wait for nothing.  Until three
+    arrivals are known (or without ``since``), until ``dvl_max_age`` after the stamp.
+
+  Every wait ends at ``since + sync_timeout``.  The DVL is waited for when ``require_dvl``
+  or once a DVL sample has arrived.  ``sync_rule`` "stamp" is the earlier, fixed rule: every
+  stream is waited for until a sample at or after the stamp arrives or its horizon passes
+  (INS / IMU / prior as the prior above, the DVL ``dvl_max_age`` after the stamp), whatever
+  ``since``; fix_node then ends the hold ``sync_timeout`` after the ping arrived.  fix_node
+  holds a ping until it is ready (``since`` = the node clock at its callback); replay holds
+  it until it is ready at the bag's log time (``since`` = the ping's log time), by the same
+  rule.  Then the ping is processed with what there is.
 
 What a ping goes through
 ------------------------
@@ -135,7 +166,7 @@ import bisect
 import math
 import threading
 import time
-from collections import Counter
+from collections import Counter, deque
 from dataclasses import dataclass, field, replace
 from typing import Any, NamedTuple
 
@@ -152,6 +183,9 @@ __all__ = [
     "OUTCOME_STATUSES",
     "POSITION_LIMITS_M",
     "REASONS",
+    "DVL_TIMING_SAMPLES",
+    "SYNC_JITTER",
+    "SYNC_RULES",
     "FixPipeline",
     "PingOutcome",
     "PipelineConfig",
@@ -177,6 +211,17 @@ OUTCOME_STATUSES: tuple[str, ...] = STATUSES + ("skipped", "rejected")
 #: What a fix is made from: one ping, the window of pings ending at it, or a window where
 #: the ping alone is not enough.
 FIX_MODES = ("ping", "window", "auto")
+
+#: ``PipelineConfig.sync_rule`` values (module docstring, "Time alignment")
+SYNC_RULES = ("expected", "stamp")
+
+#: DVL arrivals (stamp, arrival) from which its period and arrival lag are learnt
+DVL_TIMING_SAMPLES = 16
+
+#: Slack (s) of the hold's DVL expectation: a sample stamped this much after the ping
+#: arrived still counts as taken (the sensors' and the clocks' jitter), and one is waited
+#: for until this much after its expected arrival
+SYNC_JITTER = 0.01
 
 #: Ping-fix statuses after which fix_mode "auto" tries a window.
 _AUTO_WINDOW_STATUSES = ("unobservable", "ambiguous", "too_few_beams")
@@ -224,7 +269,12 @@ class PipelineConfig:
         filter's posterior; the INS still gives the attitude and the relative motion)
     require_dvl : skip pings with no DVL altitude within dvl_max_age
     dvl_max_age : largest |t_dvl - t_ping| of a DVL sample used (module docstring)
-    ins_max_extrapolation : largest distance of a ping beyond the INS / IMU buffer
+    ins_max_extrapolation : largest distance of a ping beyond the INS / IMU buffer; with
+        ``sync_rule`` "expected" also the span after the newest INS / IMU sample within
+        which a ping does not wait for the next one (module docstring, "Time alignment")
+    sync_rule : "expected" (wait only for what can still change the match) or "stamp"
+        (wait for a sample at or after the stamp of every stream; the earlier rule)
+    sync_timeout : longest hold of a ping (s after it arrived, ``since``), node and replay
     ins_max_gap : largest spacing of two samples interpolated between
     buffer_sec : buffers keep this long back from their newest sample
     max_future : largest lead of a stamp over ``now``
@@ -272,6 +322,8 @@ class PipelineConfig:
     require_dvl: bool = True
     dvl_max_age: float = 0.5
     ins_max_extrapolation: float = 0.1
+    sync_rule: str = "expected"
+    sync_timeout: float = 0.25
     ins_max_gap: float = 1.0
     buffer_sec: float = 10.0
     max_future: float = 0.5
@@ -297,7 +349,8 @@ class PipelineConfig:
                    "fix_mode": FIX_MODES,
                    "heading_reference": ("true_north", "grid"),
                    "attitude_source": ("ins", "imu"),
-                   "prior_source": ("ins", "prior")}
+                   "prior_source": ("ins", "prior"),
+                   "sync_rule": SYNC_RULES}
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
                 raise ValueError(f"PipelineConfig.{name} must be one of {allowed}, got "
@@ -322,7 +375,7 @@ class PipelineConfig:
             raise ValueError("PipelineConfig.intensity_min must be in (0, 1], got "
                              f"{self.intensity_min!r}")
         for name in ("range_cv", "ins_max_extrapolation", "max_future",
-                     "skip_if_predicted_sigma_above"):
+                     "skip_if_predicted_sigma_above", "sync_timeout"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"PipelineConfig.{name} must be >= 0, got "
                                  f"{getattr(self, name)!r}")
@@ -541,6 +594,35 @@ class _Buffer:
         return self.times[-1] if self.times else None
 
 
+class _Timing:
+    """A stream's last arrivals: (stamp, arrival) pairs, whence its period and arrival lag
+    (:meth:`FixPipeline.ping_waits_for`).  Fed under the pipeline's lock."""
+
+    __slots__ = ("stamps", "lags")
+
+    def __init__(self) -> None:
+        self.stamps: deque[float] = deque(maxlen=DVL_TIMING_SAMPLES)
+        self.lags: deque[float] = deque(maxlen=DVL_TIMING_SAMPLES)
+
+    def add(self, t: float, received: float | None) -> None:
+        if received is None or not math.isfinite(received):
+            return
+        self.stamps.append(t)
+        self.lags.append(received - t)
+
+    def clear(self) -> None:
+        self.stamps.clear()
+        self.lags.clear()
+
+    def learnt(self) -> tuple[float, float] | None:
+        """(period s, arrival lag s): the median stamp spacing and the largest arrival minus
+        stamp of the kept arrivals; None with fewer than three."""
+        if len(self.stamps) < 3:
+            return None
+        gaps = np.diff(np.asarray(self.stamps))
+        return float(np.median(gaps)), float(max(self.lags))
+
+
 class _Dvl(NamedTuple):
     """The DVL altitude chosen for a ping (under the lock; step 4 of the module docstring)."""
 
@@ -659,6 +741,7 @@ class FixPipeline:
         self._imu = _Buffer(config.buffer_sec)
         self._prior = _Buffer(config.buffer_sec)
         self._dvl = _Buffer(config.buffer_sec)
+        self._dvl_timing = _Timing()
         self._window: list[WindowPing] = []
         self._window_clamped = False
         #: ping stamps of the last ok window fix (what the next one's overlap is counted on)
@@ -735,8 +818,13 @@ class FixPipeline:
 
         return self._add("prior", self._prior, t, value, now)
 
-    def add_dvl(self, t: float, altitude, now: float | None = None) -> str | None:
-        """Buffer a DVL altitude (m, > 0).  NaN / inf / <= 0 is refused (``dvl_invalid``)."""
+    def add_dvl(self, t: float, altitude, now: float | None = None,
+                received: float | None = None) -> str | None:
+        """Buffer a DVL altitude (m, > 0).  NaN / inf / <= 0 is refused (``dvl_invalid``).
+
+        ``received`` (s, default ``now``) is when the sample arrived, on the clock of
+        :meth:`ping_waits_for`'s ``now``: the buffered samples' arrivals give the DVL's
+        period and arrival lag (module docstring, "Time alignment")."""
         def value():
             try:
                 a = float(altitude)
@@ -746,7 +834,12 @@ class FixPipeline:
                 return None, "invalid"
             return a, None
 
-        return self._add("dvl", self._dvl, t, value, now)
+        why = self._add("dvl", self._dvl, t, value, now)
+        if why is None:
+            arrived = now if received is None else received
+            with self._lock:
+                self._dvl_timing.add(float(t), None if arrived is None else float(arrived))
+        return why
 
     def reset(self) -> None:
         """Forget every buffered sample and the last ping stamp (counters are kept)."""
@@ -755,6 +848,7 @@ class FixPipeline:
             self._imu.clear()
             self._prior.clear()
             self._dvl.clear()
+            self._dvl_timing.clear()
             self._window.clear()
             self._fused_stamps = frozenset()
             self._last_ping = None
@@ -772,17 +866,16 @@ class FixPipeline:
             out.append(("dvl", self._dvl))
         return out
 
-    def ping_waits_for(self, t: Any, now: float | None = None) -> tuple[str, ...]:
+    def ping_waits_for(self, t: Any, now: float | None = None,
+                       since: float | None = None) -> tuple[str, ...]:
         """The streams (``ins``, ``imu``, ``prior``, ``dvl``) a ping stamped ``t`` still
         waits for; empty = ready (module docstring, "Time alignment").
 
-        A stream is waited for while its newest sample is older than ``t`` and ``now`` (the
-        clock the samples arrive on, s; None = unknown; inf = the streams have ended) is not
-        past the last time a later sample could be used: INS / IMU / prior ``ins_max_gap``
-        after their newest sample (a later one no longer brackets the ping) but at least
-        ``ins_max_extrapolation`` after ``t``; the DVL ``dvl_max_age`` after ``t``.  The DVL
-        is waited for when ``require_dvl`` or once a DVL sample has been received.  A
-        non-finite ``t`` waits for nothing.
+        ``now`` is the clock the samples arrive on (s; None = unknown: every stream whose
+        newest sample is older than ``t`` is waited for; inf = the streams have ended) and
+        ``since`` the moment the ping arrived on that clock (None = unknown: the DVL's
+        expectation and the ``sync_timeout`` end of the wait are not applied).  With
+        ``sync_rule`` "stamp" ``since`` is not used.  A non-finite ``t`` waits for nothing.
         """
         try:
             tf = float(t)
@@ -792,25 +885,65 @@ class FixPipeline:
             return ()
         cfg = self.config
         clock = None if now is None or math.isnan(float(now)) else float(now)  # inf: past all
+        arrived = None
+        if cfg.sync_rule == "expected" and since is not None and math.isfinite(float(since)):
+            arrived = float(since)
         waits = []
         with self._lock:
             for name, buf in self._streams():
-                newest = buf.newest()
-                if newest is not None and newest >= tf:
+                until = self._wait_until(name, buf, tf, arrived)
+                if until is None:
                     continue
-                if name == "dvl":
-                    until = tf + cfg.dvl_max_age
-                else:
-                    until = tf + cfg.ins_max_extrapolation
-                    if newest is not None:
-                        until = max(until, newest + cfg.ins_max_gap)
+                if arrived is not None:
+                    until = min(until, arrived + cfg.sync_timeout)
                 if clock is None or clock <= until:
                     waits.append(name)
         return tuple(waits)
 
-    def ping_ready(self, t: Any, now: float | None = None) -> bool:
+    def _wait_until(self, name: str, buf: _Buffer, t: float,
+                    since: float | None) -> float | None:
+        """The last clock time at which a sample of stream ``name`` is waited for by a ping
+        at ``t`` (``since``: its arrival under the "expected" rule, else None), or None when
+        it is not waited for; under the lock."""
+        cfg = self.config
+        newest = buf.newest()
+        if newest is not None and newest >= t:
+            return None
+        expected = cfg.sync_rule == "expected"
+        if name == "dvl":
+            return self._dvl_until(t, newest, since) if expected else t + cfg.dvl_max_age
+        if (expected and name in ("ins", "imu") and newest is not None
+                and t - newest <= cfg.ins_max_extrapolation):
+            return None  # extrapolated from the last samples (step 3)
+        until = t + cfg.ins_max_extrapolation
+        if newest is not None:
+            until = max(until, newest + cfg.ins_max_gap)
+        return until
+
+    def _dvl_until(self, t: float, newest: float | None, since: float | None) -> float | None:
+        """The "expected" rule's wait for the DVL (module docstring): the clock time until
+        which a ping at ``t`` that arrived at ``since`` waits for the DVL, or None; under the
+        lock."""
+        cfg = self.config
+        timing = self._dvl_timing.learnt()
+        if since is None or timing is None or newest is None:
+            return t + cfg.dvl_max_age
+        period, lag = timing
+        if not period > 0:
+            return t + cfg.dvl_max_age
+        # the first sample due at or after t (a tenth of a period of slack on the phase)
+        k = max(1, math.ceil((t - newest) / period - 0.1))
+        t_next = newest + k * period
+        arrival = t_next + lag + SYNC_JITTER
+        if t_next - t > cfg.dvl_max_age or arrival > since + cfg.sync_timeout:
+            return None  # nothing usable can come within the hold
+        if t - newest <= cfg.dvl_max_age and t_next > since + SYNC_JITTER:
+            return None  # not taken yet when the ping came: the newest, from its own stamp
+        return arrival
+
+    def ping_ready(self, t: Any, now: float | None = None, since: float | None = None) -> bool:
         """True when :meth:`ping_waits_for` names no stream."""
-        return not self.ping_waits_for(t, now)
+        return not self.ping_waits_for(t, now, since)
 
     # ------------------------------------------------------------------ bookkeeping
     def _finish(self, out: PingOutcome, t_start: float | None = None) -> PingOutcome:

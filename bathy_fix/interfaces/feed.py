@@ -51,6 +51,8 @@ class SensorFeed:
     Hooks (override; the defaults do nothing)
     -----------------------------------------
     now() : the clock (s) passed to the pipeline's stamp checks; None = no future check.
+    received() : when the message being fed arrived (s, the clock of the pipeline's hold,
+        ``ping_waits_for``'s ``now``); default ``now()``.  The DVL's timing is learnt from it.
     on_frame_mismatch(kind, got, expected) : a frame id differs from the expected one
         (``kind`` ``ins_child``, ``dvl``, ``imu`` or ``sonar``).
     on_dropped(key, text) : a message was dropped before the pipeline (``key``
@@ -71,6 +73,10 @@ class SensorFeed:
     def now(self) -> float | None:
         """Clock for the pipeline's stamp checks (s); None: no check."""
         return None
+
+    def received(self) -> float | None:
+        """When the message being fed arrived (s); None: unknown."""
+        return self.now()
 
     def on_frame_mismatch(self, kind: str, got: str, expected: str) -> None:
         """A message's frame id ``got`` is not ``expected``."""
@@ -141,7 +147,8 @@ class SensorFeed:
         if rg.status != "ok":
             self.on_dropped(f"dvl_{rg.status}", None)
             return
-        self._refused(self.pipeline.add_dvl(rg.t, rg.altitude, now=self.now()), "DVL", rg.t)
+        self._refused(self.pipeline.add_dvl(rg.t, rg.altitude, now=self.now(),
+                                            received=self.received()), "DVL", rg.t)
 
     def imu(self, msg: Any) -> None:
         """Feed one sensor_msgs/Imu (attitude)."""

@@ -9,7 +9,9 @@ and which roles it reads (a worker reads only the fix pipeline's inputs).
 
 Look-ahead (:class:`LookAhead`): a ping is matched with the sensor state at its own stamp (the
 pipeline's rule, :mod:`bathy_fix.core.pipeline` "Time alignment"), so each ping is held, in bag
-order, until :meth:`FixPipeline.ping_ready` says so at the bag's log time; pings past their
+order, until :meth:`FixPipeline.ping_ready` says so at the bag's log time (the ping's own log
+time is its arrival, ``since``, and each DVL sample's its ``received``: the rule fix_node
+applies on its clock, hold ``sync_timeout`` included); pings past their
 horizon are released before the next message is fed, so a message logged beyond it is never
 used; at the end of the bag every held ping is released.
 """
@@ -51,10 +53,15 @@ class Feeder(SensorFeed):
 
     def __init__(self, pipe: Any, params: Any, bad_messages: Counter) -> None:
         super().__init__(pipe, params)
+        #: log time (s) of the message being dispatched: when its sample "arrived"
+        self.log_time: float | None = None
         self.bad_messages = bad_messages
         self.frame_mismatch: Counter = Counter()
         #: drop key -> the first sentence saying why (the replay's warnings repeat it)
         self.dropped_why: dict[str, str] = {}
+
+    def received(self) -> float | None:
+        return self.log_time
 
     def on_frame_mismatch(self, kind: str, got: str, expected: str) -> None:
         self.frame_mismatch[kind] += 1
@@ -73,7 +80,8 @@ class Feeder(SensorFeed):
 class LookAhead:
     """Pings held in bag order until the pipeline is ready for them (module docstring).
 
-    ``add(t, item)`` queues a ping stamped ``t`` (NaN: due at once, behind the others);
+    ``add(t, item)`` queues a ping stamped ``t`` (NaN: due at once, behind the others) that
+    arrived at log time ``now`` (the attribute, s: the message being dispatched);
     ``due(now)`` pops, oldest first, the items whose ping is ready at log time ``now`` (s;
     ``math.inf`` at the end of the bag: all of them).  Release is strictly first in, first
     out: a later ping needs later samples, so it is never ready before an earlier one.
@@ -82,13 +90,15 @@ class LookAhead:
     def __init__(self, pipe: Any) -> None:
         self.pipe = pipe
         self.items: deque = deque()
+        #: log time (s) of the message being dispatched (set by :meth:`Pass.step`)
+        self.now: float | None = None
 
     def add(self, t: float, item: Any) -> None:
-        self.items.append((t, item))
+        self.items.append((t, item, self.now))
 
     def due(self, now: float) -> list:
         out = []
-        while self.items and self.pipe.ping_ready(self.items[0][0], now):
+        while self.items and self.pipe.ping_ready(self.items[0][0], now, self.items[0][2]):
             out.append(self.items.popleft()[1])
         return out
 
@@ -165,6 +175,7 @@ class Pass:
         role of its topic, release again."""
         now = raw.log_ns * 1e-9
         self.release(now)
+        self.held.now = self.feed.log_time = now
         self.seen(raw)
         roles = self.topic_roles.get(raw.topic)
         if roles is None:

@@ -46,10 +46,13 @@ the diagnostics timer therefore never wait for a ping to be matched, and ``main(
 
 Hold: a ping is matched with the sensor state at its own stamp
 (:mod:`bathy_fix.core.pipeline`, "Time alignment"), so the worker holds the oldest ping
-until :meth:`FixPipeline.ping_waits_for` names no stream (every stream it uses has a sample
-at or after its stamp, or a later one could no longer be used), or until ``sync_timeout``
-(node clock: sim time under ``use_sim_time``) after the ping arrived; then it is matched with
-what there is, and every stream still missing is counted (``event.sync_timeout_<stream>``).
+until :meth:`FixPipeline.ping_waits_for` names no stream (``since`` = the node clock at its
+callback; with ``sync_rule`` "expected": no stream whose next sample could still change the
+match -- the INS is extrapolated over ``ins_max_extrapolation`` rather than waited for, the
+DVL waited for only when its sample for the ping is in transit or the newest is too old),
+or until ``sync_timeout`` (node clock: sim time under ``use_sim_time``) after the ping
+arrived; then it is matched with what there is, and every stream still missing is counted
+(``event.sync_timeout_<stream>``).
 The worker waits on a condition that each INS / DVL / IMU / prior sample signals, with the
 time left as its timeout: it never polls.  Later pings need later samples, so holding the
 oldest holds nothing back that could be matched.
@@ -587,7 +590,7 @@ class FixNode(ManagedNode):
             self._holding = True
             try:
                 while not self._stopping:
-                    waits = self.pipeline.ping_waits_for(t, self._now())
+                    waits = self.pipeline.ping_waits_for(t, self._now(), since=clock)
                     elapsed = self._since(mono, clock)
                     left = timeout - elapsed
                     if not waits or left <= 0 or elapsed < 0:  # < 0: the clock went back

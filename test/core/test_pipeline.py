@@ -351,9 +351,11 @@ def test_dvl_in_an_ins_gap_cannot_be_placed(slope_map):
 
 def test_ping_waits_for_the_samples_after_its_stamp(slope_map):
     """Readiness: every stream the ping uses has a sample at or after its stamp, or a later
-    sample could no longer be used (the clock is past its horizon)."""
+    sample could no longer be used (the clock is past its horizon): sync_rule "stamp", the
+    earlier fixed rule (the "expected" rule: test_pipeline_sync.py)."""
     t = 3.0
-    pipe = _pipe(slope_map, dvl_max_age=0.5, ins_max_gap=1.0, ins_max_extrapolation=0.1)
+    pipe = _pipe(slope_map, dvl_max_age=0.5, ins_max_gap=1.0, ins_max_extrapolation=0.1,
+                 sync_rule="stamp")
     assert pipe.ping_waits_for(t) == ("ins", "dvl")
     assert pipe.ping_waits_for(t, now=t + 0.05) == ("ins", "dvl")
     assert pipe.ping_waits_for(t, now=t + 0.2) == ("dvl",)  # no INS yet: 0.1 s horizon
@@ -374,13 +376,13 @@ def test_ping_waits_for_the_samples_after_its_stamp(slope_map):
     assert pipe.ping_waits_for(9.0, now=9.05) == ("ins", "dvl")
     assert pipe.ping_waits_for(9.0, now=9.2) == ("dvl",)
     # the DVL is not waited for when it is optional and none was ever received
-    lax = _pipe(slope_map, require_dvl=False)
+    lax = _pipe(slope_map, require_dvl=False, sync_rule="stamp")
     lax.add_ins(3.1, _truth(3.1), _yaw_q(3.1))
     assert lax.ping_waits_for(t) == ()
     lax.add_dvl(2.0, 20.0)
     assert lax.ping_waits_for(t) == ("dvl",)
     # the attitude and prior streams are waited for when the pipeline uses them
-    both = _pipe(slope_map, attitude_source="imu", prior_source="prior")
+    both = _pipe(slope_map, attitude_source="imu", prior_source="prior", sync_rule="stamp")
     both.add_ins(3.1, _truth(3.1), _yaw_q(3.1))
     assert both.ping_waits_for(t) == ("imu", "prior", "dvl")
     both.add_imu(3.0, _yaw_q(3.0))
@@ -398,7 +400,11 @@ def test_after_the_scan_arrival_order_is_normal(slope_map):
         pipe.add_ins(tk, _truth(tk) + INS_ERR, _yaw_q(tk), ps.INS_COV6)
     pipe.add_dvl(2.0, _altitude(2.0))            # the previous ping's altitude, 1 s old
     t = 3.0
-    assert pipe.ping_waits_for(t) == ("ins", "dvl")   # the scan has arrived
+    # the scan has arrived; the INS 0.1 s before it would be extrapolated (sync_rule
+    # "expected"), the fixed rule waits for the sample after the stamp as well
+    assert pipe.ping_waits_for(t) == ("dvl",)
+    pipe.config = PipelineConfig(sync_rule="stamp")
+    assert pipe.ping_waits_for(t) == ("ins", "dvl")
     pipe.add_dvl(t, _altitude(t))                     # then its DVL ...
     pipe.add_ins(3.0, _truth(3.0) + INS_ERR, _yaw_q(3.0), ps.INS_COV6)  # ... then the INS
     assert pipe.ping_ready(t)

@@ -43,9 +43,9 @@ def _count_calls(node) -> list[int]:
     calls = [0]
     original = node.pipeline.ping_waits_for
 
-    def counted(t, now=None):
+    def counted(t, now=None, since=None):
         calls[0] += 1
-        return original(t, now)
+        return original(t, now, since)
 
     node.pipeline.ping_waits_for = counted
     return calls
