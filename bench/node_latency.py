@@ -32,14 +32,23 @@ Figures, per case:
   (ambiguous, bad_fit, ...) and pings skipped for missing context (no INS / DVL) are not
   drops: they are in the status mix.
 * stages (fix_node's diagnostics, its last 1200 pings): receive delay (stamp -> sonar callback:
-  sim_node's publish lag + DDS + executor), queue wait (callback -> worker), processing (the
-  pipeline), and here: stamp -> arrival of the scan at this script (sim_node lag + DDS).
+  sim_node's publish lag + DDS + executor), queue wait (callback -> worker), hold (waiting for
+  the samples after the stamp, ``sync_rule``), processing (the pipeline), and here: stamp ->
+  arrival of the scan at this script (sim_node lag + DDS).
+* the latency fix_node reports in its diagnostics (stamp -> publication, p50 / p99 of its last
+  1200 fixes: all of them in a run of up to a minute at 20 Hz) beside the measured one, and
+  their difference (the DDS hop from fix_node to this script, and nothing else).
+* ok share: ok fixes / pings published.
 * CPU seconds used by each process during the run, and the load average.
 
 Usage::
 
     .venv/bin/python bench/node_latency.py [--duration 60] [--rate 20] [--ins-sigma 10]
         [--case ins] [--case loop] [--fix-param key:=value ...] [--numba-threads N]
+        [--compare key:=value[,key:=value] ...]
+
+``--compare`` runs every case again with those parameters, in the same invocation (e.g.
+``--compare sync_rule:=stamp`` for the earlier hold beside the defaults).
 
 Prints the figures of each case, a table, and one JSON line per case.  Not part of the test
 run.
@@ -61,6 +70,9 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 CLK_TCK = os.sysconf("SC_CLK_TCK")
+
+#: pings whose stage times fix_node's diagnostics cover (its _STAGE_WINDOW)
+_DIAG_WINDOW = 1200
 
 #: fix_node's closed-loop overrides of the loop case, as shipped
 CLOSED_LOOP_YAML = REPO / "config" / "closed_loop.yaml"
@@ -101,7 +113,8 @@ def _pct(a, q):
     return float(np.percentile(a, q)) if len(a) else None
 
 
-def run_case(case: str, args, env: dict[str, str]) -> dict:
+def run_case(case: str, args, env: dict[str, str], label: str = "defaults",
+             extra: tuple[str, ...] = ()) -> dict:
     import numpy as np
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
@@ -118,7 +131,7 @@ def run_case(case: str, args, env: dict[str, str]) -> dict:
         # the INS itself, ins_max_extrapolation 0.25 s (params.check_closed_loop; with the
         # default 0.1 s nearly every ping was 'ins_extrapolation', measured 598 of 600)
         fix_args += ["--params-file", str(CLOSED_LOOP_YAML)]
-    for kv in args.fix_param:
+    for kv in (*args.fix_param, *extra):
         fix_args += ["-p", kv]
     fix_env = dict(env)
     if args.numba_threads:
@@ -293,16 +306,19 @@ def run_case(case: str, args, env: dict[str, str]) -> dict:
             return None
 
     ekf_kv = {v.key: v.value for v in ekf_diag[-1].values} if ekf_diag else {}
+    lat_p50, lat_p99 = _pct(lat, 50), _pct(lat, 99)
+    diag_p50, diag_p99 = diag_ms("latency_p50_ms"), diag_ms("latency_p99_ms")
     res = {
-        "case": case, "duration_s": args.duration, "ping_rate_hz": args.rate,
+        "case": case, "label": label, "duration_s": args.duration, "ping_rate_hz": args.rate,
         "ins_sigma_m": args.ins_sigma, "numba_threads": args.numba_threads or "default",
-        "fix_params": args.fix_param,
+        "fix_params": [*args.fix_param, *extra],
+        "ok_share": statuses.get("ok", 0) / published if published else None,
         "pings_published": published, "pings_received_by_fix_node": received,
         "lost_before_fix_node": lost, "stale_dropped": stale,
         "replaced_in_full_queue": queue_full, "pending_at_end": pending, "drops": drops,
         "fixes_published": len(fixes), "statuses": statuses, "reasons": reasons,
-        "latency_ms_p50": _pct(lat, 50), "latency_ms_p90": _pct(lat, 90),
-        "latency_ms_p99": _pct(lat, 99),
+        "latency_ms_p50": lat_p50, "latency_ms_p90": _pct(lat, 90),
+        "latency_ms_p99": lat_p99,
         "latency_ms_max": float(lat.max()) if lat.size else None,
         "settle_s": args.settle, "steady_fixes": int(lat_ss.size),
         "steady_latency_ms_p50": _pct(lat_ss, 50), "steady_latency_ms_p99": _pct(lat_ss, 99),
@@ -314,6 +330,14 @@ def run_case(case: str, args, env: dict[str, str]) -> dict:
         "fix_node_queue_wait_ms_p99": diag_ms("queue_wait_p99_ms"),
         "fix_node_processing_ms_p50": diag_ms("processing_p50_ms"),
         "fix_node_processing_ms_p99": diag_ms("processing_p99_ms"),
+        "fix_node_hold_ms_p50": diag_ms("hold_p50_ms"),
+        "fix_node_hold_ms_p99": diag_ms("hold_p99_ms"),
+        "fix_node_latency_ms_p50": diag_p50, "fix_node_latency_ms_p99": diag_p99,
+        "fix_node_latency_pings": min(len(fixes), _DIAG_WINDOW),
+        "diag_minus_measured_ms_p50": (None if None in (diag_p50, lat_p50)
+                                       else diag_p50 - lat_p50),
+        "diag_minus_measured_ms_p99": (None if None in (diag_p99, lat_p99)
+                                       else diag_p99 - lat_p99),
         "fix_error_m_median": float(np.median(errs)) if errs else None,
         "nees_2d_mean": float(np.mean(nees)) if nees else None,
         "ekf_fixes_accepted": ekf_kv.get("fixes_accepted"),
@@ -339,7 +363,8 @@ def _f(v, fmt="{:.1f}") -> str:
 
 def _print_case(r: dict) -> None:
     print()
-    print(f"node_latency [{r['case']}]: {r['duration_s']:.0f} s at {r['ping_rate_hz']:g} Hz, "
+    print(f"node_latency [{r['case']}, {r['label']}]: {r['duration_s']:.0f} s at "
+          f"{r['ping_rate_hz']:g} Hz, "
           f"INS sigma {r['ins_sigma_m']:g} m, numba threads {r['numba_threads']}, "
           f"{r['cpus']} CPUs, load {r['load_avg_start']} -> {r['load_avg_end']}")
     print(f"  pings published {r['pings_published']}, received by fix_node "
@@ -359,7 +384,13 @@ def _print_case(r: dict) -> None:
           f"{_f(r['fix_node_receive_delay_ms_p50'])} / {_f(r['fix_node_receive_delay_ms_p99'])}"
           f", queue wait {_f(r['fix_node_queue_wait_ms_p50'])} / "
           f"{_f(r['fix_node_queue_wait_ms_p99'])}, processing "
-          f"{_f(r['fix_node_processing_ms_p50'])} / {_f(r['fix_node_processing_ms_p99'])}")
+          f"{_f(r['fix_node_processing_ms_p50'])} / {_f(r['fix_node_processing_ms_p99'])}"
+          f", hold {_f(r['fix_node_hold_ms_p50'])} / {_f(r['fix_node_hold_ms_p99'])}")
+    print(f"  latency in fix_node's diagnostics (stamp -> publication, last "
+          f"{r['fix_node_latency_pings']} fixes) p50 / p99: {_f(r['fix_node_latency_ms_p50'])} /"
+          f" {_f(r['fix_node_latency_ms_p99'])} ms; minus the measured (stamp -> receipt here)"
+          f": {_f(r['diag_minus_measured_ms_p50'], '{:+.1f}')} / "
+          f"{_f(r['diag_minus_measured_ms_p99'], '{:+.1f}')} ms")
     print(f"  CPU s: {r['cpu_s']}; threads {r['threads']}")
     if r["fix_error_m_median"] is not None:
         print(f"  fix error vs truth: median {r['fix_error_m_median']:.2f} m, mean 2-D NEES "
@@ -388,28 +419,37 @@ def main(argv: list[str] | None = None) -> int:
                     help="NUMBA_NUM_THREADS of the fix_node process (0 = numba's default)")
     ap.add_argument("--fix-param", action="append", default=[], metavar="KEY:=VALUE",
                     help="extra fix_node parameter (repeatable)")
+    ap.add_argument("--compare", action="append", default=[], metavar="KEY:=VALUE[,...]",
+                    help="also run every case with these fix_node parameters (after "
+                         "--fix-param), e.g. sync_rule:=stamp for the earlier hold; repeatable")
     ap.add_argument("--json-out", type=Path, help="append each case's JSON line to this file")
     args = ap.parse_args(argv)
     os.environ.update(_env())
     env = dict(os.environ)
+    runs = [("defaults" if not args.fix_param else "fix-param", ())]
+    for spec in args.compare:
+        runs.append((spec, tuple(kv for kv in spec.split(",") if kv)))
     results = []
     for case in args.case or ["ins"]:
-        results.append(run_case(case, args, env))
+        for label, extra in runs:
+            results.append(run_case(case, args, env, label, extra))
     print()
-    print("| case | INS sigma | p50 ms | p99 ms | max ms | p99 after settle | drops (of "
-          "published) | lost | ok fixes | processing p50/p99 ms | load 1-min start/end |")
-    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    print("| case | fix_node parameters | ok (of published) | drops | latency p50 / p99 ms | "
+          "hold p50 / p99 ms | processing p50 / p99 ms | diagnostics' latency p50 / p99 ms "
+          "| load 1-min start/end |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for r in results:
         if "error" in r:
-            print(f"| {r['case']} | error: {r['error']} |")
+            print(f"| {r['case']} | {r['label']} | error: {r['error']} |")
             continue
-        print(f"| {r['case']} | {r['ins_sigma_m']:g} m | {_f(r['latency_ms_p50'])} | "
-              f"{_f(r['latency_ms_p99'])} | {_f(r['latency_ms_max'])} | "
-              f"{_f(r['steady_latency_ms_p99'])} | {r['drops']} "
-              f"({r['pings_published']}) | {r['lost_before_fix_node']} | "
-              f"{r['statuses'].get('ok', 0)} | {_f(r['fix_node_processing_ms_p50'])}/"
-              f"{_f(r['fix_node_processing_ms_p99'])} | {r['load_avg_start'][0]}/"
-              f"{r['load_avg_end'][0]} |")
+        params = ", ".join(r["fix_params"]) or "defaults"
+        print(f"| {r['case']} | {params} | {r['statuses'].get('ok', 0)} "
+              f"({r['pings_published']}, {_f(100 * (r['ok_share'] or 0), '{:.0f}')} %) | "
+              f"{r['drops']} | {_f(r['latency_ms_p50'])} / {_f(r['latency_ms_p99'])} | "
+              f"{_f(r['fix_node_hold_ms_p50'])} / {_f(r['fix_node_hold_ms_p99'])} | "
+              f"{_f(r['fix_node_processing_ms_p50'])} / {_f(r['fix_node_processing_ms_p99'])} | "
+              f"{_f(r['fix_node_latency_ms_p50'])} / {_f(r['fix_node_latency_ms_p99'])} | "
+              f"{r['load_avg_start'][0]}/{r['load_avg_end'][0]} |")
     for r in results:
         line = json.dumps(r)
         print(line)

@@ -94,14 +94,15 @@ and counted (``ins_stamp_backwards``, ``dvl_duplicate_stamp``, ...).
     sample comes after the hold does not make a ping wait for nothing.  Until three
     arrivals are known (or without ``since``), until ``dvl_max_age`` after the stamp.
 
-  Every wait ends at ``since + sync_timeout``.  The DVL is waited for when ``require_dvl``
-  or once a DVL sample has arrived.  ``sync_rule`` "stamp" is the earlier, fixed rule: every
-  stream is waited for until a sample at or after the stamp arrives or its horizon passes
-  (INS / IMU / prior as the prior above, the DVL ``dvl_max_age`` after the stamp), whatever
-  ``since``; fix_node then ends the hold ``sync_timeout`` after the ping arrived.  fix_node
-  holds a ping until it is ready (``since`` = the node clock at its callback); replay holds
-  it until it is ready at the bag's log time (``since`` = the ping's log time), by the same
-  rule.  Then the ping is processed with what there is.
+  Every hold ends at ``since + sync_timeout`` (:meth:`~FixPipeline.ping_ready`).  The DVL
+  is waited for when ``require_dvl`` or once a DVL sample has arrived.  ``sync_rule``
+  "stamp" is the earlier, fixed rule: every stream is waited for until a sample at or after
+  the stamp arrives or its horizon passes (INS / IMU / prior as the prior above, the DVL
+  ``dvl_max_age`` after the stamp), whatever ``since``; fix_node then ends the hold
+  ``sync_timeout`` after the ping arrived.  fix_node holds a ping until it is ready
+  (``since`` = the node clock at its callback); replay holds it until it is ready at the
+  bag's log time (``since`` = the ping's log time), by the same rule.  Then the ping is
+  processed with what there is.
 
 What a ping goes through
 ------------------------
@@ -874,8 +875,10 @@ class FixPipeline:
         ``now`` is the clock the samples arrive on (s; None = unknown: every stream whose
         newest sample is older than ``t`` is waited for; inf = the streams have ended) and
         ``since`` the moment the ping arrived on that clock (None = unknown: the DVL's
-        expectation and the ``sync_timeout`` end of the wait are not applied).  With
-        ``sync_rule`` "stamp" ``since`` is not used.  A non-finite ``t`` waits for nothing.
+        expectation is not applied).  With ``sync_rule`` "stamp" ``since`` is not used.  The
+        streams are named whether or not the hold is over (``sync_timeout`` after
+        ``since``: :meth:`ping_ready`), so that a holder can say which ones it gave up on.
+        A non-finite ``t`` waits for nothing.
         """
         try:
             tf = float(t)
@@ -894,8 +897,6 @@ class FixPipeline:
                 until = self._wait_until(name, buf, tf, arrived)
                 if until is None:
                     continue
-                if arrived is not None:
-                    until = min(until, arrived + cfg.sync_timeout)
                 if clock is None or clock <= until:
                     waits.append(name)
         return tuple(waits)
@@ -942,7 +943,12 @@ class FixPipeline:
         return arrival
 
     def ping_ready(self, t: Any, now: float | None = None, since: float | None = None) -> bool:
-        """True when :meth:`ping_waits_for` names no stream."""
+        """True when :meth:`ping_waits_for` names no stream, or (``sync_rule`` "expected")
+        the hold is over: ``now`` more than ``sync_timeout`` after ``since``."""
+        cfg = self.config
+        if (cfg.sync_rule == "expected" and now is not None and since is not None
+                and float(now) > float(since) + cfg.sync_timeout):
+            return True
         return not self.ping_waits_for(t, now, since)
 
     # ------------------------------------------------------------------ bookkeeping
@@ -1136,19 +1142,24 @@ class FixPipeline:
         (p0, c0), (p1, c1) = self._prior.values[i0], self._prior.values[i1]
         return p0 + f * (p1 - p0), _lerp_cov(c0, c1, f)
 
-    def _climb_rate(self, t: float) -> float | None:
-        """Vertical speed (m/s) of the INS around t: the slope of a least-squares line
-        through the z of its samples within dvl_max_age of t; None with fewer than 3.
+    def _climb_rate(self, t: float, td: float) -> float | None:
+        """Vertical speed (m/s) of the INS between a ping at t and a DVL stamp td: the slope
+        of a least-squares line through the z of its samples from dvl_max_age before the
+        earlier of the two to dvl_max_age after the later; None with fewer than 3.
 
         The vertical part of the motion to a DVL stamp comes from this trend rather than
         from two interpolated z values: an INS z is often a depth sample per message, whose
         noise over a fraction of a second can exceed the motion (the simulator's 0.05 m per
         sample gave 0.047 m rms of spurious motion where the vehicle held its depth); ten
         samples at 10 Hz divide it by ~20.  Horizontally the INS integrates its velocity:
-        its interpolated positions are smooth.  Under the lock."""
+        its interpolated positions are smooth.  The span reaches past both stamps because a
+        ping that was not held for the INS (module docstring, "Time alignment") has no
+        sample after it yet: a window around t alone would hold half the samples over half
+        the span, a trend ~3x noisier.  Under the lock."""
         times = self._ins.times
-        lo = bisect.bisect_left(times, t - self.config.dvl_max_age)
-        hi = bisect.bisect_right(times, t + self.config.dvl_max_age)
+        age = self.config.dvl_max_age
+        lo = bisect.bisect_left(times, min(t, td) - age)
+        hi = bisect.bisect_right(times, max(t, td) + age)
         if hi - lo < 3:
             return None
         dt = np.asarray(times[lo:hi]) - t
@@ -1187,7 +1198,7 @@ class FixPipeline:
                 att = self._imu_at(td, tol)
                 q_d = None if isinstance(att, str) else att[0]
             motion = ins[0] - ins_pos
-            rate = self._climb_rate(t)
+            rate = self._climb_rate(t, td)
             if rate is not None:
                 motion[2] = rate * (td - t)
             return _Dvl(float(vals[near[0]]), "own_stamp", (td,), motion, q_d)

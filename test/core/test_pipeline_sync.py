@@ -145,8 +145,10 @@ def test_dvl_timing_needs_three_arrivals_and_since(slope_map):
     _dvl(pipe, [11.8, 12.0], lag=LAG)
     t = 12.1
     assert pipe.ping_waits_for(t, t + 0.2, t) == ("dvl",)
-    assert pipe.ping_waits_for(t, t + 0.26, t) == ()       # sync_timeout after its arrival
-    assert pipe.ping_waits_for(t, t + 0.4) == ("dvl",)     # since unknown: no hold limit
+    assert not pipe.ping_ready(t, t + 0.24, t)
+    assert pipe.ping_ready(t, t + 0.26, t)                 # sync_timeout after its arrival
+    assert pipe.ping_waits_for(t, t + 0.26, t) == ("dvl",)  # ... gave up on the DVL
+    assert not pipe.ping_ready(t, t + 0.4)                 # since unknown: no hold limit
     assert pipe.ping_waits_for(t, t + 0.6) == ()           # dvl_max_age after the stamp
     pipe.reset()
     assert pipe.ping_waits_for(t, t, t) == ("ins", "dvl")  # the timing is forgotten too
@@ -173,7 +175,7 @@ def test_ins_extrapolated_within_its_span_and_bounded(slope_map):
     t = 12.0 + span + 0.02
     assert pipe.ping_waits_for(t, t, t) == ("ins",)
     assert pipe.ping_waits_for(t, t + 0.2, t) == ("ins",)
-    assert pipe.ping_waits_for(t, t + 0.26, t) == ()        # sync_timeout after its arrival
+    assert pipe.ping_ready(t, t + 0.26, t)                  # sync_timeout after its arrival
     assert _ping(slope_map, pipe, t).reason == "ins_extrapolation"
     # the prior (a filter's posterior) is waited for as before
     prior = _pipe(slope_map, prior_source="prior", require_dvl=False)

@@ -1,5 +1,6 @@
 """Replay's look-ahead: DVL altitudes written after their scan, at 1 Hz, or on their own
-clock are used; workers agree with the single pass; closed loop from /ins/odom alone."""
+clock are used (the hold rule fix_node applies: sync_rule, sync_timeout); workers agree with
+the single pass; closed loop from /ins/odom alone."""
 
 from __future__ import annotations
 
@@ -15,6 +16,7 @@ from bathy_fix.replay.summary import interp_truth
 from bathy_fix.bag.metadata import SCAN_INTENSITIES_KEY
 from bathy_fix.bag.writer import BagWriter, write_simulation
 from bathy_fix.core import sim
+from bathy_fix.core.pipeline import SYNC_JITTER
 from bathy_fix.interfaces.params.ekf_node import validate as ekf_validate
 from bathy_fix.errors import BagError
 
@@ -76,7 +78,17 @@ def _replay(bag, out, demo_map, **kw):
 @pytest.fixture(scope="module")
 def odd_replays(odd_bags, demo_map, tmp_path_factory):
     root = tmp_path_factory.mktemp("odd_out")
-    return {name: _replay(bag, root / name, demo_map) for name, (bag, _) in odd_bags.items()}
+    out = {name: _replay(bag, root / name, demo_map) for name, (bag, _) in odd_bags.items()}
+    bag, _ = odd_bags["own_clock_1.3hz"]
+    out["own_clock_1.3hz/stamp"] = _replay(bag, root / "stamp", demo_map,
+                                           params=fp.validate({"sync_rule": "stamp"}))
+    return out
+
+
+def _next_dvl_after(s: sim.Simulation, t: float) -> float:
+    """Stamp (s) of the first DVL sample of an own-clock simulation at or after t."""
+    d, epoch = s.config.dvl, s.config.epoch_ns * 1e-9
+    return epoch + d.phase + np.ceil((t - epoch - d.phase) * d.rate) / d.rate
 
 
 def test_dvl_order_in_the_bag(odd_bags):
@@ -91,10 +103,21 @@ def test_dvl_order_in_the_bag(odd_bags):
 
 @pytest.mark.parametrize("name", ["after_2hz", "after_1hz", "own_clock_1.3hz"])
 def test_every_ping_finds_its_dvl(odd_replays, odd_bags, name):
+    """Every ping is matched with a DVL altitude, but where the 1.3 Hz DVL's newest sample is
+    too old and its next arrives after the hold (sync_timeout after the ping: fix_node would
+    not have it either)."""
     data = odd_replays[name]
     n = len(data.outcomes)
     skipped = [o for o in data.outcomes if o.reason in DVL_SKIPS]
-    assert not skipped, [(o.reason, o.message) for o in skipped[:3]]
+    if name.startswith("own_clock"):
+        _, s = odd_bags[name]
+        hold = fp.FixNodeParams().sync_timeout
+        late = [o for o in skipped
+                if _next_dvl_after(s, o.stamp) + 0.01 + SYNC_JITTER > o.stamp + hold]
+        assert len(late) == len(skipped) <= 0.1 * n, [(o.reason, o.message) for o in skipped]
+        n -= len(skipped)
+    else:
+        assert not skipped, [(o.reason, o.message) for o in skipped[:3]]
     assert sum(o.used_dvl for o in data.outcomes) == n
     ok = sum(o.ok for o in data.outcomes)
     assert ok >= 0.85 * n, (ok, n, [o.reason for o in data.outcomes if not o.ok])
@@ -106,24 +129,38 @@ def test_every_ping_finds_its_dvl(odd_replays, odd_bags, name):
         assert {o.dvl_rule for o in data.outcomes} <= {"own_stamp", "interpolated"}
         for o in data.outcomes:
             assert o.stamp in o.dvl_stamps
-    else:  # both rules occur on a DVL that is slower than the pings, at its own phase
-        rules = {o.dvl_rule for o in data.outcomes}
-        assert rules == {"own_stamp", "interpolated"}, rules
-        gaps = [max(abs(np.array(o.dvl_stamps) - o.stamp)) for o in data.outcomes]
+    else:  # its next sample is not taken yet when the ping comes: the newest, from its stamp
+        rules = {o.dvl_rule for o in data.outcomes if o.used_dvl}
+        assert rules == {"own_stamp"}, rules
+        gaps = [max(abs(np.array(o.dvl_stamps) - o.stamp)) for o in data.outcomes
+                if o.used_dvl]
         assert max(gaps) <= 0.5
+
+
+def test_the_earlier_hold_on_a_dvl_on_its_own_clock(odd_replays):
+    """sync_rule "stamp" (every ping held for the DVL sample after its stamp, up to
+    dvl_max_age): no ping skipped, both rules, each stamp within dvl_max_age."""
+    data = odd_replays["own_clock_1.3hz/stamp"]
+    assert not [o for o in data.outcomes if o.reason in DVL_SKIPS]
+    assert {o.dvl_rule for o in data.outcomes} == {"own_stamp", "interpolated"}
+    gaps = [max(abs(np.array(o.dvl_stamps) - o.stamp)) for o in data.outcomes]
+    assert max(gaps) <= 0.5
 
 
 def test_own_stamp_cast_matches_the_true_altitude(odd_replays, odd_bags):
     """Independent route on the 1.3 Hz bag: the ray cast from the TRUE vehicle position at
     the ping plus the outcome's DVL offset returns the noise-free altitude at the DVL's own
     stamp (the simulator's), to the INS's relative-motion error (its z is a depth sample
-    with 5 cm noise per message: the vertical trend keeps ~1.4 cm rms of it); from the ping
-    position (no offset) it misses by the terrain's slope times the motion."""
+    with 5 cm noise per message: the vertical trend keeps a fraction of it); from the ping
+    position (no offset) it misses by the terrain's slope times the motion (pings more than
+    0.3 s from their sample).  The default hold uses the single sample wherever the next is
+    not taken yet: still closer than the altitude the earlier hold interpolated between two
+    samples around the ping (the terrain is not linear over the 1.15 m between them)."""
     data = odd_replays["own_clock_1.3hz"]
     _, s = odd_bags["own_clock_1.3hz"]
     bmap, epoch = s.map, s.config.epoch_ns * 1e-9
     single = [o for o in data.outcomes if o.dvl_rule == "own_stamp"
-              and abs(o.dvl_stamps[0] - o.stamp) > 0.1]
+              and abs(o.dvl_stamps[0] - o.stamp) > 0.3]
     assert len(single) >= 10
     truth = interp_truth(data.truth, np.array([o.stamp for o in single]))
     down = np.array([[0.0, 0.0, -1.0]])
@@ -133,8 +170,16 @@ def test_own_stamp_cast_matches_the_true_altitude(odd_replays, odd_bags):
         with_offset.append(bmap.raycast((p + o.dvl_offset)[None], down).t[0] - exact)
         without.append(bmap.raycast(p[None], down).t[0] - exact)
     with_offset, without = np.abs(with_offset), np.abs(without)
-    assert np.median(with_offset) < 0.015, with_offset
+    # the trend of ~9 INS z samples over 0.9 s, none after the ping yet (it was not held for
+    # the INS): a slope of ~0.065 m/s 1-sigma, ~2.5 cm over 0.4 s (1.5 cm when held)
+    assert np.median(with_offset) < 0.03, with_offset
     assert np.median(without) > 3 * np.median(with_offset), (without, with_offset)
+    old = odd_replays["own_clock_1.3hz/stamp"]
+    inter = [o for o in old.outcomes if o.dvl_rule == "interpolated"]
+    assert len(inter) >= 5
+    exact = s.exact_altitudes(np.array([o.stamp for o in inter]) - epoch)
+    inter_err = np.abs(np.array([o.altitude for o in inter]) - exact)
+    assert np.median(with_offset) < np.median(inter_err), (with_offset, inter_err)
 
 
 def test_workers_apply_the_same_look_ahead(odd_bags, odd_replays, demo_map, tmp_path):
@@ -148,8 +193,8 @@ def test_workers_apply_the_same_look_ahead(odd_bags, odd_replays, demo_map, tmp_
         if x.fix is not None:
             np.testing.assert_allclose(x.fix.position, y.fix.position, rtol=0, atol=1e-9)
     ca, cb = a.pipeline_counters["inputs"], b.pipeline_counters["inputs"]
-    for key in ("ping_dvl_interpolated", "ping_dvl_own_stamp"):
-        assert ca[key] == cb[key] > 0, key
+    assert ca["ping_dvl_own_stamp"] == cb["ping_dvl_own_stamp"] > 0
+    assert ca.get("ping_dvl_interpolated", 0) == cb.get("ping_dvl_interpolated", 0)
     # the EKF was fed the same fixes at the same points of the bag
     np.testing.assert_allclose(a.ekf, b.ekf, rtol=0, atol=1e-9)
 
