@@ -320,6 +320,8 @@ def run_case(case: str, args, env: dict[str, str], label: str = "defaults",
         "latency_ms_p50": lat_p50, "latency_ms_p90": _pct(lat, 90),
         "latency_ms_p99": lat_p99,
         "latency_ms_max": float(lat.max()) if lat.size else None,
+        "worst_fixes": [(round((st - t_first) * 1e-9, 2), round((w - st * 1e-9) * 1e3, 1))
+                        for st, w, _, _ in sorted(fixes, key=lambda f: f[0] * 1e-9 - f[1])[:8]],
         "settle_s": args.settle, "steady_fixes": int(lat_ss.size),
         "steady_latency_ms_p50": _pct(lat_ss, 50), "steady_latency_ms_p99": _pct(lat_ss, 99),
         "steady_latency_ms_max": float(lat_ss.max()) if lat_ss.size else None,
@@ -376,6 +378,7 @@ def _print_case(r: dict) -> None:
     print(f"  latency stamp -> fix: p50 {_f(r['latency_ms_p50'])} ms, p90 "
           f"{_f(r['latency_ms_p90'])} ms, p99 {_f(r['latency_ms_p99'])} ms, max "
           f"{_f(r['latency_ms_max'])} ms")
+    print(f"  worst fixes (s after the first ping, latency ms): {r['worst_fixes']}")
     print(f"  after the first {r['settle_s']:g} s ({r['steady_fixes']} fixes): p50 "
           f"{_f(r['steady_latency_ms_p50'])} ms, p99 {_f(r['steady_latency_ms_p99'])} ms, max "
           f"{_f(r['steady_latency_ms_max'])} ms")

@@ -91,8 +91,10 @@ and counted (``ins_stamp_backwards``, ``dvl_duplicate_stamp``, ...).
     be used alone (more than ``dvl_max_age`` before the stamp).  Otherwise the newest
     sample is used from its own stamp (step 4), as accurate as a bracket: a 5 Hz DVL on its
     own clock does not make every ping wait for its next sample, and a 1 Hz DVL whose next
-    sample comes after the hold does not make a ping wait for nothing.  Until three
-    arrivals are known (or without ``since``), until ``dvl_max_age`` after the stamp.
+    sample comes after the hold does not make a ping wait for nothing.  With one arrival
+    known (its lag, not yet a period): for a sample stamped at or before the ping still in
+    transit (until the lag after the stamp) when the newest can be used alone, else up to
+    ``dvl_max_age`` after the stamp; without any, or without ``since``, as the "stamp" rule.
 
   Every hold ends at ``since + sync_timeout`` (:meth:`~FixPipeline.ping_ready`).  The DVL
   is waited for when ``require_dvl`` or once a DVL sample has arrived.  ``sync_rule``
@@ -615,11 +617,13 @@ class _Timing:
         self.stamps.clear()
         self.lags.clear()
 
-    def learnt(self) -> tuple[float, float] | None:
-        """(period s, arrival lag s): the median stamp spacing and the largest arrival minus
-        stamp of the kept arrivals; None with fewer than three."""
-        if len(self.stamps) < 3:
+    def learnt(self) -> tuple[float | None, float] | None:
+        """(period s, arrival lag s): the median stamp spacing (None with one arrival) and the
+        largest arrival minus stamp of the kept arrivals; None without any."""
+        if not self.stamps:
             return None
+        if len(self.stamps) < 2:
+            return None, float(self.lags[0])
         gaps = np.diff(np.asarray(self.stamps))
         return float(np.median(gaps)), float(max(self.lags))
 
@@ -927,18 +931,19 @@ class FixPipeline:
         lock."""
         cfg = self.config
         timing = self._dvl_timing.learnt()
-        if since is None or timing is None or newest is None:
+        usable = newest is not None and t - newest <= cfg.dvl_max_age
+        if since is None or newest is None or timing is None:
             return t + cfg.dvl_max_age
         period, lag = timing
-        if not period > 0:
-            return t + cfg.dvl_max_age
+        if period is None or not period > 0:  # one arrival: its lag, not yet its period
+            return t + lag + SYNC_JITTER if usable else t + cfg.dvl_max_age
         # the first sample due at or after t (a tenth of a period of slack on the phase)
         k = max(1, math.ceil((t - newest) / period - 0.1))
         t_next = newest + k * period
         arrival = t_next + lag + SYNC_JITTER
         if t_next - t > cfg.dvl_max_age or arrival > since + cfg.sync_timeout:
             return None  # nothing usable can come within the hold
-        if t - newest <= cfg.dvl_max_age and t_next > since + SYNC_JITTER:
+        if usable and t_next > since + SYNC_JITTER:
             return None  # not taken yet when the ping came: the newest, from its own stamp
         return arrival
 

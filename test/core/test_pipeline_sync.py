@@ -137,21 +137,27 @@ def test_dvl_on_its_own_clock_is_used_from_its_stamp(slope_map):
     assert out.fix is not None
 
 
-def test_dvl_timing_needs_three_arrivals_and_since(slope_map):
-    """Before three DVL arrivals are known, or without the ping's arrival, the DVL is waited
-    for up to dvl_max_age after the stamp (as the fixed rule), still within sync_timeout."""
+def test_dvl_before_its_timing_is_learnt(slope_map):
+    """One DVL arrival gives its lag, not a period: a ping whose newest sample can be used
+    alone waits only for a sample stamped at or before it still in transit (the lag); one
+    whose newest is too old, up to dvl_max_age after the stamp, within sync_timeout.  With
+    no arrival, or without the ping's arrival (since), as the fixed rule."""
     pipe = _pipe(slope_map, dvl_max_age=0.5, sync_timeout=0.25)
-    _ins(pipe, 12.2)
-    _dvl(pipe, [11.8, 12.0], lag=LAG)
+    _ins(pipe, 12.8)
+    assert pipe.ping_waits_for(12.1, 12.1, 12.1) == ("dvl",)   # none yet
+    _dvl(pipe, [12.0], lag=0.02)
     t = 12.1
+    assert pipe.ping_waits_for(t, t + 0.02, t) == ("dvl",)
+    assert pipe.ping_waits_for(t, t + 0.02 + SYNC_JITTER + 1e-3, t) == ()
+    assert pipe.ping_waits_for(t, t + 0.4) == ("dvl",)        # since unknown: as "stamp"
+    assert pipe.ping_waits_for(t, t + 0.6) == ()              # dvl_max_age after the stamp
+    t = 12.7                                                  # the newest 0.7 s old
     assert pipe.ping_waits_for(t, t + 0.2, t) == ("dvl",)
     assert not pipe.ping_ready(t, t + 0.24, t)
-    assert pipe.ping_ready(t, t + 0.26, t)                 # sync_timeout after its arrival
-    assert pipe.ping_waits_for(t, t + 0.26, t) == ("dvl",)  # ... gave up on the DVL
-    assert not pipe.ping_ready(t, t + 0.4)                 # since unknown: no hold limit
-    assert pipe.ping_waits_for(t, t + 0.6) == ()           # dvl_max_age after the stamp
+    assert pipe.ping_ready(t, t + 0.26, t)                    # sync_timeout after arrival
+    assert pipe.ping_waits_for(t, t + 0.26, t) == ("dvl",)    # ... gave up on the DVL
     pipe.reset()
-    assert pipe.ping_waits_for(t, t, t) == ("ins", "dvl")  # the timing is forgotten too
+    assert pipe.ping_waits_for(t, t, t) == ("ins", "dvl")     # the timing is forgotten too
 
 
 # ----------------------------------------------------------------------------- INS
