@@ -311,10 +311,10 @@ fix_node:
     # subscriptions.
     sensor_qos_depth: 10
     # Pings that may wait for the estimator once their sync_timeout hold is over (the node's
-    # queue, oldest first; pings still within their hold are not a backlog; the sonar
-    # subscription's DDS history holds at least 10). When it is full the oldest waiting ping is
-    # replaced by the next one ('stale_ping', counted) instead of building up latency. 2 absorbs
-    # one slow ping (a search) without a drop; 1 = always match the newest.
+    # queue, oldest first; pings still waiting for a sample within their hold are not a backlog;
+    # the sonar subscription's DDS history holds at least 10). When it is full the oldest waiting
+    # ping is replaced by the next one ('stale_ping', counted) instead of building up latency. 2
+    # absorbs one slow ping (a search) without a drop; 1 = always match the newest.
     sonar_qos_depth: 2
     # Period (s) of /diagnostics.
     diagnostics_period_sec: 1.0

@@ -28,15 +28,16 @@ an input under ``OUT/bag`` is refused.  A replay's output bag is recognised as s
 dropped, never copied beside the new ones.
 
 Look-ahead (:mod:`bathy_fix.replay.passes`): replay holds each ping, in bag order, until
-:meth:`FixPipeline.ping_waits_for` names no stream, with the bag's log time as the clock:
-every stream the ping uses has a sample at or after its stamp (a DVL altitude written after
-its scan, the next INS sample, the EKF state after it in closed loop), or the bag's log time
-has passed the last moment a later sample could be used -- ``dvl_max_age`` after the stamp
-for the DVL, ``ins_max_gap`` after the newest sample (and at least ``ins_max_extrapolation``
-after the stamp) for the INS / IMU / prior.  The rule depends on the stamps, the log times
-and the samples only, not on the arrival order between topics.  (Stamps far behind the log
-times, from another clock, make every ping due at once: it is then matched on arrival, with
-the samples logged before it.)
+:meth:`FixPipeline.ping_ready` says so at the bag's log time, by fix_node's rule
+(:mod:`bathy_fix.core.pipeline`, "Time alignment"; ``sync_rule``, ``sync_timeout``) with
+the ping's log time as its arrival and each DVL message's log time as the sample's: a
+stream is waited for while a later sample can still change the match (a DVL altitude
+written after its scan, the INS sample after the stamp when the ping lies beyond
+``ins_max_extrapolation`` of the newest, the EKF state after it in closed loop), and never
+longer than ``sync_timeout`` after the ping was logged.  The rule depends on the stamps,
+the log times and the samples only, not on the arrival order between topics.  (Stamps far
+behind the log times, from another clock, make every ping due at once: it is then matched
+on arrival, with the samples logged before it.)
 
 Closed loop (:func:`~bathy_fix.replay.topics.is_closed_loop`: fix_node's ``prior_topic``, or
 in the older form its ``ins_topic``, is the EKF's ``odom_topic``): every state the inline EKF

@@ -60,8 +60,9 @@ oldest holds nothing back that could be matched.
 Pings are dropped in two places only, each counted and reported as ``stale_ping`` (status
 ``skipped``): a ping older than ``max_ping_age_sec`` (not counting its hold) when its turn
 comes, and the oldest pending ping when a new one arrives with ``sonar_qos_depth`` pings
-already waiting whose hold is over (pings younger than ``sync_timeout`` are not a backlog;
-1 = keep only the newest).  The DDS history of the sonar subscription is at least
+already waiting whose hold is over (pings younger than ``sync_timeout`` that still wait for
+a sample are not a backlog; a ping the pipeline is ready for is; 1 = keep only the
+newest).  The DDS history of the sonar subscription is at least
 :data:`MIN_SONAR_DDS_DEPTH` deep, so that no ping is lost unseen while the callback waits for
 the GIL.  Diagnostics report the time of each stage (``receive_delay``: stamp to callback,
 i.e. publisher lag + DDS + executor; ``queue_wait``: callback to the worker's turn;
@@ -567,12 +568,16 @@ class FixNode(ManagedNode):
 
     # ------------------------------------------------------------------ worker
     def _due(self) -> int:
-        """Pending pings whose sync_timeout hold is over (the oldest ones; a clock that went
-        back ends every hold); hold _pending_cv."""
+        """Pending pings whose hold is over: sync_timeout has passed since they arrived, or
+        the pipeline needs nothing more for them (the oldest ones; a clock that went back
+        ends every hold); hold _pending_cv."""
         timeout = self.params.sync_timeout
+        pipe = self.pipeline
+        now = self._now()
         n = 0
-        for _, _, mono, clock in self._pending:
-            if 0.0 <= self._since(mono, clock) < timeout:
+        for msg, _, mono, clock in self._pending:
+            if (0.0 <= self._since(mono, clock) < timeout and pipe is not None
+                    and not pipe.ping_ready(stamp_or_nan(msg), now, clock)):
                 break
             n += 1
         return n

@@ -254,15 +254,16 @@ def test_map_that_does_not_load(ros_context, tmp_path):
 
 
 # ----------------------------------------------------------------------------- worker thread
-@pytest.mark.parametrize("depth", [1, 3])
+@pytest.mark.parametrize("depth,timeout", [(1, 0.0), (3, 0.0), (1, 5.0)])
 def test_pings_queue_for_the_worker_and_callbacks_never_block(ros_context, ros_executor,
-                                                              demo_map, depth):
+                                                              demo_map, depth, timeout):
     """The sonar callback only queues; with the worker stuck on a ping, later pings are still
     received, the queue keeps the newest ``sonar_qos_depth``, and every ping gets one outcome
-    (the replaced ones ``stale_ping``).  No hold (sync_timeout 0): every waiting ping is
-    due at once, so the queue policy is seen alone."""
-    h = Harness(ros_context, ros_executor, {"sonar_qos_depth": depth, "sync_timeout": 0.0},
-                bmap=demo_map)
+    (the replaced ones ``stale_ping``).  Every waiting ping is due at once: no hold
+    (sync_timeout 0), or, within a 5 s sync_timeout, because the pipeline has every sample
+    it needs (a ping it is ready for is a backlog, not a ping in its hold)."""
+    h = Harness(ros_context, ros_executor, {"sonar_qos_depth": depth,
+                                            "sync_timeout": timeout}, bmap=demo_map)
     node = h.node
     samples = ps.stream(demo_map, 6, t0=now_minus(20.0), dt=0.2, seed=7)
     for s in samples:

@@ -398,7 +398,8 @@ PARAMS: tuple[ParamSpec, ...] = (
        "subscriptions.", _ge(1)),
     _S("sonar_qos_depth", 2, "int",
        "Pings that may wait for the estimator once their sync_timeout hold is over (the "
-       "node's queue, oldest first; pings still within their hold are not a backlog; the "
+       "node's queue, oldest first; pings still waiting for a sample within their hold are "
+       "not a backlog; the "
        "sonar subscription's DDS history holds at least 10). When it is full the oldest "
        "waiting ping is replaced by the next one ('stale_ping', counted) instead of building "
        "up latency. 2 absorbs one slow ping (a search) without a drop; 1 = always match the "
