@@ -85,12 +85,14 @@ and counted (``ins_stamp_backwards``, ``dvl_duplicate_stamp``, ...).
     stamp; ``received`` of :meth:`~FixPipeline.add_dvl`).  The ping waits for the first
     sample expected at or after its stamp only when that sample lies within
     ``dvl_max_age`` of the stamp, is expected to arrive by ``since + sync_timeout``
-    (:data:`SYNC_JITTER` of slack on the lag), and either was already taken when the ping
-    arrived (stamped at most :data:`SYNC_JITTER` after ``since``: a DVL sampled with the
-    ping and written after the scan, still in transit) or the newest sample is too old to
-    be used alone (more than ``dvl_max_age`` before the stamp).  Otherwise the newest
-    sample is used from its own stamp (step 4), as accurate as a bracket: a 5 Hz DVL on its
-    own clock does not make every ping wait for its next sample, and a 1 Hz DVL whose next
+    (:data:`SYNC_JITTER` of slack on the lag), and either is the ping's own (stamped at
+    most :data:`SYNC_JITTER` after it: a DVL sampled with the ping and written after the
+    scan, in transit; stamps against stamps, so a clock offset between the sensors' stamps
+    and the arrival clock does not matter) or the newest sample is too old to be used alone
+    (more than ``dvl_max_age`` before the stamp).  Otherwise the newest
+    sample is used from its own stamp (step 4), as accurate as a bracket (more so where the
+    terrain is not linear between two samples): a 5 Hz DVL on its own clock does not make
+    every ping wait for its next sample, and a 1 Hz DVL whose next
     sample comes after the hold does not make a ping wait for nothing.  With one arrival
     known (its lag, not yet a period): for a sample stamped at or before the ping still in
     transit (until the lag after the stamp) when the newest can be used alone, else up to
@@ -943,8 +945,8 @@ class FixPipeline:
         arrival = t_next + lag + SYNC_JITTER
         if t_next - t > cfg.dvl_max_age or arrival > since + cfg.sync_timeout:
             return None  # nothing usable can come within the hold
-        if usable and t_next > since + SYNC_JITTER:
-            return None  # not taken yet when the ping came: the newest, from its own stamp
+        if usable and t_next > t + SYNC_JITTER:
+            return None  # taken after the ping: the newest, from its own stamp
         return arrival
 
     def ping_ready(self, t: Any, now: float | None = None, since: float | None = None) -> bool:

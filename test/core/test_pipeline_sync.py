@@ -122,16 +122,22 @@ def test_dvl_at_1hz_does_not_hold_a_ping_for_nothing(slope_map):
 
 
 def test_dvl_on_its_own_clock_is_used_from_its_stamp(slope_map):
-    """A 5 Hz DVL on its own clock: its next sample is not taken yet when the ping comes, so
-    the ping is not held for it; the newest is cast from its own stamp (step 4)."""
+    """A 5 Hz DVL on its own clock: its next sample is taken after the ping, so the ping is
+    not held for it; the newest is cast from its own stamp (step 4)."""
     pipe = _pipe(slope_map)
     _ins(pipe, 12.2)
     _dvl(pipe, np.arange(10.0, 12.0 + 1e-9, 0.2), lag=LAG)
     for t in (12.03, 12.1, 12.18):
         since = t + 0.001
         assert pipe.ping_waits_for(t, since, since) == (), t
-    # stamped within SYNC_JITTER of the ping's arrival: taken, in transit, waited for
+    # stamped within SYNC_JITTER after the ping: its own, in transit, waited for
     assert pipe.ping_waits_for(12.195, 12.196, 12.196) == ("dvl",)
+    # a clock offset between the stamps and the arrivals (here 2 s) changes nothing
+    late = _pipe(slope_map)
+    _ins(late, 12.2)
+    _dvl(late, np.arange(10.0, 12.0 + 1e-9, 0.2), lag=2.0)
+    assert late.ping_waits_for(12.1, 14.101, 14.101) == ()
+    assert late.ping_waits_for(12.195, 14.196, 14.196) == ("dvl",)
     out = _ping(slope_map, pipe, 12.1)
     assert out.dvl_rule == "own_stamp" and out.dvl_stamps == (pytest.approx(12.0),)
     assert out.fix is not None

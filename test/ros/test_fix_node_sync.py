@@ -113,19 +113,18 @@ def test_ping_hold_times_out_and_uses_what_it_has(ros_context, ros_executor, dem
 
 
 def test_ping_not_held_for_a_dvl_sample_not_taken_yet(ros_context, ros_executor, demo_map):
-    """sync_rule "expected": a 5 Hz DVL whose next sample is due at the ping's stamp, which
-    is still ahead of the node clock when the ping arrives (not taken yet): the ping is not
-    held for it (sync_timeout 5 s would show), and the newest sample is cast from its own
-    stamp."""
+    """sync_rule "expected": a 5 Hz DVL whose next sample is due 0.1 s after the ping's
+    stamp (taken after the ping, not its own): the ping is not held for it (sync_timeout
+    5 s would show), and the newest sample is cast from its own stamp."""
     h = Harness(ros_context, ros_executor, {"sync_timeout": 5.0}, bmap=demo_map)
     node = h.node
     s = _ahead(demo_map)[0]
     _send_ins(h, s, (-0.6, -0.4, -0.2, -0.1, 0.0, 0.05))
-    for dt in (-0.6, -0.4, -0.2):
+    for dt in (-0.5, -0.3, -0.1):
         h.send_dvl(ps.range_msg(s.t + dt, s.altitude))
     out = h.send_scan(ps.scan_msg(s.t, s.ranges))
     assert out.dvl_rule == "own_stamp"
-    assert out.dvl_stamps == pytest.approx((s.t - 0.2,), abs=1e-6)
+    assert out.dvl_stamps == pytest.approx((s.t - 0.1,), abs=1e-6)
     held = list(node._holds)
     assert len(held) == 1 and held[0] < 0.1, held
     assert not any(k.startswith("sync_timeout") for k in node._events), node._events

@@ -221,9 +221,10 @@ PARAMS: tuple[ParamSpec, ...] = (
        "vehicle's motion over 0.1 s), the prior (a filter's posterior) until a state at or "
        "after the stamp. The DVL's period and arrival lag are learnt from its arrivals: its "
        "next sample is waited for when it is expected within dvl_max_age of the stamp and "
-       "before the hold ends, and was already taken when the ping arrived (a DVL sampled "
-       "with the ping and written after the scan) or the newest sample is older than "
-       "dvl_max_age; otherwise the newest is used from its own stamp, as accurate. 'stamp': "
+       "before the hold ends, and is the ping's own (stamped at the ping within 10 ms: a DVL "
+       "sampled with the ping and written after the scan) or the newest sample is older "
+       "than dvl_max_age; otherwise the newest is used from its own stamp, as accurate. "
+       "'stamp': "
        "the earlier rule, every stream until a sample at or after the stamp (a 10 Hz INS then "
        "holds a ping up to 0.1 s, most of the latency at 20 Hz: docs/performance.md).", None,
        SYNC_RULES),
