@@ -310,12 +310,15 @@ fix_node:
     # History depth of the sensor-data QoS (best effort, volatile) of the INS, DVL and IMU
     # subscriptions.
     sensor_qos_depth: 10
-    # Pings that may wait for the estimator once their sync_timeout hold is over (the node's
-    # queue, oldest first; pings still waiting for a sample within their hold are not a backlog;
+    # Pings that may wait for the estimator once their hold is over (the node's queue, oldest
+    # first; pings still waiting for a sample within their sync_timeout hold are not a backlog;
     # the sonar subscription's DDS history holds at least 10). When it is full the oldest waiting
-    # ping is replaced by the next one ('stale_ping', counted) instead of building up latency. 2
-    # absorbs one slow ping (a search) without a drop; 1 = always match the newest.
-    sonar_qos_depth: 2
+    # ping is replaced by the next one ('stale_ping', counted) instead of building up latency. 1
+    # = the worker always takes the newest ping when it is free: at 20 Hz on a loaded machine p99
+    # latency 106-137 ms against 143-172 ms with 2, the same share of fixes
+    # (docs/performance.md); 2 absorbs one slow ping (a search) without a drop, at the price of a
+    # ping period of latency whenever the worker falls behind.
+    sonar_qos_depth: 1
     # Period (s) of /diagnostics.
     diagnostics_period_sec: 1.0
     # Repeated warnings of one kind are logged at most once per this many seconds. Settable at
