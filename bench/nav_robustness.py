@@ -27,6 +27,9 @@ variants change one thing each (the last all of them at once):
 * ``p1_dvl_after``, ``p2_dvl_after``, ``p10_dvl_after``: 1 / 2 / 10 Hz pings, the DVL
   sampled with each ping, stamped with its time and written 0.05 s after the scan;
 * ``p2_dvl1.3``, ``p10_dvl8``: DVL at 1.3 / 8 Hz on its own clock;
+* ``p2_scan_live``, ``p10_dvl_after_live``: the scans written 1 ms after their stamp, as a
+  live driver does (before the INS sample after the stamp): 2 Hz with the 5 Hz DVL, and
+  10 Hz with the DVL sampled with the ping and written 0.05 s after the scan;
 * ``p2_no_heave``: the INS twist has no vertical component in the map frame;
 * ``p2_tide``: the sea surface 0.5 m above the map datum (high water of a 0.5 m tide): the
   INS and depth z are 0.5 m off the map's;
@@ -60,9 +63,10 @@ Targets (PASS / MISS): used >= 90 %; EKF RMSE <= 0.6 x fix RMSE and <= 0.5 m; NE
 
 Run:  .venv/bin/python bench/nav_robustness.py [--quick] [--only p2_dvl5,field] [--seed 1]
       [--duration 240] [--terrain relief|demo] [--no-closed] [--json OUT.json]
-A full run (11 variants of 240 s, open and closed loop) takes 10 minutes of CPU: 20 minutes
-of wall time on 2 cores shared at a load of 5.  ``--quick`` (45 s missions): 1.4 minutes of
-CPU, under 2 minutes of wall time at a load of 4.  Progress goes to stderr, the tables to
+A full run of the 11 variants before the two ``*_live`` ones (240 s, open and closed loop)
+took 10 minutes of CPU: 20 minutes of wall time on 2 cores shared at a load of 5.
+``--quick`` (45 s missions): 1.4 minutes of CPU, under 2 minutes of wall time at a load of
+4 (both measured before the ``*_live`` variants).  Progress goes to stderr, the tables to
 stdout.
 """
 
@@ -103,6 +107,9 @@ ALTITUDE = 12.0
 DELAY = {"ins": 0.005, "imu": 0.005, "scan": 0.1, "dvl": 0.03}
 #: with the ping, the DVL is written this long after the scan
 DVL_AFTER = 0.05
+#: the scan's delay in the *_live variants: written as a live driver does, before the INS
+#: sample after its stamp (so that the hold's INS extrapolation is exercised)
+SCAN_LIVE = 0.001
 DROPOUT_S = 5.0
 TIDE_M = 0.5
 #: horizontal 1-sigma (m, major axis) under which a ping is informative / the EKF converged
@@ -124,6 +131,7 @@ class Variant:
     heave: bool = True
     tide: bool = False
     dropouts: bool = False
+    scan_delay: float | None = None  # s; None = DELAY["scan"]
 
 
 VARIANTS = [
@@ -136,6 +144,11 @@ VARIANTS = [
     Variant("p10_dvl_after", "10 Hz pings, DVL with the ping, written after the scan",
             ping_rate=10.0, dvl_with_ping=True),
     Variant("p2_dvl1.3", "2 Hz pings, DVL 1.3 Hz own clock", dvl_rate=1.3),
+    Variant("p2_scan_live", "2 Hz pings written 1 ms after their stamp (before the INS "
+            "sample after it), DVL 5 Hz own clock", scan_delay=SCAN_LIVE),
+    Variant("p10_dvl_after_live", "10 Hz pings written 1 ms after their stamp, the DVL "
+            "with the ping written after the scan", ping_rate=10.0, dvl_with_ping=True,
+            scan_delay=SCAN_LIVE),
     Variant("p10_dvl8", "10 Hz pings, DVL 8 Hz own clock", ping_rate=10.0, dvl_rate=8.0),
     Variant("p2_no_heave", "2 Hz pings, INS twist without heave", heave=False),
     Variant("p2_tide", f"2 Hz pings, sea surface {TIDE_M} m above the map datum", tide=True),
@@ -172,7 +185,8 @@ def dropout_windows(v: Variant, duration: float) -> list[tuple[tuple[str, ...], 
 def sim_config(v: Variant, duration: float, start: tuple[float, float]) -> sim.SimConfig:
     path = sim.straight_run(start, (start[0], start[1] + SPEED * duration + 1.0))
     dvl = (sim.DvlModel(clock="ping") if v.dvl_with_ping else sim.DvlModel(rate=v.dvl_rate))
-    delay = dict(DELAY, dvl=DELAY["scan"] + DVL_AFTER if v.dvl_with_ping else DELAY["dvl"])
+    scan = DELAY["scan"] if v.scan_delay is None else v.scan_delay
+    delay = dict(DELAY, scan=scan, dvl=scan + DVL_AFTER if v.dvl_with_ping else DELAY["dvl"])
     pert: list[Any] = [sim.Delay(k, s) for k, s in delay.items()]
     pert += [sim.Dropout(streams, t0, DROPOUT_S) for streams, t0 in dropout_windows(v, duration)]
     sea = (sim.SeaSurface(tide_amplitude=TIDE_M, tide_phase_deg=90.0) if v.tide
