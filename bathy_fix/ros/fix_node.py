@@ -37,9 +37,10 @@ The estimator takes ~5-150 ms per ping, so it does not run in an executor callba
 numba kernels release the GIL, ``nogil``, but the Python between them does not).  The sonar
 callback only stamps the message and appends it to a queue of pending pings; one worker
 thread (``fix_node_worker``, started by the constructor, joined by ``destroy_node``) takes
-them oldest first, holds each until the samples after its stamp are there, converts,
-matches and publishes (``publish`` is thread-safe).  INS / DVL / IMU / prior callbacks and
-the diagnostics timer therefore never wait for a ping to be matched, and ``main()`` spins a
+them oldest first, holds each while a sample that can change its match is still expected
+("Hold" below), converts, matches and publishes (``publish`` is thread-safe).  INS / DVL /
+IMU / prior callbacks and the diagnostics timer therefore never wait for a ping to be
+matched, and ``main()`` spins a
 ``SingleThreadedExecutor``.  They wait for the GIL only while the worker runs Python
 (docs/performance.md has the measured latencies).
 ``pending()`` and ``wait_idle()`` tell tests and tools whether the worker has caught up.

@@ -289,6 +289,18 @@ def test_sync_timeout():
         P.validate({"sync_timeout": -0.1})
 
 
+
+def test_sync_rule_reaches_the_pipeline_with_sync_timeout():
+    """sync_rule and sync_timeout are the pipeline's (node and replay apply one hold)."""
+    p = P.FixNodeParams()
+    assert p.sync_rule == "expected"
+    c = P.validate({"sync_rule": "stamp", "sync_timeout": 0.4}).pipeline_config()
+    assert (c.sync_rule, c.sync_timeout) == ("stamp", 0.4)
+    with pytest.raises(ConfigError, match="sync_rule"):
+        P.validate({"sync_rule": "always"})
+    assert p.sonar_qos_depth == 1
+
+
 def test_sensor_from_params_builds_the_beams_as_the_node():
     """The core sensor model of the fix node's parameters: the paper's cone by default, the
     mounts and noise of the parameters, and the same model the infomap command builds."""
