@@ -1,6 +1,7 @@
 """The numba kernels: which there are, whether numba's on-disk cache holds them, a warm-up.
 
-Every kernel (:mod:`bathy_fix.core.raycast`, :mod:`bathy_fix.core.likelihood`) is compiled
+Every kernel (:mod:`bathy_fix.core.raycast`, :mod:`bathy_fix.core.likelihood`,
+:mod:`bathy_fix.core.soundings`) is compiled
 with ``cache=True``: numba writes the machine code next to the source, in the package's
 ``__pycache__`` (the source tree's for ``python -m`` from a checkout, site-packages' for an
 installed package), or, where that folder is not writable (a system-wide install), under the
@@ -26,7 +27,8 @@ import numpy as np
 __all__ = ["KERNEL_MODULES", "cold_kernels", "compile_notice", "kernels", "warm_up"]
 
 #: The modules that define numba kernels.
-KERNEL_MODULES = ("bathy_fix.core.raycast", "bathy_fix.core.likelihood")
+KERNEL_MODULES = ("bathy_fix.core.raycast", "bathy_fix.core.likelihood",
+                  "bathy_fix.core.soundings")
 
 
 def kernels() -> dict[str, Any]:
@@ -119,4 +121,27 @@ def warm_up() -> float:
     mu = m.with_uncertainty(np.full(m.z.shape, 0.3))
     mu.map_variance(np.array([150.0]), np.array([150.0]), 0.2)
     estimate_fix(mu, ping, prior)
+    _warm_screen(m, ping, truth)
     return time.perf_counter() - t0
+
+
+def _warm_screen(m, ping, truth) -> None:
+    """The sounding screen's serial and threaded kernels (a fix's searches here are too
+    small for its threads)."""
+    import numba
+
+    from .likelihood import NO_UNCERTAINTY
+    from .soundings import PARALLEL_MIN_SOUNDINGS, sounding_loglik
+
+    rows = np.arange(ping.n_rays, dtype=np.int64)
+    n = PARALLEL_MIN_SOUNDINGS // rows.size + 1
+    cands = np.repeat(truth[None], n, 0)
+    before = numba.get_num_threads()
+    for threads in (1, min(2, numba.config.NUMBA_NUM_THREADS)):
+        numba.set_num_threads(threads)
+        try:
+            sounding_loglik(cands, rows, ping.offsets, ping.directions, ping.ranges,
+                            ping.sigmas, False, -8.0, 1.0, True, m.kernel_arrays,
+                            NO_UNCERTAINTY, 0.2)
+        finally:
+            numba.set_num_threads(before)

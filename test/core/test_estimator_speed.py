@@ -110,13 +110,15 @@ def test_median_shift_is_numpys_median(n):
     assert med(es, ds, n, ws) == np.median(es / ds)
 
 
-def test_coarse_stage_keeps_the_best_and_scores_them_in_full(demo_map):
-    """The lattice's coarse stage: every candidate scored on search_coarse_beams beams, the
-    best _coarse_keep of them scored on every beam (the same values as scoring all in
-    full), the rest -inf; search_coarse_beams=0 scores all in full."""
+@pytest.mark.parametrize("screen", [True, False])
+def test_coarse_stage_keeps_the_best_and_scores_them_in_full(demo_map, screen):
+    """The lattice's coarse stage: every candidate scored on search_coarse_beams beams (by
+    the sounding screen, or by exact casts), the best _coarse_keep of them cast on every
+    beam (the same values as scoring all in full), the rest -inf; without a coarse stage
+    (search_coarse_beams=0 and no screen) all are scored in full."""
     truths, pings, _ = _rough_pings(demo_map, 1, seed=9)
     ping = pings[0]
-    cfg = FixConfig()
+    cfg = FixConfig(search_screen=screen)
     prob = _Problem(demo_map, ping, cfg, sigmas=_widened(ping.sigmas, cfg.map_sigma))
     cov = np.diag([18.0**2, 18.0**2])
     xy, step = search_mod._lattice(truths[0][:2], cov, cfg)
@@ -131,11 +133,16 @@ def test_coarse_stage_keeps_the_best_and_scores_them_in_full(demo_map):
     assert kept.sum() == search_mod._coarse_keep(cfg, cands.shape[0]) < cands.shape[0]
     assert np.array_equal(scores[kept], full[kept]) and np.array_equal(dz[kept], dz_full[kept])
     assert np.all(dz[~kept] == 0.0)
-    coarse = sonar[np.linspace(0, sonar.size - 1, cfg.search_coarse_beams).round().astype(int)]
-    first, _ = prob.loglik_many(cands, np.union1d(coarse, others), cap=True, blur=0.5 * step,
-                                profile_z=True)
+    coarse = np.union1d(
+        sonar[np.linspace(0, sonar.size - 1, cfg.search_coarse_beams).round().astype(int)],
+        others)
+    if screen:
+        first, _ = prob.screen_many(cands, coarse, 0.5 * step, True)
+    else:
+        first, _ = prob.loglik_many(cands, coarse, cap=True, blur=0.5 * step, profile_z=True)
     assert first[kept].min() >= first[~kept].max()  # the best of the coarse scores
-    off = _Problem(demo_map, ping, replace(cfg, search_coarse_beams=0), sigmas=prob.sigmas)
+    off = _Problem(demo_map, ping, replace(cfg, search_coarse_beams=0, search_screen=False),
+                   sigmas=prob.sigmas)
     all_s, _ = search_mod._score_lattice(off, cands, sonar, others, 0.5 * step, True)
     assert np.array_equal(all_s, full)
 
@@ -168,6 +175,7 @@ def test_search_with_a_depth_measurement(demo_map):
     (dict(search_coarse_beams=-1), "search_coarse_beams"),
     (dict(search_coarse_keep=0.0), "search_coarse_keep"),
     (dict(search_coarse_keep=1.5), "search_coarse_keep"),
+    (dict(search_screen=1), "search_screen"),
 ])
 def test_fix_config_rejects_bad_speed_settings(kwargs, match):
     with pytest.raises(ValueError, match=match):

@@ -44,11 +44,17 @@ class FixConfig:
         the truth's basin ranked 31st to past 200th among the first stage's distinct picks in
         3 of 4 gross search misses from 141 m (bench/efficiency.py), 1st-4th with 24; 24
         also removed the one gross false fix of 500 such searches on seed 11 (196 m off)
-    search_coarse_beams : the lattice is first scored on this many of those beams (evenly
-        chosen) and the other rays, and only its best candidates (``search_coarse_keep``) on
-        all ``search_beams``; 0 scores every candidate on all.  On 8 beams the truth's best
-        lattice point ranked within the best 5.3 % in 160 rough-relief searches (prior sigma
-        18 m, and from 141 m and 300 m off), which halves the lattice's rays
+    search_coarse_beams : the lattice's coarse stage scores every candidate on this many of
+        the search beams (evenly chosen) and the other rays; 0: on all ``search_beams``.
+        Only its best candidates (``search_coarse_keep``) are then cast on all of them
+    search_screen : the coarse stage scores by the sounding screen
+        (:mod:`bathy_fix.core.soundings`: the seafloor's height and slope where each measured
+        range puts the beam's end, refined by two Newton steps along the ray; no ray cast,
+        about a tenth of a cast's cost) instead of exact casts; the survivors are cast
+        exactly either way.  With the screen on all 24 search beams, the truth's best
+        lattice point ranked within the best 10.5 % of the lattice in 84 rough-relief
+        searches (prior sigma 18 m, and from 141 m), against 4.5 % for exact casts on 12
+        beams (the previous coarse stage) at five times the cost
     search_coarse_keep : share of the lattice (of its first ``search_max_candidates``
         candidates; a third of this share beyond) that the coarse stage keeps, at least
         ``20 refine_top``
@@ -142,6 +148,7 @@ class FixConfig:
     search_max_step: float = 3.5
     search_beams: int = 24
     search_coarse_beams: int = 12
+    search_screen: bool = True
     search_coarse_keep: float = 0.25
     refine_top: int = 12
     search_iterations: int = 8
@@ -215,6 +222,8 @@ class FixConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
                 raise ValueError(f"FixConfig.{name} must be an integer >= 0, got {v!r}")
+        if not isinstance(self.search_screen, (bool, np.bool_)):
+            raise ValueError(f"FixConfig.search_screen must be a bool, got {self.search_screen!r}")
         if not 0 < self.search_coarse_keep <= 1:
             raise ValueError("FixConfig.search_coarse_keep must be in (0, 1], "
                              f"got {self.search_coarse_keep!r}")

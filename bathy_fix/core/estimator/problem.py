@@ -19,6 +19,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .. import likelihood as _lk
+from .. import soundings as _snd
 from ..bathymetry import BathymetryMap
 from .config import FixConfig
 from .ping import Ping
@@ -151,3 +152,18 @@ class _Problem:
             out += -np.abs(ez) / (s / math.sqrt(2)) if self.laplace else -0.5 * (ez / s) ** 2
         return (out, dz) if profile_z else out
 
+    def screen_many(self, cands: np.ndarray, rows: np.ndarray, blur: float,
+                    profile_z: bool, steps: int = 2) -> tuple[np.ndarray, np.ndarray]:
+        """Capped scores (C,) and z shifts (C,) of candidates (C, 3) over rays ``rows`` by the
+        sounding screen (:mod:`bathy_fix.core.soundings`: no ray cast, one spline evaluation
+        at each measured end), with the depth measurement's term; counts no ray casts."""
+        scores, dz = _snd.sounding_loglik(cands, rows, self.ping.offsets, self.ping.directions,
+                                          self.ping.ranges, self.scale, self.laplace,
+                                          self.cfg.beam_loglik_floor, blur, profile_z,
+                                          self.map.kernel_arrays, self._unc, self.cfg.map_sigma,
+                                          steps)
+        if self.ping.z is not None:
+            ez = float(self.ping.z) - np.asarray(cands)[:, 2]
+            s = self.ping.z_sigma
+            scores += -np.abs(ez) / (s / math.sqrt(2)) if self.laplace else -0.5 * (ez / s) ** 2
+        return scores, dz

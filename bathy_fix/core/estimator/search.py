@@ -179,10 +179,11 @@ def _search(prob: _Problem, p0: np.ndarray, cov0: np.ndarray, base: np.ndarray):
     ring = np.column_stack([gx.ravel(), gy.ravel()])
     xy2 = (cands[pick, None, :2] + ring[None, :, :]).reshape(-1, 2)
     cands2 = np.column_stack([xy2, _candidate_z(prob, xy2, p0[2])])
-    # every ray, no coarse stage: these few candidates decide each pick's peak
+    # every ray: these few candidates decide each pick's peak; with the screen only a fifth
+    # of them (five per pick, on average) are cast
     all_sonar = np.flatnonzero(base & (ping.kinds == SONAR))
     scores2, dz2 = _score_lattice(prob, cands2, all_sonar, others, 0.5 * fine, prof,
-                                  coarse=False)
+                                  coarse=cfg.search_screen, keep=5 * pick.size)
     if prof:
         cands2[:, 2] += dz2
     pick2 = _pick_distinct(cands2, scores2, top, max(step, 5.0))
@@ -203,17 +204,18 @@ def _coarse_keep(cfg: FixConfig, n: int) -> int:
 
 
 def _score_lattice(prob: _Problem, cands: np.ndarray, sonar: np.ndarray, others: np.ndarray,
-                   blur: float, prof: bool,
-                   coarse: bool = True) -> tuple[np.ndarray, np.ndarray]:
+                   blur: float, prof: bool, coarse: bool = True,
+                   keep: int | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Robust (capped, tempered by ``blur``) scores (C,) of the lattice ``cands`` (C, 3) over
     the sonar beams ``sonar`` and the other rays ``others`` (indices), and their z shifts
     (C,) (zeros unless ``prof``, the z profile).
 
-    Coarse to fine over the beams (``coarse``): with ``search_coarse_beams`` set and fewer
-    than the ``sonar`` beams, every candidate is first scored on that many of them (evenly chosen)
-    and the other rays, and only the best (:func:`_coarse_keep`) are scored on all; the
-    rest score -inf.  The lattice then costs about (coarse beams + 1) + keep x (beams + 1)
-    rays per candidate instead of (beams + 1).
+    Coarse to fine (``coarse``): every candidate is first scored on ``search_coarse_beams``
+    of the ``sonar`` beams (evenly chosen; all when 0 or more) and the other rays, by the
+    sounding screen (``search_screen``, :mod:`bathy_fix.core.soundings`: no ray cast) or by
+    exact casts, and only the best ``keep`` (default :func:`_coarse_keep`) are cast
+    exactly on every ray; the rest score -inf.  With the screen the lattice costs about
+    ``keep x (beams + 1)`` ray casts; the screen's ends cost a tenth of a cast each.
     """
     cfg = prob.cfg
     rows = np.union1d(sonar, others)
@@ -224,12 +226,18 @@ def _score_lattice(prob: _Problem, cands: np.ndarray, sonar: np.ndarray, others:
             return prob.loglik_many(c, r, cap=True, blur=blur, profile_z=True)
         return prob.loglik_many(c, r, cap=True, blur=blur), np.zeros(c.shape[0])
 
-    n_coarse = cfg.search_coarse_beams if coarse else 0
-    keep = _coarse_keep(cfg, n)
-    if not (0 < n_coarse < sonar.size and keep < n):
+    keep = _coarse_keep(cfg, n) if keep is None else min(keep, n)
+    n_coarse = cfg.search_coarse_beams
+    if not coarse or keep >= n or not (cfg.search_screen or 0 < n_coarse < sonar.size):
         return score(cands, rows)
-    coarse = sonar[np.linspace(0, sonar.size - 1, n_coarse).round().astype(int)]
-    first, _ = score(cands, np.union1d(coarse, others))
+    first_rows = rows
+    if 0 < n_coarse < sonar.size:
+        first_rows = np.union1d(
+            sonar[np.linspace(0, sonar.size - 1, n_coarse).round().astype(int)], others)
+    if cfg.search_screen:
+        first, _ = prob.screen_many(cands, first_rows, blur, prof)
+    else:
+        first, _ = score(cands, first_rows)
     best = np.argpartition(-first, keep - 1)[:keep]
     scores = np.full(n, -np.inf)
     dz = np.zeros(n)
