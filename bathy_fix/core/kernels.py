@@ -1,7 +1,7 @@
 """The numba kernels: which there are, whether numba's on-disk cache holds them, a warm-up.
 
 Every kernel (:mod:`bathy_fix.core.raycast`, :mod:`bathy_fix.core.likelihood`,
-:mod:`bathy_fix.core.soundings`) is compiled
+:mod:`bathy_fix.core.soundings`, :mod:`bathy_fix.core.lm`) is compiled
 with ``cache=True``: numba writes the machine code next to the source, in the package's
 ``__pycache__`` (the source tree's for ``python -m`` from a checkout, site-packages' for an
 installed package), or, where that folder is not writable (a system-wide install), under the
@@ -28,7 +28,7 @@ __all__ = ["KERNEL_MODULES", "cold_kernels", "compile_notice", "kernels", "warm_
 
 #: The modules that define numba kernels.
 KERNEL_MODULES = ("bathy_fix.core.raycast", "bathy_fix.core.likelihood",
-                  "bathy_fix.core.soundings")
+                  "bathy_fix.core.soundings", "bathy_fix.core.lm")
 
 
 def kernels() -> dict[str, Any]:

@@ -155,8 +155,9 @@ def _parallel(cands, rows, offsets, dirs, ranges, scale, laplace, floor, blur, p
                                            ss, ws)
 
 
-#: A screened ray costs about a tenth of a cast one: batches this large before threads pay.
-PARALLEL_MIN_SOUNDINGS = 8 * PARALLEL_MIN_RAYS
+#: Batches of at least this many ends go to threads (an end costs ~35 ns: 8,192 of them
+#: ~0.3 ms, well above the ~20 us a parallel region costs to start).
+PARALLEL_MIN_SOUNDINGS = 2 * PARALLEL_MIN_RAYS
 
 
 def sounding_loglik(cands, rows, offsets, dirs, ranges, scale, laplace, floor, blur,

@@ -19,6 +19,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .. import likelihood as _lk
+from .. import lm as _lm
 from .. import soundings as _snd
 from ..bathymetry import BathymetryMap
 from .config import FixConfig
@@ -63,6 +64,9 @@ class _Problem:
         #: the map carries a per-cell uncertainty: the kernels widen each ray at its hit
         self.percell = bmap.uncertainty is not None
         self._unc = bmap.uncertainty_arrays
+        #: (measured?, z, sigma) of the depth measurement, as the compiled kernels take it
+        self._depth = (np.array([1.0, float(ping.z), float(ping.z_sigma)]) if ping.z is not None
+                       else np.zeros(3))
 
     def widen(self, sigmas: np.ndarray) -> np.ndarray:
         """(B,) sensor sigmas as this problem takes them: widened by the uniform map_sigma
@@ -93,29 +97,45 @@ class _Problem:
         hit = np.empty(B, dtype=np.bool_)
         sums = np.empty(16)
         m2 = np.full(B, np.nan) if self.percell else _NO_M2
-        _lk.eval_ping(np.ascontiguousarray(p, dtype=float), self.ping.offsets,
-                      self.ping.directions, self.ping.ranges, self.scale,
-                      np.ascontiguousarray(active), self.laplace, self.cfg.beam_loglik_floor,
-                      self.cfg.min_cos_incidence, self.cfg.max_range, *self.map.kernel_arrays,
-                      *self._unc, self.cfg.map_sigma, t, jac, hit, sums, m2)
+        _lm.eval_point(np.ascontiguousarray(p, dtype=float), *self._ray_args(active), t, jac,
+                       hit, sums, m2)
         self.ray_casts += int(np.count_nonzero(active))
-        ll = float(sums[0])
-        grad = sums[1:4].copy()
-        info = sums[4:13].reshape(3, 3).copy()
-        grad_all = sums[13:16].copy()
-        if self.ping.z is not None:
-            ez = float(self.ping.z) - p[2]
-            if self.laplace:
-                bz = self.ping.z_sigma / math.sqrt(2.0)
-                ll -= abs(ez) / bz
-                wz = 1.0 / (bz * max(abs(ez), 1e-3 * bz))
-            else:
-                ll -= 0.5 * (ez / self.ping.z_sigma) ** 2
-                wz = 1.0 / self.ping.z_sigma ** 2
-            grad[2] += wz * ez
-            grad_all[2] += wz * ez
-            info[2, 2] += wz
-        return _Eval(ll, grad, info, t, jac, hit, grad_all, m2 if self.percell else None)
+        return self._eval(sums, t, jac, hit, m2)
+
+    def climb(self, p0: np.ndarray, active: np.ndarray, free: np.ndarray, max_iter: int,
+              max_step: float, negligible: float,
+              min_reject: float) -> tuple[np.ndarray, _Eval, int, bool]:
+        """Levenberg-Marquardt climb of L from p0 (3,) over the ``free`` (bool (3,)) axes and
+        the active rays, in one compiled call (:func:`bathy_fix.core.lm.lm_climb`, whose
+        docstring has the rule and the settings).  Returns (p, its eval, iterations,
+        converged); the rays it casts are counted."""
+        B = self.ping.n_rays
+        p = np.empty(3)
+        t = np.empty(B)
+        jac = np.empty((B, 3))
+        hit = np.empty(B, dtype=np.bool_)
+        sums = np.empty(16)
+        m2 = np.full(B, np.nan) if self.percell else np.zeros(0)
+        it, converged, evals = _lm.lm_climb(
+            np.ascontiguousarray(p0, dtype=float), np.ascontiguousarray(free, dtype=np.bool_),
+            int(max_iter), float(max_step), float(negligible), float(min_reject),
+            *self._ray_args(active), p, t, jac, hit, sums, m2)
+        self.ray_casts += evals * int(np.count_nonzero(active))
+        return p, self._eval(sums, t, jac, hit, m2), int(it), bool(converged)
+
+    def _ray_args(self, active: np.ndarray) -> tuple:
+        """The arguments of :func:`bathy_fix.core.lm.eval_point` from the ping's rays to the
+        depth term, over the active rays."""
+        ping = self.ping
+        depth = self._depth
+        return (ping.offsets, ping.directions, ping.ranges, self.scale,
+                np.ascontiguousarray(active, dtype=np.bool_), self.laplace,
+                self.cfg.beam_loglik_floor, self.cfg.min_cos_incidence, self.cfg.max_range,
+                *self.map.kernel_arrays, *self._unc, self.cfg.map_sigma, depth)
+
+    def _eval(self, sums, t, jac, hit, m2) -> _Eval:
+        return _Eval(float(sums[0]), sums[1:4].copy(), sums[4:13].reshape(3, 3).copy(), t, jac,
+                     hit, sums[13:16].copy(), m2 if self.percell else None)
 
     def loglik_many(self, cands: np.ndarray, rows: np.ndarray, cap: bool,
                     blur: float = 0.0, profile_z: bool = False, cutoff=-np.inf,

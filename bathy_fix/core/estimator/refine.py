@@ -18,7 +18,6 @@ from typing import Callable, TypeVar
 import numba
 import numpy as np
 
-from .. import likelihood as _lk
 from .bound import _information_at, _invert_information
 from .config import FixConfig
 from .problem import _Eval, _Problem
@@ -86,66 +85,15 @@ def _lm(prob: _Problem, p0: np.ndarray, active: np.ndarray, free: np.ndarray,
         max_iter: int) -> tuple[np.ndarray, _Eval, int, bool]:
     """Levenberg-Marquardt maximisation of L over the free axes. Returns p, eval, iters, conv.
 
-    Damping follows the gain ratio rho = actual / predicted gain (Nielsen's rule): a step
-    is taken when L rises; lambda shrinks by up to 3 when the quadratic model is good and
-    grows (2, 4, 8, ...) when it is not.
+    One compiled call (:meth:`_Problem.climb`, :func:`bathy_fix.core.lm.lm_climb`): steps of
+    at most ``_MAX_STEP``, the damping by Nielsen's rule, a rejected step damped to at least
+    ``_MIN_REJECT_DAMPING`` at once, and the climb ends on gains below ``_NEGLIGIBLE_GAIN``
+    that fall only linearly (creeping along an occlusion or grazing edge, or Gauss-Newton's
+    linear rate with non-zero residuals: what is left to gain is then negligible too; near a
+    zero-residual maximum the gains fall quadratically and it goes on to machine precision).
     """
-    p = p0.astype(float).copy()
-    ev = prob.evaluate(p, active)
-    lam = 1e-3
-    nu = 2.0
-    last_gain = math.inf  # gain of the last accepted step
-    free = np.ascontiguousarray(free, dtype=np.bool_)
-    step = np.empty(3)
-    converged = False
-    it = 0
-    for it in range(1, max_iter + 1):
-        improved = False
-        for _ in range(6):
-            # Keep steps modest (at most _MAX_STEP): the model is only locally valid
-            # (occlusion jumps).
-            solved, predicted, nstep = _lk.damped_step(ev.info, ev.grad, free, lam, _MAX_STEP,
-                                                        step)
-            if not solved:
-                lam *= nu
-                nu *= 2.0
-                continue
-            q = p + step
-            ev_q = prob.evaluate(q, active)
-            gain = ev_q.loglik - ev.loglik
-            if gain >= 0.0:
-                p, ev = q, ev_q
-                improved = True
-                # Converged: a full Gauss-Newton step gains nothing more (smooth case, to
-                # machine precision), or heavy damping only creeps along an occlusion or
-                # grazing edge for statistically negligible gains (< 0.01 in L), or the gains
-                # fall below _NEGLIGIBLE_GAIN only linearly (each > 0.1 x the one before):
-                # creeping along a jagged ridge of L, or Gauss-Newton's linear rate with
-                # non-zero residuals; what is left to gain is then negligible too.  (Near a
-                # zero-residual maximum the gains fall quadratically, and it goes on to
-                # machine precision.)
-                creeping = gain < _NEGLIGIBLE_GAIN and gain > 0.1 * last_gain
-                last_gain = gain
-                if nstep < 1e-9 or gain < 1e-10 or (lam >= 1.0 and gain < 1e-2) or creeping:
-                    converged = True
-                rho = gain / predicted if predicted > 0 else 1.0
-                lam = max(lam * max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3), 1e-9)
-                nu = 2.0
-                break
-            if predicted < _NEGLIGIBLE_GAIN:
-                break  # even the best local step would gain nothing that matters
-            # A rejected step crossed an occlusion jump or left the model's reach: damp at
-            # once to at least half the Gauss-Newton step (growing damping from 1e-3 by
-            # doubling would first retry nearly the same step several times).
-            lam = max(lam * nu, _MIN_REJECT_DAMPING)
-            nu *= 2.0
-        if not improved:
-            # No ascent step exists at any damping: a (local) maximum to working precision.
-            converged = True
-            break
-        if converged:
-            break
-    return p, ev, it, converged
+    return prob.climb(p0, active, free, max_iter, _MAX_STEP, _NEGLIGIBLE_GAIN,
+                      _MIN_REJECT_DAMPING)
 
 
 def _cg(prob: _Problem, p0: np.ndarray, active: np.ndarray, free: np.ndarray,
