@@ -88,8 +88,11 @@ def _climb_starts(prob: _Problem, starts: list[np.ndarray], base: np.ndarray):
     robust = prob.loglik_many(peaks, np.flatnonzero(base), cap=True)
     climbed = sorted(zip(robust.tolist(), peaks), key=lambda r: -r[0])
     kept: list[tuple[float, np.ndarray]] = []
+    kept_xy = np.empty((len(climbed), 2))
     for ll_c, p in climbed:
-        if all(np.hypot(*(p[:2] - q[:2])) > 1.0 for _, q in kept):
+        n = len(kept)
+        if n == 0 or np.min(np.sum((kept_xy[:n] - p[:2]) ** 2, axis=1)) > 1.0:
+            kept_xy[n] = p[:2]
             kept.append((ll_c, p))
     return [p for _, p in kept[:3]], kept[3:]
 
@@ -251,8 +254,8 @@ def _pick_distinct(cands: np.ndarray, scores: np.ndarray, k: int, radius: float)
     Each pick suppresses every candidate within ``radius`` of it at once (one vectorised
     distance per pick, not one per pair: the search hands over thousands of candidates).
     """
-    order = np.argsort(-scores)
-    order = order[np.isfinite(scores[order])]
+    finite = np.flatnonzero(np.isfinite(scores))  # (the coarse stage leaves most at -inf)
+    order = finite[np.argsort(-scores[finite], kind="stable")]
     xy = cands[order, :2]
     alive = np.ones(order.size, dtype=bool)
     chosen: list[int] = []
