@@ -210,6 +210,11 @@ fix_node:
     search_max_step: 3.5
     # At most this many sonar beams (evenly chosen) score the search lattice.
     search_beams: 24
+    # Score the search lattice first by the sounding screen (the seafloor's height where each
+    # measured range puts the beam's end: no ray cast, a tenth of a cast's cost) and cast only
+    # its best quarter exactly; false: cast every candidate's coarse beams exactly (searches 2-3
+    # times slower; docs/performance.md compares the two).
+    search_screen: true
     # Number of best, well-separated lattice candidates refined (more, in proportion, when
     # search_max_step makes the lattice larger than search_max_candidates).
     refine_top: 12

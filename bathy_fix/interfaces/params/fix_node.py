@@ -292,6 +292,11 @@ PARAMS: tuple[ParamSpec, ...] = (
        _ge(_FC.search_min_step)),
     _S("search_beams", _FC.search_beams, "int",
        "At most this many sonar beams (evenly chosen) score the search lattice.", _ge(1)),
+    _S("search_screen", _FC.search_screen, "bool",
+       "Score the search lattice first by the sounding screen (the seafloor's height where "
+       "each measured range puts the beam's end: no ray cast, a tenth of a cast's cost) and "
+       "cast only its best quarter exactly; false: cast every candidate's coarse beams "
+       "exactly (searches 2-3 times slower; docs/performance.md compares the two)."),
     _S("refine_top", _FC.refine_top, "int",
        "Number of best, well-separated lattice candidates refined (more, in proportion, when "
        "search_max_step makes the lattice larger than search_max_candidates).", _ge(1)),
@@ -440,6 +445,7 @@ class _Methods(ParamsBase):
             search_max_candidates=self.search_max_candidates,
             search_max_step=self.search_max_step,
             search_beams=self.search_beams,
+            search_screen=self.search_screen,
             refine_top=self.refine_top,
             polish_radius=self.polish_radius,
             map_sigma=self.map_sigma,
