@@ -24,8 +24,10 @@ What the screen cannot see: an end beyond a ridge that the exact ray would hit f
 screen may score such a ray well, the cast does not), and gaps too large for one slope to
 describe.  Both only blur the ranking of candidates that are wrong by metres, whose terms
 the cap (``floor``) bounds anyway; the survivors are re-scored with exact casts.  An end off
-the map, in a cell touched by missing data, or with ``D`` at or below ``1e-9`` (the ray
-would not come down to the seafloor there) scores ``floor``, as a ray without a hit does.
+the map or in a cell touched by missing data scores ``floor``, as a ray without a hit does.
+Where the seafloor falls away along the ray as steeply as the ray descends (``D <= 0``, a
+grazing stretch) the Newton step uses half the flat-seafloor rate ``-v_z`` instead, which
+still steps towards the seafloor and keeps the step bounded.
 """
 
 from __future__ import annotations
@@ -40,7 +42,6 @@ from .raycast import PARALLEL_MIN_RAYS, _cell_of
 
 __all__ = ["sounding_loglik"]
 
-_D_MIN = 1e-9  # as the exact caster's: below it the ray is tangent to the seafloor
 
 
 @numba.njit(cache=True)
@@ -63,6 +64,7 @@ def _candidate(c, cands, rows, offsets, dirs, ranges, scale, laplace, floor, blu
         z0 = cands[c, 2] + offsets[i, 2]
         t = r
         D = 0.0
+        d_min = 0.5 * max(-vz, 1e-3)
         ok = True
         for _ in range(steps):
             # Newton on f(t) = z(t) - h(x(t), y(t)), f' = -D, from the measured range.  The
@@ -95,10 +97,10 @@ def _candidate(c, cands, rows, offsets, dirs, ranges, scale, laplace, floor, blu
                 h += wy * row
                 hx += wy * drow
                 hy += dwy * row
-            D = hx * vx + hy * vy - vz
-            if D <= _D_MIN:
-                ok = False
-                break
+            # where the seafloor falls away as steeply as the ray (D <= 0, a grazing stretch)
+            # the step is taken with half the flat-seafloor rate: towards the seafloor, and
+            # bounded
+            D = max(hx * vx + hy * vy - vz, d_min)
             t += (z0 + t * vz - h) / D
         if not ok or not t > 0.0:
             ll += floor

@@ -118,7 +118,8 @@ def test_coarse_stage_keeps_the_best_and_scores_them_in_full(demo_map, screen):
     (search_coarse_beams=0 and no screen) all are scored in full."""
     truths, pings, _ = _rough_pings(demo_map, 1, seed=9)
     ping = pings[0]
-    cfg = FixConfig(search_screen=screen)
+    # the screen on every search beam (the default), or exact casts on 12 of them
+    cfg = FixConfig(search_screen=screen, search_coarse_beams=0 if screen else 12)
     prob = _Problem(demo_map, ping, cfg, sigmas=_widened(ping.sigmas, cfg.map_sigma))
     cov = np.diag([18.0**2, 18.0**2])
     xy, step = search_mod._lattice(truths[0][:2], cov, cfg)
@@ -133,7 +134,7 @@ def test_coarse_stage_keeps_the_best_and_scores_them_in_full(demo_map, screen):
     assert kept.sum() == search_mod._coarse_keep(cfg, cands.shape[0]) < cands.shape[0]
     assert np.array_equal(scores[kept], full[kept]) and np.array_equal(dz[kept], dz_full[kept])
     assert np.all(dz[~kept] == 0.0)
-    coarse = np.union1d(
+    coarse = np.union1d(sonar, others) if screen else np.union1d(
         sonar[np.linspace(0, sonar.size - 1, cfg.search_coarse_beams).round().astype(int)],
         others)
     if screen:

@@ -147,7 +147,7 @@ class FixConfig:
     search_max_candidates: int = 6000
     search_max_step: float = 3.5
     search_beams: int = 24
-    search_coarse_beams: int = 12
+    search_coarse_beams: int = 0
     search_screen: bool = True
     search_coarse_keep: float = 0.25
     refine_top: int = 12

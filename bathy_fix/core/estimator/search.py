@@ -25,6 +25,8 @@ __all__: list[str] = []
 # 3-sigma radius of ~500 m); beyond, the step coarsens again, so that one ping's search stays
 # near a second instead of growing with the region's area without bound
 _LATTICE_GROWTH_CAP = 16
+#: with the screen, this many of each stage-2 ring's 25 points (on average) are cast exactly
+_RING_CAST = 5
 
 
 def _starts(prob: _Problem, p0: np.ndarray, cov0: np.ndarray | None, base: np.ndarray,
@@ -186,7 +188,7 @@ def _search(prob: _Problem, p0: np.ndarray, cov0: np.ndarray, base: np.ndarray):
     # of them (five per pick, on average) are cast
     all_sonar = np.flatnonzero(base & (ping.kinds == SONAR))
     scores2, dz2 = _score_lattice(prob, cands2, all_sonar, others, 0.5 * fine, prof,
-                                  coarse=cfg.search_screen, keep=5 * pick.size)
+                                  coarse=cfg.search_screen, keep=_RING_CAST * pick.size)
     if prof:
         cands2[:, 2] += dz2
     pick2 = _pick_distinct(cands2, scores2, top, max(step, 5.0))
