@@ -51,10 +51,10 @@ class FixConfig:
         (:mod:`bathy_fix.core.soundings`: the seafloor's height and slope where each measured
         range puts the beam's end, refined by two Newton steps along the ray; no ray cast,
         about a tenth of a cast's cost) instead of exact casts; the survivors are cast
-        exactly either way.  With the screen on all 24 search beams, the truth's best
-        lattice point ranked within the best 10.5 % of the lattice in 84 rough-relief
-        searches (prior sigma 18 m, and from 141 m), against 4.5 % for exact casts on 12
-        beams (the previous coarse stage) at five times the cost
+        exactly either way.  On rough relief the truth's best lattice point ranked at worst
+        within the best 4.3 % of the lattice (prior sigma 18 m, 60 searches), 0.15 % (141 m
+        off, 24) and 2.7 % (300 m off, 120), against 4.5 %, 2.3 % and 7.4 % for exact casts
+        on 12 beams, the coarse stage before the screen, at about five times the cost
     search_coarse_keep : share of the lattice (of its first ``search_max_candidates``
         candidates; a third of this share beyond) that the coarse stage keeps, at least
         ``20 refine_top``
