@@ -78,6 +78,9 @@ class ReplayData:
     written : the output paths written, in order
     output_errors : why an output could not be written (a failed report, a full disk)
     wall : dict stage -> seconds
+    workers : per worker process (``jobs > 1``), in the order they finished: pings matched,
+        busy_s (matching them), cpu_s and pass_s (CPU and wall s of its pass), ready_s and
+        done_s (s after the launch): :func:`bathy_fix.replay.workers.parallel_outcomes`
     bag_span : (start, end) s of the log times read
     """
 
@@ -96,6 +99,7 @@ class ReplayData:
     written: list = field(default_factory=list)
     output_errors: list = field(default_factory=list)
     wall: dict = field(default_factory=dict)
+    workers: list = field(default_factory=list)
     bag_span: tuple = (math.nan, math.nan)
     bag_path: str = ""
     map_source: str = ""

@@ -279,6 +279,7 @@ class ReplayRun(Pass):
         res = parallel_outcomes(bag, self.params, roles, self.jobs, bmap, self.opts.progress,
                                 n_pings, self.stop)
         self.precomputed, self.worker_counters = res.outcomes, res.counters
+        self.data.workers = list(res.workers)
         if res.interrupted:  # replay up to the last ping a worker matched
             self.data.interrupted = res.interrupted
             self.limit = max(res.outcomes, default=-1) + 1

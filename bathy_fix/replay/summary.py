@@ -312,6 +312,8 @@ def _timing(data, duration: float | None) -> dict[str, Any]:
                        "mean": _f(lat.mean() * 1e3) if lat.size else None},
         "wall_s": {k: _f(v) for k, v in data.wall.items()},
         "jobs": int(data.jobs),
+        "workers": [{k: (v if k == "pings" else _f(v)) for k, v in w.items()}
+                    for w in data.workers],
         "real_time_factor": _f(duration / total) if duration and total else None,
     }
 

@@ -1,16 +1,24 @@
 """Parallel replay: the pings' outcomes from worker processes (``jobs > 1``).
 
 Pings are independent given the INS / DVL / IMU / prior streams, so each worker process
-(spawned) reads the bag, feeds every such message to its own FixPipeline and matches every
-``jobs``-th ping under the same look-ahead (:class:`WorkerPass`, the sequential pass's loop
+(spawned) reads the bag, feeds every such message to its own FixPipeline and matches the
+pings it claims under the same look-ahead (:class:`WorkerPass`, the sequential pass's loop
 and dispatch: :class:`bathy_fix.replay.passes.Pass`).  The rule is monotone in the stamp, so
-a worker holding only its own pings releases each at the same message as the single pipeline
-would.  The pipeline refuses a ping stamped at or before the previous one; a worker sees only
-its own pings, so it replays that check against every ping's stamp, and the outcomes equal a
-single pipeline's.  The main process then makes the sequential pass (bag copy, EKF, outputs)
-with these outcomes.
-"""
+a worker releases each ping at the same message as the single pipeline would.  The pipeline
+refuses a ping stamped at or before the previous one; a worker sees only the pings it
+claimed, so it replays that check against every ping's stamp, and the outcomes equal a
+single pipeline's.  The main process then makes the sequential pass (bag copy, EKF,
+outputs) with these outcomes.
 
+Balance: a worker claims a released ping unless a worker further on in the bag has already
+claimed a later one (one shared counter, :meth:`WorkerPass.claim`): whichever worker is
+ahead takes the next ping, and one that is behind (it started later, its core is shared
+with another process, it drew costly pings) skips to the front at the price of feeding the
+INS / DVL samples only.  A fixed share (every ``jobs``-th ping) finished one worker seconds
+after the other: the processes started one after the other (each ``start`` waited for the
+child to read the pickled map) and a loaded core slowed one worker alone.  The map now
+reaches the workers through a queue once all of them are started, so they start together.
+"""
 from __future__ import annotations
 
 import math
@@ -108,19 +116,37 @@ class _Notes(NamedTuple):
 
 
 class WorkerPass(Pass):
-    """Worker ``w`` of ``jobs``: feeds every pipeline input, matches the pings
-    ``k % jobs == w`` and puts ``("ping", k, outcome)`` on ``queue`` for each; errors are
-    the main pass's to count."""
+    """Worker ``w``: feeds every pipeline input, matches the pings it claims
+    (:meth:`claim`) and puts ``("ping", k, outcome)`` on ``queue`` for each; errors are the
+    main pass's to count.
 
-    def __init__(self, w: int, jobs: int, bmap: Any, params: Any, roles: Roles,
-                 queue: Any) -> None:
+    ``next_ping`` is the workers' shared counter (a ``multiprocessing.Value``, ``'q'``): the
+    index of the first ping no worker has claimed.  None: this worker matches every ping.
+    """
+
+    def __init__(self, w: int, bmap: Any, params: Any, roles: Roles, queue: Any,
+                 next_ping: Any = None) -> None:
         pipe = make_pipeline(bmap, params)
         mine = {r: v for r, v in roles.items() if r in PIPELINE_ROLES}
         super().__init__(pipe, Feeder(pipe, params, Counter()), mine)
-        self.w, self.jobs, self.queue = w, jobs, queue
+        self.w, self.queue, self.next_ping = w, queue, next_ping
         self.kind = sonar_kind(params)
         self.topics = {topic for topic, _, _ in mine.values()}
         self.running = -math.inf  # newest ping stamp the single pipeline would remember
+        self.busy = 0.0  # s spent matching the pings claimed
+        self.claimed = 0
+
+    def claim(self, k: int) -> bool:
+        """True when ping ``k`` is this worker's to match: no worker has claimed ``k`` or a
+        later ping.  Every worker releases the pings in increasing ``k``, so each ping is
+        claimed exactly once (by the worker that reaches it first)."""
+        if self.next_ping is None:
+            return True
+        with self.next_ping.get_lock():
+            if k < self.next_ping.value:
+                return False
+            self.next_ping.value = k + 1
+        return True
 
     def on_sonar(self, m: Message) -> None:
         try:
@@ -132,16 +158,19 @@ class WorkerPass(Pass):
         # the frame gate, finite)
         counts = (arrays is not None and math.isfinite(t)
                   and self.feed.reaches_pipeline(arrays.frame_id))
-        if self.k % self.jobs == self.w:
-            self.held.add(msgs.stamp_or_nan(m.msg), HeldPing(
-                self.k, m.raw, m.msg, m.ns, extra=_Notes(arrays, counts, self.running)))
+        self.held.add(msgs.stamp_or_nan(m.msg), HeldPing(
+            self.k, m.raw, m.msg, m.ns, extra=_Notes(arrays, counts, self.running)))
         if counts:
             self.running = max(self.running, t)
 
     def match(self, ping: HeldPing) -> None:
+        if not self.claim(ping.k):
+            return
+        self.claimed += 1
         arrays, counts, running = ping.extra
         t = arrays.t if arrays is not None else math.nan
         last = self.pipe.last_ping_stamp
+        t0 = time.perf_counter()
         try:
             if counts and t <= running and (last is None or t > last):
                 why = "duplicate_stamp" if t == running else "stamp_backwards"
@@ -151,14 +180,17 @@ class WorkerPass(Pass):
                 o = self.feed.sonar(ping.msg, self.kind, arrays)
         except (BathyFixError, ValueError):
             return  # counted by the main pass
+        finally:
+            self.busy += time.perf_counter() - t0
         self.queue.put(("ping", ping.k, o))
 
 
 # ----------------------------------------------------------------------------- processes
-def _worker_main(w: int, jobs: int, bag: str, params: Any, roles: Roles, bmap: Any,
-                 queue: Any) -> None:
-    """Worker ``w``'s process: its pass, each outcome sent as soon as it is known
-    (``("ping", k, outcome)``), then ``("done", w, counters)``, or ``("error", w, text)``.
+def _worker_main(w: int, jobs: int, setup: Any, queue: Any, next_ping: Any) -> None:
+    """Worker ``w``'s process: takes (bag, params, roles, map) from ``setup``, makes its
+    pass, sends each outcome as soon as it is known (``("ping", k, outcome)``), then
+    ``("done", w, counters)`` (with ``counters["timing"]``: :func:`_timing`), or
+    ``("error", w, text)``.
 
     SIGINT is blocked (:func:`_start_workers`) and ignored: the terminal sends Ctrl-C to
     the whole process group, and the main process decides (:func:`parallel_outcomes`)."""
@@ -170,39 +202,74 @@ def _worker_main(w: int, jobs: int, bag: str, params: Any, roles: Roles, bmap: A
             numba.set_num_threads(max(1, numba.config.NUMBA_NUM_THREADS // jobs))
         except (ImportError, ValueError):  # pragma: no cover
             pass
-        wp = WorkerPass(w, jobs, bmap, params, roles, queue)
+        bag, params, roles, bmap = setup.get()
+        t0, c0, ready = time.perf_counter(), time.process_time(), time.time()
+        wp = WorkerPass(w, bmap, params, roles, queue, next_ping)
         with BagReader(bag) as reader:
             wp.run(reader.messages(wp.topics))
-        queue.put(("done", w, wp.pipe.counters()))
+        counters = wp.pipe.counters()
+        counters["timing"] = {"pings": wp.claimed, "busy_s": wp.busy,
+                              "cpu_s": time.process_time() - c0,
+                              "pass_s": time.perf_counter() - t0, "ready": ready,
+                              "done": time.time()}
+        queue.put(("done", w, counters))
     except Exception as exc:  # noqa: BLE001 - reported by the main process
         queue.put(("error", w, f"{type(exc).__name__}: {exc}"))
 
 
-def _start_workers(ctx: Any, jobs: int, args: tuple) -> list:
-    """Start the worker processes with SIGINT blocked: the mask is inherited through
-    spawn's exec, so a Ctrl-C (sent to the whole process group) never reaches a worker, and
-    one that arrives here while a worker starts is delivered to this process afterwards."""
+def _start_workers(ctx: Any, jobs: int, args: tuple, queue: Any) -> tuple[list, tuple]:
+    """Start the worker processes, then hand each its inputs (``args``: bag, params,
+    roles, map) through a queue; (processes, the shared objects they use: to be kept
+    referenced until they are done).
+
+    The map is megabytes: passed as a process argument, each ``start`` waits until its
+    child has started Python and read it, so the workers started one after the other
+    (seconds apart).  Through the queue they start together.
+
+    SIGINT is blocked meanwhile: the mask is inherited through spawn's exec, so a Ctrl-C
+    (sent to the whole process group) never reaches a worker, and one that arrives here
+    while a worker starts is delivered to this process afterwards."""
     main = threading.current_thread() is threading.main_thread()
+    setup = ctx.Queue()
+    next_ping = ctx.Value("q", 0)
     if main:
         signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
     try:
-        procs = [ctx.Process(target=_worker_main, args=(w, jobs, *args), daemon=True,
-                             name=f"bathy_fix replay worker {w}") for w in range(jobs)]
+        procs = [ctx.Process(target=_worker_main, args=(w, jobs, setup, queue, next_ping),
+                             daemon=True, name=f"bathy_fix replay worker {w}")
+                 for w in range(jobs)]
         for p in procs:
             p.start()
     finally:
         if main:
             signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
-    return procs
+    for _ in procs:
+        setup.put(args)
+    return procs, (setup, next_ping)
+
+
+def _timing(finished: list[dict], launched: float) -> list[dict]:
+    """Per worker (in the order they finished): pings matched, busy s (matching them),
+    CPU s and wall s of its pass, and when it was ready and done (s after the launch)."""
+    out = []
+    for c in finished:
+        t = c.get("timing") or {}
+        out.append({"pings": t.get("pings"), "busy_s": t.get("busy_s"),
+                    "cpu_s": t.get("cpu_s"), "pass_s": t.get("pass_s"),
+                    "ready_s": t.get("ready", launched) - launched,
+                    "done_s": t.get("done", launched) - launched})
+    return out
 
 
 class Outcomes(NamedTuple):
     """What the workers produced: ``{k: outcome}``, the merged counters (None when the run
-    was interrupted before every worker finished) and the signal that interrupted it."""
+    was interrupted before every worker finished), the signal that interrupted it and each
+    finished worker's timing (:func:`_timing`)."""
 
     outcomes: dict
     counters: dict | None
     interrupted: str | None
+    workers: tuple = ()
 
 
 def parallel_outcomes(bag: Path, params: Any, roles: Roles, jobs: int, bmap: Any,
@@ -222,7 +289,8 @@ def parallel_outcomes(bag: Path, params: Any, roles: Roles, jobs: int, bmap: Any
     ctx = mp.get_context("spawn")
     q = ctx.Queue()
     bar = progress_bar(progress, n_pings, "ping")
-    procs = _start_workers(ctx, jobs, (str(bag), params, roles, bmap, q))
+    launched = time.time()
+    procs, shared = _start_workers(ctx, jobs, (str(bag), params, roles, bmap), q)
     outcomes: dict[int, Any] = {}
     finished: list[dict] = []
     interrupted = None
@@ -247,10 +315,13 @@ def parallel_outcomes(bag: Path, params: Any, roles: Roles, jobs: int, bmap: Any
             if p.is_alive():  # pragma: no cover - a worker that ignores SIGTERM
                 p.kill()
                 p.join()
+        shared[0].cancel_join_thread()  # the setup queue: what a dead worker left unread
+        shared[0].close()
         if bar is not None:
             bar.close()
     counters = _merge_counters(finished) if len(finished) == jobs else None
-    return Outcomes(outcomes, counters, str(interrupted) if interrupted else None)
+    return Outcomes(outcomes, counters, str(interrupted) if interrupted else None,
+                    tuple(_timing(finished, launched)))
 
 
 def _receive(item: tuple, outcomes: dict, finished: list, bar: Any) -> None:
