@@ -1,27 +1,32 @@
-"""Replay speed as a multiple of real time at a 10 Hz ping rate, and where the time goes.
+"""Replay speed as a multiple of real time at a 10 Hz ping rate: open and closed loop, in
+process, on two estimator threads and on worker processes, in one run.
 
 Simulates a mission over maps/demo_bay.tif with the sonar at ``--ping-rate`` (10 Hz), writes
 it as a bag, and replays it with ``bathy_fix.replay.replay`` (the fix node's pipeline plus
-the EKF, output bag written, no report) in several settings:
+the EKF, output bag written, no report) in these cases:
 
-* ``default``: the simulator's INS (15 m initial error, reported sigma 10 m growing by 1 % of
-  distance): the search covers +-3 sigma, about +-30 m;
-* ``good prior``: an INS that is 2 m off and says so (sigma 2 m): a small search region;
-* ``jobs=N``: the default case with N worker processes;
-* ``closed loop (prior from EKF)``: the default bag with fix_node's ``ins_topic`` set to the
-  EKF's output (``/odometry/filtered``, attitude from ``/ins/imu``): once the filter has
-  converged every fix is a local refinement instead of a +-30 m search;
+* ``open loop``: the simulator's INS as the prior (15 m initial error, reported sigma 10 m
+  growing by 1 % of distance): a search over +-3 sigma, about +-30 m, every ping;
+* ``closed loop``: ``config/closed_loop.yaml`` (the prior from the EKF's output): once the
+  filter has converged every fix is a local refinement;
 
-then profiles the estimator on the same pings (cProfile) to split its time into the lattice
-search, the refinement climbs (Levenberg-Marquardt), the polish step and the rest.
+each with ``jobs 1`` (in process, FixConfig ``threads`` 1), ``jobs 1, threads 2`` (the
+estimator's batches and climbs on two threads) and ``jobs 2`` (two worker processes; a
+closed loop always runs in process, so its ``jobs 2`` is the in-process replay again, run to
+show it).  Then the estimator's profile on the open-loop pings (cProfile: the lattice search,
+the refinement climbs, the polish step).
 
-Target (issue 4): >= 50x real time.  Each case prints: pings, ok fixes, wall time, real-time
-factor, pipeline ms per ping (p50 / p99), the time outside the pipeline (bag reading, message
-conversion, EKF, bag writing), the EKF's share of it, ray casts and search candidates per ping
-(counts: robust to a loaded machine), and the median horizontal fix and EKF errors.
+Each case prints: pings, the fixes' status counts (speed must not cost fixes) and whether
+every ping's status and fix equal the ``jobs 1`` case's, wall time, real-time factor, the
+speed-up over ``jobs 1`` of the same loop, pipeline ms per ping (p50 / p99), the time
+outside the pipeline per ping (bag reading, message conversion, EKF, bag writing) and the
+EKF's part of it, and the CPU seconds used (this process and its workers: CPU / wall below
+the cores used means the cores were shared with other work).  With workers, each worker's
+pings, busy and CPU seconds and when it was ready and done (after the launch).  The machine
+is shared: compare the ratios of one run, not figures of different runs.
 
 Run from the repository root:  .venv/bin/python bench/replay_speed.py [--duration 30]
-[--region rough]
+[--region rough] [--no-profile]
 """
 
 from __future__ import annotations
@@ -31,6 +36,7 @@ import cProfile
 import math
 import os
 import pstats
+import resource
 import shutil
 import sys
 import tempfile
@@ -68,41 +74,108 @@ def make_bag(bmap, out: Path, duration: float, rate: float, region: str, ins: si
 #: (bathy_fix.interfaces.params.fix_node.check_closed_loop)
 CLOSED_LOOP_YAML = ROOT / "config" / "closed_loop.yaml"
 
+#: (case name, closed loop, jobs, estimator threads), in the order they run
+CASES = (("open loop, jobs 1", False, 1, 1), ("open loop, jobs 1, threads 2", False, 1, 2),
+         ("open loop, jobs 2", False, 2, 1), ("closed loop, jobs 1", True, 1, 1),
+         ("closed loop, jobs 1, threads 2", True, 1, 2), ("closed loop, jobs 2", True, 2, 1))
 
-def run_case(name: str, bag: Path, out: Path, bmap, jobs: int = 1,
-             params_file: Path | None = None) -> dict:
+HEADER = (f"{'case':<31} {'pings':>5} {'ok':>4} {'same':>4} {'wall s':>6} {'speed':>7} "
+          f"{'vs j1':>5} {'p50 ms':>6} {'p99 ms':>6} {'out ms':>6} {'ekf ms':>6} {'cpu s':>6}"
+          f"  statuses")
+
+
+def _cpu() -> float:
+    """CPU seconds of this process and of its finished children (the workers)."""
+    me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(
+        resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
+
+
+def _same(a: list, b: list) -> bool:
+    """Every ping's status equal and every fix within 1e-6 m (the workers' outcomes equal
+    the in-process pipeline's)."""
+    if len(a) != len(b):
+        return False
+    for x, y in zip(a, b):
+        if x.status != y.status or (x.fix is None) != (y.fix is None):
+            return False
+        if x.fix is not None and np.max(np.abs(x.fix.position - y.fix.position)) > 1e-6:
+            return False
+    return True
+
+
+def run_case(name: str, closed: bool, jobs: int, threads: int, bag: Path, out: Path, bmap,
+             reference: dict | None) -> dict:
+    """Replay ``bag`` in one setting and print its row (module docstring)."""
     from bathy_fix.interfaces.params import fix_node as fp
 
     shutil.rmtree(out, ignore_errors=True)
-    t0 = time.perf_counter()
-    data = replay(bag, out, ReplayOptions(params=fp.load_params(params_file), bmap=bmap,
-                                          jobs=jobs, progress=False, write_report=False))
-    wall = time.perf_counter() - t0
+    params = fp.load_params([str(CLOSED_LOOP_YAML)] if closed else [],
+                            overrides={"threads": threads})
+    load = os.getloadavg()[0]
+    c0, t0 = _cpu(), time.perf_counter()
+    data = replay(bag, out, ReplayOptions(params=params, bmap=bmap, jobs=jobs,
+                                          progress=False, write_report=False))
+    wall, cpu = time.perf_counter() - t0, _cpu() - c0
     s = summarize(data, bmap)
     lat = np.array([o.latency for o in data.outcomes if o.fix is not None])
     w = data.wall
-    pipeline = w.get("pipeline", 0.0) if jobs == 1 else w.get("pings_parallel", 0.0)
-    other = wall - pipeline
-    dur = s["bag_duration_s"]
-    fixes = [o.fix for o in data.outcomes if o.fix is not None]
     n = max(len(data.outcomes), 1)
-    ekf_err = ((s.get("ekf") or {}).get("horizontal_error_m") or {}).get("median")
-    row = dict(case=name, pings=len(data.outcomes), ok=s["pings"]["ok"], wall=wall,
-               rtf=dur / wall, p50=np.median(lat) * 1e3 if lat.size else math.nan,
-               p99=np.percentile(lat, 99) * 1e3 if lat.size else math.nan,
-               pipeline=pipeline, other=other, ekf=w.get("ekf", 0.0),
-               rays=sum(f.ray_casts for f in fixes) / n,
-               cands=sum(f.candidates for f in fixes) / n,
-               err=(s["fixes"].get("horizontal_error_m") or {}).get("median"), ekf_err=ekf_err)
-
-    def r2(v):
-        return "n/a" if v is None else f"{v:.2f}"
-
-    print(f"{name:<30} {row['pings']:5d} {row['ok']:5d} {wall:7.1f} {row['rtf']:7.2f}x "
-          f"{row['p50']:7.1f} {row['p99']:7.1f} {pipeline:8.1f} {other:7.1f} {row['ekf']:6.2f}"
-          f" {row['rays']:8.0f} {row['cands']:6.0f}  {r2(row['err']):>5} {r2(ekf_err):>5}",
-          flush=True)
+    pipeline = w.get("pipeline", 0.0) if data.jobs == 1 else w.get("pings_parallel", 0.0)
+    rtf = s["bag_duration_s"] / wall
+    row = dict(case=name, closed=closed, jobs=data.jobs, threads=threads, wall=wall,
+               rtf=rtf, pings=len(data.outcomes), ok=s["pings"]["ok"],
+               statuses=dict(sorted(s["pings"]["by_status"].items())), load=load, cpu=cpu,
+               outcomes=data.outcomes, workers=data.workers,
+               out_ms=(wall - pipeline) / n * 1e3, ekf_ms=w.get("ekf", 0.0) / n * 1e3,
+               duration=s["bag_duration_s"])
+    row["speedup"] = wall and (reference["wall"] / wall if reference else 1.0)
+    same = "-" if reference is None else ("yes" if _same(reference["outcomes"],
+                                                         data.outcomes) else "NO")
+    others = ", ".join(f"{k} {v}" for k, v in row["statuses"].items() if k != "ok")
+    p50 = np.median(lat) * 1e3 if lat.size else math.nan
+    p99 = np.percentile(lat, 99) * 1e3 if lat.size else math.nan
+    print(f"{name:<31} {row['pings']:5d} {row['ok']:4d} {same:>4} {wall:6.2f} {rtf:6.2f}x "
+          f"{row['speedup']:5.2f} {p50:6.1f} {p99:6.1f} {row['out_ms']:6.2f} "
+          f"{row['ekf_ms']:6.2f} {cpu:6.1f}  {others or '-'}  (load {load:.1f})", flush=True)
+    for k, wk in enumerate(data.workers):
+        print(f"    worker {k}: {wk['pings']} pings, busy {wk['busy_s']:.2f} s, CPU "
+              f"{wk['cpu_s']:.2f} s, ready {wk['ready_s']:.2f} s, done {wk['done_s']:.2f} s "
+              "after the launch", flush=True)
     return row
+
+
+def report(rows: list[dict], rate: float) -> None:
+    """The targets, the time outside the pipeline, and when processes beat threads."""
+    by = {r["case"]: r for r in rows}
+    for loop, target in (("open", 20.0), ("closed", 50.0)):
+        best = max((r for r in rows if r["closed"] == (loop == "closed")),
+                   key=lambda r: r["rtf"])
+        print(f"{loop} loop: best {best['rtf']:.1f}x real time ({best['case']}); target "
+              f"{target:g}x = {1e3 / (target * rate):.1f} ms per ping at {rate:g} Hz, "
+              "all stages")
+    for r in (by["open loop, jobs 1"], by["closed loop, jobs 1"]):
+        print(f"outside the pipeline (read, convert, EKF, write), {r['case']}: "
+              f"{r['out_ms']:.2f} ms per ping (EKF {r['ekf_ms']:.2f}) -> "
+              f"{1e3 / rate / max(r['out_ms'], 1e-9):.0f}x real time on its own")
+    j1, t2, j2 = (by[f"open loop, jobs {x}"] for x in ("1", "1, threads 2", "2"))
+    start = max((wk["ready_s"] for wk in j2["workers"]), default=0.0)
+    print(f"open loop: jobs 2 {j2['speedup']:.2f}x, threads 2 {t2['speedup']:.2f}x the "
+          f"in-process speed; processes / threads {t2['wall'] / j2['wall']:.2f} "
+          f"(load {j2['load']:.1f} / {t2['load']:.1f} before each)")
+    # wall = start-up + per mission second: processes win on missions longer than where the
+    # two lines cross
+    a = j1["wall"] / j1["duration"]
+    b = (j2["wall"] - start) / j2["duration"]
+    a2 = t2["wall"] / t2["duration"]
+    if b < min(a, a2):
+        print(f"workers ready after {start:.1f} s: jobs 2 beats jobs 1 on missions longer than "
+              f"{start / (a - b):.0f} s and threads 2 beyond {start / max(a2 - b, 1e-9):.0f} s"
+              " at this load")
+    else:
+        print(f"workers ready after {start:.1f} s: jobs 2 did not beat "
+              f"{'threads 2' if a2 < a else 'jobs 1'} per mission second at this load "
+              "(the other core was busy)")
 
 
 def profile_estimator(bag: Path, bmap, n: int = 60) -> None:
@@ -162,8 +235,6 @@ def main(argv=None) -> int:
     ap.add_argument("--duration", type=float, default=30.0, help="mission seconds (30)")
     ap.add_argument("--ping-rate", type=float, default=10.0, help="Hz (10)")
     ap.add_argument("--region", choices=sorted(REGIONS), default="rough")
-    ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
-                    help="workers of the parallel case (CPU count)")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--no-profile", action="store_true")
     args = ap.parse_args(argv)
@@ -174,40 +245,27 @@ def main(argv=None) -> int:
         bag = tmp / "default"
         make_bag(bmap, bag, args.duration, args.ping_rate, args.region, sim.InsModel(),
                  args.seed)
-        good = tmp / "good"
-        make_bag(bmap, good, args.duration, args.ping_rate, args.region,
-                 sim.InsModel(initial_offset=2.0, initial_sigma=2.0, drift_fraction=0.002),
-                 args.seed)
-        # warm the JIT caches so that the first case is not charged for compilation
+        # warm the JIT caches (serial and threaded kernels, search and closed loop) so that
+        # the first cases are not charged for compilation
+        from bathy_fix.interfaces.params import fix_node as fp
+
         warm = tmp / "warm"
         make_bag(bmap, warm, 3.0, args.ping_rate, args.region, sim.InsModel(), args.seed)
-        replay(warm, tmp / "warm_out", ReplayOptions(bmap=bmap, progress=False,
-                                                     write_report=False))
+        for files in ([], [str(CLOSED_LOOP_YAML)]):
+            replay(warm, tmp / "warm_out", ReplayOptions(
+                params=fp.load_params(files, overrides={"threads": 2}), bmap=bmap,
+                progress=False, write_report=False))
         print(f"replay speed: {args.duration:g} s over the {args.region} region, "
               f"{args.ping_rate:g} Hz pings, {os.cpu_count()} CPUs "
               f"(load average {os.getloadavg()[0]:.1f})")
-        print(f"{'case':<30} {'pings':>5} {'ok':>5} {'wall s':>7} {'speed':>8} "
-              f"{'p50 ms':>7} {'p99 ms':>7} {'pipe s':>8} {'other s':>7} {'ekf s':>6} "
-              f"{'rays/pg':>8} {'cand/pg':>6}  {'fix m':>5} {'ekf m':>5}")
-        rows = [run_case("default (INS 10 m)", bag, tmp / "o1", bmap),
-                run_case("good prior (INS 2 m)", good, tmp / "o2", bmap)]
-        if args.jobs > 1:
-            rows.append(run_case(f"default, jobs={args.jobs}", bag, tmp / "o3", bmap,
-                                 args.jobs))
-        rows.append(run_case("closed loop (prior from EKF)", bag, tmp / "o4", bmap,
-                             params_file=CLOSED_LOOP_YAML))
-        best = max(r["rtf"] for r in rows)
-        per_ping_budget = 1e3 / (50 * args.ping_rate)
-        print(f"\nbest {best:.2f}x real time; target 50x needs <= {per_ping_budget:.1f} ms per "
-              f"ping at {args.ping_rate:g} Hz (all stages)")
-        for r in (rows[0], rows[-1]):
-            other = r["other"] / max(r["pings"], 1) * 1e3
-            print(f"outside the pipeline (read, convert, EKF, write), {r['case']}: "
-                  f"{other:.2f} ms per ping (EKF {r['ekf'] / max(r['pings'], 1) * 1e3:.2f}) "
-                  f"-> {1e3 / args.ping_rate / max(other, 1e-9):.0f}x real time on its own")
-        print(f"closed loop / default: {rows[-1]['rays'] / max(rows[0]['rays'], 1):.2f} of the "
-              f"ray casts, {rows[-1]['cands'] / max(rows[0]['cands'], 1):.3f} of the search "
-              f"candidates, {rows[0]['wall'] / rows[-1]['wall']:.1f}x faster")
+        print(HEADER)
+        rows: list[dict] = []
+        for name, closed, jobs, threads in CASES:
+            ref = next((r for r in rows if r["closed"] == closed), None)
+            rows.append(run_case(name, closed, jobs, threads, bag, tmp / f"o{len(rows)}",
+                                 bmap, ref))
+        print()
+        report(rows, args.ping_rate)
         if not args.no_profile:
             profile_estimator(bag, bmap)
     finally:
