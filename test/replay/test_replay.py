@@ -67,6 +67,21 @@ def test_storage_and_workers_do_not_change_the_outcomes(replayed):
             np.testing.assert_allclose(x.fix.covariance, y.fix.covariance, rtol=0, atol=1e-12)
 
 
+def test_workers_share_the_pings_and_report_their_time(replayed, checked_summary):
+    """Every ping matched by exactly one of the two workers (the claims), each worker's
+    timing in the data and in summary.json."""
+    out, data = replayed["sqlite3"]
+    assert data.jobs == 2 and len(data.workers) == 2
+    assert sum(w["pings"] for w in data.workers) == len(data.outcomes) == 50
+    for w in data.workers:
+        assert w["pings"] >= 1
+        assert 0.0 < w["busy_s"] <= w["pass_s"]
+        assert 0.0 < w["cpu_s"] and 0.0 <= w["ready_s"] < w["done_s"]
+    timing = checked_summary(out)["timing"]
+    assert [w["pings"] for w in timing["workers"]] == [w["pings"] for w in data.workers]
+    assert checked_summary(replayed["mcap"][0])["timing"]["workers"] == []
+
+
 @pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
 def test_output_bag_types_and_stamps(replayed, sim_bags, storage):
     out, data = replayed[storage]
