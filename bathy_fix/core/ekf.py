@@ -157,6 +157,8 @@ class State(IntEnum):
 DIM_X = len(State)
 _POS = slice(State.X, State.Z + 1)
 _BIAS = slice(State.HEADING_BIAS, State.VEL_SCALE + 1)
+#: 1e-12 I (DIM_X, DIM_X): the jitter of the covariance check (scaled by the trace)
+_EYE_1E12 = 1e-12 * np.eye(DIM_X)
 
 
 @dataclass(frozen=True)
@@ -443,9 +445,11 @@ def _velocity_jacobian(x: np.ndarray, u: np.ndarray) -> np.ndarray:
     b, s = x[State.HEADING_BIAS], x[State.VEL_SCALE]
     c, sn = math.cos(b), math.sin(b)
     k = 1.0 + s
-    d_b = np.array([-sn * u[0] + c * u[1], -c * u[0] - sn * u[1], 0.0]) / k
-    d_s = -np.array([c * u[0] + sn * u[1], -sn * u[0] + c * u[1], u[2]]) / (k * k)
-    return np.column_stack([d_b, d_s])
+    kk = k * k
+    u0, u1, u2 = float(u[0]), float(u[1]), float(u[2])
+    return np.array([[(-sn * u0 + c * u1) / k, -(c * u0 + sn * u1) / kk],
+                     [(-c * u0 - sn * u1) / k, -(-sn * u0 + c * u1) / kk],
+                     [0.0 / k, -u2 / kk]])
 
 
 # --------------------------------------------------------------------------------------------
@@ -505,11 +509,11 @@ class _Adapter:
     def _check(self, x0: np.ndarray, P0: np.ndarray) -> bool:
         """Symmetrise P; restore the previous x, P if anything became unusable."""
         P = 0.5 * (self.kf.P + self.kf.P.T)
-        ok = bool(np.all(np.isfinite(self.kf.x)) and np.all(np.isfinite(P))
+        ok = bool(np.isfinite(self.kf.x).all() and np.isfinite(P).all()
                   and abs(self.kf.x[State.VEL_SCALE, 0]) < _MAX_ABS_SCALE)
         if ok:
             try:
-                np.linalg.cholesky(P + 1e-12 * np.eye(DIM_X) * max(1.0, np.trace(P)))
+                np.linalg.cholesky(P + _EYE_1E12 * max(1.0, np.trace(P)))
             except np.linalg.LinAlgError:
                 ok = False
         if ok:
@@ -766,18 +770,32 @@ class TrnEkf:
         F[_POS, _BIAS] = dt * J
         F[State.Z, State.HEAVE] = g
         F[State.HEAVE, State.HEAVE] = phi
-        Qb = np.diag([cfg.heading_bias_rw ** 2, cfg.velocity_scale_rw ** 2])
-        Qv = np.diag([cfg.velocity_noise_density ** 2] * 2
-                     + [cfg.vertical_velocity_noise_density ** 2])
+        Qb, Qv = self._noise_densities()
         Q = np.zeros((DIM_X, DIM_X))
-        Q[_POS, _POS] = Qv * dt + J @ Qb @ J.T * dt ** 3 / 3.0
-        Q[_POS, _BIAS] = J @ Qb * dt ** 2 / 2.0
+        JQb = J @ Qb
+        Q[_POS, _POS] = Qv * dt + JQb @ J.T * dt ** 3 / 3.0
+        Q[_POS, _BIAS] = JQb * dt ** 2 / 2.0
         Q[_BIAS, _POS] = Q[_POS, _BIAS].T
         Q[_BIAS, _BIAS] = Qb * dt
-        zw = [State.Z, State.HEAVE]
-        Q[np.ix_(zw, zw)] += Qw
+        z, w = State.Z, State.HEAVE
+        Q[z, z] += Qw[0, 0]
+        Q[z, w] += Qw[0, 1]
+        Q[w, z] += Qw[1, 0]
+        Q[w, w] += Qw[1, 1]
         Q[State.VERTICAL_OFFSET, State.VERTICAL_OFFSET] = cfg.vertical_offset_rw ** 2 * dt
         return F, Q
+
+    def _noise_densities(self) -> tuple[np.ndarray, np.ndarray]:
+        """Qb (2, 2) and Qv (3, 3) of :meth:`transition` (the config's densities squared),
+        made once per config: the filter steps at the INS rate and more in a replay."""
+        cfg = self.config
+        cached = getattr(self, "_densities", None)
+        if cached is None or cached[0] is not cfg:
+            Qb = np.diag([cfg.heading_bias_rw ** 2, cfg.velocity_scale_rw ** 2])
+            Qv = np.diag([cfg.velocity_noise_density ** 2] * 2
+                         + [cfg.vertical_velocity_noise_density ** 2])
+            cached = self._densities = (cfg, Qb, Qv)
+        return cached[1], cached[2]
 
     def peek(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """State and covariance propagated to ``t`` with the held input; the filter is unchanged.
