@@ -26,7 +26,9 @@ pings, busy and CPU seconds and when it was ready and done (after the launch).  
 is shared: compare the ratios of one run, not figures of different runs.
 
 Run from the repository root:  .venv/bin/python bench/replay_speed.py [--duration 30]
-[--region rough] [--no-profile]
+[--region rough] [--no-profile]; prefix ``OMP_WAIT_POLICY=PASSIVE`` to have numba's OpenMP
+threads sleep instead of spinning between parallel regions (it must be set before the
+process starts them; the header says which).
 """
 
 from __future__ import annotations
@@ -84,6 +86,16 @@ HEADER = (f"{'case':<31} {'pings':>5} {'ok':>4} {'same':>4} {'wall s':>6} {'spee
           f"  statuses")
 
 
+def _threading_layer() -> str:
+    """numba's threading layer (after the warm-up has run its parallel kernels)."""
+    import numba
+
+    try:
+        return numba.threading_layer()
+    except ValueError:  # no parallel kernel has run
+        return "not started"
+
+
 def _cpu() -> float:
     """CPU seconds of this process and of its finished children (the workers)."""
     me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(
@@ -126,7 +138,7 @@ def run_case(name: str, closed: bool, jobs: int, threads: int, bag: Path, out: P
     row = dict(case=name, closed=closed, jobs=data.jobs, threads=threads, wall=wall,
                rtf=rtf, pings=len(data.outcomes), ok=s["pings"]["ok"],
                statuses=dict(sorted(s["pings"]["by_status"].items())), load=load, cpu=cpu,
-               outcomes=data.outcomes, workers=data.workers,
+               outcomes=data.outcomes, workers=data.workers, loop=w.get("loop", 0.0),
                out_ms=(wall - pipeline) / n * 1e3, ekf_ms=w.get("ekf", 0.0) / n * 1e3,
                duration=s["bag_duration_s"])
     row["speedup"] = wall and (reference["wall"] / wall if reference else 1.0)
@@ -163,6 +175,18 @@ def report(rows: list[dict], rate: float) -> None:
     print(f"open loop: jobs 2 {j2['speedup']:.2f}x, threads 2 {t2['speedup']:.2f}x the "
           f"in-process speed; processes / threads {t2['wall'] / j2['wall']:.2f} "
           f"(load {j2['load']:.1f} / {t2['load']:.1f} before each)")
+    per = {r["case"]: r["cpu"] / max(r["pings"], 1) * 1e3 for r in (j1, t2, j2)}
+    print(f"open loop CPU per ping (this process and its workers): jobs 1 "
+          f"{per[j1['case']]:.1f} ms, threads 2 {per[t2['case']]:.1f} ms "
+          f"({per[t2['case']] / per[j1['case']]:.2f}x), jobs 2 {per[j2['case']]:.1f} ms "
+          f"({per[j2['case']] / per[j1['case']]:.2f}x: start-up, each worker reads the whole "
+          "bag, the main pass)")
+    if j2["workers"]:  # what the workers' CPU seconds would take on idle cores
+        idle = start + max(wk["cpu_s"] for wk in j2["workers"]) + j2["loop"]
+        print(f"estimate on {len(j2['workers'])} idle cores (start-up + the busiest worker's "
+              f"CPU s + the main pass): jobs 2 {idle:.1f} s = {j2['duration'] / idle:.1f}x "
+              f"real time, against jobs 1's {j1['cpu']:.1f} CPU s = "
+              f"{j1['duration'] / j1['cpu']:.1f}x")
     # wall = start-up + per mission second: processes win on missions longer than where the
     # two lines cross
     a = j1["wall"] / j1["duration"]
@@ -257,7 +281,9 @@ def main(argv=None) -> int:
                 progress=False, write_report=False))
         print(f"replay speed: {args.duration:g} s over the {args.region} region, "
               f"{args.ping_rate:g} Hz pings, {os.cpu_count()} CPUs "
-              f"(load average {os.getloadavg()[0]:.1f})")
+              f"(load average {os.getloadavg()[0]:.1f}); numba threading layer "
+              f"{_threading_layer()}, OMP_WAIT_POLICY "
+              f"{os.environ.get('OMP_WAIT_POLICY', 'unset (spins)')}")
         print(HEADER)
         rows: list[dict] = []
         for name, closed, jobs, threads in CASES:
