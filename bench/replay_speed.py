@@ -202,6 +202,73 @@ def report(rows: list[dict], rate: float) -> None:
               "(the other core was busy)")
 
 
+#: the closed-loop replay's stages (overhead_breakdown): label -> (module, class, methods)
+STAGES = {
+    "estimate_fix (the fix itself)": ("bathy_fix.core.pipeline", None, ("estimate_fix",)),
+    "sonar conversion, pipeline outside the fix": ("bathy_fix.replay.run", "ReplayRun",
+                                                   ("_outcome",)),
+    "EKF (EkfRunner)": ("bathy_fix.core.ekf_runner", "EkfRunner",
+                        ("add_fix", "add_ins", "add_depth")),
+    "writing (copy, fixes, odometry, close)": ("bathy_fix.bag.writer", "BagWriter",
+                                               ("write_raw", "write_message", "write",
+                                                "close")),
+    "decoding (deserialize)": ("bathy_fix.bag.reader", "BagReader", ("deserialize",)),
+    "conversion and dispatch (INS, DVL, truth, EKF I/O)": (
+        "bathy_fix.replay.run", "ReplayRun",
+        ("on_ins", "on_dvl", "on_imu", "on_truth", "on_ekf_ins", "_ekf_output", "_fuse")),
+}
+
+
+def overhead_breakdown(bag: Path, out: Path, bmap) -> None:
+    """The closed-loop replay once more with a timer on each stage (STAGES; a stage's time
+    excludes the stages it calls), per ping; what is left is the pass's own loop (reading,
+    look-ahead, counting).  The timers add a little to each stage."""
+    import importlib
+
+    from bathy_fix.interfaces.params import fix_node as fp
+
+    acc: dict[str, float] = {}
+    stack: list[list] = []
+    undo = []
+
+    def timed(label, f):
+        def g(*a, **k):
+            stack.append([time.perf_counter(), 0.0])
+            try:
+                return f(*a, **k)
+            finally:
+                t0, inner = stack.pop()
+                dt = time.perf_counter() - t0
+                acc[label] = acc.get(label, 0.0) + dt - inner
+                if stack:
+                    stack[-1][1] += dt
+        return g
+
+    for label, (mod, cls, names) in STAGES.items():
+        owner = importlib.import_module(mod)
+        owner = getattr(owner, cls) if cls else owner
+        for name in names:
+            f = getattr(owner, name)
+            undo.append((owner, name, f))
+            setattr(owner, name, timed(label, f))
+    try:
+        shutil.rmtree(out, ignore_errors=True)
+        t0 = time.perf_counter()
+        data = replay(bag, out, ReplayOptions(params=fp.load_params([str(CLOSED_LOOP_YAML)]),
+                                              bmap=bmap, progress=False, write_report=False))
+        wall = time.perf_counter() - t0
+    finally:
+        for owner, name, f in undo:
+            setattr(owner, name, f)
+    n = max(len(data.outcomes), 1)
+    print(f"\nclosed loop, jobs 1, per ping ({n} pings, {wall / n * 1e3:.2f} ms per ping "
+          "with the timers):")
+    for label, t in sorted(acc.items(), key=lambda kv: -kv[1]):
+        print(f"  {label:<52} {t / n * 1e3:6.3f} ms")
+    print(f"  {'the rest (reading, look-ahead, counting, set-up)':<52} "
+          f"{(wall - sum(acc.values())) / n * 1e3:6.3f} ms")
+
+
 def profile_estimator(bag: Path, bmap, n: int = 60) -> None:
     """cProfile of the pipeline on the first n pings: time by estimator stage."""
     from bathy_fix.interfaces import messages as msgconv
@@ -292,6 +359,7 @@ def main(argv=None) -> int:
                                  bmap, ref))
         print()
         report(rows, args.ping_rate)
+        overhead_breakdown(bag, tmp / "breakdown", bmap)
         if not args.no_profile:
             profile_estimator(bag, bmap)
     finally:
