@@ -82,8 +82,8 @@ def auto_jobs(n_pings: int | None) -> int:
     at least 1 and at most 4.
 
     Workers pay off only on idle cores: a worker takes seconds to start (spawn, imports,
-    numba caches), and a single process already runs the search lattice on every numba
-    thread (bench/replay_speed.py measures the trade-off).
+    numba caches) and each reads the whole bag, so two cost about 1.3 times the CPU of one
+    process (bench/replay_speed.py measures the trade-off).
     """
     if n_pings is not None and n_pings < AUTO_JOBS_MIN_PINGS:
         return 1
