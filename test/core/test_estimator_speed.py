@@ -151,9 +151,10 @@ def test_coarse_stage_keeps_the_best_and_scores_them_in_full(demo_map, screen):
 def test_coarse_keep_grows_slower_than_the_lattice():
     cfg = FixConfig()
     assert search_mod._coarse_keep(cfg, 100) == 100
-    assert search_mod._coarse_keep(cfg, 2000) == 500
-    assert search_mod._coarse_keep(cfg, 6000) == 1500
-    assert search_mod._coarse_keep(cfg, 24000) == 1500 + 1500  # a third of the share beyond
+    assert search_mod._coarse_keep(cfg, 1000) == 240  # at least 20 refine_top
+    assert search_mod._coarse_keep(cfg, 2000) == 300
+    assert search_mod._coarse_keep(cfg, 6000) == 900
+    assert search_mod._coarse_keep(cfg, 24000) == 900 + 900  # a third of the share beyond
 
 
 def test_search_with_a_depth_measurement(demo_map):
