@@ -152,9 +152,9 @@ def test_coarse_keep_grows_slower_than_the_lattice():
     cfg = FixConfig()
     assert search_mod._coarse_keep(cfg, 100) == 100
     assert search_mod._coarse_keep(cfg, 1000) == 240  # at least 20 refine_top
-    assert search_mod._coarse_keep(cfg, 2000) == 300
-    assert search_mod._coarse_keep(cfg, 6000) == 900
-    assert search_mod._coarse_keep(cfg, 24000) == 900 + 900  # a third of the share beyond
+    assert search_mod._coarse_keep(cfg, 2000) == 400
+    assert search_mod._coarse_keep(cfg, 6000) == 1200
+    assert search_mod._coarse_keep(cfg, 24000) == 1200 + 1200  # a third of the share beyond
 
 
 def test_search_with_a_depth_measurement(demo_map):

@@ -59,8 +59,10 @@ class FixConfig:
         candidates; a third of this share beyond) that the coarse stage keeps, at least
         ``20 refine_top``.  With the screen, 0.15 and 0.25 gave the same false fixes (5) and
         successes within 2 pings per case in bench/efficiency.py's 1,600 searches from 141 m
-        and 1,600 from 300 m; 0.15 keeps 15 % (prior sigma 18 m), 9.6 % (141 m) and 7.3 %
-        (300 m) of the lattice, 3.5, 64 and 2.7 times the worst rank the truth had
+        and 1,600 from 300 m, but with an INS-like prior (sigma 18 m, 300 pings) 0.15 lost
+        one success (an ambiguous fix) that 0.20 and 0.25 kept.  0.20 keeps 20 % (prior
+        sigma 18 m), 13 % (141 m) and 9.8 % (300 m) of the lattice, 4.6, 85 and 3.6 times the
+        worst rank the truth's lattice point had
     refine_top : number of best, well-separated lattice candidates refined (times the
         lattice's size over ``search_max_candidates`` when ``search_max_step`` makes it larger)
     search_iterations : iterations of the short climb from each lattice start (the best
@@ -152,7 +154,7 @@ class FixConfig:
     search_beams: int = 24
     search_coarse_beams: int = 0
     search_screen: bool = True
-    search_coarse_keep: float = 0.15
+    search_coarse_keep: float = 0.20
     refine_top: int = 12
     search_iterations: int = 8
     polish_radius: float = 4.5
