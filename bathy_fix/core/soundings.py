@@ -2,32 +2,34 @@
 
 The search lattice (:mod:`bathy_fix.core.estimator.search`) scores thousands of candidate
 positions, most of them far from any maximum.  Casting every beam's ray at each (walking the
-knot cells, solving a quartic per cell) costs ~0.4-0.7 us a ray; this screen replaces the
-cast by one evaluation of the spline where the measured range puts the beam's end, and keeps
-the exact cast for the candidates that survive it.
+knot cells, solving a quartic per cell) costs ~0.5 us a ray; this screen replaces the
+cast by two evaluations of the spline near where the measured range puts the beam's end
+(~80 ns), and keeps the exact cast for the candidates that survive it
+(``bench/screen_ranks.py`` measures both and how well each ranks the truth).
 
 Ray i from the candidate c (3,) has offset ``o_i`` and unit direction ``v_i``; its measured
 range ``d_i`` puts its end at ``q_i = c + o_i + d_i v_i``.  With the seafloor ``h(x, y)``
 the end lies ``g_i = q_z - h(q_x, q_y)`` above the seafloor.  Along the ray the gap changes
 at the rate ``-D_i``, ``D_i = h_x v_x + h_y v_y - v_z`` (the ``D`` of the exact caster's hit
 geometry, :func:`bathy_fix.core.likelihood._hit_geometry`), so to first order the ray meets
-the seafloor ``g_i / D_i`` before its end: the range residual is
+the seafloor ``g_i / D_i`` beyond its end.  That is a Newton step on ``f(t) = z(t) -
+h(x(t), y(t))`` from ``t = d_i``; a second step from there gives the hit ``t_i``, and the
+range residual is ``e_i = d_i - t_i`` (exact for a planar seafloor after one step; within
+2 cm of the cast 1-2 m from the truth on the test relief after two).  A vertical shift
+``dz`` of the candidate moves every end, and so every gap, by ``dz``: the z profile of the
+lattice (the first-order one of :func:`bathy_fix.core.likelihood.lattice_loglik`, with
+``dt/dz = 1 / D_i``) is the median of ``e_i D_i``.
 
-    e_i = d_i - t_i ~= -g_i / D_i,
-
-exact for a planar seafloor, and good to second order in the gap on a smooth one.  A
-vertical shift ``dz`` of the candidate moves every end, and so every gap, by ``dz``: the
-z profile of the lattice (the first-order one of
-:func:`bathy_fix.core.likelihood.lattice_loglik`) is ``dz = -median(g_i)``.
-
-What the screen cannot see: an end beyond a ridge that the exact ray would hit first (the
-screen may score such a ray well, the cast does not), and gaps too large for one slope to
-describe.  Both only blur the ranking of candidates that are wrong by metres, whose terms
-the cap (``floor``) bounds anyway; the survivors are re-scored with exact casts.  An end off
-the map or in a cell touched by missing data scores ``floor``, as a ray without a hit does.
-Where the seafloor falls away along the ray as steeply as the ray descends (``D <= 0``, a
-grazing stretch) the Newton step uses half the flat-seafloor rate ``-v_z`` instead, which
-still steps towards the seafloor and keeps the step bounded.
+What the screen cannot see: a ridge that the exact ray would hit before its end (the screen
+may score such a ray well, the cast does not), and, on steep relief, which of several
+crossings near the end comes first.  Both only blur the ranking of candidates that are
+wrong by metres, whose terms the cap (``floor``) bounds anyway; the survivors are re-scored
+with exact casts.  An end off the map or in a cell touched by missing data scores
+``floor``, as a ray without a hit does.  Where the seafloor falls away along the ray as
+steeply as the ray descends (``D <= 0``, a grazing stretch) the Newton step uses half the
+flat-seafloor rate ``-v_z`` instead, which still steps towards the seafloor and keeps the
+step bounded (giving up there instead cost the truth its rank from 300 m off: as low as
+48 % of the lattice).
 """
 
 from __future__ import annotations
@@ -157,8 +159,8 @@ def _parallel(cands, rows, offsets, dirs, ranges, scale, laplace, floor, blur, p
                                            ss, ws)
 
 
-#: Batches of at least this many ends go to threads (an end costs ~35 ns: 8,192 of them
-#: ~0.3 ms, well above the ~20 us a parallel region costs to start).
+#: Batches of at least this many ends go to threads (an end costs ~80 ns: 8,192 of them
+#: ~0.7 ms, well above the ~20 us a parallel region costs to start).
 PARALLEL_MIN_SOUNDINGS = 2 * PARALLEL_MIN_RAYS
 
 

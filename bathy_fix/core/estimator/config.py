@@ -50,7 +50,7 @@ class FixConfig:
     search_screen : the coarse stage scores by the sounding screen
         (:mod:`bathy_fix.core.soundings`: the seafloor's height and slope where each measured
         range puts the beam's end, refined by two Newton steps along the ray; no ray cast,
-        about a tenth of a cast's cost) instead of exact casts; the survivors are cast
+        about a sixth of a cast's cost) instead of exact casts; the survivors are cast
         exactly either way.  On rough relief the truth's best lattice point ranked at worst
         within the best 4.3 % of the lattice (prior sigma 18 m, 60 searches), 0.15 % (141 m
         off, 24) and 2.7 % (300 m off, 120), against 4.5 %, 2.3 % and 7.4 % for exact casts

@@ -220,7 +220,7 @@ def _score_lattice(prob: _Problem, cands: np.ndarray, sonar: np.ndarray, others:
     sounding screen (``search_screen``, :mod:`bathy_fix.core.soundings`: no ray cast) or by
     exact casts, and only the best ``keep`` (default :func:`_coarse_keep`) are cast
     exactly on every ray; the rest score -inf.  With the screen the lattice costs about
-    ``keep x (beams + 1)`` ray casts; the screen's ends cost a tenth of a cast each.
+    ``keep x (beams + 1)`` ray casts; the screen's ends cost about a sixth of a cast each.
     """
     cfg = prob.cfg
     rows = np.union1d(sonar, others)

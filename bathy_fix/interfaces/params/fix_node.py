@@ -294,7 +294,7 @@ PARAMS: tuple[ParamSpec, ...] = (
        "At most this many sonar beams (evenly chosen) score the search lattice.", _ge(1)),
     _S("search_screen", _FC.search_screen, "bool",
        "Score the search lattice first by the sounding screen (the seafloor's height where "
-       "each measured range puts the beam's end: no ray cast, a tenth of a cast's cost) and "
+       "each measured range puts the beam's end: no ray cast, a sixth of a cast's cost) and "
        "cast only its best quarter exactly; false: cast every candidate's coarse beams "
        "exactly (searches 2-3 times slower; docs/performance.md compares the two)."),
     _S("refine_top", _FC.refine_top, "int",
