@@ -44,14 +44,25 @@ class FixConfig:
         the truth's basin ranked 31st to past 200th among the first stage's distinct picks in
         3 of 4 gross search misses from 141 m (bench/efficiency.py), 1st-4th with 24; 24
         also removed the one gross false fix of 500 such searches on seed 11 (196 m off)
-    search_coarse_beams : the lattice is first scored on this many of those beams (evenly
-        chosen) and the other rays, and only its best candidates (``search_coarse_keep``) on
-        all ``search_beams``; 0 scores every candidate on all.  On 8 beams the truth's best
-        lattice point ranked within the best 5.3 % in 160 rough-relief searches (prior sigma
-        18 m, and from 141 m and 300 m off), which halves the lattice's rays
+    search_coarse_beams : the lattice's coarse stage scores every candidate on this many of
+        the search beams (evenly chosen) and the other rays; 0: on all ``search_beams``.
+        Only its best candidates (``search_coarse_keep``) are then cast on all of them
+    search_screen : the coarse stage scores by the sounding screen
+        (:mod:`bathy_fix.core.soundings`: the seafloor's height and slope where each measured
+        range puts the beam's end, refined by two Newton steps along the ray; no ray cast,
+        about a sixth of a cast's cost) instead of exact casts; the survivors are cast
+        exactly either way.  On rough relief the truth's best lattice point ranked at worst
+        within the best 4.3 % of the lattice (prior sigma 18 m, 60 searches), 0.15 % (141 m
+        off, 24) and 2.7 % (300 m off, 120), against 4.5 %, 2.3 % and 7.4 % for exact casts
+        on 12 beams, the coarse stage before the screen, at about five times the cost
     search_coarse_keep : share of the lattice (of its first ``search_max_candidates``
         candidates; a third of this share beyond) that the coarse stage keeps, at least
-        ``20 refine_top``
+        ``20 refine_top``.  With the screen, 0.15 and 0.25 gave the same false fixes (5) and
+        successes within 2 pings per case in bench/efficiency.py's 1,600 searches from 141 m
+        and 1,600 from 300 m, but with an INS-like prior (sigma 18 m, 300 pings) 0.15 lost
+        one success (an ambiguous fix) that 0.20 and 0.25 kept.  0.20 keeps 20 % (prior
+        sigma 18 m), 13 % (141 m) and 9.8 % (300 m) of the lattice, 4.6, 85 and 3.6 times the
+        worst rank the truth's lattice point had
     refine_top : number of best, well-separated lattice candidates refined (times the
         lattice's size over ``search_max_candidates`` when ``search_max_step`` makes it larger)
     search_iterations : iterations of the short climb from each lattice start (the best
@@ -141,8 +152,9 @@ class FixConfig:
     search_max_candidates: int = 6000
     search_max_step: float = 3.5
     search_beams: int = 24
-    search_coarse_beams: int = 12
-    search_coarse_keep: float = 0.25
+    search_coarse_beams: int = 0
+    search_screen: bool = True
+    search_coarse_keep: float = 0.20
     refine_top: int = 12
     search_iterations: int = 8
     polish_radius: float = 4.5
@@ -215,6 +227,8 @@ class FixConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
                 raise ValueError(f"FixConfig.{name} must be an integer >= 0, got {v!r}")
+        if not isinstance(self.search_screen, (bool, np.bool_)):
+            raise ValueError(f"FixConfig.search_screen must be a bool, got {self.search_screen!r}")
         if not 0 < self.search_coarse_keep <= 1:
             raise ValueError("FixConfig.search_coarse_keep must be in (0, 1], "
                              f"got {self.search_coarse_keep!r}")
