@@ -220,7 +220,7 @@ fix_node:
     # At most this many sonar beams (evenly chosen) score the search lattice.
     search_beams: 24
     # Score the search lattice first by the sounding screen (the seafloor's height where each
-    # measured range puts the beam's end: no ray cast, a tenth of a cast's cost) and cast only
+    # measured range puts the beam's end: no ray cast, a sixth of a cast's cost) and cast only
     # its best quarter exactly; false: cast every candidate's coarse beams exactly (searches 2-3
     # times slower; docs/performance.md compares the two).
     search_screen: true
