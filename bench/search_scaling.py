@@ -127,7 +127,8 @@ def main(argv=None) -> int:
     args.out.write_text(json.dumps(dict(baseline=ref.REVISION, threads=args.threads,
                                         loadavg=[load0, load1], rows=rows, slopes=slopes),
                                    indent=1))
-    print(f"wrote {args.out.resolve().relative_to(REPO)}")
+    out = args.out.resolve()
+    print(f"wrote {out.relative_to(REPO) if out.is_relative_to(REPO) else out.name}")
     return 0
 
 
