@@ -122,11 +122,12 @@ def _as_detections(scan, depression: float):
 
 def test_replay_of_detections_matches_its_laserscan(sim_bags, demo_map, tmp_path):
     """The short mission with its scans re-recorded as detections replays to the same fixes,
-    but for one ping whose message has a sound speed of 0 (refused: bad_message),
-    (ranges and beams through float32 travel times and angles: micrometres typically, up to
-    0.22 m, a quarter of its sigma, where a search's candidates reorder or a beam sits on
-    an occlusion edge of the jagged likelihood) as the scans with their intensities ignored (a SonarDetections' intensities are not relative
-    amplitudes: every beam nominal)."""
+    but for one ping whose message has a sound speed of 0 (refused: bad_message), as the
+    scans with their intensities ignored (a SonarDetections' intensities are not relative
+    amplitudes: every beam nominal).  Ranges and beams go through float32 travel times and
+    angles: the fixes move by micrometres typically, up to 0.22 m (a quarter of its sigma)
+    where a search's candidates reorder or a beam sits on an occlusion edge of the jagged
+    likelihood."""
     src = sim_bags["mcap"]
     bag = tmp_path / "detections"
     dep = math.radians(FixNodeParams().sonar_depression_deg)
