@@ -122,7 +122,24 @@ def warm_up() -> float:
     mu.map_variance(np.array([150.0]), np.array([150.0]), 0.2)
     estimate_fix(mu, ping, prior)
     _warm_screen(m, ping, truth)
+    _warm_callees(m, ping, truth)
     return time.perf_counter() - t0
+
+
+def _warm_callees(m, ping, truth) -> None:
+    """``eval_ping`` and ``damped_step`` on their own: the estimator calls them only from
+    inside other kernels (:mod:`bathy_fix.core.lm`), whose cached code does not give them a
+    cache entry of their own, so without this they would stay listed as cold."""
+    from .likelihood import NO_UNCERTAINTY, damped_step, eval_ping
+
+    B = ping.n_rays
+    sums = np.empty(16)
+    eval_ping(truth.astype(float), ping.offsets, ping.directions, ping.ranges, ping.sigmas,
+              np.ones(B, dtype=np.bool_), False, -8.0, 0.15, 500.0, *m.kernel_arrays,
+              *NO_UNCERTAINTY, 0.2, np.empty(B), np.empty((B, 3)), np.empty(B, dtype=np.bool_),
+              sums, np.zeros(0))
+    damped_step(sums[4:13].reshape(3, 3).copy(), sums[1:4].copy(), np.ones(3, dtype=np.bool_),
+                1e-3, 5.0, np.empty(3))
 
 
 def _warm_screen(m, ping, truth) -> None:

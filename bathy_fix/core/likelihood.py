@@ -234,6 +234,16 @@ def _candidate_loglik(c, cands, rows, offsets, dirs, ranges, scale, laplace, flo
         ds[n] = j2  # dt/dz0 = 1 / D
         ss[n] = s
         n += 1
+    return _profiled_sum(ll, es, ds, ss, n, ws, laplace, floor, cap, profile_z)
+
+
+@numba.njit(cache=True, inline="always")
+def _profiled_sum(ll, es, ds, ss, n, ws, laplace, floor, cap, profile_z):
+    """``ll`` plus the terms of n rays with residuals ``es``, range rates ``ds`` (dt/dz0) and
+    scales ``ss`` (the first n entries), after the z shift ``dz`` of :func:`_median_shift`
+    (0 unless ``profile_z``), each floored at ``floor`` with ``cap``; returns (sum, dz).
+    The lattice's exact casts and the sounding screen (:mod:`bathy_fix.core.soundings`)
+    share it."""
     dz = 0.0
     if profile_z and n > 0:
         dz = _median_shift(es, ds, n, ws)

@@ -39,7 +39,7 @@ import math
 import numba
 import numpy as np
 
-from .likelihood import _map_var, _median_shift
+from .likelihood import _map_var, _profiled_sum
 from .raycast import PARALLEL_MIN_RAYS, _cell_of
 
 __all__ = ["sounding_loglik"]
@@ -119,14 +119,7 @@ def _candidate(c, cands, rows, offsets, dirs, ranges, scale, laplace, floor, blu
         ds[n] = 1.0 / D
         ss[n] = s
         n += 1
-    dz = 0.0
-    if profile_z and n > 0:
-        dz = _median_shift(es, ds, n, ws)
-    for k in range(n):
-        e = es[k] - dz * ds[k]
-        term = -abs(e) / ss[k] if laplace else -0.5 * (e / ss[k]) ** 2
-        ll += floor if term < floor else term
-    return ll, dz
+    return _profiled_sum(ll, es, ds, ss, n, ws, laplace, floor, True, profile_z)
 
 
 @numba.njit(cache=True, nogil=True)
