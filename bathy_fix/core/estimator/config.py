@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from functools import lru_cache
 
 import numpy as np
 
@@ -241,3 +242,13 @@ class FixConfig:
             if not (hw >= 0 and st > 0):
                 raise ValueError("FixConfig.z_grid must be (half_width >= 0, step > 0)")
 
+    def short_climb(self) -> FixConfig:
+        """These settings with ``max_iterations = search_iterations``: the short climbs of
+        the search's starts and of the polish's rivals (made once per settings, not per
+        fix: a validated copy costs ~30 us)."""
+        return _short_climb(self)
+
+
+@lru_cache(maxsize=32)
+def _short_climb(cfg: FixConfig) -> FixConfig:
+    return replace(cfg, max_iterations=cfg.search_iterations)

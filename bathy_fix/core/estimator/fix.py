@@ -112,7 +112,7 @@ def _validate_prior(prior_position, prior_covariance):
         c = c3
     if c.shape != (3, 3) or not np.all(np.isfinite(c)):
         raise ValueError(f"prior_covariance must be a finite (3, 3) matrix, got shape {c.shape}")
-    if not np.allclose(c, c.T, rtol=1e-6, atol=1e-9):
+    if not np.all(np.abs(c - c.T) <= 1e-9 + 1e-6 * np.abs(c.T)):  # np.allclose's test
         raise ValueError("prior_covariance must be symmetric")
     w = np.linalg.eigvalsh(c[:2, :2])
     if w.min() <= 0:

@@ -11,7 +11,6 @@ rival (:func:`_polish`).
 from __future__ import annotations
 
 import math
-from dataclasses import replace
 from functools import lru_cache
 from typing import NamedTuple
 
@@ -318,7 +317,7 @@ def _climb_rivals(prob: _Problem, p: np.ndarray, ev: _Eval, active: np.ndarray,
     """
     best = None
     iters = 0
-    quick = replace(cfg, max_iterations=cfg.search_iterations)
+    quick = cfg.short_climb()
     picks = [k for k in np.argsort(-ring.outside_ll)[:2] if ring.outside_ll[k] > ring.floor]
     climbed = _climbs(prob, lambda pr, k: _refine(pr, ring.outside[k], active, quick), picks)
     for q, evq, it, _ in climbed:

@@ -10,7 +10,6 @@ distinct maxima go on to the full refinement (:func:`_starts`).
 from __future__ import annotations
 
 import math
-from dataclasses import replace
 
 import numpy as np
 
@@ -76,7 +75,7 @@ def _climb_starts(prob: _Problem, starts: list[np.ndarray], base: np.ndarray):
     the best three.
     """
     cfg = prob.cfg
-    quick = replace(cfg, max_iterations=cfg.search_iterations)
+    quick = cfg.short_climb()
 
     def climb(pr: _Problem, s: np.ndarray) -> list[np.ndarray]:
         # the plain climb, and one without the rays grossly out at s
