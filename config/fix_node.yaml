@@ -234,10 +234,10 @@ fix_node:
     polish_radius: 4.5
     # Threads the estimator uses for its batches (the search lattice, the polish's probes) and
     # its independent climbs; fixes are bit-identical for every value. 1 = serial, 0 = every core
-    # of numba's pool. Serial by default: two threads pay only where a core is free (on a vehicle
-    # computer with its second core idle, 2 made a closed-loop fix and a search 1.2-1.5x faster;
-    # on a loaded machine up to 3x slower: docs/performance.md). A replay with --jobs N shares
-    # the cores among its workers.
+    # of numba's pool. Serial by default: two threads pay only where a core is free (with the
+    # second core idle, 2 made a closed-loop fix 1.2x and a search 1.7-1.8x faster; on a loaded
+    # machine a search 1.2x slower: docs/performance.md). A replay with --jobs N shares the cores
+    # among its workers.
     threads: 1
     # Vertical uncertainty of the map itself (m), added in quadrature to every ray's sigma (sonar
     # and DVL) in the likelihood and the bound; with map_uncertainty_path the floor of the per-
