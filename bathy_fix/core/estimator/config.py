@@ -52,18 +52,18 @@ class FixConfig:
         (:mod:`bathy_fix.core.soundings`: the seafloor's height and slope where each measured
         range puts the beam's end, refined by two Newton steps along the ray; no ray cast,
         about a sixth of a cast's cost) instead of exact casts; the survivors are cast
-        exactly either way.  On rough relief the truth's best lattice point ranked at worst
-        within the best 4.3 % of the lattice (prior sigma 18 m, 60 searches), 0.15 % (141 m
-        off, 24) and 2.7 % (300 m off, 120), against 4.5 %, 2.3 % and 7.4 % for exact casts
-        on 12 beams, the coarse stage before the screen, at about five times the cost
+        exactly either way.  On rough relief the lattice point nearest the truth ranked at
+        worst within the best 2.9 % of the lattice (prior sigma 18 m), 0.8 % (141 m off)
+        and 1.5 % (300 m off), against 1.8 %, 4.6 % and 3.6 % for exact casts on 12 beams,
+        the coarse stage before the screen, at about three times the screen's cost
+        (``bench/screen_ranks.py``, 60 searches each; docs/performance.md)
     search_coarse_keep : share of the lattice (of its first ``search_max_candidates``
         candidates; a third of this share beyond) that the coarse stage keeps, at least
         ``20 refine_top``.  With the screen, 0.15 and 0.25 gave the same false fixes (5) and
         successes within 2 pings per case in bench/efficiency.py's 1,600 searches from 141 m
         and 1,600 from 300 m, but with an INS-like prior (sigma 18 m, 300 pings) 0.15 lost
         one success (an ambiguous fix) that 0.20 and 0.25 kept.  0.20 keeps 20 % (prior
-        sigma 18 m), 13 % (141 m) and 9.8 % (300 m) of the lattice, 4.6, 85 and 3.6 times the
-        worst rank the truth's lattice point had
+        sigma 18 m and 141 m off, sigma 50 m) and 9.8 % (300 m off) of those lattices
     refine_top : number of best, well-separated lattice candidates refined (times the
         lattice's size over ``search_max_candidates`` when ``search_max_step`` makes it larger)
     search_iterations : iterations of the short climb from each lattice start (the best
