@@ -91,16 +91,10 @@ class _Problem:
 
     def evaluate(self, p: np.ndarray, active: np.ndarray) -> _Eval:
         """Likelihood, gradient and curvature at p over the active rays (bool (B,))."""
-        B = self.ping.n_rays
-        t = np.empty(B)
-        jac = np.empty((B, 3))
-        hit = np.empty(B, dtype=np.bool_)
-        sums = np.empty(16)
-        m2 = np.full(B, np.nan) if self.percell else _NO_M2
-        _lm.eval_point(np.ascontiguousarray(p, dtype=float), *self._ray_args(active), t, jac,
-                       hit, sums, m2)
+        out = self._outputs()
+        _lm.eval_point(np.ascontiguousarray(p, dtype=float), *self._ray_args(active), *out)
         self.ray_casts += int(np.count_nonzero(active))
-        return self._eval(sums, t, jac, hit, m2)
+        return self._eval(*out)
 
     def climb(self, p0: np.ndarray, active: np.ndarray, free: np.ndarray, max_iter: int,
               max_step: float, negligible: float,
@@ -109,19 +103,14 @@ class _Problem:
         the active rays, in one compiled call (:func:`bathy_fix.core.lm.lm_climb`, whose
         docstring has the rule and the settings).  Returns (p, its eval, iterations,
         converged); the rays it casts are counted."""
-        B = self.ping.n_rays
         p = np.empty(3)
-        t = np.empty(B)
-        jac = np.empty((B, 3))
-        hit = np.empty(B, dtype=np.bool_)
-        sums = np.empty(16)
-        m2 = np.full(B, np.nan) if self.percell else np.zeros(0)
+        out = self._outputs()
         it, converged, evals = _lm.lm_climb(
             np.ascontiguousarray(p0, dtype=float), np.ascontiguousarray(free, dtype=np.bool_),
             int(max_iter), float(max_step), float(negligible), float(min_reject),
-            *self._ray_args(active), p, t, jac, hit, sums, m2)
+            *self._ray_args(active), p, *out)
         self.ray_casts += evals * int(np.count_nonzero(active))
-        return p, self._eval(sums, t, jac, hit, m2), int(it), bool(converged)
+        return p, self._eval(*out), int(it), bool(converged)
 
     def _ray_args(self, active: np.ndarray) -> tuple:
         """The arguments of :func:`bathy_fix.core.lm.eval_point` from the ping's rays to the
@@ -133,9 +122,27 @@ class _Problem:
                 self.cfg.beam_loglik_floor, self.cfg.min_cos_incidence, self.cfg.max_range,
                 *self.map.kernel_arrays, *self._unc, self.cfg.map_sigma, depth)
 
-    def _eval(self, sums, t, jac, hit, m2) -> _Eval:
+    def _outputs(self) -> tuple:
+        """Fresh output arrays of :func:`bathy_fix.core.lm.eval_point`: predicted ranges (B,),
+        Jacobians (B, 3), usability (B,), the sums (16,) and the map variances (B,; empty
+        without a per-cell uncertainty, which the kernels then leave untouched)."""
+        B = self.ping.n_rays
+        return (np.empty(B), np.empty((B, 3)), np.empty(B, dtype=np.bool_), np.empty(16),
+                np.full(B, np.nan) if self.percell else _NO_M2)
+
+    def _eval(self, t, jac, hit, sums, m2) -> _Eval:
+        """The :class:`_Eval` of one evaluation's outputs (:meth:`_outputs`)."""
         return _Eval(float(sums[0]), sums[1:4].copy(), sums[4:13].reshape(3, 3).copy(), t, jac,
                      hit, sums[13:16].copy(), m2 if self.percell else None)
+
+    def _depth_term(self, cands: np.ndarray) -> np.ndarray | float:
+        """The depth measurement's term (C,) of candidates (C, 3) (0 without one), as
+        :func:`bathy_fix.core.lm.eval_point` adds it at one point."""
+        if self.ping.z is None:
+            return 0.0
+        ez = float(self.ping.z) - cands[:, 2]
+        s = self.ping.z_sigma
+        return -np.abs(ez) / (s / math.sqrt(2)) if self.laplace else -0.5 * (ez / s) ** 2
 
     def loglik_many(self, cands: np.ndarray, rows: np.ndarray, cap: bool,
                     blur: float = 0.0, profile_z: bool = False, cutoff=-np.inf,
@@ -166,24 +173,20 @@ class _Problem:
                            -np.inf if profile_z else cutoff, min_parallel, self._unc,
                            self.cfg.map_sigma)
         self.ray_casts += cands.shape[0] * rows.size
-        if depth and self.ping.z is not None:
-            ez = float(self.ping.z) - cands[:, 2]
-            s = self.ping.z_sigma
-            out += -np.abs(ez) / (s / math.sqrt(2)) if self.laplace else -0.5 * (ez / s) ** 2
+        if depth:
+            out += self._depth_term(cands)
         return (out, dz) if profile_z else out
 
     def screen_many(self, cands: np.ndarray, rows: np.ndarray, blur: float,
                     profile_z: bool, steps: int = 2) -> tuple[np.ndarray, np.ndarray]:
         """Capped scores (C,) and z shifts (C,) of candidates (C, 3) over rays ``rows`` by the
-        sounding screen (:mod:`bathy_fix.core.soundings`: no ray cast, one spline evaluation
-        at each measured end), with the depth measurement's term; counts no ray casts."""
+        sounding screen (:mod:`bathy_fix.core.soundings`: no ray cast, ``steps`` Newton steps
+        along each ray from its measured end), with the depth measurement's term; counts no
+        ray casts."""
+        cands = np.ascontiguousarray(cands, dtype=float)
         scores, dz = _snd.sounding_loglik(cands, rows, self.ping.offsets, self.ping.directions,
                                           self.ping.ranges, self.scale, self.laplace,
                                           self.cfg.beam_loglik_floor, blur, profile_z,
                                           self.map.kernel_arrays, self._unc, self.cfg.map_sigma,
                                           steps)
-        if self.ping.z is not None:
-            ez = float(self.ping.z) - np.asarray(cands)[:, 2]
-            s = self.ping.z_sigma
-            scores += -np.abs(ez) / (s / math.sqrt(2)) if self.laplace else -0.5 * (ez / s) ** 2
-        return scores, dz
+        return scores + self._depth_term(cands), dz
