@@ -25,8 +25,8 @@ import numpy as np  # noqa: E402
 from bathy_fix.core.bathymetry import BathymetryMap  # noqa: E402
 from bathy_fix.core.montecarlo import model_ping as make_ping  # noqa: E402
 
-__all__ = ["ALTITUDE", "REPO", "demo_map", "make_ping", "reference_estimator",
-           "true_positions"]
+__all__ = ["ALTITUDE", "REPO", "baseline_fixer", "current_fixer", "demo_map", "make_ping",
+           "reference_estimator", "true_positions"]
 
 ALTITUDE = 20.0
 
@@ -48,15 +48,18 @@ def true_positions(bmap: BathymetryMap, rng: np.random.Generator, n: int, bounds
 
 
 def reference_estimator(rev: str):
-    """The estimator package (``bathy_fix.core.estimator``) as it was at git revision ``rev``,
-    imported beside the working tree's: for before/after timings and results in one run on
-    one (shared, noisy) machine.
+    """The estimator package (``bathy_fix.core.estimator``) as it was at git revision ``rev``
+    (empty: the merge base of HEAD and main), imported beside the working tree's: for
+    before/after timings and results in one run on one (shared, noisy) machine.
 
     ``bathy_fix/core`` and ``bathy_fix/errors.py`` of ``rev`` are unpacked into a temporary
     folder as the package ``bathy_fix_<rev>`` (core's imports are relative); its numba
     kernels compile there on first use.
     Returns the module; ``module.REVISION`` is the full commit hash.
     """
+    if not rev:
+        rev = subprocess.run(["git", "-C", str(REPO), "merge-base", "HEAD", "main"],
+                             capture_output=True, text=True, check=True).stdout.strip()
     commit = subprocess.run(["git", "-C", str(REPO), "rev-parse", rev], capture_output=True,
                             text=True, check=True).stdout.strip()
     name = f"bathy_fix_{commit[:10]}"
@@ -76,3 +79,31 @@ def reference_estimator(rev: str):
         sys.path.remove(str(root))
     module.REVISION = commit
     return module
+
+
+def current_fixer(threads: int):
+    """The working tree's fix (bmap, ping, start, cov) -> Fix on ``threads`` threads."""
+    from bathy_fix.core.estimator import FixConfig, estimate_fix
+
+    cfg = FixConfig(threads=threads)
+    return lambda m, p, s, c: estimate_fix(m, p, s, c, config=cfg)
+
+
+def baseline_fixer(ref, threads: int):
+    """The fix of ``ref`` (:func:`reference_estimator`) on ``threads`` threads.
+
+    A baseline with ``FixConfig.threads`` sets its own numba threads from it (its default,
+    1, would undo ``set_num_threads``); an older one runs on the caller's, set here for the
+    call and restored after it."""
+    import numba
+
+    threaded = "threads" in getattr(ref.FixConfig, "__dataclass_fields__", {})
+    kw = {"config": ref.FixConfig(threads=threads)} if threaded else {}
+
+    def fix(m, p, s, c):
+        numba.set_num_threads(threads)
+        try:
+            return ref.estimate_fix(m, p, s, c, **kw)
+        finally:
+            numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
+    return fix

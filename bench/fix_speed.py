@@ -60,8 +60,8 @@ import numba  # noqa: E402
 import numpy as np  # noqa: E402
 from scipy.optimize import minimize_scalar  # noqa: E402
 
-from _pings import REPO, demo_map, make_ping, reference_estimator, true_positions  # noqa: E402
-from bathy_fix.core.estimator import FixConfig, estimate_fix  # noqa: E402
+from _pings import (REPO, baseline_fixer, current_fixer, demo_map, make_ping,  # noqa: E402
+                    reference_estimator, true_positions)
 from bathy_fix.core.terrain import DEMO_REGIONS  # noqa: E402
 
 #: issue 17 (closed, ins, search141) and issue 3 (local, speed-up) targets
@@ -167,25 +167,8 @@ def on_map(m, truth, start):
 
 def variants(ref, busy: bool):
     """name -> fix function (bmap, ping, start, cov) of every variant timed."""
-    def new(n):
-        cfg = FixConfig(threads=n)
-        return lambda m, p, s, c: estimate_fix(m, p, s, c, config=cfg)
-
-    def before(n):
-        # a baseline with FixConfig.threads sets its own numba threads from it (its default,
-        # 1, would undo set_num_threads); an older one runs on the caller's
-        threaded = "threads" in getattr(ref.FixConfig, "__dataclass_fields__", {})
-        kw = {"config": ref.FixConfig(threads=n)} if threaded else {}
-
-        def fix(m, p, s, c):
-            numba.set_num_threads(n)
-            try:
-                return ref.estimate_fix(m, p, s, c, **kw)
-            finally:
-                numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
-        return fix
-
-    out = {"before@1": before(1), "new@1": new(1), "before@2": before(2), "new@2": new(2)}
+    out = {"before@1": baseline_fixer(ref, 1), "new@1": current_fixer(1),
+           "before@2": baseline_fixer(ref, 2), "new@2": current_fixer(2)}
     return {f"{k} busy": v for k, v in out.items()} if busy else out
 
 
@@ -247,10 +230,7 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, default=REPO / "bench" / "results" / "fix_speed.json")
     args = ap.parse_args(argv)
 
-    rev = args.baseline or subprocess.run(
-        ["git", "-C", str(REPO), "merge-base", "HEAD", "main"], capture_output=True,
-        text=True, check=True).stdout.strip()
-    ref = reference_estimator(rev)
+    ref = reference_estimator(args.baseline)
     m = demo_map()
     rng = np.random.default_rng(args.seed)
     xmin, xmax, ymin, ymax = DEMO_REGIONS["rough"].bounds

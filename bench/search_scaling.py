@@ -21,35 +21,22 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
 import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-import numba  # noqa: E402
 import numpy as np  # noqa: E402
 
-from _pings import REPO, demo_map, make_ping, reference_estimator, true_positions  # noqa: E402
-from bathy_fix.core.estimator import FixConfig, estimate_fix  # noqa: E402
+from _pings import (REPO, baseline_fixer, current_fixer, demo_map, make_ping,  # noqa: E402
+                    reference_estimator, true_positions)
 from bathy_fix.core.terrain import DEMO_REGIONS  # noqa: E402
 
 GATE_3D = 16.27  # chi-square 3 dof, 99.9 %
 
 
 def _fixers(ref, threads: int):
-    cfg = FixConfig(threads=threads)
-    threaded = "threads" in getattr(ref.FixConfig, "__dataclass_fields__", {})
-    kw = {"config": ref.FixConfig(threads=threads)} if threaded else {}
-
-    def before(m, p, s, c):
-        numba.set_num_threads(threads)
-        try:
-            return ref.estimate_fix(m, p, s, c, **kw)
-        finally:
-            numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
-
-    return {"before": before, "new": lambda m, p, s, c: estimate_fix(m, p, s, c, config=cfg)}
+    return {"before": baseline_fixer(ref, threads), "new": current_fixer(threads)}
 
 
 def _run(m, pings, truths, rng, sigma, fixers):
@@ -79,10 +66,7 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=5)
     ap.add_argument("--out", type=Path, default=REPO / "bench" / "results" / "search_scaling.json")
     args = ap.parse_args(argv)
-    rev = args.baseline or subprocess.run(
-        ["git", "-C", str(REPO), "merge-base", "HEAD", "main"], capture_output=True,
-        text=True, check=True).stdout.strip()
-    ref = reference_estimator(rev)
+    ref = reference_estimator(args.baseline)
     m = demo_map()
     rng = np.random.default_rng(args.seed)
     xmin, xmax, ymin, ymax = DEMO_REGIONS["rough"].bounds
